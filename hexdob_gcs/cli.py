@@ -1,0 +1,66 @@
+"""`hexdob-gcs` command line: one subcommand per module, imported only when used.
+
+Each subcommand module exposes ``add_arguments(parser)`` and ``run(args) -> int``.
+Errors the user can fix (bad config, bad URL, no vehicle) print one clear line on
+stderr and exit non-zero; they never print a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+# name -> (module, one-line help)
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("hexdob_gcs.demo", "fly the bundled SITL in wind with the console (the main job)"),
+    "console": ("hexdob_gcs.tui.app", "operator console connected to a vehicle"),
+    "fly": ("hexdob_gcs.fly", "fly a mission file offboard with the DOB controller"),
+    "analyze": ("hexdob_gcs.analyze", "robust-stability analysis of the DOB: ||dQ||inf, tau bound"),
+    "bench": ("hexdob_gcs.bench.cli", "wind-rejection and compute benchmarks against peer controllers"),
+    "log": ("hexdob_gcs.logcmd", "inspect and export .tlog flight logs (CSV)"),
+}
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    from hexdob_gcs import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="hexdob-gcs",
+        description="MAVLink ground station and offboard DOB acceleration controller.",
+    )
+    parser.add_argument("--version", action="version", version=f"hexdob-gcs {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, help_text) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if only == name:
+            mod = importlib.import_module(module)
+            mod.add_arguments(p)
+            p.set_defaults(_module=module)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    command = next((a for a in args_list if not a.startswith("-")), None)
+    parser = build_parser(command if command in SUBCOMMANDS else None)
+    args = parser.parse_args(args_list)
+    if not getattr(args, "command", None):
+        parser.print_help()
+        return 2
+    mod = importlib.import_module(args._module)
+    from hexdob_gcs.schema import ConfigError
+
+    try:
+        return int(mod.run(args) or 0)
+    except ConfigError as exc:
+        print(f"hexdob-gcs {args.command}: config error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"hexdob-gcs {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

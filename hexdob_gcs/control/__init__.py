@@ -1,0 +1,1 @@
+"""Pure control core: numpy and scipy only, no I/O, no clocks."""

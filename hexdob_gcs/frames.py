@@ -1,0 +1,145 @@
+"""Frame and attitude helpers: NED world frame, FRD body frame, scalar-first quaternions.
+
+Every conversion between attitude representations in the project lives here.
+
+Conventions
+-----------
+- World frame NED (x north, y east, z down), body frame FRD (x forward, y right, z down).
+- Quaternions are ``[w, x, y, z]`` (scalar first, as MAVLink) and rotate body vectors
+  into the world frame: ``v_ned = R(q) @ v_frd``.
+- Euler angles are ZYX (yaw ψ, then pitch θ, then roll φ), in radians.
+
+This module is pure (numpy only) and is shared by ``hexdob_gcs`` and ``sitl``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+GRAVITY_M_S2 = 9.80665
+
+FloatArray = NDArray[np.float64]
+
+
+def quat_normalize(q: ArrayLike) -> FloatArray:
+    """Return ``q`` scaled to unit norm; raise ``ValueError`` for a zero or non-finite quaternion."""
+    qa = np.asarray(q, dtype=float).reshape(4)
+    n = float(np.linalg.norm(qa))
+    if not math.isfinite(n) or n < 1e-12:
+        raise ValueError(f"quaternion {qa.tolist()} is zero or not finite")
+    return qa / n
+
+
+def quat_from_euler(roll_rad: float, pitch_rad: float, yaw_rad: float) -> FloatArray:
+    """Quaternion ``[w, x, y, z]`` of ZYX Euler angles (rad)."""
+    cr, sr = math.cos(roll_rad / 2), math.sin(roll_rad / 2)
+    cp, sp = math.cos(pitch_rad / 2), math.sin(pitch_rad / 2)
+    cy, sy = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
+    return np.array(
+        [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ]
+    )
+
+
+def euler_from_quat(q: ArrayLike) -> tuple[float, float, float]:
+    """ZYX Euler angles ``(roll, pitch, yaw)`` in rad of a quaternion ``[w, x, y, z]``."""
+    w, x, y, z = quat_normalize(q)
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    sinp = max(-1.0, min(1.0, 2 * (w * y - z * x)))
+    pitch = math.asin(sinp)
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def yaw_from_quat(q: ArrayLike) -> float:
+    """Heading ψ (rad, ZYX) of a quaternion ``[w, x, y, z]``."""
+    return euler_from_quat(q)[2]
+
+
+def quat_to_dcm(q: ArrayLike) -> FloatArray:
+    """Rotation matrix (3x3) taking FRD body vectors to NED for quaternion ``[w, x, y, z]``."""
+    w, x, y, z = quat_normalize(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def dcm_to_quat(r: ArrayLike) -> FloatArray:
+    """Quaternion ``[w, x, y, z]`` (w ≥ 0) of a rotation matrix (body → NED)."""
+    m = np.asarray(r, dtype=float).reshape(3, 3)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
+    else:
+        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
+    qa = quat_normalize(q)
+    return qa if qa[0] >= 0 else -qa
+
+
+def quat_multiply(p: ArrayLike, q: ArrayLike) -> FloatArray:
+    """Hamilton product ``p ⊗ q`` of scalar-first quaternions."""
+    pw, px, py, pz = np.asarray(p, dtype=float).reshape(4)
+    qw, qx, qy, qz = np.asarray(q, dtype=float).reshape(4)
+    return np.array(
+        [
+            pw * qw - px * qx - py * qy - pz * qz,
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw,
+        ]
+    )
+
+
+def quat_conjugate(q: ArrayLike) -> FloatArray:
+    """Conjugate (inverse for a unit quaternion) of ``[w, x, y, z]``."""
+    qa = np.asarray(q, dtype=float).reshape(4)
+    return np.array([qa[0], -qa[1], -qa[2], -qa[3]])
+
+
+def body_to_ned(q: ArrayLike, v_frd: ArrayLike) -> FloatArray:
+    """Rotate an FRD body vector into NED."""
+    return quat_to_dcm(q) @ np.asarray(v_frd, dtype=float).reshape(3)
+
+
+def ned_to_body(q: ArrayLike, v_ned: ArrayLike) -> FloatArray:
+    """Rotate an NED vector into the FRD body frame."""
+    return quat_to_dcm(q).T @ np.asarray(v_ned, dtype=float).reshape(3)
+
+
+def tilt_rad(q: ArrayLike) -> float:
+    """Angle (rad) between body z (down) and NED z: the vehicle's tilt."""
+    r = quat_to_dcm(q)
+    return math.acos(max(-1.0, min(1.0, float(r[2, 2]))))
+
+
+def inertial_accel_from_imu(q: ArrayLike, specific_force_frd_m_s2: ArrayLike) -> FloatArray:
+    """Inertial acceleration in NED (m/s², gravity removed) from an IMU specific force.
+
+    An accelerometer at rest reads ``[0, 0, -g]`` in FRD; the kinematic acceleration is
+    ``a_ned = R(q) f_frd + [0, 0, g]``.
+    """
+    return body_to_ned(q, specific_force_frd_m_s2) + np.array([0.0, 0.0, GRAVITY_M_S2])
+
+
+def wrap_pi(angle_rad: float) -> float:
+    """Wrap an angle to ``[-π, π)``."""
+    return (angle_rad + math.pi) % (2 * math.pi) - math.pi

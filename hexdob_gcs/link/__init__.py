@@ -1,0 +1,1 @@
+"""Vehicle links: one async interface, pymavlink and MAVSDK backends."""

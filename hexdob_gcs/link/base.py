@@ -1,0 +1,136 @@
+"""The one vehicle-link interface the control loop, missions and console talk to.
+
+Two backends implement it: :mod:`hexdob_gcs.link.pymavlink_link` (pymavlink's codec over an
+asyncio datagram/stream transport) and :mod:`hexdob_gcs.link.mavsdk_link` (MAVSDK 4).
+The control loop never knows which one it talks to.
+
+Usage::
+
+    async with open_link("udpin://0.0.0.0:14540", backend="pymavlink") as link:
+        await link.wait_vehicle(timeout_s=10)
+        state = await link.next_state(after_t_s=-1.0, timeout_s=1.0)
+        await link.send_attitude_target(target)
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Callable
+from types import TracebackType
+from typing import Any, Self
+
+from hexdob_gcs.types import (
+    AttitudeTarget,
+    Autopilot,
+    FlightMode,
+    LinkStatus,
+    Snapshot,
+    VehicleState,
+)
+
+
+class LinkError(Exception):
+    """Base of every error the link raises."""
+
+
+class UnsupportedUrl(LinkError, ValueError):
+    """The connection URL has an unknown scheme or a malformed address."""
+
+
+class ConnectTimeout(LinkError, TimeoutError):
+    """No vehicle answered in time; the message says what was tried."""
+
+
+class TelemetryTimeout(LinkError, TimeoutError):
+    """No new telemetry arrived in time."""
+
+
+class CommandDenied(LinkError):
+    """The vehicle refused a command; ``result`` is the MAV_RESULT, ``reason`` the why."""
+
+    def __init__(self, command: str, result: int, reason: str = "") -> None:
+        self.command = command
+        self.result = result
+        self.reason = reason
+        names = {1: "temporarily rejected", 2: "denied", 3: "unsupported", 4: "failed", 5: "in progress", 6: "cancelled"}
+        why = f": {reason}" if reason else ""
+        super().__init__(f"{command} {names.get(result, f'result {result}')}{why}")
+
+
+Listener = Callable[[Any], None]
+"""Called with every decoded event (VehicleState, Heartbeat, StatusText, CommandResult,
+WindTruth, …). Must not block; exceptions are logged and swallowed."""
+
+
+class VehicleLink(abc.ABC):
+    """An async context manager connected to one vehicle (system/component id)."""
+
+    autopilot: Autopilot = Autopilot.GENERIC
+
+    async def __aenter__(self) -> Self:
+        await self.open()
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await self.close()
+
+    @abc.abstractmethod
+    async def open(self) -> None:
+        """Open the transport (does not wait for the vehicle)."""
+
+    @abc.abstractmethod
+    async def close(self) -> None:
+        """Stop streaming, close the transport. Idempotent."""
+
+    @abc.abstractmethod
+    async def wait_vehicle(self, timeout_s: float = 10.0) -> None:
+        """Wait for the first heartbeat of an autopilot; :class:`ConnectTimeout` if none."""
+
+    @property
+    @abc.abstractmethod
+    def snapshot(self) -> Snapshot:
+        """Latest telemetry, status and (SITL) truth as one immutable value."""
+
+    @property
+    @abc.abstractmethod
+    def link_status(self) -> LinkStatus:
+        """Connection health: heartbeat age, message rate, lost packets."""
+
+    @abc.abstractmethod
+    async def next_state(self, after_t_s: float, timeout_s: float) -> VehicleState:
+        """Return the first complete state whose vehicle time ``t_s`` is > ``after_t_s``.
+
+        Raises :class:`TelemetryTimeout` after ``timeout_s`` (monotonic) without one.
+        """
+
+    @abc.abstractmethod
+    def add_listener(self, listener: Listener) -> Callable[[], None]:
+        """Register a listener for every decoded event; returns a function to remove it."""
+
+    @abc.abstractmethod
+    async def arm(self) -> None:
+        """Arm; :class:`CommandDenied` with the vehicle's reason if refused."""
+
+    @abc.abstractmethod
+    async def disarm(self, force: bool = False) -> None:
+        """Disarm (``force`` = MAVLink's 21196 magic, allowed in the air)."""
+
+    @abc.abstractmethod
+    async def set_mode(self, mode: FlightMode) -> None:
+        """Change flight mode; :class:`CommandDenied` with the reason if refused."""
+
+    @abc.abstractmethod
+    async def send_attitude_target(self, target: AttitudeTarget) -> None:
+        """Send one SET_ATTITUDE_TARGET (quaternion + normalized thrust, rates ignored)."""
+
+    @abc.abstractmethod
+    async def stop_setpoints(self) -> None:
+        """Stop any automatic setpoint resend (MAVSDK) so the vehicle's failsafe can act."""
+
+    async def send_named_values(self, t_s: float, values: dict[str, float]) -> None:  # noqa: B027
+        """Optionally forward diagnostics (NAMED_VALUE_FLOAT) to the vehicle; default: nothing."""

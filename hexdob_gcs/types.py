@@ -1,0 +1,186 @@
+"""Typed values that flow between the link, the control loop, the log and the console.
+
+All frames NED/FRD, quaternions ``[w, x, y, z]``, units in the names. These are plain
+frozen dataclasses: no I/O, no numpy arrays that can be mutated behind your back
+(vectors are tuples).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+Vec2 = tuple[float, float]
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+
+
+class Autopilot(enum.Enum):
+    """Autopilot flavour, detected from HEARTBEAT.autopilot (12 PX4, 3 ArduPilot)."""
+
+    PX4 = "px4"
+    ARDUPILOT = "ardupilot"
+    GENERIC = "generic"
+
+
+class FlightMode(enum.Enum):
+    """Flight modes the app asks for, independent of the autopilot's encoding."""
+
+    UNKNOWN = "UNKNOWN"
+    MANUAL = "MANUAL"
+    STABILIZED = "STABILIZED"
+    ALTCTL = "ALTCTL"
+    POSCTL = "POSCTL"
+    OFFBOARD = "OFFBOARD"  # PX4 OFFBOARD; ArduPilot GUIDED_NOGPS (attitude targets)
+    HOLD = "HOLD"  # PX4 AUTO.LOITER; ArduPilot LOITER
+    LAND = "LAND"
+    TAKEOFF = "TAKEOFF"
+    RTL = "RTL"
+    MISSION = "MISSION"
+    GUIDED = "GUIDED"  # ArduPilot GUIDED
+    ACRO = "ACRO"
+
+
+class LandedState(enum.IntEnum):
+    """MAV_LANDED_STATE."""
+
+    UNDEFINED = 0
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKEOFF = 3
+    LANDING = 4
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """Kinematic state as the controller needs it, stamped with vehicle time.
+
+    ``accel_ned_m_s2`` is the inertial (kinematic) acceleration with gravity removed:
+    ``R(q)·f_imu + [0, 0, g]``; it is what the DOB is fed (CONTROL.md, care 1).
+    """
+
+    t_s: float
+    position_ned_m: Vec3
+    velocity_ned_m_s: Vec3
+    q_wxyz: Quat
+    rates_frd_rad_s: Vec3 = (0.0, 0.0, 0.0)
+    accel_ned_m_s2: Vec3 = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """What the position loop should hold or track (NED, m, m/s, m/s², rad)."""
+
+    position_ned_m: Vec3
+    velocity_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
+    accel_ned_m_s2: Vec3 = (0.0, 0.0, 0.0)
+    yaw_rad: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeTarget:
+    """An attitude/thrust target as sent in SET_ATTITUDE_TARGET.
+
+    ``thrust_norm`` is normalized collective thrust in ``[0, 1]`` (PX4 semantics). The
+    Euler angles are ZYX and redundant with ``q_wxyz``; they are carried for logs and for
+    MAVSDK, whose ``Attitude`` takes degrees.
+    """
+
+    q_wxyz: Quat
+    thrust_norm: float
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+
+
+@dataclass(frozen=True, slots=True)
+class ControlDiagnostics:
+    """What one control period computed, for logs and the console (NED x, y; m/s²)."""
+
+    u_r_m_s2: Vec2  # raw command of the position loop
+    u_m_s2: Vec2  # command after DOB correction and saturation, as sent
+    d_hat_m_s2: Vec2  # disturbance estimate (equivalent acceleration)
+    tilt_deg: float
+    thrust_norm: float
+    tilt_saturated: bool
+    thrust_saturated: bool
+    dob_enabled: bool
+
+
+@dataclass(frozen=True, slots=True)
+class Heartbeat:
+    """A decoded heartbeat of the target vehicle."""
+
+    t_mono_s: float
+    autopilot: Autopilot
+    mav_type: int
+    base_mode: int
+    custom_mode: int
+    system_status: int
+    armed: bool
+    mode: FlightMode
+
+
+@dataclass(frozen=True, slots=True)
+class CommandResult:
+    """Outcome of a COMMAND_LONG (MAV_RESULT) plus the reason a user should read."""
+
+    command: int
+    result: int  # MAV_RESULT: 0 accepted, 1 temporarily rejected, 2 denied, 3 unsupported, 4 failed
+    text: str = ""
+
+    @property
+    def accepted(self) -> bool:
+        return self.result == 0
+
+
+@dataclass(frozen=True, slots=True)
+class StatusText:
+    """A STATUSTEXT from the vehicle."""
+
+    t_mono_s: float
+    severity: int
+    text: str
+
+
+@dataclass(frozen=True, slots=True)
+class WindTruth:
+    """The SITL's true disturbance (its DEBUG_VECT "WIND_TRUE"), NED."""
+
+    t_s: float
+    accel_ned_m_s2: Vec3
+
+
+@dataclass(slots=True)
+class LinkStatus:
+    """Health of the link, updated by the backend (mutable counters)."""
+
+    connected: bool = False
+    heartbeat_age_s: float = float("inf")
+    messages_received: int = 0
+    messages_per_s: float = 0.0
+    packets_lost: int = 0
+    bad_packets: int = 0
+    last_telemetry_mono_s: float = float("nan")
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleStatus:
+    """Non-kinematic status of the vehicle."""
+
+    armed: bool = False
+    mode: FlightMode = FlightMode.UNKNOWN
+    landed_state: LandedState = LandedState.UNDEFINED
+    battery_voltage_v: float = float("nan")
+    battery_remaining_pct: float = float("nan")
+    autopilot: Autopilot = Autopilot.GENERIC
+
+
+@dataclass(frozen=True, slots=True)
+class Snapshot:
+    """Latest of everything the link knows, as one immutable value."""
+
+    state: VehicleState | None = None
+    status: VehicleStatus = field(default_factory=VehicleStatus)
+    truth: WindTruth | None = None
+    t_mono_s: float = float("nan")  # monotonic time the state arrived
