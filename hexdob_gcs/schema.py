@@ -80,10 +80,10 @@ def _check_number(value: Any, path: str, meta: Mapping[str, Any], want_int: bool
 def _convert(value: Any, tp: Any, path: str, meta: Mapping[str, Any]) -> Any:
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        members = [a for a in typing.get_args(tp) if a is not type(None)]
         if value is None:
             return None
-        return _convert(value, args[0], path, meta)
+        return _convert(value, members[0], path, meta)
     if dataclasses.is_dataclass(tp) and isinstance(tp, type):
         if not isinstance(value, Mapping):
             raise ConfigError(path, f"expected a table, got {type(value).__name__}")
