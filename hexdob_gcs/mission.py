@@ -1,0 +1,381 @@
+"""Scripted offboard missions: TOML files and the references they fly.
+
+A mission file is a ``[mission]`` table of defaults and an array of ``[[step]]`` tables,
+each with a ``type``::
+
+    [mission]
+    name = "hover"
+    dob = true                 # default for every step
+    speed_m_s = 1.0            # default horizontal speed limit
+    climb_speed_m_s = 0.5      # default vertical speed limit
+
+    [[step]]
+    type = "takeoff"
+    alt_m = 2.0
+
+    [[step]]
+    type = "hold"
+    duration_s = 30.0
+
+    [[step]]
+    type = "goto"
+    position_ned_m = [2.0, 0.0, -2.0]
+
+    [[step]]
+    type = "path"
+    shape = "figure8"
+    size_m = 1.5
+    period_s = 16.0
+
+    [[step]]
+    type = "land"
+
+Every step accepts ``dob`` (bool: DOB correction on or off during the step; switching
+is bumpless), ``speed_m_s`` and ``climb_speed_m_s`` (limits of the reference, m/s).
+Errors name the step (1-based, as a reader counts them in the file) and the field, e.g.
+``step 3 (goto).position_ned_m: expected an array of 3 values, got 2``.
+
+The references are pure functions of the step's elapsed **vehicle** time, so a lockstep
+or sped-up SITL flies the same mission as real time does.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hexdob_gcs.schema import ConfigError, from_dict, spec
+from hexdob_gcs.types import Setpoint, Vec3
+
+# -- step definitions ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class StepCommon:
+    """Fields every step has; ``None`` means the mission default."""
+
+    dob: bool | None = None
+    speed_m_s: float | None = field(default=None, metadata=spec(0.0, 15.0, "horizontal speed limit (m/s)", lo_open=True))
+    climb_speed_m_s: float | None = field(default=None, metadata=spec(0.0, 5.0, "vertical speed limit (m/s)", lo_open=True))
+    yaw_deg: float | None = field(default=None, metadata=spec(-180.0, 180.0, "heading to hold (deg)"))
+
+
+@dataclass(frozen=True)
+class TakeoffStep(StepCommon):
+    """Climb straight up from where the vehicle is to ``alt_m`` above it."""
+
+    alt_m: float = field(default=2.0, metadata=spec(0.2, 100.0, "height above the take-off point (m)"))
+    settle_s: float = field(default=1.0, metadata=spec(0.0, 60.0, "time to stay at the top before the next step (s)"))
+
+
+@dataclass(frozen=True)
+class GotoStep(StepCommon):
+    """Fly in a straight line to an NED point at the speed limits, then settle."""
+
+    position_ned_m: Vec3 = (0.0, 0.0, -2.0)
+    tolerance_m: float = field(default=0.3, metadata=spec(0.01, 10.0, "arrival radius (m)", lo_open=True))
+    settle_s: float = field(default=1.0, metadata=spec(0.0, 60.0, "time to stay within tolerance (s)"))
+    timeout_s: float = field(default=60.0, metadata=spec(1.0, 3600.0, "give up after (s)"))
+
+    def __post_init__(self) -> None:
+        for i, v in enumerate(self.position_ned_m):
+            if not math.isfinite(v) or abs(v) > 1000.0:
+                raise ConfigError(f"position_ned_m[{i}]", f"{v!r} is out of range; allowed [-1000, 1000] m")
+        if self.position_ned_m[2] > 0.0:
+            raise ConfigError("position_ned_m[2]", f"down = {self.position_ned_m[2]} m is below the ground (NED: up is negative)")
+
+
+@dataclass(frozen=True)
+class HoldStep(StepCommon):
+    """Hold the current reference point for ``duration_s``."""
+
+    duration_s: float = field(default=10.0, metadata=spec(0.0, 3600.0, "how long to hold (s)", lo_open=True))
+
+
+PATH_SHAPES = ("figure8", "circle", "line")
+
+
+@dataclass(frozen=True)
+class PathStep(StepCommon):
+    """Fly a closed path around the point the vehicle holds when the step starts.
+
+    ``figure8``: a lemniscate of Gerono, ``size_m`` half-width along north and half of
+    that along east; ``circle``: radius ``size_m``; ``line``: ``size_m`` north and back.
+    One lap takes ``period_s``; the reference eases in and out over a quarter lap so it
+    starts and ends at rest.
+    """
+
+    shape: str = field(default="figure8", metadata=spec(doc="path shape", choices=PATH_SHAPES))
+    size_m: float = field(default=1.5, metadata=spec(0.0, 100.0, "path size (m)", lo_open=True))
+    period_s: float = field(default=16.0, metadata=spec(1.0, 600.0, "time of one lap (s)"))
+    laps: int = field(default=1, metadata=spec(1, 100, "number of laps"))
+
+
+@dataclass(frozen=True)
+class LandStep(StepCommon):
+    """Descend at the climb speed limit until on the ground, then disarm."""
+
+    disarm: bool = True
+    timeout_s: float = field(default=60.0, metadata=spec(1.0, 3600.0, "give up after (s)"))
+
+
+Step = TakeoffStep | GotoStep | HoldStep | PathStep | LandStep
+
+STEP_TYPES: dict[str, type[Any]] = {
+    "takeoff": TakeoffStep,
+    "goto": GotoStep,
+    "hold": HoldStep,
+    "path": PathStep,
+    "land": LandStep,
+}
+
+
+@dataclass(frozen=True)
+class MissionDefaults:
+    """The ``[mission]`` table."""
+
+    name: str = "mission"
+    dob: bool = True
+    speed_m_s: float = field(default=1.0, metadata=spec(0.0, 15.0, "horizontal speed limit (m/s)", lo_open=True))
+    climb_speed_m_s: float = field(default=0.5, metadata=spec(0.0, 5.0, "vertical speed limit (m/s)", lo_open=True))
+    on_exit: str = field(default="hold", metadata=spec(doc="mode to leave the vehicle in", choices=("hold", "land")))
+
+
+@dataclass(frozen=True)
+class Mission:
+    """A validated mission: defaults and the steps in order."""
+
+    defaults: MissionDefaults
+    steps: tuple[Step, ...]
+    source: str | None = None
+
+    def step_name(self, index: int) -> str:
+        """``"step 3 (goto)"`` for the 0-based ``index``."""
+        return f"step {index + 1} ({step_type(self.steps[index])})"
+
+    def dob_for(self, step: Step) -> bool:
+        return self.defaults.dob if step.dob is None else step.dob
+
+    def speed_for(self, step: Step) -> float:
+        return self.defaults.speed_m_s if step.speed_m_s is None else step.speed_m_s
+
+    def climb_speed_for(self, step: Step) -> float:
+        return self.defaults.climb_speed_m_s if step.climb_speed_m_s is None else step.climb_speed_m_s
+
+
+def step_type(step: Step) -> str:
+    for name, cls in STEP_TYPES.items():
+        if type(step) is cls:
+            return name
+    raise TypeError(f"not a mission step: {step!r}")
+
+
+def parse_mission(data: dict[str, Any], source: str | None = None) -> Mission:
+    """Validate a mission mapping (as read from TOML); :class:`ConfigError` names step and field."""
+    unknown = sorted(set(data) - {"mission", "step"})
+    if unknown:
+        raise ConfigError(unknown[0], "unknown top-level key; a mission has a [mission] table and [[step]] tables", source)
+    try:
+        defaults = from_dict(MissionDefaults, data.get("mission", {}), "mission")
+    except ConfigError as exc:
+        raise ConfigError(exc.key_path, str(exc).split(": ", 1)[-1], source) from None
+    raw_steps = data.get("step", [])
+    if not isinstance(raw_steps, list) or not raw_steps:
+        raise ConfigError("step", "a mission needs at least one [[step]] table", source)
+    steps: list[Step] = []
+    for i, raw in enumerate(raw_steps):
+        if not isinstance(raw, dict):
+            raise ConfigError(f"step {i + 1}", "expected a table ([[step]])", source)
+        kind = raw.get("type")
+        if kind not in STEP_TYPES:
+            raise ConfigError(
+                f"step {i + 1}.type",
+                f"{kind!r} is not a step type; use one of {', '.join(STEP_TYPES)}",
+                source,
+            )
+        body = {k: v for k, v in raw.items() if k != "type"}
+        where = f"step {i + 1} ({kind})"
+        try:
+            step = from_dict(STEP_TYPES[kind], body, "")
+        except ConfigError as exc:
+            msg = str(exc).split(": ", 1)[-1] if exc.key_path else str(exc)
+            raise ConfigError(f"{where}.{exc.key_path}", msg, source) from None
+        steps.append(step)
+    return Mission(defaults, tuple(steps), source)
+
+
+def load_mission(path: str | Path) -> Mission:
+    """Read and validate a mission TOML file."""
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError("<file>", f"no such mission file {str(p)!r}", str(p)) from None
+    except IsADirectoryError:
+        raise ConfigError("<file>", f"{str(p)!r} is a directory, not a mission file", str(p)) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("<toml>", f"not valid TOML: {exc}", str(p)) from None
+    return parse_mission(data, str(p))
+
+
+# -- references -----------------------------------------------------------------------------
+
+
+def _smoothstep(x: float) -> float:
+    """C¹ ease 0 → 1 on [0, 1] (3x² − 2x³)."""
+    x = min(1.0, max(0.0, x))
+    return x * x * (3.0 - 2.0 * x)
+
+
+@dataclass(frozen=True)
+class LineReference:
+    """Move from ``start`` to ``end`` (NED, m) within speed limits, then stay at ``end``.
+
+    The speed along the line follows a trapezoid with acceleration ``accel_m_s2`` so the
+    reference starts and stops at rest; horizontal and vertical speeds are each kept
+    under their limits by scaling the cruise speed.
+    """
+
+    start: Vec3
+    end: Vec3
+    speed_m_s: float
+    climb_speed_m_s: float
+    accel_m_s2: float = 0.5
+    yaw_rad: float = 0.0
+
+    @property
+    def length_m(self) -> float:
+        return math.dist(self.start, self.end)
+
+    @property
+    def cruise_m_s(self) -> float:
+        d = [e - s for s, e in zip(self.start, self.end, strict=True)]
+        length = self.length_m
+        if length < 1e-9:
+            return self.speed_m_s
+        h = math.hypot(d[0], d[1]) / length
+        v = abs(d[2]) / length
+        limits = [self.speed_m_s / h if h > 1e-9 else math.inf, self.climb_speed_m_s / v if v > 1e-9 else math.inf]
+        return min(limits)
+
+    @property
+    def duration_s(self) -> float:
+        length, vmax, a = self.length_m, self.cruise_m_s, self.accel_m_s2
+        if length < 1e-9:
+            return 0.0
+        if length < vmax * vmax / a:  # triangle profile
+            return 2.0 * math.sqrt(length / a)
+        return length / vmax + vmax / a
+
+    def _progress(self, t_s: float) -> tuple[float, float, float]:
+        """Distance, speed and acceleration along the line at ``t_s``."""
+        length, a = self.length_m, self.accel_m_s2
+        if length < 1e-9:
+            return 0.0, 0.0, 0.0
+        vmax = min(self.cruise_m_s, math.sqrt(length * a))
+        t_acc = vmax / a
+        t_total = self.duration_s
+        t = min(max(t_s, 0.0), t_total)
+        if t < t_acc:
+            return 0.5 * a * t * t, a * t, a
+        if t > t_total - t_acc:
+            r = t_total - t
+            return length - 0.5 * a * r * r, a * r, -a if r > 0 else 0.0
+        return 0.5 * a * t_acc * t_acc + vmax * (t - t_acc), vmax, 0.0
+
+    def setpoint(self, t_s: float) -> Setpoint:
+        s, v, acc = self._progress(t_s)
+        length = self.length_m
+        if length < 1e-9:
+            return Setpoint(self.end, yaw_rad=self.yaw_rad)
+        u = [(e - st) / length for st, e in zip(self.start, self.end, strict=True)]
+        pos = (self.start[0] + u[0] * s, self.start[1] + u[1] * s, self.start[2] + u[2] * s)
+        vel = (u[0] * v, u[1] * v, u[2] * v)
+        accel = (u[0] * acc, u[1] * acc, u[2] * acc)
+        return Setpoint(pos, vel, accel, self.yaw_rad)
+
+
+@dataclass(frozen=True)
+class PathReference:
+    """A closed path (figure-8, circle, line) around ``center`` (NED, m), eased in and out.
+
+    The phase θ(t) advances at 2π/period after a quarter-lap ease-in and slows to rest
+    at the end, so position, velocity and acceleration are continuous.
+    """
+
+    center: Vec3
+    shape: str
+    size_m: float
+    period_s: float
+    laps: int = 1
+    yaw_rad: float = 0.0
+
+    @property
+    def duration_s(self) -> float:
+        # ease-in and ease-out each take half a lap of time and cover a quarter lap
+        return self.period_s * (self.laps + 0.5)
+
+    def _phase(self, t_s: float) -> tuple[float, float, float]:
+        """θ, θ̇, θ̈ with a linear ramp of θ̇ over ``t_ramp`` at each end."""
+        w = 2.0 * math.pi / self.period_s
+        t_ramp = 0.5 * self.period_s
+        total = self.duration_s
+        t = min(max(t_s, 0.0), total)
+        alpha = w / t_ramp
+        if t < t_ramp:
+            return 0.5 * alpha * t * t, alpha * t, alpha
+        if t > total - t_ramp:
+            r = total - t
+            theta_end = 2.0 * math.pi * self.laps + 0.5 * alpha * t_ramp * t_ramp
+            return theta_end - 0.5 * alpha * r * r, alpha * r, -alpha if r > 0 else 0.0
+        return 0.5 * alpha * t_ramp * t_ramp + w * (t - t_ramp), w, 0.0
+
+    def _shape(self, th: float) -> tuple[tuple[float, float], tuple[float, float], tuple[float, float]]:
+        """Offset, d/dθ and d²/dθ² (north, east) of the shape at phase θ, zero at θ = 0."""
+        a = self.size_m
+        if self.shape == "figure8":
+            # Gerono lemniscate through the centre: n = a sin θ, e = (a/2) sin 2θ
+            return (
+                (a * math.sin(th), 0.5 * a * math.sin(2 * th)),
+                (a * math.cos(th), a * math.cos(2 * th)),
+                (-a * math.sin(th), -2.0 * a * math.sin(2 * th)),
+            )
+        if self.shape == "circle":
+            # a circle through the start point, centred size_m to the east of it
+            return (
+                (a * math.sin(th), a * (1.0 - math.cos(th))),
+                (a * math.cos(th), a * math.sin(th)),
+                (-a * math.sin(th), a * math.cos(th)),
+            )
+        # line: north and back
+        return ((a * math.sin(th), 0.0), (a * math.cos(th), 0.0), (-a * math.sin(th), 0.0))
+
+    def setpoint(self, t_s: float) -> Setpoint:
+        th, thd, thdd = self._phase(t_s)
+        (pn, pe), (dn, de), (ddn, dde) = self._shape(th)
+        pos = (self.center[0] + pn, self.center[1] + pe, self.center[2])
+        vel = (dn * thd, de * thd, 0.0)
+        accel = (ddn * thd * thd + dn * thdd, dde * thd * thd + de * thdd, 0.0)
+        return Setpoint(pos, vel, accel, self.yaw_rad)
+
+
+@dataclass(frozen=True)
+class HoldReference:
+    """Stay at ``point`` (NED, m)."""
+
+    point: Vec3
+    yaw_rad: float = 0.0
+
+    def setpoint(self, t_s: float) -> Setpoint:
+        return Setpoint(self.point, yaw_rad=self.yaw_rad)
+
+
+Reference = LineReference | PathReference | HoldReference
+
+
+def horizontal_error_m(position_ned_m: Vec3, setpoint: Setpoint) -> float:
+    """Horizontal distance (m) between a position and a setpoint's position."""
+    return math.hypot(position_ned_m[0] - setpoint.position_ned_m[0], position_ned_m[1] - setpoint.position_ned_m[1])

@@ -1,0 +1,788 @@
+"""The fixed-rate offboard control loop: telemetry in, validated attitude targets out.
+
+One :class:`ControlLoop` drives one :class:`~hexdob_gcs.link.base.VehicleLink` with one
+controller (``hexdob_gcs.control.controller.Controller``)::
+
+    loop = ControlLoop(link, controller, rate_hz=100.0, clock="auto")
+    task = asyncio.create_task(loop.run())
+    loop.setpoint = Setpoint((0.0, 0.0, -2.0))
+    ...
+    loop.stop(); await task
+
+Clocks
+------
+``clock="vehicle"``
+    For a SITL that runs faster than real time or in lockstep. Each period waits for the
+    next telemetry state (:meth:`VehicleLink.next_state`) whose vehicle time reaches the
+    next deadline on the *vehicle's* time grid (``t0 + k / rate_hz``), computes, sends.
+    In lockstep every target sent advances the plant by one period, so the pair
+    "state in, target out" is the whole clock; the flight takes as long as the CPU needs.
+``clock="monotonic"``
+    Against hardware or a real-time SITL. Deadlines on ``time.monotonic`` at
+    ``t0 + k / rate_hz`` (absolute, so sleeps never accumulate drift); each period uses
+    the latest state. A deadline missed by more than a period is skipped (counted), not
+    made up with a burst.
+``clock="auto"``
+    Watches telemetry for up to 0.6 s before starting: no state at all (a lockstep plant
+    waits for a target) or vehicle time running more than 20 % off wall time selects
+    ``vehicle``; otherwise ``monotonic``.
+
+The DOB's input
+---------------
+The controller is fed ``state.accel_ned_m_s2``, the inertial acceleration the link
+computed from HIGHRES_IMU (specific force rotated to NED by the attitude, gravity added
+back: :func:`hexdob_gcs.frames.inertial_accel_from_imu`). The loop adds **no filter**:
+the DOB's own ``Q·Λn⁻¹`` (relative degree 1, bandwidth 1/τ) is the low-pass that acts on
+the measured acceleration, and an extra filter here would add phase lag the stability
+bound on τ does not account for. The loop only guards the input: a state with any
+non-finite value is not given to the controller (the period sends a level hover instead).
+
+Safety
+------
+- Every target is validated before it is sent (finite, unit quaternion, thrust within
+  ``[thrust_min, thrust_max]``, tilt within ``tilt_max_deg`` + 0.5°). An invalid target
+  from the controller is replaced by ``controller.hold_level(state)``; if that is
+  invalid too, nothing is sent in that period. Both are counted in :meth:`stats`.
+- Watchdog on the age of the latest telemetry (monotonic time since it arrived):
+  older than ``watchdog_hold_s`` (0.3 s) -> the DOB is frozen
+  (``controller.set_dob_frozen(True)``) and a level hover is commanded
+  (``controller.hold_level``); older than ``watchdog_stop_s`` (1 s) -> the loop stops
+  sending and calls ``link.stop_setpoints()`` (MAVSDK's automatic resend too), so the
+  vehicle's own offboard-loss failsafe takes over. The stop latches: fresh telemetry
+  afterwards does not resume the stream until :meth:`ControlLoop.resume` is called.
+- While not :attr:`ControlLoop.engaged` (before arming, after landing) the loop streams a
+  level, idle-thrust target: PX4 wants setpoints streaming before it accepts OFFBOARD,
+  and the controller's integrators must not wind up on the ground.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import enum
+import logging
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from hexdob_gcs import frames
+from hexdob_gcs.link.base import TelemetryTimeout, VehicleLink
+from hexdob_gcs.types import (
+    AttitudeTarget,
+    ControlDiagnostics,
+    Setpoint,
+    VehicleState,
+    WindTruth,
+)
+
+log = logging.getLogger(__name__)
+
+CLOCKS = ("auto", "vehicle", "monotonic")
+MAX_RATE_HZ = 250.0
+MIN_RATE_HZ = 10.0
+
+
+class Watchdog(enum.IntEnum):
+    """Watchdog level of a period (the tlog's ``WDOG`` value)."""
+
+    OK = 0
+    HOLD = 1  # telemetry stale: DOB frozen, level hover commanded
+    STOPPED = 2  # telemetry lost: nothing sent, vehicle failsafe in charge
+
+
+class ControllerLike(Protocol):
+    """What the loop needs of a controller (``hexdob_gcs.control.controller.Controller``)."""
+
+    name: str
+
+    def update(
+        self, dt_s: float, state: VehicleState, setpoint: Setpoint
+    ) -> tuple[AttitudeTarget, ControlDiagnostics]: ...
+
+    def hold_level(self, state: VehicleState | None) -> AttitudeTarget: ...
+
+    def set_dob_enabled(self, enabled: bool) -> None: ...
+
+    def set_dob_frozen(self, frozen: bool) -> None: ...
+
+    def reset(self) -> None: ...
+
+
+class ReferenceLike(Protocol):
+    """A reference trajectory: setpoint as a function of elapsed vehicle time (s)."""
+
+    def setpoint(self, t_s: float) -> Setpoint: ...
+
+
+@dataclass(frozen=True, slots=True)
+class LoopSample:
+    """One control period, as the loop saw and did it.
+
+    ``t_s`` vehicle time (s) of the state used (NaN if none); ``period_s`` monotonic time
+    since the previous period's send; ``latency_s`` monotonic time from the state's
+    arrival to the end of the send (NaN when nothing was sent); ``target`` is what was
+    sent (``None`` when nothing was); ``diag`` is ``None`` when the controller did not
+    run (not engaged, watchdog, bad input).
+    """
+
+    t_s: float
+    state: VehicleState | None
+    setpoint: Setpoint
+    target: AttitudeTarget | None
+    diag: ControlDiagnostics | None
+    truth: WindTruth | None
+    period_s: float
+    latency_s: float
+    watchdog: Watchdog
+    engaged: bool = True
+    mono_s: float = float("nan")
+    telemetry_age_s: float = float("nan")
+
+
+def _finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+def state_is_finite(state: VehicleState) -> bool:
+    """True when every number in ``state`` is finite."""
+    return _finite(
+        state.t_s,
+        *state.position_ned_m,
+        *state.velocity_ned_m_s,
+        *state.q_wxyz,
+        *state.rates_frd_rad_s,
+        *state.accel_ned_m_s2,
+    )
+
+
+def target_problem(
+    target: AttitudeTarget,
+    *,
+    tilt_max_deg: float,
+    thrust_min: float = 0.0,
+    thrust_max: float = 1.0,
+) -> str | None:
+    """Why ``target`` must not be sent, or ``None`` if it is fine.
+
+    Checks: all numbers finite, ``|q| = 1`` within 1e-3, ``thrust_min <= thrust <=
+    thrust_max``, tilt of ``q`` within ``tilt_max_deg`` + 0.5°.
+    """
+    q = target.q_wxyz
+    if not _finite(*q, target.thrust_norm, target.roll_rad, target.pitch_rad, target.yaw_rad):
+        return "non-finite value"
+    n = math.sqrt(sum(c * c for c in q))
+    if abs(n - 1.0) > 1e-3:
+        return f"quaternion norm {n:.4f} != 1"
+    if not thrust_min <= target.thrust_norm <= thrust_max:
+        return f"thrust {target.thrust_norm:.3f} outside [{thrust_min}, {thrust_max}]"
+    tilt_deg = math.degrees(frames.tilt_rad(q))
+    if tilt_deg > tilt_max_deg + 0.5:
+        return f"tilt {tilt_deg:.1f} deg > limit {tilt_max_deg} deg"
+    return None
+
+
+def level_target(thrust_norm: float, yaw_rad: float = 0.0) -> AttitudeTarget:
+    """A level attitude at heading ``yaw_rad`` with the given normalized thrust."""
+    q = frames.quat_from_euler(0.0, 0.0, yaw_rad)
+    return AttitudeTarget(
+        (float(q[0]), float(q[1]), float(q[2]), float(q[3])), float(thrust_norm), 0.0, 0.0, yaw_rad
+    )
+
+
+def _percentiles(values: list[float] | deque[float]) -> dict[str, float]:
+    if not values:
+        return {"n": 0, "median": math.nan, "p99": math.nan, "max": math.nan, "mean": math.nan}
+    s = sorted(values)
+    n = len(s)
+
+    def pct(p: float) -> float:
+        i = min(n - 1, max(0, int(math.ceil(p / 100.0 * n)) - 1))
+        return s[i]
+
+    return {"n": n, "median": pct(50), "p99": pct(99), "max": s[-1], "mean": sum(s) / n}
+
+
+@dataclass
+class _Counters:
+    periods: int = 0
+    sent: int = 0
+    send_errors: int = 0
+    invalid_targets: int = 0
+    unsent_periods: int = 0
+    controller_errors: int = 0
+    bad_states: int = 0
+    missed_deadlines: int = 0
+    watchdog_hold_events: int = 0
+    watchdog_stop_events: int = 0
+    last_problem: str = ""
+    periods_s: deque[float] = field(default_factory=lambda: deque(maxlen=20000))
+    latencies_s: deque[float] = field(default_factory=lambda: deque(maxlen=20000))
+    compute_s: deque[float] = field(default_factory=lambda: deque(maxlen=20000))
+
+
+class ControlLoop:
+    """Run a controller against a vehicle link at a fixed rate (see the module doc).
+
+    Parameters
+    ----------
+    link
+        An open, connected :class:`VehicleLink`.
+    controller
+        The controller (``make_controller(...)``).
+    rate_hz
+        Control rate, 10..250 Hz (default 100).
+    clock
+        ``"auto"``, ``"vehicle"`` or ``"monotonic"``.
+    watchdog_hold_s, watchdog_stop_s
+        Telemetry age (s) at which the loop freezes the DOB and levels, and at which it
+        stops sending.
+    tlog
+        A :class:`hexdob_gcs.tlog.TlogWriter`; each period's d̂, u_r, u are logged with
+        the vehicle time of its state.
+    tilt_max_deg, thrust_min, thrust_max
+        Limits every target is checked against before sending.
+    idle_thrust_norm
+        Thrust of the level target streamed while not engaged (default 0: on the
+        ground, armed or not, the motors idle).
+    """
+
+    def __init__(
+        self,
+        link: VehicleLink,
+        controller: ControllerLike,
+        *,
+        rate_hz: float = 100.0,
+        clock: str = "auto",
+        watchdog_hold_s: float = 0.3,
+        watchdog_stop_s: float = 1.0,
+        tlog: Any | None = None,
+        tilt_max_deg: float = 45.0,
+        thrust_min: float = 0.0,
+        thrust_max: float = 1.0,
+        idle_thrust_norm: float = 0.0,
+    ) -> None:
+        if not MIN_RATE_HZ <= rate_hz <= MAX_RATE_HZ:
+            raise ValueError(f"rate_hz = {rate_hz}: must be within [{MIN_RATE_HZ}, {MAX_RATE_HZ}] Hz")
+        if clock not in CLOCKS:
+            raise ValueError(f"clock = {clock!r}: use one of {', '.join(CLOCKS)}")
+        if not 0.0 < watchdog_hold_s < watchdog_stop_s:
+            raise ValueError(
+                f"watchdog_hold_s = {watchdog_hold_s}, watchdog_stop_s = {watchdog_stop_s}: "
+                "need 0 < hold < stop"
+            )
+        if not 0.0 <= thrust_min <= idle_thrust_norm <= thrust_max <= 1.0:
+            raise ValueError("need 0 <= thrust_min <= idle_thrust_norm <= thrust_max <= 1")
+        self.link = link
+        self.controller = controller
+        self.rate_hz = float(rate_hz)
+        self.period_s = 1.0 / self.rate_hz
+        self.clock_requested = clock
+        self.clock: str | None = None  # resolved in run()
+        self.watchdog_hold_s = watchdog_hold_s
+        self.watchdog_stop_s = watchdog_stop_s
+        self.tlog = tlog
+        self.tilt_max_deg = tilt_max_deg
+        self.thrust_min = thrust_min
+        self.thrust_max = thrust_max
+        self.idle_thrust_norm = idle_thrust_norm
+
+        self._setpoint = Setpoint((0.0, 0.0, 0.0))
+        self._reference: ReferenceLike | None = None
+        self._reference_t0: float | None = None
+        self._engaged = False
+        self._engage_pending = False
+        self._dob_request: bool | None = None
+        self._listeners: list[Callable[[LoopSample], None]] = []
+        self._stop = asyncio.Event()
+        self._running = False
+        self._watchdog = Watchdog.OK
+        self._last_state: VehicleState | None = None
+        self._last_arrival_mono = math.nan
+        self._last_send_mono = math.nan
+        self._last_target: AttitudeTarget | None = None
+        self._c = _Counters()
+        self._started_mono = math.nan
+        self._first_t_s = math.nan
+        self.last_sample: LoopSample | None = None
+
+    # -- commands from missions / the console (take effect at the next period) ---------
+    @property
+    def setpoint(self) -> Setpoint:
+        """The setpoint held (when no reference is set); settable at any time."""
+        return self._setpoint
+
+    @setpoint.setter
+    def setpoint(self, sp: Setpoint) -> None:
+        if not _finite(*sp.position_ned_m, *sp.velocity_ned_m_s, *sp.accel_ned_m_s2, sp.yaw_rad):
+            raise ValueError(f"setpoint has a non-finite value: {sp}")
+        self._setpoint = sp
+        self._reference = None
+
+    def set_reference(self, reference: ReferenceLike | None) -> None:
+        """Follow ``reference.setpoint(t)`` with t = vehicle time since the next period."""
+        self._reference = reference
+        self._reference_t0 = None
+
+    @property
+    def reference_elapsed_s(self) -> float:
+        """Vehicle time (s) since the current reference started (NaN if none)."""
+        if self._reference is None or self._reference_t0 is None or self._last_state is None:
+            return math.nan
+        return self._last_state.t_s - self._reference_t0
+
+    @property
+    def engaged(self) -> bool:
+        """True when the controller flies; False streams a level idle target."""
+        return self._engaged
+
+    def engage(self) -> None:
+        """Start flying with the controller (reset first, so no ground wind-up)."""
+        if not self._engaged:
+            self._engage_pending = True
+
+    def disengage(self) -> None:
+        """Go back to streaming the level idle target."""
+        self._engaged = False
+        self._engage_pending = False
+
+    def set_dob(self, enabled: bool) -> None:
+        """Switch the DOB correction on/off at the next period (the controller is bumpless)."""
+        self._dob_request = bool(enabled)
+
+    @property
+    def watchdog(self) -> Watchdog:
+        return self._watchdog
+
+    def resume(self) -> None:
+        """Clear a latched watchdog stop (after the operator has seen what happened)."""
+        if self._watchdog is Watchdog.STOPPED:
+            self._watchdog = Watchdog.OK
+            self.controller.set_dob_frozen(False)
+
+    def add_sample_listener(self, cb: Callable[[LoopSample], None]) -> Callable[[], None]:
+        """Call ``cb(sample)`` after every period (must not block); returns a remover."""
+        self._listeners.append(cb)
+
+        def remove() -> None:
+            if cb in self._listeners:
+                self._listeners.remove(cb)
+
+        return remove
+
+    async def wait_for(self, predicate: Callable[[LoopSample], bool], timeout_s: float) -> LoopSample:
+        """Wait (monotonic ``timeout_s``) for a period whose sample satisfies ``predicate``.
+
+        Raises :class:`TimeoutError`, or :class:`RuntimeError` if the loop ends first.
+        """
+        fut: asyncio.Future[LoopSample] = asyncio.get_running_loop().create_future()
+
+        def cb(sample: LoopSample) -> None:
+            if not fut.done() and predicate(sample):
+                fut.set_result(sample)
+
+        remove = self.add_sample_listener(cb)
+        stopper: asyncio.Future[Any] = asyncio.ensure_future(self._stop.wait())
+        waiters: set[asyncio.Future[Any]] = {fut, stopper}
+        try:
+            done, _ = await asyncio.wait(waiters, timeout=timeout_s, return_when=asyncio.FIRST_COMPLETED)
+            if fut in done:
+                return fut.result()
+            if stopper in done:
+                raise RuntimeError("the control loop stopped")
+            raise TimeoutError(f"no control period met the condition within {timeout_s:.1f} s")
+        finally:
+            remove()
+            stopper.cancel()
+            if not fut.done():
+                fut.cancel()
+
+    def stop(self) -> None:
+        """Ask :meth:`run` to return after the current period."""
+        self._stop.set()
+
+    @property
+    def running(self) -> bool:
+        return self._running
+
+    # -- statistics --------------------------------------------------------------------
+    def stats(self) -> dict[str, Any]:
+        """Counters and percentiles: period (jitter), latency, compute time, all in ms."""
+        c = self._c
+        period = _percentiles([p * 1e3 for p in c.periods_s])
+        jitter = [abs(p - self.period_s) * 1e3 for p in c.periods_s]
+        elapsed_mono = time.monotonic() - self._started_mono if math.isfinite(self._started_mono) else math.nan
+        elapsed_vehicle = (
+            self._last_state.t_s - self._first_t_s if self._last_state is not None and math.isfinite(self._first_t_s) else math.nan
+        )
+        return {
+            "clock": self.clock,
+            "rate_hz": self.rate_hz,
+            "periods": c.periods,
+            "sent": c.sent,
+            "send_errors": c.send_errors,
+            "invalid_targets": c.invalid_targets,
+            "unsent_periods": c.unsent_periods,
+            "controller_errors": c.controller_errors,
+            "bad_states": c.bad_states,
+            "missed_deadlines": c.missed_deadlines,
+            "watchdog_hold_events": c.watchdog_hold_events,
+            "watchdog_stop_events": c.watchdog_stop_events,
+            "watchdog": self._watchdog.name,
+            "last_problem": c.last_problem,
+            "period_ms": period,
+            "jitter_ms": _percentiles(jitter),
+            "latency_ms": _percentiles([x * 1e3 for x in c.latencies_s]),
+            "compute_ms": _percentiles([x * 1e3 for x in c.compute_s]),
+            "elapsed_wall_s": elapsed_mono,
+            "elapsed_vehicle_s": elapsed_vehicle,
+        }
+
+    # -- running -----------------------------------------------------------------------
+    async def run(self) -> None:
+        """Run until :meth:`stop`. Never raises for bad telemetry or a failing send."""
+        if self._running:
+            raise RuntimeError("ControlLoop.run() is already running")
+        self._running = True
+        self._stop.clear()
+        self._started_mono = time.monotonic()
+        try:
+            self.clock = await self._resolve_clock()
+            log.info("control loop: %s clock at %.0f Hz", self.clock, self.rate_hz)
+            if self.clock == "vehicle":
+                await self._run_vehicle_clock()
+            else:
+                await self._run_monotonic_clock()
+        finally:
+            self._running = False
+            self._stop.set()
+
+    async def _resolve_clock(self) -> str:
+        if self.clock_requested != "auto":
+            return self.clock_requested
+        t_end = time.monotonic() + 0.6
+        first: tuple[float, float] | None = None
+        last: tuple[float, float] | None = None
+        after = -math.inf
+        while time.monotonic() < t_end and not self._stop.is_set():
+            try:
+                st = await self.link.next_state(after, timeout_s=max(0.01, t_end - time.monotonic()))
+            except TelemetryTimeout:
+                break
+            now = time.monotonic()
+            after = st.t_s
+            if first is None:
+                first = (st.t_s, now)
+            last = (st.t_s, now)
+        if first is None or last is None:
+            return "vehicle"  # nothing without a target: a lockstep plant
+        d_wall = last[1] - first[1]
+        d_vehicle = last[0] - first[0]
+        if d_wall < 0.2:
+            return "vehicle" if d_vehicle > 0.3 else "monotonic"
+        ratio = d_vehicle / d_wall
+        return "vehicle" if abs(ratio - 1.0) > 0.2 else "monotonic"
+
+    async def _run_vehicle_clock(self) -> None:
+        """Deadlines on the vehicle's time grid; each new state at a deadline -> one period."""
+        period = self.period_s
+        last_t = -math.inf
+        deadline_t: float | None = None
+        # A lockstep plant sends nothing until it receives a target: prime it.
+        await self._send_idle_or_hold(None)
+        while not self._stop.is_set():
+            age = self._telemetry_age()
+            if self._watchdog is not Watchdog.OK or not math.isfinite(age):
+                wait_s = period
+            else:
+                # Wake up at the hold threshold at the latest; in between, every 0.1 s
+                # re-send the last target in case a lockstep plant lost it.
+                wait_s = min(max(period, self.watchdog_hold_s - age), 0.1)
+            try:
+                state = await self.link.next_state(last_t, timeout_s=wait_s)
+            except TelemetryTimeout:
+                await self._on_no_telemetry()
+                continue
+            except Exception as exc:  # a broken link must not kill the loop
+                self._problem(f"next_state failed: {exc!r}")
+                await asyncio.sleep(period)
+                continue
+            now = time.monotonic()
+            self._mark_arrival(state, now)
+            if deadline_t is None:
+                deadline_t = state.t_s
+            if state.t_s < deadline_t - 0.25 * period:
+                last_t = state.t_s
+                continue  # telemetry faster than the control rate: wait for the deadline
+            missed = int((state.t_s - deadline_t) / period + 0.25)
+            if missed > 0:
+                self._c.missed_deadlines += missed
+            deadline_t += (missed + 1) * period
+            dt = state.t_s - last_t if math.isfinite(last_t) else period
+            last_t = state.t_s
+            await self._period(state, dt_s=min(max(dt, 0.25 * period), 10.0 * period))
+
+    async def _run_monotonic_clock(self) -> None:
+        """Absolute monotonic deadlines; each period uses the latest state."""
+        period = self.period_s
+        loop_t0 = time.monotonic()
+        k = 0
+        last_t = -math.inf
+        while not self._stop.is_set():
+            k += 1
+            deadline = loop_t0 + k * period
+            delay = deadline - time.monotonic()
+            if delay > 0:
+                try:
+                    await asyncio.wait_for(self._stop.wait(), timeout=delay)
+                    break
+                except TimeoutError:
+                    pass
+            late = time.monotonic() - deadline
+            if late > period:
+                skipped = int(late / period)
+                self._c.missed_deadlines += skipped
+                k += skipped
+            snap = self.link.snapshot
+            state = snap.state
+            if state is None:
+                await self._on_no_telemetry()
+                continue
+            if state.t_s != last_t:
+                self._mark_arrival(state, snap.t_mono_s if math.isfinite(snap.t_mono_s) else time.monotonic())
+            age = self._telemetry_age()
+            if age > self.watchdog_hold_s:
+                await self._on_no_telemetry()
+                continue
+            dt = period
+            last_t = state.t_s
+            await self._period(state, dt_s=dt)
+
+    # -- one period --------------------------------------------------------------------
+    def _telemetry_age(self) -> float:
+        if not math.isfinite(self._last_arrival_mono):
+            return math.inf
+        return time.monotonic() - self._last_arrival_mono
+
+    def _mark_arrival(self, state: VehicleState, arrival_mono: float) -> None:
+        self._last_arrival_mono = arrival_mono
+        if not math.isfinite(self._first_t_s):
+            self._first_t_s = state.t_s
+
+    async def _on_no_telemetry(self) -> None:
+        """Watchdog path: telemetry is late (or never came)."""
+        age = self._telemetry_age()
+        if not math.isfinite(age):
+            # Never had a state: keep priming (lockstep) at the control rate, idle only.
+            if self._watchdog is Watchdog.OK:
+                await self._send_idle_or_hold(None)
+            return
+        if age > self.watchdog_stop_s:
+            if self._watchdog is not Watchdog.STOPPED:
+                self._watchdog = Watchdog.STOPPED
+                self._c.watchdog_stop_events += 1
+                log.warning("telemetry %.2f s old: stopping the setpoint stream (vehicle failsafe takes over)", age)
+                try:
+                    await self.link.stop_setpoints()
+                except Exception as exc:
+                    self._problem(f"stop_setpoints failed: {exc!r}")
+            self._emit_watchdog_sample(age, None)
+            return
+        if age > self.watchdog_hold_s:
+            if self._watchdog is Watchdog.OK:
+                self._watchdog = Watchdog.HOLD
+                self._c.watchdog_hold_events += 1
+                log.warning("telemetry %.2f s old: freezing d_hat, commanding level hover", age)
+                self.controller.set_dob_frozen(True)
+            if self._watchdog is Watchdog.HOLD:
+                target = await self._send_idle_or_hold(self._last_state, hold=self._engaged)
+                self._emit_watchdog_sample(age, target)
+            else:
+                self._emit_watchdog_sample(age, None)
+            return
+        # young enough: in vehicle clock this is a lockstep plant waiting for a target
+        if self._watchdog is Watchdog.OK and self._last_target is not None and self.clock == "vehicle":
+            await self._send(self._last_target, self._last_state, math.nan)
+
+    def _emit_watchdog_sample(self, age: float, target: AttitudeTarget | None) -> None:
+        now = time.monotonic()
+        sample = LoopSample(
+            t_s=self._last_state.t_s if self._last_state else math.nan,
+            state=self._last_state,
+            setpoint=self._setpoint,
+            target=target,
+            diag=None,
+            truth=self.link.snapshot.truth,
+            period_s=now - self._last_send_mono if math.isfinite(self._last_send_mono) else math.nan,
+            latency_s=math.nan,
+            watchdog=self._watchdog,
+            engaged=self._engaged,
+            mono_s=now,
+            telemetry_age_s=age,
+        )
+        self._c.periods += 1
+        self._publish(sample)
+
+    async def _send_idle_or_hold(self, state: VehicleState | None, hold: bool = False) -> AttitudeTarget | None:
+        if hold:
+            try:
+                target = self.controller.hold_level(state)
+            except Exception as exc:
+                self._problem(f"hold_level failed: {exc!r}")
+                return None
+        else:
+            yaw = frames.yaw_from_quat(state.q_wxyz) if state is not None else self._setpoint.yaw_rad
+            target = level_target(self.idle_thrust_norm, yaw)
+        problem = self._check(target)
+        if problem is not None:
+            self._c.invalid_targets += 1
+            self._problem(f"hold/idle target invalid ({problem}): not sent")
+            return None
+        await self._send(target, state, math.nan)
+        return target
+
+    def _check(self, target: AttitudeTarget) -> str | None:
+        return target_problem(
+            target, tilt_max_deg=self.tilt_max_deg, thrust_min=self.thrust_min, thrust_max=self.thrust_max
+        )
+
+    def _problem(self, text: str) -> None:
+        if text != self._c.last_problem:
+            log.warning("control loop: %s", text)
+        self._c.last_problem = text
+
+    async def _send(self, target: AttitudeTarget, state: VehicleState | None, arrival_mono: float) -> bool:
+        try:
+            await self.link.send_attitude_target(target)
+        except Exception as exc:
+            self._c.send_errors += 1
+            self._problem(f"send failed: {exc!r}")
+            return False
+        now = time.monotonic()
+        if math.isfinite(self._last_send_mono):
+            self._c.periods_s.append(now - self._last_send_mono)
+        self._last_send_mono = now
+        if math.isfinite(arrival_mono):
+            self._c.latencies_s.append(now - arrival_mono)
+        self._c.sent += 1
+        self._last_target = target
+        if self.tlog is not None and state is not None and hasattr(self.tlog, "write_target"):
+            try:
+                self.tlog.write_target(state.t_s, target)
+            except Exception as exc:
+                self._problem(f"tlog write failed: {exc!r}")
+        return True
+
+    async def _period(self, state: VehicleState, dt_s: float) -> None:
+        t_begin = time.monotonic()
+        arrival = self._last_arrival_mono
+        prev_period = t_begin - self._last_send_mono if math.isfinite(self._last_send_mono) else math.nan
+        if self._watchdog is Watchdog.STOPPED:
+            # Latched: telemetry is back but the vehicle's failsafe owns it until resume().
+            self._last_state = state
+            self._emit_watchdog_sample(self._telemetry_age(), None)
+            return
+        if self._watchdog is Watchdog.HOLD:
+            self._watchdog = Watchdog.OK
+            self.controller.set_dob_frozen(False)
+            log.info("telemetry back: DOB unfrozen")
+        if self._dob_request is not None:
+            try:
+                self.controller.set_dob_enabled(self._dob_request)
+            except Exception as exc:
+                self._problem(f"set_dob_enabled failed: {exc!r}")
+            self._dob_request = None
+        if self._engage_pending:
+            self.controller.reset()
+            self._engaged = True
+            self._engage_pending = False
+
+        target: AttitudeTarget | None
+        if not state_is_finite(state):
+            self._c.bad_states += 1
+            self._problem("state has a non-finite value: sending a level hold")
+            target = await self._send_idle_or_hold(self._last_state, hold=self._engaged)
+            self._finish(state, self._setpoint, target, None, prev_period, arrival)
+            return
+        self._last_state = state
+
+        if self._reference is not None:
+            if self._reference_t0 is None:
+                self._reference_t0 = state.t_s
+            try:
+                sp = self._reference.setpoint(state.t_s - self._reference_t0)
+            except Exception as exc:
+                self._problem(f"reference failed: {exc!r}")
+                sp = self._setpoint
+            if _finite(*sp.position_ned_m, *sp.velocity_ned_m_s, *sp.accel_ned_m_s2, sp.yaw_rad):
+                self._setpoint = sp
+        setpoint = self._setpoint
+
+        diag: ControlDiagnostics | None = None
+        if not self._engaged:
+            target = await self._send_idle_or_hold(state)
+            self._finish(state, setpoint, target, None, prev_period, arrival)
+            return
+        try:
+            candidate, diag = self.controller.update(dt_s, state, setpoint)
+        except Exception as exc:
+            self._c.controller_errors += 1
+            self._problem(f"controller.update failed: {exc!r}: sending a level hold")
+            target = await self._send_idle_or_hold(state, hold=True)
+            self._finish(state, setpoint, target, None, prev_period, arrival)
+            return
+        self._c.compute_s.append(time.monotonic() - t_begin)
+        problem = self._check(candidate)
+        if problem is None:
+            ok = await self._send(candidate, state, arrival)
+            target = candidate if ok else None
+        else:
+            self._c.invalid_targets += 1
+            self._problem(f"controller target rejected ({problem}): sending a level hold")
+            target = await self._send_idle_or_hold(state, hold=True)
+        if target is None:
+            self._c.unsent_periods += 1
+        if self.tlog is not None and diag is not None:
+            try:
+                self.tlog.write_diagnostics(
+                    state.t_s, diag, setpoint=setpoint, state=state, watchdog_level=int(self._watchdog)
+                )
+            except Exception as exc:
+                self._problem(f"tlog write failed: {exc!r}")
+        self._finish(state, setpoint, target, diag, prev_period, arrival)
+
+    def _finish(
+        self,
+        state: VehicleState,
+        setpoint: Setpoint,
+        target: AttitudeTarget | None,
+        diag: ControlDiagnostics | None,
+        period_s: float,
+        arrival: float,
+    ) -> None:
+        now = time.monotonic()
+        self._c.periods += 1
+        sample = LoopSample(
+            t_s=state.t_s,
+            state=state,
+            setpoint=setpoint,
+            target=target,
+            diag=diag,
+            truth=self.link.snapshot.truth,
+            period_s=period_s,
+            latency_s=now - arrival if target is not None and math.isfinite(arrival) else math.nan,
+            watchdog=self._watchdog,
+            engaged=self._engaged,
+            mono_s=now,
+            telemetry_age_s=now - arrival if math.isfinite(arrival) else math.nan,
+        )
+        self._publish(sample)
+
+    def _publish(self, sample: LoopSample) -> None:
+        self.last_sample = sample
+        for cb in list(self._listeners):
+            try:
+                cb(sample)
+            except Exception as exc:  # a listener must never break the loop
+                self._problem(f"sample listener failed: {exc!r}")
