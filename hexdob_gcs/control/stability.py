@@ -1,0 +1,174 @@
+"""Robust stability of the DOB loop by the small-gain theorem (thesis ch. 5).
+
+The real inner loop is ``Λp = Λn (1 + Δ)``; with a pure extra delay Td,
+``Δ(s) = e^(−s·Td) − 1`` (eq. 5.4). The DOB loop's complementary sensitivity is Q
+(eq. 5.5), so the loop is robustly stable when ``‖Δ·Q‖∞ < 1`` (eq. 5.6).
+
+For Q of eq. 4.4 the norm depends on Td/τ only, and it falls as τ grows, so the
+smallest stable τ (``τ_min``) and the τ that meets a stated margin (default
+``‖Δ·Q‖∞ ≤ 0.5``, i.e. a factor two on the small-gain bound) are found by bisection.
+
+The norm is evaluated on a dense log grid and refined around the peak; this reproduces
+CONTROL.md's table (Td = 0.1 s: 1.03 at τ = 0.04 s, 0.48 at τ = 0.10 s, 0.20 at τ = 0.25 s).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from hexdob_gcs.control.qfilter import q_mag, q_tf
+from hexdob_gcs.schema import ConfigError
+
+FloatArray = NDArray[np.float64]
+
+#: Default robustness margin: recommend the smallest τ with ‖Δ·Q‖∞ ≤ this.
+DEFAULT_MARGIN = 0.5
+
+
+class TauBelowBound(ConfigError):
+    """A Q-filter τ below the small-gain stability bound was asked for.
+
+    ``bound_s`` is the smallest τ (s) with ``‖Δ·Q‖∞ < 1`` for the configured delay.
+    """
+
+    def __init__(self, tau_s: float, bound_s: float, delay_s: float,
+                 key_path: str = "controller.q_tau_s", source: str | None = None) -> None:
+        self.tau_s = tau_s
+        self.bound_s = bound_s
+        self.delay_s = delay_s
+        super().__init__(
+            key_path,
+            f"q_tau_s = {tau_s:.4g} s is below the robust-stability bound tau_min = "
+            f"{bound_s:.4f} s for delay_s = {delay_s:.4g} s (||dQ||inf >= 1); use "
+            f"q_tau_s >= {bound_s:.4f} s or pass an explicit override",
+            source,
+        )
+
+
+def delay_delta(w_rad_s: ArrayLike, delay_s: float) -> NDArray[np.complex128]:
+    """``Δ(jω) = e^(−jω·Td) − 1`` (multiplicative uncertainty of a pure delay)."""
+    w = np.asarray(w_rad_s, dtype=float)
+    return np.asarray(np.exp(-1j * w * delay_s) - 1.0, dtype=np.complex128)
+
+
+def _delay_norm_at(w: FloatArray, delay_s: float, tau_s: float, a0: float, a1: float
+                   ) -> FloatArray:
+    # |e^{-jωT} - 1| = 2|sin(ωT/2)|: exact and cheaper than complex exponentials.
+    return np.asarray(2.0 * np.abs(np.sin(0.5 * w * delay_s)) * q_mag(w, tau_s, a0, a1),
+                      dtype=float)
+
+
+def _refine_max(f: Callable[[FloatArray], FloatArray], w: FloatArray) -> float:
+    vals = f(w)
+    k = int(np.argmax(vals))
+    best = float(vals[k])
+    lo = w[max(k - 1, 0)]
+    hi = w[min(k + 1, w.size - 1)]
+    for _ in range(3):
+        ww = np.linspace(lo, hi, 201)
+        vv = f(ww)
+        j = int(np.argmax(vv))
+        best = max(best, float(vv[j]))
+        lo, hi = ww[max(j - 1, 0)], ww[min(j + 1, ww.size - 1)]
+    return best
+
+
+def hinf_delay(delay_s: float, tau_s: float, a0: float = 1.0, a1: float = 2.0,
+               n: int = 4000) -> float:
+    """``‖Δ·Q‖∞`` for ``Δ = e^(−s·Td) − 1`` and Q(τ, a0, a1).
+
+    The grid spans 1e-3/τ … 1e3/τ and 1e-2/Td … 1e2·(2π/Td) (log spaced), then the peak
+    is refined locally; the result is the supremum to well under 0.1 %.
+    """
+    if delay_s <= 0.0:
+        return 0.0
+    lo = min(1e-3 / tau_s, 1e-2 / delay_s)
+    hi = max(1e3 / tau_s, 1e2 * 2.0 * math.pi / delay_s)
+    w = np.logspace(math.log10(lo), math.log10(hi), n)
+    return _refine_max(lambda ww: _delay_norm_at(ww, delay_s, tau_s, a0, a1), w)
+
+
+def hinf_freq_data(w_rad_s: ArrayLike, delta: ArrayLike, tau_s: float, a0: float = 1.0,
+                   a1: float = 2.0) -> float:
+    """``max |Δ(jω)·Q(jω)|`` over measured frequency data ``(ω_k, Δ(jω_k))``.
+
+    ``delta`` is complex (or its magnitude); only ``|Δ|`` matters for the small gain.
+    The result is only as good as the frequency coverage of the data.
+    """
+    w = np.asarray(w_rad_s, dtype=float).ravel()
+    d = np.abs(np.asarray(delta).ravel())
+    if w.shape != d.shape or w.size == 0:
+        raise ValueError("frequency data needs equally long, non-empty w and delta arrays")
+    if not (np.all(np.isfinite(w)) and np.all(np.isfinite(d))):
+        raise ValueError("frequency data must be finite")
+    return float(np.max(d * q_mag(w, tau_s, a0, a1)))
+
+
+def _bisect_tau(norm_of_tau: Callable[[float], float], level: float,
+                tau_lo: float = 1e-4, tau_hi: float = 100.0, tol_s: float = 1e-6) -> float:
+    """Smallest τ with norm(τ) < level (norm decreasing in τ); scan then bisect."""
+    taus = np.logspace(math.log10(tau_lo), math.log10(tau_hi), 61)
+    vals = [norm_of_tau(float(t)) for t in taus]
+    bad = [i for i, v in enumerate(vals) if v >= level]
+    if not bad:
+        return float(taus[0])
+    i = bad[-1]
+    if i == len(taus) - 1:
+        raise ValueError(f"no tau up to {tau_hi} s gives ||dQ||inf < {level}")
+    lo, hi = float(taus[i]), float(taus[i + 1])
+    while hi - lo > tol_s:
+        mid = 0.5 * (lo + hi)
+        if norm_of_tau(mid) >= level:
+            lo = mid
+        else:
+            hi = mid
+    return hi
+
+
+def tau_min_delay(delay_s: float, a0: float = 1.0, a1: float = 2.0) -> float:
+    """Smallest τ (s) with ``‖Δ·Q‖∞ < 1`` for a pure delay Td (0 for Td = 0)."""
+    if delay_s <= 0.0:
+        return 0.0
+    return _bisect_tau(lambda t: hinf_delay(delay_s, t, a0, a1, n=1500), 1.0)
+
+
+def tau_recommended_delay(delay_s: float, a0: float = 1.0, a1: float = 2.0,
+                          margin: float = DEFAULT_MARGIN, round_to_s: float = 1e-3) -> float:
+    """Smallest τ (s) with ``‖Δ·Q‖∞ ≤ margin``, rounded up to ``round_to_s``."""
+    if not (0.0 < margin < 1.0):
+        raise ValueError(f"margin must be in (0, 1), got {margin!r}")
+    if delay_s <= 0.0:
+        return round_to_s
+    t = _bisect_tau(lambda tt: hinf_delay(delay_s, tt, a0, a1, n=1500), margin)
+    return math.ceil(t / round_to_s - 1e-9) * round_to_s
+
+
+def tau_min_freq_data(w_rad_s: ArrayLike, delta: ArrayLike, a0: float = 1.0, a1: float = 2.0,
+                      level: float = 1.0) -> float:
+    """Smallest τ with ``max |Δ·Q| < level`` for measured ``Δ`` frequency data."""
+    return _bisect_tau(lambda t: hinf_freq_data(w_rad_s, delta, t, a0, a1), level)
+
+
+@dataclass(frozen=True)
+class BodeData:
+    """Magnitudes (dB) of ``Δ⁻¹`` and of Q for several τ on one grid (thesis Fig. 5.4)."""
+
+    w_rad_s: FloatArray
+    delta_inv_db: FloatArray
+    q_db: dict[float, FloatArray]
+
+
+def bode_data(delay_s: float, taus_s: list[float], a0: float = 1.0, a1: float = 2.0,
+              w_rad_s: ArrayLike | None = None) -> BodeData:
+    """Bode magnitudes of ``Δ⁻¹`` (Δ = e^(−sTd) − 1) and ``Q(τ)`` for each τ."""
+    w = np.logspace(-1, 3, 800) if w_rad_s is None else np.asarray(w_rad_s, dtype=float)
+    dmag = np.abs(delay_delta(w, delay_s))
+    with np.errstate(divide="ignore"):
+        dinv_db = -20.0 * np.log10(np.maximum(dmag, 1e-300))
+    qs = {float(t): 20.0 * np.log10(np.abs(q_tf(t, a0, a1).freqresp(w))) for t in taus_s}
+    return BodeData(w_rad_s=w, delta_inv_db=np.asarray(dinv_db, dtype=float), q_db=qs)
