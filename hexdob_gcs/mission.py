@@ -315,7 +315,8 @@ class PathReference:
 
     @property
     def duration_s(self) -> float:
-        # ease-in and ease-out each take half a lap of time and cover a quarter lap
+        # ease-in and ease-out each take half a lap of time and cover a quarter lap, so
+        # the total phase is exactly 2π·laps
         return self.period_s * (self.laps + 0.5)
 
     def _phase(self, t_s: float) -> tuple[float, float, float]:
@@ -329,7 +330,7 @@ class PathReference:
             return 0.5 * alpha * t * t, alpha * t, alpha
         if t > total - t_ramp:
             r = total - t
-            theta_end = 2.0 * math.pi * self.laps + 0.5 * alpha * t_ramp * t_ramp
+            theta_end = 2.0 * math.pi * self.laps
             return theta_end - 0.5 * alpha * r * r, alpha * r, -alpha if r > 0 else 0.0
         return 0.5 * alpha * t_ramp * t_ramp + w * (t - t_ramp), w, 0.0
 
