@@ -1,0 +1,129 @@
+"""Hexarotor mixer (thesis eq. 2.2), its pseudo-inverse, saturation and the PWM map (eq. 2.1).
+
+Geometry (FRD body frame, read from eq. 2.2 and the text under it: roll comes from
+(F1, F5, F6) against (F2, F3, F4), pitch from (F1, F2) against (F4, F5)):
+
+====== ================= ================= ===========
+motor  x (forward)       y (right)         spin sign s
+====== ================= ================= ===========
+1      +√3/2·l           +l/2              +1
+2      +√3/2·l           −l/2              −1
+3      0                 −l                +1
+4      −√3/2·l           −l/2              −1
+5      −√3/2·l           +l/2              +1
+6      0                 +l                −1
+====== ================= ================= ===========
+
+A rotor pushes along body −z, so motor i gives roll torque −yᵢ·Fᵢ, pitch torque +xᵢ·Fᵢ
+and yaw torque sᵢ·(b/k)·Fᵢ (b/k: ``yaw_drag_ratio_m``):
+
+    U = [T, τ_roll, τ_pitch, τ_yaw]ᵀ = Z(b, k, l) · Π,   Π = [F1 … F6]ᵀ
+
+Z is 4×6; the allocation Π = Z⁺·U uses the Moore-Penrose pseudo-inverse (eq. 2.3 with
+Z⁻¹ read as Z⁺). Saturation keeps roll/pitch first: yaw is scaled down, then the
+collective shifted, then each motor clipped to [0, F_max].
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+SQRT3_2 = math.sqrt(3.0) / 2.0
+
+#: Unit geometry: (x/l, y/l, spin sign) of motors 1..6.
+MOTOR_LAYOUT: tuple[tuple[float, float, float], ...] = (
+    (SQRT3_2, 0.5, 1.0),
+    (SQRT3_2, -0.5, -1.0),
+    (0.0, -1.0, 1.0),
+    (-SQRT3_2, -0.5, -1.0),
+    (-SQRT3_2, 0.5, 1.0),
+    (0.0, 1.0, -1.0),
+)
+
+
+def mixer_matrix(arm_length_m: float, yaw_drag_ratio_m: float) -> NDArray[np.float64]:
+    """Z(b, k, l) of eq. 2.2 (4×6): motor thrusts (N) → [T (N), τ_roll, τ_pitch, τ_yaw (N·m)]."""
+    z = np.zeros((4, 6))
+    for i, (xu, yu, s) in enumerate(MOTOR_LAYOUT):
+        z[0, i] = 1.0
+        z[1, i] = -yu * arm_length_m
+        z[2, i] = xu * arm_length_m
+        z[3, i] = s * yaw_drag_ratio_m
+    return z
+
+
+def allocation_matrix(arm_length_m: float, yaw_drag_ratio_m: float) -> NDArray[np.float64]:
+    """Z⁺ (6×4), the pseudo-inverse of :func:`mixer_matrix`: U → motor thrusts (N)."""
+    return np.asarray(np.linalg.pinv(mixer_matrix(arm_length_m, yaw_drag_ratio_m)), dtype=np.float64)
+
+
+class Mixer:
+    """Allocation with saturation, written with Python floats for the 1 kHz hot path.
+
+    Parameters
+    ----------
+    arm_length_m, yaw_drag_ratio_m
+        l and b/k of eq. 2.2.
+    max_motor_thrust_n
+        F_max of one motor (N); motors are clipped to ``[0, F_max]``.
+    """
+
+    def __init__(self, arm_length_m: float, yaw_drag_ratio_m: float, max_motor_thrust_n: float) -> None:
+        self.max_motor_thrust_n = float(max_motor_thrust_n)
+        self.z = mixer_matrix(arm_length_m, yaw_drag_ratio_m)
+        self.z_pinv = allocation_matrix(arm_length_m, yaw_drag_ratio_m)
+        # Columns of Z⁺ as tuples of floats: motor i = sum_j col_j[i]·U_j.
+        self._cols = tuple(tuple(float(v) for v in self.z_pinv[:, j]) for j in range(4))
+        self._rows = tuple(tuple(float(v) for v in self.z[j, :]) for j in range(4))
+
+    def allocate(self, thrust_n: float, tau_roll: float, tau_pitch: float, tau_yaw: float) -> list[float]:
+        """Motor thrusts (N, 6) for the wrench U, saturated with roll/pitch priority."""
+        fmax = self.max_motor_thrust_n
+        c0, c1, c2, c3 = self._cols
+        base = [c0[i] * thrust_n + c1[i] * tau_roll + c2[i] * tau_pitch for i in range(6)]
+        yaw = [c3[i] * tau_yaw for i in range(6)]
+        f = [base[i] + yaw[i] for i in range(6)]
+        lo, hi = min(f), max(f)
+        if lo >= 0.0 and hi <= fmax:
+            return f
+        # 1) scale yaw down so it does not push a motor out of range on its own
+        k = 1.0
+        for i in range(6):
+            if yaw[i] > 0.0 and base[i] + yaw[i] > fmax:
+                k = min(k, max(0.0, (fmax - base[i]) / yaw[i]))
+            elif yaw[i] < 0.0 and base[i] + yaw[i] < 0.0:
+                k = min(k, max(0.0, -base[i] / yaw[i]))
+        f = [base[i] + k * yaw[i] for i in range(6)]
+        lo, hi = min(f), max(f)
+        # 2) shift the collective (keeps the torques) when the spread fits
+        if hi - lo <= fmax:
+            if lo < 0.0:
+                f = [v - lo for v in f]
+            elif hi > fmax:
+                f = [v - (hi - fmax) for v in f]
+        # 3) clip what is still out of range
+        return [0.0 if v < 0.0 else (fmax if v > fmax else v) for v in f]
+
+    def wrench(self, motor_thrust_n: list[float] | tuple[float, ...]) -> tuple[float, float, float, float]:
+        """U = Z·Π: (T, τ_roll, τ_pitch, τ_yaw) of the given motor thrusts."""
+        r0, r1, r2, r3 = self._rows
+        f = motor_thrust_n
+        return (
+            sum(f),
+            sum(r1[i] * f[i] for i in range(6)),
+            sum(r2[i] * f[i] for i in range(6)),
+            sum(r3[i] * f[i] for i in range(6)),
+        )
+
+
+def pwm_from_thrust(thrust_n: float, slope_n_per_us: float = 0.025628, offset_n: float = -29.7089) -> float:
+    """PWM (µs) of eq. 2.1 inverted: F = slope·PWM + offset ⇒ PWM = (F − offset) / slope."""
+    return (thrust_n - offset_n) / slope_n_per_us
+
+
+def thrust_from_pwm(pwm_us: float, slope_n_per_us: float = 0.025628, offset_n: float = -29.7089) -> float:
+    """Motor thrust (N) of eq. 2.1 for a PWM width (µs), floored at zero."""
+    return max(0.0, slope_n_per_us * pwm_us + offset_n)

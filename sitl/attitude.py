@@ -1,0 +1,162 @@
+"""Onboard attitude controller and the delay line of its target path.
+
+Two forms, chosen by ``AttitudeParams.mode``:
+
+``thesis-pid`` (default)
+    Eq. 2.17 of the thesis, per body axis: ``τ = P·e + I·∫e dt + D·ė`` with ``e`` the
+    angle error (rad) and τ the torque (N·m). With J = 0.0282 kg·m² and P = 8.46,
+    I = 28.2, D = 0.846 the closed loop is Λn(s) = (Ds² + Ps + I)/(Js³ + Ds² + Ps + I)
+    with a triple pole at −10 rad/s (eq. 2.18). ė is split as ``ṡ − ω``: the body rate ω
+    comes straight from the gyro (no lag on the damping), and the target's rate ṡ from a
+    finite difference low-passed with ``SETPOINT_RATE_TAU_S`` so a step target gives a
+    torque pulse the motors can deliver instead of a one-sample spike.
+
+``px4``
+    PX4-like cascade: ``ω_sp = K_angle·e`` (limited), then a rate PID scaled by the
+    inertia, ``τ = J·(K_p·(ω_sp − ω) + K_i·∫(ω_sp − ω) − K_d·ω̇)``.
+
+The angle error is the rotation vector of ``q⁻¹ ⊗ q_sp`` (body frame, shortest way), so
+small errors are roll/pitch/yaw errors and large ones stay well defined.
+Pure floats throughout: it runs at the attitude rate inside the 1 kHz plant step.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+from sitl.params import AttitudeParams
+
+#: Time constant (s) of the low-pass on the target's rate used by the D term.
+SETPOINT_RATE_TAU_S = 0.02
+
+Quat = tuple[float, float, float, float]
+
+
+def rotation_error(q: Quat, q_sp: Quat) -> tuple[float, float, float]:
+    """Rotation vector (rad, body FRD) taking attitude ``q`` to ``q_sp`` (both ``[w,x,y,z]``)."""
+    w0, x0, y0, z0 = q
+    w1, x1, y1, z1 = q_sp
+    # q_e = conj(q) ⊗ q_sp
+    we = w0 * w1 + x0 * x1 + y0 * y1 + z0 * z1
+    xe = w0 * x1 - x0 * w1 - y0 * z1 + z0 * y1
+    ye = w0 * y1 + x0 * z1 - y0 * w1 - z0 * x1
+    ze = w0 * z1 - x0 * y1 + y0 * x1 - z0 * w1
+    if we < 0.0:
+        we, xe, ye, ze = -we, -xe, -ye, -ze
+    s = math.sqrt(xe * xe + ye * ye + ze * ze)
+    if s < 1e-9:
+        return (2.0 * xe, 2.0 * ye, 2.0 * ze)
+    k = 2.0 * math.atan2(s, we) / s
+    return (k * xe, k * ye, k * ze)
+
+
+class AttitudeController:
+    """Attitude target → body torques (N·m).
+
+    Parameters
+    ----------
+    params
+        gains and mode.
+    inertia_kg_m2
+        (Jxx, Jyy, Jzz), used by the ``px4`` form.
+    """
+
+    def __init__(self, params: AttitudeParams, inertia_kg_m2: tuple[float, float, float]) -> None:
+        self.params = params
+        self.mode = params.mode
+        self.inertia = inertia_kg_m2
+        rp, yw = params.roll_pitch, params.yaw
+        self._pid = ((rp.p, rp.i, rp.d), (rp.p, rp.i, rp.d), (yw.p, yw.i, yw.d))
+        prp, pyw = params.px4_roll_pitch, params.px4_yaw
+        self._px4 = (prp, prp, pyw)
+        self._ilim = params.integrator_limit_n_m
+        self.reset()
+
+    def reset(self) -> None:
+        """Clear integrators and derivative memory (landed, disarmed)."""
+        self._integ = [0.0, 0.0, 0.0]
+        self._prev_err: tuple[float, float, float] | None = None
+        self._sp_rate = [0.0, 0.0, 0.0]
+        self._prev_rates: tuple[float, float, float] | None = None
+
+    def update(
+        self,
+        dt_s: float,
+        q_wxyz: Quat,
+        rates_frd_rad_s: tuple[float, float, float],
+        q_sp_wxyz: Quat,
+        integrate: bool = True,
+    ) -> tuple[float, float, float]:
+        """Torques (roll, pitch, yaw; N·m, FRD) for one attitude period of ``dt_s`` (s).
+
+        ``integrate=False`` holds the integrators (on the ground).
+        """
+        err = rotation_error(q_wxyz, q_sp_wxyz)
+        if self.mode == "px4":
+            return self._update_px4(dt_s, err, rates_frd_rad_s, integrate)
+        prev = self._prev_err
+        self._prev_err = err
+        a = dt_s / (SETPOINT_RATE_TAU_S + dt_s)
+        ilim = self._ilim
+        out = [0.0, 0.0, 0.0]
+        for i in range(3):
+            p, ki, d = self._pid[i]
+            w = rates_frd_rad_s[i]
+            if prev is not None:
+                # ė ≈ ṡ − ω  ⇒  ṡ ≈ Δe/dt + ω; low-pass it (see module docstring)
+                sp_rate = (err[i] - prev[i]) / dt_s + w
+                self._sp_rate[i] += a * (sp_rate - self._sp_rate[i])
+            if integrate:
+                v = self._integ[i] + ki * err[i] * dt_s
+                self._integ[i] = ilim if v > ilim else (-ilim if v < -ilim else v)
+            out[i] = p * err[i] + self._integ[i] + d * (self._sp_rate[i] - w)
+        return (out[0], out[1], out[2])
+
+    def _update_px4(
+        self, dt_s: float, err: tuple[float, float, float], rates: tuple[float, float, float], integrate: bool
+    ) -> tuple[float, float, float]:
+        prev = self._prev_rates
+        self._prev_rates = rates
+        out = [0.0, 0.0, 0.0]
+        for i in range(3):
+            g = self._px4[i]
+            j = self.inertia[i]
+            r_sp = g.angle_p * err[i]
+            r_sp = max(-g.rate_max_rad_s, min(g.rate_max_rad_s, r_sp))
+            e_r = r_sp - rates[i]
+            if integrate:
+                v = self._integ[i] + j * g.rate_i * e_r * dt_s
+                self._integ[i] = max(-self._ilim, min(self._ilim, v))
+            w_dot = 0.0 if prev is None else (rates[i] - prev[i]) / dt_s
+            out[i] = j * (g.rate_p * e_r - g.rate_d * w_dot) + self._integ[i]
+        return (out[0], out[1], out[2])
+
+
+class DelayLine:
+    """A FIFO that releases each target ``delay_s`` after it was entered (simulated time)."""
+
+    def __init__(self, delay_s: float) -> None:
+        self.delay_s = float(delay_s)
+        self._q: deque[tuple[float, Quat, float]] = deque()
+
+    def push(self, t_s: float, q_wxyz: Quat, thrust_norm: float) -> None:
+        """Enter a target at time ``t_s`` (s)."""
+        self._q.append((t_s, q_wxyz, thrust_norm))
+
+    def pop_due(self, t_s: float) -> tuple[Quat, float] | None:
+        """The newest target whose release time is ≤ ``t_s``, or ``None`` if none is due."""
+        out = None
+        q = self._q
+        limit = t_s - self.delay_s + 1e-9
+        while q and q[0][0] <= limit:
+            _, qq, th = q.popleft()
+            out = (qq, th)
+        return out
+
+    def clear(self) -> None:
+        """Drop every pending target."""
+        self._q.clear()
+
+    def __len__(self) -> int:
+        return len(self._q)

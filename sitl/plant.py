@@ -1,0 +1,340 @@
+"""The SITL plant: hexarotor body + motors + onboard attitude loop + wind + sensors.
+
+Pure and deterministic (numpy for random draws only, no clocks): the MAVLink face calls
+:meth:`Plant.step` to advance simulated time and reads :attr:`Plant.truth`,
+:meth:`Plant.imu`, :meth:`Plant.position_estimate`, :meth:`Plant.attitude_estimate`.
+
+Rates inside one :meth:`Plant.step` of ``dt_s`` (1 kHz by default): rigid body and motor
+lag every step; attitude controller and mixer at ``attitude.rate_hz`` (500 Hz); wind at
+``sim.wind_rate_hz`` (100 Hz, held between updates); sensor bias walk and the estimate
+history at ``sim.sensor_rate_hz`` (250 Hz).
+
+Target path: :meth:`set_attitude_target` enters a delay line; each target reaches the
+attitude controller ``attitude_delay_s`` (default 0.1 s, the thesis's Td) after it was
+set, in simulated time. Normalised thrust maps linearly to total thrust,
+``T = thrust_norm · 6 · max_motor_thrust_n``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from sitl.allocation import Mixer, pwm_from_thrust
+from sitl.attitude import AttitudeController, DelayLine
+from sitl.dynamics import RigidBody
+from sitl.params import PlantConfig, load_plant_config
+from sitl.sensors import AttitudeSample, ImuSample, PositionSample, Sensors
+from sitl.wind import Wind, WindSample, load_wind
+
+__all__ = [
+    "AttitudeSample",
+    "ImuSample",
+    "Plant",
+    "PlantTruth",
+    "PositionSample",
+    "load_plant_config",
+    "load_wind",
+]
+
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+Vec6 = tuple[float, float, float, float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class PlantTruth:
+    """Ground truth at ``t_s`` (s since boot). NED world, FRD body, SI units.
+
+    ``wind_force_ned_n`` is the aerodynamic force of the relative airspeed (wind minus
+    vehicle velocity: body and rotor drag); ``wind_accel_ned_m_s2`` the equivalent
+    acceleration of the whole disturbance, ``wind_force_ned_n / mass`` plus the wind
+    profile's own equivalent acceleration: what a perfect DOB would estimate.
+    ``motor_pwm_us`` is the commanded PWM of eq. 2.1 (``pwm_disarmed_us`` when disarmed).
+    """
+
+    t_s: float
+    position_ned_m: Vec3
+    velocity_ned_m_s: Vec3
+    q_wxyz: Quat
+    rates_frd_rad_s: Vec3
+    accel_ned_m_s2: Vec3
+    specific_force_frd_m_s2: Vec3
+    wind_velocity_ned_m_s: Vec3
+    wind_force_ned_n: Vec3
+    wind_accel_ned_m_s2: Vec3
+    motor_thrust_n: Vec6
+    motor_pwm_us: Vec6
+    on_ground: bool
+    armed: bool = False
+    thrust_n: float = 0.0
+
+
+def _child(rng: np.random.Generator) -> np.random.Generator:
+    return np.random.Generator(np.random.PCG64(int(rng.integers(0, 2**63 - 1))))
+
+
+def _every(rate_hz: float, dt_s: float) -> int:
+    return max(1, round(1.0 / (rate_hz * dt_s)))
+
+
+class Plant:
+    """Hexarotor SITL plant (see the module docstring).
+
+    Parameters
+    ----------
+    cfg
+        the plant configuration (:func:`load_plant_config`).
+    wind
+        a wind model (:func:`load_wind`); the plant seeds it from ``rng``.
+    rng
+        the one generator of the run: wind and sensors get child generators drawn from
+        it in a fixed order, so the same seed gives the same run.
+    """
+
+    def __init__(self, cfg: PlantConfig, wind: Wind, rng: np.random.Generator) -> None:
+        self.cfg = cfg
+        self.dt_s: float = cfg.sim.dt_s
+        self._k = 0
+        self.wind = wind
+        wind.seed(_child(rng))
+        self.sensors = Sensors(cfg.sensors, _child(rng), _every(cfg.sim.sensor_rate_hz, self.dt_s) * self.dt_s)
+        self.body = RigidBody(cfg)
+        v = cfg.vehicle
+        self.mixer = Mixer(v.arm_length_m, v.yaw_drag_ratio_m, v.max_motor_thrust_n)
+        self.attitude = AttitudeController(cfg.attitude, v.inertia_kg_m2)
+        self.delay = DelayLine(cfg.attitude.attitude_delay_s)
+        self._n_att = _every(cfg.attitude.rate_hz, self.dt_s)
+        self._n_wind = _every(cfg.sim.wind_rate_hz, self.dt_s)
+        self._n_sens = _every(cfg.sim.sensor_rate_hz, self.dt_s)
+        self._att_dt = self._n_att * self.dt_s
+        self.max_total_thrust_n = v.max_total_thrust_n
+        self.mass_kg = v.mass_kg
+        self.hover_thrust_norm: float = v.mass_kg * cfg.sim.gravity_m_s2 / v.max_total_thrust_n
+        self.armed = False
+        self._target: tuple[Quat, float] = (self._level_q(), 0.0)
+        self._u_cmd: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+        self._motor_cmd: list[float] = [0.0] * 6
+        self._motor_f0: list[float] = [0.0] * 6  # motor thrusts at _motor_t0
+        self._motor_t0 = 0.0
+        self._motor_tau = v.motor_tau_s
+        self._wind_sample = wind.update(0.0, self.position)
+        self._truth: PlantTruth | None = None
+        self._truth_k = -1
+
+    # ------------------------------------------------------------------ time, commands
+
+    @property
+    def t_s(self) -> float:
+        """Simulated time since boot (s): steps × dt, no accumulated rounding."""
+        return self._k * self.dt_s
+
+    @property
+    def position(self) -> Vec3:
+        """True position (m, NED)."""
+        b = self.body
+        return (b.px, b.py, b.pz)
+
+    @property
+    def attitude_delay_s(self) -> float:
+        """Extra delay of the attitude target path (s)."""
+        return self.delay.delay_s
+
+    def set_attitude_delay(self, delay_s: float) -> None:
+        """Change the target-path delay at run time (s, ≥ 0)."""
+        if not math.isfinite(delay_s) or delay_s < 0.0:
+            raise ValueError(f"attitude_delay_s must be a finite number ≥ 0, got {delay_s!r}")
+        self.delay.delay_s = float(delay_s)
+
+    @property
+    def on_ground(self) -> bool:
+        """Resting on the ground."""
+        return self.body.on_ground
+
+    @property
+    def attitude_target(self) -> tuple[Quat, float]:
+        """The target the attitude controller follows now (after the delay line)."""
+        return self._target
+
+    def set_armed(self, armed: bool) -> None:
+        """Arm (motors follow targets) or disarm (motors stop; targets dropped)."""
+        armed = bool(armed)
+        if armed == self.armed:
+            return
+        self._sync_motors()
+        self.armed = armed
+        self.attitude.reset()
+        self.delay.clear()
+        self._target = (self._level_q(), 0.0)
+        if not armed:
+            self._motor_cmd = [0.0] * 6
+            self._u_cmd = (0.0, 0.0, 0.0, 0.0)
+        self._truth_k = -1
+
+    def set_attitude_target(self, q_wxyz: Sequence[float], thrust_norm: float) -> None:
+        """Enter an attitude target (``[w,x,y,z]``, body → NED) and normalised thrust [0, 1].
+
+        The quaternion is normalised and the thrust clamped to [0, 1]. Raises
+        ``ValueError`` for a non-finite or zero quaternion or a non-finite thrust (the
+        plant state is untouched).
+        """
+        if len(q_wxyz) != 4:
+            raise ValueError(f"q_wxyz needs 4 values [w, x, y, z], got {len(q_wxyz)}")
+        w, x, y, z = (float(c) for c in q_wxyz)
+        n2 = w * w + x * x + y * y + z * z
+        if not math.isfinite(n2) or n2 < 1e-12:
+            raise ValueError(f"q_wxyz {list(q_wxyz)!r} is zero or not finite")
+        th = float(thrust_norm)
+        if not math.isfinite(th):
+            raise ValueError(f"thrust_norm must be finite, got {thrust_norm!r}")
+        s = 1.0 / math.sqrt(n2)
+        self.delay.push(self.t_s, (w * s, x * s, y * s, z * s), min(1.0, max(0.0, th)))
+
+    def reset_state(
+        self,
+        position_ned_m: Sequence[float],
+        velocity_ned_m_s: Sequence[float] = (0.0, 0.0, 0.0),
+        yaw_rad: float = 0.0,
+    ) -> None:
+        """Place the vehicle (tests, benchmarks): level, at rest unless ``velocity_ned_m_s``.
+
+        If armed, the current target (delayed path cleared) is set to level at
+        ``yaw_rad`` with hover thrust, and the motors start at that wrench (already spun up).
+        """
+        b = self.body
+        b.reset((float(position_ned_m[0]), float(position_ned_m[1]), float(position_ned_m[2])), yaw_rad)
+        b.vx, b.vy, b.vz = (float(c) for c in velocity_ned_m_s)
+        self.attitude.reset()
+        self.delay.clear()
+        if self.armed:
+            self._target = ((b.qw, b.qx, b.qy, b.qz), self.hover_thrust_norm)
+            self._command(self._target[1] * self.max_total_thrust_n, (0.0, 0.0, 0.0))
+            b.thrust_n, b.tau_roll, b.tau_pitch, b.tau_yaw = self._u_cmd
+            self._motor_f0 = list(self._motor_cmd)
+        else:
+            self._motor_f0 = [0.0] * 6
+        self._motor_t0 = self.t_s
+        self._truth_k = -1
+
+    # ------------------------------------------------------------------ stepping
+
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` physics steps of ``dt_s``."""
+        if n <= 0:
+            return
+        k = self._k
+        end = k + n
+        n_att, n_wind, n_sens = self._n_att, self._n_wind, self._n_sens
+        body = self.body
+        while k < end:
+            if k % n_wind == 0:
+                self._k = k
+                self._wind_sample = self.wind.update(k * self.dt_s, (body.px, body.py, body.pz))
+            if k % n_sens == 0:
+                self.sensors.tick(k * self.dt_s, (body.px, body.py, body.pz), (body.vx, body.vy, body.vz))
+            if k % n_att == 0:
+                self._k = k
+                self._attitude_tick()
+            nxt = min((k // n_att + 1) * n_att, (k // n_wind + 1) * n_wind, (k // n_sens + 1) * n_sens, end)
+            ws = self._wind_sample
+            body.advance(nxt - k, self._u_cmd, ws.velocity_ned_m_s, ws.accel_ned_m_s2)
+            k = nxt
+        self._k = end
+
+    def _attitude_tick(self) -> None:
+        due = self.delay.pop_due(self.t_s)
+        if due is not None:
+            self._target = due
+        if not self.armed:
+            return
+        b = self.body
+        q_sp, th = self._target
+        tau = self.attitude.update(
+            self._att_dt, (b.qw, b.qx, b.qy, b.qz), (b.wx, b.wy, b.wz), q_sp, integrate=not b.on_ground
+        )
+        self._command(th * self.max_total_thrust_n, tau)
+
+    def _command(self, thrust_n: float, tau: tuple[float, float, float]) -> None:
+        self._sync_motors()
+        f = self.mixer.allocate(thrust_n, tau[0], tau[1], tau[2])
+        self._motor_cmd = f
+        self._u_cmd = self.mixer.wrench(f)
+
+    def _sync_motors(self) -> None:
+        """Bring the per-motor lag state to now (exact for a command held since _motor_t0)."""
+        t = self.t_s
+        if t == self._motor_t0:
+            return
+        self._motor_f0 = self._motor_thrust_at(t)
+        self._motor_t0 = t
+
+    def _motor_thrust_at(self, t_s: float) -> list[float]:
+        tau = self._motor_tau
+        if tau <= 0.0:
+            return list(self._motor_cmd)
+        # the body integrates the lag per step: match its discrete decay (1 − α)^steps
+        steps = round((t_s - self._motor_t0) / self.dt_s)
+        decay = (1.0 - self.body.motor_alpha) ** steps
+        return [c + (f0 - c) * decay for c, f0 in zip(self._motor_cmd, self._motor_f0, strict=True)]
+
+    # ------------------------------------------------------------------ outputs
+
+    @property
+    def truth(self) -> PlantTruth:
+        """Ground truth now (cached until the next step or command)."""
+        if self._truth is not None and self._truth_k == self._k:
+            return self._truth
+        b = self.body
+        ws: WindSample = self._wind_sample
+        m = self.mass_kg
+        fa = b.aero_ned_n
+        wa = ws.accel_ned_m_s2
+        motors = self._motor_thrust_at(self.t_s)
+        if self.armed:
+            vp = self.cfg.vehicle
+            pwm = [pwm_from_thrust(f, vp.pwm_slope_n_per_us, vp.pwm_offset_n) for f in self._motor_cmd]
+        else:
+            pwm = [self.cfg.vehicle.pwm_disarmed_us] * 6
+        tr = PlantTruth(
+            t_s=self.t_s,
+            position_ned_m=(b.px, b.py, b.pz),
+            velocity_ned_m_s=(b.vx, b.vy, b.vz),
+            q_wxyz=(b.qw, b.qx, b.qy, b.qz),
+            rates_frd_rad_s=(b.wx, b.wy, b.wz),
+            accel_ned_m_s2=(b.ax, b.ay, b.az),
+            specific_force_frd_m_s2=b.specific_force_frd(),
+            wind_velocity_ned_m_s=ws.velocity_ned_m_s,
+            wind_force_ned_n=fa,
+            wind_accel_ned_m_s2=(fa[0] / m + wa[0], fa[1] / m + wa[1], fa[2] / m + wa[2]),
+            motor_thrust_n=(motors[0], motors[1], motors[2], motors[3], motors[4], motors[5]),
+            motor_pwm_us=(pwm[0], pwm[1], pwm[2], pwm[3], pwm[4], pwm[5]),
+            on_ground=b.on_ground,
+            armed=self.armed,
+            thrust_n=b.thrust_n,
+        )
+        self._truth = tr
+        self._truth_k = self._k
+        return tr
+
+    def imu(self) -> ImuSample:
+        """IMU reading now: specific force (m/s², FRD) and gyro (rad/s), noisy and biased."""
+        b = self.body
+        return self.sensors.imu(self.t_s, b.specific_force_frd(), (b.wx, b.wy, b.wz))
+
+    def position_estimate(self) -> PositionSample:
+        """Mocap-like position/velocity (NED) with noise and latency; stamped with its time."""
+        b = self.body
+        return self.sensors.position(self.t_s, (b.px, b.py, b.pz), (b.vx, b.vy, b.vz))
+
+    def attitude_estimate(self) -> AttitudeSample:
+        """Attitude estimate and bias-free body rates (noisy)."""
+        b = self.body
+        return self.sensors.attitude(self.t_s, (b.qw, b.qx, b.qy, b.qz), (b.wx, b.wy, b.wz))
+
+    def _level_q(self) -> Quat:
+        b = self.body
+        yaw = math.atan2(2.0 * (b.qw * b.qz + b.qx * b.qy), 1.0 - 2.0 * (b.qy * b.qy + b.qz * b.qz))
+        return (math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw))

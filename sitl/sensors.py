@@ -1,0 +1,146 @@
+"""Sensors: IMU (specific force, gyro) with noise and bias; mocap-like position estimate.
+
+- IMU: ``f_meas = f_true + b_a + n_a``, ``ω_meas = ω_true + b_g + n_g``. Each bias starts
+  from N(0, σ_b²) per axis and walks (``bias_walk_per_sqrt_s``, advanced at the sensor
+  rate); ``n`` is white, drawn on every read.
+- Position/velocity: the truth of ``position_latency_s`` ago (a history kept at the
+  sensor rate, linearly interpolated), plus white noise, like the thesis's motion capture.
+- Attitude estimate: truth attitude (optionally perturbed by a small random rotation)
+  and bias-free rates (an estimator removes the gyro bias), with gyro white noise.
+
+All randomness comes from the one generator handed in.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from sitl.params import SensorParams
+
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class ImuSample:
+    """IMU reading at ``t_s`` (s): specific force (m/s², FRD) and body rates (rad/s, FRD)."""
+
+    t_s: float
+    specific_force_frd_m_s2: Vec3
+    gyro_frd_rad_s: Vec3
+
+
+@dataclass(frozen=True, slots=True)
+class PositionSample:
+    """Position (m) and velocity (m/s) estimate, NED, stamped with the time it describes."""
+
+    t_s: float
+    position_ned_m: Vec3
+    velocity_ned_m_s: Vec3
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeSample:
+    """Attitude estimate ``[w,x,y,z]`` (body FRD → NED) and body rates (rad/s, FRD)."""
+
+    t_s: float
+    q_wxyz: Quat
+    rates_frd_rad_s: Vec3
+
+
+class Sensors:
+    """Noise, bias and latency on top of the plant's truth.
+
+    Parameters
+    ----------
+    params
+        noise levels, latency.
+    rng
+        the generator every draw comes from.
+    sample_period_s
+        period of :meth:`tick` (bias walk and history), s.
+    """
+
+    def __init__(self, params: SensorParams, rng: np.random.Generator, sample_period_s: float) -> None:
+        self.p = params
+        self.rng = rng
+        self.period_s = float(sample_period_s)
+        ab, gb = params.accel_bias_m_s2, params.gyro_bias_rad_s
+        self.accel_bias = [float(v) for v in rng.normal(0.0, 1.0, 3) * ab]
+        self.gyro_bias = [float(v) for v in rng.normal(0.0, 1.0, 3) * gb]
+        self._walk = params.bias_walk_per_sqrt_s * math.sqrt(self.period_s)
+        n_hist = max(2, int(math.ceil(params.position_latency_s / self.period_s)) + 3)
+        self._hist: deque[tuple[float, Vec3, Vec3]] = deque(maxlen=n_hist)
+
+    def tick(self, t_s: float, position_ned_m: Vec3, velocity_ned_m_s: Vec3) -> None:
+        """Advance the bias walk and record the truth for the delayed estimate."""
+        if self._walk > 0.0:
+            w = self.rng.normal(0.0, self._walk, 6)
+            for i in range(3):
+                self.accel_bias[i] += float(w[i])
+                self.gyro_bias[i] += float(w[3 + i])
+        self._hist.append((t_s, position_ned_m, velocity_ned_m_s))
+
+    def imu(self, t_s: float, specific_force_frd_m_s2: Vec3, rates_frd_rad_s: Vec3) -> ImuSample:
+        """One noisy IMU reading of the given truth."""
+        n = self.rng.normal(0.0, 1.0, 6)
+        na, ng = self.p.accel_noise_m_s2, self.p.gyro_noise_rad_s
+        f = tuple(specific_force_frd_m_s2[i] + self.accel_bias[i] + na * float(n[i]) for i in range(3))
+        g = tuple(rates_frd_rad_s[i] + self.gyro_bias[i] + ng * float(n[3 + i]) for i in range(3))
+        return ImuSample(t_s, (f[0], f[1], f[2]), (g[0], g[1], g[2]))
+
+    def position(self, t_s: float, position_ned_m: Vec3, velocity_ned_m_s: Vec3) -> PositionSample:
+        """The truth of ``position_latency_s`` ago with white noise; stamped with that time."""
+        lat = self.p.position_latency_s
+        t_want = t_s - lat
+        p, v, t_used = position_ned_m, velocity_ned_m_s, t_s
+        h = self._hist
+        if lat > 0.0 and h:
+            if t_want <= h[0][0]:
+                t_used, p, v = h[0]
+            else:
+                # bracket t_want between two records (or the last record and now)
+                t0, p0, v0 = h[0]
+                t1, p1, v1 = t_s, position_ned_m, velocity_ned_m_s
+                for item in reversed(h):
+                    if item[0] <= t_want:
+                        t0, p0, v0 = item
+                        break
+                    t1, p1, v1 = item
+                s = 0.0 if t1 <= t0 else (t_want - t0) / (t1 - t0)
+                p = (p0[0] + s * (p1[0] - p0[0]), p0[1] + s * (p1[1] - p0[1]), p0[2] + s * (p1[2] - p0[2]))
+                v = (v0[0] + s * (v1[0] - v0[0]), v0[1] + s * (v1[1] - v0[1]), v0[2] + s * (v1[2] - v0[2]))
+                t_used = t_want
+        n = self.rng.normal(0.0, 1.0, 6)
+        sp, sv = self.p.position_noise_m, self.p.velocity_noise_m_s
+        pn = (p[0] + sp * float(n[0]), p[1] + sp * float(n[1]), p[2] + sp * float(n[2]))
+        vn = (v[0] + sv * float(n[3]), v[1] + sv * float(n[4]), v[2] + sv * float(n[5]))
+        return PositionSample(t_used, pn, vn)
+
+    def attitude(self, t_s: float, q_wxyz: Quat, rates_frd_rad_s: Vec3) -> AttitudeSample:
+        """Estimator output: truth attitude (± noise) and bias-free noisy rates."""
+        n = self.rng.normal(0.0, 1.0, 6)
+        sa, ng = self.p.attitude_noise_rad, self.p.gyro_noise_rad_s
+        q = q_wxyz
+        if sa > 0.0:
+            # small rotation δ = (1, ½·n·σ) applied in the body frame, then renormalised
+            dx, dy, dz = 0.5 * sa * float(n[0]), 0.5 * sa * float(n[1]), 0.5 * sa * float(n[2])
+            w, x, y, z = q
+            qn = (
+                w - x * dx - y * dy - z * dz,
+                x + w * dx + y * dz - z * dy,
+                y - x * dz + w * dy + z * dx,
+                z + x * dy - y * dx + w * dz,
+            )
+            s = 1.0 / math.sqrt(sum(c * c for c in qn))
+            q = (qn[0] * s, qn[1] * s, qn[2] * s, qn[3] * s)
+        r = (
+            rates_frd_rad_s[0] + ng * float(n[3]),
+            rates_frd_rad_s[1] + ng * float(n[4]),
+            rates_frd_rad_s[2] + ng * float(n[5]),
+        )
+        return AttitudeSample(t_s, q, r)
