@@ -1,0 +1,1 @@
+"""The operator console (Textual). Headless modules must never import this package."""
