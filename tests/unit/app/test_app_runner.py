@@ -1,0 +1,156 @@
+"""The control loop's clock, watchdog and validation rules, on an in-memory link."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import pytest
+
+from hexdob_gcs.runner import ControlLoop, LoopSample, Watchdog, level_target, target_problem
+from hexdob_gcs.types import AttitudeTarget, Setpoint
+
+
+async def _run_until(loop: ControlLoop, pred, timeout_s: float = 5.0) -> LoopSample:  # type: ignore[no-untyped-def]
+    task = asyncio.create_task(loop.run())
+    try:
+        return await loop.wait_for(pred, timeout_s)
+    finally:
+        loop.stop()
+        await asyncio.wait_for(task, 2.0)
+
+
+def test_app_target_problem() -> None:
+    ok = level_target(0.4)
+    assert target_problem(ok, tilt_max_deg=30) is None
+    assert "non-finite" in (target_problem(AttitudeTarget((math.nan, 0, 0, 0), 0.4, 0, 0, 0), tilt_max_deg=30) or "")
+    assert "norm" in (target_problem(AttitudeTarget((2.0, 0, 0, 0), 0.4, 0, 0, 0), tilt_max_deg=30) or "")
+    assert "thrust" in (target_problem(level_target(1.2), tilt_max_deg=30) or "")
+    tilted = AttitudeTarget((math.cos(math.radians(20)), math.sin(math.radians(20)), 0.0, 0.0), 0.4, 0, 0, 0)
+    assert "tilt" in (target_problem(tilted, tilt_max_deg=30) or "")  # 40° tilt
+
+
+async def test_app_lockstep_vehicle_clock_one_target_per_period(fakes) -> None:  # type: ignore[no-untyped-def]
+    FakeLink, FakeController = fakes.FakeLink, fakes.FakeController
+    link, ctl = FakeLink(lockstep=True), FakeController()
+    loop = ControlLoop(link, ctl, rate_hz=100.0, clock="auto")
+    loop.engage()
+    samples: list[LoopSample] = []
+    loop.add_sample_listener(samples.append)
+    await _run_until(loop, lambda s: s.t_s >= 2.0)
+    assert loop.clock == "vehicle"
+    active = [s for s in samples if s.diag is not None]
+    assert len(active) >= 190
+    dts = [b.t_s - a.t_s for a, b in zip(active, active[1:], strict=False)]
+    assert all(abs(d - 0.01) < 1e-6 for d in dts)  # every period is one plant step
+    assert all(abs(dt - 0.01) < 1e-6 for dt in ctl.updates[1:])
+    assert ctl.resets == 1
+    st = loop.stats()
+    assert st["watchdog_hold_events"] == 0 and st["invalid_targets"] == 0
+    assert st["latency_ms"]["n"] > 100 and st["latency_ms"]["median"] < 5.0
+
+
+async def test_app_monotonic_clock_deadlines(fakes) -> None:  # type: ignore[no-untyped-def]
+    FakeLink, FakeController = fakes.FakeLink, fakes.FakeController
+    link, ctl = FakeLink(lockstep=False, free_rate_hz=50.0), FakeController()
+    await link.open()
+    try:
+        loop = ControlLoop(link, ctl, rate_hz=100.0, clock="auto")
+        loop.engage()
+        await _run_until(loop, lambda s: loop.stats()["sent"] >= 80)
+        assert loop.clock == "monotonic"  # vehicle time runs at wall speed
+        st = loop.stats()
+        # absolute deadlines: the median period is the nominal one, not period + overhead
+        assert st["period_ms"]["median"] == pytest.approx(10.0, abs=1.5)
+    finally:
+        await link.close()
+
+
+async def test_app_watchdog_hold_then_stop_latched(fakes) -> None:  # type: ignore[no-untyped-def]
+    FakeLink, FakeController = fakes.FakeLink, fakes.FakeController
+    link, ctl = FakeLink(lockstep=True), FakeController()
+    loop = ControlLoop(link, ctl, rate_hz=100.0, clock="vehicle", watchdog_hold_s=0.3, watchdog_stop_s=1.0)
+    loop.engage()
+    samples: list[LoopSample] = []
+    loop.add_sample_listener(samples.append)
+    task = asyncio.create_task(loop.run())
+    try:
+        await loop.wait_for(lambda s: s.t_s >= 0.5, 5.0)
+        link.cut = True
+        hold = await loop.wait_for(lambda s: s.watchdog is Watchdog.HOLD, 2.0)
+        assert 0.28 <= hold.telemetry_age_s <= 0.45
+        assert hold.target is not None and hold.target.thrust_norm == 0.37  # controller.hold_level
+        assert ctl.frozen_calls == [True]
+        stop = await loop.wait_for(lambda s: s.watchdog is Watchdog.STOPPED, 2.0)
+        assert 0.98 <= stop.telemetry_age_s <= 1.2
+        assert link.stop_calls == 1
+        n_sent = len(link.sent)
+        # Telemetry comes back: the stop stays latched, nothing is sent.
+        link.cut = False
+        link.t_s += 0.01
+        await link._publish()
+        await loop.wait_for(lambda s: s.watchdog is Watchdog.STOPPED and s.telemetry_age_s < 0.2, 2.0)
+        assert len(link.sent) == n_sent
+        loop.resume()
+        link.t_s += 0.01
+        await link._publish()
+        ok = await loop.wait_for(lambda s: s.watchdog is Watchdog.OK and s.diag is not None, 2.0)
+        assert ok.target is not None
+    finally:
+        loop.stop()
+        await asyncio.wait_for(task, 2.0)
+    st = loop.stats()
+    assert st["watchdog_hold_events"] == 1 and st["watchdog_stop_events"] == 1
+
+
+async def test_app_invalid_targets_never_sent(fakes) -> None:  # type: ignore[no-untyped-def]
+    FakeLink, FakeController = fakes.FakeLink, fakes.FakeController
+    link, ctl = FakeLink(lockstep=True), FakeController()
+    loop = ControlLoop(link, ctl, rate_hz=100.0, clock="vehicle", tilt_max_deg=30.0)
+    loop.engage()
+    ctl.emit_nan = True
+    await _run_until(loop, lambda s: s.t_s >= 0.2)
+    ctl.emit_nan = False
+    ctl.emit_tilt_deg = 50.0
+    loop2 = ControlLoop(link, ctl, rate_hz=100.0, clock="vehicle", tilt_max_deg=30.0)
+    loop2.engage()
+    await _run_until(loop2, lambda s: s.t_s >= 0.4)
+    for _, t in link.sent:
+        assert target_problem(t, tilt_max_deg=30.0) is None
+    assert loop.stats()["invalid_targets"] >= 19 and loop2.stats()["invalid_targets"] >= 19
+
+
+async def test_app_not_engaged_streams_idle_and_dob_toggle(fakes) -> None:  # type: ignore[no-untyped-def]
+    FakeLink, FakeController = fakes.FakeLink, fakes.FakeController
+    link, ctl = FakeLink(lockstep=True), FakeController()
+    loop = ControlLoop(link, ctl, rate_hz=100.0, clock="vehicle")
+    samples: list[LoopSample] = []
+    loop.add_sample_listener(samples.append)
+    task = asyncio.create_task(loop.run())
+    try:
+        await loop.wait_for(lambda s: s.t_s >= 0.1, 2.0)
+        assert not ctl.updates
+        assert all(t.thrust_norm == 0.0 for _, t in link.sent)
+        loop.engage()
+        loop.set_dob(False)
+        await loop.wait_for(lambda s: s.diag is not None, 2.0)
+        assert ctl.dob_calls == [False] and ctl.resets == 1
+        loop.setpoint = Setpoint((1.0, 0.0, -2.0))
+        s = await loop.wait_for(lambda s: s.setpoint.position_ned_m[0] == 1.0, 2.0)
+        assert s.engaged
+        with pytest.raises(ValueError, match="non-finite"):
+            loop.setpoint = Setpoint((math.nan, 0.0, 0.0))
+    finally:
+        loop.stop()
+        await asyncio.wait_for(task, 2.0)
+
+
+def test_app_loop_argument_checks(fakes) -> None:  # type: ignore[no-untyped-def]
+    FakeLink, FakeController = fakes.FakeLink, fakes.FakeController
+    link, ctl = FakeLink(), FakeController()
+    with pytest.raises(ValueError, match="rate_hz"):
+        ControlLoop(link, ctl, rate_hz=400.0)
+    with pytest.raises(ValueError, match="clock"):
+        ControlLoop(link, ctl, clock="gps")
+    with pytest.raises(ValueError, match="hold < stop"):
+        ControlLoop(link, ctl, watchdog_hold_s=1.0, watchdog_stop_s=0.5)
