@@ -158,6 +158,269 @@ class CompositeWind:
             p.seed(np.random.Generator(np.random.PCG64(int(rng.integers(0, 2**63 - 1)))))
 
 
+class OneMinusCosineGust:
+    """MIL-F-8785C discrete gust on a mean wind: ``v = v_mean + d̂·A·shape(t)``.
+
+    ``shape`` rises as ``½(1 − cos(π·τ/T_b))`` over the build-up ``T_b`` (s), holds 1 for
+    ``hold_s``, and falls back with the mirror image; with ``period_s > 0`` it repeats.
+
+    Parameters
+    ----------
+    mean_velocity_ned_m_s
+        mean air velocity (m/s, NED).
+    amplitude_m_s
+        gust peak on top of the mean (m/s).
+    direction_ned
+        gust direction (normalised; zero → along the mean wind).
+    start_s, build_up_s, hold_s, period_s
+        timing (s).
+    """
+
+    def __init__(self, mean_velocity_ned_m_s: Sequence[float], amplitude_m_s: float,
+                 direction_ned: Sequence[float] = ZERO3, start_s: float = 10.0, build_up_s: float = 1.0,
+                 hold_s: float = 2.0, period_s: float = 0.0, name: str = "gust-1cos") -> None:
+        self.name = name
+        self.mean = _vec3(mean_velocity_ned_m_s)
+        d = _vec3(direction_ned)
+        if math.hypot(*d) < 1e-9:
+            d = self.mean
+        n = math.hypot(*d)
+        self.dir = (1.0, 0.0, 0.0) if n < 1e-9 else (d[0] / n, d[1] / n, d[2] / n)
+        self.amplitude_m_s = float(amplitude_m_s)
+        self.start_s, self.build_up_s, self.hold_s = float(start_s), float(build_up_s), float(hold_s)
+        self.period_s = float(period_s)
+
+    def shape(self, t_s: float) -> float:
+        """Gust shape in [0, 1] at ``t_s``."""
+        tau = t_s - self.start_s
+        if tau < 0.0:
+            return 0.0
+        if self.period_s > 0.0:
+            tau = tau % self.period_s
+        tb, th = self.build_up_s, self.hold_s
+        if tau < tb:
+            return 0.5 * (1.0 - math.cos(math.pi * tau / tb))
+        if tau < tb + th:
+            return 1.0
+        if tau < 2.0 * tb + th:
+            return 0.5 * (1.0 + math.cos(math.pi * (tau - tb - th) / tb))
+        return 0.0
+
+    def update(self, t_s: float, position_ned_m: Sequence[float]) -> WindSample:
+        """Mean plus gust at ``t_s``."""
+        a = self.amplitude_m_s * self.shape(t_s)
+        m, d = self.mean, self.dir
+        return WindSample((m[0] + a * d[0], m[1] + a * d[1], m[2] + a * d[2]), ZERO3)
+
+    def seed(self, rng: np.random.Generator) -> None:
+        """Deterministic: nothing to seed."""
+
+
+def dryden_low_altitude(w20_m_s: float, altitude_m: float) -> tuple[float, float, float, float, float, float]:
+    """MIL-F-8785C low-altitude Dryden intensities and scales at ``altitude_m`` (< 305 m).
+
+    Returns ``(σu, σv, σw, Lu, Lv, Lw)`` (m/s, m): σw = 0.1·W20, σu = σv =
+    σw/(0.177 + 0.000823·h)^0.4, Lu = Lv = h/(0.177 + 0.000823·h)^1.2, Lw = h, h in feet.
+    """
+    h_ft = max(altitude_m, 0.3) / 0.3048
+    sw = 0.1 * w20_m_s
+    base = 0.177 + 0.000823 * h_ft
+    su = sw / base**0.4
+    lu_m = h_ft / base**1.2 * 0.3048
+    return (su, su, sw, lu_m, lu_m, h_ft * 0.3048)
+
+
+class DrydenWind:
+    """Dryden turbulence (MIL-F-8785C) on a mean wind, exact discretisation.
+
+    Along-wind u, lateral v (to the right of u, horizontal) and vertical w (NED down):
+
+    - H_u(s) = σu·√(2Lu/(πV)) / (1 + (Lu/V)s)
+    - H_v,w(s) = σ·√(L/(πV))·(1 + √3(L/V)s) / (1 + (L/V)s)²
+
+    driven by white noise of two-sided intensity π, V = |mean wind| (the filter speed), so
+    each output's variance is σ². The filters are discretised exactly for the update
+    step (Van Loan's method: zero-order state transition plus the exact integrated noise
+    covariance), so the sampled output has variance σ² for any step, and start from the
+    stationary distribution (no warm-up).
+    """
+
+    def __init__(self, mean_velocity_ned_m_s: Sequence[float], sigma_m_s: Sequence[float],
+                 length_m: Sequence[float], name: str = "dryden") -> None:
+        self.name = name
+        self.mean = _vec3(mean_velocity_ned_m_s)
+        self.sigma = _vec3(sigma_m_s)
+        self.length = _vec3(length_m)
+        v_h = math.hypot(self.mean[0], self.mean[1])
+        self.speed_m_s = math.hypot(v_h, self.mean[2])
+        if self.speed_m_s < 0.1:
+            raise ValueError("dryden needs a mean wind of at least 0.1 m/s (it sets the filter speed V)")
+        if min(self.length) <= 0.0:
+            raise ValueError("dryden scale lengths must be > 0")
+        self.u_hat = (1.0, 0.0) if v_h < 1e-9 else (self.mean[0] / v_h, self.mean[1] / v_h)
+        self._cache: dict[float, list[tuple[list[list[float]], list[list[float]], list[float]]]] = {}
+        self._rng = np.random.default_rng(0)
+        self._t_last: float | None = None
+        self._x: list[list[float]] = []
+        self._gust = (0.0, 0.0, 0.0)
+
+    def _filters(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Continuous (A, B, C) of the u, v, w filters."""
+        out = []
+        big_v = self.speed_m_s
+        for ax in range(3):
+            sig, length = self.sigma[ax], self.length[ax]
+            tc = length / big_v
+            if ax == 0:
+                k = sig * math.sqrt(2.0 * length / (math.pi * big_v))
+                out.append((np.array([[-1.0 / tc]]), np.array([[1.0]]), np.array([k / tc])))
+            else:
+                k = sig * math.sqrt(length / (math.pi * big_v))
+                a = np.array([[0.0, 1.0], [-1.0 / tc**2, -2.0 / tc]])
+                b = np.array([[0.0], [1.0]])
+                c = np.array([k / tc**2, k * math.sqrt(3.0) / tc])
+                out.append((a, b, c))
+        return out
+
+    def _discrete(self, dt_s: float) -> list[tuple[list[list[float]], list[list[float]], list[float]]]:
+        key = round(dt_s, 9)
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        from scipy.linalg import expm
+
+        res = []
+        for a, b, c in self._filters():
+            n = a.shape[0]
+            m = np.zeros((2 * n, 2 * n))
+            m[:n, :n] = -a
+            m[:n, n:] = b @ b.T * math.pi
+            m[n:, n:] = a.T
+            e = expm(m * dt_s)
+            ad = e[n:, n:].T
+            qd = ad @ e[:n, n:]
+            qd = 0.5 * (qd + qd.T)
+            lchol = np.linalg.cholesky(qd + 1e-300 * np.eye(n))
+            res.append((ad.tolist(), lchol.tolist(), c.tolist()))
+        self._cache[key] = res
+        return res
+
+    def stationary_covariances(self) -> list[np.ndarray]:
+        """Stationary state covariance P (A P + P Aᵀ + π B Bᵀ = 0) of each filter."""
+        from scipy.linalg import solve_continuous_lyapunov
+
+        return [solve_continuous_lyapunov(a, -math.pi * (b @ b.T)) for a, b, _ in self._filters()]
+
+    def seed(self, rng: np.random.Generator) -> None:
+        """Take ``rng`` and restart from a state drawn from the stationary distribution."""
+        self._rng = rng
+        self._x = []
+        for p in self.stationary_covariances():
+            lp = np.linalg.cholesky(p)
+            self._x.append([float(v) for v in lp @ rng.normal(0.0, 1.0, p.shape[0])])
+        self._t_last = None
+        self._gust = self._output()
+
+    def _output(self) -> Vec3:
+        if not self._x:
+            return ZERO3
+        ys = []
+        for x, (_, _, c) in zip(self._x, self._discrete(1e-3), strict=True):
+            ys.append(sum(ci * xi for ci, xi in zip(c, x, strict=True)))
+        return (ys[0], ys[1], ys[2])
+
+    def gust_uvw(self, t_s: float) -> Vec3:
+        """Advance the filters to ``t_s`` and return the gust (u, v, w) in wind axes (m/s)."""
+        if not self._x:
+            self.seed(self._rng)
+        if self._t_last is None:
+            self._t_last = t_s
+            return self._gust
+        dt = t_s - self._t_last
+        if dt <= 0.0:
+            return self._gust
+        self._t_last = t_s
+        mats = self._discrete(dt)
+        noise = self._rng.normal(0.0, 1.0, 5)
+        j = 0
+        ys = []
+        for i, (ad, lq, c) in enumerate(mats):
+            x = self._x[i]
+            n = len(x)
+            w = [float(noise[j + r]) for r in range(n)]
+            j += n
+            xn = [sum(ad[r][s] * x[s] for s in range(n)) + sum(lq[r][s] * w[s] for s in range(n)) for r in range(n)]
+            self._x[i] = xn
+            ys.append(sum(c[r] * xn[r] for r in range(n)))
+        self._gust = (ys[0], ys[1], ys[2])
+        return self._gust
+
+    def update(self, t_s: float, position_ned_m: Sequence[float]) -> WindSample:
+        """Mean wind plus the turbulence rotated from wind axes to NED."""
+        gu, gv, gw = self.gust_uvw(t_s)
+        ux, uy = self.u_hat
+        m = self.mean
+        # v axis: horizontal, to the right of the along-wind axis (NED: (−u_y, u_x))
+        return WindSample((m[0] + gu * ux - gv * uy, m[1] + gu * uy + gv * ux, m[2] + gw), ZERO3)
+
+
+class TetherPull:
+    """A tether pulling along one axis (thesis Ch. 7): a bias plus random pulls.
+
+    Pulls arrive as a Poisson process (``rate_hz``); each has an amplitude drawn uniformly
+    in ``amplitude_m_s2`` and a duration in ``duration_s``, with a ½(1 − cos) rise and fall
+    (a ``sin²`` pulse). Pulls overlap additively. A tether only pulls, so the output along
+    the axis is never negative. Output: equivalent acceleration (m/s², NED).
+    """
+
+    def __init__(self, direction_ned: Sequence[float], bias_m_s2: float, rate_hz: float,
+                 amplitude_m_s2: Sequence[float], duration_s: Sequence[float], name: str = "tether") -> None:
+        self.name = name
+        d = _vec3(direction_ned)
+        n = math.hypot(*d)
+        if n < 1e-9:
+            raise ValueError("tether direction_ned must be non-zero")
+        self.dir = (d[0] / n, d[1] / n, d[2] / n)
+        self.bias_m_s2 = float(bias_m_s2)
+        self.rate_hz = float(rate_hz)
+        self.amp = (float(amplitude_m_s2[0]), float(amplitude_m_s2[1]))
+        self.dur = (float(duration_s[0]), float(duration_s[1]))
+        self.seed(np.random.default_rng(0))
+
+    def seed(self, rng: np.random.Generator) -> None:
+        """Take ``rng`` and restart the pull schedule at t = 0."""
+        self._rng = rng
+        self._pulls: list[tuple[float, float, float]] = []  # (start, duration, amplitude)
+        self._next_s = self._draw_gap()
+
+    def _draw_gap(self) -> float:
+        return float("inf") if self.rate_hz <= 0.0 else float(self._rng.exponential(1.0 / self.rate_hz))
+
+    def magnitude(self, t_s: float) -> float:
+        """Pull along the axis at ``t_s`` (m/s², ≥ 0). Call with non-decreasing times."""
+        while self._next_s <= t_s:
+            dur = float(self._rng.uniform(*self.dur))
+            amp = float(self._rng.uniform(*self.amp))
+            self._pulls.append((self._next_s, dur, amp))
+            self._next_s += self._draw_gap()
+        total = self.bias_m_s2
+        keep = []
+        for start, dur, amp in self._pulls:
+            tau = t_s - start
+            if tau < dur:
+                keep.append((start, dur, amp))
+                if tau >= 0.0:
+                    total += amp * math.sin(math.pi * tau / dur) ** 2
+        self._pulls = keep
+        return max(0.0, total)
+
+    def update(self, t_s: float, position_ned_m: Sequence[float]) -> WindSample:
+        """The pull as an equivalent acceleration along the axis."""
+        a = self.magnitude(t_s)
+        d = self.dir
+        return WindSample(ZERO3, (a * d[0], a * d[1], a * d[2]))
+
+
 def calm() -> CompositeWind:
     """No wind at all."""
     return CompositeWind([], name="calm")
@@ -185,6 +448,44 @@ class SinesSpec:
     terms: tuple[SineTerm, ...] = ()
 
 
+@dataclass(frozen=True)
+class GustSpec:
+    """``type = "gust-1cos"``."""
+
+    type: str = "gust-1cos"
+    mean_velocity_ned_m_s: tuple[float, float, float] = field(default=ZERO3, metadata=spec(-100.0, 100.0, "mean air velocity (m/s, NED)"))
+    amplitude_m_s: float = field(default=6.0, metadata=spec(-100.0, 100.0, "gust peak on top of the mean (m/s)"))
+    direction_ned: tuple[float, float, float] = field(default=ZERO3, metadata=spec(-1.0, 1.0, "gust direction; zeros = along the mean"))
+    start_s: float = field(default=10.0, metadata=spec(0.0, 1e6, "gust start (s)"))
+    build_up_s: float = field(default=1.0, metadata=spec(0.01, 100.0, "1-cos build-up time (s)"), )
+    hold_s: float = field(default=2.0, metadata=spec(0.0, 1e4, "time at peak (s)"))
+    period_s: float = field(default=0.0, metadata=spec(0.0, 1e6, "repeat period (s); 0 = once"))
+
+
+@dataclass(frozen=True)
+class DrydenSpec:
+    """``type = "dryden"``: σ and L given directly, or from ``w20_m_s`` + ``altitude_m``."""
+
+    type: str = "dryden"
+    mean_velocity_ned_m_s: tuple[float, float, float] = field(default=(-5.0, 0.0, 0.0), metadata=spec(-100.0, 100.0, "mean air velocity (m/s, NED); |mean| is the filter speed V"))
+    sigma_m_s: tuple[float, ...] = field(default=(), metadata=spec(0.0, 50.0, "σu, σv, σw (m/s)"))
+    length_m: tuple[float, ...] = field(default=(), metadata=spec(0.1, 1e4, "Lu, Lv, Lw (m)"))
+    w20_m_s: float = field(default=0.0, metadata=spec(0.0, 100.0, "wind at 20 ft (m/s) for the MIL-F-8785C intensities"))
+    altitude_m: float = field(default=10.0, metadata=spec(0.3, 305.0, "altitude for the MIL-F-8785C scales (m)"))
+
+
+@dataclass(frozen=True)
+class TetherSpec:
+    """``type = "tether"``."""
+
+    type: str = "tether"
+    direction_ned: tuple[float, float, float] = field(default=(1.0, 0.0, 0.0), metadata=spec(-1.0, 1.0, "pull direction (NED)"))
+    bias_m_s2: float = field(default=1.0, metadata=spec(0.0, 50.0, "steady pull (m/s²)"))
+    rate_hz: float = field(default=0.25, metadata=spec(0.0, 100.0, "mean rate of random pulls (1/s)"))
+    amplitude_m_s2: tuple[float, float] = field(default=(0.5, 2.5), metadata=spec(0.0, 50.0, "pull amplitude range (m/s²)"))
+    duration_s: tuple[float, float] = field(default=(0.5, 2.0), metadata=spec(0.01, 100.0, "pull duration range (s)"))
+
+
 def _build_constant(s: ConstantSpec, name: str) -> Wind:
     return ConstantWind(s.velocity_ned_m_s, s.accel_ned_m_s2, name=name)
 
@@ -193,9 +494,44 @@ def _build_sines(s: SinesSpec, name: str) -> Wind:
     return SinesWind(s.quantity, s.offset, s.terms, name=name)
 
 
+def _build_gust(s: GustSpec, name: str) -> Wind:
+    return OneMinusCosineGust(s.mean_velocity_ned_m_s, s.amplitude_m_s, s.direction_ned, s.start_s,
+                              s.build_up_s, s.hold_s, s.period_s, name=name)
+
+
+def _build_dryden(s: DrydenSpec, name: str) -> Wind:
+    if s.sigma_m_s or s.length_m:
+        if len(s.sigma_m_s) != 3:
+            raise ConfigError("sigma_m_s", f"expected 3 values [σu, σv, σw], got {len(s.sigma_m_s)}")
+        if len(s.length_m) != 3:
+            raise ConfigError("length_m", f"expected 3 values [Lu, Lv, Lw], got {len(s.length_m)}")
+        sig, length = s.sigma_m_s, s.length_m
+    elif s.w20_m_s > 0.0:
+        su, sv, sw, lu, lv, lw = dryden_low_altitude(s.w20_m_s, s.altitude_m)
+        sig, length = (su, sv, sw), (lu, lv, lw)
+    else:
+        raise ConfigError("sigma_m_s", "give sigma_m_s and length_m, or w20_m_s (and altitude_m)")
+    if math.hypot(*s.mean_velocity_ned_m_s) < 0.1:
+        raise ConfigError("mean_velocity_ned_m_s", "needs |mean| ≥ 0.1 m/s: it is the Dryden filter speed V")
+    return DrydenWind(s.mean_velocity_ned_m_s, sig, length, name=name)
+
+
+def _build_tether(s: TetherSpec, name: str) -> Wind:
+    if math.hypot(*s.direction_ned) < 1e-9:
+        raise ConfigError("direction_ned", "must be non-zero")
+    if s.amplitude_m_s2[0] > s.amplitude_m_s2[1]:
+        raise ConfigError("amplitude_m_s2", "expected [low, high] with low ≤ high")
+    if s.duration_s[0] > s.duration_s[1]:
+        raise ConfigError("duration_s", "expected [low, high] with low ≤ high")
+    return TetherPull(s.direction_ned, s.bias_m_s2, s.rate_hz, s.amplitude_m_s2, s.duration_s, name=name)
+
+
 _BUILDERS: dict[str, tuple[type[Any], Any]] = {
     "constant": (ConstantSpec, _build_constant),
     "sines": (SinesSpec, _build_sines),
+    "gust-1cos": (GustSpec, _build_gust),
+    "dryden": (DrydenSpec, _build_dryden),
+    "tether": (TetherSpec, _build_tether),
 }
 
 
@@ -219,7 +555,10 @@ def wind_from_dict(data: Mapping[str, Any], name: str = "wind") -> CompositeWind
             raise ConfigError(f"{path}.type", f"{typ!r} is not one of {', '.join(_BUILDERS)}")
         spec_cls, build = _BUILDERS[typ]
         s = from_dict(spec_cls, c, path)
-        parts.append(build(s, f"{name}[{i}]"))
+        try:
+            parts.append(build(s, f"{name}[{i}]"))
+        except ConfigError as exc:
+            raise ConfigError(f"{path}.{exc.key_path}", str(exc).split(": ", 1)[-1]) from None
     return CompositeWind(parts, name=name)
 
 
