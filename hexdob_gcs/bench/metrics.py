@@ -36,6 +36,8 @@ STEP_MIN_M_S2 = 0.5
 """Smallest change of the true disturbance (horizontal norm) counted as a step."""
 STEP_WINDOW_S = 0.1
 """A step is a change of at least :data:`STEP_MIN_M_S2` within this window."""
+STEP_HOLD_S = 2.0
+"""... whose new value then holds for this long."""
 
 
 @dataclass
@@ -126,13 +128,14 @@ class RunMetrics:
 
 
 def find_steps(t_s: F, d_m_s2: F, *, min_step_m_s2: float = STEP_MIN_M_S2,
-               window_s: float = STEP_WINDOW_S) -> list[tuple[float, float]]:
-    """Steps of a disturbance: ``(t_start_s, size_m_s2)`` for each fast change.
+               window_s: float = STEP_WINDOW_S, hold_s: float = STEP_HOLD_S) -> list[tuple[float, float]]:
+    """Steps of a disturbance: ``(t_start_s, size_m_s2)`` for each fast, lasting change.
 
     A sample is part of a step when the horizontal disturbance moved by at least
     ``min_step_m_s2`` over the preceding ``window_s``; consecutive such samples form one
     step, whose size is the distance between the value before it and the value once it
-    stopped moving.
+    stopped moving. The old value must have held, and the new value must then hold
+    (within 10 % of the size), for ``hold_s``: a short pulse is not a step to settle to.
     """
     t = np.asarray(t_s, dtype=float)
     d = np.asarray(d_m_s2, dtype=float).reshape(len(t), -1)
@@ -153,7 +156,13 @@ def find_steps(t_s: F, d_m_s2: F, *, min_step_m_s2: float = STEP_MIN_M_S2,
         before = d[lag[i]]
         after = d[min(n - 1, j)]
         size = float(np.linalg.norm(after - before))
-        if size >= min_step_m_s2:
+        t_hold = t[min(n - 1, j)] + hold_s
+        k = j + int(np.searchsorted(t[j:], t_hold, side="left"))
+        held = k < n and bool(np.all(np.linalg.norm(d[j:k] - after, axis=1) <= SETTLE_BAND * size))
+        k0 = int(np.searchsorted(t, t[lag[i]] - hold_s, side="left"))
+        held = held and t[lag[i]] - t[0] >= hold_s and bool(
+            np.all(np.linalg.norm(d[k0:lag[i] + 1] - before, axis=1) <= SETTLE_BAND * size))
+        if size >= min_step_m_s2 and held:
             steps.append((float(t[lag[i]]), size))
         i = j + 1
     return steps
@@ -190,7 +199,8 @@ def _rms(x: F) -> float:
 def compute_metrics(tr: Trace, warmup_s: float, has_dob: bool) -> RunMetrics:
     """Figures of one recorded flight (see the module docstring).
 
-    Settling: the steps are the moment the DOB is enabled (d̂ starts from 0; size = the
+    Settling: the steps are the moment the DOB is enabled (the bench holds d̂ at 0
+    until then, so d̂ starts from 0, as in thesis Fig. 6.3; size = the
     largest true disturbance over the flight, so "within 10 %" is of the disturbance
     it has to learn) and every step found by :func:`find_steps` in the true disturbance
     while the DOB is on. Enable-steps of less than :data:`STEP_MIN_M_S2` are skipped

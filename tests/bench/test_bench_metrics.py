@@ -73,6 +73,13 @@ def test_steps_found_and_each_settles() -> None:
     assert settling_time(t, d * 0.5, 9.9, 19.9, 2.0) == math.inf
 
 
+def test_short_pulse_is_not_a_step() -> None:
+    t = np.arange(0.0, 30.0, 0.01)
+    d = np.zeros((len(t), 2))
+    d[(t >= 10.0) & (t < 10.5), 0] = 2.0
+    assert find_steps(t, d) == []
+
+
 def test_slow_change_is_not_a_step() -> None:
     t = np.arange(0.0, 30.0, 0.01)
     d = np.stack([3.75 * np.sin(t) - 1.25, 2 * np.cos(0.7 * t)], axis=1)

@@ -1,0 +1,230 @@
+"""``hexdob-gcs bench``: the wind-rejection suite against peer controllers, and compute figures.
+
+Examples::
+
+    hexdob-gcs bench                                   # public suite x 5 controllers, 1 seed
+    hexdob-gcs bench --scenario thesis-sines --controller dob,pid --seeds 3 --json out/b.json
+    hexdob-gcs bench --duration 20 --plot out/bench/plots
+    hexdob-gcs bench --compute --soak-s 600 --json out/bench/compute.json
+
+Each run flies a fresh SITL in lockstep over MAVLink (pymavlink backend); every
+controller of a scenario sees the same seed. The JSON schema is in
+:mod:`hexdob_gcs.bench.report`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import shlex
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from hexdob_gcs.schema import ConfigError
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", action="append", metavar="NAME|FILE",
+                   help="scenario name (configs/bench/NAME.toml) or file; repeatable, "
+                        "comma-separated allowed (default: the public suite)")
+    p.add_argument("--controller", action="append", metavar="LIST",
+                   help="controllers, comma-separated and/or repeated "
+                        "(default dob,dob-thesis,pid,pid-noi,oracle; also dob-off)")
+    p.add_argument("--seeds", type=int, default=1, metavar="N", help="seeds per scenario (default 1)")
+    p.add_argument("--seed-base", type=int, default=0, metavar="S", help="first seed (default 0)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="recorded flight per run in simulated seconds (default: the scenario's)")
+    p.add_argument("--json", metavar="PATH", help="write the JSON report here ('-' for stdout)")
+    p.add_argument("--plot", metavar="DIR", help="draw thesis Figs. 6.2, 6.3, 7.2, 7.3 (PNG) here")
+    p.add_argument("--traces", metavar="DIR", help="save every run's trace as .npz here")
+    p.add_argument("--backend", default="pymavlink", choices=("pymavlink", "mavsdk"),
+                   help="link backend of the suite runs (default pymavlink)")
+    p.add_argument("--vehicle-config", metavar="FILE", help="vehicle TOML (default configs/vehicle.toml)")
+    p.add_argument("--controller-config", metavar="FILE", help="controller TOML (default configs/controller.toml)")
+    p.add_argument("--run-timeout", type=float, default=None, metavar="S", help="wall-time limit per run")
+    g = p.add_argument_group("compute figures (--compute)")
+    g.add_argument("--compute", action="store_true",
+                   help="measure loop timing, CPU and memory against the SITL in real time, "
+                        "SITL speed, and a lockstep soak, instead of the wind suite")
+    g.add_argument("--rates", default="100,250", help="loop rates in Hz (default 100,250)")
+    g.add_argument("--backends", default="pymavlink,mavsdk", help="backends (default pymavlink,mavsdk)")
+    g.add_argument("--compute-s", type=float, default=20.0, metavar="S",
+                   help="real-time hold per (rate, backend) case (default 20 s)")
+    g.add_argument("--soak-s", type=float, default=3600.0, metavar="S",
+                   help="simulated length of the lockstep soak flight (default 3600 s; 0 = skip)")
+
+
+def _split(values: list[str] | None) -> list[str]:
+    out: list[str] = []
+    for v in values or []:
+        out += [x.strip() for x in v.split(",") if x.strip()]
+    return out
+
+
+class Progress:
+    """One plain stderr line across runs (carriage return on a terminal, lines otherwise)."""
+
+    def __init__(self, total: int) -> None:
+        self.total = total
+        self.done = 0
+        self.t0 = time.monotonic()
+        self.tty = sys.stderr.isatty()
+
+    def show(self, text: str, advance: bool = False) -> None:
+        if advance:
+            self.done += 1
+        el = time.monotonic() - self.t0
+        eta = el / self.done * (self.total - self.done) if self.done else float("nan")
+        width = 20
+        fill = int(width * self.done / max(1, self.total))
+        bar = "#" * fill + "." * (width - fill)
+        eta_s = f"{eta / 60:4.1f} min" if eta == eta else "  ?"
+        line = f"[{bar}] {self.done}/{self.total} {text}  elapsed {el / 60:.1f} min, eta {eta_s}"
+        if self.tty:
+            print("\r" + line[:160].ljust(160), end="", file=sys.stderr, flush=True)
+        elif advance:
+            print(line, file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.tty:
+            print(file=sys.stderr)
+
+
+def _configs(args: argparse.Namespace) -> tuple[Any, Any]:
+    from hexdob_gcs.config import load_controller_config, load_vehicle_config
+
+    return load_vehicle_config(args.vehicle_config), load_controller_config(args.controller_config)
+
+
+async def _suite(args: argparse.Namespace) -> dict[str, Any]:
+    from hexdob_gcs.bench import report
+    from hexdob_gcs.bench.runs import (
+        CONTROLLERS,
+        EXTRA_CONTROLLERS,
+        LOCKSTEP_PERIOD_S,
+        RunSpec,
+        fly,
+    )
+    from hexdob_gcs.bench.scenarios import load_scenario, load_suite
+
+    scenarios = [s.with_duration(args.duration) for s in load_suite(_split(args.scenario) or None)]
+    controllers = _split(args.controller) or list(CONTROLLERS)
+    for c in controllers:
+        if c not in CONTROLLERS + EXTRA_CONTROLLERS:
+            raise ConfigError("--controller", f"unknown controller {c!r}; known: {', '.join(CONTROLLERS + EXTRA_CONTROLLERS)}")
+    if args.seeds < 1:
+        raise ConfigError("--seeds", f"must be at least 1, got {args.seeds}")
+    seeds = list(range(args.seed_base, args.seed_base + args.seeds))
+    vcfg, ccfg = _configs(args)
+
+    plan = [RunSpec(s, c, seed) for s in scenarios for seed in seeds for c in controllers]
+    extra: list[tuple[str, RunSpec]] = []
+    if args.plot:
+        sines = next((s for s in scenarios if s.name == "thesis-sines"), None) or \
+            load_scenario("thesis-sines").with_duration(args.duration)
+        tether = next((s for s in scenarios if s.name == "tether-pull"), None) or \
+            load_scenario("tether-pull").with_duration(args.duration)
+        extra.append(("sines_no_dob", RunSpec(sines, "dob-off", seeds[0])))
+        if not any(p.scenario.name == "thesis-sines" and p.controller == "dob" and p.seed == seeds[0] for p in plan):
+            extra.append(("sines_dob", RunSpec(sines, "dob", seeds[0])))
+        extra.append(("toggle", RunSpec(tether, "dob", seeds[0], dob_on_at_s=0.5 * tether.duration_s)))
+
+    prog = Progress(len(plan) + len(extra))
+    runs: list[dict[str, Any]] = []
+    keep: dict[str, Any] = {}
+    traces_dir = Path(args.traces) if args.traces else None
+    if traces_dir:
+        traces_dir.mkdir(parents=True, exist_ok=True)
+    for tag, spec in [(None, p) for p in plan] + [(t, p) for t, p in extra]:
+        label = f"{spec.scenario.name} {spec.controller} seed {spec.seed}" + (f" ({tag})" if tag else "")
+        prog.show(label)
+        t0 = time.monotonic()
+        try:
+            res = await fly(spec, backend=args.backend, timeout_s=args.run_timeout,
+                            vehicle_cfg=vcfg, ctrl_cfg=ccfg)
+        except Exception as exc:  # a failed run is a record, not the end of the bench
+            err = f"{type(exc).__name__}: {exc}"
+            if tag is None:
+                runs.append(report.run_record(spec.scenario.name, spec.controller, spec.seed, None,
+                                              tracking=spec.scenario.tracking, sim_s=0.0,
+                                              wall_s=time.monotonic() - t0, error=err))
+            prog.show(f"{label}: FAILED {err}", advance=True)
+            print(f"\nbench: {label} failed: {err}", file=sys.stderr)
+            continue
+        m = res.metrics
+        if tag is None:
+            runs.append(report.run_record(spec.scenario.name, spec.controller, spec.seed, m.as_dict(),
+                                          tracking=spec.scenario.tracking, sim_s=res.sim_s, wall_s=res.wall_s))
+        if traces_dir:
+            res.trace.save(str(traces_dir / f"{spec.scenario.name}_{spec.controller}_{spec.seed}{'_' + tag if tag else ''}.npz"))
+        if spec.seed == seeds[0]:
+            if tag:
+                keep[tag] = res.trace
+            elif spec.scenario.name == "thesis-sines" and spec.controller == "dob":
+                keep["sines_dob"] = res.trace
+        prim = m.track_mean_3d_m if spec.scenario.tracking else m.rms_xy_m
+        prog.show(f"{label}: {prim:.3f} m ({res.sim_s / max(res.wall_s, 1e-9):.1f}x)", advance=True)
+    prog.close()
+
+    config = {
+        "scenarios": [s.name for s in scenarios],
+        "controllers": controllers,
+        "seeds": seeds,
+        "duration_s": args.duration,
+        "backend": args.backend,
+        "lockstep": True,
+        "lockstep_period_s": LOCKSTEP_PERIOD_S,
+        "git": args._git_sha,
+    }
+    cmd = "hexdob-gcs bench " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if len(sys.argv) > 1 else "hexdob-gcs bench"
+    doc = report.build_report(runs, config, cmd)
+    if args.plot:
+        from hexdob_gcs.bench import plots
+
+        try:
+            paths = plots.draw_all(Path(args.plot), sines_no_dob=keep.get("sines_no_dob"),
+                                   sines_dob=keep.get("sines_dob"), toggle=keep.get("toggle"))
+            doc["plots"] = [str(p) for p in paths]
+        except plots.PlotUnavailable as exc:
+            print(f"hexdob-gcs bench: {exc}", file=sys.stderr)
+            doc["plots"] = []
+    return doc
+
+
+def _write_json(path: str, text: str) -> None:
+    if path == "-":
+        print(text)
+        return
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(text + "\n", encoding="utf-8")
+
+
+def run(args: argparse.Namespace) -> int:
+    from hexdob_gcs.bench import report
+
+    if args.compute:
+        from hexdob_gcs.bench import compute
+
+        doc = asyncio.run(compute.run_compute(args))
+        print(compute.format_compute(doc), file=sys.stdout if args.json != "-" else sys.stderr)
+        if args.json:
+            _write_json(args.json, report.dumps(doc))
+        return 0
+    args._git_sha = report.git_sha(Path(__file__).resolve().parents[2])
+    doc = asyncio.run(_suite(args))
+    out = sys.stderr if args.json == "-" else sys.stdout
+    print(report.table(doc["summary"]), file=out)
+    if doc["goals"]:
+        print("goals:\n" + report.goals_text(doc["goals"]), file=out)
+    for p in doc.get("plots", []):
+        print(f"plot: {p}", file=out)
+    if args.json:
+        _write_json(args.json, report.dumps(doc))
+    failed = sum(1 for r in doc["runs"] if not r["ok"])
+    if failed:
+        print(f"hexdob-gcs bench: {failed} run(s) failed (see 'error' in the JSON)", file=sys.stderr)
+        return 1
+    return 0

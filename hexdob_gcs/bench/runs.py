@@ -1,0 +1,240 @@
+"""Fly one benchmark run: a (scenario, controller, seed) against the SITL in lockstep.
+
+Every run starts a fresh SITL process (``sitl.launcher.SitlProcess``, lockstep, the
+scenario's wind file and the run's seed), connects with the pymavlink backend
+(``hexdob_gcs.link.open_link``) and flies the project's own control loop
+(``hexdob_gcs.runner.ControlLoop``, on the vehicle's clock) with a controller made by
+``hexdob_gcs.control.controller.make_controller``. The controller is wrapped by
+:class:`BenchController`, which
+
+- sets the setpoint from vehicle time (take-off ramp, then the scenario's path),
+- feeds the ``oracle`` the SITL's true disturbance (DEBUG_VECT ``WIND_TRUE``, the link's
+  ``Snapshot.truth``) through ``set_disturbance_feedforward`` before each update,
+- keeps the DOB off (and d̂ frozen at 0) during take-off and turns it on at record
+  time 0 (or at ``dob_on_at_s`` for the Fig. 7.2 flight),
+- records one :class:`~hexdob_gcs.bench.metrics.Trace` row per control period.
+
+In lockstep the same seed gives the same wind for every controller: the wind is a
+function of simulated time and the seed, and the take-off lasts a fixed simulated time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from hexdob_gcs import frames
+from hexdob_gcs.bench.metrics import RunMetrics, Trace, compute_metrics
+from hexdob_gcs.bench.scenarios import Scenario
+from hexdob_gcs.types import AttitudeTarget, ControlDiagnostics, Setpoint, VehicleState
+
+CONTROLLERS: tuple[str, ...] = ("dob", "dob-thesis", "pid", "pid-noi", "oracle")
+"""The default comparison (BENCHMARKS.md)."""
+EXTRA_CONTROLLERS: tuple[str, ...] = ("dob-off",)
+"""``dob-off``: the ``dob`` controller with its DOB disabled all flight (plots)."""
+
+CLIMB_M_S = 2.0
+"""Take-off reference climb rate (m/s): the vehicle then holds the start point."""
+LOCKSTEP_PERIOD_S = 0.01
+
+
+@dataclass
+class RunSpec:
+    """What to fly. ``dob_on_at_s``: record time the DOB is enabled (default 0)."""
+
+    scenario: Scenario
+    controller: str
+    seed: int
+    dob_on_at_s: float = 0.0
+
+
+@dataclass
+class RunResult:
+    spec: RunSpec
+    trace: Trace
+    metrics: RunMetrics
+    has_dob: bool
+    sim_s: float
+    wall_s: float
+
+
+class BenchController:
+    """A project controller with the bench's setpoint, oracle feed, DOB switch and recorder.
+
+    Everything it does not define is delegated to the wrapped controller, so the control
+    loop (watchdog: ``hold_level``, ``set_dob_frozen``; ...) sees the real one.
+    """
+
+    def __init__(self, inner: Any, spec: RunSpec, truth_source: Any, *, oracle: bool,
+                 dob_allowed: bool = True) -> None:
+        self.inner = inner
+        self.spec = spec
+        self._truth_source = truth_source  # callable -> WindTruth | None
+        self._oracle = oracle
+        self._dob_allowed = dob_allowed and bool(getattr(inner, "has_dob", False))
+        self._t_start_s: float | None = None
+        self._z0_m = 0.0
+        self.rows: dict[str, list[Any]] = {k: [] for k in (
+            "t_s", "position_ned_m", "setpoint_ned_m", "d_hat_m_s2", "d_true_m_s2", "u_r_m_s2",
+            "u_m_s2", "tilt_cmd_deg", "tilt_actual_deg", "roll_deg", "pitch_deg", "thrust_norm",
+            "saturated", "dob_on")}
+        self.done = asyncio.Event()
+        self.last_t_s = math.nan
+        self.truth_age_max_s = 0.0
+        self._dob_live = False
+        if bool(getattr(inner, "has_dob", False)):
+            # Take-off without the DOB, and with d̂ held at 0: at record time 0 the
+            # observer starts from zero, a true step for the settling metric (thesis
+            # Fig. 6.3), and ground contact is never learnt as a disturbance.
+            inner.set_dob_enabled(False)
+            inner.set_dob_frozen(True)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
+
+    @property
+    def t0_s(self) -> float | None:
+        """Vehicle time (s) of record time 0, once the first update happened."""
+        return None if self._t_start_s is None else self._t_start_s + self.spec.scenario.takeoff_s
+
+    def setpoint_for(self, t_rec_s: float) -> Setpoint:
+        scn = self.spec.scenario
+        if t_rec_s >= 0.0:
+            return scn.setpoint_at(t_rec_s)
+        x, y, z = scn.start_ned_m
+        t_climb = t_rec_s + scn.takeoff_s
+        zr = max(z, self._z0_m - CLIMB_M_S * t_climb)
+        vz = -CLIMB_M_S if zr > z else 0.0
+        return Setpoint(position_ned_m=(x, y, zr), velocity_ned_m_s=(0.0, 0.0, vz),
+                        yaw_rad=scn.setpoint_at(0.0).yaw_rad)
+
+    def update(self, dt_s: float, state: VehicleState, setpoint: Setpoint
+               ) -> tuple[AttitudeTarget, ControlDiagnostics]:
+        if self._t_start_s is None:
+            self._t_start_s = state.t_s
+            self._z0_m = state.position_ned_m[2]
+        t0 = self._t_start_s + self.spec.scenario.takeoff_s
+        t_rec = state.t_s - t0
+        sp = self.setpoint_for(t_rec)
+        truth = self._truth_source()
+        if truth is not None:
+            d_true = (float(truth.accel_ned_m_s2[0]), float(truth.accel_ned_m_s2[1]))
+            self.truth_age_max_s = max(self.truth_age_max_s, abs(state.t_s - truth.t_s)) if t_rec >= 0 else 0.0
+        else:
+            d_true = (math.nan, math.nan)
+        if self._oracle:
+            self.inner.set_disturbance_feedforward(d_true if truth is not None else None)
+        if self._dob_allowed and not self._dob_live and t_rec >= self.spec.dob_on_at_s:
+            self.inner.set_dob_frozen(False)
+            self.inner.set_dob_enabled(True)
+            self._dob_live = True
+        target, diag = self.inner.update(dt_s, state, sp)
+        self._record(t_rec, state, sp, target, diag, d_true)
+        self.last_t_s = t_rec
+        if t_rec >= self.spec.scenario.duration_s:
+            self.done.set()
+        return target, diag
+
+    def _record(self, t_rec: float, state: VehicleState, sp: Setpoint, target: AttitudeTarget,
+                diag: ControlDiagnostics, d_true: tuple[float, float]) -> None:
+        r = self.rows
+        roll, pitch, _ = frames.euler_from_quat(state.q_wxyz)
+        r["t_s"].append(t_rec)
+        r["position_ned_m"].append(state.position_ned_m)
+        r["setpoint_ned_m"].append(sp.position_ned_m)
+        r["d_hat_m_s2"].append(diag.d_hat_m_s2)
+        r["d_true_m_s2"].append(d_true)
+        r["u_r_m_s2"].append(diag.u_r_m_s2)
+        r["u_m_s2"].append(diag.u_m_s2)
+        r["tilt_cmd_deg"].append(diag.tilt_deg)
+        r["tilt_actual_deg"].append(math.degrees(frames.tilt_rad(state.q_wxyz)))
+        r["roll_deg"].append(math.degrees(roll))
+        r["pitch_deg"].append(math.degrees(pitch))
+        r["thrust_norm"].append(target.thrust_norm)
+        r["saturated"].append(bool(diag.tilt_saturated or diag.thrust_saturated))
+        r["dob_on"].append(bool(diag.dob_enabled))
+
+
+def make_bench_controller(name: str, spec: RunSpec, truth_source: Any, *, dt_s: float,
+                          vehicle_cfg: Any = None, ctrl_cfg: Any = None) -> BenchController:
+    """``make_controller(name)`` (``dob-off`` = ``dob`` with the DOB never enabled), wrapped."""
+    from hexdob_gcs.config import load_controller_config, load_vehicle_config
+    from hexdob_gcs.control.controller import make_controller
+
+    vcfg = vehicle_cfg if vehicle_cfg is not None else load_vehicle_config()
+    ccfg = ctrl_cfg if ctrl_cfg is not None else load_controller_config()
+    base = "dob" if name == "dob-off" else name
+    inner = make_controller(base, vcfg, ccfg, dt_s)
+    return BenchController(inner, spec, truth_source, oracle=(base == "oracle"),
+                           dob_allowed=(name != "dob-off"))
+
+
+async def _start_offboard(link: Any, loop: Any, loop_task: asyncio.Task[Any], timeout_s: float) -> None:
+    """Arm and switch to OFFBOARD while the loop streams setpoints (PX4 wants them first)."""
+    from hexdob_gcs.types import FlightMode
+
+    await link.arm()
+    deadline = time.monotonic() + timeout_s
+    last: Exception | None = None
+    while time.monotonic() < deadline:
+        if loop_task.done():
+            loop_task.result()
+        try:
+            await link.set_mode(FlightMode.OFFBOARD)
+            return
+        except Exception as exc:  # refused until setpoints stream: retry
+            last = exc
+            await asyncio.sleep(0.05)
+    raise RuntimeError(f"OFFBOARD not accepted within {timeout_s} s: {last}")
+
+
+async def fly(spec: RunSpec, *, backend: str = "pymavlink", timeout_s: float | None = None,
+              vehicle_cfg: Any = None, ctrl_cfg: Any = None) -> RunResult:
+    """Fly one run against a fresh lockstep SITL and return its trace and metrics."""
+    from sitl.launcher import SitlProcess
+
+    from hexdob_gcs.link import open_link
+    from hexdob_gcs.runner import ControlLoop
+
+    scn = spec.scenario
+    sim_total = scn.takeoff_s + scn.duration_s
+    budget = timeout_s if timeout_s is not None else 60.0 + 2.0 * sim_total
+    t_wall0 = time.monotonic()
+    async with SitlProcess(wind=scn.wind_arg(), seed=spec.seed, lockstep=True) as sitl:
+        url = sitl.client_url if backend == "pymavlink" else sitl.mavsdk_url
+        async with open_link(url, backend) as link:
+            await link.wait_vehicle(timeout_s=15.0)
+            ctl = make_bench_controller(spec.controller, spec, lambda: link.snapshot.truth,
+                                        dt_s=LOCKSTEP_PERIOD_S, vehicle_cfg=vehicle_cfg,
+                                        ctrl_cfg=ctrl_cfg)
+            loop = ControlLoop(link, ctl, rate_hz=1.0 / LOCKSTEP_PERIOD_S, clock="vehicle")
+            loop.setpoint = Setpoint(position_ned_m=scn.start_ned_m)
+            task = asyncio.create_task(loop.run())
+            try:
+                await _start_offboard(link, loop, task, timeout_s=15.0)
+                done = asyncio.create_task(ctl.done.wait())
+                finished, _ = await asyncio.wait({done, task}, timeout=budget,
+                                                 return_when=asyncio.FIRST_COMPLETED)
+                if task in finished:
+                    task.result()
+                    raise RuntimeError("control loop ended before the flight was complete")
+                if done not in finished:
+                    done.cancel()
+                    raise TimeoutError(
+                        f"run did not finish in {budget:.0f} s wall (reached record t = {ctl.last_t_s:.1f} s)"
+                    )
+            finally:
+                loop.stop()
+                try:
+                    await asyncio.wait_for(task, 5.0)
+                except (TimeoutError, asyncio.CancelledError, Exception):
+                    task.cancel()
+    wall = time.monotonic() - t_wall0
+    trace = Trace.from_rows(ctl.rows)
+    has_dob = bool(getattr(ctl.inner, "has_dob", False)) and spec.controller != "dob-off"
+    metrics = compute_metrics(trace, scn.warmup_s, has_dob=has_dob)
+    sim = float(trace.t_s[-1] - trace.t_s[0]) if len(trace) else 0.0
+    return RunResult(spec, trace, metrics, has_dob, sim, wall)
