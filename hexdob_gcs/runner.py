@@ -667,11 +667,6 @@ class ControlLoop:
             self._c.latencies_s.append(now - arrival_mono)
         self._c.sent += 1
         self._last_target = target
-        if self.tlog is not None and state is not None and hasattr(self.tlog, "write_target"):
-            try:
-                self.tlog.write_target(state.t_s, target)
-            except Exception as exc:
-                self._problem(f"tlog write failed: {exc!r}")
         return True
 
     async def _period(self, state: VehicleState, dt_s: float) -> None:
@@ -720,6 +715,14 @@ class ControlLoop:
         setpoint = self._setpoint
 
         diag: ControlDiagnostics | None = None
+        if getattr(self.controller, "is_oracle", False):
+            # The oracle cancels the SITL's true disturbance (benchmark reference only).
+            truth = self.link.snapshot.truth
+            ff = (truth.accel_ned_m_s2[0], truth.accel_ned_m_s2[1]) if truth is not None else None
+            try:
+                self.controller.set_disturbance_feedforward(ff)  # type: ignore[attr-defined]
+            except Exception as exc:
+                self._problem(f"oracle feedforward rejected: {exc!r}")
         if not self._engaged:
             target = await self._send_idle_or_hold(state)
             self._finish(state, setpoint, target, None, prev_period, arrival)

@@ -247,6 +247,15 @@ class TlogWriter:
         )
         self.write_packet(msg.pack(self._mav), t_unix_s)
 
+    def write_truth(self, t_vehicle_s: float, accel_ned_m_s2: tuple[float, float, float],
+                    t_unix_s: float | None = None, *, source_system: int = 1) -> None:
+        """Re-encode the SITL's true disturbance as its DEBUG_VECT ``WIND_TRUE`` (m/s², NED)."""
+        if self._f is None:
+            return
+        mav = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=1)
+        msg = mav.debug_vect_encode(b"WIND_TRUE", max(0, int(t_vehicle_s * 1e6)), *map(_f32, accel_ned_m_s2))
+        self.write_packet(msg.pack(mav), t_unix_s)
+
     # -- durability ----------------------------------------------------------------------
     def _maybe_flush(self) -> None:
         now = self._clock()

@@ -1,0 +1,599 @@
+"""An async Python API for scripts: connect, take off, fly, hold, land.
+
+::
+
+    import asyncio
+    from hexdob_gcs.api import connect
+
+    async def main():
+        async with connect("udpin:127.0.0.1:14540") as vehicle:
+            await vehicle.takeoff(2.0)
+            await vehicle.hold(30)
+            await vehicle.land()
+
+    asyncio.run(main())
+
+``connect`` opens the link, waits for the vehicle, builds the controller
+(:func:`hexdob_gcs.control.controller.make_controller`), starts the
+:class:`~hexdob_gcs.runner.ControlLoop` and yields a :class:`Vehicle`. The app flies
+everything itself with attitude targets in OFFBOARD (ArduPilot: GUIDED_NOGPS with
+normalized thrust): :meth:`Vehicle.takeoff` streams setpoints first, then switches the
+mode, then arms (PX4's order), then climbs.
+
+Durations (``hold(30)``, ``settle_s``) are **vehicle** time, so a lockstep SITL flies
+them faster than real time. On leaving the ``async with`` (normally, on an exception or
+Ctrl-C) a vehicle still in the air is switched to HOLD (PX4 AUTO.LOITER / ArduPilot
+LOITER) or LAND (``on_exit``) while the stream still runs, then the stream stops and
+the link and the log close.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hexdob_gcs.link.base import CommandDenied, LinkError, VehicleLink
+from hexdob_gcs.mission import (
+    HoldReference,
+    LineReference,
+    PathReference,
+    Reference,
+    horizontal_error_m,
+)
+from hexdob_gcs.runner import ControlLoop, LoopSample, Watchdog
+from hexdob_gcs.types import FlightMode, Heartbeat, LandedState, Setpoint, StatusText, Vec3
+
+log = logging.getLogger(__name__)
+
+ON_EXIT = ("hold", "land", "none")
+
+
+class FlightAborted(RuntimeError):
+    """A step could not finish: the vehicle left OFFBOARD, disarmed, or telemetry was lost."""
+
+
+@dataclass
+class StepStats:
+    """What one step did (vehicle time, m, m/s²)."""
+
+    index: int
+    name: str
+    dob: bool
+    t_start_s: float = math.nan
+    t_end_s: float = math.nan
+    completed: bool = False
+    error: str = ""
+    n: int = 0
+    sum_sq_err_m2: float = 0.0
+    max_err_m: float = 0.0
+    dhat_n: int = 0
+    dhat_sum: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    dhat_max_m_s2: float = 0.0
+    dhat_err_sq: float = 0.0  # vs the SITL's truth, when known
+    dhat_err_n: int = 0
+    max_tilt_deg: float = 0.0
+    watchdog_periods: int = 0
+
+    def add(self, sample: LoopSample) -> None:
+        if sample.state is None:
+            return
+        if not math.isfinite(self.t_start_s):
+            self.t_start_s = sample.t_s
+        self.t_end_s = sample.t_s
+        if sample.watchdog is not Watchdog.OK:
+            self.watchdog_periods += 1
+        if sample.diag is None:
+            return
+        err = horizontal_error_m(sample.state.position_ned_m, sample.setpoint)
+        self.n += 1
+        self.sum_sq_err_m2 += err * err
+        self.max_err_m = max(self.max_err_m, err)
+        d = sample.diag.d_hat_m_s2
+        self.dhat_n += 1
+        self.dhat_sum[0] += d[0]
+        self.dhat_sum[1] += d[1]
+        self.dhat_max_m_s2 = max(self.dhat_max_m_s2, math.hypot(*d))
+        self.max_tilt_deg = max(self.max_tilt_deg, sample.diag.tilt_deg)
+        if sample.truth is not None:
+            w = sample.truth.accel_ned_m_s2
+            self.dhat_err_sq += (d[0] - w[0]) ** 2 + (d[1] - w[1]) ** 2
+            self.dhat_err_n += 1
+
+    @property
+    def duration_s(self) -> float:
+        return self.t_end_s - self.t_start_s
+
+    @property
+    def rms_err_m(self) -> float:
+        return math.sqrt(self.sum_sq_err_m2 / self.n) if self.n else math.nan
+
+    @property
+    def dhat_mean_m_s2(self) -> tuple[float, float]:
+        if not self.dhat_n:
+            return (math.nan, math.nan)
+        return (self.dhat_sum[0] / self.dhat_n, self.dhat_sum[1] / self.dhat_n)
+
+    @property
+    def dhat_rms_err_m_s2(self) -> float:
+        return math.sqrt(self.dhat_err_sq / self.dhat_err_n) if self.dhat_err_n else math.nan
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "index": self.index,
+            "name": self.name,
+            "dob": self.dob,
+            "completed": self.completed,
+            "error": self.error,
+            "t_start_s": self.t_start_s,
+            "duration_s": self.duration_s,
+            "periods": self.n,
+            "rms_horizontal_error_m": self.rms_err_m,
+            "max_horizontal_error_m": self.max_err_m,
+            "dhat_mean_m_s2": list(self.dhat_mean_m_s2),
+            "dhat_max_m_s2": self.dhat_max_m_s2,
+            "dhat_rms_error_vs_truth_m_s2": self.dhat_rms_err_m_s2,
+            "max_tilt_deg": self.max_tilt_deg,
+            "watchdog_periods": self.watchdog_periods,
+        }
+
+
+@dataclass(frozen=True)
+class VehicleEvent:
+    """Something the vehicle said or did that the summary reports (monotonic time)."""
+
+    t_mono_s: float
+    kind: str  # "statustext" | "mode" | "armed" | "watchdog"
+    text: str
+    severity: int = 6
+
+
+class Vehicle:
+    """A connected vehicle flown by the app's control loop (see the module doc)."""
+
+    def __init__(self, link: VehicleLink, loop: ControlLoop, *, on_exit: str = "hold") -> None:
+        if on_exit not in ON_EXIT:
+            raise ValueError(f"on_exit = {on_exit!r}: use one of {', '.join(ON_EXIT)}")
+        self.link = link
+        self.loop = loop
+        self.on_exit = on_exit
+        self.steps: list[StepStats] = []
+        self.events: list[VehicleEvent] = []
+        self.ground_down_m: float | None = None
+        self._step: StepStats | None = None
+        self._flying = False  # we put it in OFFBOARD and armed it
+        self._last_mode: FlightMode | None = None
+        self._last_armed: bool | None = None
+        self._last_watchdog = Watchdog.OK
+        self._remove = [link.add_listener(self._on_event), loop.add_sample_listener(self._on_sample)]
+
+    # -- bookkeeping ---------------------------------------------------------------------
+    def _on_event(self, event: Any) -> None:
+        if isinstance(event, StatusText):
+            self.events.append(VehicleEvent(event.t_mono_s, "statustext", event.text, event.severity))
+        elif isinstance(event, Heartbeat):
+            if self._last_mode is not None and event.mode is not self._last_mode:
+                self.events.append(VehicleEvent(event.t_mono_s, "mode", f"{self._last_mode.value} -> {event.mode.value}"))
+            if self._last_armed is not None and event.armed != self._last_armed:
+                self.events.append(VehicleEvent(event.t_mono_s, "armed", "armed" if event.armed else "disarmed"))
+            self._last_mode, self._last_armed = event.mode, event.armed
+
+    def _on_sample(self, sample: LoopSample) -> None:
+        if sample.watchdog is not self._last_watchdog:
+            self.events.append(
+                VehicleEvent(sample.mono_s, "watchdog", f"app watchdog {self._last_watchdog.name} -> {sample.watchdog.name}"
+                             f" (telemetry {sample.telemetry_age_s:.2f} s old)", 4)
+            )
+            self._last_watchdog = sample.watchdog
+        if self._step is not None:
+            self._step.add(sample)
+
+    def failsafes(self) -> list[VehicleEvent]:
+        """Events that mean something took over from the app: failsafe texts, mode
+        changes away from OFFBOARD we did not ask for, the app's own watchdog."""
+        out = []
+        for e in self.events:
+            low = e.text.lower()
+            if e.kind == "watchdog" or (e.kind == "statustext" and ("failsafe" in low or "lost" in low or e.severity <= 3)) or e.kind == "mode" and e.text.startswith(FlightMode.OFFBOARD.value) and self._flying:
+                out.append(e)
+        return out
+
+    def _begin(self, name: str) -> StepStats:
+        self._end(True)
+        dob = bool(getattr(self.loop.controller, "dob_enabled", False))
+        st = StepStats(len(self.steps), name, dob)
+        self.steps.append(st)
+        self._step = st
+        return st
+
+    def _end(self, completed: bool, error: str = "") -> None:
+        if self._step is not None:
+            self._step.completed = completed
+            self._step.error = error
+        self._step = None
+
+    # -- state -----------------------------------------------------------------------
+    @property
+    def position_ned_m(self) -> Vec3 | None:
+        st = self.link.snapshot.state
+        return st.position_ned_m if st else None
+
+    @property
+    def armed(self) -> bool:
+        return self.link.snapshot.status.armed
+
+    def set_dob(self, enabled: bool) -> None:
+        """Switch the DOB correction on or off (bumpless, at the next period)."""
+        self.loop.set_dob(enabled)
+
+    def _check_flying(self) -> None:
+        if self.loop.watchdog is Watchdog.STOPPED:
+            raise FlightAborted("telemetry lost: the app stopped its setpoint stream (vehicle failsafe in charge)")
+        if not self.loop.running:
+            raise FlightAborted("the control loop is not running")
+        if not self._flying:
+            return
+        status = self.link.snapshot.status
+        if not status.armed:
+            raise FlightAborted(f"the vehicle disarmed{self._why()}")
+        if status.mode not in (FlightMode.OFFBOARD, FlightMode.UNKNOWN):
+            raise FlightAborted(f"the vehicle left OFFBOARD for {status.mode.value}{self._why()}")
+
+    def _why(self) -> str:
+        texts = [e.text for e in self.events if e.kind == "statustext"]
+        return f" ({texts[-1]})" if texts else ""
+
+    async def _wait(self, done: Callable[[LoopSample], bool], timeout_s: float, what: str) -> LoopSample:
+        """Wait for ``done(sample)`` while checking every period that the flight is healthy."""
+        self._check_flying()
+        problem: list[str] = []
+
+        def pred(s: LoopSample) -> bool:
+            try:
+                self._check_flying()
+            except FlightAborted as exc:
+                problem.append(str(exc))
+                return True
+            return done(s)
+
+        try:
+            sample = await self.loop.wait_for(pred, timeout_s)
+        except TimeoutError:
+            raise FlightAborted(f"{what}: not done within {timeout_s:.0f} s (wall clock)") from None
+        except RuntimeError as exc:
+            raise FlightAborted(f"{what}: {exc}") from None
+        if problem:
+            raise FlightAborted(f"{what}: {problem[0]}")
+        return sample
+
+    async def _fly(self, name: str, reference: Reference, duration_s: float, *,
+                   done: Callable[[LoopSample], bool] | None = None, timeout_s: float | None = None) -> StepStats:
+        """Follow ``reference``; finish when its time has passed and ``done`` holds."""
+        st = self._begin(name)
+        self.loop.set_reference(reference)
+        wall = timeout_s if timeout_s is not None else 30.0 + 5.0 * duration_s
+
+        def finished(s: LoopSample) -> bool:
+            el = self.loop.reference_elapsed_s
+            return math.isfinite(el) and el >= duration_s and (done is None or done(s))
+
+        try:
+            await self._wait(finished, wall, name)
+        except BaseException as exc:
+            self._end(False, str(exc) or type(exc).__name__)
+            raise
+        self._end(True)
+        return st
+
+    def _here(self) -> Vec3:
+        sp = self.loop.setpoint
+        st = self.link.snapshot.state
+        if self.loop.engaged or st is None:
+            return sp.position_ned_m
+        return st.position_ned_m
+
+    # -- actions ------------------------------------------------------------------------
+    async def start_offboard(self, *, stream_s: float = 0.5, timeout_s: float = 10.0) -> None:
+        """Stream idle setpoints, switch to OFFBOARD, arm (PX4's order). Idempotent.
+
+        Raises :class:`CommandDenied` with the vehicle's reason if mode or arming is refused.
+        """
+        if self._flying:
+            return
+        st0 = await self.link.next_state(-math.inf, timeout_s=timeout_s)
+        # PX4 accepts OFFBOARD only after setpoints have streamed (> 2 Hz) for a while.
+        t_need = st0.t_s + stream_s
+        mono_need = time.monotonic() + min(stream_s, 0.5)
+        await self.loop.wait_for(lambda s: s.t_s >= t_need and time.monotonic() >= mono_need, timeout_s)
+        await self.link.set_mode(FlightMode.OFFBOARD)
+        if not self.link.snapshot.status.armed:
+            await self.link.arm()
+        self._flying = True
+
+    async def takeoff(self, alt_m: float = 2.0, *, climb_speed_m_s: float = 0.5, settle_s: float = 1.0,
+                      timeout_s: float | None = None) -> StepStats:
+        """Arm in OFFBOARD and climb ``alt_m`` (m) above the current point, then settle."""
+        if not (math.isfinite(alt_m) and 0.2 <= alt_m <= 100.0):
+            raise ValueError(f"takeoff alt_m = {alt_m}: must be within [0.2, 100] m")
+        state = await self.link.next_state(-math.inf, timeout_s=10.0)
+        start = state.position_ned_m
+        if self.ground_down_m is None:
+            self.ground_down_m = start[2]
+        if not self.loop.engaged:
+            self.loop.setpoint = Setpoint(start, yaw_rad=0.0)
+        await self.start_offboard()
+        here = self._here() if self.loop.engaged else start
+        top = (here[0], here[1], start[2] - alt_m)
+        ref = LineReference(here, top, speed_m_s=1.0, climb_speed_m_s=climb_speed_m_s)
+        self.loop.set_reference(ref)
+        self.loop.engage()
+        return await self._fly("takeoff", ref, ref.duration_s + settle_s, timeout_s=timeout_s)
+
+    async def goto(self, north_m: float, east_m: float, down_m: float, *, speed_m_s: float = 1.0,
+                   climb_speed_m_s: float = 0.5, tolerance_m: float = 0.3, settle_s: float = 1.0,
+                   timeout_s: float | None = None) -> StepStats:
+        """Fly a straight line to the NED point (m) within the speed limits (m/s)."""
+        target = (float(north_m), float(east_m), float(down_m))
+        if not all(math.isfinite(v) for v in target):
+            raise ValueError(f"goto target {target} has a non-finite value")
+        ref = LineReference(self._here(), target, speed_m_s=speed_m_s, climb_speed_m_s=climb_speed_m_s)
+
+        def near(s: LoopSample) -> bool:
+            return s.state is not None and math.dist(s.state.position_ned_m, target) <= tolerance_m
+
+        return await self._fly("goto", ref, ref.duration_s + settle_s, done=near, timeout_s=timeout_s)
+
+    async def hold(self, duration_s: float) -> StepStats:
+        """Hold the current reference point for ``duration_s`` (vehicle time, s)."""
+        if not (math.isfinite(duration_s) and duration_s >= 0.0):
+            raise ValueError(f"hold duration_s = {duration_s}: must be >= 0")
+        return await self._fly("hold", HoldReference(self._here(), self.loop.setpoint.yaw_rad), duration_s)
+
+    async def path(self, shape: str = "figure8", *, size_m: float = 1.5, period_s: float = 16.0,
+                   laps: int = 1) -> StepStats:
+        """Fly a closed path (``figure8``, ``circle``, ``line``) from the current point."""
+        ref = PathReference(self._here(), shape, size_m, period_s, laps, self.loop.setpoint.yaw_rad)
+        return await self._fly(f"path:{shape}", ref, ref.duration_s)
+
+    async def figure8(self, size_m: float = 1.5, period_s: float = 16.0, laps: int = 1) -> StepStats:
+        """A figure-8: ``size_m`` north either side, half of it east, one lap per ``period_s``."""
+        return await self.path("figure8", size_m=size_m, period_s=period_s, laps=laps)
+
+    async def land(self, *, descent_speed_m_s: float = 0.5, disarm: bool = True,
+                   timeout_s: float = 60.0) -> StepStats:
+        """Descend at ``descent_speed_m_s`` until on the ground, then idle and disarm."""
+        here = self._here()
+        ground = self.ground_down_m if self.ground_down_m is not None else here[2] + 100.0
+        # aim a little below the ground so the vehicle settles on it, not above it
+        bottom = (here[0], here[1], ground + 0.3)
+        ref = LineReference(here, bottom, speed_m_s=1.0, climb_speed_m_s=descent_speed_m_s)
+        still_since: list[float] = []
+
+        def landed(s: LoopSample) -> bool:
+            if self.link.snapshot.status.landed_state is LandedState.ON_GROUND:
+                return True
+            st = s.state
+            if st is None:
+                return False
+            on_ground = (self.ground_down_m is not None and st.position_ned_m[2] > self.ground_down_m - 0.08
+                         and abs(st.velocity_ned_m_s[2]) < 0.1)
+            if not on_ground:
+                still_since.clear()
+                return False
+            if not still_since:
+                still_since.append(st.t_s)
+            return st.t_s - still_since[0] >= 0.5
+
+        st = self._begin("land")
+        self.loop.set_reference(ref)
+        try:
+            await self._wait(landed, timeout_s, "land")
+        except BaseException as exc:
+            self._end(False, str(exc) or type(exc).__name__)
+            raise
+        self.loop.disengage()
+        self._end(True)
+        if disarm:
+            # idle for a moment so the motors spin down before the disarm
+            t0 = self.loop.last_sample.t_s if self.loop.last_sample else -math.inf
+            with contextlib.suppress(TimeoutError, RuntimeError):
+                await self.loop.wait_for(lambda s: s.t_s >= t0 + 0.3, 5.0)
+            await self.link.disarm()
+            self._flying = False
+        return st
+
+    async def release(self, mode: str | None = None, timeout_s: float = 5.0) -> None:
+        """Hand the vehicle back: HOLD/LAND (``mode`` or ``on_exit``) while still streaming."""
+        mode = self.on_exit if mode is None else mode
+        if mode == "none" or not self._flying:
+            return
+        status = self.link.snapshot.status
+        if not status.armed or status.landed_state is LandedState.ON_GROUND:
+            self._flying = False
+            return
+        fm = FlightMode.HOLD if mode == "hold" else FlightMode.LAND
+        try:
+            await asyncio.wait_for(self.link.set_mode(fm), timeout_s)
+            log.info("vehicle left in %s", fm.value)
+        except (CommandDenied, LinkError, TimeoutError) as exc:
+            log.warning("could not switch the vehicle to %s: %s", fm.value, exc)
+        self._flying = False
+
+    def close(self) -> None:
+        for r in self._remove:
+            r()
+
+
+@contextlib.asynccontextmanager
+async def connect(
+    url: str,
+    backend: str = "pymavlink",
+    controller: str = "dob",
+    *,
+    autopilot: str | None = None,
+    rate_hz: float | None = None,
+    clock: str = "auto",
+    vehicle_config: str | Path | None = None,
+    controller_config: str | Path | None = None,
+    override_tau: bool = False,
+    tlog: str | Path | None = None,
+    on_exit: str = "hold",
+    connect_timeout_s: float = 10.0,
+    link_options: dict[str, Any] | None = None,
+    link: VehicleLink | None = None,
+) -> AsyncIterator[Vehicle]:
+    """Connect to a vehicle and yield a :class:`Vehicle` flown by the app.
+
+    Parameters
+    ----------
+    url
+        Connection URL (pymavlink or MAVSDK form, see :func:`hexdob_gcs.link.open_link`).
+    backend
+        ``"pymavlink"`` or ``"mavsdk"``.
+    controller
+        ``dob``, ``dob-thesis``, ``pid``, ``pid-noi`` or ``oracle``.
+    rate_hz
+        Control rate (default: the controller config's ``loop_rate_hz``).
+    clock
+        ``auto``, ``vehicle`` (fast/lockstep SITL) or ``monotonic`` (hardware).
+    tlog
+        Write a ``.tlog`` of both directions plus d̂, u_r, u to this path.
+    on_exit
+        ``hold``, ``land`` or ``none``: what a still-flying vehicle is left in.
+    link
+        An already created (not opened) link to use instead of ``open_link(url, ...)``.
+    """
+    from hexdob_gcs.config import load_controller_config, load_vehicle_config
+    from hexdob_gcs.control.controller import make_controller
+    from hexdob_gcs.link import open_link
+    from hexdob_gcs.tlog import TlogWriter
+
+    veh_cfg = load_vehicle_config(vehicle_config)
+    ctl_cfg = load_controller_config(controller_config, override_tau=override_tau)
+    rate = float(rate_hz if rate_hz is not None else ctl_cfg.loop_rate_hz)
+    ctl = make_controller(controller, veh_cfg, ctl_cfg, 1.0 / rate)
+    writer = TlogWriter(tlog) if tlog is not None else None
+    the_link = link if link is not None else open_link(url, backend, autopilot=autopilot, **(link_options or {}))
+    removers: list[Callable[[], None]] = []
+    try:
+        async with the_link:
+            if writer is not None:
+                removers.append(_attach_tlog(the_link, writer))
+            await the_link.wait_vehicle(timeout_s=connect_timeout_s)
+            loop = ControlLoop(
+                the_link,
+                ctl,
+                rate_hz=rate,
+                clock=clock,
+                tlog=writer,
+                tilt_max_deg=min(ctl_cfg.tilt_max_deg, veh_cfg.tilt_max_deg),
+                thrust_max=ctl_cfg.thrust_max_norm,
+            )
+            if writer is not None and not _has_packet_tap(the_link):
+                removers.append(loop.add_sample_listener(_fallback_logger(writer)))
+            vehicle = Vehicle(the_link, loop, on_exit=on_exit)
+            task = asyncio.create_task(loop.run(), name="control-loop")
+            try:
+                yield vehicle
+            finally:
+                try:
+                    await asyncio.shield(vehicle.release())
+                except BaseException as exc:  # Ctrl-C during release: still stop cleanly below
+                    log.warning("release interrupted: %r", exc)
+                loop.stop()
+                with contextlib.suppress(BaseException):
+                    await asyncio.wait_for(asyncio.shield(task), 2.0)
+                if not task.done():
+                    task.cancel()
+                with contextlib.suppress(BaseException):
+                    await the_link.stop_setpoints()
+                vehicle.close()
+    finally:
+        for r in removers:
+            r()
+        if writer is not None:
+            writer.close()
+
+
+def _has_packet_tap(link: VehicleLink) -> bool:
+    return type(link).add_packet_listener is not VehicleLink.add_packet_listener
+
+
+def _attach_tlog(link: VehicleLink, writer: Any) -> Callable[[], None]:
+    """Log every raw packet of the link (both directions) into ``writer``."""
+
+    def on_packet(direction: str, data: bytes) -> None:
+        writer.write_packet(data)
+
+    return link.add_packet_listener(on_packet)
+
+
+def _fallback_logger(writer: Any) -> Callable[[LoopSample], None]:
+    """For backends without raw packets: re-encode the states used and the targets sent."""
+    last_truth_t = [math.nan]
+
+    def on_sample(s: LoopSample) -> None:
+        if s.state is not None and s.diag is not None:
+            writer.write_state(s.state)
+        if s.target is not None and s.state is not None:
+            writer.write_target(s.state.t_s, s.target)
+        if s.truth is not None and s.truth.t_s != last_truth_t[0]:
+            last_truth_t[0] = s.truth.t_s
+            writer.write_truth(s.truth.t_s, s.truth.accel_ned_m_s2)
+
+    return on_sample
+
+
+async def run_mission(vehicle: Vehicle, mission: Any,
+                      on_step: Callable[[int, StepStats], None] | None = None) -> list[StepStats]:
+    """Fly a :class:`hexdob_gcs.mission.Mission` step by step; returns the step stats.
+
+    Raises :class:`FlightAborted` (the message names the step) if a step cannot finish,
+    :class:`CommandDenied` if the vehicle refuses OFFBOARD or arming.
+    """
+    from hexdob_gcs import mission as m
+
+    has_dob = bool(getattr(vehicle.loop.controller, "has_dob", False))
+    out: list[StepStats] = []
+    for i, step in enumerate(mission.steps):
+        if has_dob:
+            vehicle.set_dob(mission.dob_for(step))
+        speed = mission.speed_for(step)
+        climb = mission.climb_speed_for(step)
+        if step.yaw_deg is not None:
+            sp = vehicle.loop.setpoint
+            vehicle.loop.setpoint = Setpoint(sp.position_ned_m, yaw_rad=math.radians(step.yaw_deg))
+        try:
+            if isinstance(step, m.TakeoffStep):
+                st = await vehicle.takeoff(step.alt_m, climb_speed_m_s=climb, settle_s=step.settle_s)
+            elif isinstance(step, m.GotoStep):
+                st = await vehicle.goto(*step.position_ned_m, speed_m_s=speed, climb_speed_m_s=climb,
+                                        tolerance_m=step.tolerance_m, settle_s=step.settle_s,
+                                        timeout_s=step.timeout_s)
+            elif isinstance(step, m.HoldStep):
+                st = await vehicle.hold(step.duration_s)
+            elif isinstance(step, m.PathStep):
+                st = await vehicle.path(step.shape, size_m=step.size_m, period_s=step.period_s, laps=step.laps)
+            elif isinstance(step, m.LandStep):
+                st = await vehicle.land(descent_speed_m_s=climb, disarm=step.disarm, timeout_s=step.timeout_s)
+            else:  # pragma: no cover - parse_mission only builds the types above
+                raise TypeError(f"unknown step {step!r}")
+        except FlightAborted as exc:
+            if vehicle.steps:
+                vehicle.steps[-1].index = i
+            raise FlightAborted(f"{mission.step_name(i)}: {exc}") from None
+        except CommandDenied as exc:
+            exc.args = (f"{mission.step_name(i)}: {exc}",)
+            raise
+        st.index = i
+        st.name = m.step_type(step) if not isinstance(step, m.PathStep) else f"path:{step.shape}"
+        out.append(st)
+        if on_step is not None:
+            on_step(i, st)
+    return out

@@ -1,0 +1,263 @@
+"""``hexdob-gcs fly MISSION``: fly a mission file offboard and print what happened.
+
+Examples::
+
+    hexdob-gcs fly configs/missions/hover.toml --connect udpin:0.0.0.0:14540
+    hexdob-gcs fly hover --sitl thesis-sines --seed 3 --controller pid --log hover.tlog
+    hexdob-gcs fly figure8 --sitl calm --backend mavsdk --json
+
+``MISSION`` is a path or the name of a file in ``configs/missions/``. With ``--sitl WIND``
+the bundled SITL is started first on ephemeral loopback ports (lockstep for pymavlink:
+each target advances the plant one period, so the flight runs as fast as the CPU allows;
+a fast clock ``--speed`` for MAVSDK, which re-sends setpoints by itself and would break
+lockstep). The summary gives, per step, RMS and max horizontal error, d̂ statistics
+(and its error against the SITL's true disturbance), and every failsafe seen.
+
+Exit status: 0 done; 2 bad mission/config/arguments; 3 no connection (bad URL, no
+vehicle); 4 vehicle refused a command (the reason from COMMAND_ACK/STATUSTEXT); 5 flight
+aborted (failsafe, lost telemetry); 130 Ctrl-C. The log is closed intact in every case.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+CONTROLLERS = ("dob", "dob-thesis", "pid", "pid-noi", "oracle")
+MISSIONS_DIR = Path(__file__).resolve().parents[1] / "configs" / "missions"
+
+EXIT_OK, EXIT_CONFIG, EXIT_CONNECT, EXIT_DENIED, EXIT_ABORTED = 0, 2, 3, 4, 5
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("mission", metavar="MISSION", help="mission TOML file, or a name in configs/missions/")
+    p.add_argument("--connect", metavar="URL", default=None,
+                   help="vehicle URL (pymavlink udpin:H:P / MAVSDK udpin://H:P forms); default udpin:0.0.0.0:14540")
+    p.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink")
+    p.add_argument("--controller", choices=CONTROLLERS, default="dob")
+    p.add_argument("--autopilot", choices=("px4", "ardupilot"), default=None,
+                   help="force the autopilot flavour (default: from the heartbeat; with --sitl: px4)")
+    p.add_argument("--log", metavar="PATH", default=None, help="write a .tlog (both directions + d̂, u_r, u)")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument("--sitl", metavar="WIND", default=None,
+                   help="start the bundled SITL with this wind (name in configs/wind/ or a file)")
+    p.add_argument("--speed", type=float, default=None,
+                   help="SITL clock speed-up when not in lockstep (default 4 with --backend mavsdk)")
+    p.add_argument("--lockstep", dest="lockstep", action="store_true", default=None,
+                   help="force SITL lockstep (default with pymavlink)")
+    p.add_argument("--no-lockstep", dest="lockstep", action="store_false")
+    p.add_argument("--seed", type=int, default=1, help="SITL random seed (default 1)")
+    p.add_argument("--sitl-arg", action="append", default=[], metavar="ARG",
+                   help="extra argument for hexdob-sitl (repeatable)")
+    p.add_argument("--vehicle-config", metavar="FILE", default=None)
+    p.add_argument("--controller-config", metavar="FILE", default=None)
+    p.add_argument("--override-tau", action="store_true", help="accept a q_tau_s below the stability bound")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ", help="control rate (default from the controller config)")
+    p.add_argument("--clock", choices=("auto", "vehicle", "monotonic"), default=None,
+                   help="loop clock (default: vehicle with --sitl, else auto)")
+    p.add_argument("--on-exit", choices=("hold", "land", "none"), default=None,
+                   help="mode a still-flying vehicle is left in (default: the mission's on_exit)")
+    p.add_argument("--timeout", type=float, default=10.0, metavar="S", help="wait this long for the vehicle (s)")
+
+
+def resolve_mission_path(name: str) -> Path:
+    p = Path(name)
+    if p.exists() or p.suffix == ".toml" or "/" in name:
+        return p
+    return MISSIONS_DIR / f"{name}.toml"
+
+
+def run(args: argparse.Namespace) -> int:
+    from hexdob_gcs.mission import load_mission
+    from hexdob_gcs.schema import ConfigError
+
+    try:
+        mission = load_mission(resolve_mission_path(args.mission))
+    except ConfigError as exc:
+        print(f"hexdob-gcs fly: mission error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    try:
+        result = asyncio.run(fly(args, mission))
+    except KeyboardInterrupt:
+        print("hexdob-gcs fly: interrupted; vehicle handed back, log closed", file=sys.stderr)
+        return 130
+    code, summary = result
+    if args.json:
+        print(json.dumps(summary, default=_json_default))
+    else:
+        print(format_summary(summary))
+    if code != EXIT_OK and summary.get("error"):
+        print(f"hexdob-gcs fly: {summary['error']}", file=sys.stderr)
+    return code
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return str(o)
+
+
+async def fly(args: argparse.Namespace, mission: Any) -> tuple[int, dict[str, Any]]:
+    """Run the mission; returns (exit status, summary dict). Never raises for user errors."""
+    from hexdob_gcs.schema import ConfigError
+
+    summary: dict[str, Any] = {"mission": mission.defaults.name, "source": mission.source,
+                               "controller": args.controller, "backend": args.backend, "steps": [],
+                               "error": "", "log": args.log}
+    t_wall0 = time.monotonic()
+    try:
+        if args.sitl is not None:
+            code = await _fly_with_sitl(args, mission, summary)
+        else:
+            url = args.connect or ("udpin://0.0.0.0:14540" if args.backend == "mavsdk" else "udpin:0.0.0.0:14540")
+            code = await _fly_url(args, mission, url, args.clock or "auto", summary)
+    except ConfigError as exc:
+        summary["error"] = f"config error: {exc}"
+        code = EXIT_CONFIG
+    summary["wall_s"] = time.monotonic() - t_wall0
+    summary["exit_code"] = code
+    return code, summary
+
+
+async def _fly_with_sitl(args: argparse.Namespace, mission: Any, summary: dict[str, Any]) -> int:
+    from sitl.launcher import SitlProcess
+
+    lockstep = args.lockstep if args.lockstep is not None else args.backend == "pymavlink"
+    speed = args.speed if args.speed is not None else (1.0 if lockstep else 4.0)
+    autopilot = args.autopilot or "px4"
+    summary["sitl"] = {"wind": args.sitl, "seed": args.seed, "lockstep": lockstep, "speed": speed,
+                       "autopilot": autopilot}
+    try:
+        sitl_cm = SitlProcess(wind=args.sitl, seed=args.seed, lockstep=lockstep, speed=speed,
+                              autopilot=autopilot, extra_args=list(args.sitl_arg))
+        async with sitl_cm as sitl:
+            url = sitl.mavsdk_url if args.backend == "mavsdk" else sitl.client_url
+            clock = args.clock or "vehicle"
+            if args.autopilot is None:
+                args.autopilot = autopilot
+            return await _fly_url(args, mission, url, clock, summary)
+    except (OSError, RuntimeError, TimeoutError) as exc:
+        if summary.get("error"):
+            raise
+        summary["error"] = f"could not start the SITL: {exc}"
+        return EXIT_CONNECT
+
+
+async def _fly_url(args: argparse.Namespace, mission: Any, url: str, clock: str, summary: dict[str, Any]) -> int:
+    from hexdob_gcs.api import FlightAborted, connect, run_mission
+    from hexdob_gcs.link.base import CommandDenied, ConnectTimeout, LinkError, UnsupportedUrl
+
+    summary["url"] = url
+    summary["clock"] = clock
+    vehicle = None
+    code = EXIT_OK
+    try:
+        async with connect(
+            url,
+            args.backend,
+            args.controller,
+            autopilot=args.autopilot,
+            rate_hz=args.rate,
+            clock=clock,
+            vehicle_config=args.vehicle_config,
+            controller_config=args.controller_config,
+            override_tau=args.override_tau,
+            tlog=args.log,
+            on_exit=args.on_exit or mission.defaults.on_exit,
+            connect_timeout_s=args.timeout,
+        ) as vehicle:
+            if not args.json:
+                print(f"connected to {url} ({vehicle.link.autopilot.value}, {args.backend}); "
+                      f"flying {mission.defaults.name!r} with {args.controller}", file=sys.stderr)
+
+            def on_step(i: int, st: Any) -> None:
+                if not args.json:
+                    print(f"  {mission.step_name(i)} done: RMS {st.rms_err_m:.3f} m, "
+                          f"max {st.max_err_m:.3f} m", file=sys.stderr)
+
+            try:
+                await run_mission(vehicle, mission, on_step)
+            except FlightAborted as exc:
+                summary["error"] = f"flight aborted: {exc}"
+                code = EXIT_ABORTED
+            except CommandDenied as exc:
+                summary["error"] = f"vehicle refused: {exc}"
+                code = EXIT_DENIED
+            finally:
+                _fill_summary(summary, vehicle)
+    except UnsupportedUrl as exc:
+        summary["error"] = f"bad URL: {exc}"
+        code = EXIT_CONNECT
+    except ConnectTimeout as exc:
+        summary["error"] = f"no vehicle: {exc}"
+        code = EXIT_CONNECT
+    except CommandDenied as exc:
+        summary["error"] = f"vehicle refused: {exc}"
+        code = EXIT_DENIED
+    except LinkError as exc:
+        summary["error"] = f"link error: {exc}"
+        code = EXIT_CONNECT
+    except ValueError as exc:  # unknown controller, tau below the bound, ...
+        summary["error"] = f"bad argument: {exc}"
+        code = EXIT_CONFIG
+    if vehicle is not None:
+        summary["loop"] = vehicle.loop.stats()
+    return code
+
+
+def _fill_summary(summary: dict[str, Any], vehicle: Any) -> None:
+    summary["steps"] = [s.as_dict() for s in vehicle.steps]
+    summary["failsafes"] = [{"kind": e.kind, "text": e.text, "severity": e.severity} for e in vehicle.failsafes()]
+    summary["events"] = [{"kind": e.kind, "text": e.text} for e in vehicle.events]
+    summary["loop"] = vehicle.loop.stats()
+    summary["autopilot"] = vehicle.link.autopilot.value
+
+
+def _f(v: Any, fmt: str = "{:.3f}") -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    return fmt.format(v)
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    """The human summary: a table of steps, loop timing, failsafes."""
+    lines = [f"mission {s.get('mission')!r}: controller {s.get('controller')}, backend {s.get('backend')}, "
+             f"{s.get('url', '-')}"]
+    if s.get("sitl"):
+        si = s["sitl"]
+        lines.append(f"SITL: wind {si['wind']}, seed {si['seed']}, "
+                     f"{'lockstep' if si['lockstep'] else 'speed x' + str(si['speed'])}, {si['autopilot']}")
+    lines.append(f"{'#':>2} {'step':<14} {'dob':<4} {'dur s':>7} {'RMS m':>7} {'max m':>7} "
+                 f"{'d^ mean n,e m/s2':>17} {'|d^|max':>8} {'d^ err':>7} {'tilt':>5}  status")
+    for st in s.get("steps", []):
+        mean = st["dhat_mean_m_s2"]
+        lines.append(
+            f"{st['index'] + 1:>2} {st['name']:<14} {'on' if st['dob'] else 'off':<4} {_f(st['duration_s'], '{:.1f}'):>7} "
+            f"{_f(st['rms_horizontal_error_m']):>7} {_f(st['max_horizontal_error_m']):>7} "
+            f"{_f(mean[0], '{:+.2f}'):>8},{_f(mean[1], '{:+.2f}'):>8} {_f(st['dhat_max_m_s2'], '{:.2f}'):>8} "
+            f"{_f(st['dhat_rms_error_vs_truth_m_s2'], '{:.2f}'):>7} {_f(st['max_tilt_deg'], '{:.1f}'):>5}  "
+            f"{'ok' if st['completed'] else 'FAILED: ' + st['error']}"
+        )
+    loop = s.get("loop")
+    if loop:
+        lat, jit = loop["latency_ms"], loop["jitter_ms"]
+        lines.append(
+            f"loop: {loop['clock']} clock {loop['rate_hz']:.0f} Hz, {loop['sent']} targets, "
+            f"latency median {_f(lat['median'], '{:.2f}')} / p99 {_f(lat['p99'], '{:.2f}')} / max {_f(lat['max'], '{:.2f}')} ms, "
+            f"period jitter p99 {_f(jit['p99'], '{:.2f}')} ms, missed deadlines {loop['missed_deadlines']}, "
+            f"invalid targets {loop['invalid_targets']}, "
+            f"vehicle {_f(loop['elapsed_vehicle_s'], '{:.1f}')} s in {_f(loop['elapsed_wall_s'], '{:.1f}')} s wall"
+        )
+    fs = s.get("failsafes") or []
+    lines.append("failsafes: " + ("none" if not fs else "; ".join(f["text"] for f in fs)))
+    if s.get("log"):
+        lines.append(f"log: {s['log']}")
+    if s.get("error"):
+        lines.append(f"ERROR: {s['error']}")
+    return "\n".join(lines)
