@@ -81,14 +81,25 @@ class Mixer:
 
     def allocate(self, thrust_n: float, tau_roll: float, tau_pitch: float, tau_yaw: float) -> list[float]:
         """Motor thrusts (N, 6) for the wrench U, saturated with roll/pitch priority."""
+        f, _ = self.allocate_flag(thrust_n, tau_roll, tau_pitch, tau_yaw)
+        return f
+
+    def allocate_flag(
+        self, thrust_n: float, tau_roll: float, tau_pitch: float, tau_yaw: float
+    ) -> tuple[list[float], bool]:
+        """Like :meth:`allocate`, also saying whether saturation changed the wrench.
+
+        When it did not, ``Z·Π = U`` exactly (Z has full row rank), so callers can skip
+        recomputing the wrench.
+        """
         fmax = self.max_motor_thrust_n
         c0, c1, c2, c3 = self._cols
-        base = [c0[i] * thrust_n + c1[i] * tau_roll + c2[i] * tau_pitch for i in range(6)]
-        yaw = [c3[i] * tau_yaw for i in range(6)]
-        f = [base[i] + yaw[i] for i in range(6)]
+        base = [a * thrust_n + b * tau_roll + c * tau_pitch for a, b, c in zip(c0, c1, c2, strict=True)]
+        yaw = [d * tau_yaw for d in c3]
+        f = [u + v for u, v in zip(base, yaw, strict=True)]
         lo, hi = min(f), max(f)
         if lo >= 0.0 and hi <= fmax:
-            return f
+            return f, False
         # 1) scale yaw down so it does not push a motor out of range on its own
         k = 1.0
         for i in range(6):
@@ -105,7 +116,7 @@ class Mixer:
             elif hi > fmax:
                 f = [v - (hi - fmax) for v in f]
         # 3) clip what is still out of range
-        return [0.0 if v < 0.0 else (fmax if v > fmax else v) for v in f]
+        return [0.0 if v < 0.0 else (fmax if v > fmax else v) for v in f], True
 
     def wrench(self, motor_thrust_n: list[float] | tuple[float, ...]) -> tuple[float, float, float, float]:
         """U = Z·Π: (T, τ_roll, τ_pitch, τ_yaw) of the given motor thrusts."""

@@ -95,23 +95,33 @@ class AttitudeController:
         err = rotation_error(q_wxyz, q_sp_wxyz)
         if self.mode == "px4":
             return self._update_px4(dt_s, err, rates_frd_rad_s, integrate)
+        ex, ey, ez = err
+        wx, wy, wz = rates_frd_rad_s
+        sr = self._sp_rate
         prev = self._prev_err
         self._prev_err = err
-        a = dt_s / (SETPOINT_RATE_TAU_S + dt_s)
-        ilim = self._ilim
-        out = [0.0, 0.0, 0.0]
-        for i in range(3):
-            p, ki, d = self._pid[i]
-            w = rates_frd_rad_s[i]
-            if prev is not None:
-                # ė ≈ ṡ − ω  ⇒  ṡ ≈ Δe/dt + ω; low-pass it (see module docstring)
-                sp_rate = (err[i] - prev[i]) / dt_s + w
-                self._sp_rate[i] += a * (sp_rate - self._sp_rate[i])
-            if integrate:
-                v = self._integ[i] + ki * err[i] * dt_s
-                self._integ[i] = ilim if v > ilim else (-ilim if v < -ilim else v)
-            out[i] = p * err[i] + self._integ[i] + d * (self._sp_rate[i] - w)
-        return (out[0], out[1], out[2])
+        if prev is not None:
+            # ė ≈ ṡ − ω  ⇒  ṡ ≈ Δe/dt + ω; low-pass it (see module docstring)
+            a = dt_s / (SETPOINT_RATE_TAU_S + dt_s)
+            inv = 1.0 / dt_s
+            sr[0] += a * ((ex - prev[0]) * inv + wx - sr[0])
+            sr[1] += a * ((ey - prev[1]) * inv + wy - sr[1])
+            sr[2] += a * ((ez - prev[2]) * inv + wz - sr[2])
+        (p0, i0, d0), (p1, i1, d1), (p2, i2, d2) = self._pid
+        ig = self._integ
+        if integrate:
+            lim = self._ilim
+            v0 = ig[0] + i0 * ex * dt_s
+            v1 = ig[1] + i1 * ey * dt_s
+            v2 = ig[2] + i2 * ez * dt_s
+            ig[0] = lim if v0 > lim else (-lim if v0 < -lim else v0)
+            ig[1] = lim if v1 > lim else (-lim if v1 < -lim else v1)
+            ig[2] = lim if v2 > lim else (-lim if v2 < -lim else v2)
+        return (
+            p0 * ex + ig[0] + d0 * (sr[0] - wx),
+            p1 * ey + ig[1] + d1 * (sr[1] - wy),
+            p2 * ez + ig[2] + d2 * (sr[2] - wz),
+        )
 
     def _update_px4(
         self, dt_s: float, err: tuple[float, float, float], rates: tuple[float, float, float], integrate: bool

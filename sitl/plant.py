@@ -118,9 +118,11 @@ class Plant:
         self._target: tuple[Quat, float] = (self._level_q(), 0.0)
         self._u_cmd: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         self._motor_cmd: list[float] = [0.0] * 6
-        self._motor_f0: list[float] = [0.0] * 6  # motor thrusts at _motor_t0
-        self._motor_t0 = 0.0
+        self._motor_f0: list[float] = [0.0] * 6  # motor thrusts at step _motor_k0
+        self._motor_k0 = 0
         self._motor_tau = v.motor_tau_s
+        self._att_decay = (1.0 - self.body.motor_alpha) ** self._n_att
+        self.saturated = False  # the last allocation hit a motor limit
         self._wind_sample = wind.update(0.0, self.position)
         self._truth: PlantTruth | None = None
         self._truth_k = -1
@@ -216,7 +218,7 @@ class Plant:
             self._motor_f0 = list(self._motor_cmd)
         else:
             self._motor_f0 = [0.0] * 6
-        self._motor_t0 = self.t_s
+        self._motor_k0 = self._k
         self._truth_k = -1
 
     # ------------------------------------------------------------------ stepping
@@ -229,16 +231,30 @@ class Plant:
         end = k + n
         n_att, n_wind, n_sens = self._n_att, self._n_wind, self._n_sens
         body = self.body
+        dt = self.dt_s
+        # next step index of each slow task (all run at k = 0, then every n_*)
+        na = -(-k // n_att) * n_att
+        nw = -(-k // n_wind) * n_wind
+        ns = -(-k // n_sens) * n_sens
         while k < end:
-            if k % n_wind == 0:
+            if k == nw:
                 self._k = k
-                self._wind_sample = self.wind.update(k * self.dt_s, (body.px, body.py, body.pz))
-            if k % n_sens == 0:
-                self.sensors.tick(k * self.dt_s, (body.px, body.py, body.pz), (body.vx, body.vy, body.vz))
-            if k % n_att == 0:
+                self._wind_sample = self.wind.update(k * dt, (body.px, body.py, body.pz))
+                nw += n_wind
+            if k == ns:
+                self.sensors.tick(k * dt, (body.px, body.py, body.pz), (body.vx, body.vy, body.vz))
+                ns += n_sens
+            if k == na:
                 self._k = k
                 self._attitude_tick()
-            nxt = min((k // n_att + 1) * n_att, (k // n_wind + 1) * n_wind, (k // n_sens + 1) * n_sens, end)
+                na += n_att
+            nxt = na
+            if nw < nxt:
+                nxt = nw
+            if ns < nxt:
+                nxt = ns
+            if end < nxt:
+                nxt = end
             ws = self._wind_sample
             body.advance(nxt - k, self._u_cmd, ws.velocity_ned_m_s, ws.accel_ned_m_s2)
             k = nxt
@@ -259,24 +275,30 @@ class Plant:
 
     def _command(self, thrust_n: float, tau: tuple[float, float, float]) -> None:
         self._sync_motors()
-        f = self.mixer.allocate(thrust_n, tau[0], tau[1], tau[2])
+        f, saturated = self.mixer.allocate_flag(thrust_n, tau[0], tau[1], tau[2])
         self._motor_cmd = f
-        self._u_cmd = self.mixer.wrench(f)
+        self.saturated = saturated
+        self._u_cmd = self.mixer.wrench(f) if saturated else (thrust_n, tau[0], tau[1], tau[2])
 
     def _sync_motors(self) -> None:
-        """Bring the per-motor lag state to now (exact for a command held since _motor_t0)."""
-        t = self.t_s
-        if t == self._motor_t0:
+        """Bring the per-motor lag state to now (exact for a command held since step _motor_k0)."""
+        k = self._k
+        if k == self._motor_k0:
             return
-        self._motor_f0 = self._motor_thrust_at(t)
-        self._motor_t0 = t
+        if k - self._motor_k0 == self._n_att:
+            # the common case, one attitude period: a precomputed decay
+            d = self._att_decay
+            self._motor_f0 = [c + (f0 - c) * d for c, f0 in zip(self._motor_cmd, self._motor_f0, strict=True)]
+        else:
+            self._motor_f0 = self._motor_thrust_at(k)
+        self._motor_k0 = k
 
-    def _motor_thrust_at(self, t_s: float) -> list[float]:
+    def _motor_thrust_at(self, k: int) -> list[float]:
         tau = self._motor_tau
         if tau <= 0.0:
             return list(self._motor_cmd)
         # the body integrates the lag per step: match its discrete decay (1 − α)^steps
-        steps = round((t_s - self._motor_t0) / self.dt_s)
+        steps = k - self._motor_k0
         decay = (1.0 - self.body.motor_alpha) ** steps
         return [c + (f0 - c) * decay for c, f0 in zip(self._motor_cmd, self._motor_f0, strict=True)]
 
@@ -292,7 +314,7 @@ class Plant:
         m = self.mass_kg
         fa = b.aero_ned_n
         wa = ws.accel_ned_m_s2
-        motors = self._motor_thrust_at(self.t_s)
+        motors = self._motor_thrust_at(self._k)
         if self.armed:
             vp = self.cfg.vehicle
             pwm = [pwm_from_thrust(f, vp.pwm_slope_n_per_us, vp.pwm_offset_n) for f in self._motor_cmd]

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+from scipy.linalg import expm, solve_continuous_lyapunov
 
 from hexdob_gcs.schema import ConfigError, from_dict, spec
 
@@ -287,8 +288,6 @@ class DrydenWind:
         hit = self._cache.get(key)
         if hit is not None:
             return hit
-        from scipy.linalg import expm
-
         res = []
         for a, b, c in self._filters():
             n = a.shape[0]
@@ -307,8 +306,6 @@ class DrydenWind:
 
     def stationary_covariances(self) -> list[np.ndarray]:
         """Stationary state covariance P (A P + P Aᵀ + π B Bᵀ = 0) of each filter."""
-        from scipy.linalg import solve_continuous_lyapunov
-
         return [solve_continuous_lyapunov(a, -math.pi * (b @ b.T)) for a, b, _ in self._filters()]
 
     def seed(self, rng: np.random.Generator) -> None:
@@ -319,14 +316,15 @@ class DrydenWind:
             lp = np.linalg.cholesky(p)
             self._x.append([float(v) for v in lp @ rng.normal(0.0, 1.0, p.shape[0])])
         self._t_last = None
+        self._discrete(0.01)  # the plant's default wind step: no matrix exponential mid-run
         self._gust = self._output()
 
     def _output(self) -> Vec3:
         if not self._x:
             return ZERO3
         ys = []
-        for x, (_, _, c) in zip(self._x, self._discrete(1e-3), strict=True):
-            ys.append(sum(ci * xi for ci, xi in zip(c, x, strict=True)))
+        for x, (_, _, c) in zip(self._x, self._filters(), strict=True):
+            ys.append(float(sum(ci * xi for ci, xi in zip(c, x, strict=True))))
         return (ys[0], ys[1], ys[2])
 
     def gust_uvw(self, t_s: float) -> Vec3:
@@ -340,19 +338,17 @@ class DrydenWind:
         if dt <= 0.0:
             return self._gust
         self._t_last = t_s
-        mats = self._discrete(dt)
-        noise = self._rng.normal(0.0, 1.0, 5)
-        j = 0
-        ys = []
-        for i, (ad, lq, c) in enumerate(mats):
-            x = self._x[i]
-            n = len(x)
-            w = [float(noise[j + r]) for r in range(n)]
-            j += n
-            xn = [sum(ad[r][s] * x[s] for s in range(n)) + sum(lq[r][s] * w[s] for s in range(n)) for r in range(n)]
-            self._x[i] = xn
-            ys.append(sum(c[r] * xn[r] for r in range(n)))
-        self._gust = (ys[0], ys[1], ys[2])
+        (au, lu, cu), (av, lv, cv), (aw, lw, cw) = self._discrete(dt)
+        n0, n1, n2, n3, n4 = self._rng.standard_normal(5).tolist()
+        xu, xv, xw = self._x
+        # u: first order; v, w: second order (unrolled 2×2: this runs at the wind rate)
+        u0 = au[0][0] * xu[0] + lu[0][0] * n0
+        v0 = av[0][0] * xv[0] + av[0][1] * xv[1] + lv[0][0] * n1
+        v1 = av[1][0] * xv[0] + av[1][1] * xv[1] + lv[1][0] * n1 + lv[1][1] * n2
+        w0 = aw[0][0] * xw[0] + aw[0][1] * xw[1] + lw[0][0] * n3
+        w1 = aw[1][0] * xw[0] + aw[1][1] * xw[1] + lw[1][0] * n3 + lw[1][1] * n4
+        self._x = [[u0], [v0, v1], [w0, w1]]
+        self._gust = (cu[0] * u0, cv[0] * v0 + cv[1] * v1, cw[0] * w0 + cw[1] * w1)
         return self._gust
 
     def update(self, t_s: float, position_ned_m: Sequence[float]) -> WindSample:
