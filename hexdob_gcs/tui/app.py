@@ -81,6 +81,8 @@ class ConsoleApp(App[int]):
         Height the take-off key climbs to above the current position (m).
     autostart : str | None
         An action to run once the backend is up (the demo uses ``"takeoff"``).
+    duration_s : float | None
+        Quit by itself after this many seconds (wall clock); None = until ``q``.
     """
 
     CSS_PATH = "app.tcss"
@@ -99,6 +101,7 @@ class ConsoleApp(App[int]):
         takeoff_alt_m: float = 2.0,
         autostart: str | None = None,
         mission_dir: str = "configs/missions/",
+        duration_s: float | None = None,
     ) -> None:
         super().__init__()
         if not 1.0 <= refresh_hz <= 60.0:
@@ -108,6 +111,7 @@ class ConsoleApp(App[int]):
         self.takeoff_alt_m = takeoff_alt_m
         self.autostart = autostart
         self.mission_dir = mission_dir
+        self.duration_s = duration_s
         self.view: ConsoleView = ConsoleView()
         self.backend_ready = False
         self.refresh_count = 0
@@ -143,6 +147,8 @@ class ConsoleApp(App[int]):
         self.refresh_view()
         self.set_interval(1.0 / self.refresh_hz, self.refresh_view)
         self.run_worker(self._start_backend(), group="backend")
+        if self.duration_s is not None:
+            self.set_timer(self.duration_s, self.action_quit)
 
     def _restore_logging(self) -> None:
         root = logging.getLogger()
