@@ -61,6 +61,10 @@ Listener = Callable[[Any], None]
 """Called with every decoded event (VehicleState, Heartbeat, StatusText, CommandResult,
 WindTruth, …). Must not block; exceptions are logged and swallowed."""
 
+PacketListener = Callable[[str, bytes], None]
+"""Called with ``("in" | "out", raw MAVLink packet)`` for every packet of the link (for
+``.tlog`` files). Must not block; exceptions are logged and swallowed."""
+
 
 class VehicleLink(abc.ABC):
     """An async context manager connected to one vehicle (system/component id)."""
@@ -131,6 +135,13 @@ class VehicleLink(abc.ABC):
     @abc.abstractmethod
     async def stop_setpoints(self) -> None:
         """Stop any automatic setpoint resend (MAVSDK) so the vehicle's failsafe can act."""
+
+    def add_packet_listener(self, listener: PacketListener) -> Callable[[], None]:
+        """Register a listener for every raw packet, both directions; returns a remover.
+
+        Backends that cannot see raw packets keep this default, which never calls it.
+        """
+        return lambda: None
 
     async def send_named_values(self, t_s: float, values: dict[str, float]) -> None:  # noqa: B027
         """Optionally forward diagnostics (NAMED_VALUE_FLOAT) to the vehicle; default: nothing."""

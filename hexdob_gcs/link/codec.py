@@ -1,0 +1,127 @@
+"""Sans-IO MAVLink codec: bytes in -> messages out, messages in -> bytes out.
+
+A thin wrapper on pymavlink's generated ``MAVLink`` object (ArduPilot dialect, a superset
+of ``common``, MAVLink 2). It owns no socket and reads no clock: the transports feed it
+whatever bytes arrived (datagrams, TCP chunks, serial reads) and send what it packs.
+
+It also keeps the link statistics pymavlink does not keep per source: sequence gaps
+per ``(sysid, compid)`` counted as lost packets, packets failing their CRC (or otherwise
+unparseable after a valid start byte) as bad packets, and bytes skipped while hunting
+for a start byte as garbage.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+MAVLink = mavlink2.MAVLink
+MAVLinkMessage = mavlink2.MAVLink_message
+
+# A backward step of the sequence this small is read as reordering/duplication, not as
+# ~250 lost packets (UDP may reorder; a peer restarting resets to 0 and is one gap).
+_REORDER_WINDOW = 8
+
+
+@dataclass(slots=True)
+class SourceStats:
+    """Per-(sysid, compid) counters."""
+
+    received: int = 0
+    lost: int = 0
+    last_seq: int = -1
+
+
+@dataclass(slots=True)
+class CodecStats:
+    """Counters over every source."""
+
+    received: int = 0
+    lost: int = 0
+    bad_packets: int = 0
+    garbage_bytes: int = 0
+    sent: int = 0
+    per_source: dict[tuple[int, int], SourceStats] = field(default_factory=dict)
+
+
+class MavCodec:
+    """Parse and pack MAVLink 2 with our own identity.
+
+    Parameters
+    ----------
+    source_system, source_component
+        Identity stamped on every packed message (e.g. 245/190 for a ground station).
+    """
+
+    def __init__(self, source_system: int = 245, source_component: int = 190) -> None:
+        self.mav: Any = MAVLink(None, source_system, source_component)
+        # Robust parsing returns MAVLink_bad_data for junk and CRC failures instead of
+        # raising, so one corrupt datagram never loses the good packets after it.
+        self.mav.robust_parsing = True
+        self.stats = CodecStats()
+
+    @property
+    def source_system(self) -> int:
+        return int(self.mav.srcSystem)
+
+    @property
+    def source_component(self) -> int:
+        return int(self.mav.srcComponent)
+
+    def feed(self, data: bytes) -> list[Any]:
+        """Parse ``data`` (any chunking) and return the complete, valid messages in it."""
+        out: list[Any] = []
+        parsed = self.mav.parse_buffer(data)
+        if not parsed:
+            return out
+        for msg in parsed:
+            if msg.get_type() == "BAD_DATA":
+                reason = str(getattr(msg, "reason", ""))
+                if "prefix" in reason.lower():
+                    self.stats.garbage_bytes += len(getattr(msg, "data", b"") or b"") or 1
+                else:
+                    self.stats.bad_packets += 1
+                continue
+            self._count(msg)
+            out.append(msg)
+        return out
+
+    def _count(self, msg: Any) -> None:
+        key = (int(msg.get_srcSystem()), int(msg.get_srcComponent()))
+        src = self.stats.per_source.get(key)
+        if src is None:
+            src = self.stats.per_source[key] = SourceStats()
+        seq = int(msg.get_seq())
+        if src.last_seq >= 0:
+            gap = (seq - src.last_seq - 1) % 256
+            if gap >= 256 - _REORDER_WINDOW:
+                gap = 0  # duplicate or slightly reordered
+            src.lost += gap
+            self.stats.lost += gap
+        src.last_seq = seq
+        src.received += 1
+        self.stats.received += 1
+
+    def lost_from(self, system: int, component: int) -> int:
+        """Packets lost (sequence gaps) from one source so far."""
+        src = self.stats.per_source.get((system, component))
+        return src.lost if src else 0
+
+    def pack(self, msg: Any) -> bytes:
+        """Serialise ``msg`` with our identity and the next sequence number."""
+        buf: bytes = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.stats.sent += 1
+        return buf
+
+    def pack_as(self, msg: Any, system: int, component: int, seq: int) -> bytes:
+        """Serialise ``msg`` as if sent by another system (to log MAVSDK's traffic)."""
+        saved = (self.mav.srcSystem, self.mav.srcComponent, self.mav.seq)
+        self.mav.srcSystem, self.mav.srcComponent, self.mav.seq = system, component, seq % 256
+        try:
+            buf: bytes = msg.pack(self.mav)
+        finally:
+            self.mav.srcSystem, self.mav.srcComponent, self.mav.seq = saved
+        return buf

@@ -1,0 +1,506 @@
+"""The backend-independent half of a vehicle link: decoded messages -> typed state.
+
+Both backends hand every decoded message of any source to :meth:`TelemetryHub.handle`
+(on the event loop thread). The hub drops what does not come from the target
+system/component, assembles :class:`VehicleState` values on the vehicle's clock, keeps
+the latest :class:`Snapshot`, heartbeat, STATUSTEXT window and COMMAND_ACKs, counts
+rates, and wakes waiters through asyncio events (no polling).
+
+Messages are read by attribute (``msg.time_boot_ms``), so pymavlink messages and MAVSDK
+MavlinkDirect JSON (wrapped in a namespace) both fit.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import logging
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from hexdob_gcs import frames
+from hexdob_gcs.link.base import CommandDenied, ConnectTimeout, Listener, TelemetryTimeout
+from hexdob_gcs.link.flavours import autopilot_from_heartbeat, decode_mode, mode_name
+from hexdob_gcs.types import (
+    Autopilot,
+    CommandResult,
+    FlightMode,
+    Heartbeat,
+    LandedState,
+    LinkStatus,
+    Snapshot,
+    StatusText,
+    VehicleState,
+    VehicleStatus,
+    WindTruth,
+)
+
+log = logging.getLogger(__name__)
+
+MAV_TYPE_GCS = 6
+MAV_RESULT_IN_PROGRESS = 5
+CONNECTED_TIMEOUT_S = 3.0
+IMU_GRACE_S = 0.5  # vehicle time to wait for a first HIGHRES_IMU before going without
+# A vehicle time stamp this large is an epoch time, not time since boot: do not mix it.
+_MAX_BOOT_TIME_S = 1.0e8
+
+COMMAND_NAMES = {
+    400: "arm/disarm",
+    176: "set mode",
+    511: "set message interval",
+    512: "request message",
+    22: "takeoff",
+    21: "land",
+}
+
+
+@dataclass(slots=True)
+class _Heard:
+    """Who was heard while waiting for the vehicle, for the timeout message."""
+
+    count: int = 0
+    heartbeats: int = 0
+    mav_type: int = -1
+    autopilot: int = -1
+
+
+class TelemetryHub:
+    """Assemble the target vehicle's telemetry into typed values.
+
+    Parameters
+    ----------
+    target_system, target_component
+        The vehicle whose messages are used; everything else is only counted.
+    autopilot
+        Force a flavour; ``None`` detects it from the first heartbeat.
+    url
+        Shown in timeout messages.
+    clock
+        Monotonic clock (s); injectable for tests.
+    """
+
+    def __init__(
+        self,
+        target_system: int = 1,
+        target_component: int = 1,
+        autopilot: Autopilot | None = None,
+        url: str = "",
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.target_system = target_system
+        self.target_component = target_component
+        self.autopilot_override = autopilot
+        self.autopilot: Autopilot = autopilot or Autopilot.GENERIC
+        self.url = url
+        self.clock = clock
+        self.status = LinkStatus()
+        self.heartbeat: Heartbeat | None = None
+        self.statustexts: deque[StatusText] = deque(maxlen=64)
+        self.params: dict[str, float] = {}
+        self.own_system = 0  # our sysid: COMMAND_ACKs for other ground stations are ignored
+        self._listeners: list[Listener] = []
+        self._heard: dict[tuple[int, int], _Heard] = {}
+        self._last_hb_mono = float("nan")
+        self._rate_window_start = clock()
+        self._rate_window_count = 0
+        # latest pieces of the state: (vehicle time s, values), and which are new
+        self._pos: tuple[float, tuple[float, float, float], tuple[float, float, float]] | None = None
+        self._att: tuple[float, tuple[float, float, float, float], tuple[float, float, float]] | None = None
+        self._imu: tuple[float, tuple[float, float, float]] | None = None
+        self._have_quat_msg = False
+        self._first_pair_t_s: float | None = None
+        self._fresh = {"pos": False, "att": False, "imu": False}
+        self._state: VehicleState | None = None
+        self._state_mono = float("nan")
+        self._truth: WindTruth | None = None
+        self._vstatus = VehicleStatus()
+        # events replaced on every set: waiters hold the one current when they started
+        self._state_event = asyncio.Event()
+        self._hb_event = asyncio.Event()
+        self._ack_event = asyncio.Event()
+        self._param_event = asyncio.Event()
+        self._text_event = asyncio.Event()
+        self._acks: dict[int, tuple[float, Any]] = {}
+
+    # -- listeners -----------------------------------------------------------------
+
+    def add_listener(self, listener: Listener) -> Callable[[], None]:
+        self._listeners.append(listener)
+
+        def remove() -> None:
+            with contextlib.suppress(ValueError):
+                self._listeners.remove(listener)
+
+        return remove
+
+    def emit(self, event: Any) -> None:
+        for listener in list(self._listeners):
+            try:
+                listener(event)
+            except Exception:  # a listener must never break the link
+                log.exception("link listener %r failed", listener)
+
+    @staticmethod
+    def _pulse(event: asyncio.Event) -> asyncio.Event:
+        event.set()
+        return asyncio.Event()
+
+    # -- intake --------------------------------------------------------------------
+
+    def handle(self, mtype: str, msg: Any, src_system: int, src_component: int) -> None:
+        """Take one decoded message of any source (call on the event loop thread)."""
+        now = self.clock()
+        key = (src_system, src_component)
+        heard = self._heard.get(key)
+        if heard is None:
+            heard = self._heard[key] = _Heard()
+        heard.count += 1
+        if mtype == "HEARTBEAT":
+            heard.heartbeats += 1
+            heard.mav_type = int(msg.type)
+            heard.autopilot = int(msg.autopilot)
+        if src_system != self.target_system or src_component != self.target_component:
+            return
+        self.status.messages_received += 1
+        self._rate_window_count += 1
+        if now - self._rate_window_start >= 1.0:
+            self.status.messages_per_s = self._rate_window_count / (now - self._rate_window_start)
+            self._rate_window_start, self._rate_window_count = now, 0
+        handler = _HANDLERS.get(mtype)
+        if handler is not None:
+            try:
+                handler(self, msg, now)
+            except (AttributeError, TypeError, ValueError) as exc:
+                # A malformed field from a buggy peer must not stop the link.
+                self.status.bad_packets += 1
+                log.warning("ignored malformed %s from %d/%d: %s", mtype, src_system, src_component, exc)
+
+    def _on_heartbeat(self, msg: Any, now: float) -> None:
+        if int(msg.type) == MAV_TYPE_GCS:
+            return  # another ground station sharing the ids; not the vehicle
+        if self.autopilot_override is None:
+            self.autopilot = autopilot_from_heartbeat(int(msg.autopilot))
+        base_mode = int(msg.base_mode)
+        custom_mode = int(msg.custom_mode)
+        armed = bool(base_mode & 128)
+        mode = decode_mode(self.autopilot, base_mode, custom_mode)
+        hb = Heartbeat(
+            t_mono_s=now,
+            autopilot=self.autopilot,
+            mav_type=int(msg.type),
+            base_mode=base_mode,
+            custom_mode=custom_mode,
+            system_status=int(msg.system_status),
+            armed=armed,
+            mode=mode,
+        )
+        self.heartbeat = hb
+        self._last_hb_mono = now
+        self.status.connected = True
+        self._vstatus = VehicleStatus(
+            armed=armed,
+            mode=mode,
+            landed_state=self._vstatus.landed_state,
+            battery_voltage_v=self._vstatus.battery_voltage_v,
+            battery_remaining_pct=self._vstatus.battery_remaining_pct,
+            autopilot=self.autopilot,
+        )
+        self._hb_event = self._pulse(self._hb_event)
+        self.emit(hb)
+
+    def _on_local_position(self, msg: Any, now: float) -> None:
+        self._pos = (
+            float(msg.time_boot_ms) / 1000.0,
+            (float(msg.x), float(msg.y), float(msg.z)),
+            (float(msg.vx), float(msg.vy), float(msg.vz)),
+        )
+        self._fresh["pos"] = True
+        self._maybe_publish(now)
+
+    def _on_attitude_quaternion(self, msg: Any, now: float) -> None:
+        self._have_quat_msg = True
+        q = (float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4))
+        qn = frames.quat_normalize(q)  # ValueError for a zero quaternion: counted as bad
+        self._att = (
+            float(msg.time_boot_ms) / 1000.0,
+            (float(qn[0]), float(qn[1]), float(qn[2]), float(qn[3])),
+            (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)),
+        )
+        self._fresh["att"] = True
+        self._maybe_publish(now)
+
+    def _on_attitude(self, msg: Any, now: float) -> None:
+        if self._have_quat_msg:
+            return  # the quaternion is the better source of the same thing
+        q = frames.quat_from_euler(float(msg.roll), float(msg.pitch), float(msg.yaw))
+        self._att = (
+            float(msg.time_boot_ms) / 1000.0,
+            (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+            (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)),
+        )
+        self._fresh["att"] = True
+        self._maybe_publish(now)
+
+    def _on_highres_imu(self, msg: Any, now: float) -> None:
+        f = (float(msg.xacc), float(msg.yacc), float(msg.zacc))
+        if not all(math.isfinite(v) for v in f):
+            raise ValueError("non-finite specific force")
+        self._imu = (float(msg.time_usec) / 1e6, f)
+        self._fresh["imu"] = True
+        self._maybe_publish(now)
+
+    def _maybe_publish(self, now: float) -> None:
+        if self._pos is None or self._att is None:
+            return
+        need_imu = self._imu is not None
+        if not need_imu:
+            # HIGHRES_IMU usually follows position and attitude: give it a moment before
+            # falling back to states without acceleration (a vehicle that never sends it).
+            t_now = max(self._pos[0], self._att[0])
+            if self._first_pair_t_s is None:
+                self._first_pair_t_s = t_now
+            if t_now - self._first_pair_t_s < IMU_GRACE_S:
+                return
+        if not (self._fresh["pos"] and self._fresh["att"] and (self._fresh["imu"] or not need_imu)):
+            return
+        t_pos, pos, vel = self._pos
+        t_att, q, rates = self._att
+        t_s = max(t_pos, t_att)
+        accel = (0.0, 0.0, 0.0)
+        if self._imu is not None:
+            t_imu, f = self._imu
+            if t_imu < _MAX_BOOT_TIME_S:
+                t_s = max(t_s, t_imu)
+            a = frames.inertial_accel_from_imu(q, f)
+            accel = (float(a[0]), float(a[1]), float(a[2]))
+        state = VehicleState(
+            t_s=t_s,
+            position_ned_m=pos,
+            velocity_ned_m_s=vel,
+            q_wxyz=q,
+            rates_frd_rad_s=rates,
+            accel_ned_m_s2=accel,
+        )
+        self._fresh = {"pos": False, "att": False, "imu": False}
+        self._state = state
+        self._state_mono = now
+        self.status.last_telemetry_mono_s = now
+        self._state_event = self._pulse(self._state_event)
+        self.emit(state)
+
+    def _on_debug_vect(self, msg: Any, now: float) -> None:
+        name = msg.name
+        if isinstance(name, bytes):
+            name = name.decode("ascii", "replace")
+        if str(name).rstrip("\x00") != "WIND_TRUE":
+            return
+        truth = WindTruth(
+            t_s=float(msg.time_usec) / 1e6, accel_ned_m_s2=(float(msg.x), float(msg.y), float(msg.z))
+        )
+        self._truth = truth
+        self.emit(truth)
+
+    def _on_statustext(self, msg: Any, now: float) -> None:
+        text = msg.text
+        if isinstance(text, bytes):
+            text = text.decode("utf-8", "replace")
+        st = StatusText(t_mono_s=now, severity=int(msg.severity), text=str(text).rstrip("\x00"))
+        self.statustexts.append(st)
+        self._text_event = self._pulse(self._text_event)
+        log.info("vehicle says: %s", st.text)
+        self.emit(st)
+
+    def _on_command_ack(self, msg: Any, now: float) -> None:
+        target = int(getattr(msg, "target_system", 0) or 0)
+        if target not in (0, self.own_system) and self.own_system:
+            return
+        self._acks[int(msg.command)] = (now, msg)
+        self._ack_event = self._pulse(self._ack_event)
+
+    def _on_extended_sys_state(self, msg: Any, now: float) -> None:
+        try:
+            landed = LandedState(int(msg.landed_state))
+        except ValueError:
+            landed = LandedState.UNDEFINED
+        self._vstatus = dataclasses.replace(self._vstatus, landed_state=landed)
+
+    def _on_sys_status(self, msg: Any, now: float) -> None:
+        volt = float(msg.voltage_battery)
+        pct = float(msg.battery_remaining)
+        self._vstatus = dataclasses.replace(
+            self._vstatus,
+            battery_voltage_v=volt / 1000.0 if volt not in (0xFFFF, -1) else float("nan"),
+            battery_remaining_pct=pct if pct >= 0 else float("nan"),
+        )
+
+    def _on_param_value(self, msg: Any, now: float) -> None:
+        name = msg.param_id
+        if isinstance(name, bytes):
+            name = name.decode("ascii", "replace")
+        self.params[str(name).rstrip("\x00")] = float(msg.param_value)
+        self._param_event = self._pulse(self._param_event)
+
+    # -- views ---------------------------------------------------------------------
+
+    @property
+    def snapshot(self) -> Snapshot:
+        return Snapshot(state=self._state, status=self._vstatus, truth=self._truth, t_mono_s=self._state_mono)
+
+    @property
+    def link_status(self) -> LinkStatus:
+        now = self.clock()
+        st = self.status
+        if math.isfinite(self._last_hb_mono):
+            st.heartbeat_age_s = now - self._last_hb_mono
+            st.connected = st.heartbeat_age_s < CONNECTED_TIMEOUT_S
+        if now - self._rate_window_start >= 2.0:
+            # nothing arrived for a while: the rate is falling, say so
+            st.messages_per_s = self._rate_window_count / (now - self._rate_window_start)
+        return st
+
+    # -- waiting -------------------------------------------------------------------
+
+    async def _wait(self, get_event: Callable[[], asyncio.Event], deadline: float) -> bool:
+        """Wait for the current event (fetched now) until ``deadline``; False on timeout."""
+        remaining = deadline - self.clock()
+        if remaining <= 0:
+            return False
+        # asyncio.timeout, not wait_for: 3.11's wait_for can swallow a cancellation that
+        # races with the event being set, leaving a task that cannot be stopped.
+        try:
+            async with asyncio.timeout(remaining):
+                await get_event().wait()
+        except TimeoutError:
+            return False
+        return True
+
+    async def next_state(self, after_t_s: float, timeout_s: float) -> VehicleState:
+        deadline = self.clock() + timeout_s
+        while True:
+            state = self._state
+            if state is not None and state.t_s > after_t_s:
+                return state
+            if not await self._wait(lambda: self._state_event, deadline):
+                age = self.clock() - self._state_mono if math.isfinite(self._state_mono) else float("inf")
+                raise TelemetryTimeout(
+                    f"no new vehicle state after t={after_t_s:.3f} s within {timeout_s:.3f} s "
+                    f"(last state {age:.2f} s ago, link {self.url})"
+                )
+
+    async def wait_heartbeat(self, timeout_s: float) -> Heartbeat:
+        deadline = self.clock() + timeout_s
+        while self.heartbeat is None:
+            if not await self._wait(lambda: self._hb_event, deadline):
+                raise ConnectTimeout(self.describe_timeout(timeout_s))
+        return self.heartbeat
+
+    async def wait_heartbeat_where(self, pred: Callable[[Heartbeat], bool], timeout_s: float) -> bool:
+        deadline = self.clock() + timeout_s
+        while True:
+            hb = self.heartbeat
+            if hb is not None and pred(hb):
+                return True
+            if not await self._wait(lambda: self._hb_event, deadline):
+                return False
+
+    def describe_timeout(self, timeout_s: float) -> str:
+        want = f"system {self.target_system} component {self.target_component}"
+        if not self._heard:
+            heard = "nothing was received"
+        else:
+            parts = []
+            for (sysid, compid), h in sorted(self._heard.items()):
+                what = f"{h.count} messages from {sysid}/{compid}"
+                if h.heartbeats:
+                    what += f" ({h.heartbeats} heartbeats, type {h.mav_type}, autopilot {h.autopilot})"
+                parts.append(what)
+            heard = "heard " + "; ".join(parts)
+            if (self.target_system, self.target_component) not in self._heard:
+                heard += " (wrong system/component id? pass target_system/target_component)"
+            elif not self._heard[(self.target_system, self.target_component)].heartbeats:
+                heard += " (but no heartbeat from the target)"
+        return f"no vehicle ({want}) on {self.url} within {timeout_s:g} s: {heard}"
+
+    def ack_since(self, command: int, since_mono: float) -> Any | None:
+        got = self._acks.get(command)
+        if got is not None and got[0] >= since_mono:
+            return got[1]
+        return None
+
+    async def wait_ack(self, command: int, since_mono: float, timeout_s: float) -> Any | None:
+        deadline = self.clock() + timeout_s
+        while True:
+            ack = self.ack_since(command, since_mono)
+            if ack is not None:
+                return ack
+            if not await self._wait(lambda: self._ack_event, deadline):
+                return None
+
+    def latest_text_since(self, since_mono: float) -> str:
+        if self.statustexts and self.statustexts[-1].t_mono_s >= since_mono:
+            return self.statustexts[-1].text
+        return ""
+
+    async def reason_since(self, since_mono: float, grace_s: float = 0.15) -> str:
+        """The latest STATUSTEXT since ``since_mono``, waiting ``grace_s`` for a late one."""
+        text = self.latest_text_since(since_mono)
+        if text:
+            return text
+        await self._wait(lambda: self._text_event, self.clock() + grace_s)
+        return self.latest_text_since(since_mono)
+
+    async def wait_param(self, name: str, since_value_event: bool, timeout_s: float) -> float | None:
+        deadline = self.clock() + timeout_s
+        if since_value_event:
+            self.params.pop(name, None)
+        while name not in self.params:
+            if not await self._wait(lambda: self._param_event, deadline):
+                return None
+        return self.params[name]
+
+    async def command_outcome(
+        self, command: int, name: str, since_mono: float, ack: Any | None, tries: int
+    ) -> CommandResult:
+        """Turn an ACK (or its absence) into a CommandResult; raise CommandDenied if refused."""
+        if ack is None:
+            reason = await self.reason_since(since_mono, grace_s=0.0)
+            raise CommandDenied(
+                name, -1, f"no COMMAND_ACK after {tries} tries" + (f"; vehicle said: {reason}" if reason else "")
+            )
+        result = int(ack.result)
+        if result == 0:
+            cr = CommandResult(command=command, result=0)
+            self.emit(cr)
+            return cr
+        reason = await self.reason_since(since_mono)
+        cr = CommandResult(command=command, result=result, text=reason)
+        self.emit(cr)
+        raise CommandDenied(name, result, reason)
+
+    def mode_text(self) -> str:
+        hb = self.heartbeat
+        if hb is None:
+            return "no heartbeat"
+        return mode_name(self.autopilot, hb.custom_mode)
+
+
+_HANDLERS: dict[str, Callable[[TelemetryHub, Any, float], None]] = {
+    "HEARTBEAT": TelemetryHub._on_heartbeat,
+    "LOCAL_POSITION_NED": TelemetryHub._on_local_position,
+    "ATTITUDE_QUATERNION": TelemetryHub._on_attitude_quaternion,
+    "ATTITUDE": TelemetryHub._on_attitude,
+    "HIGHRES_IMU": TelemetryHub._on_highres_imu,
+    "DEBUG_VECT": TelemetryHub._on_debug_vect,
+    "STATUSTEXT": TelemetryHub._on_statustext,
+    "COMMAND_ACK": TelemetryHub._on_command_ack,
+    "EXTENDED_SYS_STATE": TelemetryHub._on_extended_sys_state,
+    "SYS_STATUS": TelemetryHub._on_sys_status,
+    "PARAM_VALUE": TelemetryHub._on_param_value,
+}
+
+__all__ = ["COMMAND_NAMES", "FlightMode", "TelemetryHub"]

@@ -1,0 +1,616 @@
+"""The pymavlink backend: pymavlink's codec over asyncio transports.
+
+Bytes move on asyncio (a datagram endpoint for UDP, streams for TCP, a reader thread for
+serial); :class:`~hexdob_gcs.link.codec.MavCodec` parses and packs; the
+:class:`~hexdob_gcs.link.hub.TelemetryHub` turns messages into typed state. Nothing
+polls: every wait is on an asyncio event with a deadline.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from hexdob_gcs.link.base import (
+    CommandDenied,
+    LinkError,
+    Listener,
+    PacketListener,
+    VehicleLink,
+)
+from hexdob_gcs.link.codec import MavCodec
+from hexdob_gcs.link.flavours import (
+    ARDUPILOT_SLOW_STREAMS,
+    ARDUPILOT_STREAM_REREQUEST_S,
+    ARDUPILOT_STREAMS,
+    GUID_OPTIONS_THRUST_BIT,
+    ThrustSemantics,
+    set_mode_params,
+    thrust_semantics,
+)
+from hexdob_gcs.link.hub import COMMAND_NAMES, TelemetryHub
+from hexdob_gcs.link.urls import LinkUrl, Transport, parse_url
+from hexdob_gcs.types import (
+    AttitudeTarget,
+    Autopilot,
+    CommandResult,
+    FlightMode,
+    LinkStatus,
+    Snapshot,
+    VehicleState,
+)
+
+log = logging.getLogger(__name__)
+
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_REQUEST_MESSAGE = 512
+MAV_RESULT_IN_PROGRESS = 5
+FORCE_DISARM_MAGIC = 21196.0
+MAV_TYPE_GCS = 6
+MAV_AUTOPILOT_INVALID = 8
+MAV_STATE_ACTIVE = 4
+ATTITUDE_TARGET_IGNORE_BODY_RATES = 0b111
+
+COMMAND_RETRY_S = 0.5  # as MAVSDK: 0.5 s per try, 4 tries
+COMMAND_TRIES = 4
+IN_PROGRESS_WAIT_S = 10.0
+
+
+# -- transports ------------------------------------------------------------------------
+
+
+class _Transport:
+    """Moves bytes; calls ``on_bytes(data)`` on the event loop thread."""
+
+    def __init__(self, url: LinkUrl, on_bytes: Callable[[bytes], None]) -> None:
+        self.url = url
+        self.on_bytes = on_bytes
+
+    async def open(self) -> None:
+        raise NotImplementedError
+
+    def send(self, data: bytes) -> None:
+        raise NotImplementedError
+
+    async def close(self) -> None:
+        raise NotImplementedError
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        return None
+
+
+class _UdpProtocol(asyncio.DatagramProtocol):
+    def __init__(self, owner: _UdpTransport) -> None:
+        self.owner = owner
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        if self.owner.learn_peer:
+            self.owner.peer = addr
+        self.owner.on_bytes(data)
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP port unreachable while the vehicle is not up yet: expected, keep going.
+        log.debug("udp error on %s: %s", self.owner.url, exc)
+
+
+class _UdpTransport(_Transport):
+    def __init__(self, url: LinkUrl, on_bytes: Callable[[bytes], None]) -> None:
+        super().__init__(url, on_bytes)
+        self.learn_peer = url.transport is Transport.UDP_IN
+        self.peer: Any = None if self.learn_peer else (url.host, url.port)
+        self._tr: asyncio.DatagramTransport | None = None
+
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        try:
+            if self.learn_peer:
+                tr, _ = await loop.create_datagram_endpoint(
+                    lambda: _UdpProtocol(self), local_addr=(self.url.host, self.url.port)
+                )
+            else:
+                tr, _ = await loop.create_datagram_endpoint(
+                    lambda: _UdpProtocol(self), local_addr=("0.0.0.0", 0)
+                )
+        except OSError as exc:
+            raise LinkError(f"cannot open {self.url}: {exc}") from exc
+        self._tr = tr
+
+    def send(self, data: bytes) -> None:
+        if self._tr is None or self.peer is None:
+            return  # udpin: nobody to talk to until the vehicle speaks
+        self._tr.sendto(data, self.peer)
+
+    async def close(self) -> None:
+        if self._tr is not None:
+            self._tr.close()
+            self._tr = None
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        if self._tr is None:
+            return None
+        addr = self._tr.get_extra_info("sockname")
+        return (str(addr[0]), int(addr[1]))
+
+
+class _TcpTransport(_Transport):
+    def __init__(self, url: LinkUrl, on_bytes: Callable[[bytes], None]) -> None:
+        super().__init__(url, on_bytes)
+        self._writer: asyncio.StreamWriter | None = None
+        self._reader_task: asyncio.Task[None] | None = None
+        self._server: asyncio.Server | None = None
+
+    async def open(self) -> None:
+        if self.url.transport is Transport.TCP_IN:
+            try:
+                self._server = await asyncio.start_server(self._on_client, self.url.host, self.url.port)
+            except OSError as exc:
+                raise LinkError(f"cannot listen on {self.url}: {exc}") from exc
+            return
+        try:
+            reader, writer = await asyncio.wait_for(
+                asyncio.open_connection(self.url.host, self.url.port), timeout=5.0
+            )
+        except (OSError, TimeoutError) as exc:
+            raise LinkError(f"cannot connect to {self.url}: {exc or 'timeout'}") from exc
+        self._start(reader, writer)
+
+    async def _on_client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        if self._writer is not None:
+            writer.close()  # one vehicle per link
+            return
+        self._start(reader, writer)
+
+    def _start(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        self._writer = writer
+        self._reader_task = asyncio.create_task(self._read(reader), name=f"tcp-read {self.url}")
+
+    async def _read(self, reader: asyncio.StreamReader) -> None:
+        while True:
+            data = await reader.read(65536)
+            if not data:
+                log.warning("tcp peer on %s closed the connection", self.url)
+                self._writer = None
+                return
+            self.on_bytes(data)
+
+    def send(self, data: bytes) -> None:
+        if self._writer is not None and not self._writer.is_closing():
+            self._writer.write(data)
+
+    async def close(self) -> None:
+        if self._reader_task is not None:
+            self._reader_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await self._reader_task
+        if self._writer is not None:
+            self._writer.close()
+            with contextlib.suppress(Exception):
+                await self._writer.wait_closed()
+            self._writer = None
+        if self._server is not None:
+            self._server.close()
+            with contextlib.suppress(Exception):
+                await self._server.wait_closed()
+            self._server = None
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        if self._server is not None and self._server.sockets:
+            addr = self._server.sockets[0].getsockname()
+            return (str(addr[0]), int(addr[1]))
+        return None
+
+
+class _SerialTransport(_Transport):
+    """pyserial in a reader thread (serial ports have no portable asyncio API)."""
+
+    def __init__(self, url: LinkUrl, on_bytes: Callable[[bytes], None]) -> None:
+        super().__init__(url, on_bytes)
+        self._port: Any = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+
+    async def open(self) -> None:
+        try:
+            import serial  # type: ignore[import-untyped, unused-ignore]
+        except ImportError as exc:
+            raise LinkError(
+                f"{self.url} is a serial port but pyserial is not installed: pip install pyserial"
+            ) from exc
+        try:
+            self._port = serial.Serial(self.url.device, self.url.baud, timeout=0.05)
+        except (OSError, ValueError, serial.SerialException) as exc:
+            raise LinkError(f"cannot open serial port {self.url.device} at {self.url.baud} baud: {exc}") from exc
+        loop = asyncio.get_running_loop()
+
+        def reader() -> None:
+            while not self._stop.is_set():
+                try:
+                    data = self._port.read(max(1, self._port.in_waiting))
+                except Exception as exc:  # port unplugged
+                    log.error("serial %s: %s", self.url.device, exc)
+                    return
+                if data:
+                    loop.call_soon_threadsafe(self.on_bytes, bytes(data))
+
+        self._thread = threading.Thread(target=reader, name=f"serial {self.url.device}", daemon=True)
+        self._thread.start()
+
+    def send(self, data: bytes) -> None:
+        if self._port is not None:
+            try:
+                self._port.write(data)
+            except Exception as exc:
+                log.error("serial write %s: %s", self.url.device, exc)
+
+    async def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            await asyncio.get_running_loop().run_in_executor(None, self._thread.join, 1.0)
+        if self._port is not None:
+            self._port.close()
+            self._port = None
+
+
+def _make_transport(url: LinkUrl, on_bytes: Callable[[bytes], None]) -> _Transport:
+    if url.transport in (Transport.UDP_IN, Transport.UDP_OUT):
+        return _UdpTransport(url, on_bytes)
+    if url.transport in (Transport.TCP, Transport.TCP_IN):
+        return _TcpTransport(url, on_bytes)
+    return _SerialTransport(url, on_bytes)
+
+
+async def cancel_tasks(tasks: list[asyncio.Task[None]], timeout_s: float = 2.0) -> None:
+    """Cancel tasks and wait for them, bounded (re-cancelling any that swallowed it)."""
+    pending = {t for t in tasks if not t.done()}
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout_s
+    while pending and loop.time() < deadline:
+        for t in pending:
+            t.cancel()
+        _, pending = await asyncio.wait(pending, timeout=min(0.2, max(0.0, deadline - loop.time())))
+    for t in tasks:
+        if t.done() and not t.cancelled() and t.exception() is not None:
+            log.error("link task %s failed: %r", t.get_name(), t.exception())
+    if pending:
+        log.error("link tasks did not stop: %s", [t.get_name() for t in pending])
+
+
+def check_target(target: AttitudeTarget) -> tuple[tuple[float, float, float, float], float]:
+    """Validated (unit quaternion, thrust in [0, 1]) of a target; ValueError if not finite."""
+    vals = (*target.q_wxyz, target.thrust_norm)
+    if not all(math.isfinite(v) for v in vals):
+        raise ValueError(f"refusing to send a non-finite attitude target: {target}")
+    w, x, y, z = target.q_wxyz
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if n < 1e-6:
+        raise ValueError(f"refusing to send a zero quaternion: {target}")
+    thrust = min(1.0, max(0.0, float(target.thrust_norm)))
+    return (w / n, x / n, y / n, z / n), thrust
+
+
+# -- the link --------------------------------------------------------------------------
+
+
+class PymavlinkLink(VehicleLink):
+    """A vehicle link on pymavlink's codec. See :func:`hexdob_gcs.link.open_link`."""
+
+    backend = "pymavlink"
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        autopilot: Autopilot | None = None,
+        source_system: int = 245,
+        source_component: int = 190,
+        target_system: int = 1,
+        target_component: int = 1,
+        heartbeat_rate_hz: float = 1.0,
+        stream_rate_hz: float = 50.0,
+        set_guid_options: bool = True,
+    ) -> None:
+        self.url = parse_url(url)
+        self.codec = MavCodec(source_system, source_component)
+        self.hub = TelemetryHub(target_system, target_component, autopilot, url=url)
+        self.hub.own_system = source_system
+        self.target_system = target_system
+        self.target_component = target_component
+        self.heartbeat_rate_hz = heartbeat_rate_hz
+        self.stream_rate_hz = stream_rate_hz
+        self.set_guid_options = set_guid_options
+        self._transport = _make_transport(self.url, self._on_bytes)
+        self._tasks: list[asyncio.Task[None]] = []
+        self._packet_listeners: list[PacketListener] = []
+        self._boot_mono = time.monotonic()
+        self._opened = False
+        self._streams_started = False
+        self._greeted = False
+
+    # -- plumbing ------------------------------------------------------------------
+
+    @property
+    def autopilot(self) -> Autopilot:  # type: ignore[override]
+        return self.hub.autopilot
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        """The bound local (host, port) of a udpin/tcpin link (for tests and logs)."""
+        return self._transport.local_address
+
+    def _on_bytes(self, data: bytes) -> None:
+        try:
+            msgs = self.codec.feed(data)
+        except Exception:  # pymavlink bug on hostile input: count it, keep the link alive
+            self.hub.status.bad_packets += 1
+            log.exception("parser failed on %d bytes", len(data))
+            return
+        hub = self.hub
+        for msg in msgs:
+            src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
+            if self._packet_listeners:
+                self._emit_packet("in", bytes(msg.get_msgbuf()))
+            hub.handle(msg.get_type(), msg, src_sys, src_comp)
+        stats = self.codec.stats
+        hub.status.packets_lost = self.codec.lost_from(self.target_system, self.target_component)
+        hub.status.bad_packets = stats.bad_packets
+        if not self._greeted and hub.heartbeat is not None:
+            # udpin learns the peer from its first packet: answer the vehicle at once
+            # rather than up to a heartbeat period later.
+            self._greeted = True
+            self._send_heartbeat()
+        if not self._streams_started and hub.heartbeat is not None and hub.autopilot is Autopilot.ARDUPILOT:
+            self._streams_started = True
+            self._tasks.append(asyncio.create_task(self._ardupilot_streams(), name="ardupilot-streams"))
+
+    def _emit_packet(self, direction: str, data: bytes) -> None:
+        for cb in list(self._packet_listeners):
+            try:
+                cb(direction, data)
+            except Exception:
+                log.exception("packet listener %r failed", cb)
+
+    def _send(self, msg: Any) -> None:
+        data = self.codec.pack(msg)
+        self._transport.send(data)
+        if self._packet_listeners:
+            self._emit_packet("out", data)
+
+    def _time_boot_ms(self) -> int:
+        return int((time.monotonic() - self._boot_mono) * 1000) & 0xFFFFFFFF
+
+    def _send_heartbeat(self) -> None:
+        self._send(self.codec.mav.heartbeat_encode(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE))
+
+    async def _heartbeats(self) -> None:
+        period = 1.0 / self.heartbeat_rate_hz
+        loop = asyncio.get_running_loop()
+        next_t = loop.time()
+        while True:
+            self._send_heartbeat()
+            next_t += period
+            await asyncio.sleep(max(0.0, next_t - loop.time()))
+
+    async def _ardupilot_streams(self) -> None:
+        """Ask ArduPilot for every stream, and again every few seconds (others may change them)."""
+        await self._read_guid_options()
+        interval_us = 1e6 / self.stream_rate_hz
+        while True:
+            for name, msg_id in ARDUPILOT_STREAMS.items():
+                us = 2e5 if name in ARDUPILOT_SLOW_STREAMS else interval_us
+                self._send_command_long(MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg_id), us, 0, 0, 0, 0, 0))
+            await asyncio.sleep(ARDUPILOT_STREAM_REREQUEST_S)
+
+    async def _read_guid_options(self) -> None:
+        value = await self.get_param("GUID_OPTIONS", timeout_s=2.0)
+        if value is None:
+            log.warning("ArduPilot did not answer GUID_OPTIONS: thrust semantics unknown")
+
+    # -- lifecycle -----------------------------------------------------------------
+
+    async def open(self) -> None:
+        if self._opened:
+            return
+        await self._transport.open()
+        self._opened = True
+        self._boot_mono = time.monotonic()
+        self._tasks.append(asyncio.create_task(self._heartbeats(), name="gcs-heartbeat"))
+
+    async def close(self) -> None:
+        if not self._opened:
+            return
+        self._opened = False
+        await cancel_tasks(self._tasks)
+        self._tasks.clear()
+        await self._transport.close()
+
+    async def wait_vehicle(self, timeout_s: float = 10.0) -> None:
+        await self.hub.wait_heartbeat(timeout_s)
+
+    # -- telemetry -----------------------------------------------------------------
+
+    @property
+    def snapshot(self) -> Snapshot:
+        return self.hub.snapshot
+
+    @property
+    def link_status(self) -> LinkStatus:
+        return self.hub.link_status
+
+    async def next_state(self, after_t_s: float, timeout_s: float) -> VehicleState:
+        return await self.hub.next_state(after_t_s, timeout_s)
+
+    def add_listener(self, listener: Listener) -> Callable[[], None]:
+        return self.hub.add_listener(listener)
+
+    def add_packet_listener(self, listener: PacketListener) -> Callable[[], None]:
+        self._packet_listeners.append(listener)
+
+        def remove() -> None:
+            with contextlib.suppress(ValueError):
+                self._packet_listeners.remove(listener)
+
+        return remove
+
+    @property
+    def thrust_semantics(self) -> ThrustSemantics:
+        """What the vehicle does with the thrust field (ArduPilot: from GUID_OPTIONS)."""
+        guid = self.hub.params.get("GUID_OPTIONS")
+        return thrust_semantics(self.autopilot, None if guid is None else int(guid))
+
+    # -- commands ------------------------------------------------------------------
+
+    def _send_command_long(self, command: int, params: tuple[float, ...], confirmation: int = 0) -> None:
+        p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        self._send(
+            self.codec.mav.command_long_encode(
+                self.target_system, self.target_component, command, confirmation, *p[:7]
+            )
+        )
+
+    async def command_long(
+        self, command: int, params: tuple[float, ...], name: str | None = None
+    ) -> CommandResult:
+        """Send a COMMAND_LONG and wait for its COMMAND_ACK (0.5 s x 4 tries, as MAVSDK).
+
+        Raises :class:`CommandDenied` with the vehicle's latest STATUSTEXT as the reason if
+        it is refused, or with "no COMMAND_ACK" if the vehicle never answers.
+        """
+        name = name or COMMAND_NAMES.get(command, f"command {command}")
+        hub = self.hub
+        since = hub.clock()
+        ack = None
+        tries = 0
+        for attempt in range(COMMAND_TRIES):
+            tries += 1
+            self._send_command_long(command, params, confirmation=attempt)
+            ack = await hub.wait_ack(command, since, COMMAND_RETRY_S)
+            if ack is not None:
+                break
+        if ack is not None and int(ack.result) == MAV_RESULT_IN_PROGRESS:
+            got_at = hub.clock()
+            while ack is not None and int(ack.result) == MAV_RESULT_IN_PROGRESS:
+                ack = await hub.wait_ack(command, got_at + 1e-9, IN_PROGRESS_WAIT_S)
+                got_at = hub.clock()
+        return await hub.command_outcome(command, name, since, ack, tries)
+
+    async def arm(self) -> None:
+        await self.command_long(MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0.0), name="arm")
+        await self.hub.wait_heartbeat_where(lambda hb: hb.armed, 1.5)
+
+    async def disarm(self, force: bool = False) -> None:
+        await self.command_long(
+            MAV_CMD_COMPONENT_ARM_DISARM, (0.0, FORCE_DISARM_MAGIC if force else 0.0), name="disarm"
+        )
+        await self.hub.wait_heartbeat_where(lambda hb: not hb.armed, 1.5)
+
+    async def set_mode(self, mode: FlightMode) -> None:
+        ap = self.autopilot
+        name = f"set mode {mode.value}"
+        try:
+            p = set_mode_params(ap, mode, armed=self.snapshot.status.armed)
+        except ValueError as exc:
+            raise CommandDenied(name, 3, str(exc)) from None
+        if ap is Autopilot.ARDUPILOT and mode is FlightMode.OFFBOARD:
+            await self._ensure_normalized_thrust(name)
+        await self.command_long(MAV_CMD_DO_SET_MODE, (p.base_mode, p.p2, p.p3), name=name)
+        ok = await self.hub.wait_heartbeat_where(lambda hb: hb.custom_mode == p.expected_custom_mode, 1.5)
+        if not ok:
+            log.warning("%s accepted but the heartbeat still shows %s", name, self.hub.mode_text())
+
+    async def _ensure_normalized_thrust(self, name: str) -> None:
+        """ArduPilot reads thrust as a climb rate unless GUID_OPTIONS bit 3 is set: make sure."""
+        value = self.hub.params.get("GUID_OPTIONS")
+        if value is None:
+            value = await self.get_param("GUID_OPTIONS", timeout_s=2.0)
+        if value is None:
+            raise CommandDenied(name, 4, "could not read GUID_OPTIONS, so the thrust semantics are unknown")
+        if int(value) & GUID_OPTIONS_THRUST_BIT:
+            return
+        if not self.set_guid_options:
+            raise CommandDenied(
+                name,
+                2,
+                f"GUID_OPTIONS={int(value)}: ArduPilot would read thrust as a climb rate; "
+                "set GUID_OPTIONS bit 3 (+8) or open the link with set_guid_options=True",
+            )
+        new = int(value) | GUID_OPTIONS_THRUST_BIT
+        log.warning("setting GUID_OPTIONS %d -> %d so thrust is normalized", int(value), new)
+        got = await self.set_param("GUID_OPTIONS", float(new))
+        if got is None or not int(got) & GUID_OPTIONS_THRUST_BIT:
+            raise CommandDenied(name, 4, f"could not set GUID_OPTIONS to {new} (vehicle has {got})")
+
+    async def get_param(self, name: str, timeout_s: float = 2.0) -> float | None:
+        """Read one parameter (PARAM_REQUEST_READ, retried); None if no answer."""
+        hub = self.hub
+        hub.params.pop(name, None)
+        tries = 3
+        for _ in range(tries):
+            self._send(
+                self.codec.mav.param_request_read_encode(
+                    self.target_system, self.target_component, name.encode("ascii"), -1
+                )
+            )
+            value = await hub.wait_param(name, False, timeout_s / tries)
+            if value is not None:
+                return value
+        return None
+
+    async def set_param(self, name: str, value: float, timeout_s: float = 2.0) -> float | None:
+        """Write one parameter (PARAM_SET, retried until PARAM_VALUE echoes); the echoed value."""
+        hub = self.hub
+        tries = 3
+        for _ in range(tries):
+            hub.params.pop(name, None)
+            self._send(
+                self.codec.mav.param_set_encode(
+                    self.target_system, self.target_component, name.encode("ascii"), float(value), 9
+                )
+            )
+            got = await hub.wait_param(name, False, timeout_s / tries)
+            if got is not None:
+                return got
+        return None
+
+    async def request_message_interval(self, message_id: int, rate_hz: float) -> CommandResult:
+        """SET_MESSAGE_INTERVAL for one message (waits for the ACK)."""
+        return await self.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, (float(message_id), 1e6 / rate_hz))
+
+    # -- setpoints -----------------------------------------------------------------
+
+    async def send_attitude_target(self, target: AttitudeTarget) -> None:
+        q, thrust = check_target(target)
+        self._send(
+            self.codec.mav.set_attitude_target_encode(
+                self._time_boot_ms(),
+                self.target_system,
+                self.target_component,
+                ATTITUDE_TARGET_IGNORE_BODY_RATES,
+                list(q),
+                0.0,
+                0.0,
+                0.0,
+                thrust,
+            )
+        )
+
+    async def stop_setpoints(self) -> None:
+        """Nothing to stop: this backend sends only what the caller sends."""
+
+    async def send_named_values(self, t_s: float, values: dict[str, float]) -> None:
+        t_ms = int(max(0.0, t_s) * 1000) & 0xFFFFFFFF
+        for key, value in values.items():
+            v = float(value)
+            if not math.isfinite(v):
+                continue
+            self._send(self.codec.mav.named_value_float_encode(t_ms, key[:10].encode("ascii", "replace"), v))

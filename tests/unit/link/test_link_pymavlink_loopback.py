@@ -1,0 +1,216 @@
+"""The pymavlink backend against a real MAVLink peer over loopback UDP."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+
+from hexdob_gcs import frames
+from hexdob_gcs.link import CommandDenied, ConnectTimeout, TelemetryTimeout, open_link
+from hexdob_gcs.link.flavours import ThrustSemantics
+from hexdob_gcs.link.pymavlink_link import PymavlinkLink
+from hexdob_gcs.types import AttitudeTarget, Autopilot, FlightMode, VehicleState, WindTruth
+
+G = frames.GRAVITY_M_S2
+
+
+async def _connected(peer_factory: Any, **peer_kw: Any) -> tuple[PymavlinkLink, Any]:
+    peer = await peer_factory(**peer_kw)
+    link = open_link("udpin:127.0.0.1:0")
+    assert isinstance(link, PymavlinkLink)
+    await link.open()
+    peer.gcs_addr = link.local_address
+    peer.heartbeat()
+    await link.wait_vehicle(timeout_s=2.0)
+    return link, peer
+
+
+async def test_connects_detects_px4_and_sends_gcs_heartbeats(peer_factory: Any) -> None:
+    link, peer = await _connected(peer_factory)
+    try:
+        assert link.autopilot is Autopilot.PX4
+        hb = await peer.wait_for("HEARTBEAT", timeout_s=2.5)
+        assert (hb.type, hb.get_srcSystem(), hb.get_srcComponent()) == (6, 245, 190)
+        assert link.link_status.connected
+        assert link.link_status.heartbeat_age_s < 1.0
+    finally:
+        await link.close()
+
+
+async def test_state_on_vehicle_clock_with_inertial_accel_and_truth(peer_factory: Any) -> None:
+    link, peer = await _connected(peer_factory)
+    events: list[Any] = []
+    link.add_listener(events.append)
+    try:
+        roll = math.radians(20.0)
+        # hovering at 20° roll: the IMU reads the thrust only, -T along body z
+        f_frd = (0.0, 0.0, -G / math.cos(roll))
+        peer.telemetry(1.25, roll_rad=roll, accel_frd=f_frd)
+        st = await link.next_state(after_t_s=-1.0, timeout_s=1.0)
+        assert st.t_s == pytest.approx(1.25)
+        assert st.position_ned_m == (1.0, 2.0, -3.0)
+        assert st.velocity_ned_m_s == pytest.approx((0.1, 0.2, 0.3))
+        expected = frames.inertial_accel_from_imu(st.q_wxyz, f_frd)
+        assert np.allclose(st.accel_ned_m_s2, expected, atol=1e-5)
+        # tilted thrust accelerates the vehicle sideways (east, positive roll), not vertically
+        assert st.accel_ned_m_s2[1] == pytest.approx(G * math.tan(roll), rel=1e-4)
+        assert abs(st.accel_ned_m_s2[2]) < 1e-4
+        peer.telemetry(1.26)
+        st2 = await link.next_state(after_t_s=st.t_s, timeout_s=1.0)
+        assert st2.t_s == pytest.approx(1.26)
+        snap = link.snapshot
+        assert snap.truth is not None and snap.truth.accel_ned_m_s2 == (0.5, -0.25, 0.0)
+        assert any(isinstance(e, VehicleState) for e in events)
+        assert any(isinstance(e, WindTruth) for e in events)
+        with pytest.raises(TelemetryTimeout, match="no new vehicle state after t=1.260"):
+            await link.next_state(after_t_s=st2.t_s, timeout_s=0.2)
+    finally:
+        await link.close()
+
+
+async def test_only_the_target_system_is_used(peer_factory: Any) -> None:
+    link, peer = await _connected(peer_factory)
+    intruder = await peer_factory(system=2)
+    intruder.gcs_addr = link.local_address
+    try:
+        peer.telemetry(1.0)
+        await link.next_state(-1.0, 1.0)
+        intruder.telemetry(5.0)
+        intruder.heartbeat()
+        with pytest.raises(TelemetryTimeout):
+            await link.next_state(after_t_s=1.0, timeout_s=0.3)
+        assert link.snapshot.state is not None and link.snapshot.state.t_s == pytest.approx(1.0)
+    finally:
+        await link.close()
+
+
+async def test_connect_timeout_says_what_was_heard(peer_factory: Any) -> None:
+    link = open_link("udpin:127.0.0.1:0", target_system=7)
+    await link.open()
+    try:
+        with pytest.raises(ConnectTimeout, match="nothing was received"):
+            await link.wait_vehicle(timeout_s=0.3)
+        peer = await peer_factory(system=1)
+        peer.gcs_addr = link.local_address  # type: ignore[attr-defined]
+        peer.heartbeat()
+        with pytest.raises(ConnectTimeout) as info:
+            await link.wait_vehicle(timeout_s=0.3)
+        msg = str(info.value)
+        assert "system 7 component 1" in msg and "udpin:127.0.0.1:0" in msg
+        assert "from 1/1" in msg and "wrong system/component id" in msg
+    finally:
+        await link.close()
+
+
+async def test_arm_and_mode_change_and_denial_with_reason(peer_factory: Any) -> None:
+    link, peer = await _connected(peer_factory)
+    try:
+        await link.arm()
+        assert link.snapshot.status.armed
+        await link.set_mode(FlightMode.HOLD)
+        assert link.snapshot.status.mode is FlightMode.HOLD
+        peer.deny_modes[0x00060000] = "Offboard: no setpoints streaming"
+        with pytest.raises(CommandDenied) as info:
+            await link.set_mode(FlightMode.OFFBOARD)
+        assert info.value.result == 2
+        assert "Offboard: no setpoints streaming" in str(info.value)
+        cmd = await peer.wait_for("COMMAND_LONG", pred=lambda m: m.command == 176 and int(m.param2) == 6)
+        assert cmd.param1 == 129.0  # custom mode + armed
+        await link.disarm(force=True)
+        d = await peer.wait_for("COMMAND_LONG", pred=lambda m: m.command == 400 and m.param1 == 0)
+        assert d.param2 == 21196.0
+        assert not link.snapshot.status.armed
+    finally:
+        await link.close()
+
+
+async def test_unanswered_command_retries_four_times_then_says_so(peer_factory: Any) -> None:
+    link, peer = await _connected(peer_factory)
+    peer.ack_commands = False
+    try:
+        with pytest.raises(CommandDenied, match="no COMMAND_ACK after 4 tries"):
+            await link.arm()
+        tries = [m for m in peer.received if m.get_type() == "COMMAND_LONG"]
+        assert [m.confirmation for m in tries] == [0, 1, 2, 3]
+    finally:
+        await link.close()
+
+
+async def test_attitude_target_is_sent_clean_and_nan_is_refused(peer_factory: Any) -> None:
+    link, peer = await _connected(peer_factory)
+    try:
+        q = frames.quat_from_euler(0.1, -0.05, 0.3)
+        await link.send_attitude_target(AttitudeTarget(tuple(2.0 * q), 1.4, 0.1, -0.05, 0.3))  # type: ignore[arg-type]
+        m = await peer.wait_for("SET_ATTITUDE_TARGET")
+        assert m.type_mask == 7 and (m.target_system, m.target_component) == (1, 1)
+        assert np.allclose(m.q, q, atol=1e-6)  # normalized
+        assert m.thrust == 1.0  # clipped to [0, 1]
+        with pytest.raises(ValueError, match="non-finite"):
+            await link.send_attitude_target(AttitudeTarget((1.0, 0.0, 0.0, 0.0), float("nan"), 0, 0, 0))
+    finally:
+        await link.close()
+
+
+async def test_sequence_gaps_and_junk_show_in_link_status(peer_factory: Any) -> None:
+    link, peer = await _connected(peer_factory)
+    try:
+        peer.mav.seq = (peer.mav.seq + 5) % 256  # five packets "lost" on the way
+        peer.send_raw(b"\x01\x02garbage\x03")
+        peer.telemetry(2.0)
+        await link.next_state(-1.0, 1.0)
+        st = link.link_status
+        assert st.packets_lost == 5
+        assert st.messages_received >= 4
+        assert link.codec.stats.garbage_bytes > 0  # type: ignore[attr-defined]
+    finally:
+        await link.close()
+
+
+async def test_ardupilot_flavour_streams_and_normalized_thrust(peer_factory: Any) -> None:
+    link, peer = await _connected(peer_factory, autopilot=3)
+    try:
+        assert link.autopilot is Autopilot.ARDUPILOT
+        req = await peer.wait_for("COMMAND_LONG", pred=lambda m: m.command == 511 and int(m.param1) == 105)
+        assert req.param2 == pytest.approx(20000.0)  # 50 Hz
+        await peer.wait_for("PARAM_REQUEST_READ", pred=lambda m: m.param_id == "GUID_OPTIONS")
+        await link.set_mode(FlightMode.OFFBOARD)
+        assert peer.params["GUID_OPTIONS"] == 8.0
+        assert peer.custom_mode == 20  # GUIDED_NOGPS
+        assert link.snapshot.status.mode is FlightMode.OFFBOARD
+        assert link.thrust_semantics is ThrustSemantics.NORMALIZED
+        await link.set_mode(FlightMode.HOLD)
+        assert peer.custom_mode == 5  # LOITER
+    finally:
+        await link.close()
+
+
+async def test_ardupilot_refuses_offboard_when_told_not_to_touch_params(peer_factory: Any) -> None:
+    peer = await peer_factory(autopilot=3)
+    link = open_link("udpin:127.0.0.1:0", set_guid_options=False)
+    await link.open()
+    peer.gcs_addr = link.local_address  # type: ignore[attr-defined]
+    peer.heartbeat()
+    try:
+        await link.wait_vehicle(2.0)
+        with pytest.raises(CommandDenied, match="climb rate"):
+            await link.set_mode(FlightMode.OFFBOARD)
+        assert peer.custom_mode == 0
+    finally:
+        await link.close()
+
+
+async def test_packet_listener_sees_both_directions(peer_factory: Any) -> None:
+    link, peer = await _connected(peer_factory)
+    seen: list[tuple[str, bytes]] = []
+    link.add_packet_listener(lambda d, b: seen.append((d, b)))
+    try:
+        peer.telemetry(3.0)
+        await link.next_state(-1.0, 1.0)
+        await link.send_attitude_target(AttitudeTarget((1.0, 0.0, 0.0, 0.0), 0.5, 0, 0, 0))
+        assert {d for d, _ in seen} == {"in", "out"}
+        assert all(b[0] == 0xFD for _, b in seen)
+    finally:
+        await link.close()
