@@ -10,8 +10,8 @@ A :class:`Trace` holds one sample per control period, stamped with vehicle time
   Neural-Fly metric; reported for every run, the headline one for figure-8 paths);
 - ``dhat_rms_err_m_s2``: RMS of the horizontal ‖d̂ − d_true‖ after ``warmup_s`` (SITL
   truth); ``None`` for a controller without a DOB;
-- ``settle_s``: time for d̂ to come and stay within 10 % of a step (see
-  :func:`settling_time`); the worst over the steps found, ``None`` when there is no step
+- ``settle_s``: time for d̂ to come and stay within 10 % of a step (its error's RMS
+  over a 0.5 s window, see :func:`settling_time`); the worst over the steps found, ``None`` when there is no step
   or no DOB, ``inf`` when d̂ never settled;
 - ``tilt_max_deg`` (commanded), ``tilt_actual_max_deg`` (flown), ``thrust_max_norm``,
   ``thrust_min_norm``; ``saturated`` when the tilt or thrust limit clamped the command in
@@ -36,6 +36,8 @@ STEP_MIN_M_S2 = 0.5
 """Smallest change of the true disturbance (horizontal norm) counted as a step."""
 STEP_WINDOW_S = 0.1
 """A step is a change of at least :data:`STEP_MIN_M_S2` within this window."""
+SETTLE_SMOOTH_S = 0.5
+"""The settling test uses the error's RMS over a centred window this long (s)."""
 STEP_HOLD_S = 2.0
 """... whose new value then holds for this long."""
 
@@ -64,6 +66,7 @@ class Trace:
     thrust_norm: F
     saturated: B
     dob_on: B
+    d_hat0_m_s2: F | None = None  # (N, 2) shadow observer restarted at record time 0
 
     @classmethod
     def from_rows(cls, rows: dict[str, list[Any]]) -> Trace:
@@ -89,6 +92,7 @@ class Trace:
             thrust_norm=f("thrust_norm"),
             saturated=np.asarray(rows["saturated"], dtype=bool),
             dob_on=np.asarray(rows["dob_on"], dtype=bool),
+            d_hat0_m_s2=f("d_hat0_m_s2", 2) if "d_hat0_m_s2" in rows else None,
         )
 
     def __len__(self) -> int:
@@ -96,12 +100,15 @@ class Trace:
 
     def save(self, path: str) -> None:
         """Write as a compressed ``.npz`` (one array per field)."""
-        np.savez_compressed(path, **{k: v for k, v in asdict(self).items()})
+        np.savez_compressed(path, **self.save_fields())
 
     @classmethod
     def load(cls, path: str) -> Trace:
         with np.load(path) as z:
             return cls(**{k: z[k] for k in z.files})
+
+    def save_fields(self) -> dict[str, Any]:
+        return {k: v for k, v in asdict(self).items() if v is not None}
 
 
 @dataclass(frozen=True)
@@ -169,11 +176,13 @@ def find_steps(t_s: F, d_m_s2: F, *, min_step_m_s2: float = STEP_MIN_M_S2,
 
 
 def settling_time(t_s: F, err_m_s2: F, t0_s: float, t_end_s: float, size_m_s2: float,
-                  band: float = SETTLE_BAND) -> float:
-    """Time after ``t0_s`` from which ``‖err‖`` stays within ``band × size`` until ``t_end_s``.
+                  band: float = SETTLE_BAND, smooth_s: float = SETTLE_SMOOTH_S) -> float:
+    """Time after ``t0_s`` from which the error stays within ``band × size`` until ``t_end_s``.
 
-    Returns 0 when it never left the band, ``inf`` when it is still outside at
-    ``t_end_s`` (or there is no sample in the interval).
+    The error is the RMS of ``‖err‖`` over a centred window of ``smooth_s`` (0: the raw
+    norm), so sensor noise on d̂ does not count as "not settled". Returns 0 when it never
+    left the band, ``inf`` when it is still outside at ``t_end_s`` (or there is no
+    sample in the interval).
     """
     t = np.asarray(t_s, dtype=float)
     e = np.asarray(err_m_s2, dtype=float)
@@ -183,6 +192,11 @@ def settling_time(t_s: F, err_m_s2: F, t0_s: float, t_end_s: float, size_m_s2: f
     if not m.any():
         return math.inf
     tt, ee = t[m], e[m]
+    if smooth_s > 0.0 and len(tt) > 1:
+        c = np.concatenate([[0.0], np.cumsum(ee * ee)])
+        lo = np.searchsorted(tt, tt - 0.5 * smooth_s, side="left")
+        hi = np.searchsorted(tt, tt + 0.5 * smooth_s, side="right")
+        ee = np.sqrt((c[hi] - c[lo]) / np.maximum(hi - lo, 1))
     out = ee > band * size_m_s2
     if not out.any():
         return 0.0
@@ -199,12 +213,12 @@ def _rms(x: F) -> float:
 def compute_metrics(tr: Trace, warmup_s: float, has_dob: bool) -> RunMetrics:
     """Figures of one recorded flight (see the module docstring).
 
-    Settling: the steps are the moment the DOB is enabled (the bench holds d̂ at 0
-    until then, so d̂ starts from 0, as in thesis Fig. 6.3; size = the
-    largest true disturbance over the flight, so "within 10 %" is of the disturbance
-    it has to learn) and every step found by :func:`find_steps` in the true disturbance
-    while the DOB is on. Enable-steps of less than :data:`STEP_MIN_M_S2` are skipped
-    (calm air has nothing to settle to).
+    Settling (worst of): the shadow observer ``d_hat0_m_s2`` restarted from 0 at record
+    time 0 (a step from 0 to the disturbance, as in thesis Fig. 6.3; size = the largest
+    true disturbance of the record, so "within 10 %" is of the disturbance it has to
+    learn); the DOB switched on during the record (the Fig. 7.2 flight), same size; and
+    every held step :func:`find_steps` finds in the true disturbance. Sizes below
+    :data:`STEP_MIN_M_S2` are skipped (calm air has nothing to settle to).
     """
     rec = tr.t_s >= 0.0
     win = tr.t_s >= warmup_s
@@ -222,24 +236,28 @@ def compute_metrics(tr: Trace, warmup_s: float, has_dob: bool) -> RunMetrics:
     if has_dob and tr.dob_on[win].any():
         sel = win & tr.dob_on
         dhat_rms = _rms(np.linalg.norm(dhat_err[sel], axis=1))
-        t_on = tr.t_s[rec & tr.dob_on]
-        events: list[tuple[float, float]] = []
-        if t_on.size:
-            t_enable = float(t_on[0])
-            size0 = float(np.max(dtrue_norm)) if dtrue_norm.size else 0.0
-            if size0 >= STEP_MIN_M_S2:
-                events.append((t_enable, size0))
-            on = rec & tr.dob_on
-            for ts, size in find_steps(tr.t_s[on], tr.d_true_m_s2[on]):
-                if ts > t_enable + STEP_WINDOW_S:
-                    events.append((ts, size))
-        events.sort()
-        n_steps = len(events)
-        times: list[float] = []
+        size0 = float(np.max(dtrue_norm)) if dtrue_norm.size else 0.0
         t_last = float(tr.t_s[-1]) + 1e-9
+        times: list[float] = []
+        # 1. the shadow observer restarted from 0 at record time 0
+        if tr.d_hat0_m_s2 is not None and size0 >= STEP_MIN_M_S2:
+            ok = rec & np.all(np.isfinite(tr.d_hat0_m_s2), axis=1)
+            if ok.any():
+                err0 = tr.d_hat0_m_s2[ok] - tr.d_true_m_s2[ok]
+                times.append(settling_time(tr.t_s[ok], err0, float(tr.t_s[ok][0]), t_last, size0))
+        # 2. the DOB switched on during the record (Fig. 7.2 flight), and held steps
+        on = rec & tr.dob_on
+        events: list[tuple[float, float]] = []
+        if on.any() and not tr.dob_on[rec][0] and size0 >= STEP_MIN_M_S2:
+            events.append((float(tr.t_s[on][0]), size0))
+        t_first_on = float(tr.t_s[on][0]) if on.any() else math.inf
+        events += [(ts, size) for ts, size in find_steps(tr.t_s[on], tr.d_true_m_s2[on])
+                   if ts > t_first_on + STEP_WINDOW_S]
+        events.sort()
         for k, (ts, size) in enumerate(events):
             t_next = events[k + 1][0] if k + 1 < len(events) else t_last
             times.append(settling_time(tr.t_s, dhat_err, ts, t_next, size))
+        n_steps = len(times)
         if times:
             settle = max(times)
 

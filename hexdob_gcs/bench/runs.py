@@ -10,8 +10,10 @@ scenario's wind file and the run's seed), connects with the pymavlink backend
 - sets the setpoint from vehicle time (take-off ramp, then the scenario's path),
 - feeds the ``oracle`` the SITL's true disturbance (DEBUG_VECT ``WIND_TRUE``, the link's
   ``Snapshot.truth``) through ``set_disturbance_feedforward`` before each update,
-- keeps the DOB off (and d̂ frozen at 0) during take-off and turns it on at record
-  time 0 (or at ``dob_on_at_s`` for the Fig. 7.2 flight),
+- flies a DOB controller with its DOB on from the start, as a user would (only the
+  Fig. 7.2 flight, ``dob_on_at_s > 0``, and ``dob-off`` hold it off, d̂ frozen at 0),
+- runs a shadow copy of the observer restarted at record time 0 on the same inputs,
+  whose output (recorded, never applied) gives d̂'s settling time from a step,
 - records one :class:`~hexdob_gcs.bench.metrics.Trace` row per control period.
 
 In lockstep the same seed gives the same wind for every controller: the wind is a
@@ -80,17 +82,21 @@ class BenchController:
         self.rows: dict[str, list[Any]] = {k: [] for k in (
             "t_s", "position_ned_m", "setpoint_ned_m", "d_hat_m_s2", "d_true_m_s2", "u_r_m_s2",
             "u_m_s2", "tilt_cmd_deg", "tilt_actual_deg", "roll_deg", "pitch_deg", "thrust_norm",
-            "saturated", "dob_on")}
+            "saturated", "dob_on", "d_hat0_m_s2")}
         self.done = asyncio.Event()
         self.last_t_s = math.nan
         self.truth_age_max_s = 0.0
-        self._dob_live = False
-        if bool(getattr(inner, "has_dob", False)):
-            # Take-off without the DOB, and with d̂ held at 0: at record time 0 the
-            # observer starts from zero, a true step for the settling metric (thesis
-            # Fig. 6.3), and ground contact is never learnt as a disturbance.
+        self._has_dob = bool(getattr(inner, "has_dob", False))
+        # A DOB controller flies as a user flies it: observer and correction on from the
+        # start. Only the Fig. 7.2 flight (dob_on_at_s > 0) and ``dob-off`` keep it off,
+        # with d̂ held at 0, until dob_on_at_s.
+        self._dob_live = not (self._has_dob and (spec.dob_on_at_s > 0.0 or not self._dob_allowed))
+        if not self._dob_live:
             inner.set_dob_enabled(False)
             inner.set_dob_frozen(True)
+        self._shadow = _shadow_observer(inner) if self._has_dob else None
+        self._shadow_started = False
+        self._u_prev = (0.0, 0.0)
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.inner, name)
@@ -132,15 +138,37 @@ class BenchController:
             self.inner.set_dob_enabled(True)
             self._dob_live = True
         target, diag = self.inner.update(dt_s, state, sp)
-        self._record(t_rec, state, sp, target, diag, d_true)
+        d0 = self._shadow_step(t_rec, state)
+        self._u_prev = diag.u_m_s2
+        self._record(t_rec, state, sp, target, diag, d_true, d0)
         self.last_t_s = t_rec
         if t_rec >= self.spec.scenario.duration_s:
             self.done.set()
         return target, diag
 
+    def _shadow_step(self, t_rec: float, state: VehicleState) -> tuple[float, float]:
+        """A copy of the controller's observer restarted from zero at record time 0.
+
+        Same inputs as the real one (measured acceleration, the command sent in the
+        previous period), but its output is only recorded: it measures how fast d̂
+        settles from a step (0 -> the disturbance) without changing the flight.
+        """
+        if self._shadow is None or t_rec < 0.0:
+            return (math.nan, math.nan)
+        import numpy as np
+
+        if not self._shadow_started:
+            self._shadow.reset()
+            self._shadow_started = True
+        d = self._shadow.update(np.asarray(state.accel_ned_m_s2[:2], dtype=float),
+                                np.asarray(self._u_prev, dtype=float))
+        return (float(d[0]), float(d[1]))
+
     def _record(self, t_rec: float, state: VehicleState, sp: Setpoint, target: AttitudeTarget,
-                diag: ControlDiagnostics, d_true: tuple[float, float]) -> None:
+                diag: ControlDiagnostics, d_true: tuple[float, float],
+                d0: tuple[float, float]) -> None:
         r = self.rows
+        r["d_hat0_m_s2"].append(d0)
         roll, pitch, _ = frames.euler_from_quat(state.q_wxyz)
         r["t_s"].append(t_rec)
         r["position_ned_m"].append(state.position_ned_m)
@@ -156,6 +184,17 @@ class BenchController:
         r["thrust_norm"].append(target.thrust_norm)
         r["saturated"].append(bool(diag.tilt_saturated or diag.thrust_saturated))
         r["dob_on"].append(bool(diag.dob_enabled))
+
+
+def _shadow_observer(inner: Any) -> Any:
+    """An observer built like the controller's own (Λn, Q at its τ, its rate)."""
+    from hexdob_gcs.control.controller import nominal_from_config
+    from hexdob_gcs.control.dob import AccelDOB
+    from hexdob_gcs.control.qfilter import QFilterSpec
+
+    c = inner.ctrl
+    return AccelDOB(nominal_from_config(inner.vehicle, c), QFilterSpec(inner.q_tau_s, c.q_a0, c.q_a1),
+                    inner.dt_s, c.discretization)
 
 
 def make_bench_controller(name: str, spec: RunSpec, truth_source: Any, *, dt_s: float,
@@ -194,10 +233,9 @@ async def _start_offboard(link: Any, loop: Any, loop_task: asyncio.Task[Any], ti
 async def fly(spec: RunSpec, *, backend: str = "pymavlink", timeout_s: float | None = None,
               vehicle_cfg: Any = None, ctrl_cfg: Any = None) -> RunResult:
     """Fly one run against a fresh lockstep SITL and return its trace and metrics."""
-    from sitl.launcher import SitlProcess
-
     from hexdob_gcs.link import open_link
     from hexdob_gcs.runner import ControlLoop
+    from sitl.launcher import SitlProcess
 
     scn = spec.scenario
     sim_total = scn.takeoff_s + scn.duration_s

@@ -46,15 +46,38 @@ def test_rms_and_max_of_a_sine_after_warmup() -> None:
 
 
 def test_settling_of_a_first_order_estimate() -> None:
-    # d̂ = d (1 - exp(-t/tau)) reaches 10 % error at t = tau ln 10.
+    # The shadow observer d̂0 = d (1 - exp(-t/tau)) reaches 10 % error at t = tau ln 10.
     tau = 0.25
     t = np.arange(0.0, 20.0, 0.001)
     d = np.tile([3.0, -4.0], (len(t), 1))
-    dh = d * (1 - np.exp(-t / tau))[:, None]
-    m = compute_metrics(_trace(t, np.zeros((len(t), 2)), d, dh), warmup_s=5.0, has_dob=True)
-    assert m.settle_s == pytest.approx(tau * math.log(10), abs=2e-3)
+    dh0 = d * (1 - np.exp(-t / tau))[:, None]
+    tr = _trace(t, np.zeros((len(t), 2)), d, d.copy())
+    tr.d_hat0_m_s2 = dh0
+    m = compute_metrics(tr, warmup_s=5.0, has_dob=True)
+    assert m.settle_s == pytest.approx(tau * math.log(10), abs=0.15)
     assert m.n_steps == 1
+    # raw norm (no smoothing): the closed form
+    assert settling_time(t, dh0 - d, 0.0, 20.0, 5.0, smooth_s=0.0) == pytest.approx(tau * math.log(10), abs=2e-3)
     assert m.dhat_rms_err_m_s2 == pytest.approx(0.0, abs=1e-6)
+
+
+def test_settling_when_the_dob_is_switched_on_mid_flight() -> None:
+    t = np.arange(0.0, 20.0, 0.001)
+    d = np.tile([0.0, 2.0], (len(t), 1))
+    on = t >= 10.0
+    tau = 0.1
+    dh = np.where(on[:, None], d * (1 - np.exp(-np.clip(t - 10.0, 0, None) / tau))[:, None], 0.0)
+    m = compute_metrics(_trace(t, np.zeros((len(t), 2)), d, dh, dob_on=on), warmup_s=5.0, has_dob=True)
+    assert m.settle_s == pytest.approx(tau * math.log(10), abs=0.2)  # window bias < smooth_s/2
+
+
+def test_noise_on_a_settled_estimate_is_not_unsettled() -> None:
+    rng = np.random.default_rng(1)
+    t = np.arange(0.0, 30.0, 0.01)
+    err = rng.normal(0.0, 0.04, (len(t), 2))
+    err[t < 1.0] = 1.0
+    assert settling_time(t, err, 0.0, 30.0, 0.87) < 1.5
+    assert settling_time(t, err, 0.0, 30.0, 0.87, smooth_s=0.0) > 10.0
 
 
 def test_steps_found_and_each_settles() -> None:
@@ -68,7 +91,7 @@ def test_steps_found_and_each_settles() -> None:
     # an estimate lagging 0.5 s settles 0.5 s (+ a window) after each step
     lag = 50
     dh = np.vstack([np.zeros((lag, 2)), d[:-lag]])
-    assert settling_time(t, dh - d, 9.9, 19.9, 2.0) == pytest.approx(0.6, abs=0.02)
+    assert settling_time(t, dh - d, 9.9, 19.9, 2.0, smooth_s=0.0) == pytest.approx(0.6, abs=0.02)
     # an estimate that never gets there: inf
     assert settling_time(t, d * 0.5, 9.9, 19.9, 2.0) == math.inf
 
