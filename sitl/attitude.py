@@ -28,7 +28,7 @@ from collections import deque
 from sitl.params import AttitudeParams
 
 #: Time constant (s) of the low-pass on the target's rate used by the D term.
-SETPOINT_RATE_TAU_S = 0.02
+SETPOINT_RATE_TAU_S = 0.005
 
 Quat = tuple[float, float, float, float]
 

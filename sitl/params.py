@@ -50,7 +50,7 @@ class VehicleParams:
         metadata=spec(0.0, 0.2, "rotor drag/thrust constant ratio b/k of eq. 2.2 (m): yaw torque per newton"),
     )
     motor_tau_s: float = field(
-        default=0.02, metadata=spec(0.0, 0.5, "first-order motor thrust time constant (s); 0 = instant")
+        default=0.005, metadata=spec(0.0, 0.5, "first-order motor thrust time constant (s); 0 = instant")
     )
     pwm_slope_n_per_us: float = field(
         default=0.025628, metadata=spec(1e-4, 1.0, "eq. 2.1 slope: F = slope·PWM + offset (N/µs)")
