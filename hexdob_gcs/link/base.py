@@ -23,6 +23,7 @@ from hexdob_gcs.types import (
     AttitudeTarget,
     Autopilot,
     FlightMode,
+    Heartbeat,
     LinkStatus,
     Snapshot,
     VehicleState,
@@ -135,6 +136,11 @@ class VehicleLink(abc.ABC):
     @abc.abstractmethod
     async def stop_setpoints(self) -> None:
         """Stop any automatic setpoint resend (MAVSDK) so the vehicle's failsafe can act."""
+
+    @property
+    def heartbeat(self) -> Heartbeat | None:
+        """The latest heartbeat of the vehicle (raw custom_mode, flavour), if any."""
+        return None
 
     def add_packet_listener(self, listener: PacketListener) -> Callable[[], None]:
         """Register a listener for every raw packet, both directions; returns a remover.

@@ -41,6 +41,7 @@ from hexdob_gcs.types import (
     Autopilot,
     CommandResult,
     FlightMode,
+    Heartbeat,
     LinkStatus,
     Snapshot,
     VehicleState,
@@ -342,6 +343,10 @@ class PymavlinkLink(VehicleLink):
     @property
     def autopilot(self) -> Autopilot:  # type: ignore[override]
         return self.hub.autopilot
+
+    @property
+    def heartbeat(self) -> Heartbeat | None:
+        return self.hub.heartbeat
 
     @property
     def local_address(self) -> tuple[str, int] | None:
