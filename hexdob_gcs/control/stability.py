@@ -14,6 +14,7 @@ CONTROL.md's table (Td = 0.1 s: 1.03 at τ = 0.04 s, 0.48 at τ = 0.10 s, 0.20 a
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -21,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from hexdob_gcs.control.lti import TransferFunction
 from hexdob_gcs.control.qfilter import q_mag, q_tf
 from hexdob_gcs.schema import ConfigError
 
@@ -130,6 +132,7 @@ def _bisect_tau(norm_of_tau: Callable[[float], float], level: float,
     return hi
 
 
+@functools.lru_cache(maxsize=256)
 def tau_min_delay(delay_s: float, a0: float = 1.0, a1: float = 2.0) -> float:
     """Smallest τ (s) with ``‖Δ·Q‖∞ < 1`` for a pure delay Td (0 for Td = 0)."""
     if delay_s <= 0.0:
@@ -137,6 +140,7 @@ def tau_min_delay(delay_s: float, a0: float = 1.0, a1: float = 2.0) -> float:
     return _bisect_tau(lambda t: hinf_delay(delay_s, t, a0, a1, n=1500), 1.0)
 
 
+@functools.lru_cache(maxsize=256)
 def tau_recommended_delay(delay_s: float, a0: float = 1.0, a1: float = 2.0,
                           margin: float = DEFAULT_MARGIN, round_to_s: float = 1e-3) -> float:
     """Smallest τ (s) with ``‖Δ·Q‖∞ ≤ margin``, rounded up to ``round_to_s``."""
@@ -172,3 +176,59 @@ def bode_data(delay_s: float, taus_s: list[float], a0: float = 1.0, a1: float = 
         dinv_db = -20.0 * np.log10(np.maximum(dmag, 1e-300))
     qs = {float(t): 20.0 * np.log10(np.abs(q_tf(t, a0, a1).freqresp(w))) for t in taus_s}
     return BodeData(w_rad_s=w, delta_inv_db=np.asarray(dinv_db, dtype=float), q_db=qs)
+
+
+def outer_loop_tf(kp_pos: float, kp_vel: float, ki_vel: float, kd_vel: float,
+                  vel_deriv_lpf_hz: float) -> TransferFunction:
+    """``O(s) = C(s)/s²``: position error → acceleration command of the cascade.
+
+    ``C(s) = (K_v + K_i/s)(K_p + s) + K_d·s²·ω_c/(s + ω_c)`` (P on position, PID on
+    velocity with a low-passed derivative on the measurement), divided by s² because
+    the loop closes through the double integrator ``x = a/s²``.
+    """
+    wc = 2.0 * math.pi * vel_deriv_lpf_hz
+    num = np.polyadd(
+        np.polymul(np.polymul([kp_vel, ki_vel], [1.0, kp_pos]), [1.0, wc]),
+        [kd_vel * wc, 0.0, 0.0, 0.0],
+    )
+    den = np.polymul([1.0, 0.0, 0.0, 0.0], [1.0, wc])
+    return TransferFunction.of(num, den)
+
+
+def hinf_delay_full_loop(delay_s: float, tau_s: float, nominal: TransferFunction,
+                         outer: TransferFunction, a0: float = 1.0, a1: float = 2.0,
+                         n: int = 4000) -> float:
+    """``‖Δ·T‖∞`` with the outer position loop closed (a tighter test than ‖Δ·Q‖∞).
+
+    With the perturbation at the inner loop's output, ``a = Λn(1 + Δ)u``, the DOB
+    command ``u = (u_r − Q Λn⁻¹ a)/(1 − Q)`` and the cascade ``u_r = −O·a``, the loop
+    seen by Δ has the complementary sensitivity
+
+        ``T = (Q + Λn·O) / (1 + Λn·O)``
+
+    which is Q when the outer loop is open (the thesis's eq. 5.5). The outer loop adds
+    gain near its crossover, so the DOB's real stability bound on τ is larger than
+    ‖Δ·Q‖∞ alone says.
+    """
+    if delay_s <= 0.0:
+        return 0.0
+    lo = min(1e-3 / tau_s, 1e-2 / delay_s)
+    hi = max(1e3 / tau_s, 1e2 * 2.0 * math.pi / delay_s)
+    w = np.logspace(math.log10(lo), math.log10(hi), n)
+    q = q_tf(tau_s, a0, a1)
+
+    def f(ww: FloatArray) -> FloatArray:
+        lo_ = nominal.freqresp(ww) * outer.freqresp(ww)
+        t = (q.freqresp(ww) + lo_) / (1.0 + lo_)
+        return np.asarray(2.0 * np.abs(np.sin(0.5 * ww * delay_s)) * np.abs(t), dtype=float)
+
+    return _refine_max(f, w)
+
+
+def tau_min_full_loop(delay_s: float, nominal: TransferFunction, outer: TransferFunction,
+                      a0: float = 1.0, a1: float = 2.0, level: float = 1.0) -> float:
+    """Smallest τ with ``‖Δ·T‖∞ < level`` with the outer loop closed (s)."""
+    if delay_s <= 0.0:
+        return 0.0
+    return _bisect_tau(
+        lambda t: hinf_delay_full_loop(delay_s, t, nominal, outer, a0, a1, n=1500), level)

@@ -1,0 +1,175 @@
+"""``hexdob-gcs analyze``: robust stability of the DOB loop (thesis ch. 5, CONTROL.md).
+
+Prints ‖Δ·Q‖∞ for Δ = e^(−s·Td) − 1 over τ and Td, the smallest stable τ (τ_min), the
+τ recommended for the margin (smallest τ with ‖Δ·Q‖∞ ≤ margin) and the Q bandwidth.
+``--json`` prints one JSON object instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from typing import Any
+
+from hexdob_gcs.config import (
+    ControllerConfig,
+    VehicleConfig,
+    load_controller_config,
+    load_vehicle_config,
+)
+from hexdob_gcs.control.controller import nominal_from_config
+from hexdob_gcs.control.lti import TransferFunction
+from hexdob_gcs.control.qfilter import q_bandwidth_rad_s
+from hexdob_gcs.control.stability import (
+    DEFAULT_MARGIN,
+    hinf_delay,
+    hinf_delay_full_loop,
+    outer_loop_tf,
+    tau_min_delay,
+    tau_min_full_loop,
+    tau_recommended_delay,
+)
+
+DEFAULT_TAUS_S = (0.04, 0.05, 0.10, 0.25)
+TABLE_DELAYS_S = (0.05, 0.10, 0.20)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of the ``analyze`` subcommand."""
+    parser.add_argument("--config", help="controller TOML (defaults: configs/controller.toml); "
+                        "supplies delay_s, q_a0, q_a1, hinf_margin unless given below")
+    parser.add_argument("--delay-s", type=float, default=None,
+                        help="extra inner-loop delay Td (s); default 0.1 or the config's delay_s")
+    parser.add_argument("--tau-s", type=float, action="append", default=None,
+                        help="Q-filter tau (s) to tabulate; repeatable (default 0.04 0.05 0.10 0.25)")
+    parser.add_argument("--q-a0", type=float, default=None, help="Q-filter a0 (default 1)")
+    parser.add_argument("--q-a1", type=float, default=None, help="Q-filter a1 (default 2)")
+    parser.add_argument("--margin", type=float, default=None,
+                        help=f"recommend the smallest tau with ||dQ||inf <= margin (default {DEFAULT_MARGIN})")
+    parser.add_argument("--vehicle-config", help="vehicle TOML (default configs/vehicle.toml): "
+                        "attitude gains and J for the full-loop check")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _positive(name: str, v: float) -> float:
+    if not (math.isfinite(v) and v > 0.0):
+        raise SystemExit(f"hexdob-gcs analyze: {name} must be a positive number, got {v!r}")
+    return v
+
+
+def full_loop_models(vehicle: VehicleConfig, ctrl: ControllerConfig
+                     ) -> tuple[TransferFunction, TransferFunction]:
+    """Λn and the outer-loop O(s) = C(s)/s² of the configured controller."""
+    outer = outer_loop_tf(ctrl.mpc_xy_p, ctrl.mpc_xy_vel_p, ctrl.mpc_xy_vel_i,
+                          ctrl.mpc_xy_vel_d, ctrl.vel_deriv_lpf_hz)
+    return nominal_from_config(vehicle, ctrl).tf, outer
+
+
+def analyze(delay_s: float, taus_s: list[float], q_a0: float, q_a1: float,
+            margin: float, full_loop: tuple[TransferFunction, TransferFunction] | None = None
+            ) -> dict[str, Any]:
+    """The analysis as a plain dict (the ``--json`` object).
+
+    With ``full_loop = (Λn, O)`` it adds ``full_loop``: ‖Δ·T‖∞ with the outer position
+    loop closed (see :func:`~hexdob_gcs.control.stability.hinf_delay_full_loop`).
+    """
+    delays = sorted(set(TABLE_DELAYS_S) | {delay_s})
+    tau_min = tau_min_delay(delay_s, q_a0, q_a1)
+    tau_rec = tau_recommended_delay(delay_s, q_a0, q_a1, margin)
+    bw = q_bandwidth_rad_s(tau_rec, q_a0, q_a1)
+    res: dict[str, Any] = {
+        "delay_s": delay_s,
+        "q_a0": q_a0,
+        "q_a1": q_a1,
+        "margin": margin,
+        "tau_min_s": tau_min,
+        "tau_recommended_s": tau_rec,
+        "hinf_at_recommended": hinf_delay(delay_s, tau_rec, q_a0, q_a1),
+        "q_bandwidth_rad_s": bw,
+        "q_bandwidth_hz": bw / (2.0 * math.pi),
+        "hinf": [{"tau_s": t, "norm": hinf_delay(delay_s, t, q_a0, q_a1),
+                  "q_bandwidth_rad_s": q_bandwidth_rad_s(t, q_a0, q_a1)} for t in taus_s],
+        "table": [{"delay_s": d, "tau_min_s": tau_min_delay(d, q_a0, q_a1),
+                   "norms": [{"tau_s": t, "norm": hinf_delay(d, t, q_a0, q_a1)} for t in taus_s]}
+                  for d in delays],
+    }
+    if full_loop is not None:
+        nom, outer = full_loop
+        res["full_loop"] = {
+            "tau_min_s": tau_min_full_loop(delay_s, nom, outer, q_a0, q_a1),
+            "hinf_at_recommended": hinf_delay_full_loop(delay_s, tau_rec, nom, outer, q_a0, q_a1),
+            "hinf": [{"tau_s": t, "norm": hinf_delay_full_loop(delay_s, t, nom, outer, q_a0, q_a1)}
+                     for t in taus_s],
+        }
+    return res
+
+
+def format_report(res: dict[str, Any]) -> str:
+    """Human-readable text of :func:`analyze`'s result."""
+    taus = [h["tau_s"] for h in res["hinf"]]
+    lines = [
+        f"DOB robust stability: ||Delta*Q||inf < 1 with Delta = exp(-s*Td) - 1, "
+        f"Q = {res['q_a0']:g} / ((tau s)^2 + {res['q_a1']:g} tau s + {res['q_a0']:g})",
+        "",
+        "||Delta*Q||inf        " + "".join(f"tau={t:<8.3g}" for t in taus) + "  tau_min",
+    ]
+    for row in res["table"]:
+        mark = " <" if math.isclose(row["delay_s"], res["delay_s"]) else "  "
+        cells = "".join(
+            f"{n['norm']:<6.3f}{'!' if n['norm'] >= 1.0 else ' '}   " for n in row["norms"]
+        )
+        lines.append(f"  Td = {row['delay_s']:<6.3g} s{mark}    {cells}  {row['tau_min_s']:.4f} s")
+    lines += [
+        "  (! = fails the small-gain test; < = the chosen delay)",
+        "",
+        f"Td = {res['delay_s']:g} s:",
+        f"  tau_min         = {res['tau_min_s']:.4f} s   (smallest tau with ||Delta*Q||inf < 1)",
+        f"  tau_recommended = {res['tau_recommended_s']:.4f} s   (smallest tau with "
+        f"||Delta*Q||inf <= margin {res['margin']:g}; norm there {res['hinf_at_recommended']:.3f})",
+        f"  Q bandwidth     = {res['q_bandwidth_rad_s']:.2f} rad/s = {res['q_bandwidth_hz']:.2f} Hz "
+        "(-3 dB) at the recommended tau",
+    ]
+    fl = res.get("full_loop")
+    if fl is not None:
+        lines += [
+            "",
+            "With the outer position loop closed (PX4-like cascade of the controller config),",
+            "T = (Q + Ln*O)/(1 + Ln*O) replaces Q (Ln*O = inner model x cascade / s^2):",
+            "  ||Delta*T||inf  " + "".join(
+                f"tau={h['tau_s']:<.3g}: {h['norm']:.3f}{'!' if h['norm'] >= 1.0 else ''}   "
+                for h in fl["hinf"]).rstrip(),
+            f"  tau_min (full loop) = {fl['tau_min_s']:.4f} s; at the recommended tau "
+            f"||Delta*T||inf = {fl['hinf_at_recommended']:.3f}",
+        ]
+    lines += [
+        "",
+        "Why: the margin keeps a factor 1/margin on the small-gain bound for what the pure",
+        "delay model leaves out (sampling, the outer position loop, model error); the",
+        "thesis's tau = 0.25 s is safe but its DOB bandwidth is "
+        f"{q_bandwidth_rad_s(0.25, res['q_a0'], res['q_a1']):.2f} rad/s only.",
+    ]
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of ``hexdob-gcs analyze``."""
+    cfg = load_controller_config(args.config, override_tau=True) if args.config else None
+    delay = args.delay_s if args.delay_s is not None else (cfg.analysis_delay_s if cfg else 0.1)
+    if not (math.isfinite(delay) and delay >= 0.0):
+        raise SystemExit(f"hexdob-gcs analyze: --delay-s must be >= 0, got {delay!r}")
+    a0 = _positive("--q-a0", args.q_a0 if args.q_a0 is not None else (cfg.q_a0 if cfg else 1.0))
+    a1 = _positive("--q-a1", args.q_a1 if args.q_a1 is not None else (cfg.q_a1 if cfg else 2.0))
+    margin = args.margin if args.margin is not None else (cfg.hinf_margin if cfg else DEFAULT_MARGIN)
+    if not (0.0 < margin < 1.0):
+        raise SystemExit(f"hexdob-gcs analyze: --margin must be in (0, 1), got {margin!r}")
+    taus = [_positive("--tau-s", t) for t in (args.tau_s or list(DEFAULT_TAUS_S))]
+    vehicle = load_vehicle_config(args.vehicle_config)
+    models = full_loop_models(vehicle, cfg if cfg is not None else load_controller_config(
+        None, override_tau=True))
+    res = analyze(delay, taus, a0, a1, margin, models)
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print(format_report(res))
+    return 0

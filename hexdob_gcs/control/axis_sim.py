@@ -1,0 +1,213 @@
+"""Per-axis closed-loop simulation of the real :class:`Controller` on a linear plant.
+
+No MAVLink, no 6-DOF: the north axis only, physically correct in the way that matters
+(CONTROL.md care 3): the disturbance is a force on the body and enters at the *output*,
+
+    a(t) = Λp(s)·u_sent(t) + d(t),   Λp = Λn·e^(−s·Td),   ẍ = a,
+
+with ``u_sent`` the horizontal acceleration command the controller actually sent (after
+its limits), held over each control period. The plant is discretised exactly (ZOH) at
+the control period; Td is rounded to whole periods. The controller sees the position,
+velocity and the measured acceleration ``a`` (+ optional white noise).
+
+Run ``python -m hexdob_gcs.control.axis_sim`` for the RMS table of CONTROL.md's check.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import signal
+
+from hexdob_gcs.control.controller import Controller
+from hexdob_gcs.control.lti import TransferFunction
+from hexdob_gcs.frames import GRAVITY_M_S2, quat_from_euler
+from hexdob_gcs.types import Setpoint, VehicleState
+
+FloatArray = NDArray[np.float64]
+
+#: The thesis ch. 6 profile as used here: offset −1.25 m/s² plus three sinusoids whose
+#: amplitudes add to 3.75 m/s², so it spans (−5, 2.5) m/s².
+THESIS_SINES_OFFSET_M_S2 = -1.25
+THESIS_SINES_TERMS: tuple[tuple[float, float, float], ...] = (
+    # (amplitude m/s², frequency Hz, phase rad)
+    (2.0, 0.10, 0.0),
+    (1.0, 0.25, 1.0),
+    (0.75, 0.50, 2.0),
+)
+
+
+def thesis_sines(t_s: float) -> float:
+    """Sum-of-sines disturbance (equivalent acceleration, m/s²) at time ``t_s``."""
+    v = THESIS_SINES_OFFSET_M_S2
+    for amp, f_hz, ph in THESIS_SINES_TERMS:
+        v += amp * math.sin(2.0 * math.pi * f_hz * t_s + ph)
+    return v
+
+
+@dataclass(frozen=True)
+class AxisSimResult:
+    """Time series (one sample per control period) and summary of a run."""
+
+    t_s: FloatArray
+    x_m: FloatArray
+    d_true_m_s2: FloatArray
+    d_hat_m_s2: FloatArray
+    u_r_m_s2: FloatArray
+    u_sent_m_s2: FloatArray
+    tilt_saturated: NDArray[np.bool_]
+    skip_s: float
+
+    def _mask(self) -> NDArray[np.bool_]:
+        return np.asarray(self.t_s >= self.skip_s)
+
+    @property
+    def rms_m(self) -> float:
+        """RMS position error after ``skip_s`` (m)."""
+        return float(np.sqrt(np.mean(self.x_m[self._mask()] ** 2)))
+
+    @property
+    def max_abs_m(self) -> float:
+        """Largest |position error| after ``skip_s`` (m)."""
+        return float(np.max(np.abs(self.x_m[self._mask()])))
+
+    @property
+    def d_err_rms_m_s2(self) -> float:
+        """RMS of d̂ − d after ``skip_s`` (m/s²)."""
+        m = self._mask()
+        return float(np.sqrt(np.mean((self.d_hat_m_s2[m] - self.d_true_m_s2[m]) ** 2)))
+
+
+class AxisPlant:
+    """``Λn·e^(−s·Td)`` then a double integrator, disturbance added at the acceleration."""
+
+    def __init__(self, inner: TransferFunction, delay_s: float, dt_s: float) -> None:
+        a, b, c, d = signal.tf2ss(inner.num, inner.den)
+        n = a.shape[0]
+        # States [inner (n), v, x]; inputs [u_delayed, d]; v' = C x_inner + d, x' = v.
+        big_a = np.zeros((n + 2, n + 2))
+        big_a[:n, :n] = a
+        big_a[n, :n] = c[0]
+        big_a[n + 1, n] = 1.0
+        big_b = np.zeros((n + 2, 2))
+        big_b[:n, 0] = b[:, 0]
+        big_b[n, 0] = float(d[0, 0])
+        big_b[n, 1] = 1.0
+        ad, bd, _, _, _ = signal.cont2discrete((big_a, big_b, np.eye(n + 2), np.zeros((n + 2, 2))),
+                                               dt_s, method="zoh")
+        self._ad, self._bd = ad, bd
+        self._c_inner = np.asarray(c[0], dtype=float)
+        self._d_inner = float(d[0, 0])
+        self.n = n
+        self.delay_steps = int(round(delay_s / dt_s))
+        self._line = [0.0] * self.delay_steps
+        self.x = np.zeros(n + 2)
+
+    @property
+    def position_m(self) -> float:
+        return float(self.x[self.n + 1])
+
+    @property
+    def velocity_m_s(self) -> float:
+        return float(self.x[self.n])
+
+    def accel(self, d: float) -> float:
+        """Acceleration now: inner-loop output plus the disturbance (m/s²)."""
+        return float(self._c_inner @ self.x[: self.n]) + self._d_inner * self._line[0] + d
+
+    def inner_accel(self) -> float:
+        return float(self._c_inner @ self.x[: self.n]) + self._d_inner * self._line[0]
+
+    def step(self, u: float, d: float) -> None:
+        """Advance one period with command ``u`` entering the delay line."""
+        self._line.append(u)
+        u_del = self._line.pop(0)
+        self.x = self._ad @ self.x + self._bd @ np.array([u_del, d])
+
+
+def simulate_axis(controller: Controller, disturbance: Callable[[float], float],
+                  duration_s: float = 60.0, delay_s: float = 0.1,
+                  plant_inner: TransferFunction | None = None,
+                  accel_noise_std_m_s2: float = 0.0, seed: int = 0, skip_s: float = 5.0,
+                  hold_z_m: float = -10.0) -> AxisSimResult:
+    """Hold north = 0 under ``disturbance(t)`` (m/s², along north) with ``controller``.
+
+    ``plant_inner`` defaults to the controller's own nominal Λn (the thesis setting:
+    the only model error is the extra delay ``delay_s``).
+    """
+    dt = controller.dt_s
+    inner = plant_inner if plant_inner is not None else controller._dob.nominal.tf
+    plant = AxisPlant(inner, delay_s, dt)
+    rng = np.random.default_rng(seed)
+    n = int(round(duration_s / dt))
+    out = {k: np.zeros(n) for k in ("t", "x", "d", "dh", "ur", "u")}
+    sat = np.zeros(n, dtype=bool)
+    sp = Setpoint((0.0, 0.0, hold_z_m))
+    for k in range(n):
+        t = k * dt
+        d = disturbance(t)
+        a_in = plant.inner_accel()
+        a = a_in + d
+        pitch = -math.atan2(a_in, GRAVITY_M_S2)
+        q = quat_from_euler(0.0, pitch, 0.0)
+        a_meas = a + (rng.normal(0.0, accel_noise_std_m_s2) if accel_noise_std_m_s2 > 0 else 0.0)
+        state = VehicleState(t, (plant.position_m, 0.0, hold_z_m), (plant.velocity_m_s, 0.0, 0.0),
+                             (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+                             (0.0, 0.0, 0.0), (a_meas, 0.0, 0.0))
+        _, diag = controller.update(dt, state, sp)
+        out["t"][k] = t
+        out["x"][k] = plant.position_m
+        out["d"][k] = d
+        out["dh"][k] = diag.d_hat_m_s2[0]
+        out["ur"][k] = diag.u_r_m_s2[0]
+        out["u"][k] = diag.u_m_s2[0]
+        sat[k] = diag.tilt_saturated
+        plant.step(diag.u_m_s2[0], d)
+    return AxisSimResult(out["t"], out["x"], out["d"], out["dh"], out["ur"], out["u"], sat, skip_s)
+
+
+def main() -> int:
+    """Print the RMS figures of CONTROL.md's linear per-axis check."""
+    from hexdob_gcs.config import ControllerConfig, VehicleConfig
+    from hexdob_gcs.control.controller import make_controller
+
+    vehicle = VehicleConfig()
+    ctrl = ControllerConfig()
+    dt = ctrl.dt_s
+    tau_rec = ctrl.effective_q_tau_s()
+    rows: list[tuple[str, float, AxisSimResult]] = []
+    for label, name, tau in (("pid (no DOB)", "pid", float("nan")),
+                             ("dob tau=0.25 s", "dob-thesis", 0.25),
+                             (f"dob tau={tau_rec:.3f} s (recommended)", "dob", tau_rec),
+                             ("dob tau=0.06 s", "dob", 0.06),
+                             ("oracle", "oracle", float("nan"))):
+        c = make_controller(name, vehicle, ctrl, dt)
+        if name == "dob" and tau != c.q_tau_s:
+            c.set_q_tau(tau)
+        if name == "oracle":
+            class _Ff:
+                def __init__(self, ctl: Controller) -> None:
+                    self.ctl = ctl
+
+                def __call__(self, t: float) -> float:
+                    d = thesis_sines(t)
+                    self.ctl.set_disturbance_feedforward((d, 0.0))
+                    return d
+            r = simulate_axis(c, _Ff(c))
+        else:
+            r = simulate_axis(c, thesis_sines)
+        rows.append((label, tau, r))
+    print("per-axis check: Λn = eq. 2.18 (thesis gains), Td = 0.1 s, 100 Hz, thesis sum-of-sines, 60 s, RMS after 5 s")
+    base = rows[0][2].rms_m
+    for label, _, r in rows:
+        print(f"  {label:34s} RMS {r.rms_m:6.3f} m  max {r.max_abs_m:6.3f} m  "
+              f"d-err RMS {r.d_err_rms_m_s2:6.3f} m/s²  gain x{base / r.rms_m:5.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,85 @@
+"""Vehicle/controller TOML: defaults, key paths in errors, the τ stability check."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from hexdob_gcs.config import (
+    DEFAULT_CONTROLLER_TOML,
+    DEFAULT_VEHICLE_TOML,
+    ControllerConfig,
+    VehicleConfig,
+    load_controller_config,
+    load_vehicle_config,
+)
+from hexdob_gcs.control.stability import TauBelowBound
+from hexdob_gcs.schema import ConfigError
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "c.toml"
+    p.write_text(text, encoding="utf-8")
+    return p
+
+
+def test_shipped_files_are_the_thesis_vehicle_and_px4_defaults() -> None:
+    assert DEFAULT_VEHICLE_TOML.exists() and DEFAULT_CONTROLLER_TOML.exists()
+    v = load_vehicle_config()
+    assert v == VehicleConfig()
+    assert v.mass_kg == 3.99 and v.motor_count == 6 and v.max_motor_thrust_kgf == 1.8
+    assert v.hover_thrust_norm == pytest.approx(3.99 / 10.8)
+    c = load_controller_config()
+    assert c == ControllerConfig()
+    assert (c.mpc_xy_p, c.mpc_xy_vel_p, c.mpc_xy_vel_i, c.mpc_xy_vel_d) == (0.95, 1.8, 0.4, 0.2)
+    assert (c.mpc_z_p, c.mpc_z_vel_p, c.mpc_z_vel_i) == (1.0, 4.0, 2.0)
+    assert c.loop_rate_hz == 100.0 and c.q_tau_s is None
+    assert c.effective_q_tau_s() == pytest.approx(0.096)
+
+
+def test_unknown_key_names_the_path(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match=r"controller\.q_tau\b.*unknown key"):
+        load_controller_config(_write(tmp_path, "[controller]\nq_tau = 0.1\n"))
+    with pytest.raises(ConfigError, match=r"vehicle\.mass\b.*unknown key"):
+        load_vehicle_config(_write(tmp_path, "[vehicle]\nmass = 3\n"))
+
+
+def test_out_of_range_names_the_path_and_the_range(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match=r"controller\.tilt_max_deg: 95.0 is out of range; allowed \[1.0, 80.0\]"):
+        load_controller_config(_write(tmp_path, "[controller]\ntilt_max_deg = 95.0\n"))
+    with pytest.raises(ConfigError, match=r"vehicle\.inertia_kg_m2\[1\]"):
+        load_vehicle_config(_write(tmp_path, "[vehicle]\ninertia_kg_m2 = [0.03, -1.0, 0.03]\n"))
+    with pytest.raises(ConfigError, match=r"controller\.vel_deriv_lpf_hz.*Nyquist"):
+        load_controller_config(_write(tmp_path, "[controller]\nloop_rate_hz = 20.0\nvel_deriv_lpf_hz = 12.0\n"))
+    with pytest.raises(ConfigError, match=r"controller\.discretization.*not one of"):
+        load_controller_config(_write(tmp_path, "[controller]\ndiscretization = 'euler'\n"))
+
+
+def test_tau_below_bound_is_refused_with_key_and_bound(tmp_path: Path) -> None:
+    p = _write(tmp_path, "[controller]\nq_tau_s = 0.03\ndelay_s = 0.1\n")
+    with pytest.raises(TauBelowBound) as exc:
+        load_controller_config(p)
+    msg = str(exc.value)
+    assert "controller.q_tau_s" in msg and "0.0418" in msg and str(p) in msg
+    assert exc.value.bound_s == pytest.approx(0.0418, abs=5e-4)
+    # A longer delay raises the bound: 0.06 s is fine at 0.1 s but not at 0.2 s.
+    load_controller_config(_write(tmp_path, "[controller]\nq_tau_s = 0.06\n"))
+    with pytest.raises(TauBelowBound):
+        load_controller_config(_write(tmp_path, "[controller]\nq_tau_s = 0.06\ndelay_s = 0.2\n"))
+
+
+def test_override_accepts_and_prints_a_warning(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    c = load_controller_config(_write(tmp_path, "[controller]\nq_tau_s = 0.03\n"), override_tau=True)
+    assert c.q_tau_s == 0.03 and c.q_tau_override
+    assert "warning" in capsys.readouterr().err
+    c2 = load_controller_config(_write(tmp_path, "[controller]\nq_tau_s = 0.03\nq_tau_override = true\n"))
+    assert c2.q_tau_s == 0.03
+    assert "below the robust-stability bound" in capsys.readouterr().err
+
+
+def test_lag_model_adds_its_delay_to_the_analysis(tmp_path: Path) -> None:
+    c = load_controller_config(_write(
+        tmp_path, "[controller]\nnominal_model = 'lag'\nlag_delay_s = 0.1\ndelay_s = 0.1\n"))
+    assert c.analysis_delay_s == pytest.approx(0.2)
+    assert c.tau_min_s() == pytest.approx(2 * ControllerConfig().tau_min_s(), rel=1e-3)
