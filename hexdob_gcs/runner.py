@@ -512,13 +512,18 @@ class ControlLoop:
             self._mark_arrival(state, now)
             if deadline_t is None:
                 deadline_t = state.t_s
-            if state.t_s < deadline_t - 0.25 * period:
+            if state.t_s < deadline_t - 0.5 * period:
                 last_t = state.t_s
                 continue  # telemetry faster than the control rate: wait for the deadline
-            missed = int((state.t_s - deadline_t) / period + 0.25)
-            if missed > 0:
-                self._c.missed_deadlines += missed
-            deadline_t += (missed + 1) * period
+            late = state.t_s - deadline_t
+            if late > 0.5 * period:
+                # Vehicle time jumped (a lost period, or a SITL resetting its time base):
+                # count what was missed and re-anchor the grid on this state.
+                self._c.missed_deadlines += int(late / period + 0.5)
+                deadline_t = state.t_s
+            # Next deadline one period on, on the grid (no drift); states are matched to
+            # it within half a period, which absorbs the ms rounding of time_boot_ms.
+            deadline_t += period
             dt = state.t_s - last_t if math.isfinite(last_t) else period
             last_t = state.t_s
             await self._period(state, dt_s=min(max(dt, 0.25 * period), 10.0 * period))
