@@ -53,19 +53,28 @@ _KEY_NAMES = {"+": "plus,equals_sign", "-": "minus,underscore"}
 
 
 class _PanelLogHandler(logging.Handler):
-    """Sends library log records to the log panel instead of the terminal."""
+    """Sends library log records to the log panel instead of the terminal.
+
+    Warnings and errors from everywhere, plus the control loop's INFO lines (which clock
+    it chose); the link's own records are skipped below ERROR because the backend
+    already shows its STATUSTEXT and refusals as events.
+    """
 
     def __init__(self, sink: deque[ConsoleEvent]) -> None:
         super().__init__(logging.INFO)
         self.sink = sink
 
     def emit(self, record: logging.LogRecord) -> None:
+        if record.name.startswith("hexdob_gcs.link") and record.levelno < logging.ERROR:
+            return
+        if record.levelno < logging.WARNING and not record.name.startswith("hexdob_gcs.runner"):
+            return
         sev = 3 if record.levelno >= logging.ERROR else 4 if record.levelno >= logging.WARNING else 6
         try:
             msg = record.getMessage()
         except Exception:  # a bad format string must not kill the console
             msg = str(record.msg)
-        self.sink.append(ConsoleEvent(f"[{record.name}] {msg}", sev))
+        self.sink.append(ConsoleEvent(f"[{record.name.rsplit('.', 1)[-1]}] {msg}", sev))
 
 
 class ConsoleApp(App[int]):
@@ -178,7 +187,10 @@ class ConsoleApp(App[int]):
             events = self.backend.drain_events()
         except Exception as exc:  # a backend bug must not freeze the screen
             events = [ConsoleEvent(f"view failed: {type(exc).__name__}: {exc}", 3)]
-        log = self.query_one(LogPanel)
+        logs = list(self.query(LogPanel))
+        if not logs:  # shutting down: the widgets are gone
+            return
+        log = logs[0]
         while self._log_events:
             events.append(self._log_events.popleft())
         for ev in events:
@@ -188,7 +200,8 @@ class ConsoleApp(App[int]):
                 panel.show(self.view)
 
     def log_line(self, text: str, severity: int = 6) -> None:
-        self.query_one(LogPanel).add(ConsoleEvent(text, severity, self.view.t_s))
+        for log in self.query(LogPanel):
+            log.add(ConsoleEvent(text, severity, self.view.t_s))
 
     def on_action_outcome(self, message: ActionOutcome) -> None:
         self.outcomes.append(message)

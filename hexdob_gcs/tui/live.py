@@ -20,6 +20,7 @@ import concurrent.futures
 import contextlib
 import logging
 import math
+import sys
 import threading
 import time
 from collections import deque
@@ -48,6 +49,17 @@ T = TypeVar("T")
 TAKEOFF_CLIMB_M_S = 0.7
 LAND_DESCENT_M_S = 0.5
 ARRIVE_TOL_M = 0.15
+
+
+def _short_gil_slices(interval_s: float = 0.001) -> None:
+    """Let the control thread take the GIL within ~1 ms of waking up.
+
+    CPython hands the GIL over every ``sys.getswitchinterval()`` (5 ms by default);
+    while the screen renders in the main thread, a telemetry packet would otherwise wait
+    up to that long. 1 ms costs a little throughput and bounds the added jitter.
+    """
+    if sys.getswitchinterval() > interval_s:
+        sys.setswitchinterval(interval_s)
 
 
 def _mode_is_offboard(mode: FlightMode) -> bool:
@@ -136,12 +148,14 @@ class LiveBackend:
 
     async def start(self) -> None:
         """Start the control thread; return once the vehicle answered and the loop runs."""
+        _short_gil_slices()
         self._thread = threading.Thread(target=self._thread_main, name="hexdob-control", daemon=True)
         self._thread.start()
         await asyncio.wrap_future(self._ready)
 
     def start_blocking(self, timeout_s: float | None = None) -> None:
         """:meth:`start` for synchronous callers (headless demo)."""
+        _short_gil_slices()
         self._thread = threading.Thread(target=self._thread_main, name="hexdob-control", daemon=True)
         self._thread.start()
         self._ready.result(timeout=timeout_s)
@@ -263,7 +277,7 @@ class LiveBackend:
     def _event(self, text: str, severity: int = 6) -> None:
         t = self._last_sample.t_s if self._last_sample is not None else math.nan
         self._events.append(ConsoleEvent(text, severity, t))
-        (log.warning if severity <= 4 else log.debug)("%s", text)
+        log.debug("%s", text)
 
     def _on_link_event(self, ev: Any) -> None:
         if isinstance(ev, StatusText):

@@ -81,12 +81,18 @@ class BrailleCanvas:
         lim = 4 * (self.dots_x + self.dots_y)
         c0, c1 = max(-lim, min(lim, c0)), max(-lim, min(lim, c1))
         r0, r1 = max(-lim, min(lim, r0)), max(-lim, min(lim, r1))
+        nx, ny = self.dots_x, self.dots_y
+        bits, styles = self._bits, self._style
         dc, dr = abs(c1 - c0), -abs(r1 - r0)
         sc = 1 if c0 < c1 else -1
         sr = 1 if r0 < r1 else -1
         err = dc + dr
         while True:
-            self.set_dot(c0, r0, style)
+            if 0 <= c0 < nx and 0 <= r0 < ny:
+                cy = r0 >> 2
+                cx = c0 >> 1
+                bits[cy][cx] |= _DOT_BITS[c0 & 1][r0 & 3]
+                styles[cy][cx] = style
             if c0 == c1 and r0 == r1:
                 break
             e2 = 2 * err
@@ -98,13 +104,18 @@ class BrailleCanvas:
                 r0 += sr
 
     def plot(self, series: Series) -> None:
+        """Draw a polyline through the finite points; a NaN/inf point breaks it."""
+        sx = (self.dots_x - 1) / (self.x1 - self.x0)
+        sy = (self.dots_y - 1) / (self.y1 - self.y0)
+        x0, y1 = self.x0, self.y1
+        isfinite = math.isfinite
         prev: tuple[int, int] | None = None
         for x, y in zip(series.xs, series.ys, strict=False):
-            p = self.to_dot(x, y)
-            if p is not None and prev is not None:
-                self.line(prev, p, series.style)
-            elif p is not None:
-                self.set_dot(p[0], p[1], series.style)
+            if not (isfinite(x) and isfinite(y)):
+                prev = None
+                continue
+            p = (round((x - x0) * sx), round((y1 - y) * sy))
+            self.line(prev if prev is not None else p, p, series.style)
             prev = p
 
     def hline(self, y: float, style: str) -> None:

@@ -191,7 +191,8 @@ class TrackPlot(ViewPanel):
         sx = half * max(1.0, dots_x / dots_y)
         sy = half * max(1.0, dots_y / dots_x)
         c = BrailleCanvas(width, height, (sp[1] - sx, sp[1] + sx), (sp[0] - sy, sp[0] + sy))
-        c.plot(Series(h.east_m, h.north_m, "bright_cyan"))
+        stride = max(1, len(h.east_m) // max(1, 8 * width))
+        c.plot(Series(h.east_m[::-1][::stride][::-1], h.north_m[::-1][::stride][::-1], "bright_cyan"))
         c.marker(sp[1], sp[0], "+", "bold yellow")
         if p is not None:
             c.marker(p[1], p[0], "●", "bold bright_white")
@@ -221,6 +222,10 @@ class PairPlot(ViewPanel):
             est = (h.u_x, h.u_y)
             names = ("u_r", "u")
         ref_style = STYLE_TRUE if self.kind == "dob" else STYLE_RAW
+        # about two points per dot column is all the eye (and the braille grid) can
+        # resolve: decimate before drawing, which keeps a frame well under a millisecond
+        stride = max(1, len(h.t_s) // max(1, 4 * width))
+        ts = h.t_s[::-1][::stride][::-1]
         t_end = h.t_s[-1] if h.t_s else 0.0
         t_range = (t_end - self.window_s, t_end)
         rows_each = max(1, height // 2)
@@ -243,8 +248,8 @@ class PairPlot(ViewPanel):
                 continue
             c = BrailleCanvas(width, plot_rows, t_range, span)
             c.hline(0.0, STYLE_AXIS)
-            c.plot(Series(h.t_s, r, ref_style))
-            c.plot(Series(h.t_s, e, est_style))
+            c.plot(Series(ts, r[::-1][::stride][::-1], ref_style))
+            c.plot(Series(ts, e[::-1][::stride][::-1], est_style))
             out.extend(c.lines())
         return out
 
