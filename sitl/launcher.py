@@ -96,6 +96,13 @@ class SitlProcess:
         except OSError:
             return ""
 
+    def exit_counts(self) -> dict[str, Any]:
+        """The bad-input and traffic counters the SITL logged on exit ({} if not yet)."""
+        for line in reversed(self.stderr_text().splitlines()):
+            if "SITL exit counts: " in line:
+                return dict(json.loads(line.split("SITL exit counts: ", 1)[1]))
+        return {}
+
     async def start(self) -> dict[str, Any]:
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)

@@ -256,6 +256,7 @@ class SitlServer:
             "ready": True,
             "api": self.api.udp.address_for_clients(),
             "api_url": str(self.api.udp.url),
+            "api_local": "%s:%d" % self.api.udp.local if self.api.udp.local else None,
             "gcs": self.gcs.udp.address_for_clients() if self.gcs else None,
             "autopilot": self.face,
             "lockstep": self.opts.lockstep,
@@ -351,8 +352,9 @@ class SitlServer:
         return Estimate(self.t_s, pos.position_ned_m, pos.velocity_ned_m_s, att.q_wxyz,
                         self.plant.on_ground)
 
-    def _tick(self) -> None:
-        """One autopilot period: flight logic, plant steps, events, due telemetry."""
+    def _tick(self, steps: int | None = None) -> None:
+        """One autopilot period (``steps`` physics steps, default 4 ms): flight logic,
+        plant steps, events, due telemetry."""
         stack, plant = self.stack, self.plant
         cmd = stack.update(self.t_s, self._estimate())
         if stack.armed != plant.armed:
@@ -360,7 +362,7 @@ class SitlServer:
         self._apply_delay()
         if stack.armed:
             plant.set_attitude_target(cmd.q_wxyz, cmd.thrust_norm)
-        plant.step(self._steps_per_tick)
+        plant.step(self._steps_per_tick if steps is None else steps)
         self._after_change()
         self._emit_due()
         d = self.opts.duration_s
@@ -370,10 +372,13 @@ class SitlServer:
             self.stop()
 
     def advance(self, sim_s: float) -> None:
-        """Advance simulated time by ``sim_s`` (whole autopilot periods) synchronously."""
-        n = max(1, round(sim_s / self._tick_s))
-        for _ in range(n):
-            self._tick()
+        """Advance simulated time by ``sim_s`` (rounded to whole physics steps) synchronously,
+        in autopilot periods of at most 4 ms (the last one may be shorter)."""
+        left = max(1, round(sim_s / self.plant.dt_s))
+        while left > 0:
+            n = min(left, self._steps_per_tick)
+            self._tick(n)
+            left -= n
 
     def _after_change(self) -> None:
         for ev in self.stack.pop_events():
@@ -441,8 +446,8 @@ class SitlServer:
     def _build(self, link: _Link, name: str) -> MavMessage | None:
         b = link.udp.codec.builder
         t = self.t_s
-        t_ms = int(t * 1000) & 0xFFFFFFFF
-        t_us = int(t * 1e6)
+        t_ms = round(t * 1000) & 0xFFFFFFFF
+        t_us = round(t * 1e6)
         s = self._samples()
         if name == "LOCAL_POSITION_NED":
             pos = s["pos"]
@@ -552,9 +557,7 @@ class SitlServer:
             self._reinit_plant()
         for other in self._links:
             other.drives_lockstep = other is link
-        n = max(1, round(self.clock.lockstep_period_s / self._tick_s))
-        for _ in range(n):
-            self._tick()
+        self.advance(self.clock.lockstep_period_s)
         for name in LOCKSTEP_SET:
             self._send_stream(link, name)
 
@@ -707,7 +710,7 @@ class SitlServer:
         b = link.udp.codec.builder
         if kind == "TIMESYNC":
             if int(msg.tc1) == 0:
-                link.udp.send(b.timesync_encode(int(self.t_s * 1e9), int(msg.ts1)))
+                link.udp.send(b.timesync_encode(round(self.t_s * 1e9), int(msg.ts1)))
         elif kind == "MISSION_REQUEST_LIST":
             if self._for_us(msg):
                 link.udp.send(b.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
