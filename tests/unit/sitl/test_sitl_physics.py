@@ -259,3 +259,21 @@ def test_yaw_target_is_followed_and_the_mixer_yaw_sign_is_right(hovering: Plant)
     q = tuple(float(c) for c in quat_from_euler(0.0, 0.0, 0.5))
     _hold(hovering, hovering.hover_thrust_norm, 4.0, q)
     assert euler_from_quat(hovering.truth.q_wxyz)[2] == pytest.approx(0.5, abs=0.01)
+
+
+def test_step_chunking_does_not_change_the_run(mk: Mk) -> None:
+    # lockstep, real time and benchmarks step in different chunks: same trajectory, bit for bit
+    runs = []
+    for chunk in (1, 7, 10, 1000):
+        p = mk(wind=load_wind("dryden-moderate"), seed=3)
+        p.set_armed(True)
+        p.reset_state((0.0, 0.0, -10.0))
+        p.set_attitude_target(tuple(float(c) for c in quat_from_euler(0.05, -0.03, 0.2)), p.hover_thrust_norm)
+        left = 2000
+        while left:
+            n = min(chunk, left)
+            p.step(n)
+            left -= n
+        tr = p.truth
+        runs.append((tr.position_ned_m, tr.velocity_ned_m_s, tr.q_wxyz, tr.motor_thrust_n))
+    assert all(r == runs[0] for r in runs[1:])
