@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import time
@@ -87,13 +88,26 @@ def scenarios() -> dict[str, Callable[[float], float]]:
     return out
 
 
+def _timed(fn: Callable[[float], float], sim_s: float) -> tuple[float, float]:
+    """(wall s, CPU s of this process) of one run."""
+    c0 = time.process_time()
+    wall = fn(sim_s)
+    return wall, time.process_time() - c0
+
+
 def measure(sim_s: float = 30.0, repeat: int = 3, only: list[str] | None = None) -> list[dict[str, float | str]]:
-    """Run every scenario ``repeat`` times; rows with best/median speed (× real time)."""
+    """Run every scenario ``repeat`` times; rows with best/median speed (× real time).
+
+    ``speed_x_cpu`` divides by this process's CPU time instead of wall time: the figure
+    on an idle core (wall time on a shared, loaded machine includes waiting for it).
+    """
     rows: list[dict[str, float | str]] = []
     for name, fn in scenarios().items():
         if only and name not in only:
             continue
-        walls = [fn(sim_s) for _ in range(max(1, repeat))]
+        runs = [_timed(fn, sim_s) for _ in range(max(1, repeat))]
+        walls = [w for w, _ in runs]
+        cpu = min(c for _, c in runs)
         best = min(walls)
         rows.append(
             {
@@ -103,6 +117,7 @@ def measure(sim_s: float = 30.0, repeat: int = 3, only: list[str] | None = None)
                 "wall_s_best": best,
                 "speed_x_best": sim_s / best,
                 "speed_x_median": sim_s / statistics.median(walls),
+                "speed_x_cpu": sim_s / cpu if cpu > 0 else float("inf"),
                 "us_per_physics_step": best / (sim_s * 1000.0) * 1e6,
             }
         )
@@ -127,9 +142,14 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps({"benchmark": "sitl-speed", "goal_speed_x": 50.0, "rows": rows}))
         return 0
     print(f"SITL speed, 1 kHz physics, {args.sim_s:g} s simulated, best of {args.repeat} (goal ≥ 50×)")
-    print(f"{'scenario':<32} {'speed (× real time)':>20} {'median':>8} {'µs/step':>8}")
+    print(f"{'scenario':<32} {'speed (× real time)':>20} {'median':>8} {'per CPU s':>10} {'µs/step':>8}")
     for r in rows:
-        print(f"{r['scenario']!s:<32} {r['speed_x_best']:>20.1f} {r['speed_x_median']:>8.1f} {r['us_per_physics_step']:>8.2f}")
+        print(
+            f"{r['scenario']!s:<32} {r['speed_x_best']:>20.1f} {r['speed_x_median']:>8.1f}"
+            f" {r['speed_x_cpu']:>10.1f} {r['us_per_physics_step']:>8.2f}"
+        )
+    if os.name == "posix":
+        print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores (wall figures drop when it exceeds the cores)")
     print("reference: RotorPy 3.0 runs a 30 s hover at 1 kHz at about 0.5× real time")
     return 0
 
