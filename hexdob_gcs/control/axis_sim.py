@@ -30,14 +30,17 @@ from hexdob_gcs.types import Setpoint, VehicleState
 
 FloatArray = NDArray[np.float64]
 
-#: The thesis ch. 6 profile as used here: offset −1.25 m/s² plus three sinusoids whose
-#: amplitudes add to 3.75 m/s², so it spans (−5, 2.5) m/s².
+#: The thesis ch. 6 profile: offset −1.25 m/s² plus three sinusoids whose amplitudes add
+#: to 3.75 m/s². Amplitudes and frequencies are those of the x axis of the SITL's
+#: ``configs/wind/thesis-sines.toml``; the phases are all π/2 (cosines) so the profile
+#: really spans the thesis's range: 0.05, 0.13 and 0.31 Hz are odd multiples of 0.01 Hz,
+#: so at t = 0 all peak (2.5 m/s²) and at t = 50 s all trough (−5 m/s²); period 100 s.
 THESIS_SINES_OFFSET_M_S2 = -1.25
 THESIS_SINES_TERMS: tuple[tuple[float, float, float], ...] = (
     # (amplitude m/s², frequency Hz, phase rad)
-    (2.0, 0.10, 0.0),
-    (1.0, 0.25, 1.0),
-    (0.75, 0.50, 2.0),
+    (2.0, 0.05, math.pi / 2),
+    (1.25, 0.13, math.pi / 2),
+    (0.5, 0.31, math.pi / 2),
 )
 
 

@@ -34,9 +34,9 @@ def rms_figures() -> dict[str, float]:
 
 
 def test_sum_of_sines_spans_the_thesis_range() -> None:
-    d = np.array([thesis_sines(t) for t in np.arange(0.0, 200.0, 0.01)])
-    assert d.min() > -5.0 - 1e-9 and d.max() < 2.5 + 1e-9
-    assert d.min() < -4.5 and d.max() > 2.0
+    d = np.array([thesis_sines(t) for t in np.arange(0.0, 100.0, 0.01)])
+    assert d.min() == pytest.approx(-5.0, abs=1e-9) and d.max() == pytest.approx(2.5, abs=1e-9)
+    assert thesis_sines(50.0) == pytest.approx(-5.0) and thesis_sines(0.0) == pytest.approx(2.5)
 
 
 def test_dob_cuts_rms_error_at_least_twice_and_more_at_recommended_tau(
