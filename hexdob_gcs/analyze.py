@@ -25,8 +25,10 @@ from hexdob_gcs.control.stability import (
     DEFAULT_MARGIN,
     hinf_delay,
     hinf_delay_full_loop,
+    hinf_freq_data,
     outer_loop_tf,
     tau_min_delay,
+    tau_min_freq_data,
     tau_min_full_loop,
     tau_recommended_delay,
 )
@@ -49,7 +51,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"recommend the smallest tau with ||dQ||inf <= margin (default {DEFAULT_MARGIN})")
     parser.add_argument("--vehicle-config", help="vehicle TOML (default configs/vehicle.toml): "
                         "attitude gains and J for the full-loop check")
+    parser.add_argument("--delta-file", metavar="CSV",
+                        help="measured uncertainty Delta(jw) as CSV rows 'w_rad_s,re,im' or "
+                        "'w_rad_s,mag' ('#' comments): adds ||Delta*Q||inf and tau_min for it")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def load_delta_csv(path: str) -> tuple[Any, Any]:
+    """Read ``w_rad_s,re,im`` or ``w_rad_s,mag`` rows; returns ``(w, delta)`` arrays."""
+    import numpy as np
+
+    try:
+        data = np.loadtxt(path, delimiter=",", comments="#", ndmin=2)
+    except (OSError, ValueError) as exc:
+        raise SystemExit(f"hexdob-gcs analyze: --delta-file {path}: {exc}") from None
+    if data.shape[1] == 3:
+        return data[:, 0], data[:, 1] + 1j * data[:, 2]
+    if data.shape[1] == 2:
+        return data[:, 0], data[:, 1]
+    raise SystemExit(f"hexdob-gcs analyze: --delta-file {path}: expected 2 or 3 columns, "
+                     f"got {data.shape[1]}")
 
 
 def _positive(name: str, v: float) -> float:
@@ -142,6 +163,17 @@ def format_report(res: dict[str, Any]) -> str:
             f"  tau_min (full loop) = {fl['tau_min_s']:.4f} s; at the recommended tau "
             f"||Delta*T||inf = {fl['hinf_at_recommended']:.3f}",
         ]
+    fd = res.get("freq_data")
+    if fd is not None:
+        lines += [
+            "",
+            f"Measured Delta from {fd['file']}:",
+            "  ||Delta*Q||inf  " + "".join(
+                f"tau={h['tau_s']:<.3g}: {h['norm']:.3f}{'!' if h['norm'] >= 1.0 else ''}   "
+                for h in fd["hinf"]).rstrip(),
+            f"  tau_min = {fd['tau_min_s']:.4f} s, tau for margin {res['margin']:g} = "
+            f"{fd['tau_recommended_s']:.4f} s",
+        ]
     lines += [
         "",
         "Why: the margin keeps a factor 1/margin on the small-gain bound for what the pure",
@@ -168,6 +200,17 @@ def run(args: argparse.Namespace) -> int:
     models = full_loop_models(vehicle, cfg if cfg is not None else load_controller_config(
         None, override_tau=True))
     res = analyze(delay, taus, a0, a1, margin, models)
+    if args.delta_file:
+        w, delta = load_delta_csv(args.delta_file)
+        try:
+            res["freq_data"] = {
+                "file": args.delta_file,
+                "tau_min_s": tau_min_freq_data(w, delta, a0, a1),
+                "tau_recommended_s": tau_min_freq_data(w, delta, a0, a1, level=margin),
+                "hinf": [{"tau_s": t, "norm": hinf_freq_data(w, delta, t, a0, a1)} for t in taus],
+            }
+        except ValueError as exc:
+            raise SystemExit(f"hexdob-gcs analyze: --delta-file {args.delta_file}: {exc}") from None
     if args.json:
         print(json.dumps(res))
     else:

@@ -35,7 +35,12 @@ from hexdob_gcs.control.dob import AccelDOB
 from hexdob_gcs.control.nominal import NominalModel, first_order_lag, pid_attitude_loop
 from hexdob_gcs.control.position import CascadeGains, PositionCascade, YawSlew
 from hexdob_gcs.control.qfilter import QFilterSpec
-from hexdob_gcs.control.stability import TauBelowBound, tau_min_delay
+from hexdob_gcs.control.stability import (
+    TauBelowBound,
+    outer_loop_tf,
+    tau_min_delay,
+    tau_min_full_loop,
+)
 from hexdob_gcs.frames import GRAVITY_M_S2, quat_from_euler, yaw_from_quat
 from hexdob_gcs.types import AttitudeTarget, ControlDiagnostics, Setpoint, VehicleState
 
@@ -90,10 +95,13 @@ class Controller:
             ),
             xy_integrator=xy_integrator,
         )
+        self._xy_integrator = xy_integrator
         self._yaw = YawSlew(math.radians(ctrl.yaw_rate_max_deg_s))
-        self._check_tau(q_tau_s, ctrl.q_tau_override)
+        self._check_tau(q_tau_s, ctrl.q_tau_override, full_loop=False)
         self._dob = AccelDOB(nominal_from_config(vehicle, ctrl),
                              QFilterSpec(q_tau_s, ctrl.q_a0, ctrl.q_a1), dt_s, ctrl.discretization)
+        if has_dob:
+            self._warn_full_loop(q_tau_s)
         self._map = attitude_small_angle if ctrl.attitude_map == "small-angle" else attitude_from_accel
         self._dob_enabled = has_dob
         self._user_frozen = False
@@ -118,13 +126,33 @@ class Controller:
         return self._tau_min_s
 
     @property
+    def tau_min_full_loop_s(self) -> float:
+        """Smallest τ (s) with ‖Δ·T‖∞ < 1 once the outer position loop is closed.
+
+        Tighter than :attr:`tau_min_s` (the thesis's ‖Δ·Q‖∞ test, which ignores the
+        outer loop); a τ between the two is accepted with a ``RuntimeWarning``.
+        """
+        c = self.ctrl
+        outer = outer_loop_tf(c.mpc_xy_p, c.mpc_xy_vel_p, c.mpc_xy_vel_i if self._xy_integrator
+                              else 0.0, c.mpc_xy_vel_d, c.vel_deriv_lpf_hz)
+        return tau_min_full_loop(c.analysis_delay_s, self._dob.nominal.tf, outer, c.q_a0, c.q_a1)
+
+    @property
     def d_hat_m_s2(self) -> tuple[float, float]:
         """Latest disturbance estimate (NED x, y; m/s²)."""
         d = self._dob.d_hat
         return float(d[0]), float(d[1])
 
     # -- commands ---------------------------------------------------------------------
-    def _check_tau(self, tau_s: float, override: bool) -> None:
+    def _warn_full_loop(self, tau_s: float) -> None:
+        bound = self.tau_min_full_loop_s
+        if tau_s < bound:
+            warnings.warn(
+                f"q_tau_s = {tau_s:.4g} s passes the ||dQ||inf test but is below the "
+                f"full-loop bound {bound:.4f} s (outer position loop closed): expect a "
+                "poorly damped or unstable loop", RuntimeWarning, stacklevel=3)
+
+    def _check_tau(self, tau_s: float, override: bool, full_loop: bool = True) -> None:
         if not (math.isfinite(tau_s) and tau_s > 0.0):
             raise ValueError(f"q_tau_s must be a positive finite time, got {tau_s!r}")
         if tau_s < self.dt_s:
@@ -136,6 +164,8 @@ class Controller:
             if not override:
                 raise err
             warnings.warn(f"override accepted: {err}", RuntimeWarning, stacklevel=3)
+        elif full_loop and self.has_dob:
+            self._warn_full_loop(tau_s)
 
     def set_q_tau(self, tau_s: float, override: bool = False) -> None:
         """Change τ live; raises :class:`TauBelowBound` (``bound_s``) unless ``override``."""
@@ -194,7 +224,13 @@ class Controller:
     # -- the period ---------------------------------------------------------------------
     def update(self, dt_s: float, state: VehicleState, setpoint: Setpoint
                ) -> tuple[AttitudeTarget, ControlDiagnostics]:
-        """One control period; raises ``ValueError`` on NaN/inf input (state unchanged)."""
+        """One control period; raises ``ValueError`` on NaN/inf input (state unchanged).
+
+        ``dt_s`` (s) drives the integrators, the derivative and the ramps (capped at
+        :data:`MAX_INTEGRATION_DT_S`); the DOB filters are discretised for the period
+        given to :func:`make_controller` and advance one step per call, so call this
+        at that rate (jitter of a few ms is harmless).
+        """
         if not (isinstance(dt_s, int | float) and math.isfinite(dt_s) and dt_s > 0.0):
             raise ValueError(f"dt_s must be a positive finite period, got {dt_s!r}")
         pos = _finite_vec("state.position_ned_m", state.position_ned_m, 3)

@@ -225,6 +225,7 @@ def hinf_delay_full_loop(delay_s: float, tau_s: float, nominal: TransferFunction
     return _refine_max(f, w)
 
 
+@functools.lru_cache(maxsize=64)
 def tau_min_full_loop(delay_s: float, nominal: TransferFunction, outer: TransferFunction,
                       a0: float = 1.0, a1: float = 2.0, level: float = 1.0) -> float:
     """Smallest τ with ``‖Δ·T‖∞ < level`` with the outer loop closed (s)."""

@@ -58,3 +58,18 @@ def test_importing_control_pulls_in_no_io_packages() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
                          check=True)
     assert out.stdout.strip() == "", f"control core imported {out.stdout.strip()}"
+
+
+def test_analyze_measured_delta_file(tmp_path, capsys: pytest.CaptureFixture[str]) -> None:  # type: ignore[no-untyped-def]
+    import numpy as np
+
+    w = np.logspace(-2, 3, 4000)
+    d = np.exp(-1j * w * 0.1) - 1.0
+    p = tmp_path / "delta.csv"
+    np.savetxt(p, np.column_stack([w, d.real, d.imag]), delimiter=",", header="w_rad_s,re,im")
+    assert main(["analyze", "--json", "--delta-file", str(p)]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["freq_data"]["tau_min_s"] == pytest.approx(res["tau_min_s"], rel=2e-3)
+    p.write_text("1,2,3,4\n", encoding="utf-8")
+    with pytest.raises(SystemExit, match="columns"):
+        main(["analyze", "--delta-file", str(p)])

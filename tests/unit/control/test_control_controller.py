@@ -220,3 +220,10 @@ def test_small_angle_map_option_is_close_to_exact() -> None:
     ta, _ = a.update(DT, _state(x=-0.1), Setpoint((0.0, 0.0, -10.0)))
     tb, _ = b.update(DT, _state(x=-0.1), Setpoint((0.0, 0.0, -10.0)))
     assert tb.pitch_rad == pytest.approx(ta.pitch_rad, rel=1e-3)
+
+
+def test_tau_between_the_two_bounds_warns_about_the_full_loop() -> None:
+    c = _ctl("dob")
+    assert c.tau_min_full_loop_s > c.tau_min_s
+    with pytest.warns(RuntimeWarning, match="full-loop bound"):
+        c.set_q_tau(0.5 * (c.tau_min_s + c.tau_min_full_loop_s))
