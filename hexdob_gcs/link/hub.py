@@ -152,6 +152,12 @@ class TelemetryHub:
 
     # -- intake --------------------------------------------------------------------
 
+    def note_heard(self, src_system: int, src_component: int = -1) -> None:
+        """Record a source a backend saw without handing its messages over (MAVSDK discovery)."""
+        heard = self._heard.setdefault((src_system, src_component), _Heard())
+        heard.count += 1
+        heard.heartbeats += 1
+
     def handle(self, mtype: str, msg: Any, src_system: int, src_component: int) -> None:
         """Take one decoded message of any source (call on the event loop thread)."""
         now = self.clock()
@@ -415,12 +421,15 @@ class TelemetryHub:
         else:
             parts = []
             for (sysid, compid), h in sorted(self._heard.items()):
+                if compid < 0:
+                    parts.append(f"a vehicle with system id {sysid}")
+                    continue
                 what = f"{h.count} messages from {sysid}/{compid}"
                 if h.heartbeats:
                     what += f" ({h.heartbeats} heartbeats, type {h.mav_type}, autopilot {h.autopilot})"
                 parts.append(what)
             heard = "heard " + "; ".join(parts)
-            if (self.target_system, self.target_component) not in self._heard:
+            if not any(k[0] == self.target_system and k[1] in (self.target_component, -1) for k in self._heard):
                 heard += " (wrong system/component id? pass target_system/target_component)"
             elif not self._heard[(self.target_system, self.target_component)].heartbeats:
                 heard += " (but no heartbeat from the target)"

@@ -16,7 +16,7 @@ from hexdob_gcs.link.flavours import ThrustSemantics
 from hexdob_gcs.types import AttitudeTarget, Autopilot, FlightMode
 from sitl.launcher import SitlProcess, free_udp_port
 
-from .conftest import open_to  # noqa: TID252
+from .conftest import open_to
 
 LEVEL = AttitudeTarget((1.0, 0.0, 0.0, 0.0), 0.3, 0.0, 0.0, 0.0)
 
@@ -76,14 +76,31 @@ async def test_arm_offboard_attitude_targets_and_hold(px4_sitl: SitlProcess, bac
         await link.close()
 
 
-async def test_denied_offboard_surfaces_the_reason(px4_sitl: SitlProcess, backend: str) -> None:
+async def test_denied_mode_surfaces_the_vehicles_reason(px4_sitl: SitlProcess, backend: str) -> None:
+    link = await open_to(px4_sitl, backend)
+    try:
+        with pytest.raises(CommandDenied) as info:
+            await link.set_mode(FlightMode.POSCTL)  # the SITL has no RC: PX4 refuses
+        assert info.value.result == 2
+        # the reason is the vehicle's STATUSTEXT, not just "denied"
+        assert "Switching to Position is currently not available" in info.value.reason
+    finally:
+        await link.close()
+
+
+async def test_offboard_without_setpoints_is_refused_with_a_reason(px4_sitl: SitlProcess, backend: str) -> None:
     link = await open_to(px4_sitl, backend)
     try:
         await link.arm()
         with pytest.raises(CommandDenied) as info:
-            await link.set_mode(FlightMode.OFFBOARD)  # no setpoints streaming
-        assert "Offboard" in str(info.value) or "offboard" in str(info.value)
-        assert info.value.result in (1, 2)
+            await link.set_mode(FlightMode.OFFBOARD)
+        if backend == "pymavlink":
+            # the vehicle itself refuses: no setpoint stream
+            assert "Offboard is currently not available" in info.value.reason
+        else:
+            # MAVSDK refuses before asking the vehicle
+            assert "send an attitude target before" in info.value.reason
+        assert link.snapshot.status.mode is not FlightMode.OFFBOARD
     finally:
         await link.close()
 
@@ -108,9 +125,9 @@ async def test_wrong_target_system_times_out_naming_who_was_heard(px4_sitl: Sitl
     link = open_link(url, backend, target_system=42)
     await link.open()
     try:
-        with pytest.raises(ConnectTimeout, match="1/1") as info:
+        with pytest.raises(ConnectTimeout, match=r"1/1|system id 1\b") as info:
             await link.wait_vehicle(timeout_s=1.5)
-        assert "system 42" in str(info.value)
+        assert "system 42" in str(info.value) and "wrong system" in str(info.value)
     finally:
         await link.close()
 
