@@ -2,7 +2,11 @@
 
 - IMU: ``f_meas = f_true + b_a + n_a``, ``ω_meas = ω_true + b_g + n_g``. Each bias starts
   from N(0, σ_b²) per axis and walks (``bias_walk_per_sqrt_s``, advanced at the sensor
-  rate); ``n`` is white, drawn on every read.
+  rate); ``n`` is white at the sensor rate.
+
+Every random draw happens in :meth:`Sensors.tick`, at the sensor rate in simulated time,
+and is held until the next tick: reading a sensor never consumes randomness, so a run is
+the same for a seed however often (and on whatever wall clock) the MAVLink face reads.
 - Position/velocity: the truth of ``position_latency_s`` ago (a history kept at the
   sensor rate, linearly interpolated), plus white noise, like the thesis's motion capture.
 - Attitude estimate: truth attitude (optionally perturbed by a small random rotation)
@@ -75,6 +79,12 @@ class Sensors:
         self._walk = params.bias_walk_per_sqrt_s * math.sqrt(self.period_s)
         n_hist = max(2, int(math.ceil(params.position_latency_s / self.period_s)) + 3)
         self._hist: deque[tuple[float, Vec3, Vec3]] = deque(maxlen=n_hist)
+        self._n: list[float] = [0.0] * 18
+        self._draw()
+
+    def _draw(self) -> None:
+        """New white noise for the next sensor period: IMU 6, position/velocity 6, attitude 6."""
+        self._n = self.rng.standard_normal(18).tolist()
 
     def tick(self, t_s: float, position_ned_m: Vec3, velocity_ned_m_s: Vec3) -> None:
         """Advance the bias walk and record the truth for the delayed estimate."""
@@ -83,11 +93,12 @@ class Sensors:
             for i in range(3):
                 self.accel_bias[i] += float(w[i])
                 self.gyro_bias[i] += float(w[3 + i])
+        self._draw()
         self._hist.append((t_s, position_ned_m, velocity_ned_m_s))
 
     def imu(self, t_s: float, specific_force_frd_m_s2: Vec3, rates_frd_rad_s: Vec3) -> ImuSample:
-        """One noisy IMU reading of the given truth."""
-        n = self.rng.normal(0.0, 1.0, 6)
+        """One noisy IMU reading of the given truth (noise held over the sensor period)."""
+        n = self._n
         na, ng = self.p.accel_noise_m_s2, self.p.gyro_noise_rad_s
         f = tuple(specific_force_frd_m_s2[i] + self.accel_bias[i] + na * float(n[i]) for i in range(3))
         g = tuple(rates_frd_rad_s[i] + self.gyro_bias[i] + ng * float(n[3 + i]) for i in range(3))
@@ -115,15 +126,15 @@ class Sensors:
                 p = (p0[0] + s * (p1[0] - p0[0]), p0[1] + s * (p1[1] - p0[1]), p0[2] + s * (p1[2] - p0[2]))
                 v = (v0[0] + s * (v1[0] - v0[0]), v0[1] + s * (v1[1] - v0[1]), v0[2] + s * (v1[2] - v0[2]))
                 t_used = t_want
-        n = self.rng.normal(0.0, 1.0, 6)
+        n = self._n
         sp, sv = self.p.position_noise_m, self.p.velocity_noise_m_s
-        pn = (p[0] + sp * float(n[0]), p[1] + sp * float(n[1]), p[2] + sp * float(n[2]))
-        vn = (v[0] + sv * float(n[3]), v[1] + sv * float(n[4]), v[2] + sv * float(n[5]))
+        pn = (p[0] + sp * n[6], p[1] + sp * n[7], p[2] + sp * n[8])
+        vn = (v[0] + sv * n[9], v[1] + sv * n[10], v[2] + sv * n[11])
         return PositionSample(t_used, pn, vn)
 
     def attitude(self, t_s: float, q_wxyz: Quat, rates_frd_rad_s: Vec3) -> AttitudeSample:
         """Estimator output: truth attitude (± noise) and bias-free noisy rates."""
-        n = self.rng.normal(0.0, 1.0, 6)
+        n = self._n[12:]
         sa, ng = self.p.attitude_noise_rad, self.p.gyro_noise_rad_s
         q = q_wxyz
         if sa > 0.0:
@@ -139,8 +150,9 @@ class Sensors:
             s = 1.0 / math.sqrt(sum(c * c for c in qn))
             q = (qn[0] * s, qn[1] * s, qn[2] * s, qn[3] * s)
         r = (
-            rates_frd_rad_s[0] + ng * float(n[3]),
-            rates_frd_rad_s[1] + ng * float(n[4]),
-            rates_frd_rad_s[2] + ng * float(n[5]),
+            # the gyro's own white noise (the estimator removes only its bias)
+            rates_frd_rad_s[0] + ng * self._n[3],
+            rates_frd_rad_s[1] + ng * self._n[4],
+            rates_frd_rad_s[2] + ng * self._n[5],
         )
         return AttitudeSample(t_s, q, r)

@@ -19,10 +19,17 @@ from sitl.sensors import Sensors
 def test_imu_noise_and_bias_statistics() -> None:
     sp = SensorParams(accel_noise_m_s2=0.05, accel_bias_m_s2=0.02, gyro_noise_rad_s=0.005, bias_walk_per_sqrt_s=0.0)
     s = Sensors(sp, np.random.default_rng(0), 0.004)
-    f = np.array([s.imu(0.0, (0.0, 0.0, -GRAVITY_M_S2), (0.0, 0.0, 0.0)).specific_force_frd_m_s2 for _ in range(20000)])
+
+    def ticked(i: int) -> Sensors:
+        s.tick(i * 0.004, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        return s
+
+    f = np.array([ticked(i).imu(0.0, (0.0, 0.0, -GRAVITY_M_S2), (0.0, 0.0, 0.0)).specific_force_frd_m_s2 for i in range(20000)])
     assert f.mean(axis=0) == pytest.approx(np.array(s.accel_bias) + [0, 0, -GRAVITY_M_S2], abs=0.003)
     assert f.std(axis=0) == pytest.approx([0.05] * 3, rel=0.05)
-    g = np.array([s.imu(0.0, (0.0, 0.0, 0.0), (0.1, 0.0, 0.0)).gyro_frd_rad_s for _ in range(20000)])
+    g = np.array([ticked(i).imu(0.0, (0.0, 0.0, 0.0), (0.1, 0.0, 0.0)).gyro_frd_rad_s for i in range(20000)])
+    # between ticks the noise is held: reads do not draw
+    assert s.imu(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)) == s.imu(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     assert g.std(axis=0) == pytest.approx([0.005] * 3, rel=0.05)
     assert g.mean(axis=0)[0] == pytest.approx(0.1 + s.gyro_bias[0], abs=3e-4)
 
@@ -64,7 +71,12 @@ def test_attitude_estimate_is_truth_with_noise(mk: Callable[..., Plant]) -> None
 
 def test_imu_at_rest_reads_minus_g(mk: Callable[..., Plant]) -> None:
     p = mk()
-    f = np.array([p.imu().specific_force_frd_m_s2 for _ in range(2000)]).mean(axis=0)
+
+    def read() -> tuple[float, float, float]:
+        p.step(4)
+        return p.imu().specific_force_frd_m_s2
+
+    f = np.array([read() for _ in range(2000)]).mean(axis=0)
     assert f == pytest.approx([0.0, 0.0, -GRAVITY_M_S2], abs=0.1)
 
 
@@ -92,3 +104,24 @@ def test_bad_plant_config_names_the_key(tmp_path: Path, body: str, key: str) -> 
     with pytest.raises(ConfigError) as exc:
         load_plant_config(f)
     assert exc.value.key_path == key
+
+
+def test_reading_sensors_consumes_no_randomness(mk: Callable[..., Plant]) -> None:
+    # the MAVLink face reads on wall-clock schedules: a seeded run must not depend on them
+    from sitl.wind import load_wind
+
+    a, b = mk(wind=load_wind("dryden-light"), seed=4), mk(wind=load_wind("dryden-light"), seed=4)
+    for p in (a, b):
+        p.set_armed(True)
+        p.reset_state((0.0, 0.0, -10.0))
+    for i in range(500):
+        for p in (a, b):
+            p.set_attitude_target((1.0, 0.0, 0.0, 0.0), p.hover_thrust_norm)
+            p.step(3)
+        for _ in range(i % 4):
+            a.imu()
+            a.position_estimate()
+            a.attitude_estimate()
+    assert a.truth == b.truth
+    assert a.imu() == b.imu() and a.position_estimate() == b.position_estimate()
+    assert a.attitude_estimate() == b.attitude_estimate()
