@@ -1,0 +1,36 @@
+"""The ArduPilot face: the app flies it in GUIDED_NOGPS with normalized thrust."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from hexdob_gcs.api import connect
+from hexdob_gcs.types import Autopilot, FlightMode
+from sitl.launcher import SitlProcess
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+GUIDED_NOGPS = 20
+GUID_OPTIONS_THRUST = 8
+
+
+async def test_fly_ardupilot_guided_nogps_normalized_thrust(flyh: Any) -> None:
+    sitl = SitlProcess(wind="steady-5", seed=2, lockstep=True, autopilot="ardupilot")
+    async with sitl, connect(sitl.client_url, clock="vehicle", on_exit="land") as vehicle:
+        link: Any = vehicle.link
+        assert link.autopilot is Autopilot.ARDUPILOT  # detected from the heartbeat
+        await vehicle.takeoff(1.5, settle_s=2.0)
+        hb = link.hub.heartbeat
+        assert hb.custom_mode == GUIDED_NOGPS and hb.mode is FlightMode.OFFBOARD
+        guid = await link.get_param("GUID_OPTIONS")
+        assert guid is not None and int(guid) & GUID_OPTIONS_THRUST  # thrust is normalized
+        hold = await vehicle.hold(8.0)
+        # normalized thrust holds height: the hover thrust is what the vehicle needs
+        st = vehicle.link.snapshot.state
+        assert st is not None and st.position_ned_m[2] == pytest.approx(vehicle.ground_down_m - 1.5, abs=0.15)
+        assert hold.rms_err_m < 0.3, hold.as_dict()
+        flyh.record_figure(test="ardupilot", wind="steady-5", hold_rms_m=hold.rms_err_m)
+        await vehicle.land()
+        assert not vehicle.link.snapshot.status.armed

@@ -1,0 +1,121 @@
+"""Cutting the link mid-flight: the app's watchdog trips (level hold at 0.3 s, stream
+stopped at 1 s), then the SITL's own offboard-loss failsafe takes the vehicle to HOLD.
+
+The cut is real: the app talks to the SITL through a loopback UDP relay that drops every
+datagram in both directions while cut, like a radio going out of range.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import time
+from typing import Any
+
+import pytest
+
+from hexdob_gcs.api import FlightAborted, connect
+from hexdob_gcs.link import open_link
+from hexdob_gcs.runner import Watchdog
+from hexdob_gcs.types import FlightMode, Heartbeat, StatusText
+from sitl.launcher import SitlProcess
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+
+class UdpRelay:
+    """SITL (udpout to ``vehicle_port``) <-> relay <-> app (udpin on ``app_port``)."""
+
+    def __init__(self, vehicle_port: int) -> None:
+        self.vehicle_port = vehicle_port
+        self.cut = False
+        self.dropped = 0
+        self.vehicle_addr: Any = None
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        self.app_port = s.getsockname()[1]
+        s.close()
+        self._up: asyncio.DatagramTransport | None = None
+        self._down: asyncio.DatagramTransport | None = None
+
+    async def start(self) -> None:
+        loop = asyncio.get_running_loop()
+        relay = self
+
+        class FromVehicle(asyncio.DatagramProtocol):
+            def datagram_received(self, data: bytes, addr: Any) -> None:
+                relay.vehicle_addr = addr
+                if relay.cut:
+                    relay.dropped += 1
+                elif relay._down is not None:
+                    relay._down.sendto(data, ("127.0.0.1", relay.app_port))
+
+        class FromApp(asyncio.DatagramProtocol):
+            def datagram_received(self, data: bytes, addr: Any) -> None:
+                if relay.cut or relay.vehicle_addr is None:
+                    relay.dropped += 1
+                elif relay._up is not None:
+                    relay._up.sendto(data, relay.vehicle_addr)
+
+        self._up, _ = await loop.create_datagram_endpoint(FromVehicle, local_addr=("127.0.0.1", self.vehicle_port))
+        self._down, _ = await loop.create_datagram_endpoint(FromApp, local_addr=("127.0.0.1", 0))
+
+    def close(self) -> None:
+        for t in (self._up, self._down):
+            if t is not None:
+                t.close()
+
+
+async def test_fly_link_cut_trips_app_watchdog_then_sitl_failsafe() -> None:
+    sitl = SitlProcess(wind="calm", seed=5, lockstep=True)
+    relay = UdpRelay(sitl.api_port)
+    await relay.start()
+    gcs_texts: list[str] = []
+    got_failsafe_text = asyncio.Event()
+
+    def on_gcs(ev: Any) -> None:
+        if isinstance(ev, StatusText):
+            gcs_texts.append(ev.text)
+            if "offboard lost" in ev.text.lower():
+                got_failsafe_text.set()
+
+    try:
+        async with sitl:
+            assert sitl.gcs_url is not None
+            async with open_link(sitl.gcs_url) as gcs:
+                gcs.add_listener(on_gcs)
+                async with connect(f"udpin:127.0.0.1:{relay.app_port}", clock="vehicle") as vehicle:
+                    await vehicle.takeoff(1.0, settle_s=0.5)
+                    hold = asyncio.create_task(vehicle.hold(120.0))
+                    t_now = vehicle.loop.last_sample.t_s  # type: ignore[union-attr]
+                    await vehicle.loop.wait_for(lambda s: s.t_s >= t_now + 1.0, 10.0)
+                    relay.cut = True
+                    t_cut = time.monotonic()
+                    s_hold = await vehicle.loop.wait_for(lambda s: s.watchdog is Watchdog.HOLD, 3.0)
+                    s_stop = await vehicle.loop.wait_for(lambda s: s.watchdog is Watchdog.STOPPED, 3.0)
+                    t_hold, t_stop = s_hold.mono_s - t_cut, s_stop.mono_s - t_cut
+                    assert 0.25 <= t_hold <= 0.5, t_hold
+                    assert s_hold.target is not None and s_hold.target.roll_rad == 0.0  # level hover
+                    assert 0.95 <= t_stop <= 1.3, t_stop
+                    with pytest.raises(FlightAborted, match="telemetry lost"):
+                        await asyncio.wait_for(hold, 5.0)
+                    # The SITL (free-running once the lockstep stream stops) misses the
+                    # setpoints for COM_OF_LOSS_T = 1 s and falls back to HOLD, saying so.
+                    await asyncio.wait_for(got_failsafe_text.wait(), 10.0)
+                    # Link back: the app sees the vehicle in HOLD; its stream stays stopped.
+                    relay.cut = False
+                    in_hold = asyncio.Event()
+                    vehicle.link.add_listener(
+                        lambda ev: in_hold.set() if isinstance(ev, Heartbeat) and ev.mode is FlightMode.HOLD else None
+                    )
+                    await asyncio.wait_for(in_hold.wait(), 5.0)
+                    assert vehicle.loop.watchdog is Watchdog.STOPPED
+                    texts = [e.text for e in vehicle.failsafes()]
+                    assert any("watchdog OK -> HOLD" in t for t in texts), texts
+                    assert any("HOLD -> STOPPED" in t for t in texts), texts
+                    assert any("OFFBOARD -> HOLD" in t for t in texts), texts
+                    st = vehicle.loop.stats()
+                    assert st["watchdog_hold_events"] == 1 and st["watchdog_stop_events"] == 1
+    finally:
+        relay.close()
+    assert relay.dropped > 0
