@@ -538,6 +538,17 @@ class MavsdkLink(VehicleLink):
             }
             self._log_packet("out", "SET_ATTITUDE_TARGET", fields, self.source_system, self.source_component)
 
+    async def send_named_values(self, t_s: float, values: dict[str, float]) -> None:
+        """NAMED_VALUE_FLOAT per value (MavlinkDirect), stamped with vehicle time ``t_s``."""
+        if self._direct is None:
+            return
+        t_ms = int(max(0.0, t_s) * 1000) & 0xFFFFFFFF
+        for key, value in values.items():
+            v = float(value)
+            if math.isfinite(v):
+                with contextlib.suppress(Exception):
+                    self._send_direct("NAMED_VALUE_FLOAT", {"time_boot_ms": t_ms, "name": key[:10], "value": v})
+
     async def stop_setpoints(self) -> None:
         """Stop MAVSDK's 20 Hz resend without a mode command (see the module notes)."""
         off, self._offboard = self._offboard, None

@@ -22,12 +22,22 @@ def backend(request: pytest.FixtureRequest) -> str:
     return str(request.param)
 
 
-async def open_to(sitl: SitlProcess, backend: str, **kw: Any) -> VehicleLink:
+async def _open_to(sitl: SitlProcess, backend: str, **kw: Any) -> VehicleLink:
     url = sitl.client_url if backend == "pymavlink" else sitl.mavsdk_url
     link = open_link(url, backend, **kw)
     await link.open()
-    await link.wait_vehicle(timeout_s=10.0)
+    try:
+        await link.wait_vehicle(timeout_s=10.0)
+    except BaseException:
+        await link.close()
+        raise
     return link
+
+
+@pytest.fixture
+def open_to() -> Any:
+    """``await open_to(sitl, backend, **open_link_kwargs)``: an opened link that heard the vehicle."""
+    return _open_to
 
 
 @pytest.fixture

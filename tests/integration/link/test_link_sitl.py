@@ -6,6 +6,7 @@ import asyncio
 import math
 import statistics
 import time
+from typing import Any
 
 import numpy as np
 import pytest
@@ -15,8 +16,6 @@ from hexdob_gcs.link import CommandDenied, ConnectTimeout, open_link
 from hexdob_gcs.link.flavours import ThrustSemantics
 from hexdob_gcs.types import AttitudeTarget, Autopilot, FlightMode
 from sitl.launcher import SitlProcess, free_udp_port
-
-from .conftest import open_to
 
 LEVEL = AttitudeTarget((1.0, 0.0, 0.0, 0.0), 0.3, 0.0, 0.0, 0.0)
 
@@ -31,7 +30,7 @@ async def _stream(link, target: AttitudeTarget, duration_s: float, rate_hz: floa
         await asyncio.sleep(max(0.0, next_t - loop.time()))
 
 
-async def test_telemetry_state_accel_and_truth(px4_sitl: SitlProcess, backend: str) -> None:
+async def test_telemetry_state_accel_and_truth(px4_sitl: SitlProcess, backend: str, open_to: Any) -> None:
     link = await open_to(px4_sitl, backend)
     try:
         assert link.autopilot is Autopilot.PX4
@@ -50,7 +49,7 @@ async def test_telemetry_state_accel_and_truth(px4_sitl: SitlProcess, backend: s
         await link.close()
 
 
-async def test_arm_offboard_attitude_targets_and_hold(px4_sitl: SitlProcess, backend: str) -> None:
+async def test_arm_offboard_attitude_targets_and_hold(px4_sitl: SitlProcess, backend: str, open_to: Any) -> None:
     link = await open_to(px4_sitl, backend)
     try:
         await link.arm()
@@ -76,7 +75,7 @@ async def test_arm_offboard_attitude_targets_and_hold(px4_sitl: SitlProcess, bac
         await link.close()
 
 
-async def test_denied_mode_surfaces_the_vehicles_reason(px4_sitl: SitlProcess, backend: str) -> None:
+async def test_denied_mode_surfaces_the_vehicles_reason(px4_sitl: SitlProcess, backend: str, open_to: Any) -> None:
     link = await open_to(px4_sitl, backend)
     try:
         with pytest.raises(CommandDenied) as info:
@@ -88,7 +87,7 @@ async def test_denied_mode_surfaces_the_vehicles_reason(px4_sitl: SitlProcess, b
         await link.close()
 
 
-async def test_offboard_without_setpoints_is_refused_with_a_reason(px4_sitl: SitlProcess, backend: str) -> None:
+async def test_offboard_without_setpoints_is_refused_with_a_reason(px4_sitl: SitlProcess, backend: str, open_to: Any) -> None:
     link = await open_to(px4_sitl, backend)
     try:
         await link.arm()
@@ -105,7 +104,7 @@ async def test_offboard_without_setpoints_is_refused_with_a_reason(px4_sitl: Sit
         await link.close()
 
 
-async def test_connect_timeout_says_url_and_what_was_heard(backend: str) -> None:
+async def test_connect_timeout_says_url_and_what_was_heard(backend: str, open_to: Any) -> None:
     port = free_udp_port()
     url = f"udpin:127.0.0.1:{port}" if backend == "pymavlink" else f"udpin://127.0.0.1:{port}"
     link = open_link(url, backend)
@@ -120,7 +119,7 @@ async def test_connect_timeout_says_url_and_what_was_heard(backend: str) -> None
         await link.close()
 
 
-async def test_wrong_target_system_times_out_naming_who_was_heard(px4_sitl: SitlProcess, backend: str) -> None:
+async def test_wrong_target_system_times_out_naming_who_was_heard(px4_sitl: SitlProcess, backend: str, open_to: Any) -> None:
     url = px4_sitl.client_url if backend == "pymavlink" else px4_sitl.mavsdk_url
     link = open_link(url, backend, target_system=42)
     await link.open()
@@ -132,7 +131,7 @@ async def test_wrong_target_system_times_out_naming_who_was_heard(px4_sitl: Sitl
         await link.close()
 
 
-async def test_ardupilot_flavour_guided_nogps_normalized_thrust(backend: str) -> None:
+async def test_ardupilot_flavour_guided_nogps_normalized_thrust(backend: str, open_to: Any) -> None:
     async with SitlProcess(autopilot="ardupilot", wind="calm", seed=1, gcs=False) as sitl:
         link = await open_to(sitl, backend)
         try:
@@ -152,7 +151,7 @@ async def test_ardupilot_flavour_guided_nogps_normalized_thrust(backend: str) ->
             await link.close()
 
 
-async def test_lockstep_round_trip_latency(backend: str) -> None:
+async def test_lockstep_round_trip_latency(backend: str, open_to: Any) -> None:
     """Send a target, wait for the state it produced: the figure per backend (printed)."""
     async with SitlProcess(lockstep=True, wind="calm", seed=2, gcs=False) as sitl:
         link = await open_to(sitl, backend)
@@ -171,3 +170,33 @@ async def test_lockstep_round_trip_latency(backend: str) -> None:
             assert med < 50.0
         finally:
             await link.close()
+
+
+async def test_stop_setpoints_lets_the_vehicles_offboard_loss_failsafe_act(
+    px4_sitl: SitlProcess, backend: str, open_to: Any
+) -> None:
+    """After stop_setpoints nothing is sent any more (MAVSDK's 20 Hz resend included), so
+    the SITL leaves OFFBOARD by itself after COM_OF_LOSS_T (1 s) and says so."""
+    link = await open_to(px4_sitl, backend)
+    try:
+        await link.arm()
+        await _stream(link, LEVEL, 0.3)
+        streaming = asyncio.create_task(_stream(link, LEVEL, 1.0))
+        await link.set_mode(FlightMode.OFFBOARD)
+        await streaming
+        if backend == "mavsdk":
+            # we stopped calling set_attitude, MAVSDK did not: still OFFBOARD 1.5 s later
+            left = await link.hub.wait_heartbeat_where(  # type: ignore[attr-defined]
+                lambda hb: hb.mode is not FlightMode.OFFBOARD, 1.5
+            )
+            assert not left, "MAVSDK's resend should have kept OFFBOARD alive"
+        t_stop = time.monotonic()
+        await link.stop_setpoints()
+        left = await link.hub.wait_heartbeat_where(  # type: ignore[attr-defined]
+            lambda hb: hb.mode is not FlightMode.OFFBOARD, 3.0
+        )
+        assert left, "the vehicle stayed in OFFBOARD: setpoints are still being sent"
+        assert 0.7 < time.monotonic() - t_stop < 2.5
+        assert link.snapshot.status.mode is FlightMode.HOLD  # the SITL's fallback, not our command
+    finally:
+        await link.close()
