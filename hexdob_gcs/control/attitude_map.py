@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from hexdob_gcs.frames import GRAVITY_M_S2, dcm_to_quat, euler_from_quat, quat_from_euler
+from hexdob_gcs.frames import GRAVITY_M_S2, dcm_to_quat, quat_from_euler
 
 FloatArray = NDArray[np.float64]
 
@@ -85,17 +85,22 @@ def attitude_from_accel(accel_ned_m_s2: tuple[float, float, float], yaw_rad: flo
     if not f_up > 0.0:
         raise ValueError(f"required specific force does not point up (az = {az} >= g)")
     f_norm = math.sqrt(ax * ax + ay * ay + f_up * f_up)
-    zb = np.array([-ax, -ay, f_up]) / f_norm  # body z (down) in NED
-    # Body x: the heading direction, projected perpendicular to z_b. y_c is the horizontal
-    # right-hand axis of the heading; x_b = y_c × z_b is well defined for tilt < 90°.
-    yc = np.array([-math.sin(yaw_rad), math.cos(yaw_rad), 0.0])
-    xb = np.cross(yc, zb)
-    xb /= np.linalg.norm(xb)
-    yb = np.cross(zb, xb)
-    r = np.column_stack((xb, yb, zb))
+    # Body z (down) in NED. Scalar arithmetic: this runs every control period and numpy
+    # call overhead on 3-vectors would dominate.
+    zx, zy, zz = -ax / f_norm, -ay / f_norm, f_up / f_norm
+    # Body x: the heading direction, projected perpendicular to z_b: x_b = y_c × z_b with
+    # y_c the horizontal right-hand axis of the heading (well defined for tilt < 90°).
+    ycx, ycy = -math.sin(yaw_rad), math.cos(yaw_rad)
+    xx, xy, xz = ycy * zz, -ycx * zz, ycx * zy - ycy * zx
+    n = math.sqrt(xx * xx + xy * xy + xz * xz)
+    xx, xy, xz = xx / n, xy / n, xz / n
+    yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx  # y_b = z_b × x_b
+    r = np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]])
     q = dcm_to_quat(r)
-    roll, pitch, yaw = euler_from_quat(q)
-    tilt = math.acos(max(-1.0, min(1.0, float(zb[2]))))
+    roll = math.atan2(yz, zz)
+    pitch = math.asin(max(-1.0, min(1.0, -xz)))
+    yaw = math.atan2(xy, xx)
+    tilt = math.acos(max(-1.0, min(1.0, zz)))
     return ThrustAttitude(
         q_wxyz=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
         thrust_norm=f_norm * hover_thrust_norm / GRAVITY_M_S2,

@@ -52,12 +52,15 @@ MAX_INTEGRATION_DT_S = 0.1
 
 def _finite_vec(name: str, v: object, n: int) -> np.ndarray:
     try:
-        arr = np.asarray(v, dtype=float).reshape(n)
+        vals = [float(x) for x in v]  # type: ignore[attr-defined]
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be {n} numbers, got {v!r}") from None
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {tuple(arr.tolist())}")
-    return arr
+    if len(vals) != n:
+        raise ValueError(f"{name} must be {n} numbers, got {len(vals)}")
+    for x in vals:
+        if not math.isfinite(x):
+            raise ValueError(f"{name} must be finite, got {tuple(vals)}")
+    return np.array(vals)
 
 
 def nominal_from_config(vehicle: VehicleConfig, ctrl: ControllerConfig) -> NominalModel:
@@ -281,7 +284,9 @@ class Controller:
                                 thrust_low=f_up_wanted < f_up - 1e-12,
                                 thrust_high=f_up_wanted > f_up + 1e-12)
 
-        yaw_now = yaw_from_quat(q)
+        w, x, y, z = (float(c) for c in q)
+        n2 = w * w + x * x + y * y + z * z
+        yaw_now = math.atan2(2.0 * (w * z + x * y), n2 - 2.0 * (y * y + z * z))
         yaw_sp = self._yaw.update(dt, yaw_sp_req, yaw_now)
         att = self._map((float(sent[0]), float(sent[1]), float(sent[2])), yaw_sp,
                         self.hover_thrust_norm)
