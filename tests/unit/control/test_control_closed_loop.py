@@ -84,3 +84,18 @@ def test_saturated_for_seconds_d_hat_stays_bounded_and_recovers() -> None:
     tail = r.t_s >= 22.0
     assert np.max(np.abs(r.d_hat_m_s2[tail] - 1.0)) < 0.05
     assert np.max(np.abs(r.x_m[tail])) < 0.5
+
+
+@pytest.mark.parametrize("variant", [{"discretization": "zoh"},
+                                     {"nominal_model": "lag", "lag_time_constant_s": 0.05}])
+def test_zoh_and_lag_model_variants_also_reject_the_disturbance(
+        variant: dict[str, object], rms_figures: dict[str, float]) -> None:
+    import dataclasses
+
+    from hexdob_gcs.control.nominal import pid_attitude_loop
+
+    ctrl = dataclasses.replace(ControllerConfig(), **variant)
+    ctl = make_controller("dob", VehicleConfig(), ctrl, DT)
+    plant = pid_attitude_loop(0.0282, 8.46, 28.2, 0.846).tf  # the real loop stays eq. 2.18
+    r = simulate_axis(ctl, thesis_sines, duration_s=60.0, plant_inner=plant)
+    assert r.rms_m * 4.0 <= rms_figures["pid"]
