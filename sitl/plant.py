@@ -224,7 +224,8 @@ class Plant:
     # ------------------------------------------------------------------ stepping
 
     def step(self, n: int = 1) -> None:
-        """Advance ``n`` physics steps of ``dt_s``."""
+        """Advance ``n`` physics steps of ``dt_s`` (``n`` ≤ 0: nothing)."""
+        n = int(n)
         if n <= 0:
             return
         k = self._k
