@@ -375,12 +375,19 @@ class Vehicle:
         ref = LineReference(here, bottom, speed_m_s=1.0, climb_speed_m_s=descent_speed_m_s)
         still_since: list[float] = []
 
+        dob_on = [bool(getattr(self.loop.controller, "dob_enabled", False))]
+
         def landed(s: LoopSample) -> bool:
             if self.link.snapshot.status.landed_state is LandedState.ON_GROUND:
                 return True
             st = s.state
             if st is None:
                 return False
+            if dob_on[0] and self.ground_down_m is not None and st.position_ned_m[2] > self.ground_down_m - 0.3:
+                # Near the ground, contact and ground effect are "disturbances" the DOB
+                # would fight with tilt at touchdown: ramp its correction out.
+                self.loop.set_dob(False)
+                dob_on[0] = False
             on_ground = (self.ground_down_m is not None and st.position_ned_m[2] > self.ground_down_m - 0.08
                          and abs(st.velocity_ned_m_s[2]) < 0.1)
             if not on_ground:

@@ -33,6 +33,7 @@ CONTROLLERS = ("dob", "dob-thesis", "pid", "pid-noi", "oracle")
 MISSIONS_DIR = Path(__file__).resolve().parents[1] / "configs" / "missions"
 
 EXIT_OK, EXIT_CONFIG, EXIT_CONNECT, EXIT_DENIED, EXIT_ABORTED = 0, 2, 3, 4, 5
+SITL_TELEMETRY_HZ = 50.0  # the bundled SITL's LOCAL_POSITION_NED / HIGHRES_IMU rate when free-running
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -139,6 +140,11 @@ async def _fly_with_sitl(args: argparse.Namespace, mission: Any, summary: dict[s
         async with sitl_cm as sitl:
             url = sitl.mavsdk_url if args.backend == "mavsdk" else sitl.client_url
             clock = args.clock or "vehicle"
+            if args.rate is None and not lockstep:
+                # On a free-running clock the loop runs once per telemetry state, which the
+                # SITL sends at 50 Hz of its time: build the controller for that period so
+                # the DOB's discrete filters match the rate they are actually run at.
+                args.rate = SITL_TELEMETRY_HZ
             if args.autopilot is None:
                 args.autopilot = autopilot
             return await _fly_url(args, mission, url, clock, summary)
