@@ -155,8 +155,11 @@ async def _suite(args: argparse.Namespace) -> dict[str, Any]:
             continue
         m = res.metrics
         if tag is None:
-            runs.append(report.run_record(spec.scenario.name, spec.controller, spec.seed, m.as_dict(),
-                                          tracking=spec.scenario.tracking, sim_s=res.sim_s, wall_s=res.wall_s))
+            rec = report.run_record(spec.scenario.name, spec.controller, spec.seed, m.as_dict(),
+                                    tracking=spec.scenario.tracking, sim_s=res.sim_s, wall_s=res.wall_s)
+            rec["lockstep_resends_dropped"] = res.resends_dropped
+            rec["loop"] = res.loop_stats
+            runs.append(rec)
         if traces_dir:
             res.trace.save(str(traces_dir / f"{spec.scenario.name}_{spec.controller}_{spec.seed}{'_' + tag if tag else ''}.npz"))
         if spec.seed == seeds[0]:

@@ -91,24 +91,22 @@ def _configs() -> tuple[Any, Any]:
     return load_vehicle_config(None), load_controller_config(None)
 
 
-async def _engage(link: Any, loop: Any, task: asyncio.Task[Any], timeout_s: float = 15.0) -> None:
+async def _engage(link: Any, loop: Any, task: asyncio.Task[Any], lockstep: bool = False) -> None:
     """Arm, OFFBOARD (retried while the loop streams setpoints), then let the controller fly."""
-    from hexdob_gcs.bench.runs import _start_offboard
+    from hexdob_gcs.bench.runs import ENGAGE_AT_S, engage_at
 
-    await _start_offboard(link, loop, task, timeout_s)
-    loop.engage()
+    await engage_at(link, loop, task, ENGAGE_AT_S if lockstep else None)
 
 
 # -- 1. real-time case (runs in a child process) ------------------------------------------
 async def realtime_case(rate_hz: float, backend: str, hold_s: float, clock: str = "vehicle",
                         wind: str = "thesis-sines", seed: int = 0) -> dict[str, Any]:
     """One real-time case (see the module docstring); returns its figures."""
-    from sitl.launcher import SitlProcess
-
     from hexdob_gcs.control.controller import make_controller
     from hexdob_gcs.link import open_link
     from hexdob_gcs.runner import ControlLoop
     from hexdob_gcs.types import Setpoint
+    from sitl.launcher import SitlProcess
 
     vcfg, ccfg = _configs()
     extra = _telemetry_args(rate_hz)
@@ -251,22 +249,23 @@ def plant_speed(sim_s: float = 20.0) -> dict[str, Any]:
 async def soak(sim_s: float, window_s: float = 60.0, wind: str = "thesis-sines",
                progress: Any = None) -> dict[str, Any]:
     """Lockstep flight of ``sim_s`` simulated seconds; memory and timing per window."""
-    from sitl.launcher import SitlProcess
-
-    from hexdob_gcs.bench.runs import LOCKSTEP_PERIOD_S
+    from hexdob_gcs.bench.runs import LOCKSTEP_PERIOD_S, SITL_IDLE_S, LockstepGuard, enter_lockstep
     from hexdob_gcs.control.controller import make_controller
     from hexdob_gcs.link import open_link
     from hexdob_gcs.runner import ControlLoop
     from hexdob_gcs.types import Setpoint
+    from sitl.launcher import SitlProcess
 
     vcfg, ccfg = _configs()
     windows: list[dict[str, Any]] = []
-    async with SitlProcess(wind=wind, seed=0, lockstep=True) as sitl:
+    async with SitlProcess(wind=wind, seed=0, lockstep=True, extra_args=["--idle-s", str(SITL_IDLE_S)]) as sitl:
         pid = _sitl_pid(sitl)
         async with open_link(sitl.client_url, "pymavlink") as link:
             await link.wait_vehicle(timeout_s=15.0)
             ctl = make_controller("dob", vcfg, ccfg, LOCKSTEP_PERIOD_S)
-            loop = ControlLoop(link, ctl, rate_hz=1.0 / LOCKSTEP_PERIOD_S, clock="vehicle")
+            guard = LockstepGuard(link)
+            await enter_lockstep(guard)
+            loop = ControlLoop(guard, ctl, rate_hz=1.0 / LOCKSTEP_PERIOD_S, clock="vehicle")  # type: ignore[arg-type]
             loop.setpoint = Setpoint(position_ned_m=(0.0, 0.0, -10.0))
             task = asyncio.create_task(loop.run())
             done = asyncio.Event()
@@ -315,7 +314,7 @@ async def soak(sim_s: float, window_s: float = 60.0, wind: str = "thesis-sines",
             loop.add_sample_listener(on_sample)
             w0 = time.monotonic()
             try:
-                await _engage(link, loop, task)
+                await _engage(link, loop, task, lockstep=True)
                 waiter = asyncio.create_task(done.wait())
                 fin, _ = await asyncio.wait({waiter, task}, timeout=60.0 + 10.0 * sim_s,
                                             return_when=asyncio.FIRST_COMPLETED)
@@ -333,6 +332,7 @@ async def soak(sim_s: float, window_s: float = 60.0, wind: str = "thesis-sines",
     out: dict[str, Any] = {"sim_s": sim_s, "wall_s": round(wall, 1), "speed_x": round(sim_s / wall, 2),
                            "window_s": window_s, "windows": windows,
                            "missed_deadlines": stats.get("missed_deadlines"),
+                           "lockstep_resends_dropped": guard.dropped,
                            "watchdog_hold_events": stats.get("watchdog_hold_events")}
     if len(windows) >= 2:
         first, last = windows[0], windows[-1]

@@ -38,6 +38,16 @@ CONTROLLERS: tuple[str, ...] = ("dob", "dob-thesis", "pid", "pid-noi", "oracle")
 EXTRA_CONTROLLERS: tuple[str, ...] = ("dob-off",)
 """``dob-off``: the ``dob`` controller with its DOB disabled all flight (plots)."""
 
+ENGAGE_AT_S = 3.0
+"""Vehicle time after the first lockstep step at which the controller takes over (s).
+
+The SITL restarts its physics (boot pose, wind at t = 0, generator re-seeded) at the
+first setpoint of a lockstep flight from the ground; arming and the OFFBOARD switch
+then take a wall time that varies from run to run. Engaging at a fixed simulated time
+after that restart makes every controller of a scenario meet the same wind."""
+SITL_IDLE_S = 10.0
+"""``--idle-s`` of the bench's SITL: a CPU stall of the shared machine must not let the
+plant free-run in the middle of a lockstep flight."""
 CLIMB_M_S = 2.0
 """Take-off reference climb rate (m/s): the vehicle then holds the start point."""
 LOCKSTEP_PERIOD_S = 0.01
@@ -61,6 +71,8 @@ class RunResult:
     has_dob: bool
     sim_s: float
     wall_s: float
+    resends_dropped: int = 0
+    loop_stats: dict[str, Any] | None = None
 
 
 class BenchController:
@@ -96,6 +108,7 @@ class BenchController:
             inner.set_dob_frozen(True)
         self._shadow = _shadow_observer(inner) if self._has_dob else None
         self._shadow_started = False
+        self._truth_by_t: dict[float, tuple[float, float]] = {}
         self._u_prev = (0.0, 0.0)
 
     def __getattr__(self, name: str) -> Any:
@@ -128,6 +141,7 @@ class BenchController:
         truth = self._truth_source()
         if truth is not None:
             d_true = (float(truth.accel_ned_m_s2[0]), float(truth.accel_ned_m_s2[1]))
+            self._truth_by_t[round(truth.t_s, 4)] = d_true
             self.truth_age_max_s = max(self.truth_age_max_s, abs(state.t_s - truth.t_s)) if t_rec >= 0 else 0.0
         else:
             d_true = (math.nan, math.nan)
@@ -145,6 +159,19 @@ class BenchController:
         if t_rec >= self.spec.scenario.duration_s:
             self.done.set()
         return target, diag
+
+    def aligned_rows(self) -> dict[str, list[Any]]:
+        """The rows with ``d_true`` taken at each state's own time when the truth came later.
+
+        The SITL sends WIND_TRUE after the state of the same step, so at update time the
+        link's latest truth can be one period old (the oracle lives with that; the metrics
+        compare d̂ with the truth of the same instant).
+        """
+        rows = dict(self.rows)
+        t0 = self.t0_s or 0.0
+        rows["d_true_m_s2"] = [self._truth_by_t.get(round(t + t0, 4), d)
+                               for t, d in zip(self.rows["t_s"], self.rows["d_true_m_s2"], strict=True)]
+        return rows
 
     def _shadow_step(self, t_rec: float, state: VehicleState) -> tuple[float, float]:
         """A copy of the controller's observer restarted from zero at record time 0.
@@ -186,6 +213,59 @@ class BenchController:
         r["dob_on"].append(bool(diag.dob_enabled))
 
 
+class LockstepGuard:
+    """A link proxy that sends at most one attitude target per new vehicle state.
+
+    In lockstep every target received advances the plant one period. The control loop
+    re-sends its last target when telemetry is 0.1 s late (against a lost datagram); on a
+    loaded machine that fires during a mere CPU stall, the plant then advances twice,
+    and from there on two targets circulate: the controller acts on a state one period
+    older than the plant it commands, and each further stall adds a period of delay
+    until the DOB loop goes unstable. This proxy drops such a re-send unless no new
+    state came for ``lost_s`` of wall time (then the datagram really was lost).
+    Everything else is delegated to the real link.
+    """
+
+    def __init__(self, link: Any, lost_s: float = 2.0) -> None:
+        self._link = link
+        self._lost_s = lost_s
+        self._sent_for_t = -math.inf
+        self._sent_mono = -math.inf
+        self.dropped = 0
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._link, name)
+
+    async def send_attitude_target(self, target: AttitudeTarget) -> None:
+        st = self._link.snapshot.state
+        t = st.t_s if st is not None else -math.inf
+        now = time.monotonic()
+        if t <= self._sent_for_t and now - self._sent_mono < self._lost_s and math.isfinite(self._sent_for_t):
+            self.dropped += 1
+            return
+        self._sent_for_t = t
+        self._sent_mono = now
+        await self._link.send_attitude_target(target)
+
+
+async def enter_lockstep(guard: LockstepGuard, drain_s: float = 0.3) -> None:
+    """Put the SITL into lockstep with one idle target before the control loop starts.
+
+    Until its first setpoint the SITL free-runs and streams telemetry; states of that
+    stream still in flight when the loop starts would each draw a target and leave
+    several targets circulating. One target sent here switches the plant to lockstep;
+    after ``drain_s`` of wall time the stream has stopped, and the guard lets the loop's
+    own first (priming) target through but not a second one for the same state.
+    """
+    from hexdob_gcs.runner import level_target
+
+    snap = guard.snapshot.state
+    after = snap.t_s if snap is not None else -math.inf
+    await guard.send_attitude_target(level_target(0.0))
+    await asyncio.sleep(drain_s)  # let in-flight free-running telemetry arrive (not a sync)
+    await guard.next_state(after, timeout_s=5.0)
+
+
 def _shadow_observer(inner: Any) -> Any:
     """An observer built like the controller's own (Λn, Q at its τ, its rate)."""
     from hexdob_gcs.control.controller import nominal_from_config
@@ -209,6 +289,44 @@ def make_bench_controller(name: str, spec: RunSpec, truth_source: Any, *, dt_s: 
     inner = make_controller(base, vcfg, ccfg, dt_s)
     return BenchController(inner, spec, truth_source, oracle=(base == "oracle"),
                            dob_allowed=(name != "dob-off"))
+
+
+async def engage_at(link: Any, loop: Any, task: asyncio.Task[Any], at_s: float | None,
+                    timeout_s: float = 15.0) -> None:
+    """Arm, switch to OFFBOARD while the loop streams idle targets, then engage the loop.
+
+    With ``at_s`` (lockstep), the controller takes over at the first period whose vehicle
+    time is ``at_s`` after the first one the loop saw (deterministic, see
+    :data:`ENGAGE_AT_S`); otherwise at once.
+    """
+    first: list[float] = []
+    ready = asyncio.Event()
+    armed_ok = [False]
+    engaged = asyncio.Event()
+
+    def on_sample(s: Any) -> None:
+        if not math.isfinite(s.t_s):
+            return
+        if not first:
+            first.append(s.t_s)
+        if at_s is not None and armed_ok[0] and not engaged.is_set() and s.t_s - first[0] >= at_s - 1e-9:
+            loop.engage()
+            engaged.set()
+        if at_s is not None and not armed_ok[0] and first and s.t_s - first[0] >= at_s:
+            ready.set()  # too late: the handshake did not finish in time
+
+    remove = loop.add_sample_listener(on_sample)
+    try:
+        await _start_offboard(link, loop, task, timeout_s)
+        if at_s is None:
+            loop.engage()
+            return
+        if ready.is_set():
+            raise RuntimeError(f"arming and OFFBOARD took longer than {at_s} s of simulated time")
+        armed_ok[0] = True
+        await asyncio.wait_for(engaged.wait(), timeout_s)
+    finally:
+        remove()
 
 
 async def _start_offboard(link: Any, loop: Any, loop_task: asyncio.Task[Any], timeout_s: float) -> None:
@@ -241,18 +359,21 @@ async def fly(spec: RunSpec, *, backend: str = "pymavlink", timeout_s: float | N
     sim_total = scn.takeoff_s + scn.duration_s
     budget = timeout_s if timeout_s is not None else 60.0 + 2.0 * sim_total
     t_wall0 = time.monotonic()
-    async with SitlProcess(wind=scn.wind_arg(), seed=spec.seed, lockstep=True) as sitl:
+    async with SitlProcess(wind=scn.wind_arg(), seed=spec.seed, lockstep=True,
+                           extra_args=["--idle-s", str(SITL_IDLE_S)]) as sitl:
         url = sitl.client_url if backend == "pymavlink" else sitl.mavsdk_url
         async with open_link(url, backend) as link:
             await link.wait_vehicle(timeout_s=15.0)
             ctl = make_bench_controller(spec.controller, spec, lambda: link.snapshot.truth,
                                         dt_s=LOCKSTEP_PERIOD_S, vehicle_cfg=vehicle_cfg,
                                         ctrl_cfg=ctrl_cfg)
-            loop = ControlLoop(link, ctl, rate_hz=1.0 / LOCKSTEP_PERIOD_S, clock="vehicle")
+            guard = LockstepGuard(link)
+            await enter_lockstep(guard)
+            loop = ControlLoop(guard, ctl, rate_hz=1.0 / LOCKSTEP_PERIOD_S, clock="vehicle")  # type: ignore[arg-type]
             loop.setpoint = Setpoint(position_ned_m=scn.start_ned_m)
             task = asyncio.create_task(loop.run())
             try:
-                await _start_offboard(link, loop, task, timeout_s=15.0)
+                await engage_at(link, loop, task, ENGAGE_AT_S)
                 done = asyncio.create_task(ctl.done.wait())
                 finished, _ = await asyncio.wait({done, task}, timeout=budget,
                                                  return_when=asyncio.FIRST_COMPLETED)
@@ -261,18 +382,24 @@ async def fly(spec: RunSpec, *, backend: str = "pymavlink", timeout_s: float | N
                     raise RuntimeError("control loop ended before the flight was complete")
                 if done not in finished:
                     done.cancel()
+                    st = loop.stats()
                     raise TimeoutError(
-                        f"run did not finish in {budget:.0f} s wall (reached record t = {ctl.last_t_s:.1f} s)"
+                        f"run did not finish in {budget:.0f} s wall (reached record t = {ctl.last_t_s:.1f} s; "
+                        f"loop: {st.get('periods')} periods, {st.get('sent')} sent, watchdog {st.get('watchdog')}, "
+                        f"last problem {st.get('last_problem')!r})"
                     )
             finally:
+                stats = loop.stats()
                 loop.stop()
                 try:
                     await asyncio.wait_for(task, 5.0)
                 except (TimeoutError, asyncio.CancelledError, Exception):
                     task.cancel()
     wall = time.monotonic() - t_wall0
-    trace = Trace.from_rows(ctl.rows)
+    trace = Trace.from_rows(ctl.aligned_rows())
     has_dob = bool(getattr(ctl.inner, "has_dob", False)) and spec.controller != "dob-off"
     metrics = compute_metrics(trace, scn.warmup_s, has_dob=has_dob)
     sim = float(trace.t_s[-1] - trace.t_s[0]) if len(trace) else 0.0
-    return RunResult(spec, trace, metrics, has_dob, sim, wall)
+    return RunResult(spec, trace, metrics, has_dob, sim, wall, guard.dropped,
+                     {k: stats.get(k) for k in ("periods", "sent", "missed_deadlines", "watchdog_hold_events",
+                                                 "controller_errors", "invalid_targets")})
