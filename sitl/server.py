@@ -192,6 +192,11 @@ class SitlServer:
         self._apply_delay()
         self.stack.reset_controllers()
         self._sample_key = -1.0
+        # re-phase every stream on the new start: sensor reads draw from the generator, so
+        # when they happen must not depend on how long the SITL idled before
+        for link in self._links:
+            for name in link.next_s:
+                link.next_s[name] = self.t_s
         self.resets += 1
 
     @property
@@ -256,7 +261,7 @@ class SitlServer:
             "ready": True,
             "api": self.api.udp.address_for_clients(),
             "api_url": str(self.api.udp.url),
-            "api_local": "%s:%d" % self.api.udp.local if self.api.udp.local else None,
+            "api_local": f"{self.api.udp.local[0]}:{self.api.udp.local[1]}" if self.api.udp.local else None,
             "gcs": self.gcs.udp.address_for_clients() if self.gcs else None,
             "autopilot": self.face,
             "lockstep": self.opts.lockstep,

@@ -1,0 +1,115 @@
+"""The SITL process contract: ready line, udpin peer learning, errors, help, lockstep determinism."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import subprocess
+import sys
+
+import pytest
+
+from sitl.launcher import REPO_ROOT, SitlProcess
+from sitl.server import SitlServer
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
+
+
+def run_sitl(*args: str, timeout_s: float = 20.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "sitl", *args], capture_output=True, text=True,
+                          timeout=timeout_s, cwd=str(REPO_ROOT), check=False)
+
+
+def test_sitl_port_in_use_says_so_and_exits_nonzero() -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        r = run_sitl("--api", f"udpin:127.0.0.1:{port}", "--gcs", "none")
+    assert r.returncode == 2
+    assert "already in use" in r.stderr and str(port) in r.stderr
+    assert "Traceback" not in r.stderr and r.stdout == ""
+
+
+def test_sitl_bad_wind_and_bad_url_fail_clearly() -> None:
+    r = run_sitl("--wind", "no-such-wind", "--gcs", "none")
+    assert r.returncode == 2 and "no wind named" in r.stderr and "Traceback" not in r.stderr
+    r = run_sitl("--api", "tcp:127.0.0.1:5760", "--gcs", "none")
+    assert r.returncode == 2 and "--api" in r.stderr and "udpout:HOST:PORT" in r.stderr
+
+
+def test_sitl_help_documents_lockstep() -> None:
+    r = run_sitl("--help")
+    assert r.returncode == 0
+    for text in ("--lockstep", "Lockstep", "Idle", "free-runs", "Determinism", "--autopilot"):
+        assert text in r.stdout
+
+
+async def test_sitl_udpin_learns_peer_from_first_packet(mav_client) -> None:
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "sitl", "--api", "udpin:127.0.0.1:0", "--gcs", "none", "--duration-s", "20",
+        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.DEVNULL, cwd=str(REPO_ROOT))
+    try:
+        assert proc.stdout is not None
+        ready = json.loads(await asyncio.wait_for(proc.stdout.readline(), 20.0))
+        assert ready["ready"] is True and ready["gcs"] is None
+        c = mav_client(f"udpout:{ready['api']}")
+        c.mav.heartbeat_send(6, 8, 0, 0, 0)  # first packet: now the SITL knows where we are
+        hb = c.heartbeat()
+        assert hb.autopilot == 12
+    finally:
+        proc.send_signal(2)
+        await asyncio.wait_for(proc.wait(), 10.0)
+    assert proc.returncode == 0
+
+
+async def test_sitl_server_in_process() -> None:
+    """SitlServer runs inside the caller's event loop (real UDP)."""
+    loop = asyncio.get_running_loop()
+    got: asyncio.Queue[bytes] = asyncio.Queue()
+
+    class Rx(asyncio.DatagramProtocol):
+        def datagram_received(self, data: bytes, addr: object) -> None:
+            got.put_nowait(data)
+
+    transport, _ = await loop.create_datagram_endpoint(Rx, local_addr=("127.0.0.1", 0))
+    port = transport.get_extra_info("sockname")[1]
+    try:
+        async with SitlServer(api=f"udpout:127.0.0.1:{port}", gcs=None, speed=5.0) as srv:
+            from sitl.mavlink_face import MavCodec
+
+            codec = MavCodec(255, 0)
+            kinds: set[str] = set()
+            while not {"HEARTBEAT", "LOCAL_POSITION_NED", "HIGHRES_IMU", "DEBUG_VECT"} <= kinds:
+                data = await asyncio.wait_for(got.get(), 5.0)
+                kinds |= {m.get_type() for m in codec.decode(data)}
+            t0 = srv.t_s
+            while srv.t_s < t0 + 1.0:  # 5x real time: about 0.2 s of wall time
+                await asyncio.wait_for(got.get(), 5.0)
+            assert srv.client_url == f"udpin:127.0.0.1:{port}"
+    finally:
+        transport.close()
+
+
+async def _lockstep_flight(seed: int, mav_client) -> list[tuple[int, float, float, float]]:
+    async with SitlProcess(lockstep=True, gcs=False, seed=seed, wind="steady-5") as sitl:
+        c = mav_client(sitl.client_url)
+        c.heartbeat()
+        assert c.command(400, 1).result == 0
+        first = c.step(0.2)
+        out = []
+        for i in range(150):
+            if i == 3:
+                assert c.command(176, 1, 6, 0).result == 0
+            lp = c.step(0.5 if i < 100 else 0.35)
+            out.append((lp.time_boot_ms - first.time_boot_ms, lp.x, lp.y, lp.z))
+        return out
+
+
+async def test_sitl_lockstep_flight_is_deterministic_for_a_seed(mav_client) -> None:
+    a = await _lockstep_flight(11, mav_client)
+    b = await _lockstep_flight(11, mav_client)
+    assert a[-1][0] == 1500 and a[-1][3] < -0.5  # 150 periods of 10 ms, and it flew
+    assert a == b
+    c = await _lockstep_flight(12, mav_client)
+    assert c != a
