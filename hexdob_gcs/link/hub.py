@@ -158,9 +158,15 @@ class TelemetryHub:
         heard.count += 1
         heard.heartbeats += 1
 
-    def handle(self, mtype: str, msg: Any, src_system: int, src_component: int) -> None:
-        """Take one decoded message of any source (call on the event loop thread)."""
-        now = self.clock()
+    def handle(
+        self, mtype: str, msg: Any, src_system: int, src_component: int, arrival_mono_s: float | None = None
+    ) -> None:
+        """Take one decoded message of any source (call on the event loop thread).
+
+        ``arrival_mono_s`` is when the backend first saw it (MAVSDK: on its own thread),
+        so ``Snapshot.t_mono_s`` measures from there; default: now.
+        """
+        now = self.clock() if arrival_mono_s is None else arrival_mono_s
         key = (src_system, src_component)
         heard = self._heard.get(key)
         if heard is None:

@@ -228,16 +228,19 @@ class MavsdkLink(VehicleLink):
         if loop is None:
             return
         with contextlib.suppress(RuntimeError):  # loop closed during teardown
-            loop.call_soon_threadsafe(self._on_direct, msg.message_name, msg.system_id, msg.component_id, msg.fields_json)
+            loop.call_soon_threadsafe(
+                self._on_direct, msg.message_name, msg.system_id, msg.component_id, msg.fields_json,
+                time.monotonic(),
+            )
 
-    def _on_direct(self, name: str, sysid: int, compid: int, fields_json: str) -> None:
+    def _on_direct(self, name: str, sysid: int, compid: int, fields_json: str, arrival_mono_s: float) -> None:
         try:
             fields = json.loads(fields_json)
         except ValueError:
             self.hub.status.bad_packets += 1
             return
         hub = self.hub
-        hub.handle(name, SimpleNamespace(**fields), int(sysid), int(compid))
+        hub.handle(name, SimpleNamespace(**fields), int(sysid), int(compid), arrival_mono_s)
         if self._packet_listeners:
             self._log_packet("in", name, fields, int(sysid), int(compid))
         if (

@@ -200,3 +200,23 @@ async def test_stop_setpoints_lets_the_vehicles_offboard_loss_failsafe_act(
         assert link.snapshot.status.mode is FlightMode.HOLD  # the SITL's fallback, not our command
     finally:
         await link.close()
+
+
+async def test_telemetry_to_send_latency(px4_sitl: SitlProcess, backend: str, open_to: Any) -> None:
+    """From the arrival of the message completing a state (pymavlink: the datagram; MAVSDK:
+    its callback thread) to our setpoint having been handed to the socket/MAVSDK."""
+    link = await open_to(px4_sitl, backend)
+    try:
+        st = await link.next_state(-1.0, 5.0)
+        lat_ms: list[float] = []
+        for _ in range(150):  # 3 s at 50 Hz
+            st = await link.next_state(st.t_s, 1.0)
+            await link.send_attitude_target(LEVEL)
+            lat_ms.append(1e3 * (time.monotonic() - link.snapshot.t_mono_s))
+        lat_ms.sort()
+        med = statistics.median(lat_ms)
+        p99 = lat_ms[int(0.99 * (len(lat_ms) - 1))]
+        print(f"\n[{backend}] telemetry->send: median {med:.3f} ms, p99 {p99:.3f} ms, max {lat_ms[-1]:.3f} ms")
+        assert med < 10.0
+    finally:
+        await link.close()
