@@ -5,6 +5,11 @@ default, MAV_COMP_ID_MISSIONPLANNER) unless told otherwise. ArduPilot accepts RC
 and counts GCS-failsafe heartbeats only from MAV_GCS_SYSID (255 by default): pass
 ``source_system=255`` when that matters.
 
+Backends differ in what they can see: pymavlink counts sequence gaps (packets lost) and
+CRC failures and taps raw packets; MAVSDK hides sequence numbers (``packets_lost`` stays
+0) and its packet tap re-encodes the decoded messages. Both assemble states the same
+way (:mod:`hexdob_gcs.link.hub`).
+
 Example::
 
     from hexdob_gcs.link import open_link
@@ -60,7 +65,8 @@ def open_link(
     options
         Backend options: ``heartbeat_rate_hz`` (1.0), ``stream_rate_hz`` (ArduPilot stream
         requests, 50.0), ``set_guid_options`` (ArduPilot: set GUID_OPTIONS bit 3 when
-        entering OFFBOARD so thrust is normalized; True).
+        entering OFFBOARD so thrust is normalized; True); MAVSDK only: ``route_logs``
+        (send MAVSDK's log lines to the Python logger ``mavsdk`` instead of stdout; True).
 
     Raises
     ------

@@ -96,6 +96,32 @@ _RESULT_OF = {
 }
 
 
+_mavsdk_log = logging.getLogger("mavsdk")
+_logs_routed = False
+
+
+def route_mavsdk_logs() -> None:
+    """Send MAVSDK's own log lines to Python logging (logger ``mavsdk``) instead of stdout.
+
+    MAVSDK prints coloured lines to stdout by default, which corrupts a full-screen
+    console and a ``--json`` output. Idempotent; process-wide (MAVSDK has one log sink).
+    """
+    global _logs_routed
+    if _logs_routed:
+        return
+    from mavsdk.logging import LogLevel, log_subscribe
+
+    levels = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO, LogLevel.WARN: logging.WARNING,
+              LogLevel.ERROR: logging.ERROR}
+
+    def handler(level: Any, message: str, file: str | None, line: int) -> bool:
+        _mavsdk_log.log(levels.get(level, logging.INFO), "%s", message)
+        return True  # handled: MAVSDK does not print it
+
+    log_subscribe(handler)
+    _logs_routed = True
+
+
 def _mavsdk_url(url: str) -> str:
     u = parse_url(url)
     if u.transport is Transport.TCP:
@@ -120,7 +146,9 @@ class MavsdkLink(VehicleLink):
         heartbeat_rate_hz: float = 1.0,
         stream_rate_hz: float = 50.0,
         set_guid_options: bool = True,
+        route_logs: bool = True,
     ) -> None:
+        self._route_logs = route_logs
         self.url = url
         self.mavsdk_url = _mavsdk_url(url)
         self.source_system = source_system
@@ -159,6 +187,8 @@ class MavsdkLink(VehicleLink):
         from mavsdk.asyncio import Configuration, Mavsdk, MavsdkConnectionError
 
         self._loop = asyncio.get_running_loop()
+        if self._route_logs:
+            route_mavsdk_logs()
         self._mav = Mavsdk(Configuration.create_manual(self.source_system, self.source_component, True))
         try:
             await self._mav.add_any_connection(self.mavsdk_url)

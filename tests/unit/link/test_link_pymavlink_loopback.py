@@ -214,3 +214,34 @@ async def test_packet_listener_sees_both_directions(peer_factory: Any) -> None:
         assert all(b[0] == 0xFD for _, b in seen)
     finally:
         await link.close()
+
+
+async def test_without_highres_imu_states_still_come_with_zero_accel(peer_factory: Any) -> None:
+    link, peer = await _connected(peer_factory)
+    try:
+        t = 1.0
+        for _ in range(40):  # 0.8 s of vehicle time, position and Euler attitude only
+            ms = int(round(t * 1000))
+            peer.send(peer.mav.local_position_ned_encode(ms, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0))
+            peer.send(peer.mav.attitude_encode(ms, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0))
+            t += 0.02
+        st = await link.next_state(-1.0, 1.0)
+        assert st.t_s >= 1.0 + 0.5 - 1e-9  # waited the IMU grace first
+        assert st.accel_ned_m_s2 == (0.0, 0.0, 0.0)
+        roll, _, _ = frames.euler_from_quat(st.q_wxyz)
+        assert roll == pytest.approx(0.1, abs=1e-6)
+    finally:
+        await link.close()
+
+
+async def test_a_gcs_heartbeat_with_the_vehicle_ids_is_not_the_vehicle(peer_factory: Any) -> None:
+    link = open_link("udpin:127.0.0.1:0")
+    await link.open()
+    peer = await peer_factory()
+    peer.gcs_addr = link.local_address  # type: ignore[attr-defined]
+    try:
+        peer.send(peer.mav.heartbeat_encode(6, 8, 0, 0, 4))  # MAV_TYPE_GCS
+        with pytest.raises(ConnectTimeout, match="type 6"):
+            await link.wait_vehicle(timeout_s=0.3)
+    finally:
+        await link.close()
