@@ -221,8 +221,6 @@ class MavsdkLink(VehicleLink):
 
     async def _discover(self) -> None:
         """Attach to the target system as soon as MAVSDK has seen it."""
-        from mavsdk.asyncio import System  # noqa: F401  (import check only)
-
         assert self._mav is not None
         new_systems = self._mav.on_new_system()
         try:

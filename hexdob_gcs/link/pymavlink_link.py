@@ -94,9 +94,9 @@ class _UdpProtocol(asyncio.DatagramProtocol):
         self.owner = owner
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
-        if self.owner.learn_peer:
-            self.owner.peer = addr
-        self.owner.on_bytes(data)
+        owner = self.owner
+        owner.last_addr = addr
+        owner.on_bytes(data)
 
     def error_received(self, exc: Exception) -> None:
         # ICMP port unreachable while the vehicle is not up yet: expected, keep going.
@@ -106,8 +106,11 @@ class _UdpProtocol(asyncio.DatagramProtocol):
 class _UdpTransport(_Transport):
     def __init__(self, url: LinkUrl, on_bytes: Callable[[bytes], None]) -> None:
         super().__init__(url, on_bytes)
+        # udpin: reply to the address the *vehicle* last spoke from (set by the link when a
+        # datagram held a target message), not to whatever else writes to our port.
         self.learn_peer = url.transport is Transport.UDP_IN
         self.peer: Any = None if self.learn_peer else (url.host, url.port)
+        self.last_addr: Any = None
         self._tr: asyncio.DatagramTransport | None = None
 
     async def open(self) -> None:
@@ -361,8 +364,18 @@ class PymavlinkLink(VehicleLink):
             log.exception("parser failed on %d bytes", len(data))
             return
         hub = self.hub
+        tr = self._transport
         for msg in msgs:
             src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
+            if (
+                isinstance(tr, _UdpTransport)
+                and tr.learn_peer
+                and src_sys == self.target_system
+                and tr.peer != tr.last_addr
+            ):
+                if tr.peer is not None:
+                    log.warning("vehicle moved from %s to %s", tr.peer, tr.last_addr)
+                tr.peer = tr.last_addr
             if self._packet_listeners:
                 self._emit_packet("in", bytes(msg.get_msgbuf()))
             hub.handle(msg.get_type(), msg, src_sys, src_comp)

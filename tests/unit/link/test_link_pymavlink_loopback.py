@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import math
 from typing import Any
 
@@ -243,5 +244,23 @@ async def test_a_gcs_heartbeat_with_the_vehicle_ids_is_not_the_vehicle(peer_fact
         peer.send(peer.mav.heartbeat_encode(6, 8, 0, 0, 4))  # MAV_TYPE_GCS
         with pytest.raises(ConnectTimeout, match="type 6"):
             await link.wait_vehicle(timeout_s=0.3)
+    finally:
+        await link.close()
+
+
+async def test_udpin_replies_to_the_vehicle_not_to_other_senders(peer_factory: Any) -> None:
+    link, peer = await _connected(peer_factory)
+    other = await peer_factory(system=9)
+    other.gcs_addr = link.local_address
+    heard_other = asyncio.Event()
+    link.add_packet_listener(lambda d, b: heard_other.set() if d == "in" and b[5] == 9 else None)
+    try:
+        peer.telemetry(1.0)
+        await link.next_state(-1.0, 1.0)
+        other.heartbeat()  # another program writing to our port, after the vehicle
+        await asyncio.wait_for(heard_other.wait(), 1.0)
+        await link.send_attitude_target(AttitudeTarget((1.0, 0.0, 0.0, 0.0), 0.5, 0, 0, 0))
+        await peer.wait_for("SET_ATTITUDE_TARGET")
+        assert not [m for m in other.received if m.get_type() == "SET_ATTITUDE_TARGET"]
     finally:
         await link.close()
