@@ -92,3 +92,17 @@ def test_fly_hover_dob_beats_pid_mavsdk(flyh: Any) -> None:
                             "--backend", "mavsdk", timeout_s=110.0) for ctl in ("dob", "pid")}
     _check_pair(flyh, flights, "mavsdk")
     assert flights["dob"][1]["sitl"]["lockstep"] is False
+
+
+def test_fly_hover_log_csv_export(pymavlink_flights: dict[str, Any], tmp_path: Path) -> None:
+    import csv
+
+    from hexdob_gcs.cli import main
+
+    log = pymavlink_flights["dob"][3]
+    out = tmp_path / "hover.csv"
+    assert main(["log", "csv", str(log), "-o", str(out)]) == 0
+    rows = list(csv.DictReader(out.open()))
+    assert len(rows) > 2000
+    flying = [r for r in rows if r["wind_true_n_m_s2"]]
+    assert flying and all(r["dhat_n_m_s2"] for r in rows)

@@ -1,0 +1,189 @@
+"""``hexdob-gcs log``: look into and export ``.tlog`` flight logs.
+
+::
+
+    hexdob-gcs log info FLIGHT.tlog            # what is in it: time span, messages, d̂, events
+    hexdob-gcs log csv FLIGHT.tlog -o out.csv  # one row per control period (vehicle time)
+    hexdob-gcs log csv FLIGHT.tlog -o imu.csv --type HIGHRES_IMU   # one message type, all fields
+
+The per-period CSV has the columns of :data:`hexdob_gcs.tlog.DIAG_COLUMNS`: vehicle time,
+the position the controller used, the setpoint, d̂, u_r, u (m/s², NED), the SITL's true
+disturbance when the log holds it, tilt, thrust, DOB on/off and the watchdog level.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import sys
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+from hexdob_gcs.tlog import DIAG_COLUMNS, debug_vect_name, diagnostics_rows, iter_tlog
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    sub = p.add_subparsers(dest="log_command", metavar="ACTION")
+    info = sub.add_parser("info", help="summarise a .tlog")
+    info.add_argument("file", metavar="FILE.tlog")
+    info.add_argument("--json", action="store_true", help="print the summary as JSON")
+    c = sub.add_parser("csv", help="export a .tlog to CSV")
+    c.add_argument("file", metavar="FILE.tlog")
+    c.add_argument("-o", "--output", metavar="OUT.csv", default=None, help="output file (default: stdout)")
+    c.add_argument("--type", metavar="MSG", default=None,
+                   help="export every message of this MAVLink type with all its fields instead of the per-period table")
+
+
+def run(args: argparse.Namespace) -> int:
+    cmd = getattr(args, "log_command", None)
+    if cmd is None:
+        print("hexdob-gcs log: say what to do: 'log info FILE' or 'log csv FILE -o OUT.csv'", file=sys.stderr)
+        return 2
+    path = Path(args.file)
+    if not path.is_file():
+        print(f"hexdob-gcs log: no such log file {str(path)!r}", file=sys.stderr)
+        return 2
+    if cmd == "info":
+        info = log_info(path)
+        if args.json:
+            import json
+
+            print(json.dumps(info, default=lambda o: None))
+        else:
+            print(format_info(info))
+        return 0
+    if args.type:
+        n = export_messages_csv(path, args.type, args.output)
+    else:
+        n = export_diagnostics_csv(path, args.output)
+    if args.output:
+        print(f"wrote {n} rows to {args.output}", file=sys.stderr)
+    if n == 0:
+        what = f"no {args.type} messages" if args.type else "no control-period diagnostics (DHAT records)"
+        print(f"hexdob-gcs log: {what} in {path}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _open_out(output: str | None) -> Any:
+    if output is None:
+        return sys.stdout
+    return open(output, "w", newline="", encoding="utf-8")
+
+
+def export_diagnostics_csv(path: str | Path, output: str | None) -> int:
+    """Write the per-period table; returns the number of rows."""
+    rows = diagnostics_rows(path)
+    f = _open_out(output)
+    try:
+        w = csv.writer(f)
+        w.writerow(DIAG_COLUMNS)
+        for r in rows:
+            vals = [r.t_s] + [r.values.get(c, math.nan) for c in DIAG_COLUMNS[1:]]
+            w.writerow(["" if isinstance(v, float) and math.isnan(v) else f"{v:.6g}" for v in vals])
+    finally:
+        if f is not sys.stdout:
+            f.close()
+    return len(rows)
+
+
+def export_messages_csv(path: str | Path, msg_type: str, output: str | None) -> int:
+    """Write every ``msg_type`` message with its fields (plus log time and source ids)."""
+    n = 0
+    f = _open_out(output)
+    try:
+        w = csv.writer(f)
+        fields: list[str] | None = None
+        for rec in iter_tlog(path, (msg_type,)):
+            m = rec.msg
+            if fields is None:
+                fields = list(m.get_fieldnames())
+                w.writerow(["t_unix_s", "src_system", "src_component", *fields])
+            row = [f"{rec.t_unix_s:.6f}", m.get_srcSystem(), m.get_srcComponent()]
+            for name in fields:
+                v = getattr(m, name)
+                if isinstance(v, bytes | str):
+                    v = debug_vect_name(m) if name == "name" else (v.decode("ascii", "replace") if isinstance(v, bytes) else v)
+                elif isinstance(v, list):
+                    v = " ".join(str(x) for x in v)
+                row.append(v)
+            w.writerow(row)
+            n += 1
+    finally:
+        if f is not sys.stdout:
+            f.close()
+    return n
+
+
+def log_info(path: str | Path) -> dict[str, Any]:
+    """Counts by type and direction, time spans, d̂ statistics, STATUSTEXTs and mode changes."""
+    counts: Counter[str] = Counter()
+    by_source: Counter[str] = Counter()
+    t_first = t_last = math.nan
+    texts: list[str] = []
+    modes: list[str] = []
+    last_mode: tuple[int, int] | None = None
+    records = 0
+    for rec in iter_tlog(path):
+        records += 1
+        m = rec.msg
+        t = m.get_type()
+        counts[t] += 1
+        by_source[f"{m.get_srcSystem()}/{m.get_srcComponent()}"] += 1
+        if not math.isfinite(t_first):
+            t_first = rec.t_unix_s
+        t_last = rec.t_unix_s
+        if t == "STATUSTEXT":
+            txt = m.text if isinstance(m.text, str) else m.text.decode("ascii", "replace")
+            texts.append(txt.rstrip("\x00"))
+        elif t == "HEARTBEAT" and m.get_srcSystem() != 245 and m.type != 6:
+            key = (int(m.base_mode), int(m.custom_mode))
+            if key != last_mode:
+                modes.append(f"base_mode {key[0]} custom_mode 0x{key[1]:08x}")
+                last_mode = key
+    rows = diagnostics_rows(path)
+    dhat = [math.hypot(r.values.get("dhat_n_m_s2", math.nan), r.values.get("dhat_e_m_s2", math.nan)) for r in rows]
+    dhat = [d for d in dhat if math.isfinite(d)]
+    err = []
+    for r in rows:
+        v = r.values
+        if all(k in v for k in ("pos_n_m", "pos_e_m", "sp_n_m", "sp_e_m")):
+            err.append(math.hypot(v["pos_n_m"] - v["sp_n_m"], v["pos_e_m"] - v["sp_e_m"]))
+    return {
+        "file": str(path),
+        "records": records,
+        "wall_span_s": t_last - t_first if records else 0.0,
+        "vehicle_span_s": rows[-1].t_s - rows[0].t_s if rows else 0.0,
+        "control_periods": len(rows),
+        "messages": dict(counts.most_common()),
+        "sources": dict(by_source.most_common()),
+        "dhat_max_m_s2": max(dhat) if dhat else math.nan,
+        "dhat_mean_m_s2": sum(dhat) / len(dhat) if dhat else math.nan,
+        "horizontal_error_rms_m": math.sqrt(sum(e * e for e in err) / len(err)) if err else math.nan,
+        "horizontal_error_max_m": max(err) if err else math.nan,
+        "statustext": texts,
+        "vehicle_modes": modes,
+    }
+
+
+def format_info(info: dict[str, Any]) -> str:
+    def f(v: Any) -> str:
+        return "-" if isinstance(v, float) and not math.isfinite(v) else (f"{v:.3f}" if isinstance(v, float) else str(v))
+
+    lines = [
+        f"{info['file']}: {info['records']} records over {f(info['wall_span_s'])} s (wall)",
+        f"control periods: {info['control_periods']} over {f(info['vehicle_span_s'])} s of vehicle time",
+        f"horizontal error: RMS {f(info['horizontal_error_rms_m'])} m, max {f(info['horizontal_error_max_m'])} m",
+        f"|d^|: mean {f(info['dhat_mean_m_s2'])} m/s2, max {f(info['dhat_max_m_s2'])} m/s2",
+        "sources (system/component): " + ", ".join(f"{k}: {v}" for k, v in info["sources"].items()),
+        "messages:",
+    ]
+    lines += [f"  {k:<28} {v}" for k, v in info["messages"].items()]
+    if info["vehicle_modes"]:
+        lines.append("vehicle modes: " + " -> ".join(info["vehicle_modes"]))
+    if info["statustext"]:
+        lines.append("STATUSTEXT:")
+        lines += [f"  {t}" for t in info["statustext"]]
+    return "\n".join(lines)
