@@ -3,8 +3,9 @@
 1. **Real-time loop cases**, one per (rate, backend), default 100 and 250 Hz with the
    pymavlink and MAVSDK backends. Each case runs in a fresh child process (so its peak
    memory is its own): a real-time SITL (``SitlProcess(lockstep=False)``, thesis-sines
-   wind, telemetry requested at the loop rate), the project's :class:`ControlLoop` with
-   the ``dob`` controller; take off to 10 m, then hold for ``--compute-s`` while the
+   wind), the project's :class:`ControlLoop` with
+   the ``dob`` controller, state messages requested at the loop rate
+   (SET_MESSAGE_INTERVAL); take off to 10 m, then hold for ``--compute-s`` while the
    loop's samples are recorded. Reported, over the hold only:
 
    - period jitter ``|period - 1/rate|`` (ms) p50 / p99 / max;
@@ -109,13 +110,13 @@ async def realtime_case(rate_hz: float, backend: str, hold_s: float, clock: str 
     from sitl.launcher import SitlProcess
 
     vcfg, ccfg = _configs()
-    extra = _telemetry_args(rate_hz)
+    extra: list[str] = []
     async with SitlProcess(wind=wind, seed=seed, lockstep=False, extra_args=extra) as sitl:
         pid = _sitl_pid(sitl)
         url = sitl.client_url if backend == "pymavlink" else sitl.mavsdk_url
         async with open_link(url, backend) as link:
             await link.wait_vehicle(timeout_s=15.0)
-            await _request_rates(link, rate_hz)
+            refused = await _request_rates(link, rate_hz)
             ctl = make_controller("dob", vcfg, ccfg, 1.0 / rate_hz)
             loop = ControlLoop(link, ctl, rate_hz=rate_hz, clock=clock)
             loop.setpoint = Setpoint(position_ned_m=(0.0, 0.0, -10.0))
@@ -155,6 +156,7 @@ async def realtime_case(rate_hz: float, backend: str, hold_s: float, clock: str 
     mem_app = proc_mem_mb("self")
     return {
         "rate_hz": rate_hz, "backend": backend, "clock": clock, "hold_s": round(wall, 2),
+        "rate_requests_refused": refused,
         "periods": int(np.isfinite(per).sum()),
         "period_ms": pct(per),
         "jitter_ms": pct(np.abs(per - 1.0 / rate_hz)),
@@ -174,32 +176,20 @@ def _cpu_self() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def _telemetry_args(rate_hz: float) -> list[str]:
-    """SITL command-line arguments for telemetry at the loop rate, if it has such an option."""
-    try:
-        from sitl.__main__ import build_parser  # type: ignore[attr-defined]
-
-        opts = {a for act in build_parser()._actions for a in act.option_strings}
-    except Exception:
-        return []
-    for opt in ("--telemetry-hz", "--telemetry-rate-hz", "--rate-hz"):
-        if opt in opts:
-            return [opt, str(rate_hz)]
-    return []
+STATE_MESSAGES = {"LOCAL_POSITION_NED": 32, "ATTITUDE_QUATERNION": 31, "HIGHRES_IMU": 105, "DEBUG_VECT": 250}
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
 
 
-async def _request_rates(link: Any, rate_hz: float) -> None:
-    """Ask for the state messages at the loop rate through the link, when it offers that."""
-    for name in ("set_telemetry_rate", "set_rates", "request_rates", "set_state_rate_hz"):
-        fn = getattr(link, name, None)
-        if fn is not None:
-            try:
-                res = fn(rate_hz)
-                if asyncio.iscoroutine(res):
-                    await res
-                return
-            except Exception:
-                continue
+async def _request_rates(link: Any, rate_hz: float) -> list[str]:
+    """SET_MESSAGE_INTERVAL for the state messages at the loop rate (both backends'
+    ``command_long``); returns what was refused."""
+    refused: list[str] = []
+    for name, msg_id in STATE_MESSAGES.items():
+        try:
+            await link.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg_id), 1e6 / rate_hz))
+        except Exception as exc:
+            refused.append(f"{name}: {exc}")
+    return refused
 
 
 async def _child_case(rate_hz: float, backend: str, hold_s: float, clock: str, timeout_s: float) -> dict[str, Any]:
