@@ -89,6 +89,11 @@ class SitlProcess:
     def gcs_url(self) -> str | None:
         return f"udpin:{self.host}:{self.gcs_port}" if self.gcs_port is not None else None
 
+    @property
+    def pid(self) -> int | None:
+        """Process id of the SITL (None before start)."""
+        return self.proc.pid if self.proc is not None else None
+
     def stderr_text(self) -> str:
         """Everything the SITL logged so far."""
         try:

@@ -41,7 +41,6 @@ from typing import Any
 
 import numpy as np
 
-from hexdob_gcs.frames import euler_from_quat, ned_to_body
 from sitl import wind as wind_mod
 from sitl.autopilot import (
     ACCEPTED,
@@ -93,7 +92,7 @@ CAPABILITIES = 2 | 4 | 8 | 128 | 256 | 8192  # PARAM_FLOAT MISSION_INT COMMAND_I
 CAP_BYTEWISE, CAP_C_CAST = 2048, 4096
 HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M = 47.397742, 8.545594, 488.0  # PX4 SITL's Zürich field
 EARTH_RADIUS_M = 6378137.0
-MAG_NED_GAUSS = np.array([0.21, 0.01, 0.42])
+MAG_NED_GAUSS = (0.21, 0.01, 0.42)
 
 
 @dataclass(frozen=True)
@@ -460,7 +459,7 @@ class SitlServer:
             return b.local_position_ned_encode(t_ms, p[0], p[1], p[2], v[0], v[1], v[2])
         if name == "ATTITUDE":
             att = s["att"]
-            r, pch, y = euler_from_quat(att.q_wxyz)
+            r, pch, y = _euler(att.q_wxyz)
             w = att.rates_frd_rad_s
             return b.attitude_encode(t_ms, r, pch, y, w[0], w[1], w[2])
         if name == "ATTITUDE_QUATERNION":
@@ -470,7 +469,7 @@ class SitlServer:
         if name == "HIGHRES_IMU":
             imu = s["imu"]
             f, g = imu.specific_force_frd_m_s2, imu.gyro_frd_rad_s
-            mag = ned_to_body(s["truth"].q_wxyz, MAG_NED_GAUSS)
+            mag = _ned_to_frd(s["truth"].q_wxyz, MAG_NED_GAUSS)
             alt = HOME_ALT_M - s["truth"].position_ned_m[2]
             press = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
             return b.highres_imu_encode(t_us, f[0], f[1], f[2], g[0], g[1], g[2],
@@ -483,7 +482,7 @@ class SitlServer:
             pos = s["pos"]
             p, v = pos.position_ned_m, pos.velocity_ned_m_s
             lat, lon = _latlon(p[0], p[1])
-            yaw = math.degrees(euler_from_quat(s["att"].q_wxyz)[2]) % 360.0
+            yaw = math.degrees(_euler(s["att"].q_wxyz)[2]) % 360.0
             return b.global_position_int_encode(
                 t_ms, int(lat * 1e7), int(lon * 1e7), int((HOME_ALT_M - p[2]) * 1000),
                 int(-p[2] * 1000), _i16(v[0] * 100), _i16(v[1] * 100), _i16(v[2] * 100),
@@ -638,6 +637,12 @@ class SitlServer:
             return st.takeoff(t, alt)[0]
         if cmd == 21:  # NAV_LAND
             return st.land(t)[0]
+        if cmd == 185:  # DO_FLIGHTTERMINATION (MAVSDK kill): motors off at once, even in the air
+            if self._nan(p[0]):
+                return DENIED
+            if p[0] >= 0.5:
+                return st.arm(t, False, True, self.plant.on_ground)[0]
+            return ACCEPTED
         self.counters["unknown_commands"] += 1
         LOG.debug("unsupported command %d from %d/%d", cmd, msg.get_srcSystem(), msg.get_srcComponent())
         return UNSUPPORTED
@@ -752,6 +757,25 @@ def _param_id(raw: Any) -> str:
     return str(raw).split("\x00", 1)[0].strip()
 
 
+def _euler(q: Sequence[float]) -> tuple[float, float, float]:
+    """ZYX Euler angles (rad) of a unit quaternion; pure Python (runs per message)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def _ned_to_frd(q: Sequence[float], v: Sequence[float]) -> tuple[float, float, float]:
+    """R(q)ᵀ v: an NED vector in the body frame (pure Python)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+    r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+    r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+    return (r00 * v[0] + r10 * v[1] + r20 * v[2], r01 * v[0] + r11 * v[1] + r21 * v[2],
+            r02 * v[0] + r12 * v[1] + r22 * v[2])
+
+
 def _i16(v: float) -> int:
     return int(max(-32768, min(32767, round(v))))
 
@@ -768,58 +792,76 @@ def _client_url(url: LinkUrl, address: str) -> str:
 
 
 # ---------------------------------------------------------------------------- benchmark
-def run_bench(sim_s: float = 20.0, seed: int = 0, wind: str = "steady-5") -> dict[str, float]:
-    """Simulated seconds per wall second at 1 kHz physics, hovering at 10 m in wind.
+BENCH_CASES = ("headless", "flight_logic", "telemetry_50hz")
 
-    ``headless``: ``Plant.step`` only; ``flight_logic``: + onboard hold at 250 Hz;
-    ``telemetry_50hz``: + the full PX4 stream set at 50 Hz encoded and sent over UDP.
+
+def bench_case(case: str, sim_s: float = 20.0, wind: str = "steady-5", seed: int = 0) -> float:
+    """Wall seconds to simulate ``sim_s`` s of hover at 10 m (1 kHz physics) in ``wind``.
+
+    ``headless``: ``Plant.step`` only; ``flight_logic``: + the onboard hold at 250 Hz;
+    ``telemetry_50hz``: + the full PX4 stream set (50 Hz position, attitude ×2, IMU,
+    WIND_TRUE; 10 Hz global position; slow status) encoded and sent over loopback UDP
+    to a socket that drains it. Must not be called from inside a running event loop.
     """
-    async def _go() -> dict[str, float]:
+    if case not in BENCH_CASES:
+        raise ValueError(f"case must be one of {BENCH_CASES}, got {case!r}")
+
+    async def _go() -> float:
         sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sink.bind(("127.0.0.1", 0))
         sink.setblocking(False)
-        port = sink.getsockname()[1]
-        out: dict[str, float] = {}
         try:
-            for label in ("headless", "flight_logic", "telemetry_50hz"):
-                srv = SitlServer(api=f"udpout:127.0.0.1:{port}", gcs=None, wind=wind, seed=seed)
-                if label == "telemetry_50hz":
-                    await srv.start()
-                    for t in srv._tasks:  # drive it ourselves, as fast as it goes
-                        t.cancel()
-                srv.stack.arm(0.0, True, True, True)
-                srv.plant.set_armed(True)
-                srv.plant.reset_state((0.0, 0.0, -10.0))
-                srv.stack.update(0.0, srv._estimate())
-                srv.stack.set_mode_px4(0.0, 4, 3)
-                srv.stack._airborne_since_arm = True
-                n_ticks = round(sim_s / srv._tick_s)
-                t0 = time.perf_counter()
-                if label == "headless":
-                    srv.plant.set_attitude_target((1.0, 0.0, 0.0, 0.0), srv.plant.hover_thrust_norm)
-                    srv.plant.step(round(sim_s / srv.plant.dt_s))
-                elif label == "flight_logic":
-                    srv._links = []
-                    for _ in range(n_ticks):
-                        srv._tick()
-                else:
-                    for i in range(n_ticks):
-                        srv._tick()
-                        if i % 64 == 0:
-                            with contextlib.suppress(BlockingIOError):
-                                while True:
-                                    sink.recv(65536)
-                            await asyncio.sleep(0)
-                wall = time.perf_counter() - t0
-                out[label] = sim_s / wall
-                if label == "telemetry_50hz":
-                    out["telemetry_messages"] = float(srv.api.udp.codec.stats.tx_messages) if srv.api else 0.0
-                    await srv.close()
+            srv = SitlServer(api=f"udpout:127.0.0.1:{sink.getsockname()[1]}", gcs=None, wind=wind, seed=seed)
+            if case == "telemetry_50hz":
+                await srv.start()
+                for t in srv._tasks:  # we drive it ourselves, as fast as it goes
+                    t.cancel()
+            srv.stack.arm(0.0, True, True, True)
+            srv.plant.set_armed(True)
+            srv.plant.reset_state((0.0, 0.0, -10.0))
+            srv.stack.update(0.0, srv._estimate())
+            srv.stack.set_mode_px4(0.0, 4, 3)
+            srv.stack._airborne_since_arm = True
+            n_ticks = round(sim_s / srv._tick_s)
+            t0 = time.perf_counter()
+            if case == "headless":
+                srv.plant.set_attitude_target((1.0, 0.0, 0.0, 0.0), srv.plant.hover_thrust_norm)
+                srv.plant.step(round(sim_s / srv.plant.dt_s))
+            else:
+                for i in range(n_ticks):
+                    srv._tick()
+                    if i % 64 == 0 and srv._links:
+                        with contextlib.suppress(BlockingIOError):
+                            while True:
+                                sink.recv(65536)
+                        await asyncio.sleep(0)
+            wall = time.perf_counter() - t0
+            await srv.close()
+            return wall
         finally:
             sink.close()
-        return out
 
     return asyncio.run(_go())
+
+
+def run_bench(sim_s: float = 20.0, seed: int = 0, wind: str = "steady-5", repeat: int = 3) -> dict[str, float]:
+    """Simulated seconds per wall second of each :data:`BENCH_CASES` case (see :func:`bench_case`),
+    best of ``repeat`` runs (the machines are shared: the best run is the least disturbed)."""
+    return {case: sim_s / min(bench_case(case, sim_s, wind, seed) for _ in range(max(1, repeat)))
+            for case in BENCH_CASES}
+
+
+def _register_with_bench_speed() -> None:
+    """Add the MAVLink figure to ``python -m sitl.bench_speed`` (B's benchmark) when loaded."""
+    try:
+        from sitl import bench_speed
+    except ImportError:  # pragma: no cover - the benchmark module is optional
+        return
+    bench_speed.register("mavlink-telemetry-50hz/steady-5",
+                         lambda sim_s: bench_case("telemetry_50hz", sim_s, "steady-5"))
+
+
+_register_with_bench_speed()
 
 
 def _bench_main(argv: Sequence[str] | None = None) -> int:
@@ -828,19 +870,19 @@ def _bench_main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--bench", action="store_true", help="measure simulated s per wall s")
     ap.add_argument("--sim-s", type=float, default=20.0, help="simulated seconds per case")
     ap.add_argument("--wind", default="steady-5")
+    ap.add_argument("--repeat", type=int, default=3, help="best of this many runs per case")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures as JSON here")
     args = ap.parse_args(argv)
     if not args.bench:
         ap.print_help()
         return 2
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
-    res = run_bench(args.sim_s, wind=args.wind)
+    res = run_bench(args.sim_s, wind=args.wind, repeat=args.repeat)
     print(f"SITL speed, {args.sim_s:g} s hover in wind {args.wind!r}, 1 kHz physics "
-          "(simulated seconds per wall second):")
+          f"(simulated seconds per wall second, best of {args.repeat}):")
     print(f"  headless (Plant.step only)              {res['headless']:8.1f} x real time")
     print(f"  + onboard flight logic (250 Hz)          {res['flight_logic']:8.1f} x real time")
-    print(f"  + full MAVLink telemetry at 50 Hz (UDP)  {res['telemetry_50hz']:8.1f} x real time "
-          f"({res['telemetry_messages']:.0f} messages)")
+    print(f"  + full MAVLink telemetry at 50 Hz (UDP)  {res['telemetry_50hz']:8.1f} x real time")
     if args.json:
         args.json.write_text(json.dumps(res, indent=2) + "\n", encoding="utf-8")
     return 0

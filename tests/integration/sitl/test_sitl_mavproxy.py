@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import sys
+import threading
 from pathlib import Path
 
 import pytest
@@ -60,14 +61,29 @@ async def test_mavproxy_shows_vehicle_mode_and_arm_state(tmp_path: Path, mav_cli
             c.heartbeat()
             assert c.command(400, 1).result == 0
             await out.wait_for("ARMED")
-            for _ in range(10):  # setpoints paced by the vehicle's own telemetry
-                c.wait("LOCAL_POSITION_NED")
-                c.attitude_sp(0.3)
-            assert c.command(176, 1, 6, 0).result == 0
-            for _ in range(10):
-                c.wait("LOCAL_POSITION_NED")
-                c.attitude_sp(0.3)
-            await out.wait_for("Mode OFFBOARD")
+            stop = threading.Event()
+            acks: list[int] = []
+
+            def stream() -> None:
+                # setpoints paced by the vehicle's own telemetry; after 10 ask for OFFBOARD
+                n = 0
+                while not stop.is_set():
+                    m = c.wait(("LOCAL_POSITION_NED", "COMMAND_ACK"))
+                    if m.get_type() == "COMMAND_ACK":
+                        acks.append(m.result)
+                        continue
+                    c.attitude_sp(0.3)
+                    n += 1
+                    if n == 10:
+                        c.mav.command_long_send(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0)
+
+            streamer = asyncio.create_task(asyncio.to_thread(stream))
+            try:
+                await out.wait_for("OFFBOARD")  # its prompt and "Mode OFFBOARD"
+            finally:
+                stop.set()
+                await asyncio.wait_for(streamer, 5.0)
+            assert acks == [0]
             assert c.command(176, 1, 4, 3).result == 0
             assert c.command(400, 0, 21196).result == 0
             await out.wait_for("DISARMED")
