@@ -19,6 +19,7 @@ from collections.abc import Callable
 from types import TracebackType
 from typing import Any, Self
 
+from hexdob_gcs.link.flavours import ThrustSemantics
 from hexdob_gcs.types import (
     AttitudeTarget,
     Autopilot,
@@ -141,6 +142,19 @@ class VehicleLink(abc.ABC):
     def heartbeat(self) -> Heartbeat | None:
         """The latest heartbeat of the vehicle (raw custom_mode, flavour), if any."""
         return None
+
+    @property
+    def thrust_semantics(self) -> ThrustSemantics:
+        """What the vehicle does with SET_ATTITUDE_TARGET.thrust (ArduPilot: GUID_OPTIONS)."""
+        return ThrustSemantics.UNKNOWN
+
+    async def get_param(self, name: str, timeout_s: float = 2.0) -> float | None:
+        """Read one vehicle parameter; None if it does not answer. Optional for backends."""
+        raise LinkError(f"{type(self).__name__} cannot read parameters")
+
+    async def set_param(self, name: str, value: float, timeout_s: float = 2.0) -> float | None:
+        """Write one vehicle parameter; the value it echoes. Optional for backends."""
+        raise LinkError(f"{type(self).__name__} cannot write parameters")
 
     def add_packet_listener(self, listener: PacketListener) -> Callable[[], None]:
         """Register a listener for every raw packet, both directions; returns a remover.

@@ -102,6 +102,8 @@ class TelemetryHub:
         self.heartbeat: Heartbeat | None = None
         self.statustexts: deque[StatusText] = deque(maxlen=64)
         self.params: dict[str, float] = {}
+        self.rejected_messages = 0  # target messages dropped as malformed / non-finite
+        self._last_reject_log_mono = -math.inf
         self.own_system = 0  # our sysid: COMMAND_ACKs for other ground stations are ignored
         self._listeners: list[Listener] = []
         self._heard: dict[tuple[int, int], _Heard] = {}
@@ -188,9 +190,16 @@ class TelemetryHub:
             try:
                 handler(self, msg, now)
             except (AttributeError, TypeError, ValueError) as exc:
-                # A malformed field from a buggy peer must not stop the link.
+                # A malformed or non-finite field must not stop the link nor reach the
+                # controller: count it, say so (at most every few seconds), drop it.
                 self.status.bad_packets += 1
-                log.warning("ignored malformed %s from %d/%d: %s", mtype, src_system, src_component, exc)
+                self.rejected_messages += 1
+                if now - self._last_reject_log_mono > 5.0:
+                    self._last_reject_log_mono = now
+                    log.warning(
+                        "ignored malformed %s from %d/%d: %s (%d so far)",
+                        mtype, src_system, src_component, exc, self.rejected_messages,
+                    )
 
     def _on_heartbeat(self, msg: Any, now: float) -> None:
         if int(msg.type) == MAV_TYPE_GCS:
@@ -226,18 +235,18 @@ class TelemetryHub:
         self.emit(hb)
 
     def _on_local_position(self, msg: Any, now: float) -> None:
-        self._pos = (
-            float(msg.time_boot_ms) / 1000.0,
-            (float(msg.x), float(msg.y), float(msg.z)),
-            (float(msg.vx), float(msg.vy), float(msg.vz)),
-        )
+        pos = (float(msg.x), float(msg.y), float(msg.z))
+        vel = (float(msg.vx), float(msg.vy), float(msg.vz))
+        _require_finite("position/velocity", (*pos, *vel))
+        self._pos = (float(msg.time_boot_ms) / 1000.0, pos, vel)
         self._fresh["pos"] = True
         self._maybe_publish(now)
 
     def _on_attitude_quaternion(self, msg: Any, now: float) -> None:
         self._have_quat_msg = True
         q = (float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4))
-        qn = frames.quat_normalize(q)  # ValueError for a zero quaternion: counted as bad
+        qn = frames.quat_normalize(q)  # ValueError for a zero/non-finite quaternion: counted as bad
+        _require_finite("body rates", (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)))
         self._att = (
             float(msg.time_boot_ms) / 1000.0,
             (float(qn[0]), float(qn[1]), float(qn[2]), float(qn[3])),
@@ -249,6 +258,8 @@ class TelemetryHub:
     def _on_attitude(self, msg: Any, now: float) -> None:
         if self._have_quat_msg:
             return  # the quaternion is the better source of the same thing
+        _require_finite("attitude", (float(msg.roll), float(msg.pitch), float(msg.yaw),
+                                     float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)))
         q = frames.quat_from_euler(float(msg.roll), float(msg.pitch), float(msg.yaw))
         self._att = (
             float(msg.time_boot_ms) / 1000.0,
@@ -502,6 +513,11 @@ class TelemetryHub:
         if hb is None:
             return "no heartbeat"
         return mode_name(self.autopilot, hb.custom_mode)
+
+
+def _require_finite(what: str, values: tuple[float, ...]) -> None:
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError(f"non-finite {what}: {values}")
 
 
 _HANDLERS: dict[str, Callable[[TelemetryHub, Any, float], None]] = {

@@ -8,9 +8,10 @@ What goes through which MAVSDK plugin, and why:
   vehicle's ``time_boot_ms``/``time_usec`` that the telemetry plugin's position stream
   drops, HIGHRES_IMU (the DOB's acceleration) and DEBUG_VECT (the SITL's truth), which the
   telemetry plugin does not expose at all. So states are assembled exactly as in the
-  pymavlink backend. What MavlinkDirect does not give: sequence numbers, so
-  ``LinkStatus.packets_lost`` and ``bad_packets`` stay 0 with this backend, and raw bytes
-  (the packet listener re-encodes the decoded messages with pymavlink).
+  pymavlink backend. What MavlinkDirect does not give: sequence numbers and CRC
+  failures, so ``LinkStatus.packets_lost`` stays 0 with this backend and ``bad_packets``
+  counts only messages rejected as malformed or non-finite; nor raw bytes (the packet
+  listener re-encodes the decoded messages with pymavlink).
 - **Commands**: the action plugin (arm, disarm, force disarm = kill, PX4 hold and land);
   the offboard plugin (PX4 OFFBOARD = ``offboard.start()``); DO_SET_MODE for every other
   mode and every ArduPilot mode through ``MavlinkDirect.send_command`` (MAVSDK maps
@@ -266,6 +267,7 @@ class MavsdkLink(VehicleLink):
             fields = json.loads(fields_json)
         except ValueError:
             self.hub.status.bad_packets += 1
+            self.hub.rejected_messages += 1
             return
         hub = self.hub
         hub.handle(name, SimpleNamespace(**fields), int(sysid), int(compid), arrival_mono_s)

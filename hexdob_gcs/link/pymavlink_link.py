@@ -360,7 +360,7 @@ class PymavlinkLink(VehicleLink):
         try:
             msgs = self.codec.feed(data)
         except Exception:  # pymavlink bug on hostile input: count it, keep the link alive
-            self.hub.status.bad_packets += 1
+            self.hub.rejected_messages += 1
             log.exception("parser failed on %d bytes", len(data))
             return
         hub = self.hub
@@ -381,7 +381,7 @@ class PymavlinkLink(VehicleLink):
             hub.handle(msg.get_type(), msg, src_sys, src_comp)
         stats = self.codec.stats
         hub.status.packets_lost = self.codec.lost_from(self.target_system, self.target_component)
-        hub.status.bad_packets = stats.bad_packets
+        hub.status.bad_packets = stats.bad_packets + hub.rejected_messages
         if not self._greeted and hub.heartbeat is not None:
             # udpin learns the peer from its first packet: answer the vehicle at once
             # rather than up to a heartbeat period later.

@@ -264,3 +264,22 @@ async def test_udpin_replies_to_the_vehicle_not_to_other_senders(peer_factory: A
         assert not [m for m in other.received if m.get_type() == "SET_ATTITUDE_TARGET"]
     finally:
         await link.close()
+
+
+async def test_non_finite_telemetry_never_reaches_the_state(peer_factory: Any) -> None:
+    link, peer = await _connected(peer_factory)
+    try:
+        peer.telemetry(1.0)
+        st = await link.next_state(-1.0, 1.0)
+        nan = float("nan")
+        peer.send(peer.mav.local_position_ned_encode(1020, nan, 0.0, 0.0, 0.0, 0.0, 0.0))
+        peer.send(peer.mav.attitude_quaternion_encode(1020, nan, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        peer.send(peer.mav.highres_imu_encode(1020000, nan, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 7))
+        with pytest.raises(TelemetryTimeout):
+            await link.next_state(st.t_s, 0.3)
+        assert link.link_status.bad_packets == 3
+        peer.telemetry(1.04)
+        st2 = await link.next_state(st.t_s, 1.0)
+        assert st2.t_s == pytest.approx(1.04) and all(math.isfinite(v) for v in st2.position_ned_m)
+    finally:
+        await link.close()
