@@ -43,6 +43,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="link backend of the suite runs (default pymavlink)")
     p.add_argument("--vehicle-config", metavar="FILE", help="vehicle TOML (default configs/vehicle.toml)")
     p.add_argument("--controller-config", metavar="FILE", help="controller TOML (default configs/controller.toml)")
+    p.add_argument("--sitl-arg", action="append", default=[], metavar="ARG",
+                   help="extra argument for every SITL, e.g. --sitl-arg=--attitude-delay-s=0.05 "
+                        "or --sitl-arg=--config=FILE (repeatable; for what-if runs)")
     p.add_argument("--run-timeout", type=float, default=None, metavar="S", help="wall-time limit per run")
     g = p.add_argument_group("compute figures (--compute)")
     g.add_argument("--compute", action="store_true",
@@ -143,7 +146,7 @@ async def _suite(args: argparse.Namespace) -> dict[str, Any]:
         t0 = time.monotonic()
         try:
             res = await fly(spec, backend=args.backend, timeout_s=args.run_timeout,
-                            vehicle_cfg=vcfg, ctrl_cfg=ccfg)
+                            vehicle_cfg=vcfg, ctrl_cfg=ccfg, sitl_args=list(args.sitl_arg))
         except Exception as exc:  # a failed run is a record, not the end of the bench
             err = f"{type(exc).__name__}: {exc}"
             if tag is None:
@@ -177,6 +180,8 @@ async def _suite(args: argparse.Namespace) -> dict[str, Any]:
         "seeds": seeds,
         "duration_s": args.duration,
         "backend": args.backend,
+        "sitl_args": list(args.sitl_arg),
+        "controller_config": args.controller_config,
         "lockstep": True,
         "lockstep_period_s": LOCKSTEP_PERIOD_S,
         "git": args._git_sha,

@@ -140,8 +140,8 @@ def summarize(runs: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     by = {(s["scenario"], s["controller"]): s for s in out}
     for s in out:
         for ref in ("pid", "oracle"):
-            r = by.get((s["scenario"], ref))
-            num, den = s["primary_m"], (r or {}).get("primary_m")
+            ref_row = by.get((s["scenario"], ref)) or {}
+            num, den = s["primary_m"], ref_row.get("primary_m")
             ratio = num / den if (num is not None and den) else None
             s[f"ratio_to_{ref}"] = _finite(ratio)
     return out

@@ -349,7 +349,7 @@ async def _start_offboard(link: Any, loop: Any, loop_task: asyncio.Task[Any], ti
 
 
 async def fly(spec: RunSpec, *, backend: str = "pymavlink", timeout_s: float | None = None,
-              vehicle_cfg: Any = None, ctrl_cfg: Any = None) -> RunResult:
+              vehicle_cfg: Any = None, ctrl_cfg: Any = None, sitl_args: list[str] | None = None) -> RunResult:
     """Fly one run against a fresh lockstep SITL and return its trace and metrics."""
     from hexdob_gcs.link import open_link
     from hexdob_gcs.runner import ControlLoop
@@ -360,7 +360,7 @@ async def fly(spec: RunSpec, *, backend: str = "pymavlink", timeout_s: float | N
     budget = timeout_s if timeout_s is not None else 60.0 + 2.0 * sim_total
     t_wall0 = time.monotonic()
     async with SitlProcess(wind=scn.wind_arg(), seed=spec.seed, lockstep=True,
-                           extra_args=["--idle-s", str(SITL_IDLE_S)]) as sitl:
+                           extra_args=["--idle-s", str(SITL_IDLE_S), *(sitl_args or [])]) as sitl:
         url = sitl.client_url if backend == "pymavlink" else sitl.mavsdk_url
         async with open_link(url, backend) as link:
             await link.wait_vehicle(timeout_s=15.0)
