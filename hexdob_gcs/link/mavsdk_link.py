@@ -287,7 +287,10 @@ class MavsdkLink(VehicleLink):
         if cls is None:
             return
         try:
-            args = [fields[f] for f in cls.fieldnames]
+            args = [
+                fields[f].encode("ascii", "replace") if t == "char" and isinstance(fields[f], str) else fields[f]
+                for f, t in zip(cls.fieldnames, cls.fieldtypes, strict=True)
+            ]
             msg = cls(*args)
             data = self._codec.pack_as(msg, sysid, compid, 0)
         except Exception:  # a field MAVSDK spells differently: skip that record

@@ -220,3 +220,27 @@ async def test_telemetry_to_send_latency(px4_sitl: SitlProcess, backend: str, op
         assert med < 10.0
     finally:
         await link.close()
+
+
+async def test_packet_tap_gives_parseable_mavlink_both_ways(px4_sitl: SitlProcess, backend: str, open_to: Any) -> None:
+    from hexdob_gcs.link.codec import MavCodec
+
+    link = await open_to(px4_sitl, backend)
+    seen: dict[str, set[str]] = {"in": set(), "out": set()}
+    rx = MavCodec()
+    got_all = asyncio.Event()
+
+    def tap(direction: str, data: bytes) -> None:
+        for m in rx.feed(data):
+            seen[direction].add(m.get_type())
+        if {"HIGHRES_IMU", "DEBUG_VECT", "LOCAL_POSITION_NED", "HEARTBEAT"} <= seen["in"] and seen["out"]:
+            got_all.set()
+
+    link.add_packet_listener(tap)
+    try:
+        await _stream(link, LEVEL, 0.2)
+        await asyncio.wait_for(got_all.wait(), 3.0)
+        assert "SET_ATTITUDE_TARGET" in seen["out"]
+        assert rx.stats.bad_packets == 0
+    finally:
+        await link.close()
