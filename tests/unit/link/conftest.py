@@ -40,6 +40,8 @@ class PeerVehicle(asyncio.DatagramProtocol):
         self.transport = transport
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
+        if self.gcs_addr is None:
+            self.gcs_addr = addr  # a udpin vehicle: learn the ground station from its packet
         for msg in self.mav.parse_buffer(data) or []:
             if msg.get_type() == "BAD_DATA":
                 continue

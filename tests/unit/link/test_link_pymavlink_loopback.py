@@ -283,3 +283,30 @@ async def test_non_finite_telemetry_never_reaches_the_state(peer_factory: Any) -
         assert st2.t_s == pytest.approx(1.04) and all(math.isfinite(v) for v in st2.position_ned_m)
     finally:
         await link.close()
+
+
+async def test_udpout_speaks_first_and_the_vehicle_answers(peer_factory: Any) -> None:
+    peer = await peer_factory()
+    port = peer.transport.get_extra_info("sockname")[1]
+    async with open_link(f"udpout://127.0.0.1:{port}") as link:
+        hb = await peer.wait_for("HEARTBEAT", timeout_s=2.0)  # our first heartbeat, at once
+        assert hb.type == 6
+        peer.heartbeat()
+        await link.wait_vehicle(timeout_s=2.0)
+        await link.arm()
+        assert peer.armed
+
+
+async def test_autopilot_override_beats_detection(peer_factory: Any) -> None:
+    peer = await peer_factory(autopilot=12)  # says PX4
+    link = open_link("udpin:127.0.0.1:0", autopilot="ardupilot")
+    await link.open()
+    peer.gcs_addr = link.local_address  # type: ignore[attr-defined]
+    peer.custom_mode = 5
+    peer.heartbeat()
+    try:
+        await link.wait_vehicle(2.0)
+        assert link.autopilot is Autopilot.ARDUPILOT
+        assert link.snapshot.status.mode is FlightMode.HOLD  # 5 read as LOITER
+    finally:
+        await link.close()
