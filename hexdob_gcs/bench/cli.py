@@ -37,6 +37,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="recorded flight per run in simulated seconds (default: the scenario's)")
     p.add_argument("--json", metavar="PATH", help="write the JSON report here ('-' for stdout)")
+    p.add_argument("--md", metavar="PATH", help="write the table and goals as Markdown here")
     p.add_argument("--plot", metavar="DIR", help="draw thesis Figs. 6.2, 6.3, 7.2, 7.3 (PNG) here")
     p.add_argument("--traces", metavar="DIR", help="save every run's trace as .npz here")
     p.add_argument("--backend", default="pymavlink", choices=("pymavlink", "mavsdk"),
@@ -231,6 +232,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"plot: {p}", file=out)
     if args.json:
         _write_json(args.json, report.dumps(doc))
+    if args.md:
+        _write_json(args.md, report.markdown(doc))
     failed = sum(1 for r in doc["runs"] if not r["ok"])
     if failed:
         print(f"hexdob-gcs bench: {failed} run(s) failed (see 'error' in the JSON)", file=sys.stderr)

@@ -247,3 +247,19 @@ def goals_text(goals: list[dict[str, Any]]) -> str:
     return "\n".join(
         f"  {'MET ' if g['met'] else 'MISS'} {g['goal']}: {g['value']:.3f} (goal ≤ {g['limit']})" for g in goals
     )
+
+
+def markdown(doc: dict[str, Any]) -> str:
+    """The summary table, the goals and the reproducing command, as Markdown."""
+    cfg = doc.get("config", {})
+    lines = [f"Command: `{doc.get('command', 'hexdob-gcs bench')}` (git {cfg.get('git')}, "
+             f"{doc.get('created_utc')}; seeds {cfg.get('seeds')}, lockstep SITL over MAVLink, "
+             f"{cfg.get('backend')} backend)", "",
+             "err m: RMS horizontal error after the 5 s warm-up (fig8-wind: mean 3-D tracking error), "
+             "mean over seeds; ×pid, ×oracle: ratios of err.", "", table(doc["summary"]), ""]
+    if doc.get("goals"):
+        lines += ["Goals:", "", *[f"- {'met' if g['met'] else '**missed**'}: {g['goal']} = {g['value']:.3f} (≤ {g['limit']})"
+                                   for g in doc["goals"]], ""]
+    for p in doc.get("plots", []):
+        lines.append(f"- plot: `{p}`")
+    return "\n".join(lines)
