@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hexdob_gcs import frames
 from hexdob_gcs.link.base import CommandDenied, LinkError, VehicleLink
 from hexdob_gcs.mission import (
     HoldReference,
@@ -275,6 +276,8 @@ class Vehicle:
     async def _fly(self, name: str, reference: Reference, duration_s: float, *,
                    done: Callable[[LoopSample], bool] | None = None, timeout_s: float | None = None) -> StepStats:
         """Follow ``reference``; finish when its time has passed and ``done`` holds."""
+        if not self.loop.engaged:
+            raise FlightAborted(f"{name}: not flying; call takeoff() first (or take_over() an airborne vehicle)")
         st = self._begin(name)
         self.loop.set_reference(reference)
         wall = timeout_s if timeout_s is not None else 30.0 + 5.0 * duration_s
@@ -315,6 +318,17 @@ class Vehicle:
         if not self.link.snapshot.status.armed:
             await self.link.arm()
         self._flying = True
+
+    async def take_over(self) -> None:
+        """Start flying an already airborne vehicle: hold where it is now (OFFBOARD, armed)."""
+        if self.loop.engaged:
+            return
+        state = await self.link.next_state(-math.inf, timeout_s=10.0)
+        if self.ground_down_m is None and self.link.snapshot.status.landed_state is LandedState.ON_GROUND:
+            self.ground_down_m = state.position_ned_m[2]
+        self.loop.setpoint = Setpoint(state.position_ned_m, yaw_rad=frames.yaw_from_quat(state.q_wxyz))
+        await self.start_offboard()
+        self.loop.engage()
 
     async def takeoff(self, alt_m: float = 2.0, *, climb_speed_m_s: float = 0.5, settle_s: float = 1.0,
                       timeout_s: float | None = None) -> StepStats:

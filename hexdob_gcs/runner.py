@@ -23,9 +23,11 @@ Clocks
     the latest state. A deadline missed by more than a period is skipped (counted), not
     made up with a burst.
 ``clock="auto"``
-    Watches telemetry for up to 0.6 s before starting: no state at all (a lockstep plant
-    waits for a target) or vehicle time running more than 20 % off wall time selects
-    ``vehicle``; otherwise ``monotonic``.
+    While the vehicle is disarmed, first probes for lockstep: five level, idle-thrust
+    targets, each answered within 15 ms by a state exactly one (equal) period later,
+    and then silence for 60 ms without a target, select ``vehicle``. Otherwise it watches telemetry for up to 0.6 s: no state at all
+    or vehicle time running more than 20 % off wall time selects ``vehicle``, else
+    ``monotonic``.
 
 The DOB's input
 ---------------
@@ -334,8 +336,9 @@ class ControlLoop:
 
     @property
     def engaged(self) -> bool:
-        """True when the controller flies; False streams a level idle target."""
-        return self._engaged
+        """True when the controller flies (or will from the next period on); False
+        streams a level idle target."""
+        return self._engaged or self._engage_pending
 
     def engage(self) -> None:
         """Start flying with the controller (reset first, so no ground wind-up)."""
@@ -461,6 +464,8 @@ class ControlLoop:
     async def _resolve_clock(self) -> str:
         if self.clock_requested != "auto":
             return self.clock_requested
+        if not self.link.snapshot.status.armed and await self._probe_lockstep():
+            return "vehicle"
         t_end = time.monotonic() + 0.6
         first: tuple[float, float] | None = None
         last: tuple[float, float] | None = None
@@ -483,6 +488,40 @@ class ControlLoop:
             return "vehicle" if d_vehicle > 0.3 else "monotonic"
         ratio = d_vehicle / d_wall
         return "vehicle" if abs(ratio - 1.0) > 0.2 else "monotonic"
+
+    async def _probe_lockstep(self, probes: int = 5) -> bool:
+        """True if each idle target is answered at once by a state one period later.
+
+        Only done while the vehicle is disarmed (the probes are level, idle-thrust
+        targets). A lockstep SITL answers within a few ms with vehicle time advanced by
+        its lockstep period; a free-running vehicle does not.
+        """
+        snap = self.link.snapshot
+        last = snap.state.t_s if snap.state is not None else -math.inf
+        steps: list[float] = []
+        for _ in range(probes):
+            t_send = time.monotonic()
+            try:
+                await self.link.send_attitude_target(level_target(self.idle_thrust_norm))
+                st = await self.link.next_state(last, timeout_s=0.1)
+            except Exception:
+                return False
+            if time.monotonic() - t_send > 0.015:
+                return False
+            if math.isfinite(last):
+                steps.append(st.t_s - last)
+            last = st.t_s
+        # all equal (one lockstep period, any length), within time_boot_ms rounding
+        if not steps or max(steps) - min(steps) > 2.5e-3 or min(steps) <= 0.0:
+            return False
+        # and nothing comes while we send nothing (a free-running vehicle streams on)
+        try:
+            await self.link.next_state(last, timeout_s=0.06)
+        except TelemetryTimeout:
+            return True
+        except Exception:
+            return False
+        return False
 
     async def _run_vehicle_clock(self) -> None:
         """Deadlines on the vehicle's time grid; each new state at a deadline -> one period."""

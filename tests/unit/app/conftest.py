@@ -30,6 +30,9 @@ class FakeLink(VehicleLink):
         self.cut = False
         self.sent: list[tuple[float, AttitudeTarget]] = []
         self.stop_calls = 0
+        self.deny_arm: str | None = None
+        self.mode = FlightMode.UNKNOWN
+        self.armed = False
         self._state: VehicleState | None = None
         self._arrival = math.nan
         self._cond = asyncio.Condition()
@@ -49,7 +52,10 @@ class FakeLink(VehicleLink):
 
     @property
     def snapshot(self) -> Snapshot:
-        return Snapshot(state=self._state, t_mono_s=self._arrival)
+        from hexdob_gcs.types import VehicleStatus
+
+        return Snapshot(state=self._state, status=VehicleStatus(armed=self.armed, mode=self.mode),
+                        t_mono_s=self._arrival)
 
     @property
     def link_status(self) -> LinkStatus:
@@ -90,11 +96,18 @@ class FakeLink(VehicleLink):
         self._listeners.append(listener)
         return lambda: None
 
-    async def arm(self) -> None: ...
+    async def arm(self) -> None:
+        if self.deny_arm is not None:
+            from hexdob_gcs.link.base import CommandDenied
 
-    async def disarm(self, force: bool = False) -> None: ...
+            raise CommandDenied("arm", 2, self.deny_arm)
+        self.armed = True
 
-    async def set_mode(self, mode: FlightMode) -> None: ...
+    async def disarm(self, force: bool = False) -> None:
+        self.armed = False
+
+    async def set_mode(self, mode: FlightMode) -> None:
+        self.mode = mode
 
     async def send_attitude_target(self, target: AttitudeTarget) -> None:
         self.sent.append((time.monotonic(), target))
