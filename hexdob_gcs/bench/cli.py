@@ -40,8 +40,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--md", metavar="PATH", help="write the table and goals as Markdown here")
     p.add_argument("--plot", metavar="DIR", help="draw thesis Figs. 6.2, 6.3, 7.2, 7.3 (PNG) here")
     p.add_argument("--traces", metavar="DIR", help="save every run's trace as .npz here")
-    p.add_argument("--backend", default="pymavlink", choices=("pymavlink", "mavsdk"),
-                   help="link backend of the suite runs (default pymavlink)")
+    p.add_argument("--backend", default="pymavlink", choices=("pymavlink",),
+                   help="link backend of the suite runs: pymavlink (MAVSDK re-sends setpoints "
+                        "by itself at 20 Hz, which would step a lockstep plant; it is measured "
+                        "in --compute, in real time)")
     p.add_argument("--vehicle-config", metavar="FILE", help="vehicle TOML (default configs/vehicle.toml)")
     p.add_argument("--controller-config", metavar="FILE", help="controller TOML (default configs/controller.toml)")
     p.add_argument("--sitl-arg", action="append", default=[], metavar="ARG",
