@@ -13,8 +13,10 @@ Autopilot → client messages and their default rates (Hz, simulated time; PX4 f
 ArduPilot face starts them all at 0 and honours SET_MESSAGE_INTERVAL and
 REQUEST_DATA_STREAM): LOCAL_POSITION_NED, ATTITUDE, ATTITUDE_QUATERNION, HIGHRES_IMU,
 DEBUG_VECT "WIND_TRUE" 50; GLOBAL_POSITION_INT 10; EXTENDED_SYS_STATE 5; SYS_STATUS 2;
-HOME_POSITION 0.5; HEARTBEAT 1 Hz of wall time plus one at once after an arm or mode
-change; STATUSTEXT on events; COMMAND_ACK to the requester's ids.
+HOME_POSITION 0.5 on the API link; the GCS link gets 20 Hz position/attitude/WIND_TRUE,
+10 Hz IMU, 5 Hz global position (PX4's lighter set). Both: HEARTBEAT 1 Hz of wall time
+plus one at once after an arm or mode change; STATUSTEXT on events; COMMAND_ACK to the
+requester's ids.
 
 ``python -m sitl.server --bench`` measures simulated seconds per wall second: plant only
 (headless), plant + flight logic, and plant + flight logic + full MAVLink telemetry at
@@ -73,6 +75,12 @@ STREAMS: dict[str, tuple[int, float]] = {
     "HOME_POSITION": (242, 0.5),
 }
 STREAM_BY_ID = {mid: name for name, (mid, _) in STREAMS.items()}
+# the GCS link (QGC, MAVProxy, a console) gets PX4's lighter "normal" set by default
+GCS_RATES_HZ: dict[str, float] = {
+    "LOCAL_POSITION_NED": 20.0, "ATTITUDE": 20.0, "ATTITUDE_QUATERNION": 20.0, "HIGHRES_IMU": 10.0,
+    "DEBUG_VECT": 20.0, "GLOBAL_POSITION_INT": 5.0, "EXTENDED_SYS_STATE": 5.0, "SYS_STATUS": 2.0,
+    "HOME_POSITION": 0.5,
+}
 LOCKSTEP_SET = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "ATTITUDE", "HIGHRES_IMU", "DEBUG_VECT")
 MAX_STREAM_HZ = 1.0 / AUTOPILOT_TICK_S
 # REQUEST_DATA_STREAM ids (ArduPilot's SRx groups) -> messages
@@ -242,7 +250,7 @@ class SitlServer:
             except LinkError:
                 api.close()
                 raise
-            self.gcs = _Link(gcs, rates)
+            self.gcs = _Link(gcs, {n: (r if self.face == "px4" else 0.0) for n, r in GCS_RATES_HZ.items()})
             self._links.append(self.gcs)
         self._stop = asyncio.Event()
         self.clock.anchor(self.t_s, time.monotonic())

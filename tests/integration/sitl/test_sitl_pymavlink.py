@@ -21,7 +21,7 @@ async def test_pymavlink_px4_face_offboard_attitude_flight(mav_client, px4_modes
         assert (hb.type, hb.autopilot) == (13, 12)  # hexarotor, PX4
         assert hb.base_mode & 1 and not hb.base_mode & 128 and hb.system_status == 3
         assert hb.custom_mode == px4_modes["HOLD"]
-        assert c.conn.WIRE_PROTOCOL_VERSION == "2.0" or hb.get_header().mlen >= 0
+        assert hb.get_msgbuf()[0] == 0xFD  # MAVLink 2 framing
         # telemetry flows while nobody drives the lockstep clock
         imu = c.wait("HIGHRES_IMU")
         assert -10.3 < imu.zacc < -9.3 and imu.fields_updated & 0x3F == 0x3F
