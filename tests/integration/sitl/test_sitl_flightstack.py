@@ -6,7 +6,15 @@ import math
 
 import pytest
 
-from sitl.autopilot import ACCEPTED, DENIED, Estimate, FlightStack, Mode, accel_to_attitude, limit_tilt
+from sitl.autopilot import (
+    ACCEPTED,
+    DENIED,
+    Estimate,
+    FlightStack,
+    Mode,
+    accel_to_attitude,
+    limit_tilt,
+)
 from sitl.mavparams import ParamTable, decode_int_bytewise, encode_int_bytewise
 
 AIR = Estimate(0.0, (0.0, 0.0, -5.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), on_ground=False)
