@@ -28,7 +28,8 @@ class UdpRelay:
 
     def __init__(self, vehicle_port: int) -> None:
         self.vehicle_port = vehicle_port
-        self.cut = False
+        self.cut = False  # both directions
+        self.cut_down = False  # vehicle -> app only (telemetry lost, uplink still up)
         self.dropped = 0
         self.vehicle_addr: Any = None
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -45,7 +46,7 @@ class UdpRelay:
         class FromVehicle(asyncio.DatagramProtocol):
             def datagram_received(self, data: bytes, addr: Any) -> None:
                 relay.vehicle_addr = addr
-                if relay.cut:
+                if relay.cut or relay.cut_down:
                     relay.dropped += 1
                 elif relay._down is not None:
                     relay._down.sendto(data, ("127.0.0.1", relay.app_port))
@@ -66,8 +67,18 @@ class UdpRelay:
                 t.close()
 
 
-async def test_fly_link_cut_trips_app_watchdog_then_sitl_failsafe() -> None:
-    sitl = SitlProcess(wind="calm", seed=5, lockstep=True)
+CASES = [
+    # pymavlink in lockstep, the whole link goes
+    pytest.param("pymavlink", True, "both", id="pymavlink-lockstep-cut"),
+    # MAVSDK on a real-time clock, only telemetry goes: MAVSDK would keep re-sending the
+    # last setpoint at 20 Hz forever; the app's watchdog must stop that resend.
+    pytest.param("mavsdk", False, "down", id="mavsdk-telemetry-cut"),
+]
+
+
+@pytest.mark.parametrize(("backend", "lockstep", "cut"), CASES)
+async def test_fly_link_cut_trips_app_watchdog_then_sitl_failsafe(backend: str, lockstep: bool, cut: str) -> None:
+    sitl = SitlProcess(wind="calm", seed=5, lockstep=lockstep, speed=1.0)
     relay = UdpRelay(sitl.api_port)
     await relay.start()
     gcs_texts: list[str] = []
@@ -79,43 +90,53 @@ async def test_fly_link_cut_trips_app_watchdog_then_sitl_failsafe() -> None:
             if "offboard lost" in ev.text.lower():
                 got_failsafe_text.set()
 
+    url = f"udpin://127.0.0.1:{relay.app_port}" if backend == "mavsdk" else f"udpin:127.0.0.1:{relay.app_port}"
+    rate = 100.0 if lockstep else 50.0
     try:
         async with sitl:
             assert sitl.gcs_url is not None
-            async with open_link(sitl.gcs_url) as gcs:
+            async with open_link(sitl.gcs_url) as gcs, connect(url, backend, clock="vehicle", rate_hz=rate) as vehicle:
                 gcs.add_listener(on_gcs)
-                async with connect(f"udpin:127.0.0.1:{relay.app_port}", clock="vehicle") as vehicle:
-                    await vehicle.takeoff(1.0, settle_s=0.5)
-                    hold = asyncio.create_task(vehicle.hold(120.0))
-                    t_now = vehicle.loop.last_sample.t_s  # type: ignore[union-attr]
-                    await vehicle.loop.wait_for(lambda s: s.t_s >= t_now + 1.0, 10.0)
+                await vehicle.takeoff(1.0, settle_s=0.5)
+                hold = asyncio.create_task(vehicle.hold(120.0))
+                t_now = vehicle.loop.last_sample.t_s  # type: ignore[union-attr]
+                await vehicle.loop.wait_for(lambda s: s.t_s >= t_now + 1.0, 10.0)
+                if cut == "both":
                     relay.cut = True
-                    t_cut = time.monotonic()
-                    s_hold = await vehicle.loop.wait_for(lambda s: s.watchdog is Watchdog.HOLD, 3.0)
-                    s_stop = await vehicle.loop.wait_for(lambda s: s.watchdog is Watchdog.STOPPED, 3.0)
-                    t_hold, t_stop = s_hold.mono_s - t_cut, s_stop.mono_s - t_cut
-                    assert 0.25 <= t_hold <= 0.5, t_hold
-                    assert s_hold.target is not None and s_hold.target.roll_rad == 0.0  # level hover
-                    assert 0.95 <= t_stop <= 1.3, t_stop
-                    with pytest.raises(FlightAborted, match="telemetry lost"):
-                        await asyncio.wait_for(hold, 5.0)
-                    # The SITL (free-running once the lockstep stream stops) misses the
-                    # setpoints for COM_OF_LOSS_T = 1 s and falls back to HOLD, saying so.
-                    await asyncio.wait_for(got_failsafe_text.wait(), 10.0)
-                    # Link back: the app sees the vehicle in HOLD; its stream stays stopped.
-                    relay.cut = False
-                    in_hold = asyncio.Event()
-                    vehicle.link.add_listener(
-                        lambda ev: in_hold.set() if isinstance(ev, Heartbeat) and ev.mode is FlightMode.HOLD else None
-                    )
-                    await asyncio.wait_for(in_hold.wait(), 5.0)
-                    assert vehicle.loop.watchdog is Watchdog.STOPPED
-                    texts = [e.text for e in vehicle.failsafes()]
-                    assert any("watchdog OK -> HOLD" in t for t in texts), texts
-                    assert any("HOLD -> STOPPED" in t for t in texts), texts
-                    assert any("OFFBOARD -> HOLD" in t for t in texts), texts
-                    st = vehicle.loop.stats()
-                    assert st["watchdog_hold_events"] == 1 and st["watchdog_stop_events"] == 1
+                else:
+                    relay.cut_down = True
+                t_cut = time.monotonic()
+                s_hold = await vehicle.loop.wait_for(lambda s: s.watchdog is Watchdog.HOLD, 3.0)
+                s_stop = await vehicle.loop.wait_for(lambda s: s.watchdog is Watchdog.STOPPED, 3.0)
+                t_hold, t_stop = s_hold.mono_s - t_cut, s_stop.mono_s - t_cut
+                assert 0.25 <= t_hold <= 0.5, t_hold
+                assert s_hold.target is not None and s_hold.target.roll_rad == 0.0  # level hover
+                assert 0.95 <= t_stop <= 1.3, t_stop
+                with pytest.raises(FlightAborted, match="telemetry lost"):
+                    await asyncio.wait_for(hold, 5.0)
+                # The SITL gets no setpoint for COM_OF_LOSS_T = 1 s and falls back to
+                # HOLD, saying so (seen on its GCS link, which the cut does not touch).
+                await asyncio.wait_for(got_failsafe_text.wait(), 6.0)
+                t_failsafe = time.monotonic() - t_cut
+                print(f"{backend}: hold {t_hold:.2f} s, stop {t_stop:.2f} s, SITL failsafe {t_failsafe:.2f} s after the cut")
+                # app stop at 1 s + COM_OF_LOSS_T 1 s: without the app stopping MAVSDK's
+                # resend, the SITL would only fall back after MAVSDK gives the system up
+                # (measured ~11 s).
+                assert t_failsafe < 3.0, t_failsafe
+                # Link back: the app sees the vehicle in HOLD; its stream stays stopped.
+                relay.cut = relay.cut_down = False
+                in_hold = asyncio.Event()
+                vehicle.link.add_listener(
+                    lambda ev: in_hold.set() if isinstance(ev, Heartbeat) and ev.mode is FlightMode.HOLD else None
+                )
+                await asyncio.wait_for(in_hold.wait(), 5.0)
+                assert vehicle.loop.watchdog is Watchdog.STOPPED
+                texts = [e.text for e in vehicle.failsafes()]
+                assert any("watchdog OK -> HOLD" in t for t in texts), texts
+                assert any("HOLD -> STOPPED" in t for t in texts), texts
+                assert any("OFFBOARD -> HOLD" in t for t in texts), texts
+                st = vehicle.loop.stats()
+                assert st["watchdog_hold_events"] == 1 and st["watchdog_stop_events"] == 1
     finally:
         relay.close()
     assert relay.dropped > 0
