@@ -38,6 +38,17 @@ def test_sitl_bad_wind_and_bad_url_fail_clearly() -> None:
     assert r.returncode == 2 and "--api" in r.stderr and "udpout:HOST:PORT" in r.stderr
 
 
+def test_sitl_bad_config_and_wind_file_name_the_key_path(tmp_path) -> None:
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[vehicle]\nmass_kg = -1.0\n", encoding="utf-8")
+    r = run_sitl("--config", str(cfg), "--gcs", "none")
+    assert r.returncode == 2 and "vehicle.mass_kg" in r.stderr and "Traceback" not in r.stderr
+    wind = tmp_path / "wind.toml"
+    wind.write_text('[[component]]\ntype = "constant"\nvelocity_ned_m_s = [1.0, "x", 0.0]\n', encoding="utf-8")
+    r = run_sitl("--wind", str(wind), "--gcs", "none")
+    assert r.returncode == 2 and "velocity_ned_m_s[1]" in r.stderr and "Traceback" not in r.stderr
+
+
 def test_sitl_help_documents_lockstep() -> None:
     r = run_sitl("--help")
     assert r.returncode == 0
