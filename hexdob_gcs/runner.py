@@ -60,6 +60,7 @@ Safety
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import enum
 import logging
 import math
@@ -218,6 +219,7 @@ class _Counters:
     missed_deadlines: int = 0
     watchdog_hold_events: int = 0
     watchdog_stop_events: int = 0
+    loop_stalls: int = 0
     last_problem: str = ""
     periods_s: deque[float] = field(default_factory=lambda: deque(maxlen=20000))
     latencies_s: deque[float] = field(default_factory=lambda: deque(maxlen=20000))
@@ -432,6 +434,7 @@ class ControlLoop:
             "missed_deadlines": c.missed_deadlines,
             "watchdog_hold_events": c.watchdog_hold_events,
             "watchdog_stop_events": c.watchdog_stop_events,
+            "loop_stalls": c.loop_stalls,
             "watchdog": self._watchdog.name,
             "last_problem": c.last_problem,
             "period_ms": period,
@@ -453,13 +456,46 @@ class ControlLoop:
         try:
             self.clock = await self._resolve_clock()
             log.info("control loop: %s clock at %.0f Hz", self.clock, self.rate_hz)
-            if self.clock == "vehicle":
-                await self._run_vehicle_clock()
-            else:
-                await self._run_monotonic_clock()
+            supervisor = asyncio.create_task(self._supervise(), name="control-loop-supervisor")
+            try:
+                if self.clock == "vehicle":
+                    await self._run_vehicle_clock()
+                else:
+                    await self._run_monotonic_clock()
+            finally:
+                supervisor.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await supervisor
         finally:
             self._running = False
             self._stop.set()
+
+    async def _supervise(self) -> None:
+        """Stall watchdog: the loop itself stuck (a send or a wait that never returns).
+
+        MAVSDK would go on re-sending the last setpoint by itself, so a stuck loop must
+        still stop the stream: after ``watchdog_stop_s`` without a send (while not
+        already stopped) this task calls ``link.stop_setpoints()`` and latches STOPPED.
+        (A controller that blocks the event loop itself cannot be caught from here.)
+        """
+        while not self._stop.is_set():
+            try:
+                await asyncio.wait_for(self._stop.wait(), timeout=0.1)
+                return
+            except TimeoutError:
+                pass
+            last = self._last_send_mono
+            if self._watchdog is Watchdog.STOPPED or not math.isfinite(last):
+                continue
+            if time.monotonic() - last > self.watchdog_stop_s:
+                self._watchdog = Watchdog.STOPPED
+                self._c.watchdog_stop_events += 1
+                self._c.loop_stalls += 1
+                log.warning("control loop stalled for %.2f s: stopping the setpoint stream", time.monotonic() - last)
+                try:
+                    await asyncio.wait_for(self.link.stop_setpoints(), timeout=2.0)
+                except Exception as exc:
+                    self._problem(f"stop_setpoints failed: {exc!r}")
 
     async def _resolve_clock(self) -> str:
         if self.clock_requested != "auto":
@@ -697,6 +733,8 @@ class ControlLoop:
         self._c.last_problem = text
 
     async def _send(self, target: AttitudeTarget, state: VehicleState | None, arrival_mono: float) -> bool:
+        if self._watchdog is Watchdog.STOPPED:
+            return False  # latched: the vehicle's failsafe is in charge
         try:
             await self.link.send_attitude_target(target)
         except Exception as exc:

@@ -31,6 +31,8 @@ class FakeLink(VehicleLink):
         self.sent: list[tuple[float, AttitudeTarget]] = []
         self.stop_calls = 0
         self.deny_arm: str | None = None
+        self.hang_after: int | None = None
+        self.stopped = asyncio.Event()
         self.mode = FlightMode.UNKNOWN
         self.armed = False
         self._state: VehicleState | None = None
@@ -110,6 +112,8 @@ class FakeLink(VehicleLink):
         self.mode = mode
 
     async def send_attitude_target(self, target: AttitudeTarget) -> None:
+        if self.hang_after is not None and len(self.sent) >= self.hang_after:
+            await asyncio.Event().wait()  # a send that never returns (stuck driver)
         self.sent.append((time.monotonic(), target))
         if self.lockstep and not self.cut:
             # level tilt -> horizontal accel g*tan(tilt), crude but enough for a loop test
@@ -123,6 +127,7 @@ class FakeLink(VehicleLink):
 
     async def stop_setpoints(self) -> None:
         self.stop_calls += 1
+        self.stopped.set()
 
 
 class FakeController:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 
 import pytest
@@ -154,3 +155,21 @@ def test_app_loop_argument_checks(fakes) -> None:  # type: ignore[no-untyped-def
         ControlLoop(link, ctl, clock="gps")
     with pytest.raises(ValueError, match="hold < stop"):
         ControlLoop(link, ctl, watchdog_hold_s=1.0, watchdog_stop_s=0.5)
+
+
+async def test_app_stalled_loop_stops_the_stream(fakes) -> None:  # type: ignore[no-untyped-def]
+    link, ctl = fakes.FakeLink(lockstep=True), fakes.FakeController()
+    loop = ControlLoop(link, ctl, rate_hz=100.0, clock="vehicle", watchdog_stop_s=0.5, watchdog_hold_s=0.2)
+    loop.engage()
+    link.hang_after = 50
+    task = asyncio.create_task(loop.run())
+    try:
+        await asyncio.wait_for(link.stopped.wait(), 3.0)
+        assert link.stop_calls == 1
+        assert loop.watchdog is Watchdog.STOPPED
+        assert loop.stats()["loop_stalls"] == 1
+    finally:
+        loop.stop()
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
