@@ -33,6 +33,7 @@ import json
 import logging
 import math
 import socket
+import struct
 import sys
 import time
 from collections import Counter
@@ -733,6 +734,23 @@ class SitlServer:
             if self._for_us(msg):
                 link.udp.send(b.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
                                                      int(getattr(msg, "mission_type", 0))))
+        elif kind == "FILE_TRANSFER_PROTOCOL":
+            # no file system: ACK session resets, NAK the rest (FileNotFound for opens) so
+            # clients such as MAVProxy fall back to PARAM_REQUEST_LIST at once
+            if int(msg.target_system) not in (0, 1) or int(msg.target_component) not in (0, 1):
+                return
+            raw = bytes(msg.payload)
+            if len(raw) < 12:
+                self.counters["ftp_bad"] += 1
+                return
+            seq, session, opcode = struct.unpack_from("<HBB", raw)
+            if opcode in (1, 2):  # TerminateSession, ResetSessions
+                reply = struct.pack("<HBBBBBBI", (seq + 1) & 0xFFFF, session, 128, 0, opcode, 0, 0, 0)
+            else:
+                err = 10 if opcode in (3, 4, 11) else 7  # FileNotFound / UnknownCommand
+                reply = struct.pack("<HBBBBBBI", (seq + 1) & 0xFFFF, session, 129, 1, opcode, 0, 0, 0) + bytes([err])
+            link.udp.send(b.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(),
+                                                          list(reply.ljust(251, b"\x00"))))
         elif kind == "REQUEST_DATA_STREAM":
             if int(msg.target_system) not in (0, 1):
                 return
@@ -756,6 +774,7 @@ _HANDLERS: dict[str, Any] = {
     "TIMESYNC": SitlServer._h_misc,
     "MISSION_REQUEST_LIST": SitlServer._h_misc,
     "REQUEST_DATA_STREAM": SitlServer._h_misc,
+    "FILE_TRANSFER_PROTOCOL": SitlServer._h_misc,
 }
 
 

@@ -56,6 +56,8 @@ async def test_mavproxy_shows_vehicle_mode_and_arm_state(tmp_path: Path, mav_cli
         try:
             await out.wait_for("Detected vehicle 1:1", 15.0)
             await out.wait_for("Mode LOITER")  # PX4 AUTO.LOITER = Hold
+            # its FTP parameter download is refused at once, so it falls back to PARAM_REQUEST_LIST
+            await out.wait_for("Received", 15.0)
             # arm and switch to OFFBOARD over the API link; MAVProxy sees it on the GCS link
             c = mav_client(sitl.client_url)
             c.heartbeat()
