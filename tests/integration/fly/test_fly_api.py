@@ -31,17 +31,18 @@ async def test_fly_api_readme_example(flyh: Any) -> None:
         flyh.record_figure(test="readme", hold_rms_m=hold.rms_err_m)
 
 
-async def test_fly_api_auto_clock_free_running_is_monotonic() -> None:
+@pytest.mark.parametrize("rate_hz", [100.0, 250.0])
+async def test_fly_api_auto_clock_free_running_is_monotonic(rate_hz: float) -> None:
     sitl = SitlProcess(wind="calm", seed=1, lockstep=False, speed=1.0)
-    async with sitl, connect(sitl.client_url) as vehicle:
+    async with sitl, connect(sitl.client_url, rate_hz=rate_hz) as vehicle:
         await vehicle.loop.wait_for(lambda s: True, 10.0)
         assert vehicle.loop.clock == "monotonic"
         n0 = vehicle.loop.stats()["sent"]
         t0 = vehicle.loop.last_sample.mono_s  # type: ignore[union-attr]
         await vehicle.loop.wait_for(lambda s: s.mono_s >= t0 + 0.5, 5.0)
         rate = (vehicle.loop.stats()["sent"] - n0) / 0.5
-        assert rate == pytest.approx(100.0, rel=0.1)  # deadlines, not sleep drift
-        assert vehicle.loop.stats()["period_ms"]["median"] == pytest.approx(10.0, abs=1.0)
+        assert rate == pytest.approx(rate_hz, rel=0.1)  # deadlines, not sleep drift
+        assert vehicle.loop.stats()["period_ms"]["median"] == pytest.approx(1e3 / rate_hz, abs=1.0)
 
 
 async def test_fly_api_dob_toggle_is_bumpless() -> None:
