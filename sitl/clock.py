@@ -29,8 +29,11 @@ Lockstep (``--lockstep``): how a client drives it
        from the configuration and ``--seed`` (vehicle at its boot pose, wind at t = 0,
        random generator re-seeded); telemetry time stays monotonic (an offset is added).
        So a flight driven from the ground in lockstep is identical for a given seed and
-       client message sequence, however long the client took to connect or arm. Commands
-       (arm, mode) are applied at the current simulated time, between steps.
+       client message sequence, however long the client took to connect or arm, provided
+       the client never pauses longer than ``idle_s`` mid-flight (a pause free-runs for a
+       wall-clock-dependent time). Commands (arm, mode, parameters) are applied at the
+       current simulated time, between steps. Links that do not drive the clock get every
+       stream at its normal rate in simulated time.
 """
 
 from __future__ import annotations
