@@ -91,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     code, summary = result
     if args.json:
         print(json.dumps(summary, default=_json_default))
-    else:
+    elif summary.get("steps") or not summary.get("error"):
         print(format_summary(summary))
     if code != EXIT_OK and summary.get("error"):
         print(f"hexdob-gcs fly: {summary['error']}", file=sys.stderr)
@@ -113,6 +113,11 @@ async def fly(args: argparse.Namespace, mission: Any) -> tuple[int, dict[str, An
                                "error": "", "log": args.log}
     t_wall0 = time.monotonic()
     try:
+        # Check the configs before anything starts (a SITL, a link): fail fast and clearly.
+        from hexdob_gcs.config import load_controller_config, load_vehicle_config
+
+        load_vehicle_config(args.vehicle_config)
+        load_controller_config(args.controller_config, override_tau=args.override_tau)
         if args.sitl is not None:
             code = await _fly_with_sitl(args, mission, summary)
         else:
@@ -158,6 +163,7 @@ async def _fly_with_sitl(args: argparse.Namespace, mission: Any, summary: dict[s
 async def _fly_url(args: argparse.Namespace, mission: Any, url: str, clock: str, summary: dict[str, Any]) -> int:
     from hexdob_gcs.api import FlightAborted, connect, run_mission
     from hexdob_gcs.link.base import CommandDenied, ConnectTimeout, LinkError, UnsupportedUrl
+    from hexdob_gcs.schema import ConfigError
 
     summary["url"] = url
     summary["clock"] = clock
@@ -209,6 +215,9 @@ async def _fly_url(args: argparse.Namespace, mission: Any, url: str, clock: str,
     except LinkError as exc:
         summary["error"] = f"link error: {exc}"
         code = EXIT_CONNECT
+    except ConfigError as exc:
+        summary["error"] = f"config error: {exc}"
+        code = EXIT_CONFIG
     except ValueError as exc:  # unknown controller, tau below the bound, ...
         summary["error"] = f"bad argument: {exc}"
         code = EXIT_CONFIG
@@ -239,6 +248,8 @@ def format_summary(s: dict[str, Any]) -> str:
         si = s["sitl"]
         lines.append(f"SITL: wind {si['wind']}, seed {si['seed']}, "
                      f"{'lockstep' if si['lockstep'] else 'speed x' + str(si['speed'])}, {si['autopilot']}")
+    if not s.get("steps"):
+        return "\n".join([*lines, f"ERROR: {s['error']}" if s.get("error") else "no steps flown"])
     lines.append(f"{'#':>2} {'step':<14} {'dob':<4} {'dur s':>7} {'RMS m':>7} {'max m':>7} "
                  f"{'d^ mean n,e m/s2':>17} {'|d^|max':>8} {'d^ err':>7} {'tilt':>5}  status")
     for st in s.get("steps", []):
