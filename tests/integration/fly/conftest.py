@@ -18,7 +18,8 @@ from typing import Any
 import pytest
 
 REPO = Path(__file__).resolve().parents[3]
-FIGURES = Path(os.environ.get("HEXDOB_FLY_FIGURES", "/tmp/hexdob-fly-figures.jsonl"))
+# Set HEXDOB_FLY_FIGURES=/path/file.jsonl to collect the flights' figures (RMS, timing).
+FIGURES = os.environ.get("HEXDOB_FLY_FIGURES")
 
 
 def fly_cli(*args: str, timeout_s: float = 100.0) -> tuple[int, dict[str, Any], str]:
@@ -47,8 +48,10 @@ def step(summary: dict[str, Any], name: str) -> dict[str, Any]:
 
 
 def record_figure(**fields: Any) -> None:
-    """Append a line of figures (for the closing report; not an assertion)."""
-    with FIGURES.open("a", encoding="utf-8") as f:
+    """Append a line of figures (for reports; not an assertion) when HEXDOB_FLY_FIGURES is set."""
+    if not FIGURES:
+        return
+    with Path(FIGURES).open("a", encoding="utf-8") as f:
         f.write(json.dumps(fields) + "\n")
 
 
