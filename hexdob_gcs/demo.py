@@ -102,6 +102,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", default="dob", help="dob, dob-thesis, pid, …")
     parser.add_argument("--speed", type=float, default=1.0,
                         help="SITL clock speed-up (headless runs may use >1)")
+    parser.add_argument("--lockstep", action="store_true",
+                        help="SITL in lockstep: the plant steps once per target (CI, slow machines)")
     parser.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
                         help="the SITL's MAVLink face")
     parser.add_argument("--rate-hz", type=float, default=100.0)
@@ -114,9 +116,12 @@ def _backend(args: argparse.Namespace) -> Any:
     from hexdob_gcs.tui.live import LiveBackend
 
     sitl_kwargs: dict[str, Any] = {"wind": args.wind, "seed": args.seed, "speed": args.speed,
-                                   "autopilot": args.autopilot}
+                                   "autopilot": args.autopilot,
+                                   "lockstep": bool(getattr(args, "lockstep", False))}
+    # lockstep: the plant waits for our targets, so time is the vehicle's
+    clock = "vehicle" if sitl_kwargs["lockstep"] else "auto"
     return LiveBackend(backend=args.backend, controller=args.controller, rate_hz=args.rate_hz,
-                       sitl=sitl_kwargs, log_dir=args.log_dir)
+                       clock=clock, sitl=sitl_kwargs, log_dir=args.log_dir)
 
 
 def run_headless(args: argparse.Namespace) -> dict[str, Any]:

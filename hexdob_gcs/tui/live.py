@@ -67,7 +67,7 @@ def _mode_is_offboard(mode: FlightMode) -> bool:
 
 
 class LiveBackend:
-    """Fly one vehicle through :func:`hexdob_gcs.link.open_link` and a :class:`ControlLoop`.
+    """Fly one vehicle through :func:`hexdob_gcs.api.connect` (link + controller + loop).
 
     Parameters
     ----------
@@ -121,6 +121,7 @@ class LiveBackend:
         self.controller_config = controller_config
         self.history = TelemetryHistory(window_s=history_window_s)
         self.sitl: Any = None
+        self.vehicle: Any = None
         self.link: Any = None
         self.loop: Any = None
         self.controller: Any = None
@@ -171,10 +172,8 @@ class LiveBackend:
                 self._done.set_result(None)
 
     async def _main(self) -> None:
-        from hexdob_gcs.config import load_controller_config, load_vehicle_config
-        from hexdob_gcs.control.controller import make_controller
-        from hexdob_gcs.link import open_link
-        from hexdob_gcs.runner import ControlLoop
+        from hexdob_gcs.api import connect
+        from hexdob_gcs.config import load_controller_config
 
         self._aloop = asyncio.get_running_loop()
         self._stop = asyncio.Event()
@@ -190,21 +189,20 @@ class LiveBackend:
                     self.url = url
                     self._event(f"SITL started (wind {self.sitl_kwargs.get('wind', 'default')}): {url}")
                 self._activity = "connecting"
-                link = open_link(url, self.backend_name, autopilot=self.autopilot)
-                self.link = await stack.enter_async_context(link)
                 self._event(f"waiting for a vehicle on {url} ({self.backend_name})…")
-                await self.link.wait_vehicle(timeout_s=self.connect_timeout_s)
+                # the app's own connect(): link, controller and loop exactly as `fly` has them
+                self.vehicle = await stack.enter_async_context(connect(
+                    url, self.backend_name, self.controller_name, autopilot=self.autopilot,
+                    rate_hz=self.rate_hz, clock=self.clock, vehicle_config=self.vehicle_config,
+                    controller_config=self.controller_config, on_exit="hold",
+                    connect_timeout_s=self.connect_timeout_s))
+                self.link = self.vehicle.link
+                self.loop = self.vehicle.loop
+                self.controller = self.loop.controller
                 self.link.add_listener(self._on_link_event)
-                vcfg = load_vehicle_config(self.vehicle_config)
                 ccfg = load_controller_config(self.controller_config)
-                self.controller = make_controller(self.controller_name, vcfg, ccfg, 1.0 / self.rate_hz)
-                self.limits = Limits(ccfg.tilt_max_deg, ccfg.thrust_min_norm, ccfg.thrust_max_norm)
-                self.loop = ControlLoop(
-                    self.link, self.controller, rate_hz=self.rate_hz, clock=self.clock,
-                    tilt_max_deg=ccfg.tilt_max_deg, thrust_min=0.0, thrust_max=ccfg.thrust_max_norm,
-                )
+                self.limits = Limits(self.loop.tilt_max_deg, ccfg.thrust_min_norm, self.loop.thrust_max)
                 self.loop.add_sample_listener(self._on_sample)
-                loop_task = asyncio.create_task(self.loop.run(), name="control-loop")
                 # PX4 accepts OFFBOARD only while setpoints stream: be ready once they do
                 # (the loop first watches telemetry ~0.6 s to pick its clock)
                 await self.loop.wait_for(lambda s: s.target is not None, 10.0)
@@ -219,9 +217,9 @@ class LiveBackend:
             try:
                 await self._stop.wait()
             finally:
-                await self._shutdown(loop_task)
+                await self._shutdown()
 
-    async def _shutdown(self, loop_task: asyncio.Task[None]) -> None:
+    async def _shutdown(self) -> None:
         """Leave the vehicle in HOLD if it flies, stop the loop, close the log."""
         if self._flight_task is not None:
             self._flight_task.cancel()
@@ -232,11 +230,7 @@ class LiveBackend:
                 self._event("left the vehicle in HOLD")
             except Exception as exc:
                 self._event(f"could not switch to HOLD on exit: {exc}", 3)
-        self.loop.stop()
-        try:
-            await asyncio.wait_for(loop_task, 3.0)
-        except (TimeoutError, asyncio.CancelledError):
-            loop_task.cancel()
+        # connect()'s exit stops the loop; take the figures while it still runs
         self.final_stats = self.loop.stats()
         self._close_tlog()
 
@@ -380,15 +374,15 @@ class LiveBackend:
             text += f" ({st.text})"
         return ActionRefused(text)
 
-    async def _vehicle_cmd(self, aw: Awaitable[Any]) -> None:
+    async def _vehicle_cmd(self, aw: Awaitable[Any], timeout_s: float = 5.0) -> None:
         from hexdob_gcs.link.base import CommandDenied, LinkError
 
         try:
-            await asyncio.wait_for(aw, 5.0)
+            await asyncio.wait_for(aw, timeout_s)
         except CommandDenied as exc:
             raise self._refusal(exc) from None
         except TimeoutError:
-            raise self._refusal(TimeoutError("no answer from the vehicle within 5 s")) from None
+            raise self._refusal(TimeoutError(f"no answer from the vehicle within {timeout_s:g} s")) from None
         except LinkError as exc:
             raise self._refusal(exc) from None
 
@@ -450,16 +444,12 @@ class LiveBackend:
         yaw = frames.yaw_from_quat(state.q_wxyz)
         top = (start[0], start[1], start[2] - alt_m)
         self._home_ned_m = start
-        if not self.link.snapshot.status.armed:
-            await self._vehicle_cmd(self.link.arm())
+        if not self.loop.engaged:
+            self.loop.setpoint = Setpoint(start, yaw_rad=yaw)
+        # the app's own sequence (stream established, OFFBOARD, arm), reasons on refusal
+        await self._vehicle_cmd(self.vehicle.start_offboard(), timeout_s=15.0)
         self.loop.set_reference(LineReference(start, top, 1.0, TAKEOFF_CLIMB_M_S, yaw_rad=yaw))
         self.loop.engage()
-        try:
-            if not _mode_is_offboard(self.link.snapshot.status.mode):
-                await self._vehicle_cmd(self.link.set_mode(FlightMode.OFFBOARD))
-        except ActionRefused:
-            self.loop.disengage()
-            raise
         return top
 
     async def _wait_arrived_down(self, top: Vec3) -> None:
@@ -663,6 +653,14 @@ class LiveBackend:
             return
         await self._wait(lambda s: math.isfinite(s.t_s) and s.t_s - t0 >= duration_s,
                          duration_s * 3.0 + 30.0)
+
+    async def loop_stats(self) -> dict[str, Any]:
+        """``ControlLoop.stats()`` taken in the control thread (its deques grow there)."""
+
+        async def get() -> dict[str, Any]:
+            return dict(self.loop.stats())
+
+        return await self._call(get)
 
     # ---- the protocol ---------------------------------------------------------------
 
