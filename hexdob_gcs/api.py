@@ -418,7 +418,7 @@ class Vehicle:
         except BaseException as exc:
             self._end(False, str(exc) or type(exc).__name__)
             raise
-        self.loop.disengage()
+        self.loop.disengage(landed=True)
         self._end(True)
         if disarm:
             # idle for a moment so the motors spin down before the disarm

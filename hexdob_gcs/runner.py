@@ -54,7 +54,9 @@ Safety
   afterwards does not resume the stream until :meth:`ControlLoop.resume` is called.
 - While not :attr:`ControlLoop.engaged` (before arming, after landing) the loop streams a
   level, idle-thrust target: PX4 wants setpoints streaming before it accepts OFFBOARD,
-  and the controller's integrators must not wind up on the ground.
+  and the controller's integrators must not wind up on the ground. If the vehicle is
+  armed and not known to be on the ground (connecting to one in flight), the streamed
+  target is ``controller.hold_level`` (level, hover thrust) instead, never idle thrust.
 """
 
 from __future__ import annotations
@@ -75,6 +77,7 @@ from hexdob_gcs.link.base import TelemetryTimeout, VehicleLink
 from hexdob_gcs.types import (
     AttitudeTarget,
     ControlDiagnostics,
+    LandedState,
     Setpoint,
     VehicleState,
     WindTruth,
@@ -297,6 +300,7 @@ class ControlLoop:
         self._reference_t0: float | None = None
         self._engaged = False
         self._engage_pending = False
+        self._landed = False
         self._dob_request: bool | None = None
         self._listeners: list[Callable[[LoopSample], None]] = []
         self._stop = asyncio.Event()
@@ -346,11 +350,14 @@ class ControlLoop:
         """Start flying with the controller (reset first, so no ground wind-up)."""
         if not self._engaged:
             self._engage_pending = True
+            self._landed = False
 
-    def disengage(self) -> None:
-        """Go back to streaming the level idle target."""
+    def disengage(self, *, landed: bool = False) -> None:
+        """Go back to streaming the level target (``landed``: idle thrust, whatever the
+        vehicle's landed state says; used after a touchdown the app detected itself)."""
         self._engaged = False
         self._engage_pending = False
+        self._landed = landed
 
     def set_dob(self, enabled: bool) -> None:
         """Switch the DOB correction on/off at the next period (the controller is bumpless)."""
@@ -565,7 +572,7 @@ class ControlLoop:
         last_t = -math.inf
         deadline_t: float | None = None
         # A lockstep plant sends nothing until it receives a target: prime it.
-        await self._send_idle_or_hold(None)
+        await self._send_idle_or_hold(None, hold=self._vehicle_airborne())
         while not self._stop.is_set():
             age = self._telemetry_age()
             if self._watchdog is not Watchdog.OK or not math.isfinite(age):
@@ -656,7 +663,7 @@ class ControlLoop:
         if not math.isfinite(age):
             # Never had a state: keep priming (lockstep) at the control rate, idle only.
             if self._watchdog is Watchdog.OK:
-                await self._send_idle_or_hold(None)
+                await self._send_idle_or_hold(None, hold=self._vehicle_airborne())
             return
         if age > self.watchdog_stop_s:
             if self._watchdog is not Watchdog.STOPPED:
@@ -676,7 +683,7 @@ class ControlLoop:
                 log.warning("telemetry %.2f s old: freezing d_hat, commanding level hover", age)
                 self.controller.set_dob_frozen(True)
             if self._watchdog is Watchdog.HOLD:
-                target = await self._send_idle_or_hold(self._last_state, hold=self._engaged)
+                target = await self._send_idle_or_hold(self._last_state, hold=self._engaged or self._vehicle_airborne())
                 self._emit_watchdog_sample(age, target)
             else:
                 self._emit_watchdog_sample(age, None)
@@ -703,6 +710,13 @@ class ControlLoop:
         )
         self._c.periods += 1
         self._publish(sample)
+
+    def _vehicle_airborne(self) -> bool:
+        """Armed and not known to be on the ground: idle thrust would drop it."""
+        if self._landed:
+            return False
+        status = self.link.snapshot.status
+        return status.armed and status.landed_state is not LandedState.ON_GROUND
 
     async def _send_idle_or_hold(self, state: VehicleState | None, hold: bool = False) -> AttitudeTarget | None:
         if hold:
@@ -779,7 +793,7 @@ class ControlLoop:
         if not state_is_finite(state):
             self._c.bad_states += 1
             self._problem("state has a non-finite value: sending a level hold")
-            target = await self._send_idle_or_hold(self._last_state, hold=self._engaged)
+            target = await self._send_idle_or_hold(self._last_state, hold=self._engaged or self._vehicle_airborne())
             self._finish(state, self._setpoint, target, None, prev_period, arrival)
             return
         self._last_state = state
@@ -806,7 +820,7 @@ class ControlLoop:
             except Exception as exc:
                 self._problem(f"oracle feedforward rejected: {exc!r}")
         if not self._engaged:
-            target = await self._send_idle_or_hold(state)
+            target = await self._send_idle_or_hold(state, hold=self._vehicle_airborne())
             self._finish(state, setpoint, target, None, prev_period, arrival)
             return
         try:
