@@ -404,7 +404,11 @@ class SitlServer:
         clock = self.clock
         while True:
             now = time.monotonic()
-            clock.check_idle(self.t_s, now)
+            if clock.check_idle(self.t_s, now):
+                # a client that drives lockstep paused: worth knowing when a flight differs
+                self.counters["lockstep_idle_periods"] += 1
+                LOG.info("lockstep: no setpoint for %.2f s of wall time at t=%.3f s; free-running",
+                         clock.idle_s, self.t_s)
             if not clock.free_running:
                 # lockstep: setpoints drive; wake up to notice idleness
                 await asyncio.sleep(min(0.05, clock.idle_s / 4))
