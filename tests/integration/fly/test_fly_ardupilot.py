@@ -34,3 +34,24 @@ async def test_fly_ardupilot_guided_nogps_normalized_thrust(flyh: Any) -> None:
         flyh.record_figure(test="ardupilot", wind="steady-5", hold_rms_m=hold.rms_err_m)
         await vehicle.land()
         assert not vehicle.link.snapshot.status.armed
+
+
+@pytest.mark.parametrize(("on_exit", "mode_number"), [("hold", 5), ("land", 9)])
+async def test_fly_ardupilot_exit_leaves_loiter_or_land(on_exit: str, mode_number: int) -> None:
+    import asyncio
+
+    from hexdob_gcs.link import open_link
+    from hexdob_gcs.types import Heartbeat
+
+    sitl = SitlProcess(wind="calm", seed=2, lockstep=True, autopilot="ardupilot")
+    async with sitl:
+        assert sitl.gcs_url is not None
+        async with open_link(sitl.gcs_url) as gcs:
+            seen = asyncio.Event()
+            gcs.add_listener(lambda ev: seen.set() if isinstance(ev, Heartbeat) and ev.custom_mode == mode_number
+                             and ev.armed else None)
+            async with connect(sitl.client_url, clock="vehicle", on_exit=on_exit) as vehicle:
+                await vehicle.takeoff(1.0, settle_s=0.5)
+                await vehicle.hold(1.0)
+            # leaving the context while airborne hands the vehicle to LOITER / LAND
+            await asyncio.wait_for(seen.wait(), 5.0)
