@@ -90,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
         return 130
     code, summary = result
     if args.json:
-        print(json.dumps(summary, default=_json_default))
+        print(json.dumps(json_clean(summary), default=_json_default, allow_nan=False))
     elif summary.get("steps") or not summary.get("error"):
         print(format_summary(summary))
     if code != EXIT_OK and summary.get("error"):
@@ -99,9 +99,18 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _json_default(o: Any) -> Any:
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
     return str(o)
+
+
+def json_clean(o: Any) -> Any:
+    """Replace NaN/inf by ``None`` so the output is strict JSON."""
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: json_clean(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [json_clean(v) for v in o]
+    return o
 
 
 async def fly(args: argparse.Namespace, mission: Any) -> tuple[int, dict[str, Any]]:

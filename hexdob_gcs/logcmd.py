@@ -50,7 +50,9 @@ def run(args: argparse.Namespace) -> int:
         if args.json:
             import json
 
-            print(json.dumps(info, default=lambda o: None))
+            from hexdob_gcs.fly import json_clean
+
+            print(json.dumps(json_clean(info), allow_nan=False))
         else:
             print(format_info(info))
         return 0
