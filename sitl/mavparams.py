@@ -86,7 +86,11 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     # --- simulator (the plant); applied at run time where the plant allows it
     _p("SIM_ATT_DELAY", 0.1, 0.0, 1.0,
        "extra delay in the attitude-target path (s); read at start (--attitude-delay-s)"),
-    _p("SIM_WIND_ON", 1, 0, 1, "1: wind model active; 0: calm (applied at run time)", is_int=True),
+    _p("SIM_WIND_ON", 1, 0, 1, "1: the --wind model blows; 0: calm (applied at run time)", is_int=True),
+    _p("SIM_WIND_SPD", 0.0, 0.0, 40.0,
+       "extra uniform horizontal wind added to the --wind model at run time (m/s)"),
+    _p("SIM_WIND_DIR", 0.0, 0.0, 360.0,
+       "direction the extra wind comes FROM (deg, 0 = from the north; ArduPilot's convention)"),
     _p("SIM_LOCKSTEP_T", 0.01, 0.001, 0.1, "lockstep: sim time advanced per setpoint (s)"),
     _p("SIM_IDLE_T", 0.5, 0.05, 10.0, "lockstep: wall time without setpoints before free-running (s)"),
     _p("SIM_SPEED", 1.0, 0.01, 1000.0, "real-time factor of the free-running clock"),

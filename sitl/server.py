@@ -156,6 +156,7 @@ class SitlServer:
         self._wind_name = opts.wind
         self._calm = wind_mod.calm()
         self.plant = self._make_plant()
+        self._base_wind = self.plant.wind
         self._t_offset_s = 0.0
         self.params = ParamTable(self.face, {
             "SIM_ATT_DELAY": cfg.attitude.attitude_delay_s,
@@ -192,10 +193,9 @@ class SitlServer:
     def _reinit_plant(self) -> None:
         """Lockstep start on the ground: physics from config + seed, time kept monotonic."""
         self._t_offset_s += self.plant.t_s
-        wind_on = self.plant.wind is not self._calm
         self.plant = self._make_plant()
-        if not wind_on:
-            self.plant.wind = self._calm
+        self._base_wind = self.plant.wind
+        self._rebuild_wind()
         self.plant.set_armed(self.stack.armed)
         self._apply_delay()
         self.stack.reset_controllers()
@@ -206,6 +206,18 @@ class SitlServer:
             for name in link.next_s:
                 link.next_s[name] = self.t_s
         self.resets += 1
+
+    def _rebuild_wind(self) -> None:
+        """The plant's wind: the --wind model (or calm, SIM_WIND_ON = 0) plus SIM_WIND_SPD/DIR."""
+        base = self._base_wind if self.params["SIM_WIND_ON"] >= 0.5 else self._calm
+        spd = self.params["SIM_WIND_SPD"]
+        if spd > 0.0:
+            frm = math.radians(self.params["SIM_WIND_DIR"])
+            # the air moves away from where it comes from
+            extra = wind_mod.ConstantWind((-spd * math.cos(frm), -spd * math.sin(frm), 0.0), name="SIM_WIND")
+            self.plant.wind = wind_mod.CompositeWind([base, extra], name=f"{base.name}+SIM_WIND")
+        else:
+            self.plant.wind = base
 
     @property
     def t_s(self) -> float:
@@ -221,12 +233,8 @@ class SitlServer:
     def _param_changed(self, name: str, value: float) -> None:
         if name == "SIM_ATT_DELAY":
             self._apply_delay()
-        elif name == "SIM_WIND_ON":
-            if value < 0.5 and self.plant.wind is not self._calm:
-                self._saved_wind = self.plant.wind
-                self.plant.wind = self._calm
-            elif value >= 0.5 and self.plant.wind is self._calm:
-                self.plant.wind = getattr(self, "_saved_wind", self.plant.wind)
+        elif name in ("SIM_WIND_ON", "SIM_WIND_SPD", "SIM_WIND_DIR"):
+            self._rebuild_wind()
         elif name == "SIM_LOCKSTEP_T":
             self.clock.lockstep_period_s = value
         elif name == "SIM_IDLE_T":

@@ -124,3 +124,16 @@ async def test_sitl_lockstep_flight_is_deterministic_for_a_seed(mav_client) -> N
     assert a == b
     c = await _lockstep_flight(12, mav_client)
     assert c != a
+
+
+def test_sitl_wind_parameters_apply_at_run_time() -> None:
+    srv = SitlServer(api="udpout:127.0.0.1:9", gcs=None, wind="steady-5", seed=1)
+    srv.advance(0.1)
+    assert srv.plant.truth.wind_velocity_ned_m_s == pytest.approx((-5.0, 0.0, 0.0))
+    assert srv.params.set("SIM_WIND_SPD", 3.0)[0] and srv.params.set("SIM_WIND_DIR", 90.0)[0]
+    srv.advance(0.1)  # from the east: the air moves west (−y)
+    assert srv.plant.truth.wind_velocity_ned_m_s == pytest.approx((-5.0, -3.0, 0.0), abs=1e-9)
+    assert srv.params.set("SIM_WIND_ON", 0)[0]
+    srv.advance(0.1)
+    assert srv.plant.truth.wind_velocity_ned_m_s == pytest.approx((0.0, -3.0, 0.0), abs=1e-9)
+    assert not srv.params.set("SIM_WIND_SPD", float("nan"))[0]
