@@ -7,7 +7,8 @@
 - :class:`UdpLink` is an ``asyncio.DatagramProtocol`` carrying one codec. ``udpout:H:P``
   sends to a fixed peer from an ephemeral local port (PX4 SITL's layout: MAVSDK listens
   on the peer port); ``udpin:H:P`` binds ``H:P`` and learns the peer from the first packet
-  it receives (until then it has nobody to talk to and drops what it would send).
+  it receives (until then it has nobody to talk to and drops what it would send); a
+  different sender takes over once the peer has been silent for 3 s.
 - :func:`parse_url` accepts pymavlink-style ``udpin:H:P`` / ``udpout:H:P`` (and the
   ``udpin://H:P`` / ``udpout://H:P`` MAVSDK spelling, ``udp:`` = ``udpin:``).
 
@@ -20,6 +21,7 @@ import asyncio
 import errno
 import logging
 import socket
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -30,6 +32,7 @@ LOG = logging.getLogger("sitl.mavlink")
 
 SYSTEM_ID = 1
 COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1: MAVSDK finds no autopilot on another id
+PEER_SILENT_S = 3.0  # udpin: after this long without a packet from the peer, a new sender takes over
 
 MavMessage = Any  # pymavlink.dialects.v20.ardupilotmega.MAVLink_message (untyped library)
 
@@ -164,7 +167,7 @@ class UdpLink(asyncio.DatagramProtocol):
         self.transport: asyncio.DatagramTransport | None = None
         self.peer: tuple[str, int] | None = (url.host, url.port) if url.mode == "udpout" else None
         self.local: tuple[str, int] | None = None
-        self.last_rx_source: tuple[int, int] | None = None  # (system, component) of the last packet
+        self._peer_rx_mono_s = 0.0
 
     # asyncio callbacks
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
@@ -174,9 +177,15 @@ class UdpLink(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
         source = (str(addr[0]), int(addr[1]))
-        if self.url.mode == "udpin" and self.peer is None:
+        now = time.monotonic()
+        # learn the peer from its first packet; follow a new one only once the old peer
+        # has been silent for PEER_SILENT_S (a restarted client gets a new port)
+        if self.url.mode == "udpin" and source != self.peer and (
+                self.peer is None or now - self._peer_rx_mono_s > PEER_SILENT_S):
+            LOG.info("%s link: peer %s:%d learned from its packet", self.name, *source)
             self.peer = source
-            LOG.info("%s link: peer %s:%d learned from its first packet", self.name, *source)
+        if source == self.peer:
+            self._peer_rx_mono_s = now
         self.stats.peers_seen.add(source)
         for msg in self.codec.decode(data):
             try:
