@@ -158,7 +158,10 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of ``python -m sitl.bench_speed``."""
     parser = argparse.ArgumentParser(prog="python -m sitl.bench_speed", description=__doc__.split("\n")[0])
     add_arguments(parser)
-    return run(parser.parse_args(argv))
+    args = parser.parse_args(argv)
+    # The server registers its "with full MAVLink telemetry" row when imported.
+    import sitl.server  # noqa: F401
+    return run(args)
 
 
 if __name__ == "__main__":
