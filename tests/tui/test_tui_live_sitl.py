@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from textual.widgets import Input
 
 from hexdob_gcs.tui.app import ConsoleApp, refresh_stats
 from hexdob_gcs.tui.live import LiveBackend
@@ -117,7 +118,10 @@ async def test_tui_live_refusals_say_why(tmp_path: Path, wait_for: Callable[...,
             # a broken mission file: refused with the step and the field
             await pilot.press("m")
             await pilot.pause()
-            await pilot.press(*str(bad), "enter")
+            # type by setting the field: each pilot key press waits for the process to go
+            # idle, which a lockstep loop in the same process never does (≈2 s per key)
+            app.screen.query_one(Input).value = str(bad)
+            await pilot.press("enter")
             await wait_until(pilot, lambda: "mission refused" in _log(app), 10, "mission refusal")
             assert "step 2 (goto).position_ned_m" in _log(app)
             # log start/stop writes a .tlog
