@@ -12,7 +12,9 @@ A :class:`Trace` holds one sample per control period, stamped with vehicle time
   truth); ``None`` for a controller without a DOB;
 - ``settle_s``: time for d̂ to come and stay within 10 % of a step (its error's RMS
   over a 0.5 s window, see :func:`settling_time`); the worst over the steps found, ``None`` when there is no step
-  or no DOB, ``inf`` when d̂ never settled;
+  or no DOB, ``inf`` when d̂ never settled; ``settle_transient_s``: the same for the
+  restarted observer against the running one (the transient alone, without the
+  tracking lag of fast disturbances);
 - ``tilt_max_deg`` (commanded), ``tilt_actual_max_deg`` (flown), ``thrust_max_norm``,
   ``thrust_min_norm``; ``saturated`` when the tilt or thrust limit clamped the command in
   any sample after ``warmup_s``, and the fraction of such samples.
@@ -121,6 +123,7 @@ class RunMetrics:
     dhat_rms_err_m_s2: float | None
     d_true_rms_m_s2: float
     settle_s: float | None
+    settle_transient_s: float | None
     n_steps: int
     tilt_max_deg: float
     tilt_actual_max_deg: float
@@ -232,6 +235,7 @@ def compute_metrics(tr: Trace, warmup_s: float, has_dob: bool) -> RunMetrics:
 
     dhat_rms: float | None = None
     settle: float | None = None
+    settle_tr: float | None = None
     n_steps = 0
     if has_dob and tr.dob_on[win].any():
         sel = win & tr.dob_on
@@ -245,6 +249,10 @@ def compute_metrics(tr: Trace, warmup_s: float, has_dob: bool) -> RunMetrics:
             if ok.any():
                 err0 = tr.d_hat0_m_s2[ok] - tr.d_true_m_s2[ok]
                 times.append(settling_time(tr.t_s[ok], err0, float(tr.t_s[ok][0]), t_last, size0))
+                # the restart's transient alone: against the running observer (same
+                # inputs), so the tracking lag of fast disturbances does not count
+                err_tr = tr.d_hat0_m_s2[ok] - tr.d_hat_m_s2[ok]
+                settle_tr = settling_time(tr.t_s[ok], err_tr, float(tr.t_s[ok][0]), t_last, size0)
         # 2. the DOB switched on during the record (Fig. 7.2 flight), and held steps
         on = rec & tr.dob_on
         events: list[tuple[float, float]] = []
@@ -269,6 +277,7 @@ def compute_metrics(tr: Trace, warmup_s: float, has_dob: bool) -> RunMetrics:
         dhat_rms_err_m_s2=dhat_rms,
         d_true_rms_m_s2=_rms(np.linalg.norm(tr.d_true_m_s2[win], axis=1)),
         settle_s=settle,
+        settle_transient_s=settle_tr,
         n_steps=n_steps,
         tilt_max_deg=float(np.max(tr.tilt_cmd_deg[win])),
         tilt_actual_max_deg=float(np.max(tr.tilt_actual_deg[win])),

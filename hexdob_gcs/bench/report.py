@@ -20,6 +20,7 @@ JSON schema (``hexdob-gcs-bench/1``), one object::
          "d_true_rms_m_s2": 3.1,              # RMS ‖d_true‖, for scale
          "settle_s": 0.8 | null,              # worst d̂ settling to 10 % of a step
          "settle_ok": true | false | null,    # null: no step/no DOB; false: never settled
+         "settle_transient_s": 0.5 | null,    # restarted vs running observer (transient only)
          "n_steps": 1,
          "tilt_max_deg": 21.0, "tilt_actual_max_deg": 20.5,
          "thrust_max_norm": 0.6, "thrust_min_norm": 0.3,
@@ -81,7 +82,7 @@ def run_record(scenario: str, controller: str, seed: int, metrics: dict[str, Any
         "metric": "track_mean_3d" if tracking else "rms_xy",
     }
     keys = ("rms_xy_m", "max_xy_m", "track_mean_3d_m", "dhat_rms_err_m_s2", "d_true_rms_m_s2",
-            "settle_s", "n_steps", "tilt_max_deg", "tilt_actual_max_deg", "thrust_max_norm",
+            "settle_s", "settle_transient_s", "n_steps", "tilt_max_deg", "tilt_actual_max_deg", "thrust_max_norm",
             "thrust_min_norm", "saturated", "saturated_frac", "samples")
     m = metrics or {}
     for k in keys:
@@ -131,6 +132,7 @@ def summarize(runs: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
             "dhat_rms_err_m_s2": _mean(vals("dhat_rms_err_m_s2")),
             "settle_s": settle,
             "settle_ok": None if not settles else all(r["settle_ok"] for r in settles),
+            "settle_transient_s": max(vals("settle_transient_s"), default=None),
             "tilt_max_deg": max(vals("tilt_max_deg"), default=None),
             "thrust_max_norm": max(vals("thrust_max_norm"), default=None),
             "saturated": any(bool(r["saturated"]) for r in ok),

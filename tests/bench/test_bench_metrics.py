@@ -55,6 +55,7 @@ def test_settling_of_a_first_order_estimate() -> None:
     tr.d_hat0_m_s2 = dh0
     m = compute_metrics(tr, warmup_s=5.0, has_dob=True)
     assert m.settle_s == pytest.approx(tau * math.log(10), abs=0.15)
+    assert m.settle_transient_s == pytest.approx(m.settle_s)  # running d̂ = d here
     assert m.n_steps == 1
     # raw norm (no smoothing): the closed form
     assert settling_time(t, dh0 - d, 0.0, 20.0, 5.0, smooth_s=0.0) == pytest.approx(tau * math.log(10), abs=2e-3)
