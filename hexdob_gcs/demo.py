@@ -13,6 +13,7 @@ estimate against the SITL's true disturbance, and the control loop's timing.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import sys
@@ -112,21 +113,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--log-dir", default=".", help="where the console's log key writes")
 
 
-def _backend(args: argparse.Namespace) -> Any:
-    from hexdob_gcs.tui.live import LiveBackend
-
+def _live_kwargs(args: argparse.Namespace) -> dict[str, Any]:
     sitl_kwargs: dict[str, Any] = {"wind": args.wind, "seed": args.seed, "speed": args.speed,
                                    "autopilot": args.autopilot,
                                    "lockstep": bool(getattr(args, "lockstep", False))}
     # lockstep: the plant waits for our targets, so time is the vehicle's
     clock = "vehicle" if sitl_kwargs["lockstep"] else "auto"
-    return LiveBackend(backend=args.backend, controller=args.controller, rate_hz=args.rate_hz,
-                       clock=clock, sitl=sitl_kwargs, log_dir=args.log_dir)
+    return {"backend": args.backend, "controller": args.controller, "rate_hz": args.rate_hz,
+            "clock": clock, "sitl": sitl_kwargs, "log_dir": args.log_dir}
 
 
 def run_headless(args: argparse.Namespace) -> dict[str, Any]:
     """Take off, hold DOB on, hold DOB off, land; return the summary (also for tests)."""
-    backend = _backend(args)
+    from hexdob_gcs.tui.live import LiveBackend
+
+    backend = LiveBackend(**_live_kwargs(args))
     duration = 40.0 if args.duration_s is None else float(args.duration_s)
     if duration <= 2 * SETTLE_S:
         raise SystemExit(f"hexdob-gcs demo: --duration-s {duration:g} too short; use > {2 * SETTLE_S:g} s")
@@ -144,7 +145,7 @@ def run_headless(args: argparse.Namespace) -> dict[str, Any]:
         phase_s = duration / len(phases)
         for name, dob in phases:
             if dob is not None:
-                backend.call_blocking(lambda dob=dob: backend._a_set_dob(dob), timeout_s=10.0)
+                backend.call_blocking(functools.partial(backend._a_set_dob, dob), timeout_s=10.0)
             collector.start(name)
             backend.call_blocking(lambda: backend._hold_for(phase_s), timeout_s=timeout)
             collector.stop()
@@ -197,8 +198,10 @@ def run(args: argparse.Namespace) -> int:
         return 0
 
     from hexdob_gcs.tui.app import ConsoleApp
+    from hexdob_gcs.tui.proc import ProcessBackend
 
-    backend = _backend(args)
+    # the SITL, the link and the control loop live in a child process (see tui/proc.py)
+    backend = ProcessBackend(publish_hz=args.refresh_hz, **_live_kwargs(args))
     app = ConsoleApp(backend, refresh_hz=args.refresh_hz, takeoff_alt_m=args.alt_m,
                      autostart="takeoff", duration_s=args.duration_s)
     code = app.run()

@@ -327,10 +327,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hexdob_gcs.tui.live import LiveBackend
+    from hexdob_gcs.tui.proc import ProcessBackend
 
-    backend = LiveBackend(
-        args.connect,
+    # the link and the control loop run in their own process: the screen cannot delay them
+    backend = ProcessBackend(
+        publish_hz=args.refresh_hz,
+        url=args.connect,
         backend=args.backend,
         controller=args.controller,
         autopilot=args.autopilot,
