@@ -495,6 +495,7 @@ class LiveBackend:
         await self._wait(lambda s: self.link.snapshot.status.landed_state == LandedState.ON_GROUND
                          or not self.link.snapshot.status.armed, 120.0)
         self.loop.disengage()
+        await self._hold_for(1.0)  # let the autopilot's own land detector agree first
         # the vehicle's own touchdown detector may lag the landed state by a moment (and
         # PX4 auto-disarms after COM_DISARM_LAND): retry a few times, paced at 1 s
         for _ in range(5):

@@ -182,7 +182,14 @@ class ProcessBackend:
         self._ready = loop.create_future()
         self._proc = ctx.Process(target=_child_main, args=(child, self.live_kwargs, self.publish_hz),
                                  name="hexdob-control", daemon=True)
-        self._proc.start()
+        # Textual swaps sys.stdout/stderr for objects without a real file descriptor;
+        # multiprocessing hands stderr's fd to its helper processes: give it the real ones
+        saved = sys.stdout, sys.stderr
+        sys.stdout, sys.stderr = sys.__stdout__, sys.__stderr__
+        try:
+            self._proc.start()
+        finally:
+            sys.stdout, sys.stderr = saved
         child.close()
         self._reader = threading.Thread(target=self._read, args=(loop,), name="hexdob-view-reader",
                                         daemon=True)

@@ -16,7 +16,11 @@ HEADLESS = [
     "hexdob_gcs.tlog",
     "hexdob_gcs.fly",
     "sitl",
-    "hexdob_gcs.tui.backend",  # the console's data side is headless too
+    # the console's data side and its control process are headless too
+    "hexdob_gcs.tui.backend",
+    "hexdob_gcs.tui.live",
+    "hexdob_gcs.tui.proc",
+    "hexdob_gcs.demo",
 ]
 
 
@@ -37,6 +41,7 @@ def _submodules(pkg: str) -> list[str]:
 
 def test_tui_headless_modules_do_not_import_textual() -> None:
     mods = [m for pkg in HEADLESS for m in _submodules(pkg)]
+    assert "hexdob_gcs.runner" in mods and "sitl.server" in mods
     code = (
         "import importlib, json, sys\n"
         f"mods = {mods!r}\n"

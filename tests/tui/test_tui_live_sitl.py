@@ -136,3 +136,31 @@ async def test_tui_live_refusals_say_why(tmp_path: Path, wait_for: Callable[...,
             await wait_until(pilot, lambda: "disarm refused: already disarmed" in _log(app), 10, "disarm refusal")
     finally:
         await backend.close()
+
+
+@pytest.mark.timeout(180)
+async def test_tui_process_backend_takeoff_and_land(wait_for: Callable[..., Any]) -> None:
+    """What `console`/`demo` run: the loop in a child process, the screen fed by views."""
+    from hexdob_gcs.tui.proc import ProcessBackend
+
+    wait_until = wait_for
+    backend = ProcessBackend(sitl={"wind": "steady-5", "seed": 2, "lockstep": True}, clock="vehicle")
+    app = ConsoleApp(backend, refresh_hz=10.0)
+    try:
+        async with app.run_test(size=(80, 24)) as pilot:
+            await wait_until(pilot, lambda: app.backend_ready, 60, "the control process")
+            await pilot.press("t")
+            await wait_until(pilot, lambda: app.view.activity == "holding", 90, "take-off")
+            v = app.view
+            assert v.status.armed and v.position_ned_m is not None
+            assert abs(v.position_ned_m[2] + 2.0) < 0.25
+            assert "OFFBOARD" in _text(app, LinkPanel)
+            assert len(v.history.t_s) > 10 and v.diag is not None and v.dob.enabled
+            await pilot.press("l")
+            await wait_until(pilot, lambda: app.view.activity == "landed", 90, "landing")
+            assert not app.view.status.armed
+            await pilot.press("q")
+            await wait_until(pilot, lambda: bool(backend.exit_report()), 30, "the exit report")
+            assert "targets sent" in backend.exit_report()[0]
+    finally:
+        await backend.close()
