@@ -136,7 +136,7 @@ class PositionPanel(ViewPanel):
             row("sp ", sp, "dim"),
             Text.assemble("err", *(fmt(x, "+.2f", 7) for x in (err or (math.nan,) * 3)),
                           style="bold" if horiz > 0.5 else ""),
-            Text.assemble(activity, f"  |e| {fmt(horiz, '.2f')} m"),
+            activity + Text(f"  |e| {fmt(horiz, '.2f')} m") if activity.cell_len + 13 <= width else activity,
         ]
 
 
