@@ -13,6 +13,10 @@ Layout (80×24 and up)::
 
 The screen polls :meth:`ConsoleBackend.view` on a fixed timer (``--refresh-hz``,
 default 10 Hz), so however fast telemetry comes, the UI does a bounded amount of work.
+``console`` and ``demo`` run the link and the control loop in a child process
+(:mod:`hexdob_gcs.tui.proc`): with the loop in a thread of this process, rendering showed
+as control-loop stalls of 100 ms on a busy 2-core machine; in its own process the loop's
+jitter is the same with and without the screen.
 Actions run as workers: the screen stays live while the vehicle answers, and every
 refusal is logged with its reason.
 """
