@@ -19,6 +19,10 @@ import logging
 import signal
 import sys
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from sitl.server import SitlServer
 
 from sitl.clock import __doc__ as CLOCK_DOC
 
@@ -60,6 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="extra delay of the offboard attitude path (s; default from the config, 0.1)")
     p.add_argument("--duration-s", type=float, default=None,
                    help="exit after this much simulated time (s)")
+    p.add_argument("--exit-with-parent", action="store_true",
+                   help="exit when the process that started this one goes away (launchers use it, "
+                        "so a killed test or app never leaves a SITL running)")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return p
 
@@ -103,7 +110,25 @@ async def _serve(args: argparse.Namespace) -> int:
             loop.add_signal_handler(sig, server.stop)
     sys.stdout.write(json.dumps(info) + "\n")
     sys.stdout.flush()
-    return await server.run()
+    watch = asyncio.create_task(_watch_parent(server)) if args.exit_with_parent else None
+    try:
+        return await server.run()
+    finally:
+        if watch is not None:
+            watch.cancel()
+
+
+async def _watch_parent(server: SitlServer) -> None:
+    """Stop the server once the parent is gone (re-parented to init or a subreaper)."""
+    import os
+
+    parent = os.getppid()
+    while True:
+        await asyncio.sleep(0.5)
+        if os.getppid() != parent:
+            logging.getLogger("sitl").warning("parent process %d is gone: stopping", parent)
+            server.stop()
+            return
 
 
 def main(argv: Sequence[str] | None = None) -> int:

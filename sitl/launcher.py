@@ -64,7 +64,7 @@ class SitlProcess:
         args = ["--api", f"udpout:{host}:{self.api_port}",
                 "--gcs", f"udpout:{host}:{self.gcs_port}" if gcs else "none",
                 "--wind", wind, "--seed", str(seed), "--speed", repr(float(speed)),
-                "--autopilot", autopilot]
+                "--autopilot", autopilot, "--exit-with-parent"]
         if lockstep:
             args.append("--lockstep")
         self.args = [*args, *extra_args]
