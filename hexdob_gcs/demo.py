@@ -207,4 +207,6 @@ def run(args: argparse.Namespace) -> int:
     code = app.run()
     for line in backend.exit_report():
         print(line)
+    if app.failure:
+        print(f"hexdob-gcs demo: {app.failure}", file=sys.stderr)
     return int(code or 0)

@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import sys
 import time
 from collections import deque
 from collections.abc import Awaitable, Callable
@@ -130,6 +131,7 @@ class ConsoleApp(App[int]):
         self.refresh_count = 0
         self.refresh_times_s: deque[float] = deque(maxlen=200)  # monotonic, for tests
         self.outcomes: list[ActionOutcome] = []
+        self.failure: str | None = None  # why the backend could not start, if it could not
         self._log_events: deque[ConsoleEvent] = deque(maxlen=1000)
         self._log_handler = _PanelLogHandler(self._log_events)
         self._saved_handlers: list[logging.Handler] = []
@@ -213,6 +215,7 @@ class ConsoleApp(App[int]):
         self.refresh_view()
 
     def on_backend_failed(self, message: BackendFailed) -> None:
+        self.failure = message.reason
         self.log_line(f"✗ backend: {message.reason}", 2)
 
     # ---- actions ------------------------------------------------------------------
@@ -299,7 +302,7 @@ class ConsoleApp(App[int]):
             await self.backend.close()
         finally:
             self._restore_logging()
-            self.exit(0)
+            self.exit(1 if self.failure else 0)
 
 
 def refresh_stats(app: ConsoleApp) -> dict[str, float]:
@@ -347,4 +350,6 @@ def run(args: argparse.Namespace) -> int:
     code = app.run()
     for line in backend.exit_report():
         print(line)
+    if app.failure:
+        print(f"hexdob-gcs console: {app.failure}", file=sys.stderr)
     return int(code or 0)
