@@ -118,7 +118,7 @@ def _live_kwargs(args: argparse.Namespace) -> dict[str, Any]:
                                    "autopilot": args.autopilot,
                                    "lockstep": bool(getattr(args, "lockstep", False))}
     # lockstep: the plant waits for our targets, so time is the vehicle's
-    clock = "vehicle" if sitl_kwargs["lockstep"] else "auto"
+    clock = "lockstep" if sitl_kwargs["lockstep"] else "auto"
     return {"backend": args.backend, "controller": args.controller, "rate_hz": args.rate_hz,
             "clock": clock, "sitl": sitl_kwargs, "log_dir": args.log_dir}
 

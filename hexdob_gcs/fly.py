@@ -60,8 +60,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller-config", metavar="FILE", default=None)
     p.add_argument("--override-tau", action="store_true", help="accept a q_tau_s below the stability bound")
     p.add_argument("--rate", type=float, default=None, metavar="HZ", help="control rate (default from the controller config)")
-    p.add_argument("--clock", choices=("auto", "vehicle", "monotonic"), default=None,
-                   help="loop clock (default: vehicle with --sitl, else auto)")
+    p.add_argument("--clock", choices=("auto", "vehicle", "lockstep", "monotonic"), default=None,
+                   help="loop clock (default: lockstep or vehicle with --sitl, else auto)")
     p.add_argument("--on-exit", choices=("hold", "land", "none"), default=None,
                    help="mode a still-flying vehicle is left in (default: the mission's on_exit)")
     p.add_argument("--timeout", type=float, default=10.0, metavar="S", help="wait this long for the vehicle (s)")
@@ -153,7 +153,7 @@ async def _fly_with_sitl(args: argparse.Namespace, mission: Any, summary: dict[s
                               autopilot=autopilot, extra_args=list(args.sitl_arg))
         async with sitl_cm as sitl:
             url = sitl.mavsdk_url if args.backend == "mavsdk" else sitl.client_url
-            clock = args.clock or "vehicle"
+            clock = args.clock or ("lockstep" if lockstep else "vehicle")
             if args.rate is None and not lockstep:
                 # On a free-running clock the loop runs once per telemetry state, which the
                 # SITL sends at 50 Hz of its time: build the controller for that period so

@@ -17,6 +17,18 @@ Clocks
     next deadline on the *vehicle's* time grid (``t0 + k / rate_hz``), computes, sends.
     In lockstep every target sent advances the plant by one period, so the pair
     "state in, target out" is the whole clock; the flight takes as long as the CPU needs.
+``clock="lockstep"``
+    ``vehicle`` for a lockstep plant, with one more rule: **one target per answered
+    state**. Every target a lockstep plant receives advances it one period, so a second
+    target for the same state (a re-send during a mere CPU stall, a watchdog hold) would
+    leave two targets circulating: from then on the controller acts on a state one period
+    older than the plant it commands, and each further stall adds a period of delay until
+    the DOB loop goes unstable. So a target goes out only once a state newer than the one
+    the previous target answered has arrived, or after :data:`LOCKSTEP_LOST_S` of wall
+    time without one (the datagram really was lost). Before its first target the loop
+    drains: one idle (or, airborne, hold) target switches the plant to lockstep, then it
+    waits until telemetry falls silent, so states the plant streamed while free-running
+    cannot draw extra targets.
 ``clock="monotonic"``
     Against hardware or a real-time SITL. Deadlines on ``time.monotonic`` at
     ``t0 + k / rate_hz`` (absolute, so sleeps never accumulate drift); each period uses
@@ -25,7 +37,7 @@ Clocks
 ``clock="auto"``
     While the vehicle is disarmed, first probes for lockstep: five level, idle-thrust
     targets, each answered within 15 ms by a state exactly one (equal) period later,
-    and then silence for 60 ms without a target, select ``vehicle``. Otherwise it watches telemetry for up to 0.6 s: no state at all
+    and then silence for 60 ms without a target, select ``lockstep``. Otherwise it watches telemetry for up to 0.6 s: no state at all
     or vehicle time running more than 20 % off wall time selects ``vehicle``, else
     ``monotonic``.
 
@@ -85,7 +97,10 @@ from hexdob_gcs.types import (
 
 log = logging.getLogger(__name__)
 
-CLOCKS = ("auto", "vehicle", "monotonic")
+CLOCKS = ("auto", "vehicle", "lockstep", "monotonic")
+
+#: Lockstep: wall time without a new state after which a target may be sent again (s).
+LOCKSTEP_LOST_S = 2.0
 MAX_RATE_HZ = 250.0
 MIN_RATE_HZ = 10.0
 
@@ -223,6 +238,7 @@ class _Counters:
     watchdog_hold_events: int = 0
     watchdog_stop_events: int = 0
     loop_stalls: int = 0
+    lockstep_resends_suppressed: int = 0
     last_problem: str = ""
     periods_s: deque[float] = field(default_factory=lambda: deque(maxlen=20000))
     latencies_s: deque[float] = field(default_factory=lambda: deque(maxlen=20000))
@@ -241,7 +257,7 @@ class ControlLoop:
     rate_hz
         Control rate, 10..250 Hz (default 100).
     clock
-        ``"auto"``, ``"vehicle"`` or ``"monotonic"``.
+        ``"auto"``, ``"vehicle"``, ``"lockstep"`` or ``"monotonic"``.
     watchdog_hold_s, watchdog_stop_s
         Telemetry age (s) at which the loop freezes the DOB and levels, and at which it
         stops sending.
@@ -311,6 +327,7 @@ class ControlLoop:
         self._last_send_mono = math.nan
         self._last_target: AttitudeTarget | None = None
         self._c = _Counters()
+        self._sent_for_t = -math.inf  # lockstep: vehicle time of the state the last target answered
         self._started_mono = math.nan
         self._first_t_s = math.nan
         self.last_sample: LoopSample | None = None
@@ -442,6 +459,7 @@ class ControlLoop:
             "watchdog_hold_events": c.watchdog_hold_events,
             "watchdog_stop_events": c.watchdog_stop_events,
             "loop_stalls": c.loop_stalls,
+            "lockstep_resends_suppressed": c.lockstep_resends_suppressed,
             "watchdog": self._watchdog.name,
             "last_problem": c.last_problem,
             "period_ms": period,
@@ -465,7 +483,7 @@ class ControlLoop:
             log.info("control loop: %s clock at %.0f Hz", self.clock, self.rate_hz)
             supervisor = asyncio.create_task(self._supervise(), name="control-loop-supervisor")
             try:
-                if self.clock == "vehicle":
+                if self.clock in ("vehicle", "lockstep"):
                     await self._run_vehicle_clock()
                 else:
                     await self._run_monotonic_clock()
@@ -508,7 +526,7 @@ class ControlLoop:
         if self.clock_requested != "auto":
             return self.clock_requested
         if not self.link.snapshot.status.armed and await self._probe_lockstep():
-            return "vehicle"
+            return "lockstep"
         t_end = time.monotonic() + 0.6
         first: tuple[float, float] | None = None
         last: tuple[float, float] | None = None
@@ -571,6 +589,8 @@ class ControlLoop:
         period = self.period_s
         last_t = -math.inf
         deadline_t: float | None = None
+        if self.clock == "lockstep":
+            await self._drain_lockstep()
         # A lockstep plant sends nothing until it receives a target: prime it.
         await self._send_idle_or_hold(None, hold=self._vehicle_airborne())
         while not self._stop.is_set():
@@ -609,6 +629,20 @@ class ControlLoop:
             dt = state.t_s - last_t if math.isfinite(last_t) else period
             last_t = state.t_s
             await self._period(state, dt_s=min(max(dt, 0.25 * period), 10.0 * period))
+
+    async def _drain_lockstep(self, quiet_s: float = 0.1, max_s: float = 3.0) -> None:
+        """Switch the plant to lockstep and wait until its free-running stream is silent."""
+        await self._send_idle_or_hold(None, hold=self._vehicle_airborne())
+        snap = self.link.snapshot.state
+        last = snap.t_s if snap is not None else -math.inf
+        t_end = time.monotonic() + max_s
+        while time.monotonic() < t_end and not self._stop.is_set():
+            try:
+                last = (await self.link.next_state(last, timeout_s=quiet_s)).t_s
+            except TelemetryTimeout:
+                break
+        # The priming target that follows is the one target in flight.
+        self._sent_for_t = -math.inf
 
     async def _run_monotonic_clock(self) -> None:
         """Absolute monotonic deadlines; each period uses the latest state."""
@@ -749,6 +783,14 @@ class ControlLoop:
     async def _send(self, target: AttitudeTarget, state: VehicleState | None, arrival_mono: float) -> bool:
         if self._watchdog is Watchdog.STOPPED:
             return False  # latched: the vehicle's failsafe is in charge
+        if self.clock == "lockstep":
+            latest = self.link.snapshot.state
+            t_latest = latest.t_s if latest is not None else -math.inf
+            if (math.isfinite(self._sent_for_t) and t_latest <= self._sent_for_t
+                    and time.monotonic() - self._last_send_mono < LOCKSTEP_LOST_S):
+                self._c.lockstep_resends_suppressed += 1
+                return False  # the plant has not answered the last target yet
+            self._sent_for_t = t_latest
         try:
             await self.link.send_attitude_target(target)
         except Exception as exc:

@@ -82,7 +82,7 @@ class LiveBackend:
     rate_hz : float
         Control rate (Hz).
     clock : str
-        ``ControlLoop`` clock (``"auto"``, ``"vehicle"``, ``"monotonic"``).
+        ``ControlLoop`` clock (``"auto"``, ``"vehicle"``, ``"lockstep"``, ``"monotonic"``).
     sitl : dict | None
         Keyword arguments for :class:`sitl.launcher.SitlProcess`: start the bundled SITL
         in the control thread and connect to it (the demo).

@@ -18,7 +18,7 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 
 def _backend(wind: str = "thesis-sines", seed: int = 3, **kw: object) -> LiveBackend:
-    return LiveBackend(sitl={"wind": wind, "seed": seed, "lockstep": True}, clock="vehicle", **kw)
+    return LiveBackend(sitl={"wind": wind, "seed": seed, "lockstep": True}, clock="lockstep", **kw)
 
 
 def _text(app: ConsoleApp, cls: type) -> str:
@@ -144,7 +144,7 @@ async def test_tui_process_backend_takeoff_and_land(wait_for: Callable[..., Any]
     from hexdob_gcs.tui.proc import ProcessBackend
 
     wait_until = wait_for
-    backend = ProcessBackend(sitl={"wind": "steady-5", "seed": 2, "lockstep": True}, clock="vehicle")
+    backend = ProcessBackend(sitl={"wind": "steady-5", "seed": 2, "lockstep": True}, clock="lockstep")
     app = ConsoleApp(backend, refresh_hz=10.0)
     try:
         async with app.run_test(size=(80, 24)) as pilot:

@@ -23,7 +23,7 @@ async def test_fly_api_readme_example(flyh: Any) -> None:
             await vehicle.takeoff(2.0)
             await vehicle.hold(30)
         # ------------------------
-        assert vehicle.loop.clock == "vehicle"  # auto found the lockstep SITL
+        assert vehicle.loop.clock == "lockstep"  # auto found the lockstep SITL
         hold = vehicle.steps[-1]
         assert hold.completed and hold.duration_s == pytest.approx(30.0, abs=0.05)
         assert hold.rms_err_m < 0.4
@@ -47,7 +47,7 @@ async def test_fly_api_auto_clock_free_running_is_monotonic(rate_hz: float) -> N
 
 async def test_fly_api_dob_toggle_is_bumpless() -> None:
     sitl = SitlProcess(wind="thesis-sines", seed=3, lockstep=True)
-    async with sitl, connect(sitl.client_url, clock="vehicle") as vehicle:
+    async with sitl, connect(sitl.client_url, clock="lockstep") as vehicle:
         await vehicle.takeoff(1.5, settle_s=3.0)
         samples: list[LoopSample] = []
         vehicle.loop.add_sample_listener(samples.append)

@@ -18,7 +18,7 @@ GUID_OPTIONS_THRUST = 8
 
 async def test_fly_ardupilot_guided_nogps_normalized_thrust(flyh: Any) -> None:
     sitl = SitlProcess(wind="steady-5", seed=2, lockstep=True, autopilot="ardupilot")
-    async with sitl, connect(sitl.client_url, clock="vehicle", on_exit="land") as vehicle:
+    async with sitl, connect(sitl.client_url, clock="lockstep", on_exit="land") as vehicle:
         link: Any = vehicle.link
         assert link.autopilot is Autopilot.ARDUPILOT  # detected from the heartbeat
         await vehicle.takeoff(1.5, settle_s=2.0)
@@ -50,7 +50,7 @@ async def test_fly_ardupilot_exit_leaves_loiter_or_land(on_exit: str, mode_numbe
             seen = asyncio.Event()
             gcs.add_listener(lambda ev: seen.set() if isinstance(ev, Heartbeat) and ev.custom_mode == mode_number
                              and ev.armed else None)
-            async with connect(sitl.client_url, clock="vehicle", on_exit=on_exit) as vehicle:
+            async with connect(sitl.client_url, clock="lockstep", on_exit=on_exit) as vehicle:
                 await vehicle.takeoff(1.0, settle_s=0.5)
                 await vehicle.hold(1.0)
             # leaving the context while airborne hands the vehicle to LOITER / LAND

@@ -52,7 +52,7 @@ def test_fly_cli_mission_error_names_step_and_field(flyh: Any, tmp_path: Path) -
 
 async def test_fly_vehicle_refusal_carries_the_reason() -> None:
     sitl = SitlProcess(wind="calm", seed=1, lockstep=True)
-    async with sitl, connect(sitl.client_url, clock="vehicle") as vehicle:
+    async with sitl, connect(sitl.client_url, clock="lockstep") as vehicle:
         with pytest.raises(CommandDenied) as ei:
             await vehicle.link.set_mode(FlightMode.POSCTL)  # the SITL has no RC: refused
         assert ei.value.result == 2

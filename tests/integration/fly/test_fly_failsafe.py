@@ -95,7 +95,7 @@ async def test_fly_link_cut_trips_app_watchdog_then_sitl_failsafe(backend: str, 
     try:
         async with sitl:
             assert sitl.gcs_url is not None
-            async with open_link(sitl.gcs_url) as gcs, connect(url, backend, clock="vehicle", rate_hz=rate) as vehicle:
+            async with open_link(sitl.gcs_url) as gcs, connect(url, backend, clock="lockstep" if lockstep else "vehicle", rate_hz=rate) as vehicle:
                 gcs.add_listener(on_gcs)
                 await vehicle.takeoff(1.0, settle_s=0.5)
                 hold = asyncio.create_task(vehicle.hold(120.0))

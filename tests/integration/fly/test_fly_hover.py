@@ -45,7 +45,7 @@ def _check_pair(flyh: Any, flights: dict[str, Any], backend: str) -> None:
 def test_fly_hover_dob_beats_pid_pymavlink(pymavlink_flights: dict[str, Any], flyh: Any) -> None:
     _check_pair(flyh, pymavlink_flights, "pymavlink")
     dob = pymavlink_flights["dob"][1]
-    assert dob["sitl"]["lockstep"] is True and dob["loop"]["clock"] == "vehicle"
+    assert dob["sitl"]["lockstep"] is True and dob["loop"]["clock"] == "lockstep"
     # the DOB's estimate tracks the true disturbance of the SITL
     assert flyh.step(dob, "hold")["dhat_rms_error_vs_truth_m_s2"] < 0.5
 

@@ -32,6 +32,10 @@ class FakeLink(VehicleLink):
         self.stop_calls = 0
         self.deny_arm: str | None = None
         self.hang_after: int | None = None
+        self.stall_at_send: int | None = None  # lockstep: this send is answered late
+        self.stall_s = 0.0
+        self.pending = False
+        self.sends_while_pending = 0
         self.stopped = asyncio.Event()
         self.mode = FlightMode.UNKNOWN
         self.armed = False
@@ -114,6 +118,8 @@ class FakeLink(VehicleLink):
     async def send_attitude_target(self, target: AttitudeTarget) -> None:
         if self.hang_after is not None and len(self.sent) >= self.hang_after:
             await asyncio.Event().wait()  # a send that never returns (stuck driver)
+        if self.pending:
+            self.sends_while_pending += 1
         self.sent.append((time.monotonic(), target))
         if self.lockstep and not self.cut:
             # level tilt -> horizontal accel g*tan(tilt), crude but enough for a loop test
@@ -123,7 +129,16 @@ class FakeLink(VehicleLink):
                 self.vel[i] += acc[i] * self.period_s
                 self.pos[i] += self.vel[i] * self.period_s
             self.t_s += self.period_s
+            if self.stall_at_send is not None and len(self.sent) == self.stall_at_send:
+                self.pending = True
+                self._stall_task = asyncio.create_task(self._publish_later(self.stall_s))
+                return
             await self._publish()
+
+    async def _publish_later(self, delay_s: float) -> None:
+        await asyncio.sleep(delay_s)  # the plant (not the test) is slow to answer
+        self.pending = False
+        await self._publish()
 
     async def stop_setpoints(self) -> None:
         self.stop_calls += 1

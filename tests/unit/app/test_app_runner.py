@@ -39,7 +39,7 @@ async def test_app_lockstep_vehicle_clock_one_target_per_period(fakes) -> None: 
     samples: list[LoopSample] = []
     loop.add_sample_listener(samples.append)
     await _run_until(loop, lambda s: s.t_s >= 2.0)
-    assert loop.clock == "vehicle"
+    assert loop.clock == "lockstep"
     active = [s for s in samples if s.diag is not None]
     assert len(active) >= 190
     dts = [b.t_s - a.t_s for a, b in zip(active, active[1:], strict=False)]
@@ -173,3 +173,17 @@ async def test_app_stalled_loop_stops_the_stream(fakes) -> None:  # type: ignore
         task.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await task
+
+
+async def test_app_lockstep_late_answer_draws_no_second_target(fakes) -> None:  # type: ignore[no-untyped-def]
+    """A plant that answers one target 0.4 s late (a CPU stall) must not get a second one:
+    two targets in flight would add a period of delay to the loop for good."""
+    link, ctl = fakes.FakeLink(lockstep=True), fakes.FakeController()
+    link.stall_at_send, link.stall_s = 60, 0.4
+    loop = ControlLoop(link, ctl, rate_hz=100.0, clock="lockstep")
+    loop.engage()
+    await _run_until(loop, lambda s: s.t_s >= 1.5)
+    st = loop.stats()
+    assert st["clock"] == "lockstep"
+    assert st["watchdog_hold_events"] >= 1 and st["lockstep_resends_suppressed"] >= 1
+    assert link.sends_while_pending == 0  # nothing sent while the plant owed an answer
