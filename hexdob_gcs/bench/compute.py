@@ -239,7 +239,7 @@ def plant_speed(sim_s: float = 20.0) -> dict[str, Any]:
 async def soak(sim_s: float, window_s: float = 60.0, wind: str = "thesis-sines",
                progress: Any = None) -> dict[str, Any]:
     """Lockstep flight of ``sim_s`` simulated seconds; memory and timing per window."""
-    from hexdob_gcs.bench.runs import LOCKSTEP_PERIOD_S, SITL_IDLE_S, LockstepGuard, enter_lockstep
+    from hexdob_gcs.bench.runs import LOCKSTEP_PERIOD_S, SITL_IDLE_S
     from hexdob_gcs.control.controller import make_controller
     from hexdob_gcs.link import open_link
     from hexdob_gcs.runner import ControlLoop
@@ -253,9 +253,7 @@ async def soak(sim_s: float, window_s: float = 60.0, wind: str = "thesis-sines",
         async with open_link(sitl.client_url, "pymavlink") as link:
             await link.wait_vehicle(timeout_s=15.0)
             ctl = make_controller("dob", vcfg, ccfg, LOCKSTEP_PERIOD_S)
-            guard = LockstepGuard(link)
-            await enter_lockstep(guard)
-            loop = ControlLoop(guard, ctl, rate_hz=1.0 / LOCKSTEP_PERIOD_S, clock="vehicle")  # type: ignore[arg-type]
+            loop = ControlLoop(link, ctl, rate_hz=1.0 / LOCKSTEP_PERIOD_S, clock="lockstep")
             loop.setpoint = Setpoint(position_ned_m=(0.0, 0.0, -10.0))
             task = asyncio.create_task(loop.run())
             done = asyncio.Event()
@@ -322,7 +320,7 @@ async def soak(sim_s: float, window_s: float = 60.0, wind: str = "thesis-sines",
     out: dict[str, Any] = {"sim_s": sim_s, "wall_s": round(wall, 1), "speed_x": round(sim_s / wall, 2),
                            "window_s": window_s, "windows": windows,
                            "missed_deadlines": stats.get("missed_deadlines"),
-                           "lockstep_resends_dropped": guard.dropped,
+                           "lockstep_resends_dropped": stats.get("lockstep_resends_suppressed"),
                            "watchdog_hold_events": stats.get("watchdog_hold_events")}
     if len(windows) >= 2:
         first, last = windows[0], windows[-1]

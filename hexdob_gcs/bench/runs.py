@@ -213,59 +213,6 @@ class BenchController:
         r["dob_on"].append(bool(diag.dob_enabled))
 
 
-class LockstepGuard:
-    """A link proxy that sends at most one attitude target per new vehicle state.
-
-    In lockstep every target received advances the plant one period. The control loop
-    re-sends its last target when telemetry is 0.1 s late (against a lost datagram); on a
-    loaded machine that fires during a mere CPU stall, the plant then advances twice,
-    and from there on two targets circulate: the controller acts on a state one period
-    older than the plant it commands, and each further stall adds a period of delay
-    until the DOB loop goes unstable. This proxy drops such a re-send unless no new
-    state came for ``lost_s`` of wall time (then the datagram really was lost).
-    Everything else is delegated to the real link.
-    """
-
-    def __init__(self, link: Any, lost_s: float = 2.0) -> None:
-        self._link = link
-        self._lost_s = lost_s
-        self._sent_for_t = -math.inf
-        self._sent_mono = -math.inf
-        self.dropped = 0
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._link, name)
-
-    async def send_attitude_target(self, target: AttitudeTarget) -> None:
-        st = self._link.snapshot.state
-        t = st.t_s if st is not None else -math.inf
-        now = time.monotonic()
-        if t <= self._sent_for_t and now - self._sent_mono < self._lost_s and math.isfinite(self._sent_for_t):
-            self.dropped += 1
-            return
-        self._sent_for_t = t
-        self._sent_mono = now
-        await self._link.send_attitude_target(target)
-
-
-async def enter_lockstep(guard: LockstepGuard, drain_s: float = 0.3) -> None:
-    """Put the SITL into lockstep with one idle target before the control loop starts.
-
-    Until its first setpoint the SITL free-runs and streams telemetry; states of that
-    stream still in flight when the loop starts would each draw a target and leave
-    several targets circulating. One target sent here switches the plant to lockstep;
-    after ``drain_s`` of wall time the stream has stopped, and the guard lets the loop's
-    own first (priming) target through but not a second one for the same state.
-    """
-    from hexdob_gcs.runner import level_target
-
-    snap = guard.snapshot.state
-    after = snap.t_s if snap is not None else -math.inf
-    await guard.send_attitude_target(level_target(0.0))
-    await asyncio.sleep(drain_s)  # let in-flight free-running telemetry arrive (not a sync)
-    await guard.next_state(after, timeout_s=5.0)
-
-
 def _shadow_observer(inner: Any) -> Any:
     """An observer built like the controller's own (Λn, Q at its τ, its rate)."""
     from hexdob_gcs.control.controller import nominal_from_config
@@ -367,9 +314,8 @@ async def fly(spec: RunSpec, *, backend: str = "pymavlink", timeout_s: float | N
             ctl = make_bench_controller(spec.controller, spec, lambda: link.snapshot.truth,
                                         dt_s=LOCKSTEP_PERIOD_S, vehicle_cfg=vehicle_cfg,
                                         ctrl_cfg=ctrl_cfg)
-            guard = LockstepGuard(link)
-            await enter_lockstep(guard)
-            loop = ControlLoop(guard, ctl, rate_hz=1.0 / LOCKSTEP_PERIOD_S, clock="vehicle")  # type: ignore[arg-type]
+            # "lockstep": one target per answered state, free-running stream drained first
+            loop = ControlLoop(link, ctl, rate_hz=1.0 / LOCKSTEP_PERIOD_S, clock="lockstep")
             loop.setpoint = Setpoint(position_ned_m=scn.start_ned_m)
             task = asyncio.create_task(loop.run())
             try:
@@ -400,6 +346,6 @@ async def fly(spec: RunSpec, *, backend: str = "pymavlink", timeout_s: float | N
     has_dob = bool(getattr(ctl.inner, "has_dob", False)) and spec.controller != "dob-off"
     metrics = compute_metrics(trace, scn.warmup_s, has_dob=has_dob)
     sim = float(trace.t_s[-1] - trace.t_s[0]) if len(trace) else 0.0
-    return RunResult(spec, trace, metrics, has_dob, sim, wall, guard.dropped,
+    return RunResult(spec, trace, metrics, has_dob, sim, wall, int(stats.get("lockstep_resends_suppressed", 0)),
                      {k: stats.get(k) for k in ("periods", "sent", "missed_deadlines", "watchdog_hold_events",
                                                  "controller_errors", "invalid_targets")})
