@@ -136,11 +136,13 @@ def simulate_axis(controller: Controller, disturbance: Callable[[float], float],
                   duration_s: float = 60.0, delay_s: float = 0.1,
                   plant_inner: TransferFunction | None = None,
                   accel_noise_std_m_s2: float = 0.0, seed: int = 0, skip_s: float = 5.0,
-                  hold_z_m: float = -10.0) -> AxisSimResult:
+                  hold_z_m: float = -10.0,
+                  on_step: Callable[[float, Controller], None] | None = None) -> AxisSimResult:
     """Hold north = 0 under ``disturbance(t)`` (m/s², along north) with ``controller``.
 
     ``plant_inner`` defaults to the controller's own nominal Λn (the thesis setting:
-    the only model error is the extra delay ``delay_s``).
+    the only model error is the extra delay ``delay_s``). ``on_step(t_s, controller)``
+    runs before each period (e.g. to switch the DOB at a given time).
     """
     dt = controller.dt_s
     inner = plant_inner if plant_inner is not None else controller._dob.nominal.tf
@@ -152,6 +154,8 @@ def simulate_axis(controller: Controller, disturbance: Callable[[float], float],
     sp = Setpoint((0.0, 0.0, hold_z_m))
     for k in range(n):
         t = k * dt
+        if on_step is not None:
+            on_step(t, controller)
         d = disturbance(t)
         a_in = plant.inner_accel()
         a = a_in + d

@@ -261,11 +261,20 @@ class Controller:
 
         target_blend = 1.0 if self._dob_enabled else 0.0
         blend_s = self.ctrl.dob_blend_s
+        blend_old = self._blend
         if blend_s <= 0.0:
             self._blend = target_blend
         else:
             step = dt / blend_s
             self._blend += max(-step, min(step, target_blend - self._blend))
+        if self._blend > blend_old and not self.is_oracle:
+            # Hand the wind over from the integrator to the DOB: while PID flew alone its
+            # integrator wound up to cancel the wind; left there, it and the ramping DOB
+            # cancel the wind twice (a 0.9 m excursion in a constant 2 m/s² wind, linear
+            # axis sim). Bleed it in proportion to the ramp, so it reaches zero as the DOB
+            # takes the full correction. Disabling hands nothing back: the integrator winds
+            # up again, as PID alone would.
+            self._cascade.bleed_xy_integrator((self._blend - blend_old) / (1.0 - blend_old))
         if self.is_oracle:
             d_used = self._ff if self._ff is not None else np.zeros(2)
             d_report = d_used

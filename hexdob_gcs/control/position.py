@@ -96,6 +96,10 @@ class PositionCascade:
         acc = self._kv * vel_err + self.vel_int - self._kd * self._vel_dot + acc_ff
         return CascadeOutput(acc, vel_sp, vel_err)
 
+    def bleed_xy_integrator(self, fraction: float) -> None:
+        """Remove ``fraction`` (0..1) of the horizontal integrator's output (m/s²)."""
+        self.vel_int[:2] *= 1.0 - min(max(fraction, 0.0), 1.0)
+
     def integrate(self, dt_s: float, vel_err: FloatArray, acc_xy_wanted: FloatArray,
                   acc_xy_produced: FloatArray, thrust_low: bool, thrust_high: bool) -> None:
         """Advance the integrators with PX4-style anti-windup.

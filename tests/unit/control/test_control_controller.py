@@ -227,3 +227,24 @@ def test_tau_between_the_two_bounds_warns_about_the_full_loop() -> None:
     assert c.tau_min_full_loop_s > c.tau_min_s
     with pytest.warns(RuntimeWarning, match="full-loop bound"):
         c.set_q_tau(0.5 * (c.tau_min_s + c.tau_min_full_loop_s))
+
+
+def test_enabling_the_dob_after_pid_wound_its_integrator_causes_no_excursion() -> None:
+    """PID holds a constant 2 m/s² pull with its integrator; switching the DOB on must not
+    cancel the pull twice (without the hand-over the linear axis sim swings 0.9 m)."""
+    from hexdob_gcs.control.axis_sim import simulate_axis
+
+    c = _ctl("dob")
+    c.set_dob_enabled(False)
+    c.reset()
+
+    def switch_on(t_s: float, ctl: Controller) -> None:
+        if abs(t_s - 30.0) < 1e-9:
+            ctl.set_dob_enabled(True)
+
+    r = simulate_axis(c, lambda t: 2.0, duration_s=45.0, on_step=switch_on, skip_s=0.0)
+    before = np.abs(r.x_m[(r.t_s > 25.0) & (r.t_s < 30.0)]).max()
+    after = np.abs(r.x_m[r.t_s >= 30.0]).max()
+    assert before < 0.02  # the integrator holds the constant pull
+    assert after < 0.03, f"excursion {after:.3f} m after enabling the DOB"
+    assert c._cascade.vel_int[0] == pytest.approx(0.0, abs=0.05)  # the DOB carries the pull now
