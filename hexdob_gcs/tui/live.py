@@ -584,56 +584,24 @@ class LiveBackend:
         self._mission = mission.defaults.name
 
     async def _run_mission(self, mission: Any) -> None:
-        from hexdob_gcs.mission import (
-            GotoStep,
-            HoldReference,
-            HoldStep,
-            LandStep,
-            LineReference,
-            PathReference,
-            PathStep,
-            TakeoffStep,
-        )
+        """Fly the mission with the same step runner as ``hexdob-gcs fly``."""
+        from hexdob_gcs.api import run_mission
 
-        for i, step in enumerate(mission.steps):
-            name = mission.step_name(i)
-            self._mission = f"{mission.defaults.name} {i + 1}/{len(mission.steps)}"
-            self._event(f"mission {mission.defaults.name}: {name}")
-            if getattr(self.controller, "has_dob", False):
-                self.loop.set_dob(mission.dob_for(step))
-            state = self._state_or_refuse()
-            sp = self.loop.setpoint.position_ned_m if self.loop.engaged else state.position_ned_m
-            yaw = frames.yaw_from_quat(state.q_wxyz)
-            if isinstance(step, TakeoffStep):
-                if self._in_air():
-                    top = (sp[0], sp[1], (self._home_ned_m or sp)[2] - step.alt_m)
-                    self.loop.set_reference(LineReference(sp, top, mission.speed_for(step),
-                                                          mission.climb_speed_for(step), yaw_rad=yaw))
-                else:
-                    self._activity = "mission: taking off"
-                    top = await self._takeoff_begin(step.alt_m)
-                await self._wait_arrived_down(top)
-                await self._hold_for(step.settle_s)
-            elif isinstance(step, GotoStep):
-                self.loop.set_reference(LineReference(sp, step.position_ned_m, mission.speed_for(step),
-                                                      mission.climb_speed_for(step), yaw_rad=yaw))
-                target: Vec3 = step.position_ned_m
-                tol: float = step.tolerance_m
+        name, n = mission.defaults.name, len(mission.steps)
+        if self.vehicle.ground_down_m is None and self._home_ned_m is not None:
+            self.vehicle.ground_down_m = self._home_ned_m[2]
+        if self._home_ned_m is None:
+            self._home_ned_m = self._state_or_refuse().position_ned_m
+        self._mission = f"{name} 1/{n}"
+        self._event(f"mission {name}: {mission.step_name(0)}")
 
-                def arrived(s: Any, target: Vec3 = target, tol: float = tol) -> bool:
-                    return s.state is not None and math.dist(s.state.position_ned_m, target) < tol
+        def on_step(i: int, st: Any) -> None:
+            self._event(f"mission {name}: {mission.step_name(i)} done, RMS {st.rms_err_m:.2f} m")
+            if i + 1 < n:
+                self._mission = f"{name} {i + 2}/{n}"
+                self._event(f"mission {name}: {mission.step_name(i + 1)}")
 
-                await self._wait(arrived, step.timeout_s)
-                await self._hold_for(step.settle_s)
-            elif isinstance(step, HoldStep):
-                self.loop.set_reference(HoldReference(sp, yaw))
-                await self._hold_for(step.duration_s)
-            elif isinstance(step, PathStep):
-                ref = PathReference(sp, step.shape, step.size_m, step.period_s, step.laps, yaw)
-                self.loop.set_reference(ref)
-                await self._hold_for(ref.duration_s)
-            elif isinstance(step, LandStep):
-                await self._land_sequence(disarm=step.disarm)
+        await run_mission(self.vehicle, mission, on_step=on_step)
         self._event(f"mission {mission.defaults.name}: done")
         self._mission = ""
         self._activity = "holding" if self._in_air() else "idle"

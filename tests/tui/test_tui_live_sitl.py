@@ -16,6 +16,8 @@ from hexdob_gcs.types import LandedState
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
+CI_HOVER = Path(__file__).resolve().parents[2] / "configs" / "missions" / "ci_hover.toml"
+
 
 def _backend(wind: str = "thesis-sines", seed: int = 3, **kw: object) -> LiveBackend:
     return LiveBackend(sitl={"wind": wind, "seed": seed, "lockstep": True}, clock="lockstep", **kw)
@@ -162,5 +164,31 @@ async def test_tui_process_backend_takeoff_and_land(wait_for: Callable[..., Any]
             await pilot.press("q")
             await wait_until(pilot, lambda: bool(backend.exit_report()), 30, "the exit report")
             assert "targets sent" in backend.exit_report()[0]
+    finally:
+        await backend.close()
+
+
+@pytest.mark.timeout(180)
+async def test_tui_live_mission_file_flies_and_lands(wait_for: Callable[..., Any]) -> None:
+    """The mission key flies a file with the same step runner as `hexdob-gcs fly`."""
+    wait_until = wait_for
+    mission = CI_HOVER
+    backend = _backend(wind="steady-5", seed=4)
+    app = ConsoleApp(backend, refresh_hz=10.0, mission_dir="")
+    try:
+        async with app.run_test(size=(100, 30)) as pilot:
+            await wait_until(pilot, lambda: app.backend_ready, 60, "the SITL and the link")
+            await pilot.press("m")
+            await pilot.pause()
+            app.screen.query_one(Input).value = str(mission)  # see the refusals test
+            await pilot.press("enter")
+            await wait_until(pilot, lambda: "ci-hover 2/3" in _text(app, PositionPanel)
+                             or "step 2 (hold)" in _log(app), 90, "the hold step")
+            await wait_until(pilot, lambda: "mission ci-hover: done" in _log(app), 120, "the mission")
+            log = _log(app)
+            assert "step 1 (takeoff) done" in log and "step 3 (land) done" in log, log
+            snap = backend.link.snapshot
+            assert not snap.status.armed
+            assert snap.state is not None and snap.state.position_ned_m[2] > -0.2
     finally:
         await backend.close()
