@@ -140,6 +140,10 @@ async def fly(args: argparse.Namespace, mission: Any) -> tuple[int, dict[str, An
     return code, summary
 
 
+#: Wall time (s) a lockstep SITL started by ``--sitl`` waits without setpoints before it free-runs.
+LOCKSTEP_IDLE_S = 2.0
+
+
 async def _fly_with_sitl(args: argparse.Namespace, mission: Any, summary: dict[str, Any]) -> int:
     from sitl.launcher import SitlProcess
 
@@ -149,8 +153,14 @@ async def _fly_with_sitl(args: argparse.Namespace, mission: Any, summary: dict[s
     summary["sitl"] = {"wind": args.sitl, "seed": args.seed, "lockstep": lockstep, "speed": speed,
                        "autopilot": autopilot}
     try:
+        extra = list(args.sitl_arg)
+        if lockstep and not any(a.startswith("--idle-s") for a in extra):
+            # A CPU stall longer than the SITL's idle time (0.5 s by default) would let it
+            # free-run mid-flight and break the one-target-per-state pairing; 2 s rides out
+            # a loaded machine and still lets the SITL's own failsafe act if we die.
+            extra += ["--idle-s", str(LOCKSTEP_IDLE_S)]
         sitl_cm = SitlProcess(wind=args.sitl, seed=args.seed, lockstep=lockstep, speed=speed,
-                              autopilot=autopilot, extra_args=list(args.sitl_arg))
+                              autopilot=autopilot, extra_args=extra)
         async with sitl_cm as sitl:
             url = sitl.mavsdk_url if args.backend == "mavsdk" else sitl.client_url
             clock = args.clock or ("lockstep" if lockstep else "vehicle")
