@@ -208,7 +208,15 @@ ARDUPILOT_STREAMS: dict[str, int] = {
     "DEBUG_VECT": 250,  # SITL truth; a real vehicle NACKs it, which is harmless
 }
 ARDUPILOT_SLOW_STREAMS = {"SYS_STATUS", "EXTENDED_SYS_STATE"}
+ARDUPILOT_SLOW_STREAM_INTERVAL_US = 2e5  # 5 Hz
 ARDUPILOT_STREAM_REREQUEST_S = 5.0
+
+
+def ardupilot_stream_requests(stream_rate_hz: float) -> list[tuple[str, int, float]]:
+    """``(name, message id, interval µs)`` to ask ArduPilot for with SET_MESSAGE_INTERVAL."""
+    fast_us = 1e6 / stream_rate_hz
+    return [(name, msg_id, ARDUPILOT_SLOW_STREAM_INTERVAL_US if name in ARDUPILOT_SLOW_STREAMS else fast_us)
+            for name, msg_id in ARDUPILOT_STREAMS.items()]
 
 GUID_OPTIONS_THRUST_BIT = 8  # bit 3: SET_ATTITUDE_TARGET thrust is normalized thrust
 

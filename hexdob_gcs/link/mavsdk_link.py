@@ -53,11 +53,10 @@ from hexdob_gcs.link.base import (
 )
 from hexdob_gcs.link.codec import MavCodec, mavlink2
 from hexdob_gcs.link.flavours import (
-    ARDUPILOT_SLOW_STREAMS,
     ARDUPILOT_STREAM_REREQUEST_S,
-    ARDUPILOT_STREAMS,
     GUID_OPTIONS_THRUST_BIT,
     ThrustSemantics,
+    ardupilot_stream_requests,
     set_mode_params,
     thrust_semantics,
 )
@@ -536,10 +535,9 @@ class MavsdkLink(VehicleLink):
         value = await self.get_param("GUID_OPTIONS")
         if value is None:
             log.warning("ArduPilot did not answer GUID_OPTIONS: thrust semantics unknown")
-        interval_us = 1e6 / self.stream_rate_hz
+        requests = ardupilot_stream_requests(self.stream_rate_hz)
         while True:
-            for sname, msg_id in ARDUPILOT_STREAMS.items():
-                us = 2e5 if sname in ARDUPILOT_SLOW_STREAMS else interval_us
+            for sname, msg_id, us in requests:
                 try:
                     await self.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg_id), us), name=f"stream {sname}")
                 except (CommandDenied, TimeoutError) as exc:

@@ -26,11 +26,10 @@ from hexdob_gcs.link.base import (
 )
 from hexdob_gcs.link.codec import MavCodec
 from hexdob_gcs.link.flavours import (
-    ARDUPILOT_SLOW_STREAMS,
     ARDUPILOT_STREAM_REREQUEST_S,
-    ARDUPILOT_STREAMS,
     GUID_OPTIONS_THRUST_BIT,
     ThrustSemantics,
+    ardupilot_stream_requests,
     set_mode_params,
     thrust_semantics,
 )
@@ -422,10 +421,9 @@ class PymavlinkLink(VehicleLink):
     async def _ardupilot_streams(self) -> None:
         """Ask ArduPilot for every stream, and again every few seconds (others may change them)."""
         await self._read_guid_options()
-        interval_us = 1e6 / self.stream_rate_hz
+        requests = ardupilot_stream_requests(self.stream_rate_hz)
         while True:
-            for name, msg_id in ARDUPILOT_STREAMS.items():
-                us = 2e5 if name in ARDUPILOT_SLOW_STREAMS else interval_us
+            for _name, msg_id, us in requests:
                 self._send_command_long(MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg_id), us, 0, 0, 0, 0, 0))
             await asyncio.sleep(ARDUPILOT_STREAM_REREQUEST_S)
 
