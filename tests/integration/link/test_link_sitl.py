@@ -14,7 +14,7 @@ import pytest
 from hexdob_gcs import frames
 from hexdob_gcs.link import CommandDenied, ConnectTimeout, open_link
 from hexdob_gcs.link.flavours import ThrustSemantics
-from hexdob_gcs.types import AttitudeTarget, Autopilot, FlightMode
+from hexdob_gcs.types import AttitudeTarget, Autopilot, FlightMode, WindTruth
 from sitl.launcher import SitlProcess, free_udp_port
 
 LEVEL = AttitudeTarget((1.0, 0.0, 0.0, 0.0), 0.3, 0.0, 0.0, 0.0)
@@ -40,7 +40,13 @@ async def test_telemetry_state_accel_and_truth(px4_sitl: SitlProcess, backend: s
         assert abs(np.linalg.norm(s2.q_wxyz) - 1.0) < 1e-6
         # on the ground at rest: the inertial acceleration is ~0 (IMU reads -g on z)
         assert np.linalg.norm(s2.accel_ned_m_s2) < 1.0
-        await asyncio.sleep(0.1)  # let a DEBUG_VECT through (50 Hz)
+        got_truth = asyncio.Event()
+        remove = link.add_listener(lambda ev: got_truth.set() if isinstance(ev, WindTruth) else None)
+        try:
+            if link.snapshot.truth is None:
+                await asyncio.wait_for(got_truth.wait(), 2.0)  # DEBUG_VECT "WIND_TRUE" at 50 Hz
+        finally:
+            remove()
         truth = link.snapshot.truth
         assert truth is not None and all(math.isfinite(v) for v in truth.accel_ned_m_s2)
         st = link.link_status
