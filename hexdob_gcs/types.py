@@ -122,6 +122,39 @@ class Heartbeat:
 
 
 @dataclass(frozen=True, slots=True)
+class VehicleInfo:
+    """What the vehicle says it is (AUTOPILOT_VERSION), read once after connecting.
+
+    ``bundled_sitl`` is True for this project's own SITL (its vendor/product ids,
+    :data:`hexdob_gcs.link.flavours.BUNDLED_SITL_VENDOR_ID`): only then does the app ask
+    for the SITL-only streams (the true wind) and use its lockstep protocol.
+    """
+
+    system_id: int
+    vendor_id: int = 0
+    product_id: int = 0
+    flight_sw_version: int = 0
+    uid: int = 0
+    capabilities: int = 0
+    bundled_sitl: bool = False
+
+    @property
+    def version_text(self) -> str:
+        """``major.minor.patch`` of flight_sw_version (MAVLink packs it as 0xMMmmpptt)."""
+        v = self.flight_sw_version
+        return f"{(v >> 24) & 0xFF}.{(v >> 16) & 0xFF}.{(v >> 8) & 0xFF}"
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleRebooted:
+    """The vehicle's clock went back (``time_boot_ms`` restarted): it rebooted."""
+
+    t_mono_s: float
+    previous_t_s: float
+    new_t_s: float
+
+
+@dataclass(frozen=True, slots=True)
 class CommandResult:
     """Outcome of a COMMAND_LONG (MAV_RESULT) plus the reason a user should read."""
 

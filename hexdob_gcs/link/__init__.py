@@ -45,7 +45,7 @@ def open_link(
     autopilot: Autopilot | str | None = None,
     source_system: int = DEFAULT_SOURCE_SYSTEM,
     source_component: int = DEFAULT_SOURCE_COMPONENT,
-    target_system: int = 1,
+    target_system: int | None = None,
     target_component: int = 1,
     **options: Any,
 ) -> VehicleLink:
@@ -62,10 +62,15 @@ def open_link(
     autopilot
         Force the flavour (``Autopilot.PX4``/``"px4"``, ``Autopilot.ARDUPILOT``/``"ardupilot"``);
         ``None`` detects it from the vehicle's heartbeat.
+    target_system
+        The vehicle's MAVLink system id; ``None`` (default) flies the first autopilot
+        heard on the link, as QGroundControl and MAVSDK do (PX4 numbers a multi-vehicle
+        setup's instance i as system i + 1).
     options
         Backend options: ``heartbeat_rate_hz`` (1.0), ``stream_rate_hz`` (ArduPilot stream
-        requests, 50.0), ``set_guid_options`` (ArduPilot: set GUID_OPTIONS bit 3 when
-        entering OFFBOARD so thrust is normalized; True); MAVSDK only: ``route_logs``
+        requests, 100.0), ``set_guid_options`` (ArduPilot: set GUID_OPTIONS bit 3 when
+        entering OFFBOARD so thrust is normalized; True), ``stream_check_s`` (how often
+        ArduPilot's streams are checked against their rate, 5.0); MAVSDK only: ``route_logs``
         (send MAVSDK's log lines to the Python logger ``mavsdk`` instead of stdout; True).
 
     Raises

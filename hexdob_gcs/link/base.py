@@ -27,6 +27,7 @@ from hexdob_gcs.types import (
     Heartbeat,
     LinkStatus,
     Snapshot,
+    VehicleInfo,
     VehicleState,
 )
 
@@ -72,6 +73,8 @@ class VehicleLink(abc.ABC):
     """An async context manager connected to one vehicle (system/component id)."""
 
     autopilot: Autopilot = Autopilot.GENERIC
+    #: True when :meth:`send_attitude_target` puts ``answers_t_s`` into the message.
+    stamps_targets: bool = False
 
     async def __aenter__(self) -> Self:
         await self.open()
@@ -131,8 +134,13 @@ class VehicleLink(abc.ABC):
         """Change flight mode; :class:`CommandDenied` with the reason if refused."""
 
     @abc.abstractmethod
-    async def send_attitude_target(self, target: AttitudeTarget) -> None:
-        """Send one SET_ATTITUDE_TARGET (quaternion + normalized thrust, rates ignored)."""
+    async def send_attitude_target(self, target: AttitudeTarget, *, answers_t_s: float | None = None) -> None:
+        """Send one SET_ATTITUDE_TARGET (quaternion + normalized thrust, rates ignored).
+
+        ``answers_t_s`` is the vehicle time (s) of the state the target was computed from:
+        backends that can stamp the message put it in ``time_boot_ms`` (the bundled
+        SITL's lockstep echo, and logs on the vehicle's clock).
+        """
 
     @abc.abstractmethod
     async def stop_setpoints(self) -> None:
@@ -142,6 +150,27 @@ class VehicleLink(abc.ABC):
     def heartbeat(self) -> Heartbeat | None:
         """The latest heartbeat of the vehicle (raw custom_mode, flavour), if any."""
         return None
+
+    @property
+    def target_system(self) -> int:
+        """The vehicle's MAVLink system id (-1 until found)."""
+        return -1
+
+    @property
+    def vehicle_info(self) -> VehicleInfo | None:
+        """The vehicle's AUTOPILOT_VERSION (None until it answered, or never)."""
+        return None
+
+    async def wait_vehicle_info(self, timeout_s: float) -> VehicleInfo | None:
+        """Wait up to ``timeout_s`` for the vehicle's AUTOPILOT_VERSION; None if none came."""
+        hub = getattr(self, "hub", None)
+        return await hub.wait_info(timeout_s) if hub is not None else None
+
+    @property
+    def other_autopilots(self) -> list[int]:
+        """System ids of other autopilots heard on this link (several vehicles)."""
+        hub = getattr(self, "hub", None)
+        return list(hub.other_autopilots) if hub is not None else []
 
     @property
     def thrust_semantics(self) -> ThrustSemantics:

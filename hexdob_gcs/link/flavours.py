@@ -205,18 +205,55 @@ ARDUPILOT_STREAMS: dict[str, int] = {
     "HIGHRES_IMU": 105,
     "EXTENDED_SYS_STATE": 245,
     "SYS_STATUS": 1,
-    "DEBUG_VECT": 250,  # SITL truth; a real vehicle NACKs it, which is harmless
 }
+# Streams only the bundled SITL has (its true wind): asked for only when AUTOPILOT_VERSION
+# says the vehicle is the bundled SITL. A real ArduPilot answers an unknown id with
+# COMMAND_ACK DENIED and a STATUSTEXT "No ap_message for mavlink id (250)" every time.
+SITL_ONLY_STREAMS: dict[str, int] = {"DEBUG_VECT": 250}
 ARDUPILOT_SLOW_STREAMS = {"SYS_STATUS", "EXTENDED_SYS_STATE"}
 ARDUPILOT_SLOW_STREAM_INTERVAL_US = 2e5  # 5 Hz
-ARDUPILOT_STREAM_REREQUEST_S = 5.0
+# How often the link checks that the streams still come at the rate asked for (another
+# client may have changed them); only streams that fell below STREAM_RATE_OK of their
+# rate are asked for again, and a refused stream is never asked for again.
+ARDUPILOT_STREAM_CHECK_S = 5.0
+STREAM_RATE_OK = 0.7
 
 
-def ardupilot_stream_requests(stream_rate_hz: float) -> list[tuple[str, int, float]]:
+def ardupilot_stream_requests(stream_rate_hz: float, bundled_sitl: bool = False) -> list[tuple[str, int, float]]:
     """``(name, message id, interval µs)`` to ask ArduPilot for with SET_MESSAGE_INTERVAL."""
     fast_us = 1e6 / stream_rate_hz
+    streams = {**ARDUPILOT_STREAMS, **(SITL_ONLY_STREAMS if bundled_sitl else {})}
     return [(name, msg_id, ARDUPILOT_SLOW_STREAM_INTERVAL_US if name in ARDUPILOT_SLOW_STREAMS else fast_us)
-            for name, msg_id in ARDUPILOT_STREAMS.items()]
+            for name, msg_id in streams.items()]
+
+
+# -- the bundled SITL's identity and vehicle parameters --------------------------------
+
+#: AUTOPILOT_VERSION.vendor_id / product_id of the bundled SITL ("HD", "SI").
+BUNDLED_SITL_VENDOR_ID = 0x4844
+BUNDLED_SITL_PRODUCT_ID = 0x5349
+#: Bundled SITL parameters of its lockstep protocol (see ``sitl/clock.py``).
+SITL_LOCKSTEP_PARAM = "SIM_LOCKSTEP"
+SITL_LOCKSTEP_ECHO_PARAM = "SIM_LS_ECHO"
+
+
+def is_bundled_sitl(vendor_id: int, product_id: int) -> bool:
+    """True for the bundled SITL's AUTOPILOT_VERSION ids."""
+    return vendor_id == BUNDLED_SITL_VENDOR_ID and product_id == BUNDLED_SITL_PRODUCT_ID
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleParamNames:
+    """Names of the vehicle's own parameters the app reads (hover thrust, tilt limit)."""
+
+    hover_thrust: str
+    tilt_max_deg: str
+
+
+VEHICLE_PARAMS: dict[Autopilot, VehicleParamNames] = {
+    Autopilot.PX4: VehicleParamNames("MPC_THR_HOVER", "MPC_TILTMAX_AIR"),
+    Autopilot.ARDUPILOT: VehicleParamNames("MOT_THST_HOVER", "ATC_ANGLE_MAX"),
+}
 
 GUID_OPTIONS_THRUST_BIT = 8  # bit 3: SET_ATTITUDE_TARGET thrust is normalized thrust
 

@@ -25,7 +25,12 @@ from typing import Any
 
 from hexdob_gcs import frames
 from hexdob_gcs.link.base import CommandDenied, ConnectTimeout, Listener, TelemetryTimeout
-from hexdob_gcs.link.flavours import autopilot_from_heartbeat, decode_mode, mode_name
+from hexdob_gcs.link.flavours import (
+    autopilot_from_heartbeat,
+    decode_mode,
+    is_bundled_sitl,
+    mode_name,
+)
 from hexdob_gcs.types import (
     Autopilot,
     CommandResult,
@@ -35,6 +40,8 @@ from hexdob_gcs.types import (
     LinkStatus,
     Snapshot,
     StatusText,
+    VehicleInfo,
+    VehicleRebooted,
     VehicleState,
     VehicleStatus,
     WindTruth,
@@ -43,11 +50,14 @@ from hexdob_gcs.types import (
 log = logging.getLogger(__name__)
 
 MAV_TYPE_GCS = 6
+MAV_AUTOPILOT_INVALID = 8
 MAV_RESULT_IN_PROGRESS = 5
 CONNECTED_TIMEOUT_S = 3.0
 IMU_GRACE_S = 0.5  # vehicle time to wait for a first HIGHRES_IMU before going without
 # A vehicle time stamp this large is an epoch time, not time since boot: do not mix it.
 _MAX_BOOT_TIME_S = 1.0e8
+# The vehicle's clock going back by more than this (s) means it rebooted.
+REBOOT_BACKSTEP_S = 1.0
 
 COMMAND_NAMES = {
     400: "arm/disarm",
@@ -76,6 +86,11 @@ class TelemetryHub:
     ----------
     target_system, target_component
         The vehicle whose messages are used; everything else is only counted.
+        ``target_system=None`` adopts the first autopilot heard (a HEARTBEAT from
+        ``target_component`` that is neither a ground station nor MAV_AUTOPILOT_INVALID),
+        as QGroundControl and MAVSDK do; every other autopilot heard is listed in
+        :attr:`other_autopilots` so that the app can refuse to fly when it cannot tell
+        which vehicle the user meant.
     autopilot
         Force a flavour; ``None`` detects it from the first heartbeat.
     url
@@ -86,13 +101,14 @@ class TelemetryHub:
 
     def __init__(
         self,
-        target_system: int = 1,
+        target_system: int | None = 1,
         target_component: int = 1,
         autopilot: Autopilot | None = None,
         url: str = "",
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        self.target_system = target_system
+        self.target_system_requested = target_system
+        self.target_system: int = target_system if target_system is not None else -1
         self.target_component = target_component
         self.autopilot_override = autopilot
         self.autopilot: Autopilot = autopilot or Autopilot.GENERIC
@@ -103,6 +119,10 @@ class TelemetryHub:
         self.statustexts: deque[StatusText] = deque(maxlen=64)
         self.params: dict[str, float] = {}
         self.rejected_messages = 0  # target messages dropped as malformed / non-finite
+        self.autopilots_heard: dict[int, int] = {}  # system id -> heartbeats (autopilots only)
+        self.message_counts: dict[str, int] = {}  # target messages by type, for stream checks
+        self.info: VehicleInfo | None = None
+        self.reboots = 0
         self._last_reject_log_mono = -math.inf
         self.own_system = 0  # our sysid: COMMAND_ACKs for other ground stations are ignored
         self._listeners: list[Listener] = []
@@ -127,6 +147,7 @@ class TelemetryHub:
         self._ack_event = asyncio.Event()
         self._param_event = asyncio.Event()
         self._text_event = asyncio.Event()
+        self._info_event = asyncio.Event()
         self._acks: dict[int, tuple[float, Any]] = {}
 
     # -- listeners -----------------------------------------------------------------
@@ -176,11 +197,21 @@ class TelemetryHub:
         heard.count += 1
         if mtype == "HEARTBEAT":
             heard.heartbeats += 1
-            heard.mav_type = int(msg.type)
-            heard.autopilot = int(msg.autopilot)
+            try:
+                heard.mav_type = int(msg.type)
+                heard.autopilot = int(msg.autopilot)
+            except (AttributeError, TypeError, ValueError):
+                return
+            if (src_component == self.target_component and heard.mav_type != MAV_TYPE_GCS
+                    and heard.autopilot != MAV_AUTOPILOT_INVALID):
+                self.autopilots_heard[src_system] = self.autopilots_heard.get(src_system, 0) + 1
+                if self.target_system < 0:
+                    self.target_system = src_system
+                    log.info("vehicle found: system %d component %d on %s", src_system, src_component, self.url)
         if src_system != self.target_system or src_component != self.target_component:
             return
         self.status.messages_received += 1
+        self.message_counts[mtype] = self.message_counts.get(mtype, 0) + 1
         self._rate_window_count += 1
         if now - self._rate_window_start >= 1.0:
             self.status.messages_per_s = self._rate_window_count / (now - self._rate_window_start)
@@ -238,7 +269,10 @@ class TelemetryHub:
         pos = (float(msg.x), float(msg.y), float(msg.z))
         vel = (float(msg.vx), float(msg.vy), float(msg.vz))
         _require_finite("position/velocity", (*pos, *vel))
-        self._pos = (float(msg.time_boot_ms) / 1000.0, pos, vel)
+        t_s = float(msg.time_boot_ms) / 1000.0
+        if self._pos is not None and t_s < self._pos[0] - REBOOT_BACKSTEP_S:
+            self._on_reboot(self._pos[0], t_s, now)
+        self._pos = (t_s, pos, vel)
         self._fresh["pos"] = True
         self._maybe_publish(now)
 
@@ -315,6 +349,28 @@ class TelemetryHub:
         self.status.last_telemetry_mono_s = now
         self._state_event = self._pulse(self._state_event)
         self.emit(state)
+
+    def _on_reboot(self, old_t_s: float, new_t_s: float, now: float) -> None:
+        """The vehicle's clock went back: forget the old pieces, tell the listeners."""
+        self.reboots += 1
+        log.warning("vehicle clock went back from %.3f s to %.3f s: the vehicle rebooted", old_t_s, new_t_s)
+        self._pos = self._att = self._imu = None
+        self._first_pair_t_s = None
+        self._fresh = {"pos": False, "att": False, "imu": False}
+        self._state = None
+        self._state_mono = float("nan")
+        self.info = None
+        self.emit(VehicleRebooted(now, old_t_s, new_t_s))
+
+    def _on_autopilot_version(self, msg: Any, now: float) -> None:
+        vendor, product = int(msg.vendor_id), int(msg.product_id)
+        self.info = VehicleInfo(
+            system_id=self.target_system, vendor_id=vendor, product_id=product,
+            flight_sw_version=int(msg.flight_sw_version), uid=int(msg.uid),
+            capabilities=int(msg.capabilities), bundled_sitl=is_bundled_sitl(vendor, product),
+        )
+        self._info_event = self._pulse(self._info_event)
+        self.emit(self.info)
 
     def _on_debug_vect(self, msg: Any, now: float) -> None:
         name = msg.name
@@ -431,8 +487,22 @@ class TelemetryHub:
             if not await self._wait(lambda: self._hb_event, deadline):
                 return False
 
+    async def wait_info(self, timeout_s: float) -> VehicleInfo | None:
+        """The vehicle's AUTOPILOT_VERSION, waiting up to ``timeout_s``; None if none came."""
+        deadline = self.clock() + timeout_s
+        while self.info is None:
+            if not await self._wait(lambda: self._info_event, deadline):
+                return None
+        return self.info
+
+    @property
+    def other_autopilots(self) -> list[int]:
+        """System ids of autopilots heard on the link besides the target."""
+        return sorted(s for s in self.autopilots_heard if s != self.target_system)
+
     def describe_timeout(self, timeout_s: float) -> str:
-        want = f"system {self.target_system} component {self.target_component}"
+        want = (f"system {self.target_system} component {self.target_component}" if self.target_system >= 0
+                else f"any autopilot (component {self.target_component})")
         if not self._heard:
             heard = "nothing was received"
         else:
@@ -447,7 +517,8 @@ class TelemetryHub:
                 parts.append(what)
             heard = "heard " + "; ".join(parts)
             if not any(k[0] == self.target_system and k[1] in (self.target_component, -1) for k in self._heard):
-                heard += " (wrong system/component id? pass target_system/target_component)"
+                heard += (" (wrong system id? pass --system-id)" if self.target_system >= 0
+                          else " (no autopilot heartbeat among them)")
             elif not self._heard[(self.target_system, self.target_component)].heartbeats:
                 heard += " (but no heartbeat from the target)"
         return f"no vehicle ({want}) on {self.url} within {timeout_s:g} s: {heard}"
@@ -532,6 +603,7 @@ _HANDLERS: dict[str, Callable[[TelemetryHub, Any, float], None]] = {
     "EXTENDED_SYS_STATE": TelemetryHub._on_extended_sys_state,
     "SYS_STATUS": TelemetryHub._on_sys_status,
     "PARAM_VALUE": TelemetryHub._on_param_value,
+    "AUTOPILOT_VERSION": TelemetryHub._on_autopilot_version,
 }
 
 __all__ = ["COMMAND_NAMES", "FlightMode", "TelemetryHub"]

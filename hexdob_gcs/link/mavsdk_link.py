@@ -53,15 +53,15 @@ from hexdob_gcs.link.base import (
 )
 from hexdob_gcs.link.codec import MavCodec, mavlink2
 from hexdob_gcs.link.flavours import (
-    ARDUPILOT_STREAM_REREQUEST_S,
+    ARDUPILOT_STREAM_CHECK_S,
     GUID_OPTIONS_THRUST_BIT,
     ThrustSemantics,
-    ardupilot_stream_requests,
     set_mode_params,
     thrust_semantics,
 )
 from hexdob_gcs.link.hub import _HANDLERS, TelemetryHub
 from hexdob_gcs.link.pymavlink_link import cancel_tasks, check_target
+from hexdob_gcs.link.streams import StreamKeeper
 from hexdob_gcs.link.urls import Transport, parse_url
 from hexdob_gcs.types import (
     AttitudeTarget,
@@ -71,6 +71,7 @@ from hexdob_gcs.types import (
     Heartbeat,
     LinkStatus,
     Snapshot,
+    VehicleInfo,
     VehicleState,
 )
 
@@ -141,11 +142,12 @@ class MavsdkLink(VehicleLink):
         autopilot: Autopilot | None = None,
         source_system: int = 245,
         source_component: int = 190,
-        target_system: int = 1,
+        target_system: int | None = None,
         target_component: int = 1,
         heartbeat_rate_hz: float = 1.0,
-        stream_rate_hz: float = 50.0,
+        stream_rate_hz: float = 100.0,
         set_guid_options: bool = True,
+        stream_check_s: float = ARDUPILOT_STREAM_CHECK_S,
         route_logs: bool = True,
     ) -> None:
         self._route_logs = route_logs
@@ -153,7 +155,6 @@ class MavsdkLink(VehicleLink):
         self.mavsdk_url = _mavsdk_url(url)
         self.source_system = source_system
         self.source_component = source_component
-        self.target_system = target_system
         self.target_component = target_component
         self.stream_rate_hz = stream_rate_hz
         self.set_guid_options = set_guid_options
@@ -178,6 +179,7 @@ class MavsdkLink(VehicleLink):
         self._streams_started = False
         self._other_systems: set[int] = set()
         self._boot_mono = time.monotonic()
+        self._stream_keeper = StreamKeeper(self.hub, self._request_interval, lambda: stream_rate_hz, stream_check_s)
 
     # -- lifecycle -----------------------------------------------------------------
 
@@ -220,14 +222,19 @@ class MavsdkLink(VehicleLink):
             self._mav = None
 
     async def _discover(self) -> None:
-        """Attach to the target system as soon as MAVSDK has seen it."""
+        """Attach to the target system (or, with none given, the first autopilot) as soon
+        as MAVSDK has seen it."""
         assert self._mav is not None
+        want = self.hub.target_system_requested
         new_systems = self._mav.on_new_system()
         try:
             while True:
                 for s in await self._mav.get_systems():
                     sysid = int(await s.get_system_id())
-                    if sysid == self.target_system:
+                    if sysid == want or (want is None and await s.has_autopilot()):
+                        if want is None:
+                            self.hub.target_system = sysid
+                            log.info("vehicle found: system %d on %s", sysid, self.url)
                         self._attach(s)
                         return
                     if sysid not in self._other_systems:
@@ -236,6 +243,15 @@ class MavsdkLink(VehicleLink):
                 await new_systems.__anext__()
         finally:
             await new_systems.aclose()
+
+    @property
+    def target_system(self) -> int:
+        """The vehicle's system id (-1 until a vehicle was found when none was given)."""
+        return self.hub.target_system
+
+    @property
+    def vehicle_info(self) -> VehicleInfo | None:
+        return self.hub.info
 
     def _attach(self, system: Any) -> None:
         from mavsdk.plugins.action import Action
@@ -532,17 +548,23 @@ class MavsdkLink(VehicleLink):
         return None
 
     async def _ardupilot_streams(self) -> None:
+        # MAVSDK asks for AUTOPILOT_VERSION itself on connecting: wait a moment for it, so
+        # the SITL-only stream is asked for only from the bundled SITL.
+        await self.hub.wait_info(3.0)
         value = await self.get_param("GUID_OPTIONS")
         if value is None:
             log.warning("ArduPilot did not answer GUID_OPTIONS: thrust semantics unknown")
-        requests = ardupilot_stream_requests(self.stream_rate_hz)
-        while True:
-            for sname, msg_id, us in requests:
-                try:
-                    await self.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg_id), us), name=f"stream {sname}")
-                except (CommandDenied, TimeoutError) as exc:
-                    log.debug("stream request %s: %s", sname, exc)
-            await asyncio.sleep(ARDUPILOT_STREAM_REREQUEST_S)
+        await self._stream_keeper.run()
+
+    async def _request_interval(self, msg_id: int, interval_us: float) -> int:
+        try:
+            await self.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg_id), interval_us),
+                                    name=f"stream {msg_id}")
+        except CommandDenied as exc:
+            return exc.result
+        except TimeoutError:
+            return -1
+        return 0
 
     # -- setpoints -----------------------------------------------------------------
 
@@ -554,7 +576,9 @@ class MavsdkLink(VehicleLink):
             self._offboard = Offboard(self._raw_system)
         return self._offboard
 
-    async def send_attitude_target(self, target: AttitudeTarget) -> None:
+    async def send_attitude_target(self, target: AttitudeTarget, *, answers_t_s: float | None = None) -> None:
+        """``offboard.set_attitude``; MAVSDK stamps the message itself (``answers_t_s``
+        is only used for the log record)."""
         from mavsdk.plugins.offboard import Attitude
 
         q, thrust = check_target(target)
@@ -565,7 +589,9 @@ class MavsdkLink(VehicleLink):
         off.set_attitude(Attitude(math.degrees(roll), math.degrees(pitch), math.degrees(yaw), thrust))
         if self._packet_listeners:
             fields = {
-                "message_id": 82, "time_boot_ms": int((time.monotonic() - self._boot_mono) * 1000) & 0xFFFFFFFF,
+                "message_id": 82,
+                "time_boot_ms": (int(round(answers_t_s * 1000.0)) if answers_t_s is not None and math.isfinite(answers_t_s)
+                                 and answers_t_s >= 0.0 else int((time.monotonic() - self._boot_mono) * 1000)) & 0xFFFFFFFF,
                 "target_system": self.target_system, "target_component": self.target_component,
                 "type_mask": 7, "q": list(q), "body_roll_rate": 0.0, "body_pitch_rate": 0.0,
                 "body_yaw_rate": 0.0, "thrust": thrust, "thrust_body": [0.0, 0.0, 0.0],

@@ -26,14 +26,14 @@ from hexdob_gcs.link.base import (
 )
 from hexdob_gcs.link.codec import MavCodec
 from hexdob_gcs.link.flavours import (
-    ARDUPILOT_STREAM_REREQUEST_S,
+    ARDUPILOT_STREAM_CHECK_S,
     GUID_OPTIONS_THRUST_BIT,
     ThrustSemantics,
-    ardupilot_stream_requests,
     set_mode_params,
     thrust_semantics,
 )
 from hexdob_gcs.link.hub import COMMAND_NAMES, TelemetryHub
+from hexdob_gcs.link.streams import StreamKeeper
 from hexdob_gcs.link.urls import LinkUrl, Transport, parse_url
 from hexdob_gcs.types import (
     AttitudeTarget,
@@ -43,6 +43,7 @@ from hexdob_gcs.types import (
     Heartbeat,
     LinkStatus,
     Snapshot,
+    VehicleInfo,
     VehicleState,
 )
 
@@ -309,6 +310,7 @@ class PymavlinkLink(VehicleLink):
     """A vehicle link on pymavlink's codec. See :func:`hexdob_gcs.link.open_link`."""
 
     backend = "pymavlink"
+    stamps_targets = True
 
     def __init__(
         self,
@@ -317,17 +319,17 @@ class PymavlinkLink(VehicleLink):
         autopilot: Autopilot | None = None,
         source_system: int = 245,
         source_component: int = 190,
-        target_system: int = 1,
+        target_system: int | None = None,
         target_component: int = 1,
         heartbeat_rate_hz: float = 1.0,
-        stream_rate_hz: float = 50.0,
+        stream_rate_hz: float = 100.0,
         set_guid_options: bool = True,
+        stream_check_s: float = ARDUPILOT_STREAM_CHECK_S,
     ) -> None:
         self.url = parse_url(url)
         self.codec = MavCodec(source_system, source_component)
         self.hub = TelemetryHub(target_system, target_component, autopilot, url=url)
         self.hub.own_system = source_system
-        self.target_system = target_system
         self.target_component = target_component
         self.heartbeat_rate_hz = heartbeat_rate_hz
         self.stream_rate_hz = stream_rate_hz
@@ -337,14 +339,23 @@ class PymavlinkLink(VehicleLink):
         self._packet_listeners: list[PacketListener] = []
         self._boot_mono = time.monotonic()
         self._opened = False
-        self._streams_started = False
         self._greeted = False
+        self._streams = StreamKeeper(self.hub, self._request_interval, lambda: stream_rate_hz, stream_check_s)
 
     # -- plumbing ------------------------------------------------------------------
 
     @property
     def autopilot(self) -> Autopilot:  # type: ignore[override]
         return self.hub.autopilot
+
+    @property
+    def target_system(self) -> int:
+        """The vehicle's system id (-1 until a vehicle was found when none was given)."""
+        return self.hub.target_system
+
+    @property
+    def vehicle_info(self) -> VehicleInfo | None:
+        return self.hub.info
 
     @property
     def heartbeat(self) -> Heartbeat | None:
@@ -366,29 +377,27 @@ class PymavlinkLink(VehicleLink):
         tr = self._transport
         for msg in msgs:
             src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
+            if self._packet_listeners:
+                self._emit_packet("in", bytes(msg.get_msgbuf()))
+            hub.handle(msg.get_type(), msg, src_sys, src_comp)  # may adopt the vehicle's id
             if (
                 isinstance(tr, _UdpTransport)
                 and tr.learn_peer
-                and src_sys == self.target_system
+                and src_sys == hub.target_system
                 and tr.peer != tr.last_addr
             ):
                 if tr.peer is not None:
                     log.warning("vehicle moved from %s to %s", tr.peer, tr.last_addr)
                 tr.peer = tr.last_addr
-            if self._packet_listeners:
-                self._emit_packet("in", bytes(msg.get_msgbuf()))
-            hub.handle(msg.get_type(), msg, src_sys, src_comp)
         stats = self.codec.stats
         hub.status.packets_lost = self.codec.lost_from(self.target_system, self.target_component)
         hub.status.bad_packets = stats.bad_packets + hub.rejected_messages
         if not self._greeted and hub.heartbeat is not None:
             # udpin learns the peer from its first packet: answer the vehicle at once
-            # rather than up to a heartbeat period later.
+            # rather than up to a heartbeat period later; and ask who it is.
             self._greeted = True
             self._send_heartbeat()
-        if not self._streams_started and hub.heartbeat is not None and hub.autopilot is Autopilot.ARDUPILOT:
-            self._streams_started = True
-            self._tasks.append(asyncio.create_task(self._ardupilot_streams(), name="ardupilot-streams"))
+            self._tasks.append(asyncio.create_task(self._identify(), name="identify"))
 
     def _emit_packet(self, direction: str, data: bytes) -> None:
         for cb in list(self._packet_listeners):
@@ -418,19 +427,32 @@ class PymavlinkLink(VehicleLink):
             next_t += period
             await asyncio.sleep(max(0.0, next_t - loop.time()))
 
-    async def _ardupilot_streams(self) -> None:
-        """Ask ArduPilot for every stream, and again every few seconds (others may change them)."""
-        await self._read_guid_options()
-        requests = ardupilot_stream_requests(self.stream_rate_hz)
-        while True:
-            for _name, msg_id, us in requests:
-                self._send_command_long(MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg_id), us, 0, 0, 0, 0, 0))
-            await asyncio.sleep(ARDUPILOT_STREAM_REREQUEST_S)
+    async def _identify(self) -> None:
+        """AUTOPILOT_VERSION (REQUEST_MESSAGE 148), then ArduPilot's streams if needed."""
+        for _ in range(3):
+            self._send_command_long(MAV_CMD_REQUEST_MESSAGE, (148.0,))
+            if await self.hub.wait_info(1.0) is not None:
+                break
+        info = self.hub.info
+        if info is not None:
+            log.info("vehicle %d: vendor 0x%04x product 0x%04x, software %s%s", info.system_id,
+                     info.vendor_id, info.product_id, info.version_text,
+                     " (the bundled SITL)" if info.bundled_sitl else "")
+        else:
+            log.warning("vehicle sent no AUTOPILOT_VERSION: treating it as a real autopilot")
+        if self.hub.autopilot is Autopilot.ARDUPILOT:
+            if await self.get_param("GUID_OPTIONS", timeout_s=2.0) is None:
+                log.warning("ArduPilot did not answer GUID_OPTIONS: thrust semantics unknown")
+            await self._streams.run()
 
-    async def _read_guid_options(self) -> None:
-        value = await self.get_param("GUID_OPTIONS", timeout_s=2.0)
-        if value is None:
-            log.warning("ArduPilot did not answer GUID_OPTIONS: thrust semantics unknown")
+    async def _request_interval(self, msg_id: int, interval_us: float) -> int:
+        """SET_MESSAGE_INTERVAL; the MAV_RESULT (-1 without an ACK)."""
+        try:
+            await self.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg_id), interval_us),
+                                    name=f"stream {msg_id}")
+        except CommandDenied as exc:
+            return exc.result
+        return 0
 
     # -- lifecycle -----------------------------------------------------------------
 
@@ -604,11 +626,16 @@ class PymavlinkLink(VehicleLink):
 
     # -- setpoints -----------------------------------------------------------------
 
-    async def send_attitude_target(self, target: AttitudeTarget) -> None:
+    async def send_attitude_target(self, target: AttitudeTarget, *, answers_t_s: float | None = None) -> None:
+        """One SET_ATTITUDE_TARGET; ``time_boot_ms`` is the vehicle time of the state it
+        answers when given (the bundled SITL's lockstep echo; logs on the vehicle clock),
+        else the link's own clock."""
         q, thrust = check_target(target)
+        t_ms = (int(round(answers_t_s * 1000.0)) & 0xFFFFFFFF if answers_t_s is not None
+                and math.isfinite(answers_t_s) and answers_t_s >= 0.0 else self._time_boot_ms())
         self._send(
             self.codec.mav.set_attitude_target_encode(
-                self._time_boot_ms(),
+                t_ms,
                 self.target_system,
                 self.target_component,
                 ATTITUDE_TARGET_IGNORE_BODY_RATES,

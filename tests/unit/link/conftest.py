@@ -33,6 +33,9 @@ class PeerVehicle(asyncio.DatagramProtocol):
         self.deny_modes: dict[int, str] = {}  # custom_mode -> STATUSTEXT reason
         self.ack_commands = True
         self.params: dict[str, float] = {"GUID_OPTIONS": 0.0}
+        self.refuse_streams: set[int] = set()
+        self.answer_version = True
+        self.vendor_id, self.product_id, self.sw_version = 0x1234, 0x0001, (4 << 24) | (8 << 16)
         self.t_s = 0.0
 
     # -- asyncio protocol ---------------------------------------------------------
@@ -89,7 +92,13 @@ class PeerVehicle(asyncio.DatagramProtocol):
                     self.send(self.mav.statustext_encode(4, self.deny_modes[mode].encode()))
                 else:
                     self.custom_mode = mode
+            if msg.command == 511 and int(msg.param1) in self.refuse_streams:
+                result = 2  # as ArduPilot for a message id it does not have
+                self.send(self.mav.statustext_encode(6, f"No ap_message for mavlink id ({int(msg.param1)})".encode()))
             self.send(self.mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+            if msg.command == 512 and int(msg.param1) == 148 and self.answer_version:
+                self.send(self.mav.autopilot_version_encode(
+                    8192, self.sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, self.vendor_id, self.product_id, 77))
             if result == 0:
                 self.heartbeat()
         elif t == "PARAM_REQUEST_READ":

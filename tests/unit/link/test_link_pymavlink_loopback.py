@@ -101,7 +101,7 @@ async def test_connect_timeout_says_what_was_heard(peer_factory: Any) -> None:
             await link.wait_vehicle(timeout_s=0.3)
         msg = str(info.value)
         assert "system 7 component 1" in msg and "udpin:127.0.0.1:0" in msg
-        assert "from 1/1" in msg and "wrong system/component id" in msg
+        assert "from 1/1" in msg and "wrong system id? pass --system-id" in msg
     finally:
         await link.close()
 
@@ -134,7 +134,7 @@ async def test_unanswered_command_retries_four_times_then_says_so(peer_factory: 
     try:
         with pytest.raises(CommandDenied, match="no COMMAND_ACK after 4 tries"):
             await link.arm()
-        tries = [m for m in peer.received if m.get_type() == "COMMAND_LONG"]
+        tries = [m for m in peer.received if m.get_type() == "COMMAND_LONG" and m.command == 400]
         assert [m.confirmation for m in tries] == [0, 1, 2, 3]
     finally:
         await link.close()
@@ -175,7 +175,7 @@ async def test_ardupilot_flavour_streams_and_normalized_thrust(peer_factory: Any
     try:
         assert link.autopilot is Autopilot.ARDUPILOT
         req = await peer.wait_for("COMMAND_LONG", pred=lambda m: m.command == 511 and int(m.param1) == 105)
-        assert req.param2 == pytest.approx(20000.0)  # 50 Hz
+        assert req.param2 == pytest.approx(10000.0)  # 100 Hz, the default loop rate
         await peer.wait_for("PARAM_REQUEST_READ", pred=lambda m: m.param_id == "GUID_OPTIONS")
         await link.set_mode(FlightMode.OFFBOARD)
         assert peer.params["GUID_OPTIONS"] == 8.0
@@ -310,3 +310,84 @@ async def test_autopilot_override_beats_detection(peer_factory: Any) -> None:
         assert link.snapshot.status.mode is FlightMode.HOLD  # 5 read as LOITER
     finally:
         await link.close()
+
+
+async def test_finds_the_vehicle_whatever_its_system_id(peer_factory: Any) -> None:
+    """PX4 numbers instance i of a multi-vehicle setup system i + 1: found without being told."""
+    link, peer = await _connected(peer_factory, system=9)
+    try:
+        assert link.target_system == 9
+        peer.telemetry(1.0)
+        st = await link.next_state(-1.0, 1.0)
+        assert st.t_s == pytest.approx(1.0)
+        cmd_task = asyncio.create_task(link.arm())
+        cmd = await peer.wait_for("COMMAND_LONG", pred=lambda m: m.command == 400)
+        assert (cmd.target_system, cmd.target_component) == (9, 1)
+        await cmd_task
+        assert link.other_autopilots == []
+    finally:
+        await link.close()
+
+
+async def test_several_autopilots_are_listed_and_system_id_picks_one(peer_factory: Any) -> None:
+    first = await peer_factory(system=3)
+    second = await peer_factory(system=4)
+    link = open_link("udpin:127.0.0.1:0", target_system=4)
+    await link.open()
+    try:
+        for p in (first, second):
+            p.gcs_addr = link.local_address  # type: ignore[attr-defined]
+            p.heartbeat()
+        await link.wait_vehicle(timeout_s=2.0)
+        assert link.target_system == 4
+        first.heartbeat()
+        second.telemetry(2.0)
+        st = await link.next_state(-1.0, 1.0)
+        assert st.t_s == pytest.approx(2.0)
+        assert link.other_autopilots == [3]
+    finally:
+        await link.close()
+
+
+async def test_vehicle_identity_from_autopilot_version(peer_factory: Any) -> None:
+    from hexdob_gcs.link.flavours import BUNDLED_SITL_PRODUCT_ID, BUNDLED_SITL_VENDOR_ID
+
+    for ids, bundled in (((0x1234, 1), False), ((BUNDLED_SITL_VENDOR_ID, BUNDLED_SITL_PRODUCT_ID), True)):
+        peer = await peer_factory()
+        peer.vendor_id, peer.product_id = ids
+        link = open_link("udpin:127.0.0.1:0")
+        await link.open()
+        peer.gcs_addr = link.local_address  # type: ignore[attr-defined]
+        peer.heartbeat()
+        try:
+            await link.wait_vehicle(2.0)
+            info = await link.wait_vehicle_info(2.0)
+            assert info is not None and info.bundled_sitl is bundled
+            assert (info.vendor_id, info.version_text) == (ids[0], "4.8.0")
+        finally:
+            await link.close()
+
+
+async def test_ardupilot_streams_refused_once_sitl_only_stream_never_asked(peer_factory: Any) -> None:
+    """A real ArduPilot (not the bundled SITL) is never asked for DEBUG_VECT, and a stream it
+    refuses is asked for once, while a stream that stopped coming is asked for again."""
+    peer = await peer_factory(autopilot=3)
+    peer.refuse_streams = {105}
+    link = open_link("udpin:127.0.0.1:0", stream_check_s=0.1)
+    await link.open()
+    peer.gcs_addr = link.local_address  # type: ignore[attr-defined]
+    peer.heartbeat()
+    try:
+        await link.wait_vehicle(2.0)
+        # the peer streams nothing, so ATTITUDE is asked for again at every check
+        await peer.wait_for("COMMAND_LONG", timeout_s=5.0,
+                            pred=lambda m: m.command == 511 and int(m.param1) == 30 and _count(peer, 30) >= 4)
+        assert _count(peer, 105) == 1
+        assert _count(peer, 250) == 0
+    finally:
+        await link.close()
+
+
+def _count(peer: Any, msg_id: int) -> int:
+    return sum(1 for m in peer.received if m.get_type() == "COMMAND_LONG" and m.command == 511
+               and int(m.param1) == msg_id)
