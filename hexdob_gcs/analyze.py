@@ -18,7 +18,6 @@ from hexdob_gcs.config import (
     load_controller_config,
     load_vehicle_config,
 )
-from hexdob_gcs.control.controller import nominal_from_config
 from hexdob_gcs.control.lti import TransferFunction
 from hexdob_gcs.control.qfilter import q_bandwidth_rad_s
 from hexdob_gcs.control.stability import (
@@ -32,6 +31,7 @@ from hexdob_gcs.control.stability import (
     tau_min_full_loop,
     tau_recommended_delay,
 )
+from hexdob_gcs.controllers import nominal_from_config
 
 DEFAULT_TAUS_S = (0.04, 0.05, 0.10, 0.25)
 TABLE_DELAYS_S = (0.05, 0.10, 0.20)

@@ -14,7 +14,7 @@
     asyncio.run(main())
 
 ``connect`` opens the link, waits for the vehicle, builds the controller
-(:func:`hexdob_gcs.control.controller.make_controller`), starts the
+(:func:`hexdob_gcs.controllers.make_controller`), starts the
 :class:`~hexdob_gcs.runner.ControlLoop` and yields a :class:`Vehicle`. The app flies
 everything itself with attitude targets in OFFBOARD (ArduPilot: GUIDED_NOGPS with
 normalized thrust): :meth:`Vehicle.takeoff` streams setpoints first, then switches the
@@ -491,7 +491,7 @@ async def connect(
         An already created (not opened) link to use instead of ``open_link(url, ...)``.
     """
     from hexdob_gcs.config import load_controller_config, load_vehicle_config
-    from hexdob_gcs.control.controller import make_controller
+    from hexdob_gcs.controllers import make_controller
     from hexdob_gcs.link import open_link
     from hexdob_gcs.tlog import TlogWriter
 

@@ -158,25 +158,39 @@ def from_dict(cls: type[T], data: Mapping[str, Any], path: str = "") -> T:
     return obj
 
 
-def load_toml(cls: type[T], source: str | Path, section: str | None = None) -> T:
-    """Read a TOML file into ``cls``; errors name the file and the key path.
+def load_toml_table(source: str | Path, section: str | None = None) -> dict[str, Any]:
+    """Read a TOML file (or one top-level table of it) as a plain dict, unvalidated.
 
-    With ``section``, only that top-level table is read (missing table → defaults).
+    A missing file, invalid TOML or a ``section`` that is not a table raises
+    :class:`ConfigError` naming the file; a missing ``section`` gives ``{}``.
     """
     p = Path(source)
     try:
         raw = tomllib.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError("<file>", f"no such file {str(p)!r}", str(p)) from None
+    except IsADirectoryError:
+        raise ConfigError("<file>", f"{str(p)!r} is a directory, not a TOML file", str(p)) from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("<toml>", f"not valid TOML: {exc}", str(p)) from None
-    data: Any = raw
-    if section is not None:
-        data = raw.get(section, {})
+    if section is None:
+        return raw
+    data = raw.get(section, {})
+    if not isinstance(data, dict):
+        raise ConfigError(section, f"expected a table [{section}], got {type(data).__name__}", str(p))
+    return data
+
+
+def load_toml(cls: type[T], source: str | Path, section: str | None = None) -> T:
+    """Read a TOML file into ``cls``; errors name the file and the key path.
+
+    With ``section``, only that top-level table is read (missing table → defaults).
+    """
+    data = load_toml_table(source, section)
     try:
         return from_dict(cls, data, section or "")
     except ConfigError as exc:
-        raise ConfigError(exc.key_path, str(exc).split(": ", 1)[-1], str(p)) from None
+        raise ConfigError(exc.key_path, str(exc).split(": ", 1)[-1], str(Path(source))) from None
 
 
 def to_dict(obj: Any) -> dict[str, Any]:

@@ -103,7 +103,7 @@ async def _engage(link: Any, loop: Any, task: asyncio.Task[Any], lockstep: bool 
 async def realtime_case(rate_hz: float, backend: str, hold_s: float, clock: str = "vehicle",
                         wind: str = "thesis-sines", seed: int = 0) -> dict[str, Any]:
     """One real-time case (see the module docstring); returns its figures."""
-    from hexdob_gcs.control.controller import make_controller
+    from hexdob_gcs.controllers import make_controller
     from hexdob_gcs.link import open_link
     from hexdob_gcs.runner import ControlLoop
     from hexdob_gcs.types import Setpoint
@@ -240,7 +240,7 @@ async def soak(sim_s: float, window_s: float = 60.0, wind: str = "thesis-sines",
                progress: Any = None) -> dict[str, Any]:
     """Lockstep flight of ``sim_s`` simulated seconds; memory and timing per window."""
     from hexdob_gcs.bench.runs import LOCKSTEP_PERIOD_S, SITL_IDLE_S
-    from hexdob_gcs.control.controller import make_controller
+    from hexdob_gcs.controllers import make_controller
     from hexdob_gcs.link import open_link
     from hexdob_gcs.runner import ControlLoop
     from hexdob_gcs.types import Setpoint

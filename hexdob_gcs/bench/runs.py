@@ -4,7 +4,7 @@ Every run starts a fresh SITL process (``sitl.launcher.SitlProcess``, lockstep, 
 scenario's wind file and the run's seed), connects with the pymavlink backend
 (``hexdob_gcs.link.open_link``) and flies the project's own control loop
 (``hexdob_gcs.runner.ControlLoop``, on the vehicle's clock) with a controller made by
-``hexdob_gcs.control.controller.make_controller``. The controller is wrapped by
+``hexdob_gcs.controllers.make_controller``. The controller is wrapped by
 :class:`BenchController`, which
 
 - sets the setpoint from vehicle time (take-off ramp, then the scenario's path),
@@ -215,20 +215,14 @@ class BenchController:
 
 def _shadow_observer(inner: Any) -> Any:
     """An observer built like the controller's own (Λn, Q at its τ, its rate)."""
-    from hexdob_gcs.control.controller import nominal_from_config
-    from hexdob_gcs.control.dob import AccelDOB
-    from hexdob_gcs.control.qfilter import QFilterSpec
-
-    c = inner.ctrl
-    return AccelDOB(nominal_from_config(inner.vehicle, c), QFilterSpec(inner.q_tau_s, c.q_a0, c.q_a1),
-                    inner.dt_s, c.discretization)
+    return inner.new_observer()
 
 
 def make_bench_controller(name: str, spec: RunSpec, truth_source: Any, *, dt_s: float,
                           vehicle_cfg: Any = None, ctrl_cfg: Any = None) -> BenchController:
     """``make_controller(name)`` (``dob-off`` = ``dob`` with the DOB never enabled), wrapped."""
     from hexdob_gcs.config import load_controller_config, load_vehicle_config
-    from hexdob_gcs.control.controller import make_controller
+    from hexdob_gcs.controllers import make_controller
 
     vcfg = vehicle_cfg if vehicle_cfg is not None else load_vehicle_config()
     ccfg = ctrl_cfg if ctrl_cfg is not None else load_controller_config()

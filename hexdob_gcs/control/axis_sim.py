@@ -23,8 +23,12 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
 
-from hexdob_gcs.control.controller import Controller
+from hexdob_gcs.control.controller import Controller, ControlLimits, DobSpec
 from hexdob_gcs.control.lti import TransferFunction
+from hexdob_gcs.control.nominal import pid_attitude_loop
+from hexdob_gcs.control.position import CascadeGains
+from hexdob_gcs.control.qfilter import QFilterSpec
+from hexdob_gcs.control.stability import tau_recommended_delay
 from hexdob_gcs.frames import GRAVITY_M_S2, quat_from_euler
 from hexdob_gcs.types import Setpoint, VehicleState
 
@@ -145,7 +149,7 @@ def simulate_axis(controller: Controller, disturbance: Callable[[float], float],
     runs before each period (e.g. to switch the DOB at a given time).
     """
     dt = controller.dt_s
-    inner = plant_inner if plant_inner is not None else controller._dob.nominal.tf
+    inner = plant_inner if plant_inner is not None else controller.nominal.tf
     plant = AxisPlant(inner, delay_s, dt)
     rng = np.random.default_rng(seed)
     n = int(round(duration_s / dt))
@@ -177,24 +181,34 @@ def simulate_axis(controller: Controller, disturbance: Callable[[float], float],
     return AxisSimResult(out["t"], out["x"], out["d"], out["dh"], out["ur"], out["u"], sat, skip_s)
 
 
+#: The thesis hexarotor's hover thrust: 3.99 kg on six 1.8 kgf motors (Table 7.1).
+THESIS_HOVER_THRUST_NORM = 3.99 / (6 * 1.8)
+
+
+def thesis_controller(name: str, q_tau_s: float, dt_s: float = 0.01,
+                      delay_s: float = 0.1) -> Controller:
+    """A controller on the thesis vehicle from plain values (no config files).
+
+    Λn = eq. 2.18 with the thesis gains, PX4's default cascade, 35° tilt; ``name`` is
+    ``"pid"`` (observer as monitor), ``"dob"`` or ``"oracle"``.
+    """
+    dob = DobSpec(pid_attitude_loop(0.0282, 8.46, 28.2, 0.846), QFilterSpec(q_tau_s),
+                  analysis_delay_s=delay_s)
+    return Controller(name, CascadeGains(), dob, ControlLimits(THESIS_HOVER_THRUST_NORM), dt_s,
+                      has_dob=name.startswith("dob"), oracle=(name == "oracle"))
+
+
 def main() -> int:
     """Print the RMS figures of CONTROL.md's linear per-axis check."""
-    from hexdob_gcs.config import ControllerConfig, VehicleConfig
-    from hexdob_gcs.control.controller import make_controller
-
-    vehicle = VehicleConfig()
-    ctrl = ControllerConfig()
-    dt = ctrl.dt_s
-    tau_rec = ctrl.effective_q_tau_s()
+    dt = 0.01
+    tau_rec = max(tau_recommended_delay(0.1), 2.0 * dt)
     rows: list[tuple[str, float, AxisSimResult]] = []
-    for label, name, tau in (("pid (no DOB)", "pid", float("nan")),
-                             ("dob tau=0.25 s", "dob-thesis", 0.25),
+    for label, name, tau in (("pid (no DOB)", "pid", tau_rec),
+                             ("dob tau=0.25 s", "dob", 0.25),
                              (f"dob tau={tau_rec:.3f} s (recommended)", "dob", tau_rec),
                              ("dob tau=0.06 s", "dob", 0.06),
-                             ("oracle", "oracle", float("nan"))):
-        c = make_controller(name, vehicle, ctrl, dt)
-        if name == "dob" and tau != c.q_tau_s:
-            c.set_q_tau(tau)
+                             ("oracle", "oracle", tau_rec)):
+        c = thesis_controller(name, tau, dt)
         if name == "oracle":
             class _Ff:
                 def __init__(self, ctl: Controller) -> None:

@@ -1,4 +1,4 @@
-"""The controllers the app flies: PX4-like cascade, with or without the acceleration DOB.
+"""The controller the app flies: PX4-like cascade, with or without the acceleration DOB.
 
 One period (:meth:`Controller.update`)::
 
@@ -8,15 +8,15 @@ One period (:meth:`Controller.update`)::
     sent = limit(u, a_z)        tilt and thrust limits, vertical first
     target = exact (or small-angle) map of ``sent`` to quaternion + normalized thrust
 
-and the DOB is told ``sent``, never the unclamped ``u`` (no wind-up). Names:
+and the DOB is told ``sent``, never the unclamped ``u`` (no wind-up).
 
-- ``"dob"``: DOB with τ from the config (absent → the recommended τ for its margin);
-- ``"dob-thesis"``: DOB with the thesis's τ = 0.25 s;
-- ``"pid"``: the cascade with its velocity integrator; the DOB runs as a monitor
-  (d̂ is reported in the diagnostics, never applied);
-- ``"pid-noi"``: the same without the horizontal integrator;
-- ``"oracle"``: ``"pid"`` plus the true disturbance as feedforward
-  (:meth:`Controller.set_disturbance_feedforward`).
+PX4 PositionControl style: the controller is built from plain values
+(:class:`~hexdob_gcs.control.position.CascadeGains`, :class:`DobSpec`,
+:class:`ControlLimits`), changed at run time by setters (:meth:`Controller.set_q_tau`,
+:meth:`Controller.set_model`, :meth:`Controller.set_period`, the DOB switches), stepped by
+:meth:`Controller.update` and read by getters. It knows nothing of the app's config
+files: ``hexdob_gcs.controllers.make_controller`` builds the named controllers
+(``"dob"``, ``"dob-thesis"``, ``"pid"``, ``"pid-noi"``, ``"oracle"``) from them.
 
 Pure: numpy/scipy only, no clocks; NaN or infinite inputs raise ``ValueError`` before
 any state changes, and every target returned is finite and within the limits.
@@ -26,13 +26,14 @@ from __future__ import annotations
 
 import math
 import warnings
+from dataclasses import dataclass
 
 import numpy as np
 
-from hexdob_gcs.config import THESIS_TAU_S, ControllerConfig, VehicleConfig
 from hexdob_gcs.control.attitude_map import attitude_from_accel, attitude_small_angle, limit_accel
-from hexdob_gcs.control.dob import AccelDOB
-from hexdob_gcs.control.nominal import NominalModel, first_order_lag, pid_attitude_loop
+from hexdob_gcs.control.dob import AccelDOB, check_model_delay
+from hexdob_gcs.control.lti import METHODS
+from hexdob_gcs.control.nominal import NominalModel
 from hexdob_gcs.control.position import CascadeGains, PositionCascade, YawSlew
 from hexdob_gcs.control.qfilter import QFilterSpec
 from hexdob_gcs.control.stability import (
@@ -44,7 +45,8 @@ from hexdob_gcs.control.stability import (
 from hexdob_gcs.frames import GRAVITY_M_S2, quat_from_euler, yaw_from_quat
 from hexdob_gcs.types import AttitudeTarget, ControlDiagnostics, Setpoint, VehicleState
 
-CONTROLLER_NAMES = ("dob", "dob-thesis", "pid", "pid-noi", "oracle")
+#: Acceleration → attitude maps :class:`Controller` accepts.
+ATTITUDE_MAPS = ("exact", "small-angle")
 
 #: Longest dt the integrators accept in one step (s): a stalled loop must not kick them.
 MAX_INTEGRATION_DT_S = 0.1
@@ -63,60 +65,171 @@ def _finite_vec(name: str, v: object, n: int) -> np.ndarray:
     return np.array(vals)
 
 
-def nominal_from_config(vehicle: VehicleConfig, ctrl: ControllerConfig) -> NominalModel:
-    """Λn as configured: eq. 2.18 from the vehicle's attitude gains, or the lag model."""
-    if ctrl.nominal_model == "lag":
-        return first_order_lag(ctrl.lag_time_constant_s, ctrl.lag_delay_s)
-    return pid_attitude_loop(vehicle.inertia_pitch_kg_m2, vehicle.att_p_gain,
-                             vehicle.att_i_gain, vehicle.att_d_gain)
+def _finite(name: str, v: object, lo: float | None = None, hi: float | None = None,
+            lo_open: bool = False) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise ValueError(f"{name} must be a finite number, got {v!r}")
+    x = float(v)
+    if lo is not None and (x <= lo if lo_open else x < lo):
+        raise ValueError(f"{name} = {x!r} must be {'>' if lo_open else '>='} {lo}")
+    if hi is not None and x > hi:
+        raise ValueError(f"{name} = {x!r} must be <= {hi}")
+    return x
+
+
+@dataclass(frozen=True)
+class DobSpec:
+    """The observer and its τ checks, as plain values.
+
+    Attributes
+    ----------
+    nominal : NominalModel
+        Λn, the inner loop without its delay.
+    q : QFilterSpec
+        Q-filter (τ, a0, a1); ``q.tau_s`` is the τ the controller starts with.
+    model_delay_s : float
+        Pure delay (s) the observer models in its command path (0: thesis form).
+    analysis_delay_s : float
+        Unmodelled delay Td (s) of ``Δ = e^(−s·Td) − 1`` the τ checks use.
+    method : {"tustin", "zoh"}
+        Discretisation of the observer's filters.
+    blend_s : float
+        Ramp time (s) of the DOB correction on enable/disable (0: switch at once).
+    """
+
+    nominal: NominalModel
+    q: QFilterSpec
+    model_delay_s: float = 0.0
+    analysis_delay_s: float = 0.1
+    method: str = "tustin"
+    blend_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.nominal, NominalModel):
+            raise ValueError(f"nominal must be a NominalModel, got {type(self.nominal).__name__}")
+        if not isinstance(self.q, QFilterSpec):
+            raise ValueError(f"q must be a QFilterSpec, got {type(self.q).__name__}")
+        check_model_delay(self.model_delay_s)
+        _finite("analysis_delay_s", self.analysis_delay_s, 0.0)
+        _finite("blend_s", self.blend_s, 0.0)
+        if self.method not in METHODS:
+            raise ValueError(f"method {self.method!r} is not one of {', '.join(METHODS)}")
+
+
+@dataclass(frozen=True)
+class ControlLimits:
+    """What the controller may command (PX4 names in brackets).
+
+    Attributes
+    ----------
+    hover_thrust_norm : float
+        Normalized thrust that balances gravity, in (0, 1) [MPC_THR_HOVER].
+    tilt_max_deg : float
+        Commanded tilt limit (deg), in (0, 90) [MPC_TILTMAX_AIR].
+    thrust_min_norm, thrust_max_norm : float
+        Normalized thrust range, ``0 <= min < max <= 1`` [MPC_THR_MIN, MPC_THR_MAX].
+    yaw_rate_max_deg_s : float
+        Slew limit of the yaw setpoint (deg/s), > 0.
+    """
+
+    hover_thrust_norm: float
+    tilt_max_deg: float = 35.0
+    thrust_min_norm: float = 0.12
+    thrust_max_norm: float = 1.0
+    yaw_rate_max_deg_s: float = 90.0
+
+    def __post_init__(self) -> None:
+        _finite("hover_thrust_norm", self.hover_thrust_norm, 0.0, 1.0, lo_open=True)
+        _finite("tilt_max_deg", self.tilt_max_deg, 0.0, 89.0, lo_open=True)
+        _finite("thrust_min_norm", self.thrust_min_norm, 0.0, 1.0)
+        _finite("thrust_max_norm", self.thrust_max_norm, 0.0, 1.0, lo_open=True)
+        _finite("yaw_rate_max_deg_s", self.yaw_rate_max_deg_s, 0.0, lo_open=True)
+        if self.thrust_min_norm >= self.thrust_max_norm:
+            raise ValueError(f"thrust_min_norm = {self.thrust_min_norm} must be below "
+                             f"thrust_max_norm = {self.thrust_max_norm}")
 
 
 class Controller:
-    """A position controller producing attitude targets (see module docstring)."""
+    """A position controller producing attitude targets (see module docstring).
 
-    def __init__(self, name: str, vehicle: VehicleConfig, ctrl: ControllerConfig, dt_s: float,
-                 q_tau_s: float, has_dob: bool, xy_integrator: bool = True,
-                 oracle: bool = False) -> None:
-        if not (math.isfinite(dt_s) and dt_s > 0.0):
+    Parameters
+    ----------
+    name : str
+        Label (``"dob"``, ``"pid"``, …) for logs and screens.
+    gains : CascadeGains
+        Position/velocity cascade (PX4 MPC_* values).
+    dob : DobSpec
+        Observer (Λn, Q and its τ, modelled delay, discretisation, blend) and the
+        analysis delay of the τ checks.
+    limits : ControlLimits
+        Hover thrust, tilt, thrust range, yaw rate.
+    dt_s : float
+        Control period (s) the observer is discretised for (:meth:`set_period`).
+    has_dob : bool
+        The DOB correction can be applied; otherwise the observer only monitors.
+    xy_integrator : bool
+        Horizontal velocity integrator on (``"pid-noi"`` has it off).
+    oracle : bool
+        Feed :meth:`set_disturbance_feedforward` forward instead of d̂.
+    attitude_map : {"exact", "small-angle"}
+        Acceleration → attitude map.
+    q_tau_override : bool
+        Accept a starting τ below the small-gain bound (with a ``RuntimeWarning``).
+
+    Raises
+    ------
+    TauBelowBound
+        ``dob.q.tau_s`` below the bound for ``dob.analysis_delay_s`` without override.
+    ValueError
+        A bad period, τ shorter than it, or an observer that cannot be built.
+    """
+
+    def __init__(self, name: str, gains: CascadeGains, dob: DobSpec, limits: ControlLimits,
+                 dt_s: float, *, has_dob: bool, xy_integrator: bool = True,
+                 oracle: bool = False, attitude_map: str = "exact",
+                 q_tau_override: bool = False) -> None:
+        if not (isinstance(dt_s, int | float) and math.isfinite(dt_s) and dt_s > 0.0):
             raise ValueError(f"dt_s must be a positive period, got {dt_s!r}")
+        if attitude_map not in ATTITUDE_MAPS:
+            raise ValueError(f"attitude_map {attitude_map!r} is not one of {', '.join(ATTITUDE_MAPS)}")
         self.name = name
-        self.vehicle = vehicle
-        self.ctrl = ctrl
-        self.dt_s = dt_s
+        self._dt_s = float(dt_s)
         self.has_dob = has_dob
         self.is_oracle = oracle
-        self.hover_thrust_norm = vehicle.hover_thrust_norm
-        self._tilt_max_rad = math.radians(min(ctrl.tilt_max_deg, vehicle.tilt_max_deg))
-        self._tau_min_s = tau_min_delay(ctrl.analysis_delay_s, ctrl.q_a0, ctrl.q_a1)
-        self._cascade = PositionCascade(
-            CascadeGains(
-                xy_p=ctrl.mpc_xy_p, xy_vel_p=ctrl.mpc_xy_vel_p, xy_vel_i=ctrl.mpc_xy_vel_i,
-                xy_vel_d=ctrl.mpc_xy_vel_d, z_p=ctrl.mpc_z_p, z_vel_p=ctrl.mpc_z_vel_p,
-                z_vel_i=ctrl.mpc_z_vel_i, z_vel_d=ctrl.mpc_z_vel_d,
-                xy_vel_max_m_s=ctrl.xy_vel_max_m_s, z_vel_max_up_m_s=ctrl.z_vel_max_up_m_s,
-                z_vel_max_dn_m_s=ctrl.z_vel_max_dn_m_s, vel_deriv_lpf_hz=ctrl.vel_deriv_lpf_hz,
-            ),
-            xy_integrator=xy_integrator,
-        )
+        self._gains = gains
+        self._limits = limits
+        self._q_a0 = dob.q.a0
+        self._q_a1 = dob.q.a1
+        self._blend_s = dob.blend_s
+        self._analysis_delay_s = float(dob.analysis_delay_s)
+        self._tilt_max_rad = math.radians(limits.tilt_max_deg)
+        self._tau_min_s = tau_min_delay(self._analysis_delay_s, dob.q.a0, dob.q.a1)
+        self._cascade = PositionCascade(gains, xy_integrator=xy_integrator)
         self._xy_integrator = xy_integrator
-        self._yaw = YawSlew(math.radians(ctrl.yaw_rate_max_deg_s))
-        self._check_tau(q_tau_s, ctrl.q_tau_override, full_loop=False)
-        self._dob = AccelDOB(nominal_from_config(vehicle, ctrl),
-                             QFilterSpec(q_tau_s, ctrl.q_a0, ctrl.q_a1), dt_s, ctrl.discretization)
+        self._yaw = YawSlew(math.radians(limits.yaw_rate_max_deg_s))
+        q_tau_s = dob.q.tau_s
+        self._check_tau(q_tau_s, q_tau_override, full_loop=False)
+        self._dob = AccelDOB(dob.nominal, dob.q, self._dt_s, dob.method,
+                             model_delay_s=dob.model_delay_s)
         if has_dob:
             self._warn_full_loop(q_tau_s)
-        self._map = attitude_small_angle if ctrl.attitude_map == "small-angle" else attitude_from_accel
+        self._map = attitude_small_angle if attitude_map == "small-angle" else attitude_from_accel
         self._dob_enabled = has_dob
         self._user_frozen = False
         self._hold_frozen = False
         self._ff: np.ndarray | None = None
         self.reset()
 
-    # -- properties of the contract -------------------------------------------------
+    # -- getters --------------------------------------------------------------------
     @property
     def dob_enabled(self) -> bool:
         """Whether the DOB correction is (being ramped) on."""
         return self._dob_enabled
+
+    @property
+    def dt_s(self) -> float:
+        """Control period (s) the observer is discretised for."""
+        return self._dt_s
 
     @property
     def q_tau_s(self) -> float:
@@ -124,8 +237,43 @@ class Controller:
         return self._dob.tau_s
 
     @property
+    def model_delay_s(self) -> float:
+        """Pure delay (s) the observer models in its command path."""
+        return self._dob.model_delay_s
+
+    @property
+    def analysis_delay_s(self) -> float:
+        """Unmodelled delay Td (s) the τ checks use (``Δ = e^(−s·Td) − 1``)."""
+        return self._analysis_delay_s
+
+    @property
+    def nominal(self) -> NominalModel:
+        """The observer's nominal model Λn."""
+        return self._dob.nominal
+
+    @property
+    def hover_thrust_norm(self) -> float:
+        """Normalized hover thrust the thrust map and :meth:`hold_level` use."""
+        return self._limits.hover_thrust_norm
+
+    @property
+    def tilt_max_deg(self) -> float:
+        """Commanded tilt limit (deg)."""
+        return self._limits.tilt_max_deg
+
+    @property
+    def limits(self) -> ControlLimits:
+        """All the command limits."""
+        return self._limits
+
+    @property
+    def gains(self) -> CascadeGains:
+        """The cascade's gains."""
+        return self._gains
+
+    @property
     def tau_min_s(self) -> float:
-        """Smallest stable τ (s) for the configured delay (small-gain bound)."""
+        """Smallest stable τ (s) for the analysis delay (small-gain bound)."""
         return self._tau_min_s
 
     @property
@@ -135,10 +283,11 @@ class Controller:
         Tighter than :attr:`tau_min_s` (the thesis's ‖Δ·Q‖∞ test, which ignores the
         outer loop); a τ between the two is accepted with a ``RuntimeWarning``.
         """
-        c = self.ctrl
-        outer = outer_loop_tf(c.mpc_xy_p, c.mpc_xy_vel_p, c.mpc_xy_vel_i if self._xy_integrator
-                              else 0.0, c.mpc_xy_vel_d, c.vel_deriv_lpf_hz)
-        return tau_min_full_loop(c.analysis_delay_s, self._dob.nominal.tf, outer, c.q_a0, c.q_a1)
+        g = self._gains
+        outer = outer_loop_tf(g.xy_p, g.xy_vel_p, g.xy_vel_i if self._xy_integrator else 0.0,
+                              g.xy_vel_d, g.vel_deriv_lpf_hz)
+        return tau_min_full_loop(self._analysis_delay_s, self._dob.nominal.tf, outer,
+                                 self._q_a0, self._q_a1)
 
     @property
     def d_hat_m_s2(self) -> tuple[float, float]:
@@ -146,7 +295,16 @@ class Controller:
         d = self._dob.d_hat
         return float(d[0]), float(d[1])
 
-    # -- commands ---------------------------------------------------------------------
+    def new_observer(self) -> AccelDOB:
+        """A fresh observer built like this controller's own, zero state.
+
+        Same Λn, modelled delay, Q (at the current τ), period and discretisation (the
+        bench runs one as a shadow to record d̂ while the correction is off).
+        """
+        return AccelDOB(self._dob.nominal, self._dob.q, self._dt_s, self._dob.method,
+                        model_delay_s=self._dob.model_delay_s)
+
+    # -- setters ----------------------------------------------------------------------
     def _warn_full_loop(self, tau_s: float) -> None:
         bound = self.tau_min_full_loop_s
         if tau_s < bound:
@@ -155,15 +313,26 @@ class Controller:
                 f"full-loop bound {bound:.4f} s (outer position loop closed): expect a "
                 "poorly damped or unstable loop", RuntimeWarning, stacklevel=3)
 
-    def _check_tau(self, tau_s: float, override: bool, full_loop: bool = True) -> None:
-        if not (math.isfinite(tau_s) and tau_s > 0.0):
+    def _check_tau(self, tau_s: float, override: bool, full_loop: bool = True, *,
+                   tau_min_s: float | None = None, delay_s: float | None = None,
+                   dt_s: float | None = None) -> None:
+        """Refuse a τ that is not a time, is shorter than the period, or is below the bound.
+
+        ``tau_min_s``/``delay_s``/``dt_s`` check against values about to be switched in
+        (default: the current ones). Raises before anything changed.
+        """
+        if isinstance(tau_s, bool) or not (isinstance(tau_s, int | float)
+                                           and math.isfinite(tau_s) and tau_s > 0.0):
             raise ValueError(f"q_tau_s must be a positive finite time, got {tau_s!r}")
-        if tau_s < self.dt_s:
+        dt = self._dt_s if dt_s is None else dt_s
+        bound = self._tau_min_s if tau_min_s is None else tau_min_s
+        delay = self._analysis_delay_s if delay_s is None else delay_s
+        if tau_s < dt:
             raise ValueError(
-                f"q_tau_s = {tau_s} s is shorter than the control period {self.dt_s} s"
+                f"q_tau_s = {tau_s} s is shorter than the control period {dt} s"
             )
-        if tau_s < self._tau_min_s:
-            err = TauBelowBound(tau_s, self._tau_min_s, self.ctrl.analysis_delay_s)
+        if tau_s < bound:
+            err = TauBelowBound(tau_s, bound, delay)
             if not override:
                 raise err
             warnings.warn(f"override accepted: {err}", RuntimeWarning, stacklevel=3)
@@ -171,12 +340,70 @@ class Controller:
             self._warn_full_loop(tau_s)
 
     def set_q_tau(self, tau_s: float, override: bool = False) -> None:
-        """Change τ live; raises :class:`TauBelowBound` (``bound_s``) unless ``override``."""
+        """Change τ live, bumplessly; raises :class:`TauBelowBound` (``bound_s``) unless ``override``."""
         self._check_tau(tau_s, override)
-        self._dob.set_q(QFilterSpec(tau_s, self.ctrl.q_a0, self.ctrl.q_a1))
+        self._dob.set_q(QFilterSpec(tau_s, self._q_a0, self._q_a1))
+
+    def set_model(self, nominal: NominalModel, model_delay_s: float, q_tau_s: float, *,
+                  analysis_delay_s: float | None = None, override: bool = False) -> None:
+        """Switch the observer to another model (e.g. the one fitted after take-off).
+
+        Bumpless: the new filters start in the steady state of the last inputs, so d̂
+        (and the command) does not jump; the command history is carried over to the new
+        delay line. Everything is checked before anything changes.
+
+        Parameters
+        ----------
+        nominal : NominalModel
+            The new Λn (without its delay).
+        model_delay_s : float
+            Pure delay (s) the observer models in its command path.
+        q_tau_s : float
+            New Q-filter τ (s); a0, a1 are kept.
+        analysis_delay_s : float, optional
+            New unmodelled delay Td (s) for the τ checks (default: keep the current one).
+        override : bool
+            Accept a τ below the bound for the (new) analysis delay, with a warning.
+
+        Raises
+        ------
+        TauBelowBound
+            ``q_tau_s`` below the small-gain bound for the analysis delay (no override).
+        ValueError
+            A bad model (improper ``Q·Λn⁻¹``, unstable), delay or τ.
+        """
+        if not isinstance(nominal, NominalModel):
+            raise ValueError(f"nominal must be a NominalModel, got {type(nominal).__name__}")
+        delay_model = check_model_delay(model_delay_s)
+        delay_an = (self._analysis_delay_s if analysis_delay_s is None
+                    else _finite("analysis_delay_s", analysis_delay_s, 0.0))
+        tau_min = tau_min_delay(delay_an, self._q_a0, self._q_a1)
+        self._check_tau(q_tau_s, override, full_loop=False, tau_min_s=tau_min, delay_s=delay_an)
+        q = QFilterSpec(float(q_tau_s), self._q_a0, self._q_a1)
+        self._dob.set_model(nominal, q, delay_model)  # raises on a bad model, state kept
+        self._analysis_delay_s = delay_an
+        self._tau_min_s = tau_min
+        if self.has_dob and q.tau_s >= tau_min:
+            self._warn_full_loop(q.tau_s)
+
+    def set_period(self, dt_s: float) -> None:
+        """Re-discretise the observer (filters and delay line) for period ``dt_s`` (s).
+
+        Bumpless, like :meth:`set_q_tau`. For a loop whose real rate (the vehicle's
+        telemetry) differs from the configured one. Raises ``ValueError`` for a period
+        that is not positive and finite or longer than τ.
+        """
+        if isinstance(dt_s, bool) or not (isinstance(dt_s, int | float) and math.isfinite(dt_s)
+                                          and dt_s > 0.0):
+            raise ValueError(f"dt_s must be a positive finite period, got {dt_s!r}")
+        if self.q_tau_s < dt_s:
+            raise ValueError(f"q_tau_s = {self.q_tau_s} s is shorter than the control period "
+                             f"{dt_s} s: raise q_tau_s first")
+        self._dob.set_period(float(dt_s))
+        self._dt_s = float(dt_s)
 
     def set_dob_enabled(self, enabled: bool) -> None:
-        """Switch the DOB correction on or off, ramped over ``dob_blend_s`` (no jump)."""
+        """Switch the DOB correction on or off, ramped over ``DobSpec.blend_s`` (no jump)."""
         if enabled and not self.has_dob:
             raise ValueError(f"controller {self.name!r} has no DOB to enable")
         self._dob_enabled = bool(enabled)
@@ -231,8 +458,8 @@ class Controller:
 
         ``dt_s`` (s) drives the integrators, the derivative and the ramps (capped at
         :data:`MAX_INTEGRATION_DT_S`); the DOB filters are discretised for the period
-        given to :func:`make_controller` and advance one step per call, so call this
-        at that rate (jitter of a few ms is harmless).
+        of :attr:`dt_s` and advance one step per call, so call this at that rate
+        (jitter of a few ms is harmless; :meth:`set_period` when the rate differs).
         """
         if not (isinstance(dt_s, int | float) and math.isfinite(dt_s) and dt_s > 0.0):
             raise ValueError(f"dt_s must be a positive finite period, got {dt_s!r}")
@@ -260,7 +487,7 @@ class Controller:
         d_hat = self._dob.update(acc_meas[:2], self._u_sent)
 
         target_blend = 1.0 if self._dob_enabled else 0.0
-        blend_s = self.ctrl.dob_blend_s
+        blend_s = self._blend_s
         blend_old = self._blend
         if blend_s <= 0.0:
             self._blend = target_blend
@@ -284,8 +511,8 @@ class Controller:
         u = u_r - d_used
 
         lim = limit_accel((float(u[0]), float(u[1]), float(casc.accel_sp_ned_m_s2[2])),
-                          self.hover_thrust_norm, self._tilt_max_rad,
-                          self.ctrl.thrust_min_norm, self.ctrl.thrust_max_norm)
+                          self._limits.hover_thrust_norm, self._tilt_max_rad,
+                          self._limits.thrust_min_norm, self._limits.thrust_max_norm)
         sent = np.array(lim.accel_ned_m_s2)
         f_up = GRAVITY_M_S2 - sent[2]
         f_up_wanted = GRAVITY_M_S2 - casc.accel_sp_ned_m_s2[2]
@@ -298,8 +525,9 @@ class Controller:
         yaw_now = math.atan2(2.0 * (w * z + x * y), n2 - 2.0 * (y * y + z * z))
         yaw_sp = self._yaw.update(dt, yaw_sp_req, yaw_now)
         att = self._map((float(sent[0]), float(sent[1]), float(sent[2])), yaw_sp,
-                        self.hover_thrust_norm)
-        thrust = min(max(att.thrust_norm, self.ctrl.thrust_min_norm), self.ctrl.thrust_max_norm)
+                        self._limits.hover_thrust_norm)
+        thrust = min(max(att.thrust_norm, self._limits.thrust_min_norm),
+                     self._limits.thrust_max_norm)
         thrust_sat = lim.thrust_saturated or thrust != att.thrust_norm
         self._u_sent = sent[:2].copy()
 
@@ -321,25 +549,3 @@ class Controller:
         )
         return target, diag
 
-
-def make_controller(name: str, vehicle: VehicleConfig, ctrl: ControllerConfig,
-                    dt_s: float) -> Controller:
-    """Build one of :data:`CONTROLLER_NAMES` for period ``dt_s`` (s).
-
-    Raises ``ValueError`` for an unknown name and :class:`TauBelowBound` when the
-    configured τ is below the stability bound without ``ctrl.q_tau_override``.
-    """
-    if name not in CONTROLLER_NAMES:
-        raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLER_NAMES)}")
-    tau = ctrl.effective_q_tau_s()
-    if name == "dob":
-        return Controller(name, vehicle, ctrl, dt_s, tau, has_dob=True)
-    if name == "dob-thesis":
-        return Controller(name, vehicle, ctrl, dt_s, THESIS_TAU_S, has_dob=True)
-    # Non-DOB controllers run the observer as a monitor at a safe τ.
-    safe_tau = max(tau, ctrl.tau_min_s(), 2.0 * dt_s) if not ctrl.q_tau_override else tau
-    if name == "pid":
-        return Controller(name, vehicle, ctrl, dt_s, safe_tau, has_dob=False)
-    if name == "pid-noi":
-        return Controller(name, vehicle, ctrl, dt_s, safe_tau, has_dob=False, xy_integrator=False)
-    return Controller(name, vehicle, ctrl, dt_s, safe_tau, has_dob=False, oracle=True)

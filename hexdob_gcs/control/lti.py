@@ -183,3 +183,96 @@ class DiscreteFilter:
 def freq_grid(w_min_rad_s: float = 1e-2, w_max_rad_s: float = 1e4, n: int = 20000) -> FloatArray:
     """A log-spaced angular-frequency grid (rad/s)."""
     return np.logspace(np.log10(w_min_rad_s), np.log10(w_max_rad_s), n)
+
+
+class FractionalDelay:
+    """A pure delay of ``delay_s`` at sample period ``dt_s``, for ``channels`` inputs.
+
+    ``y(k) = u(k − m)`` with ``m = delay_s / dt_s`` samples: the integer part ``n`` from a
+    ring buffer, the fraction ``f`` by linear interpolation between the two neighbouring
+    samples, ``y(k) = (1 − f)·u(k − n) + f·u(k − n − 1)``. Linear interpolation is a
+    two-tap FIR: exact at DC, and its gain error at low frequency, about
+    ``f(1 − f)(ω·dt)²/2``, is far below the model errors it serves at control rates.
+    With ``delay_s = 0`` the output is the input itself (bit for bit).
+
+    The ring keeps at least ``history_s`` of inputs (and always ``n + 2`` samples), so
+    :meth:`resampled` can carry the real history over to a longer delay or another
+    period. It starts at zero; :meth:`reset` fills it with a constant (a steady state).
+    """
+
+    __slots__ = ("delay_s", "dt_s", "channels", "history_s", "n", "frac", "_buf", "_head")
+
+    def __init__(self, delay_s: float, dt_s: float, channels: int = 2,
+                 history_s: float = 0.0) -> None:
+        if not (isinstance(delay_s, int | float) and np.isfinite(delay_s) and delay_s >= 0.0):
+            raise ValueError(f"delay_s must be a finite delay >= 0 s, got {delay_s!r}")
+        if not (isinstance(dt_s, int | float) and np.isfinite(dt_s) and dt_s > 0.0):
+            raise ValueError(f"dt_s must be a positive finite period, got {dt_s!r}")
+        if not (np.isfinite(history_s) and history_s >= 0.0):
+            raise ValueError(f"history_s must be a finite time >= 0 s, got {history_s!r}")
+        self.delay_s = float(delay_s)
+        self.dt_s = float(dt_s)
+        self.channels = channels
+        self.history_s = float(history_s)
+        m = self.delay_s / self.dt_s
+        n = int(np.floor(m))
+        frac = m - n
+        # A delay that is a whole number of periods up to rounding is one: no 1e-16 taps.
+        if frac < 1e-9:
+            frac = 0.0
+        elif frac > 1.0 - 1e-9:
+            n, frac = n + 1, 0.0
+        self.n = n
+        self.frac = frac
+        size = max(n + 2, int(np.ceil(self.history_s / self.dt_s)) + 1)
+        self._buf = np.zeros((size, channels))  # ring of the last `size` inputs
+        self._head = 0  # row of the newest input
+
+    @property
+    def samples(self) -> float:
+        """The delay in samples, ``n + f``."""
+        return self.n + self.frac
+
+    def reset(self, u: FloatArray | None = None) -> None:
+        """Fill the history with zeros, or with the constant input ``u`` (its steady state)."""
+        if u is None:
+            self._buf[:] = 0.0
+        else:
+            self._buf[:] = np.asarray(u, dtype=float).reshape(1, self.channels)
+
+    def history(self) -> FloatArray:
+        """The stored inputs, newest first: row j is ``u(k − j)`` (a copy)."""
+        size = self._buf.shape[0]
+        idx = (self._head - np.arange(size)) % size
+        return np.asarray(self._buf[idx], dtype=float)
+
+    def step(self, u: FloatArray) -> FloatArray:
+        """Push ``u(k)`` (shape ``(channels,)``) and return ``u(k − m)``."""
+        size = self._buf.shape[0]
+        self._head = (self._head + 1) % size
+        self._buf[self._head] = u
+        if self.n == 0 and self.frac == 0.0:
+            return np.array(u, dtype=float)
+        y = self._buf[(self._head - self.n) % size]
+        if self.frac == 0.0:
+            return np.array(y, dtype=float)
+        y1 = self._buf[(self._head - self.n - 1) % size]
+        return np.asarray((1.0 - self.frac) * y + self.frac * y1, dtype=float)
+
+    def resampled(self, delay_s: float, dt_s: float) -> FractionalDelay:
+        """A new delay of ``delay_s`` at ``dt_s`` whose history is this one's, resampled.
+
+        The stored inputs are interpolated in time onto the new grid (the oldest one held
+        beyond what is stored), so switching the delay or the period does not restart the
+        command path from zero.
+        """
+        new = FractionalDelay(delay_s, dt_s, self.channels, self.history_s)
+        hist = self.history()
+        ages_old = np.arange(hist.shape[0]) * self.dt_s  # age of each stored input (s)
+        size = new._buf.shape[0]
+        ages_new = np.arange(size) * new.dt_s
+        rows = np.column_stack([np.interp(ages_new, ages_old, hist[:, c])
+                                for c in range(self.channels)])
+        new._head = 0
+        new._buf[(-np.arange(size)) % size] = rows
+        return new

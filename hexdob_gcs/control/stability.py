@@ -24,7 +24,6 @@ from numpy.typing import ArrayLike, NDArray
 
 from hexdob_gcs.control.lti import TransferFunction
 from hexdob_gcs.control.qfilter import q_mag, q_tf
-from hexdob_gcs.schema import ConfigError
 
 FloatArray = NDArray[np.float64]
 
@@ -32,24 +31,37 @@ FloatArray = NDArray[np.float64]
 DEFAULT_MARGIN = 0.5
 
 
-class TauBelowBound(ConfigError):
+class TauBelowBound(ValueError):
     """A Q-filter τ below the small-gain stability bound was asked for.
 
-    ``bound_s`` is the smallest τ (s) with ``‖Δ·Q‖∞ < 1`` for the configured delay.
+    Pure (a ``ValueError``): the config layer wraps it into a ``ConfigError`` that names
+    the key and the file (``hexdob_gcs.config.TauConfigError``, still a ``TauBelowBound``).
+
+    Attributes
+    ----------
+    tau_s : float
+        The τ asked for (s).
+    bound_s : float
+        The smallest τ (s) with ``‖Δ·Q‖∞ < 1`` for the analysis delay.
+    delay_s : float
+        The unmodelled delay Td (s) of ``Δ = e^(−s·Td) − 1`` the bound is for.
     """
 
-    def __init__(self, tau_s: float, bound_s: float, delay_s: float,
-                 key_path: str = "controller.q_tau_s", source: str | None = None) -> None:
+    def __init__(self, tau_s: float, bound_s: float, delay_s: float) -> None:
         self.tau_s = tau_s
         self.bound_s = bound_s
         self.delay_s = delay_s
-        super().__init__(
-            key_path,
-            f"q_tau_s = {tau_s:.4g} s is below the robust-stability bound tau_min = "
+        super().__init__(tau_below_bound_message(tau_s, bound_s, delay_s))
+
+    def __reduce__(self) -> tuple[type, tuple[float, float, float]]:
+        return (type(self), (self.tau_s, self.bound_s, self.delay_s))
+
+
+def tau_below_bound_message(tau_s: float, bound_s: float, delay_s: float) -> str:
+    """The text of :class:`TauBelowBound` (also used by the config layer's wrapper)."""
+    return (f"q_tau_s = {tau_s:.4g} s is below the robust-stability bound tau_min = "
             f"{bound_s:.4f} s for delay_s = {delay_s:.4g} s (||dQ||inf >= 1); use "
-            f"q_tau_s >= {bound_s:.4f} s or pass an explicit override",
-            source,
-        )
+            f"q_tau_s >= {bound_s:.4f} s or pass an explicit override")
 
 
 def delay_delta(w_rad_s: ArrayLike, delay_s: float) -> NDArray[np.complex128]:

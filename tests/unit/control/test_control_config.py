@@ -29,7 +29,8 @@ def test_shipped_files_are_the_thesis_vehicle_and_px4_defaults() -> None:
     v = load_vehicle_config()
     assert v == VehicleConfig()
     assert v.mass_kg == 3.99 and v.motor_count == 6 and v.max_motor_thrust_kgf == 1.8
-    assert v.hover_thrust_norm == pytest.approx(3.99 / 10.8)
+    assert v.hover_thrust_norm is None  # absent: derived from mass and motor thrust
+    assert v.effective_hover_thrust_norm() == pytest.approx(3.99 / 10.8)
     c = load_controller_config()
     assert c == ControllerConfig()
     assert (c.mpc_xy_p, c.mpc_xy_vel_p, c.mpc_xy_vel_i, c.mpc_xy_vel_d) == (0.95, 1.8, 0.4, 0.2)
@@ -78,8 +79,10 @@ def test_override_accepts_and_prints_a_warning(tmp_path: Path, capsys: pytest.Ca
     assert "below the robust-stability bound" in capsys.readouterr().err
 
 
-def test_lag_model_adds_its_delay_to_the_analysis(tmp_path: Path) -> None:
+def test_modelled_delay_is_not_added_to_the_analysis_delay(tmp_path: Path) -> None:
     c = load_controller_config(_write(
-        tmp_path, "[controller]\nnominal_model = 'lag'\nlag_delay_s = 0.1\ndelay_s = 0.1\n"))
-    assert c.analysis_delay_s == pytest.approx(0.2)
-    assert c.tau_min_s() == pytest.approx(2 * ControllerConfig().tau_min_s(), rel=1e-3)
+        tmp_path, "[controller]\nnominal_model = 'lag'\nmodel_delay_s = 0.1\ndelay_s = 0.02\n"))
+    assert c.model_delay_s == 0.1 and c.analysis_delay_s == 0.02
+    assert c.tau_min_s() == pytest.approx(0.2 * ControllerConfig().tau_min_s(), rel=1e-3)
+    with pytest.raises(ConfigError, match=r"controller\.lag_delay_s.*unknown key"):
+        load_controller_config(_write(tmp_path, "[controller]\nlag_delay_s = 0.1\n"))

@@ -11,8 +11,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hexdob_gcs.config import ControllerConfig, VehicleConfig
-from hexdob_gcs.control.controller import CONTROLLER_NAMES, Controller, make_controller
+from hexdob_gcs.control.controller import Controller
 from hexdob_gcs.control.stability import TauBelowBound
+from hexdob_gcs.controllers import CONTROLLER_NAMES, make_controller
 from hexdob_gcs.frames import quat_from_euler, tilt_rad
 from hexdob_gcs.types import Setpoint, VehicleState
 

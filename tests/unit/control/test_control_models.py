@@ -54,8 +54,8 @@ def test_nominal_pid_loop_closed_form_and_python_control() -> None:
 
 
 def test_first_order_lag_model() -> None:
-    m = first_order_lag(0.15, 0.05)
-    assert m.extra_delay_s == 0.05
+    m = first_order_lag(0.15)
+    assert m.kind == "lag" and m.relative_degree == 1
     assert m.tf.dc_gain() == pytest.approx(1.0)
     assert abs(m.tf.freqresp(np.array([1 / 0.15]))[0]) == pytest.approx(1 / math.sqrt(2))
     f = DiscreteFilter(discretize(q_tf(0.1) * m.tf.inverse(), 0.01), channels=1)
