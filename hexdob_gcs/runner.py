@@ -11,35 +11,40 @@ controller (``hexdob_gcs.control.controller.Controller``)::
 
 Clocks
 ------
-``clock="vehicle"``
-    For a SITL that runs faster than real time or in lockstep. Each period waits for the
-    next telemetry state (:meth:`VehicleLink.next_state`) whose vehicle time reaches the
-    next deadline on the *vehicle's* time grid (``t0 + k / rate_hz``), computes, sends.
-    In lockstep every target sent advances the plant by one period, so the pair
-    "state in, target out" is the whole clock; the flight takes as long as the CPU needs.
+``clock="telemetry"``
+    For a vehicle that runs on its own (hardware, ArduPilot's and PX4's SITL, the bundled
+    SITL free-running): each period starts the moment a complete new state has arrived
+    (position, attitude and acceleration refreshed since the last one: see
+    :class:`~hexdob_gcs.link.hub.TelemetryHub`), so the target goes out a fraction of a
+    millisecond after the telemetry it answers and no state is used twice. The loop
+    follows the vehicle's real stream rate: it measures the state interval on the
+    vehicle's clock and, when it differs from the configured period by more than 10 %,
+    re-discretises the controller for it (``controller.set_period``) and says so (a rate
+    below the configured one is logged as a warning and reported in :meth:`stats`).
+    Deadline fallback: when the next state is later than 1.5 stream periods, the last
+    target is sent again (the vehicle's setpoint stream must not lapse) without running
+    the controller on an old state; the watchdog takes over beyond ``watchdog_hold_s``.
 ``clock="lockstep"``
-    ``vehicle`` for a lockstep plant, with one more rule: **one target per answered
-    state**. Every target a lockstep plant receives advances it one period, so a second
-    target for the same state (a re-send during a mere CPU stall, a watchdog hold) would
-    leave two targets circulating: from then on the controller acts on a state one period
-    older than the plant it commands, and each further stall adds a period of delay until
-    the DOB loop goes unstable. So a target goes out only once a state newer than the one
-    the previous target answered has arrived, or after :data:`LOCKSTEP_LOST_S` of wall
-    time without one (the datagram really was lost). Before its first target the loop
-    drains: one idle (or, airborne, hold) target switches the plant to lockstep, then it
-    waits until telemetry falls silent, so states the plant streamed while free-running
-    cannot draw extra targets.
+    For the bundled SITL in lockstep (its parameter ``SIM_LOCKSTEP`` = 1): every target
+    advances the plant one period, after which it sends the new state. The loop sets the
+    SITL's ``SIM_LS_ECHO`` = 1 and stamps each target with the vehicle time of the state
+    it answers (``time_boot_ms``); the SITL then steps only for a target that answers its
+    latest state, so re-sending the last target after :data:`LOCKSTEP_RESEND_S` of wall
+    time without a new state is always safe (it recovers a lost datagram either way) and
+    two targets can never circulate. Backends that cannot stamp targets (MAVSDK) fall
+    back to the older rule: one target per answered state, a re-send only after
+    :data:`LOCKSTEP_LOST_S`, and a drain of the free-running stream before the first.
+``clock="vehicle"``
+    For a SITL that runs faster than real time: periods on the *vehicle's* time grid
+    (``t0 + k / rate_hz``), each on the first state at or after its deadline.
 ``clock="monotonic"``
-    Against hardware or a real-time SITL. Deadlines on ``time.monotonic`` at
-    ``t0 + k / rate_hz`` (absolute, so sleeps never accumulate drift); each period uses
-    the latest state. A deadline missed by more than a period is skipped (counted), not
-    made up with a burst.
+    Deadlines on ``time.monotonic`` at ``t0 + k / rate_hz`` (absolute, so sleeps never
+    accumulate drift); each period uses the latest state, which may be one already used
+    (counted as ``states_reused``). A deadline missed by more than a period is skipped
+    (counted), not made up with a burst.
 ``clock="auto"``
-    While the vehicle is disarmed, first probes for lockstep: five level, idle-thrust
-    targets, each answered within 15 ms by a state exactly one (equal) period later,
-    and then silence for 60 ms without a target, select ``lockstep``. Otherwise it watches telemetry for up to 0.6 s: no state at all
-    or vehicle time running more than 20 % off wall time selects ``vehicle``, else
-    ``monotonic``.
+    Asks the vehicle, never times it: when AUTOPILOT_VERSION says it is the bundled SITL
+    and its ``SIM_LOCKSTEP`` parameter reads 1, ``lockstep``; otherwise ``telemetry``.
 
 The DOB's input
 ---------------
@@ -86,6 +91,7 @@ from typing import Any, Protocol
 
 from hexdob_gcs import frames
 from hexdob_gcs.link.base import TelemetryTimeout, VehicleLink
+from hexdob_gcs.link.flavours import SITL_LOCKSTEP_ECHO_PARAM, SITL_LOCKSTEP_PARAM
 from hexdob_gcs.types import (
     AttitudeTarget,
     ControlDiagnostics,
@@ -97,10 +103,21 @@ from hexdob_gcs.types import (
 
 log = logging.getLogger(__name__)
 
-CLOCKS = ("auto", "vehicle", "lockstep", "monotonic")
+CLOCKS = ("auto", "telemetry", "vehicle", "lockstep", "monotonic")
 
-#: Lockstep: wall time without a new state after which a target may be sent again (s).
+#: Lockstep without the echo protocol: wall time without a new state after which a
+#: target may be sent again (s).
 LOCKSTEP_LOST_S = 2.0
+#: Lockstep with the echo protocol: wall time without a new state after which the last
+#: target is sent again (s). Safe at any value: a stale echo never steps the plant.
+LOCKSTEP_RESEND_S = 0.1
+#: How long the auto clock waits for AUTOPILOT_VERSION before treating the vehicle as real (s).
+VEHICLE_INFO_WAIT_S = 3.0
+#: Telemetry clock: states per rate estimate, and the relative change that re-discretises.
+RATE_WINDOW = 50
+RATE_TOLERANCE = 0.10
+#: Telemetry clock: a state later than this many stream periods triggers the deadline fallback.
+DEADLINE_PERIODS = 1.5
 MAX_RATE_HZ = 250.0
 MIN_RATE_HZ = 10.0
 
@@ -239,6 +256,10 @@ class _Counters:
     watchdog_stop_events: int = 0
     loop_stalls: int = 0
     lockstep_resends_suppressed: int = 0
+    lockstep_resends: int = 0
+    deadline_fallbacks: int = 0
+    states_reused: int = 0
+    rate_changes: int = 0
     last_problem: str = ""
     periods_s: deque[float] = field(default_factory=lambda: deque(maxlen=20000))
     latencies_s: deque[float] = field(default_factory=lambda: deque(maxlen=20000))
@@ -328,6 +349,10 @@ class ControlLoop:
         self._last_target: AttitudeTarget | None = None
         self._c = _Counters()
         self._sent_for_t = -math.inf  # lockstep: vehicle time of the state the last target answered
+        self._echo = False  # lockstep: the SITL steps only for targets echoing its latest state
+        self._intervals: deque[float] = deque(maxlen=RATE_WINDOW)
+        self._n_intervals = 0
+        self.telemetry_rate_hz = math.nan
         self._started_mono = math.nan
         self._first_t_s = math.nan
         self.last_sample: LoopSample | None = None
@@ -460,6 +485,13 @@ class ControlLoop:
             "watchdog_stop_events": c.watchdog_stop_events,
             "loop_stalls": c.loop_stalls,
             "lockstep_resends_suppressed": c.lockstep_resends_suppressed,
+            "lockstep_echo": self._echo,
+            "lockstep_resends": c.lockstep_resends,
+            "deadline_fallbacks": c.deadline_fallbacks,
+            "states_reused": c.states_reused,
+            "telemetry_rate_hz": self.telemetry_rate_hz,
+            "controller_period_s": float(getattr(self.controller, "dt_s", self.period_s)),
+            "rate_changes": c.rate_changes,
             "watchdog": self._watchdog.name,
             "last_problem": c.last_problem,
             "period_ms": period,
@@ -485,6 +517,8 @@ class ControlLoop:
             try:
                 if self.clock in ("vehicle", "lockstep"):
                     await self._run_vehicle_clock()
+                elif self.clock == "telemetry":
+                    await self._run_telemetry_clock()
                 else:
                     await self._run_monotonic_clock()
             finally:
@@ -523,73 +557,44 @@ class ControlLoop:
                     self._problem(f"stop_setpoints failed: {exc!r}")
 
     async def _resolve_clock(self) -> str:
+        if self.clock_requested == "lockstep":
+            await self._setup_lockstep()
+            return "lockstep"
         if self.clock_requested != "auto":
             return self.clock_requested
-        if not self.link.snapshot.status.armed and await self._probe_lockstep():
-            return "lockstep"
-        t_end = time.monotonic() + 0.6
-        first: tuple[float, float] | None = None
-        last: tuple[float, float] | None = None
-        after = -math.inf
-        while time.monotonic() < t_end and not self._stop.is_set():
+        info = self.link.vehicle_info or await self.link.wait_vehicle_info(VEHICLE_INFO_WAIT_S)
+        if info is not None and info.bundled_sitl:
             try:
-                st = await self.link.next_state(after, timeout_s=max(0.01, t_end - time.monotonic()))
-            except TelemetryTimeout:
-                break
-            now = time.monotonic()
-            after = st.t_s
-            if first is None:
-                first = (st.t_s, now)
-            last = (st.t_s, now)
-        if first is None or last is None:
-            return "vehicle"  # nothing without a target: a lockstep plant
-        d_wall = last[1] - first[1]
-        d_vehicle = last[0] - first[0]
-        if d_wall < 0.2:
-            return "vehicle" if d_vehicle > 0.3 else "monotonic"
-        ratio = d_vehicle / d_wall
-        return "vehicle" if abs(ratio - 1.0) > 0.2 else "monotonic"
+                lockstep = await self.link.get_param(SITL_LOCKSTEP_PARAM, timeout_s=2.0)
+            except Exception as exc:  # a backend that cannot read parameters
+                self._problem(f"could not read {SITL_LOCKSTEP_PARAM}: {exc!r}")
+                lockstep = None
+            if lockstep is not None and lockstep >= 0.5:
+                await self._setup_lockstep()
+                return "lockstep"
+        return "telemetry"
 
-    async def _probe_lockstep(self, probes: int = 5) -> bool:
-        """True if each idle target is answered at once by a state one period later.
-
-        Only done while the vehicle is disarmed (the probes are level, idle-thrust
-        targets). A lockstep SITL answers within a few ms with vehicle time advanced by
-        its lockstep period; a free-running vehicle does not.
-        """
-        snap = self.link.snapshot
-        last = snap.state.t_s if snap.state is not None else -math.inf
-        steps: list[float] = []
-        for _ in range(probes):
-            t_send = time.monotonic()
-            try:
-                await self.link.send_attitude_target(level_target(self.idle_thrust_norm))
-                st = await self.link.next_state(last, timeout_s=0.1)
-            except Exception:
-                return False
-            if time.monotonic() - t_send > 0.015:
-                return False
-            if math.isfinite(last):
-                steps.append(st.t_s - last)
-            last = st.t_s
-        # all equal (one lockstep period, any length), within time_boot_ms rounding
-        if not steps or max(steps) - min(steps) > 2.5e-3 or min(steps) <= 0.0:
-            return False
-        # and nothing comes while we send nothing (a free-running vehicle streams on)
+    async def _setup_lockstep(self) -> None:
+        """Switch the SITL's echo protocol on when the backend stamps its targets."""
+        self._echo = False
+        if not getattr(self.link, "stamps_targets", False):
+            return
         try:
-            await self.link.next_state(last, timeout_s=0.06)
-        except TelemetryTimeout:
-            return True
-        except Exception:
-            return False
-        return False
+            got = await self.link.set_param(SITL_LOCKSTEP_ECHO_PARAM, 1.0, timeout_s=2.0)
+        except Exception as exc:
+            self._problem(f"could not set {SITL_LOCKSTEP_ECHO_PARAM}: {exc!r}")
+            return
+        self._echo = got is not None and got >= 0.5
+        if not self._echo:
+            log.warning("the SITL did not take %s = 1: lockstep without the echo protocol",
+                        SITL_LOCKSTEP_ECHO_PARAM)
 
     async def _run_vehicle_clock(self) -> None:
         """Deadlines on the vehicle's time grid; each new state at a deadline -> one period."""
         period = self.period_s
         last_t = -math.inf
         deadline_t: float | None = None
-        if self.clock == "lockstep":
+        if self.clock == "lockstep" and not self._echo:
             await self._drain_lockstep()
         # A lockstep plant sends nothing until it receives a target: prime it.
         await self._send_idle_or_hold(None, hold=self._vehicle_airborne())
@@ -600,7 +605,7 @@ class ControlLoop:
             else:
                 # Wake up at the hold threshold at the latest; in between, every 0.1 s
                 # re-send the last target in case a lockstep plant lost it.
-                wait_s = min(max(period, self.watchdog_hold_s - age), 0.1)
+                wait_s = min(max(period, self.watchdog_hold_s - age), LOCKSTEP_RESEND_S)
             try:
                 state = await self.link.next_state(last_t, timeout_s=wait_s)
             except TelemetryTimeout:
@@ -644,6 +649,70 @@ class ControlLoop:
         # The priming target that follows is the one target in flight.
         self._sent_for_t = -math.inf
 
+    async def _run_telemetry_clock(self) -> None:
+        """A period per complete new state, at once; deadline fallback when it is late."""
+        period = self.period_s
+        last_t = -math.inf
+        while not self._stop.is_set():
+            age = self._telemetry_age()
+            stream_period = 1.0 / self.telemetry_rate_hz if math.isfinite(self.telemetry_rate_hz) else period
+            if self._watchdog is not Watchdog.OK or not math.isfinite(age):
+                wait_s = period
+            else:
+                # wake at the fallback deadline, and at the hold threshold at the latest
+                wait_s = max(1e-3, min(DEADLINE_PERIODS * stream_period - age, self.watchdog_hold_s - age))
+            try:
+                state = await self.link.next_state(last_t, timeout_s=wait_s)
+            except TelemetryTimeout:
+                age = self._telemetry_age()
+                if (self._watchdog is Watchdog.OK and math.isfinite(age) and age <= self.watchdog_hold_s
+                        and self._last_target is not None):
+                    self._c.deadline_fallbacks += 1
+                    await self._send(self._last_target, self._last_state, math.nan)
+                else:
+                    await self._on_no_telemetry()
+                continue
+            except Exception as exc:  # a broken link must not kill the loop
+                self._problem(f"next_state failed: {exc!r}")
+                await asyncio.sleep(period)
+                continue
+            snap = self.link.snapshot
+            arrival = snap.t_mono_s if snap.state is state and math.isfinite(snap.t_mono_s) else time.monotonic()
+            self._mark_arrival(state, arrival)
+            dt = state.t_s - last_t if math.isfinite(last_t) else period
+            if math.isfinite(last_t):
+                self._note_interval(dt)
+            last_t = state.t_s
+            await self._period(state, dt_s=min(max(dt, 0.25 * period), 10.0 * period))
+
+    def _note_interval(self, dt_s: float) -> None:
+        """Track the vehicle's stream rate; re-discretise the controller when it moved."""
+        if not dt_s > 0.0:
+            return
+        self._intervals.append(dt_s)
+        self._n_intervals += 1
+        if self._n_intervals % RATE_WINDOW:
+            return
+        median = sorted(self._intervals)[len(self._intervals) // 2]
+        self.telemetry_rate_hz = 1.0 / median
+        ctl_dt = float(getattr(self.controller, "dt_s", self.period_s))
+        if abs(median - ctl_dt) <= RATE_TOLERANCE * ctl_dt:
+            return
+        set_period = getattr(self.controller, "set_period", None)
+        if set_period is None:
+            return
+        try:
+            set_period(median)
+        except Exception as exc:
+            self._problem(f"controller.set_period({median:.4f}) failed: {exc!r}")
+            return
+        self._c.rate_changes += 1
+        if self.telemetry_rate_hz < self.rate_hz * (1.0 - RATE_TOLERANCE):
+            log.warning("the vehicle streams its state at %.0f Hz, below the configured loop rate %.0f Hz: "
+                        "the loop follows %.0f Hz", self.telemetry_rate_hz, self.rate_hz, self.telemetry_rate_hz)
+        else:
+            log.info("the loop follows the vehicle's %.0f Hz telemetry", self.telemetry_rate_hz)
+
     async def _run_monotonic_clock(self) -> None:
         """Absolute monotonic deadlines; each period uses the latest state."""
         period = self.period_s
@@ -672,6 +741,8 @@ class ControlLoop:
                 continue
             if state.t_s != last_t:
                 self._mark_arrival(state, snap.t_mono_s if math.isfinite(snap.t_mono_s) else time.monotonic())
+            else:
+                self._c.states_reused += 1
             age = self._telemetry_age()
             if age > self.watchdog_hold_s:
                 await self._on_no_telemetry()
@@ -722,8 +793,11 @@ class ControlLoop:
             else:
                 self._emit_watchdog_sample(age, None)
             return
-        # young enough: in vehicle clock this is a lockstep plant waiting for a target
-        if self._watchdog is Watchdog.OK and self._last_target is not None and self.clock == "vehicle":
+        # young enough: a lockstep plant waiting for a target (or a lost datagram)
+        if self._watchdog is Watchdog.OK and self._last_target is not None and (
+                self.clock == "vehicle" or (self.clock == "lockstep" and self._echo)):
+            if self.clock == "lockstep":
+                self._c.lockstep_resends += 1
             await self._send(self._last_target, self._last_state, math.nan)
 
     def _emit_watchdog_sample(self, age: float, target: AttitudeTarget | None) -> None:
@@ -783,7 +857,7 @@ class ControlLoop:
     async def _send(self, target: AttitudeTarget, state: VehicleState | None, arrival_mono: float) -> bool:
         if self._watchdog is Watchdog.STOPPED:
             return False  # latched: the vehicle's failsafe is in charge
-        if self.clock == "lockstep":
+        if self.clock == "lockstep" and not self._echo:
             latest = self.link.snapshot.state
             t_latest = latest.t_s if latest is not None else -math.inf
             if (math.isfinite(self._sent_for_t) and t_latest <= self._sent_for_t
@@ -791,8 +865,9 @@ class ControlLoop:
                 self._c.lockstep_resends_suppressed += 1
                 return False  # the plant has not answered the last target yet
             self._sent_for_t = t_latest
+        answers = state if state is not None else self._last_state
         try:
-            await self.link.send_attitude_target(target)
+            await self.link.send_attitude_target(target, answers_t_s=answers.t_s if answers is not None else None)
         except Exception as exc:
             self._c.send_errors += 1
             self._problem(f"send failed: {exc!r}")

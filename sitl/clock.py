@@ -19,6 +19,15 @@ Lockstep (``--lockstep``): how a client drives it
        it never needs to sleep. The other periodic messages (SYS_STATUS, EXTENDED_SYS_STATE,
        HOME_POSITION, GLOBAL_POSITION_INT) follow their rates in simulated time;
        HEARTBEAT stays at 1 Hz of wall time so clients' link timeouts do not fire.
+       A client knows the SITL is in lockstep by reading its parameter ``SIM_LOCKSTEP``
+       (1), not by timing its answers. A client that stamps each target's
+       ``time_boot_ms`` with the vehicle time of the state it answers sets
+       ``SIM_LS_ECHO = 1``: then only a target echoing the latest state steps the plant;
+       a target for an older state (re-sent after a lost datagram, duplicated, late) is
+       applied but does not step, and the latest state is sent again. So exactly one
+       target circulates, whatever was re-sent or lost, and a lost state is recovered by
+       re-sending the last target. (MAVSDK stamps targets with its own clock: it leaves
+       the echo off, and every target steps.)
     3. Idle: when no setpoint has arrived for ``idle_s`` of wall time (0.5 s by default;
        parameter ``SIM_IDLE_T``), the plant free-runs at real time × ``--speed`` with the
        normal telemetry rates, so a client that is connecting, arming or has died still

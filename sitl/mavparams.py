@@ -91,6 +91,14 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
        "extra uniform horizontal wind added to the --wind model at run time (m/s)"),
     _p("SIM_WIND_DIR", 0.0, 0.0, 360.0,
        "direction the extra wind comes FROM (deg, 0 = from the north; ArduPilot's convention)"),
+    _p("SIM_LOCKSTEP", 0, 0, 1,
+       "1: setpoints drive the clock (lockstep, --lockstep); clients read it to know, set it to switch",
+       is_int=True),
+    _p("SIM_LS_ECHO", 0, 0, 1,
+       "lockstep echo: 1 = a target steps the plant only when its time_boot_ms echoes the latest "
+       "state's (a re-sent or stale target is applied but does not step, and the latest state is "
+       "sent again); 0 = every target steps (clients that cannot stamp their targets, e.g. MAVSDK)",
+       is_int=True),
     _p("SIM_LOCKSTEP_T", 0.01, 0.001, 0.1, "lockstep: sim time advanced per setpoint (s)"),
     _p("SIM_IDLE_T", 0.5, 0.05, 10.0, "lockstep: wall time without setpoints before free-running (s)"),
     _p("SIM_SPEED", 1.0, 0.01, 1000.0, "real-time factor of the free-running clock"),

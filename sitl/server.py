@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from hexdob_gcs.link.flavours import BUNDLED_SITL_PRODUCT_ID, BUNDLED_SITL_VENDOR_ID
 from sitl import wind as wind_mod
 from sitl.autopilot import (
     ACCEPTED,
@@ -160,6 +161,7 @@ class SitlServer:
         self._t_offset_s = 0.0
         self.params = ParamTable(self.face, {
             "SIM_ATT_DELAY": cfg.attitude.attitude_delay_s,
+            "SIM_LOCKSTEP": 1.0 if opts.lockstep else 0.0,
             "SIM_LOCKSTEP_T": opts.lockstep_period_s,
             "SIM_IDLE_T": opts.idle_s,
             "SIM_SPEED": opts.speed,
@@ -183,6 +185,7 @@ class SitlServer:
         self._closed = False
         self.resets = 0
         self._ran_to_duration = False
+        self._ls_state_t_s = -math.inf  # lockstep: time of the latest state burst sent
 
     # ------------------------------------------------------------------ plant
     def _make_plant(self) -> Plant:
@@ -235,6 +238,14 @@ class SitlServer:
             self._apply_delay()
         elif name in ("SIM_WIND_ON", "SIM_WIND_SPD", "SIM_WIND_DIR"):
             self._rebuild_wind()
+        elif name == "SIM_LOCKSTEP":
+            on = value >= 0.5
+            if on != self.clock.lockstep:
+                self.clock.lockstep = on
+                if not on:  # free-run from now on
+                    self.clock.free_running = True
+                    self.clock.anchor(self.t_s, time.monotonic())
+                LOG.info("lockstep %s at t=%.3f s", "on" if on else "off", self.t_s)
         elif name == "SIM_LOCKSTEP_T":
             self.clock.lockstep_period_s = value
         elif name == "SIM_IDLE_T":
@@ -577,12 +588,25 @@ class SitlServer:
         if not self.clock.lockstep:
             return
         wall = time.monotonic()
-        if self.clock.on_setpoint(t, wall) and self.plant.on_ground:
+        started = self.clock.on_setpoint(t, wall)
+        if (not started and self.params["SIM_LS_ECHO"] >= 0.5 and link.drives_lockstep
+                and abs(int(getattr(msg, "time_boot_ms", -1)) * 1e-3 - self._ls_state_t_s)
+                > 0.5 * self.clock.lockstep_period_s):
+            # Echo protocol: this target answers an older state (a re-send after a lost
+            # datagram, a duplicate): applied above, but it must not step the plant, or two
+            # targets would circulate for good. Send the latest state again in case that
+            # is what was lost.
+            self.counters["lockstep_stale_targets"] += 1
+            for name in LOCKSTEP_SET:
+                self._send_stream(link, name)
+            return
+        if started and self.plant.on_ground:
             # the setpoint (already applied at this same time) survives: time is continuous
             self._reinit_plant()
         for other in self._links:
             other.drives_lockstep = other is link
         self.advance(self.clock.lockstep_period_s)
+        self._ls_state_t_s = self.t_s
         for name in LOCKSTEP_SET:
             self._send_stream(link, name)
 
@@ -698,7 +722,8 @@ class SitlServer:
         version = (1 << 24) | (15 << 16) | (0 << 8) | 255 if self.face == "px4" else \
             (4 << 24) | (6 << 16) | (0 << 8) | 255
         return link.udp.codec.builder.autopilot_version_encode(
-            caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x5151_0000 + self.opts.seed)
+            caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, BUNDLED_SITL_VENDOR_ID,
+            BUNDLED_SITL_PRODUCT_ID, 0x5151_0000 + self.opts.seed)
 
     def _h_param(self, link: _Link, msg: MavMessage) -> None:
         kind = msg.get_type()

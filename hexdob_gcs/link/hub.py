@@ -17,6 +17,7 @@ import contextlib
 import dataclasses
 import logging
 import math
+import struct
 import time
 from collections import deque
 from collections.abc import Callable
@@ -50,6 +51,10 @@ from hexdob_gcs.types import (
 log = logging.getLogger(__name__)
 
 MAV_TYPE_GCS = 6
+MAV_PARAM_TYPE_REAL32 = 9
+MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE = 2048
+# MAV_PARAM_TYPE -> struct format of the integer packed in the float's bytes
+_INT_PARAM_FORMATS = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}
 MAV_AUTOPILOT_INVALID = 8
 MAV_RESULT_IN_PROGRESS = 5
 CONNECTED_TIMEOUT_S = 3.0
@@ -118,6 +123,7 @@ class TelemetryHub:
         self.heartbeat: Heartbeat | None = None
         self.statustexts: deque[StatusText] = deque(maxlen=64)
         self.params: dict[str, float] = {}
+        self.param_types: dict[str, int] = {}  # MAV_PARAM_TYPE of each parameter seen
         self.rejected_messages = 0  # target messages dropped as malformed / non-finite
         self.autopilots_heard: dict[int, int] = {}  # system id -> heartbeats (autopilots only)
         self.message_counts: dict[str, int] = {}  # target messages by type, for stream checks
@@ -417,11 +423,21 @@ class TelemetryHub:
             battery_remaining_pct=pct if pct >= 0 else float("nan"),
         )
 
+    @property
+    def params_bytewise(self) -> bool:
+        """True when the vehicle sends integer parameters as their bytes (PX4), not cast."""
+        if self.info is not None and self.info.capabilities & MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE:
+            return True
+        return self.autopilot is Autopilot.PX4
+
     def _on_param_value(self, msg: Any, now: float) -> None:
         name = msg.param_id
         if isinstance(name, bytes):
             name = name.decode("ascii", "replace")
-        self.params[str(name).rstrip("\x00")] = float(msg.param_value)
+        name = str(name).rstrip("\x00")
+        ptype = int(getattr(msg, "param_type", MAV_PARAM_TYPE_REAL32))
+        self.param_types[name] = ptype
+        self.params[name] = decode_param(float(msg.param_value), ptype, self.params_bytewise)
         self._param_event = self._pulse(self._param_event)
 
     # -- views ---------------------------------------------------------------------
@@ -584,6 +600,24 @@ class TelemetryHub:
         if hb is None:
             return "no heartbeat"
         return mode_name(self.autopilot, hb.custom_mode)
+
+
+def decode_param(wire: float, param_type: int, bytewise: bool) -> float:
+    """A PARAM_VALUE's value: integer types reinterpreted from their bytes when ``bytewise``."""
+    if bytewise and param_type in _INT_PARAM_FORMATS:
+        fmt = _INT_PARAM_FORMATS[param_type]
+        raw = struct.pack("<f", wire)[: struct.calcsize(fmt)]
+        return float(struct.unpack(fmt, raw)[0])
+    return wire
+
+
+def encode_param(value: float, param_type: int, bytewise: bool) -> float:
+    """The wire float of a parameter value (inverse of :func:`decode_param`)."""
+    if bytewise and param_type in _INT_PARAM_FORMATS:
+        fmt = _INT_PARAM_FORMATS[param_type]
+        raw = struct.pack(fmt, int(value)).ljust(4, b"\x00")
+        return float(struct.unpack("<f", raw)[0])
+    return float(value)
 
 
 def _require_finite(what: str, values: tuple[float, ...]) -> None:

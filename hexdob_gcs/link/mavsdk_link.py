@@ -59,7 +59,7 @@ from hexdob_gcs.link.flavours import (
     set_mode_params,
     thrust_semantics,
 )
-from hexdob_gcs.link.hub import _HANDLERS, TelemetryHub
+from hexdob_gcs.link.hub import _HANDLERS, MAV_PARAM_TYPE_REAL32, TelemetryHub, encode_param
 from hexdob_gcs.link.pymavlink_link import cancel_tasks, check_target
 from hexdob_gcs.link.streams import StreamKeeper
 from hexdob_gcs.link.urls import Transport, parse_url
@@ -534,13 +534,18 @@ class MavsdkLink(VehicleLink):
     async def set_param(self, name: str, value: float, timeout_s: float = 2.0) -> float | None:
         """Write one parameter (PARAM_SET via MavlinkDirect); the value the vehicle echoes."""
         self._require_system("set param")
+        if name not in self.hub.param_types:
+            # its type decides the wire form (PX4 sends integers bytewise): read it first
+            await self.get_param(name, timeout_s=timeout_s / 2)
         tries = 3
+        ptype = self.hub.param_types.get(name, MAV_PARAM_TYPE_REAL32)
+        wire = encode_param(value, ptype, self.hub.params_bytewise)
         for _ in range(tries):
             self.hub.params.pop(name, None)
             self._send_direct(
                 "PARAM_SET",
                 {"target_system": self.target_system, "target_component": self.target_component,
-                 "param_id": name, "param_value": float(value), "param_type": 9},
+                 "param_id": name, "param_value": wire, "param_type": ptype},
             )
             got = await self.hub.wait_param(name, False, timeout_s / tries)
             if got is not None:

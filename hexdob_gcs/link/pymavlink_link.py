@@ -32,7 +32,7 @@ from hexdob_gcs.link.flavours import (
     set_mode_params,
     thrust_semantics,
 )
-from hexdob_gcs.link.hub import COMMAND_NAMES, TelemetryHub
+from hexdob_gcs.link.hub import COMMAND_NAMES, MAV_PARAM_TYPE_REAL32, TelemetryHub, encode_param
 from hexdob_gcs.link.streams import StreamKeeper
 from hexdob_gcs.link.urls import LinkUrl, Transport, parse_url
 from hexdob_gcs.types import (
@@ -606,13 +606,18 @@ class PymavlinkLink(VehicleLink):
 
     async def set_param(self, name: str, value: float, timeout_s: float = 2.0) -> float | None:
         """Write one parameter (PARAM_SET, retried until PARAM_VALUE echoes); the echoed value."""
+        if name not in self.hub.param_types:
+            # its type decides the wire form (PX4 sends integers bytewise): read it first
+            await self.get_param(name, timeout_s=timeout_s / 2)
         hub = self.hub
         tries = 3
+        ptype = hub.param_types.get(name, MAV_PARAM_TYPE_REAL32)
+        wire = encode_param(value, ptype, hub.params_bytewise)
         for _ in range(tries):
             hub.params.pop(name, None)
             self._send(
                 self.codec.mav.param_set_encode(
-                    self.target_system, self.target_component, name.encode("ascii"), float(value), 9
+                    self.target_system, self.target_component, name.encode("ascii"), wire, ptype
                 )
             )
             got = await hub.wait_param(name, False, timeout_s / tries)

@@ -31,10 +31,27 @@ async def test_fly_api_readme_example(flyh: Any) -> None:
         flyh.record_figure(test="readme", hold_rms_m=hold.rms_err_m)
 
 
-@pytest.mark.parametrize("rate_hz", [100.0, 250.0])
-async def test_fly_api_auto_clock_free_running_is_monotonic(rate_hz: float) -> None:
+async def test_fly_api_auto_clock_free_running_is_telemetry() -> None:
+    """A free-running vehicle: auto picks the telemetry clock (asked, not timed), one period
+    per new state with none used twice, at the vehicle's 50 Hz stream rate."""
     sitl = SitlProcess(wind="calm", seed=1, lockstep=False, speed=1.0)
-    async with sitl, connect(sitl.client_url, rate_hz=rate_hz) as vehicle:
+    async with sitl, connect(sitl.client_url, rate_hz=100.0) as vehicle:
+        samples: list[LoopSample] = []
+        vehicle.loop.add_sample_listener(samples.append)
+        await vehicle.loop.wait_for(lambda s: len(samples) >= 120, 10.0)
+        assert vehicle.loop.clock == "telemetry"
+        st = vehicle.loop.stats()
+        assert st["states_reused"] == 0
+        ts = [s.t_s for s in samples if s.target is not None and s.state is not None]
+        assert len(ts) == len(set(ts))
+        assert st["telemetry_rate_hz"] == pytest.approx(50.0, rel=0.1)
+        assert st["controller_period_s"] == pytest.approx(0.02, rel=0.1)
+
+
+@pytest.mark.parametrize("rate_hz", [100.0, 250.0])
+async def test_fly_api_monotonic_clock_keeps_its_deadlines(rate_hz: float) -> None:
+    sitl = SitlProcess(wind="calm", seed=1, lockstep=False, speed=1.0)
+    async with sitl, connect(sitl.client_url, rate_hz=rate_hz, clock="monotonic") as vehicle:
         await vehicle.loop.wait_for(lambda s: True, 10.0)
         assert vehicle.loop.clock == "monotonic"
         n0 = vehicle.loop.stats()["sent"]

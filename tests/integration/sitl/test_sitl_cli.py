@@ -137,3 +137,44 @@ def test_sitl_wind_parameters_apply_at_run_time() -> None:
     srv.advance(0.1)
     assert srv.plant.truth.wind_velocity_ned_m_s == pytest.approx((0.0, -3.0, 0.0), abs=1e-9)
     assert not srv.params.set("SIM_WIND_SPD", float("nan"))[0]
+
+
+async def test_sitl_lockstep_echo_steps_once_per_state(mav_client) -> None:
+    """SIM_LOCKSTEP says lockstep (no timing needed); with SIM_LS_ECHO = 1 only a target
+    that echoes the latest state's time_boot_ms steps the plant: re-sent and duplicated
+    targets do not, and each of them gets the latest state again (a lost state is recovered)."""
+    async with SitlProcess(lockstep=True, gcs=False, seed=4, wind="calm") as sitl:
+        c = mav_client(sitl.client_url)
+        c.heartbeat()
+        c.mav.param_request_read_send(1, 1, b"SIM_LOCKSTEP", -1)
+        p = c.wait("PARAM_VALUE", lambda m: m.param_id == "SIM_LOCKSTEP")
+        assert decode_int(p.param_value) == 1
+        c.mav.param_set_send(1, 1, b"SIM_LS_ECHO", encode_int(1), 6)
+        assert decode_int(c.wait("PARAM_VALUE", lambda m: m.param_id == "SIM_LS_ECHO").param_value) == 1
+        first = c.step(0.0)  # starts lockstep (free-running before: steps whatever it echoes)
+        t = first.time_boot_ms
+        for _ in range(5):
+            c.mav.set_attitude_target_send(t, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0)
+            t = c.wait("LOCAL_POSITION_NED", lambda m, t=t: m.time_boot_ms > t).time_boot_ms
+        assert t == first.time_boot_ms + 50
+        # three stale answers (older states) and a duplicate of the one that stepped: no step
+        for stale in (t - 10, t - 30, t - 40, t - 10):
+            c.mav.set_attitude_target_send(stale, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0)
+            again = c.wait("LOCAL_POSITION_NED", lambda m: True)
+            assert again.time_boot_ms == t  # the latest state, sent again
+        c.mav.set_attitude_target_send(t, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0)
+        assert c.wait("LOCAL_POSITION_NED", lambda m: m.time_boot_ms != t).time_boot_ms == t + 10
+    counts = sitl.exit_counts()
+    assert counts.get("lockstep_stale_targets") == 4
+
+
+def decode_int(wire: float) -> int:
+    import struct
+
+    return int(struct.unpack("<i", struct.pack("<f", wire))[0])
+
+
+def encode_int(value: int) -> float:
+    import struct
+
+    return float(struct.unpack("<f", struct.pack("<i", value))[0])

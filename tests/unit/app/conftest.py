@@ -16,7 +16,7 @@ from typing import Any
 
 from hexdob_gcs import frames
 from hexdob_gcs.link.base import TelemetryTimeout, VehicleLink
-from hexdob_gcs.types import AttitudeTarget, FlightMode, LinkStatus, Snapshot, VehicleState
+from hexdob_gcs.types import AttitudeTarget, FlightMode, LinkStatus, Snapshot, VehicleInfo, VehicleState
 
 
 class FakeLink(VehicleLink):
@@ -55,6 +55,13 @@ class FakeLink(VehicleLink):
 
     async def wait_vehicle(self, timeout_s: float = 10.0) -> None:
         return None
+
+    @property
+    def vehicle_info(self) -> VehicleInfo | None:
+        return VehicleInfo(system_id=1, bundled_sitl=True)  # it imitates the bundled SITL
+
+    async def get_param(self, name: str, timeout_s: float = 2.0) -> float | None:
+        return {"SIM_LOCKSTEP": 1.0 if self.lockstep else 0.0}.get(name)
 
     @property
     def snapshot(self) -> Snapshot:
@@ -115,7 +122,7 @@ class FakeLink(VehicleLink):
     async def set_mode(self, mode: FlightMode) -> None:
         self.mode = mode
 
-    async def send_attitude_target(self, target: AttitudeTarget) -> None:
+    async def send_attitude_target(self, target: AttitudeTarget, *, answers_t_s: float | None = None) -> None:
         if self.hang_after is not None and len(self.sent) >= self.hang_after:
             await asyncio.Event().wait()  # a send that never returns (stuck driver)
         if self.pending:
@@ -152,6 +159,8 @@ class FakeController:
     has_dob = True
 
     def __init__(self) -> None:
+        self.dt_s = 0.01
+        self.periods_set: list[float] = []
         self.updates: list[float] = []
         self.frozen_calls: list[bool] = []
         self.dob_calls: list[bool] = []
@@ -179,6 +188,10 @@ class FakeController:
 
     def reset(self) -> None:
         self.resets += 1
+
+    def set_period(self, dt_s: float) -> None:
+        self.periods_set.append(dt_s)
+        self.dt_s = dt_s
 
 
 import types  # noqa: E402

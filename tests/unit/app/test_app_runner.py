@@ -56,13 +56,39 @@ async def test_app_monotonic_clock_deadlines(fakes) -> None:  # type: ignore[no-
     link, ctl = FakeLink(lockstep=False, free_rate_hz=50.0), FakeController()
     await link.open()
     try:
-        loop = ControlLoop(link, ctl, rate_hz=100.0, clock="auto")
+        loop = ControlLoop(link, ctl, rate_hz=100.0, clock="monotonic")
         loop.engage()
         await _run_until(loop, lambda s: loop.stats()["sent"] >= 80)
-        assert loop.clock == "monotonic"  # vehicle time runs at wall speed
         st = loop.stats()
         # absolute deadlines: the median period is the nominal one, not period + overhead
         assert st["period_ms"]["median"] == pytest.approx(10.0, abs=1.5)
+        # 100 Hz on 50 Hz telemetry: states are used twice, and counted
+        assert st["states_reused"] > 0
+    finally:
+        await link.close()
+
+
+async def test_app_auto_picks_telemetry_clock_one_period_per_state(fakes) -> None:  # type: ignore[no-untyped-def]
+    """A free-running vehicle: one period per new state, none used twice, and the loop follows
+    the vehicle's 50 Hz instead of its configured 100 Hz."""
+    FakeLink, FakeController = fakes.FakeLink, fakes.FakeController
+    link, ctl = FakeLink(lockstep=False, free_rate_hz=50.0), FakeController()
+    await link.open()
+    try:
+        loop = ControlLoop(link, ctl, rate_hz=100.0, clock="auto")
+        loop.engage()
+        samples: list[LoopSample] = []
+        loop.add_sample_listener(samples.append)
+        await _run_until(loop, lambda s: len(ctl.updates) >= 120)
+        assert loop.clock == "telemetry"
+        used = [s.t_s for s in samples if s.diag is not None]
+        assert len(used) == len(set(used))  # no state used twice
+        assert all(b > a for a, b in zip(used, used[1:], strict=False))
+        st = loop.stats()
+        assert st["states_reused"] == 0
+        assert st["telemetry_rate_hz"] == pytest.approx(50.0, rel=0.05)
+        assert ctl.periods_set and ctl.periods_set[0] == pytest.approx(0.02, rel=0.05)
+        assert st["controller_period_s"] == pytest.approx(0.02, rel=0.05)
     finally:
         await link.close()
 
