@@ -16,7 +16,14 @@ from typing import Any
 
 from hexdob_gcs import frames
 from hexdob_gcs.link.base import TelemetryTimeout, VehicleLink
-from hexdob_gcs.types import AttitudeTarget, FlightMode, LinkStatus, Snapshot, VehicleInfo, VehicleState
+from hexdob_gcs.types import (
+    AttitudeTarget,
+    FlightMode,
+    LinkStatus,
+    Snapshot,
+    VehicleInfo,
+    VehicleState,
+)
 
 
 class FakeLink(VehicleLink):
