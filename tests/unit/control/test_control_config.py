@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pickle
 from pathlib import Path
 
 import pytest
@@ -10,6 +11,7 @@ from hexdob_gcs.config import (
     DEFAULT_CONTROLLER_TOML,
     DEFAULT_VEHICLE_TOML,
     ControllerConfig,
+    TauConfigError,
     VehicleConfig,
     load_controller_config,
     load_vehicle_config,
@@ -86,3 +88,94 @@ def test_modelled_delay_is_not_added_to_the_analysis_delay(tmp_path: Path) -> No
     assert c.tau_min_s() == pytest.approx(0.2 * ControllerConfig().tau_min_s(), rel=1e-3)
     with pytest.raises(ConfigError, match=r"controller\.lag_delay_s.*unknown key"):
         load_controller_config(_write(tmp_path, "[controller]\nlag_delay_s = 0.1\n"))
+
+
+def test_several_files_merge_key_by_key_later_wins(tmp_path: Path) -> None:
+    user = tmp_path / "user.toml"
+    user.write_text("[controller]\nmpc_xy_p = 1.2\nq_tau_s = 0.1\ndelay_s = 0.1\n", encoding="utf-8")
+    model = tmp_path / "model.toml"  # what `identify --write` writes
+    model.write_text("[controller]\nnominal_model = 'lag'\nlag_time_constant_s = 0.24\n"
+                     "model_delay_s = 0.1\ndelay_s = 0.01\nq_tau_s = 0.03\n", encoding="utf-8")
+    c = load_controller_config([user, model])
+    assert (c.mpc_xy_p, c.nominal_model, c.lag_time_constant_s) == (1.2, "lag", 0.24)
+    assert (c.q_tau_s, c.model_delay_s, c.delay_s) == (0.03, 0.1, 0.01)
+    c2 = load_controller_config([model, user])
+    assert (c2.q_tau_s, c2.delay_s, c2.nominal_model) == (0.1, 0.1, "lag")
+    assert load_controller_config([]) == load_controller_config() == ControllerConfig()
+    assert load_controller_config([str(user)]) == load_controller_config(str(user))
+
+
+def test_merged_errors_name_the_file_that_set_the_key(tmp_path: Path) -> None:
+    a, b = tmp_path / "a.toml", tmp_path / "b.toml"
+    a.write_text("[controller]\nbogus = 1\n", encoding="utf-8")
+    b.write_text("[controller]\ntilt_max_deg = 30.0\n", encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"a\.toml: controller\.bogus.*unknown key") as exc:
+        load_controller_config([b, a])
+    assert str(b) not in str(exc.value)
+    a.write_text("[controller]\nloop_rate_hz = 100.0\n", encoding="utf-8")
+    b.write_text("[controller]\nsecond_order_zeta = -1.0\n", encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"b\.toml: controller\.second_order_zeta: -1\.0 is out of range"):
+        load_controller_config([a, b])
+    b.write_text("[controller]\nnot toml at all\n", encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"b\.toml: <toml>: not valid TOML"):
+        load_controller_config([a, b])
+    b.write_text("controller = 3\n", encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"b\.toml: controller: expected a table"):
+        load_controller_config([a, b])
+    with pytest.raises(ConfigError, match="no such file"):
+        load_controller_config([a, tmp_path / "missing.toml"])
+
+
+def test_the_tau_check_sees_the_merged_config(tmp_path: Path) -> None:
+    a, b = tmp_path / "a.toml", tmp_path / "b.toml"
+    a.write_text("[controller]\nq_tau_s = 0.03\n", encoding="utf-8")  # below 0.0418 at Td 0.1
+    with pytest.raises(TauBelowBound):
+        load_controller_config(a)
+    b.write_text("[controller]\nmodel_delay_s = 0.09\ndelay_s = 0.01\n", encoding="utf-8")
+    assert load_controller_config([a, b]).q_tau_s == 0.03  # Td modelled: only 0.01 s left
+    a.write_text("[controller]\nq_tau_s = 0.06\n", encoding="utf-8")
+    b.write_text("[controller]\ndelay_s = 0.2\n", encoding="utf-8")
+    with pytest.raises(TauConfigError) as exc:
+        load_controller_config([a, b])
+    msg = str(exc.value)
+    assert "controller.q_tau_s" in msg and str(a) in msg and "delay_s = 0.2" in msg
+    assert isinstance(exc.value, ConfigError) and isinstance(exc.value, TauBelowBound)
+    assert exc.value.key_path == "controller.q_tau_s" and exc.value.source == str(a)
+    again = pickle.loads(pickle.dumps(exc.value))
+    assert str(again) == msg and again.bound_s == exc.value.bound_s
+
+
+def test_nominal_model_keys(tmp_path: Path) -> None:
+    c = load_controller_config(_write(
+        tmp_path, "[controller]\nnominal_model = 'second-order'\nsecond_order_omega_rad_s = 12.0\n"
+                  "second_order_zeta = 0.7\n"))
+    assert (c.nominal_model, c.second_order_omega_rad_s, c.second_order_zeta) == ("second-order", 12.0, 0.7)
+    with pytest.raises(ConfigError, match=r"controller\.nominal_model: 'pid2' is not one of pid, lag, second-order"):
+        load_controller_config(_write(tmp_path, "[controller]\nnominal_model = 'pid2'\n"))
+    with pytest.raises(ConfigError, match=r"controller\.second_order_omega_rad_s.*Nyquist"):
+        load_controller_config(_write(
+            tmp_path, "[controller]\nloop_rate_hz = 20.0\nvel_deriv_lpf_hz = 2.0\n"
+                      "nominal_model = 'second-order'\nsecond_order_omega_rad_s = 70.0\n"))
+    with pytest.raises(ConfigError, match=r"controller\.model_delay_s: -0\.1 is out of range"):
+        load_controller_config(_write(tmp_path, "[controller]\nmodel_delay_s = -0.1\n"))
+
+
+def test_vehicle_hover_thrust_key(tmp_path: Path) -> None:
+    p = tmp_path / "v.toml"
+    p.write_text("[vehicle]\nhover_thrust_norm = 0.42\n", encoding="utf-8")
+    v = load_vehicle_config(p)
+    assert v.hover_thrust_norm == 0.42
+    assert v.effective_hover_thrust_norm() == 0.42
+    assert v.effective_hover_thrust_norm(0.3) == 0.42  # fixed in the config: wins
+    d = VehicleConfig()
+    assert d.effective_hover_thrust_norm(0.3) == 0.3  # absent: the vehicle's own parameter
+    assert d.effective_hover_thrust_norm() == pytest.approx(3.99 / 10.8)  # else derived
+    for bad in (0.0, 1.0, float("nan"), -0.2):
+        with pytest.raises(ValueError, match="hover thrust"):
+            d.effective_hover_thrust_norm(bad)
+    p.write_text("[vehicle]\nhover_thrust_norm = 0.99\n", encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"vehicle\.hover_thrust_norm: 0\.99 is out of range"):
+        load_vehicle_config(p)
+    # A fixed hover lets an airframe whose motor data would say "cannot hover" load.
+    p.write_text("[vehicle]\nmass_kg = 10.0\nhover_thrust_norm = 0.5\n", encoding="utf-8")
+    assert load_vehicle_config(p).effective_hover_thrust_norm() == 0.5

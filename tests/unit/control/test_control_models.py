@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hexdob_gcs.control.lti import DiscreteFilter, discretize
-from hexdob_gcs.control.nominal import first_order_lag, pid_attitude_loop
+from hexdob_gcs.control.nominal import first_order_lag, pid_attitude_loop, second_order
 from hexdob_gcs.control.qfilter import QFilterSpec, q_bandwidth_rad_s, q_mag, q_tf
 
 
@@ -68,3 +68,49 @@ def test_qfilter_spec_rejects_bad_values() -> None:
         QFilterSpec(0.0)
     with pytest.raises(ValueError, match="a1"):
         QFilterSpec(0.1, 1.0, float("nan"))
+
+
+def test_second_order_model_closed_form_python_control_and_the_dob_accepts_it() -> None:
+    from hexdob_gcs.control.dob import AccelDOB
+
+    m = second_order(8.0, 0.6)
+    assert m.kind == "second-order" and m.relative_degree == 2 and m.tf.dc_gain() == pytest.approx(1.0)
+    ref = control.tf([64.0], [1.0, 2 * 0.6 * 8.0, 64.0])
+    w = np.logspace(-1, 3, 40)
+    np.testing.assert_allclose(m.tf.freqresp(w), ref(1j * w), rtol=1e-12)
+    poles = np.sort_complex(m.tf.poles())
+    np.testing.assert_allclose(np.abs(poles), [8.0, 8.0], rtol=1e-12)  # |p| = ωn
+    np.testing.assert_allclose(-poles.real / np.abs(poles), [0.6, 0.6], rtol=1e-12)  # ζ
+    # Relative degree 2 = Q's: Q·Λn⁻¹ is biproper (a direct feedthrough), still proper.
+    qlinv = q_tf(0.1) * m.tf.inverse()
+    assert qlinv.is_proper and len(qlinv.num) == len(qlinv.den)
+    for method in ("tustin", "zoh"):
+        ss = discretize(qlinv, 0.01, method)
+        assert ss.d != 0.0 and ss.dc_gain() == pytest.approx(1.0, abs=1e-12)
+        dob = AccelDOB(m, QFilterSpec(0.1), 0.01, method)
+        for _ in range(300):
+            dob.update(np.array([1.5, -0.5]), np.zeros(2))  # a constant push, nothing sent
+        np.testing.assert_allclose(dob.d_hat, [1.5, -0.5], rtol=1e-6)
+
+
+def test_nominal_models_refuse_what_the_dob_cannot_invert() -> None:
+    from hexdob_gcs.control.dob import AccelDOB
+    from hexdob_gcs.control.lti import TransferFunction
+    from hexdob_gcs.control.nominal import NominalModel
+
+    for bad in ((0.0, 0.8), (-1.0, 0.8), (float("nan"), 0.8), (10.0, 0.0), (10.0, -0.2)):
+        with pytest.raises(ValueError, match="omega_rad_s|zeta"):
+            second_order(*bad)
+    with pytest.raises(ValueError, match="time_constant_s"):
+        first_order_lag(0.0)
+    with pytest.raises(ValueError, match="not stable"):
+        NominalModel(TransferFunction.of([1.0], [1.0, -1.0]), "custom")
+    with pytest.raises(ValueError, match="zero with Re >= 0"):
+        NominalModel(TransferFunction.of([-0.5, 1.0], [1.0, 3.0, 2.0]), "custom")  # RHP zero
+    with pytest.raises(ValueError, match="improper"):
+        NominalModel(TransferFunction.of([1.0, 0.0, 1.0], [1.0, 1.0]), "custom")
+    third = NominalModel(TransferFunction.of([1.0], [1.0, 3.0, 3.0, 1.0]), "custom")
+    with pytest.raises(ValueError, match="improper"):
+        AccelDOB(third, QFilterSpec(0.1), 0.01)  # relative degree 3 > Q's 2
+    fitted = NominalModel(TransferFunction.of([1.0], [0.24, 1.0]), "custom")  # any stable lag
+    assert AccelDOB(fitted, QFilterSpec(0.1), 0.01).nominal == fitted
