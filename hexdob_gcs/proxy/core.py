@@ -1,0 +1,494 @@
+"""Sans-IO core of the fault proxy: frames in at a time, frames out at release times.
+
+:class:`ProxyCore` owns one :class:`~hexdob_gcs.proxy.frames.FrameSplitter` and one
+:class:`FaultChannel` per direction. It is fed ``(direction, t_s, bytes)``, cuts the bytes
+into frames, decides each frame's fate and schedules it; the transport asks for what is
+due (:meth:`ProxyCore.pop_due`) and when to ask next (:meth:`ProxyCore.next_release_s`).
+It reads no clock (every call carries ``t_s``) and owns no socket, so a test drives it
+frame by frame without sleeping, and the same seed and input give the same output.
+
+Randomness comes from a seeded numpy ``Generator``: one child stream per direction and per
+fault (loss, burst state, burst loss, corruption, duplication, delay, reordering). Every
+frame takes exactly one draw from each of those streams whatever happens to it, so the
+fate of the n-th frame of a direction under one fault depends only on the seed and n:
+``loss30`` and ``loss30-jitter`` drop the very same frames, and a blackout does not shift
+the loss pattern after it.
+
+Per frame, in this order: blackout → independent loss → Gilbert–Elliott loss →
+corruption → delay (fixed + jitter, FIFO if ``preserve_order``) → reordering hold-back →
+duplication (the copy follows the original by ``duplicate_delay_s``). Garbage (bytes that
+are not a frame) goes through the same channel (a lossy link loses it too) but is never
+corrupted, and is counted apart from frames.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from hexdob_gcs.proxy.frames import (
+    FrameSplitter,
+    Kind,
+    Unit,
+    corruptible_bits,
+    flip_bits,
+    time_boot_ms,
+)
+from hexdob_gcs.proxy.profile import DIRECTIONS, DirectionFaults, FaultProfile
+
+BOTH = "both"
+DROP_REASONS = ("blackout", "loss", "burst", "no_peer", "send_error", "overflow")
+_BLOCK = 1024
+
+
+class _Draws:
+    """Uniform (or standard normal) numbers from a Generator, drawn in blocks (fast, same sequence)."""
+
+    __slots__ = ("_gen", "_buf", "_i", "_normal")
+
+    def __init__(self, gen: np.random.Generator, normal: bool = False) -> None:
+        self._gen = gen
+        self._normal = normal
+        self._buf: list[float] = []
+        self._i = 0
+
+    def next(self) -> float:
+        if self._i >= len(self._buf):
+            arr = self._gen.standard_normal(_BLOCK) if self._normal else self._gen.random(_BLOCK)
+            self._buf = arr.tolist()
+            self._i = 0
+        v = self._buf[self._i]
+        self._i += 1
+        return v
+
+
+class LogHistogram:
+    """Counts of non-negative values in bins 1 % wide (relative), from 1 µs up; exact zero apart.
+
+    Fixed memory whatever the run length; a percentile is within 1 % of the true value.
+    """
+
+    _MIN = 1e-6
+    _LOG_STEP = math.log1p(0.01)
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.zeros = 0
+        self.max = 0.0
+        self._bins: dict[int, int] = {}
+
+    def add(self, x: float) -> None:
+        self.count += 1
+        if x > self.max:
+            self.max = x
+        if x < self._MIN:
+            self.zeros += 1
+            return
+        k = int(math.log(x / self._MIN) / self._LOG_STEP)
+        self._bins[k] = self._bins.get(k, 0) + 1
+
+    def quantile(self, q: float) -> float:
+        """The q-quantile (0..1), 0.0 when empty."""
+        if self.count == 0:
+            return 0.0
+        rank = q * (self.count - 1) + 1  # 1-based rank of the sample
+        seen = self.zeros
+        if rank <= seen:
+            return 0.0
+        for k in sorted(self._bins):
+            seen += self._bins[k]
+            if rank <= seen:
+                lo = self._MIN * math.exp(k * self._LOG_STEP)
+                return min(lo * math.sqrt(1.01), self.max)
+        return self.max
+
+
+@dataclass(slots=True)
+class Release:
+    """A unit to send at ``release_s`` (``seq`` breaks ties in arrival order)."""
+
+    release_s: float
+    seq: int
+    data: bytes
+    kind: Kind = Kind.FRAME
+    copy: bool = False  # a duplicate
+
+    @property
+    def is_frame(self) -> bool:
+        return self.kind is not Kind.GARBAGE
+
+
+class DirectionStats:
+    """Counters of one direction (frames are MAVLink frames; garbage is counted in bytes)."""
+
+    def __init__(self) -> None:
+        self.frames_in = 0
+        self.bytes_in = 0
+        self.frames_out = 0
+        self.bytes_out = 0
+        self.garbage_bytes_in = 0
+        self.garbage_bytes_out = 0
+        self.garbage_chunks_dropped = 0
+        self.dropped = dict.fromkeys(DROP_REASONS, 0)
+        self.duplicated = 0
+        self.reorder_held = 0
+        self.reordered = 0
+        self.corrupted = 0
+        self.corrupted_bits = 0
+        self.delayed = 0
+        self.delay = LogHistogram()
+
+    def as_dict(self, splitter: FrameSplitter) -> dict[str, Any]:
+        sp = splitter.stats
+        return {
+            "frames_in": self.frames_in,
+            "frames_out": self.frames_out,
+            "bytes_in": self.bytes_in,
+            "bytes_out": self.bytes_out,
+            "dropped": dict(self.dropped),
+            "dropped_total": sum(self.dropped.values()),
+            "duplicated": self.duplicated,
+            "reorder_held": self.reorder_held,
+            "reordered": self.reordered,
+            "corrupted": self.corrupted,
+            "corrupted_bits": self.corrupted_bits,
+            "delayed": self.delayed,
+            "delay_p50_ms": round(self.delay.quantile(0.5) * 1e3, 3),
+            "delay_p99_ms": round(self.delay.quantile(0.99) * 1e3, 3),
+            "delay_max_ms": round(self.delay.max * 1e3, 3),
+            "unknown_frames_in": sp.unknown_frames,
+            "v1_frames_in": sp.v1_frames,
+            "v2_frames_in": sp.v2_frames,
+            "signed_frames_in": sp.signed_frames,
+            "bad_crc_in": sp.bad_crc,
+            "garbage_bytes_in": self.garbage_bytes_in,
+            "garbage_bytes_out": self.garbage_bytes_out,
+            "garbage_chunks_dropped": self.garbage_chunks_dropped,
+        }
+
+
+class FaultChannel:
+    """The faults of one direction, with its release queue (see the module docstring).
+
+    Parameters
+    ----------
+    faults : DirectionFaults
+        What to inject.
+    rng : numpy.random.Generator
+        This direction's generator; the channel spawns its per-fault streams from it.
+    """
+
+    def __init__(self, faults: DirectionFaults, rng: np.random.Generator) -> None:
+        self.faults = faults
+        streams = rng.spawn(9)
+        self._u_loss = _Draws(streams[0])
+        self._u_burst_state = _Draws(streams[1])
+        self._u_burst_loss = _Draws(streams[2])
+        self._u_corrupt = _Draws(streams[3])
+        self._u_corrupt_pos = _Draws(streams[4])
+        self._u_dup = _Draws(streams[5])
+        self._u_jitter = _Draws(streams[6])
+        self._z_jitter = _Draws(streams[8], normal=True)
+        self._u_reorder = _Draws(streams[7])
+        self.burst_bad = False  # Gilbert-Elliott state
+        self.stats = DirectionStats()
+        self._queue: list[tuple[float, int, Release]] = []
+        self._seq = 0
+        self._fifo_floor_s = -math.inf
+        self._max_release_s = -math.inf
+
+    # -- scheduling -----------------------------------------------------------------
+
+    def process(self, t_s: float, unit: Unit, blackout: bool) -> list[Release]:
+        """Decide the fate of one unit arriving at ``t_s``; return what was scheduled."""
+        f = self.faults
+        st = self.stats
+        frame = unit.is_frame
+        n = len(unit.data)
+        if frame:
+            st.frames_in += 1
+            st.bytes_in += n
+        else:
+            st.garbage_bytes_in += n
+        # one draw per stream per unit, whatever happens (see the module docstring)
+        u_loss = self._u_loss.next()
+        u_state = self._u_burst_state.next()
+        u_bloss = self._u_burst_loss.next()
+        u_corrupt = self._u_corrupt.next()
+        u_dup = self._u_dup.next()
+        u_jit = self._u_jitter.next()
+        z_jit = self._z_jitter.next()
+        u_reorder = self._u_reorder.next()
+        burst_lost = u_bloss < (f.burst_loss_bad if self.burst_bad else f.burst_loss_good)
+        if self.burst_bad:
+            self.burst_bad = not (u_state < f.burst_p_bad_good)
+        else:
+            self.burst_bad = u_state < f.burst_p_good_bad
+        reason = None
+        if blackout:
+            reason = "blackout"
+        elif u_loss < f.loss:
+            reason = "loss"
+        elif burst_lost:
+            reason = "burst"
+        if reason is not None:
+            if frame:
+                st.dropped[reason] += 1
+            else:
+                st.garbage_chunks_dropped += 1
+            return []
+        data = unit.data
+        if frame and (u_corrupt < f.corrupt or f.corrupt_byte_rate > 0.0):
+            data = self._corrupt(unit, u_corrupt < f.corrupt)
+        delay_s = f.delay_s
+        if f.jitter_s > 0.0:
+            delay_s += (2.0 * u_jit - 1.0) * f.jitter_s if f.jitter_dist == "uniform" else z_jit * f.jitter_s
+            delay_s = max(delay_s, 0.0)
+        release_s = t_s + delay_s
+        if f.preserve_order:
+            release_s = max(release_s, self._fifo_floor_s)
+            self._fifo_floor_s = release_s
+        if u_reorder < f.reorder:
+            release_s += f.reorder_hold_s
+            if frame:
+                st.reorder_held += 1
+        out = [self._push(release_s, data, unit.kind, copy=False)]
+        if frame:
+            applied = release_s - t_s
+            st.delay.add(applied)
+            if applied > 0.0:
+                st.delayed += 1
+            if release_s < self._max_release_s:
+                st.reordered += 1  # it overtakes at least one earlier frame
+            else:
+                self._max_release_s = release_s
+        if u_dup < f.duplicate:
+            out.append(self._push(release_s + f.duplicate_delay_s, data, unit.kind, copy=True))
+            if frame:
+                st.duplicated += 1
+        return out
+
+    def _corrupt(self, unit: Unit, by_count: bool) -> bytes:
+        f = self.faults
+        nbits = corruptible_bits(unit)
+        u = self._u_corrupt_pos
+        positions: list[int] = []
+        if by_count:
+            k = min(f.corrupt_bits, nbits)
+            while len(positions) < k:  # k distinct positions
+                p = int(u.next() * nbits)
+                if p not in positions:
+                    positions.append(p)
+        if f.corrupt_byte_rate > 0.0:
+            for byte in range(nbits // 8):
+                if u.next() < f.corrupt_byte_rate:
+                    positions.append(byte * 8 + int(u.next() * 8))
+        if not positions:
+            return unit.data
+        extra = (int(u.next() * nbits) for _ in range(64))
+        data, flipped = flip_bits(unit, positions, extra)
+        if flipped:
+            self.stats.corrupted += 1
+            self.stats.corrupted_bits += flipped
+        return data
+
+    def _push(self, release_s: float, data: bytes, kind: Kind, copy: bool) -> Release:
+        rel = Release(release_s, self._seq, data, kind, copy)
+        self._seq += 1
+        heapq.heappush(self._queue, (release_s, rel.seq, rel))
+        return rel
+
+    # -- releasing ------------------------------------------------------------------
+
+    def next_release_s(self) -> float | None:
+        """When the earliest scheduled unit is due (None when nothing is queued)."""
+        return self._queue[0][0] if self._queue else None
+
+    def pop_due(self, now_s: float) -> list[Release]:
+        """Every unit due at ``now_s``, in release order (then arrival order)."""
+        q = self._queue
+        out: list[Release] = []
+        while q and q[0][0] <= now_s:
+            out.append(heapq.heappop(q)[2])
+        return out
+
+    @property
+    def queued(self) -> int:
+        return len(self._queue)
+
+    def note_sent(self, releases: Iterable[Release]) -> None:
+        """The transport sent these."""
+        st = self.stats
+        for r in releases:
+            if r.is_frame:
+                st.frames_out += 1
+                st.bytes_out += len(r.data)
+            else:
+                st.garbage_bytes_out += len(r.data)
+
+    def note_dropped(self, releases: Iterable[Release], reason: str) -> None:
+        """The transport could not send these (``no_peer``, ``send_error``)."""
+        st = self.stats
+        for r in releases:
+            if r.is_frame:
+                st.dropped[reason] += 1
+            else:
+                st.garbage_chunks_dropped += 1
+
+
+class ProxyCore:
+    """Both directions, the blackout schedule and the vehicle clock (sans-IO).
+
+    Parameters
+    ----------
+    profile : FaultProfile
+        The faults.
+    seed : int or numpy.random.Generator or None
+        Seed (or generator) of every random draw; None draws fresh entropy.
+    start_s : float
+        Proxy time at start (s): blackouts with ``clock = "proxy"`` count from here.
+    stream : dict, optional
+        ``{"uplink": bool, "downlink": bool}``: stream mode (TCP) of each direction's input;
+        datagram mode (UDP) by default.
+    """
+
+    def __init__(self, profile: FaultProfile, seed: int | np.random.Generator | None = 0, *,
+                 start_s: float = 0.0, stream: dict[str, bool] | None = None) -> None:
+        gen = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        gens = gen.spawn(len(DIRECTIONS))
+        stream = stream or {}
+        self.profile = profile
+        self.start_s = start_s
+        self.channels = {d: FaultChannel(profile.direction(d), g) for d, g in zip(DIRECTIONS, gens, strict=True)}
+        self.splitters = {d: FrameSplitter(stream=bool(stream.get(d, False))) for d in DIRECTIONS}
+        # run-time blackouts, absolute proxy time: direction -> [(start_s, end_s)]
+        self._runtime_blackouts: dict[str, list[tuple[float, float]]] = {d: [] for d in DIRECTIONS}
+        self.vehicle_source: tuple[int, int] | None = None
+        self.vehicle_origin_ms: int | None = None
+        self._vehicle_offset_s = 0.0  # keeps the vehicle clock monotonic across a reboot
+        self._vehicle_last_ms: int | None = None
+        self.vehicle_time_s: float | None = None
+        self.vehicle_reboots = 0
+        self.last_feed_valid_frames = 0
+
+    @property
+    def uplink(self) -> FaultChannel:
+        return self.channels["uplink"]
+
+    @property
+    def downlink(self) -> FaultChannel:
+        return self.channels["downlink"]
+
+    # -- input ----------------------------------------------------------------------
+
+    def feed(self, direction: str, t_s: float, data: bytes) -> list[Release]:
+        """Bytes that arrived at ``t_s`` for ``direction``; returns what was scheduled.
+
+        ``last_feed_valid_frames`` then says how many CRC-valid frames the bytes held (the
+        UDP transport learns its peer only from datagrams that hold one).
+        """
+        return self._process(direction, t_s, self.splitters[direction].feed(data))
+
+    def flush(self, direction: str, t_s: float) -> list[Release]:
+        """Stream mode: the connection closed; forward its incomplete tail as garbage."""
+        return self._process(direction, t_s, self.splitters[direction].flush())
+
+    def _process(self, direction: str, t_s: float, units: list[Unit]) -> list[Release]:
+        ch = self.channels[direction]
+        out: list[Release] = []
+        valid = 0
+        downlink = direction == "downlink"
+        for unit in units:
+            if unit.kind is Kind.FRAME:
+                valid += 1
+                if downlink:
+                    self._track_vehicle_time(unit)
+            out.extend(ch.process(t_s, unit, self.in_blackout(direction, t_s)))
+        self.last_feed_valid_frames = valid
+        return out
+
+    def _track_vehicle_time(self, unit: Unit) -> None:
+        ms = time_boot_ms(unit)
+        if ms is None:
+            return
+        src = (unit.sysid, unit.compid)
+        if self.vehicle_source is None:
+            self.vehicle_source = src
+            self.vehicle_origin_ms = ms
+            self._vehicle_last_ms = ms
+        elif src != self.vehicle_source:
+            return
+        last = self._vehicle_last_ms
+        assert last is not None and self.vehicle_origin_ms is not None
+        if ms + 1000 < last:  # went back by more than 1 s: the vehicle rebooted
+            self.vehicle_reboots += 1
+            self._vehicle_offset_s += (last - self.vehicle_origin_ms) / 1e3
+            self.vehicle_origin_ms = ms
+        elif ms < last:
+            return  # a late (reordered) frame does not move the clock back
+        self._vehicle_last_ms = ms
+        self.vehicle_time_s = self._vehicle_offset_s + (ms - self.vehicle_origin_ms) / 1e3
+
+    # -- blackouts ------------------------------------------------------------------
+
+    def in_blackout(self, direction: str, t_s: float) -> bool:
+        """Whether ``direction`` is blacked out at proxy time ``t_s``."""
+        for start_s, end_s in self._runtime_blackouts[direction]:
+            if start_s <= t_s < end_s:
+                return True
+        windows = self.profile.direction(direction).blackouts
+        if not windows:
+            return False
+        if self.profile.clock == "vehicle":
+            now = self.vehicle_time_s
+            if now is None:
+                return False
+        else:
+            now = t_s - self.start_s
+        return any(start_s <= now < start_s + dur_s for start_s, dur_s in windows)
+
+    def blackout(self, t_s: float, duration_s: float, direction: str = BOTH) -> None:
+        """Black out ``direction`` (``uplink``, ``downlink`` or ``both``) from proxy time ``t_s``."""
+        if not (math.isfinite(duration_s) and duration_s > 0.0):
+            raise ValueError(f"blackout duration_s must be a positive number of seconds, got {duration_s!r}")
+        for d in _directions(direction):
+            windows = [w for w in self._runtime_blackouts[d] if w[1] > t_s]  # forget finished ones
+            windows.append((t_s, t_s + duration_s))
+            self._runtime_blackouts[d] = windows
+
+    def set_profile(self, profile: FaultProfile) -> None:
+        """Switch to another profile now; counters, random streams and queued frames stay."""
+        self.profile = profile
+        for d in DIRECTIONS:
+            self.channels[d].faults = profile.direction(d)
+
+    # -- output ---------------------------------------------------------------------
+
+    def pop_due(self, direction: str, now_s: float) -> list[Release]:
+        return self.channels[direction].pop_due(now_s)
+
+    def next_release_s(self, direction: str) -> float | None:
+        return self.channels[direction].next_release_s()
+
+    def stats(self) -> dict[str, Any]:
+        """Counters per direction, plus the vehicle clock (plain data, JSON-ready)."""
+        out: dict[str, Any] = {d: self.channels[d].stats.as_dict(self.splitters[d]) for d in DIRECTIONS}
+        for d in DIRECTIONS:
+            out[d]["queued"] = self.channels[d].queued
+        out["vehicle_time_s"] = None if self.vehicle_time_s is None else round(self.vehicle_time_s, 3)
+        out["vehicle_origin_ms"] = self.vehicle_origin_ms
+        out["vehicle_reboots"] = self.vehicle_reboots
+        return out
+
+
+def _directions(direction: str) -> tuple[str, ...]:
+    if direction == BOTH:
+        return DIRECTIONS
+    if direction in DIRECTIONS:
+        return (direction,)
+    raise ValueError(f"direction {direction!r} is not one of uplink, downlink, both")

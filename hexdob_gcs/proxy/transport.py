@@ -1,0 +1,583 @@
+"""The fault proxy on asyncio: sockets around the sans-IO :class:`~hexdob_gcs.proxy.core.ProxyCore`.
+
+::
+
+    async with FaultProxy("udpin:127.0.0.1:0", sitl.client_url, "loss30", seed=1) as proxy:
+        link = open_link(proxy.app_url)       # the app talks to the proxy ...
+        ...                                   # ... which talks to the vehicle
+        proxy.blackout(2.0)                   # both directions, starting now
+        proxy.set_profile("clean")
+        print(proxy.stats()["downlink"]["dropped"])
+
+One side faces the ground station or app (``listen_url``), the other the vehicle
+(``vehicle_url``); both take the app's URL spellings (:func:`hexdob_gcs.link.urls.parse_url`):
+
+* ``udpin:H:P`` binds H:P and sends to whoever last sent it a datagram holding a CRC-valid
+  MAVLink frame (garbage from a stranger does not steal the link);
+* ``udpout:H:P`` sends to H:P from an ephemeral port (on loopback when H is);
+* ``tcp:H:P`` connects to a TCP server (ArduPilot SITL's SERIAL ports), retrying until
+  ``connect_timeout_s`` at start and reconnecting with backoff when it drops;
+* ``tcpin:H:P`` listens and serves one client at a time (a new client replaces the old).
+
+Serial ports are not supported by the proxy. Everything runs in one task group owned by
+the context manager; errors the user can fix come out as :class:`ProxyError` subclasses.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections.abc import Callable
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Self
+
+from hexdob_gcs.link.base import UnsupportedUrl
+from hexdob_gcs.link.urls import LinkUrl, Transport, parse_url
+from hexdob_gcs.proxy.core import BOTH, ProxyCore, Release, _directions
+from hexdob_gcs.proxy.profile import FaultProfile, load_profile
+
+log = logging.getLogger(__name__)
+
+MAX_DATAGRAM_BYTES = 1472  # one Ethernet MTU of UDP payload; MAVLink frames are <= 280 bytes
+TCP_WRITE_LIMIT_BYTES = 1 << 20  # beyond this much unsent data to a TCP peer, drop (overflow)
+TCP_BACKOFF_S = (0.2, 5.0)  # first and longest wait between TCP reconnects
+
+
+class ProxyError(Exception):
+    """Base of the errors the proxy raises."""
+
+
+class ProxyUrlError(ProxyError, ValueError):
+    """A URL the proxy cannot use (malformed, or a transport it does not support)."""
+
+
+class ProxyOpenError(ProxyError, OSError):
+    """A socket could not be bound or connected (port in use, no server listening)."""
+
+
+class ProxyTimeout(ProxyError, TimeoutError):
+    """A peer did not show up in time."""
+
+
+def _loopback(host: str) -> bool:
+    return host.startswith("127.") or host in ("localhost", "::1")
+
+
+def _reachable_host(host: str) -> str:
+    """The address a local client uses to reach a socket bound to ``host``."""
+    return "127.0.0.1" if host in ("", "0.0.0.0") else host
+
+
+class _Endpoint:
+    """One side of the proxy: receives bytes for one direction, sends the other's."""
+
+    stream = False
+
+    def __init__(self, proxy: FaultProxy, side: str, url: LinkUrl) -> None:
+        self.proxy = proxy
+        self.side = side  # "app" or "vehicle"
+        self.url = url
+        self.peer: Any = None
+        self.send_errors = 0
+
+    async def open(self) -> None:
+        raise NotImplementedError
+
+    def send(self, data: bytes) -> str | None:
+        """Send ``data``; None when sent, else the drop reason (``no_peer``, ``overflow``, …)."""
+        raise NotImplementedError
+
+    async def close(self) -> None:
+        raise NotImplementedError
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        return None
+
+
+class _UdpEndpoint(_Endpoint, asyncio.DatagramProtocol):
+    def __init__(self, proxy: FaultProxy, side: str, url: LinkUrl) -> None:
+        super().__init__(proxy, side, url)
+        self.learn_peer = url.transport is Transport.UDP_IN
+        if not self.learn_peer:
+            self.peer = (url.host, url.port)
+        self._tr: asyncio.DatagramTransport | None = None
+
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        if self.learn_peer:
+            local = (self.url.host, self.url.port)
+        else:
+            local = ("127.0.0.1" if _loopback(self.url.host) else "0.0.0.0", 0)
+        try:
+            tr, _ = await loop.create_datagram_endpoint(lambda: self, local_addr=local)
+        except OSError as exc:
+            raise ProxyOpenError(f"{self.side} side: cannot bind UDP {local[0]}:{local[1]} for {self.url}: {exc}") from exc
+        self._tr = tr
+
+    # asyncio protocol
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        valid = self.proxy._on_bytes(self.side, data)
+        if self.learn_peer and valid and addr != self.peer:
+            if self.peer is not None:
+                log.info("%s side: peer moved from %s to %s", self.side, self.peer, addr)
+            self.peer = addr
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP port unreachable while nobody listens yet: expected, keep going
+        self.send_errors += 1
+        log.debug("%s side %s: %s", self.side, self.url, exc)
+
+    def send(self, data: bytes) -> str | None:
+        if self._tr is None or self.peer is None:
+            return "no_peer"
+        try:
+            self._tr.sendto(data, self.peer)
+        except OSError as exc:
+            self.send_errors += 1
+            log.debug("%s side: sendto %s: %s", self.side, self.peer, exc)
+            return "send_error"
+        return None
+
+    async def close(self) -> None:
+        if self._tr is not None:
+            self._tr.close()
+            self._tr = None
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        if self._tr is None:
+            return None
+        addr = self._tr.get_extra_info("sockname")
+        return (str(addr[0]), int(addr[1]))
+
+
+class _TcpEndpoint(_Endpoint):
+    """TCP client (``tcp:``, reconnecting) or server of one client at a time (``tcpin:``)."""
+
+    stream = True
+
+    def __init__(self, proxy: FaultProxy, side: str, url: LinkUrl) -> None:
+        super().__init__(proxy, side, url)
+        self.server_mode = url.transport is Transport.TCP_IN
+        self._writer: asyncio.StreamWriter | None = None
+        self._server: asyncio.Server | None = None
+        self._reader_task: asyncio.Task[None] | None = None
+        self._closing = False
+        self.connects = 0
+
+    async def open(self) -> None:
+        if self.server_mode:
+            try:
+                self._server = await asyncio.start_server(self._on_client, self.url.host, self.url.port)
+            except OSError as exc:
+                raise ProxyOpenError(f"{self.side} side: cannot listen on {self.url}: {exc}") from exc
+            return
+        deadline = time.monotonic() + self.proxy.connect_timeout_s
+        wait_s = TCP_BACKOFF_S[0]
+        while True:
+            try:
+                reader, writer = await asyncio.wait_for(
+                    asyncio.open_connection(self.url.host, self.url.port),
+                    timeout=max(0.1, deadline - time.monotonic()))
+                break
+            except (OSError, TimeoutError) as exc:
+                if time.monotonic() + wait_s > deadline:
+                    raise ProxyOpenError(f"{self.side} side: cannot connect to {self.url} within "
+                                         f"{self.proxy.connect_timeout_s:g} s: {exc or 'timeout'}") from exc
+                await asyncio.sleep(wait_s)  # backoff between connection attempts
+                wait_s = min(2 * wait_s, TCP_BACKOFF_S[1])
+        self._attach(reader, writer)
+
+    def _on_client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        if self._closing:
+            writer.close()
+            return
+        if self._writer is not None:
+            log.info("%s side: a new TCP client %s replaces %s", self.side,
+                     writer.get_extra_info("peername"), self.peer)
+            self._detach()
+        self._attach(reader, writer)
+
+    def _attach(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        self._writer = writer
+        self.peer = writer.get_extra_info("peername")
+        self.connects += 1
+        self._reader_task = self.proxy._spawn(self._read(reader, writer), f"proxy tcp read {self.side}")
+
+    def _detach(self) -> None:
+        if self._reader_task is not None:
+            self._reader_task.cancel()
+            self._reader_task = None
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+    async def _read(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        try:
+            while True:
+                try:
+                    data = await reader.read(65536)
+                except OSError as exc:
+                    log.warning("%s side: TCP read from %s failed: %s", self.side, self.url, exc)
+                    data = b""
+                if not data:
+                    break
+                self.proxy._on_bytes(self.side, data)
+        finally:
+            self.proxy._on_stream_closed(self.side)
+        if self._writer is writer:
+            self._writer = None
+            self._reader_task = None
+        writer.close()
+        if self.server_mode or self._closing:
+            log.info("%s side: TCP client %s left", self.side, self.peer)
+            return
+        log.warning("%s side: TCP connection to %s closed; reconnecting", self.side, self.url)
+        self.proxy._spawn(self._reconnect(), f"proxy tcp reconnect {self.side}")
+
+    async def _reconnect(self) -> None:
+        wait_s = TCP_BACKOFF_S[0]
+        while not self._closing:
+            await asyncio.sleep(wait_s)  # backoff, not synchronisation
+            try:
+                reader, writer = await asyncio.wait_for(
+                    asyncio.open_connection(self.url.host, self.url.port), timeout=5.0)
+            except (OSError, TimeoutError) as exc:
+                log.debug("%s side: reconnect to %s: %s", self.side, self.url, exc)
+                wait_s = min(2 * wait_s, TCP_BACKOFF_S[1])
+                continue
+            log.info("%s side: reconnected to %s", self.side, self.url)
+            self._attach(reader, writer)
+            return
+
+    def send(self, data: bytes) -> str | None:
+        w = self._writer
+        if w is None or w.is_closing():
+            return "no_peer"
+        if w.transport.get_write_buffer_size() > TCP_WRITE_LIMIT_BYTES:
+            return "overflow"
+        w.write(data)
+        return None
+
+    async def close(self) -> None:
+        self._closing = True
+        self._detach()
+        if self._server is not None:
+            self._server.close()
+            with contextlib.suppress(Exception):
+                await self._server.wait_closed()
+            self._server = None
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        if self._server is not None and self._server.sockets:
+            addr = self._server.sockets[0].getsockname()
+            return (str(addr[0]), int(addr[1]))
+        return None
+
+
+def _endpoint(proxy: FaultProxy, side: str, url: LinkUrl) -> _Endpoint:
+    if url.transport in (Transport.UDP_IN, Transport.UDP_OUT):
+        return _UdpEndpoint(proxy, side, url)
+    if url.transport in (Transport.TCP, Transport.TCP_IN):
+        return _TcpEndpoint(proxy, side, url)
+    raise ProxyUrlError(f"{side} side: {url} is a serial port; the proxy moves UDP and TCP only "
+                        "(put it on the UDP/TCP side of a serial-to-network bridge such as MAVProxy)")
+
+
+def _parse(side: str, option: str, url: str) -> LinkUrl:
+    try:
+        return parse_url(url)
+    except UnsupportedUrl as exc:
+        raise ProxyUrlError(f"{option}: {exc}") from None
+
+
+def _peer_url(url: LinkUrl, local: tuple[str, int] | None) -> str:
+    """The URL a program on the other end uses to talk to this endpoint."""
+    if url.transport is Transport.UDP_IN:
+        port = local[1] if local else url.port
+        return f"udpout:{_reachable_host(url.host)}:{port}"
+    if url.transport is Transport.UDP_OUT:
+        return f"udpin:{url.host}:{url.port}"
+    if url.transport is Transport.TCP_IN:
+        port = local[1] if local else url.port
+        return f"tcp:{_reachable_host(url.host)}:{port}"
+    if url.transport is Transport.TCP:
+        return f"tcpin:{url.host}:{url.port}"
+    return str(url)
+
+
+class FaultProxy:
+    """A fault-injecting MAVLink proxy between an app (or GCS) and a vehicle.
+
+    Parameters
+    ----------
+    listen_url : str
+        The app/GCS side (``udpin:127.0.0.1:0`` picks a free port; see :attr:`app_url`).
+    vehicle_url : str
+        The vehicle side (``udpin:127.0.0.1:PORT`` where a SITL sends with ``--api
+        udpout:127.0.0.1:PORT``; ``tcp:127.0.0.1:5760`` for ArduPilot's SITL).
+    profile : str or Path or FaultProfile or mapping
+        Built-in name (``clean``, ``loss30``, …), TOML file, or profile.
+    seed : int or None
+        Seed of every random draw (None: fresh entropy, not repeatable).
+    overrides : mapping, optional
+        Keys set on top of the profile (``{"both.loss": 0.1}``).
+    clock : callable, optional
+        Proxy time in seconds (default: the event loop's monotonic clock).
+    stats_interval_s : float
+        Period of the one-line statistics log (INFO); 0 disables it.
+    connect_timeout_s : float
+        How long a ``tcp:`` side retries its first connection.
+    """
+
+    def __init__(self, listen_url: str, vehicle_url: str,
+                 profile: str | Path | FaultProfile | dict[str, Any] = "clean", *,
+                 seed: int | None = 0, overrides: dict[str, Any] | None = None,
+                 clock: Callable[[], float] | None = None, stats_interval_s: float = 30.0,
+                 connect_timeout_s: float = 10.0, max_datagram_bytes: int = MAX_DATAGRAM_BYTES) -> None:
+        self.listen = _parse("app", "--listen", listen_url)
+        self.vehicle = _parse("vehicle", "--vehicle", vehicle_url)
+        self.profile = load_profile(profile, overrides)
+        self.seed = seed
+        self.stats_interval_s = stats_interval_s
+        self.connect_timeout_s = connect_timeout_s
+        self.max_datagram_bytes = max_datagram_bytes
+        self._clock = clock
+        self.core: ProxyCore | None = None
+        self._ends: dict[str, _Endpoint] = {}
+        self._timers: dict[str, asyncio.TimerHandle | None] = {"uplink": None, "downlink": None}
+        self._timer_at: dict[str, float] = {}
+        self._tg: asyncio.TaskGroup | None = None
+        self._stack: contextlib.AsyncExitStack | None = None
+        self._tasks: set[asyncio.Task[Any]] = set()
+        self._heard = {"app": asyncio.Event(), "vehicle": asyncio.Event()}
+        self._started_s = 0.0
+        self.internal_errors = 0
+
+    # -- lifecycle ------------------------------------------------------------------
+
+    def now(self) -> float:
+        """Proxy time (s)."""
+        return self._clock() if self._clock is not None else asyncio.get_running_loop().time()
+
+    async def __aenter__(self) -> Self:
+        stack = contextlib.AsyncExitStack()
+        await stack.__aenter__()
+        try:
+            self._tg = await stack.enter_async_context(asyncio.TaskGroup())
+            self._started_s = self.now()
+            self.core = ProxyCore(self.profile, self.seed, start_s=self._started_s,
+                                  stream={"uplink": self.listen.transport in (Transport.TCP, Transport.TCP_IN),
+                                          "downlink": self.vehicle.transport in (Transport.TCP, Transport.TCP_IN)})
+            for side, url in (("vehicle", self.vehicle), ("app", self.listen)):
+                end = _endpoint(self, side, url)
+                await end.open()
+                self._ends[side] = end
+            if self.stats_interval_s > 0:
+                self._spawn(self._log_stats_loop(), "proxy stats log")
+        except BaseException as exc:
+            await self._shutdown()
+            await stack.__aexit__(type(exc), exc, exc.__traceback__)
+            raise
+        self._stack = stack
+        log.info("proxy up: profile %s (seed %s); app connects to %s; vehicle side %s",
+                 self.profile.name, self.seed, self.app_url, self.vehicle_side_url)
+        return self
+
+    async def __aexit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                        tb: TracebackType | None) -> bool | None:
+        await self._shutdown()
+        stack, self._stack = self._stack, None
+        if stack is None:
+            return None
+        return await stack.__aexit__(exc_type, exc, tb)
+
+    async def _shutdown(self) -> None:
+        for t in list(self._tasks):
+            t.cancel()
+        for d, h in self._timers.items():
+            if h is not None:
+                h.cancel()
+            self._timers[d] = None
+        for end in self._ends.values():
+            with contextlib.suppress(Exception):
+                await end.close()
+
+    def _spawn(self, coro: Any, name: str) -> asyncio.Task[Any]:
+        assert self._tg is not None
+        task = self._tg.create_task(coro, name=name)
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+        return task
+
+    # -- public API -------------------------------------------------------------------
+
+    @property
+    def app_url(self) -> str:
+        """The URL the app (or GCS) uses to reach the proxy (``udpout:127.0.0.1:PORT`` for a udpin listen side)."""
+        end = self._ends.get("app")
+        return _peer_url(self.listen, end.local_address if end else None)
+
+    @property
+    def vehicle_side_url(self) -> str:
+        """The URL the vehicle uses to reach the proxy (``udpout:127.0.0.1:PORT`` for a udpin vehicle side)."""
+        end = self._ends.get("vehicle")
+        return _peer_url(self.vehicle, end.local_address if end else None)
+
+    def stats(self) -> dict[str, Any]:
+        """Counters per direction (frames in/out, drops by reason, …) and about the proxy."""
+        core = self._require_core()
+        out = core.stats()
+        out.update({
+            "profile": self.profile.name,
+            "seed": self.seed,
+            "elapsed_s": round(self.now() - self._started_s, 3),
+            "listen": str(self.listen),
+            "vehicle": str(self.vehicle),
+            "app_url": self.app_url,
+            "peers": {side: (None if e.peer is None else f"{e.peer[0]}:{e.peer[1]}") for side, e in self._ends.items()},
+            "send_errors": {side: e.send_errors for side, e in self._ends.items()},
+            "internal_errors": self.internal_errors,
+        })
+        return out
+
+    def blackout(self, duration_s: float, direction: str = BOTH) -> None:
+        """Drop every frame of ``direction`` (``uplink``, ``downlink``, ``both``) for ``duration_s`` from now."""
+        self._require_core().blackout(self.now(), duration_s, direction)
+
+    def set_profile(self, profile: str | Path | FaultProfile | dict[str, Any],
+                    overrides: dict[str, Any] | None = None) -> FaultProfile:
+        """Switch to another profile now (counters, random streams and queued frames stay)."""
+        self.profile = load_profile(profile, overrides)
+        self._require_core().set_profile(self.profile)
+        return self.profile
+
+    async def wait_vehicle(self, timeout_s: float = 10.0) -> None:
+        """Wait until the vehicle side has received a CRC-valid frame."""
+        await self._wait_heard("vehicle", timeout_s)
+
+    async def wait_app(self, timeout_s: float = 10.0) -> None:
+        """Wait until the app side has received a CRC-valid frame."""
+        await self._wait_heard("app", timeout_s)
+
+    async def _wait_heard(self, side: str, timeout_s: float) -> None:
+        try:
+            await asyncio.wait_for(self._heard[side].wait(), timeout_s)
+        except TimeoutError:
+            url = self.vehicle if side == "vehicle" else self.listen
+            raise ProxyTimeout(f"nothing valid arrived on the {side} side ({url}) within {timeout_s:g} s") from None
+
+    def _require_core(self) -> ProxyCore:
+        if self.core is None:
+            raise ProxyError("the proxy is not running: use it as 'async with FaultProxy(...) as proxy'")
+        return self.core
+
+    # -- data path ------------------------------------------------------------------
+
+    def _on_bytes(self, side: str, data: bytes) -> int:
+        """Bytes from ``side``; returns the number of CRC-valid frames they held."""
+        core = self.core
+        if core is None:
+            return 0
+        direction = "uplink" if side == "app" else "downlink"
+        try:
+            core.feed(direction, self.now(), data)
+            valid = core.last_feed_valid_frames
+            if valid:
+                self._heard[side].set()
+            self._pump(direction)
+        except Exception:
+            self.internal_errors += 1
+            if self.internal_errors <= 5:
+                log.exception("proxy: internal error on %d bytes from the %s side", len(data), side)
+            return 0
+        return valid
+
+    def _on_stream_closed(self, side: str) -> None:
+        direction = "uplink" if side == "app" else "downlink"
+        if self.core is not None:
+            self.core.flush(direction, self.now())
+            self._pump(direction)
+
+    def _pump(self, direction: str) -> None:
+        core = self.core
+        if core is None:
+            return
+        now = self.now()
+        due = core.pop_due(direction, now)
+        if due:
+            self._send(direction, due)
+        nxt = core.next_release_s(direction)
+        handle = self._timers[direction]
+        if nxt is None:
+            return
+        if handle is not None and self._timer_at[direction] <= nxt:
+            return
+        if handle is not None:
+            handle.cancel()
+        loop = asyncio.get_running_loop()
+        self._timer_at[direction] = nxt
+        self._timers[direction] = loop.call_later(max(0.0, nxt - now), self._on_timer, direction)
+
+    def _on_timer(self, direction: str) -> None:
+        self._timers[direction] = None
+        try:
+            self._pump(direction)
+        except Exception:
+            self.internal_errors += 1
+            if self.internal_errors <= 5:
+                log.exception("proxy: internal error releasing %s frames", direction)
+
+    def _send(self, direction: str, due: list[Release]) -> None:
+        assert self.core is not None
+        ch = self.core.channels[direction]
+        end = self._ends.get("vehicle" if direction == "uplink" else "app")
+        if end is None:
+            ch.note_dropped(due, "no_peer")
+            return
+        limit = 1 << 30 if end.stream else self.max_datagram_bytes
+        batch: list[Release] = []
+        size = 0
+        for r in due:
+            n = len(r.data)
+            if batch and size + n > limit:
+                self._send_batch(end, ch, batch)
+                batch, size = [], 0
+            batch.append(r)
+            size += n
+        if batch:
+            self._send_batch(end, ch, batch)
+
+    @staticmethod
+    def _send_batch(end: _Endpoint, ch: Any, batch: list[Release]) -> None:
+        data = batch[0].data if len(batch) == 1 else b"".join(r.data for r in batch)
+        reason = end.send(data)
+        if reason is None:
+            ch.note_sent(batch)
+        else:
+            ch.note_dropped(batch, reason)
+
+    # -- logging --------------------------------------------------------------------
+
+    async def _log_stats_loop(self) -> None:
+        while True:
+            await asyncio.sleep(self.stats_interval_s)  # a low-rate report, not synchronisation
+            log.info("proxy stats: %s", summary_line(self.stats()))
+
+
+def summary_line(stats: dict[str, Any]) -> str:
+    """One line per direction: in, out, drops by reason, duplicates, corruptions, delay."""
+    parts = []
+    for d in _directions(BOTH):
+        s = stats[d]
+        drops = ", ".join(f"{k} {v}" for k, v in s["dropped"].items() if v)
+        parts.append(f"{d} in {s['frames_in']} out {s['frames_out']} dropped {s['dropped_total']}"
+                     + (f" ({drops})" if drops else "")
+                     + f" dup {s['duplicated']} reordered {s['reordered']} corrupted {s['corrupted']}"
+                     + f" delay p50 {s['delay_p50_ms']:.1f} p99 {s['delay_p99_ms']:.1f} ms")
+    return " | ".join(parts)
