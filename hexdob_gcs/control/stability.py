@@ -4,6 +4,12 @@ The real inner loop is ``Λp = Λn (1 + Δ)``; with a pure extra delay Td,
 ``Δ(s) = e^(−s·Td) − 1`` (eq. 5.4). The DOB loop's complementary sensitivity is Q
 (eq. 5.5), so the loop is robustly stable when ``‖Δ·Q‖∞ < 1`` (eq. 5.6).
 
+Td here is the delay the observer does *not* model. The thesis's observer models none
+(``Δ = e^(−s·Tp) − 1`` for the whole loop delay Tp); when the DOB carries the identified
+delay in its command path (``AccelDOB(model_delay_s=Td_model)``), the nominal model is
+``Λn·e^(−s·Td_model)`` and only the remainder Tp − Td_model (the model error) enters Δ,
+so the bound on τ falls with it.
+
 For Q of eq. 4.4 the norm depends on Td/τ only, and it falls as τ grows, so the
 smallest stable τ (``τ_min``) and the τ that meets a stated margin (default
 ``‖Δ·Q‖∞ ≤ 0.5``, i.e. a factor two on the small-gain bound) are found by bisection.

@@ -60,3 +60,20 @@ def test_load_toml_names_file(tmp_path: Path) -> None:
         load_toml(Outer, p)
     with pytest.raises(ConfigError, match="no such file"):
         load_toml(Outer, tmp_path / "missing.toml")
+
+
+def test_load_toml_table_reads_one_table_or_names_the_file(tmp_path: Path) -> None:
+    from hexdob_gcs.schema import load_toml_table
+
+    p = tmp_path / "c.toml"
+    p.write_text("[outer]\nrate_hz = 5\n[other]\nx = 1\n", encoding="utf-8")
+    assert load_toml_table(p, "outer") == {"rate_hz": 5}
+    assert load_toml_table(p, "missing") == {}
+    assert load_toml_table(p)["other"] == {"x": 1}
+    p.write_text("outer = 3\n", encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"c\.toml: outer: expected a table \[outer\], got int"):
+        load_toml_table(p, "outer")
+    with pytest.raises(ConfigError, match="is a directory"):
+        load_toml_table(tmp_path, "outer")
+    with pytest.raises(ConfigError, match="no such file"):
+        load_toml_table(tmp_path / "nope.toml")
