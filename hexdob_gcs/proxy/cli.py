@@ -159,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"hexdob-gcs proxy: --duration-s must be > 0, got {args.duration_s}", file=sys.stderr)
         return 2
     overrides = dict(parse_override(text) for text in args.overrides)
-    load_profile(args.profile, overrides)  # a profile error exits 2 before any socket opens
+    load_profile(args.profile, overrides, "--set")  # a profile error exits 2 before any socket opens
     try:
         stats = asyncio.run(_serve(args, overrides))
     except (ProxyUrlError, ProxyOpenError) as exc:

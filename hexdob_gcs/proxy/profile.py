@@ -193,7 +193,7 @@ def parse_override(text: str) -> tuple[str, Any]:
 
 
 def load_profile(profile: str | Path | FaultProfile | Mapping[str, Any],
-                 overrides: Mapping[str, Any] | None = None) -> FaultProfile:
+                 overrides: Mapping[str, Any] | None = None, override_source: str = "override") -> FaultProfile:
     """A profile from a built-in name, a TOML file, a mapping or a profile, plus overrides.
 
     Parameters
@@ -204,6 +204,8 @@ def load_profile(profile: str | Path | FaultProfile | Mapping[str, Any],
         when there are no overrides).
     overrides
         ``{"both.loss": 0.1, "clock": "vehicle"}``: keys set on top of the file's.
+    override_source
+        What an error in an override is attributed to (the CLI says ``--set``).
 
     Raises
     ------
@@ -250,7 +252,7 @@ def load_profile(profile: str | Path | FaultProfile | Mapping[str, Any],
     try:
         return profile_from_dict(raw, name=name)
     except ConfigError as exc:
-        raise ConfigError(exc.key_path, str(exc).split(": ", 1)[-1], "override") from None
+        raise ConfigError(exc.key_path, str(exc).split(": ", 1)[-1], override_source) from None
 
 
 def _direction_raw(d: DirectionFaults) -> dict[str, Any]:

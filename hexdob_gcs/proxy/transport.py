@@ -285,8 +285,7 @@ def _endpoint(proxy: FaultProxy, side: str, url: LinkUrl) -> _Endpoint:
         return _UdpEndpoint(proxy, side, url)
     if url.transport in (Transport.TCP, Transport.TCP_IN):
         return _TcpEndpoint(proxy, side, url)
-    raise ProxyUrlError(f"{side} side: {url} is a serial port; the proxy moves UDP and TCP only "
-                        "(put it on the UDP/TCP side of a serial-to-network bridge such as MAVProxy)")
+    raise ProxyUrlError(f"{side} side: {url}: the proxy moves UDP and TCP only")
 
 
 def _parse(side: str, option: str, url: str) -> LinkUrl:
@@ -309,6 +308,14 @@ def _peer_url(url: LinkUrl, local: tuple[str, int] | None) -> str:
     if url.transport is Transport.TCP:
         return f"tcpin:{url.host}:{url.port}"
     return str(url)
+
+
+def _group_exit_args(exc_type: type[BaseException] | None, exc: BaseException | None,
+                     tb: TracebackType | None) -> tuple[Any, Any, Any]:
+    """What to tell the task group on exit: only a cancellation (which it may own)."""
+    if exc_type is not None and issubclass(exc_type, asyncio.CancelledError):
+        return exc_type, exc, tb
+    return None, None, None
 
 
 class FaultProxy:
@@ -342,6 +349,10 @@ class FaultProxy:
                  connect_timeout_s: float = 10.0, max_datagram_bytes: int = MAX_DATAGRAM_BYTES) -> None:
         self.listen = _parse("app", "--listen", listen_url)
         self.vehicle = _parse("vehicle", "--vehicle", vehicle_url)
+        for side, url in (("app", self.listen), ("vehicle", self.vehicle)):
+            if url.transport is Transport.SERIAL:
+                raise ProxyUrlError(f"{side} side: {url} is a serial port; the proxy moves UDP and TCP only "
+                                    "(put it on the network side of a serial bridge such as MAVProxy)")
         self.profile = load_profile(profile, overrides)
         self.seed = seed
         self.stats_interval_s = stats_interval_s
@@ -382,7 +393,7 @@ class FaultProxy:
                 self._spawn(self._log_stats_loop(), "proxy stats log")
         except BaseException as exc:
             await self._shutdown()
-            await stack.__aexit__(type(exc), exc, exc.__traceback__)
+            await stack.__aexit__(*_group_exit_args(type(exc), exc, exc.__traceback__))
             raise
         self._stack = stack
         log.info("proxy up: profile %s (seed %s); app connects to %s; vehicle side %s",
@@ -395,7 +406,9 @@ class FaultProxy:
         stack, self._stack = self._stack, None
         if stack is None:
             return None
-        return await stack.__aexit__(exc_type, exc, tb)
+        # The body's own exception (a ProxyError, an assertion) propagates as itself, not
+        # wrapped in the task group's ExceptionGroup; a failed proxy task still raises one.
+        return await stack.__aexit__(*_group_exit_args(exc_type, exc, tb))
 
     async def _shutdown(self) -> None:
         for t in list(self._tasks):
@@ -456,6 +469,11 @@ class FaultProxy:
         self.profile = load_profile(profile, overrides)
         self._require_core().set_profile(self.profile)
         return self.profile
+
+    def poll(self) -> None:
+        """Release every frame due at :meth:`now` (for an injected clock that timers do not follow)."""
+        for d in _directions(BOTH):
+            self._pump(d)
 
     async def wait_vehicle(self, timeout_s: float = 10.0) -> None:
         """Wait until the vehicle side has received a CRC-valid frame."""

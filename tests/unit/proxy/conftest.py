@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import asyncio
 import struct
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
 from typing import Any
 
 import pytest
@@ -97,3 +98,80 @@ def pymavlink_rx() -> Callable[[], Any]:
         return rx
 
     return make
+
+
+class MavPeer(asyncio.DatagramProtocol):
+    """A real MAVLink endpoint on a loopback UDP socket (pymavlink's parser and packer).
+
+    It plays the app or the vehicle: sends what it is told to ``remote`` (or, if unset,
+    to whoever spoke to it last), and records every datagram and parsed message.
+    """
+
+    def __init__(self, system: int = 255, component: int = 190) -> None:
+        self.mav: Any = mavlink2.MAVLink(None, system, component)
+        self.mav.robust_parsing = True
+        self.transport: asyncio.DatagramTransport | None = None
+        self.remote: tuple[str, int] | None = None
+        self.last_addr: Any = None
+        self.raw: list[bytes] = []
+        self.msgs: list[Any] = []
+        self.bad = 0
+        self.changed = asyncio.Event()
+
+    def connection_made(self, transport: Any) -> None:
+        self.transport = transport
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self.last_addr = addr
+        self.raw.append(data)
+        for m in self.mav.parse_buffer(data) or []:
+            if m.get_type() == "BAD_DATA":
+                self.bad += 1
+            else:
+                self.msgs.append(m)
+        self.changed.set()
+
+    @property
+    def address(self) -> tuple[str, int]:
+        assert self.transport is not None
+        a = self.transport.get_extra_info("sockname")
+        return (str(a[0]), int(a[1]))
+
+    def send_raw(self, data: bytes) -> None:
+        assert self.transport is not None
+        self.transport.sendto(data, self.remote or self.last_addr)
+
+    def send(self, msg: Any) -> bytes:
+        buf: bytes = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.send_raw(buf)
+        return buf
+
+    async def wait_until(self, cond: Callable[[], bool], timeout_s: float = 5.0, what: str = "") -> None:
+        async def _wait() -> None:
+            while not cond():
+                self.changed.clear()
+                await self.changed.wait()
+
+        try:
+            await asyncio.wait_for(_wait(), timeout_s)
+        except TimeoutError:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what or cond}") from None
+
+
+@pytest.fixture
+async def mav_peer() -> AsyncIterator[Callable[..., Any]]:
+    """``await mav_peer(system=255, component=190, port=0)``: a bound MavPeer, closed at teardown."""
+    made: list[MavPeer] = []
+
+    async def make(system: int = 255, component: int = 190, port: int = 0) -> MavPeer:
+        loop = asyncio.get_running_loop()
+        _, proto = await loop.create_datagram_endpoint(lambda: MavPeer(system, component),
+                                                       local_addr=("127.0.0.1", port))
+        made.append(proto)
+        return proto
+
+    yield make
+    for p in made:
+        if p.transport is not None:
+            p.transport.close()
