@@ -20,6 +20,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "analyze": ("hexdob_gcs.analyze", "robust-stability analysis of the DOB: ||dQ||inf, tau bound"),
     "bench": ("hexdob_gcs.bench.cli", "wind-rejection and compute benchmarks against peer controllers"),
     "log": ("hexdob_gcs.logcmd", "inspect and export .tlog flight logs (CSV)"),
+    "identify": ("hexdob_gcs.identify.cli", "fit the attitude loop (delay, lag) from flight logs and choose tau"),
     "proxy": ("hexdob_gcs.proxy.cli", "fault-injecting MAVLink proxy (loss, delay, corruption, blackouts) for tests and bench"),
 }
 

@@ -250,6 +250,43 @@ def resample(
     return Resampled(tuple(segs), dt, fc, fr, tuple(gaps), span)
 
 
+def resample_many(
+    series: Sequence[tuple[ArrayLike, ArrayLike, ArrayLike, ArrayLike]],
+    *,
+    rate_hz: float | None = None,
+    max_gap_samples: float = 5.0,
+    min_segment_s: float = 2.0,
+    min_total_s: float = 5.0,
+) -> Resampled:
+    """:func:`resample` of several logs ``(t_cmd_s, cmd, t_resp_s, resp)`` onto one grid
+    rate (the slowest log's), their segments pooled (each log keeps its own clock)."""
+    if not series:
+        raise IdentifyError("data", "no data given")
+    if rate_hz is None:
+        rates = []
+        for t_c, c, t_r, r in series:
+            tc, _ = _check_stream("command", np.asarray(t_c, float), np.asarray(c, float))
+            tr, _ = _check_stream("response", np.asarray(t_r, float), np.asarray(r, float))
+            rates.append(min(1.0 / _median_period(tc), 1.0 / _median_period(tr), MAX_RATE_HZ))
+        rate_hz = min(rates)
+    parts = [resample(*ser, rate_hz=rate_hz, max_gap_samples=max_gap_samples,
+                      min_segment_s=min_segment_s, min_total_s=0.0) for ser in series]
+    if len(parts) == 1 and parts[0].duration_s >= min_total_s:
+        return parts[0]
+    segs = tuple(s for part in parts for s in part.segments)
+    gaps = tuple(g for part in parts for g in part.gaps)
+    out = Resampled(segs, parts[0].dt_s, min(p.command_rate_hz for p in parts),
+                    min(p.response_rate_hz for p in parts), gaps, float(sum(p.span_s for p in parts)))
+    if out.duration_s < min_total_s:
+        gap_text = (f"; {len(gaps)} gap(s) longer than {max_gap_samples:g} samples split it "
+                    f"(longest {max(g.length_s for g in gaps):.2f} s)") if gaps else ""
+        raise IdentifyError(
+            "short", f"only {out.duration_s:.1f} s of gap-free data where command and response "
+            f"overlap (overlap span {max(out.span_s, 0.0):.1f} s){gap_text}; need at least "
+            f"{min_total_s:g} s in segments of at least {min_segment_s:g} s")
+    return out
+
+
 # ---------------------------------------------------------------------------------------
 # Excitation
 # ---------------------------------------------------------------------------------------
@@ -757,34 +794,46 @@ def _fit_windows(kind: str, win: _Windows, *, pid: PidGains | None, fit_gain_sca
         # grid over whole-sample delays; shape optimised at each (warm-started)
         n_grid = int(math.floor(max_delay_s / dt + 1e-9)) + 1
         costs = np.full(n_grid, np.inf)
-        xs: list[FloatArray] = []
-        x_prev = _initial_shape(kind, names)
-        for j in range(n_grid):
+        xs: list[FloatArray | None] = [None] * n_grid
+
+        def at(j: int, x_start: FloatArray, many: bool) -> None:
             d = j * dt
             if names:
                 best = None
-                for xi in (_starts(kind, names, x_prev) if j % 5 == 0 else [x_prev]):
+                for xi in (_starts(kind, names, x_start) if many else [x_start]):
                     r = optimize.least_squares(lambda x, d=d: resid(x, d), np.clip(xi, lb, ub),
-                                               bounds=(lb, ub), diff_step=1e-4, max_nfev=60)
+                                               bounds=(lb, ub), diff_step=1e-4, max_nfev=40,
+                                               ftol=1e-6, xtol=1e-6)
                     if best is None or r.cost < best.cost:
                         best = r
                 assert best is not None
-                x_j, c_j = best.x, 2.0 * best.cost
+                costs[j], xs[j] = 2.0 * best.cost, best.x
             else:
-                x_j = np.zeros(0)
-                rr = resid(x_j, d)
-                c_j = float(rr @ rr)
-            costs[j] = c_j
-            xs.append(x_j)
-            x_prev = x_j
+                rr = resid(np.zeros(0), d)
+                costs[j], xs[j] = float(rr @ rr), np.zeros(0)
+
+        # coarse pass every other sample (warm-started, fresh starts every 10), then the
+        # neighbours of the best at full resolution
+        x_prev = _initial_shape(kind, names)
+        for j in range(0, n_grid, 2):
+            at(j, x_prev, j % 10 == 0)
+            x_prev = xs[j]  # type: ignore[assignment]
+        jb = int(np.argmin(costs))
+        for j in (jb - 1, jb + 1):
+            if 0 <= j < n_grid and not math.isfinite(costs[j]):
+                at(j, xs[jb], False)  # type: ignore[arg-type]
         j = int(np.argmin(costs))
+        for jj in (j - 1, j + 1):
+            if 0 <= jj < n_grid and not math.isfinite(costs[jj]):
+                at(jj, xs[j], False)  # type: ignore[arg-type]
         d0 = j * dt
-        if 0 < j < n_grid - 1:
+        if 0 < j < n_grid - 1 and math.isfinite(costs[j - 1]) and math.isfinite(costs[j + 1]):
             c0, c1, c2 = costs[j - 1], costs[j], costs[j + 1]
             den = c0 - 2.0 * c1 + c2
             if den > 0:
                 d0 = (j + 0.5 * (c0 - c2) / den) * dt
-        x, d = polish(xs[j], d0, max(0.0, (j - 1) * dt), min(max_delay_s, (j + 1) * dt))
+        x, d = polish(xs[j], d0, max(0.0, (j - 1) * dt),  # type: ignore[arg-type]
+                      min(max_delay_s, (j + 1) * dt))
     m = _model_from(kind, names, x, d, 1.0, pid)
     z = _simulate_unit(m, win)
     k, b, r = _linear_fit(z, win, fixed_gain)
@@ -1065,8 +1114,9 @@ class FrequencyResponse:
     coherence: FloatArray
     averages: int
     coherent: NDArray[np.bool_]  # γ² ≥ threshold
-    band_rad_s: tuple[float, float]  # the widest contiguous coherent stretch (nan if none)
+    band_rad_s: tuple[float, float]  # coherent stretch around the command's peak power
     threshold: float
+    input_psd: FloatArray  # S_uu (rad²/Hz, summed over the averages)
 
     def at(self, omega_rad_s: float) -> tuple[complex, float]:
         """``H`` and ``γ²`` at the nearest grid frequency."""
@@ -1112,22 +1162,19 @@ def frequency_response(data: Resampled, *, window_s: float = 10.0,
         coh = np.where((suu > 0) & (syy > 0), np.abs(suy) ** 2 / (suu * syy), 0.0)
     coh = np.clip(np.nan_to_num(coh), 0.0, 1.0)
     ok = coh >= threshold
+    # the coherent band: the contiguous coherent stretch around the frequency where the
+    # command has most power (the excitation), not a stretch where nothing was excited
     band = (math.nan, math.nan)
-    best = 0
-    k = 0
-    while k < ok.size:
-        if ok[k]:
-            j = k
-            while j + 1 < ok.size and ok[j + 1]:
-                j += 1
-            if j - k + 1 > best:
-                best = j - k + 1
-                band = (float(2 * math.pi * f[k]), float(2 * math.pi * f[j]))
-            k = j + 1
-        else:
-            k += 1
+    if np.any(ok):
+        k0 = int(np.argmax(np.where(ok, suu, -np.inf)))
+        lo = hi = k0
+        while lo > 0 and ok[lo - 1]:
+            lo -= 1
+        while hi + 1 < ok.size and ok[hi + 1]:
+            hi += 1
+        band = (float(2 * math.pi * f[lo]), float(2 * math.pi * f[hi]))
     return FrequencyResponse(2.0 * math.pi * f, np.asarray(h, np.complex128), coh, avgs, ok,
-                             band, threshold)
+                             band, threshold, np.asarray(suu, float))
 
 
 # ---------------------------------------------------------------------------------------
@@ -1150,10 +1197,7 @@ class AxisResult:
 
 def identify_axis(
     axis: str,
-    t_cmd_s: ArrayLike,
-    cmd_rad: ArrayLike,
-    t_resp_s: ArrayLike,
-    resp_rad: ArrayLike,
+    series: Sequence[tuple[ArrayLike, ArrayLike, ArrayLike, ArrayLike]],
     rng: np.random.Generator,
     *,
     kinds: Sequence[str] = ("lag", "second-order"),
@@ -1164,15 +1208,18 @@ def identify_axis(
     level: float = 0.95,
     rate_hz: float | None = None,
     max_delay_s: float = 0.5,
-    bootstrap_all: bool = True,
+    bootstrap_all: bool = False,
 ) -> AxisResult:
     """Resample, find the excitation, fit and select, bootstrap and estimate the FRF.
+
+    ``series`` holds one ``(t_cmd_s, cmd_rad, t_resp_s, resp_rad)`` per log (vehicle
+    clock, s; rad).
 
     ``force`` picks the reported model regardless of the selection (``--model``); the
     selection is still run and reported. ``bootstrap_all`` bootstraps every candidate
     (their intervals are reported too), else only the chosen one.
     """
-    data = resample(t_cmd_s, cmd_rad, t_resp_s, resp_rad, rate_hz=rate_hz)
+    data = resample_many(series, rate_hz=rate_hz)
     exc = find_excitation(data)
     kinds = list(kinds)
     if force is not None and force not in kinds:

@@ -1,0 +1,170 @@
+"""Robust choice of the Q-filter τ from an identified inner loop and its uncertainty.
+
+The DOB models the vehicle as ``Λn(s)·e^(−s·Td_model)`` (``Td_model = 0``: the thesis's
+form; ``Td_model`` = the fitted delay: the delayed form, ``d̂ = Q·Λn⁻¹·a − Q·e^(−s·Td_model)·u``).
+A vehicle whose real loop is ``P(s) = K·Λ(s)·e^(−s·Td)`` then has the multiplicative
+uncertainty
+
+    ``Δ(jω) = P(jω) / (Λn(jω)·e^(−jω·Td_model)) − 1``
+
+and the DOB loop is robustly stable when ``‖Δ·Q‖∞ < 1`` (thesis eq. 5.6). With the
+fit's confidence region given by bootstrap draws ``P_b``, only ``|Δ|`` matters for the
+small gain, so the worst case over the region at each frequency is the envelope
+``max_b |Δ_b(jω)|``, and the τ that keeps ``‖Δ·Q‖∞ ≤ margin`` for *every* draw is the
+smallest τ with ``sup_ω envelope(ω)·|Q(jω)| ≤ margin``
+(:func:`hexdob_gcs.control.stability.tau_min_freq_data` on the envelope).
+
+A measured frequency response ``H(jω)`` on its coherent band gives frequency-data Δ the
+same way (``P = H``).
+
+Pure: numpy and the control core only.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from hexdob_gcs.control.identify import FrequencyResponse, Model
+from hexdob_gcs.control.stability import DEFAULT_MARGIN, hinf_freq_data, tau_min_freq_data
+
+FloatArray = NDArray[np.float64]
+ComplexArray = NDArray[np.complex128]
+
+#: The two forms of the DOB the analysis is done for.
+DOB_FORMS = ("thesis", "delayed")
+
+
+def analysis_grid(dt_s: float | None = None, n: int = 3000) -> FloatArray:
+    """Log grid 0.01 rad/s … 1000 rad/s (or 3× the Nyquist frequency of ``dt_s``)."""
+    hi = 1e3 if dt_s is None else max(1e3, 3.0 * math.pi / dt_s)
+    return np.logspace(-2.0, math.log10(hi), n)
+
+
+def nominal_of(model: Model) -> Model:
+    """The DOB's nominal for a fitted model: the same shape, unit gain, no delay."""
+    return Model(model.kind, dict(model.params), 0.0, 1.0, model.pid)
+
+
+def model_delta(w_rad_s: ArrayLike, plant: Model, nominal: Model, model_delay_s: float
+                ) -> ComplexArray:
+    """``Δ(jω) = K Λ(jω) e^(−jωTd) / (Λn(jω) e^(−jω·Td_model)) − 1`` for one plant."""
+    w = np.asarray(w_rad_s, dtype=float)
+    p = plant.freqresp(w, with_delay=True)
+    n = nominal.freqresp(w, with_delay=False) / nominal.gain * np.exp(-1j * w * model_delay_s)
+    return np.asarray(p / n - 1.0, dtype=np.complex128)
+
+
+def delta_envelope(w_rad_s: ArrayLike, plants: Iterable[Model], nominal: Model,
+                   model_delay_s: float) -> FloatArray:
+    """``max_b |Δ_b(jω)|`` over the plants (the worst case of the confidence region)."""
+    w = np.asarray(w_rad_s, dtype=float)
+    env = np.zeros(w.size)
+    any_ = False
+    for p in plants:
+        env = np.maximum(env, np.abs(model_delta(w, p, nominal, model_delay_s)))
+        any_ = True
+    if not any_:
+        raise ValueError("delta_envelope needs at least one plant")
+    return env
+
+
+def frf_delta(frf: FrequencyResponse, nominal: Model, model_delay_s: float,
+              coherent_only: bool = True) -> tuple[FloatArray, ComplexArray]:
+    """Measured ``Δ(jω) = H(jω)/(Λn(jω)e^(−jω·Td_model)) − 1`` on the coherent band.
+
+    The band is the widest contiguous stretch with ``γ² ≥`` the threshold
+    (:attr:`FrequencyResponse.band_rad_s`): isolated coherent points outside it are
+    chance with few averages and are not used.
+    """
+    sel = np.isfinite(frf.h)
+    if coherent_only:
+        lo, hi = frf.band_rad_s
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            return np.zeros(0), np.zeros(0, dtype=np.complex128)
+        sel = sel & (frf.omega_rad_s >= lo) & (frf.omega_rad_s <= hi)
+    w = frf.omega_rad_s[sel]
+    n = nominal.freqresp(w, with_delay=False) / nominal.gain * np.exp(-1j * w * model_delay_s)
+    return w, np.asarray(frf.h[sel] / n - 1.0, dtype=np.complex128)
+
+
+@dataclass(frozen=True)
+class RobustTau:
+    """τ for one DOB form and one set of Δ data.
+
+    ``tau_min_s``: smallest τ with the worst-case ``‖Δ·Q‖∞ < 1``; ``tau_recommended_s``:
+    smallest with ``≤ margin`` (rounded up to 1 ms, at least ``min_tau_s``);
+    ``hinf_at_recommended``: the worst-case norm there; ``peak_rad_s``: where it peaks.
+    """
+
+    form: str
+    model_delay_s: float
+    margin: float
+    tau_min_s: float
+    tau_recommended_s: float
+    hinf_at_recommended: float
+    peak_rad_s: float
+    source: str
+
+    def as_dict(self) -> dict[str, float | str]:
+        return {"form": self.form, "model_delay_s": self.model_delay_s, "margin": self.margin,
+                "tau_min_s": self.tau_min_s, "tau_recommended_s": self.tau_recommended_s,
+                "hinf_at_recommended": self.hinf_at_recommended, "peak_rad_s": self.peak_rad_s,
+                "source": self.source}
+
+
+def tau_for_delta(w_rad_s: ArrayLike, delta_mag: ArrayLike, *, form: str, model_delay_s: float,
+                  margin: float = DEFAULT_MARGIN, a0: float = 1.0, a1: float = 2.0,
+                  min_tau_s: float = 0.0, round_to_s: float = 1e-3, source: str = "model"
+                  ) -> RobustTau:
+    """Smallest τ with ``max |Δ·Q| ≤ margin`` (and ``< 1``) for the given ``|Δ|`` data."""
+    if not (0.0 < margin < 1.0):
+        raise ValueError(f"margin must be in (0, 1), got {margin!r}")
+    w = np.asarray(w_rad_s, dtype=float)
+    d = np.abs(np.asarray(delta_mag))
+    t_min = tau_min_freq_data(w, d, a0, a1, level=1.0)
+    t_rec = tau_min_freq_data(w, d, a0, a1, level=margin)
+    t_rec = max(math.ceil(t_rec / round_to_s - 1e-9) * round_to_s, min_tau_s)
+    from hexdob_gcs.control.qfilter import q_mag
+
+    vals = d * q_mag(w, t_rec, a0, a1)
+    k = int(np.argmax(vals))
+    return RobustTau(form, model_delay_s, margin, t_min, t_rec,
+                     hinf_freq_data(w, d, t_rec, a0, a1), float(w[k]), source)
+
+
+def robust_taus(point: Model, draws: Sequence[Model], *, margin: float = DEFAULT_MARGIN,
+                a0: float = 1.0, a1: float = 2.0, dt_s: float | None = None,
+                min_tau_s: float = 0.0, frf: FrequencyResponse | None = None,
+                nominal: Model | None = None) -> dict[str, dict[str, RobustTau]]:
+    """τ over the confidence region, for both DOB forms.
+
+    Returns ``{form: {"point": …, "region": …, "frf": …}}``: ``point`` uses the point
+    estimate alone, ``region`` the worst case over the point and every draw, ``frf`` the
+    measured Δ on the coherent band (when ``frf`` is given and has a coherent band).
+    ``nominal`` defaults to the point estimate's shape (unit gain, no delay).
+    """
+    w = analysis_grid(dt_s)
+    nom = nominal or nominal_of(point)
+    out: dict[str, dict[str, RobustTau]] = {}
+    for form in DOB_FORMS:
+        md = 0.0 if form == "thesis" else point.delay_s
+        res = {}
+        env_p = np.abs(model_delta(w, point, nom, md))
+        res["point"] = tau_for_delta(w, env_p, form=form, model_delay_s=md, margin=margin, a0=a0,
+                                     a1=a1, min_tau_s=min_tau_s, source="point estimate")
+        env = np.maximum(env_p, delta_envelope(w, draws, nom, md)) if draws else env_p
+        res["region"] = tau_for_delta(w, env, form=form, model_delay_s=md, margin=margin, a0=a0,
+                                      a1=a1, min_tau_s=min_tau_s,
+                                      source=f"worst case over {len(draws)} bootstrap draws")
+        wf, df = frf_delta(frf, nom, md) if frf is not None else (np.zeros(0), None)
+        if wf.size and df is not None:
+            res["frf"] = tau_for_delta(wf, np.abs(df), form=form, model_delay_s=md, margin=margin,
+                                       a0=a0, a1=a1, min_tau_s=min_tau_s,
+                                       source=f"measured FRF on the coherent band ({wf.size} points)")
+        out[form] = res
+    return out

@@ -1,0 +1,457 @@
+"""Flight-log readers for ``identify``: attitude command and response on the vehicle clock.
+
+Every reader returns an :class:`AttitudeLog`: roll/pitch command and roll/pitch response
+(rad) with the **vehicle's** time stamps (s), never the ground station's receive time
+(link jitter would be fitted as delay). Formats are recognised by their first bytes,
+not by the file name:
+
+``.tlog`` (MAVLink, this app, MAVProxy, QGroundControl, MAVSDK-based loggers)
+    Response: ATTITUDE (or ATTITUDE_QUATERNION) from the vehicle, ``time_boot_ms``.
+    Command, in order of preference:
+
+    - SET_ATTITUDE_TARGET sent by a ground system when the log holds this app's own
+      controller records (``DEBUG_VECT "DHAT"``): the whole chain the DOB sees, from
+      the app's send to the response. Its ``time_boot_ms`` is the sender's own clock, so
+      each target is mapped to the vehicle clock through the log's 8-byte host time
+      stamps (the same host clock for both directions): linear interpolation of the
+      vehicle time between the vehicle messages received just before and after it. If
+      the vehicle also echoes ATTITUDE_TARGET, the part of the delay between the send
+      and the vehicle's own setpoint time stamp is reported (:attr:`send_to_setpoint_s`).
+    - else ATTITUDE_TARGET from the vehicle (its echo of the setpoint, vehicle-stamped);
+    - else SET_ATTITUDE_TARGET addressed to the vehicle from any ground system, mapped
+      as above.
+
+    The vehicle is the system sending ATTITUDE with an autopilot HEARTBEAT (the one with
+    most ATTITUDE messages if several); ``system_id`` picks one.
+``.ulg`` (PX4, through pyulog)
+    ``vehicle_attitude_setpoint.q_d`` against ``vehicle_attitude.q``, both on the
+    ``timestamp`` field (µs since boot).
+``.bin`` (ArduPilot dataflash, through pymavlink's DFReader)
+    ``ATT.DesRoll/DesPitch`` against ``ATT.Roll/Pitch`` (degrees), ``TimeUS``.
+
+Bad input raises :class:`LogError` naming the file and the problem.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections import Counter, defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+ULOG_MAGIC = b"ULog\x01\x12\x35"
+DATAFLASH_MAGIC = b"\xa3\x95"
+MAV_AUTOPILOT_INVALID = 8
+MAV_TYPE_GCS = 6
+#: SET_ATTITUDE_TARGET / ATTITUDE_TARGET type_mask bit: attitude ignored.
+ATTITUDE_IGNORE = 128
+
+
+class LogError(Exception):
+    """A log that cannot be used: the message names the file, the problem and the fix."""
+
+    def __init__(self, path: str | Path, message: str) -> None:
+        self.path = str(path)
+        super().__init__(f"{path}: {message}")
+
+
+@dataclass(frozen=True)
+class AttitudeLog:
+    """Roll/pitch command and response of one log, on the vehicle clock (s, rad)."""
+
+    path: str
+    fmt: str
+    command_source: str
+    response_source: str
+    t_cmd_s: FloatArray
+    roll_cmd_rad: FloatArray
+    pitch_cmd_rad: FloatArray
+    t_att_s: FloatArray
+    roll_rad: FloatArray
+    pitch_rad: FloatArray
+    vehicle_system: int | None = None
+    send_to_setpoint_s: float | None = None
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    def axis(self, name: str) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """``(t_cmd_s, cmd_rad, t_att_s, att_rad)`` of ``"roll"`` or ``"pitch"``."""
+        if name == "roll":
+            return self.t_cmd_s, self.roll_cmd_rad, self.t_att_s, self.roll_rad
+        if name == "pitch":
+            return self.t_cmd_s, self.pitch_cmd_rad, self.t_att_s, self.pitch_rad
+        raise ValueError(f"axis must be roll or pitch, got {name!r}")
+
+
+def roll_pitch_from_quat(q: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """ZYX roll and pitch (rad) of ``[w, x, y, z]`` rows (normalised first)."""
+    q = np.asarray(q, dtype=float)
+    n = np.linalg.norm(q, axis=1)
+    n[n == 0] = np.nan
+    w, x, y, z = (q / n[:, None]).T
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    return np.asarray(roll, float), np.asarray(pitch, float)
+
+
+def sniff_format(path: str | Path) -> str:
+    """``"tlog"``, ``"ulog"`` or ``"dataflash"`` from the first bytes; :class:`LogError` else."""
+    p = Path(path)
+    if not p.is_file():
+        raise LogError(p, "no such log file")
+    with open(p, "rb") as f:
+        head = f.read(16)
+    if len(head) == 0:
+        raise LogError(p, "the file is empty")
+    if head.startswith(ULOG_MAGIC):
+        return "ulog"
+    if head.startswith(DATAFLASH_MAGIC):
+        return "dataflash"
+    if len(head) >= 9 and head[8] in (0xFD, 0xFE):
+        (t_us,) = struct.unpack(">Q", head[:8])
+        if 0 < t_us < 2**62:
+            return "tlog"
+    raise LogError(p, "not a flight log this tool reads (expected a MAVLink .tlog, a PX4 .ulg "
+                   "or an ArduPilot dataflash .bin; the first bytes match none of them)")
+
+
+def read_log(path: str | Path, system_id: int | None = None) -> AttitudeLog:
+    """Read any supported log (see the module docstring)."""
+    fmt = sniff_format(path)
+    if fmt == "ulog":
+        return read_ulog(path)
+    if fmt == "dataflash":
+        return read_dataflash(path)
+    return read_tlog(path, system_id)
+
+
+# ---------------------------------------------------------------------------------------
+# .tlog
+# ---------------------------------------------------------------------------------------
+
+
+def _scan_tlog(path: Path) -> tuple[list[tuple[float, Any]], int]:
+    """Decoded ``(host_time_s, msg)`` in file order and the number of trailing bytes that
+    did not form a whole record (a truncated file)."""
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+    from hexdob_gcs.tlog import packet_length
+
+    data = path.read_bytes()
+    parser = mavlink2.MAVLink(None)
+    parser.robust_parsing = True
+    out: list[tuple[float, Any]] = []
+    dhat_seen: set[int] = set()
+    off = 0
+    n = len(data)
+    tail = 0
+    while off + 8 < n:
+        (t_us,) = struct.unpack_from(">Q", data, off)
+        k = packet_length(data, off + 8)
+        if k is None:
+            off += 1
+            continue
+        if off + 8 + k > n:
+            tail = n - off
+            break
+        raw = data[off + 8:off + 8 + k]
+        off += 8 + k
+        # decode only what identification reads (parsing every record is most of the cost)
+        mid = (raw[7] | (raw[8] << 8) | (raw[9] << 16)) if raw[0] == 0xFD else raw[5]
+        if mid not in _WANTED_IDS:
+            continue
+        if mid == _DEBUG_VECT_ID:
+            src = raw[5] if raw[0] == 0xFD else raw[3]
+            if src in dhat_seen:
+                continue
+        try:
+            msgs = parser.parse_buffer(raw) or []
+        except Exception:  # one corrupt record must not stop the read
+            continue
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                continue
+            if mid == _DEBUG_VECT_ID:
+                name = m.name.decode("ascii", "replace") if isinstance(m.name, bytes) else str(m.name)
+                if name.rstrip("\x00") == "DHAT":
+                    dhat_seen.add(m.get_srcSystem())
+            out.append((t_us * 1e-6, m))
+    if off < n and tail == 0:
+        tail = n - off
+    return out, tail
+
+
+# HEARTBEAT, ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, GLOBAL_POSITION_INT,
+# SET_ATTITUDE_TARGET, ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED, DEBUG_VECT
+_WANTED_IDS = frozenset((0, 30, 31, 32, 33, 82, 83, 85, 250))
+_DEBUG_VECT_ID = 250
+_VEHICLE_TIMED = ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "ATTITUDE_TARGET",
+                  "GLOBAL_POSITION_INT", "POSITION_TARGET_LOCAL_NED")
+
+
+def _choose_vehicle(path: Path, records: list[tuple[float, Any]], system_id: int | None) -> int:
+    att: Counter[int] = Counter()
+    autopilot: set[int] = set()
+    for _, m in records:
+        kind = m.get_type()
+        if kind in ("ATTITUDE", "ATTITUDE_QUATERNION"):
+            att[m.get_srcSystem()] += 1
+        elif kind == "HEARTBEAT" and m.autopilot != MAV_AUTOPILOT_INVALID and m.type != MAV_TYPE_GCS:
+            autopilot.add(m.get_srcSystem())
+    if system_id is not None:
+        if att[system_id] == 0:
+            seen = ", ".join(f"system {s}: {c}" for s, c in att.most_common()) or "none"
+            raise LogError(path, f"--system-id {system_id}: that system sent no ATTITUDE or "
+                           f"ATTITUDE_QUATERNION (attitude messages by system: {seen})")
+        return system_id
+    if not att:
+        raise LogError(path, "no ATTITUDE or ATTITUDE_QUATERNION messages: the vehicle's "
+                       "attitude was not logged (stream ATTITUDE at 50 Hz or more)")
+    cands = [(c, s) for s, c in att.items() if s in autopilot] or [(c, s) for s, c in att.items()]
+    return max(cands)[1]
+
+
+def _mapper(records: list[tuple[float, Any]], vehicle: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """File index, host time and vehicle time of every vehicle-stamped message."""
+    idx, host, veh = [], [], []
+    for i, (h, m) in enumerate(records):
+        if m.get_srcSystem() == vehicle and m.get_type() in _VEHICLE_TIMED:
+            idx.append(i)
+            host.append(h)
+            veh.append(m.time_boot_ms * 1e-3)
+    return np.asarray(idx, float), np.asarray(host, float), np.asarray(veh, float)
+
+
+def _map_to_vehicle(send_idx: FloatArray, send_host: FloatArray, vidx: FloatArray,
+                    vhost: FloatArray, vtime: FloatArray) -> FloatArray:
+    """Vehicle time of each send: interpolate (host → vehicle time) between the vehicle
+    messages just before and just after it in the file, clamped to that bracket.
+
+    Linear interpolation on the host clock is exact when both clocks run at one rate (real
+    hardware), and within a fraction of a step for a lockstep SITL, whose clock jumps only
+    after the send (the bracket's host interval is mostly the SITL's step).
+    """
+    j = np.searchsorted(vidx, send_idx, side="left")  # first vehicle message after the send
+    lo = np.clip(j - 1, 0, vidx.size - 1)
+    hi = np.clip(j, 0, vidx.size - 1)
+    t_lo, t_hi = vtime[lo], vtime[hi]
+    h_lo, h_hi = vhost[lo], vhost[hi]
+    span = h_hi - h_lo
+    with np.errstate(divide="ignore", invalid="ignore"):
+        frac = np.where(span > 0, (send_host - h_lo) / span, 0.0)
+    frac = np.clip(frac, 0.0, 1.0)
+    t = t_lo + frac * np.maximum(t_hi - t_lo, 0.0)
+    # before the first or after the last vehicle message: hold the nearest
+    t = np.where(j == 0, vtime[0], t)
+    return np.asarray(np.where(j >= vidx.size, vtime[-1], t), dtype=float)
+
+
+def _lag_xcorr(t_a: FloatArray, a: FloatArray, t_b: FloatArray, b: FloatArray,
+               max_lag_s: float = 0.5) -> float | None:
+    """Delay of b behind a (s) from the cross-correlation of their increments on a 1 ms grid."""
+    lo, hi = max(t_a[0], t_b[0]), min(t_a[-1], t_b[-1])
+    if hi - lo < 2.0:
+        return None
+    dt = 1e-3
+    grid = np.arange(lo, hi, dt)
+    ka = np.clip(np.searchsorted(t_a, grid, side="right") - 1, 0, t_a.size - 1)
+    kb = np.clip(np.searchsorted(t_b, grid, side="right") - 1, 0, t_b.size - 1)
+    da = np.diff(a[ka])
+    db = np.diff(b[kb])
+    if not (np.any(da) and np.any(db)):
+        return None
+    n = int(max_lag_s / dt)
+    from scipy import signal
+
+    c = signal.correlate(db, da, mode="full", method="fft")
+    mid = da.size - 1
+    seg = c[mid:mid + n + 1]
+    k = int(np.argmax(seg))
+    if 0 < k < seg.size - 1:
+        c0, c1, c2 = seg[k - 1], seg[k], seg[k + 1]
+        den = c0 - 2 * c1 + c2
+        off = 0.5 * (c0 - c2) / den if den != 0 else 0.0
+        return float((k + off) * dt)
+    return float(k * dt)
+
+
+def read_tlog(path: str | Path, system_id: int | None = None) -> AttitudeLog:
+    """Attitude command and response from a MAVLink ``.tlog`` (see the module docstring)."""
+    p = Path(path)
+    records, tail = _scan_tlog(p)
+    notes: list[str] = []
+    if not records:
+        raise LogError(p, "no MAVLink messages could be decoded: the file is truncated or not a tlog")
+    if tail:
+        notes.append(f"the last {tail} bytes are not a whole record (file truncated); ignored")
+    vehicle = _choose_vehicle(p, records, system_id)
+    # response
+    att_t: list[float] = []
+    att_rp: list[tuple[float, float]] = []
+    quat_t: list[float] = []
+    quat_q: list[list[float]] = []
+    echo_t: list[float] = []
+    echo_q: list[list[float]] = []
+    sent: dict[int, list[tuple[int, float, list[float]]]] = defaultdict(list)
+    app_systems: set[int] = set()
+    for i, (h, m) in enumerate(records):
+        kind = m.get_type()
+        src = m.get_srcSystem()
+        if src == vehicle:
+            if kind == "ATTITUDE":
+                att_t.append(m.time_boot_ms * 1e-3)
+                att_rp.append((m.roll, m.pitch))
+            elif kind == "ATTITUDE_QUATERNION":
+                quat_t.append(m.time_boot_ms * 1e-3)
+                quat_q.append([m.q1, m.q2, m.q3, m.q4])
+            elif kind == "ATTITUDE_TARGET" and not (m.type_mask & ATTITUDE_IGNORE):
+                echo_t.append(m.time_boot_ms * 1e-3)
+                echo_q.append(list(m.q))
+        else:
+            if kind == "SET_ATTITUDE_TARGET" and m.target_system in (0, vehicle) \
+                    and not (m.type_mask & ATTITUDE_IGNORE):
+                sent[src].append((i, h, list(m.q)))
+            elif kind == "DEBUG_VECT":
+                name = m.name.decode("ascii", "replace") if isinstance(m.name, bytes) else str(m.name)
+                if name.rstrip("\x00") == "DHAT":
+                    app_systems.add(src)
+    if att_t:
+        t_att = np.asarray(att_t)
+        rp = np.asarray(att_rp)
+        roll, pitch = rp[:, 0], rp[:, 1]
+        response = f"ATTITUDE from system {vehicle} (time_boot_ms)"
+    elif quat_t:
+        t_att = np.asarray(quat_t)
+        roll, pitch = roll_pitch_from_quat(np.asarray(quat_q))
+        response = f"ATTITUDE_QUATERNION from system {vehicle} (time_boot_ms)"
+    else:  # _choose_vehicle guarantees one of them
+        raise LogError(p, f"no attitude messages from system {vehicle}")
+    sender = None
+    if sent:
+        own = [s for s in sent if s in app_systems]
+        sender = max(own or list(sent), key=lambda s: len(sent[s]))
+    use_sent = sender is not None and (sender in app_systems or not echo_t)
+    send_to_sp = None
+    if use_sent and sender is not None:
+        rows = sent[sender]
+        if len(rows) < 2:
+            raise LogError(p, f"only {len(rows)} SET_ATTITUDE_TARGET from system {sender}")
+        vidx, vhost, vtime = _mapper(records, vehicle)
+        s_idx = np.asarray([r[0] for r in rows], float)
+        s_host = np.asarray([r[1] for r in rows], float)
+        t_cmd = _map_to_vehicle(s_idx, s_host, vidx, vhost, vtime)
+        rc, pc = roll_pitch_from_quat(np.asarray([r[2] for r in rows]))
+        command = (f"SET_ATTITUDE_TARGET from system {sender}, mapped to the vehicle clock through "
+                   "the log's host time stamps")
+        if echo_t:
+            te = np.asarray(echo_t)
+            re_, _ = roll_pitch_from_quat(np.asarray(echo_q))
+            order = np.argsort(t_cmd, kind="stable")
+            send_to_sp = _lag_xcorr(t_cmd[order], rc[order], te, re_)
+            if send_to_sp is not None:
+                notes.append(f"the vehicle's ATTITUDE_TARGET follows the app's send by "
+                             f"{send_to_sp * 1e3:.1f} ms (part of the fitted delay)")
+    elif echo_t:
+        t_cmd = np.asarray(echo_t)
+        rc, pc = roll_pitch_from_quat(np.asarray(echo_q))
+        command = f"ATTITUDE_TARGET from system {vehicle} (the autopilot's echo, time_boot_ms)"
+        if sent:
+            notes.append("SET_ATTITUDE_TARGET from other systems present; the vehicle's echo is used")
+    else:
+        kinds = Counter(m.get_type() for _, m in records)
+        raise LogError(p, "no attitude commands: neither ATTITUDE_TARGET from the vehicle nor "
+                       f"SET_ATTITUDE_TARGET to system {vehicle} is in the log (it holds "
+                       f"{', '.join(f'{k} {v}' for k, v in kinds.most_common(8))})")
+    return AttitudeLog(str(p), "tlog", command, response, t_cmd, rc, pc, t_att,
+                       np.asarray(roll, float), np.asarray(pitch, float), vehicle, send_to_sp,
+                       tuple(notes))
+
+
+# ---------------------------------------------------------------------------------------
+# .ulg
+# ---------------------------------------------------------------------------------------
+
+
+def read_ulog(path: str | Path) -> AttitudeLog:
+    """PX4 ULog: ``vehicle_attitude_setpoint.q_d`` against ``vehicle_attitude.q``."""
+    p = Path(path)
+    try:
+        from pyulog import ULog
+    except ImportError:  # pragma: no cover - a declared dependency
+        raise LogError(p, "reading .ulg needs pyulog (pip install pyulog)") from None
+    try:
+        ulog = ULog(str(p), ["vehicle_attitude", "vehicle_attitude_setpoint"])
+    except Exception as exc:  # pyulog raises bare exceptions on corrupt files
+        raise LogError(p, f"not a readable ULog ({type(exc).__name__}: {exc})") from None
+
+    def topic(name: str) -> Any:
+        try:
+            return ulog.get_dataset(name, 0)
+        except (KeyError, IndexError, ValueError):
+            have = sorted({d.name for d in ulog.data_list})
+            raise LogError(p, f"no {name} topic in the log (topics read: {', '.join(have) or 'none'}); "
+                           "log it (SDLOG_PROFILE default includes it)") from None
+
+    att = topic("vehicle_attitude")
+    sp = topic("vehicle_attitude_setpoint")
+    try:
+        q = np.column_stack([att.data[f"q[{i}]"] for i in range(4)])
+        qd = np.column_stack([sp.data[f"q_d[{i}]"] for i in range(4)])
+    except KeyError as exc:
+        raise LogError(p, f"ULog topic lacks the field {exc}") from None
+    notes = []
+    if ulog.file_corruption:
+        notes.append("pyulog reports file corruption; the readable part is used")
+    if ulog.dropouts:
+        notes.append(f"{len(ulog.dropouts)} logger dropout(s)")
+    roll, pitch = roll_pitch_from_quat(q)
+    rc, pc = roll_pitch_from_quat(qd)
+    return AttitudeLog(str(p), "ulog", "vehicle_attitude_setpoint.q_d (timestamp, us)",
+                       "vehicle_attitude.q (timestamp, us)",
+                       np.asarray(sp.data["timestamp"], float) * 1e-6, rc, pc,
+                       np.asarray(att.data["timestamp"], float) * 1e-6, roll, pitch, None, None,
+                       tuple(notes))
+
+
+# ---------------------------------------------------------------------------------------
+# ArduPilot dataflash .bin
+# ---------------------------------------------------------------------------------------
+
+
+def read_dataflash(path: str | Path) -> AttitudeLog:
+    """ArduPilot dataflash: ``ATT.DesRoll/DesPitch`` against ``ATT.Roll/Pitch`` (deg), TimeUS."""
+    p = Path(path)
+    from pymavlink import DFReader
+
+    try:
+        log = DFReader.DFReader_binary(str(p), zero_time_base=True)
+    except Exception as exc:  # DFReader raises assorted errors on corrupt files
+        raise LogError(p, f"not a readable dataflash log ({type(exc).__name__}: {exc})") from None
+    t, dr, r, dp, pp = [], [], [], [], []
+    try:
+        while True:
+            m = log.recv_match(type=["ATT"])
+            if m is None:
+                break
+            t.append(m.TimeUS * 1e-6)
+            dr.append(m.DesRoll)
+            r.append(m.Roll)
+            dp.append(m.DesPitch)
+            pp.append(m.Pitch)
+    except Exception as exc:
+        if not t:
+            raise LogError(p, f"dataflash log unreadable ({type(exc).__name__}: {exc})") from None
+    if len(t) < 2:
+        raise LogError(p, "no ATT messages (attitude) in the dataflash log; enable LOG_BITMASK's "
+                       "ATTITUDE_FAST or ATTITUDE_MED")
+    ta = np.asarray(t)
+    d = math.pi / 180.0
+    return AttitudeLog(str(p), "dataflash", "ATT.DesRoll/DesPitch (TimeUS)", "ATT.Roll/Pitch (TimeUS)",
+                       ta, np.asarray(dr) * d, np.asarray(dp) * d, ta.copy(), np.asarray(r) * d,
+                       np.asarray(pp) * d)
