@@ -287,7 +287,7 @@ class Controller:
         outer = outer_loop_tf(g.xy_p, g.xy_vel_p, g.xy_vel_i if self._xy_integrator else 0.0,
                               g.xy_vel_d, g.vel_deriv_lpf_hz)
         return tau_min_full_loop(self._analysis_delay_s, self._dob.nominal.tf, outer,
-                                 self._q_a0, self._q_a1)
+                                 self._q_a0, self._q_a1, model_delay_s=self._dob.model_delay_s)
 
     @property
     def d_hat_m_s2(self) -> tuple[float, float]:

@@ -215,18 +215,20 @@ def outer_loop_tf(kp_pos: float, kp_vel: float, ki_vel: float, kd_vel: float,
 
 def hinf_delay_full_loop(delay_s: float, tau_s: float, nominal: TransferFunction,
                          outer: TransferFunction, a0: float = 1.0, a1: float = 2.0,
-                         n: int = 4000) -> float:
+                         n: int = 4000, model_delay_s: float = 0.0) -> float:
     """``‖Δ·T‖∞`` with the outer position loop closed (a tighter test than ‖Δ·Q‖∞).
 
-    With the perturbation at the inner loop's output, ``a = Λn(1 + Δ)u``, the DOB
-    command ``u = (u_r − Q Λn⁻¹ a)/(1 − Q)`` and the cascade ``u_r = −O·a``, the loop
+    With the perturbation at the inner loop's output, ``a = P(1 + Δ)u`` where
+    ``P = Λn·e^(−s·Tm)`` is the nominal model with the delay the DOB models
+    (``model_delay_s`` = Tm, 0 in the thesis), the DOB command
+    ``u = (u_r − Q Λn⁻¹ a)/(1 − Q e^(−s·Tm))`` and the cascade ``u_r = −O·a``, the loop
     seen by Δ has the complementary sensitivity
 
-        ``T = (Q + Λn·O) / (1 + Λn·O)``
+        ``T = (Q·e^(−s·Tm) + P·O) / (1 + P·O)``
 
-    which is Q when the outer loop is open (the thesis's eq. 5.5). The outer loop adds
-    gain near its crossover, so the DOB's real stability bound on τ is larger than
-    ‖Δ·Q‖∞ alone says.
+    which is ``Q·e^(−s·Tm)`` (same magnitude as Q: the thesis's eq. 5.5) when the outer
+    loop is open. The outer loop adds gain near its crossover, so the DOB's real
+    stability bound on τ is larger than ‖Δ·Q‖∞ alone says.
     """
     if delay_s <= 0.0:
         return 0.0
@@ -236,8 +238,9 @@ def hinf_delay_full_loop(delay_s: float, tau_s: float, nominal: TransferFunction
     q = q_tf(tau_s, a0, a1)
 
     def f(ww: FloatArray) -> FloatArray:
-        lo_ = nominal.freqresp(ww) * outer.freqresp(ww)
-        t = (q.freqresp(ww) + lo_) / (1.0 + lo_)
+        lag = np.exp(-1j * ww * model_delay_s) if model_delay_s > 0.0 else 1.0
+        lo_ = nominal.freqresp(ww) * lag * outer.freqresp(ww)
+        t = (q.freqresp(ww) * lag + lo_) / (1.0 + lo_)
         return np.asarray(2.0 * np.abs(np.sin(0.5 * ww * delay_s)) * np.abs(t), dtype=float)
 
     return _refine_max(f, w)
@@ -245,9 +248,14 @@ def hinf_delay_full_loop(delay_s: float, tau_s: float, nominal: TransferFunction
 
 @functools.lru_cache(maxsize=64)
 def tau_min_full_loop(delay_s: float, nominal: TransferFunction, outer: TransferFunction,
-                      a0: float = 1.0, a1: float = 2.0, level: float = 1.0) -> float:
-    """Smallest τ with ``‖Δ·T‖∞ < level`` with the outer loop closed (s)."""
+                      a0: float = 1.0, a1: float = 2.0, level: float = 1.0,
+                      model_delay_s: float = 0.0) -> float:
+    """Smallest τ with ``‖Δ·T‖∞ < level`` with the outer loop closed (s).
+
+    ``model_delay_s``: the delay the DOB models (see :func:`hinf_delay_full_loop`).
+    """
     if delay_s <= 0.0:
         return 0.0
     return _bisect_tau(
-        lambda t: hinf_delay_full_loop(delay_s, t, nominal, outer, a0, a1, n=1500), level)
+        lambda t: hinf_delay_full_loop(delay_s, t, nominal, outer, a0, a1, n=1500,
+                                       model_delay_s=model_delay_s), level)

@@ -87,3 +87,38 @@ def test_full_loop_reduces_to_q_without_outer_loop_and_is_tighter_with_it() -> N
     px4 = outer_loop_tf(0.95, 1.8, 0.4, 0.2, 5.0)
     for tau in (0.05, 0.1, 0.25):
         assert hinf_delay_full_loop(0.1, tau, nom, px4) > hinf_delay(0.1, tau)
+
+
+def test_full_loop_with_a_modelled_delay_matches_the_loop_equations() -> None:
+    """T = (Q·e^(−sTm) + P·O)/(1 + P·O), P = Λn·e^(−sTm), against the loop solved directly."""
+    from hexdob_gcs.control.nominal import first_order_lag
+    from hexdob_gcs.control.qfilter import q_tf
+    from hexdob_gcs.control.stability import tau_min_full_loop
+
+    lam = first_order_lag(0.15).tf
+    outer = outer_loop_tf(0.95, 1.8, 0.4, 0.2, 5.0)
+    tm, tau, td = 0.1, 0.05, 0.02
+    w = np.logspace(-1, 2.5, 300)
+    s_ = 1j * w
+    lam_w, out_w, q_w = lam.freqresp(w), outer.freqresp(w), q_tf(tau).freqresp(w)
+    e_w = np.exp(-s_ * tm)
+    t_direct = np.empty(w.size, dtype=complex)
+    for k in range(w.size):
+        # unknowns [a, u, d̂, u_r]; the perturbation's output p enters at a (p = 1):
+        # a = Λn·E·u + p,  d̂ = Q/Λn·a − Q·E·u,  u = u_r − d̂,  u_r = −O·a.  T = −Λn·E·u.
+        m = np.array([[1.0, -lam_w[k] * e_w[k], 0.0, 0.0],
+                      [-q_w[k] / lam_w[k], q_w[k] * e_w[k], 1.0, 0.0],
+                      [0.0, 1.0, 1.0, -1.0],
+                      [out_w[k], 0.0, 0.0, 1.0]], dtype=complex)
+        a, u, _, _ = np.linalg.solve(m, np.array([1.0, 0.0, 0.0, 0.0], dtype=complex))
+        t_direct[k] = -lam_w[k] * e_w[k] * u
+    direct = float(np.max(np.abs(delay_delta(w, td)) * np.abs(t_direct)))
+    ours = hinf_delay_full_loop(td, tau, lam, outer, model_delay_s=tm)
+    assert ours >= direct - 1e-9 and ours == pytest.approx(direct, rel=0.02)
+    # Open outer loop: |Q·e^(−sTm)| = |Q|, the thesis test, whatever Tm.
+    zero = outer_loop_tf(0.0, 0.0, 0.0, 0.0, 5.0)
+    assert hinf_delay_full_loop(td, tau, lam, zero, model_delay_s=tm) == pytest.approx(
+        hinf_delay(td, tau), rel=1e-4)
+    # With Tm modelled the full-loop bound is about the small-gain bound of what is left.
+    assert tau_min_full_loop(0.01, lam, outer, model_delay_s=0.1) == pytest.approx(
+        tau_min_delay(0.01), rel=0.05)
