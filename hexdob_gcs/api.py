@@ -25,6 +25,20 @@ them faster than real time. On leaving the ``async with`` (normally, on an excep
 Ctrl-C) a vehicle still in the air is switched to HOLD (PX4 AUTO.LOITER / ArduPilot
 LOITER) or LAND (``on_exit``) while the stream still runs, then the stream stops and
 the link and the log close.
+
+The flight procedures (take-off, hold, land, disarm) exist once, here, as methods of
+:class:`Vehicle`: ``hexdob-gcs fly``, missions, the console and ``bench`` all call them.
+
+Landing (:meth:`Vehicle.land`): descend to the ground, then hold minimum thrust until the
+vehicle's own land detector says ON_GROUND (EXTENDED_SYS_STATE), then disarm; if the
+vehicle refuses (ArduPilot answers DENIED until its detector agrees), switch it to LAND
+and wait for it to disarm itself. It succeeds only when the vehicle is disarmed.
+
+Never fight the pilot: when someone else changes the mode away from the app's
+(OFFBOARD, ArduPilot GUIDED / GUIDED_NOGPS) or disarms the vehicle, or the vehicle's
+own failsafe does, the loop stops sending at once (:meth:`ControlLoop.hand_over`), the
+step fails with :class:`TakenOver` (``fly`` exits 5), and nothing the app does on exit
+touches the mode again.
 """
 
 from __future__ import annotations
@@ -34,13 +48,14 @@ import contextlib
 import logging
 import math
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from hexdob_gcs import frames
 from hexdob_gcs.link.base import CommandDenied, LinkError, VehicleLink
+from hexdob_gcs.link.flavours import VEHICLE_PARAMS
 from hexdob_gcs.mission import (
     HoldReference,
     LineReference,
@@ -49,7 +64,16 @@ from hexdob_gcs.mission import (
     horizontal_error_m,
 )
 from hexdob_gcs.runner import ControlLoop, LoopSample, Watchdog
-from hexdob_gcs.types import FlightMode, Heartbeat, LandedState, Setpoint, StatusText, Vec3
+from hexdob_gcs.types import (
+    Autopilot,
+    FlightMode,
+    Heartbeat,
+    LandedState,
+    Setpoint,
+    StatusText,
+    Vec3,
+    VehicleRebooted,
+)
 
 log = logging.getLogger(__name__)
 
@@ -58,6 +82,19 @@ ON_EXIT = ("hold", "land", "none")
 
 class FlightAborted(RuntimeError):
     """A step could not finish: the vehicle left OFFBOARD, disarmed, or telemetry was lost."""
+
+
+class TakenOver(FlightAborted):
+    """Someone else flies the vehicle now (pilot, another ground station, its failsafe)."""
+
+
+#: Modes in which the app's attitude targets fly the vehicle (ArduPilot: GUIDED_NOGPS is
+#: OFFBOARD; GUIDED obeys them too). Leaving them, unasked, is a take-over.
+APP_MODES = (FlightMode.OFFBOARD, FlightMode.GUIDED)
+#: Vehicle time to wait at minimum thrust for the vehicle's own land detector (s).
+LAND_DETECT_S = 10.0
+#: Vehicle time to wait in LAND mode for the vehicle to disarm itself (s).
+LAND_MODE_DISARM_S = 30.0
 
 
 @dataclass
@@ -167,8 +204,11 @@ class Vehicle:
         self.steps: list[StepStats] = []
         self.events: list[VehicleEvent] = []
         self.ground_down_m: float | None = None
+        self.taken_over = ""  # why someone else flies it now ("" while the app does)
         self._step: StepStats | None = None
         self._flying = False  # we put it in OFFBOARD and armed it
+        self._requested_mode: FlightMode | None = None  # the last mode the app asked for
+        self._disarm_expected = False  # the app disarms (or lets LAND disarm) after touchdown
         self._last_mode: FlightMode | None = None
         self._last_armed: bool | None = None
         self._last_watchdog = Watchdog.OK
@@ -181,9 +221,31 @@ class Vehicle:
         elif isinstance(event, Heartbeat):
             if self._last_mode is not None and event.mode is not self._last_mode:
                 self.events.append(VehicleEvent(event.t_mono_s, "mode", f"{self._last_mode.value} -> {event.mode.value}"))
+                if (self._flying and event.mode not in APP_MODES and event.mode is not FlightMode.UNKNOWN
+                        and event.mode is not self._requested_mode):
+                    self._take_over(event.t_mono_s, f"the vehicle left {self._last_mode.value} for "
+                                    f"{event.mode.value}, not asked by the app (pilot, another ground "
+                                    f"station or its own failsafe){self._why()}")
             if self._last_armed is not None and event.armed != self._last_armed:
                 self.events.append(VehicleEvent(event.t_mono_s, "armed", "armed" if event.armed else "disarmed"))
+                if self._flying and not event.armed and not self._disarm_expected:
+                    self._take_over(event.t_mono_s, f"the vehicle was disarmed, not by the app{self._why()}")
             self._last_mode, self._last_armed = event.mode, event.armed
+        elif isinstance(event, VehicleRebooted):
+            self.events.append(VehicleEvent(event.t_mono_s, "reboot", f"the vehicle rebooted (its clock went "
+                                            f"from {event.previous_t_s:.1f} s back to {event.new_t_s:.1f} s)", 2))
+            if self._flying or self.loop.engaged:
+                self._take_over(event.t_mono_s, "the vehicle rebooted: offboard control stopped; resume only "
+                                "after checking it")
+
+    def _take_over(self, t_mono_s: float, reason: str) -> None:
+        """Someone else flies it: stop the targets at once, remember why, never fight."""
+        if self.taken_over:
+            return
+        self.taken_over = reason
+        self.events.append(VehicleEvent(t_mono_s, "takeover", reason, 2))
+        self.loop.hand_over(reason)
+        log.warning("%s", reason)
 
     def _on_sample(self, sample: LoopSample) -> None:
         if sample.watchdog is not self._last_watchdog:
@@ -201,7 +263,7 @@ class Vehicle:
         out = []
         for e in self.events:
             low = e.text.lower()
-            if e.kind == "watchdog" or (e.kind == "statustext" and ("failsafe" in low or "lost" in low or e.severity <= 3)) or e.kind == "mode" and e.text.startswith(FlightMode.OFFBOARD.value) and self._flying:
+            if e.kind in ("watchdog", "takeover", "reboot") or (e.kind == "statustext" and ("failsafe" in low or "lost" in low or e.severity <= 3)) or e.kind == "mode" and e.text.startswith(FlightMode.OFFBOARD.value) and self._flying:
                 out.append(e)
         return out
 
@@ -234,6 +296,8 @@ class Vehicle:
         self.loop.set_dob(enabled)
 
     def _check_flying(self) -> None:
+        if self.taken_over:
+            raise TakenOver(self.taken_over)
         if self.loop.watchdog is Watchdog.STOPPED:
             raise FlightAborted("telemetry lost: the app stopped its setpoint stream (vehicle failsafe in charge)")
         if not self.loop.running:
@@ -309,15 +373,31 @@ class Vehicle:
         """
         if self._flying:
             return
+        others = self.link.other_autopilots
+        if others and getattr(getattr(self.link, "hub", None), "target_system_requested", 1) is None:
+            raise CommandDenied("arm", 2, f"several vehicles on this link (systems "
+                                f"{', '.join(str(s) for s in sorted([self.link.target_system, *others]))}): "
+                                "say which one to fly with --system-id (target_system)")
+        if self.taken_over:
+            raise TakenOver(f"{self.taken_over}; call resume() once it is safe to fly it again")
         st0 = await self.link.next_state(-math.inf, timeout_s=timeout_s)
         # PX4 accepts OFFBOARD only after setpoints have streamed (> 2 Hz) for a while.
         t_need = st0.t_s + stream_s
         mono_need = time.monotonic() + min(stream_s, 0.5)
         await self.loop.wait_for(lambda s: s.t_s >= t_need and time.monotonic() >= mono_need, timeout_s)
+        self._requested_mode = FlightMode.OFFBOARD
+        self._disarm_expected = False
         await self.link.set_mode(FlightMode.OFFBOARD)
         if not self.link.snapshot.status.armed:
             await self.link.arm()
         self._flying = True
+
+    def resume(self) -> None:
+        """The operator takes the vehicle back after a take-over or a watchdog stop: the
+        next :meth:`start_offboard` (or :meth:`hold_here`) may fly it again."""
+        self.taken_over = ""
+        self._flying = False
+        self.loop.resume()
 
     async def take_over(self) -> None:
         """Start flying an already airborne vehicle: hold where it is now (OFFBOARD, armed)."""
@@ -340,11 +420,12 @@ class Vehicle:
         if self.ground_down_m is None:
             self.ground_down_m = start[2]
         if not self.loop.engaged:
-            self.loop.setpoint = Setpoint(start, yaw_rad=0.0)
+            self.loop.setpoint = Setpoint(start, yaw_rad=frames.yaw_from_quat(state.q_wxyz))
         await self.start_offboard()
         here = self._here() if self.loop.engaged else start
         top = (here[0], here[1], start[2] - alt_m)
-        ref = LineReference(here, top, speed_m_s=1.0, climb_speed_m_s=climb_speed_m_s)
+        ref = LineReference(here, top, speed_m_s=1.0, climb_speed_m_s=climb_speed_m_s,
+                            yaw_rad=self.loop.setpoint.yaw_rad)
         self.loop.set_reference(ref)
         self.loop.engage()
         return await self._fly("takeoff", ref, ref.duration_s + settle_s, timeout_s=timeout_s)
@@ -356,7 +437,8 @@ class Vehicle:
         target = (float(north_m), float(east_m), float(down_m))
         if not all(math.isfinite(v) for v in target):
             raise ValueError(f"goto target {target} has a non-finite value")
-        ref = LineReference(self._here(), target, speed_m_s=speed_m_s, climb_speed_m_s=climb_speed_m_s)
+        ref = LineReference(self._here(), target, speed_m_s=speed_m_s, climb_speed_m_s=climb_speed_m_s,
+                            yaw_rad=self.loop.setpoint.yaw_rad)
 
         def near(s: LoopSample) -> bool:
             return s.state is not None and math.dist(s.state.position_ned_m, target) <= tolerance_m
@@ -368,6 +450,30 @@ class Vehicle:
         if not (math.isfinite(duration_s) and duration_s >= 0.0):
             raise ValueError(f"hold duration_s = {duration_s}: must be >= 0")
         return await self._fly("hold", HoldReference(self._here(), self.loop.setpoint.yaw_rad), duration_s)
+
+    async def hold_here(self) -> None:
+        """Hold where the vehicle is now (the console's hold key), taking it back into the
+        app's mode if the operator had lost it (a take-over, a watchdog stop)."""
+        state = self.link.snapshot.state
+        if state is None:
+            raise FlightAborted("hold: no position telemetry from the vehicle yet")
+        if self.taken_over or self.loop.watchdog is Watchdog.STOPPED:
+            self.resume()
+        self.loop.setpoint = Setpoint(state.position_ned_m, yaw_rad=frames.yaw_from_quat(state.q_wxyz))
+        if not self.loop.engaged:
+            await self.start_offboard()
+            self.loop.engage()
+        elif self.link.snapshot.status.mode not in APP_MODES:
+            self._requested_mode = FlightMode.OFFBOARD
+            await self.link.set_mode(FlightMode.OFFBOARD)
+            self._flying = True
+
+    async def disarm(self, force: bool = False) -> None:
+        """Disarm (``force``: even in the air, motors stop at once) and stop flying."""
+        self._disarm_expected = True
+        self.loop.disengage(landed=True)
+        await self.link.disarm(force=force)
+        self._flying = False
 
     async def path(self, shape: str = "figure8", *, size_m: float = 1.5, period_s: float = 16.0,
                    laps: int = 1) -> StepStats:
@@ -381,17 +487,22 @@ class Vehicle:
 
     async def land(self, *, descent_speed_m_s: float = 0.5, disarm: bool = True,
                    timeout_s: float = 60.0) -> StepStats:
-        """Descend at ``descent_speed_m_s`` until on the ground, then idle and disarm."""
+        """Descend at ``descent_speed_m_s`` to the ground, then disarm (see the module doc).
+
+        Raises :class:`FlightAborted` if the vehicle does not touch down within
+        ``timeout_s`` (wall clock) or is still armed at the end.
+        """
         here = self._here()
         ground = self.ground_down_m if self.ground_down_m is not None else here[2] + 100.0
         # aim a little below the ground so the vehicle settles on it, not above it
         bottom = (here[0], here[1], ground + 0.3)
-        ref = LineReference(here, bottom, speed_m_s=1.0, climb_speed_m_s=descent_speed_m_s)
+        ref = LineReference(here, bottom, speed_m_s=1.0, climb_speed_m_s=descent_speed_m_s,
+                            yaw_rad=self.loop.setpoint.yaw_rad)
         still_since: list[float] = []
 
         dob_on = [bool(getattr(self.loop.controller, "dob_enabled", False))]
 
-        def landed(s: LoopSample) -> bool:
+        def touched_down(s: LoopSample) -> bool:
             if self.link.snapshot.status.landed_state is LandedState.ON_GROUND:
                 return True
             st = s.state
@@ -414,31 +525,64 @@ class Vehicle:
         st = self._begin("land")
         self.loop.set_reference(ref)
         try:
-            await self._wait(landed, timeout_s, "land")
+            await self._wait(touched_down, timeout_s, "land")
+            # on the ground: level, minimum thrust, for as long as the vehicle's own land
+            # detector takes (it refuses to disarm before)
+            self._disarm_expected = True
+            self.loop.disengage(landed=True)
+            if disarm:
+                await self._disarm_on_the_ground()
         except BaseException as exc:
             self._end(False, str(exc) or type(exc).__name__)
             raise
-        self.loop.disengage(landed=True)
         self._end(True)
-        if disarm:
-            # idle for a moment so the motors spin down before the disarm
-            t0 = self.loop.last_sample.t_s if self.loop.last_sample else -math.inf
-            with contextlib.suppress(TimeoutError, RuntimeError):
-                await self.loop.wait_for(lambda s: s.t_s >= t0 + 0.3, 5.0)
-            await self.link.disarm()
-            self._flying = False
         return st
+
+    async def _wait_vehicle_s(self, duration_s: float, done: Callable[[], bool]) -> bool:
+        """Wait up to ``duration_s`` of vehicle time for ``done()``; True if it came true."""
+        if done():
+            return True
+        t0 = self.loop.last_sample.t_s if self.loop.last_sample is not None else math.nan
+        with contextlib.suppress(TimeoutError, RuntimeError):
+            await self.loop.wait_for(
+                lambda s: done() or (math.isfinite(t0) and math.isfinite(s.t_s) and s.t_s - t0 >= duration_s),
+                30.0 + 3.0 * duration_s)
+        return done()
+
+    async def _disarm_on_the_ground(self) -> None:
+        """Minimum thrust until ON_GROUND, disarm; else LAND mode and its own disarm."""
+        status = lambda: self.link.snapshot.status  # noqa: E731
+        await self._wait_vehicle_s(LAND_DETECT_S, lambda: not status().armed
+                                   or status().landed_state is LandedState.ON_GROUND)
+        if status().armed:
+            try:
+                await self.link.disarm()
+            except CommandDenied as exc:
+                self.events.append(VehicleEvent(time.monotonic(), "land", f"disarm refused ({exc}): "
+                                                "switching to LAND to let the vehicle disarm itself", 4))
+                log.warning("disarm refused after touchdown (%s): LAND mode, waiting for its own disarm", exc)
+                self._requested_mode = FlightMode.LAND
+                try:
+                    await self.link.set_mode(FlightMode.LAND)
+                except (CommandDenied, LinkError) as exc2:
+                    raise FlightAborted(f"landed, but the vehicle refused both the disarm ({exc}) and "
+                                        f"LAND ({exc2}): it is still armed") from None
+                await self._wait_vehicle_s(LAND_MODE_DISARM_S, lambda: not status().armed)
+        if status().armed:
+            raise FlightAborted(f"landed, but the vehicle is still armed{self._why()}")
+        self._flying = False
 
     async def release(self, mode: str | None = None, timeout_s: float = 5.0) -> None:
         """Hand the vehicle back: HOLD/LAND (``mode`` or ``on_exit``) while still streaming."""
         mode = self.on_exit if mode is None else mode
-        if mode == "none" or not self._flying:
-            return
+        if mode == "none" or not self._flying or self.taken_over:
+            return  # after a take-over the mode is someone else's: never touch it
         status = self.link.snapshot.status
         if not status.armed or status.landed_state is LandedState.ON_GROUND:
             self._flying = False
             return
         fm = FlightMode.HOLD if mode == "hold" else FlightMode.LAND
+        self._requested_mode = fm
         try:
             await asyncio.wait_for(self.link.set_mode(fm), timeout_s)
             log.info("vehicle left in %s", fm.value)
@@ -461,11 +605,13 @@ async def connect(
     rate_hz: float | None = None,
     clock: str = "auto",
     vehicle_config: str | Path | None = None,
-    controller_config: str | Path | None = None,
+    controller_config: str | Path | Sequence[str | Path] | None = None,
     override_tau: bool = False,
     tlog: str | Path | None = None,
     on_exit: str = "hold",
     connect_timeout_s: float = 10.0,
+    system_id: int | None = None,
+    vehicle_params: bool = True,
     link_options: dict[str, Any] | None = None,
     link: VehicleLink | None = None,
 ) -> AsyncIterator[Vehicle]:
@@ -487,6 +633,16 @@ async def connect(
         Write a ``.tlog`` of both directions plus d̂, u_r, u to this path.
     on_exit
         ``hold``, ``land`` or ``none``: what a still-flying vehicle is left in.
+    controller_config
+        A controller config file, or several: later files override earlier keys (e.g. the
+        user's config, then a model snippet written by ``hexdob-gcs identify --write``).
+    system_id
+        The vehicle's MAVLink system id; ``None`` flies the only autopilot on the link.
+    vehicle_params
+        Read the vehicle's own hover thrust (MOT_THST_HOVER, MPC_THR_HOVER) and tilt limit
+        (ATC_ANGLE_MAX, MPC_TILTMAX_AIR) after connecting: the hover is used unless the
+        vehicle config fixes ``hover_thrust_norm``; the vehicle's tilt limit caps the
+        commanded one.
     link
         An already created (not opened) link to use instead of ``open_link(url, ...)``.
     """
@@ -498,22 +654,29 @@ async def connect(
     veh_cfg = load_vehicle_config(vehicle_config)
     ctl_cfg = load_controller_config(controller_config, override_tau=override_tau)
     rate = float(rate_hz if rate_hz is not None else ctl_cfg.loop_rate_hz)
-    ctl = make_controller(controller, veh_cfg, ctl_cfg, 1.0 / rate)
+    make_controller(controller, veh_cfg, ctl_cfg, 1.0 / rate)  # refuse a bad config before any I/O
     writer = TlogWriter(tlog) if tlog is not None else None
-    the_link = link if link is not None else open_link(url, backend, autopilot=autopilot, **(link_options or {}))
+    the_link = link if link is not None else open_link(url, backend, autopilot=autopilot,
+                                                        target_system=system_id, **(link_options or {}))
     removers: list[Callable[[], None]] = []
     try:
         async with the_link:
             if writer is not None:
                 removers.append(_attach_tlog(the_link, writer))
             await the_link.wait_vehicle(timeout_s=connect_timeout_s)
+            own = await read_vehicle_limits(the_link) if vehicle_params else VehicleLimits()
+            ctl = make_controller(controller, veh_cfg, ctl_cfg, 1.0 / rate,
+                                  hover_thrust_norm=own.hover_thrust_norm, tilt_max_deg=own.tilt_max_deg)
+            if own.hover_thrust_norm is not None or own.tilt_max_deg is not None:
+                log.info("vehicle's own hover thrust %s, tilt limit %s deg; flying with hover %.3f, tilt <= %.1f deg",
+                         own.hover_thrust_norm, own.tilt_max_deg, ctl.hover_thrust_norm, ctl.tilt_max_deg)
             loop = ControlLoop(
                 the_link,
                 ctl,
                 rate_hz=rate,
                 clock=clock,
                 tlog=writer,
-                tilt_max_deg=min(ctl_cfg.tilt_max_deg, veh_cfg.tilt_max_deg),
+                tilt_max_deg=ctl.tilt_max_deg,
                 thrust_max=ctl_cfg.thrust_max_norm,
             )
             if writer is not None and not _has_packet_tap(the_link):
@@ -540,6 +703,46 @@ async def connect(
             r()
         if writer is not None:
             writer.close()
+
+
+@dataclass(frozen=True)
+class VehicleLimits:
+    """What the vehicle says of itself: hover thrust (normalized) and tilt limit (deg)."""
+
+    hover_thrust_norm: float | None = None
+    tilt_max_deg: float | None = None
+
+
+async def read_vehicle_limits(link: VehicleLink, timeout_s: float = 1.5) -> VehicleLimits:
+    """Read the vehicle's hover thrust and tilt limit parameters (None where it has none).
+
+    PX4: MPC_THR_HOVER, MPC_TILTMAX_AIR; ArduPilot: MOT_THST_HOVER, ATC_ANGLE_MAX
+    (degrees; older versions' ANGLE_MAX is centidegrees). A value outside its sane range
+    is ignored with a warning rather than flown.
+    """
+    names = VEHICLE_PARAMS.get(link.autopilot)
+    if names is None:
+        return VehicleLimits()
+
+    async def read(name: str) -> float | None:
+        try:
+            v = await link.get_param(name, timeout_s=timeout_s)
+        except LinkError:
+            return None
+        return v if v is not None and math.isfinite(v) else None
+
+    hover = await read(names.hover_thrust)
+    tilt = await read(names.tilt_max_deg)
+    if tilt is None and link.autopilot is Autopilot.ARDUPILOT:
+        cdeg = await read("ANGLE_MAX")
+        tilt = cdeg / 100.0 if cdeg is not None else None
+    if hover is not None and not 0.05 <= hover <= 0.9:
+        log.warning("ignoring the vehicle's %s = %g (not a hover thrust)", names.hover_thrust, hover)
+        hover = None
+    if tilt is not None and not 5.0 <= tilt <= 89.0:
+        log.warning("ignoring the vehicle's %s = %g (not a tilt limit in degrees)", names.tilt_max_deg, tilt)
+        tilt = None
+    return VehicleLimits(hover, tilt)
 
 
 def _has_packet_tap(link: VehicleLink) -> bool:

@@ -340,6 +340,7 @@ class ControlLoop:
         self._landed = False
         self._dob_request: bool | None = None
         self._listeners: list[Callable[[LoopSample], None]] = []
+        self._background: set[asyncio.Task[None]] = set()
         self._stop = asyncio.Event()
         self._running = False
         self._watchdog = Watchdog.OK
@@ -350,6 +351,7 @@ class ControlLoop:
         self._c = _Counters()
         self._sent_for_t = -math.inf  # lockstep: vehicle time of the state the last target answered
         self._echo = False  # lockstep: the SITL steps only for targets echoing its latest state
+        self._handed_over = ""  # why someone else flies the vehicle now ("" = we do)
         self._intervals: deque[float] = deque(maxlen=RATE_WINDOW)
         self._n_intervals = 0
         self.telemetry_rate_hz = math.nan
@@ -410,10 +412,34 @@ class ControlLoop:
         return self._watchdog
 
     def resume(self) -> None:
-        """Clear a latched watchdog stop (after the operator has seen what happened)."""
+        """Clear a latched watchdog stop or hand-over (after the operator has seen what happened)."""
+        self._handed_over = ""
         if self._watchdog is Watchdog.STOPPED:
             self._watchdog = Watchdog.OK
             self.controller.set_dob_frozen(False)
+
+    def hand_over(self, reason: str) -> None:
+        """Someone else flies the vehicle now (the pilot, another ground station, the
+        vehicle's own failsafe): stop sending at once, and stop any automatic resend, so
+        the app never fights them. Latched until :meth:`resume`."""
+        if self._handed_over:
+            return
+        self._handed_over = reason or "handed over"
+        log.warning("control loop: %s: no more targets", self._handed_over)
+        task = asyncio.get_running_loop().create_task(self._stop_setpoints_quietly())
+        self._background.add(task)
+        task.add_done_callback(self._background.discard)
+
+    async def _stop_setpoints_quietly(self) -> None:
+        try:
+            await asyncio.wait_for(self.link.stop_setpoints(), timeout=2.0)
+        except Exception as exc:
+            self._problem(f"stop_setpoints failed: {exc!r}")
+
+    @property
+    def handed_over(self) -> str:
+        """Why the loop stopped sending for someone else ("" while it flies)."""
+        return self._handed_over
 
     def add_sample_listener(self, cb: Callable[[LoopSample], None]) -> Callable[[], None]:
         """Call ``cb(sample)`` after every period (must not block); returns a remover."""
@@ -493,6 +519,7 @@ class ControlLoop:
             "controller_period_s": float(getattr(self.controller, "dt_s", self.period_s)),
             "rate_changes": c.rate_changes,
             "watchdog": self._watchdog.name,
+            "handed_over": self._handed_over,
             "last_problem": c.last_problem,
             "period_ms": period,
             "jitter_ms": _percentiles(jitter),
@@ -855,8 +882,8 @@ class ControlLoop:
         self._c.last_problem = text
 
     async def _send(self, target: AttitudeTarget, state: VehicleState | None, arrival_mono: float) -> bool:
-        if self._watchdog is Watchdog.STOPPED:
-            return False  # latched: the vehicle's failsafe is in charge
+        if self._watchdog is Watchdog.STOPPED or self._handed_over:
+            return False  # latched: the vehicle's failsafe (or its pilot) is in charge
         if self.clock == "lockstep" and not self._echo:
             latest = self.link.snapshot.state
             t_latest = latest.t_s if latest is not None else -math.inf

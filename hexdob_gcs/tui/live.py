@@ -28,7 +28,6 @@ from collections.abc import Awaitable, Callable, Coroutine
 from pathlib import Path
 from typing import Any, TypeVar
 
-from hexdob_gcs import frames
 from hexdob_gcs.tui.backend import (
     ActionRefused,
     ConsoleEvent,
@@ -40,7 +39,7 @@ from hexdob_gcs.tui.backend import (
     TelemetryHistory,
     next_tau_s,
 )
-from hexdob_gcs.types import CommandResult, FlightMode, LandedState, Setpoint, StatusText, Vec3
+from hexdob_gcs.types import CommandResult, LandedState, StatusText
 
 log = logging.getLogger(__name__)
 
@@ -48,7 +47,6 @@ T = TypeVar("T")
 
 TAKEOFF_CLIMB_M_S = 0.7
 LAND_DESCENT_M_S = 0.5
-ARRIVE_TOL_M = 0.15
 
 
 def _short_gil_slices(interval_s: float = 0.001) -> None:
@@ -60,10 +58,6 @@ def _short_gil_slices(interval_s: float = 0.001) -> None:
     """
     if sys.getswitchinterval() > interval_s:
         sys.setswitchinterval(interval_s)
-
-
-def _mode_is_offboard(mode: FlightMode) -> bool:
-    return mode in (FlightMode.OFFBOARD, FlightMode.GUIDED)
 
 
 class LiveBackend:
@@ -134,7 +128,6 @@ class LiveBackend:
         self._last_sample: Any = None
         self._activity = "connecting"
         self._mission = ""
-        self._home_ned_m: Vec3 | None = None
         self._flight_task: asyncio.Task[None] | None = None
         self._tlog: Any = None
         self._aloop: asyncio.AbstractEventLoop | None = None
@@ -220,16 +213,10 @@ class LiveBackend:
                 await self._shutdown()
 
     async def _shutdown(self) -> None:
-        """Leave the vehicle in HOLD if it flies, stop the loop, close the log."""
+        """Stop the flight task and close the log; ``connect()``'s exit then leaves a flying
+        vehicle in HOLD (:meth:`hexdob_gcs.api.Vehicle.release`, never after a take-over)."""
         if self._flight_task is not None:
             self._flight_task.cancel()
-        st = self.link.snapshot.status
-        if st.armed and st.landed_state != LandedState.ON_GROUND:
-            try:
-                await asyncio.wait_for(self.link.set_mode(FlightMode.HOLD), 3.0)
-                self._event("left the vehicle in HOLD")
-            except Exception as exc:
-                self._event(f"could not switch to HOLD on exit: {exc}", 3)
         # connect()'s exit stops the loop; take the figures while it still runs
         self.final_stats = self.loop.stats()
         self._close_tlog()
@@ -425,42 +412,23 @@ class LiveBackend:
             raise ActionRefused("already disarmed")
         if self._flight_task is not None:
             self._flight_task.cancel()
-        await self._vehicle_cmd(self.link.disarm(force=force))
-        self.loop.disengage()
+        await self._vehicle_cmd(self.vehicle.disarm(force=force))
         self._activity = "idle"
 
-    async def _takeoff_begin(self, alt_m: float) -> Vec3:
-        """Arm, climb reference, engage, OFFBOARD; returns the NED point climbed to."""
-        from hexdob_gcs.mission import LineReference
-
+    async def _a_takeoff(self, alt_m: float) -> None:
+        """The app's own take-off (:meth:`hexdob_gcs.api.Vehicle.takeoff`), as ``fly`` flies it."""
         if not 0.2 <= alt_m <= 100.0:
             raise ActionRefused(f"take-off height {alt_m} m: use 0.2–100 m")
         if self._in_air():
             raise ActionRefused("already in the air (use h to hold, l to land)")
-        if self.loop.watchdog != 0:
-            self.loop.resume()
-        state = self._state_or_refuse()
-        start = state.position_ned_m
-        yaw = frames.yaw_from_quat(state.q_wxyz)
-        top = (start[0], start[1], start[2] - alt_m)
-        self._home_ned_m = start
-        if not self.loop.engaged:
-            self.loop.setpoint = Setpoint(start, yaw_rad=yaw)
-        # the app's own sequence (stream established, OFFBOARD, arm), reasons on refusal
+        if self.vehicle.taken_over or self.loop.watchdog != 0:
+            self.vehicle.resume()
+        self._state_or_refuse()
+        # stream established, OFFBOARD, arm: refusals come back to the operator with the reason
         await self._vehicle_cmd(self.vehicle.start_offboard(), timeout_s=15.0)
-        self.loop.set_reference(LineReference(start, top, 1.0, TAKEOFF_CLIMB_M_S, yaw_rad=yaw))
-        self.loop.engage()
-        return top
-
-    async def _wait_arrived_down(self, top: Vec3) -> None:
-        await self._wait(lambda s: s.state is not None
-                         and abs(s.state.position_ned_m[2] - top[2]) < ARRIVE_TOL_M, 60.0)
-
-    async def _a_takeoff(self, alt_m: float) -> None:
-        top = await self._takeoff_begin(alt_m)
 
         async def climb() -> None:
-            await self._wait_arrived_down(top)
+            await self.vehicle.takeoff(alt_m, climb_speed_m_s=TAKEOFF_CLIMB_M_S, settle_s=0.0)
             self._event(f"take-off: reached {alt_m:g} m, holding")
             self._activity = "holding"
 
@@ -469,50 +437,24 @@ class LiveBackend:
     async def _a_hold(self) -> None:
         if not self.loop.engaged or not self.link.snapshot.status.armed:
             raise ActionRefused("not flying (take off first)")
-        if self.loop.watchdog != 0:
-            self.loop.resume()
-        state = self._state_or_refuse()
+        self._state_or_refuse()
         if self._flight_task is not None:
             self._flight_task.cancel()
         self._mission = ""
-        p = state.position_ned_m
-        self.loop.setpoint = Setpoint(p, yaw_rad=frames.yaw_from_quat(state.q_wxyz))
         self._activity = "holding"
-        if not _mode_is_offboard(self.link.snapshot.status.mode):
-            await self._vehicle_cmd(self.link.set_mode(FlightMode.OFFBOARD))
-
-    async def _land_sequence(self, disarm: bool = True) -> None:
-        from hexdob_gcs.mission import LineReference
-
-        state = self._state_or_refuse()
-        p = state.position_ned_m
-        ground_d = self._home_ned_m[2] if self._home_ned_m is not None else 0.0
-        # aim 0.5 m below the ground so the descent does not stall just above it
-        end = (p[0], p[1], ground_d + 0.5)
-        self.loop.set_reference(LineReference(p, end, 0.5, LAND_DESCENT_M_S,
-                                              yaw_rad=frames.yaw_from_quat(state.q_wxyz)))
-        self._activity = "landing"
-        await self._wait(lambda s: self.link.snapshot.status.landed_state == LandedState.ON_GROUND
-                         or not self.link.snapshot.status.armed, 120.0)
-        self.loop.disengage()
-        await self._hold_for(1.0)  # let the autopilot's own land detector agree first
-        # the vehicle's own touchdown detector may lag the landed state by a moment (and
-        # PX4 auto-disarms after COM_DISARM_LAND): retry a few times, paced at 1 s
-        for _ in range(5):
-            if not disarm or not self.link.snapshot.status.armed:
-                break
-            try:
-                await asyncio.wait_for(self.link.disarm(), 5.0)
-            except Exception:
-                await asyncio.sleep(1.0)
-        self._event("landed" + (" and disarmed" if not self.link.snapshot.status.armed else ""))
-        self._activity = "landed"
+        await self._vehicle_cmd(self.vehicle.hold_here())
 
     async def _a_land(self) -> None:
         if not self.loop.engaged or not self._in_air():
             raise ActionRefused("not in the air")
         self._mission = ""
-        self._start_flight_task(self._land_sequence(), "landing")
+
+        async def land() -> None:
+            await self.vehicle.land(descent_speed_m_s=LAND_DESCENT_M_S)
+            self._event("landed and disarmed")
+            self._activity = "landed"
+
+        self._start_flight_task(land(), "landing")
 
     async def _a_set_dob(self, enabled: bool) -> None:
         if not getattr(self.controller, "has_dob", False):
@@ -588,10 +530,7 @@ class LiveBackend:
         from hexdob_gcs.api import run_mission
 
         name, n = mission.defaults.name, len(mission.steps)
-        if self.vehicle.ground_down_m is None and self._home_ned_m is not None:
-            self.vehicle.ground_down_m = self._home_ned_m[2]
-        if self._home_ned_m is None:
-            self._home_ned_m = self._state_or_refuse().position_ned_m
+        self._state_or_refuse()
         self._mission = f"{name} 1/{n}"
         self._event(f"mission {name}: {mission.step_name(0)}")
 
