@@ -151,7 +151,7 @@ def run_headless(args: argparse.Namespace) -> dict[str, Any]:
             collector.stop()
         if has_dob:
             backend.call_blocking(lambda: backend._a_set_dob(True), timeout_s=10.0)
-        backend.call_blocking(backend._land_sequence, timeout_s=timeout)
+        backend.call_blocking(lambda: backend.vehicle.land(), timeout_s=timeout)
         result["phases"] = [p.summary() for p in collector.phases]
         result["final_mode"] = backend.link.snapshot.status.mode.value
         result["armed"] = backend.link.snapshot.status.armed

@@ -33,7 +33,6 @@ CONTROLLERS = ("dob", "dob-thesis", "pid", "pid-noi", "oracle")
 MISSIONS_DIR = Path(__file__).resolve().parents[1] / "configs" / "missions"
 
 EXIT_OK, EXIT_CONFIG, EXIT_CONNECT, EXIT_DENIED, EXIT_ABORTED = 0, 2, 3, 4, 5
-SITL_TELEMETRY_HZ = 50.0  # the bundled SITL's LOCAL_POSITION_NED / HIGHRES_IMU rate when free-running
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -56,12 +55,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=1, help="SITL random seed (default 1)")
     p.add_argument("--sitl-arg", action="append", default=[], metavar="ARG",
                    help="extra argument for hexdob-sitl (repeatable)")
+    p.add_argument("--system-id", type=int, default=None, metavar="N",
+                   help="MAVLink system id of the vehicle to fly (default: the only autopilot on the link; "
+                        "PX4 instance i is system i + 1)")
     p.add_argument("--vehicle-config", metavar="FILE", default=None)
-    p.add_argument("--controller-config", metavar="FILE", default=None)
+    p.add_argument("--controller-config", metavar="FILE", action="append", default=None,
+                   help="controller config; repeat to layer files, later keys win (e.g. your config, "
+                        "then a model from 'hexdob-gcs identify --write')")
     p.add_argument("--override-tau", action="store_true", help="accept a q_tau_s below the stability bound")
     p.add_argument("--rate", type=float, default=None, metavar="HZ", help="control rate (default from the controller config)")
-    p.add_argument("--clock", choices=("auto", "vehicle", "lockstep", "monotonic"), default=None,
-                   help="loop clock (default: lockstep or vehicle with --sitl, else auto)")
+    p.add_argument("--clock", choices=("auto", "telemetry", "vehicle", "lockstep", "monotonic"), default=None,
+                   help="loop clock (default auto: lockstep against a lockstep SITL, else a period per "
+                        "new telemetry state)")
     p.add_argument("--on-exit", choices=("hold", "land", "none"), default=None,
                    help="mode a still-flying vehicle is left in (default: the mission's on_exit)")
     p.add_argument("--timeout", type=float, default=10.0, metavar="S", help="wait this long for the vehicle (s)")
@@ -163,12 +168,7 @@ async def _fly_with_sitl(args: argparse.Namespace, mission: Any, summary: dict[s
                               autopilot=autopilot, extra_args=extra)
         async with sitl_cm as sitl:
             url = sitl.mavsdk_url if args.backend == "mavsdk" else sitl.client_url
-            clock = args.clock or ("lockstep" if lockstep else "vehicle")
-            if args.rate is None and not lockstep:
-                # On a free-running clock the loop runs once per telemetry state, which the
-                # SITL sends at 50 Hz of its time: build the controller for that period so
-                # the DOB's discrete filters match the rate they are actually run at.
-                args.rate = SITL_TELEMETRY_HZ
+            clock = args.clock or "auto"
             if args.autopilot is None:
                 args.autopilot = autopilot
             return await _fly_url(args, mission, url, clock, summary)
@@ -180,7 +180,7 @@ async def _fly_with_sitl(args: argparse.Namespace, mission: Any, summary: dict[s
 
 
 async def _fly_url(args: argparse.Namespace, mission: Any, url: str, clock: str, summary: dict[str, Any]) -> int:
-    from hexdob_gcs.api import FlightAborted, connect, run_mission
+    from hexdob_gcs.api import FlightAborted, TakenOver, connect, run_mission
     from hexdob_gcs.link.base import CommandDenied, ConnectTimeout, LinkError, UnsupportedUrl
     from hexdob_gcs.schema import ConfigError
 
@@ -202,6 +202,7 @@ async def _fly_url(args: argparse.Namespace, mission: Any, url: str, clock: str,
             tlog=args.log,
             on_exit=args.on_exit or mission.defaults.on_exit,
             connect_timeout_s=args.timeout,
+            system_id=args.system_id,
         ) as vehicle:
             if not args.json:
                 print(f"connected to {url} ({vehicle.link.autopilot.value}, {args.backend}); "
@@ -214,6 +215,10 @@ async def _fly_url(args: argparse.Namespace, mission: Any, url: str, clock: str,
 
             try:
                 await run_mission(vehicle, mission, on_step)
+            except TakenOver as exc:
+                summary["error"] = f"taken over: {exc}"
+                summary["taken_over"] = str(exc)
+                code = EXIT_ABORTED
             except FlightAborted as exc:
                 summary["error"] = f"flight aborted: {exc}"
                 code = EXIT_ABORTED

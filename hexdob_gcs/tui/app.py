@@ -327,6 +327,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", default="dob", help="dob, dob-thesis, pid, pid-noi")
     parser.add_argument("--autopilot", choices=("px4", "ardupilot"), default=None,
                         help="override the flavour detected from the heartbeat")
+    parser.add_argument("--system-id", type=int, default=None, metavar="N",
+                        help="MAVLink system id of the vehicle (default: the only autopilot on the link)")
+    parser.add_argument("--vehicle-config", metavar="FILE", default=None)
+    parser.add_argument("--controller-config", metavar="FILE", action="append", default=None,
+                        help="controller config; repeat to layer files (later keys win)")
     parser.add_argument("--rate-hz", type=float, default=100.0, help="control loop rate")
     parser.add_argument("--refresh-hz", type=float, default=10.0, help="screen refresh rate")
     parser.add_argument("--takeoff-alt-m", type=float, default=2.0)
@@ -343,6 +348,9 @@ def run(args: argparse.Namespace) -> int:
         backend=args.backend,
         controller=args.controller,
         autopilot=args.autopilot,
+        system_id=args.system_id,
+        vehicle_config=args.vehicle_config,
+        controller_config=args.controller_config,
         rate_hz=args.rate_hz,
         log_dir=args.log_dir,
     )

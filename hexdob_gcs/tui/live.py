@@ -84,6 +84,8 @@ class LiveBackend:
         Where the log key writes ``.tlog`` files.
     connect_timeout_s : float
         How long to wait for the vehicle's first heartbeat.
+    system_id : int | None
+        The vehicle's MAVLink system id (None: the only autopilot on the link).
     """
 
     def __init__(
@@ -99,7 +101,8 @@ class LiveBackend:
         log_dir: str = ".",
         connect_timeout_s: float = 15.0,
         vehicle_config: str | None = None,
-        controller_config: str | None = None,
+        controller_config: str | list[str] | None = None,
+        system_id: int | None = None,
         history_window_s: float = 20.0,
     ) -> None:
         self.url = url
@@ -113,6 +116,7 @@ class LiveBackend:
         self.connect_timeout_s = connect_timeout_s
         self.vehicle_config = vehicle_config
         self.controller_config = controller_config
+        self.system_id = system_id
         self.history = TelemetryHistory(window_s=history_window_s)
         self.sitl: Any = None
         self.vehicle: Any = None
@@ -188,7 +192,7 @@ class LiveBackend:
                     url, self.backend_name, self.controller_name, autopilot=self.autopilot,
                     rate_hz=self.rate_hz, clock=self.clock, vehicle_config=self.vehicle_config,
                     controller_config=self.controller_config, on_exit="hold",
-                    connect_timeout_s=self.connect_timeout_s))
+                    connect_timeout_s=self.connect_timeout_s, system_id=self.system_id))
                 self.link = self.vehicle.link
                 self.loop = self.vehicle.loop
                 self.controller = self.loop.controller
