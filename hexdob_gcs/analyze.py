@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from typing import Any
 
 from hexdob_gcs.config import (
@@ -54,6 +55,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--delta-file", metavar="CSV",
                         help="measured uncertainty Delta(jw) as CSV rows 'w_rad_s,re,im' or "
                         "'w_rad_s,mag' ('#' comments): adds ||Delta*Q||inf and tau_min for it")
+    parser.add_argument("--model", metavar="FILE", default=None,
+                        help="identified model: the JSON of `identify --json` or the snippet of "
+                        "`identify --write`; adds tau over its confidence region and measured FRF")
+    parser.add_argument("--log", metavar="LOG", nargs="+", default=None,
+                        help="flight log(s): run `identify` on them first, then as --model")
+    parser.add_argument("--system-id", type=int, default=None, help="--log: the vehicle's system id")
+    parser.add_argument("--seed", type=int, default=0, help="--log: bootstrap seed (default 0)")
+    parser.add_argument("--draws", type=int, default=200, help="--log: bootstrap draws (default 200)")
+    parser.add_argument("--loop-rate", type=float, default=None, metavar="HZ",
+                        help="control loop rate for the identified model (default the model's, or 100)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -184,6 +195,105 @@ def format_report(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def load_identified(args: argparse.Namespace) -> dict[str, Any]:
+    """The identify result of ``--model FILE`` (JSON or snippet) or ``--log LOG…``."""
+    from hexdob_gcs.identify.cli import identify_logs, result_from_snippet
+    from hexdob_gcs.identify.logs import LogError
+
+    if args.log:
+        from hexdob_gcs.control.identify import IdentifyError
+
+        try:
+            return identify_logs(args.log, system_id=args.system_id, seed=args.seed,
+                                 n_draws=args.draws, loop_rate_hz=args.loop_rate or 100.0)
+        except (LogError, IdentifyError) as exc:
+            raise AnalyzeInputError(f"--log: {exc}") from None
+    path = str(args.model)
+    try:
+        text = open(path, encoding="utf-8").read()
+    except OSError as exc:
+        raise AnalyzeInputError(f"--model {path}: {exc.strerror or exc}") from None
+    if text.lstrip().startswith("{"):
+        try:
+            res = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise AnalyzeInputError(f"--model {path}: not valid JSON ({exc})") from None
+        if not isinstance(res, dict) or res.get("schema") != "hexdob-identify/1":
+            raise AnalyzeInputError(f"--model {path}: not the JSON of `hexdob-gcs identify --json` "
+                                    "(schema hexdob-identify/1)")
+        return res
+    try:
+        return result_from_snippet(path)
+    except LogError as exc:
+        raise AnalyzeInputError(f"--model {exc}") from None
+
+
+class AnalyzeInputError(Exception):
+    """A bad --model / --log input: one line for stderr."""
+
+
+def analyze_identified(ident: dict[str, Any], taus_s: list[float], q_a0: float, q_a1: float,
+                       margin: float, loop_rate_hz: float) -> dict[str, Any]:
+    """τ_min and the recommended τ of an identified model, per axis and DOB form, with the
+    fit's uncertainty carried through: the worst case over the bootstrap draws (the
+    confidence region) and the measured FRF on its coherent band as frequency-data Δ."""
+    import numpy as np
+
+    from hexdob_gcs.control.robust import analysis_grid, delta_envelope, model_delta, nominal_of
+    from hexdob_gcs.identify.cli import _frf, _region, axis_taus, recommend
+
+    dt = 1.0 / loop_rate_hz
+    w = analysis_grid(dt)
+    out: dict[str, Any] = {"source": [lg.get("path") for lg in ident.get("logs", [])], "axes": {},
+                           "loop_rate_hz": loop_rate_hz}
+    for ax, a in ident["axes"].items():
+        if a.get("status") != "ok":
+            out["axes"][ax] = {"status": "refused", "reason": a.get("reason")}
+            continue
+        point, draws = _region(a)
+        fw, fh, band, coh = _frf(a)
+        t = axis_taus(point, draws, fw, fh, band, margin=margin, a0=q_a0, a1=q_a1, dt_s=dt, coherence=coh)
+        nom = nominal_of(point)
+        table = {}
+        for form in ("thesis", "delayed"):
+            md = 0.0 if form == "thesis" else point.delay_s
+            env = np.maximum(np.abs(model_delta(w, point, nom, md)),
+                             delta_envelope(w, draws, nom, md) if draws else 0.0)
+            table[form] = [{"tau_s": tau, "norm_region": hinf_freq_data(w, env, tau, q_a0, q_a1)}
+                           for tau in taus_s]
+        out["axes"][ax] = {"status": "ok", "model": a["model"], "draws": len(draws), "tau": t,
+                           "hinf": table}
+    if any(v["status"] == "ok" for v in out["axes"].values()):
+        out["recommendation"] = recommend(ident, loop_rate_hz=loop_rate_hz, margin=margin, a0=q_a0, a1=q_a1)
+    return out
+
+
+def format_identified(ident: dict[str, Any]) -> str:
+    lines = ["", "Identified model (" + ", ".join(str(s) for s in ident["source"]) + "):"]
+    for ax, a in ident["axes"].items():
+        if a["status"] != "ok":
+            lines.append(f"  {ax}: refused: {a['reason']}")
+            continue
+        m = a["model"]
+        params = ", ".join(f"{k} = {v:.4g}" for k, v in m["params"].items())
+        lines.append(f"  {ax}: {m['kind']}, Td = {m['delay_s'] * 1e3:.1f} ms, K = {m['gain']:.3f}, {params}; "
+                     f"{a['draws']} bootstrap draws")
+        for form, label in (("thesis", "thesis form (DOB models no delay)"),
+                            ("delayed", "delayed form (DOB models the fitted delay)")):
+            t = a["tau"][form]
+            cells = "   ".join(f"tau={h['tau_s']:.3g}: {h['norm_region']:.3f}{'!' if h['norm_region'] >= 1 else ''}"
+                               for h in a["hinf"][form])
+            lines.append(f"    {label}: worst-case ||Delta*Q||inf  {cells}")
+            frf = t.get("frf_trusted") or t.get("frf")
+            lines.append(f"      tau_min = {t['tau_min_s']:.4f} s, recommended tau = {t['tau_recommended_s']:.3f} s "
+                         f"(point {t['point']['tau_recommended_s']:.3f}, region {t['region']['tau_recommended_s']:.3f}"
+                         + (f", FRF {frf['tau_recommended_s']:.3f}" if frf else "") + f"; bound by {t['bound_by']})")
+    rec = ident.get("recommendation")
+    if rec:
+        lines.append("  controller: " + ", ".join(f"{k} = {v}" for k, v in rec["controller"].items()))
+    return "\n".join(lines)
+
+
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``hexdob-gcs analyze``."""
     cfg = load_controller_config(args.config, override_tau=True) if args.config else None
@@ -199,7 +309,24 @@ def run(args: argparse.Namespace) -> int:
     vehicle = load_vehicle_config(args.vehicle_config)
     models = full_loop_models(vehicle, cfg if cfg is not None else load_controller_config(
         None, override_tau=True))
+    ident = None
+    if args.model or args.log:
+        if args.model and args.log:
+            print("hexdob-gcs analyze: give --model or --log, not both", file=sys.stderr)
+            return 2
+        try:
+            raw = load_identified(args)
+        except AnalyzeInputError as exc:
+            print(f"hexdob-gcs analyze: {exc}", file=sys.stderr)
+            return 2
+        rate = args.loop_rate or float(raw.get("loop_rate_hz", 100.0))
+        ident = analyze_identified(raw, taus, a0, a1, margin, rate)
+        if args.delay_s is None and ident.get("recommendation"):
+            # the pure-delay table at the delay the DOB does not model
+            delay = float(ident["recommendation"]["controller"]["delay_s"])
     res = analyze(delay, taus, a0, a1, margin, models)
+    if ident is not None:
+        res["identified"] = ident
     if args.delta_file:
         w, delta = load_delta_csv(args.delta_file)
         try:
@@ -212,7 +339,11 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise SystemExit(f"hexdob-gcs analyze: --delta-file {args.delta_file}: {exc}") from None
     if args.json:
-        print(json.dumps(res))
+        from hexdob_gcs.identify.cli import _json_clean
+
+        print(json.dumps(_json_clean(res), allow_nan=False))
     else:
         print(format_report(res))
+        if ident is not None:
+            print(format_identified(ident))
     return 0

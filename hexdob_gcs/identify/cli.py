@@ -120,13 +120,20 @@ def _tau_dict(t: RobustTau) -> dict[str, Any]:
     return t.as_dict()
 
 
+#: Coherence above which the measured FRF bounds τ (the band's looser 0.6 is reported only):
+#: with a handful of Welch averages a γ² of 0.6-0.9 still leaves errors of tens of percent
+#: in |H|, which would set τ by estimation noise rather than by the vehicle.
+FRF_BOUND_COHERENCE = 0.9
+
+
 def axis_taus(point: Model, draws: Sequence[Model], frf_w: np.ndarray | None, frf_h: np.ndarray | None,
               band: tuple[float, float] | None, *, margin: float, a0: float, a1: float, dt_s: float,
-              nominal: Model | None = None) -> dict[str, Any]:
+              nominal: Model | None = None, coherence: np.ndarray | None = None) -> dict[str, Any]:
     """τ_min and the recommended τ for both DOB forms: point, region, FRF and the pick.
 
     The recommendation is the larger of the region's (worst case over the bootstrap draws)
-    and the measured FRF's (on its coherent band), and at least two control periods.
+    and the measured FRF's on its coherent band where ``γ² ≥ 0.9``, and at least two
+    control periods. The FRF over the whole band (``γ² ≥ 0.6``) is reported too.
     """
     w = analysis_grid(dt_s)
     nom = nominal or nominal_of(point)
@@ -146,13 +153,18 @@ def axis_taus(point: Model, draws: Sequence[Model], frf_w: np.ndarray | None, fr
         if frf_w is not None and frf_h is not None and band is not None and all(map(math.isfinite, band)):
             sel = (frf_w >= band[0]) & (frf_w <= band[1]) & np.isfinite(frf_h)
             if np.any(sel):
-                n = nom.freqresp(frf_w[sel], with_delay=False) / nom.gain * np.exp(-1j * frf_w[sel] * md)
-                dm = np.abs(frf_h[sel] / n - 1.0)
-                res["frf"] = _tau_dict(tau_for_delta(frf_w[sel], dm, source=(
+                n = nom.freqresp(frf_w, with_delay=False) / nom.gain * np.exp(-1j * frf_w * md)
+                dm = np.abs(frf_h / n - 1.0)
+                res["frf"] = _tau_dict(tau_for_delta(frf_w[sel], dm[sel], source=(
                     f"measured FRF on the coherent band ({int(sel.sum())} points)"), **kw))  # type: ignore[arg-type]
-                if res["frf"]["tau_recommended_s"] > pick["tau_recommended_s"]:
-                    pick, why = res["frf"], "measured FRF (larger than the region's)"
-        res["tau_min_s"] = max(res["region"]["tau_min_s"], res.get("frf", {}).get("tau_min_s", 0.0))
+                strong = sel & (coherence >= FRF_BOUND_COHERENCE) if coherence is not None else sel
+                if np.any(strong):
+                    res["frf_trusted"] = _tau_dict(tau_for_delta(frf_w[strong], dm[strong], source=(
+                        f"measured FRF where gamma^2 >= {FRF_BOUND_COHERENCE:g} ({int(strong.sum())} "
+                        "points)"), **kw))  # type: ignore[arg-type]
+                    if res["frf_trusted"]["tau_recommended_s"] > pick["tau_recommended_s"]:
+                        pick, why = res["frf_trusted"], "measured FRF (larger than the region's)"
+        res["tau_min_s"] = max(res["region"]["tau_min_s"], res.get("frf_trusted", {}).get("tau_min_s", 0.0))
         res["tau_recommended_s"] = pick["tau_recommended_s"]
         res["bound_by"] = why
         out[form] = res
@@ -181,7 +193,7 @@ def _axis_dict(r: AxisResult, *, margin: float, a0: float, a1: float, dt_ctrl_s:
     exc = r.excitation
     d = r.data
     taus = axis_taus(chosen, boot.draws if boot else (), f.omega_rad_s, f.h, f.band_rad_s,
-                     margin=margin, a0=a0, a1=a1, dt_s=dt_ctrl_s)
+                     margin=margin, a0=a0, a1=a1, dt_s=dt_ctrl_s, coherence=f.coherence)
     return {
         "status": "ok",
         "data": {"dt_s": d.dt_s, "command_rate_hz": d.command_rate_hz, "response_rate_hz": d.response_rate_hz,
@@ -280,12 +292,14 @@ def _region(ax: dict[str, Any]) -> tuple[Model, list[Model]]:
     return point, draws
 
 
-def _frf(ax: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, tuple[float, float]]:
+def _frf(ax: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, tuple[float, float], np.ndarray | None]:
     f = ax["frf"]
     w = np.asarray(f["omega_rad_s"], float)
     h = np.asarray(f["re"], float) + 1j * np.asarray(f["im"], float)
     lo, hi = f["band_rad_s"]
-    return w, h, (float("nan") if lo is None else float(lo), float("nan") if hi is None else float(hi))
+    coh = np.asarray(f["coherence"], float) if f.get("coherence") is not None else None
+    return (w, h, (float("nan") if lo is None else float(lo), float("nan") if hi is None else float(hi)),
+            coh)
 
 
 def recommend(res: dict[str, Any], *, loop_rate_hz: float, margin: float, a0: float = 1.0,
@@ -313,14 +327,21 @@ def recommend(res: dict[str, Any], *, loop_rate_hz: float, margin: float, a0: fl
         for other, ax2 in fitted.items():
             point2, draws2 = _region(ax2)
             # the other axis's data against this nominal (delay and gain carried in Δ)
-            w, h, band = _frf(ax2)
+            w, h, band, coh = _frf(ax2)
             rel = axis_taus(nom_point, [point2, *draws2], w, h, band, margin=margin, a0=a0, a1=a1,
-                            dt_s=dt, nominal=nominal)
+                            dt_s=dt, nominal=nominal, coherence=coh)
             per_axis[other] = {f: rel[f]["tau_recommended_s"] for f in ("thesis", "delayed")}
             worst_tau = max(worst_tau, rel["delayed"]["tau_recommended_s"])
             worst_thesis = max(worst_thesis, rel["thesis"]["tau_recommended_s"])
             iv = (ax2.get("intervals") or {}).get("delay_s")
-            lo, hi = (iv["low"], iv["high"]) if iv else (point2.delay_s, point2.delay_s)
+            if iv:
+                lo, hi = iv["low"], iv["high"]
+            elif draws2:
+                dd = np.asarray([d.delay_s for d in draws2])
+                lev = float(res.get("level", 0.95))
+                lo, hi = (float(np.percentile(dd, 50 * (1 - lev))), float(np.percentile(dd, 50 * (1 + lev))))
+            else:
+                lo, hi = point2.delay_s, point2.delay_s
             delay_unc = max(delay_unc, abs(hi - nom_point.delay_s), abs(nom_point.delay_s - lo))
         cand = {"axis": src, "nominal": _model_dict(nom_point), "tau_delayed_s": worst_tau,
                 "tau_thesis_s": worst_thesis, "per_axis": per_axis, "delay_uncertainty_s": delay_unc}
@@ -432,12 +453,14 @@ def snippet_text(res: dict[str, Any]) -> str:
             lines.append(f"draws_gain = {_toml_value([float(d['gain']) for d in dm])}")
             for k in m["params"]:
                 lines.append(f"draws_{k} = {_toml_value([float(d['params'][k]) for d in dm])}")
-        w, h, band = _frf(a)
+        w, h, band, coh = _frf(a)
         if all(map(math.isfinite, band)):
             sel = (w >= band[0]) & (w <= band[1])
             lines.append(f"frf_omega_rad_s = {_toml_value(w[sel].tolist())}")
             lines.append(f"frf_re = {_toml_value(h[sel].real.tolist())}")
             lines.append(f"frf_im = {_toml_value(h[sel].imag.tolist())}")
+            if coh is not None:
+                lines.append(f"frf_coherence = {_toml_value(coh[sel].tolist())}")
             lines.append(f"frf_band_rad_s = {_toml_value(list(band))}")
     return "\n".join(lines) + "\n"
 
@@ -472,7 +495,8 @@ def result_from_snippet(path: str) -> dict[str, Any]:
                 draws.append({"delay_s": t["draws_delay_s"][i], "gain": t["draws_gain"][i],
                               "params": {k: t[f"draws_{k}"][i] for k in params}})
         frf = {"omega_rad_s": t.get("frf_omega_rad_s", []), "re": t.get("frf_re", []),
-               "im": t.get("frf_im", []), "band_rad_s": t.get("frf_band_rad_s", [None, None])}
+               "im": t.get("frf_im", []), "band_rad_s": t.get("frf_band_rad_s", [None, None]),
+               "coherence": t.get("frf_coherence")}
         axes[ax] = {"status": "ok", "model": model, "bootstrap": {"draws_models": draws} if draws else None,
                     "frf": frf, "intervals": None}
     if not axes:
@@ -558,7 +582,10 @@ def format_report(res: dict[str, Any]) -> str:
         for form, label in (("thesis", "thesis form (DOB models no delay)"),
                             ("delayed", f"delayed form (DOB models Td = {m['delay_s'] * 1e3:.1f} ms)")):
             t = a["tau"][form]
-            extra = f", FRF {t['frf']['tau_recommended_s']:.3f} s" if "frf" in t else ""
+            extra = (f", FRF {t['frf']['tau_recommended_s']:.3f} s (where gamma^2 >= "
+                     f"{FRF_BOUND_COHERENCE:g}: {t['frf_trusted']['tau_recommended_s']:.3f} s)"
+                     if "frf_trusted" in t else (f", FRF {t['frf']['tau_recommended_s']:.3f} s"
+                                                 if "frf" in t else ""))
             lines.append(f"  tau for margin {res['margin']:g}, {label}: {t['tau_recommended_s']:.3f} s "
                          f"(point {t['point']['tau_recommended_s']:.3f} s, region "
                          f"{t['region']['tau_recommended_s']:.3f} s{extra}; bound by {t['bound_by']}; "

@@ -35,15 +35,20 @@ G = 9.80665
 PX4_OFFBOARD = 6
 
 #: A heavier airframe than the controller's default (the thesis hexarotor, 3.99 kg,
-#: J = 0.0282, triple pole at 10 rad/s): 5.5 kg, J = 0.05, triple pole at 7 rad/s.
+#: J = 0.0282, eq. 2.17 PID with a triple pole at 10 rad/s): 5.5 kg, J = 0.05, and a
+#: PX4-like cascade (angle P 4.5 → rate PID) that responds like a lag (no overshoot,
+#: ≈ 0.16 s) plus the path delay, as ArduPilot's loop does; attitude estimate noise 0.1°.
 HEAVY_TOML = """
 [vehicle]
 mass_kg = 5.5
 inertia_kg_m2 = [0.05, 0.05, 0.09]
-[attitude.roll_pitch]
-p = 7.35
-i = 17.15
-d = 1.05
+[attitude]
+mode = "px4"
+[attitude.px4_roll_pitch]
+angle_p = 4.5
+rate_p = 15.0
+rate_i = 5.0
+rate_d = 0.05
 [sensors]
 attitude_noise_rad = 0.002
 """
@@ -186,6 +191,7 @@ def plant_config(delay_s: float, heavy: bool, tmp: Path) -> tuple[Any, Path | No
 
     path = None
     if heavy:
+        tmp.mkdir(parents=True, exist_ok=True)
         path = tmp / "heavy_sitl.toml"
         path.write_text(HEAVY_TOML, encoding="utf-8")
     cfg = load_plant_config(path) if path else load_plant_config(None)
