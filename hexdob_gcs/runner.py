@@ -259,6 +259,7 @@ class _Counters:
     lockstep_resends: int = 0
     deadline_fallbacks: int = 0
     states_reused: int = 0
+    burst_states: int = 0
     rate_changes: int = 0
     last_problem: str = ""
     periods_s: deque[float] = field(default_factory=lambda: deque(maxlen=20000))
@@ -515,6 +516,7 @@ class ControlLoop:
             "lockstep_resends": c.lockstep_resends,
             "deadline_fallbacks": c.deadline_fallbacks,
             "states_reused": c.states_reused,
+            "burst_states": c.burst_states,
             "telemetry_rate_hz": self.telemetry_rate_hz,
             "controller_period_s": float(getattr(self.controller, "dt_s", self.period_s)),
             "rate_changes": c.rate_changes,
@@ -705,12 +707,18 @@ class ControlLoop:
                 continue
             snap = self.link.snapshot
             arrival = snap.t_mono_s if snap.state is state and math.isfinite(snap.t_mono_s) else time.monotonic()
-            self._mark_arrival(state, arrival)
-            dt = state.t_s - last_t if math.isfinite(last_t) else period
-            if math.isfinite(last_t):
-                self._note_interval(dt)
-            last_t = state.t_s
-            await self._period(state, dt_s=min(max(dt, 0.25 * period), 10.0 * period))
+            # Several states may have come in one burst (a TCP chunk, a sped-up SITL):
+            # run a period for each, oldest first, so the filters see every sample.
+            batch = [st for st in self.link.states_since(last_t) if st.t_s <= state.t_s] or [state]
+            if len(batch) > 1:
+                self._c.burst_states += len(batch) - 1
+            for st in batch:
+                self._mark_arrival(st, arrival)
+                dt = st.t_s - last_t if math.isfinite(last_t) else period
+                if math.isfinite(last_t):
+                    self._note_interval(dt)
+                last_t = st.t_s
+                await self._period(st, dt_s=min(max(dt, 0.25 * period), 10.0 * period))
 
     def _note_interval(self, dt_s: float) -> None:
         """Track the vehicle's stream rate; re-discretise the controller when it moved."""

@@ -117,6 +117,16 @@ class VehicleLink(abc.ABC):
         Raises :class:`TelemetryTimeout` after ``timeout_s`` (monotonic) without one.
         """
 
+    def states_since(self, after_t_s: float) -> list[VehicleState]:
+        """Every state newer than ``after_t_s`` the link still holds, oldest first.
+
+        Several states can arrive in one burst (a TCP chunk; a SITL faster than real
+        time); a loop that woke up once processes them all, so its filters see every
+        sample. Default: the latest state only.
+        """
+        st = self.snapshot.state
+        return [st] if st is not None and st.t_s > after_t_s else []
+
     @abc.abstractmethod
     def add_listener(self, listener: Listener) -> Callable[[], None]:
         """Register a listener for every decoded event; returns a function to remove it."""

@@ -53,6 +53,7 @@ log = logging.getLogger(__name__)
 MAV_TYPE_GCS = 6
 MAV_PARAM_TYPE_REAL32 = 9
 MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE = 2048
+MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST = 4096
 # MAV_PARAM_TYPE -> struct format of the integer packed in the float's bytes
 _INT_PARAM_FORMATS = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}
 MAV_AUTOPILOT_INVALID = 8
@@ -61,6 +62,8 @@ CONNECTED_TIMEOUT_S = 3.0
 IMU_GRACE_S = 0.5  # vehicle time to wait for a first HIGHRES_IMU before going without
 # A vehicle time stamp this large is an epoch time, not time since boot: do not mix it.
 _MAX_BOOT_TIME_S = 1.0e8
+# States kept for a loop that wakes up after several arrived in one burst.
+RECENT_STATES = 32
 # The vehicle's clock going back by more than this (s) means it rebooted.
 REBOOT_BACKSTEP_S = 1.0
 
@@ -145,6 +148,7 @@ class TelemetryHub:
         self._fresh = {"pos": False, "att": False, "imu": False}
         self._state: VehicleState | None = None
         self._state_mono = float("nan")
+        self._recent: deque[VehicleState] = deque(maxlen=RECENT_STATES)
         self._truth: WindTruth | None = None
         self._vstatus = VehicleStatus()
         # events replaced on every set: waiters hold the one current when they started
@@ -352,6 +356,7 @@ class TelemetryHub:
         self._fresh = {"pos": False, "att": False, "imu": False}
         self._state = state
         self._state_mono = now
+        self._recent.append(state)
         self.status.last_telemetry_mono_s = now
         self._state_event = self._pulse(self._state_event)
         self.emit(state)
@@ -365,6 +370,7 @@ class TelemetryHub:
         self._fresh = {"pos": False, "att": False, "imu": False}
         self._state = None
         self._state_mono = float("nan")
+        self._recent.clear()
         self.info = None
         self.emit(VehicleRebooted(now, old_t_s, new_t_s))
 
@@ -425,9 +431,14 @@ class TelemetryHub:
 
     @property
     def params_bytewise(self) -> bool:
-        """True when the vehicle sends integer parameters as their bytes (PX4), not cast."""
-        if self.info is not None and self.info.capabilities & MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE:
-            return True
+        """True when the vehicle sends integer parameters as their bytes (PX4), not cast.
+
+        From AUTOPILOT_VERSION's capabilities when known; ArduPilot sets both the BYTEWISE
+        and the C_CAST bits, and casts, so C_CAST wins. Without it: PX4 is bytewise.
+        """
+        if self.info is not None and self.info.capabilities & (
+                MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST):
+            return not self.info.capabilities & MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
         return self.autopilot is Autopilot.PX4
 
     def _on_param_value(self, msg: Any, now: float) -> None:
@@ -486,6 +497,11 @@ class TelemetryHub:
                     f"no new vehicle state after t={after_t_s:.3f} s within {timeout_s:.3f} s "
                     f"(last state {age:.2f} s ago, link {self.url})"
                 )
+
+    def states_since(self, after_t_s: float) -> list[VehicleState]:
+        """Every state newer than ``after_t_s`` still held (the last :data:`RECENT_STATES`),
+        oldest first: several may arrive in one burst (a TCP chunk, a sped-up SITL)."""
+        return [s for s in self._recent if s.t_s > after_t_s]
 
     async def wait_heartbeat(self, timeout_s: float) -> Heartbeat:
         deadline = self.clock() + timeout_s

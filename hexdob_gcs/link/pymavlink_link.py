@@ -488,6 +488,9 @@ class PymavlinkLink(VehicleLink):
     async def next_state(self, after_t_s: float, timeout_s: float) -> VehicleState:
         return await self.hub.next_state(after_t_s, timeout_s)
 
+    def states_since(self, after_t_s: float) -> list[VehicleState]:
+        return self.hub.states_since(after_t_s)
+
     def add_listener(self, listener: Listener) -> Callable[[], None]:
         return self.hub.add_listener(listener)
 
