@@ -13,8 +13,9 @@ not by the file name:
       controller records (``DEBUG_VECT "DHAT"``): the whole chain the DOB sees, from
       the app's send to the response. Its ``time_boot_ms`` is the sender's own clock, so
       each target is mapped to the vehicle clock through the log's 8-byte host time
-      stamps (the same host clock for both directions): linear interpolation of the
-      vehicle time between the vehicle messages received just before and after it. If
+      stamps (the same host clock for both directions): the vehicle time of the vehicle
+      message received just before it plus the host time since, capped at the next
+      one's (see :func:`_map_to_vehicle`). If
       the vehicle also echoes ATTITUDE_TARGET, the part of the delay between the send
       and the vehicle's own setpoint time stamp is reported (:attr:`send_to_setpoint_s`).
     - else ATTITUDE_TARGET from the vehicle (its echo of the setpoint, vehicle-stamped);
@@ -230,26 +231,24 @@ def _mapper(records: list[tuple[float, Any]], vehicle: int) -> tuple[FloatArray,
 
 def _map_to_vehicle(send_idx: FloatArray, send_host: FloatArray, vidx: FloatArray,
                     vhost: FloatArray, vtime: FloatArray) -> FloatArray:
-    """Vehicle time of each send: interpolate (host → vehicle time) between the vehicle
-    messages just before and just after it in the file, clamped to that bracket.
+    """Vehicle time of each send: the vehicle time of the last vehicle message before it
+    in the file plus the host time elapsed since that message, capped at the vehicle time
+    of the next vehicle message.
 
-    Linear interpolation on the host clock is exact when both clocks run at one rate (real
-    hardware), and within a fraction of a step for a lockstep SITL, whose clock jumps only
-    after the send (the bracket's host interval is mostly the SITL's step).
+    That is exact when the vehicle's clock runs at the host's rate (real hardware: the
+    result is the vehicle time the send is seen at, less the downlink latency), and off by
+    only the app's own latency against a lockstep SITL, whose clock stands still until the
+    target arrives. (Against a SITL running K times faster than real time it is early by
+    at most one telemetry interval.)
     """
     j = np.searchsorted(vidx, send_idx, side="left")  # first vehicle message after the send
     lo = np.clip(j - 1, 0, vidx.size - 1)
     hi = np.clip(j, 0, vidx.size - 1)
     t_lo, t_hi = vtime[lo], vtime[hi]
-    h_lo, h_hi = vhost[lo], vhost[hi]
-    span = h_hi - h_lo
-    with np.errstate(divide="ignore", invalid="ignore"):
-        frac = np.where(span > 0, (send_host - h_lo) / span, 0.0)
-    frac = np.clip(frac, 0.0, 1.0)
-    t = t_lo + frac * np.maximum(t_hi - t_lo, 0.0)
-    # before the first or after the last vehicle message: hold the nearest
-    t = np.where(j == 0, vtime[0], t)
-    return np.asarray(np.where(j >= vidx.size, vtime[-1], t), dtype=float)
+    elapsed = np.clip(send_host - vhost[lo], 0.0, None)
+    t = t_lo + np.minimum(elapsed, np.maximum(t_hi - t_lo, 0.0))
+    t = np.where(j == 0, vtime[0], t)  # before the first vehicle message: hold it
+    return np.asarray(np.where(j >= vidx.size, t_lo + elapsed, t), dtype=float)
 
 
 def _lag_xcorr(t_a: FloatArray, a: FloatArray, t_b: FloatArray, b: FloatArray,

@@ -1,0 +1,142 @@
+"""Log readers and the identify / analyze commands end to end on real files."""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+from synth import fly, lag
+from synth_logs import write_tlog, write_ulog
+
+from hexdob_gcs.cli import main
+from hexdob_gcs.config import load_controller_config
+from hexdob_gcs.identify.logs import LogError, read_log, sniff_format
+from hexdob_gcs.tlog import TlogWriter
+
+
+@pytest.fixture(scope="module")
+def flight():
+    return fly(*lag(0.2), 0.08, rng=np.random.default_rng(11), noise_rad=math.radians(0.2), duration_s=32.0)
+
+
+@pytest.fixture(scope="module")
+def tlog(tmp_path_factory, flight):
+    return write_tlog(tmp_path_factory.mktemp("t") / "app.tlog", flight, echo_delay_s=0.02)
+
+
+def test_own_tlog_maps_sent_targets_to_the_vehicle_clock(tlog, flight) -> None:
+    lg = read_log(tlog)
+    assert lg.fmt == "tlog" and lg.vehicle_system == 1
+    assert "SET_ATTITUDE_TARGET from system 245" in lg.command_source
+    # each target maps to the vehicle time of its period within a fraction of a step
+    # (its own time_boot_ms is the app's clock, 123 s off)
+    err = lg.t_cmd_s - flight.t_cmd_s[: lg.t_cmd_s.size]
+    assert np.max(np.abs(err)) < 1.5e-3
+    assert np.allclose(lg.roll_cmd_rad, flight.cmd_rad[: lg.t_cmd_s.size], atol=1e-6)
+    # the vehicle's echo 20 ms after the send is reported as part of the delay
+    assert lg.send_to_setpoint_s == pytest.approx(0.02, abs=0.002)
+
+
+def test_third_party_tlog_prefers_the_vehicle_echo(tmp_path, flight) -> None:
+    p = write_tlog(tmp_path / "gcs.tlog", flight, diagnostics=False, echo_delay_s=0.0, app_system=255)
+    lg = read_log(p)
+    assert lg.command_source.startswith("ATTITUDE_TARGET from system 1")
+
+
+def test_identify_cli_json_write_and_analyze(tlog, tmp_path, capsys) -> None:
+    snip = tmp_path / "model.toml"
+    assert main(["identify", str(tlog), "--axis", "roll", "--json", "--write", str(snip), "--draws", "60"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["schema"] == "hexdob-identify/1"
+    a = res["axes"]["roll"]
+    assert a["status"] == "ok"
+    assert abs(a["model"]["delay_s"] - (0.08 + 0.0)) < 0.01
+    for key in ("excitation", "selection", "intervals", "bootstrap", "frf", "tau"):
+        assert key in a
+    assert len(a["frf"]["omega_rad_s"]) == len(a["frf"]["coherence"]) > 10
+    assert a["intervals"]["delay_s"]["low"] <= a["model"]["delay_s"] <= a["intervals"]["delay_s"]["high"]
+    assert set(a["tau"]) == {"thesis", "delayed"}
+    assert a["tau"]["thesis"]["tau_recommended_s"] > a["tau"]["delayed"]["tau_recommended_s"]
+    # the snippet layers over the default controller config
+    cfg = load_controller_config([None, snip]) if False else load_controller_config(
+        ["configs/controller.toml", str(snip)])
+    rec = res["recommendation"]["controller"]
+    assert cfg.nominal_model == rec["nominal_model"]
+    assert cfg.model_delay_s == pytest.approx(rec["model_delay_s"])
+    assert cfg.q_tau_s == pytest.approx(rec["q_tau_s"]) and cfg.delay_s == pytest.approx(rec["delay_s"])
+    assert "# roll:" in snip.read_text() and str(tlog) in snip.read_text()
+    # analyze reads both forms of the model file
+    js = tmp_path / "model.json"
+    js.write_text(json.dumps(res))
+    for model_file in (js, snip):
+        assert main(["analyze", "--model", str(model_file), "--json"]) == 0
+        an = json.loads(capsys.readouterr().out)
+        t = an["identified"]["axes"]["roll"]["tau"]
+        assert t["thesis"]["tau_recommended_s"] == pytest.approx(a["tau"]["thesis"]["tau_recommended_s"], abs=2e-3)
+    assert main(["analyze", "--model", str(snip)]) == 0
+    assert "worst-case ||Delta*Q||inf" in capsys.readouterr().out
+
+
+def test_ulog_is_read_with_pyulog(tmp_path, flight) -> None:
+    p = write_ulog(tmp_path / "px4.ulg", flight)
+    assert sniff_format(p) == "ulog"
+    lg = read_log(p)
+    assert lg.command_source.startswith("vehicle_attitude_setpoint")
+    assert lg.t_att_s[0] == pytest.approx(5.0)
+    assert main(["identify", str(p), "--axis", "roll", "--draws", "40", "--json"]) == 0
+
+
+def _run_err(capsys, *argv: str) -> str:
+    assert main(["identify", *argv]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and err.startswith("hexdob-gcs identify: ")
+    return err
+
+
+def test_bad_logs_exit_2_naming_the_problem(tmp_path, tlog, flight, capsys) -> None:
+    assert "no such log file" in _run_err(capsys, str(tmp_path / "missing.tlog"))
+    (tmp_path / "empty.tlog").write_bytes(b"")
+    assert "empty" in _run_err(capsys, str(tmp_path / "empty.tlog"))
+    (tmp_path / "notes.txt").write_text("hello, not a log at all\n")
+    assert "not a flight log" in _run_err(capsys, str(tmp_path / "notes.txt"))
+    # truncated to its first records: too short
+    data = tlog.read_bytes()
+    (tmp_path / "cut.tlog").write_bytes(data[:3001])
+    assert "cut.tlog" in _run_err(capsys, str(tmp_path / "cut.tlog"))
+    # no attitude messages
+    veh = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    with TlogWriter(tmp_path / "hb.tlog") as w:
+        for i in range(50):
+            w.write_packet(veh.heartbeat_encode(13, 12, 0, 0, 4).pack(veh), 1.7e9 + i)
+    assert "no ATTITUDE" in _run_err(capsys, str(tmp_path / "hb.tlog"))
+    # no excitation: a hover without manoeuvres
+    calm = fly(*lag(0.2), 0.08, rng=np.random.default_rng(1), exc_count=0, wind_m_s2=0.02, duration_s=20.0)
+    p = write_tlog(tmp_path / "hover.tlog", calm)
+    err = _run_err(capsys, str(p))
+    assert "no usable excitation" in err and "manoeuvre(s)" in err
+    # time going backwards (a reboot in the middle)
+    f2 = fly(*lag(0.2), 0.08, rng=np.random.default_rng(2), duration_s=20.0)
+    f2.t_att_s[1200:] -= 5.0
+    p = write_tlog(tmp_path / "reboot.tlog", f2)
+    assert "time goes backwards" in _run_err(capsys, str(p))
+    # the wrong --system-id
+    assert "--system-id 7" in _run_err(capsys, str(tlog), "--system-id", "7")
+
+
+def test_truncated_tlog_keeps_what_is_whole(tmp_path, tlog) -> None:
+    data = tlog.read_bytes()
+    (tmp_path / "t.tlog").write_bytes(data[: len(data) - 17])
+    lg = read_log(tmp_path / "t.tlog")
+    assert any("truncated" in n for n in lg.notes)
+
+
+def test_dataflash_magic_is_recognised(tmp_path) -> None:
+    p = tmp_path / "x.bin"
+    p.write_bytes(b"\xa3\x95\x80" + struct.pack("<BB4s16s64s", 128, 89, b"FMT", b"BBnNZ", b"Type,Length,Name,Format,Columns"))
+    assert sniff_format(p) == "dataflash"
+    with pytest.raises(LogError, match="ATT"):
+        read_log(p)
