@@ -11,6 +11,7 @@ import argparse
 import json
 import math
 import sys
+from pathlib import Path
 from typing import Any
 
 from hexdob_gcs.config import (
@@ -210,7 +211,7 @@ def load_identified(args: argparse.Namespace) -> dict[str, Any]:
             raise AnalyzeInputError(f"--log: {exc}") from None
     path = str(args.model)
     try:
-        text = open(path, encoding="utf-8").read()
+        text = Path(path).read_text(encoding="utf-8")
     except OSError as exc:
         raise AnalyzeInputError(f"--model {path}: {exc.strerror or exc}") from None
     if text.lstrip().startswith("{"):

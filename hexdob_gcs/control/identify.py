@@ -103,7 +103,7 @@ class Segment:
 
     @property
     def t_s(self) -> FloatArray:
-        return self.t0_s + self.dt_s * np.arange(self.n)
+        return np.asarray(self.t0_s + self.dt_s * np.arange(self.n), dtype=float)
 
 
 @dataclass(frozen=True)
@@ -341,7 +341,9 @@ def _energy_band(x: FloatArray, dt: float) -> tuple[float, float]:
     if c[-1] <= 0.0:
         return (0.0, 0.0)
     c /= c[-1]
-    return (float(freq[np.searchsorted(c, 0.05)]), float(freq[min(np.searchsorted(c, 0.95), freq.size - 1)]))
+    k_lo = int(np.searchsorted(c, 0.05))
+    k_hi = min(int(np.searchsorted(c, 0.95)), freq.size - 1)
+    return (float(freq[k_lo]), float(freq[k_hi]))
 
 
 def find_excitation(
@@ -559,9 +561,9 @@ def _gamma(a: FloatArray, b: FloatArray, h: float) -> tuple[FloatArray, FloatArr
     n = a.shape[0]
     if n == 1:
         ah = float(a[0, 0]) * h
-        e = math.exp(ah)
+        ex = math.exp(ah)
         g = (math.expm1(ah) / float(a[0, 0]) if ah != 0.0 else h) * float(b[0])
-        return np.array([[e]]), np.array([g])
+        return np.array([[ex]]), np.array([g])
     m = np.zeros((n + 1, n + 1))
     m[:n, :n] = a * h
     m[:n, n] = b * h

@@ -48,7 +48,6 @@ from hexdob_gcs.control.robust import (
     RobustTau,
     analysis_grid,
     delta_envelope,
-    frf_delta,
     model_delta,
     nominal_of,
     tau_for_delta,
