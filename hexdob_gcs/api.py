@@ -225,11 +225,11 @@ class Vehicle:
                         and event.mode is not self._requested_mode):
                     self._take_over(event.t_mono_s, f"the vehicle left {self._last_mode.value} for "
                                     f"{event.mode.value}, not asked by the app (pilot, another ground "
-                                    f"station or its own failsafe){self._why()}")
+                                    f"station or its own failsafe){self._why(1.0)}")
             if self._last_armed is not None and event.armed != self._last_armed:
                 self.events.append(VehicleEvent(event.t_mono_s, "armed", "armed" if event.armed else "disarmed"))
                 if self._flying and not event.armed and not self._disarm_expected:
-                    self._take_over(event.t_mono_s, f"the vehicle was disarmed, not by the app{self._why()}")
+                    self._take_over(event.t_mono_s, f"the vehicle was disarmed, not by the app{self._why(1.0)}")
             self._last_mode, self._last_armed = event.mode, event.armed
         elif isinstance(event, VehicleRebooted):
             self.events.append(VehicleEvent(event.t_mono_s, "reboot", f"the vehicle rebooted (its clock went "
@@ -310,20 +310,22 @@ class Vehicle:
         if status.mode not in (FlightMode.OFFBOARD, FlightMode.UNKNOWN):
             raise FlightAborted(f"the vehicle left OFFBOARD for {status.mode.value}{self._why()}")
 
-    def _why(self) -> str:
-        texts = [e.text for e in self.events if e.kind == "statustext"]
+    def _why(self, within_s: float = 3.0) -> str:
+        """The vehicle's latest STATUSTEXT of the last ``within_s`` (s), as a reason."""
+        now = time.monotonic()
+        texts = [e.text for e in self.events if e.kind == "statustext" and now - e.t_mono_s <= within_s]
         return f" ({texts[-1]})" if texts else ""
 
     async def _wait(self, done: Callable[[LoopSample], bool], timeout_s: float, what: str) -> LoopSample:
         """Wait for ``done(sample)`` while checking every period that the flight is healthy."""
         self._check_flying()
-        problem: list[str] = []
+        problem: list[FlightAborted] = []
 
         def pred(s: LoopSample) -> bool:
             try:
                 self._check_flying()
             except FlightAborted as exc:
-                problem.append(str(exc))
+                problem.append(exc)
                 return True
             return done(s)
 
@@ -334,7 +336,7 @@ class Vehicle:
         except RuntimeError as exc:
             raise FlightAborted(f"{what}: {exc}") from None
         if problem:
-            raise FlightAborted(f"{what}: {problem[0]}")
+            raise type(problem[0])(f"{what}: {problem[0]}")
         return sample
 
     async def _fly(self, name: str, reference: Reference, duration_s: float, *,
@@ -811,7 +813,7 @@ async def run_mission(vehicle: Vehicle, mission: Any,
         except FlightAborted as exc:
             if vehicle.steps:
                 vehicle.steps[-1].index = i
-            raise FlightAborted(f"{mission.step_name(i)}: {exc}") from None
+            raise type(exc)(f"{mission.step_name(i)}: {exc}") from None
         except CommandDenied as exc:
             exc.args = (f"{mission.step_name(i)}: {exc}",)
             raise

@@ -573,7 +573,7 @@ class ControlLoop:
             except TimeoutError:
                 pass
             last = self._last_send_mono
-            if self._watchdog is Watchdog.STOPPED or not math.isfinite(last):
+            if self._watchdog is Watchdog.STOPPED or self._handed_over or not math.isfinite(last):
                 continue
             if time.monotonic() - last > self.watchdog_stop_s:
                 self._watchdog = Watchdog.STOPPED
@@ -800,6 +800,9 @@ class ControlLoop:
     async def _on_no_telemetry(self) -> None:
         """Watchdog path: telemetry is late (or never came)."""
         age = self._telemetry_age()
+        if self._handed_over:
+            self._emit_watchdog_sample(age, None)  # someone else flies: nothing to guard
+            return
         if not math.isfinite(age):
             # Never had a state: keep priming (lockstep) at the control rate, idle only.
             if self._watchdog is Watchdog.OK:
