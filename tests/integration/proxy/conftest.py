@@ -157,7 +157,9 @@ class Rig:
         await self.client.wait_until(lambda: self.client.frames_seen >= down, 20.0,
                                      f"all {down} frames the proxy sent")
         await self.sitl.stop()
-        return down, up, self.sitl.exit_counts()
+        counts = self.sitl.exit_counts()
+        assert counts, f"the SITL logged no exit counts (exit code {self.sitl.returncode})"
+        return down, up, counts
 
 
 @pytest.fixture
@@ -168,7 +170,7 @@ def rig() -> Callable[..., Any]:
     async def make(profile: Any = "clean", *, seed: int = 1, overrides: dict[str, Any] | None = None,
                    speed: float = 3.0, sitl_seed: int = 5) -> AsyncIterator[Rig]:
         loop = asyncio.get_running_loop()
-        async with SitlProcess(wind="calm", seed=sitl_seed, gcs=False, speed=speed) as sitl, \
+        async with SitlProcess(wind="calm", seed=sitl_seed, gcs=False, speed=speed, stop_timeout_s=30.0) as sitl, \
                 FaultProxy("udpin:127.0.0.1:0", sitl.client_url, profile, seed=seed, overrides=overrides,
                            stats_interval_s=0) as proxy:
             tr, client = await loop.create_datagram_endpoint(Client, local_addr=("127.0.0.1", 0))
