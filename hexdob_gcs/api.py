@@ -118,6 +118,7 @@ class StepStats:
     dhat_err_n: int = 0
     max_tilt_deg: float = 0.0
     watchdog_periods: int = 0
+    touchdown_t_s: float = math.nan  # land: vehicle time of the touchdown (then the disarm)
 
     def add(self, sample: LoopSample) -> None:
         if sample.state is None:
@@ -179,6 +180,7 @@ class StepStats:
             "dhat_rms_error_vs_truth_m_s2": self.dhat_rms_err_m_s2,
             "max_tilt_deg": self.max_tilt_deg,
             "watchdog_periods": self.watchdog_periods,
+            "touchdown_t_s": self.touchdown_t_s,
         }
 
 
@@ -527,7 +529,8 @@ class Vehicle:
         st = self._begin("land")
         self.loop.set_reference(ref)
         try:
-            await self._wait(touched_down, timeout_s, "land")
+            sample = await self._wait(touched_down, timeout_s, "land")
+            st.touchdown_t_s = sample.t_s
             # on the ground: level, minimum thrust, for as long as the vehicle's own land
             # detector takes (it refuses to disarm before)
             self._disarm_expected = True

@@ -305,6 +305,9 @@ class FlightStack:
     _armed_t: float = 0.0
     _airborne_since_arm: bool = False
     _on_ground_since: float | None = 0.0
+    _low_thrust_since: float | None = 0.0  # land detector: on the ground at low thrust since
+    landed: bool = True  # the land detector's verdict (EXTENDED_SYS_STATE ON_GROUND)
+    _thrust_cmd: float = 0.0
     _hold_pos: tuple[float, float, float] | None = None
     _hold_yaw: float = 0.0
     _takeoff_alt_m: float = 2.5
@@ -362,8 +365,9 @@ class FlightStack:
         return 4 if self.armed else 3
 
     def landed_state(self, on_ground: bool) -> int:
-        """MAV_LANDED_STATE: 1 on ground, 2 in air, 3 taking off, 4 landing."""
-        if on_ground:
+        """MAV_LANDED_STATE: 1 on ground (the land detector's verdict, not mere contact), 2 in
+        air, 3 taking off, 4 landing."""
+        if self.landed:
             return 1
         if self.mode is Mode.TAKEOFF:
             return 3
@@ -436,10 +440,15 @@ class FlightStack:
             self.heartbeat_now = True
             self._say(SEV_INFO, "Armed by external command" if self.face == "px4" else "Arming motors")
             return ACCEPTED, ""
-        if not on_ground and not force:
+        if not self.landed and not force:
+            # As the real autopilots: disarming waits for the land detector, which needs
+            # SIM_LAND_DET_T at low thrust on the ground after touchdown. PX4 says why and
+            # answers DENIED; ArduPilot answers FAILED without a word.
             self.counters.commands_denied += 1
-            self._say(SEV_CRITICAL, "Disarming denied: not landed")
-            return DENIED, "not landed"
+            if self.face == "px4":
+                self._say(SEV_CRITICAL, "Disarming denied: not landed")
+                return DENIED, "not landed"
+            return FAILED, "not landed"
         self._disarm("Disarmed by external command" if self.face == "px4" else "Disarming motors")
         return ACCEPTED, ""
 
@@ -595,8 +604,28 @@ class FlightStack:
         self._supervise(t_s, est)
         level = PlantCommand(_yaw_quat(self._hold_yaw), 0.0)
         if not self.armed:
+            self._thrust_cmd = 0.0
             return level
-        return self._control(t_s, dt, est)
+        cmd = self._control(t_s, dt, est)
+        self._thrust_cmd = cmd.thrust_norm
+        return cmd
+
+    def _land_detector(self, t_s: float, est: Estimate) -> None:
+        """Landed after SIM_LAND_DET_T (s) in ground contact with the thrust command below
+        half the hover thrust (ArduPilot: throttle at its lower limit for about a second;
+        PX4: its land detector's stages); in the air as soon as contact is lost."""
+        low = (not self.armed) or self._thrust_cmd <= 0.5 * self.hover
+        if not est.on_ground:
+            self.landed = False
+            self._low_thrust_since = None
+            return
+        if not low:
+            self._low_thrust_since = None
+            return
+        if self._low_thrust_since is None:
+            self._low_thrust_since = t_s
+        if not self.landed and t_s - self._low_thrust_since >= self.params.get("SIM_LAND_DET_T", 1.0):
+            self.landed = True
 
     def _supervise(self, t_s: float, est: Estimate) -> None:
         p = self.params
@@ -605,6 +634,7 @@ class FlightStack:
             self._on_ground_since = None
         elif self._on_ground_since is None:
             self._on_ground_since = t_s
+        self._land_detector(t_s, est)
         if not self.armed:
             return
         # auto-disarm (PX4): after landing, or when armed but never taken off
@@ -612,14 +642,14 @@ class FlightStack:
         if self.face == "px4":
             d_land = p.get("COM_DISARM_LAND", 2.0)
             d_prflt = p.get("COM_DISARM_PRFLT", 10.0)
-            if self._airborne_since_arm and est.on_ground and d_land >= 0 and ground_for >= d_land:
+            if self._airborne_since_arm and self.landed and d_land >= 0 and ground_for >= d_land:
                 self._disarm("Disarmed by landing")
                 return
             if (not self._airborne_since_arm and d_prflt >= 0 and t_s - self._armed_t >= d_prflt
                     and self.mode is not Mode.TAKEOFF):
                 self._disarm("Disarmed by auto preflight disarming")
                 return
-        elif self.mode is Mode.LAND and self._airborne_since_arm and est.on_ground and ground_for >= 1.0:
+        elif self.mode is Mode.LAND and self._airborne_since_arm and self.landed:
             self._disarm("Disarming motors: landed")
             return
         # offboard loss (PX4) and guided timeout (ArduPilot, handled in _control)

@@ -91,6 +91,9 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
        "extra uniform horizontal wind added to the --wind model at run time (m/s)"),
     _p("SIM_WIND_DIR", 0.0, 0.0, 360.0,
        "direction the extra wind comes FROM (deg, 0 = from the north; ArduPilot's convention)"),
+    _p("SIM_LAND_DET_T", 1.0, 0.0, 10.0,
+       "land detector: time in ground contact at low thrust (< half the hover thrust) before the "
+       "vehicle reports ON_GROUND and accepts a disarm (s); ArduPilot and PX4 need about a second"),
     _p("SIM_LOCKSTEP", 0, 0, 1,
        "1: setpoints drive the clock (lockstep, --lockstep); clients read it to know, set it to switch",
        is_int=True),

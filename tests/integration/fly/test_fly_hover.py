@@ -77,7 +77,9 @@ def test_fly_hover_tlog_read_back_with_pymavlink(pymavlink_flights: dict[str, An
     # stamped with vehicle time: the DHAT times span the flight's vehicle time
     span = (dhat[-1].time_usec - dhat[0].time_usec) / 1e6
     steps = summary["steps"]
-    flown = steps[-1]["t_start_s"] + steps[-1]["duration_s"] - steps[0]["t_start_s"]
+    # engaged (d̂ logged) from the take-off to the touchdown; then minimum thrust until disarmed
+    flown = steps[-1]["touchdown_t_s"] - steps[0]["t_start_s"]
+    assert steps[-1]["t_start_s"] + steps[-1]["duration_s"] > steps[-1]["touchdown_t_s"]
     assert span == pytest.approx(flown, abs=0.1)
     assert dhat[0].time_usec / 1e6 == pytest.approx(steps[0]["t_start_s"], abs=0.05)
     # d̂ in the log is the estimate the summary saw
