@@ -195,6 +195,9 @@ class LinkStatus:
     packets_lost: int = 0
     bad_packets: int = 0
     last_telemetry_mono_s: float = float("nan")
+    signing: bool = False  # this link signs and accepts only signed messages
+    unsigned_rejected: int = 0  # messages dropped for carrying no signature
+    bad_signature: int = 0  # messages dropped for a wrong signature or a replayed timestamp
 
 
 @dataclass(frozen=True, slots=True)

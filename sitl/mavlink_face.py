@@ -89,6 +89,8 @@ class CodecStats:
     rx_datagrams: int = 0
     rx_messages: int = 0
     rx_bad: int = 0  # bad prefix, CRC, length, unknown message id with bad payload
+    rx_unsigned: int = 0  # signing on: dropped for carrying no signature
+    rx_bad_signature: int = 0  # signing on: dropped for a wrong signature or a replayed timestamp
     tx_messages: int = 0
 
 
@@ -99,12 +101,21 @@ class MavCodec:
     ----------
     system_id, component_id : int
         Identity stamped on every packet this codec encodes.
+    signing_key : bytes, optional
+        MAVLink 2 signing (32 bytes, ``hexdob_gcs.link.signing.load_signing_key``): every
+        packet is signed, and only correctly signed messages are decoded; unsigned ones,
+        wrongly signed ones and replays are dropped and counted, never acted on.
     """
 
-    def __init__(self, system_id: int = SYSTEM_ID, component_id: int = COMPONENT_ID) -> None:
+    def __init__(self, system_id: int = SYSTEM_ID, component_id: int = COMPONENT_ID,
+                 signing_key: bytes | None = None) -> None:
         self.mav: Any = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.mav.robust_parsing = True
         self.stats = CodecStats()
+        if signing_key is not None:
+            from hexdob_gcs.link.signing import enable_signing
+
+            enable_signing(self.mav, signing_key, link_id=0)
 
     def decode(self, data: bytes) -> list[MavMessage]:
         """Messages in one datagram; bad bytes are counted and dropped, never raised."""
@@ -117,6 +128,13 @@ class MavCodec:
             self.stats.rx_bad += 1
         for m in msgs:
             if m.get_type() == "BAD_DATA":
+                if "signature" in str(getattr(m, "reason", "")).lower():
+                    bad = int(self.mav.signing.badsig_count)
+                    if bad > self.stats.rx_bad_signature:
+                        self.stats.rx_bad_signature = bad
+                    else:
+                        self.stats.rx_unsigned += 1
+                    continue
                 self.stats.rx_bad += 1
             else:
                 out.append(m)
@@ -158,10 +176,10 @@ class UdpLink(asyncio.DatagramProtocol):
     """
 
     def __init__(self, name: str, url: LinkUrl,
-                 on_message: Callable[[UdpLink, MavMessage], None]) -> None:
+                 on_message: Callable[[UdpLink, MavMessage], None], signing_key: bytes | None = None) -> None:
         self.name = name
         self.url = url
-        self.codec = MavCodec()
+        self.codec = MavCodec(signing_key=signing_key)
         self.stats = LinkStats()
         self._on_message = on_message
         self.transport: asyncio.DatagramTransport | None = None
@@ -226,10 +244,11 @@ class UdpLink(asyncio.DatagramProtocol):
 
 
 async def open_udp_link(name: str, url: LinkUrl, what: str,
-                        on_message: Callable[[UdpLink, MavMessage], None]) -> UdpLink:
+                        on_message: Callable[[UdpLink, MavMessage], None],
+                        signing_key: bytes | None = None) -> UdpLink:
     """Bind the socket of a link; raise :class:`LinkError` (port in use ...) with the fix."""
     loop = asyncio.get_running_loop()
-    link = UdpLink(name, url, on_message)
+    link = UdpLink(name, url, on_message, signing_key)
     try:
         if url.mode == "udpin":
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

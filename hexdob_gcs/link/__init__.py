@@ -70,7 +70,9 @@ def open_link(
         Backend options: ``heartbeat_rate_hz`` (1.0), ``stream_rate_hz`` (ArduPilot stream
         requests, 100.0), ``set_guid_options`` (ArduPilot: set GUID_OPTIONS bit 3 when
         entering OFFBOARD so thrust is normalized; True), ``stream_check_s`` (how often
-        ArduPilot's streams are checked against their rate, 5.0); MAVSDK only: ``route_logs``
+        ArduPilot's streams are checked against their rate, 5.0), ``signing_key`` (32 bytes,
+        :func:`hexdob_gcs.link.signing.load_signing_key`: sign everything sent, accept only
+        signed messages; pymavlink only), ``signing_link_id`` (1); MAVSDK only: ``route_logs``
         (send MAVSDK's log lines to the Python logger ``mavsdk`` instead of stdout; True).
 
     Raises

@@ -8,6 +8,11 @@ It also keeps the link statistics pymavlink does not keep per source: sequence g
 per ``(sysid, compid)`` counted as lost packets, packets failing their CRC (or otherwise
 unparseable after a valid start byte) as bad packets, and bytes skipped while hunting
 for a start byte as garbage.
+
+With a signing key (:mod:`hexdob_gcs.link.signing`) every packed message is signed and
+only correctly signed messages come out of :meth:`MavCodec.feed`; the others are counted
+as ``unsigned_rejected`` (no signature) or ``bad_signature`` (wrong key, or a replayed
+timestamp), never handed on.
 """
 
 from __future__ import annotations
@@ -42,6 +47,8 @@ class CodecStats:
     lost: int = 0
     bad_packets: int = 0
     garbage_bytes: int = 0
+    unsigned_rejected: int = 0
+    bad_signature: int = 0
     sent: int = 0
     per_source: dict[tuple[int, int], SourceStats] = field(default_factory=dict)
 
@@ -55,12 +62,22 @@ class MavCodec:
         Identity stamped on every packed message (e.g. 245/190 for a ground station).
     """
 
-    def __init__(self, source_system: int = 245, source_component: int = 190) -> None:
+    def __init__(self, source_system: int = 245, source_component: int = 190, *,
+                 signing_key: bytes | None = None, link_id: int = 0) -> None:
         self.mav: Any = MAVLink(None, source_system, source_component)
         # Robust parsing returns MAVLink_bad_data for junk and CRC failures instead of
         # raising, so one corrupt datagram never loses the good packets after it.
         self.mav.robust_parsing = True
         self.stats = CodecStats()
+        if signing_key is not None:
+            from hexdob_gcs.link.signing import enable_signing
+
+            enable_signing(self.mav, signing_key, link_id)
+
+    @property
+    def signing(self) -> bool:
+        """True when this codec signs and checks signatures."""
+        return self.mav.signing.secret_key is not None
 
     @property
     def source_system(self) -> int:
@@ -79,6 +96,9 @@ class MavCodec:
         for msg in parsed:
             if msg.get_type() == "BAD_DATA":
                 reason = str(getattr(msg, "reason", ""))
+                if "signature" in reason.lower():
+                    self._count_signing_reject()
+                    continue
                 if "prefix" in reason.lower():
                     self.stats.garbage_bytes += len(getattr(msg, "data", b"") or b"") or 1
                 else:
@@ -87,6 +107,13 @@ class MavCodec:
             self._count(msg)
             out.append(msg)
         return out
+
+    def _count_signing_reject(self) -> None:
+        bad = int(self.mav.signing.badsig_count)
+        if bad > self.stats.bad_signature:
+            self.stats.bad_signature = bad
+        else:
+            self.stats.unsigned_rejected += 1
 
     def _count(self, msg: Any) -> None:
         key = (int(msg.get_srcSystem()), int(msg.get_srcComponent()))

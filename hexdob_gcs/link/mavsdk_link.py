@@ -149,7 +149,13 @@ class MavsdkLink(VehicleLink):
         set_guid_options: bool = True,
         stream_check_s: float = ARDUPILOT_STREAM_CHECK_S,
         route_logs: bool = True,
+        signing_key: bytes | None = None,
+        signing_link_id: int = 1,
     ) -> None:
+        if signing_key is not None:
+            raise LinkError(
+                "the MAVSDK backend cannot sign MAVLink 2 messages (the mavsdk 4 Python binding has no "
+                "signing API); use --backend pymavlink with --signing-key")
         self._route_logs = route_logs
         self.url = url
         self.mavsdk_url = _mavsdk_url(url)

@@ -325,9 +325,12 @@ class PymavlinkLink(VehicleLink):
         stream_rate_hz: float = 100.0,
         set_guid_options: bool = True,
         stream_check_s: float = ARDUPILOT_STREAM_CHECK_S,
+        signing_key: bytes | None = None,
+        signing_link_id: int = 1,
     ) -> None:
         self.url = parse_url(url)
-        self.codec = MavCodec(source_system, source_component)
+        self.codec = MavCodec(source_system, source_component, signing_key=signing_key, link_id=signing_link_id)
+        self.signing_key = signing_key
         self.hub = TelemetryHub(target_system, target_component, autopilot, url=url)
         self.hub.own_system = source_system
         self.target_component = target_component
@@ -392,6 +395,9 @@ class PymavlinkLink(VehicleLink):
         stats = self.codec.stats
         hub.status.packets_lost = self.codec.lost_from(self.target_system, self.target_component)
         hub.status.bad_packets = stats.bad_packets + hub.rejected_messages
+        hub.status.signing = self.codec.signing
+        hub.status.unsigned_rejected = stats.unsigned_rejected
+        hub.status.bad_signature = stats.bad_signature
         if not self._greeted and hub.heartbeat is not None:
             # udpin learns the peer from its first packet: answer the vehicle at once
             # rather than up to a heartbeat period later; and ask who it is.
@@ -627,6 +633,22 @@ class PymavlinkLink(VehicleLink):
             if got is not None:
                 return got
         return None
+
+    async def setup_vehicle_signing(self, key: bytes | None = None, *, remove: bool = False) -> None:
+        """Hand the signing key to the vehicle (SETUP_SIGNING; MAVProxy's ``signing setup``).
+
+        Send it only over a link you trust (USB, a wired or a loopback link): the key
+        travels in the clear. ``remove`` sends the all-zero key, which switches signing
+        off on the vehicle (``signing remove``). The vehicle does not acknowledge it:
+        check that its messages come signed afterwards (``link_status``).
+        """
+        from hexdob_gcs.link.signing import signing_timestamp
+
+        k = bytes(32) if remove else (key if key is not None else self.signing_key)
+        if k is None or len(k) != 32:
+            raise LinkError("setup_vehicle_signing needs a 32-byte key (open the link with signing_key=...)")
+        self._send(self.codec.mav.setup_signing_encode(self.target_system, self.target_component, list(k),
+                                                       0 if remove else signing_timestamp()))
 
     async def request_message_interval(self, message_id: int, rate_hz: float) -> CommandResult:
         """SET_MESSAGE_INTERVAL for one message (waits for the ACK)."""

@@ -57,6 +57,7 @@ class PeerVehicle(asyncio.DatagramProtocol):
         assert self.transport is not None and self.gcs_addr is not None
         buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
+        self.last_sent = bytes(buf)
         self.transport.sendto(buf, self.gcs_addr)
 
     def send_raw(self, data: bytes) -> None:
