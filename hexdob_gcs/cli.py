@@ -22,6 +22,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "log": ("hexdob_gcs.logcmd", "inspect and export .tlog flight logs (CSV)"),
     "identify": ("hexdob_gcs.identify.cli", "fit the attitude loop (delay, lag) from flight logs and choose tau"),
     "proxy": ("hexdob_gcs.proxy.cli", "fault-injecting MAVLink proxy (loss, delay, corruption, blackouts) for tests and bench"),
+    "sweep": ("hexdob_gcs.sweep.cli", "fly a grid or random sample of in-process flights on dask (tau, delays, airframes, winds, seeds)"),
+    "tune": ("hexdob_gcs.sweep.tune", "choose tau and a1 (and velocity gains) from in-process flights under the stability margin"),
 }
 
 

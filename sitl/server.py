@@ -42,19 +42,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from hexdob_gcs.link.flavours import BUNDLED_SITL_PRODUCT_ID, BUNDLED_SITL_VENDOR_ID
-from sitl import wind as wind_mod
 from sitl.autopilot import (
     ACCEPTED,
     DENIED,
     UNSUPPORTED,
     Estimate,
     FlightStack,
-    Mode,
 )
 from sitl.clock import SimClock
+from sitl.core import AUTOPILOT_TICK_S, HOME_ALT_M, SimCore
 from sitl.mavlink_face import LinkError, LinkUrl, MavMessage, UdpLink, open_udp_link, parse_url
 from sitl.mavparams import ParamTable
 from sitl.params import PlantConfig, load_plant_config
@@ -62,7 +59,6 @@ from sitl.plant import Plant
 
 LOG = logging.getLogger("sitl")
 
-AUTOPILOT_TICK_S = 0.004  # onboard logic and telemetry scheduling granularity (250 Hz)
 
 # name -> (message id, PX4 default rate Hz)
 STREAMS: dict[str, tuple[int, float]] = {
@@ -100,9 +96,8 @@ SENSOR_BITS = (1 | 2 | 4 | 8 | 32 | 0x400 | 0x800 | 0x1000 | 0x2000 | 0x4000 | 0
                | 0x200000 | 0x2000000 | 0x10000000)
 CAPABILITIES = 2 | 4 | 8 | 128 | 256 | 8192  # PARAM_FLOAT MISSION_INT COMMAND_INT SET_ATT SET_POS MAVLINK2
 CAP_BYTEWISE, CAP_C_CAST = 2048, 4096
-HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M = 47.397742, 8.545594, 488.0  # PX4 SITL's Zürich field
+HOME_LAT_DEG, HOME_LON_DEG = 47.397742, 8.545594  # PX4 SITL's Zürich field (HOME_ALT_M: sitl.core)
 EARTH_RADIUS_M = 6378137.0
-MAG_NED_GAUSS = (0.21, 0.01, 0.42)
 
 
 @dataclass(frozen=True)
@@ -153,92 +148,76 @@ class SitlServer:
         if opts.attitude_delay_s is not None:
             cfg = dataclasses.replace(cfg, attitude=dataclasses.replace(
                 cfg.attitude, attitude_delay_s=float(opts.attitude_delay_s)))
-        self.cfg: PlantConfig = cfg
         self._wind_name = opts.wind
-        self._calm = wind_mod.calm()
-        self.plant = self._make_plant()
-        self._base_wind = self.plant.wind
-        self._t_offset_s = 0.0
-        self.params = ParamTable(self.face, {
-            "SIM_ATT_DELAY": cfg.attitude.attitude_delay_s,
+        # the simulated vehicle itself (plant, flight stack, parameters): sitl.core
+        self.core = SimCore(cfg, opts.wind, opts.seed, face=self.face, params={
             "SIM_LOCKSTEP": 1.0 if opts.lockstep else 0.0,
             "SIM_LOCKSTEP_T": opts.lockstep_period_s,
             "SIM_IDLE_T": opts.idle_s,
             "SIM_SPEED": opts.speed,
         })
-        self.stack = FlightStack(self.params, self.face, self.plant.hover_thrust_norm)
         self.clock = SimClock(speed=opts.speed, lockstep=opts.lockstep,
                               lockstep_period_s=opts.lockstep_period_s, idle_s=opts.idle_s)
         self.params.on_change(self._param_changed)
-        self._steps_per_tick = max(1, round(AUTOPILOT_TICK_S / self.plant.dt_s))
-        self._tick_s = self._steps_per_tick * self.plant.dt_s
         self._links: list[_Link] = []
         self.api: _Link | None = None
         self.gcs: _Link | None = None
         self._stop: asyncio.Event | None = None  # created in start() (needs a loop)
         self._tasks: list[asyncio.Task[None]] = []
-        self._sample_cache: dict[str, Any] = {}
-        self._sample_key = -1.0
         self.counters: Counter[str] = Counter()
         self.ignored_messages: Counter[str] = Counter()
         self._started = False
         self._closed = False
-        self.resets = 0
         self._ran_to_duration = False
         self._ls_state_t_s = -math.inf  # lockstep: time of the latest state burst sent
 
-    # ------------------------------------------------------------------ plant
-    def _make_plant(self) -> Plant:
-        rng = np.random.default_rng(self.opts.seed)
-        wind = wind_mod.load_wind(self._wind_name, rng)
-        return Plant(self.cfg, wind, rng)
+    # ------------------------------------------------------------------ the vehicle (sitl.core)
+    @property
+    def cfg(self) -> PlantConfig:
+        return self.core.cfg
+
+    @property
+    def plant(self) -> Plant:
+        return self.core.plant
+
+    @property
+    def stack(self) -> FlightStack:
+        return self.core.stack
+
+    @property
+    def params(self) -> ParamTable:
+        return self.core.params
+
+    @property
+    def resets(self) -> int:
+        """Lockstep starts from the ground that re-initialised the physics."""
+        return self.core.resets
+
+    @property
+    def _steps_per_tick(self) -> int:
+        return self.core.steps_per_tick
+
+    @property
+    def _tick_s(self) -> float:
+        return self.core.tick_s
+
+    @property
+    def t_s(self) -> float:
+        """Simulated time since boot (s): the time base of all telemetry."""
+        return self.core.t_s
 
     def _reinit_plant(self) -> None:
         """Lockstep start on the ground: physics from config + seed, time kept monotonic."""
-        self._t_offset_s += self.plant.t_s
-        self.plant = self._make_plant()
-        self._base_wind = self.plant.wind
-        self._rebuild_wind()
-        self.plant.set_armed(self.stack.armed)
-        self._apply_delay()
-        self.stack.reset_controllers()
-        self._sample_key = -1.0
+        self.core.reinit()
         # re-phase every stream on the new start: sensor reads draw from the generator, so
         # when they happen must not depend on how long the SITL idled before
         for link in self._links:
             for name in link.next_s:
                 link.next_s[name] = self.t_s
-        self.resets += 1
-
-    def _rebuild_wind(self) -> None:
-        """The plant's wind: the --wind model (or calm, SIM_WIND_ON = 0) plus SIM_WIND_SPD/DIR."""
-        base = self._base_wind if self.params["SIM_WIND_ON"] >= 0.5 else self._calm
-        spd = self.params["SIM_WIND_SPD"]
-        if spd > 0.0:
-            frm = math.radians(self.params["SIM_WIND_DIR"])
-            # the air moves away from where it comes from
-            extra = wind_mod.ConstantWind((-spd * math.cos(frm), -spd * math.sin(frm), 0.0), name="SIM_WIND")
-            self.plant.wind = wind_mod.CompositeWind([base, extra], name=f"{base.name}+SIM_WIND")
-        else:
-            self.plant.wind = base
-
-    @property
-    def t_s(self) -> float:
-        """Simulated time since boot (s): the time base of all telemetry."""
-        return self._t_offset_s + self.plant.t_s
-
-    def _apply_delay(self) -> None:
-        # the extra delay models the offboard computer's path; the onboard hold has none
-        want = self.params["SIM_ATT_DELAY"] if self.stack.mode is Mode.OFFBOARD else 0.0
-        if self.plant.attitude_delay_s != want:
-            self.plant.set_attitude_delay(want)
 
     def _param_changed(self, name: str, value: float) -> None:
-        if name == "SIM_ATT_DELAY":
-            self._apply_delay()
-        elif name in ("SIM_WIND_ON", "SIM_WIND_SPD", "SIM_WIND_DIR"):
-            self._rebuild_wind()
-        elif name == "SIM_LOCKSTEP":
+        # the plant's parameters (delay, wind) are the core's; the clock's are ours
+        if name == "SIM_LOCKSTEP":
             on = value >= 0.5
             if on != self.clock.lockstep:
                 self.clock.lockstep = on
@@ -379,22 +358,15 @@ class SitlServer:
 
     # ------------------------------------------------------------------ simulation
     def _estimate(self) -> Estimate:
-        pos = self.plant.position_estimate()
-        att = self.plant.attitude_estimate()
-        return Estimate(self.t_s, pos.position_ned_m, pos.velocity_ned_m_s, att.q_wxyz,
-                        self.plant.on_ground)
+        return self.core.estimate()
 
     def _tick(self, steps: int | None = None) -> None:
         """One autopilot period (``steps`` physics steps, default 4 ms): flight logic,
-        plant steps, events, due telemetry."""
-        stack, plant = self.stack, self.plant
-        cmd = stack.update(self.t_s, self._estimate())
-        if stack.armed != plant.armed:
-            plant.set_armed(stack.armed)
-        self._apply_delay()
-        if stack.armed:
-            plant.set_attitude_target(cmd.q_wxyz, cmd.thrust_norm)
-        plant.step(self._steps_per_tick if steps is None else steps)
+        plant steps (:meth:`SimCore.tick`), then events and due telemetry."""
+        self.core.tick(steps)
+        self._after_tick()
+
+    def _after_tick(self) -> None:
         self._after_change()
         self._emit_due()
         d = self.opts.duration_s
@@ -406,11 +378,7 @@ class SitlServer:
     def advance(self, sim_s: float) -> None:
         """Advance simulated time by ``sim_s`` (rounded to whole physics steps) synchronously,
         in autopilot periods of at most 4 ms (the last one may be shorter)."""
-        left = max(1, round(sim_s / self.plant.dt_s))
-        while left > 0:
-            n = min(left, self._steps_per_tick)
-            self._tick(n)
-            left -= n
+        self.core.advance(sim_s, self._after_tick)
 
     def _after_change(self) -> None:
         for ev in self.stack.pop_events():
@@ -450,16 +418,6 @@ class SitlServer:
             await asyncio.sleep(1.0)
 
     # ------------------------------------------------------------------ telemetry
-    def _samples(self) -> dict[str, Any]:
-        """Sensor reads of the current instant, shared by every message and link."""
-        key = self.t_s
-        if key != self._sample_key:
-            p = self.plant
-            self._sample_cache = {"imu": p.imu(), "pos": p.position_estimate(),
-                                  "att": p.attitude_estimate(), "truth": p.truth}
-            self._sample_key = key
-        return self._sample_cache
-
     def _emit_due(self) -> None:
         t = self.t_s
         for link in self._links:
@@ -481,40 +439,32 @@ class SitlServer:
 
     def _build(self, link: _Link, name: str) -> MavMessage | None:
         b = link.udp.codec.builder
+        core = self.core
         t = self.t_s
         t_ms = round(t * 1000) & 0xFFFFFFFF
         t_us = round(t * 1e6)
-        s = self._samples()
+        # the fields of the vehicle's own messages come from sitl.core (one sensor read
+        # per instant, shared with the in-process engine)
         if name == "LOCAL_POSITION_NED":
-            pos = s["pos"]
-            p, v = pos.position_ned_m, pos.velocity_ned_m_s
-            return b.local_position_ned_encode(t_ms, p[0], p[1], p[2], v[0], v[1], v[2])
+            return b.local_position_ned_encode(*core.local_position_ned())
         if name == "ATTITUDE":
-            att = s["att"]
+            att = core.samples().att
             r, pch, y = _euler(att.q_wxyz)
             w = att.rates_frd_rad_s
             return b.attitude_encode(t_ms, r, pch, y, w[0], w[1], w[2])
         if name == "ATTITUDE_QUATERNION":
-            att = s["att"]
-            q, w = att.q_wxyz, att.rates_frd_rad_s
-            return b.attitude_quaternion_encode(t_ms, q[0], q[1], q[2], q[3], w[0], w[1], w[2])
+            return b.attitude_quaternion_encode(*core.attitude_quaternion())
         if name == "HIGHRES_IMU":
-            imu = s["imu"]
-            f, g = imu.specific_force_frd_m_s2, imu.gyro_frd_rad_s
-            mag = _ned_to_frd(s["truth"].q_wxyz, MAG_NED_GAUSS)
-            alt = HOME_ALT_M - s["truth"].position_ned_m[2]
-            press = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
-            return b.highres_imu_encode(t_us, f[0], f[1], f[2], g[0], g[1], g[2],
-                                        float(mag[0]), float(mag[1]), float(mag[2]),
-                                        press, 0.0, alt, 25.0, 0x1BFF)
+            return b.highres_imu_encode(*core.highres_imu())
         if name == "DEBUG_VECT":
-            wa = s["truth"].wind_accel_ned_m_s2
-            return b.debug_vect_encode(b"WIND_TRUE", t_us, wa[0], wa[1], wa[2])
+            tw, wx, wy, wz = core.wind_truth()
+            return b.debug_vect_encode(b"WIND_TRUE", tw, wx, wy, wz)
+        s = core.samples()  # every message reads the instant's sensors once (as before)
         if name == "GLOBAL_POSITION_INT":
-            pos = s["pos"]
+            pos = s.pos
             p, v = pos.position_ned_m, pos.velocity_ned_m_s
             lat, lon = _latlon(p[0], p[1])
-            yaw = math.degrees(_euler(s["att"].q_wxyz)[2]) % 360.0
+            yaw = math.degrees(_euler(s.att.q_wxyz)[2]) % 360.0
             return b.global_position_int_encode(
                 t_ms, int(lat * 1e7), int(lon * 1e7), int((HOME_ALT_M - p[2]) * 1000),
                 int(-p[2] * 1000), _i16(v[0] * 100), _i16(v[1] * 100), _i16(v[2] * 100),
@@ -828,16 +778,6 @@ def _euler(q: Sequence[float]) -> tuple[float, float, float]:
     pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
     yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     return roll, pitch, yaw
-
-
-def _ned_to_frd(q: Sequence[float], v: Sequence[float]) -> tuple[float, float, float]:
-    """R(q)ᵀ v: an NED vector in the body frame (pure Python)."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
-    r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
-    r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
-    return (r00 * v[0] + r10 * v[1] + r20 * v[2], r01 * v[0] + r11 * v[1] + r21 * v[2],
-            r02 * v[0] + r12 * v[1] + r22 * v[2])
 
 
 def _i16(v: float) -> int:

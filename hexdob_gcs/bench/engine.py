@@ -1,0 +1,283 @@
+"""The in-process flight engine: one benchmark flight as a plain function call, no sockets.
+
+:func:`fly_inprocess` flies a :class:`~hexdob_gcs.bench.runs.RunSpec` with the same parts
+as a lockstep MAVLink flight of :func:`hexdob_gcs.bench.runs.fly`:
+
+- the simulated vehicle is :class:`sitl.core.SimCore`, the object the SITL server itself
+  owns (plant, wind, sensors, flight stack with its attitude loop and offboard delay,
+  parameters), built from the same plant config and seed;
+- the controller is :func:`~hexdob_gcs.bench.runs.make_bench_controller` (the bench's own
+  setpoint schedule, oracle feed, shadow observer and recorder around
+  ``make_controller``);
+- the flight procedure is the bench's: a level idle target primes the lockstep plant,
+  idle targets stream while the vehicle is armed and switched to OFFBOARD, the controller
+  engages :data:`~hexdob_gcs.bench.runs.ENGAGE_AT_S` of vehicle time after the first
+  state, resets, takes off at ``CLIMB_M_S`` and flies the scenario for ``takeoff_s +
+  duration_s``; every target is checked as the control loop checks it
+  (:func:`hexdob_gcs.runner.target_problem`, a level hold instead of a bad target).
+
+What the wire does to the numbers is reproduced, not skipped: each period the target
+is applied, the core advances one lockstep period (0.01 s, in autopilot ticks), then the
+state is assembled from the fields the SITL would send (:meth:`SimCore.local_position_ned`,
+``attitude_quaternion``, ``highres_imu``, ``wind_truth``) rounded as MAVLink rounds them
+(float32 for every float, ``time_boot_ms`` to the millisecond, ``time_usec`` to the
+microsecond), the way :class:`hexdob_gcs.link.hub.TelemetryHub` assembles a
+:class:`~hexdob_gcs.types.VehicleState` (normalised quaternion, inertial acceleration
+from the IMU's specific force, the newest of the three time stamps); the target goes
+back through ``check_target`` and float32 too. The truth the oracle sees is the previous
+state's (the SITL sends WIND_TRUE after the state of a step, so the loop answers before
+it is read), as over MAVLink.
+
+Where it cannot agree bit for bit with a MAVLink flight: over MAVLink the loop's first
+state is often a free-running one from before the lockstep start, which moves the
+engage moment by a period or two from run to run; the engine engages at the most
+common one (:data:`ENGAGE_FIRST_STATE_LAG_S`). The agreement test
+(``tests/bench/test_bench_engine_agreement.py``) holds the RMS errors of both paths within 2 %.
+
+No asyncio, no threads, no clock: the result depends only on the spec and its seed.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from hexdob_gcs.bench.metrics import Trace, compute_metrics
+from hexdob_gcs.bench.runs import (
+    ENGAGE_AT_S,
+    LOCKSTEP_PERIOD_S,
+    RunResult,
+    RunSpec,
+    make_bench_controller,
+)
+from hexdob_gcs.frames import GRAVITY_M_S2
+from hexdob_gcs.types import AttitudeTarget, Setpoint, VehicleState, WindTruth
+
+__all__ = [
+    "ENGAGE_FIRST_STATE_LAG_S",
+    "EngineOptions",
+    "fly_inprocess",
+]
+
+ENGAGE_FIRST_STATE_LAG_S = 0.02
+"""How much earlier than the first lockstep state the engine's "first state" is (s).
+
+Over MAVLink the loop's first sample is usually the last free-running state before the
+lockstep start (the SITL streams at 50 Hz until then), so the engage moment, counted from
+it, falls one or two periods earlier than counted from the first lockstep state; measured
+on the bench, the first engaged state is most often the 300th lockstep state, which this
+lag reproduces."""
+
+IDLE_THRUST_NORM = 0.0
+"""Thrust of the level target streamed while not engaged (the control loop's default)."""
+LOOP_TILT_MAX_DEG = 45.0
+"""Tilt limit the control loop checks targets against (its default)."""
+ATTITUDE_TARGET_IGNORE_BODY_RATES = 0b111
+ARM_AT_PERIOD = 1
+"""Arming is sent after this many lockstep periods (any period before the engage gives
+the same flight: the vehicle rests on the ground at idle thrust until then)."""
+OFFBOARD_AT_PERIOD = 2
+
+_F3 = struct.Struct("<3f")
+_F4 = struct.Struct("<4f")
+_F6 = struct.Struct("<6f")
+_F7 = struct.Struct("<7f")
+
+
+@dataclass(frozen=True)
+class EngineOptions:
+    """How :func:`fly_inprocess` records a flight.
+
+    ``shadow``: run the bench's shadow observer (d̂ settling from a restart, the
+    ``settle_s`` metric); off saves one observer update per period. ``keep_trace``: return
+    the full per-period trace in the result (off: an empty trace, metrics only).
+    ``single_tick``: run the SITL's flight logic once per lockstep period instead of every
+    4 ms (:meth:`sitl.core.SimCore.advance`; the same flight, faster).
+    """
+
+    shadow: bool = True
+    keep_trace: bool = True
+    single_tick: bool = True
+
+
+def _level_target(yaw_rad: float) -> AttitudeTarget:
+    from hexdob_gcs.runner import level_target
+
+    return level_target(IDLE_THRUST_NORM, yaw_rad)
+
+
+def _yaw_of(q: tuple[float, float, float, float]) -> float:
+    w, x, y, z = q
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+class _Wire:
+    """The lockstep link seen from the loop: targets in, states and truth out."""
+
+    def __init__(self, core: Any) -> None:
+        self.core = core
+        self.truth: WindTruth | None = None  # what the loop has read so far
+
+    def send(self, target: AttitudeTarget) -> None:
+        """check_target, float32 on the wire, the SITL applies it at its current time."""
+        w, x, y, z = target.q_wxyz
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        thrust = min(1.0, max(0.0, float(target.thrust_norm)))
+        q32 = list(_F4.unpack(_F4.pack(w / n, x / n, y / n, z / n)))
+        th32 = _F3.unpack(_F3.pack(thrust, 0.0, 0.0))[0]
+        core = self.core
+        core.stack.on_attitude_target(core.t_s, q32, th32, ATTITUDE_TARGET_IGNORE_BODY_RATES)
+
+    def state(self) -> tuple[VehicleState, WindTruth]:
+        """The state the hub assembles from the lockstep burst, and that burst's truth."""
+        core = self.core
+        t_ms, *pv = core.local_position_ned()
+        px, py, pz, vx, vy, vz = _F6.unpack(_F6.pack(*pv))
+        ta_ms, *qa = core.attitude_quaternion()
+        qw, qx, qy, qz, wr, wp, wy = _F7.unpack(_F7.pack(*qa))
+        imu = core.highres_imu()
+        fx, fy, fz = _F3.unpack(_F3.pack(imu[1], imu[2], imu[3]))
+        tw_us, *wa = core.wind_truth()
+        dx, dy, dz = _F3.unpack(_F3.pack(*wa))
+        n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
+        # a_ned = R(q) f_frd + [0, 0, g] (frames.inertial_accel_from_imu)
+        xx, yy, zz = qx * qx, qy * qy, qz * qz
+        xy, xz, yz = qx * qy, qx * qz, qy * qz
+        wx_, wy_, wz_ = qw * qx, qw * qy, qw * qz
+        ax = (1.0 - 2.0 * (yy + zz)) * fx + 2.0 * (xy - wz_) * fy + 2.0 * (xz + wy_) * fz
+        ay = 2.0 * (xy + wz_) * fx + (1.0 - 2.0 * (xx + zz)) * fy + 2.0 * (yz - wx_) * fz
+        az = 2.0 * (xz - wy_) * fx + 2.0 * (yz + wx_) * fy + (1.0 - 2.0 * (xx + yy)) * fz + GRAVITY_M_S2
+        t_s = max(t_ms / 1000.0, ta_ms / 1000.0, imu[0] / 1e6)
+        st = VehicleState(t_s=t_s, position_ned_m=(px, py, pz), velocity_ned_m_s=(vx, vy, vz),
+                          q_wxyz=(qw, qx, qy, qz), rates_frd_rad_s=(wr, wp, wy),
+                          accel_ned_m_s2=(ax, ay, az))
+        return st, WindTruth(t_s=tw_us / 1e6, accel_ned_m_s2=(dx, dy, dz))
+
+
+def fly_inprocess(spec: RunSpec, *, vehicle_cfg: Any = None, ctrl_cfg: Any = None,
+                  plant_cfg: Any = None, attitude_delay_s: float | None = None,
+                  wind_data: Mapping[str, Any] | None = None,
+                  options: EngineOptions | None = None) -> RunResult:
+    """Fly one run in-process and return its trace and metrics (see the module docstring).
+
+    Parameters
+    ----------
+    spec
+        Scenario, controller name, seed (and the Fig. 7.2 ``dob_on_at_s``).
+    vehicle_cfg, ctrl_cfg
+        The controller's configs (default: ``configs/vehicle.toml``, ``configs/controller.toml``).
+    plant_cfg
+        The SITL's plant config (default ``configs/sitl.toml``): what ``--config`` gives the SITL.
+    attitude_delay_s
+        The SITL's ``--attitude-delay-s`` (s); default the plant config's.
+    wind_data
+        The scenario's wind file already parsed (a mapping, e.g. read on a sweep's client);
+        default: the SITL reads ``spec.scenario.wind_arg()`` itself.
+    options
+        Recording options (:class:`EngineOptions`).
+
+    Raises ``ValueError`` / ``ConfigError`` for a bad spec (as building the controller
+    does). A vehicle that crashes is flown on to the end, as over MAVLink; the result's
+    ``loop_stats["disarmed_in_flight"]`` says so.
+    """
+    from hexdob_gcs.runner import state_is_finite, target_problem
+    from sitl.core import SimCore
+    from sitl.params import load_plant_config
+
+    opts = options or EngineOptions()
+    t_wall0 = time.perf_counter()
+    scn = spec.scenario
+    core = SimCore.with_attitude_delay(
+        plant_cfg if plant_cfg is not None else load_plant_config(), attitude_delay_s,
+        wind=wind_data if wind_data is not None else scn.wind_arg(), seed=spec.seed, face="px4",
+        params={"SIM_LOCKSTEP": 1.0, "SIM_LS_ECHO": 1.0, "SIM_LOCKSTEP_T": LOCKSTEP_PERIOD_S})
+    wire = _Wire(core)
+    ctl = make_bench_controller(spec.controller, spec, lambda: wire.truth, dt_s=LOCKSTEP_PERIOD_S,
+                                vehicle_cfg=vehicle_cfg, ctrl_cfg=ctrl_cfg)
+    if not opts.shadow:
+        ctl._shadow = None
+    inner = ctl.inner
+    oracle = bool(getattr(inner, "is_oracle", False))
+    period = LOCKSTEP_PERIOD_S
+    loop_sp = Setpoint(position_ned_m=scn.start_ned_m)
+    stack = core.stack
+    total_s = ENGAGE_AT_S + scn.takeoff_s + scn.duration_s + 2.0
+    max_periods = int(total_s / period) + 10
+    counters = {"periods": 0, "sent": 0, "invalid_targets": 0, "controller_errors": 0,
+                "bad_states": 0, "disarmed_in_flight": 0}
+
+    # prime: the loop's first target (no state yet): level, idle, the setpoint's heading
+    target = _level_target(loop_sp.yaw_rad)
+    first_t: float | None = None
+    last_t = -math.inf
+    engaged = pending = armed_ok = False
+    for k in range(1, max_periods + 1):
+        wire.send(target)
+        counters["sent"] += 1
+        core.advance(period, single_tick=opts.single_tick)
+        if stack.events:
+            stack.pop_events()
+        state, burst_truth = wire.state()
+        # -- one period of the control loop (hexdob_gcs.runner.ControlLoop._period)
+        dt = state.t_s - last_t if math.isfinite(last_t) else period
+        dt = min(max(dt, 0.25 * period), 10.0 * period)
+        last_t = state.t_s
+        if pending:
+            ctl.reset()
+            engaged, pending = True, False
+        if oracle:
+            tr = wire.truth
+            inner.set_disturbance_feedforward(
+                (tr.accel_ned_m_s2[0], tr.accel_ned_m_s2[1]) if tr is not None else None)
+        if not state_is_finite(state):
+            counters["bad_states"] += 1
+            target = ctl.hold_level(None) if engaged else _level_target(loop_sp.yaw_rad)
+        elif not engaged:
+            target = _level_target(_yaw_of(state.q_wxyz))
+        else:
+            try:
+                cand, _diag = ctl.update(dt, state, loop_sp)
+            except Exception:
+                counters["controller_errors"] += 1
+                target = ctl.hold_level(state)
+            else:
+                if target_problem(cand, tilt_max_deg=LOOP_TILT_MAX_DEG) is None:
+                    target = cand
+                else:
+                    counters["invalid_targets"] += 1
+                    target = ctl.hold_level(state)
+        counters["periods"] += 1
+        # -- the bench's engage listener (hexdob_gcs.bench.runs.engage_at)
+        if first_t is None:
+            first_t = state.t_s - ENGAGE_FIRST_STATE_LAG_S
+        if armed_ok and not engaged and not pending and state.t_s - first_t >= ENGAGE_AT_S - 1e-9:
+            pending = True
+        # -- commands between steps: arm, then OFFBOARD (the bench's _start_offboard)
+        if k == ARM_AT_PERIOD:
+            stack.arm(core.t_s, True, False, core.plant.on_ground)
+        elif k == OFFBOARD_AT_PERIOD:
+            stack.set_mode_px4(core.t_s, 6, 0)
+            armed_ok = stack.armed
+        # the link reads the burst's WIND_TRUE after the loop answered its state
+        wire.truth = burst_truth
+        if ctl.done.is_set():
+            break
+        if engaged and not stack.armed and not counters["disarmed_in_flight"]:
+            # it crashed (auto-disarmed on the ground): flown on, as over MAVLink
+            counters["disarmed_in_flight"] = 1
+    else:
+        raise RuntimeError(f"flight did not finish within {max_periods} periods")
+    wall = time.perf_counter() - t_wall0
+    trace = Trace.from_rows(ctl.aligned_rows())
+    has_dob = bool(getattr(inner, "has_dob", False)) and spec.controller != "dob-off"
+    metrics = compute_metrics(trace, scn.warmup_s, has_dob=has_dob)
+    sim = float(trace.t_s[-1] - trace.t_s[0]) if len(trace) else 0.0
+    if not opts.keep_trace:
+        trace = Trace.from_rows({k: [] for k in ctl.rows})
+    return RunResult(spec, trace, metrics, has_dob, sim, wall, 0, counters)
+

@@ -1,0 +1,258 @@
+"""Fly a sweep's flights on dask.distributed and store each result as it lands.
+
+:func:`run_flight` is the task (one :class:`~hexdob_gcs.sweep.spec.Flight` → one record);
+it only calls :func:`hexdob_gcs.bench.engine.fly_inprocess`, a plain function, so a
+worker needs nothing but this package. :func:`run_sweep` is the outermost layer, the
+only one that knows about Dask:
+
+- a local cluster of processes by default (one worker per core, one thread each), or an
+  existing scheduler (``tcp://HOST:PORT``);
+- every flight not yet in the store is submitted under its key; results are written as
+  they complete, in whatever order, with a plain-text progress line on stderr (rate and
+  time left);
+- a worker that dies takes its running flights with it and the scheduler runs them again
+  elsewhere: a flight's result depends only on its parameters and seed, so the re-run
+  gives the same record.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import logging
+import math
+import os
+import sys
+import time
+import warnings
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Any, TextIO
+
+from hexdob_gcs.sweep.spec import Flight
+from hexdob_gcs.sweep.store import ResultStore
+
+log = logging.getLogger(__name__)
+
+TASK_PREFIX = "hexdob-flight-"
+
+
+@functools.lru_cache(maxsize=4096)
+def _stability(delay_s: float, tau_s: float, a0: float, a1: float, model_delay_s: float,
+               nominal: Any, outer: Any) -> tuple[float, float]:
+    from hexdob_gcs.control.stability import hinf_delay, hinf_delay_full_loop
+
+    return (hinf_delay(delay_s, tau_s, a0, a1, n=1500),
+            hinf_delay_full_loop(delay_s, tau_s, nominal, outer, a0, a1, n=1500,
+                                 model_delay_s=model_delay_s))
+
+
+def flight_tau_s(flight: Flight) -> float | None:
+    """The Q-filter τ (s) the flight's controller applies (``None``: no DOB applied)."""
+    from hexdob_gcs.config import THESIS_TAU_S
+
+    if flight.controller == "dob-thesis":
+        return THESIS_TAU_S
+    if flight.controller == "dob":
+        return float(flight.ctrl_cfg.effective_q_tau_s())
+    return None
+
+
+def stability_of(flight: Flight) -> dict[str, Any] | None:
+    """Small-gain figures of the flight's DOB for the delay it really meets.
+
+    The unmodelled delay is the plant's target-path delay minus the delay the observer
+    models; ``hinf_dq`` is ‖Δ·Q‖∞ (the thesis's test), ``hinf_full_loop`` ‖Δ·T‖∞ with the
+    position loop closed (``control/stability.py``). ``None`` for controllers without a DOB.
+    """
+    from hexdob_gcs.control.stability import outer_loop_tf
+    from hexdob_gcs.controllers import nominal_from_config
+
+    tau = flight_tau_s(flight)
+    if tau is None:
+        return None
+    c = flight.ctrl_cfg
+    td = max(0.0, float(flight.plant_cfg.attitude.attitude_delay_s) - float(c.model_delay_s))
+    outer = outer_loop_tf(c.mpc_xy_p, c.mpc_xy_vel_p, c.mpc_xy_vel_i, c.mpc_xy_vel_d, c.vel_deriv_lpf_hz)
+    nominal = nominal_from_config(flight.vehicle_cfg, c).tf
+    dq, full = _stability(td, tau, float(c.q_a0), float(c.q_a1), float(c.model_delay_s), nominal, outer)
+    return {"tau_s": tau, "unmodelled_delay_s": td, "hinf_dq": dq, "hinf_full_loop": full}
+
+
+def run_flight(flight: Flight) -> dict[str, Any]:
+    """Fly one flight in this process and return its record (the Dask task).
+
+    A flight that cannot be flown (a config the controller refuses) gives a record with
+    ``error`` set, not an exception: the sweep goes on.
+    """
+    from hexdob_gcs.bench.engine import EngineOptions, fly_inprocess
+    from hexdob_gcs.bench.runs import RunSpec
+
+    t0 = time.perf_counter()
+    rec: dict[str, Any] = {"key": flight.key, "params": flight.params,
+                           "tracking": bool(flight.scenario.tracking)}
+    try:
+        rec["stability"] = stability_of(flight)
+        with warnings.catch_warnings():
+            # a sweep flies taus below the full-loop bound on purpose; the record says so
+            warnings.simplefilter("ignore", RuntimeWarning)
+            res = fly_inprocess(RunSpec(flight.scenario, flight.controller, flight.seed),
+                                vehicle_cfg=flight.vehicle_cfg, ctrl_cfg=flight.ctrl_cfg,
+                                plant_cfg=flight.plant_cfg, wind_data=flight.wind_data,
+                                options=EngineOptions(shadow=flight.shadow, keep_trace=False))
+        rec["metrics"] = res.metrics.as_dict()
+        rec["crashed"] = bool((res.loop_stats or {}).get("disarmed_in_flight"))
+        rec["error"] = None
+        sim = res.sim_s + flight.scenario.takeoff_s
+    except Exception as exc:  # a record, not the end of the sweep
+        rec["metrics"] = None
+        rec["error"] = f"{type(exc).__name__}: {exc}"
+        sim = 0.0
+    rec["timing"] = {"sim_s": sim, "wall_s": time.perf_counter() - t0, "pid": os.getpid()}
+    return rec
+
+
+# ------------------------------------------------------------------------------ progress
+class Progress:
+    """A plain progress line on stderr: bar, count, rate (flights/s) and time left.
+
+    On a terminal it redraws one line; elsewhere it prints a line every ``every_s``
+    seconds of wall time and at the end.
+    """
+
+    def __init__(self, total: int, *, stream: TextIO | None = None, every_s: float = 10.0,
+                 label: str = "flights") -> None:
+        self.total = total
+        self.done = 0
+        self.failed = 0
+        self.label = label
+        self.stream = stream or sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.every_s = every_s
+        self.t0 = time.monotonic()
+        self._last = -math.inf
+
+    def line(self) -> str:
+        el = time.monotonic() - self.t0
+        rate = self.done / el if el > 0 and self.done else 0.0
+        left = (self.total - self.done) / rate if rate > 0 else math.nan
+        width = 24
+        fill = int(width * self.done / max(1, self.total))
+        eta = f"{left / 60:.1f} min" if math.isfinite(left) else "?"
+        fail = f", {self.failed} failed" if self.failed else ""
+        return (f"[{'#' * fill}{'.' * (width - fill)}] {self.done}/{self.total} {self.label}{fail}  "
+                f"{rate:.2f}/s  elapsed {el / 60:.1f} min  left {eta}")
+
+    def update(self, done: int = 1, failed: int = 0) -> None:
+        self.done += done
+        self.failed += failed
+        now = time.monotonic()
+        if self.tty:
+            print("\r" + self.line(), end="", file=self.stream, flush=True)
+        elif now - self._last >= self.every_s or self.done >= self.total:
+            self._last = now
+            print(self.line(), file=self.stream, flush=True)
+
+    def close(self) -> None:
+        if self.tty:
+            print(file=self.stream, flush=True)
+
+
+# ------------------------------------------------------------------------------ Dask
+@contextlib.contextmanager
+def connect(workers: int | None = None, scheduler: str | None = None) -> Iterator[Any]:
+    """A ``distributed.Client``: to ``scheduler`` when given, else on a local cluster of
+    ``workers`` processes (default: one per core), one thread each; always closed."""
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError as exc:  # pragma: no cover - a dependency of the package
+        raise RuntimeError("the sweep needs dask.distributed: pip install 'dask[distributed]'") from exc
+    if scheduler:
+        client = Client(scheduler, timeout="20s")
+        try:
+            yield client
+        finally:
+            client.close()
+        return
+    n = workers if workers is not None else (os.cpu_count() or 1)
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                           dashboard_address=None, silence_logs=logging.ERROR)
+    try:
+        client = Client(cluster)
+        try:
+            yield client
+        finally:
+            client.close()
+    finally:
+        cluster.close()
+
+
+@dataclass
+class SweepRun:
+    """What a call of :func:`run_sweep` did."""
+
+    total: int
+    already: int
+    flown: int = 0
+    failed: int = 0
+    lost: list[str] = field(default_factory=list)
+    wall_s: float = 0.0
+    workers: int = 0
+
+    @property
+    def rate_per_s(self) -> float:
+        return self.flown / self.wall_s if self.wall_s > 0 else math.nan
+
+
+def run_sweep(flights: Sequence[Flight], store: ResultStore, *, workers: int | None = None,
+              scheduler: str | None = None, progress: bool = True,
+              on_record: Callable[[dict[str, Any]], None] | None = None,
+              stream: TextIO | None = None) -> SweepRun:
+    """Fly every flight not in ``store`` on Dask and append each record as it lands.
+
+    ``on_record`` is called with each new record (tests use it to interrupt). Flights
+    whose task failed for a reason outside the flight (every worker that tried it died)
+    are listed in ``SweepRun.lost`` and not stored, so the next run flies them again.
+    """
+    seen: set[str] = set()
+    todo: list[Flight] = []
+    for f in flights:
+        if f.key in store or f.key in seen:
+            continue
+        seen.add(f.key)
+        todo.append(f)
+    unique = len({f.key for f in flights})
+    out = SweepRun(total=unique, already=unique - len(todo))
+    if not todo:
+        return out
+    from distributed import as_completed
+
+    t0 = time.monotonic()
+    bar = Progress(len(todo), stream=stream) if progress else None
+    with connect(workers, scheduler) as client:
+        out.workers = len(client.scheduler_info().get("workers", {}))
+        futures = client.map(run_flight, todo, key=[TASK_PREFIX + f.key for f in todo])
+        try:
+            for fut in as_completed(futures):
+                if fut.status != "finished":
+                    out.lost.append(str(fut.key).removeprefix(TASK_PREFIX))
+                    log.warning("flight %s lost: %s", fut.key, fut.exception())
+                    if bar:
+                        bar.update(1, failed=1)
+                    continue
+                rec = fut.result()
+                fut.release()
+                store.append(rec)
+                out.flown += 1
+                if rec.get("error"):
+                    out.failed += 1
+                if bar:
+                    bar.update(1, failed=1 if rec.get("error") else 0)
+                if on_record is not None:
+                    on_record(rec)
+        finally:
+            out.wall_s = time.monotonic() - t0
+            if bar:
+                bar.close()
+            client.cancel(futures)
+    return out
