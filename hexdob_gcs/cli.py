@@ -20,6 +20,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "analyze": ("hexdob_gcs.analyze", "robust-stability analysis of the DOB: ||dQ||inf, tau bound"),
     "bench": ("hexdob_gcs.bench.cli", "wind-rejection and compute benchmarks against peer controllers"),
     "log": ("hexdob_gcs.logcmd", "inspect and export .tlog flight logs (CSV)"),
+    "signing": ("hexdob_gcs.signingcmd", "MAVLink 2 signing: hand a key to a vehicle, check it, remove it"),
     "identify": ("hexdob_gcs.identify.cli", "fit the attitude loop (delay, lag) from flight logs and choose tau"),
     "proxy": ("hexdob_gcs.proxy.cli", "fault-injecting MAVLink proxy (loss, delay, corruption, blackouts) for tests and bench"),
     "sweep": ("hexdob_gcs.sweep.cli", "fly a grid or random sample of in-process flights on dask (tau, delays, airframes, winds, seeds)"),

@@ -70,6 +70,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--on-exit", choices=("hold", "land", "none"), default=None,
                    help="mode a still-flying vehicle is left in (default: the mission's on_exit)")
     p.add_argument("--timeout", type=float, default=10.0, metavar="S", help="wait this long for the vehicle (s)")
+    p.add_argument("--signing-key", metavar="FILE", default=None,
+                   help="MAVLink 2 signing: FILE holds a passphrase (its SHA-256 is the key, as MAVProxy's "
+                        "'signing setup'); sign everything, accept only signed messages (pymavlink backend)")
 
 
 def resolve_mission_path(name: str) -> Path:
@@ -132,6 +135,21 @@ async def fly(args: argparse.Namespace, mission: Any) -> tuple[int, dict[str, An
 
         load_vehicle_config(args.vehicle_config)
         load_controller_config(args.controller_config, override_tau=args.override_tau)
+        args.link_options = {}
+        if args.signing_key is not None:
+            from hexdob_gcs.link.signing import SigningKeyError, load_signing_key
+
+            try:
+                args.link_options["signing_key"] = load_signing_key(args.signing_key)
+            except SigningKeyError as exc:
+                summary["error"] = str(exc)
+                summary["exit_code"] = EXIT_CONFIG
+                return EXIT_CONFIG, summary
+            if args.backend == "mavsdk":
+                summary["error"] = ("--signing-key: the MAVSDK backend cannot sign MAVLink 2 messages "
+                                    "(mavsdk 4 has no signing API); use --backend pymavlink")
+                summary["exit_code"] = EXIT_CONFIG
+                return EXIT_CONFIG, summary
         if args.sitl is not None:
             code = await _fly_with_sitl(args, mission, summary)
         else:
@@ -203,6 +221,7 @@ async def _fly_url(args: argparse.Namespace, mission: Any, url: str, clock: str,
             on_exit=args.on_exit or mission.defaults.on_exit,
             connect_timeout_s=args.timeout,
             system_id=args.system_id,
+            link_options=getattr(args, "link_options", None),
         ) as vehicle:
             if not args.json:
                 print(f"connected to {url} ({vehicle.link.autopilot.value}, {args.backend}); "

@@ -536,7 +536,8 @@ class TelemetryHub:
         want = (f"system {self.target_system} component {self.target_component}" if self.target_system >= 0
                 else f"any autopilot (component {self.target_component})")
         if not self._heard:
-            heard = "nothing was received"
+            heard = ("no message passed the signature check" if self.status.unsigned_rejected
+                     or self.status.bad_signature else "nothing was received")
         else:
             parts = []
             for (sysid, compid), h in sorted(self._heard.items()):
@@ -553,6 +554,10 @@ class TelemetryHub:
                           else " (no autopilot heartbeat among them)")
             elif not self._heard[(self.target_system, self.target_component)].heartbeats:
                 heard += " (but no heartbeat from the target)"
+        st = self.status
+        if st.unsigned_rejected or st.bad_signature:
+            heard += (f"; signing refused {st.unsigned_rejected} unsigned and {st.bad_signature} wrongly signed "
+                      "messages (does the vehicle have this key? 'hexdob-gcs signing setup' hands it over)")
         return f"no vehicle ({want}) on {self.url} within {timeout_s:g} s: {heard}"
 
     def ack_since(self, command: int, since_mono: float) -> Any | None:
