@@ -117,6 +117,7 @@ class Release:
     data: bytes
     kind: Kind = Kind.FRAME
     copy: bool = False  # a duplicate
+    corrupted_bits: int = 0  # bits this proxy flipped in it
 
     @property
     def is_frame(self) -> bool:
@@ -243,8 +244,12 @@ class FaultChannel:
                 st.garbage_chunks_dropped += 1
             return []
         data = unit.data
+        flipped = 0
         if frame and (u_corrupt < f.corrupt or f.corrupt_byte_rate > 0.0):
-            data = self._corrupt(unit, u_corrupt < f.corrupt)
+            data, flipped = self._corrupt(unit, u_corrupt < f.corrupt)
+            if flipped:
+                st.corrupted += 1
+                st.corrupted_bits += flipped
         delay_s = f.delay_s
         if f.jitter_s > 0.0:
             delay_s += (2.0 * u_jit - 1.0) * f.jitter_s if f.jitter_dist == "uniform" else z_jit * f.jitter_s
@@ -257,7 +262,7 @@ class FaultChannel:
             release_s += f.reorder_hold_s
             if frame:
                 st.reorder_held += 1
-        out = [self._push(release_s, data, unit.kind, copy=False)]
+        out = [self._push(release_s, data, unit.kind, False, flipped)]
         if frame:
             applied = release_s - t_s
             st.delay.add(applied)
@@ -268,12 +273,12 @@ class FaultChannel:
             else:
                 self._max_release_s = release_s
         if u_dup < f.duplicate:
-            out.append(self._push(release_s + f.duplicate_delay_s, data, unit.kind, copy=True))
+            out.append(self._push(release_s + f.duplicate_delay_s, data, unit.kind, True, flipped))
             if frame:
                 st.duplicated += 1
         return out
 
-    def _corrupt(self, unit: Unit, by_count: bool) -> bytes:
+    def _corrupt(self, unit: Unit, by_count: bool) -> tuple[bytes, int]:
         f = self.faults
         nbits = corruptible_bits(unit)
         u = self._u_corrupt_pos
@@ -289,16 +294,12 @@ class FaultChannel:
                 if u.next() < f.corrupt_byte_rate:
                     positions.append(byte * 8 + int(u.next() * 8))
         if not positions:
-            return unit.data
+            return unit.data, 0
         extra = (int(u.next() * nbits) for _ in range(64))
-        data, flipped = flip_bits(unit, positions, extra)
-        if flipped:
-            self.stats.corrupted += 1
-            self.stats.corrupted_bits += flipped
-        return data
+        return flip_bits(unit, positions, extra)
 
-    def _push(self, release_s: float, data: bytes, kind: Kind, copy: bool) -> Release:
-        rel = Release(release_s, self._seq, data, kind, copy)
+    def _push(self, release_s: float, data: bytes, kind: Kind, copy: bool, flipped: int) -> Release:
+        rel = Release(release_s, self._seq, data, kind, copy, flipped)
         self._seq += 1
         heapq.heappush(self._queue, (release_s, rel.seq, rel))
         return rel
@@ -332,13 +333,25 @@ class FaultChannel:
                 st.garbage_bytes_out += len(r.data)
 
     def note_dropped(self, releases: Iterable[Release], reason: str) -> None:
-        """The transport could not send these (``no_peer``, ``send_error``)."""
+        """The transport could not send these (``no_peer``, ``send_error``, ``overflow``).
+
+        ``duplicated`` and ``corrupted`` count frames that left the proxy, so an undelivered
+        copy or corrupted frame is taken back out of them; an undelivered copy is not a
+        dropped frame (its original is accounted for), so that once nothing is queued
+        ``frames_in == frames_out - duplicated + dropped_total``.
+        """
         st = self.stats
         for r in releases:
-            if r.is_frame:
-                st.dropped[reason] += 1
-            else:
+            if not r.is_frame:
                 st.garbage_chunks_dropped += 1
+                continue
+            if r.copy:
+                st.duplicated -= 1
+                continue
+            st.dropped[reason] += 1
+            if r.corrupted_bits:
+                st.corrupted -= 1
+                st.corrupted_bits -= r.corrupted_bits
 
 
 class ProxyCore:

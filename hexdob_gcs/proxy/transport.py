@@ -28,6 +28,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import socket
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -43,7 +44,8 @@ log = logging.getLogger(__name__)
 
 MAX_DATAGRAM_BYTES = 1472  # one Ethernet MTU of UDP payload; MAVLink frames are <= 280 bytes
 TCP_WRITE_LIMIT_BYTES = 1 << 20  # beyond this much unsent data to a TCP peer, drop (overflow)
-TCP_BACKOFF_S = (0.2, 5.0)  # first and longest wait between TCP reconnects
+TCP_BACKOFF_S = (0.2, 5.0)
+UDP_BUFFER_BYTES = 1 << 21  # receive buffer asked for each UDP socket  # first and longest wait between TCP reconnects
 
 
 class ProxyError(Exception):
@@ -116,6 +118,11 @@ class _UdpEndpoint(_Endpoint, asyncio.DatagramProtocol):
             tr, _ = await loop.create_datagram_endpoint(lambda: self, local_addr=local)
         except OSError as exc:
             raise ProxyOpenError(f"{self.side} side: cannot bind UDP {local[0]}:{local[1]} for {self.url}: {exc}") from exc
+        sock = tr.get_extra_info("socket")
+        if sock is not None:
+            # Room for bursts while the event loop is busy elsewhere (capped by net.core.rmem_max).
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_BUFFER_BYTES)
         self._tr = tr
 
     # asyncio protocol

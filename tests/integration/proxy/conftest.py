@@ -56,6 +56,9 @@ class Client(asyncio.DatagramProtocol):
 
     def connection_made(self, transport: Any) -> None:
         self.transport = transport
+        # a big receive buffer, so a busy machine stalling this loop does not lose frames here
+        with contextlib.suppress(OSError):
+            transport.get_extra_info("socket").setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
         for m in self.mav.parse_buffer(data) or []:

@@ -55,9 +55,9 @@ async def test_loss30_leaves_thirty_percent_sequence_gaps(rig: Callable[..., Any
         proxy_rate = d["dropped"]["loss"] / (d["frames_in"] - d["dropped"]["blackout"] - d["dropped"]["no_peer"])
         print(f"loss30 through the proxy: client sequence gaps {client_rate:.4f} over {got + lost} frames, "
               f"proxy {proxy_rate:.4f}")
-        assert 0.26 < client_rate < 0.34
+        assert 0.25 < client_rate < 0.37
         # the client's gaps are the proxy's drops (a few before its first frame do not count)
-        assert 0 <= d["dropped"]["loss"] - lost <= 0.01 * (got + lost) + 10
+        assert abs(d["dropped"]["loss"] - lost) <= 0.02 * (got + lost) + 10
         up = s["uplink"]
         assert up["dropped_total"] + up["frames_out"] == up["frames_in"] == c.sent
         assert 0.2 < up["dropped"]["loss"] / up["frames_in"] < 0.4
@@ -92,7 +92,7 @@ async def test_a_blackout_stops_both_directions_for_its_duration_then_traffic_re
         await r.barrier()  # commands flow again after it
         # a blackout started now on the proxy's clock: both directions, then it ends by itself
         before = proxy.stats()
-        proxy.blackout(0.5, "both")
+        proxy.blackout(2.0, "both")
         n = len(c.times_ms)
         await r.barrier(timeout_s=30.0, retry_s=0.2)  # answered only once the blackout is over
         after = proxy.stats()

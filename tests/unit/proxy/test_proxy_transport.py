@@ -43,6 +43,26 @@ async def test_udp_both_ways_forwards_the_bytes_untouched(mav_peer: Callable[...
         assert s["peers"]["vehicle"] == f"127.0.0.1:{vehicle.address[1]}"
 
 
+async def test_frames_the_transport_cannot_deliver_are_not_counted_as_corrupted_or_duplicated(
+        mav_peer: Callable[..., Any]) -> None:
+    vehicle, app = await mav_peer(1, 1), await mav_peer()
+    prof = {"downlink": {"corrupt": 1.0, "duplicate": 1.0}}
+    async with FaultProxy("udpin:127.0.0.1:0", "udpin:127.0.0.1:0", prof, stats_interval_s=0) as proxy:
+        vehicle.remote = ("127.0.0.1", _port(proxy.vehicle_side_url))
+        app.remote = ("127.0.0.1", _port(proxy.app_url))
+        vehicle.send(vehicle.mav.heartbeat_encode(13, 12, 1, 0, 3))  # the app is not known yet
+        await proxy.wait_vehicle(5.0)
+        s = proxy.stats()["downlink"]
+        assert (s["dropped"]["no_peer"], s["corrupted"], s["corrupted_bits"], s["duplicated"]) == (1, 0, 0, 0)
+        app.send(app.mav.heartbeat_encode(6, 8, 0, 0, 4))
+        await proxy.wait_app(5.0)
+        vehicle.send(vehicle.mav.heartbeat_encode(13, 12, 1, 0, 3))
+        await app.wait_until(lambda: app.bad == 2, what="the corrupted frame and its copy")
+        s = proxy.stats()["downlink"]
+        assert (s["corrupted"], s["duplicated"], s["frames_out"]) == (1, 1, 2)
+        assert s["frames_in"] == s["frames_out"] - s["duplicated"] + s["dropped_total"]
+
+
 async def test_a_stranger_sending_garbage_does_not_steal_the_link(mav_peer: Callable[..., Any]) -> None:
     vehicle, app, stranger = await mav_peer(1, 1), await mav_peer(), await mav_peer(66, 1)
     async with FaultProxy("udpin:127.0.0.1:0", "udpin:127.0.0.1:0", "clean", stats_interval_s=0) as proxy:
