@@ -177,6 +177,8 @@ async def _fly_with_sitl(args: argparse.Namespace, mission: Any, summary: dict[s
                        "autopilot": autopilot}
     try:
         extra = list(args.sitl_arg)
+        if args.signing_key is not None and "--signing-key" not in extra:
+            extra += ["--signing-key", args.signing_key]  # the SITL signs with the same key
         if lockstep and not any(a.startswith("--idle-s") for a in extra):
             # A CPU stall longer than the SITL's idle time (0.5 s by default) would let it
             # free-run mid-flight and break the one-target-per-state pairing; 2 s rides out

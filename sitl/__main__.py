@@ -64,6 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="extra delay of the offboard attitude path (s; default from the config, 0.1)")
     p.add_argument("--duration-s", type=float, default=None,
                    help="exit after this much simulated time (s)")
+    p.add_argument("--signing-key", metavar="FILE", default=None,
+                   help="MAVLink 2 signing: FILE holds a passphrase, its SHA-256 is the key (MAVProxy's "
+                        "'signing setup'); everything sent is signed, and unsigned or wrongly signed "
+                        "messages from any peer are dropped and counted, never acted on")
     p.add_argument("--exit-with-parent", action="store_true",
                    help="exit when the process that started this one goes away (launchers use it, "
                         "so a killed test or app never leaves a SITL running)")
@@ -90,11 +94,21 @@ async def _serve(args: argparse.Namespace) -> int:
     from sitl.mavlink_face import LinkError
     from sitl.server import SitlOptions, SitlServer
 
+    key = None
+    if args.signing_key is not None:
+        from hexdob_gcs.link.signing import SigningKeyError, load_signing_key
+
+        try:
+            key = load_signing_key(args.signing_key)
+        except SigningKeyError as exc:
+            print(f"hexdob-sitl: {exc}", file=sys.stderr)
+            return 2
     opts = SitlOptions(
         api=args.api, gcs=None if args.gcs.lower() == "none" else args.gcs, wind=args.wind,
         seed=args.seed, speed=args.speed, lockstep=args.lockstep,
         lockstep_period_s=args.lockstep_period_s, idle_s=args.idle_s, autopilot=args.autopilot,
-        config=args.config, attitude_delay_s=args.attitude_delay_s, duration_s=args.duration_s)
+        config=args.config, attitude_delay_s=args.attitude_delay_s, duration_s=args.duration_s,
+        signing_key=key)
     try:
         server = SitlServer(opts)
         info = await server.start()

@@ -116,6 +116,7 @@ class SitlOptions:
     config: str | None = None
     attitude_delay_s: float | None = None
     duration_s: float | None = None
+    signing_key: bytes | None = None  # MAVLink 2 signing on every link (32 bytes)
 
 
 class _Link:
@@ -240,12 +241,12 @@ class SitlServer:
         api_url = parse_url(self.opts.api, "--api")
         gcs_url = None if self.opts.gcs in (None, "", "none") else parse_url(str(self.opts.gcs), "--gcs")
         rates = {n: (r if self.face == "px4" else 0.0) for n, (_, r) in STREAMS.items()}
-        api = await open_udp_link("api", api_url, "--api", self._on_message)
+        api = await open_udp_link("api", api_url, "--api", self._on_message, self.opts.signing_key)
         self.api = _Link(api, rates)
         self._links.append(self.api)
         if gcs_url is not None:
             try:
-                gcs = await open_udp_link("gcs", gcs_url, "--gcs", self._on_message)
+                gcs = await open_udp_link("gcs", gcs_url, "--gcs", self._on_message, self.opts.signing_key)
             except LinkError:
                 api.close()
                 raise
@@ -347,6 +348,8 @@ class SitlServer:
             cs, ls = link.udp.codec.stats, link.udp.stats
             out[f"{link.name}_rx_messages"] = cs.rx_messages
             out[f"{link.name}_rx_bad"] = cs.rx_bad
+            out[f"{link.name}_rx_unsigned"] = cs.rx_unsigned
+            out[f"{link.name}_rx_bad_signature"] = cs.rx_bad_signature
             out[f"{link.name}_tx_messages"] = cs.tx_messages
             out[f"{link.name}_tx_errors"] = ls.tx_errors
         if self.ignored_messages:
