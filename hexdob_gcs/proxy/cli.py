@@ -111,13 +111,17 @@ def format_stats(stats: dict[str, Any]) -> str:
     for reason in up["dropped"]:
         if up["dropped"][reason] or down["dropped"][reason]:
             lines.append(f"{'  dropped, ' + reason:<26}{up['dropped'][reason]:>12}{down['dropped'][reason]:>12}")
+    def cell(v: Any) -> str:
+        return f"{v:>12.2f}" if isinstance(v, float) else f"{v:>12}"
+
     for label, key in [("duplicated", "duplicated"), ("held back (reorder)", "reorder_held"),
                        ("reordered (overtaking)", "reordered"), ("corrupted", "corrupted"),
                        ("corrupted bits", "corrupted_bits"), ("delayed", "delayed"),
                        ("delay p50, ms", "delay_p50_ms"), ("delay p99, ms", "delay_p99_ms"),
                        ("unknown-id frames in", "unknown_frames_in"), ("signed frames in", "signed_frames_in"),
-                       ("garbage bytes in", "garbage_bytes_in"), ("bad-CRC candidates in", "bad_crc_in")]:
-        lines.append(f"{label:<26}{up[key]:>12}{down[key]:>12}")
+                       ("garbage bytes in", "garbage_bytes_in"), ("bad-CRC candidates in", "bad_crc_in"),
+                       ("queued at exit", "queued")]:
+        lines.append(f"{label:<26}{cell(up[key])}{cell(down[key])}")
     if stats.get("vehicle_time_s") is not None:
         lines.append(f"vehicle clock: {stats['vehicle_time_s']:.3f} s since the first time_boot_ms")
     if stats.get("internal_errors"):

@@ -403,7 +403,7 @@ class FaultProxy:
             await stack.__aexit__(*_group_exit_args(type(exc), exc, exc.__traceback__))
             raise
         self._stack = stack
-        log.info("proxy up: profile %s (seed %s); app connects to %s; vehicle side %s",
+        log.debug("proxy up: profile %s (seed %s); app connects to %s; vehicle side %s",
                  self.profile.name, self.seed, self.app_url, self.vehicle_side_url)
         return self
 
