@@ -12,6 +12,7 @@
    process's CPU time comes from ``/proc/PID/stat``.
 3. **latency**: one frame at a time (send, wait for it), sender → receiver directly and
    through the proxy; the added latency is the difference of the two distributions.
+4. **paced**: the proxy's CPU share at a steady 250 and 1000 frames/s (telemetry rates).
 
 Numbers depend on the machine and its load: compare ratios, run it on a quiet machine.
 """
@@ -176,6 +177,37 @@ def bench_throughput(n: int, window: int) -> dict[str, Any]:
             "proxy_frames_out": stats.get("downlink", {}).get("frames_out")}
 
 
+def bench_paced(rate_hz: float, duration_s: float) -> dict[str, Any]:
+    """CPU of the proxy at a steady telemetry-like rate (frames/s), clean profile."""
+    frames = _frames(256)
+    px = _ProxyProcess("clean")
+    veh, app = _sockets(px.vehicle_port, px.app_port)
+    try:
+        _introduce(veh, app)
+        app.setblocking(False)
+        n = int(rate_hz * duration_s)
+        cpu0, t0 = px.cpu_s(), time.perf_counter()
+        got = 0
+        for i in range(n):
+            veh.send(frames[i % len(frames)])
+            while True:
+                try:
+                    app.recv(65536)
+                    got += 1
+                except BlockingIOError:
+                    break
+            delay = t0 + (i + 1) / rate_hz - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)  # pacing the load, not synchronisation
+        dt, cpu = time.perf_counter() - t0, px.cpu_s() - cpu0
+    finally:
+        veh.close()
+        app.close()
+        px.stop()
+    return {"rate_hz": rate_hz, "frames": n, "wall_s": dt, "proxy_cpu_share": cpu / dt,
+            "cpu_us_per_frame": cpu / n * 1e6, "received": got}
+
+
 def _one_way(veh: socket.socket, app: socket.socket, frames: list[bytes], n: int) -> np.ndarray:
     lat = np.empty(n)
     for i in range(n):
@@ -224,11 +256,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--frames", type=int, default=50000, help="frames for the core and throughput runs")
     p.add_argument("--latency-samples", type=int, default=5000)
     p.add_argument("--window", type=int, default=32, help="datagrams in flight in the throughput run")
+    p.add_argument("--paced-s", type=float, default=5.0,
+                   help="seconds of steady 250 and 1000 frames/s traffic for the CPU figure (0 = skip)")
     p.add_argument("--json", metavar="PATH", help="write the results here")
     args = p.parse_args(argv)
     core = bench_core(args.frames, ["clean", "loss30", "loss30-jitter", "bursty", "corrupt"])
     thr = bench_throughput(args.frames, args.window)
     lat = bench_latency(args.latency_samples)
+    paced = [bench_paced(r, args.paced_s) for r in (250.0, 1000.0)] if args.paced_s > 0 else []
     print("core (no I/O):")
     print(f"  {'profile':<16}{'frames/s':>12}{'us/frame':>10}")
     for r in core:
@@ -241,7 +276,10 @@ def main(argv: list[str] | None = None) -> int:
     for k in ("direct", "proxy"):
         print(f"  {k:<10}{lat[k]['p50_us']:>8.1f}{lat[k]['p99_us']:>8.1f}{lat[k]['max_us']:>9.1f}")
     print(f"  added by the proxy: p50 {lat['added_p50_us']:.1f} us, p99 {lat['added_p99_us']:.1f} us")
-    doc = {"core": core, "throughput": thr, "latency": lat, "cpu_count": os.cpu_count()}
+    for r in paced:
+        print(f"steady {r['rate_hz']:.0f} frames/s for {r['wall_s']:.1f} s: proxy CPU "
+              f"{r['proxy_cpu_share'] * 100:.1f} % of a core ({r['cpu_us_per_frame']:.1f} us/frame)")
+    doc = {"core": core, "throughput": thr, "latency": lat, "paced": paced, "cpu_count": os.cpu_count()}
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(doc, indent=2))
