@@ -183,6 +183,8 @@ async def test_clear_errors_for_bad_urls_busy_ports_and_no_server() -> None:
         FaultProxy("udpin:127.0.0.1:0", "/dev/ttyUSB0,57600")
     with pytest.raises(ProxyUrlError, match="--listen.*accepted forms"):
         FaultProxy("bogus:1:2", "udpin:127.0.0.1:0")
+    both = FaultProxy("udpin://127.0.0.1:0", "tcp://127.0.0.1:5760")  # MAVSDK spellings too
+    assert (str(both.listen.transport.value), both.vehicle.port) == ("udpin", 5760)
     with pytest.raises(ProxyError, match="not running"):
         FaultProxy("udpin:127.0.0.1:0", "udpin:127.0.0.1:0").stats()
     busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
