@@ -289,19 +289,17 @@ def _fields_of(ns: str) -> type:
 
 def _leaves(cls: type, table: Mapping[str, Any], path: str) -> list[tuple[str, Any]]:
     """(dotted key below the namespace, value) of every leaf, checking the keys exist."""
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}  # type: ignore[arg-type]
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     out: list[tuple[str, Any]] = []
     for key, value in table.items():
         if key not in fields:
             raise ConfigError(f"{path}.{key}", f"unknown key; allowed keys here are: {', '.join(sorted(fields))}")
-        sub = fields[key].type
         sub_cls = _resolve_type(cls, key)
         if dataclasses.is_dataclass(sub_cls) and isinstance(sub_cls, type):
             if not isinstance(value, Mapping):
                 raise ConfigError(f"{path}.{key}", f"expected a table of {sub_cls.__name__} keys, got {value!r}")
             out += [(f"{key}.{k}", v) for k, v in _leaves(sub_cls, value, f"{path}.{key}")]
         else:
-            del sub
             out.append((key, value))
     return out
 
@@ -320,7 +318,7 @@ def _check_value(ns: str, rel: str, value: Any, path: str, base: Mapping[str, An
     if ns == "controller":
         d["q_tau_override"] = True
     try:
-        obj = from_dict(cls, d, ns)
+        obj: Any = from_dict(cls, d, ns)
     except ConfigError as exc:
         raise ConfigError(path, str(exc).split(": ", 1)[-1] + f" ({exc.key_path})") from None
     for part in rel.split("."):
@@ -491,10 +489,8 @@ def spec_from_dict(raw: Mapping[str, Any], *, base_dir: Path | None = None, sour
     tune = raw.get("tune", {})
     if not isinstance(tune, Mapping):
         raise ConfigError("tune", "expected a table")
-    sp = SweepSpec(sec, grid, rnd, int(samples or 0), int(rseed), base_ctrl, base_vehicle, base_plant,
-                   fixed, seeds, source, dict(tune))
-    sp.flights_checked = True  # type: ignore[attr-defined]
-    return sp
+    return SweepSpec(sec, grid, rnd, int(samples or 0), int(rseed), base_ctrl, base_vehicle, base_plant,
+                     fixed, seeds, source, dict(tune))
 
 
 def describe(spec: SweepSpec) -> str:
