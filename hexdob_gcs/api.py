@@ -489,6 +489,25 @@ class Vehicle:
         """A figure-8: ``size_m`` north either side, half of it east, one lap per ``period_s``."""
         return await self.path("figure8", size_m=size_m, period_s=period_s, laps=laps)
 
+    async def excite(self, spec: Any = None, *, on_event: Callable[[str, int], None] | None = None,
+                     **fields: Any) -> StepStats:
+        """Roll/pitch doublets (3-2-1-1s, steps, chirps) around the point held now, to
+        identify the attitude loop (:func:`hexdob_gcs.excite.excite`).
+
+        ``spec`` is a :class:`hexdob_gcs.mission.ExciteSpec` (or an identify step), or
+        give its fields (``amplitude_deg=3.0, axes="roll"``). Raises
+        :class:`hexdob_gcs.excite.ExcitationAborted` when the vehicle drifts more than
+        ``abort_drift_m`` (it holds the point again).
+        """
+        from hexdob_gcs import excite
+        from hexdob_gcs.mission import ExciteSpec
+
+        if spec is None:
+            spec = ExciteSpec(**fields)
+        elif fields:
+            raise ValueError("give either spec or its fields, not both")
+        return await excite.excite(self, spec.excite_only(), on_event=on_event)
+
     async def land(self, *, descent_speed_m_s: float = 0.5, disarm: bool = True,
                    timeout_s: float = 60.0) -> StepStats:
         """Descend at ``descent_speed_m_s`` to the ground, then disarm (see the module doc).
@@ -617,6 +636,7 @@ async def connect(
     connect_timeout_s: float = 10.0,
     system_id: int | None = None,
     vehicle_params: bool = True,
+    watchdog_stop_s: float | None = None,
     link_options: dict[str, Any] | None = None,
     link: VehicleLink | None = None,
 ) -> AsyncIterator[Vehicle]:
@@ -648,6 +668,9 @@ async def connect(
         (ATC_ANGLE_MAX, MPC_TILTMAX_AIR) after connecting: the hover is used unless the
         vehicle config fixes ``hover_thrust_norm``; the vehicle's tilt limit caps the
         commanded one.
+    watchdog_stop_s
+        Telemetry age (s) at which the loop stops its stream; default: the vehicle's own
+        offboard-loss timeout (:func:`watchdog_stop_for`).
     link
         An already created (not opened) link to use instead of ``open_link(url, ...)``.
     """
@@ -683,6 +706,7 @@ async def connect(
                 tlog=writer,
                 tilt_max_deg=ctl.tilt_max_deg,
                 thrust_max=ctl_cfg.thrust_max_norm,
+                watchdog_stop_s=watchdog_stop_s if watchdog_stop_s is not None else watchdog_stop_for(own, 0.3),
             )
             if writer is not None and not _has_packet_tap(the_link):
                 removers.append(loop.add_sample_listener(_fallback_logger(writer)))
@@ -712,10 +736,12 @@ async def connect(
 
 @dataclass(frozen=True)
 class VehicleLimits:
-    """What the vehicle says of itself: hover thrust (normalized) and tilt limit (deg)."""
+    """What the vehicle says of itself: hover thrust (normalized), tilt limit (deg), and how
+    long it keeps flying a stale offboard target before its own failsafe acts (s)."""
 
     hover_thrust_norm: float | None = None
     tilt_max_deg: float | None = None
+    offboard_loss_s: float | None = None
 
 
 async def read_vehicle_limits(link: VehicleLink, timeout_s: float = 1.5) -> VehicleLimits:
@@ -738,6 +764,10 @@ async def read_vehicle_limits(link: VehicleLink, timeout_s: float = 1.5) -> Vehi
 
     hover = await read(names.hover_thrust)
     tilt = await read(names.tilt_max_deg)
+    loss = await read(names.offboard_loss_s)
+    if loss is not None and not 0.1 <= loss <= 60.0:
+        log.warning("ignoring the vehicle's %s = %g (not a timeout in seconds)", names.offboard_loss_s, loss)
+        loss = None
     if tilt is None and link.autopilot is Autopilot.ARDUPILOT:
         cdeg = await read("ANGLE_MAX")
         tilt = cdeg / 100.0 if cdeg is not None else None
@@ -747,7 +777,24 @@ async def read_vehicle_limits(link: VehicleLink, timeout_s: float = 1.5) -> Vehi
     if tilt is not None and not 5.0 <= tilt <= 89.0:
         log.warning("ignoring the vehicle's %s = %g (not a tilt limit in degrees)", names.tilt_max_deg, tilt)
         tilt = None
-    return VehicleLimits(hover, tilt)
+    return VehicleLimits(hover, tilt, loss)
+
+
+#: The app's watchdog stop (s) follows the vehicle's own offboard-loss timeout within these.
+WATCHDOG_STOP_RANGE_S = (1.0, 5.0)
+
+
+def watchdog_stop_for(own: VehicleLimits, hold_s: float) -> float:
+    """When the app stops its stream after losing telemetry (s).
+
+    As long as the vehicle's own failsafe waits (PX4 COM_OF_LOSS_T, ArduPilot
+    GUID_TIMEOUT), within :data:`WATCHDOG_STOP_RANGE_S`: a shorter outage is ridden out
+    with the level hold and the flight resumes; a longer one leaves the vehicle to its
+    own failsafe at about the time it would take over anyway. Unknown: 1 s.
+    """
+    lo, hi = WATCHDOG_STOP_RANGE_S
+    stop = own.offboard_loss_s if own.offboard_loss_s is not None else lo
+    return max(hold_s + 0.2, min(hi, max(lo, stop)))
 
 
 def _has_packet_tap(link: VehicleLink) -> bool:
@@ -811,6 +858,10 @@ async def run_mission(vehicle: Vehicle, mission: Any,
                 st = await vehicle.path(step.shape, size_m=step.size_m, period_s=step.period_s, laps=step.laps)
             elif isinstance(step, m.LandStep):
                 st = await vehicle.land(descent_speed_m_s=climb, disarm=step.disarm, timeout_s=step.timeout_s)
+            elif isinstance(step, m.IdentifyStep):
+                from hexdob_gcs import autoid
+
+                st = await autoid.run_step(vehicle, step)
             else:  # pragma: no cover - parse_mission only builds the types above
                 raise TypeError(f"unknown step {step!r}")
         except FlightAborted as exc:

@@ -110,7 +110,7 @@ CLOCKS = ("auto", "telemetry", "vehicle", "lockstep", "monotonic")
 LOCKSTEP_LOST_S = 2.0
 #: Lockstep with the echo protocol: wall time without a new state after which the last
 #: target is sent again (s). Safe at any value: a stale echo never steps the plant.
-LOCKSTEP_RESEND_S = 0.1
+LOCKSTEP_RESEND_S = 0.02
 #: How long the auto clock waits for AUTOPILOT_VERSION before treating the vehicle as real (s).
 VEHICLE_INFO_WAIT_S = 3.0
 #: Telemetry clock: states per rate estimate, and the relative change that re-discretises.

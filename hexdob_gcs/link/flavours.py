@@ -248,11 +248,12 @@ class VehicleParamNames:
 
     hover_thrust: str
     tilt_max_deg: str
+    offboard_loss_s: str  # how long the vehicle keeps flying stale targets before its failsafe
 
 
 VEHICLE_PARAMS: dict[Autopilot, VehicleParamNames] = {
-    Autopilot.PX4: VehicleParamNames("MPC_THR_HOVER", "MPC_TILTMAX_AIR"),
-    Autopilot.ARDUPILOT: VehicleParamNames("MOT_THST_HOVER", "ATC_ANGLE_MAX"),
+    Autopilot.PX4: VehicleParamNames("MPC_THR_HOVER", "MPC_TILTMAX_AIR", "COM_OF_LOSS_T"),
+    Autopilot.ARDUPILOT: VehicleParamNames("MOT_THST_HOVER", "ATC_ANGLE_MAX", "GUID_TIMEOUT"),
 }
 
 GUID_OPTIONS_THRUST_BIT = 8  # bit 3: SET_ATTITUDE_TARGET thrust is normalized thrust

@@ -62,6 +62,12 @@ CONNECTED_TIMEOUT_S = 3.0
 IMU_GRACE_S = 0.5  # vehicle time to wait for a first HIGHRES_IMU before going without
 # A vehicle time stamp this large is an epoch time, not time since boot: do not mix it.
 _MAX_BOOT_TIME_S = 1.0e8
+# What no real multirotor reports: a message beyond these is dropped and counted as
+# malformed (the fuzz test's "valid but absurd" frames), never handed to the controller.
+PLAUSIBLE_POSITION_M = 1.0e6
+PLAUSIBLE_SPEED_M_S = 500.0
+PLAUSIBLE_RATE_RAD_S = 100.0
+PLAUSIBLE_SPECIFIC_FORCE_M_S2 = 2000.0
 # States kept for a loop that wakes up after several arrived in one burst.
 RECENT_STATES = 32
 # The vehicle's clock going back by more than this (s) means it rebooted.
@@ -278,7 +284,8 @@ class TelemetryHub:
     def _on_local_position(self, msg: Any, now: float) -> None:
         pos = (float(msg.x), float(msg.y), float(msg.z))
         vel = (float(msg.vx), float(msg.vy), float(msg.vz))
-        _require_finite("position/velocity", (*pos, *vel))
+        _require_finite("position", pos, PLAUSIBLE_POSITION_M)
+        _require_finite("velocity", vel, PLAUSIBLE_SPEED_M_S)
         t_s = float(msg.time_boot_ms) / 1000.0
         if self._pos is not None and t_s < self._pos[0] - REBOOT_BACKSTEP_S:
             self._on_reboot(self._pos[0], t_s, now)
@@ -290,7 +297,8 @@ class TelemetryHub:
         self._have_quat_msg = True
         q = (float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4))
         qn = frames.quat_normalize(q)  # ValueError for a zero/non-finite quaternion: counted as bad
-        _require_finite("body rates", (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)))
+        _require_finite("body rates", (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)),
+                        PLAUSIBLE_RATE_RAD_S)
         self._att = (
             float(msg.time_boot_ms) / 1000.0,
             (float(qn[0]), float(qn[1]), float(qn[2]), float(qn[3])),
@@ -302,8 +310,9 @@ class TelemetryHub:
     def _on_attitude(self, msg: Any, now: float) -> None:
         if self._have_quat_msg:
             return  # the quaternion is the better source of the same thing
-        _require_finite("attitude", (float(msg.roll), float(msg.pitch), float(msg.yaw),
-                                     float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)))
+        _require_finite("attitude", (float(msg.roll), float(msg.pitch), float(msg.yaw)), 7.0)
+        _require_finite("body rates", (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)),
+                        PLAUSIBLE_RATE_RAD_S)
         q = frames.quat_from_euler(float(msg.roll), float(msg.pitch), float(msg.yaw))
         self._att = (
             float(msg.time_boot_ms) / 1000.0,
@@ -315,8 +324,7 @@ class TelemetryHub:
 
     def _on_highres_imu(self, msg: Any, now: float) -> None:
         f = (float(msg.xacc), float(msg.yacc), float(msg.zacc))
-        if not all(math.isfinite(v) for v in f):
-            raise ValueError("non-finite specific force")
+        _require_finite("specific force", f, PLAUSIBLE_SPECIFIC_FORCE_M_S2)
         self._imu = (float(msg.time_usec) / 1e6, f)
         self._fresh["imu"] = True
         self._maybe_publish(now)
@@ -641,9 +649,12 @@ def encode_param(value: float, param_type: int, bytewise: bool) -> float:
     return float(value)
 
 
-def _require_finite(what: str, values: tuple[float, ...]) -> None:
+def _require_finite(what: str, values: tuple[float, ...], limit: float = math.inf) -> None:
+    """Finite, and within ``limit`` in magnitude: anything else is not a real vehicle's."""
     if not all(math.isfinite(v) for v in values):
         raise ValueError(f"non-finite {what}: {values}")
+    if any(abs(v) > limit for v in values):
+        raise ValueError(f"implausible {what} (beyond ±{limit:g}): {values}")
 
 
 _HANDLERS: dict[str, Callable[[TelemetryHub, Any, float], None]] = {

@@ -60,6 +60,8 @@ MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_ACTIVE = 4
 ATTITUDE_TARGET_IGNORE_BODY_RATES = 0b111
 
+TCP_RECONNECT_S = 0.5  # first reconnect attempt after a TCP vehicle closed the connection
+TCP_RECONNECT_MAX_S = 4.0
 COMMAND_RETRY_S = 0.5  # as MAVSDK: 0.5 s per try, 4 tries
 COMMAND_TRIES = 4
 IN_PROGRESS_WAIT_S = 10.0
@@ -147,11 +149,20 @@ class _UdpTransport(_Transport):
 
 
 class _TcpTransport(_Transport):
+    """TCP client (``tcp:H:P``, e.g. ArduPilot's SERIAL ports) or server (``tcpin:``).
+
+    A client whose peer closes the connection (the vehicle rebooted, a SITL restarted)
+    reconnects by itself with exponential backoff (:data:`TCP_RECONNECT_S` doubling up to
+    :data:`TCP_RECONNECT_MAX_S`) until the link is closed; ``reconnects`` counts it.
+    """
+
     def __init__(self, url: LinkUrl, on_bytes: Callable[[bytes], None]) -> None:
         super().__init__(url, on_bytes)
         self._writer: asyncio.StreamWriter | None = None
         self._reader_task: asyncio.Task[None] | None = None
         self._server: asyncio.Server | None = None
+        self._closing = False
+        self.reconnects = 0
 
     async def open(self) -> None:
         if self.url.transport is Transport.TCP_IN:
@@ -180,18 +191,43 @@ class _TcpTransport(_Transport):
 
     async def _read(self, reader: asyncio.StreamReader) -> None:
         while True:
-            data = await reader.read(65536)
-            if not data:
-                log.warning("tcp peer on %s closed the connection", self.url)
-                self._writer = None
+            try:
+                data = await reader.read(65536)
+            except OSError:  # connection reset
+                data = b""
+            if data:
+                self.on_bytes(data)
+                continue
+            log.warning("tcp peer on %s closed the connection", self.url)
+            self._writer = None
+            if self.url.transport is Transport.TCP_IN or self._closing:
                 return
-            self.on_bytes(data)
+            reader = await self._reconnect()
+
+    async def _reconnect(self) -> asyncio.StreamReader:
+        """Connect again, backing off; returns the new reader (sets the writer)."""
+        wait_s = TCP_RECONNECT_S
+        while True:
+            await asyncio.sleep(wait_s)
+            try:
+                reader, writer = await asyncio.wait_for(
+                    asyncio.open_connection(self.url.host, self.url.port), timeout=5.0)
+            except (OSError, TimeoutError) as exc:
+                log.info("tcp %s: reconnect failed (%s); next try in %.1f s", self.url, exc or "timeout",
+                         min(2 * wait_s, TCP_RECONNECT_MAX_S))
+                wait_s = min(2 * wait_s, TCP_RECONNECT_MAX_S)
+                continue
+            self.reconnects += 1
+            self._writer = writer
+            log.warning("tcp %s: reconnected (%d)", self.url, self.reconnects)
+            return reader
 
     def send(self, data: bytes) -> None:
         if self._writer is not None and not self._writer.is_closing():
             self._writer.write(data)
 
     async def close(self) -> None:
+        self._closing = True
         if self._reader_task is not None:
             self._reader_task.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):
@@ -343,6 +379,7 @@ class PymavlinkLink(VehicleLink):
         self._boot_mono = time.monotonic()
         self._opened = False
         self._greeted = False
+        self._reboots_seen = 0
         self._streams = StreamKeeper(self.hub, self._request_interval, lambda: stream_rate_hz, stream_check_s)
 
     # -- plumbing ------------------------------------------------------------------
@@ -404,6 +441,11 @@ class PymavlinkLink(VehicleLink):
             self._greeted = True
             self._send_heartbeat()
             self._tasks.append(asyncio.create_task(self._identify(), name="identify"))
+        if hub.reboots != self._reboots_seen:
+            # a rebooted vehicle forgot who asked for what: who it is, again (the stream
+            # keeper asks for the streams again once it sees them missing)
+            self._reboots_seen = hub.reboots
+            self._tasks.append(asyncio.create_task(self._request_info(), name="identify-again"))
 
     def _emit_packet(self, direction: str, data: bytes) -> None:
         for cb in list(self._packet_listeners):
@@ -433,12 +475,16 @@ class PymavlinkLink(VehicleLink):
             next_t += period
             await asyncio.sleep(max(0.0, next_t - loop.time()))
 
-    async def _identify(self) -> None:
-        """AUTOPILOT_VERSION (REQUEST_MESSAGE 148), then ArduPilot's streams if needed."""
+    async def _request_info(self) -> None:
+        """AUTOPILOT_VERSION (REQUEST_MESSAGE 148), up to three tries."""
         for _ in range(3):
             self._send_command_long(MAV_CMD_REQUEST_MESSAGE, (148.0,))
             if await self.hub.wait_info(1.0) is not None:
-                break
+                return
+
+    async def _identify(self) -> None:
+        """AUTOPILOT_VERSION, then ArduPilot's streams if needed."""
+        await self._request_info()
         info = self.hub.info
         if info is not None:
             log.info("vehicle %d: vendor 0x%04x product 0x%04x, software %s%s", info.system_id,
