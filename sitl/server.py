@@ -650,6 +650,10 @@ class SitlServer:
             return ACCEPTED
         name = STREAM_BY_ID.get(mid)
         if name is None:
+            if self.face == "ardupilot":
+                # as ArduCopter 4.8: DENIED, and it says so every time it is asked
+                self._statustext(6, f"No ap_message for mavlink id ({mid})")
+                return DENIED
             return UNSUPPORTED
         if interval_us < 0:
             link.interval_s[name] = 0.0
@@ -671,7 +675,8 @@ class SitlServer:
             self._send_stream(link, STREAM_BY_ID[mid])
 
     def _autopilot_version(self, link: _Link) -> MavMessage:
-        caps = CAPABILITIES | (CAP_BYTEWISE if self.face == "px4" else CAP_C_CAST)
+        # ArduCopter 4.8 sets both parameter-encoding bits (and casts); PX4 only BYTEWISE
+        caps = CAPABILITIES | (CAP_BYTEWISE if self.face == "px4" else CAP_BYTEWISE | CAP_C_CAST)
         version = (1 << 24) | (15 << 16) | (0 << 8) | 255 if self.face == "px4" else \
             (4 << 24) | (6 << 16) | (0 << 8) | 255
         return link.udp.codec.builder.autopilot_version_encode(
