@@ -41,8 +41,10 @@ TABLE_DELAYS_S = (0.05, 0.10, 0.20)
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of the ``analyze`` subcommand."""
-    parser.add_argument("--config", help="controller TOML (defaults: configs/controller.toml); "
-                        "supplies delay_s, q_a0, q_a1, hinf_margin unless given below")
+    parser.add_argument("--config", action="append", default=None,
+                        help="controller TOML (defaults: configs/controller.toml); repeat to layer files "
+                        "(later keys win); supplies delay_s, model_delay_s, the model, q_a0, q_a1, "
+                        "hinf_margin unless given below")
     parser.add_argument("--delay-s", type=float, default=None,
                         help="extra inner-loop delay Td (s); default 0.1 or the config's delay_s")
     parser.add_argument("--tau-s", type=float, action="append", default=None,
@@ -92,20 +94,21 @@ def _positive(name: str, v: float) -> float:
 
 
 def full_loop_models(vehicle: VehicleConfig, ctrl: ControllerConfig
-                     ) -> tuple[TransferFunction, TransferFunction]:
-    """Λn and the outer-loop O(s) = C(s)/s² of the configured controller."""
+                     ) -> tuple[TransferFunction, TransferFunction, float]:
+    """Λn, the outer-loop O(s) = C(s)/s² and the delay the DOB models (s), as configured."""
     outer = outer_loop_tf(ctrl.mpc_xy_p, ctrl.mpc_xy_vel_p, ctrl.mpc_xy_vel_i,
                           ctrl.mpc_xy_vel_d, ctrl.vel_deriv_lpf_hz)
-    return nominal_from_config(vehicle, ctrl).tf, outer
+    return nominal_from_config(vehicle, ctrl).tf, outer, ctrl.model_delay_s
 
 
 def analyze(delay_s: float, taus_s: list[float], q_a0: float, q_a1: float,
-            margin: float, full_loop: tuple[TransferFunction, TransferFunction] | None = None
+            margin: float, full_loop: tuple[TransferFunction, TransferFunction, float] | None = None
             ) -> dict[str, Any]:
     """The analysis as a plain dict (the ``--json`` object).
 
-    With ``full_loop = (Λn, O)`` it adds ``full_loop``: ‖Δ·T‖∞ with the outer position
-    loop closed (see :func:`~hexdob_gcs.control.stability.hinf_delay_full_loop`).
+    With ``full_loop = (Λn, O, Td_model)`` it adds ``full_loop``: ‖Δ·T‖∞ with the outer
+    position loop closed and the delay the DOB models in the loop (see
+    :func:`~hexdob_gcs.control.stability.hinf_delay_full_loop`).
     """
     delays = sorted(set(TABLE_DELAYS_S) | {delay_s})
     tau_min = tau_min_delay(delay_s, q_a0, q_a1)
@@ -128,11 +131,14 @@ def analyze(delay_s: float, taus_s: list[float], q_a0: float, q_a1: float,
                   for d in delays],
     }
     if full_loop is not None:
-        nom, outer = full_loop
+        nom, outer, tm = full_loop
         res["full_loop"] = {
-            "tau_min_s": tau_min_full_loop(delay_s, nom, outer, q_a0, q_a1),
-            "hinf_at_recommended": hinf_delay_full_loop(delay_s, tau_rec, nom, outer, q_a0, q_a1),
-            "hinf": [{"tau_s": t, "norm": hinf_delay_full_loop(delay_s, t, nom, outer, q_a0, q_a1)}
+            "model_delay_s": tm,
+            "tau_min_s": tau_min_full_loop(delay_s, nom, outer, q_a0, q_a1, model_delay_s=tm),
+            "hinf_at_recommended": hinf_delay_full_loop(delay_s, tau_rec, nom, outer, q_a0, q_a1,
+                                                        model_delay_s=tm),
+            "hinf": [{"tau_s": t, "norm": hinf_delay_full_loop(delay_s, t, nom, outer, q_a0, q_a1,
+                                                               model_delay_s=tm)}
                      for t in taus_s],
         }
     return res
