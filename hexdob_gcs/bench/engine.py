@@ -30,8 +30,8 @@ it is read), as over MAVLink.
 
 Where it cannot agree bit for bit with a MAVLink flight: over MAVLink the loop's first
 state is often a free-running one from before the lockstep start, which moves the
-engage moment by a period or two from run to run; the engine engages at the most
-common one (:data:`ENGAGE_FIRST_STATE_LAG_S`). The agreement test
+engage moment by a period from run to run; the engine engages at one of the two
+(:data:`ENGAGE_FIRST_STATE_LAG_S`; ``EngineOptions.engage_lag_s`` picks the other). The agreement test
 (``tests/bench/test_bench_engine_agreement.py``) holds the RMS errors of both paths within 2 %.
 
 No asyncio, no threads, no clock: the result depends only on the spec and its seed.
@@ -63,14 +63,15 @@ __all__ = [
     "fly_inprocess",
 ]
 
-ENGAGE_FIRST_STATE_LAG_S = 0.02
+ENGAGE_FIRST_STATE_LAG_S = 0.01
 """How much earlier than the first lockstep state the engine's "first state" is (s).
 
-Over MAVLink the loop's first sample is usually the last free-running state before the
-lockstep start (the SITL streams at 50 Hz until then), so the engage moment, counted from
-it, falls one or two periods earlier than counted from the first lockstep state; measured
-on the bench, the first engaged state is most often the 300th lockstep state, which this
-lag reproduces."""
+The bench engages ``ENGAGE_AT_S`` after the first state its loop saw. Over MAVLink that
+is the first lockstep state or a free-running one from just before the lockstep start
+(the SITL streams at 50 Hz until then), so the first engaged state is, from run to run,
+the 301st or the 302nd lockstep state (measured against the agreement test's flights);
+the engine takes the earlier. With the same engage moment the two paths fly the same
+flight (positions equal to the float32 bit, see the agreement test)."""
 
 IDLE_THRUST_NORM = 0.0
 """Thrust of the level target streamed while not engaged (the control loop's default)."""
@@ -97,11 +98,14 @@ class EngineOptions:
     the full per-period trace in the result (off: an empty trace, metrics only).
     ``single_tick``: run the SITL's flight logic once per lockstep period instead of every
     4 ms (:meth:`sitl.core.SimCore.advance`; the same flight, faster).
+    ``engage_lag_s``: :data:`ENGAGE_FIRST_STATE_LAG_S`, settable to reproduce one given
+    MAVLink flight's engage moment (a multiple of the 0.01 s period).
     """
 
     shadow: bool = True
     keep_trace: bool = True
     single_tick: bool = True
+    engage_lag_s: float = ENGAGE_FIRST_STATE_LAG_S
 
 
 def _level_target(yaw_rad: float) -> AttitudeTarget:
@@ -254,7 +258,7 @@ def fly_inprocess(spec: RunSpec, *, vehicle_cfg: Any = None, ctrl_cfg: Any = Non
         counters["periods"] += 1
         # -- the bench's engage listener (hexdob_gcs.bench.runs.engage_at)
         if first_t is None:
-            first_t = state.t_s - ENGAGE_FIRST_STATE_LAG_S
+            first_t = state.t_s - opts.engage_lag_s
         if armed_ok and not engaged and not pending and state.t_s - first_t >= ENGAGE_AT_S - 1e-9:
             pending = True
         # -- commands between steps: arm, then OFFBOARD (the bench's _start_offboard)

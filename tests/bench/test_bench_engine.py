@@ -11,13 +11,13 @@ import pytest
 
 from hexdob_gcs.bench.engine import EngineOptions, fly_inprocess
 from hexdob_gcs.bench.runs import RunSpec
-from hexdob_gcs.bench.scenarios import load_scenario
+from hexdob_gcs.bench.scenarios import Scenario, load_scenario
 from sitl.core import SimCore
 from sitl.params import load_plant_config
 from sitl.server import SitlServer
 
 
-def _short(name: str, duration_s: float = 4.0) -> object:
+def _short(name: str, duration_s: float = 4.0) -> Scenario:
     return dataclasses.replace(load_scenario(name).with_duration(duration_s), takeoff_s=3.0, warmup_s=1.0)
 
 
