@@ -649,7 +649,11 @@ class ArduPilotSitl:
 
     async def _verify_boot_params(self) -> None:
         for name, value in self._boot_params().items():
-            got = await self.get_param(name)
+            try:
+                got = await self.get_param(name, timeout_s=1.5, tries=2)
+            except KeyError:
+                raise PeerStartError(f"parameter {name}: ArduPilot has no such parameter (it ignored it in the "
+                                     f"boot defaults file {self.workdir}/hexdob.parm)") from None
             if not _same(got, value):
                 raise PeerStartError(f"parameter {name}: asked {value:g} at boot, ArduPilot has {got:g}")
 
@@ -706,6 +710,7 @@ class ArduPilotSitl:
         self._need_conn()
         self.wind_epoch_boot_s = self.time_boot_s if epoch_boot_s is None else float(epoch_boot_s)
         self._wind_next_s = self.time_boot_s
+        self._wind_sent = None  # a new schedule: send everything, direction in [0, 360) again
         self._wind_active = True
         self._wind_tick()
 

@@ -51,6 +51,7 @@ class MavConn(asyncio.Protocol, asyncio.DatagramProtocol):
         self._transport: asyncio.BaseTransport | None = None
         self._udp_peer: tuple[str, int] | None = None
         self._is_udp = False
+        self._fixed_peer = False
         self.closed = asyncio.Event()
 
     # ------------------------------------------------------------------ open / close
@@ -71,6 +72,35 @@ class MavConn(asyncio.Protocol, asyncio.DatagramProtocol):
         conn._is_udp = True
         await loop.create_datagram_endpoint(lambda: conn, local_addr=(host, port))
         return conn
+
+    @classmethod
+    async def udp_connect(cls, host: str, port: int, *, src_system: int, src_component: int) -> MavConn:
+        """Send to a UDP server (pymavlink's ``udpout``): the peer answers to our ephemeral port."""
+        loop = asyncio.get_running_loop()
+        conn = cls(src_system, src_component)
+        conn._is_udp = True
+        await loop.create_datagram_endpoint(lambda: conn, local_addr=(host, 0))
+        conn._udp_peer = (host, port)
+        conn._fixed_peer = True
+        return conn
+
+    @classmethod
+    async def open_url(cls, url: str, *, src_system: int, src_component: int) -> MavConn:
+        """``tcp:H:P``, ``udpin:H:P`` or ``udpout:H:P`` (pymavlink spellings; ``//`` forms too)."""
+        kind, _, rest = url.replace("://", ":").partition(":")
+        host, _, port_s = rest.rpartition(":")
+        try:
+            port = int(port_s)
+        except ValueError:
+            raise ValueError(f"bad MAVLink URL {url!r}: expected tcp:HOST:PORT, udpin:HOST:PORT or udpout:HOST:PORT") from None
+        host = host or "127.0.0.1"
+        if kind == "tcp":
+            return await cls.tcp(host, port, src_system=src_system, src_component=src_component)
+        if kind == "udpin":
+            return await cls.udp_listen(host, port, src_system=src_system, src_component=src_component)
+        if kind == "udpout":
+            return await cls.udp_connect(host, port, src_system=src_system, src_component=src_component)
+        raise ValueError(f"bad MAVLink URL {url!r}: scheme {kind!r} is not tcp, udpin or udpout")
 
     def close(self) -> None:
         """Close the transport (idempotent); pending waits fail with :class:`MavConnClosed`."""
@@ -101,7 +131,8 @@ class MavConn(asyncio.Protocol, asyncio.DatagramProtocol):
         self._feed(data)
 
     def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
-        self._udp_peer = (str(addr[0]), int(addr[1]))
+        if not self._fixed_peer:
+            self._udp_peer = (str(addr[0]), int(addr[1]))
         self._feed(data)
 
     def error_received(self, exc: Exception) -> None:  # UDP: ICMP port unreachable etc.
