@@ -145,7 +145,10 @@ class PeerGcs:
     async def connect(cls, url: str, target_system: int = 1, *, src_system: int = 255,
                       src_component: int = 190) -> PeerGcs:
         conn = await MavConn.open_url(url, src_system=src_system, src_component=src_component)
-        return cls(conn, target_system)
+        gcs = cls(conn, target_system)
+        if url.startswith("udpout"):  # a UDP server learns our address from our first packet
+            gcs.mav.heartbeat_send(6, 8, 0, 0, 4)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, active
+        return gcs
 
     def _on(self, m: Any) -> None:
         if m.get_srcSystem() != self.target_system:

@@ -131,11 +131,12 @@ async def _observe_wind(ap: ArduPilotSitl, duration_s: float) -> list[tuple[floa
     try:
         assert await gcs.request_interval(MSG_ATTITUDE, 20.0) == 0
         await gcs.wait_time(ap.time_boot_s, 10.0)
+        first = len(gcs.param_log)  # from here on every PARAM_VALUE carries this link's clock
         t_end = gcs.time_boot_s + duration_s
         while gcs.time_boot_s < t_end:
             await gcs.get_param("SIM_WIND_SPD")
             await gcs.wait_time(gcs.time_boot_s + 0.25, 10.0)
-        return [(t, v) for t, n, v in gcs.param_log if n == "SIM_WIND_SPD"]
+        return [(t, v) for t, n, v in gcs.param_log[first:] if n == "SIM_WIND_SPD"]
     finally:
         gcs.close()
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hexdob_gcs.schema import ConfigError
 from sitl.peers.windsched import (
     ArduPilotWindSchedule,
     SimWind,
@@ -136,7 +137,7 @@ def test_composite_parts_add_and_turbulences_add_in_variance(tmp_path: Path) -> 
                  'sigma_m_s = [1.0, 1.0, 0.5]\nlength_m = [50.0, 50.0, 10.0]\n'
                  '[[component]]\ntype = "dryden"\nmean_velocity_ned_m_s = [0.0, 0.0, 0.0]\n'
                  'sigma_m_s = [1.0, 1.0, 0.5]\nlength_m = [50.0, 50.0, 10.0]\n', encoding="utf-8")
-    with pytest.raises(Exception, match="0.1 m/s"):  # the wind module itself needs a Dryden mean
+    with pytest.raises(ConfigError, match="0.1 m/s"):  # the wind module itself needs a Dryden mean
         load_wind(f)
     f.write_text(f.read_text().replace("mean_velocity_ned_m_s = [0.0, 0.0, 0.0]", "mean_velocity_ned_m_s = [0.0, 1.0, 0.0]"))
     w = ArduPilotWindSchedule.load(f).sim_wind(0.0)
