@@ -53,14 +53,18 @@ class SitlProcess:
         More CLI arguments (``["--attitude-delay-s", "0.05"]``).
     ready_timeout_s, stop_timeout_s : float
         Bounds on start-up and shutdown (s).
+    api_port, gcs_port : int, optional
+        Client ports to send to instead of fresh free ones (a restarted vehicle on the
+        ports of the one before: the clients' ``udpin`` sockets stay).
     """
 
     def __init__(self, *, wind: str = "calm", seed: int = 0, lockstep: bool = False, speed: float = 1.0,
                  autopilot: str = "px4", gcs: bool = True, extra_args: Sequence[str] = (),
-                 ready_timeout_s: float = 20.0, stop_timeout_s: float = 5.0, host: str = "127.0.0.1") -> None:
+                 ready_timeout_s: float = 20.0, stop_timeout_s: float = 5.0, host: str = "127.0.0.1",
+                 api_port: int | None = None, gcs_port: int | None = None) -> None:
         self.host = host
-        self.api_port = free_udp_port(host)
-        self.gcs_port = free_udp_port(host) if gcs else None
+        self.api_port = api_port if api_port is not None else free_udp_port(host)
+        self.gcs_port = (gcs_port if gcs_port is not None else free_udp_port(host)) if gcs else None
         args = ["--api", f"udpout:{host}:{self.api_port}",
                 "--gcs", f"udpout:{host}:{self.gcs_port}" if gcs else "none",
                 "--wind", wind, "--seed", str(seed), "--speed", repr(float(speed)),

@@ -60,6 +60,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="real-time hold per (rate, backend) case (default 20 s)")
     g.add_argument("--soak-s", type=float, default=3600.0, metavar="S",
                    help="simulated length of the lockstep soak flight (default 3600 s; 0 = skip)")
+    lf = p.add_argument_group("link faults (--link-faults; hexdob_gcs/bench/linkfaults.py)")
+    lf.add_argument("--link-faults", metavar="PROFILE[,PROFILE...]",
+                    help="fly the scenario (default thesis-sines) through the fault proxy with each profile "
+                         "(configs/link-faults/: clean, loss10, loss30, loss30-jitter, blackout2, ... or a TOML "
+                         "file) for each controller (default dob,pid) and seed; table of hover RMS and max")
+    lf.add_argument("--link-clock", default="realtime", choices=("realtime", "lockstep"),
+                    help="realtime (default): the SITL at wall speed, faults act on the physics; lockstep: "
+                         "the plant waits for the link, faults cost wall time only")
+    lf.add_argument("--soak", action="store_true",
+                    help="with --link-faults PROFILE: one lockstep hover of --soak-s simulated seconds through "
+                         "the proxy (memory of app, proxy and SITL, stalls, double stepping) instead of the table")
 
 
 def _split(values: list[str] | None) -> list[str]:
@@ -216,6 +227,12 @@ def _write_json(path: str, text: str) -> None:
 def run(args: argparse.Namespace) -> int:
     from hexdob_gcs.bench import report
 
+    if args.link_faults:
+        from hexdob_gcs.bench import linkfaults
+
+        return linkfaults.run(args)
+    if args.soak:
+        raise ConfigError("--soak", "give the profile to soak through with --link-faults PROFILE")
     if args.compute:
         from hexdob_gcs.bench import compute
 

@@ -1,0 +1,740 @@
+"""``hexdob-gcs bench --link-faults``: flights through the fault-injecting proxy, and a soak.
+
+Table (``--link-faults PROFILE[,PROFILE...]``)
+    For every profile x controller (default ``dob,pid``) x seed, a fresh bundled SITL in
+    the scenario's wind (default thesis-sines, a hover) is flown by the project's control
+    loop over MAVLink through a :class:`~hexdob_gcs.proxy.FaultProxy` running the profile
+    (``configs/link-faults/``). Reported per run and averaged over seeds: the RMS and the
+    maximum horizontal error after the scenario's warm-up, the app's watchdog events, the
+    lockstep re-sends and the wall time.
+
+    The link is clean while the loop connects, arms and switches to OFFBOARD (a user
+    retries those by hand); the profile is switched on the moment the controller takes
+    over, so the take-off, the warm-up and the recorded hover all fly through it.
+    Blackout windows on the vehicle's clock (``blackout2``: 30 s of ``time_boot_ms``) are
+    counted from the first frame the proxy forwarded, as the profile says.
+
+    Every SITL gets ``COM_OF_LOSS_T`` = :data:`OFFBOARD_LOSS_S` (3 s) and the loop's
+    watchdog stop follows it (:func:`hexdob_gcs.api.watchdog_stop_for`), so a 2 s
+    blackout is ridden out with the watchdog's level hold; a longer one ends the run
+    (the vehicle's own failsafe flies it then), reported as an error of that run.
+
+    Two clocks (``--link-clock``):
+
+    ``realtime`` (default)
+        The SITL runs in real time; the loop runs on the telemetry clock at 100 Hz (the
+        state streams are asked for at 100 Hz). Delay, jitter and loss act on the
+        physics as on a real radio link: the controller sees late states and its
+        commands land late, or not at all. Figures depend on the machine's load.
+    ``lockstep``
+        The SITL in lockstep with the echo protocol: the plant waits for the link, so
+        loss, delay and jitter cost only wall time and must not change the flight (the
+        same seed flies the same trace as over a clean link unless a stale or repeated
+        state reached the controller). A blackout still shows: after ``--idle-s`` (0.5 s
+        for blackout profiles) of wall time without a target the SITL free-runs.
+
+Soak (``--link-faults PROFILE --soak --soak-s S``)
+    One lockstep flight of ``S`` simulated seconds (hover at 10 m in thesis-sines, ``dob``)
+    through the proxy running in its own process (``hexdob-gcs proxy``), so that the memory
+    of the app, of the proxy and of the SITL are each their own. Every window of 60 s
+    simulated it samples the RSS of the three processes, the speed and the largest wall
+    gap between two consecutive states (stalls). Double stepping is checked twice: the
+    vehicle time between consecutive states the loop answered is exactly one lockstep
+    period (any other step is counted), and the SITL's steps (targets received minus the
+    stale ones it refused to step for, from its exit counters) equal the distinct states
+    the loop answered.
+
+JSON: ``{"schema": "hexdob-gcs/link-faults/1", "config", "runs", "summary", "created_utc",
+"command"}`` for the table, ``{"schema": "hexdob-gcs/link-soak/1", ...}`` for the soak.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import math
+import shlex
+import signal
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from hexdob_gcs.bench.runs import (
+    ENGAGE_AT_S,
+    LOCKSTEP_PERIOD_S,
+    SITL_IDLE_S,
+    RunSpec,
+    engage_at,
+    make_bench_controller,
+)
+from hexdob_gcs.schema import ConfigError
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+SCHEMA = "hexdob-gcs/link-faults/1"
+SOAK_SCHEMA = "hexdob-gcs/link-soak/1"
+DEFAULT_PROFILES: tuple[str, ...] = ("clean", "loss10", "loss30", "loss30-jitter", "blackout2")
+DEFAULT_CONTROLLERS: tuple[str, ...] = ("dob", "pid")
+LINK_CLOCKS: tuple[str, ...] = ("realtime", "lockstep")
+#: COM_OF_LOSS_T given to every SITL of these runs (s): a 2 s blackout must be ridden out.
+OFFBOARD_LOSS_S = 3.0
+#: Control rate of the real-time runs (Hz); the state streams are asked for at this rate.
+REALTIME_RATE_HZ = 100.0
+#: The SITL's ``--idle-s`` when the profile has blackouts (s): the vehicle must fly on
+#: its own during them, as a real one does, instead of waiting for the link.
+BLACKOUT_IDLE_S = 0.5
+STATE_MESSAGES = {"LOCAL_POSITION_NED": 32, "ATTITUDE_QUATERNION": 31, "HIGHRES_IMU": 105, "DEBUG_VECT": 250}
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+SOAK_WINDOW_S = 60.0
+#: A wall gap between two consecutive states longer than this counts as a stall (s).
+STALL_S = 1.0
+
+
+class LinkRunError(RuntimeError):
+    """A link-fault run could not finish (the message says why)."""
+
+
+@dataclass
+class FlightTap:
+    """What a caller of :func:`fly_link` may watch (tests tap it): all live objects."""
+
+    sitl: Any
+    proxy: Any
+    link: Any
+    loop: Any
+    controller: Any
+
+
+@dataclass
+class LinkRunResult:
+    """One flight through the proxy."""
+
+    profile: str
+    controller: str
+    seed: int
+    clock: str
+    metrics: Any  # hexdob_gcs.bench.metrics.RunMetrics
+    trace: Any  # hexdob_gcs.bench.metrics.Trace
+    sim_s: float
+    wall_s: float
+    loop_stats: dict[str, Any] = field(default_factory=dict)
+    proxy_stats: dict[str, Any] = field(default_factory=dict)
+    sitl_counts: dict[str, Any] = field(default_factory=dict)
+    watchdog_stop_s: float = math.nan
+
+    def record(self) -> dict[str, Any]:
+        m = self.metrics
+        ls, ps = self.loop_stats, self.proxy_stats
+
+        def drops(d: str) -> Any:
+            return (ps.get(d) or {}).get("dropped_total")
+
+        return {
+            "profile": self.profile, "controller": self.controller, "seed": self.seed, "clock": self.clock,
+            "ok": True, "error": None,
+            "rms_xy_m": m.rms_xy_m, "max_xy_m": m.max_xy_m, "track_mean_3d_m": m.track_mean_3d_m,
+            "dhat_rms_err_m_s2": m.dhat_rms_err_m_s2, "samples": m.samples,
+            "sim_s": self.sim_s, "wall_s": self.wall_s,
+            "speed_x": self.sim_s / self.wall_s if self.wall_s > 0 else None,
+            "watchdog_stop_s": self.watchdog_stop_s,
+            "loop": {k: ls.get(k) for k in ("periods", "sent", "lockstep_resends", "deadline_fallbacks",
+                                             "watchdog_hold_events", "watchdog_stop_events", "invalid_targets",
+                                             "controller_errors", "bad_states", "telemetry_rate_hz",
+                                             "controller_period_s", "rate_changes", "missed_deadlines")},
+            "proxy": {"uplink_frames_in": (ps.get("uplink") or {}).get("frames_in"),
+                      "uplink_dropped": drops("uplink"),
+                      "downlink_frames_in": (ps.get("downlink") or {}).get("frames_in"),
+                      "downlink_dropped": drops("downlink"),
+                      "downlink_reordered": (ps.get("downlink") or {}).get("reordered")},
+            "sitl": {k: self.sitl_counts.get(k) for k in ("setpoints", "lockstep_stale_targets",
+                                                           "lockstep_idle_periods", "sim_time_s")},
+        }
+
+
+def _has_blackouts(profile: Any) -> bool:
+    return bool(profile.uplink.blackouts or profile.downlink.blackouts)
+
+
+async def request_state_rates(link: Any, rate_hz: float) -> list[str]:
+    """SET_MESSAGE_INTERVAL for the state messages at ``rate_hz``; returns what was refused."""
+    refused: list[str] = []
+    for name, msg_id in STATE_MESSAGES.items():
+        try:
+            await link.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg_id), 1e6 / rate_hz))
+        except Exception as exc:
+            refused.append(f"{name}: {exc}")
+    return refused
+
+
+async def fly_link(spec: RunSpec, profile: Any, *, clock: str = "realtime", proxy_seed: int | None = None,
+                   offboard_loss_s: float = OFFBOARD_LOSS_S, timeout_s: float | None = None,
+                   vehicle_cfg: Any = None, ctrl_cfg: Any = None, sitl_args: list[str] | None = None,
+                   on_ready: Callable[[FlightTap], None] | None = None) -> LinkRunResult:
+    """Fly ``spec`` through a fault proxy running ``profile`` (see the module doc).
+
+    Parameters
+    ----------
+    spec
+        Scenario, controller and seed (the SITL's seed).
+    profile
+        Built-in profile name, TOML file, or :class:`~hexdob_gcs.proxy.FaultProfile`.
+    clock
+        ``realtime`` or ``lockstep``.
+    proxy_seed
+        Seed of the proxy's draws (default: the run's seed).
+    on_ready
+        Called once with a :class:`FlightTap` before the controller takes over.
+
+    Raises
+    ------
+    LinkRunError
+        The flight could not finish (the loop stopped its stream, the vehicle took over,
+        the wall-time budget ran out).
+    """
+    from hexdob_gcs.api import read_vehicle_limits, watchdog_stop_for
+    from hexdob_gcs.bench.metrics import Trace, compute_metrics
+    from hexdob_gcs.link import open_link
+    from hexdob_gcs.proxy import FaultProxy, load_profile
+    from hexdob_gcs.runner import ControlLoop, Watchdog
+    from hexdob_gcs.types import Setpoint
+    from sitl.launcher import SitlProcess
+
+    if clock not in LINK_CLOCKS:
+        raise ConfigError("--link-clock", f"{clock!r} is not one of {', '.join(LINK_CLOCKS)}")
+    prof = load_profile(profile)
+    lockstep = clock == "lockstep"
+    scn = spec.scenario
+    sim_total = scn.takeoff_s + scn.duration_s
+    # lockstep through a delayed link steps once per round trip: allow for it
+    budget = timeout_s if timeout_s is not None else 120.0 + (30.0 if lockstep else 3.0) * sim_total
+    idle_s = BLACKOUT_IDLE_S if _has_blackouts(prof) else SITL_IDLE_S
+    t_wall0 = time.monotonic()
+    rate_hz = 1.0 / LOCKSTEP_PERIOD_S if lockstep else REALTIME_RATE_HZ
+    stats: dict[str, Any] = {}
+    sitl = SitlProcess(wind=scn.wind_arg(), seed=spec.seed, lockstep=lockstep, gcs=False,
+                       extra_args=["--idle-s", str(idle_s), *(sitl_args or [])], stop_timeout_s=10.0)
+    async with sitl, FaultProxy("udpin:127.0.0.1:0", sitl.client_url, "clean",
+                                seed=spec.seed if proxy_seed is None else proxy_seed,
+                                stats_interval_s=0) as proxy:
+        async with open_link(proxy.app_url, "pymavlink") as link:
+            await link.wait_vehicle(timeout_s=15.0)
+            got = await link.set_param("COM_OF_LOSS_T", float(offboard_loss_s))
+            if got is None or abs(got - offboard_loss_s) > 1e-3:
+                raise LinkRunError(f"the SITL did not take COM_OF_LOSS_T = {offboard_loss_s} (it has {got})")
+            limits = await read_vehicle_limits(link)
+            stop_s = watchdog_stop_for(limits, 0.3)
+            if not lockstep:
+                refused = await request_state_rates(link, rate_hz)
+                if refused:
+                    raise LinkRunError(f"the SITL refused the state rates: {'; '.join(refused)}")
+            ctl = make_bench_controller(spec.controller, spec, lambda: link.snapshot.truth,
+                                        dt_s=1.0 / rate_hz, vehicle_cfg=vehicle_cfg, ctrl_cfg=ctrl_cfg)
+            loop = ControlLoop(link, ctl, rate_hz=rate_hz, clock="lockstep" if lockstep else "telemetry",
+                               watchdog_stop_s=stop_s)
+            loop.setpoint = Setpoint(position_ned_m=scn.start_ned_m)
+            if on_ready is not None:
+                on_ready(FlightTap(sitl, proxy, link, loop, ctl))
+            engaged = asyncio.Event()
+            remove = loop.add_sample_listener(lambda s: engaged.set() if s.engaged else None)
+            task = asyncio.create_task(loop.run())
+            try:
+                await engage_at(link, loop, task, ENGAGE_AT_S if lockstep else None)
+                await asyncio.wait_for(engaged.wait(), 15.0)
+                remove()
+                proxy.set_profile(prof)  # the faults from the moment the controller flies
+                done = asyncio.create_task(ctl.done.wait())
+                stopped = asyncio.create_task(loop.wait_for(lambda s: s.watchdog is Watchdog.STOPPED, budget))
+                finished, _ = await asyncio.wait({done, task, stopped}, timeout=budget,
+                                                 return_when=asyncio.FIRST_COMPLETED)
+                for t in (done, stopped):
+                    if t not in finished:
+                        t.cancel()
+                st = loop.stats()
+                if task in finished:
+                    task.result()
+                    raise LinkRunError("the control loop ended before the flight was complete")
+                if stopped in finished and not stopped.cancelled() and stopped.exception() is None:
+                    raise LinkRunError(
+                        f"telemetry lost for {stop_s:g} s at record t = {ctl.last_t_s:.1f} s: the loop stopped "
+                        "its stream and the vehicle's own failsafe took over")
+                if done not in finished:
+                    raise LinkRunError(
+                        f"did not finish in {budget:.0f} s wall (reached record t = {ctl.last_t_s:.1f} s; "
+                        f"{st.get('periods')} periods, {st.get('sent')} sent, watchdog {st.get('watchdog')})")
+            finally:
+                stats = loop.stats()
+                loop.stop()
+                try:
+                    await asyncio.wait_for(task, 5.0)
+                except (TimeoutError, asyncio.CancelledError, Exception):
+                    task.cancel()
+        proxy_stats = proxy.stats()
+    wall = time.monotonic() - t_wall0
+    trace = Trace.from_rows(ctl.aligned_rows())
+    has_dob = bool(getattr(ctl.inner, "has_dob", False)) and spec.controller != "dob-off"
+    metrics = compute_metrics(trace, scn.warmup_s, has_dob=has_dob)
+    sim = float(trace.t_s[-1] - trace.t_s[0]) if len(trace) else 0.0
+    return LinkRunResult(prof.name, spec.controller, spec.seed, clock, metrics, trace, sim, wall,
+                         loop_stats=stats, proxy_stats=proxy_stats, sitl_counts=sitl.exit_counts(),
+                         watchdog_stop_s=stop_s)
+
+
+# -- the table -----------------------------------------------------------------------------
+def summarize(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Mean over seeds per (profile, controller), in the order first seen."""
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in runs:
+        groups.setdefault((r["profile"], r["controller"]), []).append(r)
+    out = []
+    clean = {c: rs for (p, c), rs in groups.items() if p == "clean"}
+    for (p, c), rs in groups.items():
+        ok = [r for r in rs if r["ok"]]
+
+        def mean(key: str, rows: list[dict[str, Any]] = ok) -> float | None:
+            vals = [float(r[key]) for r in rows if r.get(key) is not None and math.isfinite(float(r[key]))]
+            return sum(vals) / len(vals) if vals else None
+
+        row: dict[str, Any] = {
+            "profile": p, "controller": c, "n": len(rs), "n_ok": len(ok),
+            "rms_xy_m": mean("rms_xy_m"), "max_xy_m": max((r["max_xy_m"] for r in ok), default=None),
+            "wall_s": mean("wall_s"), "speed_x": mean("speed_x"),
+            "watchdog_hold_events": sum(int(r["loop"]["watchdog_hold_events"] or 0) for r in ok),
+            "lockstep_resends": sum(int(r["loop"]["lockstep_resends"] or 0) for r in ok),
+            "errors": [r["error"] for r in rs if not r["ok"]],
+        }
+        base = clean.get(c)
+        base_rms = mean("rms_xy_m", [r for r in base or [] if r["ok"]]) if base else None
+        row["x_clean"] = (row["rms_xy_m"] / base_rms if row["rms_xy_m"] is not None and base_rms else None)
+        out.append(row)
+    return out
+
+
+def _f(x: Any, nd: int = 3) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        return f"{x:.{nd}f}" if math.isfinite(x) else "-"
+    return str(x)
+
+
+def table(summary: list[dict[str, Any]], *, markdown: bool = False) -> str:
+    """The summary as a text table, or Markdown for the README (hover RMS and max per
+    profile, one column pair per controller)."""
+    controllers: list[str] = []
+    profiles: list[str] = []
+    for r in summary:
+        if r["controller"] not in controllers:
+            controllers.append(r["controller"])
+        if r["profile"] not in profiles:
+            profiles.append(r["profile"])
+    by = {(r["profile"], r["controller"]): r for r in summary}
+    head = ["profile"]
+    for c in controllers:
+        head += [f"{c} rms m", f"{c} max m", f"{c} ×clean"]
+    head += ["wdog holds", "wall s"]
+    rows: list[list[str]] = []
+    for p in profiles:
+        row = [p]
+        holds = 0
+        walls: list[float] = []
+        for c in controllers:
+            cell = by.get((p, c))
+            if cell is None or not cell["n_ok"]:
+                row += ["failed" if cell is not None else "-", "-", "-"]
+                continue
+            row += [_f(cell["rms_xy_m"]), _f(cell["max_xy_m"]), _f(cell["x_clean"], 2)]
+            holds += cell["watchdog_hold_events"]
+            if cell["wall_s"] is not None:
+                walls.append(cell["wall_s"])
+        row += [str(holds), _f(sum(walls) / len(walls), 0) if walls else "-"]
+        rows.append(row)
+    if markdown:
+        lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        lines += ["| " + " | ".join(r) + " |" for r in rows]
+        return "\n".join(lines)
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(head)]
+    lines = ["  ".join(h.rjust(w) for h, w in zip(head, widths, strict=True))]
+    lines += ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
+    return "\n".join(lines)
+
+
+def markdown(doc: dict[str, Any]) -> str:
+    """README-ready Markdown: the command, the table, what the runs were."""
+    cfg = doc["config"]
+    failed = [f"- {r['profile']} {r['controller']} seed {r['seed']}: {r['error']}" for r in doc["runs"] if not r["ok"]]
+    clock_text = ("real time: the SITL runs at wall speed, the loop on the telemetry clock at 100 Hz, so loss "
+                  "and delay act on the physics" if cfg["clock"] == "realtime" else
+                  "lockstep: the plant waits for the link, so loss and jitter cost wall time only")
+    parts = [
+        f"Reproduce with:\n\n```bash\n{doc['command']}\n```\n",
+        f"Hover in {cfg['scenario']}, {cfg['duration_s']:g} s recorded after a {cfg['takeoff_s']:g} s take-off, "
+        f"errors after the {cfg['warmup_s']:g} s warm-up; mean of {len(cfg['seeds'])} seed(s); {clock_text}. "
+        f"The link is clean until the controller takes over; COM_OF_LOSS_T = {cfg['offboard_loss_s']:g} s. "
+        "×clean is the RMS over the same controller's clean-link RMS.\n",
+        table(doc["summary"], markdown=True),
+    ]
+    if failed:
+        parts.append("\nFailed runs:\n\n" + "\n".join(failed))
+    return "\n".join(parts) + "\n"
+
+
+def _split(values: list[str] | str | None) -> list[str]:
+    if values is None:
+        return []
+    items = [values] if isinstance(values, str) else values
+    out: list[str] = []
+    for v in items:
+        out += [x.strip() for x in v.split(",") if x.strip()]
+    return out
+
+
+async def run_table(args: argparse.Namespace) -> dict[str, Any]:
+    """Fly every (profile, controller, seed) and build the JSON document."""
+    from hexdob_gcs.bench.runs import CONTROLLERS, EXTRA_CONTROLLERS
+    from hexdob_gcs.bench.scenarios import load_scenario
+    from hexdob_gcs.config import load_controller_config, load_vehicle_config
+    from hexdob_gcs.proxy import load_profile
+
+    profiles = _split(args.link_faults)
+    for p in profiles:
+        load_profile(p, None, "--link-faults")  # a bad profile fails before anything flies
+    controllers = _split(args.controller) or list(DEFAULT_CONTROLLERS)
+    for c in controllers:
+        if c not in CONTROLLERS + EXTRA_CONTROLLERS:
+            raise ConfigError("--controller", f"unknown controller {c!r}; known: {', '.join(CONTROLLERS + EXTRA_CONTROLLERS)}")
+    scenarios = _split(args.scenario) or ["thesis-sines"]
+    if len(scenarios) != 1:
+        raise ConfigError("--scenario", "--link-faults flies one scenario; give one name or file")
+    scn = load_scenario(scenarios[0]).with_duration(args.duration)
+    if args.seeds < 1:
+        raise ConfigError("--seeds", f"must be at least 1, got {args.seeds}")
+    seeds = list(range(args.seed_base, args.seed_base + args.seeds))
+    vcfg, ccfg = load_vehicle_config(args.vehicle_config), load_controller_config(args.controller_config)
+    plan = [(p, c, s) for p in profiles for s in seeds for c in controllers]
+    runs: list[dict[str, Any]] = []
+    t0 = time.monotonic()
+    for i, (p, c, s) in enumerate(plan):
+        label = f"[{i + 1}/{len(plan)}] {p} {c} seed {s}"
+        print(f"{label} ...", file=sys.stderr, flush=True)
+        t_run = time.monotonic()
+        try:
+            res = await fly_link(RunSpec(scn, c, s), p, clock=args.link_clock, timeout_s=args.run_timeout,
+                                 vehicle_cfg=vcfg, ctrl_cfg=ccfg, sitl_args=list(args.sitl_arg))
+        except Exception as exc:  # a failed run is a record, not the end of the bench
+            err = f"{type(exc).__name__}: {exc}"
+            runs.append({"profile": p, "controller": c, "seed": s, "clock": args.link_clock, "ok": False,
+                         "error": err, "wall_s": time.monotonic() - t_run})
+            print(f"{label}: FAILED {err}", file=sys.stderr, flush=True)
+            continue
+        rec = res.record()
+        runs.append(rec)
+        print(f"{label}: rms {rec['rms_xy_m']:.3f} m, max {rec['max_xy_m']:.3f} m, "
+              f"{rec['wall_s']:.0f} s wall ({(time.monotonic() - t0) / 60:.1f} min so far)", file=sys.stderr, flush=True)
+    from hexdob_gcs.bench.report import git_sha
+
+    config = {
+        "profiles": profiles, "controllers": controllers, "seeds": seeds, "scenario": scn.name,
+        "duration_s": scn.duration_s, "takeoff_s": scn.takeoff_s, "warmup_s": scn.warmup_s,
+        "clock": args.link_clock, "offboard_loss_s": OFFBOARD_LOSS_S,
+        "rate_hz": REALTIME_RATE_HZ if args.link_clock == "realtime" else 1.0 / LOCKSTEP_PERIOD_S,
+        "sitl_args": list(args.sitl_arg), "git": git_sha(REPO_ROOT),
+    }
+    return {"schema": SCHEMA, "created_utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+            "command": _command(), "config": config, "runs": runs, "summary": summarize(runs)}
+
+
+def _command() -> str:
+    return "hexdob-gcs " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if len(sys.argv) > 1 else "hexdob-gcs bench"
+
+
+# -- the soak ------------------------------------------------------------------------------
+def _proc_rss_mb(pid: int | str) -> float:
+    from hexdob_gcs.bench.compute import proc_mem_mb
+
+    try:
+        return float(proc_mem_mb(pid)["rss_mb"])
+    except OSError:
+        return math.nan
+
+
+class ProxyProcess:
+    """``hexdob-gcs proxy`` in a child process (its memory is its own); the app listens on
+    ``app_url``, the proxy sends there; the SITL sends to the proxy's vehicle side."""
+
+    def __init__(self, vehicle_url: str, profile: str, seed: int) -> None:
+        from sitl.launcher import free_udp_port
+
+        self.app_port = free_udp_port()
+        self.vehicle_url = vehicle_url
+        self.profile = profile
+        self.seed = seed
+        self.proc: asyncio.subprocess.Process | None = None
+        self.stats: dict[str, Any] = {}
+        self.stderr = ""
+
+    @property
+    def app_url(self) -> str:
+        return f"udpin:127.0.0.1:{self.app_port}"
+
+    @property
+    def pid(self) -> int | None:
+        return self.proc.pid if self.proc is not None else None
+
+    async def __aenter__(self) -> ProxyProcess:
+        self.proc = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "hexdob_gcs", "proxy", "--listen", f"udpout:127.0.0.1:{self.app_port}",
+            "--vehicle", self.vehicle_url, "--profile", self.profile, "--seed", str(self.seed),
+            "--stats-interval-s", "0", "--json", "--log-level", "WARNING",
+            stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        p = self.proc
+        if p is None:
+            return
+        if p.returncode is None:
+            with contextlib.suppress(ProcessLookupError):
+                p.send_signal(signal.SIGINT)
+        try:
+            out, err = await asyncio.wait_for(p.communicate(), 10.0)
+        except TimeoutError:
+            with contextlib.suppress(ProcessLookupError):
+                p.kill()
+            out, err = await p.communicate()
+        self.stderr = err.decode(errors="replace")
+        lines = [ln for ln in out.decode(errors="replace").splitlines() if ln.startswith("{")]
+        if lines:
+            self.stats = dict(json.loads(lines[-1]))
+
+
+async def soak(sim_s: float, *, profile: str = "loss10", seed: int = 0, wind: str = "thesis-sines",
+               window_s: float = SOAK_WINDOW_S, progress: Callable[[dict[str, Any]], None] | None = None,
+               timeout_s: float | None = None) -> dict[str, Any]:
+    """A lockstep hover of ``sim_s`` simulated seconds through the proxy (see the module doc)."""
+    from hexdob_gcs.api import read_vehicle_limits, watchdog_stop_for
+    from hexdob_gcs.config import load_controller_config, load_vehicle_config
+    from hexdob_gcs.controllers import make_controller
+    from hexdob_gcs.link import open_link
+    from hexdob_gcs.runner import ControlLoop
+    from hexdob_gcs.types import Setpoint
+    from sitl.launcher import SitlProcess
+
+    vcfg, ccfg = load_vehicle_config(None), load_controller_config(None)
+    period = LOCKSTEP_PERIOD_S
+    windows: list[dict[str, Any]] = []
+    st: dict[str, Any] = {
+        "t0": None, "last_t": None, "last_wall": None, "answered": 0, "controller_runs": 0,
+        "bad_steps": 0, "repeats": 0, "backwards": 0, "max_gap_wall_s": 0.0, "stalls": 0,
+        "w_t": None, "w_wall": None, "w_gap": 0.0, "w_answered": 0, "err2": 0.0, "ne": 0,
+    }
+    budget = timeout_s if timeout_s is not None else 300.0 + 10.0 * sim_s
+    sitl = SitlProcess(wind=wind, seed=seed, lockstep=True, gcs=False,
+                       extra_args=["--idle-s", str(SITL_IDLE_S)], stop_timeout_s=20.0)
+    proxy = ProxyProcess(sitl.client_url, profile, seed)
+    async with sitl, proxy, open_link(proxy.app_url, "pymavlink") as link:
+        await link.wait_vehicle(timeout_s=20.0)
+        await link.set_param("COM_OF_LOSS_T", OFFBOARD_LOSS_S)
+        limits = await read_vehicle_limits(link)
+        ctl = make_controller("dob", vcfg, ccfg, period)
+        inner_update = ctl.update
+
+        def counted_update(dt_s: float, state: Any, setpoint: Any) -> Any:
+            st["controller_runs"] += 1
+            return inner_update(dt_s, state, setpoint)
+
+        ctl.update = counted_update  # type: ignore[method-assign]
+        loop = ControlLoop(link, ctl, rate_hz=1.0 / period, clock="lockstep",
+                           watchdog_stop_s=watchdog_stop_for(limits, 0.3))
+        loop.setpoint = Setpoint(position_ned_m=(0.0, 0.0, -10.0))
+        done = asyncio.Event()
+        pids = {"app": "self", "sitl": sitl.pid, "proxy": proxy.pid}
+
+        def rss() -> dict[str, float]:
+            return {k: (_proc_rss_mb(v) if v is not None else math.nan) for k, v in pids.items()}
+
+        def close_window(t: float, now: float) -> None:
+            mem = rss()
+            dt_wall = now - st["w_wall"]
+            w = {"t_end_s": round(t - st["t0"], 2),
+                 "speed_x": round((t - st["w_t"]) / dt_wall, 3) if dt_wall > 0 else None,
+                 "app_rss_mb": round(mem["app"], 2), "sitl_rss_mb": round(mem["sitl"], 2),
+                 "proxy_rss_mb": round(mem["proxy"], 2), "max_gap_wall_s": round(st["w_gap"], 3),
+                 "answered": st["w_answered"],
+                 "rms_xy_m": round(math.sqrt(st["err2"] / st["ne"]), 4) if st["ne"] else None}
+            windows.append(w)
+            st.update(w_t=t, w_wall=now, w_gap=0.0, w_answered=0, err2=0.0, ne=0)
+            if progress is not None:
+                progress(w)
+
+        def on_sample(s: Any) -> None:
+            if s.state is None or not s.engaged or s.diag is None:
+                return
+            t, now = s.t_s, s.mono_s
+            if st["t0"] is None:
+                st.update(t0=t, last_t=t, last_wall=now, w_t=t, w_wall=now, answered=1)
+                return
+            step = t - st["last_t"]
+            if step <= 0.0:
+                st["repeats" if step == 0.0 else "backwards"] += 1
+            elif abs(step - period) > 0.25 * period:
+                st["bad_steps"] += 1  # a state skipped or a double step
+            gap = now - st["last_wall"]
+            st["max_gap_wall_s"] = max(st["max_gap_wall_s"], gap)
+            st["w_gap"] = max(st["w_gap"], gap)
+            if gap > STALL_S:
+                st["stalls"] += 1
+            st.update(last_t=t, last_wall=now)
+            st["answered"] += 1
+            st["w_answered"] += 1
+            if t - st["t0"] > 20.0:
+                p = s.state.position_ned_m
+                st["err2"] += p[0] ** 2 + p[1] ** 2
+                st["ne"] += 1
+            if t - st["w_t"] >= window_s - 1e-9:
+                close_window(t, now)
+            if t - st["t0"] >= sim_s:
+                done.set()
+
+        loop.add_sample_listener(on_sample)
+        task = asyncio.create_task(loop.run())
+        w0 = time.monotonic()
+        mem0 = rss()
+        try:
+            try:
+                await engage_at(link, loop, task, ENGAGE_AT_S)
+            except (TimeoutError, RuntimeError) as exc:
+                s = loop.stats()
+                raise LinkRunError(
+                    f"arming and engaging through the link failed ({type(exc).__name__}: {exc}); loop: "
+                    f"{s.get('periods')} periods, {s.get('sent')} sent, {s.get('lockstep_resends')} re-sends, "
+                    f"echo {s.get('lockstep_echo')}, watchdog {s.get('watchdog')}, "
+                    f"last problem {s.get('last_problem')!r}") from exc
+            waiter = asyncio.create_task(done.wait())
+            fin, _ = await asyncio.wait({waiter, task}, timeout=budget, return_when=asyncio.FIRST_COMPLETED)
+            if waiter not in fin:
+                waiter.cancel()
+                raise LinkRunError(f"soak ended early at t = {(st['last_t'] or 0) - (st['t0'] or 0):.1f} s "
+                                   f"(watchdog {loop.watchdog.name}, {loop.stats().get('last_problem')!r})")
+        finally:
+            stats = loop.stats()
+            loop.stop()
+            try:
+                await asyncio.wait_for(task, 5.0)
+            except (TimeoutError, asyncio.CancelledError, Exception):
+                task.cancel()
+        wall = time.monotonic() - w0
+        mem_end = rss()
+        codec = link.codec.stats if hasattr(link, "codec") else None
+        link_counts = {"packets_lost": link.link_status.packets_lost, "bad_packets": link.link_status.bad_packets,
+                       "received": codec.received if codec else None}
+    counts = sitl.exit_counts()
+    steps = (int(counts["setpoints"]) - int(counts.get("lockstep_stale_targets", 0))) if counts else None
+    out: dict[str, Any] = {
+        "schema": SOAK_SCHEMA, "created_utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "command": _command(), "profile": profile, "seed": seed, "wind": wind,
+        "sim_s": sim_s, "wall_s": round(wall, 1), "speed_x": round(sim_s / wall, 3) if wall > 0 else None,
+        "window_s": window_s, "windows": windows,
+        "memory_start_mb": {k: round(v, 2) for k, v in mem0.items()},
+        "memory_end_mb": {k: round(v, 2) for k, v in mem_end.items()},
+        "stalls": st["stalls"], "max_gap_wall_s": round(st["max_gap_wall_s"], 3),
+        "answered_states": st["answered"], "controller_runs": st["controller_runs"],
+        "repeated_states": st["repeats"], "backward_states": st["backwards"],
+        "irregular_steps": st["bad_steps"],
+        "sitl_steps": steps, "sitl_setpoints": counts.get("setpoints"),
+        "sitl_stale_targets": counts.get("lockstep_stale_targets"),
+        "sitl_idle_periods": counts.get("lockstep_idle_periods", 0),
+        "sitl_sim_time_s": counts.get("sim_time_s"),
+        "loop": {k: stats.get(k) for k in ("periods", "sent", "lockstep_resends", "watchdog_hold_events",
+                                            "watchdog_stop_events", "loop_stalls", "invalid_targets",
+                                            "controller_errors", "bad_states", "missed_deadlines")},
+        "link": link_counts,
+        "proxy": {d: {k: (proxy.stats.get(d) or {}).get(k) for k in ("frames_in", "frames_out", "dropped_total")}
+                  for d in ("uplink", "downlink")},
+    }
+    if len(windows) >= 2:
+        first, last = windows[0], windows[-1]
+        for k in ("app", "sitl", "proxy"):
+            out[f"{k}_growth_mb"] = round(last[f"{k}_rss_mb"] - first[f"{k}_rss_mb"], 2)
+    return out
+
+
+def format_soak(doc: dict[str, Any]) -> str:
+    """The soak's figures as a small table."""
+    rows = [
+        ("simulated / wall", f"{doc['sim_s']:.0f} s in {doc['wall_s']:.0f} s ({_f(doc['speed_x'], 2)}x)"),
+        ("profile", f"{doc['profile']} (seed {doc['seed']})"),
+    ]
+    for k in ("app", "sitl", "proxy"):
+        a, b = doc["memory_start_mb"].get(k), doc["memory_end_mb"].get(k)
+        growth = doc.get(f"{k}_growth_mb")
+        rows.append((f"{k} RSS", f"{_f(a, 1)} -> {_f(b, 1)} MB; growth after the first window "
+                                  f"{_f(growth, 2)} MB (goal <= 10)"))
+    rows += [
+        ("stalls (> 1 s wall)", f"{doc['stalls']} (largest gap {doc['max_gap_wall_s']:.3f} s)"),
+        ("states answered", f"{doc['answered_states']} (controller runs {doc['controller_runs']})"),
+        ("repeated / older / irregular", f"{doc['repeated_states']} / {doc['backward_states']} / {doc['irregular_steps']}"),
+        ("SITL steps", f"{doc['sitl_steps']} = {doc['sitl_setpoints']} targets - {doc['sitl_stale_targets']} stale "
+                       f"(answered - steps = {_diff(doc['answered_states'], doc['sitl_steps'])})"),
+        ("lockstep re-sends", str(doc["loop"]["lockstep_resends"])),
+        ("watchdog holds / stops", f"{doc['loop']['watchdog_hold_events']} / {doc['loop']['watchdog_stop_events']}"),
+        ("proxy dropped up / down", f"{doc['proxy']['uplink']['dropped_total']} / {doc['proxy']['downlink']['dropped_total']}"),
+    ]
+    w = max(len(r[0]) for r in rows)
+    return "\n".join(f"{a.ljust(w)}  {b}" for a, b in rows)
+
+
+def _diff(a: Any, b: Any) -> str:
+    return str(int(a) - int(b)) if a is not None and b is not None else "-"
+
+
+# -- the command ---------------------------------------------------------------------------
+def _write(path: str, text: str) -> None:
+    if path == "-":
+        print(text)
+        return
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(text + "\n", encoding="utf-8")
+
+
+def run(args: argparse.Namespace) -> int:
+    """``bench --link-faults ...`` (dispatched from :mod:`hexdob_gcs.bench.cli`)."""
+    from hexdob_gcs.bench.report import dumps
+
+    out = sys.stderr if args.json == "-" else sys.stdout
+    if args.soak:
+        profiles = _split(args.link_faults)
+        if len(profiles) != 1:
+            raise ConfigError("--link-faults", "--soak flies one profile; give one name or file")
+        if not args.soak_s > 0:
+            raise ConfigError("--soak-s", f"must be > 0 with --soak, got {args.soak_s}")
+        from hexdob_gcs.proxy import load_profile
+
+        load_profile(profiles[0], None, "--link-faults")
+
+        def prog(w: dict[str, Any]) -> None:
+            print(f"[soak] {w['t_end_s']:7.0f}/{args.soak_s:.0f} s sim  {w['speed_x']}x  app {w['app_rss_mb']} MB  "
+                  f"sitl {w['sitl_rss_mb']} MB  proxy {w['proxy_rss_mb']} MB  gap {w['max_gap_wall_s']} s",
+                  file=sys.stderr, flush=True)
+
+        doc = asyncio.run(soak(float(args.soak_s), profile=profiles[0], seed=args.seed_base, progress=prog))
+        print(format_soak(doc), file=out)
+        if args.json:
+            _write(args.json, dumps(doc))
+        return 0
+    doc = asyncio.run(run_table(args))
+    print(table(doc["summary"]), file=out)
+    if args.json:
+        _write(args.json, dumps(doc))
+    if args.md:
+        _write(args.md, markdown(doc))
+    failed = sum(1 for r in doc["runs"] if not r["ok"])
+    if failed:
+        print(f"hexdob-gcs bench: {failed} link-fault run(s) failed (see 'error' in the JSON)", file=sys.stderr)
+        return 1
+    return 0
