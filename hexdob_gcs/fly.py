@@ -55,6 +55,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=1, help="SITL random seed (default 1)")
     p.add_argument("--sitl-arg", action="append", default=[], metavar="ARG",
                    help="extra argument for hexdob-sitl (repeatable)")
+    g = p.add_argument_group("the real autopilots' own SITL (../shared/peers, or $HEXDOB_ARDUPILOT_SITL / "
+                             "$HEXDOB_PX4_SITL)")
+    g.add_argument("--sitl-peer", choices=("ardupilot", "px4"), default=None,
+                   help="start ArduPilot's ArduCopter SITL (hexa) or PX4's SITL (SIH quad) and fly it")
+    g.add_argument("--wind", metavar="WIND", default="calm",
+                   help="--sitl-peer ardupilot: drive SIM_WIND_* from this wind file on simulated time "
+                        "(uniform air velocity only: constant, velocity sines, gusts, turbulence)")
+    g.add_argument("--speedup", type=float, default=None, metavar="K",
+                   help="--sitl-peer ardupilot: simulation speed-up (default 5; PX4's SIH runs at 1)")
+    g.add_argument("--peer-param", action="append", default=[], metavar="NAME=VALUE",
+                   help="a parameter of the peer autopilot at boot (repeatable)")
     p.add_argument("--system-id", type=int, default=None, metavar="N",
                    help="MAVLink system id of the vehicle to fly (default: the only autopilot on the link; "
                         "PX4 instance i is system i + 1)")
@@ -73,6 +84,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--signing-key", metavar="FILE", default=None,
                    help="MAVLink 2 signing: FILE holds a passphrase (its SHA-256 is the key, as MAVProxy's "
                         "'signing setup'); sign everything, accept only signed messages (pymavlink backend)")
+    p.add_argument("--identify", action="store_true",
+                   help="after the take-off, excite roll and pitch, fit the inner-loop model (the vehicle holds "
+                        "meanwhile) and switch the DOB to it if the fit passes its checks (hexdob_gcs.autoid)")
+    p.add_argument("--identify-set", metavar="KEY=VALUE", action="append", default=[],
+                   help="a field of that identify step (mission step 'identify'), e.g. amplitude_deg=3, "
+                        "signal=3211, axes=roll, half_period_s=0.4 (repeatable)")
+    p.add_argument("--write-model", metavar="FILE", default=None,
+                   help="save the fitted model as an 'identify --write' snippet for the next flight's "
+                        "--controller-config (only a fit that passed its checks)")
 
 
 def resolve_mission_path(name: str) -> Path:
@@ -135,6 +155,10 @@ async def fly(args: argparse.Namespace, mission: Any) -> tuple[int, dict[str, An
 
         load_vehicle_config(args.vehicle_config)
         load_controller_config(args.controller_config, override_tau=args.override_tau)
+        if getattr(args, "identify", False):
+            from hexdob_gcs import autoid
+
+            mission = autoid.with_identify(mission, autoid.parse_sets(args.identify_set or []))
         args.link_options = {}
         if args.signing_key is not None:
             from hexdob_gcs.link.signing import SigningKeyError, load_signing_key
@@ -150,7 +174,13 @@ async def fly(args: argparse.Namespace, mission: Any) -> tuple[int, dict[str, An
                                     "(mavsdk 4 has no signing API); use --backend pymavlink")
                 summary["exit_code"] = EXIT_CONFIG
                 return EXIT_CONFIG, summary
-        if args.sitl is not None:
+        if args.sitl_peer is not None:
+            if args.sitl is not None:
+                summary["error"] = "give --sitl (the bundled SITL) or --sitl-peer (a real autopilot's SITL), not both"
+                code = EXIT_CONFIG
+            else:
+                code = await _fly_with_peer(args, mission, summary)
+        elif args.sitl is not None:
             code = await _fly_with_sitl(args, mission, summary)
         else:
             url = args.connect or ("udpin://0.0.0.0:14540" if args.backend == "mavsdk" else "udpin:0.0.0.0:14540")
@@ -199,6 +229,67 @@ async def _fly_with_sitl(args: argparse.Namespace, mission: Any, summary: dict[s
         return EXIT_CONNECT
 
 
+def _peer_params(items: list[str]) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            if not sep or not name.strip():
+                raise ValueError
+            out[name.strip().upper()] = float(value)
+        except ValueError:
+            raise ValueError(f"--peer-param {item!r}: use NAME=VALUE, e.g. --peer-param GUID_TIMEOUT=3") from None
+    return out
+
+
+async def _fly_with_peer(args: argparse.Namespace, mission: Any, summary: dict[str, Any]) -> int:
+    """Start ArduPilot's or PX4's own SITL (owned, loopback only, always stopped) and fly it."""
+    from sitl.peers import ArduPilotSitl, PeerNotFound, PeerStartError, Px4Sitl, WindNotExpressible
+    from sitl.peers.px4 import WindNotSupported
+
+    try:
+        params = _peer_params(args.peer_param)
+    except ValueError as exc:
+        summary["error"] = str(exc)
+        return EXIT_CONFIG
+    peer: Any
+    try:
+        if args.sitl_peer == "ardupilot":
+            speedup = args.speedup if args.speedup is not None else 5.0
+            peer = ArduPilotSitl(speedup=speedup, wind=args.wind, params=params)
+        else:
+            if args.speedup not in (None, 1.0):
+                summary["error"] = "--speedup: PX4's SIH simulation runs in real time only"
+                return EXIT_CONFIG
+            speedup = 1.0
+            peer = Px4Sitl(params=params, wind=args.wind)
+    except (WindNotExpressible, WindNotSupported) as exc:
+        summary["error"] = f"--wind {args.wind}: {exc}"
+        return EXIT_CONFIG
+    except PeerNotFound as exc:
+        summary["error"] = f"--sitl-peer {args.sitl_peer}: {exc}"
+        return EXIT_CONNECT
+    except (ValueError, OSError) as exc:
+        summary["error"] = f"--sitl-peer {args.sitl_peer}: {exc}"
+        return EXIT_CONFIG
+    summary["sitl_peer"] = {"autopilot": args.sitl_peer, "wind": args.wind, "speedup": speedup, "params": params}
+    try:
+        async with peer:
+            if args.sitl_peer == "ardupilot" and args.wind != "calm":
+                peer.start_wind()
+            url = peer.mavsdk_url if args.backend == "mavsdk" else peer.client_url
+            summary["sitl_peer"].update(instance=peer.instance, system_id=peer.system_id, url=url)
+            if args.autopilot is None:
+                args.autopilot = args.sitl_peer
+            return await _fly_url(args, mission, url, args.clock or "auto", summary)
+    except PeerNotFound as exc:
+        summary["error"] = f"--sitl-peer {args.sitl_peer}: {exc}"
+        return EXIT_CONNECT
+    except PeerStartError as exc:
+        summary["error"] = f"--sitl-peer {args.sitl_peer} did not start: {exc}"
+        return EXIT_CONNECT
+
+
 async def _fly_url(args: argparse.Namespace, mission: Any, url: str, clock: str, summary: dict[str, Any]) -> int:
     from hexdob_gcs.api import FlightAborted, TakenOver, connect, run_mission
     from hexdob_gcs.link.base import CommandDenied, ConnectTimeout, LinkError, UnsupportedUrl
@@ -228,6 +319,9 @@ async def _fly_url(args: argparse.Namespace, mission: Any, url: str, clock: str,
             if not args.json:
                 print(f"connected to {url} ({vehicle.link.autopilot.value}, {args.backend}); "
                       f"flying {mission.defaults.name!r} with {args.controller}", file=sys.stderr)
+                from hexdob_gcs import autoid
+
+                autoid.watch(vehicle, lambda text, sev: print(f"  {text}", file=sys.stderr))
 
             def on_step(i: int, st: Any) -> None:
                 if not args.json:
@@ -248,6 +342,7 @@ async def _fly_url(args: argparse.Namespace, mission: Any, url: str, clock: str,
                 code = EXIT_DENIED
             finally:
                 _fill_summary(summary, vehicle)
+                _fill_identify(summary, vehicle, getattr(args, "write_model", None))
     except UnsupportedUrl as exc:
         summary["error"] = f"bad URL: {exc}"
         code = EXIT_CONNECT
@@ -279,6 +374,31 @@ def _fill_summary(summary: dict[str, Any], vehicle: Any) -> None:
     summary["autopilot"] = vehicle.link.autopilot.value
 
 
+def _fill_identify(summary: dict[str, Any], vehicle: Any, write_model: str | None) -> None:
+    """The identification runs (``--identify``, identify steps) and ``--write-model``."""
+    from hexdob_gcs import autoid
+
+    runs = autoid.results(vehicle)
+    if not runs and write_model is None:
+        return
+    summary["identify"] = [r.as_dict() for r in runs]
+    if write_model is None:
+        return
+    text = next((r.snippet() for r in reversed(runs) if r.passed), None)
+    if text is None:
+        summary["model_file"] = None
+        summary["model_file_note"] = (f"--write-model {write_model}: not written, no fit passed its checks"
+                                      if runs else f"--write-model {write_model}: not written, nothing was identified")
+        return
+    try:
+        Path(write_model).write_text(text, encoding="utf-8")
+    except OSError as exc:
+        summary["model_file"] = None
+        summary["model_file_note"] = f"--write-model {write_model}: {exc.strerror or exc}"
+        return
+    summary["model_file"] = write_model
+
+
 def _f(v: Any, fmt: str = "{:.3f}") -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "-"
@@ -289,6 +409,10 @@ def format_summary(s: dict[str, Any]) -> str:
     """The human summary: a table of steps, loop timing, failsafes."""
     lines = [f"mission {s.get('mission')!r}: controller {s.get('controller')}, backend {s.get('backend')}, "
              f"{s.get('url', '-')}"]
+    if s.get("sitl_peer"):
+        sp = s["sitl_peer"]
+        lines.append(f"SITL peer: {sp['autopilot']} (its own SITL), wind {sp['wind']}, x{sp['speedup']:g}, "
+                     f"instance {sp.get('instance')}, system {sp.get('system_id')}")
     if s.get("sitl"):
         si = s["sitl"]
         lines.append(f"SITL: wind {si['wind']}, seed {si['seed']}, "
@@ -321,6 +445,10 @@ def format_summary(s: dict[str, Any]) -> str:
             f"invalid targets {loop['invalid_targets']}, "
             f"vehicle {_f(loop['elapsed_vehicle_s'], '{:.1f}')} s in {_f(loop['elapsed_wall_s'], '{:.1f}')} s wall"
         )
+    for run in s.get("identify") or []:
+        lines += run.get("lines", [])
+    if s.get("model_file") or s.get("model_file_note"):
+        lines.append(f"model: wrote {s['model_file']}" if s.get("model_file") else s["model_file_note"])
     fs = s.get("failsafes") or []
     lines.append("failsafes: " + ("none" if not fs else "; ".join(f["text"] for f in fs)))
     if s.get("log"):
