@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import shutil
 import signal
 import sys
 from pathlib import Path
@@ -141,3 +142,58 @@ async def test_cli_px4_prints_urls_and_stops_on_sigterm() -> None:
             p.kill()
             await p.wait()
     assert rc == 0 and not pid_alive(int(str(ready["pid"])))
+
+
+async def _wait_pid_exit(pid: int, timeout_s: float) -> bool:
+    """Wait on a pidfd (readable when the process exits): True if it exited in time."""
+    try:
+        fd = os.pidfd_open(pid)
+    except ProcessLookupError:
+        return True
+    loop = asyncio.get_running_loop()
+    done = asyncio.Event()
+    loop.add_reader(fd, done.set)
+    try:
+        await asyncio.wait_for(done.wait(), timeout_s)
+        return True
+    except TimeoutError:
+        return False
+    finally:
+        loop.remove_reader(fd)
+        os.close(fd)
+
+
+_OWNER = """
+import asyncio, sys
+from sitl.peers import ArduPilotSitl, Px4Sitl
+async def main():
+    peer = ArduPilotSitl(speedup=10, wait_ready=False) if sys.argv[1] == "ardupilot" else Px4Sitl()
+    await peer.start()
+    print(peer.pid, peer.workdir, flush=True)
+    await asyncio.Event().wait()
+asyncio.run(main())
+"""
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+@pytest.mark.parametrize("peer", ["ardupilot", "px4"])
+async def test_a_killed_owner_takes_its_autopilot_with_it(peer: str) -> None:
+    (ardupilot_or_skip if peer == "ardupilot" else px4_or_skip)()
+    owner = await asyncio.create_subprocess_exec(sys.executable, "-c", _OWNER, peer, cwd=str(REPO_ROOT),
+                                                 stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
+    assert owner.stdout is not None
+    try:
+        line = await asyncio.wait_for(owner.stdout.readline(), 60.0)
+        assert line.strip(), (await owner.stderr.read()).decode() if owner.stderr else ""
+        pid_s, workdir = line.decode().split()
+        pid = int(pid_s)
+        assert pid_alive(pid)
+        owner.kill()  # SIGKILL: no clean-up code of the owner runs
+        await owner.wait()
+        assert await _wait_pid_exit(pid, 10.0), f"{peer} PID {pid} outlived its killed owner"
+        shutil.rmtree(workdir, ignore_errors=True)  # the owner had no chance to remove it
+    finally:
+        if owner.returncode is None:
+            owner.kill()
+            await owner.wait()
