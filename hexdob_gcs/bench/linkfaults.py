@@ -174,7 +174,8 @@ async def request_state_rates(link: Any, rate_hz: float) -> list[str]:
 async def fly_link(spec: RunSpec, profile: Any, *, clock: str = "realtime", proxy_seed: int | None = None,
                    offboard_loss_s: float = OFFBOARD_LOSS_S, timeout_s: float | None = None,
                    vehicle_cfg: Any = None, ctrl_cfg: Any = None, sitl_args: list[str] | None = None,
-                   on_ready: Callable[[FlightTap], None] | None = None) -> LinkRunResult:
+                   on_ready: Callable[[FlightTap], None] | None = None,
+                   faults_from_s: float | None = None) -> LinkRunResult:
     """Fly ``spec`` through a fault proxy running ``profile`` (see the module doc).
 
     Parameters
@@ -189,6 +190,9 @@ async def fly_link(spec: RunSpec, profile: Any, *, clock: str = "realtime", prox
         Seed of the proxy's draws (default: the run's seed).
     on_ready
         Called once with a :class:`FlightTap` before the controller takes over.
+    faults_from_s
+        Record time (s, after the take-off) from which the profile runs; default: from
+        the moment the controller takes over.
 
     Raises
     ------
@@ -241,12 +245,23 @@ async def fly_link(spec: RunSpec, profile: Any, *, clock: str = "realtime", prox
                 on_ready(FlightTap(sitl, proxy, link, loop, ctl))
             engaged = asyncio.Event()
             remove = loop.add_sample_listener(lambda s: engaged.set() if s.engaged else None)
+            faults_on = [False]
+
+            def switch_faults_on(s: Any) -> None:
+                t0 = ctl.t0_s
+                if not faults_on[0] and t0 is not None and math.isfinite(s.t_s) and s.t_s >= t0 + (faults_from_s or 0.0):
+                    faults_on[0] = True
+                    proxy.set_profile(prof)
+
+            if faults_from_s is not None:
+                loop.add_sample_listener(switch_faults_on)
             task = asyncio.create_task(loop.run())
             try:
                 await engage_at(link, loop, task, ENGAGE_AT_S if lockstep else None)
                 await asyncio.wait_for(engaged.wait(), 15.0)
                 remove()
-                proxy.set_profile(prof)  # the faults from the moment the controller flies
+                if faults_from_s is None:
+                    proxy.set_profile(prof)  # the faults from the moment the controller flies
                 done = asyncio.create_task(ctl.done.wait())
                 stopped = asyncio.create_task(loop.wait_for(lambda s: s.watchdog is Watchdog.STOPPED, budget))
                 finished, _ = await asyncio.wait({done, task, stopped}, timeout=budget,
@@ -531,6 +546,7 @@ async def soak(sim_s: float, *, profile: str = "loss10", seed: int = 0, wind: st
         "t0": None, "last_t": None, "last_wall": None, "answered": 0, "controller_runs": 0,
         "bad_steps": 0, "repeats": 0, "backwards": 0, "max_gap_wall_s": 0.0, "stalls": 0,
         "w_t": None, "w_wall": None, "w_gap": 0.0, "w_answered": 0, "err2": 0.0, "ne": 0,
+        "answered_all": 0, "last_answer_t": -math.inf,
     }
     budget = timeout_s if timeout_s is not None else 300.0 + 10.0 * sim_s
     sitl = SitlProcess(wind=wind, seed=seed, lockstep=True, gcs=False,
@@ -572,6 +588,10 @@ async def soak(sim_s: float, *, profile: str = "loss10", seed: int = 0, wind: st
                 progress(w)
 
         def on_sample(s: Any) -> None:
+            if s.state is not None and s.target is not None and s.t_s > st["last_answer_t"]:
+                # a target for a state newer than any answered before: one plant step each
+                st["last_answer_t"] = s.t_s
+                st["answered_all"] += 1
             if s.state is None or not s.engaged or s.diag is None:
                 return
             t, now = s.t_s, s.mono_s
@@ -643,6 +663,7 @@ async def soak(sim_s: float, *, profile: str = "loss10", seed: int = 0, wind: st
         "memory_end_mb": {k: round(v, 2) for k, v in mem_end.items()},
         "stalls": st["stalls"], "max_gap_wall_s": round(st["max_gap_wall_s"], 3),
         "answered_states": st["answered"], "controller_runs": st["controller_runs"],
+        "answered_states_all": st["answered_all"],
         "repeated_states": st["repeats"], "backward_states": st["backwards"],
         "irregular_steps": st["bad_steps"],
         "sitl_steps": steps, "sitl_setpoints": counts.get("setpoints"),
@@ -676,10 +697,11 @@ def format_soak(doc: dict[str, Any]) -> str:
                                   f"{_f(growth, 2)} MB (goal <= 10)"))
     rows += [
         ("stalls (> 1 s wall)", f"{doc['stalls']} (largest gap {doc['max_gap_wall_s']:.3f} s)"),
-        ("states answered", f"{doc['answered_states']} (controller runs {doc['controller_runs']})"),
+        ("states answered", f"{doc['answered_states_all']} since the first target, {doc['answered_states']} "
+                            f"by the controller (it ran {doc['controller_runs']} times)"),
         ("repeated / older / irregular", f"{doc['repeated_states']} / {doc['backward_states']} / {doc['irregular_steps']}"),
         ("SITL steps", f"{doc['sitl_steps']} = {doc['sitl_setpoints']} targets - {doc['sitl_stale_targets']} stale "
-                       f"(answered - steps = {_diff(doc['answered_states'], doc['sitl_steps'])})"),
+                       f"(steps - answered = {_diff(doc['sitl_steps'], doc['answered_states_all'])}; 0 or 1 expected)"),
         ("lockstep re-sends", str(doc["loop"]["lockstep_resends"])),
         ("watchdog holds / stops", f"{doc['loop']['watchdog_hold_events']} / {doc['loop']['watchdog_stop_events']}"),
         ("proxy dropped up / down", f"{doc['proxy']['uplink']['dropped_total']} / {doc['proxy']['downlink']['dropped_total']}"),
