@@ -306,7 +306,7 @@ class ArduPilotSitl:
         self._wind_active = False
         self._wind_next_s = 0.0
         self._wind_sent: SimWind | None = None
-        self._wind_pending: dict[str, tuple[float, float]] = {}  # name → (value, time sent)
+        self._wind_pending: dict[str, tuple[float, float]] = {}  # name → (value, wall time sent)
         self._wind_latency_s: list[float] = []
         self._remove_listener: Any = None
 
@@ -562,7 +562,8 @@ class ArduPilotSitl:
             self.param_values[m.param_id] = float(m.param_value)
             pend = self._wind_pending.get(m.param_id)
             if pend is not None and abs(pend[0] - m.param_value) <= 1e-4 * max(1.0, abs(pend[0])):
-                self._wind_latency_s.append(max(0.0, self.time_boot_s - pend[1]))
+                # one way ≈ half the round trip, in simulated seconds
+                self._wind_latency_s.append(0.5 * (time.monotonic() - pend[1]) * self.speedup)
                 del self._wind_latency_s[:-20]
                 del self._wind_pending[m.param_id]
         elif kind == "STATUSTEXT":
@@ -723,8 +724,9 @@ class ArduPilotSitl:
         """How far ahead the schedule is evaluated (s): hold delay + smoothing lag + link latency.
 
         A value held for one step lags its centre by ``step/2``; ArduPilot's smoothing by
-        ``SIM_WIND_TC/(2π)``; PARAM_SET reaches the simulation the measured median round
-        trip later (a lower bound, in simulated time).
+        ``SIM_WIND_TC/(2π)``; PARAM_SET reaches the simulation about half the measured
+        PARAM_SET → PARAM_VALUE round trip later (median of the last 20, wall time ×
+        speed-up).
         """
         lat = statistics.median(self._wind_latency_s) if self._wind_latency_s else 0.0
         return 0.5 * self.wind_step_s + self.wind_tc_s / (2.0 * math.pi) + lat
@@ -759,7 +761,7 @@ class ArduPilotSitl:
                                      (ch_s, "SIM_WIND_SPD", sent.speed_m_s)):
             if changed:
                 mav.param_set_send(self.system_id, 1, name.encode("ascii"), value, MAV_PARAM_TYPE_REAL32)
-                self._wind_pending[name] = (value, t)
+                self._wind_pending[name] = (value, time.monotonic())
         self._wind_sent = sent
         self.wind_log.append((t, sent.speed_m_s, sent.from_dir_deg, sent.turb_m_s))
         self.wind_commands.append(WindCommand(t, ts, sent.speed_m_s, sent.from_dir_deg, sent.turb_m_s))
