@@ -38,7 +38,9 @@ Soak (``--link-faults PROFILE --soak --soak-s S``)
     through the proxy running in its own process (``hexdob-gcs proxy``), so that the memory
     of the app, of the proxy and of the SITL are each their own. Every window of 60 s
     simulated it samples the RSS of the three processes, the speed and the largest wall
-    gap between two consecutive states (stalls). Double stepping is checked twice: the
+    gap between two consecutive states (stalls; the loop's watchdog stop is set to
+    :data:`SOAK_WATCHDOG_STOP_S` so that a stall of a loaded machine is measured instead of
+    ending the flight, its 0.3 s level hold still acts and is counted). Double stepping is checked twice: the
     vehicle time between consecutive states the loop answered is exactly one lockstep
     period (any other step is counted), and the SITL's steps (targets received minus the
     stale ones it refused to step for, from its exit counters) equal the distinct states
@@ -93,6 +95,8 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 SOAK_WINDOW_S = 60.0
 #: A wall gap between two consecutive states longer than this counts as a stall (s).
 STALL_S = 1.0
+#: The soak loop's watchdog stop (s): beyond any stall of a loaded machine (see :func:`soak`).
+SOAK_WATCHDOG_STOP_S = 60.0
 
 
 class LinkRunError(RuntimeError):
@@ -564,8 +568,10 @@ async def soak(sim_s: float, *, profile: str = "loss10", seed: int = 0, wind: st
             return inner_update(dt_s, state, setpoint)
 
         ctl.update = counted_update  # type: ignore[method-assign]
+        # A stall of the shared machine must be measured, not end the soak: the stop is
+        # far beyond the vehicle's own timeout here (the hold at 0.3 s still acts, counted).
         loop = ControlLoop(link, ctl, rate_hz=1.0 / period, clock="lockstep",
-                           watchdog_stop_s=watchdog_stop_for(limits, 0.3))
+                           watchdog_stop_s=max(SOAK_WATCHDOG_STOP_S, watchdog_stop_for(limits, 0.3)))
         loop.setpoint = Setpoint(position_ned_m=(0.0, 0.0, -10.0))
         done = asyncio.Event()
         pids = {"app": "self", "sitl": sitl.pid, "proxy": proxy.pid}
