@@ -285,3 +285,62 @@ def fly_inprocess(spec: RunSpec, *, vehicle_cfg: Any = None, ctrl_cfg: Any = Non
         trace = Trace.from_rows({k: [] for k in ctl.rows})
     return RunResult(spec, trace, metrics, has_dob, sim, wall, 0, counters)
 
+
+
+# ---------------------------------------------------------------------------- benchmark
+SPEED_CASES: dict[str, EngineOptions] = {
+    "ticked, shadow (as first built)": EngineOptions(shadow=True, single_tick=False, keep_trace=True),
+    "single tick, shadow (bench default)": EngineOptions(shadow=True, single_tick=True, keep_trace=True),
+    "single tick, no shadow (sweep default)": EngineOptions(shadow=False, single_tick=True, keep_trace=False),
+}
+
+
+def speed(scenario: str = "dryden-light", controller: str = "dob", duration_s: float = 30.0,
+          repeat: int = 3) -> dict[str, float]:
+    """Simulated seconds per CPU second of one flight for each :data:`SPEED_CASES` entry
+    (best of ``repeat``; CPU time of this process, so a loaded machine counts less)."""
+    scn = load_scenario_for_speed(scenario, duration_s)
+    sim_s = ENGAGE_AT_S + scn.takeoff_s + scn.duration_s
+    fly_inprocess(RunSpec(scn, controller, 0))  # warm: imports, cached stability bounds
+    out: dict[str, float] = {}
+    for name, opts in SPEED_CASES.items():
+        best = math.inf
+        for r in range(max(1, repeat)):
+            c0 = time.process_time()
+            fly_inprocess(RunSpec(scn, controller, r), options=opts)
+            best = min(best, time.process_time() - c0)
+        out[name] = sim_s / best
+    return out
+
+
+def load_scenario_for_speed(name: str, duration_s: float) -> Any:
+    from hexdob_gcs.bench.scenarios import load_scenario
+
+    return load_scenario(name).with_duration(duration_s)
+
+
+def _main(argv: list[str] | None = None) -> int:
+    import argparse
+    import json
+    from pathlib import Path
+
+    ap = argparse.ArgumentParser(prog="python -m hexdob_gcs.bench.engine",
+                                 description="speed of the in-process flight engine")
+    ap.add_argument("--scenario", default="dryden-light")
+    ap.add_argument("--controller", default="dob")
+    ap.add_argument("--duration", type=float, default=30.0, help="recorded seconds per flight")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args(argv)
+    res = speed(args.scenario, args.controller, args.duration, args.repeat)
+    print(f"in-process engine, {args.controller} in {args.scenario}, 1 kHz physics, 100 Hz control "
+          f"(simulated s per CPU s, best of {args.repeat}):")
+    for k, v in res.items():
+        print(f"  {k:42s} {v:6.1f} x real time")
+    if args.json:
+        args.json.write_text(json.dumps(res, indent=2) + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(_main())

@@ -27,7 +27,7 @@ def record_value(rec: Mapping[str, Any], metric: str = "auto") -> float:
     """The metric of one record (``inf`` for a failed flight or a missing value)."""
     if rec.get("error") or not rec.get("metrics"):
         return math.inf
-    name = metric_of(None, rec.get("params", {}), bool(rec.get("tracking")), metric)
+    name = metric_of(bool(rec.get("tracking")), metric)
     v = rec["metrics"].get(name)
     return float(v) if isinstance(v, int | float) and math.isfinite(v) else math.inf
 

@@ -86,9 +86,10 @@ def run_flight(flight: Flight) -> dict[str, Any]:
     ``error`` set, not an exception: the sweep goes on.
     """
     from hexdob_gcs.bench.engine import EngineOptions, fly_inprocess
-    from hexdob_gcs.bench.runs import RunSpec
+    from hexdob_gcs.bench.runs import ENGAGE_AT_S, RunSpec
 
     t0 = time.perf_counter()
+    c0 = time.process_time()
     rec: dict[str, Any] = {"key": flight.key, "params": flight.params,
                            "tracking": bool(flight.scenario.tracking)}
     try:
@@ -103,12 +104,13 @@ def run_flight(flight: Flight) -> dict[str, Any]:
         rec["metrics"] = res.metrics.as_dict()
         rec["crashed"] = bool((res.loop_stats or {}).get("disarmed_in_flight"))
         rec["error"] = None
-        sim = res.sim_s + flight.scenario.takeoff_s
+        sim = res.sim_s + ENGAGE_AT_S  # the idle start before the engage is simulated too
     except Exception as exc:  # a record, not the end of the sweep
         rec["metrics"] = None
         rec["error"] = f"{type(exc).__name__}: {exc}"
         sim = 0.0
-    rec["timing"] = {"sim_s": sim, "wall_s": time.perf_counter() - t0, "pid": os.getpid()}
+    rec["timing"] = {"sim_s": sim, "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+                     "pid": os.getpid()}
     return rec
 
 
@@ -175,7 +177,8 @@ def connect(workers: int | None = None, scheduler: str | None = None) -> Iterato
             client.close()
         return
     n = workers if workers is not None else (os.cpu_count() or 1)
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+    # loopback only, no dashboard; the scheduler's small HTTP server picks a free port
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                            dashboard_address=None, silence_logs=logging.ERROR)
     try:
         client = Client(cluster)

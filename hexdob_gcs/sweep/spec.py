@@ -43,7 +43,7 @@ import itertools
 import json
 import math
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -512,17 +512,8 @@ def describe(spec: SweepSpec) -> str:
     return "\n".join(lines)
 
 
-def metric_of(spec: SweepSpec | None, record_params: Mapping[str, Any], tracking: bool, metric: str = "auto") -> str:
+def metric_of(tracking: bool, metric: str = "auto") -> str:
     """The metric name to rank a record by (``auto``: tracking error for figure-8 paths)."""
-    m = metric if metric != "auto" else (spec.section.metric if spec is not None else "auto")
-    if m == "auto":
+    if metric == "auto":
         return "track_mean_3d_m" if tracking else "rms_xy_m"
-    return m
-
-
-def values_sorted(values: Sequence[Any]) -> list[Any]:
-    """Values of an axis in a stable display order."""
-    try:
-        return sorted(set(values))
-    except TypeError:
-        return sorted(set(map(repr, values)))
+    return metric

@@ -12,7 +12,7 @@ Record layout (one object per line)::
     {"key": "3f9c...", "params": {"controller.q_tau_s": 0.08, ..., "scenario": "steady-5",
      "controller": "dob", "seed": 0}, "tracking": false, "metrics": {"rms_xy_m": ...},
      "stability": {"hinf_dq": ..., "hinf_full_loop": ...}, "error": null,
-     "timing": {"sim_s": 75.0, "wall_s": 1.9, "worker": "tcp://..."}}
+     "timing": {"sim_s": 78.0, "wall_s": 2.9, "cpu_s": 2.4, "pid": 4242}}
 
 Non-finite floats (a flight that never settled) are written as ``null``. ``timing`` is
 the only part that depends on where and when the flight ran.
