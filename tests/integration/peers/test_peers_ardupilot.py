@@ -59,7 +59,7 @@ async def test_start_ready_handover_and_stop_leaves_nothing(ardupilot_factory: F
 
 async def test_two_launchers_at_once_pick_different_free_instances(ardupilot_factory: Factory) -> None:
     a, b = await asyncio.gather(ardupilot_factory(), ardupilot_factory())
-    assert a.instance != b.instance and {a.client_url, b.client_url} and a.client_url != b.client_url
+    assert a.instance != b.instance and a.client_url != b.client_url and a.gcs_url != b.gcs_url
     assert a.is_ready() and b.is_ready()
     # each is its own vehicle: a parameter set on one does not reach the other
     await a.set_param("SIM_WIND_TURB", 0.5)
