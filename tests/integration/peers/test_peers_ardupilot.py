@@ -261,3 +261,11 @@ async def test_gcs_failsafe_still_fires_while_the_launcher_link_lives(ardupilot_
 async def test_mavconn_urls_are_checked() -> None:
     with pytest.raises(ValueError, match="bad MAVLink URL"):
         await MavConn.open_url("serial:/dev/null", src_system=255, src_component=190)
+
+
+async def test_not_ready_in_time_is_a_clear_error_bounded_in_simulated_time(ardupilot_factory: Factory) -> None:
+    with pytest.raises(PeerStartError) as e:
+        await ardupilot_factory(ready_timeout_sim_s=15.0)  # the EKF needs ~40 s of simulated time
+    text = str(e.value)
+    assert "not ready to fly in GUIDED after 15 s of simulated time" in text
+    assert "ekf_flags" in text and "prearm_ok" in text and "arducopter.log" in text
