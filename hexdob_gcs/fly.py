@@ -275,8 +275,6 @@ async def _fly_with_peer(args: argparse.Namespace, mission: Any, summary: dict[s
     summary["sitl_peer"] = {"autopilot": args.sitl_peer, "wind": args.wind, "speedup": speedup, "params": params}
     try:
         async with peer:
-            if args.sitl_peer == "ardupilot" and args.wind != "calm":
-                peer.start_wind()
             url = peer.mavsdk_url if args.backend == "mavsdk" else peer.client_url
             summary["sitl_peer"].update(instance=peer.instance, system_id=peer.system_id, url=url)
             if args.autopilot is None:
