@@ -28,6 +28,11 @@ each with a ``type``::
     period_s = 16.0
 
     [[step]]
+    type = "identify"          # doublets on roll, then pitch, to identify the inner loop
+    amplitude_deg = 4.0
+    half_period_s = 0.5
+
+    [[step]]
     type = "land"
 
 Every step accepts ``dob`` (bool: DOB correction on or off during the step; switching
@@ -43,7 +48,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -114,6 +119,87 @@ class PathStep(StepCommon):
     laps: int = field(default=1, metadata=spec(1, 100, "number of laps"))
 
 
+#: Excitation signals of the identify step (:mod:`hexdob_gcs.excite`).
+EXCITE_SIGNALS = ("doublet", "3211", "step", "chirp")
+#: Axes the identify step excites: one, or both one after the other (roll first).
+EXCITE_AXES = ("roll", "pitch", "both")
+
+
+@dataclass(frozen=True)
+class ExciteSpec:
+    """The excitation of an identify step (and of :meth:`hexdob_gcs.api.Vehicle.excite`).
+
+    Roll/pitch offsets added to the attitude target around a steady hover, one axis at a
+    time, ``repetitions`` manoeuvres per axis with ``settle_s`` of quiet hover before,
+    between and after them (see :mod:`hexdob_gcs.excite` for the shapes). Consecutive
+    manoeuvres alternate their sign so that the drift they cause cancels.
+
+    ``half_period_s`` is Δ: each half of a doublet, the unit of a 3-2-1-1 (3Δ, 2Δ, Δ, Δ),
+    the hold time of a step. Keep it near the inner loop's own time scale (delay plus time
+    constant): 0.5 s identifies the bundled SITL's loop well, 0.3 s biased its lag fit.
+
+    ``safe_delay_s``: the model is what is in doubt, so the DOB flies the step with its τ
+    raised (bumplessly, never lowered) to the one that keeps ‖Δ·Q‖∞ ≤ 0.5 for this much
+    unmodelled delay: a DOB whose configured model is wrong enough to oscillate (the
+    bundled SITL at 0.17 s of delay with the default config does, at the tilt limit)
+    calms down and still holds the point against the wind while the manoeuvres run.
+    """
+
+    signal: str = field(default="doublet", metadata=spec(doc="excitation signal", choices=EXCITE_SIGNALS))
+    amplitude_deg: float = field(default=4.0, metadata=spec(0.0, 15.0, "roll/pitch offset amplitude (deg)",
+                                                            lo_open=True))
+    half_period_s: float = field(default=0.5, metadata=spec(0.05, 5.0, "doublet half / 3-2-1-1 unit / step "
+                                                            "hold time Δ (s)"))
+    repetitions: int = field(default=5, metadata=spec(1, 50, "manoeuvres per axis (chirp: sweeps per axis)"))
+    axes: str = field(default="both", metadata=spec(doc="axes to excite (both: roll, then pitch)",
+                                                    choices=EXCITE_AXES))
+    settle_s: float = field(default=3.0, metadata=spec(1.0, 60.0, "quiet hover before, between and after "
+                                                       "the manoeuvres (s)"))
+    chirp_f0_hz: float = field(default=0.2, metadata=spec(0.02, 10.0, "chirp start frequency (Hz)"))
+    chirp_f1_hz: float = field(default=3.0, metadata=spec(0.05, 20.0, "chirp end frequency (Hz)"))
+    chirp_duration_s: float = field(default=30.0, metadata=spec(2.0, 300.0, "one chirp sweep (s)"))
+    abort_drift_m: float = field(default=1.5, metadata=spec(0.0, 50.0, "abort when this far (m) from the "
+                                                            "hold point, horizontally or vertically",
+                                                            lo_open=True))
+    safe_delay_s: float = field(default=0.3, metadata=spec(0.0, 2.0, "fly the excitation with the DOB's tau "
+                                                           "raised to keep the margin for this much unmodelled "
+                                                           "delay (s); 0: the configured tau"))
+
+    def __post_init__(self) -> None:
+        if self.chirp_f1_hz <= self.chirp_f0_hz:
+            raise ConfigError("chirp_f1_hz", f"{self.chirp_f1_hz} Hz must be above chirp_f0_hz = "
+                              f"{self.chirp_f0_hz} Hz")
+
+    def excite_only(self) -> ExciteSpec:
+        """The excitation fields alone (an :class:`IdentifyStep` is also an ExciteSpec)."""
+        return ExciteSpec(**{f.name: getattr(self, f.name) for f in fields(ExciteSpec)})
+
+
+IDENTIFY_ON_ABORT = ("fail", "continue")
+
+
+@dataclass(frozen=True)
+class IdentifyStep(StepCommon, ExciteSpec):
+    """Excite the attitude loop around the current point (``type = "identify"``).
+
+    The excitation fields are :class:`ExciteSpec`'s. ``fit`` fits the inner-loop model
+    from the step's data after it (in a worker process; the vehicle holds meanwhile) and
+    reports it; ``apply`` also switches the DOB to it, bumplessly, when the fit passes the
+    quality checks of :mod:`hexdob_gcs.autoid` (a refused fit keeps the configured model
+    and never fails the mission). ``on_abort``: what an excitation aborted for drift does:
+    ``"fail"`` fails the step and the mission (the vehicle is left holding the point),
+    ``"continue"`` reports it and goes on with the next step. ``draws`` and ``seed``: the
+    fit's bootstrap (as ``hexdob-gcs identify --draws --seed``).
+    """
+
+    fit: bool = True
+    apply: bool = False
+    on_abort: str = field(default="fail", metadata=spec(doc="mission on an aborted excitation",
+                                                        choices=IDENTIFY_ON_ABORT))
+    draws: int = field(default=100, metadata=spec(20, 2000, "bootstrap draws of the fit"))
+    seed: int = field(default=0, metadata=spec(0, 2**31 - 1, "seed of the fit's bootstrap"))
+
+
 @dataclass(frozen=True)
 class LandStep(StepCommon):
     """Descend at the climb speed limit until on the ground, then disarm."""
@@ -122,7 +208,7 @@ class LandStep(StepCommon):
     timeout_s: float = field(default=60.0, metadata=spec(1.0, 3600.0, "give up after (s)"))
 
 
-Step = TakeoffStep | GotoStep | HoldStep | PathStep | LandStep
+Step = TakeoffStep | GotoStep | HoldStep | PathStep | LandStep | IdentifyStep
 
 STEP_TYPES: dict[str, type[Any]] = {
     "takeoff": TakeoffStep,
@@ -130,6 +216,7 @@ STEP_TYPES: dict[str, type[Any]] = {
     "hold": HoldStep,
     "path": PathStep,
     "land": LandStep,
+    "identify": IdentifyStep,
 }
 
 

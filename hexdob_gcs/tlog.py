@@ -23,6 +23,11 @@ NAMED_VALUE_FLOAT  ``DOB_ON``         1 when the DOB correction is applied
 NAMED_VALUE_FLOAT  ``TILT_DEG``       commanded tilt (deg)
 NAMED_VALUE_FLOAT  ``THRUST``         commanded normalized thrust (0..1)
 NAMED_VALUE_FLOAT  ``WDOG``           watchdog level: 0 ok, 1 hold level, 2 stopped
+NAMED_VALUE_FLOAT  ``EXCITE``         identify step (markers, not per period): 1 at its
+                                      start, 0 at its end, −1 when it was aborted
+NAMED_VALUE_FLOAT  ``EXC_AXIS``       one manoeuvre of it: 1 (roll) or 2 (pitch) at its
+                                      start, 0 at its end
+STATUSTEXT         (text)             the same markers in words, from the app's id
 =================  =================  ==============================================
 
 ``DEBUG_VECT.time_usec`` and ``NAMED_VALUE_FLOAT.time_boot_ms`` carry the vehicle time.
@@ -218,6 +223,25 @@ class TlogWriter:
         val("TILT_DEG", diag.tilt_deg)
         val("THRUST", diag.thrust_norm)
         val("WDOG", float(watchdog_level))
+
+    def write_marker(self, t_vehicle_s: float, name: str, value: float) -> None:
+        """Log an event marker (``EXCITE``, ``EXC_AXIS``, …) as NAMED_VALUE_FLOAT at vehicle time.
+
+        Markers are written once per event (not per period); :func:`markers` reads them back.
+        """
+        if self._f is None:
+            return
+        t_ms = max(0, int(round(t_vehicle_s * 1e3))) & 0xFFFFFFFF
+        mav = self._mav
+        self.write_packet(mav.named_value_float_encode(t_ms, _name(name), _f32(value)).pack(mav))
+
+    def write_statustext(self, text: str, severity: int = 6) -> None:
+        """Log a STATUSTEXT from the app's own id (≤ 50 characters; longer text is cut)."""
+        if self._f is None:
+            return
+        mav = self._mav
+        data = text.encode("ascii", errors="replace")[:50]
+        self.write_packet(mav.statustext_encode(int(severity), data).pack(mav))
 
     def write_state(self, state: VehicleState, t_unix_s: float | None = None, *, source_system: int = 1) -> None:
         """Re-encode a telemetry state (LOCAL_POSITION_NED + ATTITUDE_QUATERNION).
@@ -419,3 +443,28 @@ def diagnostics_rows(path: str | Path) -> list[DiagRow]:
             if col is not None and rows:
                 rows[-1].values[col] = float(msg.value)
     return rows
+
+
+#: The markers the identify step writes (:meth:`TlogWriter.write_marker`).
+EXCITE_MARKERS = ("EXCITE", "EXC_AXIS")
+
+
+@dataclass(frozen=True, slots=True)
+class Marker:
+    """An event marker read back from a log: vehicle time (s), name, value, sender."""
+
+    t_s: float
+    name: str
+    value: float
+    source_system: int
+
+
+def markers(path: str | Path, names: Iterable[str] = EXCITE_MARKERS) -> list[Marker]:
+    """The NAMED_VALUE_FLOAT markers called ``names`` in a ``.tlog``, in file order."""
+    wanted = set(names)
+    out = []
+    for rec in iter_tlog(path, ("NAMED_VALUE_FLOAT",)):
+        name = debug_vect_name(rec.msg)
+        if name in wanted:
+            out.append(Marker(rec.msg.time_boot_ms / 1e3, name, float(rec.msg.value), rec.msg.get_srcSystem()))
+    return out

@@ -6,6 +6,8 @@ One period (:meth:`Controller.update`)::
     d̂    = DOB(a_meas(k), u_sent(k−1))                      (previous command)
     u    = u_r − β·d̂            β ramps 0↔1 on enable/disable (bumpless)
     sent = limit(u, a_z)        tilt and thrust limits, vertical first
+    sent = limit(sent ⊕ exc)    identification only: the attitude offset of
+                                :meth:`Controller.set_excitation`, limited again
     target = exact (or small-angle) map of ``sent`` to quaternion + normalized thrust
 
 and the DOB is told ``sent``, never the unclamped ``u`` (no wind-up).
@@ -30,7 +32,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hexdob_gcs.control.attitude_map import attitude_from_accel, attitude_small_angle, limit_accel
+from hexdob_gcs.control.attitude_map import (
+    attitude_from_accel,
+    attitude_small_angle,
+    g_matrix,
+    limit_accel,
+)
 from hexdob_gcs.control.dob import AccelDOB, check_model_delay
 from hexdob_gcs.control.lti import METHODS
 from hexdob_gcs.control.nominal import NominalModel
@@ -42,7 +49,7 @@ from hexdob_gcs.control.stability import (
     tau_min_delay,
     tau_min_full_loop,
 )
-from hexdob_gcs.frames import GRAVITY_M_S2, quat_from_euler, yaw_from_quat
+from hexdob_gcs.frames import GRAVITY_M_S2, quat_from_euler, quat_to_dcm, yaw_from_quat
 from hexdob_gcs.types import AttitudeTarget, ControlDiagnostics, Setpoint, VehicleState
 
 #: Acceleration → attitude maps :class:`Controller` accepts.
@@ -218,6 +225,7 @@ class Controller:
         self._user_frozen = False
         self._hold_frozen = False
         self._ff: np.ndarray | None = None
+        self._exc: tuple[float, float] | None = None
         self.reset()
 
     # -- getters --------------------------------------------------------------------
@@ -288,6 +296,11 @@ class Controller:
                               g.xy_vel_d, g.vel_deriv_lpf_hz)
         return tau_min_full_loop(self._analysis_delay_s, self._dob.nominal.tf, outer,
                                  self._q_a0, self._q_a1, model_delay_s=self._dob.model_delay_s)
+
+    @property
+    def excitation_rad(self) -> tuple[float, float]:
+        """The attitude excitation added to the commands (roll, pitch; rad), (0, 0) if none."""
+        return self._exc if self._exc is not None else (0.0, 0.0)
 
     @property
     def d_hat_m_s2(self) -> tuple[float, float]:
@@ -413,6 +426,52 @@ class Controller:
         self._user_frozen = bool(frozen)
         self._dob.frozen = self._user_frozen or self._hold_frozen
 
+    def set_excitation(self, roll_rad: float, pitch_rad: float) -> None:
+        """Add an identification excitation to the attitude target from the next period on.
+
+        ``roll_rad`` and ``pitch_rad`` (rad) are offsets on the target's ZYX roll and pitch:
+        the closed-loop command is mapped to its attitude, the offsets are added there, and
+        the sum is mapped back to the horizontal acceleration it commands at the same
+        vertical specific force and heading (exactly, for either map). That acceleration
+        then goes through the tilt and thrust limits like any command, so the target sent
+        is the offset attitude whenever the limits allow (the offset is scaled down with
+        the rest when they do not), and **the DOB is told that command** (what was sent,
+        CONTROL.md care 4): d̂ keeps estimating the disturbance alone and cannot wind up
+        on the excitation. The position loop keeps running on its own command (its
+        anti-windup sees the command without the offset). ``(0, 0)`` stops it; so do
+        :meth:`reset` and engaging again.
+
+        Raises ``ValueError`` for a non-finite offset or one of the tilt limit or more.
+        """
+        r = _finite("excitation roll_rad", roll_rad)
+        p = _finite("excitation pitch_rad", pitch_rad)
+        if math.hypot(r, p) >= self._tilt_max_rad:
+            raise ValueError(f"excitation of {math.degrees(math.hypot(r, p)):.2f} deg reaches the tilt "
+                             f"limit {self._limits.tilt_max_deg} deg")
+        self._exc = (r, p) if (r != 0.0 or p != 0.0) else None
+
+    def _excited(self, sent: np.ndarray, yaw_sp: float) -> tuple[np.ndarray, bool, bool]:
+        """``sent`` with the excitation's attitude offset, limited: (accel NED, tilt
+        limited, thrust limited)."""
+        assert self._exc is not None
+        hover = self._limits.hover_thrust_norm
+        base = self._map((float(sent[0]), float(sent[1]), float(sent[2])), yaw_sp, hover)
+        roll = base.roll_rad + self._exc[0]
+        pitch = base.pitch_rad + self._exc[1]
+        f_up = GRAVITY_M_S2 - float(sent[2])
+        if self._map is attitude_small_angle:
+            a_xy = g_matrix(f_up, yaw_sp) @ np.array([roll, pitch])
+            ax, ay = float(a_xy[0]), float(a_xy[1])
+        else:
+            # body z (down) of the offset attitude, in NED; the exact map tilts the thrust
+            # along −z_b with the same vertical specific force
+            z = quat_to_dcm(quat_from_euler(roll, pitch, yaw_sp))[:, 2]
+            cz = max(float(z[2]), 1e-6)
+            ax, ay = -f_up * float(z[0]) / cz, -f_up * float(z[1]) / cz
+        lim = limit_accel((ax, ay, float(sent[2])), hover, self._tilt_max_rad,
+                          self._limits.thrust_min_norm, self._limits.thrust_max_norm)
+        return np.array(lim.accel_ned_m_s2), lim.tilt_saturated, lim.thrust_saturated
+
     def set_disturbance_feedforward(self, accel_ned_m_s2: tuple[float, float] | None) -> None:
         """Oracle only: the true disturbance (equivalent accel, NED x, y; m/s²) to cancel."""
         if accel_ned_m_s2 is None:
@@ -427,6 +486,7 @@ class Controller:
         self._yaw.reset(None)
         self._u_sent = np.zeros(2)
         self._blend = 1.0 if self._dob_enabled else 0.0
+        self._exc = None
         self._hold_frozen = False
         self._dob.frozen = self._user_frozen
 
@@ -524,11 +584,14 @@ class Controller:
         n2 = w * w + x * x + y * y + z * z
         yaw_now = math.atan2(2.0 * (w * z + x * y), n2 - 2.0 * (y * y + z * z))
         yaw_sp = self._yaw.update(dt, yaw_sp_req, yaw_now)
+        exc_tilt_sat = exc_thrust_sat = False
+        if self._exc is not None:
+            sent, exc_tilt_sat, exc_thrust_sat = self._excited(sent, yaw_sp)
         att = self._map((float(sent[0]), float(sent[1]), float(sent[2])), yaw_sp,
                         self._limits.hover_thrust_norm)
         thrust = min(max(att.thrust_norm, self._limits.thrust_min_norm),
                      self._limits.thrust_max_norm)
-        thrust_sat = lim.thrust_saturated or thrust != att.thrust_norm
+        thrust_sat = lim.thrust_saturated or exc_thrust_sat or thrust != att.thrust_norm
         self._u_sent = sent[:2].copy()
 
         target = AttitudeTarget(att.q_wxyz, float(thrust), float(att.roll_rad),
@@ -543,7 +606,7 @@ class Controller:
             d_hat_m_s2=(float(d_report[0]), float(d_report[1])),
             tilt_deg=math.degrees(att.tilt_rad),
             thrust_norm=float(thrust),
-            tilt_saturated=lim.tilt_saturated,
+            tilt_saturated=lim.tilt_saturated or exc_tilt_sat,
             thrust_saturated=thrust_sat,
             dob_enabled=self._dob_enabled,
         )

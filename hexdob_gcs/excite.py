@@ -1,0 +1,376 @@
+"""Excite the attitude loop for identification: the signals and the step that flies them.
+
+:func:`excite` is the procedure behind :meth:`hexdob_gcs.api.Vehicle.excite`, the mission
+step ``type = "identify"``, ``fly --identify`` and the console's identify key. It holds
+the point the vehicle holds now and adds small roll/pitch offsets to the attitude target
+(:meth:`hexdob_gcs.control.controller.Controller.set_excitation`), one axis at a time::
+
+    settle | manoeuvre 1 | settle | manoeuvre 2 (sign flipped) | settle | … | settle
+
+Signals (Δ = ``half_period_s``, A = ``amplitude_deg``; :class:`~hexdob_gcs.mission.ExciteSpec`):
+
+``doublet``   +A for Δ, −A for Δ.
+``3211``      +A for 3Δ, −A for 2Δ, +A for Δ, −A for Δ (a 3-2-1-1 multistep).
+``step``      +A held for Δ, then back to 0 (give Δ a few time constants of the loop).
+``chirp``     A·sin of a logarithmic sweep from ``chirp_f0_hz`` to ``chirp_f1_hz`` over
+              ``chirp_duration_s``, faded in and out over the first and last 10 %
+              (at most 2 s) so the command never jumps.
+
+Consecutive manoeuvres on an axis alternate their sign, so what a 3-2-1-1 or a step
+does to the position cancels pair by pair.
+
+Why the position loop stays on (its output summed with the excitation) rather than
+frozen: frozen, nothing holds the vehicle against the wind for the tens of seconds the
+manoeuvres take (thesis-sines pushes with up to 5 m/s²), so it would drift off and the
+step would abort; summed, the loop holds the point and the DOB keeps cancelling the wind.
+The price is feedback: the loop answers the response it sees. Its bandwidth (about
+1 rad/s) is well below the excitation's (doublets of Δ = 0.5 s put their energy near
+0.5-1 Hz), and ``identify`` fits the command actually sent against the attitude
+achieved, which is right whatever part of the command the loop contributed
+(IDENTIFY.md: fit command → attitude, the inner loop alone). The DOB is fed the command
+sent, excitation included (CONTROL.md care 4), so d̂ stays the disturbance.
+
+The DOB flies the step with a slow, safe τ (``safe_delay_s``, see
+:class:`~hexdob_gcs.mission.ExciteSpec`), switched bumplessly at its start and back at
+its end (``keep_tau=True`` leaves it for the caller: :mod:`hexdob_gcs.autoid` holds with
+it while it fits, then switches to the fitted model or back to the configured τ).
+
+Safety: the offset is added before the controller's tilt and thrust limits, so every
+target stays within ``tilt_max_deg`` (an amplitude over half the limit is refused before
+anything moves, so the position loop keeps authority). The step aborts, puts the
+vehicle back to holding the point and raises :class:`ExcitationAborted` naming the
+distance, when the vehicle gets more than ``abort_drift_m`` from the point (horizontally
+or vertically).
+
+Logging: with a ``.tlog`` open, the step writes markers at vehicle time (NAMED_VALUE_FLOAT
+``EXCITE`` 1/0/−1 at its start, end, abort; ``EXC_AXIS`` 1 roll / 2 pitch / 0 at each
+manoeuvre's start and end) and the same events as STATUSTEXT; the targets themselves are
+in the log as sent, so ``hexdob-gcs identify`` finds the manoeuvres by itself.
+
+Timing is vehicle time: the schedule is a function of the step's elapsed vehicle time,
+evaluated by the control loop at the start of each period (the excitation reference
+below), so a lockstep SITL flies exactly the same excitation as real time.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, cast
+
+from hexdob_gcs.api import FlightAborted, StepStats
+from hexdob_gcs.control.stability import DEFAULT_MARGIN, tau_recommended_delay
+from hexdob_gcs.mission import ExciteSpec, HoldReference
+from hexdob_gcs.types import Setpoint, Vec3
+
+if TYPE_CHECKING:
+    from hexdob_gcs.api import Vehicle
+    from hexdob_gcs.runner import LoopSample
+
+log = logging.getLogger(__name__)
+
+__all__ = ["ExciteSpec", "ExcitationAborted", "ExcitationReference", "Manoeuvre", "Schedule", "excite",
+           "manoeuvre_length_s", "safe_tau_s", "shape"]
+
+#: Largest amplitude, as a fraction of the controller's tilt limit, the step accepts.
+MAX_AMPLITUDE_OF_TILT = 0.5
+#: Fade of a chirp at each end: this fraction of its duration, at most CHIRP_FADE_MAX_S.
+CHIRP_FADE = 0.1
+CHIRP_FADE_MAX_S = 2.0
+#: Marker values (``EXC_AXIS``) of the axes.
+AXIS_CODE = {"roll": 1.0, "pitch": 2.0}
+
+EventSink = Callable[[str, int], None]
+
+
+class ExcitationAborted(FlightAborted):
+    """The identify step stopped early (drift, or refused before it began); the vehicle
+    holds the point again and the flight can go on. ``stats``: the step's StepStats
+    (marked failed with the reason), None when it was refused before it began."""
+
+    stats: StepStats | None = None
+
+
+# ---------------------------------------------------------------------------------------
+# Signals (pure)
+# ---------------------------------------------------------------------------------------
+
+#: Length of each signal in units of Δ, and its pieces as (end in Δ, level).
+_PIECES: dict[str, tuple[tuple[float, float], ...]] = {
+    "doublet": ((1.0, 1.0), (2.0, -1.0)),
+    "3211": ((3.0, 1.0), (5.0, -1.0), (6.0, 1.0), (7.0, -1.0)),
+    "step": ((1.0, 1.0),),
+}
+
+
+def manoeuvre_length_s(spec: ExciteSpec) -> float:
+    """Duration (s) of one manoeuvre of ``spec.signal``."""
+    if spec.signal == "chirp":
+        return float(spec.chirp_duration_s)
+    return _PIECES[spec.signal][-1][0] * spec.half_period_s
+
+
+def shape(spec: ExciteSpec, t_rel_s: float) -> float:
+    """The unit signal (in [−1, 1]) ``t_rel_s`` (s) into one manoeuvre; 0 outside it."""
+    length = manoeuvre_length_s(spec)
+    if not 0.0 <= t_rel_s < length:
+        return 0.0
+    if spec.signal == "chirp":
+        f0, f1, dur = spec.chirp_f0_hz, spec.chirp_f1_hz, spec.chirp_duration_s
+        k = math.log(f1 / f0)
+        phase = 2.0 * math.pi * f0 * dur / k * (math.exp(k * t_rel_s / dur) - 1.0)
+        fade = min(CHIRP_FADE * dur, CHIRP_FADE_MAX_S)
+        edge = min(t_rel_s, dur - t_rel_s) / fade
+        env = 1.0 if edge >= 1.0 else 0.5 - 0.5 * math.cos(math.pi * max(edge, 0.0))
+        return env * math.sin(phase)
+    u = t_rel_s / spec.half_period_s
+    for end, level in _PIECES[spec.signal]:
+        if u < end:
+            return level
+    return 0.0
+
+
+@dataclass(frozen=True)
+class Manoeuvre:
+    """One manoeuvre: its axis, number on that axis (1-based), sign and times (s, step time)."""
+
+    axis: str
+    number: int
+    sign: float
+    t0_s: float
+    t1_s: float
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """The whole step as a function of its elapsed time: manoeuvres and total duration."""
+
+    spec: ExciteSpec
+    manoeuvres: tuple[Manoeuvre, ...]
+    duration_s: float
+
+    @classmethod
+    def of(cls, spec: ExciteSpec) -> Schedule:
+        axes = ("roll", "pitch") if spec.axes == "both" else (spec.axes,)
+        length = manoeuvre_length_s(spec)
+        t = spec.settle_s
+        out = []
+        for axis in axes:
+            for i in range(spec.repetitions):
+                out.append(Manoeuvre(axis, i + 1, 1.0 if i % 2 == 0 else -1.0, t, t + length))
+                t += length + spec.settle_s
+        return cls(spec, tuple(out), t)
+
+    def active(self, t_s: float) -> Manoeuvre | None:
+        """The manoeuvre running at step time ``t_s`` (s), if any."""
+        for m in self.manoeuvres:
+            if m.t0_s <= t_s < m.t1_s:
+                return m
+        return None
+
+    def at(self, t_s: float) -> tuple[float, float]:
+        """Roll and pitch offsets (rad) at step time ``t_s`` (s)."""
+        m = self.active(t_s)
+        if m is None:
+            return 0.0, 0.0
+        v = m.sign * math.radians(self.spec.amplitude_deg) * shape(self.spec, t_s - m.t0_s)
+        return (v, 0.0) if m.axis == "roll" else (0.0, v)
+
+    def describe(self) -> str:
+        s = self.spec
+        axes = "roll then pitch" if s.axes == "both" else s.axes
+        what = (f"chirp {s.chirp_f0_hz:g}-{s.chirp_f1_hz:g} Hz over {s.chirp_duration_s:g} s"
+                if s.signal == "chirp" else f"{s.signal} (half period {s.half_period_s:g} s)")
+        return (f"{s.repetitions} x {what}, {s.amplitude_deg:g} deg, {axes}, {s.settle_s:g} s settle: "
+                f"{self.duration_s:.1f} s")
+
+
+# ---------------------------------------------------------------------------------------
+# The reference the loop flies during the step
+# ---------------------------------------------------------------------------------------
+
+
+class ExcitationReference:
+    """Hold ``point`` while setting the controller's excitation for each period.
+
+    The control loop evaluates ``setpoint(t)`` at the start of every period, just before
+    the controller's update, with ``t`` the step's elapsed vehicle time: so the offset of
+    each target is the schedule at the vehicle time of the state it answers. After
+    :meth:`stop` it only holds the point.
+    """
+
+    def __init__(self, point: Vec3, yaw_rad: float, schedule: Schedule,
+                 set_excitation: Callable[[float, float], None]) -> None:
+        self.point = point
+        self.yaw_rad = yaw_rad
+        self.schedule = schedule
+        self._set = set_excitation
+        self.stopped = False
+        self.problem = ""
+
+    def stop(self) -> None:
+        self.stopped = True
+        self._apply(0.0, 0.0)
+
+    def _apply(self, roll_rad: float, pitch_rad: float) -> None:
+        try:
+            self._set(roll_rad, pitch_rad)
+        except ValueError as exc:  # never break the loop's period; the step reports it
+            self.problem = str(exc)
+            self.stopped = True
+
+    def setpoint(self, t_s: float) -> Setpoint:
+        if not self.stopped:
+            self._apply(*self.schedule.at(t_s))
+        return Setpoint(self.point, yaw_rad=self.yaw_rad)
+
+
+# ---------------------------------------------------------------------------------------
+# The procedure
+# ---------------------------------------------------------------------------------------
+
+
+def _refuse(why: str) -> ExcitationAborted:
+    return ExcitationAborted(f"identify: {why}")
+
+
+def safe_tau_s(ctrl: Any, safe_delay_s: float, margin: float = DEFAULT_MARGIN) -> float | None:
+    """The τ (s) the DOB flies the excitation with, or None to keep the configured one.
+
+    The τ that keeps ``‖Δ·Q‖∞ ≤ margin`` for ``Δ = e^(−s·safe_delay_s) − 1``, when that is
+    above the configured τ (never lowered); None for ``safe_delay_s = 0`` or no DOB.
+    """
+    if safe_delay_s <= 0.0 or not getattr(ctrl, "has_dob", False) or not hasattr(ctrl, "set_q_tau"):
+        return None
+    q = ctrl.new_observer().q
+    tau = tau_recommended_delay(safe_delay_s, q.a0, q.a1, margin)
+    return tau if tau > float(ctrl.q_tau_s) + 1e-9 else None
+
+
+async def excite(vehicle: Vehicle, spec: ExciteSpec | None = None, *, name: str = "identify",
+                 on_event: EventSink | None = None, timeout_s: float | None = None,
+                 keep_tau: bool = False) -> StepStats:
+    """Fly the excitation ``spec`` around the point held now; returns the step's stats.
+
+    ``keep_tau``: leave the DOB at the step's safe τ afterwards (the caller restores it);
+    after a failure it is always restored.
+
+    Raises
+    ------
+    ExcitationAborted
+        Drift beyond ``spec.abort_drift_m`` (the vehicle holds the point again), an
+        amplitude over half the tilt limit, or a controller that cannot excite.
+    FlightAborted
+        Not flying, or the flight itself failed (as any step).
+    """
+    spec = spec if spec is not None else ExciteSpec()
+    loop = vehicle.loop
+    ctrl: Any = loop.controller
+    if not loop.engaged:
+        raise FlightAborted(f"{name}: not flying; call takeoff() first")
+    if not hasattr(ctrl, "set_excitation"):
+        raise _refuse(f"controller {getattr(ctrl, 'name', type(ctrl).__name__)!r} cannot add an excitation")
+    tilt_max = float(ctrl.tilt_max_deg)
+    if spec.amplitude_deg > MAX_AMPLITUDE_OF_TILT * tilt_max:
+        raise _refuse(f"amplitude {spec.amplitude_deg:g} deg is more than half the tilt limit "
+                      f"{tilt_max:g} deg: the position loop must keep authority; lower amplitude_deg")
+    sp = loop.setpoint
+    point, yaw = sp.position_ned_m, sp.yaw_rad
+    schedule = Schedule.of(spec)
+    ref = ExcitationReference(point, yaw, schedule, ctrl.set_excitation)
+
+    def event(text: str, severity: int = 6) -> None:
+        log.info("%s", text)
+        if on_event is not None:
+            on_event(text, severity)
+
+    def mark(t_s: float, marker: str, value: float, text: str | None = None) -> None:
+        w = loop.tlog
+        if w is None:
+            return
+        try:
+            w.write_marker(t_s, marker, value)
+            if text:
+                w.write_statustext(text)
+        except Exception as exc:  # the log must never stop the flight
+            log.warning("identify marker not logged: %r", exc)
+
+    state: dict[str, Any] = {"t0": math.nan, "active": None, "abort": "", "started": False}
+    limit = spec.abort_drift_m
+
+    def on_sample(s: LoopSample) -> None:
+        el = loop.reference_elapsed_s
+        if not math.isfinite(el) or not math.isfinite(s.t_s):
+            return
+        if not state["started"]:
+            state["started"] = True
+            state["t0"] = s.t_s - el
+            mark(s.t_s, "EXCITE", 1.0, f"identify: start {spec.signal} {spec.amplitude_deg:g}deg")
+        m = schedule.active(el) if not ref.stopped else None
+        if m is not state["active"]:
+            if state["active"] is not None:
+                mark(s.t_s, "EXC_AXIS", 0.0)
+            if m is not None:
+                mark(s.t_s, "EXC_AXIS", AXIS_CODE[m.axis], f"identify: {m.axis} {m.number}/{spec.repetitions}")
+                event(f"identify: {m.axis} {spec.signal} {m.number}/{spec.repetitions}")
+            state["active"] = m
+
+    def done(s: LoopSample) -> bool:
+        el = loop.reference_elapsed_s
+        if ref.problem and not state["abort"]:
+            state["abort"] = f"the controller refused the excitation: {ref.problem}"
+        st = s.state
+        if st is not None and not state["abort"]:
+            dh = math.hypot(st.position_ned_m[0] - point[0], st.position_ned_m[1] - point[1])
+            dv = abs(st.position_ned_m[2] - point[2])
+            if dh > limit or dv > limit:
+                which = f"{dh:.2f} m horizontally" if dh > limit else f"{dv:.2f} m vertically"
+                state["abort"] = (f"aborted: the vehicle drifted {which} from the hold point "
+                                  f"(abort_drift_m = {limit:g} m) at {el:.1f} s into the step; "
+                                  "holding the point again")
+        if state["abort"]:
+            ref.stop()  # this very period: the next target has no offset
+            return True
+        return math.isfinite(el) and el >= schedule.duration_s
+
+    tau_cfg = float(ctrl.q_tau_s) if hasattr(ctrl, "q_tau_s") else math.nan
+    tau_safe = safe_tau_s(ctrl, spec.safe_delay_s)
+    tau_text = (f"; DOB tau {tau_cfg:.3f} -> {tau_safe:.3f} s while exciting (safe for "
+                f"{spec.safe_delay_s:g} s of delay)" if tau_safe is not None else "")
+    event(f"identify: {schedule.describe()}, abort beyond {limit:g} m{tau_text}")
+    remove = loop.add_sample_listener(on_sample)
+    wall = timeout_s if timeout_s is not None else 60.0 + 5.0 * schedule.duration_s
+    t_last = math.nan
+    ok = False
+    try:
+        if tau_safe is not None:
+            ctrl.set_q_tau(tau_safe)  # larger than the configured: always accepted, bumpless
+        # any reference with setpoint(t) flies (the loop's ReferenceLike); _fly's hint
+        # names the mission's own three
+        st = await vehicle._fly(name, cast(Any, ref), 0.0, done=done, timeout_s=wall)
+        t_last = st.t_end_s
+        ok = not state["abort"]
+    finally:
+        ref.stop()
+        remove()
+        if tau_safe is not None and (not ok or not keep_tau):
+            ctrl.set_q_tau(tau_cfg, override=True)  # it flew before: no new check
+        if loop.engaged:
+            loop.set_reference(HoldReference(point, yaw))
+        t_mark = t_last if math.isfinite(t_last) else (loop.last_sample.t_s if loop.last_sample else 0.0)
+        if state["active"] is not None:
+            mark(t_mark, "EXC_AXIS", 0.0)
+        mark(t_mark, "EXCITE", -1.0 if state["abort"] else 0.0,
+             "identify: aborted (drift)" if state["abort"] else "identify: end")
+    if state["abort"]:
+        st.completed = False
+        st.error = state["abort"]
+        event(f"identify: {state['abort']}", 4)
+        exc = _refuse(state["abort"])
+        exc.stats = st
+        raise exc
+    event(f"identify: excitation done ({st.duration_s:.1f} s, max tilt {st.max_tilt_deg:.1f} deg, "
+          f"max error {st.max_err_m:.2f} m)")
+    return st

@@ -1,0 +1,135 @@
+"""autoid's fit and checks on synthetic flights with a known inner loop (no SITL: the
+worker function itself, as the worker process runs it)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from hexdob_gcs import autoid
+from hexdob_gcs.config import load_controller_config, load_vehicle_config
+from hexdob_gcs.controllers import make_controller
+from hexdob_gcs.excite import Schedule
+from hexdob_gcs.mission import ExciteSpec
+
+DT = 0.01
+
+
+def _recording(spec: ExciteSpec, *, t_s: float = 0.16, delay_s: float = 0.12, noise_deg: float = 0.05,
+               sway_deg: float = 0.0, seed: int = 0) -> dict[str, list[float]]:
+    """Doublets through K/(T s + 1)·e^(−s·Td) (ZOH at the loop period), with noise and, if
+    asked, a slow sway of both command and response (what a wind compensation adds)."""
+    rng = np.random.default_rng(seed)
+    sch = Schedule.of(spec)
+    t = np.arange(0.0, sch.duration_s, DT)
+    exc = np.array([sch.at(x) for x in t])
+    # near the top of thesis-sines' band (0.31 Hz): what the trend filter lets through
+    sway = np.radians(sway_deg) * np.sin(2 * math.pi * 0.28 * t[:, None] + np.array([[0.0, 1.0]]))
+    cmd = exc + sway
+    a, b, c, d, _ = signal.cont2discrete(signal.tf2ss([1.0], [t_s, 1.0]), DT, method="zoh")
+    n = int(round(delay_s / DT))
+    out = {"t_s": (100.0 + t).tolist()}
+    for i, ax in enumerate(("roll", "pitch")):
+        u = np.concatenate([np.zeros(n), cmd[:-n, i]]) if n else cmd[:, i]
+        y = signal.dlsim((a, b, c, d, DT), u)[1][:, 0]
+        out[f"{ax}_cmd"] = cmd[:, i].tolist()
+        out[ax] = (y + np.radians(noise_deg) * rng.standard_normal(t.size)).tolist()
+    return out
+
+
+def _payload(rec, *, spec: ExciteSpec, n_draws: int = 20) -> dict:
+    ctrl = make_controller("dob", load_vehicle_config(None), load_controller_config(None), DT)
+    snap = autoid.controller_snapshot(ctrl, 0.5)
+    return {"recording": rec, "axes": ["roll", "pitch"], "controller": snap,
+            "options": {"seed": 0, "n_draws": n_draws, "level": 0.95, "pid": None,
+                        "detrend_hz": autoid.detrend_hz_for(spec)}}
+
+
+SPEC = ExciteSpec(repetitions=4, settle_s=2.5)
+
+
+@pytest.fixture(scope="module")
+def clean_fit() -> dict:
+    return autoid.fit_and_assess(_payload(_recording(SPEC), spec=SPEC))
+
+
+def test_app_excite_fit_finds_the_loop_passes_the_checks_and_proposes_a_safe_tau(clean_fit) -> None:
+    out = clean_fit
+    json.dumps(out, allow_nan=False)  # what the worker prints: strict JSON
+    assert "error" not in out
+    checks = {c["name"]: c for c in out["checks"]}
+    assert set(checks) == {"fit", "held-out NRMSE", "delay interval", "coherence", "tau bound",
+                           "robust margin", "full loop"}
+    assert all(c["ok"] for c in checks.values()), checks
+    for ax in ("roll", "pitch"):
+        m = out["models"][ax]
+        assert m["kind"] in ("lag", "second-order")
+        assert m["delay_s"] == pytest.approx(0.12, abs=0.01)
+        lo, hi = m["intervals"]["delay_s"]
+        assert lo - 0.002 <= 0.12 <= hi + 0.002
+        assert m["manoeuvres"] == 4
+    c = out["proposal"]["controller"]
+    assert c["model_delay_s"] == pytest.approx(0.12, abs=0.01)
+    after, before = out["after"], out["before"]
+    # the fitted region is within the margin at the new tau; the configured DOB (eq. 2.18
+    # with the thesis gains, no modelled delay) is compared with the same fitted plant
+    assert after["hinf_q"] <= 0.5 + 0.02 and after["hinf_full_loop"] < 1.0
+    assert before["q_tau_s"] == pytest.approx(0.096, abs=1e-3) and before["hinf_q"] > after["hinf_q"]
+    assert after["q_tau_s"] >= after["tau_min_s"] and after["q_tau_s"] >= after["tau_min_full_loop_s"]
+    assert out["identify"]["recommendation"]["controller"] == c
+
+
+def test_app_excite_fit_sees_through_a_slow_sway_of_the_closed_loop() -> None:
+    # ±3 deg of sway at 0.28 Hz in the command, and so in the response (a sine wind's
+    # compensation) hides 4 deg doublets from the excitation finder unless both are
+    # high-passed alike first
+    rec = _recording(SPEC, sway_deg=3.0, seed=1)
+    payload = _payload(rec, spec=SPEC)
+    raw = autoid.fit_and_assess({**payload, "options": {**payload["options"], "detrend_hz": 0.0}})
+    detrended = autoid.fit_and_assess(payload)
+    assert "error" not in detrended
+    for ax in ("roll", "pitch"):
+        assert detrended["models"][ax]["delay_s"] == pytest.approx(0.12, abs=0.01)
+    assert "error" in raw and "no usable excitation" in raw["error"]["reason"]  # the same data, raw
+
+
+def test_app_excite_fit_refuses_a_too_small_excitation_and_says_why() -> None:
+    spec = ExciteSpec(amplitude_deg=0.3, repetitions=4, settle_s=2.5)
+    out = autoid.fit_and_assess(_payload(_recording(spec, noise_deg=0.1), spec=spec))
+    assert "error" in out and out["error"]["problem"] == "excitation"
+    assert "no usable excitation" in out["error"]["reason"]
+
+
+def test_app_excite_fit_refuses_a_noisy_fit_on_its_checks() -> None:
+    spec = ExciteSpec(amplitude_deg=1.2, repetitions=3, settle_s=2.5)
+    out = autoid.fit_and_assess(_payload(_recording(spec, noise_deg=0.8, seed=3), spec=spec))
+    assert "error" not in out
+    failed = {c["name"] for c in out["checks"] if not c["ok"]}
+    assert failed & {"held-out NRMSE", "delay interval", "coherence"}, out["checks"]
+    r = autoid.AutoIdResult("refused", "failed check(s): " + ", ".join(sorted(failed)), checks=out["checks"],
+                            models=out["models"], before=out["before"], after=out["after"],
+                            identify=out["identify"])
+    text = "\n".join(r.lines())
+    assert "NOT APPLIED" in text and "FAILED" in text
+    assert r.snippet() is None  # nothing to save from a refused fit
+
+
+def test_app_excite_passed_fit_gives_a_snippet_the_next_flight_loads(clean_fit, tmp_path) -> None:
+    out = clean_fit
+    r = autoid.AutoIdResult("passed", "all checks passed", checks=out["checks"], models=out["models"],
+                            before=out["before"], after=out["after"], identify=out["identify"])
+    p = tmp_path / "model.toml"
+    p.write_text(r.snippet() or "", encoding="utf-8")
+    cfg = load_controller_config(["configs/controller.toml", str(p)])
+    c = out["proposal"]["controller"]
+    assert cfg.nominal_model == c["nominal_model"]
+    assert cfg.model_delay_s == pytest.approx(c["model_delay_s"])
+    assert cfg.q_tau_s == pytest.approx(c["q_tau_s"])
+    lines = "\n".join(r.lines())
+    assert "identify roll:" in lines and "Td 12" in lines and "PASSED" in lines
+    d = r.as_dict()
+    assert d["status"] == "passed" and not d["applied"] and d["lines"] == r.lines()
