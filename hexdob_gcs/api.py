@@ -490,14 +490,15 @@ class Vehicle:
         return await self.path("figure8", size_m=size_m, period_s=period_s, laps=laps)
 
     async def excite(self, spec: Any = None, *, on_event: Callable[[str, int], None] | None = None,
-                     **fields: Any) -> StepStats:
+                     keep_tau: bool = False, **fields: Any) -> StepStats:
         """Roll/pitch doublets (3-2-1-1s, steps, chirps) around the point held now, to
         identify the attitude loop (:func:`hexdob_gcs.excite.excite`).
 
         ``spec`` is a :class:`hexdob_gcs.mission.ExciteSpec` (or an identify step), or
         give its fields (``amplitude_deg=3.0, axes="roll"``). Raises
         :class:`hexdob_gcs.excite.ExcitationAborted` when the vehicle drifts more than
-        ``abort_drift_m`` (it holds the point again).
+        ``abort_drift_m`` (it holds the point again). The DOB flies it with a safe τ;
+        ``keep_tau`` leaves that τ on afterwards (for a caller that fits and switches).
         """
         from hexdob_gcs import excite
         from hexdob_gcs.mission import ExciteSpec
@@ -506,7 +507,7 @@ class Vehicle:
             spec = ExciteSpec(**fields)
         elif fields:
             raise ValueError("give either spec or its fields, not both")
-        return await excite.excite(self, spec.excite_only(), on_event=on_event)
+        return await excite.excite(self, spec.excite_only(), on_event=on_event, keep_tau=keep_tau)
 
     async def land(self, *, descent_speed_m_s: float = 0.5, disarm: bool = True,
                    timeout_s: float = 60.0) -> StepStats:
