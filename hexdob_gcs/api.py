@@ -54,6 +54,7 @@ from pathlib import Path
 from typing import Any
 
 from hexdob_gcs import frames
+from hexdob_gcs.control.geofence import Geofence
 from hexdob_gcs.link.base import CommandDenied, LinkError, VehicleLink
 from hexdob_gcs.link.flavours import VEHICLE_PARAMS
 from hexdob_gcs.mission import (
@@ -86,6 +87,10 @@ class FlightAborted(RuntimeError):
 
 class TakenOver(FlightAborted):
     """Someone else flies the vehicle now (pilot, another ground station, its failsafe)."""
+
+
+class GeofenceStop(FlightAborted):
+    """The geofence stopped a step: a setpoint or the vehicle reached it (see :meth:`Vehicle.fence_hold_and_land`)."""
 
 
 #: Modes in which the app's attitude targets fly the vehicle (ArduPilot: GUIDED_NOGPS is
@@ -207,6 +212,10 @@ class Vehicle:
         self.events: list[VehicleEvent] = []
         self.ground_down_m: float | None = None
         self.taken_over = ""  # why someone else flies it now ("" while the app does)
+        self.geofence: Geofence | None = None
+        self.fence_breaches: list[VehicleEvent] = []
+        self._fence_tripped = ""  # the reason, latched until the fence hold has been flown
+        self._fence_handling = False
         self._step: StepStats | None = None
         self._flying = False  # we put it in OFFBOARD and armed it
         self._requested_mode: FlightMode | None = None  # the last mode the app asked for
@@ -256,6 +265,15 @@ class Vehicle:
                              f" (telemetry {sample.telemetry_age_s:.2f} s old)", 4)
             )
             self._last_watchdog = sample.watchdog
+        if sample.fence and not self._fence_tripped and not self._fence_handling:
+            self._fence_tripped = sample.fence
+            ev = VehicleEvent(sample.mono_s, "geofence", f"geofence at t={sample.t_s:.1f} s: {sample.fence}", 4)
+            self.events.append(ev)
+            self.fence_breaches.append(ev)
+            if self.loop.tlog is not None:
+                with contextlib.suppress(Exception):
+                    self.loop.tlog.write_marker(sample.t_s, "FENCE", 1.0)
+                    self.loop.tlog.write_statustext(f"geofence: {sample.fence}", severity=4)
         if self._step is not None:
             self._step.add(sample)
 
@@ -300,6 +318,8 @@ class Vehicle:
     def _check_flying(self) -> None:
         if self.taken_over:
             raise TakenOver(self.taken_over)
+        if self._fence_tripped and not self._fence_handling:
+            raise GeofenceStop(f"geofence: {self._fence_tripped}")
         if self.loop.watchdog is Watchdog.STOPPED:
             raise FlightAborted("telemetry lost: the app stopped its setpoint stream (vehicle failsafe in charge)")
         if not self.loop.running:
@@ -423,6 +443,8 @@ class Vehicle:
         start = state.position_ned_m
         if self.ground_down_m is None:
             self.ground_down_m = start[2]
+        if self.geofence is not None and not self.loop.engaged:
+            self.loop.set_geofence(self.geofence, start)  # centred on the take-off point
         if not self.loop.engaged:
             self.loop.setpoint = Setpoint(start, yaw_rad=frames.yaw_from_quat(state.q_wxyz))
         await self.start_offboard()
@@ -454,6 +476,37 @@ class Vehicle:
         if not (math.isfinite(duration_s) and duration_s >= 0.0):
             raise ValueError(f"hold duration_s = {duration_s}: must be >= 0")
         return await self._fly("hold", HoldReference(self._here(), self.loop.setpoint.yaw_rad), duration_s)
+
+    def set_geofence(self, fence: Geofence | None) -> None:
+        """Fly inside ``fence`` (a cylinder around the take-off point; None: no fence).
+
+        At the fence the app stops pushing outwards (the setpoint is kept inside), the
+        current step fails with :class:`GeofenceStop`, and :func:`run_mission` then holds
+        at the fence for ``fence.land_after_s`` and lands (:meth:`fence_hold_and_land`).
+        Set before :meth:`takeoff`; set while flying, it is centred on the take-off point
+        if known, else where the vehicle is.
+        """
+        self.geofence = fence
+        if fence is None:
+            self.loop.set_geofence(None)
+        elif self.loop.engaged:
+            st = self.link.snapshot.state
+            here = st.position_ned_m if st is not None else self.loop.setpoint.position_ned_m
+            ground = self.ground_down_m if self.ground_down_m is not None else here[2]
+            self.loop.set_geofence(fence, (here[0], here[1], ground))
+
+    async def fence_hold_and_land(self) -> StepStats:
+        """Hold at the fence (the contained setpoint) for ``land_after_s``, then land."""
+        fence = self.geofence
+        wait_s = fence.land_after_s if fence is not None else 0.0
+        self._fence_handling = True
+        try:
+            point = self.loop.setpoint
+            await self._fly("fence hold", HoldReference(point.position_ned_m, point.yaw_rad), wait_s)
+            return await self.land()
+        finally:
+            self._fence_handling = False
+            self._fence_tripped = ""
 
     async def hold_here(self) -> None:
         """Hold where the vehicle is now (the console's hold key), taking it back into the
@@ -522,6 +575,7 @@ class Vehicle:
         bottom = (here[0], here[1], ground + 0.3)
         ref = LineReference(here, bottom, speed_m_s=1.0, climb_speed_m_s=descent_speed_m_s,
                             yaw_rad=self.loop.setpoint.yaw_rad)
+        self.loop.set_fence_floor(False)  # the fence's floor must not hold the descent
         still_since: list[float] = []
 
         dob_on = [bool(getattr(self.loop.controller, "dob_enabled", False))]
@@ -837,6 +891,9 @@ async def run_mission(vehicle: Vehicle, mission: Any,
     from hexdob_gcs import mission as m
 
     has_dob = bool(getattr(vehicle.loop.controller, "has_dob", False))
+    spec = getattr(mission, "geofence", None)
+    if spec is not None and vehicle.geofence is None:
+        vehicle.set_geofence(spec.fence())  # the command line's fence, when given, wins
     out: list[StepStats] = []
     for i, step in enumerate(mission.steps):
         if has_dob:
@@ -865,6 +922,13 @@ async def run_mission(vehicle: Vehicle, mission: Any,
                 st = await autoid.run_step(vehicle, step)
             else:  # pragma: no cover - parse_mission only builds the types above
                 raise TypeError(f"unknown step {step!r}")
+        except GeofenceStop as exc:
+            if vehicle.steps:
+                vehicle.steps[-1].index = i
+            # hold at the fence, then land: the mission ends there
+            await vehicle.fence_hold_and_land()
+            raise GeofenceStop(f"{mission.step_name(i)}: {exc}; held {vehicle.geofence.land_after_s if vehicle.geofence else 0:g} s "
+                               "at the fence, then landed") from None
         except FlightAborted as exc:
             if vehicle.steps:
                 vehicle.steps[-1].index = i

@@ -55,6 +55,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=1, help="SITL random seed (default 1)")
     p.add_argument("--sitl-arg", action="append", default=[], metavar="ARG",
                    help="extra argument for hexdob-sitl (repeatable)")
+    f = p.add_argument_group("geofence: a cylinder around the take-off point (overrides the mission's [geofence])")
+    f.add_argument("--fence-radius-m", type=float, default=None, metavar="R", help="horizontal radius (m)")
+    f.add_argument("--fence-max-alt-m", type=float, default=None, metavar="H", help="ceiling above take-off (m)")
+    f.add_argument("--fence-min-alt-m", type=float, default=0.0, metavar="H",
+                   help="floor above take-off (m), applied once climbed through (default 0: none)")
+    f.add_argument("--fence-land-after-s", type=float, default=5.0, metavar="S",
+                   help="at the fence: hold this long, then land (default 5 s)")
     g = p.add_argument_group("the real autopilots' own SITL (../shared/peers, or $HEXDOB_ARDUPILOT_SITL / "
                              "$HEXDOB_PX4_SITL)")
     g.add_argument("--sitl-peer", choices=("ardupilot", "px4"), default=None,
@@ -159,6 +166,21 @@ async def fly(args: argparse.Namespace, mission: Any) -> tuple[int, dict[str, An
             from hexdob_gcs import autoid
 
             mission = autoid.with_identify(mission, autoid.parse_sets(args.identify_set or []))
+        args.fence = None
+        if args.fence_radius_m is not None or args.fence_max_alt_m is not None:
+            from hexdob_gcs.control.geofence import Geofence
+
+            if args.fence_radius_m is None or args.fence_max_alt_m is None:
+                summary["error"] = "geofence: give both --fence-radius-m and --fence-max-alt-m"
+                summary["exit_code"] = EXIT_CONFIG
+                return EXIT_CONFIG, summary
+            try:
+                args.fence = Geofence(args.fence_radius_m, args.fence_max_alt_m, args.fence_min_alt_m,
+                                      args.fence_land_after_s)
+            except ValueError as exc:
+                summary["error"] = f"--fence-*: {exc}"
+                summary["exit_code"] = EXIT_CONFIG
+                return EXIT_CONFIG, summary
         args.link_options = {}
         if args.signing_key is not None:
             from hexdob_gcs.link.signing import SigningKeyError, load_signing_key
@@ -326,6 +348,8 @@ async def _fly_url(args: argparse.Namespace, mission: Any, url: str, clock: str,
                     print(f"  {mission.step_name(i)} done: RMS {st.rms_err_m:.3f} m, "
                           f"max {st.max_err_m:.3f} m", file=sys.stderr)
 
+            if getattr(args, "fence", None) is not None:
+                vehicle.set_geofence(args.fence)
             try:
                 await run_mission(vehicle, mission, on_step)
             except TakenOver as exc:
@@ -370,6 +394,11 @@ def _fill_summary(summary: dict[str, Any], vehicle: Any) -> None:
     summary["events"] = [{"kind": e.kind, "text": e.text} for e in vehicle.events]
     summary["loop"] = vehicle.loop.stats()
     summary["autopilot"] = vehicle.link.autopilot.value
+    if vehicle.geofence is not None:
+        fz = vehicle.geofence
+        summary["geofence"] = {"radius_m": fz.radius_m, "max_alt_m": fz.max_alt_m, "min_alt_m": fz.min_alt_m,
+                               "land_after_s": fz.land_after_s,
+                               "breaches": [e.text for e in vehicle.fence_breaches]}
 
 
 def _fill_identify(summary: dict[str, Any], vehicle: Any, write_model: str | None) -> None:
@@ -447,6 +476,10 @@ def format_summary(s: dict[str, Any]) -> str:
         lines += run.get("lines", [])
     if s.get("model_file") or s.get("model_file_note"):
         lines.append(f"model: wrote {s['model_file']}" if s.get("model_file") else s["model_file_note"])
+    gf = s.get("geofence")
+    if gf:
+        lines.append(f"geofence: radius {gf['radius_m']:g} m, {gf['min_alt_m']:g}-{gf['max_alt_m']:g} m: "
+                     + ("; ".join(gf["breaches"]) if gf["breaches"] else "never reached"))
     fs = s.get("failsafes") or []
     lines.append("failsafes: " + ("none" if not fs else "; ".join(f["text"] for f in fs)))
     if s.get("log"):

@@ -52,6 +52,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from hexdob_gcs.control.geofence import Geofence
 from hexdob_gcs.schema import ConfigError, from_dict, spec
 from hexdob_gcs.types import Setpoint, Vec3
 
@@ -232,12 +233,27 @@ class MissionDefaults:
 
 
 @dataclass(frozen=True)
+class GeofenceSpec:
+    """The ``[geofence]`` table: a cylinder around the take-off point (see ``control/geofence.py``)."""
+
+    radius_m: float = field(metadata=spec(0.5, 10000.0, "horizontal radius from the take-off point (m)"))
+    max_alt_m: float = field(metadata=spec(0.5, 10000.0, "ceiling above the take-off point (m)"))
+    min_alt_m: float = field(default=0.0, metadata=spec(0.0, 10000.0, "floor above the take-off point (m), 0 = none"))
+    land_after_s: float = field(default=5.0, metadata=spec(0.0, 600.0, "hold at the fence this long, then land (s)"))
+    margin_m: float = field(default=0.5, metadata=spec(0.0, 100.0, "setpoints stay this far inside (m)"))
+
+    def fence(self) -> Geofence:
+        return Geofence(self.radius_m, self.max_alt_m, self.min_alt_m, self.land_after_s, self.margin_m)
+
+
+@dataclass(frozen=True)
 class Mission:
     """A validated mission: defaults and the steps in order."""
 
     defaults: MissionDefaults
     steps: tuple[Step, ...]
     source: str | None = None
+    geofence: GeofenceSpec | None = None
 
     def step_name(self, index: int) -> str:
         """``"step 3 (goto)"`` for the 0-based ``index``."""
@@ -262,11 +278,18 @@ def step_type(step: Step) -> str:
 
 def parse_mission(data: dict[str, Any], source: str | None = None) -> Mission:
     """Validate a mission mapping (as read from TOML); :class:`ConfigError` names step and field."""
-    unknown = sorted(set(data) - {"mission", "step"})
+    unknown = sorted(set(data) - {"mission", "step", "geofence"})
     if unknown:
-        raise ConfigError(unknown[0], "unknown top-level key; a mission has a [mission] table and [[step]] tables", source)
+        raise ConfigError(unknown[0], "unknown top-level key; a mission has a [mission] table, [[step]] tables "
+                          "and optionally a [geofence] table", source)
     try:
         defaults = from_dict(MissionDefaults, data.get("mission", {}), "mission")
+        fence = from_dict(GeofenceSpec, data["geofence"], "geofence") if "geofence" in data else None
+        if fence is not None:
+            try:
+                fence.fence()
+            except ValueError as exc:
+                raise ConfigError("geofence", str(exc).removeprefix("geofence "), source) from None
     except ConfigError as exc:
         raise ConfigError(exc.key_path, str(exc).split(": ", 1)[-1], source) from None
     raw_steps = data.get("step", [])
@@ -291,7 +314,7 @@ def parse_mission(data: dict[str, Any], source: str | None = None) -> Mission:
             msg = str(exc).split(": ", 1)[-1] if exc.key_path else str(exc)
             raise ConfigError(f"{where}.{exc.key_path}", msg, source) from None
         steps.append(step)
-    return Mission(defaults, tuple(steps), source)
+    return Mission(defaults, tuple(steps), source, fence)
 
 
 def load_mission(path: str | Path) -> Mission:

@@ -90,6 +90,9 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from hexdob_gcs import frames
+from hexdob_gcs.control.geofence import Geofence
+from hexdob_gcs.control.geofence import breach as geofence_breach
+from hexdob_gcs.control.geofence import contain as geofence_contain
 from hexdob_gcs.link.base import TelemetryTimeout, VehicleLink
 from hexdob_gcs.link.flavours import SITL_LOCKSTEP_ECHO_PARAM, SITL_LOCKSTEP_PARAM
 from hexdob_gcs.types import (
@@ -177,6 +180,7 @@ class LoopSample:
     engaged: bool = True
     mono_s: float = float("nan")
     telemetry_age_s: float = float("nan")
+    fence: str = ""  # the geofence's word on this period ("" = inside, nothing clipped)
 
 
 def _finite(*values: float) -> bool:
@@ -353,6 +357,10 @@ class ControlLoop:
         self._sent_for_t = -math.inf  # lockstep: vehicle time of the state the last target answered
         self._echo = False  # lockstep: the SITL steps only for targets echoing its latest state
         self._handed_over = ""  # why someone else flies the vehicle now ("" = we do)
+        self._fence: Geofence | None = None
+        self._fence_center: tuple[float, float, float] | None = None
+        self._fence_floor = False
+        self.fence_condition = ""
         self._intervals: deque[float] = deque(maxlen=RATE_WINDOW)
         self._n_intervals = 0
         self.telemetry_rate_hz = math.nan
@@ -436,6 +444,40 @@ class ControlLoop:
             await asyncio.wait_for(self.link.stop_setpoints(), timeout=2.0)
         except Exception as exc:
             self._problem(f"stop_setpoints failed: {exc!r}")
+
+    # -- geofence ---------------------------------------------------------------------
+    def set_geofence(self, fence: Geofence | None, center_ned_m: tuple[float, float, float] | None = None) -> None:
+        """Keep every setpoint inside ``fence`` around ``center_ned_m`` (the take-off point)
+        and watch the vehicle's position against it (:attr:`fence_condition`)."""
+        if fence is not None and center_ned_m is None:
+            raise ValueError("a geofence needs its centre (the take-off point, NED)")
+        self._fence = fence
+        self._fence_center = center_ned_m
+        self._fence_floor = False
+        self.fence_condition = ""
+
+    def set_fence_floor(self, active: bool) -> None:
+        """Apply the fence's minimum height (off on the ground, in take-off and landing)."""
+        self._fence_floor = bool(active)
+
+    def _apply_fence(self, state: VehicleState, setpoint: Setpoint) -> Setpoint:
+        fence, center = self._fence, self._fence_center
+        assert fence is not None and center is not None
+        if not self._fence_floor and fence.min_alt_m > 0.0 and (
+                center[2] - state.position_ned_m[2] >= fence.min_alt_m + fence.margin_m):
+            self._fence_floor = True  # climbed through the floor: from now on it holds
+        pos, moved = geofence_contain(fence, center, setpoint.position_ned_m, floor=self._fence_floor,
+                                      position_ned_m=state.position_ned_m, velocity_ned_m_s=state.velocity_ned_m_s)
+        out = geofence_breach(fence, center, state.position_ned_m, floor=self._fence_floor)
+        if moved:
+            # the contained point, with nothing feeding forward across the fence
+            setpoint = Setpoint(pos, yaw_rad=setpoint.yaw_rad)
+            self._setpoint = setpoint  # what `setpoint` reads back: the point actually held
+        word = f"vehicle {out}" if out else ("setpoint held inside the fence" if moved else "")
+        if word and not self.fence_condition:
+            log.warning("geofence: %s", word)
+        self.fence_condition = word
+        return setpoint
 
     @property
     def handed_over(self) -> str:
@@ -964,6 +1006,8 @@ class ControlLoop:
             if _finite(*sp.position_ned_m, *sp.velocity_ned_m_s, *sp.accel_ned_m_s2, sp.yaw_rad):
                 self._setpoint = sp
         setpoint = self._setpoint
+        if self._fence is not None:
+            setpoint = self._apply_fence(state, setpoint)
 
         diag: ControlDiagnostics | None = None
         if getattr(self.controller, "is_oracle", False):
@@ -1030,6 +1074,7 @@ class ControlLoop:
             engaged=self._engaged,
             mono_s=now,
             telemetry_age_s=now - arrival if math.isfinite(arrival) else math.nan,
+            fence=self.fence_condition,
         )
         self._publish(sample)
 

@@ -1,0 +1,31 @@
+"""The app flies PX4's own SITL (SIH): on a non-default instance (system id != 1), with both
+backends, a mission ends with the vehicle disarmed."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from hexdob_gcs.api import connect, run_mission
+from hexdob_gcs.fly import resolve_mission_path
+from hexdob_gcs.mission import load_mission
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(240)]
+
+
+@pytest.mark.parametrize("backend", ["pymavlink", "mavsdk"])
+async def test_px4_mission_on_another_instance_ends_disarmed(px4_factory: Any, backend: str) -> None:
+    px = await px4_factory()
+    assert px.system_id != 1  # found without being told its system id
+    url = px.mavsdk_url if backend == "mavsdk" else px.client_url
+    mission = load_mission(resolve_mission_path("ci_hover"))
+    async with connect(url, backend, controller="pid", connect_timeout_s=20.0) as vehicle:
+        assert vehicle.link.target_system == px.system_id
+        steps = await run_mission(vehicle, mission)
+        assert all(s.completed for s in steps)
+        assert not vehicle.link.snapshot.status.armed
+        st = vehicle.loop.stats()
+        assert vehicle.loop.clock == "telemetry" and st["states_reused"] == 0
+        assert vehicle.loop.controller.hover_thrust_norm == pytest.approx(0.5, abs=0.15)  # MPC_THR_HOVER
+        assert steps[1].rms_err_m < 0.6
