@@ -1,0 +1,131 @@
+"""The vehicle reboots mid-flight: the bundled SITL process is stopped and a new one starts
+on the same ports (``SitlProcess(api_port=..., gcs_port=...)``), as an autopilot that
+resets comes back on the same radio.
+
+The app must notice (its clock went back: a reboot event and a take-over), keep the link
+(UDP: the new process's source port is learned from its first datagram; the app asks it
+who it is again), and refuse to fly again until the operator says so: no target reaches
+the new vehicle before :meth:`Vehicle.resume`, and ``hexdob-gcs fly`` exits 5.
+
+The TCP variant (reconnect with backoff) needs a vehicle that closes its TCP server on
+reboot, ArduPilot's real SITL; it is not here (left to the lead, see the closing report).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+from typing import Any
+
+import pytest
+
+from hexdob_gcs.api import FlightAborted, TakenOver, connect
+from hexdob_gcs.link import open_link
+from hexdob_gcs.types import FlightMode, Heartbeat, VehicleInfo, VehicleRebooted
+from sitl.launcher import REPO_ROOT, SitlProcess
+
+pytestmark = [pytest.mark.timeout(180)]
+
+
+async def test_a_reboot_in_flight_is_a_take_over_and_nothing_flies_until_the_operator_resumes(faults: Any) -> None:
+    first = SitlProcess(wind="calm", seed=7, lockstep=True)
+    second = faults.restarted(first)
+    assert (second.api_port, second.gcs_port) == (first.api_port, first.gcs_port)
+    try:
+        await first.start()
+        async with connect(first.client_url, clock="lockstep", on_exit="land") as v:
+            link: Any = v.link
+            targets = faults.TargetTap().attach(link, v.loop)
+            events: list[Any] = []
+            link.add_listener(lambda ev: events.append(ev) if isinstance(ev, VehicleRebooted | VehicleInfo) else None)
+            await v.takeoff(1.5, settle_s=1.0)
+            hold = asyncio.create_task(v.hold(120.0))
+            t_before = await faults.vehicle_seconds(link, 2.0)
+            await first.stop()  # the autopilot resets ...
+            await second.start()  # ... and comes back on the same ports
+            reboot = await faults.wait_event(link, lambda ev: isinstance(ev, VehicleRebooted), 30.0, "a reboot event")
+            n_reboot = targets.count
+            assert reboot.previous_t_s >= t_before - 0.5 and reboot.new_t_s < reboot.previous_t_s - 1.0
+            # the hold ends: the watchdog may have stopped the stream first (no telemetry
+            # while the vehicle booted); either way it is a take-over by the reboot now
+            with pytest.raises(FlightAborted):
+                await asyncio.wait_for(hold, 10.0)
+            assert "rebooted" in v.taken_over
+            assert any(e.kind == "reboot" for e in v.events) and any(e.kind == "takeover" for e in v.events)
+            assert v.loop.handed_over
+            # the link is up with the new vehicle: fresh heartbeats, it was asked who it is
+            await faults.wait_event(link, lambda ev: isinstance(ev, Heartbeat), 10.0, "a heartbeat after the reboot")
+            if link.vehicle_info is None:
+                await faults.wait_event(link, lambda ev: isinstance(ev, VehicleInfo), 10.0, "AUTOPILOT_VERSION again")
+            assert link.snapshot.status.mode is not FlightMode.OFFBOARD and not link.snapshot.status.armed
+            # nothing flies it: not a target in two seconds of the new vehicle's time ...
+            await faults.vehicle_seconds(link, 2.0)
+            assert targets.count == n_reboot
+            # ... nor when a script asks, until the operator takes it back
+            with pytest.raises(TakenOver, match="resume"):
+                await v.takeoff(1.0)
+            assert targets.count == n_reboot
+            v.resume()
+            await v.takeoff(1.0, settle_s=0.5)
+            await v.land()
+            n_after = targets.count - n_reboot
+            assert n_after > 100
+            assert not targets.bad()
+    finally:
+        await first.stop()
+        await second.stop()
+    counts = second.exit_counts()
+    assert counts, f"the new SITL logged no exit counts: {second.stderr_text()[-500:]}"
+    # the new vehicle heard the app (the link re-learned it) and got only the resumed flight's targets
+    assert counts["api_rx_messages"] > 0
+    assert 0 < counts["setpoints"] <= n_after
+    print(f"reboot: clock {reboot.previous_t_s:.1f} s -> {reboot.new_t_s:.1f} s; {n_reboot} targets before, 0 between "
+          f"the reboot and resume(), {n_after} after; the new SITL received {counts['setpoints']} targets")
+
+
+async def test_fly_exits_5_when_the_vehicle_reboots_in_flight(faults: Any) -> None:
+    first = SitlProcess(wind="calm", seed=8, lockstep=True)
+    second = faults.restarted(first)
+    proc = None
+    try:
+        await first.start()
+        assert first.gcs_url is not None
+        async with open_link(first.gcs_url, source_system=255) as gcs:
+            await gcs.wait_vehicle(10.0)
+            # the app's stop follows this (5 s): room for the new process to boot before it
+            assert await gcs.set_param("COM_OF_LOSS_T", 5.0) == pytest.approx(5.0)
+            proc = await asyncio.create_subprocess_exec(
+                sys.executable, "-m", "hexdob_gcs.cli", "fly", "hover", "--connect", first.client_url, "--json",
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=str(REPO_ROOT))
+
+            def flying() -> bool:
+                st = gcs.snapshot
+                return (st.status.armed and st.status.mode is FlightMode.OFFBOARD and st.state is not None
+                        and st.state.position_ned_m[2] < -1.5)
+
+            while not flying():
+                await gcs.next_state(gcs.snapshot.state.t_s if gcs.snapshot.state else -1.0, 60.0)
+        await first.stop()
+        await second.start()
+        out, err = await asyncio.wait_for(proc.communicate(), 90.0)
+    finally:
+        if proc is not None and proc.returncode is None:
+            proc.kill()
+            await proc.wait()
+        await first.stop()
+        await second.stop()
+    assert proc.returncode == 5, err.decode()[-2000:]
+    summary = json.loads(out)
+    texts = [f["text"] for f in summary["failsafes"]]
+    if any("STOPPED" in t for t in texts) and not any("rebooted" in t for t in texts):
+        # the new process took longer to boot than the app's 5 s watchdog: the flight ended
+        # as a telemetry loss before the reboot could be seen (a busy machine)
+        assert "telemetry lost" in summary["error"], summary["error"]
+        print("fly: the watchdog stopped before the rebooted vehicle spoke (slow boot)")
+    else:
+        assert "rebooted" in summary.get("taken_over", ""), summary.get("error")
+        assert any("rebooted" in t for t in texts), texts
+    counts = second.exit_counts()
+    assert counts and counts["setpoints"] == 0, counts  # not one target reached the rebooted vehicle
