@@ -37,7 +37,13 @@ from textual.app import App, ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal
 
-from hexdob_gcs.tui.backend import ActionRefused, ConsoleBackend, ConsoleEvent, ConsoleView
+from hexdob_gcs.tui.backend import (
+    ActionRefused,
+    ConsoleBackend,
+    ConsoleEvent,
+    ConsoleView,
+    IdentifyingBackend,
+)
 from hexdob_gcs.tui.messages import ActionOutcome, BackendFailed
 from hexdob_gcs.tui.widgets import (
     KEYS,
@@ -105,6 +111,7 @@ class ConsoleApp(App[int]):
     BINDINGS = [
         *(Binding(_KEY_NAMES.get(k, k), a, label, show=False) for k, a, label in KEYS),
         Binding("ctrl+c", "quit", "quit", show=False, priority=True),
+        Binding("i", "identify", "identify", show=False),
     ]
 
     def __init__(
@@ -263,6 +270,14 @@ class ConsoleApp(App[int]):
     def action_tau_down(self) -> None:
         self._do("τ down", lambda: self.backend.step_tau(False), lambda t: f"τ = {t:.3f} s")
 
+    def action_identify(self) -> None:
+        backend = self.backend
+        if not isinstance(backend, IdentifyingBackend):
+            self.log_line("✗ identify: this backend cannot identify the inner loop", 3)
+            return
+        self._do("identify", backend.identify,
+                 lambda _: "identifying: doublets on roll, then pitch; the fit and its verdict follow here")
+
     def action_toggle_log(self) -> None:
         if self.view.log_path:
             path = self.view.log_path
@@ -336,6 +351,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--refresh-hz", type=float, default=10.0, help="screen refresh rate")
     parser.add_argument("--takeoff-alt-m", type=float, default=2.0)
     parser.add_argument("--log-dir", default=".", help="where the log key writes .tlog files")
+    parser.add_argument("--identify", action="store_true",
+                        help="after each take-off, identify the inner loop and switch the DOB to the fit if it "
+                             "passes its checks (the i key does it at any time in the air)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -353,6 +371,7 @@ def run(args: argparse.Namespace) -> int:
         controller_config=args.controller_config,
         rate_hz=args.rate_hz,
         log_dir=args.log_dir,
+        identify=args.identify,
     )
     app = ConsoleApp(backend, refresh_hz=args.refresh_hz, takeoff_alt_m=args.takeoff_alt_m)
     code = app.run()

@@ -179,6 +179,17 @@ class ConsoleBackend(Protocol):
     async def stop_log(self) -> None: ...
 
 
+@runtime_checkable
+class IdentifyingBackend(Protocol):
+    """A backend that can identify the inner loop in flight (the console's identify key)."""
+
+    async def identify(self) -> None:
+        """Excite roll and pitch around the point held, fit in the background, switch the
+        DOB to the fit if it passes its checks (:mod:`hexdob_gcs.autoid`); progress and the
+        verdict come as events. Refused when not flying or while another flight action runs."""
+        ...
+
+
 TAU_STEPS_S: tuple[float, ...] = (
     0.02, 0.03, 0.04, 0.05, 0.06, 0.08, 0.10, 0.12, 0.15, 0.20, 0.25, 0.30, 0.40, 0.50,
 )
@@ -404,6 +415,20 @@ class FixedBackend:
     async def stop_log(self) -> None:
         self._check("log_stop")
         self._log = None
+
+    async def identify(self) -> None:
+        self._check("identify")
+        t = self._history.t_s[-1]
+        old, self._tau_s = self._tau_s, 0.09
+        self._events += [
+            ConsoleEvent("identify: 5 x doublet (half period 0.5 s), 4 deg, roll then pitch, 3 s settle: "
+                         "43.0 s, abort beyond 1.5 m", 6, t),
+            ConsoleEvent("identify roll: lag Td 101.2 ms [99.8, 102.9], T_s 0.158 [0.151, 0.166], K 0.99 "
+                         "[0.98, 1.0]; held-out NRMSE 0.061 (VAF 99.6 %)", 6, t + 50.0),
+            ConsoleEvent(f"identify: tau {old:.3f} s -> {self._tau_s:.3f} s; ||dQ||inf over the fit 0.21 -> "
+                         "0.49 (margin 0.5)", 6, t + 50.0),
+            ConsoleEvent("identify: APPLIED: all 7 checks passed", 6, t + 50.0),
+        ]
 
 
 def finite(values: Sequence[float]) -> list[float]:

@@ -86,6 +86,8 @@ class LiveBackend:
         How long to wait for the vehicle's first heartbeat.
     system_id : int | None
         The vehicle's MAVLink system id (None: the only autopilot on the link).
+    identify : bool
+        After every take-off, identify the inner loop (:meth:`identify`) before holding.
     """
 
     def __init__(
@@ -104,6 +106,7 @@ class LiveBackend:
         controller_config: str | list[str] | None = None,
         system_id: int | None = None,
         history_window_s: float = 20.0,
+        identify: bool = False,
     ) -> None:
         self.url = url
         self.backend_name = backend
@@ -117,6 +120,7 @@ class LiveBackend:
         self.vehicle_config = vehicle_config
         self.controller_config = controller_config
         self.system_id = system_id
+        self.identify_after_takeoff = identify
         self.history = TelemetryHistory(window_s=history_window_s)
         self.sitl: Any = None
         self.vehicle: Any = None
@@ -435,6 +439,8 @@ class LiveBackend:
             await self.vehicle.takeoff(alt_m, climb_speed_m_s=TAKEOFF_CLIMB_M_S, settle_s=0.0)
             self._event(f"take-off: reached {alt_m:g} m, holding")
             self._activity = "holding"
+            if self.identify_after_takeoff:
+                await self._identify()
 
         self._start_flight_task(climb(), "taking off")
 
@@ -459,6 +465,26 @@ class LiveBackend:
             self._activity = "landed"
 
         self._start_flight_task(land(), "landing")
+
+    async def _a_identify(self) -> None:
+        """Start :meth:`_identify` as the flight task (the key and ``--identify``)."""
+        if not self.loop.engaged or not self._in_air():
+            raise ActionRefused("not in the air (take off first)")
+        if not getattr(self.controller, "has_dob", False):
+            raise ActionRefused(f"controller {self.controller_name!r} has no DOB to identify for")
+        if self._flight_task is not None and not self._flight_task.done():
+            raise ActionRefused(f"busy ({self._activity}): hold first (h), then identify")
+        self._state_or_refuse()
+        self._start_flight_task(self._identify(), "identifying")
+
+    async def _identify(self) -> None:
+        """Excite, fit in a worker, switch the DOB if the fit passes (:mod:`hexdob_gcs.autoid`)."""
+        from hexdob_gcs import autoid
+
+        self._activity = "identifying"
+        r = await autoid.identify_in_flight(self.vehicle, apply=True, on_event=self._event)
+        self._activity = "holding" if self._in_air() else "idle"
+        self._event(f"identify: {r.status}", 6 if r.passed else 4)
 
     async def _a_set_dob(self, enabled: bool) -> None:
         if not getattr(self.controller, "has_dob", False):
@@ -606,3 +632,6 @@ class LiveBackend:
 
     async def stop_log(self) -> None:
         await self._call(self._a_stop_log)
+
+    async def identify(self) -> None:
+        await self._call(self._a_identify)

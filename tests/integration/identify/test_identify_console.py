@@ -1,0 +1,85 @@
+"""The console's identify key: with the fixed backend (what the key asks for, what the screen
+says), and once live against the bundled SITL (lockstep), where the DOB switches model."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import pytest
+from textual.pilot import Pilot
+
+from hexdob_gcs.tui.app import ConsoleApp
+from hexdob_gcs.tui.backend import FixedBackend
+from hexdob_gcs.tui.live import LiveBackend
+from hexdob_gcs.tui.widgets import ControlPanel, LogPanel
+
+
+def _log(app: ConsoleApp) -> str:
+    return "\n".join(app.query_one(LogPanel).lines_text)
+
+
+async def _wait(pilot: Pilot[Any], pred: Callable[[], bool], timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not pred():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+        await pilot.pause(0.05)
+
+
+async def test_identify_console_key_fixed_backend() -> None:
+    backend = FixedBackend()
+    app = ConsoleApp(backend)
+    async with app.run_test(size=(100, 30)) as pilot:
+        await pilot.pause()
+        assert "τ 0.250" in str(app.query_one(ControlPanel).render())
+        await pilot.press("i")
+        await app.workers.wait_for_complete()
+        await pilot.pause(0.3)
+        assert backend.calls == ["identify"]
+        log = _log(app)
+        assert "identifying" in log and "APPLIED" in log and "identify roll: lag Td" in log
+        assert "τ 0.090" in str(app.query_one(ControlPanel).render())
+
+
+async def test_identify_console_key_refused_says_why() -> None:
+    backend = FixedBackend(in_air=False, refuse={"identify": "not in the air (take off first)"})
+    app = ConsoleApp(backend)
+    async with app.run_test(size=(100, 30)) as pilot:
+        await pilot.pause()
+        await pilot.press("i")
+        await app.workers.wait_for_complete()
+        await pilot.pause(0.3)
+        refused = [o for o in app.outcomes if not o.ok]
+        assert len(refused) == 1 and "identify refused: not in the air" in refused[0].text
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+@pytest.mark.timeout(420)
+async def test_identify_console_live_key_switches_the_dob() -> None:
+    # the live backend (the console's control side) in lockstep at the SITL's 0.17 s of
+    # attitude delay: take off, press i, the fit is applied and the DOB models the delay
+    backend = LiveBackend(sitl={"wind": "calm", "seed": 6, "lockstep": True,
+                                "extra_args": ["--attitude-delay-s", "0.17", "--idle-s", "2"]},
+                          clock="lockstep")
+    app = ConsoleApp(backend, refresh_hz=10.0)
+    try:
+        async with app.run_test(size=(100, 30)) as pilot:
+            await _wait(pilot, lambda: app.backend_ready, 60, "the SITL and the link")
+            await pilot.press("t")
+            await _wait(pilot, lambda: app.view.activity == "holding", 120, "take-off to end")
+            assert backend.controller.model_delay_s == 0.0
+            await pilot.press("i")
+            await _wait(pilot, lambda: app.view.activity == "identifying", 20, "identify to start")
+            await _wait(pilot, lambda: app.view.activity == "holding", 300, "identify to end")
+            await pilot.pause(0.5)
+            log = _log(app)
+            assert "identify roll:" in log and "held-out NRMSE" in log, log[-2000:]
+            assert "APPLIED" in log, log[-2000:]
+            assert abs(backend.controller.model_delay_s - 0.17) < 0.010
+            assert backend.controller.q_tau_s == pytest.approx(app.view.dob.q_tau_s)
+            await app.action_quit()
+    finally:
+        await backend.close()
