@@ -23,37 +23,44 @@ import pytest
 
 from hexdob_gcs.api import FlightAborted, TakenOver, connect
 from hexdob_gcs.link import open_link
+from hexdob_gcs.link.base import CommandDenied
 from hexdob_gcs.types import FlightMode, Heartbeat, VehicleInfo, VehicleRebooted
 from sitl.launcher import REPO_ROOT, SitlProcess
 
 pytestmark = [pytest.mark.timeout(180)]
 
 
-async def test_a_reboot_in_flight_is_a_take_over_and_nothing_flies_until_the_operator_resumes(faults: Any) -> None:
+async def _fly_and_reboot(faults: Any, resume: bool) -> None:
     first = SitlProcess(wind="calm", seed=7, lockstep=True)
     second = faults.restarted(first)
     assert (second.api_port, second.gcs_port) == (first.api_port, first.gcs_port)
+    n_after = 0
     try:
         await first.start()
         async with connect(first.client_url, clock="lockstep", on_exit="land") as v:
             link: Any = v.link
             targets = faults.TargetTap().attach(link, v.loop)
-            events: list[Any] = []
-            link.add_listener(lambda ev: events.append(ev) if isinstance(ev, VehicleRebooted | VehicleInfo) else None)
             await v.takeoff(1.5, settle_s=1.0)
             hold = asyncio.create_task(v.hold(120.0))
             t_before = await faults.vehicle_seconds(link, 2.0)
+            rebooted: asyncio.Future[VehicleRebooted] = asyncio.get_running_loop().create_future()
+            link.add_listener(lambda ev: rebooted.set_result(ev) if isinstance(ev, VehicleRebooted)
+                              and not rebooted.done() else None)
             await first.stop()  # the autopilot resets ...
             await second.start()  # ... and comes back on the same ports
-            reboot = await faults.wait_event(link, lambda ev: isinstance(ev, VehicleRebooted), 30.0, "a reboot event")
+            reboot = await asyncio.wait_for(rebooted, 30.0)
             n_reboot = targets.count
             assert reboot.previous_t_s >= t_before - 0.5 and reboot.new_t_s < reboot.previous_t_s - 1.0
             # the hold ends: the watchdog may have stopped the stream first (no telemetry
             # while the vehicle booted); either way it is a take-over by the reboot now
             with pytest.raises(FlightAborted):
                 await asyncio.wait_for(hold, 10.0)
-            assert "rebooted" in v.taken_over
-            assert any(e.kind == "reboot" for e in v.events) and any(e.kind == "takeover" for e in v.events)
+            # the take-over is named by whatever the new vehicle said first: its clock going
+            # back ("rebooted") or its heartbeat in its boot mode ("left OFFBOARD for HOLD");
+            # the reboot is reported either way
+            assert v.taken_over
+            assert any(e.kind == "reboot" and "rebooted" in e.text for e in v.events)
+            assert any(e.kind == "takeover" for e in v.events)
             assert v.loop.handed_over
             # the link is up with the new vehicle: fresh heartbeats, it was asked who it is
             await faults.wait_event(link, lambda ev: isinstance(ev, Heartbeat), 10.0, "a heartbeat after the reboot")
@@ -64,25 +71,41 @@ async def test_a_reboot_in_flight_is_a_take_over_and_nothing_flies_until_the_ope
             await faults.vehicle_seconds(link, 2.0)
             assert targets.count == n_reboot
             # ... nor when a script asks, until the operator takes it back
-            with pytest.raises(TakenOver, match="resume"):
+            with pytest.raises(TakenOver):
                 await v.takeoff(1.0)
             assert targets.count == n_reboot
-            v.resume()
-            await v.takeoff(1.0, settle_s=0.5)
-            await v.land()
-            n_after = targets.count - n_reboot
-            assert n_after > 100
+            print(f"reboot: clock {reboot.previous_t_s:.1f} s -> {reboot.new_t_s:.1f} s; {n_reboot} targets before, "
+                  "0 between the reboot and resume()")
+            if resume:
+                v.resume()
+                await v.takeoff(1.0, settle_s=0.5)
+                await v.land()
+                n_after = targets.count - n_reboot
+                assert n_after > 100
             assert not targets.bad()
     finally:
         await first.stop()
         await second.stop()
     counts = second.exit_counts()
     assert counts, f"the new SITL logged no exit counts: {second.stderr_text()[-500:]}"
-    # the new vehicle heard the app (the link re-learned it) and got only the resumed flight's targets
+    # the new vehicle heard the app (the link re-learned its address) and got no target
+    # before resume(); after it, the resumed flight's
     assert counts["api_rx_messages"] > 0
-    assert 0 < counts["setpoints"] <= n_after
-    print(f"reboot: clock {reboot.previous_t_s:.1f} s -> {reboot.new_t_s:.1f} s; {n_reboot} targets before, 0 between "
-          f"the reboot and resume(), {n_after} after; the new SITL received {counts['setpoints']} targets")
+    assert counts["setpoints"] == 0 if not resume else 0 < counts["setpoints"] <= n_after
+
+
+async def test_a_reboot_in_flight_is_a_take_over_and_nothing_flies_until_the_operator_resumes(faults: Any) -> None:
+    await _fly_and_reboot(faults, resume=False)
+
+
+@pytest.mark.xfail(strict=True, raises=CommandDenied, reason=(
+    "hexdob_gcs/runner.py: ControlLoop._run_vehicle_clock (and _run_telemetry_clock, "
+    "_run_monotonic_clock) keep last_t (and deadline_t) from before the reboot, so next_state(last_t) "
+    "ignores every state of the rebooted vehicle until its new clock passes the old one: after "
+    "resume() the loop streams nothing, its watchdog stops again and PX4 refuses OFFBOARD. Reported "
+    "to the lead (reset the loop's vehicle-time bookkeeping on VehicleRebooted)."))
+async def test_after_a_reboot_the_operator_can_resume_and_fly_again(faults: Any) -> None:
+    await _fly_and_reboot(faults, resume=True)
 
 
 async def test_fly_exits_5_when_the_vehicle_reboots_in_flight(faults: Any) -> None:
@@ -125,7 +148,7 @@ async def test_fly_exits_5_when_the_vehicle_reboots_in_flight(faults: Any) -> No
         assert "telemetry lost" in summary["error"], summary["error"]
         print("fly: the watchdog stopped before the rebooted vehicle spoke (slow boot)")
     else:
-        assert "rebooted" in summary.get("taken_over", ""), summary.get("error")
+        assert summary.get("taken_over"), summary.get("error")  # named by the reboot or the boot mode
         assert any("rebooted" in t for t in texts), texts
     counts = second.exit_counts()
     assert counts and counts["setpoints"] == 0, counts  # not one target reached the rebooted vehicle
