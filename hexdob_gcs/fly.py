@@ -409,6 +409,11 @@ def _fill_identify(summary: dict[str, Any], vehicle: Any, write_model: str | Non
     if not runs and write_model is None:
         return
     summary["identify"] = [r.as_dict() for r in runs]
+    ctrl = vehicle.loop.controller
+    if hasattr(ctrl, "nominal"):  # the model the DOB flies now, after any switch
+        summary["controller_model"] = {"nominal": ctrl.nominal.describe(), "kind": ctrl.nominal.kind,
+                                       "model_delay_s": ctrl.model_delay_s, "q_tau_s": ctrl.q_tau_s,
+                                       "analysis_delay_s": ctrl.analysis_delay_s}
     if write_model is None:
         return
     text = next((r.snippet() for r in reversed(runs) if r.passed), None)
