@@ -100,6 +100,7 @@ from hexdob_gcs.types import (
     ControlDiagnostics,
     LandedState,
     Setpoint,
+    VehicleRebooted,
     VehicleState,
     WindTruth,
 )
@@ -357,6 +358,7 @@ class ControlLoop:
         self._sent_for_t = -math.inf  # lockstep: vehicle time of the state the last target answered
         self._echo = False  # lockstep: the SITL steps only for targets echoing its latest state
         self._handed_over = ""  # why someone else flies the vehicle now ("" = we do)
+        self._time_reset = False  # the vehicle rebooted: its clock starts again
         self._fence: Geofence | None = None
         self._fence_center: tuple[float, float, float] | None = None
         self._fence_floor = False
@@ -581,6 +583,7 @@ class ControlLoop:
         self._running = True
         self._stop.clear()
         self._started_mono = time.monotonic()
+        remove_listener = self.link.add_listener(self._on_link_event)
         try:
             self.clock = await self._resolve_clock()
             log.info("control loop: %s clock at %.0f Hz", self.clock, self.rate_hz)
@@ -597,8 +600,22 @@ class ControlLoop:
                 with contextlib.suppress(asyncio.CancelledError):
                     await supervisor
         finally:
+            remove_listener()
             self._running = False
             self._stop.set()
+
+    def _on_link_event(self, event: Any) -> None:
+        if isinstance(event, VehicleRebooted):
+            # every vehicle time the loop keeps belongs to the old boot: start again, or
+            # next_state(last_t) would ignore the new vehicle until its clock passed the old
+            self._time_reset = True
+            self._sent_for_t = -math.inf
+            self._intervals.clear()
+            self._first_t_s = math.nan
+
+    def _take_time_reset(self) -> bool:
+        reset, self._time_reset = self._time_reset, False
+        return reset
 
     async def _supervise(self) -> None:
         """Stall watchdog: the loop itself stuck (a send or a wait that never returns).
@@ -670,11 +687,13 @@ class ControlLoop:
         # A lockstep plant sends nothing until it receives a target: prime it.
         await self._send_idle_or_hold(None, hold=self._vehicle_airborne())
         while not self._stop.is_set():
+            if self._take_time_reset():
+                last_t, deadline_t = -math.inf, None
             age = self._telemetry_age()
             if self._watchdog is not Watchdog.OK or not math.isfinite(age):
                 wait_s = period
             else:
-                # Wake up at the hold threshold at the latest; in between, every 0.1 s
+                # Wake up at the hold threshold at the latest; in between, every LOCKSTEP_RESEND_S
                 # re-send the last target in case a lockstep plant lost it.
                 wait_s = min(max(period, self.watchdog_hold_s - age), LOCKSTEP_RESEND_S)
             try:
@@ -725,6 +744,8 @@ class ControlLoop:
         period = self.period_s
         last_t = -math.inf
         while not self._stop.is_set():
+            if self._take_time_reset():
+                last_t = -math.inf
             age = self._telemetry_age()
             stream_period = 1.0 / self.telemetry_rate_hz if math.isfinite(self.telemetry_rate_hz) else period
             if self._watchdog is not Watchdog.OK or not math.isfinite(age):
@@ -811,6 +832,8 @@ class ControlLoop:
                 skipped = int(late / period)
                 self._c.missed_deadlines += skipped
                 k += skipped
+            if self._take_time_reset():
+                last_t = -math.inf
             snap = self.link.snapshot
             state = snap.state
             if state is None:

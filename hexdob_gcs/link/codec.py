@@ -87,10 +87,19 @@ class MavCodec:
     def source_component(self) -> int:
         return int(self.mav.srcComponent)
 
-    def feed(self, data: bytes) -> list[Any]:
-        """Parse ``data`` (any chunking) and return the complete, valid messages in it."""
+    def feed(self, data: bytes, *, datagram: bool = False) -> list[Any]:
+        """Parse ``data`` and return the complete, valid messages in it.
+
+        A stream (TCP, serial) may split a frame across chunks: the parser keeps the tail.
+        A ``datagram`` is self-contained: whatever is left of it (a torn frame, from anyone)
+        is dropped afterwards, so it cannot swallow the start of the next datagram.
+        """
         out: list[Any] = []
-        parsed = self.mav.parse_buffer(data)
+        try:
+            parsed = self.mav.parse_buffer(data)
+        finally:
+            if datagram:
+                self._reset_parser()
         if not parsed:
             return out
         for msg in parsed:
@@ -107,6 +116,14 @@ class MavCodec:
             self._count(msg)
             out.append(msg)
         return out
+
+    def _reset_parser(self) -> None:
+        mav = self.mav
+        if len(mav.buf) - mav.buf_index > 0:
+            self.stats.garbage_bytes += len(mav.buf) - mav.buf_index
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
 
     def _count_signing_reject(self) -> None:
         bad = int(self.mav.signing.badsig_count)

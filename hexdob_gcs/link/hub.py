@@ -138,6 +138,7 @@ class TelemetryHub:
         self.message_counts: dict[str, int] = {}  # target messages by type, for stream checks
         self.info: VehicleInfo | None = None
         self.reboots = 0
+        self.stale_pieces = 0  # position/attitude/IMU messages not newer than the one held: dropped
         self._last_reject_log_mono = -math.inf
         self.own_system = 0  # our sysid: COMMAND_ACKs for other ground stations are ignored
         self._listeners: list[Listener] = []
@@ -289,6 +290,8 @@ class TelemetryHub:
         t_s = float(msg.time_boot_ms) / 1000.0
         if self._pos is not None and t_s < self._pos[0] - REBOOT_BACKSTEP_S:
             self._on_reboot(self._pos[0], t_s, now)
+        elif self._stale(self._pos, t_s):
+            return
         self._pos = (t_s, pos, vel)
         self._fresh["pos"] = True
         self._maybe_publish(now)
@@ -299,6 +302,8 @@ class TelemetryHub:
         qn = frames.quat_normalize(q)  # ValueError for a zero/non-finite quaternion: counted as bad
         _require_finite("body rates", (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)),
                         PLAUSIBLE_RATE_RAD_S)
+        if self._stale(self._att, float(msg.time_boot_ms) / 1000.0):
+            return
         self._att = (
             float(msg.time_boot_ms) / 1000.0,
             (float(qn[0]), float(qn[1]), float(qn[2]), float(qn[3])),
@@ -313,6 +318,8 @@ class TelemetryHub:
         _require_finite("attitude", (float(msg.roll), float(msg.pitch), float(msg.yaw)), 7.0)
         _require_finite("body rates", (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)),
                         PLAUSIBLE_RATE_RAD_S)
+        if self._stale(self._att, float(msg.time_boot_ms) / 1000.0):
+            return
         q = frames.quat_from_euler(float(msg.roll), float(msg.pitch), float(msg.yaw))
         self._att = (
             float(msg.time_boot_ms) / 1000.0,
@@ -325,9 +332,19 @@ class TelemetryHub:
     def _on_highres_imu(self, msg: Any, now: float) -> None:
         f = (float(msg.xacc), float(msg.yacc), float(msg.zacc))
         _require_finite("specific force", f, PLAUSIBLE_SPECIFIC_FORCE_M_S2)
+        if self._stale(self._imu, float(msg.time_usec) / 1e6):
+            return
         self._imu = (float(msg.time_usec) / 1e6, f)
         self._fresh["imu"] = True
         self._maybe_publish(now)
+
+    def _stale(self, held: tuple[Any, ...] | None, t_s: float) -> bool:
+        """A piece not newer than the one held (reordered, duplicated, re-sent): dropped, so a
+        state never mixes pieces of different times. A big step back is a reboot, not stale."""
+        if held is None or t_s > held[0] or t_s < held[0] - REBOOT_BACKSTEP_S:
+            return False
+        self.stale_pieces += 1
+        return True
 
     def _maybe_publish(self, now: float) -> None:
         if self._pos is None or self._att is None:

@@ -408,7 +408,7 @@ class PymavlinkLink(VehicleLink):
 
     def _on_bytes(self, data: bytes) -> None:
         try:
-            msgs = self.codec.feed(data)
+            msgs = self.codec.feed(data, datagram=isinstance(self._transport, _UdpTransport))
         except Exception:  # pymavlink bug on hostile input: count it, keep the link alive
             self.hub.rejected_messages += 1
             log.exception("parser failed on %d bytes", len(data))
