@@ -23,7 +23,6 @@ import pytest
 
 from hexdob_gcs.api import FlightAborted, TakenOver, connect
 from hexdob_gcs.link import open_link
-from hexdob_gcs.link.base import CommandDenied
 from hexdob_gcs.types import FlightMode, Heartbeat, VehicleInfo, VehicleRebooted
 from sitl.launcher import REPO_ROOT, SitlProcess
 
@@ -34,7 +33,6 @@ async def _fly_and_reboot(faults: Any, resume: bool) -> None:
     first = SitlProcess(wind="calm", seed=7, lockstep=True)
     second = faults.restarted(first)
     assert (second.api_port, second.gcs_port) == (first.api_port, first.gcs_port)
-    n_after = 0
     try:
         await first.start()
         async with connect(first.client_url, clock="lockstep", on_exit="land") as v:
@@ -80,9 +78,9 @@ async def _fly_and_reboot(faults: Any, resume: bool) -> None:
                 v.resume()
                 await v.takeoff(1.0, settle_s=0.5)
                 await v.land()
-                n_after = targets.count - n_reboot
-                assert n_after > 100
-            assert not targets.bad()
+                assert targets.count - n_reboot > 100
+        n_after = targets.count - n_reboot  # every target the app sent after the reboot
+        assert not targets.bad()
     finally:
         await first.stop()
         await second.stop()
@@ -98,13 +96,9 @@ async def test_a_reboot_in_flight_is_a_take_over_and_nothing_flies_until_the_ope
     await _fly_and_reboot(faults, resume=False)
 
 
-@pytest.mark.xfail(strict=True, raises=CommandDenied, reason=(
-    "hexdob_gcs/runner.py: ControlLoop._run_vehicle_clock (and _run_telemetry_clock, "
-    "_run_monotonic_clock) keep last_t (and deadline_t) from before the reboot, so next_state(last_t) "
-    "ignores every state of the rebooted vehicle until its new clock passes the old one: after "
-    "resume() the loop streams nothing, its watchdog stops again and PX4 refuses OFFBOARD. Reported "
-    "to the lead (reset the loop's vehicle-time bookkeeping on VehicleRebooted)."))
 async def test_after_a_reboot_the_operator_can_resume_and_fly_again(faults: Any) -> None:
+    """resume() after checking the rebooted vehicle: the loop follows the new vehicle's
+    clock (it starts again from zero) and the app flies it again."""
     await _fly_and_reboot(faults, resume=True)
 
 

@@ -386,12 +386,10 @@ async def test_spoofing_the_vehicle_mid_flight_is_a_clean_take_over(faults: Any,
     assert not [r for r in caplog.records if r.levelno >= logging.ERROR]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "hexdob_gcs/link/pymavlink_link.py: PymavlinkLink._on_bytes feeds every UDP datagram into one "
-    "stream parser (MavCodec.feed), so the partial frame of a torn datagram (from anyone) swallows the "
-    "start of the vehicle's next datagram; a datagram is self-contained (the SITL and the proxy parse it "
-    "so): the parser's buffer should be reset after each datagram of a udp transport. Reported to the lead."))
 async def test_a_torn_datagram_from_a_stranger_does_not_eat_the_vehicles_next_one() -> None:
+    """A datagram is self-contained: the tail of a torn frame in one (a bad sender, a radio)
+    must not swallow the start of the vehicle's next one (the UDP transport resets the
+    parser after each datagram; before, 5 of these 6 heartbeats were lost)."""
     from hexdob_gcs.link import open_link
     from hexdob_gcs.types import Heartbeat
 
@@ -403,10 +401,10 @@ async def test_a_torn_datagram_from_a_stranger_does_not_eat_the_vehicles_next_on
         fed, arrived = [0], asyncio.Event()
         inner = link.codec.feed
 
-        def feed(data: bytes) -> list[Any]:
+        def feed(data: bytes, **kw: Any) -> list[Any]:
             fed[0] += 1
             arrived.set()
-            return inner(data)
+            return inner(data, **kw)
 
         link.codec.feed = feed
 
