@@ -65,9 +65,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                     help="fly the scenario (default thesis-sines) through the fault proxy with each profile "
                          "(configs/link-faults/: clean, loss10, loss30, loss30-jitter, blackout2, ... or a TOML "
                          "file) for each controller (default dob,pid) and seed; table of hover RMS and max")
-    lf.add_argument("--link-clock", default="realtime", choices=("realtime", "lockstep"),
-                    help="realtime (default): the SITL at wall speed, faults act on the physics; lockstep: "
-                         "the plant waits for the link, faults cost wall time only")
+    lf.add_argument("--link-clock", default="lockstep", choices=("lockstep", "realtime"),
+                    help="lockstep (default, repeatable): the plant waits for the link, faults cost wall time "
+                         "and only a blackout reaches the physics; realtime: the SITL at wall speed, loss and "
+                         "delay act on the physics (figures depend on the machine's load)")
     lf.add_argument("--soak", action="store_true",
                     help="with --link-faults PROFILE: one lockstep hover of --soak-s simulated seconds through "
                          "the proxy (memory of app, proxy and SITL, stalls, double stepping) instead of the table")

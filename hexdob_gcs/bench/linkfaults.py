@@ -21,17 +21,20 @@ Table (``--link-faults PROFILE[,PROFILE...]``)
 
     Two clocks (``--link-clock``):
 
-    ``realtime`` (default)
+    ``lockstep`` (default)
+        The SITL in lockstep with the echo protocol: the plant waits for the link, so
+        loss, delay and jitter cost only wall time and should not change the flight (the
+        same seed flies nearly the same trace as over a clean link; what differs comes
+        from the watchdog's 0.3 s level hold, which a long enough gap of wall time
+        triggers, and from any stale or repeated state that reached the controller). A
+        blackout still shows: after ``--idle-s`` (0.5 s for blackout profiles) of wall
+        time without a target the SITL flies on its own. Repeatable on a loaded machine.
+    ``realtime``
         The SITL runs in real time; the loop runs on the telemetry clock at 100 Hz (the
         state streams are asked for at 100 Hz). Delay, jitter and loss act on the
         physics as on a real radio link: the controller sees late states and its
-        commands land late, or not at all. Figures depend on the machine's load.
-    ``lockstep``
-        The SITL in lockstep with the echo protocol: the plant waits for the link, so
-        loss, delay and jitter cost only wall time and must not change the flight (the
-        same seed flies the same trace as over a clean link unless a stale or repeated
-        state reached the controller). A blackout still shows: after ``--idle-s`` (0.5 s
-        for blackout profiles) of wall time without a target the SITL free-runs.
+        commands land late, or not at all. Figures depend on the machine's load: a
+        starved SITL or app makes their own delays.
 
 Soak (``--link-faults PROFILE --soak --soak-s S``)
     One lockstep flight of ``S`` simulated seconds (hover at 10 m in thesis-sines, ``dob``)
@@ -82,7 +85,7 @@ SCHEMA = "hexdob-gcs/link-faults/1"
 SOAK_SCHEMA = "hexdob-gcs/link-soak/1"
 DEFAULT_PROFILES: tuple[str, ...] = ("clean", "loss10", "loss30", "loss30-jitter", "blackout2")
 DEFAULT_CONTROLLERS: tuple[str, ...] = ("dob", "pid")
-LINK_CLOCKS: tuple[str, ...] = ("realtime", "lockstep")
+LINK_CLOCKS: tuple[str, ...] = ("lockstep", "realtime")
 #: COM_OF_LOSS_T given to every SITL of these runs (s): a 2 s blackout must be ridden out.
 OFFBOARD_LOSS_S = 3.0
 #: Control rate of the real-time runs (Hz); the state streams are asked for at this rate.
@@ -138,6 +141,10 @@ class LinkRunResult:
         def drops(d: str) -> Any:
             return (ps.get(d) or {}).get("dropped_total")
 
+        def lost(d: str) -> Any:
+            dropped = (ps.get(d) or {}).get("dropped") or {}
+            return int(dropped.get("loss", 0)) + int(dropped.get("burst", 0)) + int(dropped.get("blackout", 0))
+
         return {
             "profile": self.profile, "controller": self.controller, "seed": self.seed, "clock": self.clock,
             "ok": True, "error": None,
@@ -146,14 +153,14 @@ class LinkRunResult:
             "sim_s": self.sim_s, "wall_s": self.wall_s,
             "speed_x": self.sim_s / self.wall_s if self.wall_s > 0 else None,
             "watchdog_stop_s": self.watchdog_stop_s,
-            "loop": {k: ls.get(k) for k in ("periods", "sent", "lockstep_resends", "deadline_fallbacks",
+            "loop": {k: ls.get(k) for k in ("periods", "sent", "lockstep_echo", "lockstep_resends", "deadline_fallbacks",
                                              "watchdog_hold_events", "watchdog_stop_events", "invalid_targets",
                                              "controller_errors", "bad_states", "telemetry_rate_hz",
                                              "controller_period_s", "rate_changes", "missed_deadlines")},
             "proxy": {"uplink_frames_in": (ps.get("uplink") or {}).get("frames_in"),
-                      "uplink_dropped": drops("uplink"),
+                      "uplink_dropped": drops("uplink"), "uplink_faults": lost("uplink"),
                       "downlink_frames_in": (ps.get("downlink") or {}).get("frames_in"),
-                      "downlink_dropped": drops("downlink"),
+                      "downlink_dropped": drops("downlink"), "downlink_faults": lost("downlink"),
                       "downlink_reordered": (ps.get("downlink") or {}).get("reordered")},
             "sitl": {k: self.sitl_counts.get(k) for k in ("setpoints", "lockstep_stale_targets",
                                                            "lockstep_idle_periods", "sim_time_s")},
@@ -175,7 +182,7 @@ async def request_state_rates(link: Any, rate_hz: float) -> list[str]:
     return refused
 
 
-async def fly_link(spec: RunSpec, profile: Any, *, clock: str = "realtime", proxy_seed: int | None = None,
+async def fly_link(spec: RunSpec, profile: Any, *, clock: str = "lockstep", proxy_seed: int | None = None,
                    offboard_loss_s: float = OFFBOARD_LOSS_S, timeout_s: float | None = None,
                    vehicle_cfg: Any = None, ctrl_cfg: Any = None, sitl_args: list[str] | None = None,
                    on_ready: Callable[[FlightTap], None] | None = None,
@@ -189,7 +196,7 @@ async def fly_link(spec: RunSpec, profile: Any, *, clock: str = "realtime", prox
     profile
         Built-in profile name, TOML file, or :class:`~hexdob_gcs.proxy.FaultProfile`.
     clock
-        ``realtime`` or ``lockstep``.
+        ``lockstep`` (default) or ``realtime``.
     proxy_seed
         Seed of the proxy's draws (default: the run's seed).
     on_ready
@@ -236,7 +243,9 @@ async def fly_link(spec: RunSpec, profile: Any, *, clock: str = "realtime", prox
                 raise LinkRunError(f"the SITL did not take COM_OF_LOSS_T = {offboard_loss_s} (it has {got})")
             limits = await read_vehicle_limits(link)
             stop_s = watchdog_stop_for(limits, 0.3)
-            if not lockstep:
+            if lockstep:
+                await _echo_on(link)
+            else:
                 refused = await request_state_rates(link, rate_hz)
                 if refused:
                     raise LinkRunError(f"the SITL refused the state rates: {'; '.join(refused)}")
@@ -261,6 +270,7 @@ async def fly_link(spec: RunSpec, profile: Any, *, clock: str = "realtime", prox
                 loop.add_sample_listener(switch_faults_on)
             task = asyncio.create_task(loop.run())
             try:
+                await _arm(link)
                 await engage_at(link, loop, task, ENGAGE_AT_S if lockstep else None)
                 await asyncio.wait_for(engaged.wait(), 15.0)
                 remove()
@@ -301,6 +311,32 @@ async def fly_link(spec: RunSpec, profile: Any, *, clock: str = "realtime", prox
     return LinkRunResult(prof.name, spec.controller, spec.seed, clock, metrics, trace, sim, wall,
                          loop_stats=stats, proxy_stats=proxy_stats, sitl_counts=sitl.exit_counts(),
                          watchdog_stop_s=stop_s)
+
+
+async def _echo_on(link: Any, tries: int = 5) -> None:
+    """``SIM_LS_ECHO`` = 1 on the SITL before the loop starts (the loop sets it too, with a
+    single 2 s try: on a starved machine that can fail, and the loop would fall back to
+    lockstep without the echo, one re-send per 2 s)."""
+    from hexdob_gcs.link.flavours import SITL_LOCKSTEP_ECHO_PARAM
+
+    for _ in range(tries):
+        got = await link.set_param(SITL_LOCKSTEP_ECHO_PARAM, 1.0, timeout_s=2.0)
+        if got is not None and got >= 0.5:
+            return
+    raise LinkRunError(f"the SITL did not take {SITL_LOCKSTEP_ECHO_PARAM} = 1 in {tries} tries")
+
+
+async def _arm(link: Any, tries: int = 3) -> None:
+    """Arm, asking again when no answer came (a starved machine can miss the 2 s of one try)."""
+    from hexdob_gcs.link.base import CommandDenied
+
+    for i in range(tries):
+        try:
+            await link.arm()
+            return
+        except CommandDenied as exc:
+            if exc.result != -1 or i == tries - 1:  # refused, or never answered: give up
+                raise
 
 
 # -- the table -----------------------------------------------------------------------------
@@ -402,6 +438,16 @@ def markdown(doc: dict[str, Any]) -> str:
     return "\n".join(parts) + "\n"
 
 
+def _check_profile(name: str) -> None:
+    """Load ``name`` now, so a bad profile fails before anything flies, naming the option."""
+    from hexdob_gcs.proxy import load_profile
+
+    try:
+        load_profile(name)
+    except ConfigError as exc:
+        raise ConfigError("--link-faults", str(exc)) from None
+
+
 def _split(values: list[str] | str | None) -> list[str]:
     if values is None:
         return []
@@ -417,11 +463,10 @@ async def run_table(args: argparse.Namespace) -> dict[str, Any]:
     from hexdob_gcs.bench.runs import CONTROLLERS, EXTRA_CONTROLLERS
     from hexdob_gcs.bench.scenarios import load_scenario
     from hexdob_gcs.config import load_controller_config, load_vehicle_config
-    from hexdob_gcs.proxy import load_profile
 
     profiles = _split(args.link_faults)
     for p in profiles:
-        load_profile(p, None, "--link-faults")  # a bad profile fails before anything flies
+        _check_profile(p)
     controllers = _split(args.controller) or list(DEFAULT_CONTROLLERS)
     for c in controllers:
         if c not in CONTROLLERS + EXTRA_CONTROLLERS:
@@ -559,6 +604,7 @@ async def soak(sim_s: float, *, profile: str = "loss10", seed: int = 0, wind: st
     async with sitl, proxy, open_link(proxy.app_url, "pymavlink") as link:
         await link.wait_vehicle(timeout_s=20.0)
         await link.set_param("COM_OF_LOSS_T", OFFBOARD_LOSS_S)
+        await _echo_on(link)
         limits = await read_vehicle_limits(link)
         ctl = make_controller("dob", vcfg, ccfg, period)
         inner_update = ctl.update
@@ -676,7 +722,7 @@ async def soak(sim_s: float, *, profile: str = "loss10", seed: int = 0, wind: st
         "sitl_stale_targets": counts.get("lockstep_stale_targets"),
         "sitl_idle_periods": counts.get("lockstep_idle_periods", 0),
         "sitl_sim_time_s": counts.get("sim_time_s"),
-        "loop": {k: stats.get(k) for k in ("periods", "sent", "lockstep_resends", "watchdog_hold_events",
+        "loop": {k: stats.get(k) for k in ("periods", "sent", "lockstep_echo", "lockstep_resends", "watchdog_hold_events",
                                             "watchdog_stop_events", "loop_stalls", "invalid_targets",
                                             "controller_errors", "bad_states", "missed_deadlines")},
         "link": link_counts,
@@ -741,9 +787,7 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError("--link-faults", "--soak flies one profile; give one name or file")
         if not args.soak_s > 0:
             raise ConfigError("--soak-s", f"must be > 0 with --soak, got {args.soak_s}")
-        from hexdob_gcs.proxy import load_profile
-
-        load_profile(profiles[0], None, "--link-faults")
+        _check_profile(profiles[0])
 
         def prog(w: dict[str, Any]) -> None:
             print(f"[soak] {w['t_end_s']:7.0f}/{args.soak_s:.0f} s sim  {w['speed_x']}x  app {w['app_rss_mb']} MB  "
