@@ -20,7 +20,8 @@ key, and mission steps ``type = "identify"`` (``fit``/``apply``). One run
    transfer function as it is and takes out what the position loop and the wind
    compensation put into both, which in a strong wind would hide the manoeuvres from the
    excitation finder. The control loop keeps holding the point meanwhile: nothing heavy
-   runs in its thread (the worker runs at a lower priority with one BLAS thread).
+   runs in its thread (the worker has one BLAS thread, and a lower priority unless the
+   plant is a lockstep SITL, which waits for the loop anyway).
 3. **Assess** (in the worker too), against the controller as it flies now:
 
    ==================  ==============================================================
@@ -84,7 +85,9 @@ EventSink = Callable[[str, int], None]
 EXECUTORS = ("process", "thread")
 #: Wall-time bound on one fit (s).
 FIT_TIMEOUT_S = 600.0
-#: The fit worker's niceness (it yields the CPU to the control loop).
+#: The fit worker's niceness: it yields the CPU to a real-time control loop. Against a
+#: lockstep SITL nothing is real time (the plant waits for the loop, which then holds flat
+#: out and would starve a niced fit for minutes), so there it runs at normal priority.
 WORKER_NICE = 10
 
 
@@ -570,12 +573,14 @@ def fit_and_assess(payload: dict[str, Any]) -> dict[str, Any]:
     return _clean(out)
 
 
-async def _run_worker(payload: dict[str, Any], executor: str, timeout_s: float) -> dict[str, Any]:
+async def _run_worker(payload: dict[str, Any], executor: str, timeout_s: float,
+                      nice: int = 0) -> dict[str, Any]:
     if executor == "thread":
         return await asyncio.wait_for(asyncio.to_thread(fit_and_assess, payload), timeout_s)
     # one BLAS thread and a lower priority: the fit must never take the CPU from the
     # control loop (or a lockstep SITL) on a small machine
-    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1",
+               HEXDOB_AUTOID_NICE=str(int(nice)))
     proc = await asyncio.create_subprocess_exec(
         sys.executable, "-m", "hexdob_gcs.autoid", stdin=asyncio.subprocess.PIPE,
         stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE, env=env)
@@ -704,7 +709,8 @@ async def _fit_and_switch(vehicle: Any, result: AutoIdResult, rec: Recording, sp
     event(f"identify: fitting {len(rec.t_s)} periods in a worker {executor}; holding meanwhile", 6)
     t0 = time.monotonic()
     try:
-        out = await _run_worker(payload, executor, fit_timeout_s)
+        nice = 0 if getattr(vehicle.loop, "clock", None) == "lockstep" else WORKER_NICE
+        out = await _run_worker(payload, executor, fit_timeout_s, nice)
     except (RuntimeError, OSError, TimeoutError, ValueError, LogError) as exc:
         result.status, result.reason = "failed", f"the fit did not finish: {exc}; the configured model is kept"
         result.fit_wall_s = time.monotonic() - t0
@@ -794,8 +800,8 @@ def with_identify(mission: Mission, sets: dict[str, Any] | None = None) -> Missi
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m hexdob_gcs.autoid``: the fit worker (JSON payload on stdin, result on stdout)."""
-    with contextlib.suppress(OSError, AttributeError):
-        os.nice(WORKER_NICE)
+    with contextlib.suppress(OSError, AttributeError, ValueError):
+        os.nice(int(os.environ.get("HEXDOB_AUTOID_NICE", str(WORKER_NICE))))
     raw = sys.stdin.buffer.read()
     dump = os.environ.get("HEXDOB_AUTOID_DUMP")
     if dump:  # keep the payload for offline analysis (python -m hexdob_gcs.autoid < FILE)
