@@ -62,7 +62,7 @@ from typing import TYPE_CHECKING, Any, cast
 
 from hexdob_gcs.api import FlightAborted, StepStats
 from hexdob_gcs.control.stability import DEFAULT_MARGIN, tau_recommended_delay
-from hexdob_gcs.mission import ExciteSpec, HoldReference
+from hexdob_gcs.mission import ExciteSpec
 from hexdob_gcs.types import Setpoint, Vec3
 
 if TYPE_CHECKING:
@@ -353,12 +353,12 @@ async def excite(vehicle: Vehicle, spec: ExciteSpec | None = None, *, name: str 
         t_last = st.t_end_s
         ok = not state["abort"]
     finally:
+        # stopped, the reference only holds the point: the loop keeps flying it until the
+        # next step (or the operator) sets another
         ref.stop()
         remove()
         if tau_safe is not None and (not ok or not keep_tau):
             ctrl.set_q_tau(tau_cfg, override=True)  # it flew before: no new check
-        if loop.engaged:
-            loop.set_reference(HoldReference(point, yaw))
         t_mark = t_last if math.isfinite(t_last) else (loop.last_sample.t_s if loop.last_sample else 0.0)
         if state["active"] is not None:
             mark(t_mark, "EXC_AXIS", 0.0)
