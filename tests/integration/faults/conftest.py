@@ -32,6 +32,7 @@ from hexdob_gcs import frames
 from hexdob_gcs.runner import target_problem
 from hexdob_gcs.types import AttitudeTarget, FlightMode, Heartbeat
 from sitl.launcher import SitlProcess
+from sitl.peers.pytest_plugin import ardupilot_binary, ardupilot_factory  # noqa: F401  (fixtures by name)
 
 SET_ATTITUDE_TARGET = 82
 COMMAND_LONG = 76

@@ -7,8 +7,9 @@ The app must notice (its clock went back: a reboot event and a take-over), keep 
 who it is again), and refuse to fly again until the operator says so: no target reaches
 the new vehicle before :meth:`Vehicle.resume`, and ``hexdob-gcs fly`` exits 5.
 
-The TCP variant (reconnect with backoff) needs a vehicle that closes its TCP server on
-reboot, ArduPilot's real SITL; it is not here (left to the lead, see the closing report).
+Over TCP the vehicle's reboot closes the connection: ArduPilot's real SITL (the process
+stopped and started again on the same instance, so the same SERIAL0 port), which the app
+reaches with ``tcp:`` and must reconnect to by itself, with backoff.
 """
 
 from __future__ import annotations
@@ -146,3 +147,34 @@ async def test_fly_exits_5_when_the_vehicle_reboots_in_flight(faults: Any) -> No
         assert any("rebooted" in t for t in texts), texts
     counts = second.exit_counts()
     assert counts and counts["setpoints"] == 0, counts  # not one target reached the rebooted vehicle
+
+
+async def test_ardupilot_reboot_over_tcp_reconnects_with_backoff_and_is_a_take_over(
+        ardupilot_factory: Any, faults: Any) -> None:
+    first = await ardupilot_factory(speedup=5.0)
+    instance = first.instance
+    async with connect(first.client_url, controller="pid", on_exit="land") as v:
+        link: Any = v.link
+        targets = faults.TargetTap().attach(link, v.loop)
+        await v.takeoff(1.5, settle_s=1.0)
+        hold = asyncio.create_task(v.hold(300.0))
+        t_before = await faults.vehicle_seconds(link, 1.0)
+        rebooted: asyncio.Future[VehicleRebooted] = asyncio.get_running_loop().create_future()
+        link.add_listener(lambda ev: rebooted.set_result(ev) if isinstance(ev, VehicleRebooted)
+                          and not rebooted.done() else None)
+        await first.stop()  # the TCP server goes away with the process ...
+        with pytest.raises(FlightAborted):
+            await asyncio.wait_for(hold, 30.0)  # telemetry lost, or the reboot: either way it ends
+        n_down = targets.count
+        await ardupilot_factory(speedup=5.0, instance=instance)  # ... and comes back on the same port
+        reboot = await asyncio.wait_for(rebooted, 120.0)
+        assert reboot.previous_t_s >= t_before - 0.5 and reboot.new_t_s < reboot.previous_t_s
+        assert link._transport.reconnects >= 1  # it reconnected by itself
+        assert any(e.kind == "reboot" for e in v.events)
+        assert v.taken_over or v.loop.watchdog.name == "STOPPED"
+        await faults.wait_event(link, lambda ev: isinstance(ev, Heartbeat), 30.0, "a heartbeat after the reboot")
+        await faults.vehicle_seconds(link, 2.0, timeout_s=60.0)
+        assert targets.count == n_down, "targets went to the rebooted vehicle"
+        assert not link.snapshot.status.armed
+        print(f"ArduPilot reboot over TCP: clock {reboot.previous_t_s:.1f} -> {reboot.new_t_s:.1f} s, "
+              f"{link._transport.reconnects} reconnect(s), take-over {v.taken_over[:60]!r}")
