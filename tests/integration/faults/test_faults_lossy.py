@@ -40,6 +40,7 @@ class Flight:
     result: LinkRunResult
     states: Any  # conftest.StateTap
     targets: Any  # conftest.TargetTap
+    stale_pieces: int | None = None  # pieces the hub dropped as not newer than the one held
 
 
 async def _fly(profile: str, faults: Any) -> Flight:
@@ -49,10 +50,11 @@ async def _fly(profile: str, faults: Any) -> Flight:
     def on_ready(tap: FlightTap) -> None:
         taps["states"] = faults.StateTap().attach(tap.link, tap.controller)
         taps["targets"] = faults.TargetTap().attach(tap.link, tap.loop)
+        taps["hub"] = tap.link.hub
 
     res = await fly_link(RunSpec(scn, "dob", SEED), profile, clock="lockstep", faults_from_s=0.0,
                          on_ready=on_ready, timeout_s=700.0)
-    return Flight(res, taps["states"], taps["targets"])
+    return Flight(res, taps["states"], taps["targets"], getattr(taps["hub"], "stale_pieces", None))
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +71,8 @@ def flights(faults: Any) -> dict[str, Flight]:
               f"watchdog holds {s['watchdog_hold_events']}; SITL stale targets "
               f"{r.sitl_counts.get('lockstep_stale_targets')}; proxy dropped up/down "
               f"{r.proxy_stats['uplink']['dropped_total']}/{r.proxy_stats['downlink']['dropped_total']}, "
-              f"reordered {r.proxy_stats['downlink']['reordered']}; mixed states {len(f.states.mixed())}")
+              f"reordered {r.proxy_stats['downlink']['reordered']}; stale pieces dropped by the hub {f.stale_pieces}; "
+              f"mixed states {len(f.states.mixed())}")
     return out
 
 
@@ -125,13 +128,11 @@ def test_lockstep_through_the_lossy_link_steps_once_per_answered_state(flights: 
           f"(the whole flights, {clean.sim_s:.0f} s simulated each, faults on for the last {HOVER_S:g} s)")
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "hexdob_gcs/link/hub.py: TelemetryHub._on_local_position / _on_attitude_quaternion / _on_highres_imu "
-    "accept a piece older than (or as old as) the one held, and _maybe_publish stamps the state with the "
-    "newest piece's time: a late LOCAL_POSITION_NED of the previous step (reordered by the jitter, or "
-    "re-sent by the SITL) combined with this step's attitude and IMU reaches the controller as this "
-    "step's state. Reported to the lead; the fix is in hub.py (drop a piece not newer than the held one)."))
 def test_every_state_the_controller_used_is_the_vehicles_state_of_that_time(flights: dict[str, Flight]) -> None:
+    """A late position of the step before (reordered by the jitter, or re-sent by the SITL)
+    must never be combined with this step's attitude and IMU into this step's state: the hub
+    drops a piece not newer than the one it holds (before that fix, ~95 of ~400 faulted
+    states carried the previous step's position)."""
     for name, f in flights.items():
         mixed = f.states.mixed()
         assert not mixed, f"{name}: {len(mixed)} of {len(f.states.calls)} states mixed pieces of other times, " \
