@@ -133,6 +133,8 @@ class LinkRunResult:
     proxy_stats: dict[str, Any] = field(default_factory=dict)
     sitl_counts: dict[str, Any] = field(default_factory=dict)
     watchdog_stop_s: float = math.nan
+    faulted_sim_s: float = math.nan  # vehicle time flown with the profile on (s)
+    faulted_wall_s: float = math.nan  # the wall time that took (s)
 
     def record(self) -> dict[str, Any]:
         m = self.metrics
@@ -152,6 +154,9 @@ class LinkRunResult:
             "dhat_rms_err_m_s2": m.dhat_rms_err_m_s2, "samples": m.samples,
             "sim_s": self.sim_s, "wall_s": self.wall_s,
             "speed_x": self.sim_s / self.wall_s if self.wall_s > 0 else None,
+            "faulted_sim_s": self.faulted_sim_s, "faulted_wall_s": self.faulted_wall_s,
+            "faulted_speed_x": (self.faulted_sim_s / self.faulted_wall_s
+                                if self.faulted_wall_s > 0 else None),
             "watchdog_stop_s": self.watchdog_stop_s,
             "loop": {k: ls.get(k) for k in ("periods", "sent", "lockstep_echo", "lockstep_resends", "deadline_fallbacks",
                                              "watchdog_hold_events", "watchdog_stop_events", "invalid_targets",
@@ -258,13 +263,20 @@ async def fly_link(spec: RunSpec, profile: Any, *, clock: str = "lockstep", prox
                 on_ready(FlightTap(sitl, proxy, link, loop, ctl))
             engaged = asyncio.Event()
             remove = loop.add_sample_listener(lambda s: engaged.set() if s.engaged else None)
-            faults_on = [False]
+            faults_on: list[tuple[float, float]] = []  # (vehicle time, monotonic time) it began
+            last_seen = [math.nan, math.nan]
 
             def switch_faults_on(s: Any) -> None:
                 t0 = ctl.t0_s
-                if not faults_on[0] and t0 is not None and math.isfinite(s.t_s) and s.t_s >= t0 + (faults_from_s or 0.0):
-                    faults_on[0] = True
+                if not faults_on and t0 is not None and math.isfinite(s.t_s) and s.t_s >= t0 + (faults_from_s or 0.0):
+                    faults_on.append((s.t_s, s.mono_s))
                     proxy.set_profile(prof)
+
+            def note(s: Any) -> None:
+                if math.isfinite(s.t_s):
+                    last_seen[0], last_seen[1] = s.t_s, s.mono_s
+
+            loop.add_sample_listener(note)
 
             if faults_from_s is not None:
                 loop.add_sample_listener(switch_faults_on)
@@ -276,6 +288,8 @@ async def fly_link(spec: RunSpec, profile: Any, *, clock: str = "lockstep", prox
                 remove()
                 if faults_from_s is None:
                     proxy.set_profile(prof)  # the faults from the moment the controller flies
+                    last = loop.last_sample
+                    faults_on.append((last.t_s if last is not None else math.nan, time.monotonic()))
                 done = asyncio.create_task(ctl.done.wait())
                 stopped = asyncio.create_task(loop.wait_for(lambda s: s.watchdog is Watchdog.STOPPED, budget))
                 finished, _ = await asyncio.wait({done, task, stopped}, timeout=budget,
@@ -308,9 +322,11 @@ async def fly_link(spec: RunSpec, profile: Any, *, clock: str = "lockstep", prox
     has_dob = bool(getattr(ctl.inner, "has_dob", False)) and spec.controller != "dob-off"
     metrics = compute_metrics(trace, scn.warmup_s, has_dob=has_dob)
     sim = float(trace.t_s[-1] - trace.t_s[0]) if len(trace) else 0.0
+    on_t, on_mono = faults_on[0] if faults_on else (math.nan, math.nan)
     return LinkRunResult(prof.name, spec.controller, spec.seed, clock, metrics, trace, sim, wall,
                          loop_stats=stats, proxy_stats=proxy_stats, sitl_counts=sitl.exit_counts(),
-                         watchdog_stop_s=stop_s)
+                         watchdog_stop_s=stop_s, faulted_sim_s=last_seen[0] - on_t,
+                         faulted_wall_s=last_seen[1] - on_mono)
 
 
 async def _echo_on(link: Any, tries: int = 5) -> None:
@@ -358,6 +374,7 @@ def summarize(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "profile": p, "controller": c, "n": len(rs), "n_ok": len(ok),
             "rms_xy_m": mean("rms_xy_m"), "max_xy_m": max((r["max_xy_m"] for r in ok), default=None),
             "wall_s": mean("wall_s"), "speed_x": mean("speed_x"),
+            "faulted_wall_per_sim": _ratio_mean(ok, "faulted_wall_s", "faulted_sim_s"),
             "watchdog_hold_events": sum(int(r["loop"]["watchdog_hold_events"] or 0) for r in ok),
             "lockstep_resends": sum(int(r["loop"]["lockstep_resends"] or 0) for r in ok),
             "errors": [r["error"] for r in rs if not r["ok"]],
@@ -367,6 +384,16 @@ def summarize(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
         row["x_clean"] = (row["rms_xy_m"] / base_rms if row["rms_xy_m"] is not None and base_rms else None)
         out.append(row)
     return out
+
+
+def _ratio_mean(rows: list[dict[str, Any]], num: str, den: str) -> float | None:
+    """Mean over ``rows`` of ``row[num] / row[den]`` where both are finite and den > 0."""
+    vals = []
+    for r in rows:
+        a, b = r.get(num), r.get(den)
+        if a is not None and b is not None and math.isfinite(a) and math.isfinite(b) and b > 0:
+            vals.append(a / b)
+    return sum(vals) / len(vals) if vals else None
 
 
 def _f(x: Any, nd: int = 3) -> str:
@@ -391,12 +418,13 @@ def table(summary: list[dict[str, Any]], *, markdown: bool = False) -> str:
     head = ["profile"]
     for c in controllers:
         head += [f"{c} rms m", f"{c} max m", f"{c} ×clean"]
-    head += ["wdog holds", "wall s"]
+    head += ["wdog holds", "wall s", "wall s per s faulted"]
     rows: list[list[str]] = []
     for p in profiles:
         row = [p]
         holds = 0
         walls: list[float] = []
+        per_s: list[float] = []
         for c in controllers:
             cell = by.get((p, c))
             if cell is None or not cell["n_ok"]:
@@ -406,7 +434,10 @@ def table(summary: list[dict[str, Any]], *, markdown: bool = False) -> str:
             holds += cell["watchdog_hold_events"]
             if cell["wall_s"] is not None:
                 walls.append(cell["wall_s"])
-        row += [str(holds), _f(sum(walls) / len(walls), 0) if walls else "-"]
+            if cell.get("faulted_wall_per_sim") is not None:
+                per_s.append(cell["faulted_wall_per_sim"])
+        row += [str(holds), _f(sum(walls) / len(walls), 0) if walls else "-",
+                _f(sum(per_s) / len(per_s), 2) if per_s else "-"]
         rows.append(row)
     if markdown:
         lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -430,7 +461,8 @@ def markdown(doc: dict[str, Any]) -> str:
         f"Hover in {cfg['scenario']}, {cfg['duration_s']:g} s recorded after a {cfg['takeoff_s']:g} s take-off, "
         f"errors after the {cfg['warmup_s']:g} s warm-up; mean of {len(cfg['seeds'])} seed(s); {clock_text}. "
         f"The link is clean until the controller takes over; COM_OF_LOSS_T = {cfg['offboard_loss_s']:g} s. "
-        "×clean is the RMS over the same controller's clean-link RMS.\n",
+        "×clean is the RMS over the same controller's clean-link RMS; the last column is the wall time "
+        "per simulated second while the profile ran (what the faults cost a lockstep flight).\n",
         table(doc["summary"], markdown=True),
     ]
     if failed:
