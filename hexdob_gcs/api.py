@@ -64,7 +64,7 @@ from hexdob_gcs.mission import (
     Reference,
     horizontal_error_m,
 )
-from hexdob_gcs.runner import ControlLoop, LoopSample, Watchdog
+from hexdob_gcs.runner import ControlLoop, LoopSample, ReferenceLike, Watchdog
 from hexdob_gcs.types import (
     Autopilot,
     FlightMode,
@@ -361,16 +361,50 @@ class Vehicle:
             raise type(problem[0])(f"{what}: {problem[0]}")
         return sample
 
-    async def _fly(self, name: str, reference: Reference, duration_s: float, *,
-                   done: Callable[[LoopSample], bool] | None = None, timeout_s: float | None = None) -> StepStats:
-        """Follow ``reference``; finish when its time has passed and ``done`` holds."""
-        if not self.loop.engaged:
+    async def _fly(self, name: str, reference: Reference | ReferenceLike, duration_s: float, *,
+                   done: Callable[[LoopSample], bool] | None = None, timeout_s: float | None = None,
+                   start_at_t_s: float | None = None, engage: bool = False) -> StepStats:
+        """Follow ``reference``; finish when its time has passed and ``done`` holds.
+
+        ``engage``: the controller takes over with the reference (take-off).
+        ``start_at_t_s``: the reference starts (and the controller engages) in the control
+        period after the first one whose vehicle time is at or past it, not at once; the
+        current reference goes on until then (see :meth:`takeoff`).
+        """
+        if not self.loop.engaged and not engage:
             raise FlightAborted(f"{name}: not flying; call takeoff() first (or take_over() an airborne vehicle)")
+        wait_s = 0.0
+        if start_at_t_s is not None:
+            last = self.loop.last_sample
+            t_now = last.t_s if last is not None else math.nan
+            if math.isfinite(t_now) and t_now >= start_at_t_s:
+                raise FlightAborted(f"{name}: vehicle time {t_now:.3f} s is already past start_at_t_s = "
+                                    f"{start_at_t_s:.3f} s (arming or the step before took longer)")
+            wait_s = start_at_t_s - t_now if math.isfinite(t_now) else 0.0
         st = self._begin(name)
-        self.loop.set_reference(reference)
-        wall = timeout_s if timeout_s is not None else 30.0 + 5.0 * duration_s
+        started = [start_at_t_s is None]
+
+        def start() -> None:
+            self.loop.set_reference(reference)
+            if engage:
+                self.loop.engage()
+
+        def trigger(s: LoopSample) -> None:
+            # runs inside the loop's period: the reference (and the engage) take effect at
+            # the next period, whatever the event loop does meanwhile
+            if not started[0] and start_at_t_s is not None and math.isfinite(s.t_s) \
+                    and s.t_s >= start_at_t_s - 1e-9:
+                started[0] = True
+                start()
+
+        remove_trigger = self.loop.add_sample_listener(trigger) if start_at_t_s is not None else None
+        if start_at_t_s is None:
+            start()
+        wall = timeout_s if timeout_s is not None else 30.0 + 5.0 * (duration_s + wait_s)
 
         def finished(s: LoopSample) -> bool:
+            if not started[0]:
+                return False
             el = self.loop.reference_elapsed_s
             return math.isfinite(el) and el >= duration_s and (done is None or done(s))
 
@@ -379,6 +413,9 @@ class Vehicle:
         except BaseException as exc:
             self._end(False, str(exc) or type(exc).__name__)
             raise
+        finally:
+            if remove_trigger is not None:
+                remove_trigger()
         self._end(True)
         return st
 
@@ -435,10 +472,19 @@ class Vehicle:
         self.loop.engage()
 
     async def takeoff(self, alt_m: float = 2.0, *, climb_speed_m_s: float = 0.5, settle_s: float = 1.0,
-                      timeout_s: float | None = None) -> StepStats:
-        """Arm in OFFBOARD and climb ``alt_m`` (m) above the current point, then settle."""
+                      timeout_s: float | None = None, start_at_t_s: float | None = None) -> StepStats:
+        """Arm in OFFBOARD and climb ``alt_m`` (m) above the current point, then settle.
+
+        ``start_at_t_s`` (vehicle time, s): the controller engages and the climb starts in
+        the control period after the first one at or past that time, from where the
+        vehicle is in that period (:func:`climb_reference`), however long arming took.
+        Benchmarks use it so that every controller meets the same wind at the same moment
+        of a lockstep SITL's time. :class:`FlightAborted` if arming ended after it.
+        """
         if not (math.isfinite(alt_m) and 0.2 <= alt_m <= 100.0):
             raise ValueError(f"takeoff alt_m = {alt_m}: must be within [0.2, 100] m")
+        if start_at_t_s is not None and not math.isfinite(start_at_t_s):
+            raise ValueError(f"takeoff start_at_t_s = {start_at_t_s}: must be a finite vehicle time")
         state = await self.link.next_state(-math.inf, timeout_s=10.0)
         start = state.position_ned_m
         if self.ground_down_m is None:
@@ -448,6 +494,10 @@ class Vehicle:
         if not self.loop.engaged:
             self.loop.setpoint = Setpoint(start, yaw_rad=frames.yaw_from_quat(state.q_wxyz))
         await self.start_offboard()
+        if start_at_t_s is not None and not self.loop.engaged:
+            climb = _ClimbFromEngage(self.link, alt_m, climb_speed_m_s)
+            return await self._fly("takeoff", climb, climb.duration_s + settle_s, timeout_s=timeout_s,
+                                   start_at_t_s=start_at_t_s, engage=True)
         here = self._here() if self.loop.engaged else start
         top = (here[0], here[1], start[2] - alt_m)
         ref = LineReference(here, top, speed_m_s=1.0, climb_speed_m_s=climb_speed_m_s,
@@ -470,6 +520,16 @@ class Vehicle:
             return s.state is not None and math.dist(s.state.position_ned_m, target) <= tolerance_m
 
         return await self._fly("goto", ref, ref.duration_s + settle_s, done=near, timeout_s=timeout_s)
+
+    async def follow(self, reference: ReferenceLike, duration_s: float, *, name: str = "follow",
+                     start_at_t_s: float | None = None, timeout_s: float | None = None) -> StepStats:
+        """Follow any reference (``reference.setpoint(t)``, t = vehicle time since it
+        started, s) for ``duration_s`` (vehicle time, s): a path of the caller's own (the
+        bench's figure-8). ``start_at_t_s`` as in :meth:`takeoff`: the current reference
+        goes on until the period after the first one at or past that vehicle time."""
+        if not (math.isfinite(duration_s) and duration_s >= 0.0):
+            raise ValueError(f"{name} duration_s = {duration_s}: must be >= 0")
+        return await self._fly(name, reference, duration_s, start_at_t_s=start_at_t_s, timeout_s=timeout_s)
 
     async def hold(self, duration_s: float) -> StepStats:
         """Hold the current reference point for ``duration_s`` (vehicle time, s)."""
@@ -694,6 +754,7 @@ async def connect(
     watchdog_stop_s: float | None = None,
     link_options: dict[str, Any] | None = None,
     link: VehicleLink | None = None,
+    controller_wrapper: Callable[[Any], Any] | None = None,
 ) -> AsyncIterator[Vehicle]:
     """Connect to a vehicle and yield a :class:`Vehicle` flown by the app.
 
@@ -728,6 +789,10 @@ async def connect(
         offboard-loss timeout (:func:`watchdog_stop_for`).
     link
         An already created (not opened) link to use instead of ``open_link(url, ...)``.
+    controller_wrapper
+        Called with the controller built for the vehicle; the loop flies what it returns
+        (the bench wraps it with its recorder; the wrapper must delegate what it does not
+        define, e.g. ``__getattr__`` to the controller).
     """
     from hexdob_gcs.config import load_controller_config, load_vehicle_config
     from hexdob_gcs.controllers import make_controller
@@ -753,6 +818,8 @@ async def connect(
             if own.hover_thrust_norm is not None or own.tilt_max_deg is not None:
                 log.info("vehicle's own hover thrust %s, tilt limit %s deg; flying with hover %.3f, tilt <= %.1f deg",
                          own.hover_thrust_norm, own.tilt_max_deg, ctl.hover_thrust_norm, ctl.tilt_max_deg)
+            if controller_wrapper is not None:
+                ctl = controller_wrapper(ctl)
             loop = ControlLoop(
                 the_link,
                 ctl,
@@ -787,6 +854,37 @@ async def connect(
             r()
         if writer is not None:
             writer.close()
+
+
+def climb_reference(start_ned_m: Vec3, alt_m: float, climb_speed_m_s: float,
+                    yaw_rad: float = 0.0) -> LineReference:
+    """The take-off climb of :meth:`Vehicle.takeoff` with ``start_at_t_s``: straight up
+    ``alt_m`` (m) from ``start_ned_m`` (NED, m) at ``climb_speed_m_s`` (m/s), at rest at
+    both ends (the in-process bench engine flies the same one)."""
+    top = (start_ned_m[0], start_ned_m[1], start_ned_m[2] - alt_m)
+    return LineReference(start_ned_m, top, speed_m_s=1.0, climb_speed_m_s=climb_speed_m_s, yaw_rad=yaw_rad)
+
+
+class _ClimbFromEngage:
+    """:func:`climb_reference` from where the vehicle is in the first period it is flown
+    (the link's newest state then, at its heading): with ``start_at_t_s`` the engage
+    moment is known only when it comes."""
+
+    def __init__(self, link: VehicleLink, alt_m: float, climb_speed_m_s: float) -> None:
+        self._link = link
+        self._alt_m = alt_m
+        self._climb_m_s = climb_speed_m_s
+        self.line: LineReference | None = None
+        self.duration_s = climb_reference((0.0, 0.0, 0.0), alt_m, climb_speed_m_s).duration_s
+
+    def setpoint(self, t_s: float) -> Setpoint:
+        if self.line is None:
+            st = self._link.snapshot.state
+            if st is None:  # cannot happen once the loop has run a period
+                raise RuntimeError("take-off: no state to climb from")
+            self.line = climb_reference(st.position_ned_m, self._alt_m, self._climb_m_s,
+                                        frames.yaw_from_quat(st.q_wxyz))
+        return self.line.setpoint(t_s)
 
 
 @dataclass(frozen=True)

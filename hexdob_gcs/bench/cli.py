@@ -6,6 +6,7 @@ Examples::
     hexdob-gcs bench --scenario thesis-sines --controller dob,pid --seeds 3 --json out/b.json
     hexdob-gcs bench --duration 20 --plot out/bench/plots
     hexdob-gcs bench --compute --soak-s 600 --json out/bench/compute.json
+    hexdob-gcs bench --peer ardupilot --seeds 1 --json out/bench/peer.json --md out/bench/peer.md
 
 Each run flies a fresh SITL in lockstep over MAVLink (pymavlink backend); every
 controller of a scenario sees the same seed. The JSON schema is in
@@ -45,21 +46,40 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "by itself at 20 Hz, which would step a lockstep plant; it is measured "
                         "in --compute, in real time)")
     p.add_argument("--vehicle-config", metavar="FILE", help="vehicle TOML (default configs/vehicle.toml)")
-    p.add_argument("--controller-config", metavar="FILE", help="controller TOML (default configs/controller.toml)")
+    p.add_argument("--controller-config", action="append", metavar="FILE",
+                   help="controller TOML (default configs/controller.toml); repeatable: later files "
+                        "override earlier keys (e.g. configs/controller.toml, then a model snippet)")
     p.add_argument("--sitl-arg", action="append", default=[], metavar="ARG",
                    help="extra argument for every SITL, e.g. --sitl-arg=--attitude-delay-s=0.05 "
                         "or --sitl-arg=--config=FILE (repeatable; for what-if runs)")
     p.add_argument("--run-timeout", type=float, default=None, metavar="S", help="wall-time limit per run")
     g = p.add_argument_group("compute figures (--compute)")
     g.add_argument("--compute", action="store_true",
-                   help="measure loop timing, CPU and memory against the SITL in real time, "
+                   help="measure loop timing (telemetry -> target latency, jitter, states used twice), CPU "
+                        "and memory against the bundled SITL, ArduPilot's and PX4's SITLs in real time, "
                         "SITL speed, and a lockstep soak, instead of the wind suite")
-    g.add_argument("--rates", default="100,250", help="loop rates in Hz (default 100,250)")
-    g.add_argument("--backends", default="pymavlink,mavsdk", help="backends (default pymavlink,mavsdk)")
+    g.add_argument("--compute-targets", default="sitl,ardupilot,px4", metavar="LIST",
+                   help="vehicles of the real-time cases: sitl (bundled), ardupilot, px4 (default all; a "
+                        "peer whose binary is absent is skipped with the reason)")
+    g.add_argument("--compute-clocks", default="auto", metavar="LIST",
+                   help="loop clocks to measure (default auto = telemetry against a real-time vehicle; "
+                        "also monotonic, telemetry)")
+    g.add_argument("--rates", default="100,250", help="loop rates in Hz against the bundled SITL (default 100,250)")
+    g.add_argument("--backends", default="pymavlink,mavsdk",
+                   help="backends (default pymavlink,mavsdk; ArduPilot is flown with pymavlink only)")
     g.add_argument("--compute-s", type=float, default=20.0, metavar="S",
                    help="real-time hold per (rate, backend) case (default 20 s)")
     g.add_argument("--soak-s", type=float, default=3600.0, metavar="S",
                    help="simulated length of the lockstep soak flight (default 3600 s; 0 = skip)")
+    pg = p.add_argument_group("against a real autopilot (--peer; hexdob_gcs/bench/peer.py)")
+    pg.add_argument("--peer", metavar="AUTOPILOT", choices=("ardupilot",),
+                    help="fly the scenarios ArduPilot's SITL can express (default steady-5, dryden-light, sine-5-3, "
+                         "gust-1cos) on its own hexa, rows dob, pid and ardupilot (its own GUIDED position hold); "
+                         "errors from the EKF and from the simulator's truth")
+    pg.add_argument("--peer-speedup", type=float, default=5.0, metavar="K",
+                    help="ArduPilot's --speedup for --peer (default 5; real-time paced, not lockstep)")
+    pg.add_argument("--peer-stream-hz", type=float, default=50.0, metavar="HZ",
+                    help="state stream rate asked of ArduPilot, in its simulated time (default 50)")
     lf = p.add_argument_group("link faults (--link-faults; hexdob_gcs/bench/linkfaults.py)")
     lf.add_argument("--link-faults", metavar="PROFILE[,PROFILE...]",
                     help="fly the scenario (default thesis-sines) through the fault proxy with each profile "
@@ -111,6 +131,7 @@ class Progress:
 
 
 def _configs(args: argparse.Namespace) -> tuple[Any, Any]:
+    """Load (validate) the configs before anything flies: a bad file is one clear error."""
     from hexdob_gcs.config import load_controller_config, load_vehicle_config
 
     return load_vehicle_config(args.vehicle_config), load_controller_config(args.controller_config)
@@ -123,11 +144,14 @@ async def _suite(args: argparse.Namespace) -> dict[str, Any]:
         EXTRA_CONTROLLERS,
         LOCKSTEP_PERIOD_S,
         RunSpec,
+        check_plan,
         fly,
     )
     from hexdob_gcs.bench.scenarios import load_scenario, load_suite
 
     scenarios = [s.with_duration(args.duration) for s in load_suite(_split(args.scenario) or None)]
+    for s in scenarios:
+        check_plan(s)
     controllers = _split(args.controller) or list(CONTROLLERS)
     for c in controllers:
         if c not in CONTROLLERS + EXTRA_CONTROLLERS:
@@ -135,7 +159,7 @@ async def _suite(args: argparse.Namespace) -> dict[str, Any]:
     if args.seeds < 1:
         raise ConfigError("--seeds", f"must be at least 1, got {args.seeds}")
     seeds = list(range(args.seed_base, args.seed_base + args.seeds))
-    vcfg, ccfg = _configs(args)
+    _configs(args)
 
     plan = [RunSpec(s, c, seed) for s in scenarios for seed in seeds for c in controllers]
     extra: list[tuple[str, RunSpec]] = []
@@ -161,7 +185,8 @@ async def _suite(args: argparse.Namespace) -> dict[str, Any]:
         t0 = time.monotonic()
         try:
             res = await fly(spec, backend=args.backend, timeout_s=args.run_timeout,
-                            vehicle_cfg=vcfg, ctrl_cfg=ccfg, sitl_args=list(args.sitl_arg))
+                            vehicle_config=args.vehicle_config, controller_config=args.controller_config,
+                            sitl_args=list(args.sitl_arg))
         except Exception as exc:  # a failed run is a record, not the end of the bench
             err = f"{type(exc).__name__}: {exc}"
             if tag is None:
@@ -177,6 +202,10 @@ async def _suite(args: argparse.Namespace) -> dict[str, Any]:
                                     tracking=spec.scenario.tracking, sim_s=res.sim_s, wall_s=res.wall_s)
             rec["lockstep_resends_dropped"] = res.resends_dropped
             rec["loop"] = res.loop_stats
+            rec["landed"] = res.landed
+            if res.land_error:
+                rec["land_error"] = res.land_error
+                print(f"\nbench: {label}: the landing after the record failed: {res.land_error}", file=sys.stderr)
             runs.append(rec)
         if traces_dir:
             res.trace.save(str(traces_dir / f"{spec.scenario.name}_{spec.controller}_{spec.seed}{'_' + tag if tag else ''}.npz"))
@@ -228,6 +257,10 @@ def _write_json(path: str, text: str) -> None:
 def run(args: argparse.Namespace) -> int:
     from hexdob_gcs.bench import report
 
+    if args.peer:
+        from hexdob_gcs.bench import peer
+
+        return peer.run(args)
     if args.link_faults:
         from hexdob_gcs.bench import linkfaults
 

@@ -1,30 +1,46 @@
 """Compute figures: ``hexdob-gcs bench --compute``.
 
-1. **Real-time loop cases**, one per (rate, backend), default 100 and 250 Hz with the
-   pymavlink and MAVSDK backends. Each case runs in a fresh child process (so its peak
-   memory is its own): a real-time SITL (``SitlProcess(lockstep=False)``, thesis-sines
-   wind), the project's :class:`ControlLoop` with
-   the ``dob`` controller, state messages requested at the loop rate
-   (SET_MESSAGE_INTERVAL); take off to 10 m, then hold for ``--compute-s`` while the
-   loop's samples are recorded. Reported, over the hold only:
+1. **Real-time loop cases**, one per (vehicle, backend, rate), each in a fresh child
+   process (so its peak memory is its own):
 
-   - period jitter ``|period - 1/rate|`` (ms) p50 / p99 / max;
-   - telemetry-to-setpoint latency (ms) p50 / p99 / max: from the arrival of the state
-     used to the end of the send (``LoopSample.latency_s``);
+   - ``sitl``: the bundled SITL in real time (``SitlProcess(lockstep=False)``,
+     thesis-sines wind), its state messages asked for at the loop rate
+     (SET_MESSAGE_INTERVAL), pymavlink and MAVSDK, at each of ``--rates``;
+   - ``ardupilot``: ArduPilot's own SITL hexa at ``--speedup`` 1 (real time), calm,
+     pymavlink (the app's link asks for its streams at the loop rate);
+   - ``px4``: PX4's own SITL (SIH, real time), pymavlink and MAVSDK, at the rates PX4
+     streams on its offboard link (LOCAL_POSITION_NED 30 Hz, attitude and IMU 50 Hz).
+
+   Each flies the app's flight procedures (:func:`hexdob_gcs.api.connect` with the
+   ``dob`` controller and ``clock`` (default ``auto``: the telemetry clock against a
+   real-time vehicle), :meth:`~hexdob_gcs.api.Vehicle.takeoff` to 5 m,
+   :meth:`~hexdob_gcs.api.Vehicle.hold` for ``--compute-s``, land) and records the loop's
+   samples during the hold only. Reported over the hold:
+
+   - telemetry → target latency (ms) p50 / p99 / max: from the arrival of the (complete)
+     state used to the end of the send (``LoopSample.latency_s``); also the loop's own
+     ``stats()["latency_ms"]`` over the whole flight;
+   - period (ms) p50 and jitter ``|period - median period|`` (ms) p50 / p99 / max (the
+     telemetry clock follows the vehicle's stream, so the period is its own);
+   - states used twice (two controller updates on one state: counted from the samples,
+     and the loop's ``states_reused``), burst states (``burst_states``: states that came
+     together and were each run), deadline fallbacks, the vehicle's state rate;
    - CPU share (CPU seconds / wall seconds; 1.0 = one core) of the app (``getrusage``,
-     all its threads) and of the SITL (``/proc/PID/stat``); peak memory (``VmHWM``,
-     MB) of both.
+     all its threads) and of the simulator process (``/proc/PID/stat``); peak memory
+     (``VmHWM``, MB) of both.
 
-   The case is flown with the loop on the vehicle clock (it runs each period as the
-   state arrives) and, for comparison, on the monotonic clock (fixed deadlines; the
-   latency then includes the phase between telemetry and deadline).
+   The case code uses only :func:`~hexdob_gcs.api.connect`, ``takeoff``, ``hold``,
+   ``land`` and the loop's samples and ``stats()``, so the same file measures an older
+   app too (``python -m hexdob_gcs.bench.compute case ...`` with that app first on
+   ``PYTHONPATH``): that is how the "before" figures were taken.
 2. **SITL speed**: simulated seconds per wall second of the bare plant (1 kHz physics,
-   hover, no MAVLink) and of a lockstep flight with the control loop over MAVLink.
+   hover, no MAVLink).
 3. **Soak**: a lockstep flight of ``--soak-s`` simulated seconds (one hour for the real
-   figure) in the thesis-sines wind; every window of 60 s simulated it samples the RSS
-   of the app and of the SITL, the speed and the loop latency. Reported: memory at the
-   start and end and the growth after the first window, the speed of the first and the
-   last windows, and the vehicle-clock drift (vehicle time against periods × period).
+   figure) in the thesis-sines wind, flown with the procedures; every window of 60 s
+   simulated it samples the RSS of the app and of the SITL, the speed and the loop
+   latency. Reported: memory at the start and end and the growth after the first
+   window, the speed of the first and the last windows, and the vehicle-clock drift
+   (vehicle time against periods × period).
 """
 
 from __future__ import annotations
@@ -42,6 +58,19 @@ from typing import Any
 import numpy as np
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+TARGETS: tuple[str, ...] = ("sitl", "ardupilot", "px4")
+"""Vehicles of the real-time cases: the bundled SITL, ArduPilot's and PX4's own SITLs."""
+TARGET_BACKENDS: dict[str, tuple[str, ...]] = {
+    "sitl": ("pymavlink", "mavsdk"),
+    "ardupilot": ("pymavlink",),  # the MAVSDK backend flies PX4 (ArduPilot: GUIDED only, see link/)
+    "px4": ("pymavlink", "mavsdk"),
+}
+PEER_RATE_HZ = 100.0
+"""Loop rate configured against ArduPilot and PX4 (the loop follows their stream anyway)."""
+TAKEOFF_ALT_M = 5.0
+LOOP_LATENCY_GOAL_MS = {"p50": 0.3, "p99": 1.0}
+"""Issue 9 item 4: telemetry → target p50 ≤ 0.3 ms, p99 ≤ 1 ms, no state used twice."""
 
 
 # -- /proc helpers --------------------------------------------------------------------------
@@ -75,100 +104,14 @@ def pct(values: list[float] | np.ndarray, scale: float = 1e3) -> dict[str, float
 
 
 def _sitl_pid(sitl: Any) -> int | None:
-    for name in ("pid",):
-        v = getattr(sitl, name, None)
-        if isinstance(v, int):
-            return v
+    v = getattr(sitl, "pid", None)
+    if isinstance(v, int):
+        return v
     for name in ("process", "proc", "_proc", "_process"):
         p = getattr(sitl, name, None)
         if p is not None and isinstance(getattr(p, "pid", None), int):
             return int(p.pid)
     return None
-
-
-def _configs() -> tuple[Any, Any]:
-    from hexdob_gcs.config import load_controller_config, load_vehicle_config
-
-    return load_vehicle_config(None), load_controller_config(None)
-
-
-async def _engage(link: Any, loop: Any, task: asyncio.Task[Any], lockstep: bool = False) -> None:
-    """Arm, OFFBOARD (retried while the loop streams setpoints), then let the controller fly."""
-    from hexdob_gcs.bench.runs import ENGAGE_AT_S, engage_at
-
-    await engage_at(link, loop, task, ENGAGE_AT_S if lockstep else None)
-
-
-# -- 1. real-time case (runs in a child process) ------------------------------------------
-async def realtime_case(rate_hz: float, backend: str, hold_s: float, clock: str = "vehicle",
-                        wind: str = "thesis-sines", seed: int = 0) -> dict[str, Any]:
-    """One real-time case (see the module docstring); returns its figures."""
-    from hexdob_gcs.controllers import make_controller
-    from hexdob_gcs.link import open_link
-    from hexdob_gcs.runner import ControlLoop
-    from hexdob_gcs.types import Setpoint
-    from sitl.launcher import SitlProcess
-
-    vcfg, ccfg = _configs()
-    extra: list[str] = []
-    async with SitlProcess(wind=wind, seed=seed, lockstep=False, extra_args=extra) as sitl:
-        pid = _sitl_pid(sitl)
-        url = sitl.client_url if backend == "pymavlink" else sitl.mavsdk_url
-        async with open_link(url, backend) as link:
-            await link.wait_vehicle(timeout_s=15.0)
-            refused = await _request_rates(link, rate_hz)
-            ctl = make_controller("dob", vcfg, ccfg, 1.0 / rate_hz)
-            loop = ControlLoop(link, ctl, rate_hz=rate_hz, clock=clock)
-            loop.setpoint = Setpoint(position_ned_m=(0.0, 0.0, -10.0))
-            task = asyncio.create_task(loop.run())
-            samples: list[Any] = []
-            recording = False
-
-            def on_sample(s: Any) -> None:
-                if recording:
-                    samples.append((s.period_s, s.latency_s, s.telemetry_age_s))
-
-            loop.add_sample_listener(on_sample)
-            try:
-                await _engage(link, loop, task)
-                await loop.wait_for(lambda s: s.state is not None and s.state.position_ned_m[2] < -9.0, 40.0)
-                await asyncio.sleep(2.0)  # settle at the hold point before measuring
-                cpu_app0, cpu_sitl0 = _cpu_self(), (proc_cpu_s(pid) if pid else math.nan)
-                w0 = time.monotonic()
-                recording = True
-                await asyncio.sleep(hold_s)
-                recording = False
-                wall = time.monotonic() - w0
-                cpu_app = (_cpu_self() - cpu_app0) / wall
-                cpu_sitl = (proc_cpu_s(pid) - cpu_sitl0) / wall if pid else math.nan
-                mem_sitl = proc_mem_mb(pid) if pid else {"rss_mb": math.nan, "peak_mb": math.nan}
-                st = link.snapshot.state
-                z = st.position_ned_m[2] if st else math.nan
-                stats = loop.stats()
-            finally:
-                loop.stop()
-                try:
-                    await asyncio.wait_for(task, 5.0)
-                except Exception:
-                    task.cancel()
-    per = np.array([s[0] for s in samples], dtype=float)
-    lat = np.array([s[1] for s in samples], dtype=float)
-    mem_app = proc_mem_mb("self")
-    return {
-        "rate_hz": rate_hz, "backend": backend, "clock": clock, "hold_s": round(wall, 2),
-        "rate_requests_refused": refused,
-        "periods": int(np.isfinite(per).sum()),
-        "period_ms": pct(per),
-        "jitter_ms": pct(np.abs(per - 1.0 / rate_hz)),
-        "latency_ms": pct(lat),
-        "cpu_app": round(cpu_app, 4), "cpu_sitl": round(cpu_sitl, 4) if math.isfinite(cpu_sitl) else None,
-        "app_peak_mb": round(max(mem_app["peak_mb"], resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e6), 1),
-        "sitl_peak_mb": round(mem_sitl["peak_mb"], 1) if math.isfinite(mem_sitl["peak_mb"]) else None,
-        "altitude_m": round(-z, 2) if math.isfinite(z) else None,
-        "missed_deadlines": stats.get("missed_deadlines"),
-        "watchdog_hold_events": stats.get("watchdog_hold_events"),
-        "loop_stats": {k: stats.get(k) for k in ("jitter_ms", "latency_ms", "compute_ms")},
-    }
 
 
 def _cpu_self() -> float:
@@ -181,8 +124,8 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 
 
 async def _request_rates(link: Any, rate_hz: float) -> list[str]:
-    """SET_MESSAGE_INTERVAL for the state messages at the loop rate (both backends'
-    ``command_long``); returns what was refused."""
+    """SET_MESSAGE_INTERVAL for the bundled SITL's state messages at the loop rate (both
+    backends' ``command_long``); returns what was refused."""
     refused: list[str] = []
     for name, msg_id in STATE_MESSAGES.items():
         try:
@@ -192,9 +135,119 @@ async def _request_rates(link: Any, rate_hz: float) -> list[str]:
     return refused
 
 
-async def _child_case(rate_hz: float, backend: str, hold_s: float, clock: str, timeout_s: float) -> dict[str, Any]:
-    cmd = [sys.executable, "-m", "hexdob_gcs.bench.compute", "case", "--rate", str(rate_hz),
+def hold_figures(samples: list[tuple[float, float, float, bool]]) -> dict[str, Any]:
+    """Figures of the hold from ``(t_s, period_s, latency_s, controller_ran)`` per period.
+
+    ``states_used_twice``: controller updates on the same state as the update before
+    (same vehicle time); ``state_rate_hz``: 1 / median interval of the distinct states used.
+    """
+    ran = [s for s in samples if s[3] and math.isfinite(s[0])]
+    t = np.array([s[0] for s in ran], dtype=float)
+    twice = int(np.sum(np.diff(t) == 0.0)) if t.size > 1 else 0
+    dt = np.diff(np.unique(t))
+    per = np.array([s[1] for s in samples], dtype=float)
+    per = per[np.isfinite(per)]
+    med = float(np.median(per)) if per.size else math.nan
+    return {
+        "periods": int(len(samples)),
+        "updates": int(len(ran)),
+        "states_used_twice": twice,
+        "state_rate_hz": round(1.0 / float(np.median(dt)), 2) if dt.size else None,
+        "period_ms": pct(per),
+        "jitter_ms": pct(np.abs(per - med)) if per.size else pct([]),
+        "latency_ms": pct([s[2] for s in samples]),
+    }
+
+
+# -- 1. real-time case (runs in a child process) ------------------------------------------
+async def realtime_case(target: str, backend: str, rate_hz: float, hold_s: float, clock: str = "auto",
+                        wind: str = "thesis-sines", seed: int = 0) -> dict[str, Any]:
+    """One real-time case (see the module docstring); returns its figures."""
+    if target == "sitl":
+        from sitl.launcher import SitlProcess
+
+        sim: Any = SitlProcess(wind=wind, seed=seed, lockstep=False)
+    elif target == "ardupilot":
+        from sitl.peers import ArduPilotSitl
+
+        sim = ArduPilotSitl(speedup=1.0, wind="calm")
+        wind = "calm"
+    elif target == "px4":
+        from sitl.peers import Px4Sitl
+
+        sim = Px4Sitl()
+        wind = "calm"
+    else:
+        raise ValueError(f"unknown target {target!r}; one of {', '.join(TARGETS)}")
+    async with sim:
+        return await _fly_case(sim, target, backend, rate_hz, hold_s, clock, wind)
+
+
+async def _fly_case(sim: Any, target: str, backend: str, rate_hz: float, hold_s: float, clock: str,
+                    wind: str) -> dict[str, Any]:
+    from hexdob_gcs.api import connect
+
+    pid = _sitl_pid(sim)
+    url = sim.mavsdk_url if backend == "mavsdk" else sim.client_url
+    options: dict[str, Any] = {"stream_rate_hz": rate_hz} if target == "ardupilot" else {}
+    autopilot = "ardupilot" if target == "ardupilot" else "px4"
+    samples: list[tuple[float, float, float, bool]] = []
+    recording = [False]
+    out: dict[str, Any] = {"target": target, "backend": backend, "rate_hz": rate_hz, "clock_asked": clock,
+                           "wind": wind, "hold_s": hold_s}
+    async with connect(url, backend, "dob", autopilot=autopilot, rate_hz=rate_hz, clock=clock,
+                       connect_timeout_s=30.0, link_options=options) as vehicle:
+        loop = vehicle.loop
+
+        def on_sample(s: Any) -> None:
+            if recording[0]:
+                samples.append((s.t_s, s.period_s, s.latency_s, s.diag is not None))
+
+        loop.add_sample_listener(on_sample)
+        out["rate_requests_refused"] = await _request_rates(vehicle.link, rate_hz) if target == "sitl" else []
+        await vehicle.takeoff(TAKEOFF_ALT_M, climb_speed_m_s=1.0, settle_s=2.0)
+        st0 = loop.stats()
+        cpu_app0, cpu_sim0 = _cpu_self(), (proc_cpu_s(pid) if pid else math.nan)
+        w0 = time.monotonic()
+        recording[0] = True
+        await vehicle.hold(hold_s)
+        recording[0] = False
+        wall = time.monotonic() - w0
+        st1 = loop.stats()
+        out["cpu_app"] = round((_cpu_self() - cpu_app0) / wall, 4)
+        cpu_sim = (proc_cpu_s(pid) - cpu_sim0) / wall if pid else math.nan
+        out["cpu_sitl"] = round(cpu_sim, 4) if math.isfinite(cpu_sim) else None
+        mem_sim = proc_mem_mb(pid) if pid else {"peak_mb": math.nan}
+        out["sitl_peak_mb"] = round(mem_sim["peak_mb"], 1) if math.isfinite(mem_sim["peak_mb"]) else None
+        st = vehicle.link.snapshot.state
+        out["altitude_m"] = round(-st.position_ned_m[2], 2) if st is not None else None
+        try:
+            await vehicle.land()
+            out["landed"] = True
+        except Exception as exc:  # the figures are the hold's; a landing problem is noted
+            out["landed"] = False
+            out["land_error"] = f"{type(exc).__name__}: {exc}"
+    out.update(hold_figures(samples))
+    out["hold_wall_s"] = round(wall, 2)
+    out["clock"] = st1.get("clock")
+    for k in ("states_reused", "burst_states", "deadline_fallbacks", "missed_deadlines", "watchdog_hold_events"):
+        if k in st1:
+            out[k] = int(st1.get(k) or 0) - int(st0.get(k) or 0)
+    out["telemetry_rate_hz"] = st1.get("telemetry_rate_hz")
+    out["controller_period_s"] = st1.get("controller_period_s")
+    out["loop_latency_ms"] = st1.get("latency_ms")
+    out["compute_ms"] = st1.get("compute_ms")
+    mem_app = proc_mem_mb("self")
+    out["app_peak_mb"] = round(max(mem_app["peak_mb"],
+                                   resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e6), 1)
+    return out
+
+
+async def _child_case(target: str, rate_hz: float, backend: str, hold_s: float, clock: str,
+                      timeout_s: float) -> dict[str, Any]:
+    cmd = [sys.executable, "-m", "hexdob_gcs.bench.compute", "case", "--target", target, "--rate", str(rate_hz),
            "--backend", backend, "--hold-s", str(hold_s), "--clock", clock]
+    head = {"target": target, "rate_hz": rate_hz, "backend": backend, "clock_asked": clock}
     proc = await asyncio.create_subprocess_exec(*cmd, stdout=asyncio.subprocess.PIPE,
                                                 stderr=asyncio.subprocess.PIPE)
     try:
@@ -202,13 +255,26 @@ async def _child_case(rate_hz: float, backend: str, hold_s: float, clock: str, t
     except TimeoutError:
         proc.kill()
         await proc.wait()
-        return {"rate_hz": rate_hz, "backend": backend, "clock": clock, "error": f"timed out after {timeout_s:.0f} s"}
+        return {**head, "error": f"timed out after {timeout_s:.0f} s"}
     lines = [ln for ln in out.decode().splitlines() if ln.startswith("{")]
     if proc.returncode != 0 or not lines:
         tail = err.decode().strip().splitlines()[-3:]
-        return {"rate_hz": rate_hz, "backend": backend, "clock": clock,
-                "error": f"exit {proc.returncode}: {' | '.join(tail)}"}
+        return {**head, "error": f"exit {proc.returncode}: {' | '.join(tail)}"}
     return dict(json.loads(lines[-1]))
+
+
+def _available(target: str) -> str | None:
+    """Why a peer target cannot be measured here (None: it can)."""
+    from sitl.peers import PeerNotFound, require_ardupilot, require_px4
+
+    try:
+        if target == "ardupilot":
+            require_ardupilot()
+        elif target == "px4":
+            require_px4()
+    except PeerNotFound as exc:
+        return str(exc)
+    return None
 
 
 # -- 2. SITL speed -------------------------------------------------------------------------
@@ -238,27 +304,20 @@ def plant_speed(sim_s: float = 20.0) -> dict[str, Any]:
 # -- 3. soak -------------------------------------------------------------------------------
 async def soak(sim_s: float, window_s: float = 60.0, wind: str = "thesis-sines",
                progress: Any = None) -> dict[str, Any]:
-    """Lockstep flight of ``sim_s`` simulated seconds; memory and timing per window."""
+    """Lockstep flight of ``sim_s`` simulated seconds with the procedures; memory and
+    timing per window of the hold."""
+    from hexdob_gcs.api import connect
     from hexdob_gcs.bench.runs import LOCKSTEP_PERIOD_S, SITL_IDLE_S
-    from hexdob_gcs.controllers import make_controller
-    from hexdob_gcs.link import open_link
-    from hexdob_gcs.runner import ControlLoop
-    from hexdob_gcs.types import Setpoint
     from sitl.launcher import SitlProcess
 
-    vcfg, ccfg = _configs()
     windows: list[dict[str, Any]] = []
     async with SitlProcess(wind=wind, seed=0, lockstep=True, extra_args=["--idle-s", str(SITL_IDLE_S)]) as sitl:
         pid = _sitl_pid(sitl)
-        async with open_link(sitl.client_url, "pymavlink") as link:
-            await link.wait_vehicle(timeout_s=15.0)
-            ctl = make_controller("dob", vcfg, ccfg, LOCKSTEP_PERIOD_S)
-            loop = ControlLoop(link, ctl, rate_hz=1.0 / LOCKSTEP_PERIOD_S, clock="lockstep")
-            loop.setpoint = Setpoint(position_ned_m=(0.0, 0.0, -10.0))
-            task = asyncio.create_task(loop.run())
-            done = asyncio.Event()
+        async with connect(sitl.client_url, "pymavlink", "dob", rate_hz=1.0 / LOCKSTEP_PERIOD_S, clock="lockstep",
+                           vehicle_params=False, connect_timeout_s=15.0) as vehicle:
+            loop = vehicle.loop
             st: dict[str, Any] = {"t0": None, "n": 0, "lat": [], "w_start_t": None, "w_start_wall": None,
-                                  "cpu_app": None, "cpu_sitl": None, "err2": 0.0, "ne": 0}
+                                  "cpu_app": None, "cpu_sitl": None, "err2": 0.0, "ne": 0, "on": False}
 
             def close_window(t: float, now: float) -> None:
                 dt_sim = t - st["w_start_t"]
@@ -280,7 +339,7 @@ async def soak(sim_s: float, window_s: float = 60.0, wind: str = "thesis-sines",
                     progress(t - st["t0"], sim_s, windows[-1])
 
             def on_sample(s: Any) -> None:
-                if s.state is None or not s.engaged:
+                if not st["on"] or s.state is None or s.diag is None:
                     return
                 t = s.t_s
                 now = time.monotonic()
@@ -290,37 +349,26 @@ async def soak(sim_s: float, window_s: float = 60.0, wind: str = "thesis-sines",
                     return
                 st["n"] += 1
                 st["lat"].append(s.latency_s)
-                if t - st["t0"] > 20.0:
-                    p = s.state.position_ned_m
-                    st["err2"] += p[0] ** 2 + p[1] ** 2
-                    st["ne"] += 1
+                p, sp = s.state.position_ned_m, s.setpoint.position_ned_m
+                st["err2"] += (p[0] - sp[0]) ** 2 + (p[1] - sp[1]) ** 2
+                st["ne"] += 1
                 if t - st["w_start_t"] >= window_s - 1e-9:
                     close_window(t, now)
-                if t - st["t0"] >= sim_s:
-                    done.set()
 
             loop.add_sample_listener(on_sample)
+            await vehicle.start_offboard(stream_s=0.02)
+            await vehicle.takeoff(10.0, climb_speed_m_s=2.0, settle_s=10.0)
             w0 = time.monotonic()
-            try:
-                await _engage(link, loop, task, lockstep=True)
-                waiter = asyncio.create_task(done.wait())
-                fin, _ = await asyncio.wait({waiter, task}, timeout=60.0 + 10.0 * sim_s,
-                                            return_when=asyncio.FIRST_COMPLETED)
-                if waiter not in fin:
-                    waiter.cancel()
-                    raise RuntimeError("soak flight ended early")
-                stats = loop.stats()
-            finally:
-                loop.stop()
-                try:
-                    await asyncio.wait_for(task, 5.0)
-                except Exception:
-                    task.cancel()
+            st["on"] = True
+            await vehicle.hold(sim_s)
+            st["on"] = False
             wall = time.monotonic() - w0
+            stats = loop.stats()
+            await vehicle.land(descent_speed_m_s=2.0)
     out: dict[str, Any] = {"sim_s": sim_s, "wall_s": round(wall, 1), "speed_x": round(sim_s / wall, 2),
                            "window_s": window_s, "windows": windows,
                            "missed_deadlines": stats.get("missed_deadlines"),
-                           "lockstep_resends_dropped": stats.get("lockstep_resends_suppressed"),
+                           "lockstep_resends": stats.get("lockstep_resends"),
                            "watchdog_hold_events": stats.get("watchdog_hold_events")}
     if len(windows) >= 2:
         first, last = windows[0], windows[-1]
@@ -338,20 +386,52 @@ async def soak(sim_s: float, window_s: float = 60.0, wind: str = "thesis-sines",
 
 
 # -- the command ---------------------------------------------------------------------------
+def plan_cases(targets: list[str], backends: list[str], rates: list[float], clocks: list[str]
+               ) -> list[tuple[str, str, float, str]]:
+    """(target, backend, rate, clock) of every real-time case: each target with the
+    backends it speaks; the bundled SITL at every rate, the peers at :data:`PEER_RATE_HZ`."""
+    plan: list[tuple[str, str, float, str]] = []
+    for target in targets:
+        for b in TARGET_BACKENDS[target]:
+            if b not in backends:
+                continue
+            for r in (rates if target == "sitl" else [PEER_RATE_HZ]):
+                for clk in clocks:
+                    plan.append((target, b, r, clk))
+    return plan
+
+
 async def run_compute(args: argparse.Namespace) -> dict[str, Any]:
     """All compute figures for ``hexdob-gcs bench --compute``."""
     from datetime import UTC, datetime
 
+    from hexdob_gcs.schema import ConfigError
+
     rates = [float(x) for x in str(args.rates).split(",") if x.strip()]
     backends = [x.strip() for x in str(args.backends).split(",") if x.strip()]
+    targets = [x.strip() for x in str(getattr(args, "compute_targets", "sitl")).split(",") if x.strip()]
+    clocks = [x.strip() for x in str(getattr(args, "compute_clocks", "auto")).split(",") if x.strip()]
+    for t in targets:
+        if t not in TARGETS:
+            raise ConfigError("--compute-targets", f"unknown target {t!r}; known: {', '.join(TARGETS)}")
+    for b in backends:
+        if b not in ("pymavlink", "mavsdk"):
+            raise ConfigError("--backends", f"unknown backend {b!r}; known: pymavlink, mavsdk")
     hold = float(args.compute_s)
     cases: list[dict[str, Any]] = []
-    plan = [(b, r, "vehicle") for b in backends for r in rates]
-    plan += [("pymavlink", r, "monotonic") for r in rates if "pymavlink" in backends]
-    for i, (b, r, clk) in enumerate(plan, 1):
-        print(f"[compute {i}/{len(plan)}] real time, {b}, {r:.0f} Hz, {clk} clock, {hold:.0f} s hold ...",
+    skipped: list[dict[str, str]] = []
+    plan: list[tuple[str, str, float, str]] = []
+    for t in targets:
+        why = _available(t)
+        if why is not None:
+            skipped.append({"target": t, "reason": why})
+            print(f"[compute] {t}: skipped: {why}", file=sys.stderr, flush=True)
+            continue
+        plan += plan_cases([t], backends, rates, clocks)
+    for i, (t, b, r, clk) in enumerate(plan, 1):
+        print(f"[compute {i}/{len(plan)}] real time, {t}, {b}, {r:.0f} Hz, clock {clk}, {hold:.0f} s hold ...",
               file=sys.stderr, flush=True)
-        cases.append(await _child_case(r, b, hold, clk, timeout_s=120.0 + 3 * hold))
+        cases.append(await _child_case(t, r, b, hold, clk, timeout_s=240.0 + 3 * hold))
     print("[compute] plant speed (headless) ...", file=sys.stderr, flush=True)
     speed = await asyncio.to_thread(plant_speed)
     soak_doc: dict[str, Any] | None = None
@@ -362,12 +442,15 @@ async def run_compute(args: argparse.Namespace) -> dict[str, Any]:
 
         soak_doc = await soak(float(args.soak_s), window_s=min(60.0, max(5.0, args.soak_s / 10)), progress=prog)
     return {
-        "schema": "hexdob-gcs-bench-compute/1",
+        "schema": "hexdob-gcs-bench-compute/2",
         "created_utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "cpus": os.cpu_count(),
+        "load_avg_1min": round(os.getloadavg()[0], 2),
+        "goal": {"latency_p50_ms": LOOP_LATENCY_GOAL_MS["p50"], "latency_p99_ms": LOOP_LATENCY_GOAL_MS["p99"],
+                 "states_used_twice": 0},
         "cases": cases,
+        "skipped": skipped,
         "plant_speed": speed,
-        "lockstep_speed_x": soak_doc["speed_x"] if soak_doc else None,
         "soak": soak_doc,
     }
 
@@ -377,23 +460,28 @@ def _f(x: Any, nd: int = 2) -> str:
 
 
 def format_compute(doc: dict[str, Any]) -> str:
-    """Plain-text tables of :func:`run_compute`'s result."""
-    lines = ["| backend | rate Hz | clock | jitter p50/p99/max ms | latency p50/p99/max ms | CPU app | CPU sitl | peak MB app/sitl |",
-             "|---|---|---|---|---|---|---|---|"]
+    """Plain-text (Markdown) tables of :func:`run_compute`'s result."""
+    lines = ["| vehicle | backend | rate Hz | clock | state Hz | latency p50/p99/max ms | jitter p50/p99/max ms "
+             "| used twice | burst | CPU app/sim | peak MB app/sim |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in doc["cases"]:
+        head = f"| {c.get('target', 'sitl')} | {c['backend']} | {c['rate_hz']:.0f} | {c.get('clock') or c.get('clock_asked')} "
         if "error" in c:
-            lines.append(f"| {c['backend']} | {c['rate_hz']:.0f} | {c['clock']} | FAILED: {c['error']} |")
+            lines.append(head + f"| FAILED: {c['error']} |")
             continue
         j, lat = c["jitter_ms"], c["latency_ms"]
         lines.append(
-            f"| {c['backend']} | {c['rate_hz']:.0f} | {c['clock']} | {_f(j['p50'], 3)} / {_f(j['p99'], 3)} / {_f(j['max'], 2)} "
-            f"| {_f(lat['p50'], 3)} / {_f(lat['p99'], 3)} / {_f(lat['max'], 2)} | {_f(c['cpu_app'])} | {_f(c['cpu_sitl'])} "
-            f"| {_f(c['app_peak_mb'], 0)} / {_f(c['sitl_peak_mb'], 0)} |")
+            head + f"| {_f(c.get('state_rate_hz'), 0)} | {_f(lat['p50'], 3)} / {_f(lat['p99'], 3)} / {_f(lat['max'], 2)} "
+            f"| {_f(j['p50'], 3)} / {_f(j['p99'], 3)} / {_f(j['max'], 2)} | {c.get('states_used_twice', '-')} "
+            f"| {c.get('burst_states', '-')} | {_f(c.get('cpu_app'))} / {_f(c.get('cpu_sitl'))} "
+            f"| {_f(c.get('app_peak_mb'), 0)} / {_f(c.get('sitl_peak_mb'), 0)} |")
+    for s in doc.get("skipped", []):
+        lines.append(f"skipped {s['target']}: {s['reason']}")
     sp = doc["plant_speed"]
     lines.append(f"plant headless: {sp['speed_x']}x real time ({sp['physics_hz']} Hz physics)")
-    if doc.get("lockstep_speed_x"):
-        lines.append(f"lockstep flight with the loop over MAVLink: {doc['lockstep_speed_x']}x real time")
     s = doc.get("soak")
+    if s:
+        lines.append(f"lockstep soak with the loop over MAVLink: {s['speed_x']}x real time")
     if s and "app_growth_mb" in s:
         lines.append(
             f"soak {s['sim_s']:.0f} s sim in {s['wall_s']:.0f} s wall: app RSS {s['app_rss_first_mb']} -> {s['app_rss_last_mb']} MB "
@@ -404,16 +492,17 @@ def format_compute(doc: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Child-process entry: ``python -m hexdob_gcs.bench.compute case --rate R --backend B``."""
+    """Child-process entry: ``python -m hexdob_gcs.bench.compute case --target T --rate R --backend B``."""
     p = argparse.ArgumentParser(prog="python -m hexdob_gcs.bench.compute")
     sub = p.add_subparsers(dest="what", required=True)
-    c = sub.add_parser("case")
-    c.add_argument("--rate", type=float, required=True)
-    c.add_argument("--backend", default="pymavlink")
+    c = sub.add_parser("case", help="one real-time case; prints its figures as one JSON line")
+    c.add_argument("--target", default="sitl", choices=TARGETS)
+    c.add_argument("--rate", type=float, default=100.0)
+    c.add_argument("--backend", default="pymavlink", choices=("pymavlink", "mavsdk"))
     c.add_argument("--hold-s", type=float, default=20.0)
-    c.add_argument("--clock", default="vehicle")
+    c.add_argument("--clock", default="auto")
     a = p.parse_args(argv)
-    doc = asyncio.run(realtime_case(a.rate, a.backend, a.hold_s, a.clock))
+    doc = asyncio.run(realtime_case(a.target, a.backend, a.rate, a.hold_s, a.clock))
     print(json.dumps(doc, allow_nan=True))
     return 0
 

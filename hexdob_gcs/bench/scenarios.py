@@ -14,10 +14,13 @@ hold or track, and the timing of one run::
     [hover]
     position_ned_m = [0.0, 0.0, -10.0]
 
-Timeline of one run (vehicle time, lockstep): arm and take off towards the start point
-with the DOB disabled (ground contact is not a disturbance to learn), hold for
-``takeoff_s``; at record time 0 the DOB is enabled (the step from which d̂ settling is
-measured, as in thesis Fig. 6.3) and the path starts; metrics skip ``warmup_s``.
+Timeline of one run (vehicle time, lockstep; :mod:`hexdob_gcs.bench.runs`): the
+controller engages at a fixed time after the SITL's start and takes off with the flight
+procedure (:meth:`hexdob_gcs.api.Vehicle.takeoff`) straight up to the start height
+above the take-off point (the SITL's boot point, the NED origin), holds there; record
+time 0 is ``takeoff_s`` after the engage; the path starts there; metrics skip
+``warmup_s``. The start point must therefore be above the origin (north = east = 0),
+and the heading is the take-off heading (``yaw_rad`` = 0).
 """
 
 from __future__ import annotations
@@ -89,6 +92,18 @@ class Scenario:
                 "warmup_s",
                 f"{self.warmup_s} must be shorter than duration_s {self.duration_s}",
             )
+        key = "figure8.center_ned_m" if self.path == "figure8" else "hover.position_ned_m"
+        x, y, z = self.start_ned_m
+        if abs(x) > 1e-9 or abs(y) > 1e-9:
+            raise ConfigError(key, f"{list(self.start_ned_m)}: the bench takes off straight up from the "
+                                   "origin (the SITL's boot point); give north = east = 0")
+        if not z < -0.5:
+            raise ConfigError(key, f"{list(self.start_ned_m)}: the start must be at least 0.5 m above the "
+                                   "ground (down < -0.5)")
+        yaw = self.figure8.yaw_rad if self.path == "figure8" else self.hover.yaw_rad
+        if yaw != 0.0:
+            raise ConfigError(key.split(".")[0] + ".yaw_rad",
+                              f"{yaw}: the bench flies the take-off heading; use 0")
 
     @property
     def tracking(self) -> bool:
@@ -124,22 +139,29 @@ class Scenario:
         return w
 
     def setpoint_at(self, t_s: float) -> Setpoint:
-        """The setpoint at record time ``t_s`` (s; negative during take-off)."""
+        """The setpoint at record time ``t_s`` (s; negative during take-off) about the
+        configured start point."""
+        return self.path_setpoint(t_s, self.start_ned_m, self.hover.yaw_rad if self.path == "hover"
+                                  else self.figure8.yaw_rad)
+
+    def path_setpoint(self, t_s: float, center_ned_m: tuple[float, float, float],
+                      yaw_rad: float = 0.0) -> Setpoint:
+        """The setpoint at record time ``t_s`` (s) of the path about ``center_ned_m`` (NED, m),
+        at heading ``yaw_rad``: the point itself for a hover and at ``t_s <= 0``."""
         if self.path == "figure8" and t_s > 0.0:
             f = self.figure8
             w = f.omega_rad_s
-            cx, cy, cz = f.center_ned_m
+            cx, cy, cz = center_ned_m
             s1, c1 = math.sin(w * t_s), math.cos(w * t_s)
             s2, c2 = math.sin(2 * w * t_s), math.cos(2 * w * t_s)
             return Setpoint(
                 position_ned_m=(cx + f.amplitude_x_m * s1, cy, cz + f.amplitude_z_m * s2),
                 velocity_ned_m_s=(f.amplitude_x_m * w * c1, 0.0, 2 * w * f.amplitude_z_m * c2),
                 accel_ned_m_s2=(-f.amplitude_x_m * w * w * s1, 0.0, -4 * w * w * f.amplitude_z_m * s2),
-                yaw_rad=f.yaw_rad,
+                yaw_rad=yaw_rad,
             )
-        if self.path == "figure8":
-            return Setpoint(position_ned_m=self.figure8.center_ned_m, yaw_rad=self.figure8.yaw_rad)
-        return Setpoint(position_ned_m=self.hover.position_ned_m, yaw_rad=self.hover.yaw_rad)
+        cx, cy, cz = center_ned_m
+        return Setpoint(position_ned_m=(cx, cy, cz), yaw_rad=yaw_rad)
 
 
 def available() -> list[str]:
