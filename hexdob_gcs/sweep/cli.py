@@ -85,6 +85,10 @@ def fly_all(args: argparse.Namespace, flights: list[Any], store: Any, label: str
         store.close()
     print(f"{label}: flew {run.flown} flights in {run.wall_s:.1f} s on {run.workers} workers "
           f"({run.rate_per_s:.2f} flights/s)", file=sys.stderr, flush=True)
+    if run.foreign_code:
+        print(f"{label}: WARNING: some flights came from workers running other code (fingerprint "
+              f"{run.foreign_code}, see 'code' in {store.path}): install the same version of hexdob-gcs "
+              "on every worker, and do not edit the sources during a sweep", file=sys.stderr)
     if run.lost:
         print(f"{label}: {len(run.lost)} flights lost (their workers died each time); run again to fly them",
               file=sys.stderr)

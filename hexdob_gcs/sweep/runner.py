@@ -87,11 +87,12 @@ def run_flight(flight: Flight) -> dict[str, Any]:
     """
     from hexdob_gcs.bench.engine import EngineOptions, fly_inprocess
     from hexdob_gcs.bench.runs import ENGAGE_AT_S, RunSpec
+    from hexdob_gcs.sweep.spec import code_fingerprint
 
     t0 = time.perf_counter()
     c0 = time.process_time()
     rec: dict[str, Any] = {"key": flight.key, "params": flight.params,
-                           "tracking": bool(flight.scenario.tracking)}
+                           "tracking": bool(flight.scenario.tracking), "code": code_fingerprint()}
     try:
         rec["stability"] = stability_of(flight)
         with warnings.catch_warnings():
@@ -201,6 +202,7 @@ class SweepRun:
     lost: list[str] = field(default_factory=list)
     wall_s: float = 0.0
     workers: int = 0
+    foreign_code: str = ""
 
     @property
     def rate_per_s(self) -> float:
@@ -230,6 +232,9 @@ def run_sweep(flights: Sequence[Flight], store: ResultStore, *, workers: int | N
         return out
     from distributed import as_completed
 
+    from hexdob_gcs.sweep.spec import code_fingerprint
+
+    code = code_fingerprint()
     t0 = time.monotonic()
     bar = Progress(len(todo), stream=stream) if progress else None
     with connect(workers, scheduler) as client:
@@ -245,6 +250,12 @@ def run_sweep(flights: Sequence[Flight], store: ResultStore, *, workers: int | N
                     continue
                 rec = fut.result()
                 fut.release()
+                if rec.get("code") != code and not out.foreign_code:
+                    # a worker with other code (or a source file edited since the sweep
+                    # started): stored, its fingerprint in the record, and said
+                    out.foreign_code = str(rec.get("code"))
+                    log.warning("flight %s came from a worker running other code (%s, not %s)",
+                                rec["key"], rec.get("code"), code)
                 store.append(rec)
                 out.flown += 1
                 if rec.get("error"):

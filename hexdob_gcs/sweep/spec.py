@@ -38,6 +38,7 @@ are refused with the keys allowed there.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import itertools
 import json
@@ -52,8 +53,32 @@ import numpy as np
 
 from hexdob_gcs.schema import ConfigError, from_dict, spec, to_dict
 
-FORMAT_VERSION = 1
-"""Part of every flight key: bump when the engine's results change for the same inputs."""
+FORMAT_VERSION = 2
+"""Part of every flight key (with :func:`code_fingerprint`)."""
+
+_CODE_ROOTS = ("hexdob_gcs/control",)
+_CODE_FILES = ("hexdob_gcs/bench/engine.py", "hexdob_gcs/bench/runs.py", "hexdob_gcs/bench/metrics.py",
+               "hexdob_gcs/bench/scenarios.py", "hexdob_gcs/controllers.py", "hexdob_gcs/config.py",
+               "hexdob_gcs/frames.py", "hexdob_gcs/types.py", "hexdob_gcs/runner.py", "hexdob_gcs/api.py",
+               "hexdob_gcs/mission.py", "hexdob_gcs/schema.py", "sitl/core.py", "sitl/plant.py",
+               "sitl/dynamics.py", "sitl/attitude.py", "sitl/allocation.py", "sitl/sensors.py", "sitl/wind.py",
+               "sitl/autopilot.py", "sitl/params.py", "sitl/mavparams.py")
+
+
+@functools.lru_cache(maxsize=1)
+def code_fingerprint() -> str:
+    """A hash of the source that decides a flight's numbers (the plant, the controller, the
+    bench's flight plan, the engine): part of every flight key, so results stored by other
+    code are never taken for this code's, and recorded by every worker, so a worker that
+    runs another version is noticed."""
+    root = Path(__file__).resolve().parents[2]
+    files = sorted({*(p for d in _CODE_ROOTS for p in (root / d).rglob("*.py")),
+                    *(root / f for f in _CODE_FILES if (root / f).exists())})
+    h = hashlib.sha256()
+    for f in files:
+        h.update(str(f.relative_to(root)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
 
 NAMESPACES = ("controller", "vehicle", "plant")
 """Axis namespaces: ControllerConfig, VehicleConfig (the controller's airframe model),
@@ -242,11 +267,11 @@ def flight_key(scenario: Any, wind_data: Mapping[str, Any], controller: str, see
     """A stable hash of everything that determines a flight (hex, 20 characters).
 
     The scenario enters without its ``source`` (a path on this machine), the wind by its
-    file's content, the configs by their values: the same flight has the same key on any
-    machine and in any order.
+    file's content, the configs by their values, plus :func:`code_fingerprint`: the same
+    flight of the same code has the same key on any machine and in any order.
     """
     scn = {k: v for k, v in to_dict(scenario).items() if k != "source"}
-    doc = {"format": FORMAT_VERSION, "scenario": scn, "wind": wind_data, "controller": controller,
+    doc = {"format": FORMAT_VERSION, "code": code_fingerprint(), "scenario": scn, "wind": wind_data, "controller": controller,
            "seed": int(seed), "controller_config": ctrl_cfg, "vehicle_config": vehicle_cfg,
            "plant_config": plant_cfg, "engine": {"shadow": bool(shadow)}}
     text = json.dumps(_canon(doc), sort_keys=True, separators=(",", ":"))

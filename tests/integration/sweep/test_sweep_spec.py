@@ -38,7 +38,7 @@ def test_the_shipped_specs_validate() -> None:
     root = Path(__file__).resolve().parents[3] / "configs" / "sweeps"
     assert load_spec(root / "tau-delay.toml").count() == 1000
     heavy = load_spec(root / "tune-heavy.toml")
-    assert {f.plant_cfg.vehicle.mass_kg for f in heavy.flights()} == {5.0, 5.5, 6.0}
+    assert {f.plant_cfg.vehicle.mass_kg for f in heavy.flights()} == {5.5, 6.0}
     assert {f.plant_cfg.attitude.attitude_delay_s for f in heavy.flights()} == {0.17}
 
 
