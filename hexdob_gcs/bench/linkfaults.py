@@ -785,7 +785,8 @@ def format_soak(doc: dict[str, Any]) -> str:
                             f"by the controller (it ran {doc['controller_runs']} times)"),
         ("repeated / older / irregular", f"{doc['repeated_states']} / {doc['backward_states']} / {doc['irregular_steps']}"),
         ("SITL steps", f"{doc['sitl_steps']} = {doc['sitl_setpoints']} targets - {doc['sitl_stale_targets']} stale "
-                       f"(steps - answered = {_diff(doc['sitl_steps'], doc['answered_states_all'])}; 0 or 1 expected)"),
+                       f"(steps - answered = {_diff(doc['sitl_steps'], doc['answered_states_all'])}; > 1 would be a "
+                       "double step, a few below 0 are start-up states answered after lockstep began)"),
         ("lockstep re-sends", str(doc["loop"]["lockstep_resends"])),
         ("watchdog holds / stops", f"{doc['loop']['watchdog_hold_events']} / {doc['loop']['watchdog_stop_events']}"),
         ("proxy dropped up / down", f"{doc['proxy']['uplink']['dropped_total']} / {doc['proxy']['downlink']['dropped_total']}"),

@@ -73,7 +73,8 @@ def test_short_lockstep_soak_through_a_lossy_proxy_process() -> None:
     assert doc["repeated_states"] == 0 and doc["backward_states"] == 0 and doc["irregular_steps"] == 0
     assert doc["controller_runs"] == doc["answered_states"] >= 1990
     # the SITL stepped once per answered state (its stale re-sends refused), never more
-    assert doc["sitl_steps"] is not None and abs(doc["sitl_steps"] - doc["answered_states_all"]) <= 1
+    # (never more steps than answered states; a few of the free-running start's answered late)
+    assert doc["sitl_steps"] is not None and -10 <= doc["sitl_steps"] - doc["answered_states_all"] <= 1
     assert doc["sitl_stale_targets"] > 0 and doc["loop"]["lockstep_resends"] > 0
     assert doc["sitl_idle_periods"] == 0 and doc["loop"]["watchdog_stop_events"] == 0
     assert doc["proxy"]["downlink"]["dropped_total"] > 0 and doc["proxy"]["uplink"]["dropped_total"] > 0

@@ -109,13 +109,15 @@ def test_lockstep_through_the_lossy_link_steps_once_per_answered_state(flights: 
     assert c, "the SITL logged no exit counts"
     stale = int(c["lockstep_stale_targets"])
     steps = int(c["setpoints"]) - stale
-    # every target the SITL stepped for answered a distinct state the loop had (one more:
-    # the priming target before the first state; one less: the last target lost at the end)
+    # every step of the SITL answered a distinct state the loop had: never more steps than
+    # answered states (+1: the priming target before the first state), so never a double
+    # step; a few answered states did not step (the free-running states still in flight when
+    # the priming target started lockstep: their echo is stale; and the last, lost at the end)
     f = flights["loss30-jitter"]
     # the states the loop answered: targets echo their state's time (the priming targets
     # sent before the first state carry the link's own clock, no state's time)
     answered = len({t.time_boot_ms for t in f.targets.targets} & set(f.states.positions))
-    assert abs(steps - answered) <= 2, (steps, answered)
+    assert -10 <= steps - answered <= 1, (steps, answered)
     # lost targets and states were recovered by re-sending: many re-sends, refused as steps
     assert lossy.loop_stats["lockstep_resends"] > 50 and stale > 50
     assert int(c.get("lockstep_idle_periods", 0)) == 0  # the plant never ran on its own
