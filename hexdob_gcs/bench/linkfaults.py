@@ -46,8 +46,10 @@ Soak (``--link-faults PROFILE --soak --soak-s S``)
     ending the flight, its 0.3 s level hold still acts and is counted). Double stepping is checked twice: the
     vehicle time between consecutive states the loop answered is exactly one lockstep
     period (any other step is counted), and the SITL's steps (targets received minus the
-    stale ones it refused to step for, from its exit counters) equal the distinct states
-    the loop answered.
+    stale ones it refused to step for, from its exit counters) are compared with the
+    distinct states the loop answered: more steps than answered states (+1, the priming
+    target) would be a double step; a few less are the free-running start-up states
+    answered after lockstep began (their echo is stale, as it must be).
 
 JSON: ``{"schema": "hexdob-gcs/link-faults/1", "config", "runs", "summary", "created_utc",
 "command"}`` for the table, ``{"schema": "hexdob-gcs/link-soak/1", ...}`` for the soak.
