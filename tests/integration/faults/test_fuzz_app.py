@@ -329,7 +329,8 @@ async def test_fuzzing_the_receive_path_in_flight_is_counted_frame_by_frame(faul
     lines = [f"items {sum(acc.items.values())}: " + ", ".join(f"{k} {n}" for k, n in sorted(acc.items.items())),
              f"valid frames {acc.frames_valid} (from the vehicle's ids {acc.vehicle_ids_delivered}, foreign ids "
              f"{acc.foreign_delivered}), bad frames {acc.frames_bad}, garbage bytes {acc.garbage_bytes} "
-             f"({acc.flushed} items closed by line noise), parser exceptions {acc.parser_exceptions}",
+             f"({acc.flushed} items closed by {acc.flushed * len(FLUSH)} bytes of line noise), parser "
+             f"exceptions {acc.parser_exceptions}",
              f"rejected as malformed/implausible {acc.rejected_expected}; taken without effect on the flight "
              f"{sum(acc.ignored_by_design.values())}: " + ", ".join(
                  f"{k} {n}" for k, n in acc.ignored_by_design.most_common(4))
