@@ -9,13 +9,12 @@ from typing import Any
 
 import pytest
 
-from hexdob_gcs.api import FlightAborted, TakenOver, connect, run_mission
+from hexdob_gcs.api import TakenOver, connect, run_mission
 from hexdob_gcs.fly import resolve_mission_path
 from hexdob_gcs.link import open_link
 from hexdob_gcs.mission import load_mission
 from hexdob_gcs.proxy import FaultProxy
-from hexdob_gcs.runner import Watchdog
-from hexdob_gcs.types import FlightMode, Heartbeat
+from hexdob_gcs.types import FlightMode
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(240)]
 
@@ -75,34 +74,25 @@ async def test_ardupilot_pilot_mode_change_stops_the_targets(ardupilot_factory: 
 
 
 async def test_ardupilot_link_loss_leaves_it_to_its_own_failsafe(ardupilot_factory: Any) -> None:
-    """ArduPilot's GCS failsafe (FS_GCS_ENABLE = 1: RTL, or LAND this close to home) takes
-    over when the app's heartbeats stop; when the link is back the app sees it and does
-    not fight it (ARDUPILOT.md; ArduPilot's failsafe documentation)."""
-    ap = await ardupilot_factory(speedup=SPEEDUP, params={"FS_GCS_ENABLE": 1, "FS_GCS_TIMEOUT": 2})
+    """The app as ArduPilot's ground station (system 255, MAV_GCS_SYSID): with
+    FS_GCS_ENABLE = 1 ArduPilot switches to RTL (or LAND this close to home) when the
+    GCS heartbeats stop for FS_GCS_TIMEOUT (the app beats at 2 Hz of its time). When the link is back the app sees the mode
+    it did not ask for, reports it as a take-over and sends nothing more (ARDUPILOT.md)."""
+    ap = await ardupilot_factory(speedup=SPEEDUP, params={"FS_GCS_ENABLE": 1, "FS_GCS_TIMEOUT": 3})
     async with FaultProxy("tcpin:127.0.0.1:0", ap.client_url, "clean", seed=1) as proxy, \
-            connect(proxy.app_url, controller="pid", system_id=1) as vehicle:
+            connect(proxy.app_url, controller="pid", link_options={"source_system": 255, "heartbeat_rate_hz": 2.0 * SPEEDUP}) as vehicle:
         await vehicle.takeoff(2.0, settle_s=1.0)
         hold = asyncio.create_task(vehicle.hold(120.0))
         t0 = vehicle.loop.last_sample.t_s  # type: ignore[union-attr]
         await vehicle.loop.wait_for(lambda s: s.t_s >= t0 + 1.0, 20.0)
-        modes: list[FlightMode] = []
-        vehicle.link.add_listener(lambda ev: modes.append(ev.mode) if isinstance(ev, Heartbeat) else None)
-        proxy.blackout(8.0)  # wall seconds: ~40 s of ArduPilot's time at speedup 5
-        with pytest.raises(FlightAborted):
+        proxy.blackout(2.0)  # wall seconds: ~10 s of ArduPilot's time at speedup 5
+        with pytest.raises(TakenOver, match="RTL|LAND"):
             await asyncio.wait_for(hold, 60.0)
-        assert vehicle.loop.watchdog is Watchdog.STOPPED or vehicle.loop.handed_over
-        await vehicle.link.next_state(vehicle.link.snapshot.state.t_s if vehicle.link.snapshot.state else -1.0,
-                                      60.0)  # the link is back
-        got = asyncio.Event()
-        vehicle.link.add_listener(lambda ev: got.set() if isinstance(ev, Heartbeat)
-                                  and ev.mode in (FlightMode.RTL, FlightMode.LAND) else None)
-        if vehicle.link.snapshot.status.mode not in (FlightMode.RTL, FlightMode.LAND):
-            await asyncio.wait_for(got.wait(), 20.0)
-        failsafe_mode = vehicle.link.snapshot.status.mode
-        assert failsafe_mode in (FlightMode.RTL, FlightMode.LAND)
-        assert any("failsafe" in e.text.lower() for e in vehicle.events if e.kind == "statustext")
+        assert vehicle.link.snapshot.status.mode in (FlightMode.RTL, FlightMode.LAND)
+        assert any(e.kind == "statustext" and "failsafe" in e.text.lower() for e in vehicle.events)
+        assert any(e.kind == "takeover" for e in vehicle.events)
         n_sent = vehicle.loop.stats()["sent"]
-        t1 = vehicle.link.snapshot.state.t_s  # type: ignore[union-attr]
-        await vehicle.link.next_state(t1 + 2.0, 20.0)
+        t_back = (await vehicle.link.next_state(-1.0, 30.0)).t_s
+        await vehicle.link.next_state(t_back + 2.0, 30.0)  # two seconds of its time later
         assert vehicle.loop.stats()["sent"] == n_sent  # the app does not fight the failsafe
         assert vehicle.link.snapshot.status.mode in (FlightMode.RTL, FlightMode.LAND)
