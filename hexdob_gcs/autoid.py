@@ -20,8 +20,7 @@ key, and mission steps ``type = "identify"`` (``fit``/``apply``). One run
    transfer function as it is and takes out what the position loop and the wind
    compensation put into both, which in a strong wind would hide the manoeuvres from the
    excitation finder. The control loop keeps holding the point meanwhile: nothing heavy
-   runs in its thread (the worker has one BLAS thread, and a lower priority unless the
-   plant is a lockstep SITL, which waits for the loop anyway).
+   runs in its thread (the worker has one BLAS thread and a lower priority).
 3. **Assess** (in the worker too), against the controller as it flies now:
 
    ==================  ==============================================================
@@ -85,10 +84,12 @@ EventSink = Callable[[str, int], None]
 EXECUTORS = ("process", "thread")
 #: Wall-time bound on one fit (s).
 FIT_TIMEOUT_S = 600.0
-#: The fit worker's niceness: it yields the CPU to a real-time control loop. Against a
-#: lockstep SITL nothing is real time (the plant waits for the loop, which then holds flat
-#: out and would starve a niced fit for minutes), so there it runs at normal priority.
+#: The fit worker's niceness, set before it imports anything: it yields the CPU to the
+#: control loop. Against a lockstep SITL the loop and the plant hold flat out (the plant
+#: waits for the loop, so nothing there is real time but the wall-time watchdogs): a
+#: nice 10 worker then got a few percent of the CPU and took minutes; nice 5 shares it.
 WORKER_NICE = 10
+WORKER_NICE_LOCKSTEP = 5
 
 
 @dataclass(frozen=True)
@@ -579,10 +580,12 @@ async def _run_worker(payload: dict[str, Any], executor: str, timeout_s: float,
         return await asyncio.wait_for(asyncio.to_thread(fit_and_assess, payload), timeout_s)
     # one BLAS thread and a lower priority: the fit must never take the CPU from the
     # control loop (or a lockstep SITL) on a small machine
-    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1",
-               HEXDOB_AUTOID_NICE=str(int(nice)))
+    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    # lower the priority first, then import numpy/scipy (a second of CPU at start-up)
+    boot = (f"import os, runpy\ntry:\n    os.nice({int(nice)})\nexcept OSError:\n    pass\n"
+            "runpy.run_module('hexdob_gcs.autoid', run_name='__main__')")
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "hexdob_gcs.autoid", stdin=asyncio.subprocess.PIPE,
+        sys.executable, "-c", boot, stdin=asyncio.subprocess.PIPE,
         stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE, env=env)
     try:
         out, err = await asyncio.wait_for(proc.communicate(json.dumps(payload).encode()), timeout_s)
@@ -705,12 +708,12 @@ async def _fit_and_switch(vehicle: Any, result: AutoIdResult, rec: Recording, sp
     payload = {"recording": rec.arrays(), "axes": axes, "controller": snap,
                "options": {"seed": seed, "n_draws": n_draws, "level": level, "pid": pid,
                            "detrend_hz": detrend_hz_for(spec) if detrend else 0.0},
-               "thresholds": thresholds.__dict__}
+               "thresholds": dataclasses.asdict(thresholds)}
     event(f"identify: fitting {len(rec.t_s)} periods in a worker {executor}; holding meanwhile", 6)
     t0 = time.monotonic()
     try:
-        nice = 0 if getattr(vehicle.loop, "clock", None) == "lockstep" else WORKER_NICE
-        out = await _run_worker(payload, executor, fit_timeout_s, nice)
+        lockstep = getattr(vehicle.loop, "clock", None) == "lockstep"
+        out = await _run_worker(payload, executor, fit_timeout_s, WORKER_NICE_LOCKSTEP if lockstep else WORKER_NICE)
     except (RuntimeError, OSError, TimeoutError, ValueError, LogError) as exc:
         result.status, result.reason = "failed", f"the fit did not finish: {exc}; the configured model is kept"
         result.fit_wall_s = time.monotonic() - t0
@@ -799,9 +802,10 @@ def with_identify(mission: Mission, sets: dict[str, Any] | None = None) -> Missi
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m hexdob_gcs.autoid``: the fit worker (JSON payload on stdin, result on stdout)."""
-    with contextlib.suppress(OSError, AttributeError, ValueError):
-        os.nice(int(os.environ.get("HEXDOB_AUTOID_NICE", str(WORKER_NICE))))
+    """``python -m hexdob_gcs.autoid``: the fit worker (JSON payload on stdin, result on stdout).
+
+    :func:`_run_worker` starts it with its priority already lowered.
+    """
     raw = sys.stdin.buffer.read()
     dump = os.environ.get("HEXDOB_AUTOID_DUMP")
     if dump:  # keep the payload for offline analysis (python -m hexdob_gcs.autoid < FILE)
