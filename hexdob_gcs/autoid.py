@@ -9,8 +9,8 @@ key, and mission steps ``type = "identify"`` (``fit``/``apply``). One run
    each control period, the attitude target sent (at the vehicle time of the state it
    answers: the chain the DOB sees, app → vehicle → response) and the attitude of that
    state.
-2. **Fit**, in a worker process (``python -m hexdob_gcs.autoid``; ``executor="thread"``
-   where no process can be started), with exactly the pipeline of ``hexdob-gcs
+2. **Fit**, in a worker process (``python -m hexdob_gcs.autoid``; in a thread against a
+   lockstep SITL, see :data:`WORKER_NICE`), with exactly the pipeline of ``hexdob-gcs
    identify``: lag + delay and second-order + delay (and eq. 2.18 when the DOB flies that
    form), chosen on held-out manoeuvres, block-bootstrap intervals, Welch FRF and
    coherence, one nominal and τ for both axes over the confidence region
@@ -20,7 +20,7 @@ key, and mission steps ``type = "identify"`` (``fit``/``apply``). One run
    transfer function as it is and takes out what the position loop and the wind
    compensation put into both, which in a strong wind would hide the manoeuvres from the
    excitation finder. The control loop keeps holding the point meanwhile: nothing heavy
-   runs in its thread (the worker has one BLAS thread and a lower priority).
+   runs in its thread (the worker process has one BLAS thread and a lower priority).
 3. **Assess** (in the worker too), against the controller as it flies now:
 
    ==================  ==============================================================
@@ -81,15 +81,16 @@ from hexdob_gcs.schema import ConfigError
 log = logging.getLogger(__name__)
 
 EventSink = Callable[[str, int], None]
-EXECUTORS = ("process", "thread")
+EXECUTORS = ("auto", "process", "thread")
 #: Wall-time bound on one fit (s).
 FIT_TIMEOUT_S = 600.0
-#: The fit worker's niceness, set before it imports anything: it yields the CPU to the
-#: control loop. Against a lockstep SITL the loop and the plant hold flat out (the plant
-#: waits for the loop, so nothing there is real time but the wall-time watchdogs): a
-#: nice 10 worker then got a few percent of the CPU and took minutes; nice 5 shares it.
+#: The fit worker process's niceness, set before it imports anything: it yields the CPU
+#: to a real-time control loop. Against a lockstep SITL the ``"auto"`` executor fits in a
+#: thread instead: the plant waits for the loop there, and the loop and the plant hold
+#: flat out; a third busy process (niced: it took minutes; not niced: the loop's wall-time
+#: watchdogs fired on a loaded 2-core machine) costs more than sharing the app's core
+#: with the loop (a period waits at most a GIL switch interval for the fit).
 WORKER_NICE = 10
-WORKER_NICE_LOCKSTEP = 5
 
 
 @dataclass(frozen=True)
@@ -631,11 +632,14 @@ async def identify_in_flight(vehicle: Any, spec: ExciteSpec | None = None, *, fi
                              apply: bool = True, on_event: EventSink | None = None,
                              thresholds: Thresholds = Thresholds(), margin: float | None = None,
                              seed: int = 0, n_draws: int = 100, level: float = 0.95,
-                             executor: str = "process", fit_timeout_s: float = FIT_TIMEOUT_S,
+                             executor: str = "auto", fit_timeout_s: float = FIT_TIMEOUT_S,
                              detrend: bool = True) -> AutoIdResult:
     """Excite, fit, check and (``apply``) switch the DOB; see the module doc.
 
     ``detrend``: high-pass command and response alike before the fit (:func:`detrend_hz_for`).
+    ``executor``: ``"process"`` (a worker process), ``"thread"`` (a thread of this
+    process), ``"auto"``: a thread against a lockstep SITL, a process otherwise (see
+    :data:`WORKER_NICE`).
 
     Never raises for a bad fit or an aborted excitation (the result says so, the vehicle
     holds); raises :class:`~hexdob_gcs.api.FlightAborted` when the flight itself fails.
@@ -709,11 +713,13 @@ async def _fit_and_switch(vehicle: Any, result: AutoIdResult, rec: Recording, sp
                "options": {"seed": seed, "n_draws": n_draws, "level": level, "pid": pid,
                            "detrend_hz": detrend_hz_for(spec) if detrend else 0.0},
                "thresholds": dataclasses.asdict(thresholds)}
+    lockstep = getattr(vehicle.loop, "clock", None) == "lockstep"
+    if executor == "auto":
+        executor = "thread" if lockstep else "process"
     event(f"identify: fitting {len(rec.t_s)} periods in a worker {executor}; holding meanwhile", 6)
     t0 = time.monotonic()
     try:
-        lockstep = getattr(vehicle.loop, "clock", None) == "lockstep"
-        out = await _run_worker(payload, executor, fit_timeout_s, WORKER_NICE_LOCKSTEP if lockstep else WORKER_NICE)
+        out = await _run_worker(payload, executor, fit_timeout_s, WORKER_NICE)
     except (RuntimeError, OSError, TimeoutError, ValueError, LogError) as exc:
         result.status, result.reason = "failed", f"the fit did not finish: {exc}; the configured model is kept"
         result.fit_wall_s = time.monotonic() - t0
