@@ -133,3 +133,12 @@ def test_app_excite_passed_fit_gives_a_snippet_the_next_flight_loads(clean_fit, 
     assert "identify roll:" in lines and "Td 12" in lines and "PASSED" in lines
     d = r.as_dict()
     assert d["status"] == "passed" and not d["applied"] and d["lines"] == r.lines()
+
+
+async def test_app_excite_fit_worker_process_gives_the_same_result_as_in_process(clean_fit) -> None:
+    # what runs against a real-time vehicle: the same payload through the worker process
+    # (python -c … runpy hexdob_gcs.autoid, niced), JSON both ways
+    out = await autoid._run_worker(_payload(_recording(SPEC), spec=SPEC), "process", 120.0, autoid.WORKER_NICE)
+    assert out["checks"] == clean_fit["checks"]
+    assert out["proposal"] == clean_fit["proposal"]
+    assert out["models"]["roll"]["delay_s"] == pytest.approx(clean_fit["models"]["roll"]["delay_s"], rel=1e-12)
