@@ -64,6 +64,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--compute-clocks", default="auto", metavar="LIST",
                    help="loop clocks to measure (default auto = telemetry against a real-time vehicle; "
                         "also monotonic, telemetry)")
+    g.add_argument("--compute-sim-nice", type=int, default=0, metavar="N",
+                   help="run the simulators at this nice value (a separate computer on real hardware; on a "
+                        "shared machine the simulator woken by each target preempts the app in its send)")
     g.add_argument("--rates", default="100,250", help="loop rates in Hz against the bundled SITL (default 100,250)")
     g.add_argument("--backends", default="pymavlink,mavsdk",
                    help="backends (default pymavlink,mavsdk; ArduPilot is flown with pymavlink only)")

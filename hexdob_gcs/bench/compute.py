@@ -7,7 +7,7 @@
      thesis-sines wind), its state messages asked for at the loop rate
      (SET_MESSAGE_INTERVAL), pymavlink and MAVSDK, at each of ``--rates``;
    - ``ardupilot``: ArduPilot's own SITL hexa at ``--speedup`` 1 (real time), calm,
-     pymavlink (the app's link asks for its streams at the loop rate);
+     pymavlink (the app's link asks for its streams at its own default rate);
    - ``px4``: PX4's own SITL (SIH, real time), pymavlink and MAVSDK, at the rates PX4
      streams on its offboard link (LOCAL_POSITION_NED 30 Hz, attitude and IMU 50 Hz).
 
@@ -139,12 +139,15 @@ def hold_figures(samples: list[tuple[float, float, float, bool]]) -> dict[str, A
     """Figures of the hold from ``(t_s, period_s, latency_s, controller_ran)`` per period.
 
     ``states_used_twice``: controller updates on the same state as the update before
-    (same vehicle time); ``state_rate_hz``: 1 / median interval of the distinct states used.
+    (same vehicle time); ``state_rate_hz``: distinct states used per second of vehicle
+    time (their count over their span: a stream sent on a 4 ms tick comes 8 and 12 ms
+    apart at 100 Hz, so a median interval would say 83 Hz).
     """
     ran = [s for s in samples if s[3] and math.isfinite(s[0])]
     t = np.array([s[0] for s in ran], dtype=float)
     twice = int(np.sum(np.diff(t) == 0.0)) if t.size > 1 else 0
-    dt = np.diff(np.unique(t))
+    u = np.unique(t)
+    span = float(u[-1] - u[0]) if u.size > 1 else 0.0
     per = np.array([s[1] for s in samples], dtype=float)
     per = per[np.isfinite(per)]
     med = float(np.median(per)) if per.size else math.nan
@@ -152,7 +155,7 @@ def hold_figures(samples: list[tuple[float, float, float, bool]]) -> dict[str, A
         "periods": int(len(samples)),
         "updates": int(len(ran)),
         "states_used_twice": twice,
-        "state_rate_hz": round(1.0 / float(np.median(dt)), 2) if dt.size else None,
+        "state_rate_hz": round((u.size - 1) / span, 2) if span > 0.0 else None,
         "period_ms": pct(per),
         "jitter_ms": pct(np.abs(per - med)) if per.size else pct([]),
         "latency_ms": pct([s[2] for s in samples]),
@@ -161,7 +164,8 @@ def hold_figures(samples: list[tuple[float, float, float, bool]]) -> dict[str, A
 
 # -- 1. real-time case (runs in a child process) ------------------------------------------
 async def realtime_case(target: str, backend: str, rate_hz: float, hold_s: float, clock: str = "auto",
-                        wind: str = "thesis-sines", seed: int = 0) -> dict[str, Any]:
+                        wind: str = "thesis-sines", seed: int = 0, stream_hz: float | None = None,
+                        px4_instance: int | None = None, sim_nice: int = 0) -> dict[str, Any]:
     """One real-time case (see the module docstring); returns its figures."""
     if target == "sitl":
         from sitl.launcher import SitlProcess
@@ -175,21 +179,27 @@ async def realtime_case(target: str, backend: str, rate_hz: float, hold_s: float
     elif target == "px4":
         from sitl.peers import Px4Sitl
 
-        sim = Px4Sitl()
+        sim = Px4Sitl(instance=px4_instance)
         wind = "calm"
     else:
         raise ValueError(f"unknown target {target!r}; one of {', '.join(TARGETS)}")
     async with sim:
-        return await _fly_case(sim, target, backend, rate_hz, hold_s, clock, wind)
+        pid = _sitl_pid(sim)
+        if sim_nice and pid:
+            os.setpriority(os.PRIO_PROCESS, pid, sim_nice)
+        out = await _fly_case(sim, target, backend, rate_hz, hold_s, clock, wind, stream_hz)
+        out["sim_nice"] = sim_nice
+        return out
 
 
 async def _fly_case(sim: Any, target: str, backend: str, rate_hz: float, hold_s: float, clock: str,
-                    wind: str) -> dict[str, Any]:
+                    wind: str, stream_hz: float | None) -> dict[str, Any]:
     from hexdob_gcs.api import connect
 
     pid = _sitl_pid(sim)
     url = sim.mavsdk_url if backend == "mavsdk" else sim.client_url
-    options: dict[str, Any] = {"stream_rate_hz": rate_hz} if target == "ardupilot" else {}
+    # ArduPilot: the link's own stream rate (what a user gets) unless asked otherwise
+    options: dict[str, Any] = {"stream_rate_hz": stream_hz} if target == "ardupilot" and stream_hz else {}
     autopilot = "ardupilot" if target == "ardupilot" else "px4"
     samples: list[tuple[float, float, float, bool]] = []
     recording = [False]
@@ -204,7 +214,8 @@ async def _fly_case(sim: Any, target: str, backend: str, rate_hz: float, hold_s:
                 samples.append((s.t_s, s.period_s, s.latency_s, s.diag is not None))
 
         loop.add_sample_listener(on_sample)
-        out["rate_requests_refused"] = await _request_rates(vehicle.link, rate_hz) if target == "sitl" else []
+        out["rate_requests_refused"] = (await _request_rates(vehicle.link, stream_hz or rate_hz)
+                                        if target == "sitl" else [])
         await vehicle.takeoff(TAKEOFF_ALT_M, climb_speed_m_s=1.0, settle_s=2.0)
         st0 = loop.stats()
         cpu_app0, cpu_sim0 = _cpu_self(), (proc_cpu_s(pid) if pid else math.nan)
@@ -244,9 +255,9 @@ async def _fly_case(sim: Any, target: str, backend: str, rate_hz: float, hold_s:
 
 
 async def _child_case(target: str, rate_hz: float, backend: str, hold_s: float, clock: str,
-                      timeout_s: float) -> dict[str, Any]:
+                      timeout_s: float, sim_nice: int = 0) -> dict[str, Any]:
     cmd = [sys.executable, "-m", "hexdob_gcs.bench.compute", "case", "--target", target, "--rate", str(rate_hz),
-           "--backend", backend, "--hold-s", str(hold_s), "--clock", clock]
+           "--backend", backend, "--hold-s", str(hold_s), "--clock", clock, "--sim-nice", str(sim_nice)]
     head = {"target": target, "rate_hz": rate_hz, "backend": backend, "clock_asked": clock}
     proc = await asyncio.create_subprocess_exec(*cmd, stdout=asyncio.subprocess.PIPE,
                                                 stderr=asyncio.subprocess.PIPE)
@@ -431,7 +442,8 @@ async def run_compute(args: argparse.Namespace) -> dict[str, Any]:
     for i, (t, b, r, clk) in enumerate(plan, 1):
         print(f"[compute {i}/{len(plan)}] real time, {t}, {b}, {r:.0f} Hz, clock {clk}, {hold:.0f} s hold ...",
               file=sys.stderr, flush=True)
-        cases.append(await _child_case(t, r, b, hold, clk, timeout_s=240.0 + 3 * hold))
+        cases.append(await _child_case(t, r, b, hold, clk, timeout_s=240.0 + 3 * hold,
+                                       sim_nice=int(getattr(args, "compute_sim_nice", 0))))
     print("[compute] plant speed (headless) ...", file=sys.stderr, flush=True)
     speed = await asyncio.to_thread(plant_speed)
     soak_doc: dict[str, Any] | None = None
@@ -501,8 +513,18 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--backend", default="pymavlink", choices=("pymavlink", "mavsdk"))
     c.add_argument("--hold-s", type=float, default=20.0)
     c.add_argument("--clock", default="auto")
+    c.add_argument("--stream-hz", type=float, default=None,
+                   help="state stream rate to ask for (default: the loop rate for the bundled SITL, the "
+                        "link's own for ArduPilot; PX4 streams what it streams)")
+    c.add_argument("--px4-instance", type=int, default=None,
+                   help="PX4 instance (system id = instance + 1; default: the first free one >= 1)")
+    c.add_argument("--sim-nice", type=int, default=0,
+                   help="nice value for the simulator process (a separate computer on real hardware: on a "
+                        "shared 2-core machine the simulator, woken by each target, otherwise preempts the app "
+                        "inside its send)")
     a = p.parse_args(argv)
-    doc = asyncio.run(realtime_case(a.target, a.backend, a.rate, a.hold_s, a.clock))
+    doc = asyncio.run(realtime_case(a.target, a.backend, a.rate, a.hold_s, a.clock, stream_hz=a.stream_hz,
+                                    px4_instance=a.px4_instance, sim_nice=a.sim_nice))
     print(json.dumps(doc, allow_nan=True))
     return 0
 
