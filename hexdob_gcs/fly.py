@@ -394,6 +394,8 @@ def _fill_summary(summary: dict[str, Any], vehicle: Any) -> None:
     summary["events"] = [{"kind": e.kind, "text": e.text} for e in vehicle.events]
     summary["loop"] = vehicle.loop.stats()
     summary["autopilot"] = vehicle.link.autopilot.value
+    if vehicle.taken_over:
+        summary["taken_over"] = vehicle.taken_over
     if vehicle.geofence is not None:
         fz = vehicle.geofence
         summary["geofence"] = {"radius_m": fz.radius_m, "max_alt_m": fz.max_alt_m, "min_alt_m": fz.min_alt_m,

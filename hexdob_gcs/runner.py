@@ -667,11 +667,17 @@ class ControlLoop:
         self._echo = False
         if not getattr(self.link, "stamps_targets", False):
             return
-        try:
-            got = await self.link.set_param(SITL_LOCKSTEP_ECHO_PARAM, 1.0, timeout_s=2.0)
-        except Exception as exc:
-            self._problem(f"could not set {SITL_LOCKSTEP_ECHO_PARAM}: {exc!r}")
-            return
+        got: float | None = None
+        for _ in range(3):  # a loaded machine can miss one 2 s exchange; read it back to be sure
+            try:
+                got = await self.link.set_param(SITL_LOCKSTEP_ECHO_PARAM, 1.0, timeout_s=2.0)
+                if got is None:
+                    got = await self.link.get_param(SITL_LOCKSTEP_ECHO_PARAM, timeout_s=2.0)
+            except Exception as exc:
+                self._problem(f"could not set {SITL_LOCKSTEP_ECHO_PARAM}: {exc!r}")
+                got = None
+            if got is not None:
+                break
         self._echo = got is not None and got >= 0.5
         if not self._echo:
             log.warning("the SITL did not take %s = 1: lockstep without the echo protocol",
@@ -792,6 +798,8 @@ class ControlLoop:
         if self._n_intervals % RATE_WINDOW:
             return
         median = sorted(self._intervals)[len(self._intervals) // 2]
+        if not 1.0 / MAX_RATE_HZ <= median <= 1.0 / MIN_RATE_HZ:
+            return  # not a stream rate (a gap, a burst): keep what we had
         self.telemetry_rate_hz = 1.0 / median
         ctl_dt = float(getattr(self.controller, "dt_s", self.period_s))
         if abs(median - ctl_dt) <= RATE_TOLERANCE * ctl_dt:

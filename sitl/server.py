@@ -559,6 +559,7 @@ class SitlServer:
         for other in self._links:
             other.drives_lockstep = other is link
         self.advance(self.clock.lockstep_period_s)
+        self.counters["lockstep_steps"] += 1
         self._ls_state_t_s = self.t_s
         for name in LOCKSTEP_SET:
             self._send_stream(link, name)

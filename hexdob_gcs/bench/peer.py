@@ -451,6 +451,21 @@ def markdown(doc: dict[str, Any]) -> str:
              table(doc["summary"]), ""]
     if doc["goals"]:
         lines += ["Goals:", "", goals_text(doc["goals"]), ""]
+    app = [r for r in doc["runs"] if r["ok"] and r.get("loop")]
+    if app:
+        sp = float(c["speedup"])
+        lines += ["The app's loop in each run (telemetry → target, wall ms, and in the vehicle's time at "
+                  f"speed-up {sp:g}; watchdog holds = telemetry older than 0.3 s of wall time):", "",
+                  "| scenario | row | clock | state Hz | latency p50 / p99 ms (vehicle p99) | burst states | "
+                  "deadline fallbacks | watchdog holds | landed |", "|---|---|---|---|---|---|---|---|---|"]
+        for r in app:
+            lp = r["loop"]
+            lat = lp.get("latency_ms") or {}
+            p50, p99 = lat.get("median"), lat.get("p99")
+            lines.append(f"| {r['scenario']} | {r['controller']} | {lp.get('clock')} | {_r(lp.get('telemetry_rate_hz'))} "
+                         f"| {_r(p50)} / {_r(p99)} ({_r(None if p99 is None else p99 * sp)}) | {lp.get('burst_states')} "
+                         f"| {lp.get('deadline_fallbacks')} | {lp.get('watchdog_hold_events')} | {r.get('landed')} |")
+        lines.append("")
     bad = [r for r in doc["runs"] if not r["ok"]]
     for r in bad:
         lines.append(f"- FAILED {r['scenario']} {r['controller']} #{r['seed']}: {r['error']}")

@@ -70,8 +70,12 @@ PLAUSIBLE_RATE_RAD_S = 100.0
 PLAUSIBLE_SPECIFIC_FORCE_M_S2 = 2000.0
 # States kept for a loop that wakes up after several arrived in one burst.
 RECENT_STATES = 32
-# The vehicle's clock going back by more than this (s) means it rebooted.
+# The vehicle's clock going back by more than this (s) means it rebooted; forward by more
+# than TIME_JUMP_S is suspicious too. Either is believed after TIME_JUMP_CONFIRM position
+# messages in a row on the new timeline (one late or spoofed message is not a reboot).
 REBOOT_BACKSTEP_S = 1.0
+TIME_JUMP_S = 10.0
+TIME_JUMP_CONFIRM = 3
 
 COMMAND_NAMES = {
     400: "arm/disarm",
@@ -139,6 +143,8 @@ class TelemetryHub:
         self.info: VehicleInfo | None = None
         self.reboots = 0
         self.stale_pieces = 0  # position/attitude/IMU messages not newer than the one held: dropped
+        self.time_jumps_unconfirmed = 0  # position messages off the vehicle's timeline: dropped
+        self._jump_candidates: list[float] = []
         self._last_reject_log_mono = -math.inf
         self.own_system = 0  # our sysid: COMMAND_ACKs for other ground stations are ignored
         self._listeners: list[Listener] = []
@@ -288,10 +294,20 @@ class TelemetryHub:
         _require_finite("position", pos, PLAUSIBLE_POSITION_M)
         _require_finite("velocity", vel, PLAUSIBLE_SPEED_M_S)
         t_s = float(msg.time_boot_ms) / 1000.0
-        if self._pos is not None and t_s < self._pos[0] - REBOOT_BACKSTEP_S:
-            self._on_reboot(self._pos[0], t_s, now)
-        elif self._stale(self._pos, t_s):
-            return
+        held = self._pos
+        if held is not None and (t_s < held[0] - REBOOT_BACKSTEP_S or t_s > held[0] + TIME_JUMP_S):
+            # The vehicle's clock jumped: a reboot (back) or a spoofed, garbled or very late
+            # message. Believe it only when TIME_JUMP_CONFIRM messages in a row agree on the
+            # new timeline; until then they are dropped and the flight goes on.
+            if not self._confirm_jump(t_s):
+                self.time_jumps_unconfirmed += 1
+                return
+            if t_s < held[0]:
+                self._on_reboot(held[0], t_s, now)
+        else:
+            self._jump_candidates.clear()
+            if self._stale(held, t_s):
+                return
         self._pos = (t_s, pos, vel)
         self._fresh["pos"] = True
         self._maybe_publish(now)
@@ -313,11 +329,11 @@ class TelemetryHub:
         self._maybe_publish(now)
 
     def _on_attitude(self, msg: Any, now: float) -> None:
-        if self._have_quat_msg:
-            return  # the quaternion is the better source of the same thing
         _require_finite("attitude", (float(msg.roll), float(msg.pitch), float(msg.yaw)), 7.0)
         _require_finite("body rates", (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)),
                         PLAUSIBLE_RATE_RAD_S)
+        if self._have_quat_msg:
+            return  # the quaternion is the better source of the same thing (checked all the same)
         if self._stale(self._att, float(msg.time_boot_ms) / 1000.0):
             return
         q = frames.quat_from_euler(float(msg.roll), float(msg.pitch), float(msg.yaw))
@@ -386,6 +402,16 @@ class TelemetryHub:
         self._state_event = self._pulse(self._state_event)
         self.emit(state)
 
+    def _confirm_jump(self, t_s: float) -> bool:
+        c = self._jump_candidates
+        if c and not c[-1] < t_s <= c[-1] + REBOOT_BACKSTEP_S:
+            c.clear()  # not a timeline: start again
+        c.append(t_s)
+        if len(c) >= TIME_JUMP_CONFIRM:
+            c.clear()
+            return True
+        return False
+
     def _on_reboot(self, old_t_s: float, new_t_s: float, now: float) -> None:
         """The vehicle's clock went back: forget the old pieces, tell the listeners."""
         self.reboots += 1
@@ -415,9 +441,9 @@ class TelemetryHub:
             name = name.decode("ascii", "replace")
         if str(name).rstrip("\x00") != "WIND_TRUE":
             return
-        truth = WindTruth(
-            t_s=float(msg.time_usec) / 1e6, accel_ned_m_s2=(float(msg.x), float(msg.y), float(msg.z))
-        )
+        accel = (float(msg.x), float(msg.y), float(msg.z))
+        _require_finite("true wind", accel, PLAUSIBLE_SPECIFIC_FORCE_M_S2)
+        truth = WindTruth(t_s=float(msg.time_usec) / 1e6, accel_ned_m_s2=accel)
         self._truth = truth
         self.emit(truth)
 
@@ -439,10 +465,7 @@ class TelemetryHub:
         self._ack_event = self._pulse(self._ack_event)
 
     def _on_extended_sys_state(self, msg: Any, now: float) -> None:
-        try:
-            landed = LandedState(int(msg.landed_state))
-        except ValueError:
-            landed = LandedState.UNDEFINED
+        landed = LandedState(int(msg.landed_state))  # ValueError for a value MAVLink has not: counted
         self._vstatus = dataclasses.replace(self._vstatus, landed_state=landed)
 
     def _on_sys_status(self, msg: Any, now: float) -> None:
@@ -472,8 +495,10 @@ class TelemetryHub:
             name = name.decode("ascii", "replace")
         name = str(name).rstrip("\x00")
         ptype = int(getattr(msg, "param_type", MAV_PARAM_TYPE_REAL32))
+        value = decode_param(float(msg.param_value), ptype, self.params_bytewise)
+        _require_finite(f"parameter {name}", (value,))
         self.param_types[name] = ptype
-        self.params[name] = decode_param(float(msg.param_value), ptype, self.params_bytewise)
+        self.params[name] = value
         self._param_event = self._pulse(self._param_event)
 
     # -- views ---------------------------------------------------------------------

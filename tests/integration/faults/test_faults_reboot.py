@@ -143,8 +143,10 @@ async def test_fly_exits_5_when_the_vehicle_reboots_in_flight(faults: Any) -> No
         assert "telemetry lost" in summary["error"], summary["error"]
         print("fly: the watchdog stopped before the rebooted vehicle spoke (slow boot)")
     else:
-        assert summary.get("taken_over"), summary.get("error")  # named by the reboot or the boot mode
-        assert any("rebooted" in t for t in texts), texts
+        # named by whatever the new vehicle said first: its boot mode (a heartbeat) or its
+        # clock going back (three position messages on the new timeline)
+        assert summary.get("taken_over"), summary.get("error")
+        assert any("rebooted" in t or "not asked by the app" in t for t in texts), texts
     counts = second.exit_counts()
     assert counts and counts["setpoints"] == 0, counts  # not one target reached the rebooted vehicle
 

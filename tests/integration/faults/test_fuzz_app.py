@@ -54,10 +54,11 @@ FLUSH = bytes(300)  # longer than any MAVLink frame (280 bytes)
 # what a vehicle never reports (float32-packable)
 ABSURD = [math.nan, math.inf, -math.inf, 1e30, -1e30, 3e38, -3e38, 1e7, -2e6]
 STATE_KINDS = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "HIGHRES_IMU")
-# message types the hub uses from the vehicle: random payloads of these from the vehicle's
-# ids would be spoofing with plausible values (left to the take-over test)
+# message types the hub uses or checks from the vehicle: random payloads of these from the
+# vehicle's ids would be spoofing with plausible values (left to the take-over test) or be
+# rejected by the hub's checks (the absurd kinds below count those)
 SPOOF_TYPES = {"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "HIGHRES_IMU", "COMMAND_ACK",
-               "PARAM_VALUE", "AUTOPILOT_VERSION", "EXTENDED_SYS_STATE"}
+               "PARAM_VALUE", "AUTOPILOT_VERSION", "EXTENDED_SYS_STATE", "ATTITUDE", "DEBUG_VECT"}
 
 
 @dataclass
@@ -145,9 +146,9 @@ class Fuzzer:
                                    self.f(), self.f(), self.f())
 
     def other_msg(self) -> Any:
-        """A vehicle message with absurd values that the hub takes without using them
-        for flying: ATTITUDE (the quaternion is used instead), STATUSTEXT, SYS_STATUS,
-        DEBUG_VECT of any name but WIND_TRUE."""
+        """A vehicle message with absurd values that does not reach the controller: ATTITUDE
+        (the quaternion is used instead; the hub rejects an absurd one all the same),
+        STATUSTEXT, SYS_STATUS, DEBUG_VECT of any name but WIND_TRUE (taken, unused)."""
         b, r = self.mav, self.rnd
         pick = r.randrange(4)
         if pick == 0:
@@ -205,9 +206,12 @@ class Fuzzer:
         if kind == "absurd_state":
             frame = self.pack(self.state_msg(), VEHICLE)
             return Item(kind, frame, {frame})
-        if kind == "absurd_attitude":
-            return Item(kind, self.pack(self.mav.attitude_encode(self.t_ms(), *(self.absurd() for _ in range(6)))))
-        return Item(kind, self.pack(self.other_msg(), VEHICLE))
+        if kind == "absurd_attitude":  # checked although the quaternion is used: rejected
+            frame = self.pack(self.mav.attitude_encode(self.t_ms(), *(self.absurd() for _ in range(6))))
+            return Item(kind, frame, {frame})
+        msg = self.other_msg()
+        frame = self.pack(msg, VEHICLE)
+        return Item(kind, frame, {frame} if msg.get_type() == "ATTITUDE" else set())
 
 
 class Reference:
@@ -351,9 +355,10 @@ async def test_fuzzing_the_receive_path_in_flight_is_counted_frame_by_frame(faul
 
 async def test_spoofing_the_vehicle_mid_flight_is_a_clean_take_over(faults: Any,
                                                                     caplog: pytest.LogCaptureFixture) -> None:
-    """Its HEARTBEAT with another mode, then (second flight) its clock going back: each is a
-    take-over (someone else flies it, or it rebooted): no target after it, no exception, the
-    loop still runs, and no mode command from the app."""
+    """Its HEARTBEAT with another mode, then (second flight) its clock going back on three
+    position messages in a row (one alone is dropped as late or spoofed, and counted): each
+    is a take-over (someone else flies it, or it rebooted): no target after it, no exception,
+    the loop still runs, and no mode command from the app."""
     caplog.set_level(logging.WARNING)
     fz = Fuzzer(SEED + 1)
     for spoof in ("heartbeat", "clock_back"):
@@ -370,8 +375,13 @@ async def test_spoofing_the_vehicle_mid_flight_is_a_clean_take_over(faults: Any,
                 link._on_bytes(fz.pack(fz.mav.heartbeat_encode(hb.mav_type, 12, 128 | 29, 0x03040000, 4)))
             else:
                 st = link.snapshot.state
-                link._on_bytes(fz.pack(fz.mav.local_position_ned_encode(
-                    int((t - 5.0) * 1000), *st.position_ned_m, *st.velocity_ned_m_s)))
+                late = fz.pack(fz.mav.local_position_ned_encode(int((t - 5.0) * 1000), *st.position_ned_m,
+                                                                 *st.velocity_ned_m_s))
+                link._on_bytes(late)
+                assert link.hub.time_jumps_unconfirmed == 1 and link.hub.reboots == 0 and not v.taken_over
+                for k in (1, 2, 3):  # the new timeline, confirmed
+                    link._on_bytes(fz.pack(fz.mav.local_position_ned_encode(
+                        int((t - 5.0) * 1000) + 20 * k, *st.position_ned_m, *st.velocity_ned_m_s)))
             n = targets.count
             n_cmds = len(targets.commands)
             with pytest.raises(TakenOver):

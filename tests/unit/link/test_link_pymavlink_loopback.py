@@ -391,3 +391,35 @@ async def test_ardupilot_streams_refused_once_sitl_only_stream_never_asked(peer_
 def _count(peer: Any, msg_id: int) -> int:
     return sum(1 for m in peer.received if m.get_type() == "COMMAND_LONG" and m.command == 511
                and int(m.param1) == msg_id)
+
+
+async def test_one_late_or_spoofed_position_is_not_a_reboot_three_in_a_row_are(peer_factory: Any) -> None:
+    from hexdob_gcs.types import VehicleRebooted
+
+    link, peer = await _connected(peer_factory)
+    reboots: list[Any] = []
+    rebooted = asyncio.Event()
+
+    def on_event(ev: Any) -> None:
+        if isinstance(ev, VehicleRebooted):
+            reboots.append(ev)
+            rebooted.set()
+
+    link.add_listener(on_event)
+    try:
+        peer.telemetry(100.0)
+        await link.next_state(-1.0, 1.0)
+        peer.send(peer.mav.local_position_ned_encode(98_500, 0, 0, 0, 0, 0, 0))  # 1.5 s late
+        peer.send(peer.mav.local_position_ned_encode(5_000_000, 0, 0, 0, 0, 0, 0))  # far future
+        peer.telemetry(100.02)
+        st = await link.next_state(100.0, 1.0)
+        assert st.t_s == pytest.approx(100.02) and not reboots
+        assert link.hub.time_jumps_unconfirmed == 2
+        for t in (0.50, 0.52, 0.54, 0.56):  # the vehicle really restarted its clock
+            peer.telemetry(t)
+        await asyncio.wait_for(rebooted.wait(), 2.0)
+        st = await link.next_state(0.55, 1.0)  # the new boot's state (the hub forgot the old one)
+        assert st.t_s == pytest.approx(0.56)
+        assert len(reboots) == 1 and reboots[0].new_t_s == pytest.approx(0.54)
+    finally:
+        await link.close()
