@@ -111,7 +111,6 @@ class ConsoleApp(App[int]):
     BINDINGS = [
         *(Binding(_KEY_NAMES.get(k, k), a, label, show=False) for k, a, label in KEYS),
         Binding("ctrl+c", "quit", "quit", show=False, priority=True),
-        Binding("i", "identify", "identify", show=False),
     ]
 
     def __init__(

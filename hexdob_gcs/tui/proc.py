@@ -43,6 +43,7 @@ _ACTIONS = {
     "start_mission": "_a_mission",
     "start_log": "_a_start_log",
     "stop_log": "_a_stop_log",
+    "identify": "_a_identify",
 }
 
 
@@ -304,3 +305,6 @@ class ProcessBackend:
 
     async def stop_log(self) -> None:
         await self._call("stop_log")
+
+    async def identify(self) -> None:
+        await self._call("identify")

@@ -284,6 +284,7 @@ KEYS: tuple[tuple[str, str, str], ...] = (
     ("d", "toggle_dob", "DOB on/off"),
     ("+", "tau_up", "τ+"),
     ("-", "tau_down", "τ-"),
+    ("i", "identify", "identify"),
     ("m", "mission", "mission"),
     ("r", "toggle_log", "log"),
     ("x", "disarm", "disarm"),

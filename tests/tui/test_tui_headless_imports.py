@@ -15,6 +15,13 @@ HEADLESS = [
     "hexdob_gcs.mission",
     "hexdob_gcs.tlog",
     "hexdob_gcs.fly",
+    "hexdob_gcs.autoid",
+    "hexdob_gcs.excite",
+    "hexdob_gcs.identify",
+    "hexdob_gcs.proxy",
+    "hexdob_gcs.sweep",
+    "hexdob_gcs.bench",
+    "hexdob_gcs.signingcmd",
     "sitl",
     # the console's data side and its control process are headless too
     "hexdob_gcs.tui.backend",
