@@ -191,6 +191,7 @@ async def _fly_app(ap: Any, scn: Any, row: str, run: PeerRun, *, vehicle_config:
                                            "states_reused", "burst_states", "deadline_fallbacks",
                                            "watchdog_hold_events", "rate_changes")}
         run.wind_commands = len(ap.wind_commands)
+        _calm_for_landing(ap)
         try:
             await vehicle.land()
             run.landed = True
@@ -200,6 +201,17 @@ async def _fly_app(ap: Any, scn: Any, row: str, run: PeerRun, *, vehicle_config:
     rec.figures(run)
     if not rec.complete:
         raise PeerRunError(f"the hold ended at record t = {rec.ekf[-1][0] if rec.ekf else math.nan:.1f} s")
+
+
+def _calm_for_landing(ap: Any) -> None:
+    """The measurement is over: land in calm air, every row alike.
+
+    In a gusting wind ArduCopter's land detector may not settle (seen: on the ground, still
+    armed 28 s of simulated time after LAND in sine-5-3), and the landing is clean-up, not
+    part of the figures.
+    """
+    ap.set_wind("calm")
+    ap.start_wind()
 
 
 # -- ArduPilot's own row -------------------------------------------------------------------
@@ -238,6 +250,32 @@ class _Guided:
             await self.conn.wait_type("HEARTBEAT", timeout_s, lambda m: m.get_srcSystem() == 1 and pred(m))
         except TimeoutError:
             raise PeerRunError(f"ArduPilot: {what} not seen within {timeout_s:g} s") from None
+
+
+    async def wait_disarmed_after_land(self, ap: Any, sim_s: float, wall_backstop_s: float = 600.0) -> None:
+        """Wait for ArduPilot's own disarm after LAND, on its simulated clock.
+
+        LAND descends at LAND_SPEED (0.5 m/s) and disarms once its land detector has seen the
+        ground; ``sim_s`` seconds of the vehicle's time are allowed for that, however slowly a
+        loaded machine runs the simulation (a wall-clock backstop only catches a stalled one).
+        """
+        t_sim0 = ap.time_boot_s
+        wall_end = time.monotonic() + wall_backstop_s
+        last_alt = math.nan
+        while True:
+            try:
+                m = await self.conn.wait_type("HEARTBEAT", 2.0, lambda m: m.get_srcSystem() == 1)
+                if not (int(m.base_mode) & MAV_MODE_FLAG_SAFETY_ARMED):
+                    return
+            except TimeoutError:
+                pass
+            pos = self.conn.latest.get("LOCAL_POSITION_NED")
+            if pos is not None:
+                last_alt = -float(pos.z)
+            if ap.time_boot_s - t_sim0 > sim_s or time.monotonic() > wall_end:
+                raise PeerRunError(
+                    f"ArduPilot: the disarm after LAND not seen within {ap.time_boot_s - t_sim0:.1f} s of its "
+                    f"simulated time (allowed {sim_s:g} s; last local z up {last_alt:.2f} m)")
 
 
 async def _heartbeats(mav: Any) -> None:
@@ -308,10 +346,10 @@ async def _fly_guided(ap: Any, scn: Any, run: PeerRun, *, stream_hz: float) -> N
             rec.add("truth", s.time_boot_s, s.position_ned_m, hold)
         run.wind_commands = len(ap.wind_commands)
         sender.cancel()
+        _calm_for_landing(ap)
         await g.need("LAND", MAV_CMD_DO_SET_MODE, 1, AP_LAND)
         try:
-            await g.wait_heartbeat(lambda m: not (int(m.base_mode) & MAV_MODE_FLAG_SAFETY_ARMED),
-                                   30.0 + 3.0 * (alt / 0.5 + 10.0) / speed, "the disarm after LAND")
+            await g.wait_disarmed_after_land(ap, sim_s=alt / 0.5 + 20.0)
             run.landed = True
         except PeerRunError as exc:
             run.landed = False

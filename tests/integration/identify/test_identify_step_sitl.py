@@ -105,9 +105,11 @@ async def test_identify_step_doublets_in_the_sent_targets_within_the_tilt_limit(
         col = 1 if m.axis == "roll" else 2
         half = 0.5 * (m.t1_s - m.t0_s)
         for dt_edge, factor in ((0.0, 1.0), (half, -2.0), (2 * half, 1.0)):
+            # the change across the edge, one period either side of the nearest one (which
+            # period a state's time rounds to is not the test's business)
             k = int(np.argmin(np.abs(t - (t0 + m.t0_s + dt_edge))))
-            if a[k, 7] < 0.5 and a[k - 1, 7] < 0.5:
-                ratios.append((a[k, col] - a[k - 1, col]) / (m.sign * factor * amp))
+            if np.all(a[k - 2:k + 2, 7] < 0.5):
+                ratios.append((a[k + 1, col] - a[k - 2, col]) / (m.sign * factor * amp))
     assert len(ratios) >= 12
     assert np.median(ratios) == pytest.approx(1.0, abs=0.1)
     # the tilt limit always holds, and was reached (the pitch doublets against the wind)

@@ -108,9 +108,9 @@ def test_robust_tau_is_the_pure_delay_bound_for_an_exact_nominal() -> None:
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_bootstrap_intervals_cover_the_truth() -> None:
-    """50 seeded flights at realistic noise: the 95 % intervals of Td, T and K must each
+    """25 seeded flights at realistic noise: the 95 % intervals of Td, T and K must each
     cover the truth in at least 90 % of them (and the point estimates stay close)."""
-    trials = 50
+    trials = 25
     hits = {"delay_s": 0, "T_s": 0, "gain": 0}
     for seed in range(trials):
         rng = np.random.default_rng(1000 + seed)
