@@ -16,4 +16,7 @@ echo "== ruff"
 echo "== mypy"
 "$VENV/bin/mypy"
 echo "== pytest"
-"$VENV/bin/python" -m pytest "$@"
+# two workers, a test file each at a time: most flights are a SITL and the app taking turns
+# (one core between them) or a real-time flight waiting on the clock, so two files at once
+# fill a 2-core machine; HEXDOB_TEST_WORKERS=0 runs everything in this process.
+"$VENV/bin/python" -m pytest -n "${HEXDOB_TEST_WORKERS:-2}" --dist loadfile "$@"

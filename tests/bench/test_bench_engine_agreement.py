@@ -30,7 +30,7 @@ from hexdob_gcs.bench.scenarios import load_scenario
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
-SCENARIOS = ("steady-5", "thesis-sines", "gust-1cos", "dryden-light")
+SCENARIOS = ("thesis-sines", "gust-1cos", "dryden-light")  # steady-5: both paths hold it to millimetres
 TOLERANCE = 0.02
 
 

@@ -30,7 +30,7 @@ def test_peer_bench_flies_the_app_and_ardupilots_own_hold(tmp_path: Path, capsys
                    '[hover]\nposition_ned_m = [0.0, 0.0, -4.0]\n')
     out, md = tmp_path / "peer.json", tmp_path / "peer.md"
     rc = main(["bench", "--peer", "ardupilot", "--scenario", str(scn), "--controller", "dob,ardupilot",
-               "--peer-speedup", "2", "--json", str(out), "--md", str(md)])
+               "--peer-speedup", "4", "--json", str(out), "--md", str(md)])
     err = capsys.readouterr()
     doc = json.loads(out.read_text())
     assert rc == 0, (err.err[-3000:], [r["error"] for r in doc["runs"]])

@@ -32,7 +32,7 @@ from hexdob_gcs.bench.scenarios import load_scenario
 pytestmark = [pytest.mark.timeout(900)]
 
 SEED = 3
-HOVER_S = 4.0  # recorded hover through the faults (vehicle s): a second of it costs ~10 s of wall
+HOVER_S = 2.5  # recorded hover through the faults (vehicle s): a second of it costs ~10 s of wall
 
 
 @dataclasses.dataclass

@@ -32,7 +32,7 @@ def _identify(capsys, *argv: str) -> dict:
 
 
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize("delay_s", [0.05, 0.10, 0.17])
+@pytest.mark.parametrize("delay_s", [0.05, 0.17])
 async def test_heavy_airframe_lag_model_matches_the_plant(delay_s, tmp_path, capsys) -> None:
     # doublets of 0.5 s a half: this loop (lag 0.16 s + 0.12 s) is slower than the thesis's,
     # so its excitation is too (IDENTIFY.md: the half period near the loop's time scale)

@@ -89,10 +89,12 @@ async def test_ardupilot_link_loss_leaves_it_to_its_own_failsafe(ardupilot_facto
         with pytest.raises(TakenOver, match="RTL|LAND"):
             await asyncio.wait_for(hold, 60.0)
         assert vehicle.link.snapshot.status.mode in (FlightMode.RTL, FlightMode.LAND)
-        assert any(e.kind == "statustext" and "failsafe" in e.text.lower() for e in vehicle.events)
         assert any(e.kind == "takeover" for e in vehicle.events)
         n_sent = vehicle.loop.stats()["sent"]
         t_back = (await vehicle.link.next_state(-1.0, 30.0)).t_s
         await vehicle.link.next_state(t_back + 2.0, 30.0)  # two seconds of its time later
         assert vehicle.loop.stats()["sent"] == n_sent  # the app does not fight the failsafe
         assert vehicle.link.snapshot.status.mode in (FlightMode.RTL, FlightMode.LAND)
+        # its own word for it ("GCS Failsafe On" may be lost in the blackout, "... Cleared"
+        # follows the mode change the app reacted to)
+        assert any(e.kind == "statustext" and "failsafe" in e.text.lower() for e in vehicle.events)

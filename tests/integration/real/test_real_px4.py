@@ -8,8 +8,7 @@ from typing import Any
 import pytest
 
 from hexdob_gcs.api import connect, run_mission
-from hexdob_gcs.fly import resolve_mission_path
-from hexdob_gcs.mission import load_mission
+from hexdob_gcs.mission import parse_mission
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(240)]
 
@@ -19,7 +18,9 @@ async def test_px4_mission_on_another_instance_ends_disarmed(px4_factory: Any, b
     px = await px4_factory()
     assert px.system_id != 1  # found without being told its system id
     url = px.mavsdk_url if backend == "mavsdk" else px.client_url
-    mission = load_mission(resolve_mission_path("ci_hover"))
+    # ci_hover with a shorter hold: PX4's SITL runs in real time
+    mission = parse_mission({"mission": {"name": "px4-short", "climb_speed_m_s": 1.0}, "step": [
+        {"type": "takeoff", "alt_m": 1.5, "settle_s": 3.0}, {"type": "hold", "duration_s": 8.0}, {"type": "land"}]})
     async with connect(url, backend, controller="pid", connect_timeout_s=20.0) as vehicle:
         assert vehicle.link.target_system == px.system_id
         steps = await run_mission(vehicle, mission)
