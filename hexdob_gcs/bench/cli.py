@@ -248,15 +248,6 @@ async def _suite(args: argparse.Namespace) -> dict[str, Any]:
     return doc
 
 
-def _write_json(path: str, text: str) -> None:
-    if path == "-":
-        print(text)
-        return
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(text + "\n", encoding="utf-8")
-
-
 def run(args: argparse.Namespace) -> int:
     from hexdob_gcs.bench import report
 
@@ -276,7 +267,7 @@ def run(args: argparse.Namespace) -> int:
         doc = asyncio.run(compute.run_compute(args))
         print(compute.format_compute(doc), file=sys.stdout if args.json != "-" else sys.stderr)
         if args.json:
-            _write_json(args.json, report.dumps(doc))
+            report.write_out(args.json, report.dumps(doc))
         return 0
     args._git_sha = report.git_sha(Path(__file__).resolve().parents[2])
     doc = asyncio.run(_suite(args))
@@ -287,9 +278,9 @@ def run(args: argparse.Namespace) -> int:
     for p in doc.get("plots", []):
         print(f"plot: {p}", file=out)
     if args.json:
-        _write_json(args.json, report.dumps(doc))
+        report.write_out(args.json, report.dumps(doc))
     if args.md:
-        _write_json(args.md, report.markdown(doc))
+        report.write_out(args.md, report.markdown(doc))
     failed = sum(1 for r in doc["runs"] if not r["ok"])
     if failed:
         print(f"hexdob-gcs bench: {failed} run(s) failed (see 'error' in the JSON)", file=sys.stderr)

@@ -802,18 +802,9 @@ def _diff(a: Any, b: Any) -> str:
 
 
 # -- the command ---------------------------------------------------------------------------
-def _write(path: str, text: str) -> None:
-    if path == "-":
-        print(text)
-        return
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(text + "\n", encoding="utf-8")
-
-
 def run(args: argparse.Namespace) -> int:
     """``bench --link-faults ...`` (dispatched from :mod:`hexdob_gcs.bench.cli`)."""
-    from hexdob_gcs.bench.report import dumps
+    from hexdob_gcs.bench.report import dumps, write_out
 
     out = sys.stderr if args.json == "-" else sys.stdout
     if args.soak:
@@ -832,14 +823,14 @@ def run(args: argparse.Namespace) -> int:
         doc = asyncio.run(soak(float(args.soak_s), profile=profiles[0], seed=args.seed_base, progress=prog))
         print(format_soak(doc), file=out)
         if args.json:
-            _write(args.json, dumps(doc))
+            write_out(args.json, dumps(doc))
         return 0
     doc = asyncio.run(run_table(args))
     print(table(doc["summary"]), file=out)
     if args.json:
-        _write(args.json, dumps(doc))
+        write_out(args.json, dumps(doc))
     if args.md:
-        _write(args.md, markdown(doc))
+        write_out(args.md, markdown(doc))
     failed = sum(1 for r in doc["runs"] if not r["ok"])
     if failed:
         print(f"hexdob-gcs bench: {failed} link-fault run(s) failed (see 'error' in the JSON)", file=sys.stderr)

@@ -51,7 +51,6 @@ import statistics
 import sys
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 from hexdob_gcs.schema import ConfigError
@@ -582,7 +581,7 @@ async def run_peer(args: argparse.Namespace, progress: Any = None) -> dict[str, 
 
 def run(args: argparse.Namespace) -> int:
     """``hexdob-gcs bench --peer ardupilot``; exit 1 when a run failed."""
-    from hexdob_gcs.bench.report import dumps
+    from hexdob_gcs.bench.report import dumps, write_out
     from sitl.peers import PeerNotFound
 
     def progress(i: int, n: int, label: str, res: PeerRun | None) -> None:
@@ -604,9 +603,9 @@ def run(args: argparse.Namespace) -> int:
     if doc["goals"]:
         print("goals:\n" + goals_text(doc["goals"]), file=out)
     if args.json:
-        _write(args.json, dumps(doc))
+        write_out(args.json, dumps(doc))
     if args.md:
-        _write(args.md, markdown(doc))
+        write_out(args.md, markdown(doc))
     failed = sum(1 for r in doc["runs"] if not r["ok"])
     if failed:
         print(f"hexdob-gcs bench --peer: {failed} run(s) failed (see 'error' in the JSON)", file=sys.stderr)
@@ -614,10 +613,3 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write(path: str, text: str) -> None:
-    if path == "-":
-        print(text)
-        return
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(text + "\n", encoding="utf-8")

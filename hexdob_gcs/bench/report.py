@@ -265,3 +265,13 @@ def markdown(doc: dict[str, Any]) -> str:
     for p in doc.get("plots", []):
         lines.append(f"- plot: `{p}`")
     return "\n".join(lines)
+
+
+def write_out(path: str, text: str) -> None:
+    """Write a report (JSON or Markdown) to ``path``, creating its folder; ``-`` prints it."""
+    if path == "-":
+        print(text)
+        return
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(text + "\n", encoding="utf-8")
