@@ -219,14 +219,20 @@ def _choose_vehicle(path: Path, records: list[tuple[float, Any]], system_id: int
 
 
 def _mapper(records: list[tuple[float, Any]], vehicle: int) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """File index, host time and vehicle time of every vehicle-stamped message."""
+    """File index, host time and vehicle time of every vehicle-stamped message.
+
+    A message's ``time_boot_ms`` is the time of the sample it carries, and some samples
+    are older than others already sent (PX4: GLOBAL_POSITION_INT and ATTITUDE_TARGET lag
+    ATTITUDE by a few ms to tens of ms), so the vehicle time is the latest stamp seen so
+    far in the file: the best bound on the vehicle's clock when the message arrived.
+    """
     idx, host, veh = [], [], []
     for i, (h, m) in enumerate(records):
         if m.get_srcSystem() == vehicle and m.get_type() in _VEHICLE_TIMED:
             idx.append(i)
             host.append(h)
             veh.append(m.time_boot_ms * 1e-3)
-    return np.asarray(idx, float), np.asarray(host, float), np.asarray(veh, float)
+    return np.asarray(idx, float), np.asarray(host, float), np.maximum.accumulate(np.asarray(veh, float))
 
 
 def _map_to_vehicle(send_idx: FloatArray, send_host: FloatArray, vidx: FloatArray,

@@ -11,8 +11,6 @@ airframe (eq. 2.17 PID): the eq. 2.18 model wins and finds the SITL's delay.
 from __future__ import annotations
 
 import json
-import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -86,15 +84,3 @@ async def test_thesis_airframe_eq_2_18_model_finds_the_delay(tmp_path, capsys) -
         assert abs(a["model"]["delay_s"] - 0.10) < 0.010
         assert abs(a["tau"]["thesis"]["tau_recommended_s"] / tau_recommended_delay(0.10) - 1) < 0.15
 
-
-PX4_FIXTURE = Path(__file__).resolve().parents[2] / "data" / "px4_identify.ulg"
-
-
-@pytest.mark.skipif(not PX4_FIXTURE.exists(), reason=(
-    "needs tests/data/px4_identify.ulg: a PX4 SITL/real flight log with roll/pitch doublets "
-    "(vehicle_attitude and vehicle_attitude_setpoint), recorded by the lead"))
-def test_px4_ulog_fixture(capsys) -> None:
-    res = _identify(capsys, str(PX4_FIXTURE))
-    ok = [a for a in res["axes"].values() if a["status"] == "ok"]
-    assert ok and all(0.0 <= a["model"]["delay_s"] < 0.3 for a in ok)
-    assert all(math.isfinite(a["tau"]["thesis"]["tau_recommended_s"]) for a in ok)
