@@ -6,21 +6,30 @@ The fixtures were produced, from the project root, with::
 
 (``--only px4`` or ``--only mavproxy`` records one pair; ``--out DIR`` writes elsewhere).
 Everything runs on 127.0.0.1. Two flights, one at a time, each the same mission: take-off
-to 2 m, the ``identify`` mission step (roll then pitch doublets of 3 deg, 4 each, 0.5 s a
-half, fit off), hold 2 s, land; flown by the app (``connect()``, pymavlink backend, the
-DOB controller) with its own ``.tlog``.
+to 2 m, the ``identify`` mission step (roll then pitch doublets, 4 each, 0.5 s a half,
+2.5 s settle, fit off), hold 2 s, land; flown by the app (``connect()``, pymavlink
+backend) with its own ``.tlog``.
 
 ``px4_identify.ulg`` / ``px4_identify.tlog``
-    PX4's own SITL (SIH, ``sitl.peers.px4.Px4Sitl(ulog=True)``, real time): PX4's ULog of
-    the flight (logged from arming to disarming; a custom ``etc/logging/logger_topics.txt``
-    in PX4's storage folder keeps it to the attitude topics and a few others, so it stays
-    small) and the app's ``.tlog`` of it.
+    PX4's own SITL (SIH, ``sitl.peers.px4.Px4Sitl(ulog=True)``, real time), the app's
+    ``pid`` controller and 5 deg doublets: with the DOB controller (or 3 deg) the app's
+    roll command wanders about 2 deg (robust spread above 0.3 Hz; pitch 0.7) in SIH's
+    hover, and identify's excitation threshold (4x that spread) does not see 3 deg
+    doublets on roll. PX4's ULog of the flight (logged from arming to disarming; a custom
+    ``etc/logging/logger_topics.txt`` in the run directory's ``etc/``, which PX4 sees as
+    ``rootfs/etc/``, keeps it to the attitude topics and a few others: 1.6 MB instead of
+    ~15 MB) and the app's ``.tlog`` of it.
 ``mavproxy_identify.tlog`` / ``app_identify.tlog``
-    The bundled SITL (``sitl.launcher.SitlProcess``, calm, real time: no lockstep, MAVProxy
-    forwards at its own pace) with MAVProxy between the app and the vehicle
-    (``mavproxy.py --master=udpin:127.0.0.1:API --out=udpout:127.0.0.1:APP
-    --logfile=... --non-interactive --daemon``): MAVProxy's own tlog and the app's tlog of
-    the same flight.
+    The bundled SITL (``sitl.launcher.SitlProcess``, calm, lockstep with ``--idle-s 2``;
+    ``--no-sitl-lockstep`` flies it in real time), the DOB controller and 3 deg doublets,
+    with MAVProxy between the app and the vehicle (``mavproxy.py
+    --master=udpin:127.0.0.1:API --out=udpout:127.0.0.1:APP --logfile=...
+    --non-interactive --daemon --streamrate=-1 --default-modules=``; without
+    ``--streamrate=-1`` MAVProxy asks for its own 4 Hz streams): MAVProxy's own tlog and
+    the app's tlog of the same flight. Lockstep because MAVProxy forwards fine in it and
+    its forwarding pauses (a Python process on a loaded machine) then change nothing: in
+    real time its receive stamps of the app's targets jitter (95th percentile 12 ms) and
+    moved the fitted roll omega by 11 %, outside the intervals.
 
 Every ``.tlog`` is trimmed afterwards to the records from 3 s before the identify step's
 first manoeuvre (the EXCITE marker in the app's log) to 3 s after its last, and to the
