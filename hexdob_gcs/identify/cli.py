@@ -255,9 +255,16 @@ def identify_logs(paths: Sequence[str], *, axis: str = "both", model: str = "aut
         except IdentifyError as exc:
             out_axes[ax] = {"status": "refused", "problem": exc.problem, "reason": str(exc)}
             continue
+        try:
+            out_axes[ax] = _axis_dict(r, margin=margin, a0=q_a0, a1=q_a1, dt_ctrl_s=dt_ctrl,
+                                      forced=None if model == "auto" else model)
+        except ValueError as exc:  # no tau keeps the margin over this fit (stability.tau_for_margin)
+            out_axes[ax] = {"status": "refused", "problem": "margin",
+                            "reason": f"no Q-filter tau keeps ||dQ||inf <= {margin:g} over the {ax} fit and its "
+                                      f"confidence region ({exc}): fly a longer or larger excitation, or "
+                                      f"lower --margin"}
+            continue
         results[ax] = r
-        out_axes[ax] = _axis_dict(r, margin=margin, a0=q_a0, a1=q_a1, dt_ctrl_s=dt_ctrl,
-                                  forced=None if model == "auto" else model)
     res: dict[str, Any] = {
         "schema": SCHEMA,
         "logs": [{"path": lg.path, "format": lg.fmt, "command_source": lg.command_source,

@@ -103,3 +103,20 @@ def test_mavproxy_tlog_and_the_apps_tlog_of_the_flight_agree_within_their_interv
     # controller records: the reader still takes the targets as the command
     assert mp["logs"][0]["command_source"].startswith("SET_ATTITUDE_TARGET")
     assert _disagreements(mp, app) == []
+
+
+def test_a_fit_no_tau_can_keep_the_margin_for_is_refused_with_exit_2(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    # seen with MAVProxy's 4 Hz streams: the fit's region is so wide that no tau up to 100 s
+    # keeps ||dQ||inf under the margin; that is a refusal naming the axis, not a traceback
+    from hexdob_gcs.cli import main
+    from hexdob_gcs.identify import cli as idcli
+
+    def no_tau(*a: object, **k: object) -> object:
+        raise ValueError("no tau up to 100.0 s gives ||dQ||inf < 0.5")
+
+    monkeypatch.setattr(idcli, "tau_for_delta", no_tau)
+    rc = main(["identify", str(DATA / "px4_identify.tlog"), "--draws", "20", "--json"])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert "no Q-filter tau keeps ||dQ||inf <= 0.5" in err and "lower --margin" in err
