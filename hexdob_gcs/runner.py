@@ -797,20 +797,25 @@ class ControlLoop:
         self._n_intervals += 1
         if self._n_intervals % RATE_WINDOW:
             return
-        median = sorted(self._intervals)[len(self._intervals) // 2]
-        if not 1.0 / MAX_RATE_HZ <= median <= 1.0 / MIN_RATE_HZ:
+        # The stream's period is the mean interval, not the median: a jittery sender
+        # (12, 12, 6 ms... seen from the bundled SITL in real time) has a median above its
+        # period. Gaps (over four times the median) are no part of the stream's rate.
+        med = sorted(self._intervals)[len(self._intervals) // 2]
+        kept = [x for x in self._intervals if x <= 4.0 * med]
+        period = sum(kept) / len(kept)
+        if not 1.0 / MAX_RATE_HZ <= period <= 1.0 / MIN_RATE_HZ:
             return  # not a stream rate (a gap, a burst): keep what we had
-        self.telemetry_rate_hz = 1.0 / median
+        self.telemetry_rate_hz = 1.0 / period
         ctl_dt = float(getattr(self.controller, "dt_s", self.period_s))
-        if abs(median - ctl_dt) <= RATE_TOLERANCE * ctl_dt:
+        if abs(period - ctl_dt) <= RATE_TOLERANCE * ctl_dt:
             return
         set_period = getattr(self.controller, "set_period", None)
         if set_period is None:
             return
         try:
-            set_period(median)
+            set_period(period)
         except Exception as exc:
-            self._problem(f"controller.set_period({median:.4f}) failed: {exc!r}")
+            self._problem(f"controller.set_period({period:.4f}) failed: {exc!r}")
             return
         self._c.rate_changes += 1
         if self.telemetry_rate_hz < self.rate_hz * (1.0 - RATE_TOLERANCE):

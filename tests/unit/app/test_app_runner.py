@@ -213,3 +213,17 @@ async def test_app_lockstep_late_answer_draws_no_second_target(fakes) -> None:  
     assert st["clock"] == "lockstep"
     assert st["watchdog_hold_events"] >= 1 and st["lockstep_resends_suppressed"] >= 1
     assert link.sends_while_pending == 0  # nothing sent while the plant owed an answer
+
+
+async def test_app_stream_rate_is_the_mean_interval_of_a_jittery_sender(fakes) -> None:  # type: ignore[no-untyped-def]
+    """12, 12, 6 ms... (seen from the bundled SITL in real time): the median says 83 Hz, the
+    stream is 100 Hz; the controller's period must stay 10 ms. A gap is not part of the rate."""
+    FakeLink, FakeController = fakes.FakeLink, fakes.FakeController
+    link, ctl = FakeLink(lockstep=False, free_rate_hz=100.0), FakeController()
+    loop = ControlLoop(link, ctl, rate_hz=100.0, clock="telemetry")
+    pattern = [0.012, 0.012, 0.006]
+    for i in range(149):
+        loop._note_interval(pattern[i % 3])
+    loop._note_interval(0.5)  # one gap in the window
+    assert loop.stats()["telemetry_rate_hz"] == pytest.approx(100.0, rel=0.02)
+    assert not ctl.periods_set  # within tolerance of the configured 10 ms: no re-discretisation
