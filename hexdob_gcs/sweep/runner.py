@@ -242,13 +242,19 @@ def run_sweep(flights: Sequence[Flight], store: ResultStore, *, workers: int | N
         futures = client.map(run_flight, todo, key=[TASK_PREFIX + f.key for f in todo])
         try:
             for fut in as_completed(futures):
-                if fut.status != "finished":
+                # A future can come out "lost" for a moment when its worker dies (seen with the
+                # CPU saturated): the scheduler runs it again elsewhere, so wait for it; only
+                # an error (KilledWorker: every worker that tried it died) or a cancel loses it.
+                try:
+                    rec = fut.result()
+                except (KeyboardInterrupt, SystemExit):
+                    raise
+                except BaseException as exc:  # dask's cancel is a CancelledError (BaseException)
                     out.lost.append(str(fut.key).removeprefix(TASK_PREFIX))
-                    log.warning("flight %s lost: %s", fut.key, fut.exception())
+                    log.warning("flight %s lost: %r", fut.key, exc)
                     if bar:
                         bar.update(1, failed=1)
                     continue
-                rec = fut.result()
                 fut.release()
                 if rec.get("code") != code and not out.foreign_code:
                     # a worker with other code (or a source file edited since the sweep
