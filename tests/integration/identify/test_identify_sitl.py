@@ -47,8 +47,8 @@ async def test_heavy_airframe_lag_model_matches_the_plant(delay_s, tmp_path, cap
         assert abs(m["params"]["T_s"] / truth["T_s"] - 1) < 0.15, (m, truth)
         # the delay: the SITL's path delay plus its loop's apparent delay, as the plant's
         # step response shows it. The goal is 10 ms; the flight runs through MAVProxy
-        # in real time, so it differs run to run (seen: 3-8 ms, once 10.0 ms at 0.05 s on a
-        # clean CI-like run): the test holds 15 ms, the closing note reports the figures
+        # in real time, so it differs run to run (under 10 ms in two full runs, 10.0 ms at
+        # 0.05 s in a third): the test holds 15 ms, the closing note reports the figures
         assert abs(m["delay_s"] - truth["delay_s"]) < 0.015, (m, truth)
         # the same model from the MAVProxy-style log, within the intervals
         b = mp["axes"][ax]
