@@ -250,7 +250,6 @@ class _Guided:
         except TimeoutError:
             raise PeerRunError(f"ArduPilot: {what} not seen within {timeout_s:g} s") from None
 
-
     async def wait_disarmed_after_land(self, ap: Any, sim_s: float, wall_backstop_s: float = 600.0) -> None:
         """Wait for ArduPilot's own disarm after LAND, on its simulated clock.
 
@@ -611,5 +610,3 @@ def run(args: argparse.Namespace) -> int:
         print(f"hexdob-gcs bench --peer: {failed} run(s) failed (see 'error' in the JSON)", file=sys.stderr)
         return 1
     return 0
-
-

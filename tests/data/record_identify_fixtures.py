@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import json
 import shutil
 import struct
@@ -60,6 +59,7 @@ if str(REPO) not in sys.path:
 from hexdob_gcs.api import connect, run_mission  # noqa: E402
 from hexdob_gcs.mission import parse_mission  # noqa: E402
 from hexdob_gcs.tlog import debug_vect_name, iter_tlog, packet_length  # noqa: E402
+from sitl.peers.common import stop_process  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
@@ -209,14 +209,7 @@ async def record_mavproxy(out: Path, work: Path, controller: str, amplitude_deg:
                     clock = vehicle.loop.clock
                 await asyncio.sleep(1.0)
             finally:
-                if proc.returncode is None:
-                    with contextlib.suppress(ProcessLookupError):
-                        proc.terminate()
-                try:
-                    await asyncio.wait_for(proc.wait(), 10.0)
-                except TimeoutError:
-                    proc.kill()
-                    await proc.wait()
+                await stop_process(proc, 10.0)
     lo, hi = excite_window(app_tlog)
     trims = [trim_tlog(mp_tlog, out / "mavproxy_identify.tlog", lo - MARGIN_S, hi + MARGIN_S),
              trim_tlog(app_tlog, out / "app_identify.tlog", lo - MARGIN_S, hi + MARGIN_S)]

@@ -24,6 +24,7 @@ import pytest
 from hexdob_gcs.api import TakenOver, connect
 from hexdob_gcs.types import FlightMode
 from sitl.launcher import SitlProcess
+from sitl.peers.common import stop_process
 
 pytestmark = [pytest.mark.timeout(180)]
 
@@ -77,14 +78,7 @@ async def mavproxy(port: int, cwd: Path) -> AsyncIterator[MavProxy]:
         await mp.expect("Detected vehicle 1:1", 30.0)
         yield mp
     finally:
-        if proc.returncode is None:
-            with contextlib.suppress(ProcessLookupError):
-                proc.terminate()
-        try:
-            await asyncio.wait_for(proc.wait(), 10.0)
-        except TimeoutError:
-            proc.kill()
-            await proc.wait()
+        await stop_process(proc, 10.0)
 
 
 @pytest.mark.parametrize(("what", "command", "ack"), [
