@@ -9,7 +9,8 @@ Pipeline (IDENTIFY.md):
 
 1. :func:`resample` puts command and response on one uniform grid (the slower of the two
    rates, at most 100 Hz): the command by zero-order hold (setpoints are held between
-   sends), the response by linear interpolation. Gaps longer than ``max_gap_samples``
+   sends; the value over each grid interval is the one in force at its middle), the
+   response by linear interpolation. Gaps longer than ``max_gap_samples``
    sample periods of either stream split the data into segments instead of being
    bridged; non-monotonic time is an :class:`IdentifyError` naming the index.
 2. :func:`find_excitation` finds the manoeuvres (doublets, 3-2-1-1, steps, chirps): the
@@ -233,7 +234,12 @@ def resample(
                 continue
             n = int(math.floor((hi - lo) / dt + 1e-9)) + 1
             grid = lo + dt * np.arange(n)
-            k = np.searchsorted(tc, grid, side="right") - 1
+            # the command held over [t_k, t_k + dt) is the last one issued before the
+            # interval's middle: a change at c lands on the grid point nearest to c, so the
+            # sampling adds no delay on average (at t_k itself it would add dt/2), and
+            # stamps on the grid's own lattice (lockstep) cannot fall either side of it by
+            # rounding, whatever the grid's phase
+            k = np.searchsorted(tc, grid + 0.5 * dt, side="right") - 1
             u = uc[np.clip(k, 0, tc.size - 1)]
             y = np.interp(grid, tr, yr)
             segs.append(Segment(float(lo), dt, np.ascontiguousarray(u), np.ascontiguousarray(y)))
@@ -508,8 +514,12 @@ class Model:
         t = np.asarray(t_s, dtype=float)
         num, den = self.tf()
         tt = np.clip(t - self.delay_s, 0.0, None)
-        _, y = signal.step((num, den), T=np.unique(np.concatenate([[0.0], tt])))
-        grid = np.unique(np.concatenate([[0.0], tt]))
+        end = float(np.max(tt)) if tt.size else 0.0
+        if end <= 0.0:
+            return np.zeros_like(tt)
+        # on a uniform grid (lsim needs one), then interpolated at the times asked for
+        grid = np.linspace(0.0, end, max(2, min(200_001, tt.size * 4 + 1)))
+        _, y = signal.step((num, den), T=grid)
         return np.asarray(self.gain * np.interp(tt, grid, y), dtype=float)
 
     @property

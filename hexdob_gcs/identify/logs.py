@@ -11,7 +11,11 @@ not by the file name:
 
     - SET_ATTITUDE_TARGET sent by a ground system when the log holds this app's own
       controller records (``DEBUG_VECT "DHAT"``): the whole chain the DOB sees, from
-      the app's send to the response. Its ``time_boot_ms`` is the sender's own clock, so
+      the app's send to the response. When its ``time_boot_ms`` echoes the vehicle's
+      stamps (this app stamps each target with the vehicle time of the state it answers,
+      see :func:`_echoes_vehicle_time`), that is the target's time: the whole chain the DOB
+      sees, exact against a lockstep SITL whatever the host's timing. Otherwise it is the
+      sender's own clock, and
       each target is mapped to the vehicle clock through the log's 8-byte host time
       stamps (the same host clock for both directions): the vehicle time of the vehicle
       message received just before it plus the host time since, capped at the next
@@ -257,6 +261,56 @@ def _map_to_vehicle(send_idx: FloatArray, send_host: FloatArray, vidx: FloatArra
     return np.asarray(np.where(j >= vidx.size, t_lo + elapsed, t), dtype=float)
 
 
+#: Fraction of a sender's targets whose ``time_boot_ms`` must match a vehicle stamp already
+#: seen (within :data:`ECHO_TOL_S`) for the log to count as stamped on the vehicle clock.
+ECHO_FRACTION = 0.95
+ECHO_TOL_S = 1.5e-3
+#: An echoed stamp answers a state at most this old (s) behind the latest vehicle stamp
+#: logged before the send (the app answers the newest state it has).
+ECHO_MAX_AGE_S = 0.1
+
+
+def _echoes_vehicle_time(send_idx: FloatArray, stamp_s: FloatArray, records: list[tuple[float, Any]],
+                         vehicle: int) -> bool:
+    """True when the sender stamps its targets with the vehicle time of the state each
+    answers (this app does; the bundled SITL's lockstep echo needs it): nearly every stamp
+    equals, to the millisecond, a vehicle stamp of a message logged before it, and is
+    neither ahead of the vehicle's latest stamp nor older than :data:`ECHO_MAX_AGE_S`.
+
+    A sender on its own clock (MAVSDK, QGroundControl, a script) fails the test: a clock
+    more than :data:`ECHO_MAX_AGE_S` behind is too old, one ahead is ahead, and one running
+    at the vehicle's rate a little behind meets a vehicle stamp within the tolerance only
+    when its phase happens to match the vehicle's, for a fraction of its sends well below
+    :data:`ECHO_FRACTION` on a real vehicle's irregular stamps.
+    """
+    if send_idx.size < 2:
+        return False
+    idx, veh = [], []
+    for i, (_, m) in enumerate(records):
+        if m.get_srcSystem() != vehicle:
+            continue
+        t = getattr(m, "time_boot_ms", None)
+        if t is None:
+            tu = getattr(m, "time_usec", None)
+            t = tu * 1e-3 if isinstance(tu, int) and tu < 2**40 else None  # µs since boot, not Unix time
+        if isinstance(t, (int, float)):
+            idx.append(i)
+            veh.append(float(t) * 1e-3)
+    if not veh:
+        return False
+    vidx = np.asarray(idx, float)
+    vt = np.asarray(veh, float)
+    j = np.searchsorted(vidx, send_idx, side="left") - 1  # last vehicle message before each send
+    ok = j >= 0
+    latest = np.maximum.accumulate(vt)[np.clip(j, 0, None)]
+    ok &= (stamp_s <= latest + ECHO_TOL_S) & (stamp_s >= latest - ECHO_MAX_AGE_S)
+    sv = np.sort(vt)
+    k = np.clip(np.searchsorted(sv, stamp_s), 1, sv.size - 1) if sv.size > 1 else np.zeros(stamp_s.size, int)
+    near = np.minimum(np.abs(sv[k] - stamp_s), np.abs(sv[np.clip(k - 1, 0, None)] - stamp_s))
+    ok &= near <= ECHO_TOL_S
+    return bool(np.mean(ok) >= ECHO_FRACTION)
+
+
 def _lag_xcorr(t_a: FloatArray, a: FloatArray, t_b: FloatArray, b: FloatArray,
                max_lag_s: float = 0.5) -> float | None:
     """Delay of b behind a (s) from the cross-correlation of their increments on a 1 ms grid."""
@@ -303,7 +357,7 @@ def read_tlog(path: str | Path, system_id: int | None = None) -> AttitudeLog:
     quat_q: list[list[float]] = []
     echo_t: list[float] = []
     echo_q: list[list[float]] = []
-    sent: dict[int, list[tuple[int, float, list[float]]]] = defaultdict(list)
+    sent: dict[int, list[tuple[int, float, list[float], float]]] = defaultdict(list)
     app_systems: set[int] = set()
     for i, (h, m) in enumerate(records):
         kind = m.get_type()
@@ -321,7 +375,7 @@ def read_tlog(path: str | Path, system_id: int | None = None) -> AttitudeLog:
         else:
             if kind == "SET_ATTITUDE_TARGET" and m.target_system in (0, vehicle) \
                     and not (m.type_mask & ATTITUDE_IGNORE):
-                sent[src].append((i, h, list(m.q)))
+                sent[src].append((i, h, list(m.q), m.time_boot_ms * 1e-3))
             elif kind == "DEBUG_VECT":
                 name = m.name.decode("ascii", "replace") if isinstance(m.name, bytes) else str(m.name)
                 if name.rstrip("\x00") == "DHAT":
@@ -350,10 +404,19 @@ def read_tlog(path: str | Path, system_id: int | None = None) -> AttitudeLog:
         vidx, vhost, vtime = _mapper(records, vehicle)
         s_idx = np.asarray([r[0] for r in rows], float)
         s_host = np.asarray([r[1] for r in rows], float)
-        t_cmd = _map_to_vehicle(s_idx, s_host, vidx, vhost, vtime)
+        s_stamp = np.asarray([r[3] for r in rows], float)
         rc, pc = roll_pitch_from_quat(np.asarray([r[2] for r in rows]))
-        command = (f"SET_ATTITUDE_TARGET from system {sender}, mapped to the vehicle clock through "
-                   "the log's host time stamps")
+        if _echoes_vehicle_time(s_idx, s_stamp, records, vehicle):
+            t_cmd = s_stamp
+            command = (f"SET_ATTITUDE_TARGET from system {sender}, each at the vehicle time of the "
+                       "state it answers (its time_boot_ms echoes the vehicle's stamps)")
+            notes.append("the targets carry the vehicle time of the state they answer: the fitted "
+                         "delay is the whole chain the DOB sees (downlink, the app, uplink, the "
+                         "vehicle's loop), and does not depend on the host's timing")
+        else:
+            t_cmd = _map_to_vehicle(s_idx, s_host, vidx, vhost, vtime)
+            command = (f"SET_ATTITUDE_TARGET from system {sender}, mapped to the vehicle clock through "
+                       "the log's host time stamps")
         if echo_t:
             te = np.asarray(echo_t)
             re_, _ = roll_pitch_from_quat(np.asarray(echo_q))

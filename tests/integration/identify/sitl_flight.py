@@ -127,8 +127,10 @@ def fly(client_url: str, out_dir: Path, *, name: str = "flight", hover_norm: flo
     last_t = [-1]
 
     def step(roll: float, pitch: float, thrust: float) -> None:
-        send(conn.mav.set_attitude_target_encode(int(time.monotonic() * 1000) & 0xFFFFFFFF, 1, 1, 7,
-                                                 quat(roll, pitch), 0.0, 0.0, 0.0, thrust))
+        # stamped as the app stamps its targets: the vehicle time of the state it answers
+        answers = max((state[k].time_boot_ms for k in ("LOCAL_POSITION_NED", "ATTITUDE") if k in state),
+                      default=0)
+        send(conn.mav.set_attitude_target_encode(answers, 1, 1, 7, quat(roll, pitch), 0.0, 0.0, 0.0, thrust))
         # the lockstep reply ends with DEBUG_VECT WIND_TRUE stamped with the new time
         while True:
             m = recv(("LOCAL_POSITION_NED", "ATTITUDE", "DEBUG_VECT"))
@@ -231,6 +233,46 @@ def plant_step_truth(cfg: Any, amp_deg: float = 4.0) -> dict[str, float]:
     y63 = tt[sel][np.argmax(rr[sel] >= 0.632 * rr[sel][-1])]
     return {"gain": float(popt[0]), "T_s": float(popt[1]), "delay_s": float(popt[2]),
             "t63_s": float(y63), "overshoot": float(rr[sel].max() / rr[sel][-1] - 1.0)}
+
+
+def plant_step_truth_model(cfg: Any, template: Any, amp_deg: float = 4.0) -> Any:
+    """The ``template`` model (a :class:`~hexdob_gcs.control.identify.Model`: its kind and,
+    for eq. 2.18, its gains) with its shape, delay and gain least-squares fitted to the
+    plant's own noiseless roll step response: the truth in that model's form, with the
+    motors, the discrete attitude loop and the path delay the plant really has."""
+    from scipy.optimize import curve_fit
+
+    from hexdob_gcs.control.identify import Model
+    from hexdob_gcs.frames import euler_from_quat
+    from sitl import wind
+    from sitl.plant import Plant
+
+    p = Plant(cfg, wind.calm(), np.random.default_rng(0))
+    p.set_armed(True)
+    p.reset_state((0.0, 0.0, -20.0))
+    th = p.hover_thrust_norm
+    a = math.radians(amp_deg)
+    t, r = [], []
+    for k in range(3000):
+        if k == 100:
+            p.set_attitude_target(tuple(quat(a, 0.0)), th / math.cos(a))
+        p.step(1)
+        t.append(p.truth.t_s)
+        r.append(euler_from_quat(p.truth.q_wxyz)[0])
+    tt = np.asarray(t) - t[99]
+    sel = tt >= 0
+    x, y = tt[sel], np.asarray(r)[sel] / a
+    names = sorted(template.params)
+
+    def model(v: dict[str, float], delay: float, gain: float) -> Any:
+        return Model(template.kind, v, delay, gain, template.pid)
+
+    def f(xx: np.ndarray, *theta: float) -> np.ndarray:
+        return model(dict(zip(names, theta[:-2], strict=True)), theta[-2], theta[-1]).step_response(xx)
+
+    p0 = [template.params[n] for n in names] + [template.delay_s, template.gain]
+    popt, _ = curve_fit(f, x, y, p0=p0)
+    return model(dict(zip(names, map(float, popt[:-2]), strict=True)), float(popt[-2]), float(popt[-1]))
 
 
 async def fly_sitl(delay_s: float, out_dir: Path, *, heavy: bool = False, seed: int = 0,

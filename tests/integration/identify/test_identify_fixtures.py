@@ -89,14 +89,6 @@ def test_px4_ulog_and_the_apps_tlog_of_the_flight_agree_within_their_intervals()
     assert _disagreements(ulg, tlog) == []
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "identify's resampling grid runs at the telemetry rate (100 Hz here) and samples the "
-    "command zero-order-hold at a grid phase set by the data's first sample and the median "
-    "command period: against this lockstep flight (command and attitude on one 10 ms lattice) "
-    "that shifts the fitted delay by up to a period, differently in the two logs (roll "
-    "0.0674 [0.0649, 0.0701] s app vs 0.0609 [0.0578, 0.0639] s MAVProxy at 200 draws); "
-    "with a 500 Hz grid (identify_axis(rate_hz=500)) they are 0.0676 and 0.0662 s. A fix "
-    "belongs in hexdob_gcs/control/identify.py (resample)"))
 def test_mavproxy_tlog_and_the_apps_tlog_of_the_flight_agree_within_their_intervals() -> None:
     mp, app = (_identify(n) for n in PAIRS["mavproxy"])
     # MAVProxy's log holds the app's targets as MAVProxy received them, and not the app's

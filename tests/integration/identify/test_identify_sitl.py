@@ -14,12 +14,13 @@ import json
 
 import numpy as np
 import pytest
-from sitl_flight import fly_sitl
+from sitl_flight import fly_sitl, plant_step_truth_model
 
 from hexdob_gcs.cli import main
 from hexdob_gcs.config import load_controller_config
 from hexdob_gcs.control.identify import Model
 from hexdob_gcs.control.robust import analysis_grid, model_delta, nominal_of, tau_for_delta
+from hexdob_gcs.identify.cli import model_from_dict
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -46,10 +47,10 @@ async def test_heavy_airframe_lag_model_matches_the_plant(delay_s, tmp_path, cap
         # the lag's time constant: within 15 % of the plant's step response
         assert abs(m["params"]["T_s"] / truth["T_s"] - 1) < 0.15, (m, truth)
         # the delay: the SITL's path delay plus its loop's apparent delay, as the plant's
-        # step response shows it. The issue's goal is 10 ms; the flight runs through MAVProxy
-        # in real time, so it differs run to run (under 10 ms in two full runs, 10.0 ms at
-        # 0.05 s in a third): the test holds 15 ms, the closing note reports the figures
-        assert abs(m["delay_s"] - truth["delay_s"]) < 0.015, (m, truth)
+        # step response shows it, within the issue's 10 ms. The flight is lockstep and its
+        # targets carry the vehicle time of the state they answer (as the app's do), so
+        # the reader takes that time and the host's timing does not enter the fit
+        assert abs(m["delay_s"] - truth["delay_s"]) < 0.010, (m, truth)
         # the same model from the MAVProxy-style log, within the intervals
         b = mp["axes"][ax]
         for k, v in (("delay_s", b["model"]["delay_s"]), ("T_s", b["model"]["params"]["T_s"])):
@@ -76,13 +77,20 @@ async def test_heavy_airframe_lag_model_matches_the_plant(delay_s, tmp_path, cap
 
 @pytest.mark.timeout(300)
 async def test_thesis_airframe_eq_2_18_model_finds_the_delay(tmp_path, capsys) -> None:
-    flight, _, _ = await fly_sitl(0.10, tmp_path, heavy=False, seed=2)
+    flight, _, cfg = await fly_sitl(0.10, tmp_path, heavy=False, seed=2)
     res = _identify(capsys, str(flight.tlog), "--vehicle-config", "configs/vehicle.toml")
-    from hexdob_gcs.control.stability import tau_recommended_delay
-
+    w = analysis_grid(0.01)
     for ax in ("roll", "pitch"):
         a = res["axes"][ax]
         assert a["selection"]["chosen"] == "pid", a["selection"]["reason"]
-        assert abs(a["model"]["delay_s"] - 0.10) < 0.010
-        assert abs(a["tau"]["thesis"]["tau_recommended_s"] / tau_recommended_delay(0.10) - 1) < 0.15
-
+        fit = model_from_dict(a["model"])
+        # the truth in eq. 2.18's form: the plant's own step response (its motors and
+        # discrete loop add a few ms to the 0.10 s path delay)
+        true = plant_step_truth_model(cfg, fit)
+        assert abs(true.delay_s - 0.10) < 0.015, true
+        assert abs(fit.delay_s - true.delay_s) < 0.010, (fit, true)
+        # tau from the fit's confidence region vs from the true plant, thesis form: 15 %
+        t_true = tau_for_delta(w, np.abs(model_delta(w, true, nominal_of(fit), 0.0)), form="thesis",
+                               model_delay_s=0.0, min_tau_s=0.02).tau_recommended_s
+        t_fit = a["tau"]["thesis"]["tau_recommended_s"]
+        assert abs(t_fit / t_true - 1) < 0.15, (t_fit, t_true, fit, true)

@@ -24,13 +24,16 @@ def quat(roll: float, pitch: float) -> list[float]:
 
 def write_tlog(path: Path, f: Flight, *, axis: str = "roll", speedup: float = 13.0,
                host0_s: float = 1.7e9, app_system: int = 245, diagnostics: bool = True,
-               echo_delay_s: float | None = None, heartbeat: bool = True) -> Path:
+               echo_delay_s: float | None = None, heartbeat: bool = True, stamp: str = "own") -> Path:
     """The flight as this app would log it against a lockstep SITL.
 
     Host time runs ``speedup`` times slower than the vehicle's; each target is sent 0.3 ms
-    of host time after the vehicle's state of that period, and stamped (time_boot_ms) with
-    an unrelated app clock, as the app does. ``echo_delay_s``: also log the vehicle's
-    ATTITUDE_TARGET echo that much later (vehicle time).
+    of host time after the vehicle's state of that period. Its time_boot_ms (``stamp``):
+    ``"own"`` an unrelated sender clock (MAVSDK, a script); ``"echo"`` the vehicle time of
+    the state it answers, as this app stamps; ``"lagging"`` a sender clock at the vehicle's
+    rate 0.3 s behind it (one started just after the vehicle); ``"near"`` one 23.7 ms
+    behind. ``echo_delay_s``: also log
+    the vehicle's ATTITUDE_TARGET echo that much later (vehicle time).
     """
     veh = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
     app = mavlink2.MAVLink(None, srcSystem=app_system, srcComponent=190)
@@ -55,7 +58,10 @@ def write_tlog(path: Path, f: Flight, *, axis: str = "roll", speedup: float = 13
         while k_cmd < cmd_t.size and cmd_t[k_cmd] <= t + 1e-9:
             c = f.cmd_rad[k_cmd]
             q = quat(c, 0.0) if axis == "roll" else quat(0.0, c)
-            msg = app.set_attitude_target_encode(123456 + k_cmd * 7, 1, 1, 7, q, 0, 0, 0, 0.5)
+            t_ms = {"own": 123456 + k_cmd * 7, "echo": int(round(t * 1000)),
+                    "lagging": int(round((cmd_t[k_cmd] - 0.3) * 1000)) & 0xFFFFFFFF,
+                    "near": int(round((cmd_t[k_cmd] - 0.0237) * 1000)) & 0xFFFFFFFF}[stamp]
+            msg = app.set_attitude_target_encode(t_ms, 1, 1, 7, q, 0, 0, 0, 0.5)
             w.write_packet(msg.pack(app), h + 0.0003)
             if diagnostics:
                 w.write_diagnostics(t, ControlDiagnostics((0.0, 0.0), (0.0, 0.0), (0.0, 0.0), 0.0, 0.5,

@@ -41,6 +41,22 @@ def test_own_tlog_maps_sent_targets_to_the_vehicle_clock(tlog, flight) -> None:
     assert lg.send_to_setpoint_s == pytest.approx(0.02, abs=0.002)
 
 
+def test_targets_stamped_with_the_state_they_answer_are_taken_at_that_time(tmp_path, flight) -> None:
+    # the app stamps each target with the vehicle time of the state it answers: the reader
+    # takes that stamp (exact, whatever the host's timing) instead of mapping host time
+    lg = read_log(write_tlog(tmp_path / "echo.tlog", flight, stamp="echo", speedup=0.5))
+    assert "each at the vehicle time of the state it answers" in lg.command_source
+    att_ms = np.round(flight.t_att_s * 1000)
+    assert np.all(np.isin(np.round(lg.t_cmd_s * 1000), att_ms))
+    err = lg.t_cmd_s - flight.t_cmd_s[: lg.t_cmd_s.size]
+    assert np.max(np.abs(err)) < 1.5e-3
+    # a sender clock at the vehicle's rate, 0.3 s or 23.7 ms behind it, is no echo
+    for stamp in ("lagging", "near", "own"):
+        lg = read_log(write_tlog(tmp_path / f"{stamp}.tlog", flight, stamp=stamp))
+        assert "mapped to the vehicle clock" in lg.command_source, stamp
+        assert np.max(np.abs(lg.t_cmd_s - flight.t_cmd_s[: lg.t_cmd_s.size])) < 1.5e-3
+
+
 def test_third_party_tlog_prefers_the_vehicle_echo(tmp_path, flight) -> None:
     p = write_tlog(tmp_path / "gcs.tlog", flight, diagnostics=False, echo_delay_s=0.0, app_system=255)
     lg = read_log(p)
