@@ -33,7 +33,7 @@ key, and mission steps ``type = "identify"`` (``fit``/``apply``). One run
                        the new Q's corner 1/(2πτ): the band the fit and τ rest on
    tau bound           the new τ ≥ the small-gain bound for the delay left unmodelled,
                        and ≥ the full-loop bound (outer position loop closed)
-   robust margin       ‖Δ·Q‖∞ ≤ margin (0.5) at the new τ over the whole confidence
+   robust margin       ‖Δ·Q‖∞ ≤ margin (hinf_margin, 0.5) at the new τ over the whole confidence
                        region of both axes, Δ = P_fit / (Λn·e^(−s·Tm)) − 1
    full loop           ‖Δ·T‖∞ < 1 over that region, T = (Q e^(−s·Tm) + P·O)/(1 + P·O)
                        with the position loop O (the test ‖Δ·Q‖∞ alone ignores it)
@@ -413,10 +413,12 @@ def _pieces(rec: dict[str, Any], detrend_hz: float) -> list[dict[str, np.ndarray
 
 def fit_recording(rec: dict[str, Any], *, axes: Sequence[str], loop_rate_hz: float, margin: float,
                   a0: float, a1: float, pid: dict[str, float] | None = None, seed: int = 0,
-                  n_draws: int = 200, level: float = 0.95, detrend_hz: float = 0.0) -> dict[str, Any]:
+                  n_draws: int = 200, level: float = 0.95, detrend_hz: float = 0.0,
+                  delay_variation: float | None = None) -> dict[str, Any]:
     """``identify_logs``' result for a recording instead of log files (the same pipeline).
 
     ``detrend_hz`` > 0 high-passes command and response alike first (:func:`_pieces`).
+    ``delay_variation``: :func:`hexdob_gcs.identify.cli.recommend`'s (default its own).
     Raises :class:`~hexdob_gcs.control.identify.IdentifyError` when no axis gives a model.
     """
     from hexdob_gcs.control.identify import (
@@ -473,7 +475,8 @@ def fit_recording(rec: dict[str, Any], *, axes: Sequence[str], loop_rate_hz: flo
         why = "; ".join(f"{ax}: {v['reason']}" for ax, v in out_axes.items())
         first = next(iter(out_axes.values()))
         raise IdentifyError(first.get("problem", "fit"), why)
-    res["recommendation"] = recommend(res, loop_rate_hz=loop_rate_hz, margin=margin, a0=a0, a1=a1)
+    res["recommendation"] = recommend(res, loop_rate_hz=loop_rate_hz, margin=margin, a0=a0, a1=a1,
+                                      **({} if delay_variation is None else {"delay_variation": delay_variation}))
     res["run_time_s"] = time.perf_counter() - t0
     return res
 
@@ -518,19 +521,26 @@ def assess(res: dict[str, Any], snap: dict[str, Any], axes: Sequence[str],
     md_new = float(c["model_delay_s"])
     an_new = float(c["delay_s"])
     a0, a1, outer, dt = snap["a0"], snap["a1"], snap["outer"], snap["dt_s"]
+    new_nom = nominal_from(proposal)
+    fl = tau_min_full_loop(an_new, new_nom.tf, outer_loop_tf(*outer), a0, a1, model_delay_s=md_new)
+    if math.isfinite(fl) and tau_new < fl:
+        # the recommendation knows no position loop: with it closed, the bound is higher
+        # (a slow loop, a long delay): propose the bound itself, the margin is checked below
+        tau_new = math.ceil(fl * 1000 - 1e-9) / 1000
+        c["q_tau_s"] = tau_new
+        rec.setdefault("notes", []).append(
+            f"q_tau_s raised to the full-loop bound {tau_new:.3f} s (outer position loop closed)")
     f_hi = min(th.coherence_f_hi_hz, 1.0 / (2.0 * math.pi * tau_new))
     coh = {ax: _coherence(a, th.coherence_f_lo_hz, f_hi) for ax, a in fitted.items()}
     check("coherence", all(math.isfinite(v) and v >= th.coherence_min for v in coh.values()),
           ", ".join(f"{ax} mean gamma^2 {_num(v, '{:.2f}')}" for ax, v in coh.items())
           + f" over {th.coherence_f_lo_hz:g}-{f_hi:.2f} Hz (bound {th.coherence_min:g})")
-    new_nom = nominal_from(proposal)
     w = analysis_grid(dt)
     plants = [p for a in fitted.values() for p in _plants(a)]
     cur_fr = TransferFunction.of(snap["num"], snap["den"]).freqresp(w)
     hq_b, ht_b = _norms(w, plants, cur_fr, snap["model_delay_s"], snap["q_tau_s"], a0, a1, outer)
     hq_a, ht_a = _norms(w, plants, new_nom.tf.freqresp(w), md_new, tau_new, a0, a1, outer)
     bound = max(tau_min_delay(an_new, a0, a1), 2.0 * dt)
-    fl = tau_min_full_loop(an_new, new_nom.tf, outer_loop_tf(*outer), a0, a1, model_delay_s=md_new)
     check("tau bound", tau_new >= bound and tau_new >= fl,
           f"tau {tau_new:.3f} s vs small-gain bound {bound:.4f} s and full-loop bound {fl:.4f} s "
           f"(delay left unmodelled {an_new * 1e3:.1f} ms)")
@@ -563,7 +573,8 @@ def fit_and_assess(payload: dict[str, Any]) -> dict[str, Any]:
         res = fit_recording(payload["recording"], axes=axes, loop_rate_hz=1.0 / snap["dt_s"],
                             margin=snap["margin"], a0=snap["a0"], a1=snap["a1"], pid=o.get("pid"),
                             seed=int(o.get("seed", 0)), n_draws=int(o.get("n_draws", 200)),
-                            level=float(o.get("level", 0.95)), detrend_hz=float(o.get("detrend_hz", 0.0)))
+                            level=float(o.get("level", 0.95)), detrend_hz=float(o.get("detrend_hz", 0.0)),
+                            delay_variation=o.get("delay_variation"))
     except IdentifyError as exc:
         return _clean({"error": {"problem": exc.problem, "reason": str(exc)}, "fit_s": time.perf_counter() - t0})
     except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:  # e.g. no tau meets the margin
@@ -668,7 +679,9 @@ async def identify_in_flight(vehicle: Any, spec: ExciteSpec | None = None, *, fi
     spec = spec if spec is not None else ExciteSpec()
     loop = vehicle.loop
     ctrl = loop.controller
-    snap = controller_snapshot(ctrl, DEFAULT_MARGIN if margin is None else margin) \
+    if margin is None:  # the controller config's hinf_margin
+        margin = float(getattr(ctrl, "margin", DEFAULT_MARGIN))
+    snap = controller_snapshot(ctrl, margin) \
         if hasattr(ctrl, "new_observer") else None
     rec = Recording()
     remove = loop.add_sample_listener(rec)
@@ -709,11 +722,14 @@ async def _fit_and_switch(vehicle: Any, result: AutoIdResult, rec: Recording, sp
     pid = None
     if snap["kind"] == "pid" and {"inertia_kg_m2", "p_gain", "i_gain", "d_gain"} <= set(snap["params"]):
         pid = {k: snap["params"][k] for k in ("inertia_kg_m2", "p_gain", "i_gain", "d_gain")}
+    lockstep = getattr(vehicle.loop, "clock", None) == "lockstep"
+    # in lockstep each target carries the vehicle time of the state it answers and the
+    # plant waits for it: the chain's delay cannot vary, so τ needs no allowance for it
     payload = {"recording": rec.arrays(), "axes": axes, "controller": snap,
                "options": {"seed": seed, "n_draws": n_draws, "level": level, "pid": pid,
-                           "detrend_hz": detrend_hz_for(spec) if detrend else 0.0},
+                           "detrend_hz": detrend_hz_for(spec) if detrend else 0.0,
+                           "delay_variation": 0.0 if lockstep else None},
                "thresholds": dataclasses.asdict(thresholds)}
-    lockstep = getattr(vehicle.loop, "clock", None) == "lockstep"
     if executor == "auto":
         executor = "thread" if lockstep else "process"
     event(f"identify: fitting {len(rec.t_s)} periods in a worker {executor}; holding meanwhile", 6)

@@ -91,6 +91,7 @@ def dob_spec_from_config(vehicle: VehicleConfig, ctrl: ControllerConfig, q_tau_s
         analysis_delay_s=ctrl.analysis_delay_s,
         method=ctrl.discretization,
         blend_s=ctrl.dob_blend_s,
+        margin=ctrl.hinf_margin,
     )
 
 

@@ -102,6 +102,9 @@ class DobSpec:
         Discretisation of the observer's filters.
     blend_s : float
         Ramp time (s) of the DOB correction on enable/disable (0: switch at once).
+    margin : float
+        The ‖Δ·Q‖∞ bound that τ recommendations for this observer keep, in (0, 1)
+        (an in-flight identification proposes τ for it).
     """
 
     nominal: NominalModel
@@ -110,6 +113,7 @@ class DobSpec:
     analysis_delay_s: float = 0.1
     method: str = "tustin"
     blend_s: float = 0.5
+    margin: float = 0.5
 
     def __post_init__(self) -> None:
         if not isinstance(self.nominal, NominalModel):
@@ -119,6 +123,8 @@ class DobSpec:
         check_model_delay(self.model_delay_s)
         _finite("analysis_delay_s", self.analysis_delay_s, 0.0)
         _finite("blend_s", self.blend_s, 0.0)
+        if not (math.isfinite(self.margin) and 0.0 < self.margin < 1.0):
+            raise ValueError(f"margin must be in (0, 1), got {self.margin!r}")
         if self.method not in METHODS:
             raise ValueError(f"method {self.method!r} is not one of {', '.join(METHODS)}")
 
@@ -209,6 +215,7 @@ class Controller:
         self._q_a1 = dob.q.a1
         self._blend_s = dob.blend_s
         self._analysis_delay_s = float(dob.analysis_delay_s)
+        self._margin = float(dob.margin)
         self._tilt_max_rad = math.radians(limits.tilt_max_deg)
         self._tau_min_s = tau_min_delay(self._analysis_delay_s, dob.q.a0, dob.q.a1)
         self._cascade = PositionCascade(gains, xy_integrator=xy_integrator)
@@ -248,6 +255,11 @@ class Controller:
     def model_delay_s(self) -> float:
         """Pure delay (s) the observer models in its command path."""
         return self._dob.model_delay_s
+
+    @property
+    def margin(self) -> float:
+        """The ‖Δ·Q‖∞ bound τ recommendations keep (:attr:`DobSpec.margin`)."""
+        return self._margin
 
     @property
     def analysis_delay_s(self) -> float:

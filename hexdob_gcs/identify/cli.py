@@ -61,6 +61,18 @@ MODEL_CHOICES = ("auto", "lag", "second-order", "pid")
 FRF_TABLE_HZ = (0.2, 0.5, 1.0, 2.0, 3.0, 5.0)
 
 
+#: The fraction of the fitted delay that τ is budgeted for on top of the fit's own
+#: uncertainty (see :func:`recommend`): the delay of a real vehicle's chain varies in
+#: flight (ArduPilot's SITL at speed-up 2: 28 to 43 ms between flights, axes and winds;
+#: PX4's SIH 20 to 47 ms run to run), and the τ that keeps the margin for one flight's
+#: interval alone sits at the edge of stability. Calibrated on ArduPilot's SITL (second
+#: order + 38 ms, 30 s holds, m): τ 0.020 s diverged in sine-5-3; 0.047 s (an allowance
+#: of 1.0) held sine 0.08 and the gust 0.22 max but 0.52 and 0.66 in Dryden turbulence
+#: (ArduPilot's own 0.04); 0.060 s held Dryden 0.032 and 0.076 s 0.029; 0.065 s (1.5)
+#: sine 0.11, gust 0.36 max.
+DEFAULT_DELAY_VARIATION = 1.5
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``hexdob-gcs identify``."""
     p.add_argument("logs", nargs="+", metavar="LOG", help=".tlog, .ulg or dataflash .bin (several are pooled)")
@@ -76,6 +88,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="write a [controller] TOML snippet for --controller-config")
     p.add_argument("--margin", type=float, default=DEFAULT_MARGIN,
                    help=f"recommend the smallest tau with ||dQ||inf <= margin (default {DEFAULT_MARGIN})")
+    p.add_argument("--delay-variation", type=float, default=DEFAULT_DELAY_VARIATION, metavar="F",
+                   help="budget tau for the delay varying in flight by F x the fitted delay "
+                        f"(default {DEFAULT_DELAY_VARIATION:g}; 0 for a lockstep SITL log, whose chain cannot vary)")
     p.add_argument("--loop-rate", type=float, default=100.0, metavar="HZ",
                    help="control loop rate the model is for (default 100): tau >= 2 periods")
     p.add_argument("--system-id", type=int, default=None, metavar="N",
@@ -230,7 +245,8 @@ def identify_logs(paths: Sequence[str], *, axis: str = "both", model: str = "aut
                   margin: float = DEFAULT_MARGIN, loop_rate_hz: float = 100.0,
                   system_id: int | None = None, seed: int = 0, n_draws: int = 200,
                   level: float = 0.95, vehicle_config: str | None = None,
-                  q_a0: float = 1.0, q_a1: float = 2.0) -> dict[str, Any]:
+                  q_a0: float = 1.0, q_a1: float = 2.0,
+                  delay_variation: float = DEFAULT_DELAY_VARIATION) -> dict[str, Any]:
     """Read the logs and identify each axis; the ``--json`` object.
 
     Raises :class:`LogError` for an unreadable log, :class:`IdentifyError` when no axis
@@ -278,7 +294,8 @@ def identify_logs(paths: Sequence[str], *, axis: str = "both", model: str = "aut
         why = "; ".join(f"{ax}: {v['reason']}" for ax, v in out_axes.items())
         first = next(iter(out_axes.values()))
         raise IdentifyError(first.get("problem", "fit"), why)
-    res["recommendation"] = recommend(res, loop_rate_hz=loop_rate_hz, margin=margin, a0=q_a0, a1=q_a1)
+    res["recommendation"] = recommend(res, loop_rate_hz=loop_rate_hz, margin=margin, a0=q_a0, a1=q_a1,
+                                      delay_variation=delay_variation)
     res["run_time_s"] = time.perf_counter() - t0
     return res
 
@@ -308,8 +325,10 @@ def _frf(ax: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, tuple[float, float
             coh)
 
 
+
+
 def recommend(res: dict[str, Any], *, loop_rate_hz: float, margin: float, a0: float = 1.0,
-              a1: float = 2.0) -> dict[str, Any]:
+              a1: float = 2.0, delay_variation: float = DEFAULT_DELAY_VARIATION) -> dict[str, Any]:
     """One nominal model, delay and τ for the controller (it uses one Λn on both axes).
 
     Each fitted axis's point model is tried as the nominal against every fitted axis's
@@ -319,7 +338,16 @@ def recommend(res: dict[str, Any], *, loop_rate_hz: float, margin: float, a0: fl
     modelled delay to any axis's delay interval plus one control period; ``q_tau_s`` is the
     worst-case recommendation, raised if needed so that the config's pure-delay analysis
     at ``delay_s`` also meets the margin.
+
+    ``delay_variation`` (a fraction, default :data:`DEFAULT_DELAY_VARIATION`) adds that
+    share of the nominal's delay to ``delay_s``: the delay of a real vehicle's chain (its
+    link, the machine's load, the flight condition) varies in flight by more than one
+    flight's bootstrap can show, and the fit's own interval then gives a τ at the edge of
+    stability. 0 for a chain that cannot vary (the bundled SITL in lockstep, where each
+    target carries the vehicle time of the state it answers).
     """
+    if not (math.isfinite(delay_variation) and 0.0 <= delay_variation <= 10.0):
+        raise ValueError(f"delay_variation must be a fraction in [0, 10], got {delay_variation!r}")
     dt = 1.0 / loop_rate_hz
     fitted = {k: v for k, v in res["axes"].items() if v.get("status") == "ok"}
     best: dict[str, Any] | None = None
@@ -355,7 +383,8 @@ def recommend(res: dict[str, Any], *, loop_rate_hz: float, margin: float, a0: fl
             best = cand
     assert best is not None
     nom = model_from_dict(best["nominal"])
-    delay_s = round(best["delay_uncertainty_s"] + dt, 4)
+    allowance = delay_variation * max(nom.delay_s, 0.0)
+    delay_s = round(best["delay_uncertainty_s"] + dt + allowance, 4)
     q_tau = max(best["tau_delayed_s"], tau_recommended_delay(delay_s, a0, a1, margin), 2.0 * dt)
     q_tau = math.ceil(q_tau * 1000 - 1e-9) / 1000
     ctrl: dict[str, Any] = {"nominal_model": nom.kind}
@@ -373,13 +402,14 @@ def recommend(res: dict[str, Any], *, loop_rate_hz: float, margin: float, a0: fl
     ctrl["model_delay_s"] = round(nom.delay_s, 4)
     ctrl["delay_s"] = delay_s
     ctrl["q_tau_s"] = q_tau
-    thesis_delay = round(nom.delay_s + best["delay_uncertainty_s"] + dt, 4)
+    thesis_delay = round(nom.delay_s + best["delay_uncertainty_s"] + dt + allowance, 4)
     return {"axis": best["axis"], "nominal": best["nominal"], "controller": ctrl,
             "tau_delayed_s": best["tau_delayed_s"], "tau_thesis_s": best["tau_thesis_s"],
             "thesis_form": {"model_delay_s": 0.0, "delay_s": thesis_delay,
                             "q_tau_s": max(math.ceil(best["tau_thesis_s"] * 1000 - 1e-9) / 1000,
                                            tau_recommended_delay(thesis_delay, a0, a1, margin))},
             "per_axis": best["per_axis"], "delay_uncertainty_s": best["delay_uncertainty_s"],
+            "delay_variation": delay_variation, "delay_allowance_s": allowance,
             "config_tau_min_s": tau_min_delay(delay_s, a0, a1), "notes": notes}
 
 
@@ -430,7 +460,8 @@ def snippet_text(res: dict[str, Any]) -> str:
     lines += [
         f"# Nominal model from the {rec['axis']} axis; tau keeps ||Delta*Q||inf <= {res['margin']:g} "
         "over every axis's confidence region and measured FRF.",
-        "# delay_s = the delay the DOB does not model (interval half-width + one control period).",
+        f"# delay_s = the delay the DOB does not model: interval half-width + one control period + "
+        f"{rec.get('delay_variation', 0.0):g} x the fitted delay (its variation in flight, --delay-variation).",
         f"# Thesis form instead (DOB models no delay): model_delay_s = 0.0, delay_s = "
         f"{rec['thesis_form']['delay_s']}, q_tau_s = {rec['thesis_form']['q_tau_s']}.",
         *[f"# note: {n}" for n in rec["notes"]],
@@ -438,6 +469,8 @@ def snippet_text(res: dict[str, Any]) -> str:
         "[controller]",
     ]
     lines += [f"{k} = {_toml_value(v)}" for k, v in ctrl.items()]
+    # the margin q_tau_s was chosen for: later recommendations from this config keep it
+    lines.append(f"hinf_margin = {_toml_value(float(res['margin']))}")
     lines += ["", "# The fit and its confidence region, for `hexdob-gcs analyze --model` (the controller "
               "ignores this table).", "[identify]", f"schema = {_toml_value(SCHEMA)}",
               f"margin = {_toml_value(float(res['margin']))}",
@@ -629,6 +662,9 @@ def run(args: argparse.Namespace) -> int:
         return fail(f"--margin must be in (0, 1), got {args.margin!r}")
     if not (math.isfinite(args.loop_rate) and args.loop_rate > 0):
         return fail(f"--loop-rate must be a positive number of Hz, got {args.loop_rate!r}")
+    if not (math.isfinite(args.delay_variation) and 0.0 <= args.delay_variation <= 10.0):
+        return fail(f"--delay-variation must be a fraction in [0, 10] (1: the delay may double), "
+                    f"got {args.delay_variation!r}")
     if args.draws < 20:
         return fail(f"--draws must be at least 20 for percentile intervals, got {args.draws}")
     if not (0.5 <= args.level < 1.0):
@@ -636,7 +672,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         res = identify_logs(args.logs, axis=args.axis, model=args.model, margin=args.margin,
                             loop_rate_hz=args.loop_rate, system_id=args.system_id, seed=args.seed,
-                            n_draws=args.draws, level=args.level, vehicle_config=args.vehicle_config)
+                            n_draws=args.draws, level=args.level, vehicle_config=args.vehicle_config,
+                            delay_variation=args.delay_variation)
     except LogError as exc:
         return fail(str(exc))
     except IdentifyError as exc:

@@ -49,6 +49,15 @@ def _payload(rec, *, spec: ExciteSpec, n_draws: int = 20) -> dict:
                         "detrend_hz": autoid.detrend_hz_for(spec)}}
 
 
+def test_the_controller_configs_hinf_margin_reaches_the_controller() -> None:
+    # identify_in_flight proposes tau for ctrl.margin (the config's hinf_margin)
+    import dataclasses
+
+    cfg = dataclasses.replace(load_controller_config(None), hinf_margin=0.7)
+    assert make_controller("dob", load_vehicle_config(None), cfg, DT).margin == 0.7
+    assert make_controller("dob", load_vehicle_config(None), load_controller_config(None), DT).margin == 0.5
+
+
 SPEC = ExciteSpec(repetitions=4, settle_s=2.5)
 
 

@@ -309,6 +309,13 @@ def test_getters_and_new_observer() -> None:
     obs = ctl.new_observer()
     assert (obs.nominal, obs.tau_s, obs.model_delay_s, obs.dt_s) == (ctl.nominal, 0.05, 0.08, 0.01)
     assert np.all(obs.d_hat == 0.0)
+    # the margin tau recommendations keep (an in-flight fit proposes tau for it)
+    assert ctl.margin == 0.5
+    assert _controller(first_order_lag(0.2), 0.05, model_delay_s=0.08, analysis_delay_s=0.02).margin == 0.5
+    for bad in (0.0, 1.0, float("nan")):
+        with pytest.raises(ValueError, match="margin must be in"):
+            DobSpec(first_order_lag(0.2), QFilterSpec(0.05), margin=bad)
+    assert DobSpec(first_order_lag(0.2), QFilterSpec(0.05), margin=0.7).margin == 0.7
 
 
 def test_axis_sim_uses_the_controllers_own_model_by_default() -> None:

@@ -97,6 +97,34 @@ def test_identify_cli_json_write_and_analyze(tlog, tmp_path, capsys) -> None:
     assert "worst-case ||Delta*Q||inf" in capsys.readouterr().out
 
 
+def test_tau_budgets_the_delay_varying_in_flight(tlog, tmp_path, capsys) -> None:
+    from hexdob_gcs.control.stability import tau_recommended_delay
+    from hexdob_gcs.identify.cli import DEFAULT_DELAY_VARIATION
+
+    recs = {}
+    for f in (0.0, DEFAULT_DELAY_VARIATION, 3.0):
+        snip = tmp_path / f"m{f}.toml"
+        assert main(["identify", str(tlog), "--axis", "roll", "--json", "--draws", "40",
+                     "--delay-variation", str(f), "--write", str(snip)]) == 0
+        rec = json.loads(capsys.readouterr().out)["recommendation"]
+        recs[f] = rec
+        td = rec["nominal"]["delay_s"]
+        # the delay left unmodelled: interval half-width + one period + f x the fitted delay
+        assert rec["delay_allowance_s"] == pytest.approx(f * td)
+        c = rec["controller"]
+        assert c["delay_s"] == pytest.approx(rec["delay_uncertainty_s"] + 0.01 + f * td, abs=1e-4)
+        assert c["q_tau_s"] >= tau_recommended_delay(c["delay_s"]) - 1e-3
+        # the snippet says which margin its tau is for, and loads
+        cfg = load_controller_config(["configs/controller.toml", str(snip)])
+        assert cfg.hinf_margin == 0.5 and cfg.q_tau_s == pytest.approx(c["q_tau_s"])
+    taus = [recs[f]["controller"]["q_tau_s"] for f in (0.0, DEFAULT_DELAY_VARIATION, 3.0)]
+    assert taus[0] <= taus[1] < taus[2]
+    for bad in ("-0.5", "nan", "11"):
+        assert main(["identify", str(tlog), "--delay-variation", bad]) == 2
+        err = capsys.readouterr().err
+        assert "--delay-variation must be a fraction in [0, 10]" in err, err
+
+
 def test_ulog_is_read_with_pyulog(tmp_path, flight) -> None:
     p = write_ulog(tmp_path / "px4.ulg", flight)
     assert sniff_format(p) == "ulog"
