@@ -201,48 +201,9 @@ def plant_config(delay_s: float, heavy: bool, tmp: Path) -> tuple[Any, Path | No
     return cfg, path
 
 
-def plant_step_truth(cfg: Any, amp_deg: float = 4.0) -> dict[str, float]:
-    """FOPDT fit ``K(1 − e^(−(t−Td)/T))`` of the plant's own roll step response (noiseless)."""
-    from scipy.optimize import curve_fit
-
-    from hexdob_gcs.frames import euler_from_quat
-    from sitl import wind
-    from sitl.plant import Plant
-
-    p = Plant(cfg, wind.calm(), np.random.default_rng(0))
-    p.set_armed(True)
-    p.reset_state((0.0, 0.0, -20.0))
-    th = p.hover_thrust_norm
-    a = math.radians(amp_deg)
-    t, r = [], []
-    for k in range(3000):
-        if k == 100:
-            p.set_attitude_target(tuple(quat(a, 0.0)), th / math.cos(a))
-        p.step(1)
-        tr = p.truth
-        t.append(tr.t_s)
-        r.append(euler_from_quat(tr.q_wxyz)[0])
-    tt = np.asarray(t) - t[99]
-    rr = np.asarray(r) / a
-    sel = tt >= 0
-
-    def fopdt(x: np.ndarray, k: float, tc: float, td: float) -> np.ndarray:
-        return np.where(x > td, k * (1.0 - np.exp(-np.clip(x - td, 0, None) / tc)), 0.0)
-
-    popt, _ = curve_fit(fopdt, tt[sel], rr[sel], p0=(1.0, 0.1, cfg.attitude.attitude_delay_s))
-    y63 = tt[sel][np.argmax(rr[sel] >= 0.632 * rr[sel][-1])]
-    return {"gain": float(popt[0]), "T_s": float(popt[1]), "delay_s": float(popt[2]),
-            "t63_s": float(y63), "overshoot": float(rr[sel].max() / rr[sel][-1] - 1.0)}
-
-
-def plant_step_truth_model(cfg: Any, template: Any, amp_deg: float = 4.0) -> Any:
-    """The ``template`` model (a :class:`~hexdob_gcs.control.identify.Model`: its kind and,
-    for eq. 2.18, its gains) with its shape, delay and gain least-squares fitted to the
-    plant's own noiseless roll step response: the truth in that model's form, with the
-    motors, the discrete attitude loop and the path delay the plant really has."""
-    from scipy.optimize import curve_fit
-
-    from hexdob_gcs.control.identify import Model
+def plant_roll_step(cfg: Any, amp_deg: float = 4.0) -> tuple[np.ndarray, np.ndarray]:
+    """The plant's own noiseless roll step response: time since the step (s) and roll over
+    the step's size, from the step on (``sitl.plant.Plant`` in-process, the same config)."""
     from hexdob_gcs.frames import euler_from_quat
     from sitl import wind
     from sitl.plant import Plant
@@ -261,7 +222,34 @@ def plant_step_truth_model(cfg: Any, template: Any, amp_deg: float = 4.0) -> Any
         r.append(euler_from_quat(p.truth.q_wxyz)[0])
     tt = np.asarray(t) - t[99]
     sel = tt >= 0
-    x, y = tt[sel], np.asarray(r)[sel] / a
+    return tt[sel], np.asarray(r)[sel] / a
+
+
+def plant_step_truth(cfg: Any, amp_deg: float = 4.0) -> dict[str, float]:
+    """FOPDT fit ``K(1 − e^(−(t−Td)/T))`` of the plant's own roll step response (noiseless)."""
+    from scipy.optimize import curve_fit
+
+    x, y = plant_roll_step(cfg, amp_deg)
+
+    def fopdt(x: np.ndarray, k: float, tc: float, td: float) -> np.ndarray:
+        return np.where(x > td, k * (1.0 - np.exp(-np.clip(x - td, 0, None) / tc)), 0.0)
+
+    popt, _ = curve_fit(fopdt, x, y, p0=(1.0, 0.1, cfg.attitude.attitude_delay_s))
+    y63 = x[np.argmax(y >= 0.632 * y[-1])]
+    return {"gain": float(popt[0]), "T_s": float(popt[1]), "delay_s": float(popt[2]),
+            "t63_s": float(y63), "overshoot": float(y.max() / y[-1] - 1.0)}
+
+
+def plant_step_truth_model(cfg: Any, template: Any, amp_deg: float = 4.0) -> Any:
+    """The ``template`` model (a :class:`~hexdob_gcs.control.identify.Model`: its kind and,
+    for eq. 2.18, its gains) with its shape, delay and gain least-squares fitted to the
+    plant's own noiseless roll step response: the truth in that model's form, with the
+    motors, the discrete attitude loop and the path delay the plant really has."""
+    from scipy.optimize import curve_fit
+
+    from hexdob_gcs.control.identify import Model
+
+    x, y = plant_roll_step(cfg, amp_deg)
     names = sorted(template.params)
 
     def model(v: dict[str, float], delay: float, gain: float) -> Any:
