@@ -311,6 +311,19 @@ def _echoes_vehicle_time(send_idx: FloatArray, stamp_s: FloatArray, records: lis
     return bool(np.mean(ok) >= ECHO_FRACTION)
 
 
+def _late_answers(stamp_s: FloatArray) -> NDArray[np.bool_]:
+    """Targets whose echoed stamp is up to :data:`ECHO_MAX_AGE_S` older than one sent
+    before them. A bigger step back is a reboot, left for the stream check to report."""
+    late = np.zeros(stamp_s.size, dtype=bool)
+    hi = -math.inf
+    for k, t in enumerate(stamp_s.tolist()):
+        if t < hi and hi - t <= ECHO_MAX_AGE_S:
+            late[k] = True
+        else:
+            hi = t
+    return late
+
+
 def _lag_xcorr(t_a: FloatArray, a: FloatArray, t_b: FloatArray, b: FloatArray,
                max_lag_s: float = 0.5) -> float | None:
     """Delay of b behind a (s) from the cross-correlation of their increments on a 1 ms grid."""
@@ -407,6 +420,14 @@ def read_tlog(path: str | Path, system_id: int | None = None) -> AttitudeLog:
         s_stamp = np.asarray([r[3] for r in rows], float)
         rc, pc = roll_pitch_from_quat(np.asarray([r[2] for r in rows]))
         if _echoes_vehicle_time(s_idx, s_stamp, records, vehicle):
+            # a target answering an older state than one already sent (the loop's first
+            # periods, a re-sent state) came after it: the vehicle flew the newer one first
+            late = _late_answers(s_stamp)
+            if np.any(late):
+                notes.append(f"{int(late.sum())} target(s) answering an older state than one sent "
+                             "before them: dropped")
+                keep = ~late
+                s_stamp, rc, pc = s_stamp[keep], rc[keep], pc[keep]
             t_cmd = s_stamp
             command = (f"SET_ATTITUDE_TARGET from system {sender}, each at the vehicle time of the "
                        "state it answers (its time_boot_ms echoes the vehicle's stamps)")

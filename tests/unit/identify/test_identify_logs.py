@@ -57,6 +57,13 @@ def test_targets_stamped_with_the_state_they_answer_are_taken_at_that_time(tmp_p
         assert np.max(np.abs(lg.t_cmd_s - flight.t_cmd_s[: lg.t_cmd_s.size])) < 1.5e-3
 
 
+def test_late_answers_are_dropped_and_a_reboot_is_left_to_the_stream_check() -> None:
+    from hexdob_gcs.identify.logs import _late_answers
+
+    t = np.array([0.0, 0.01, 0.02, 0.015, 0.03, 0.03, -5.0, -4.99])
+    assert _late_answers(t).tolist() == [False, False, False, True, False, False, False, False]
+
+
 def test_third_party_tlog_prefers_the_vehicle_echo(tmp_path, flight) -> None:
     p = write_tlog(tmp_path / "gcs.tlog", flight, diagnostics=False, echo_delay_s=0.0, app_system=255)
     lg = read_log(p)
