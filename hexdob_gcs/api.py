@@ -627,7 +627,8 @@ class Vehicle:
         """Descend at ``descent_speed_m_s`` to the ground, then disarm (see the module doc).
 
         Raises :class:`FlightAborted` if the vehicle does not touch down within
-        ``timeout_s`` (wall clock) or is still armed at the end.
+        ``timeout_s`` (vehicle time; the wall clock caps it at 30 s + 3 × that) or is
+        still armed at the end.
         """
         here = self._here()
         ground = self.ground_down_m if self.ground_down_m is not None else here[2] + 100.0
@@ -662,8 +663,21 @@ class Vehicle:
 
         st = self._begin("land")
         self.loop.set_reference(ref)
+        t0 = self.loop.last_sample.t_s if self.loop.last_sample is not None else math.nan
+        late: list[bool] = []
+
+        def down_or_late(s: LoopSample) -> bool:
+            # the step's time runs on the vehicle's clock (a starved real-time SITL's runs
+            # slow); the wall clock only caps it, generously
+            if math.isfinite(t0) and math.isfinite(s.t_s) and s.t_s - t0 >= timeout_s:
+                late.append(True)
+                return True
+            return touched_down(s)
+
         try:
-            sample = await self._wait(touched_down, timeout_s, "land")
+            sample = await self._wait(down_or_late, 30.0 + 3.0 * timeout_s, "land")
+            if late and not touched_down(sample):
+                raise FlightAborted(f"land: not on the ground within {timeout_s:.0f} s of vehicle time")
             st.touchdown_t_s = sample.t_s
             # on the ground: level, minimum thrust, for as long as the vehicle's own land
             # detector takes (it refuses to disarm before)
