@@ -338,10 +338,18 @@ class Vehicle:
         texts = [e.text for e in self.events if e.kind == "statustext" and now - e.t_mono_s <= within_s]
         return f" ({texts[-1]})" if texts else ""
 
-    async def _wait(self, done: Callable[[LoopSample], bool], timeout_s: float, what: str) -> LoopSample:
-        """Wait for ``done(sample)`` while checking every period that the flight is healthy."""
+    async def _wait(self, done: Callable[[LoopSample], bool], timeout_s: float, what: str, *,
+                    vehicle_timeout_s: float | None = None) -> LoopSample:
+        """Wait for ``done(sample)`` while checking every period that the flight is healthy.
+
+        ``vehicle_timeout_s``: give up after that much vehicle time (a starved real-time
+        SITL's clock runs slow); ``timeout_s`` of wall clock then only caps it.
+        """
         self._check_flying()
         problem: list[FlightAborted] = []
+        last = self.loop.last_sample
+        t0 = last.t_s if last is not None else math.nan
+        late: list[bool] = []
 
         def pred(s: LoopSample) -> bool:
             try:
@@ -349,7 +357,13 @@ class Vehicle:
             except FlightAborted as exc:
                 problem.append(exc)
                 return True
-            return done(s)
+            if done(s):
+                return True
+            if vehicle_timeout_s is not None and math.isfinite(t0) and math.isfinite(s.t_s) \
+                    and s.t_s - t0 >= vehicle_timeout_s:
+                late.append(True)
+                return True
+            return False
 
         try:
             sample = await self.loop.wait_for(pred, timeout_s)
@@ -359,6 +373,8 @@ class Vehicle:
             raise FlightAborted(f"{what}: {exc}") from None
         if problem:
             raise type(problem[0])(f"{what}: {problem[0]}")
+        if late:
+            raise FlightAborted(f"{what}: not done within {vehicle_timeout_s:.0f} s of vehicle time")
         return sample
 
     async def _fly(self, name: str, reference: Reference | ReferenceLike, duration_s: float, *,
@@ -663,21 +679,8 @@ class Vehicle:
 
         st = self._begin("land")
         self.loop.set_reference(ref)
-        t0 = self.loop.last_sample.t_s if self.loop.last_sample is not None else math.nan
-        late: list[bool] = []
-
-        def down_or_late(s: LoopSample) -> bool:
-            # the step's time runs on the vehicle's clock (a starved real-time SITL's runs
-            # slow); the wall clock only caps it, generously
-            if math.isfinite(t0) and math.isfinite(s.t_s) and s.t_s - t0 >= timeout_s:
-                late.append(True)
-                return True
-            return touched_down(s)
-
         try:
-            sample = await self._wait(down_or_late, 30.0 + 3.0 * timeout_s, "land")
-            if late and not touched_down(sample):
-                raise FlightAborted(f"land: not on the ground within {timeout_s:.0f} s of vehicle time")
+            sample = await self._wait(touched_down, 30.0 + 3.0 * timeout_s, "land", vehicle_timeout_s=timeout_s)
             st.touchdown_t_s = sample.t_s
             # on the ground: level, minimum thrust, for as long as the vehicle's own land
             # detector takes (it refuses to disarm before)

@@ -74,7 +74,7 @@ from typing import Any
 
 import numpy as np
 
-from hexdob_gcs.control.stability import DEFAULT_MARGIN
+from hexdob_gcs.control.stability import DEFAULT_DELAY_VARIATION, DEFAULT_MARGIN
 from hexdob_gcs.mission import ExciteSpec, IdentifyStep, Mission, TakeoffStep, parse_mission
 from hexdob_gcs.schema import ConfigError
 
@@ -414,11 +414,11 @@ def _pieces(rec: dict[str, Any], detrend_hz: float) -> list[dict[str, np.ndarray
 def fit_recording(rec: dict[str, Any], *, axes: Sequence[str], loop_rate_hz: float, margin: float,
                   a0: float, a1: float, pid: dict[str, float] | None = None, seed: int = 0,
                   n_draws: int = 200, level: float = 0.95, detrend_hz: float = 0.0,
-                  delay_variation: float | None = None) -> dict[str, Any]:
+                  delay_variation: float = DEFAULT_DELAY_VARIATION) -> dict[str, Any]:
     """``identify_logs``' result for a recording instead of log files (the same pipeline).
 
     ``detrend_hz`` > 0 high-passes command and response alike first (:func:`_pieces`).
-    ``delay_variation``: :func:`hexdob_gcs.identify.cli.recommend`'s (default its own).
+    ``delay_variation``: :func:`hexdob_gcs.identify.cli.recommend`'s.
     Raises :class:`~hexdob_gcs.control.identify.IdentifyError` when no axis gives a model.
     """
     from hexdob_gcs.control.identify import (
@@ -476,7 +476,7 @@ def fit_recording(rec: dict[str, Any], *, axes: Sequence[str], loop_rate_hz: flo
         first = next(iter(out_axes.values()))
         raise IdentifyError(first.get("problem", "fit"), why)
     res["recommendation"] = recommend(res, loop_rate_hz=loop_rate_hz, margin=margin, a0=a0, a1=a1,
-                                      **({} if delay_variation is None else {"delay_variation": delay_variation}))
+                                      delay_variation=delay_variation)
     res["run_time_s"] = time.perf_counter() - t0
     return res
 
@@ -574,7 +574,7 @@ def fit_and_assess(payload: dict[str, Any]) -> dict[str, Any]:
                             margin=snap["margin"], a0=snap["a0"], a1=snap["a1"], pid=o.get("pid"),
                             seed=int(o.get("seed", 0)), n_draws=int(o.get("n_draws", 200)),
                             level=float(o.get("level", 0.95)), detrend_hz=float(o.get("detrend_hz", 0.0)),
-                            delay_variation=o.get("delay_variation"))
+                            delay_variation=float(o.get("delay_variation", DEFAULT_DELAY_VARIATION)))
     except IdentifyError as exc:
         return _clean({"error": {"problem": exc.problem, "reason": str(exc)}, "fit_s": time.perf_counter() - t0})
     except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:  # e.g. no tau meets the margin
@@ -728,7 +728,7 @@ async def _fit_and_switch(vehicle: Any, result: AutoIdResult, rec: Recording, sp
     payload = {"recording": rec.arrays(), "axes": axes, "controller": snap,
                "options": {"seed": seed, "n_draws": n_draws, "level": level, "pid": pid,
                            "detrend_hz": detrend_hz_for(spec) if detrend else 0.0,
-                           "delay_variation": 0.0 if lockstep else None},
+                           "delay_variation": 0.0 if lockstep else DEFAULT_DELAY_VARIATION},
                "thresholds": dataclasses.asdict(thresholds)}
     if executor == "auto":
         executor = "thread" if lockstep else "process"

@@ -36,6 +36,17 @@ FloatArray = NDArray[np.float64]
 #: Default robustness margin: recommend the smallest τ with ‖Δ·Q‖∞ ≤ this.
 DEFAULT_MARGIN = 0.5
 
+#: The fraction of the fitted delay that τ is budgeted for on top of the fit's own
+#: uncertainty (see :func:`hexdob_gcs.identify.cli.recommend`): the delay of a real vehicle's chain varies in
+#: flight (ArduPilot's SITL at speed-up 2: 28 to 43 ms between flights, axes and winds;
+#: PX4's SIH 20 to 47 ms run to run), and the τ that keeps the margin for one flight's
+#: interval alone sits at the edge of stability. Calibrated on ArduPilot's SITL (second
+#: order + 38 ms, 30 s holds, m): τ 0.020 s diverged in sine-5-3; 0.047 s (an allowance
+#: of 1.0) held sine 0.08 and the gust 0.22 max but 0.52 and 0.66 in Dryden turbulence
+#: (ArduPilot's own 0.04); 0.060 s held Dryden 0.032 and 0.076 s 0.029; 0.065 s (1.5)
+#: sine 0.11, gust 0.36 max.
+DEFAULT_DELAY_VARIATION = 1.5
+
 
 class TauBelowBound(ValueError):
     """A Q-filter τ below the small-gain stability bound was asked for.

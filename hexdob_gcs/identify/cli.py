@@ -52,7 +52,12 @@ from hexdob_gcs.control.robust import (
     nominal_of,
     tau_for_delta,
 )
-from hexdob_gcs.control.stability import DEFAULT_MARGIN, tau_min_delay, tau_recommended_delay
+from hexdob_gcs.control.stability import (
+    DEFAULT_DELAY_VARIATION,
+    DEFAULT_MARGIN,
+    tau_min_delay,
+    tau_recommended_delay,
+)
 from hexdob_gcs.identify.logs import AttitudeLog, LogError, read_log
 
 SCHEMA = "hexdob-identify/1"
@@ -61,16 +66,6 @@ MODEL_CHOICES = ("auto", "lag", "second-order", "pid")
 FRF_TABLE_HZ = (0.2, 0.5, 1.0, 2.0, 3.0, 5.0)
 
 
-#: The fraction of the fitted delay that τ is budgeted for on top of the fit's own
-#: uncertainty (see :func:`recommend`): the delay of a real vehicle's chain varies in
-#: flight (ArduPilot's SITL at speed-up 2: 28 to 43 ms between flights, axes and winds;
-#: PX4's SIH 20 to 47 ms run to run), and the τ that keeps the margin for one flight's
-#: interval alone sits at the edge of stability. Calibrated on ArduPilot's SITL (second
-#: order + 38 ms, 30 s holds, m): τ 0.020 s diverged in sine-5-3; 0.047 s (an allowance
-#: of 1.0) held sine 0.08 and the gust 0.22 max but 0.52 and 0.66 in Dryden turbulence
-#: (ArduPilot's own 0.04); 0.060 s held Dryden 0.032 and 0.076 s 0.029; 0.065 s (1.5)
-#: sine 0.11, gust 0.36 max.
-DEFAULT_DELAY_VARIATION = 1.5
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -323,8 +318,6 @@ def _frf(ax: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, tuple[float, float
     coh = np.asarray(f["coherence"], float) if f.get("coherence") is not None else None
     return (w, h, (float("nan") if lo is None else float(lo), float("nan") if hi is None else float(hi)),
             coh)
-
-
 
 
 def recommend(res: dict[str, Any], *, loop_rate_hz: float, margin: float, a0: float = 1.0,
