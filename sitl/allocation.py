@@ -92,6 +92,25 @@ class Mixer:
         When it did not, ``Z·Π = U`` exactly (Z has full row rank), so callers can skip
         recomputing the wrench.
         """
+        # unrolled over the six motors (the hot path: every attitude period)
+        fmax = self.max_motor_thrust_n
+        (a0, a1, a2, a3, a4, a5), (b0, b1, b2, b3, b4, b5), (c0, c1, c2, c3, c4, c5), (
+            d0, d1, d2, d3, d4, d5) = self._cols
+        f0 = a0 * thrust_n + b0 * tau_roll + c0 * tau_pitch + d0 * tau_yaw
+        f1 = a1 * thrust_n + b1 * tau_roll + c1 * tau_pitch + d1 * tau_yaw
+        f2 = a2 * thrust_n + b2 * tau_roll + c2 * tau_pitch + d2 * tau_yaw
+        f3 = a3 * thrust_n + b3 * tau_roll + c3 * tau_pitch + d3 * tau_yaw
+        f4 = a4 * thrust_n + b4 * tau_roll + c4 * tau_pitch + d4 * tau_yaw
+        f5 = a5 * thrust_n + b5 * tau_roll + c5 * tau_pitch + d5 * tau_yaw
+        if (0.0 <= f0 <= fmax and 0.0 <= f1 <= fmax and 0.0 <= f2 <= fmax and 0.0 <= f3 <= fmax
+                and 0.0 <= f4 <= fmax and 0.0 <= f5 <= fmax):
+            return [f0, f1, f2, f3, f4, f5], False
+        return self._saturate(thrust_n, tau_roll, tau_pitch, tau_yaw)
+
+    def _saturate(
+        self, thrust_n: float, tau_roll: float, tau_pitch: float, tau_yaw: float
+    ) -> tuple[list[float], bool]:
+        """The general allocation: yaw scaled down, collective shifted, motors clipped."""
         fmax = self.max_motor_thrust_n
         c0, c1, c2, c3 = self._cols
         base = [a * thrust_n + b * tau_roll + c * tau_pitch for a, b, c in zip(c0, c1, c2, strict=True)]
@@ -120,13 +139,14 @@ class Mixer:
 
     def wrench(self, motor_thrust_n: list[float] | tuple[float, ...]) -> tuple[float, float, float, float]:
         """U = Z·Π: (T, τ_roll, τ_pitch, τ_yaw) of the given motor thrusts."""
-        r0, r1, r2, r3 = self._rows
-        f = motor_thrust_n
+        _, (r10, r11, r12, r13, r14, r15), (r20, r21, r22, r23, r24, r25), (
+            r30, r31, r32, r33, r34, r35) = self._rows
+        f0, f1, f2, f3, f4, f5 = motor_thrust_n
         return (
-            sum(f),
-            sum(r1[i] * f[i] for i in range(6)),
-            sum(r2[i] * f[i] for i in range(6)),
-            sum(r3[i] * f[i] for i in range(6)),
+            f0 + f1 + f2 + f3 + f4 + f5,
+            r10 * f0 + r11 * f1 + r12 * f2 + r13 * f3 + r14 * f4 + r15 * f5,
+            r20 * f0 + r21 * f1 + r22 * f2 + r23 * f3 + r24 * f4 + r25 * f5,
+            r30 * f0 + r31 * f1 + r32 * f2 + r33 * f3 + r34 * f4 + r35 * f5,
         )
 
 

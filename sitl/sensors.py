@@ -28,6 +28,9 @@ from sitl.params import SensorParams
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
+#: Sensor periods of standard normals drawn per call to the generator.
+_BLOCK_TICKS = 64
+
 
 @dataclass(frozen=True, slots=True)
 class ImuSample:
@@ -79,34 +82,68 @@ class Sensors:
         self._walk = params.bias_walk_per_sqrt_s * math.sqrt(self.period_s)
         n_hist = max(2, int(math.ceil(params.position_latency_s / self.period_s)) + 3)
         self._hist: deque[tuple[float, Vec3, Vec3]] = deque(maxlen=n_hist)
+        # the params are frozen: read them once, not per sample
+        self._na, self._ng = params.accel_noise_m_s2, params.gyro_noise_rad_s
+        self._sp, self._sv = params.position_noise_m, params.velocity_noise_m_s
+        self._lat, self._sa = params.position_latency_s, params.attitude_noise_rad
+        # standard normals drawn ahead in blocks (one numpy call per _BLOCK_TICKS ticks);
+        # the generator is this object's own, so the numbers and their order are those of
+        # one draw per tick (``normal(0, σ, n)`` is ``σ·standard_normal(n)``)
+        self._per_tick = (6 if self._walk > 0.0 else 0) + 18
+        self._buf: list[float] = []
+        self._i = 0
         self._n: list[float] = [0.0] * 18
         self._draw()
 
+    def _take(self, k: int) -> int:
+        """Make ``k`` buffered standard normals available; the index of the first."""
+        i = self._i
+        if i + k > len(self._buf):
+            self._buf = self._buf[i:] + self.rng.standard_normal(_BLOCK_TICKS * self._per_tick).tolist()
+            i = 0
+        self._i = i + k
+        return i
+
     def _draw(self) -> None:
         """New white noise for the next sensor period: IMU 6, position/velocity 6, attitude 6."""
-        self._n = self.rng.standard_normal(18).tolist()
+        i = self._take(18)
+        self._n = self._buf[i : i + 18]
 
     def tick(self, t_s: float, position_ned_m: Vec3, velocity_ned_m_s: Vec3) -> None:
         """Advance the bias walk and record the truth for the delayed estimate."""
-        if self._walk > 0.0:
-            w = self.rng.normal(0.0, self._walk, 6)
-            for i in range(3):
-                self.accel_bias[i] += float(w[i])
-                self.gyro_bias[i] += float(w[3 + i])
-        self._draw()
+        w = self._walk
+        if w > 0.0:
+            i = self._take(24)
+            b = self._buf
+            ab, gb = self.accel_bias, self.gyro_bias
+            ab[0] += w * b[i]
+            ab[1] += w * b[i + 1]
+            ab[2] += w * b[i + 2]
+            gb[0] += w * b[i + 3]
+            gb[1] += w * b[i + 4]
+            gb[2] += w * b[i + 5]
+            self._n = b[i + 6 : i + 24]
+        else:
+            i = self._take(18)
+            self._n = self._buf[i : i + 18]
         self._hist.append((t_s, position_ned_m, velocity_ned_m_s))
 
     def imu(self, t_s: float, specific_force_frd_m_s2: Vec3, rates_frd_rad_s: Vec3) -> ImuSample:
         """One noisy IMU reading of the given truth (noise held over the sensor period)."""
         n = self._n
-        na, ng = self.p.accel_noise_m_s2, self.p.gyro_noise_rad_s
-        f = tuple(specific_force_frd_m_s2[i] + self.accel_bias[i] + na * float(n[i]) for i in range(3))
-        g = tuple(rates_frd_rad_s[i] + self.gyro_bias[i] + ng * float(n[3 + i]) for i in range(3))
-        return ImuSample(t_s, (f[0], f[1], f[2]), (g[0], g[1], g[2]))
+        na, ng = self._na, self._ng
+        ab, gb = self.accel_bias, self.gyro_bias
+        f0, f1, f2 = specific_force_frd_m_s2
+        w0, w1, w2 = rates_frd_rad_s
+        return ImuSample(
+            t_s,
+            (f0 + ab[0] + na * n[0], f1 + ab[1] + na * n[1], f2 + ab[2] + na * n[2]),
+            (w0 + gb[0] + ng * n[3], w1 + gb[1] + ng * n[4], w2 + gb[2] + ng * n[5]),
+        )
 
     def position(self, t_s: float, position_ned_m: Vec3, velocity_ned_m_s: Vec3) -> PositionSample:
         """The truth of ``position_latency_s`` ago with white noise; stamped with that time."""
-        lat = self.p.position_latency_s
+        lat = self._lat
         t_want = t_s - lat
         p, v, t_used = position_ned_m, velocity_ned_m_s, t_s
         h = self._hist
@@ -127,32 +164,26 @@ class Sensors:
                 v = (v0[0] + s * (v1[0] - v0[0]), v0[1] + s * (v1[1] - v0[1]), v0[2] + s * (v1[2] - v0[2]))
                 t_used = t_want
         n = self._n
-        sp, sv = self.p.position_noise_m, self.p.velocity_noise_m_s
+        sp, sv = self._sp, self._sv
         pn = (p[0] + sp * n[6], p[1] + sp * n[7], p[2] + sp * n[8])
         vn = (v[0] + sv * n[9], v[1] + sv * n[10], v[2] + sv * n[11])
         return PositionSample(t_used, pn, vn)
 
     def attitude(self, t_s: float, q_wxyz: Quat, rates_frd_rad_s: Vec3) -> AttitudeSample:
         """Estimator output: truth attitude (± noise) and bias-free noisy rates."""
-        n = self._n[12:]
-        sa, ng = self.p.attitude_noise_rad, self.p.gyro_noise_rad_s
+        n = self._n
+        sa, ng = self._sa, self._ng
         q = q_wxyz
         if sa > 0.0:
             # small rotation δ = (1, ½·n·σ) applied in the body frame, then renormalised
-            dx, dy, dz = 0.5 * sa * float(n[0]), 0.5 * sa * float(n[1]), 0.5 * sa * float(n[2])
+            dx, dy, dz = 0.5 * sa * n[12], 0.5 * sa * n[13], 0.5 * sa * n[14]
             w, x, y, z = q
-            qn = (
-                w - x * dx - y * dy - z * dz,
-                x + w * dx + y * dz - z * dy,
-                y - x * dz + w * dy + z * dx,
-                z + x * dy - y * dx + w * dz,
-            )
-            s = 1.0 / math.sqrt(sum(c * c for c in qn))
-            q = (qn[0] * s, qn[1] * s, qn[2] * s, qn[3] * s)
-        r = (
-            # the gyro's own white noise (the estimator removes only its bias)
-            rates_frd_rad_s[0] + ng * self._n[3],
-            rates_frd_rad_s[1] + ng * self._n[4],
-            rates_frd_rad_s[2] + ng * self._n[5],
-        )
-        return AttitudeSample(t_s, q, r)
+            qw = w - x * dx - y * dy - z * dz
+            qx = x + w * dx + y * dz - z * dy
+            qy = y - x * dz + w * dy + z * dx
+            qz = z + x * dy - y * dx + w * dz
+            s = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            q = (qw * s, qx * s, qy * s, qz * s)
+        w0, w1, w2 = rates_frd_rad_s
+        # the gyro's own white noise (the estimator removes only its bias)
+        return AttitudeSample(t_s, q, (w0 + ng * n[3], w1 + ng * n[4], w2 + ng * n[5]))
