@@ -24,13 +24,24 @@ GRAVITY_M_S2 = 9.80665
 FloatArray = NDArray[np.float64]
 
 
+def quat_normalize_floats(q: ArrayLike) -> tuple[float, float, float, float]:
+    """:func:`quat_normalize` as four plain floats ``(w, x, y, z)`` (no numpy for a tuple or list).
+
+    Raises ``ValueError`` for a zero or non-finite quaternion.
+    """
+    if isinstance(q, tuple | list) and len(q) == 4:
+        w, x, y, z = float(q[0]), float(q[1]), float(q[2]), float(q[3])
+    else:
+        w, x, y, z = np.asarray(q, dtype=float).reshape(4).tolist()
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not math.isfinite(n) or n < 1e-12:
+        raise ValueError(f"quaternion {[w, x, y, z]} is zero or not finite")
+    return w / n, x / n, y / n, z / n
+
+
 def quat_normalize(q: ArrayLike) -> FloatArray:
     """Return ``q`` scaled to unit norm; raise ``ValueError`` for a zero or non-finite quaternion."""
-    qa = np.asarray(q, dtype=float).reshape(4)
-    n = float(np.linalg.norm(qa))
-    if not math.isfinite(n) or n < 1e-12:
-        raise ValueError(f"quaternion {qa.tolist()} is zero or not finite")
-    return qa / n
+    return np.array(quat_normalize_floats(q))
 
 
 def quat_from_euler(roll_rad: float, pitch_rad: float, yaw_rad: float) -> FloatArray:
@@ -50,7 +61,7 @@ def quat_from_euler(roll_rad: float, pitch_rad: float, yaw_rad: float) -> FloatA
 
 def euler_from_quat(q: ArrayLike) -> tuple[float, float, float]:
     """ZYX Euler angles ``(roll, pitch, yaw)`` in rad of a quaternion ``[w, x, y, z]``."""
-    w, x, y, z = quat_normalize(q)
+    w, x, y, z = quat_normalize_floats(q)
     roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     sinp = max(-1.0, min(1.0, 2 * (w * y - z * x)))
     pitch = math.asin(sinp)
@@ -65,7 +76,7 @@ def yaw_from_quat(q: ArrayLike) -> float:
 
 def quat_to_dcm(q: ArrayLike) -> FloatArray:
     """Rotation matrix (3x3) taking FRD body vectors to NED for quaternion ``[w, x, y, z]``."""
-    w, x, y, z = quat_normalize(q)
+    w, x, y, z = quat_normalize_floats(q)
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -75,24 +86,30 @@ def quat_to_dcm(q: ArrayLike) -> FloatArray:
     )
 
 
-def dcm_to_quat(r: ArrayLike) -> FloatArray:
-    """Quaternion ``[w, x, y, z]`` (w ≥ 0) of a rotation matrix (body → NED)."""
-    m = np.asarray(r, dtype=float).reshape(3, 3)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
+def dcm_to_quat_floats(m00: float, m01: float, m02: float, m10: float, m11: float, m12: float,
+                       m20: float, m21: float, m22: float) -> tuple[float, float, float, float]:
+    """:func:`dcm_to_quat` of the matrix ``[[m00, m01, m02], [m10, …], …]`` as four plain floats."""
+    tr = m00 + m11 + m22
     if tr > 0:
         s = 2.0 * math.sqrt(tr + 1.0)
-        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
+        q = (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q = ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
     else:
-        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
-    qa = quat_normalize(q)
-    return qa if qa[0] >= 0 else -qa
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
+    w, x, y, z = quat_normalize_floats(q)
+    return (w, x, y, z) if w >= 0 else (-w, -x, -y, -z)
+
+
+def dcm_to_quat(r: ArrayLike) -> FloatArray:
+    """Quaternion ``[w, x, y, z]`` (w ≥ 0) of a rotation matrix (body → NED)."""
+    m = np.asarray(r, dtype=float).reshape(3, 3).tolist()
+    return np.array(dcm_to_quat_floats(*m[0], *m[1], *m[2]))
 
 
 def quat_multiply(p: ArrayLike, q: ArrayLike) -> FloatArray:
@@ -127,8 +144,8 @@ def ned_to_body(q: ArrayLike, v_ned: ArrayLike) -> FloatArray:
 
 def tilt_rad(q: ArrayLike) -> float:
     """Angle (rad) between body z (down) and NED z: the vehicle's tilt."""
-    r = quat_to_dcm(q)
-    return math.acos(max(-1.0, min(1.0, float(r[2, 2]))))
+    _, x, y, _ = quat_normalize_floats(q)
+    return math.acos(max(-1.0, min(1.0, 1 - 2 * (x * x + y * y))))  # R(q)[2, 2]
 
 
 def inertial_accel_from_imu(q: ArrayLike, specific_force_frd_m_s2: ArrayLike) -> FloatArray:

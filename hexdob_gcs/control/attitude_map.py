@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from hexdob_gcs.frames import GRAVITY_M_S2, dcm_to_quat, quat_from_euler
+from hexdob_gcs.frames import GRAVITY_M_S2, dcm_to_quat_floats, quat_from_euler
 
 FloatArray = NDArray[np.float64]
 
@@ -61,6 +61,11 @@ class ThrustAttitude:
     tilt_rad: float
 
 
+#: What the ``*_floats`` maps return: ``(q_wxyz, thrust_norm, roll, pitch, yaw, tilt)``
+#: (the fields of :class:`ThrustAttitude`; rad).
+AttitudeFloats = tuple[tuple[float, float, float, float], float, float, float, float, float]
+
+
 def attitude_from_accel(accel_ned_m_s2: tuple[float, float, float], yaw_rad: float,
                         hover_thrust_norm: float) -> ThrustAttitude:
     """Exact map from a desired NED inertial acceleration to attitude and thrust.
@@ -80,7 +85,15 @@ def attitude_from_accel(accel_ned_m_s2: tuple[float, float, float], yaw_rad: flo
     No limits are applied here: the caller limits tilt and thrust first (see
     :func:`limit_accel`), so that what is sent is what the DOB is told was sent.
     """
-    ax, ay, az = (float(v) for v in accel_ned_m_s2)
+    ax, ay, az = accel_ned_m_s2
+    return ThrustAttitude(*attitude_from_accel_floats(float(ax), float(ay), float(az),
+                                                      float(yaw_rad), hover_thrust_norm))
+
+
+def attitude_from_accel_floats(ax: float, ay: float, az: float, yaw_rad: float,
+                               hover_thrust_norm: float) -> AttitudeFloats:
+    """:func:`attitude_from_accel` on plain floats (m/s², rad), returning the fields of
+    :class:`ThrustAttitude` as a tuple (:data:`AttitudeFloats`): the controller's path."""
     f_up = GRAVITY_M_S2 - az
     if not f_up > 0.0:
         raise ValueError(f"required specific force does not point up (az = {az} >= g)")
@@ -95,17 +108,13 @@ def attitude_from_accel(accel_ned_m_s2: tuple[float, float, float], yaw_rad: flo
     n = math.sqrt(xx * xx + xy * xy + xz * xz)
     xx, xy, xz = xx / n, xy / n, xz / n
     yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx  # y_b = z_b × x_b
-    r = np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]])
-    q = dcm_to_quat(r)
+    # R = [x_b y_b z_b] (columns), body → NED
+    q = dcm_to_quat_floats(xx, yx, zx, xy, yy, zy, xz, yz, zz)
     roll = math.atan2(yz, zz)
     pitch = math.asin(max(-1.0, min(1.0, -xz)))
     yaw = math.atan2(xy, xx)
     tilt = math.acos(max(-1.0, min(1.0, zz)))
-    return ThrustAttitude(
-        q_wxyz=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
-        thrust_norm=f_norm * hover_thrust_norm / GRAVITY_M_S2,
-        roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw, tilt_rad=tilt,
-    )
+    return q, f_norm * hover_thrust_norm / GRAVITY_M_S2, roll, pitch, yaw, tilt
 
 
 def attitude_small_angle(accel_ned_m_s2: tuple[float, float, float], yaw_rad: float,
@@ -115,18 +124,24 @@ def attitude_small_angle(accel_ned_m_s2: tuple[float, float, float], yaw_rad: fl
     ``‖a‖`` in G is the specific-thrust magnitude ``g − az`` (small-angle), and the
     thrust is divided by ``cos φ cos θ`` so the vertical component still matches.
     """
-    ax, ay, az = (float(v) for v in accel_ned_m_s2)
+    ax, ay, az = accel_ned_m_s2
+    return ThrustAttitude(*attitude_small_angle_floats(float(ax), float(ay), float(az),
+                                                       float(yaw_rad), hover_thrust_norm))
+
+
+def attitude_small_angle_floats(ax: float, ay: float, az: float, yaw_rad: float,
+                                hover_thrust_norm: float) -> AttitudeFloats:
+    """:func:`attitude_small_angle` on plain floats (m/s², rad), returning the fields of
+    :class:`ThrustAttitude` as a tuple (:data:`AttitudeFloats`)."""
     f_up = GRAVITY_M_S2 - az
     if not f_up > 0.0:
         raise ValueError(f"required specific force does not point up (az = {az} >= g)")
     roll, pitch = roll_pitch_small_angle((ax, ay), f_up, yaw_rad)
     q = quat_from_euler(roll, pitch, yaw_rad)
     cz = math.cos(roll) * math.cos(pitch)
-    return ThrustAttitude(
-        q_wxyz=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
-        thrust_norm=f_up / cz * hover_thrust_norm / GRAVITY_M_S2,
-        roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw_rad, tilt_rad=math.acos(max(-1.0, min(1.0, cz))),
-    )
+    return ((float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+            f_up / cz * hover_thrust_norm / GRAVITY_M_S2, roll, pitch, yaw_rad,
+            math.acos(max(-1.0, min(1.0, cz))))
 
 
 @dataclass(frozen=True, slots=True)
@@ -148,10 +163,32 @@ def limit_accel(accel_ned_m_s2: tuple[float, float, float], hover_thrust_norm: f
     tilt limit and the thrust left over. The returned acceleration is exactly what the
     exact map will produce, so it is what the DOB must be fed.
     """
-    ax, ay, az = (float(v) for v in accel_ned_m_s2)
+    ax, ay, az = accel_ned_m_s2
+    f_min, f_max, tan_tilt = limit_constants(hover_thrust_norm, tilt_max_rad, thrust_min_norm,
+                                             thrust_max_norm)
+    ax, ay, az, tilt_sat, thrust_sat = limit_accel_floats(float(ax), float(ay), float(az),
+                                                          f_min, f_max, tan_tilt)
+    return LimitedAccel((ax, ay, az), tilt_sat, thrust_sat)
+
+
+def limit_constants(hover_thrust_norm: float, tilt_max_rad: float, thrust_min_norm: float,
+                    thrust_max_norm: float) -> tuple[float, float, float]:
+    """The limits of :func:`limit_accel` as :func:`limit_accel_floats` takes them.
+
+    Returns ``(f_min, f_max, tan_tilt)``: the vertical specific-force range (m/s²) of
+    the thrust range and ``tan`` of the tilt limit (computed once by a caller that
+    limits every period).
+    """
     f_per_norm = GRAVITY_M_S2 / hover_thrust_norm  # m/s² of specific force per unit thrust
-    f_min = thrust_min_norm * f_per_norm
-    f_max = thrust_max_norm * f_per_norm
+    return thrust_min_norm * f_per_norm, thrust_max_norm * f_per_norm, math.tan(tilt_max_rad)
+
+
+def limit_accel_floats(ax: float, ay: float, az: float, f_min: float, f_max: float,
+                       tan_tilt: float) -> tuple[float, float, float, bool, bool]:
+    """:func:`limit_accel` on plain floats (m/s²) with :func:`limit_constants`' limits.
+
+    Returns ``(ax, ay, az, tilt_saturated, thrust_saturated)``.
+    """
     f_up = GRAVITY_M_S2 - az
     thrust_sat = False
     if f_up < f_min:
@@ -159,7 +196,7 @@ def limit_accel(accel_ned_m_s2: tuple[float, float, float], hover_thrust_norm: f
     elif f_up > f_max:
         f_up, thrust_sat = f_max, True
     h = math.hypot(ax, ay)
-    h_tilt = f_up * math.tan(tilt_max_rad)
+    h_tilt = f_up * tan_tilt
     h_thrust = math.sqrt(max(f_max * f_max - f_up * f_up, 0.0))
     tilt_sat = False
     if h > h_tilt or h > h_thrust:
@@ -171,4 +208,4 @@ def limit_accel(accel_ned_m_s2: tuple[float, float, float], hover_thrust_norm: f
             lim = h_thrust
         scale = lim / h
         ax, ay = ax * scale, ay * scale
-    return LimitedAccel((ax, ay, GRAVITY_M_S2 - f_up), tilt_sat, thrust_sat)
+    return ax, ay, GRAVITY_M_S2 - f_up, tilt_sat, thrust_sat

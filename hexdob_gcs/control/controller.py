@@ -29,14 +29,19 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from hexdob_gcs.control.attitude_map import (
     attitude_from_accel,
+    attitude_from_accel_floats,
     attitude_small_angle,
+    attitude_small_angle_floats,
     g_matrix,
     limit_accel,
+    limit_accel_floats,
+    limit_constants,
 )
 from hexdob_gcs.control.dob import AccelDOB, check_model_delay
 from hexdob_gcs.control.lti import METHODS
@@ -70,6 +75,33 @@ def _finite_vec(name: str, v: object, n: int) -> np.ndarray:
         if not math.isfinite(x):
             raise ValueError(f"{name} must be finite, got {tuple(vals)}")
     return np.array(vals)
+
+
+def _finite3(name: str, v: Any) -> tuple[float, float, float]:
+    """:func:`_finite_vec` for 3 numbers, as a tuple of floats (the period's fast path)."""
+    try:
+        x0, x1, x2 = v
+        t = (float(x0), float(x1), float(x2))
+    except (TypeError, ValueError):
+        t = None
+    # one sum sees any NaN/inf (the full check also runs when finite values overflow it)
+    if t is None or not math.isfinite(t[0] + t[1] + t[2]):
+        y0, y1, y2 = _finite_vec(name, v, 3).tolist()  # raises with the message, or all finite
+        t = (y0, y1, y2)
+    return t
+
+
+def _finite4(name: str, v: Any) -> tuple[float, float, float, float]:
+    """:func:`_finite_vec` for 4 numbers, as a tuple of floats."""
+    try:
+        x0, x1, x2, x3 = v
+        t = (float(x0), float(x1), float(x2), float(x3))
+    except (TypeError, ValueError):
+        t = None
+    if t is None or not math.isfinite(t[0] + t[1] + t[2] + t[3]):
+        y0, y1, y2, y3 = _finite_vec(name, v, 4).tolist()
+        t = (y0, y1, y2, y3)
+    return t
 
 
 def _finite(name: str, v: object, lo: float | None = None, hi: float | None = None,
@@ -228,10 +260,15 @@ class Controller:
         if has_dob:
             self._warn_full_loop(q_tau_s)
         self._map = attitude_small_angle if attitude_map == "small-angle" else attitude_from_accel
+        self._map_floats = (attitude_small_angle_floats if attitude_map == "small-angle"
+                            else attitude_from_accel_floats)
+        self._f_min, self._f_max, self._tan_tilt = limit_constants(
+            limits.hover_thrust_norm, self._tilt_max_rad, limits.thrust_min_norm,
+            limits.thrust_max_norm)
         self._dob_enabled = has_dob
         self._user_frozen = False
         self._hold_frozen = False
-        self._ff: np.ndarray | None = None
+        self._ff: tuple[float, float] | None = None
         self._exc: tuple[float, float] | None = None
         self.reset()
 
@@ -489,14 +526,22 @@ class Controller:
         if accel_ned_m_s2 is None:
             self._ff = None
             return
-        self._ff = _finite_vec("disturbance feedforward", accel_ned_m_s2, 2)
+        try:
+            x0, x1 = accel_ned_m_s2
+            ff: tuple[float, float] | None = (float(x0), float(x1))
+        except (TypeError, ValueError):
+            ff = None
+        if ff is None or not math.isfinite(ff[0] + ff[1]):
+            y0, y1 = _finite_vec("disturbance feedforward", accel_ned_m_s2, 2).tolist()
+            ff = (y0, y1)
+        self._ff = ff
 
     def reset(self) -> None:
         """Forget all dynamic state: integrators, derivative, DOB, blend, yaw slew."""
         self._cascade.reset()
         self._dob.reset()
         self._yaw.reset(None)
-        self._u_sent = np.zeros(2)
+        self._u_sent = (0.0, 0.0)
         self._blend = 1.0 if self._dob_enabled else 0.0
         self._exc = None
         self._hold_frozen = False
@@ -517,7 +562,7 @@ class Controller:
                 pass  # keep the last heading: a bad state must not stop the hold
         self._hold_frozen = True
         self._dob.frozen = True
-        self._u_sent = np.zeros(2)
+        self._u_sent = (0.0, 0.0)
         self._yaw.reset(yaw)
         qd = quat_from_euler(0.0, 0.0, yaw)
         return AttitudeTarget((float(qd[0]), float(qd[1]), float(qd[2]), float(qd[3])),
@@ -535,15 +580,18 @@ class Controller:
         """
         if not (isinstance(dt_s, int | float) and math.isfinite(dt_s) and dt_s > 0.0):
             raise ValueError(f"dt_s must be a positive finite period, got {dt_s!r}")
-        pos = _finite_vec("state.position_ned_m", state.position_ned_m, 3)
-        vel = _finite_vec("state.velocity_ned_m_s", state.velocity_ned_m_s, 3)
-        q = _finite_vec("state.q_wxyz", state.q_wxyz, 4)
-        if float(q @ q) < 1e-12:
+        # Plain floats throughout: numpy's per-call cost on 2- and 3-vectors would be most
+        # of the period. Every input is checked before any state changes.
+        pos = _finite3("state.position_ned_m", state.position_ned_m)
+        vel = _finite3("state.velocity_ned_m_s", state.velocity_ned_m_s)
+        w, x, y, z = _finite4("state.q_wxyz", state.q_wxyz)
+        n2 = w * w + x * x + y * y + z * z
+        if n2 < 1e-12:
             raise ValueError("state.q_wxyz is a zero quaternion")
-        acc_meas = _finite_vec("state.accel_ned_m_s2", state.accel_ned_m_s2, 3)
-        pos_sp = _finite_vec("setpoint.position_ned_m", setpoint.position_ned_m, 3)
-        vel_ff = _finite_vec("setpoint.velocity_ned_m_s", setpoint.velocity_ned_m_s, 3)
-        acc_ff = _finite_vec("setpoint.accel_ned_m_s2", setpoint.accel_ned_m_s2, 3)
+        acc_meas = _finite3("state.accel_ned_m_s2", state.accel_ned_m_s2)
+        pos_sp = _finite3("setpoint.position_ned_m", setpoint.position_ned_m)
+        vel_ff = _finite3("setpoint.velocity_ned_m_s", setpoint.velocity_ned_m_s)
+        acc_ff = _finite3("setpoint.accel_ned_m_s2", setpoint.accel_ned_m_s2)
         yaw_sp_req = float(setpoint.yaw_rad)
         if not math.isfinite(yaw_sp_req):
             raise ValueError(f"setpoint.yaw_rad must be finite, got {setpoint.yaw_rad!r}")
@@ -554,9 +602,9 @@ class Controller:
             self._hold_frozen = False
             self._dob.frozen = self._user_frozen
 
-        casc = self._cascade.update(dt, pos, vel, pos_sp, vel_ff, acc_ff)
-        u_r = casc.accel_sp_ned_m_s2[:2].copy()
-        d_hat = self._dob.update(acc_meas[:2], self._u_sent)
+        cascade = self._cascade
+        (u_rx, u_ry, a_z), _, vel_err = cascade.update_floats(dt, pos, vel, pos_sp, vel_ff, acc_ff)
+        d_hat = self._dob.update_floats((acc_meas[0], acc_meas[1]), self._u_sent)
 
         target_blend = 1.0 if self._dob_enabled else 0.0
         blend_s = self._blend_s
@@ -566,61 +614,59 @@ class Controller:
         else:
             step = dt / blend_s
             self._blend += max(-step, min(step, target_blend - self._blend))
-        if self._blend > blend_old and not self.is_oracle:
+        blend = self._blend
+        if blend > blend_old and not self.is_oracle:
             # Hand the wind over from the integrator to the DOB: while PID flew alone its
             # integrator wound up to cancel the wind; left there, it and the ramping DOB
             # cancel the wind twice (a 0.9 m excursion in a constant 2 m/s² wind, linear
             # axis sim). Bleed it in proportion to the ramp, so it reaches zero as the DOB
             # takes the full correction. Disabling hands nothing back: the integrator winds
             # up again, as PID alone would.
-            self._cascade.bleed_xy_integrator((self._blend - blend_old) / (1.0 - blend_old))
+            cascade.bleed_xy_integrator((blend - blend_old) / (1.0 - blend_old))
+        d_report: tuple[float, ...]
         if self.is_oracle:
-            d_used = self._ff if self._ff is not None else np.zeros(2)
-            d_report = d_used
+            d_report = self._ff if self._ff is not None else (0.0, 0.0)
+            ux, uy = u_rx - d_report[0], u_ry - d_report[1]
         else:
-            d_used = self._blend * d_hat
             d_report = d_hat
-        u = u_r - d_used
+            ux, uy = u_rx - blend * d_hat[0], u_ry - blend * d_hat[1]
 
-        lim = limit_accel((float(u[0]), float(u[1]), float(casc.accel_sp_ned_m_s2[2])),
-                          self._limits.hover_thrust_norm, self._tilt_max_rad,
-                          self._limits.thrust_min_norm, self._limits.thrust_max_norm)
-        sent = np.array(lim.accel_ned_m_s2)
-        f_up = GRAVITY_M_S2 - sent[2]
-        f_up_wanted = GRAVITY_M_S2 - casc.accel_sp_ned_m_s2[2]
-        self._cascade.integrate(dt, casc.vel_err_ned_m_s, u, sent[:2],
-                                thrust_low=f_up_wanted < f_up - 1e-12,
-                                thrust_high=f_up_wanted > f_up + 1e-12)
+        limits = self._limits
+        sx, sy, sz, tilt_sat, thrust_sat = limit_accel_floats(ux, uy, a_z, self._f_min,
+                                                              self._f_max, self._tan_tilt)
+        f_up = GRAVITY_M_S2 - sz
+        f_up_wanted = GRAVITY_M_S2 - a_z
+        cascade.integrate_floats(dt, vel_err, (ux, uy), (sx, sy),
+                                 thrust_low=f_up_wanted < f_up - 1e-12,
+                                 thrust_high=f_up_wanted > f_up + 1e-12)
 
-        w, x, y, z = (float(c) for c in q)
-        n2 = w * w + x * x + y * y + z * z
         yaw_now = math.atan2(2.0 * (w * z + x * y), n2 - 2.0 * (y * y + z * z))
         yaw_sp = self._yaw.update(dt, yaw_sp_req, yaw_now)
-        exc_tilt_sat = exc_thrust_sat = False
         if self._exc is not None:
-            sent, exc_tilt_sat, exc_thrust_sat = self._excited(sent, yaw_sp)
-        att = self._map((float(sent[0]), float(sent[1]), float(sent[2])), yaw_sp,
-                        self._limits.hover_thrust_norm)
-        thrust = min(max(att.thrust_norm, self._limits.thrust_min_norm),
-                     self._limits.thrust_max_norm)
-        thrust_sat = lim.thrust_saturated or exc_thrust_sat or thrust != att.thrust_norm
-        self._u_sent = sent[:2].copy()
+            sent, exc_tilt_sat, exc_thrust_sat = self._excited(np.array([sx, sy, sz]), yaw_sp)
+            sx, sy, sz = (float(v) for v in sent)
+            tilt_sat = tilt_sat or exc_tilt_sat
+            thrust_sat = thrust_sat or exc_thrust_sat
+        q_t, thrust_map, roll, pitch, yaw, tilt = self._map_floats(sx, sy, sz, yaw_sp,
+                                                                   limits.hover_thrust_norm)
+        thrust = min(max(thrust_map, limits.thrust_min_norm), limits.thrust_max_norm)
+        thrust_sat = thrust_sat or thrust != thrust_map
+        self._u_sent = (sx, sy)
 
-        target = AttitudeTarget(att.q_wxyz, float(thrust), float(att.roll_rad),
-                                float(att.pitch_rad), float(att.yaw_rad))
-        vals = (*target.q_wxyz, target.thrust_norm, target.roll_rad, target.pitch_rad,
-                target.yaw_rad)
-        if not all(math.isfinite(v) for v in vals):  # defensive: never pass NaN on
-            raise ValueError(f"controller produced a non-finite target {target}")
+        # defensive: never pass NaN on (one sum sees any; the full check names it)
+        if (not math.isfinite(q_t[0] + q_t[1] + q_t[2] + q_t[3] + thrust + roll + pitch + yaw)
+                and not all(math.isfinite(v) for v in (*q_t, thrust, roll, pitch, yaw))):
+            raise ValueError("controller produced a non-finite target "
+                                 f"{AttitudeTarget(q_t, thrust, roll, pitch, yaw)}")
+        target = AttitudeTarget(q_t, thrust, roll, pitch, yaw)
         diag = ControlDiagnostics(
-            u_r_m_s2=(float(u_r[0]), float(u_r[1])),
-            u_m_s2=(float(sent[0]), float(sent[1])),
-            d_hat_m_s2=(float(d_report[0]), float(d_report[1])),
-            tilt_deg=math.degrees(att.tilt_rad),
-            thrust_norm=float(thrust),
-            tilt_saturated=lim.tilt_saturated or exc_tilt_sat,
+            u_r_m_s2=(u_rx, u_ry),
+            u_m_s2=(sx, sy),
+            d_hat_m_s2=(d_report[0], d_report[1]),
+            tilt_deg=math.degrees(tilt),
+            thrust_norm=thrust,
+            tilt_saturated=tilt_sat,
             thrust_saturated=thrust_sat,
             dob_enabled=self._dob_enabled,
         )
         return target, diag
-

@@ -107,8 +107,8 @@ class AccelDOB:
         self.method = method
         self.channels = channels
         self.frozen = False
-        self._d_hat = np.zeros(channels)
-        self._a_last = np.zeros(channels)
+        self._d_hat: tuple[float, ...] = (0.0,) * channels
+        self._a_last: tuple[float, ...] = (0.0,) * channels
         self._install(nominal, q, dt_s, check_model_delay(model_delay_s), carry=None)
 
     # -- construction ----------------------------------------------------------------
@@ -149,19 +149,20 @@ class AccelDOB:
         :mod:`~hexdob_gcs.control.nominal`), so the output is d̂ now and moves to the
         new estimate through Q, smoothly.
         """
-        d = self._d_hat.copy()
+        d = self._d_hat
         self._install(nominal, q, dt_s, model_delay_s, carry=self._line)
         g_a = _unit(self._f_accel.model.dc_gain())
         g_q = _unit(self._f_cmd.model.dc_gain())
-        self._f_accel.reset(self._a_last)
-        self._f_cmd.reset((g_a * self._a_last - d) / g_q)
+        a_last = np.array(self._a_last)
+        self._f_accel.reset(a_last)
+        self._f_cmd.reset((g_a * a_last - np.array(d)) / g_q)
         self._d_hat = d
 
     # -- getters ---------------------------------------------------------------------
     @property
     def d_hat(self) -> FloatArray:
         """The latest estimate (m/s², NED), a copy."""
-        return self._d_hat.copy()
+        return np.array(self._d_hat)
 
     @property
     def tau_s(self) -> float:
@@ -201,8 +202,8 @@ class AccelDOB:
         self._f_accel.reset(None)
         self._f_cmd.reset(None)
         self._line.reset(None)
-        self._d_hat = np.zeros(self.channels)
-        self._a_last = np.zeros(self.channels)
+        self._d_hat = (0.0,) * self.channels
+        self._a_last = (0.0,) * self.channels
 
     # -- the period ------------------------------------------------------------------
     def update(self, accel_meas_m_s2: FloatArray, u_sent_prev_m_s2: FloatArray) -> FloatArray:
@@ -213,7 +214,7 @@ class AccelDOB:
         Non-finite input raises ``ValueError`` before any state changes.
         """
         if self.frozen:
-            return self._d_hat.copy()
+            return np.array(self._d_hat)
         a = np.array(accel_meas_m_s2, dtype=float)
         u = np.array(u_sent_prev_m_s2, dtype=float)
         if a.shape != (self.channels,) or u.shape != (self.channels,):
@@ -221,6 +222,26 @@ class AccelDOB:
                              f"{a.shape} and {u.shape}")
         if not (np.isfinite(a).all() and np.isfinite(u).all()):
             raise ValueError(f"DOB inputs must be finite, got accel {a} and command {u}")
+        return np.array(self._advance(tuple(a.tolist()), tuple(u.tolist())))
+
+    def update_floats(self, accel_meas_m_s2: tuple[float, ...],
+                      u_sent_prev_m_s2: tuple[float, ...]) -> tuple[float, ...]:
+        """:meth:`update` on plain floats (the controller's path): d̂ as a tuple (m/s², NED).
+
+        ``accel_meas_m_s2`` and ``u_sent_prev_m_s2`` are tuples of ``channels`` floats;
+        a non-finite one still raises ``ValueError`` before any state changes (checked
+        by one sum, the full check only when that sum is not finite).
+        """
+        if self.frozen:
+            return self._d_hat
+        if not math.isfinite(sum(accel_meas_m_s2) + sum(u_sent_prev_m_s2)):
+            return tuple(self.update(np.array(accel_meas_m_s2), np.array(u_sent_prev_m_s2)).tolist())
+        return self._advance(accel_meas_m_s2, u_sent_prev_m_s2)
+
+    def _advance(self, a: tuple[float, ...], u: tuple[float, ...]) -> tuple[float, ...]:
+        """Step both filters and the delay line with checked inputs."""
         self._a_last = a
-        self._d_hat = self._f_accel.step(a) - self._f_cmd.step(self._line.step(u))
-        return self._d_hat.copy()
+        ya = self._f_accel.step_floats(a)
+        yq = self._f_cmd.step_floats(self._line.step_floats(u))
+        self._d_hat = d = tuple([x - y for x, y in zip(ya, yq, strict=True)])
+        return d

@@ -3,15 +3,18 @@
 Transfer functions are ``(num, den)`` pairs of coefficient sequences in descending powers
 of ``s`` (the numpy / scipy convention). :func:`discretize` turns one into a discrete
 state-space model once (with :func:`scipy.signal.cont2discrete`); :class:`DiscreteFilter`
-then steps it by hand with a small matrix-vector update, several independent channels
-at once (one per horizontal axis), so the per-period cost is a few numpy operations and
-no scipy call. Pure: numpy and scipy only, no clocks.
+then steps it by hand, several independent channels at once (one per horizontal axis),
+with the update written out once as plain float arithmetic on the model's coefficients
+(about a microsecond per period for the DOB's filters, no numpy or scipy call). Pure:
+numpy and scipy only, no clocks.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import functools
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -134,50 +137,100 @@ def discretize(tf: TransferFunction, dt_s: float, method: str = "tustin") -> Dis
     )
 
 
+def _compile_step(model: DiscreteSS, channels: int) -> Callable[..., tuple[float, ...]]:
+    """The compiled update of ``model`` (:func:`_compiled_step`), shared by equal models."""
+    return _compiled_step(tuple(tuple(float(v) for v in row) for row in model.a.tolist()),
+                          tuple(float(v) for v in model.b.tolist()),
+                          tuple(float(v) for v in model.c.tolist()), float(model.d), channels)
+
+
+@functools.lru_cache(maxsize=128)
+def _compiled_step(a: tuple[tuple[float, ...], ...], b: tuple[float, ...], c: tuple[float, ...],
+                   d: float, channels: int) -> Callable[..., tuple[float, ...]]:
+    """The period update of ``x+ = A x + B u``, ``y = C x + D u`` for ``channels`` inputs,
+    written out as plain floats (``a``, ``b``, ``c``, ``d``: the model's A, B, C, D).
+
+    Returns ``step(s, u_0, …, u_{channels−1}) -> (y_0, …)``: ``s`` is the state as a flat
+    list of floats, channel-major (channel ``j``'s ``n`` states at ``s[j*n:(j+1)*n]``),
+    updated in place to ``x+ = A x + B u``; ``y = C x + D u`` uses the state before the
+    update. The coefficients are compiled in as constants (their ``repr``,
+    exact for a finite float), so one period costs ``2·n·(n + 1)`` float multiply-adds
+    per channel and no numpy call: for the DOB's orders (2 and 4) about a microsecond,
+    where the ``(n, channels)`` matrix products cost several. Same arithmetic as the
+    matrix form, summed left to right (rounding differs from BLAS at the 1e-16 level).
+    """
+    n = len(b)
+    def k(v: float) -> str:
+        return f"({v!r})"
+
+    us = [f"u{j}" for j in range(channels)]
+    xs = [[f"x{j}_{i}" for i in range(n)] for j in range(channels)]
+    lines = [f"def step(s, {', '.join(us)}):"]
+    if n:
+        lines.append(f"    {', '.join(x for row in xs for x in row)}, = s")
+        new = [" + ".join(f"{k(a[i][m])}*{xs[j][m]}" for m in range(n)) + f" + {k(b[i])}*{us[j]}"
+               for j in range(channels) for i in range(n)]
+        lines.append(f"    s[:] = ({', '.join(new)},)")
+        ys = ["(" + " + ".join(f"{k(c[m])}*{xs[j][m]}" for m in range(n)) + f") + {k(d)}*{us[j]}"
+              for j in range(channels)]
+    else:
+        ys = [f"{k(d)}*{us[j]}" for j in range(channels)]
+    lines.append(f"    return ({', '.join(ys)},)")
+    scope: dict[str, Any] = {}
+    exec(compile("\n".join(lines), f"<DiscreteFilter step, order {n}>", "exec"), scope)
+    fn: Callable[..., tuple[float, ...]] = scope["step"]
+    return fn
+
+
 class DiscreteFilter:
     """Steps a :class:`DiscreteSS` for ``channels`` independent inputs (e.g. NED x, y).
 
-    The state is an ``(n, channels)`` array; :meth:`step` costs two small matrix
-    products. Output at step k uses the input at step k (direct feedthrough ``D``).
+    The state is ``n`` floats per channel; :meth:`step` (numpy in and out) and
+    :meth:`step_floats` (plain floats, the control period's path) advance it by the
+    same compiled update (:func:`_compile_step`). Output at step k uses the input at
+    step k (direct feedthrough ``D``).
     """
 
-    __slots__ = ("_a", "_b", "_c", "_d", "_x", "model", "channels")
+    __slots__ = ("_d", "_n", "_s", "_step", "model", "channels")
 
     def __init__(self, model: DiscreteSS, channels: int = 2) -> None:
         self.model = model
         self.channels = channels
-        self._a = model.a
-        self._b = model.b.reshape(-1, 1)
-        self._c = model.c.reshape(1, -1)
-        self._d = model.d
-        self._x = np.zeros((model.order, channels))
+        self._n = model.order
+        self._d = float(model.d)
+        self._s = [0.0] * (self._n * channels)
+        self._step = _compile_step(model, channels)
 
     @property
     def state(self) -> FloatArray:
         """A copy of the ``(n, channels)`` state."""
-        return self._x.copy()
+        return np.array(self._s, dtype=float).reshape(self.channels, self._n).T.copy()
 
     def reset(self, u: Sequence[float] | FloatArray | None = None) -> None:
         """Zero the state, or with ``u`` set it to the steady state of a constant input."""
         if u is None:
-            self._x[:] = 0.0
+            self._s = [0.0] * (self._n * self.channels)
             return
         ua = np.asarray(u, dtype=float).reshape(self.channels)
+        s: list[float] = []
         for i in range(self.channels):
-            self._x[:, i] = self.model.steady_state(float(ua[i]))
+            s.extend(float(v) for v in self.model.steady_state(float(ua[i])))
+        self._s = s
+
+    def _inputs(self, u: FloatArray) -> list[float]:
+        return [float(v) for v in np.asarray(u, dtype=float).reshape(self.channels)]
 
     def output(self, u: FloatArray) -> FloatArray:
         """The output for input ``u`` without advancing the state."""
-        if self.model.order == 0:
-            return np.asarray(self._d * u, dtype=float)
-        return np.asarray((self._c @ self._x)[0] + self._d * u, dtype=float)
+        return np.array(self._step(list(self._s), *self._inputs(u)), dtype=float)
 
     def step(self, u: FloatArray) -> FloatArray:
         """Advance one period with input ``u`` (shape ``(channels,)``); return ``y``."""
-        y = self.output(u)
-        if self.model.order:
-            self._x = self._a @ self._x + self._b * u
-        return y
+        return np.array(self._step(self._s, *self._inputs(u)), dtype=float)
+
+    def step_floats(self, u: Sequence[float]) -> tuple[float, ...]:
+        """:meth:`step` on plain floats: ``u`` one finite float per channel (not checked)."""
+        return self._step(self._s, *u)
 
 
 def freq_grid(w_min_rad_s: float = 1e-2, w_max_rad_s: float = 1e4, n: int = 20000) -> FloatArray:
@@ -198,6 +251,8 @@ class FractionalDelay:
     The ring keeps at least ``history_s`` of inputs (and always ``n + 2`` samples), so
     :meth:`resampled` can carry the real history over to a longer delay or another
     period. It starts at zero; :meth:`reset` fills it with a constant (a steady state).
+    The ring holds one tuple of floats per sample; :meth:`step_floats` is the control
+    period's path (no numpy), :meth:`step` the same on arrays.
     """
 
     __slots__ = ("delay_s", "dt_s", "channels", "history_s", "n", "frac", "_buf", "_head")
@@ -225,8 +280,9 @@ class FractionalDelay:
         self.n = n
         self.frac = frac
         size = max(n + 2, int(np.ceil(self.history_s / self.dt_s)) + 1)
-        self._buf = np.zeros((size, channels))  # ring of the last `size` inputs
-        self._head = 0  # row of the newest input
+        zero = (0.0,) * channels
+        self._buf: list[tuple[float, ...]] = [zero] * size  # ring of the last `size` inputs
+        self._head = 0  # index of the newest input
 
     @property
     def samples(self) -> float:
@@ -236,28 +292,38 @@ class FractionalDelay:
     def reset(self, u: FloatArray | None = None) -> None:
         """Fill the history with zeros, or with the constant input ``u`` (its steady state)."""
         if u is None:
-            self._buf[:] = 0.0
+            row = (0.0,) * self.channels
         else:
-            self._buf[:] = np.asarray(u, dtype=float).reshape(1, self.channels)
+            row = tuple(float(v) for v in np.asarray(u, dtype=float).reshape(self.channels))
+        self._buf = [row] * len(self._buf)
 
     def history(self) -> FloatArray:
         """The stored inputs, newest first: row j is ``u(k − j)`` (a copy)."""
-        size = self._buf.shape[0]
-        idx = (self._head - np.arange(size)) % size
-        return np.asarray(self._buf[idx], dtype=float)
+        buf, head, size = self._buf, self._head, len(self._buf)
+        return np.array([buf[(head - j) % size] for j in range(size)], dtype=float)
 
     def step(self, u: FloatArray) -> FloatArray:
         """Push ``u(k)`` (shape ``(channels,)``) and return ``u(k − m)``."""
-        size = self._buf.shape[0]
-        self._head = (self._head + 1) % size
-        self._buf[self._head] = u
-        if self.n == 0 and self.frac == 0.0:
-            return np.array(u, dtype=float)
-        y = self._buf[(self._head - self.n) % size]
-        if self.frac == 0.0:
-            return np.array(y, dtype=float)
-        y1 = self._buf[(self._head - self.n - 1) % size]
-        return np.asarray((1.0 - self.frac) * y + self.frac * y1, dtype=float)
+        row = tuple(float(v) for v in np.asarray(u, dtype=float).reshape(self.channels))
+        return np.array(self.step_floats(row), dtype=float)
+
+    def step_floats(self, u: tuple[float, ...]) -> tuple[float, ...]:
+        """:meth:`step` on plain floats: ``u`` one float per channel; ``u`` itself when
+        there is no delay."""
+        buf = self._buf
+        head = self._head + 1
+        if head == len(buf):
+            head = 0
+        self._head = head
+        buf[head] = u
+        n = self.n
+        frac = self.frac
+        if frac == 0.0:
+            return u if n == 0 else buf[head - n]  # a negative index wraps like the ring
+        y = buf[head - n]
+        y1 = buf[head - n - 1]
+        g = 1.0 - frac
+        return tuple([g * a + frac * b for a, b in zip(y, y1, strict=True)])
 
     def resampled(self, delay_s: float, dt_s: float) -> FractionalDelay:
         """A new delay of ``delay_s`` at ``dt_s`` whose history is this one's, resampled.
@@ -269,10 +335,11 @@ class FractionalDelay:
         new = FractionalDelay(delay_s, dt_s, self.channels, self.history_s)
         hist = self.history()
         ages_old = np.arange(hist.shape[0]) * self.dt_s  # age of each stored input (s)
-        size = new._buf.shape[0]
+        size = len(new._buf)
         ages_new = np.arange(size) * new.dt_s
         rows = np.column_stack([np.interp(ages_new, ages_old, hist[:, c])
                                 for c in range(self.channels)])
         new._head = 0
-        new._buf[(-np.arange(size)) % size] = rows
+        for j in range(size):
+            new._buf[(-j) % size] = tuple(float(v) for v in rows[j])
         return new
