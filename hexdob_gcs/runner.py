@@ -185,7 +185,9 @@ class LoopSample:
 
 
 def _finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
+    # A finite sum has only finite terms; the term-by-term check runs only when the sum
+    # is not finite (a NaN or inf, or finite values overflowing it).
+    return math.isfinite(sum(values)) or all(map(math.isfinite, values))
 
 
 def state_is_finite(state: VehicleState) -> bool:
@@ -215,7 +217,11 @@ def target_problem(
     q = target.q_wxyz
     if not _finite(*q, target.thrust_norm, target.roll_rad, target.pitch_rad, target.yaw_rad):
         return "non-finite value"
-    n = math.sqrt(sum(c * c for c in q))
+    if len(q) == 4:
+        w, x, y, z = q
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+    else:
+        n = math.sqrt(sum(c * c for c in q))
     if abs(n - 1.0) > 1e-3:
         return f"quaternion norm {n:.4f} != 1"
     if not thrust_min <= target.thrust_norm <= thrust_max:

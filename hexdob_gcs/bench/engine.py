@@ -83,10 +83,8 @@ ARM_AT_PERIOD = 1
 the same flight: the vehicle rests on the ground at idle thrust until then)."""
 OFFBOARD_AT_PERIOD = 2
 
-_F3 = struct.Struct("<3f")
-_F4 = struct.Struct("<4f")
-_F6 = struct.Struct("<6f")
-_F7 = struct.Struct("<7f")
+_F5 = struct.Struct("<5f")  # a target: q, thrust
+_F19 = struct.Struct("<19f")  # a state burst: position, velocity, attitude, rates, IMU force, wind
 
 
 @dataclass(frozen=True)
@@ -131,8 +129,7 @@ class _Wire:
         w, x, y, z = target.q_wxyz
         n = math.sqrt(w * w + x * x + y * y + z * z)
         thrust = min(1.0, max(0.0, float(target.thrust_norm)))
-        q32 = list(_F4.unpack(_F4.pack(w / n, x / n, y / n, z / n)))
-        th32 = _F3.unpack(_F3.pack(thrust, 0.0, 0.0))[0]
+        *q32, th32 = _F5.unpack(_F5.pack(w / n, x / n, y / n, z / n, thrust))
         core = self.core
         core.stack.on_attitude_target(core.t_s, q32, th32, ATTITUDE_TARGET_IGNORE_BODY_RATES)
 
@@ -140,13 +137,12 @@ class _Wire:
         """The state the hub assembles from the lockstep burst, and that burst's truth."""
         core = self.core
         t_ms, *pv = core.local_position_ned()
-        px, py, pz, vx, vy, vz = _F6.unpack(_F6.pack(*pv))
         ta_ms, *qa = core.attitude_quaternion()
-        qw, qx, qy, qz, wr, wp, wy = _F7.unpack(_F7.pack(*qa))
         imu = core.highres_imu()
-        fx, fy, fz = _F3.unpack(_F3.pack(imu[1], imu[2], imu[3]))
         tw_us, *wa = core.wind_truth()
-        dx, dy, dz = _F3.unpack(_F3.pack(*wa))
+        # every float through float32 at once (the same rounding as field by field)
+        (px, py, pz, vx, vy, vz, qw, qx, qy, qz, wr, wp, wy, fx, fy, fz, dx, dy, dz
+         ) = _F19.unpack(_F19.pack(*pv, *qa, imu[1], imu[2], imu[3], *wa))
         n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
         # a_ned = R(q) f_frd + [0, 0, g] (frames.inertial_accel_from_imu)

@@ -318,21 +318,23 @@ class BenchController:
         """
         if self._shadow is None or t_rec < 0.0:
             return (math.nan, math.nan)
-        import numpy as np
-
         if not self._shadow_started:
             self._shadow.reset()
             self._shadow_started = True
-        d = self._shadow.update(np.asarray(state.accel_ned_m_s2[:2], dtype=float),
-                                np.asarray(self._u_prev, dtype=float))
-        return (float(d[0]), float(d[1]))
+        a = state.accel_ned_m_s2
+        u = self._u_prev
+        d = self._shadow.update_floats((float(a[0]), float(a[1])), (float(u[0]), float(u[1])))
+        return (d[0], d[1])
 
     def _record(self, t_rec: float, state: VehicleState, sp: Setpoint, target: AttitudeTarget,
                 diag: ControlDiagnostics, d_true: tuple[float, float],
                 d0: tuple[float, float]) -> None:
+        # One normalisation for the three angles: frames.euler_from_quat's roll and pitch
+        # and frames.tilt_rad (acos of R(q)[2, 2], the roll formula's denominator).
+        w, x, y, z = frames.quat_normalize_floats(state.q_wxyz)
+        r22 = 1 - 2 * (x * x + y * y)
         r = self.rows
         r["d_hat0_m_s2"].append(d0)
-        roll, pitch, _ = frames.euler_from_quat(state.q_wxyz)
         r["t_s"].append(t_rec)
         r["position_ned_m"].append(state.position_ned_m)
         r["setpoint_ned_m"].append(sp.position_ned_m)
@@ -341,9 +343,9 @@ class BenchController:
         r["u_r_m_s2"].append(diag.u_r_m_s2)
         r["u_m_s2"].append(diag.u_m_s2)
         r["tilt_cmd_deg"].append(diag.tilt_deg)
-        r["tilt_actual_deg"].append(math.degrees(frames.tilt_rad(state.q_wxyz)))
-        r["roll_deg"].append(math.degrees(roll))
-        r["pitch_deg"].append(math.degrees(pitch))
+        r["tilt_actual_deg"].append(math.degrees(math.acos(max(-1.0, min(1.0, r22)))))
+        r["roll_deg"].append(math.degrees(math.atan2(2 * (w * x + y * z), r22)))
+        r["pitch_deg"].append(math.degrees(math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))))
         r["thrust_norm"].append(target.thrust_norm)
         r["saturated"].append(bool(diag.tilt_saturated or diag.thrust_saturated))
         r["dob_on"].append(bool(diag.dob_enabled))
