@@ -102,7 +102,11 @@ def dcm_to_quat_floats(m00: float, m01: float, m02: float, m10: float, m11: floa
     else:
         s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
         q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
-    w, x, y, z = quat_normalize_floats(q)
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)  # quat_normalize_floats, inline
+    if not math.isfinite(n) or n < 1e-12:
+        raise ValueError(f"quaternion {list(q)} is zero or not finite")
+    w, x, y, z = w / n, x / n, y / n, z / n
     return (w, x, y, z) if w >= 0 else (-w, -x, -y, -z)
 
 
