@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from math import atan2 as _atan2
+from math import sqrt as _sqrt
 
 from sitl.params import AttitudeParams
 
@@ -68,9 +70,14 @@ class AttitudeController:
         self.inertia = inertia_kg_m2
         rp, yw = params.roll_pitch, params.yaw
         self._pid = ((rp.p, rp.i, rp.d), (rp.p, rp.i, rp.d), (yw.p, yw.i, yw.d))
+        self._pid_flat = (rp.p, rp.i, rp.d, rp.p, rp.i, rp.d, yw.p, yw.i, yw.d)
         prp, pyw = params.px4_roll_pitch, params.px4_yaw
         self._px4 = (prp, prp, pyw)
         self._ilim = params.integrator_limit_n_m
+        self._px4_mode = self.mode == "px4"
+        # the set-point rate filter's constants for the last dt (the attitude period)
+        self._rate_dt = 0.0
+        self._rate_a = self._rate_inv = 0.0
         self.reset()
 
     def reset(self) -> None:
@@ -92,35 +99,57 @@ class AttitudeController:
 
         ``integrate=False`` holds the integrators (on the ground).
         """
-        err = rotation_error(q_wxyz, q_sp_wxyz)
-        if self.mode == "px4":
-            return self._update_px4(dt_s, err, rates_frd_rad_s, integrate)
-        ex, ey, ez = err
+        if self._px4_mode:
+            return self._update_px4(dt_s, rotation_error(q_wxyz, q_sp_wxyz), rates_frd_rad_s, integrate)
+        # rotation_error inlined (this runs at the attitude rate)
+        w0, x0, y0, z0 = q_wxyz
+        w1, x1, y1, z1 = q_sp_wxyz
+        we = w0 * w1 + x0 * x1 + y0 * y1 + z0 * z1
+        xe = w0 * x1 - x0 * w1 - y0 * z1 + z0 * y1
+        ye = w0 * y1 + x0 * z1 - y0 * w1 - z0 * x1
+        ze = w0 * z1 - x0 * y1 + y0 * x1 - z0 * w1
+        if we < 0.0:
+            we, xe, ye, ze = -we, -xe, -ye, -ze
+        sn = _sqrt(xe * xe + ye * ye + ze * ze)
+        if sn < 1e-9:
+            ex, ey, ez = 2.0 * xe, 2.0 * ye, 2.0 * ze
+        else:
+            k = 2.0 * _atan2(sn, we) / sn
+            ex, ey, ez = k * xe, k * ye, k * ze
         wx, wy, wz = rates_frd_rad_s
         sr = self._sp_rate
+        sr0, sr1, sr2 = sr
         prev = self._prev_err
-        self._prev_err = err
+        self._prev_err = (ex, ey, ez)
         if prev is not None:
             # ė ≈ ṡ − ω  ⇒  ṡ ≈ Δe/dt + ω; low-pass it (see module docstring)
-            a = dt_s / (SETPOINT_RATE_TAU_S + dt_s)
-            inv = 1.0 / dt_s
-            sr[0] += a * ((ex - prev[0]) * inv + wx - sr[0])
-            sr[1] += a * ((ey - prev[1]) * inv + wy - sr[1])
-            sr[2] += a * ((ez - prev[2]) * inv + wz - sr[2])
-        (p0, i0, d0), (p1, i1, d1), (p2, i2, d2) = self._pid
+            if dt_s != self._rate_dt:
+                self._rate_dt = dt_s
+                self._rate_a = dt_s / (SETPOINT_RATE_TAU_S + dt_s)
+                self._rate_inv = 1.0 / dt_s
+            a = self._rate_a
+            inv = self._rate_inv
+            e0, e1, e2 = prev
+            sr0 += a * ((ex - e0) * inv + wx - sr0)
+            sr1 += a * ((ey - e1) * inv + wy - sr1)
+            sr2 += a * ((ez - e2) * inv + wz - sr2)
+            sr[0], sr[1], sr[2] = sr0, sr1, sr2
+        p0, i0, d0, p1, i1, d1, p2, i2, d2 = self._pid_flat
         ig = self._integ
+        g0, g1, g2 = ig
         if integrate:
             lim = self._ilim
-            v0 = ig[0] + i0 * ex * dt_s
-            v1 = ig[1] + i1 * ey * dt_s
-            v2 = ig[2] + i2 * ez * dt_s
-            ig[0] = lim if v0 > lim else (-lim if v0 < -lim else v0)
-            ig[1] = lim if v1 > lim else (-lim if v1 < -lim else v1)
-            ig[2] = lim if v2 > lim else (-lim if v2 < -lim else v2)
+            v0 = g0 + i0 * ex * dt_s
+            v1 = g1 + i1 * ey * dt_s
+            v2 = g2 + i2 * ez * dt_s
+            g0 = lim if v0 > lim else (-lim if v0 < -lim else v0)
+            g1 = lim if v1 > lim else (-lim if v1 < -lim else v1)
+            g2 = lim if v2 > lim else (-lim if v2 < -lim else v2)
+            ig[0], ig[1], ig[2] = g0, g1, g2
         return (
-            p0 * ex + ig[0] + d0 * (sr[0] - wx),
-            p1 * ey + ig[1] + d1 * (sr[1] - wy),
-            p2 * ez + ig[2] + d2 * (sr[2] - wz),
+            p0 * ex + g0 + d0 * (sr0 - wx),
+            p1 * ey + g1 + d1 * (sr1 - wy),
+            p2 * ez + g2 + d2 * (sr2 - wz),
         )
 
     def _update_px4(

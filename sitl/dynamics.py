@@ -16,16 +16,30 @@ attitude and position with the new ones):
   rests (static friction) until the net force points up.
 
 The hot loop uses Python floats only (no numpy): a 3-vector op costs tens of ns as
-floats and about a microsecond as a small array.
+floats and about a microsecond as a small array. :meth:`RigidBody.run` keeps the state in
+local variables over a whole call and calls the owner's hook (attitude loop, wind,
+sensors) at the steps it asks for, so a plant step of many physics steps loads and
+stores the state once.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 from sitl.params import PlantConfig
 
 Vec3 = tuple[float, float, float]
+Wrench = tuple[float, float, float, float]
+
+#: ``hook(k, px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, on_ground)`` of
+#: :meth:`RigidBody.run`, called before step ``k`` with the state then; it returns
+#: ``(next k to be called at, u_cmd, wind_vel_ned, wind_acc_ned)``.
+StepHook = Callable[..., tuple[int, Wrench, Vec3, Vec3]]
+
+#: Largest ``|1 − |q|²|`` for which the symmetric loop treats R as orthogonal (the drag
+#: formulas then agree to rounding); a few ulps of 1.
+_UNIT_Q_TOL = 4.0e-16
 
 
 def aero_force_frd(
@@ -52,6 +66,8 @@ def aero_force_frd(
 class RigidBody:
     """State and integrator of the hexarotor body; all attributes are floats.
 
+    The vehicle parameters are read at construction.
+
     Attributes
     ----------
     px, py, pz, vx, vy, vz
@@ -68,6 +84,9 @@ class RigidBody:
         aerodynamic force (N, NED) of the last step.
     on_ground
         resting on the ground.
+    symmetric
+        equal in-plane drag (CdA_x = CdA_y, the default airframe): :meth:`run` takes
+        the loop that needs only the body z axis (see :meth:`_run_symmetric`).
     """
 
     def __init__(self, cfg: PlantConfig) -> None:
@@ -82,6 +101,7 @@ class RigidBody:
         self.kr = a.rotor_drag_s_m
         self.aero_on = a.air_density_kg_m3 > 0.0 and (max(a.body_cda_frd_m2) > 0.0 or a.rotor_drag_s_m > 0.0)
         self.motor_alpha = 1.0 if v.motor_tau_s <= 0.0 else 1.0 - math.exp(-s.dt_s / v.motor_tau_s)
+        self.symmetric = self.cda[0] == self.cda[1]
         x0, y0, z0 = s.initial_position_ned_m
         yaw = math.radians(s.initial_yaw_deg)
         self.reset((x0, y0, min(z0, self.ground_z)), yaw)
@@ -91,6 +111,10 @@ class RigidBody:
         self.px, self.py, self.pz = (float(c) for c in position_ned_m)
         self.vx = self.vy = self.vz = 0.0
         self.qw, self.qx, self.qy, self.qz = math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2)
+        # |1 − |q|²| of the attitude as the integrator estimates it (¾·e² after each
+        # renormalisation, e its correction): part of the state, so the symmetric loop's
+        # choice of formula does not depend on how a run is cut into calls
+        self._q_norm_err = 0.0
         self.wx = self.wy = self.wz = 0.0
         self.thrust_n = self.tau_roll = self.tau_pitch = self.tau_yaw = 0.0
         self.ax = self.ay = self.az = 0.0
@@ -104,7 +128,7 @@ class RigidBody:
     def advance(
         self,
         n: int,
-        u_cmd: tuple[float, float, float, float],
+        u_cmd: Wrench,
         wind_vel_ned: Vec3,
         wind_acc_ned: Vec3,
     ) -> None:
@@ -121,6 +145,225 @@ class RigidBody:
         wind_acc_ned
             equivalent disturbance acceleration (m/s², NED).
         """
+        self.run(n, u_cmd, wind_vel_ned, wind_acc_ned)
+
+    def run(
+        self,
+        n: int,
+        u_cmd: Wrench,
+        wind_vel_ned: Vec3,
+        wind_acc_ned: Vec3,
+        hook: StepHook | None = None,
+        k0: int = 0,
+        k_hook: int = -1,
+    ) -> None:
+        """Integrate ``n`` steps, numbered ``k0 … k0 + n − 1``, calling ``hook`` on the way.
+
+        Before step ``k_hook`` (if in range) ``hook(k, px, py, pz, vx, vy, vz, qw, qx, qy,
+        qz, wx, wy, wz, on_ground)`` is called with the state at that step; it returns the
+        next step to be called before and the command and wind from then on:
+        ``(k_next, u_cmd, wind_vel_ned, wind_acc_ned)``. Between calls the command and
+        the wind are held. The attributes hold the state of the start of the call until
+        it returns (a hook gets the state as arguments).
+
+        Parameters
+        ----------
+        n
+            number of physics steps of ``dt_s``.
+        u_cmd, wind_vel_ned, wind_acc_ned
+            as in :meth:`advance`, until the hook replaces them.
+        hook
+            the owner's per-step tasks (see :data:`StepHook`), or ``None``.
+        k0
+            number of the first step (the owner's step counter).
+        k_hook
+            first step to call ``hook`` before (``-1``: none).
+        """
+        if hook is None:
+            k_hook = -1
+        if self.symmetric:
+            self._run_symmetric(n, u_cmd, wind_vel_ned, wind_acc_ned, hook, k0, k_hook)
+        else:
+            self._run_general(n, u_cmd, wind_vel_ned, wind_acc_ned, hook, k0, k_hook)
+
+    def _run_symmetric(
+        self,
+        n: int,
+        u_cmd: Wrench,
+        wind_vel_ned: Vec3,
+        wind_acc_ned: Vec3,
+        hook: StepHook | None,
+        k0: int,
+        kh: int,
+    ) -> None:
+        """:meth:`run` for CdA_x = CdA_y (equal to :meth:`_run_general` up to rounding).
+
+        With equal in-plane drag the body drag matrix is ``D = a·I + (b − a)·ẑ ẑᵀ`` (a the
+        in-plane coefficient incl. rotor drag, b the vertical one), and for a unit
+        quaternion ``R Rᵀ = I``, so the NED drag ``R D Rᵀ v_r = a·v_r + (b − a)(ẑ_b·v_r)·ẑ_b``
+        needs only the body z axis ``ẑ_b`` (R's third column), along which the thrust acts
+        too: no full rotation matrix. The renormalised quaternion is unit only to
+        ``|1 − |q|²| ≈ ¾·ε²`` (ε the drift of one step, ~(ω·dt/2)²); where that exceeds
+        :data:`_UNIT_Q_TOL` (fast rotation) the step takes the general formula, which the
+        residual non-orthogonality of R changes by more than rounding.
+        """
+        dt = self.dt_s
+        hdt = 0.5 * dt
+        al = self.motor_alpha
+        gz = self.ground_z
+        m = self.mass_kg
+        m_inv = 1.0 / m
+        g = self.g
+        jx, jy, jz = self.inertia
+        jxi, jyi, jzi = 1.0 / jx, 1.0 / jy, 1.0 / jz
+        hr = self.half_rho
+        cdx, _, cdz = self.cda
+        kr = self.kr
+        cxm, czm, krm = hr * cdx * m_inv, hr * cdz * m_inv, kr * m_inv
+        aero = self.aero_on
+        sqrt = math.sqrt
+        tol = _UNIT_Q_TOL
+        tc, rc, pc, yc = u_cmd
+        wvx, wvy, wvz = wind_vel_ned
+        wax, way, waz = wind_acc_ned
+        gwaz = g + waz
+        px, py, pz, vx, vy, vz = self.px, self.py, self.pz, self.vx, self.vy, self.vz
+        qw, qx, qy, qz = self.qw, self.qx, self.qy, self.qz
+        wx, wy, wz = self.wx, self.wy, self.wz
+        th, tr, tp, ty = self.thrust_n, self.tau_roll, self.tau_pitch, self.tau_yaw
+        ax, ay, az = self.ax, self.ay, self.az
+        on_ground = self.on_ground
+        en = self._q_norm_err
+        zx = zy = ux = uy = uz = a = ea = 0.0
+        zz = 1.0
+        full = False
+        fbx = fby = fbz = 0.0
+        r00 = r11 = 1.0
+        r01 = r10 = r20 = r21 = 0.0
+        for k in range(k0, k0 + n):
+            if k == kh:
+                kh, (tc, rc, pc, yc), (wvx, wvy, wvz), (wax, way, waz) = hook(  # type: ignore[misc]
+                    k, px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, on_ground)
+                gwaz = g + waz
+            th += al * (tc - th)
+            tr += al * (rc - tr)
+            tp += al * (pc - tp)
+            ty += al * (yc - ty)
+            # body z axis in NED (third column of R)
+            zx = 2.0 * (qx * qz + qw * qy)
+            zy = 2.0 * (qy * qz - qw * qx)
+            zz = 1.0 - 2.0 * (qx * qx + qy * qy)
+            if not aero:
+                c = -th * m_inv
+                ax = c * zx + wax
+                ay = c * zy + way
+                az = c * zz + gwaz
+            elif en <= tol:
+                full = False
+                ux = wvx - vx
+                uy = wvy - vy
+                uz = wvz - vz
+                sp = sqrt(ux * ux + uy * uy + uz * uz)
+                a = cxm * sp + krm * th
+                ea = (czm * sp - a) * (zx * ux + zy * uy + zz * uz)
+                c = ea - th * m_inv
+                ax = a * ux + c * zx + wax
+                ay = a * uy + c * zy + way
+                az = a * uz + c * zz + gwaz
+            else:
+                # R orthogonal only to more than rounding: the general formula
+                full = True
+                xy, xz, yz = qx * qy, qx * qz, qy * qz
+                wxq, wyq, wzq = qw * qx, qw * qy, qw * qz
+                r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
+                r01 = 2.0 * (xy - wzq)
+                r10 = 2.0 * (xy + wzq)
+                r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
+                r20 = 2.0 * (xz - wyq)
+                r21 = 2.0 * (yz + wxq)
+                ux, uy, uz = wvx - vx, wvy - vy, wvz - vz
+                bx = r00 * ux + r10 * uy + r20 * uz
+                by = r01 * ux + r11 * uy + r21 * uz
+                bz = zx * ux + zy * uy + zz * uz
+                kk = hr * sqrt(bx * bx + by * by + bz * bz)
+                krt = kr * th
+                fbx = (kk * cdx + krt) * bx
+                fby = (kk * cdx + krt) * by
+                fbz = kk * cdz * bz
+                fz_b = fbz - th
+                ax = (r00 * fbx + r01 * fby + zx * fz_b) * m_inv + wax
+                ay = (r10 * fbx + r11 * fby + zy * fz_b) * m_inv + way
+                az = (r20 * fbx + r21 * fby + zz * fz_b) * m_inv + g + waz
+            if on_ground:
+                if az >= 0.0:
+                    ax = ay = az = 0.0
+                    continue
+                on_ground = False
+            # rotation: J ω̇ = τ − ω × Jω
+            hx, hy, hz = jx * wx, jy * wy, jz * wz
+            wx += (tr - (wy * hz - wz * hy)) * jxi * dt
+            wy += (tp - (wz * hx - wx * hz)) * jyi * dt
+            wz += (ty - (wx * hy - wy * hx)) * jzi * dt
+            dqw = -(qx * wx + qy * wy + qz * wz) * hdt
+            dqx = (qw * wx + qy * wz - qz * wy) * hdt
+            dqy = (qw * wy + qz * wx - qx * wz) * hdt
+            dqz = (qw * wz + qx * wy - qy * wx) * hdt
+            qw += dqw
+            qx += dqx
+            qy += dqy
+            qz += dqz
+            # renormalise (first-order: the drift per step is ~1e-8); 1 + e/2 is 1.5 − |q|²/2
+            e = 1.0 - (qw * qw + qx * qx + qy * qy + qz * qz)
+            sc = 1.0 + 0.5 * e
+            qw *= sc
+            qx *= sc
+            qy *= sc
+            qz *= sc
+            en = 0.75 * e * e
+            vx += ax * dt
+            vy += ay * dt
+            vz += az * dt
+            px += vx * dt
+            py += vy * dt
+            pz += vz * dt
+            if pz >= gz:
+                # touchdown: rest on the ground, level, heading kept
+                pz = gz
+                vx = vy = vz = 0.0
+                wx = wy = wz = 0.0
+                yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+                qw, qx, qy, qz = math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
+                en = 0.0
+                ax = ay = az = 0.0
+                on_ground = True
+        self.px, self.py, self.pz, self.vx, self.vy, self.vz = px, py, pz, vx, vy, vz
+        self.qw, self.qx, self.qy, self.qz = qw, qx, qy, qz
+        self.wx, self.wy, self.wz = wx, wy, wz
+        self.thrust_n, self.tau_roll, self.tau_pitch, self.tau_yaw = th, tr, tp, ty
+        self.ax, self.ay, self.az = ax, ay, az
+        self.on_ground = on_ground
+        self._q_norm_err = en
+        # the last step's aerodynamic force (N, NED); (0, 0, 0) with the aero off
+        if full:
+            self.aero_ned_n = (
+                r00 * fbx + r01 * fby + zx * fbz,
+                r10 * fbx + r11 * fby + zy * fbz,
+                r20 * fbx + r21 * fby + zz * fbz,
+            )
+        else:
+            self.aero_ned_n = ((a * ux + ea * zx) * m, (a * uy + ea * zy) * m, (a * uz + ea * zz) * m)
+
+    def _run_general(
+        self,
+        n: int,
+        u_cmd: Wrench,
+        wind_vel_ned: Vec3,
+        wind_acc_ned: Vec3,
+        hook: StepHook | None,
+        k0: int,
+        kh: int,
+    ) -> None:
+        """:meth:`run` for any drag (the full rotation matrix every step)."""
         dt = self.dt_s
         al = self.motor_alpha
         tc, rc, pc, yc = u_cmd
@@ -146,7 +389,10 @@ class RigidBody:
         r22 = 1.0
         r00 = r11 = 1.0
         r01 = r10 = r20 = r21 = 0.0
-        for _ in range(n):
+        for k in range(k0, k0 + n):
+            if k == kh:
+                kh, (tc, rc, pc, yc), (wvx, wvy, wvz), (wax, way, waz) = hook(  # type: ignore[misc]
+                    k, px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, on_ground)
             th += al * (tc - th)
             tr += al * (rc - tr)
             tp += al * (pc - tp)
@@ -169,11 +415,11 @@ class RigidBody:
                 bx = r00 * ux + r10 * uy + r20 * uz
                 by = r01 * ux + r11 * uy + r21 * uz
                 bz = r02 * ux + r12 * uy + r22 * uz
-                k = hr * math.sqrt(bx * bx + by * by + bz * bz)
+                kk = hr * math.sqrt(bx * bx + by * by + bz * bz)
                 krt = kr * th
-                fbx = (k * cdx + krt) * bx
-                fby = (k * cdy + krt) * by
-                fbz = k * cdz * bz
+                fbx = (kk * cdx + krt) * bx
+                fby = (kk * cdy + krt) * by
+                fbz = kk * cdz * bz
             fz_b = fbz - th
             ax = (r00 * fbx + r01 * fby + r02 * fz_b) * m_inv + wax
             ay = (r10 * fbx + r11 * fby + r12 * fz_b) * m_inv + way

@@ -126,6 +126,7 @@ class Plant:
         self._wind_sample = wind.update(0.0, self.position)
         self._truth: PlantTruth | None = None
         self._truth_k = -1
+        self._na = self._nw = self._ns = 0  # next step of each slow task, during step()
 
     # ------------------------------------------------------------------ time, commands
 
@@ -229,57 +230,61 @@ class Plant:
         if n <= 0:
             return
         k = self._k
-        end = k + n
         n_att, n_wind, n_sens = self._n_att, self._n_wind, self._n_sens
-        body = self.body
-        dt = self.dt_s
         # next step index of each slow task (all run at k = 0, then every n_*)
-        na = -(-k // n_att) * n_att
-        nw = -(-k // n_wind) * n_wind
-        ns = -(-k // n_sens) * n_sens
-        while k < end:
-            if k == nw:
-                self._k = k
-                self._wind_sample = self.wind.update(k * dt, (body.px, body.py, body.pz))
-                nw += n_wind
-            if k == ns:
-                self.sensors.tick(k * dt, (body.px, body.py, body.pz), (body.vx, body.vy, body.vz))
-                ns += n_sens
-            if k == na:
-                self._k = k
-                self._attitude_tick()
-                na += n_att
-            nxt = na
-            if nw < nxt:
-                nxt = nw
-            if ns < nxt:
-                nxt = ns
-            if end < nxt:
-                nxt = end
-            ws = self._wind_sample
-            body.advance(nxt - k, self._u_cmd, ws.velocity_ned_m_s, ws.accel_ned_m_s2)
-            k = nxt
-        self._k = end
+        na = self._na = -(-k // n_att) * n_att
+        nw = self._nw = -(-k // n_wind) * n_wind
+        ns = self._ns = -(-k // n_sens) * n_sens
+        nxt = na if na < nw else nw
+        if ns < nxt:
+            nxt = ns
+        ws = self._wind_sample
+        # the body integrates with the state in locals and calls _tasks at each task step
+        self.body.run(n, self._u_cmd, ws.velocity_ned_m_s, ws.accel_ned_m_s2, self._tasks, k, nxt)
+        self._k = k + n
 
-    def _attitude_tick(self) -> None:
-        due = self.delay.pop_due(self.t_s)
-        if due is not None:
-            self._target = due
+    def _tasks(
+        self, k: int, px: float, py: float, pz: float, vx: float, vy: float, vz: float,
+        qw: float, qx: float, qy: float, qz: float, wx: float, wy: float, wz: float, on_ground: bool,
+    ) -> tuple[int, tuple[float, float, float, float], Vec3, Vec3]:
+        """The slow tasks due before step ``k`` (the body's state then as arguments): wind,
+        sensors, attitude loop in that order; returns the next task step, the command and
+        the wind (the :data:`sitl.dynamics.StepHook` protocol)."""
+        self._k = k
+        if k == self._nw:
+            self._wind_sample = self.wind.update(k * self.dt_s, (px, py, pz))
+            self._nw = k + self._n_wind
+        if k == self._ns:
+            self.sensors.tick(k * self.dt_s, (px, py, pz), (vx, vy, vz))
+            self._ns = k + self._n_sens
+        if k == self._na:
+            self._attitude_tick((qw, qx, qy, qz), (wx, wy, wz), on_ground)
+            self._na = k + self._n_att
+        na, nw, ns = self._na, self._nw, self._ns
+        nxt = na if na < nw else nw
+        ws = self._wind_sample
+        return (ns if ns < nxt else nxt), self._u_cmd, ws.velocity_ned_m_s, ws.accel_ned_m_s2
+
+    def _attitude_tick(self, q_wxyz: Quat, rates_frd_rad_s: Vec3, on_ground: bool) -> None:
+        """One attitude period at step ``_k``: the due target, the controller, the mixer."""
+        dl = self.delay
+        if dl._q:
+            due = dl.pop_due(self._k * self.dt_s)
+            if due is not None:
+                self._target = due
         if not self.armed:
             return
-        b = self.body
         q_sp, th = self._target
-        tau = self.attitude.update(
-            self._att_dt, (b.qw, b.qx, b.qy, b.qz), (b.wx, b.wy, b.wz), q_sp, integrate=not b.on_ground
-        )
+        tau = self.attitude.update(self._att_dt, q_wxyz, rates_frd_rad_s, q_sp, integrate=not on_ground)
         self._command(th * self.max_total_thrust_n, tau)
 
     def _command(self, thrust_n: float, tau: tuple[float, float, float]) -> None:
         self._sync_motors()
-        f, saturated = self.mixer.allocate_flag(thrust_n, tau[0], tau[1], tau[2])
+        t0, t1, t2 = tau
+        f, saturated = self.mixer.allocate_flag(thrust_n, t0, t1, t2)
         self._motor_cmd = f
         self.saturated = saturated
-        self._u_cmd = self.mixer.wrench(f) if saturated else (thrust_n, tau[0], tau[1], tau[2])
+        self._u_cmd = self.mixer.wrench(f) if saturated else (thrust_n, t0, t1, t2)
 
     def _sync_motors(self) -> None:
         """Bring the per-motor lag state to now (exact for a command held since step _motor_k0)."""
@@ -289,7 +294,10 @@ class Plant:
         if k - self._motor_k0 == self._n_att:
             # the common case, one attitude period: a precomputed decay
             d = self._att_decay
-            self._motor_f0 = [c + (f0 - c) * d for c, f0 in zip(self._motor_cmd, self._motor_f0, strict=True)]
+            c0, c1, c2, c3, c4, c5 = self._motor_cmd
+            f0, f1, f2, f3, f4, f5 = self._motor_f0
+            self._motor_f0 = [c0 + (f0 - c0) * d, c1 + (f1 - c1) * d, c2 + (f2 - c2) * d,
+                              c3 + (f3 - c3) * d, c4 + (f4 - c4) * d, c5 + (f5 - c5) * d]
         else:
             self._motor_f0 = self._motor_thrust_at(k)
         self._motor_k0 = k

@@ -112,9 +112,12 @@ class Sensors:
     def tick(self, t_s: float, position_ned_m: Vec3, velocity_ned_m_s: Vec3) -> None:
         """Advance the bias walk and record the truth for the delayed estimate."""
         w = self._walk
+        i = self._i
+        b = self._buf
+        if i + self._per_tick > len(b):
+            b = self._buf = b[i:] + self.rng.standard_normal(_BLOCK_TICKS * self._per_tick).tolist()
+            i = 0
         if w > 0.0:
-            i = self._take(24)
-            b = self._buf
             ab, gb = self.accel_bias, self.gyro_bias
             ab[0] += w * b[i]
             ab[1] += w * b[i + 1]
@@ -122,10 +125,9 @@ class Sensors:
             gb[0] += w * b[i + 3]
             gb[1] += w * b[i + 4]
             gb[2] += w * b[i + 5]
-            self._n = b[i + 6 : i + 24]
-        else:
-            i = self._take(18)
-            self._n = self._buf[i : i + 18]
+            i += 6
+        self._n = b[i : i + 18]
+        self._i = i + 18
         self._hist.append((t_s, position_ned_m, velocity_ned_m_s))
 
     def imu(self, t_s: float, specific_force_frd_m_s2: Vec3, rates_frd_rad_s: Vec3) -> ImuSample:

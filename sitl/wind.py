@@ -40,6 +40,12 @@ ZERO3: Vec3 = (0.0, 0.0, 0.0)
 
 WIND_DIR = Path(__file__).resolve().parent.parent / "configs" / "wind"
 
+#: Dryden discretisations by (V, σ, L, dt), shared between instances (never mutated).
+_DISCRETE_CACHE: dict[tuple[float, Vec3, Vec3, float], list[tuple[list[list[float]], list[list[float]], list[float]]]] = {}
+
+#: Wind updates of standard normals a Dryden model draws per call to its generator.
+_GUST_BLOCK = 64
+
 
 @dataclass(frozen=True, slots=True)
 class WindSample:
@@ -47,6 +53,10 @@ class WindSample:
 
     velocity_ned_m_s: Vec3 = ZERO3
     accel_ned_m_s2: Vec3 = ZERO3
+
+
+#: The sample of no wind at all.
+_CALM_SAMPLE = WindSample(ZERO3, ZERO3)
 
 
 @runtime_checkable
@@ -142,8 +152,14 @@ class CompositeWind:
 
     def update(self, t_s: float, position_ned_m: Sequence[float]) -> WindSample:
         """Sum of the parts' samples."""
+        parts = self.parts
+        if len(parts) == 1:
+            # the common file of one component: its sample is the sum
+            return parts[0].update(t_s, position_ned_m)
+        if not parts:
+            return _CALM_SAMPLE
         vx = vy = vz = ax = ay = az = 0.0
-        for p in self.parts:
+        for p in parts:
             s = p.update(t_s, position_ned_m)
             vx += s.velocity_ned_m_s[0]
             vy += s.velocity_ned_m_s[1]
@@ -264,6 +280,10 @@ class DrydenWind:
         self._t_last: float | None = None
         self._x: list[list[float]] = []
         self._gust = (0.0, 0.0, 0.0)
+        self._nbuf: list[float] = []
+        self._ni = 0
+        self._last_dt = -1.0  # the discretisation of the last update step
+        self._last_disc: list[tuple[list[list[float]], list[list[float]], list[float]]] = []
 
     def _filters(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Continuous (A, B, C) of the u, v, w filters."""
@@ -288,6 +308,13 @@ class DrydenWind:
         hit = self._cache.get(key)
         if hit is not None:
             return hit
+        # shared by every model with the same filters (one per flight of a sweep): scipy's
+        # expm wakes the BLAS thread pool, which then spins ~0.1 s of CPU on another core
+        gkey = (self.speed_m_s, self.sigma, self.length, key)
+        hit = _DISCRETE_CACHE.get(gkey)
+        if hit is not None:
+            self._cache[key] = hit
+            return hit
         res = []
         for a, b, c in self._filters():
             n = a.shape[0]
@@ -302,6 +329,8 @@ class DrydenWind:
             lchol = np.linalg.cholesky(qd + 1e-300 * np.eye(n))
             res.append((ad.tolist(), lchol.tolist(), c.tolist()))
         self._cache[key] = res
+        if len(_DISCRETE_CACHE) < 256:
+            _DISCRETE_CACHE[gkey] = res
         return res
 
     def stationary_covariances(self) -> list[np.ndarray]:
@@ -309,13 +338,20 @@ class DrydenWind:
         return [solve_continuous_lyapunov(a, -math.pi * (b @ b.T)) for a, b, _ in self._filters()]
 
     def seed(self, rng: np.random.Generator) -> None:
-        """Take ``rng`` and restart from a state drawn from the stationary distribution."""
+        """Take ``rng`` and restart from a state drawn from the stationary distribution.
+
+        The model draws from ``rng`` ahead of need (in blocks), so ``rng`` must be its own.
+        """
         self._rng = rng
         self._x = []
         for p in self.stationary_covariances():
             lp = np.linalg.cholesky(p)
             self._x.append([float(v) for v in lp @ rng.normal(0.0, 1.0, p.shape[0])])
         self._t_last = None
+        # standard normals drawn ahead, _GUST_BLOCK updates at a time (the generator is
+        # this model's own: same numbers in the same order as five per update)
+        self._nbuf = []
+        self._ni = 0
         self._discrete(0.01)  # the plant's default wind step: no matrix exponential mid-run
         self._gust = self._output()
 
@@ -338,8 +374,17 @@ class DrydenWind:
         if dt <= 0.0:
             return self._gust
         self._t_last = t_s
-        (au, lu, cu), (av, lv, cv), (aw, lw, cw) = self._discrete(dt)
-        n0, n1, n2, n3, n4 = self._rng.standard_normal(5).tolist()
+        if dt != self._last_dt:
+            self._last_dt = dt
+            self._last_disc = self._discrete(dt)
+        (au, lu, cu), (av, lv, cv), (aw, lw, cw) = self._last_disc
+        i = self._ni
+        buf = self._nbuf
+        if i + 5 > len(buf):
+            buf = self._nbuf = self._rng.standard_normal(5 * _GUST_BLOCK).tolist()
+            i = 0
+        n0, n1, n2, n3, n4 = buf[i : i + 5]
+        self._ni = i + 5
         xu, xv, xw = self._x
         # u: first order; v, w: second order (unrolled 2×2: this runs at the wind rate)
         u0 = au[0][0] * xu[0] + lu[0][0] * n0
