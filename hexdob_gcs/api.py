@@ -829,12 +829,18 @@ async def connect(
             if writer is not None:
                 removers.append(_attach_tlog(the_link, writer))
             await the_link.wait_vehicle(timeout_s=connect_timeout_s)
-            own = await read_vehicle_limits(the_link) if vehicle_params else VehicleLimits()
+            vehicle_gains = ctl_cfg.position_gains == "vehicle"
+            own = (await read_vehicle_limits(the_link, gains=vehicle_gains) if vehicle_params
+                   else VehicleLimits())
             ctl = make_controller(controller, veh_cfg, ctl_cfg, 1.0 / rate,
-                                  hover_thrust_norm=own.hover_thrust_norm, tilt_max_deg=own.tilt_max_deg)
+                                  hover_thrust_norm=own.hover_thrust_norm, tilt_max_deg=own.tilt_max_deg,
+                                  xy_gains=own.xy_gains if vehicle_gains else None)
             if own.hover_thrust_norm is not None or own.tilt_max_deg is not None:
                 log.info("vehicle's own hover thrust %s, tilt limit %s deg; flying with hover %.3f, tilt <= %.1f deg",
                          own.hover_thrust_norm, own.tilt_max_deg, ctl.hover_thrust_norm, ctl.tilt_max_deg)
+            if own.xy_gains is not None and vehicle_gains:
+                log.info("the vehicle's own position gains (%s): %s", own.xy_gains_from,
+                         ", ".join(f"{g:g}" for g in own.xy_gains))
             if controller_wrapper is not None:
                 ctl = controller_wrapper(ctl)
             loop = ControlLoop(
@@ -912,14 +918,26 @@ class VehicleLimits:
     hover_thrust_norm: float | None = None
     tilt_max_deg: float | None = None
     offboard_loss_s: float | None = None
+    #: its own horizontal position-controller gains (position P, velocity P, I, D), in the
+    #: cascade's units, and the parameter names they were read from
+    xy_gains: tuple[float, float, float, float] | None = None
+    xy_gains_from: str = ""
 
 
-async def read_vehicle_limits(link: VehicleLink, timeout_s: float = 1.5) -> VehicleLimits:
+#: Sane ranges of a vehicle's (position P, velocity P, I, D): the controller config's own.
+XY_GAIN_RANGES = ((0.0, 20.0), (0.0, 50.0), (0.0, 50.0), (0.0, 10.0))
+
+
+async def read_vehicle_limits(link: VehicleLink, timeout_s: float = 1.5, *,
+                              gains: bool = True) -> VehicleLimits:
     """Read the vehicle's hover thrust and tilt limit parameters (None where it has none).
 
     PX4: MPC_THR_HOVER, MPC_TILTMAX_AIR; ArduPilot: MOT_THST_HOVER, ATC_ANGLE_MAX
-    (degrees; older versions' ANGLE_MAX is centidegrees). A value outside its sane range
-    is ignored with a warning rather than flown.
+    (degrees; older versions' ANGLE_MAX is centidegrees). With ``gains``, also its
+    horizontal position-controller gains (PX4 MPC_XY_P, MPC_XY_VEL_{P,I,D}_ACC; ArduPilot
+    PSC_NE_POS_P, PSC_NE_VEL_{P,I,D}, or the older PSC_POSXY_P, PSC_VELXY_{P,I,D}): all
+    four of one set, or none. A value outside its sane range is ignored with a warning
+    rather than flown.
     """
     names = VEHICLE_PARAMS.get(link.autopilot)
     if names is None:
@@ -947,7 +965,25 @@ async def read_vehicle_limits(link: VehicleLink, timeout_s: float = 1.5) -> Vehi
     if tilt is not None and not 5.0 <= tilt <= 89.0:
         log.warning("ignoring the vehicle's %s = %g (not a tilt limit in degrees)", names.tilt_max_deg, tilt)
         tilt = None
-    return VehicleLimits(hover, tilt, loss)
+    xy_gains: tuple[float, float, float, float] | None = None
+    xy_from = ""
+    sets = names.xy_gains if gains else ()
+    # which firmware's names: asked at once, so a vehicle without them costs one timeout
+    firsts = await asyncio.gather(*(read(ns[0]) for ns in sets))
+    for names_set, first in zip(sets, firsts, strict=True):
+        if first is None:
+            continue  # not this firmware's names
+        values = [first] + [await read(n) for n in names_set[1:]]
+        bad = [f"{n} = {v}" for n, v, (lo, hi) in zip(names_set, values, XY_GAIN_RANGES, strict=True)
+               if v is None or not lo <= v <= hi]
+        if bad or values[0] == 0.0 or values[1] == 0.0:
+            log.warning("ignoring the vehicle's position gains (%s): the config's mpc_xy_* fly instead",
+                        ", ".join(bad) or "a zero P gain")
+        else:
+            xy_gains = (float(values[0]), float(values[1]), float(values[2]), float(values[3]))  # type: ignore[arg-type]
+            xy_from = ", ".join(names_set)
+        break
+    return VehicleLimits(hover, tilt, loss, xy_gains, xy_from)
 
 
 #: The app's watchdog stop (s) follows the vehicle's own offboard-loss timeout within these.

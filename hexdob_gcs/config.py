@@ -142,6 +142,12 @@ class ControllerConfig:
     mpc_xy_vel_p: float = field(default=1.8, metadata=spec(0.0, 50.0, "MPC_XY_VEL_P_ACC (1/s)", lo_open=True))
     mpc_xy_vel_i: float = field(default=0.4, metadata=spec(0.0, 50.0, "MPC_XY_VEL_I_ACC (1/s²)"))
     mpc_xy_vel_d: float = field(default=0.2, metadata=spec(0.0, 10.0, "MPC_XY_VEL_D_ACC (-)"))
+    position_gains: str = field(
+        default="vehicle",
+        metadata=spec(doc="horizontal position/velocity gains: 'vehicle' = the vehicle's own tuned ones when "
+                      "it reports them (PX4 MPC_XY_*, ArduPilot PSC_NE_* / PSC_*XY_*), else the mpc_xy_* "
+                      "here; 'config' = always the mpc_xy_* here", choices=("vehicle", "config")),
+    )
     mpc_z_p: float = field(default=1.0, metadata=spec(0.0, 20.0, "MPC_Z_P (1/s)"))
     mpc_z_vel_p: float = field(default=4.0, metadata=spec(0.0, 50.0, "MPC_Z_VEL_P_ACC (1/s)"))
     mpc_z_vel_i: float = field(default=2.0, metadata=spec(0.0, 50.0, "MPC_Z_VEL_I_ACC (1/s²)"))

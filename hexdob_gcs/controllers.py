@@ -44,11 +44,14 @@ def nominal_from_config(vehicle: VehicleConfig, ctrl: ControllerConfig) -> Nomin
                              vehicle.att_i_gain, vehicle.att_d_gain)
 
 
-def cascade_gains_from_config(ctrl: ControllerConfig) -> CascadeGains:
-    """The cascade's gains and velocity limits (the MPC_* keys)."""
+def cascade_gains_from_config(ctrl: ControllerConfig,
+                              xy_gains: tuple[float, float, float, float] | None = None) -> CascadeGains:
+    """The cascade's gains and velocity limits (the MPC_* keys); ``xy_gains`` (position P,
+    velocity P, I, D), when given, replaces the horizontal ones (the vehicle's own)."""
+    xy = xy_gains if xy_gains is not None else (ctrl.mpc_xy_p, ctrl.mpc_xy_vel_p, ctrl.mpc_xy_vel_i,
+                                                ctrl.mpc_xy_vel_d)
     return CascadeGains(
-        xy_p=ctrl.mpc_xy_p, xy_vel_p=ctrl.mpc_xy_vel_p, xy_vel_i=ctrl.mpc_xy_vel_i,
-        xy_vel_d=ctrl.mpc_xy_vel_d, z_p=ctrl.mpc_z_p, z_vel_p=ctrl.mpc_z_vel_p,
+        xy_p=xy[0], xy_vel_p=xy[1], xy_vel_i=xy[2], xy_vel_d=xy[3], z_p=ctrl.mpc_z_p, z_vel_p=ctrl.mpc_z_vel_p,
         z_vel_i=ctrl.mpc_z_vel_i, z_vel_d=ctrl.mpc_z_vel_d,
         xy_vel_max_m_s=ctrl.xy_vel_max_m_s, z_vel_max_up_m_s=ctrl.z_vel_max_up_m_s,
         z_vel_max_dn_m_s=ctrl.z_vel_max_dn_m_s, vel_deriv_lpf_hz=ctrl.vel_deriv_lpf_hz,
@@ -97,11 +100,14 @@ def dob_spec_from_config(vehicle: VehicleConfig, ctrl: ControllerConfig, q_tau_s
 
 def make_controller(name: str, vehicle_cfg: VehicleConfig, ctrl_cfg: ControllerConfig,
                     dt_s: float, *, hover_thrust_norm: float | None = None,
-                    tilt_max_deg: float | None = None) -> Controller:
+                    tilt_max_deg: float | None = None,
+                    xy_gains: tuple[float, float, float, float] | None = None) -> Controller:
     """Build one of :data:`CONTROLLER_NAMES` for period ``dt_s`` (s).
 
     ``hover_thrust_norm`` and ``tilt_max_deg`` are the vehicle's own values (its
-    parameters), when known: see :func:`limits_from_config`.
+    parameters), when known: see :func:`limits_from_config`. ``xy_gains`` are the
+    vehicle's own horizontal position gains (position P, velocity P, I, D), which replace
+    the config's ``mpc_xy_*`` (the caller decides, by ``position_gains``).
 
     Raises ``ValueError`` for an unknown name or a bad vehicle value,
     :class:`~hexdob_gcs.config.TauConfigError` (a ``ConfigError`` and a ``TauBelowBound``)
@@ -123,7 +129,7 @@ def make_controller(name: str, vehicle_cfg: VehicleConfig, ctrl_cfg: ControllerC
         raise ConfigError("controller.q_tau_s",
                           f"q_tau_s = {q_tau} s is shorter than the control period {dt_s} s; "
                           "use q_tau_s >= the period or a faster loop")
-    gains = cascade_gains_from_config(ctrl)
+    gains = cascade_gains_from_config(ctrl, xy_gains)
     limits = limits_from_config(vehicle_cfg, ctrl, hover_thrust_norm=hover_thrust_norm,
                                 tilt_max_deg=tilt_max_deg)
     dob = dob_spec_from_config(vehicle_cfg, ctrl, q_tau)

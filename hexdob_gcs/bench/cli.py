@@ -81,8 +81,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                          "errors from the EKF and from the simulator's truth")
     pg.add_argument("--peer-speedup", type=float, default=5.0, metavar="K",
                     help="ArduPilot's --speedup for --peer (default 5; real-time paced, not lockstep)")
-    pg.add_argument("--peer-stream-hz", type=float, default=50.0, metavar="HZ",
-                    help="state stream rate asked of ArduPilot, in its simulated time (default 50)")
+    pg.add_argument("--peer-stream-hz", type=float, default=100.0, metavar="HZ",
+                    help="state stream rate asked of ArduPilot, in its simulated time (default 100, "
+                         "the app's own for fly and identify)")
     lf = p.add_argument_group("link faults (--link-faults; hexdob_gcs/bench/linkfaults.py)")
     lf.add_argument("--link-faults", metavar="PROFILE[,PROFILE...]",
                     help="fly the scenario (default thesis-sines) through the fault proxy with each profile "

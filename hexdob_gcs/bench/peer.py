@@ -51,6 +51,7 @@ import statistics
 import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from hexdob_gcs.schema import ConfigError
@@ -149,6 +150,43 @@ class _Recorder:
     def complete(self) -> bool:
         return bool(self.ekf) and self.ekf[-1][0] >= self.duration_s - 0.5
 
+    app: list[tuple[float, ...]] = field(default_factory=list)  # the app's periods, APP_COLUMNS
+
+    def add_app(self, s: Any) -> None:
+        """One period of the app's loop (a :class:`~hexdob_gcs.runner.LoopSample` with a state)."""
+        if not math.isfinite(self.t0_boot_s) or s.state is None:
+            return
+        t = s.t_s - self.t0_boot_s
+        if not 0.0 <= t <= self.duration_s:
+            return
+        from hexdob_gcs.frames import euler_from_quat
+
+        d, tg, st = s.diag, s.target, s.state
+        roll, pitch, _ = euler_from_quat(st.q_wxyz)
+        nan2 = (math.nan, math.nan)
+        self.app.append((
+            t, st.position_ned_m[0] - s.setpoint.position_ned_m[0], st.position_ned_m[1] - s.setpoint.position_ned_m[1],
+            *(d.d_hat_m_s2 if d else nan2), *(d.u_r_m_s2 if d else nan2), *(d.u_m_s2 if d else nan2),
+            d.tilt_deg if d else math.nan, float(d.tilt_saturated) if d else math.nan,
+            tg.thrust_norm if tg else math.nan, tg.roll_rad if tg else math.nan, tg.pitch_rad if tg else math.nan,
+            roll, pitch))
+
+    def save(self, path: Path) -> None:
+        """The run's series as ``.npz``: ``ekf`` and ``truth`` (record time s, horizontal error m)
+        and, for the app's rows, ``app`` with the columns named in ``app_columns``."""
+        import numpy as np
+
+        np.savez_compressed(path, ekf=np.array(self.ekf, dtype=float).reshape(-1, 2),
+                            truth=np.array(self.truth, dtype=float).reshape(-1, 2),
+                            app=np.array(self.app, dtype=float).reshape(-1, len(APP_COLUMNS)),
+                            app_columns=np.array(APP_COLUMNS))
+
+
+APP_COLUMNS = ("t_s", "err_n_m", "err_e_m", "d_hat_n_m_s2", "d_hat_e_m_s2", "u_r_n_m_s2", "u_r_e_m_s2",
+               "u_n_m_s2", "u_e_m_s2", "tilt_deg", "tilt_saturated", "thrust_norm", "roll_target_rad",
+               "pitch_target_rad", "roll_rad", "pitch_rad")
+"""Columns of a saved peer trace's ``app`` array (``bench --peer ardupilot --traces DIR``)."""
+
 
 def _finite(x: Any) -> Any:
     if isinstance(x, float) and not math.isfinite(x):
@@ -157,11 +195,10 @@ def _finite(x: Any) -> Any:
 
 
 # -- the app's rows ------------------------------------------------------------------------
-async def _fly_app(ap: Any, scn: Any, row: str, run: PeerRun, *, vehicle_config: Any, controller_config: Any,
-                   stream_hz: float, rate_hz: float | None) -> None:
+async def _fly_app(ap: Any, scn: Any, row: str, run: PeerRun, rec: _Recorder, *, vehicle_config: Any,
+                   controller_config: Any, stream_hz: float, rate_hz: float | None) -> None:
     from hexdob_gcs.api import connect
 
-    rec = _Recorder(scn.warmup_s, scn.duration_s)
     alt = -scn.start_ned_m[2]
     async with connect(ap.client_url, "pymavlink", row, autopilot="ardupilot", clock="auto", rate_hz=rate_hz,
                        vehicle_config=vehicle_config, controller_config=controller_config,
@@ -172,6 +209,7 @@ async def _fly_app(ap: Any, scn: Any, row: str, run: PeerRun, *, vehicle_config:
         def on_sample(s: Any) -> None:
             if s.diag is not None and s.state is not None:
                 rec.add("ekf", s.t_s, s.state.position_ned_m, s.setpoint.position_ned_m)
+                rec.add_app(s)
 
         loop.add_sample_listener(on_sample)
         await vehicle.takeoff(alt, climb_speed_m_s=1.0, settle_s=SETTLE_S)
@@ -282,10 +320,9 @@ async def _heartbeats(mav: Any) -> None:
         await asyncio.sleep(1.0)
 
 
-async def _fly_guided(ap: Any, scn: Any, run: PeerRun, *, stream_hz: float) -> None:
+async def _fly_guided(ap: Any, scn: Any, run: PeerRun, rec: _Recorder, *, stream_hz: float) -> None:
     from sitl.peers.mavconn import MavConn
 
-    rec = _Recorder(scn.warmup_s, scn.duration_s)
     alt = -scn.start_ned_m[2]
     speed = float(ap.speedup)
     conn = await MavConn.open_url(ap.client_url, src_system=GCS_SYSTEM_ID, src_component=190)
@@ -365,12 +402,14 @@ async def _fly_guided(ap: Any, scn: Any, run: PeerRun, *, stream_hz: float) -> N
 
 # -- one run -------------------------------------------------------------------------------
 async def fly_peer(scn: Any, row: str, seed: int, *, speedup: float = 5.0, vehicle_config: Any = None,
-                   controller_config: Any = None, stream_hz: float = 50.0, rate_hz: float | None = None,
-                   timeout_s: float | None = None) -> PeerRun:
-    """Fly one row of one scenario on a fresh ArduPilot SITL (see the module docstring)."""
+                   controller_config: Any = None, stream_hz: float = 100.0, rate_hz: float | None = None,
+                   timeout_s: float | None = None, trace_path: Path | None = None) -> PeerRun:
+    """Fly one row of one scenario on a fresh ArduPilot SITL (see the module docstring); with
+    ``trace_path``, its series are saved there (:meth:`_Recorder.save`), a failed run's too."""
     from sitl.peers import ArduPilotSitl
 
     run = PeerRun(scn.name, row, seed)
+    rec = _Recorder(scn.warmup_s, scn.duration_s)
     t0 = time.monotonic()
     sim_total = 60.0 + SETTLE_S + PREROLL_S + scn.duration_s + 40.0
     budget = timeout_s if timeout_s is not None else 120.0 + 3.0 * sim_total / speedup
@@ -378,9 +417,9 @@ async def fly_peer(scn: Any, row: str, seed: int, *, speedup: float = 5.0, vehic
         async with ArduPilotSitl(speedup=speedup, wind=scn.wind_arg(), params=PEER_PARAMS) as ap:
             t_sim0 = ap.time_boot_s
             if row == "ardupilot":
-                coro = _fly_guided(ap, scn, run, stream_hz=stream_hz)
+                coro = _fly_guided(ap, scn, run, rec, stream_hz=stream_hz)
             else:
-                coro = _fly_app(ap, scn, row, run, vehicle_config=vehicle_config,
+                coro = _fly_app(ap, scn, row, run, rec, vehicle_config=vehicle_config,
                                 controller_config=controller_config, stream_hz=stream_hz, rate_hz=rate_hz)
             await asyncio.wait_for(coro, budget)
             run.sim_s = ap.time_boot_s - t_sim0
@@ -390,6 +429,8 @@ async def fly_peer(scn: Any, row: str, seed: int, *, speedup: float = 5.0, vehic
     except Exception as exc:  # a failed run is a record, not the end of the bench
         run.error = f"{type(exc).__name__}: {exc}"
     run.wall_s = time.monotonic() - t0
+    if trace_path is not None:
+        rec.save(trace_path)
     return run
 
 
@@ -548,6 +589,9 @@ async def run_peer(args: argparse.Namespace, progress: Any = None) -> dict[str, 
     load_vehicle_config(args.vehicle_config)
     load_controller_config(args.controller_config)  # a bad config is refused before anything flies
     seeds = list(range(args.seed_base, args.seed_base + args.seeds))
+    traces = Path(args.traces) if getattr(args, "traces", None) else None
+    if traces:
+        traces.mkdir(parents=True, exist_ok=True)
     plan = [(s, r, seed) for s in scenarios for seed in seeds for r in rows]
     runs: list[dict[str, Any]] = []
     for i, (s, r, seed) in enumerate(plan, 1):
@@ -555,7 +599,8 @@ async def run_peer(args: argparse.Namespace, progress: Any = None) -> dict[str, 
             progress(i, len(plan), f"{s.name} {r} #{seed}", None)
         res = await fly_peer(s, r, seed, speedup=args.peer_speedup, vehicle_config=args.vehicle_config,
                              controller_config=args.controller_config, stream_hz=args.peer_stream_hz,
-                             timeout_s=args.run_timeout)
+                             timeout_s=args.run_timeout,
+                             trace_path=traces / f"{s.name}_{r}_{seed}.npz" if traces else None)
         runs.append(res.record())
         if progress:
             progress(i, len(plan), f"{s.name} {r} #{seed}", res)

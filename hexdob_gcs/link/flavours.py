@@ -244,16 +244,24 @@ def is_bundled_sitl(vendor_id: int, product_id: int) -> bool:
 
 @dataclass(frozen=True, slots=True)
 class VehicleParamNames:
-    """Names of the vehicle's own parameters the app reads (hover thrust, tilt limit)."""
+    """Names of the vehicle's own parameters the app reads (hover thrust, tilt limit,
+    offboard-loss timeout, horizontal position-controller gains)."""
 
     hover_thrust: str
     tilt_max_deg: str
     offboard_loss_s: str  # how long the vehicle keeps flying stale targets before its failsafe
+    #: (position P, velocity P, velocity I, velocity D) name sets, newest firmware first; the
+    #: gains are in the cascade's units (1/s, m/s² per m/s, per m, per m/s²).
+    xy_gains: tuple[tuple[str, str, str, str], ...] = ()
 
 
 VEHICLE_PARAMS: dict[Autopilot, VehicleParamNames] = {
-    Autopilot.PX4: VehicleParamNames("MPC_THR_HOVER", "MPC_TILTMAX_AIR", "COM_OF_LOSS_T"),
-    Autopilot.ARDUPILOT: VehicleParamNames("MOT_THST_HOVER", "ATC_ANGLE_MAX", "GUID_TIMEOUT"),
+    Autopilot.PX4: VehicleParamNames("MPC_THR_HOVER", "MPC_TILTMAX_AIR", "COM_OF_LOSS_T",
+                                     (("MPC_XY_P", "MPC_XY_VEL_P_ACC", "MPC_XY_VEL_I_ACC", "MPC_XY_VEL_D_ACC"),)),
+    # current ArduPilot (the peer SITL here) names them PSC_NE_*; older firmware PSC_POSXY_P, PSC_VELXY_*
+    Autopilot.ARDUPILOT: VehicleParamNames("MOT_THST_HOVER", "ATC_ANGLE_MAX", "GUID_TIMEOUT",
+                                           (("PSC_NE_POS_P", "PSC_NE_VEL_P", "PSC_NE_VEL_I", "PSC_NE_VEL_D"),
+                                            ("PSC_POSXY_P", "PSC_VELXY_P", "PSC_VELXY_I", "PSC_VELXY_D"))),
 }
 
 GUID_OPTIONS_THRUST_BIT = 8  # bit 3: SET_ATTITUDE_TARGET thrust is normalized thrust

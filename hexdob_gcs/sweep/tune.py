@@ -313,7 +313,9 @@ def run(args: argparse.Namespace) -> int:
     # the written config: the base with the chosen values and the delay it was checked for
     td_max = max(0.0, max(delays) - best.model_delay_s)
     out_cfg = from_dict(ControllerConfig, {**base, **best.overrides(), "delay_s": round(td_max, 6),
-                                           "hinf_margin": float(base["hinf_margin"])}, "controller")
+                                           "hinf_margin": float(base["hinf_margin"]),
+                                           # the gains it was chosen with, not a vehicle's own
+                                           "position_gains": "config"}, "controller")
     path = Path(args.write) if args.write else store.dir / tune.output
     metric_name = "RMS (tracking) error" if metric == "auto" else metric
     dq, full = info[best]
