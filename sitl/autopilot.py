@@ -541,12 +541,19 @@ class FlightStack:
                 return False
             q = prev.q_wxyz
         else:
-            qa = [float(v) for v in q_wxyz]
-            n = math.sqrt(sum(v * v for v in qa)) if all(math.isfinite(v) for v in qa) else math.nan
+            qa = [float(v) for v in q_wxyz] if len(q_wxyz) != 4 else None
+            if qa is None:
+                w, x, y, z = float(q_wxyz[0]), float(q_wxyz[1]), float(q_wxyz[2]), float(q_wxyz[3])
+                # an inf or nan component makes the sum inf or nan: refused below either way
+                n = math.sqrt(w * w + x * x + y * y + z * z)
+            else:
+                n = math.sqrt(sum(v * v for v in qa)) if all(math.isfinite(v) for v in qa) else math.nan
             if not math.isfinite(n) or abs(n - 1.0) > 0.1:
                 self.counters.setpoints_rejected += 1
                 return False
-            q = (qa[0] / n, qa[1] / n, qa[2] / n, qa[3] / n)
+            if qa is not None:
+                w, x, y, z = qa[0], qa[1], qa[2], qa[3]
+            q = (w / n, x / n, y / n, z / n)
         if ignore_thrust:
             thrust_v = prev.thrust if prev is not None else self.hover
         else:

@@ -17,13 +17,14 @@ set, in simulated time. Normalised thrust maps linearly to total thrust,
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from sitl.allocation import Mixer, pwm_from_thrust
+from sitl.allocation import Mixer
 from sitl.attitude import AttitudeController, DelayLine
 from sitl.dynamics import RigidBody
 from sitl.params import PlantConfig, load_plant_config
@@ -73,6 +74,39 @@ class PlantTruth:
     thrust_n: float = 0.0
 
 
+# PlantTruth's slots, set directly: the frozen dataclass's __init__ goes through
+# object.__setattr__ per field, twice the cost of the whole truth read otherwise
+_new = object.__new__
+(_set_t, _set_pos, _set_vel, _set_q, _set_rates, _set_acc, _set_sf, _set_wv, _set_wf, _set_wa,
+ _set_mt, _set_pwm, _set_og, _set_armed, _set_th) = (
+    PlantTruth.__dict__[f.name].__set__ for f in dataclasses.fields(PlantTruth))
+
+
+def _new_truth(t_s: float, position_ned_m: Vec3, velocity_ned_m_s: Vec3, q_wxyz: Quat,
+               rates_frd_rad_s: Vec3, accel_ned_m_s2: Vec3, specific_force_frd_m_s2: Vec3,
+               wind_velocity_ned_m_s: Vec3, wind_force_ned_n: Vec3, wind_accel_ned_m_s2: Vec3,
+               motor_thrust_n: Vec6, motor_pwm_us: Vec6, on_ground: bool, armed: bool,
+               thrust_n: float) -> PlantTruth:
+    """``PlantTruth(...)`` (positional, every field), the same object, built faster."""
+    o: PlantTruth = _new(PlantTruth)
+    _set_t(o, t_s)
+    _set_pos(o, position_ned_m)
+    _set_vel(o, velocity_ned_m_s)
+    _set_q(o, q_wxyz)
+    _set_rates(o, rates_frd_rad_s)
+    _set_acc(o, accel_ned_m_s2)
+    _set_sf(o, specific_force_frd_m_s2)
+    _set_wv(o, wind_velocity_ned_m_s)
+    _set_wf(o, wind_force_ned_n)
+    _set_wa(o, wind_accel_ned_m_s2)
+    _set_mt(o, motor_thrust_n)
+    _set_pwm(o, motor_pwm_us)
+    _set_og(o, on_ground)
+    _set_armed(o, armed)
+    _set_th(o, thrust_n)
+    return o
+
+
 def _child(rng: np.random.Generator) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(int(rng.integers(0, 2**63 - 1))))
 
@@ -118,7 +152,7 @@ class Plant:
         self._target: tuple[Quat, float] = (self._level_q(), 0.0)
         self._u_cmd: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         self._motor_cmd: list[float] = [0.0] * 6
-        self._motor_f0: list[float] = [0.0] * 6  # motor thrusts at step _motor_k0
+        self._motor_f0: Sequence[float] = [0.0] * 6  # motor thrusts at step _motor_k0
         self._motor_k0 = 0
         self._motor_tau = v.motor_tau_s
         self._att_decay = (1.0 - self.body.motor_alpha) ** self._n_att
@@ -258,25 +292,40 @@ class Plant:
             self.sensors.tick(k * self.dt_s, (px, py, pz), (vx, vy, vz))
             self._ns = k + self._n_sens
         if k == self._na:
-            self._attitude_tick((qw, qx, qy, qz), (wx, wy, wz), on_ground)
             self._na = k + self._n_att
+            # the attitude period (_attitude_tick, with _command and _sync_motors inlined)
+            dl = self.delay
+            dq = dl._q
+            t_s = k * self.dt_s
+            if dq and dq[0][0] <= t_s - dl.delay_s + 1e-9:  # DelayLine.pop_due's test
+                due = dl.pop_due(t_s)
+                if due is not None:
+                    self._target = due
+            if self.armed:
+                q_sp, th = self._target
+                t0, t1, t2 = self.attitude.update(
+                    self._att_dt, (qw, qx, qy, qz), (wx, wy, wz), q_sp, not on_ground)
+                k0 = self._motor_k0
+                if k != k0:
+                    if k - k0 == self._n_att:
+                        d = self._att_decay
+                        c0, c1, c2, c3, c4, c5 = self._motor_cmd
+                        f0, f1, f2, f3, f4, f5 = self._motor_f0
+                        self._motor_f0 = [c0 + (f0 - c0) * d, c1 + (f1 - c1) * d, c2 + (f2 - c2) * d,
+                                          c3 + (f3 - c3) * d, c4 + (f4 - c4) * d, c5 + (f5 - c5) * d]
+                    else:
+                        self._motor_f0 = self._motor_thrust_at(k)
+                    self._motor_k0 = k
+                thrust_n = th * self.max_total_thrust_n
+                mixer = self.mixer
+                f, saturated = mixer.allocate_flag(thrust_n, t0, t1, t2)
+                self._motor_cmd = f
+                self.saturated = saturated
+                self._u_cmd = mixer.wrench(f) if saturated else (thrust_n, t0, t1, t2)
         na, nw, ns = self._na, self._nw, self._ns
         nxt = na if na < nw else nw
         ws = self._wind_sample
         return (ns if ns < nxt else nxt), self._u_cmd, ws.velocity_ned_m_s, ws.accel_ned_m_s2
-
-    def _attitude_tick(self, q_wxyz: Quat, rates_frd_rad_s: Vec3, on_ground: bool) -> None:
-        """One attitude period at step ``_k``: the due target, the controller, the mixer."""
-        dl = self.delay
-        if dl._q:
-            due = dl.pop_due(self._k * self.dt_s)
-            if due is not None:
-                self._target = due
-        if not self.armed:
-            return
-        q_sp, th = self._target
-        tau = self.attitude.update(self._att_dt, q_wxyz, rates_frd_rad_s, q_sp, integrate=not on_ground)
-        self._command(th * self.max_total_thrust_n, tau)
 
     def _command(self, thrust_n: float, tau: tuple[float, float, float]) -> None:
         self._sync_motors()
@@ -302,14 +351,16 @@ class Plant:
             self._motor_f0 = self._motor_thrust_at(k)
         self._motor_k0 = k
 
-    def _motor_thrust_at(self, k: int) -> list[float]:
-        tau = self._motor_tau
-        if tau <= 0.0:
-            return list(self._motor_cmd)
+    def _motor_thrust_at(self, k: int) -> Vec6:
+        c0, c1, c2, c3, c4, c5 = self._motor_cmd
+        if self._motor_tau <= 0.0:
+            return (c0, c1, c2, c3, c4, c5)
         # the body integrates the lag per step: match its discrete decay (1 − α)^steps
         steps = k - self._motor_k0
-        decay = (1.0 - self.body.motor_alpha) ** steps
-        return [c + (f0 - c) * decay for c, f0 in zip(self._motor_cmd, self._motor_f0, strict=True)]
+        f0, f1, f2, f3, f4, f5 = self._motor_f0
+        d = self._att_decay if steps == self._n_att else (1.0 - self.body.motor_alpha) ** steps
+        return (c0 + (f0 - c0) * d, c1 + (f1 - c1) * d, c2 + (f2 - c2) * d,
+                c3 + (f3 - c3) * d, c4 + (f4 - c4) * d, c5 + (f5 - c5) * d)
 
     # ------------------------------------------------------------------ outputs
 
@@ -324,30 +375,36 @@ class Plant:
         fa = b.aero_ned_n
         wa = ws.accel_ned_m_s2
         motors = self._motor_thrust_at(self._k)
+        vp = self.cfg.vehicle
         if self.armed:
-            vp = self.cfg.vehicle
-            pwm = [pwm_from_thrust(f, vp.pwm_slope_n_per_us, vp.pwm_offset_n) for f in self._motor_cmd]
+            # pwm_from_thrust, inlined
+            slope, off = vp.pwm_slope_n_per_us, vp.pwm_offset_n
+            c0, c1, c2, c3, c4, c5 = self._motor_cmd
+            pwm = ((c0 - off) / slope, (c1 - off) / slope, (c2 - off) / slope,
+                   (c3 - off) / slope, (c4 - off) / slope, (c5 - off) / slope)
         else:
-            pwm = [self.cfg.vehicle.pwm_disarmed_us] * 6
-        tr = PlantTruth(
-            t_s=self.t_s,
-            position_ned_m=(b.px, b.py, b.pz),
-            velocity_ned_m_s=(b.vx, b.vy, b.vz),
-            q_wxyz=(b.qw, b.qx, b.qy, b.qz),
-            rates_frd_rad_s=(b.wx, b.wy, b.wz),
-            accel_ned_m_s2=(b.ax, b.ay, b.az),
-            specific_force_frd_m_s2=b.specific_force_frd(),
-            wind_velocity_ned_m_s=ws.velocity_ned_m_s,
-            wind_force_ned_n=fa,
-            wind_accel_ned_m_s2=(fa[0] / m + wa[0], fa[1] / m + wa[1], fa[2] / m + wa[2]),
-            motor_thrust_n=(motors[0], motors[1], motors[2], motors[3], motors[4], motors[5]),
-            motor_pwm_us=(pwm[0], pwm[1], pwm[2], pwm[3], pwm[4], pwm[5]),
-            on_ground=b.on_ground,
-            armed=self.armed,
-            thrust_n=b.thrust_n,
+            dis = vp.pwm_disarmed_us
+            pwm = (dis, dis, dis, dis, dis, dis)
+        k = self._k
+        tr = _new_truth(
+            k * self.dt_s,
+            (b.px, b.py, b.pz),
+            (b.vx, b.vy, b.vz),
+            (b.qw, b.qx, b.qy, b.qz),
+            (b.wx, b.wy, b.wz),
+            (b.ax, b.ay, b.az),
+            b.specific_force_frd(),
+            ws.velocity_ned_m_s,
+            fa,
+            (fa[0] / m + wa[0], fa[1] / m + wa[1], fa[2] / m + wa[2]),
+            motors,
+            pwm,
+            b.on_ground,
+            self.armed,
+            b.thrust_n,
         )
         self._truth = tr
-        self._truth_k = self._k
+        self._truth_k = k
         return tr
 
     def imu(self) -> ImuSample:
