@@ -161,6 +161,8 @@ class Plant:
         self._truth: PlantTruth | None = None
         self._truth_k = -1
         self._na = self._nw = self._ns = 0  # next step of each slow task, during step()
+        self._sf: Vec3 = (0.0, 0.0, 0.0)
+        self._sf_k = -1  # step of _sf (the body's specific force), -1: none
 
     # ------------------------------------------------------------------ time, commands
 
@@ -220,7 +222,7 @@ class Plant:
         """
         if len(q_wxyz) != 4:
             raise ValueError(f"q_wxyz needs 4 values [w, x, y, z], got {len(q_wxyz)}")
-        w, x, y, z = (float(c) for c in q_wxyz)
+        w, x, y, z = float(q_wxyz[0]), float(q_wxyz[1]), float(q_wxyz[2]), float(q_wxyz[3])
         n2 = w * w + x * x + y * y + z * z
         if not math.isfinite(n2) or n2 < 1e-12:
             raise ValueError(f"q_wxyz {list(q_wxyz)!r} is zero or not finite")
@@ -228,7 +230,8 @@ class Plant:
         if not math.isfinite(th):
             raise ValueError(f"thrust_norm must be finite, got {thrust_norm!r}")
         s = 1.0 / math.sqrt(n2)
-        self.delay.push(self.t_s, (w * s, x * s, y * s, z * s), min(1.0, max(0.0, th)))
+        self.delay.push(self._k * self.dt_s, (w * s, x * s, y * s, z * s),
+                        0.0 if th <= 0.0 else (1.0 if th > 1.0 else th))
 
     def reset_state(
         self,
@@ -255,6 +258,7 @@ class Plant:
             self._motor_f0 = [0.0] * 6
         self._motor_k0 = self._k
         self._truth_k = -1
+        self._sf_k = -1
 
     # ------------------------------------------------------------------ stepping
 
@@ -393,7 +397,7 @@ class Plant:
             (b.qw, b.qx, b.qy, b.qz),
             (b.wx, b.wy, b.wz),
             (b.ax, b.ay, b.az),
-            b.specific_force_frd(),
+            self._specific_force(),
             ws.velocity_ned_m_s,
             fa,
             (fa[0] / m + wa[0], fa[1] / m + wa[1], fa[2] / m + wa[2]),
@@ -410,17 +414,24 @@ class Plant:
     def imu(self) -> ImuSample:
         """IMU reading now: specific force (m/s², FRD) and gyro (rad/s), noisy and biased."""
         b = self.body
-        return self.sensors.imu(self.t_s, b.specific_force_frd(), (b.wx, b.wy, b.wz))
+        return self.sensors.imu(self._k * self.dt_s, self._specific_force(), (b.wx, b.wy, b.wz))
 
     def position_estimate(self) -> PositionSample:
         """Mocap-like position/velocity (NED) with noise and latency; stamped with its time."""
         b = self.body
-        return self.sensors.position(self.t_s, (b.px, b.py, b.pz), (b.vx, b.vy, b.vz))
+        return self.sensors.position(self._k * self.dt_s, (b.px, b.py, b.pz), (b.vx, b.vy, b.vz))
 
     def attitude_estimate(self) -> AttitudeSample:
         """Attitude estimate and bias-free body rates (noisy)."""
         b = self.body
-        return self.sensors.attitude(self.t_s, (b.qw, b.qx, b.qy, b.qz), (b.wx, b.wy, b.wz))
+        return self.sensors.attitude(self._k * self.dt_s, (b.qw, b.qx, b.qy, b.qz), (b.wx, b.wy, b.wz))
+
+    def _specific_force(self) -> Vec3:
+        """The body's specific force now (truth and IMU read it at the same instants)."""
+        if self._sf_k != self._k:
+            self._sf = self.body.specific_force_frd()
+            self._sf_k = self._k
+        return self._sf
 
     def _level_q(self) -> Quat:
         b = self.body
