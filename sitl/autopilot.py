@@ -609,10 +609,9 @@ class FlightStack:
             self._hold_pos = est.position_ned_m
             self._hold_yaw = _yaw_of(est.q_wxyz)
         self._supervise(t_s, est)
-        level = PlantCommand(_yaw_quat(self._hold_yaw), 0.0)
         if not self.armed:
             self._thrust_cmd = 0.0
-            return level
+            return PlantCommand(_yaw_quat(self._hold_yaw), 0.0)  # level, idle
         cmd = self._control(t_s, dt, est)
         self._thrust_cmd = cmd.thrust_norm
         return cmd
@@ -701,10 +700,10 @@ class FlightStack:
         hover = self.hover
         tilt_max = math.radians(self.params.get("MPC_TILTMAX_AIR", 45.0) if self.face == "px4"
                                 else self.params.get("ATC_ANGLE_MAX", 30.0))
-        idle = PlantCommand(_yaw_quat(self._hold_yaw), 0.0)
         hp = self._hold_pos
         if self.mode is Mode.OFFBOARD:
             return self._offboard(t_s, dt, est, hover, tilt_max)
+        idle = PlantCommand(_yaw_quat(self._hold_yaw), 0.0)
         if self.mode is Mode.HOLD:
             if est.on_ground and not self._airborne_since_arm:
                 return idle  # Hold on the ground: motors idle, as PX4

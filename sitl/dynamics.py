@@ -38,7 +38,8 @@ Wrench = tuple[float, float, float, float]
 StepHook = Callable[..., tuple[int, Wrench, Vec3, Vec3]]
 
 #: Largest ``|1 − |q|²|`` for which the symmetric loop treats R as orthogonal (the drag
-#: formulas then agree to rounding); a few ulps of 1.
+#: formulas then agree to rounding): a few ulps of 1. The loop compares ``e²`` (``e`` the
+#: last renormalisation's correction; ``|1 − |q|²| ≈ ¾·e²``) with ``_UNIT_Q_TOL / 0.75``.
 _UNIT_Q_TOL = 4.0e-16
 
 
@@ -111,10 +112,10 @@ class RigidBody:
         self.px, self.py, self.pz = (float(c) for c in position_ned_m)
         self.vx = self.vy = self.vz = 0.0
         self.qw, self.qx, self.qy, self.qz = math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2)
-        # |1 − |q|²| of the attitude as the integrator estimates it (¾·e² after each
-        # renormalisation, e its correction): part of the state, so the symmetric loop's
-        # choice of formula does not depend on how a run is cut into calls
-        self._q_norm_err = 0.0
+        # e² of the last renormalisation (e its correction; |1 − |q|²| ≈ ¾·e² after it), 0
+        # for an exact attitude: part of the state, so the symmetric loop's choice of
+        # formula does not depend on how a run is cut into calls
+        self._q_renorm_e2 = 0.0
         self.wx = self.wy = self.wz = 0.0
         self.thrust_n = self.tau_roll = self.tau_pitch = self.tau_yaw = 0.0
         self.ax = self.ay = self.az = 0.0
@@ -222,7 +223,7 @@ class RigidBody:
         cxm, czm, krm = hr * cdx * m_inv, hr * cdz * m_inv, kr * m_inv
         aero = self.aero_on
         sqrt = math.sqrt
-        tol = _UNIT_Q_TOL
+        tol = _UNIT_Q_TOL / 0.75
         tc, rc, pc, yc = u_cmd
         wvx, wvy, wvz = wind_vel_ned
         wax, way, waz = wind_acc_ned
@@ -233,7 +234,7 @@ class RigidBody:
         th, tr, tp, ty = self.thrust_n, self.tau_roll, self.tau_pitch, self.tau_yaw
         ax, ay, az = self.ax, self.ay, self.az
         on_ground = self.on_ground
-        en = self._q_norm_err
+        en = self._q_renorm_e2
         zx = zy = ux = uy = uz = a = ea = 0.0
         zz = 1.0
         full = False
@@ -304,22 +305,19 @@ class RigidBody:
             wx += (tr - (wy * hz - wz * hy)) * jxi * dt
             wy += (tp - (wz * hx - wx * hz)) * jyi * dt
             wz += (ty - (wx * hy - wy * hx)) * jzi * dt
-            dqw = -(qx * wx + qy * wy + qz * wz) * hdt
-            dqx = (qw * wx + qy * wz - qz * wy) * hdt
-            dqy = (qw * wy + qz * wx - qx * wz) * hdt
-            dqz = (qw * wz + qx * wy - qy * wx) * hdt
-            qw += dqw
-            qx += dqx
-            qy += dqy
-            qz += dqz
+            # q̇ = ½ q ⊗ (0, ω) (q + (−a)·h is q − a·h exactly)
+            nw = qw - (qx * wx + qy * wy + qz * wz) * hdt
+            nx = qx + (qw * wx + qy * wz - qz * wy) * hdt
+            ny = qy + (qw * wy + qz * wx - qx * wz) * hdt
+            qz += (qw * wz + qx * wy - qy * wx) * hdt
             # renormalise (first-order: the drift per step is ~1e-8); 1 + e/2 is 1.5 − |q|²/2
-            e = 1.0 - (qw * qw + qx * qx + qy * qy + qz * qz)
+            e = 1.0 - (nw * nw + nx * nx + ny * ny + qz * qz)
             sc = 1.0 + 0.5 * e
-            qw *= sc
-            qx *= sc
-            qy *= sc
+            qw = nw * sc
+            qx = nx * sc
+            qy = ny * sc
             qz *= sc
-            en = 0.75 * e * e
+            en = e * e
             vx += ax * dt
             vy += ay * dt
             vz += az * dt
@@ -342,7 +340,7 @@ class RigidBody:
         self.thrust_n, self.tau_roll, self.tau_pitch, self.tau_yaw = th, tr, tp, ty
         self.ax, self.ay, self.az = ax, ay, az
         self.on_ground = on_ground
-        self._q_norm_err = en
+        self._q_renorm_e2 = en
         # the last step's aerodynamic force (N, NED); (0, 0, 0) with the aero off
         if full:
             self.aero_ned_n = (

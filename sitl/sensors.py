@@ -185,11 +185,12 @@ class Sensors:
         p, v, t_used = position_ned_m, velocity_ned_m_s, t_s
         h = self._hist
         if lat > 0.0 and h:
-            if t_want <= h[0][0]:
-                t_used, p, v = h[0]
+            first = h[0]
+            if t_want <= first[0]:
+                t_used, p, v = first
             else:
                 # bracket t_want between two records (or the last record and now)
-                t0, p0, v0 = h[0]
+                t0, p0, v0 = first
                 t1, p1, v1 = t_s, position_ned_m, velocity_ned_m_s
                 for item in reversed(h):
                     if item[0] <= t_want:
@@ -197,13 +198,19 @@ class Sensors:
                         break
                     t1, p1, v1 = item
                 s = 0.0 if t1 <= t0 else (t_want - t0) / (t1 - t0)
-                p = (p0[0] + s * (p1[0] - p0[0]), p0[1] + s * (p1[1] - p0[1]), p0[2] + s * (p1[2] - p0[2]))
-                v = (v0[0] + s * (v1[0] - v0[0]), v0[1] + s * (v1[1] - v0[1]), v0[2] + s * (v1[2] - v0[2]))
+                a0, a1, a2 = p0
+                b0, b1, b2 = p1
+                p = (a0 + s * (b0 - a0), a1 + s * (b1 - a1), a2 + s * (b2 - a2))
+                a0, a1, a2 = v0
+                b0, b1, b2 = v1
+                v = (a0 + s * (b0 - a0), a1 + s * (b1 - a1), a2 + s * (b2 - a2))
                 t_used = t_want
         n = self._n
         sp, sv = self._sp, self._sv
-        pn = (p[0] + sp * n[6], p[1] + sp * n[7], p[2] + sp * n[8])
-        vn = (v[0] + sv * n[9], v[1] + sv * n[10], v[2] + sv * n[11])
+        x, y, z = p
+        u, w, r = v
+        pn = (x + sp * n[6], y + sp * n[7], z + sp * n[8])
+        vn = (u + sv * n[9], w + sv * n[10], r + sv * n[11])
         return _position_sample(t_used, pn, vn)
 
     def attitude(self, t_s: float, q_wxyz: Quat, rates_frd_rad_s: Vec3) -> AttitudeSample:
