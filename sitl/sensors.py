@@ -121,48 +121,44 @@ class Sensors:
         self._na, self._ng = params.accel_noise_m_s2, params.gyro_noise_rad_s
         self._sp, self._sv = params.position_noise_m, params.velocity_noise_m_s
         self._lat, self._sa = params.position_latency_s, params.attitude_noise_rad
-        # standard normals drawn ahead in blocks (one numpy call per _BLOCK_TICKS ticks);
-        # the generator is this object's own, so the numbers and their order are those of
-        # one draw per tick (``normal(0, σ, n)`` is ``σ·standard_normal(n)``)
-        self._per_tick = (6 if self._walk > 0.0 else 0) + 18
-        self._buf: list[float] = []
-        self._i = 0
-        self._n: list[float] = [0.0] * 18
-        self._draw()
+        # The draws of _BLOCK_TICKS periods at a time: the generator is this object's own,
+        # so the numbers and their order are those of one draw per period (``normal(0, σ,
+        # n)`` is ``σ·standard_normal(n)``, and numpy's cumulative sum adds in order, as
+        # the per-period walk did): per period the bias walk (6) and the white noise (18).
+        self._n: list[float] = self.rng.standard_normal(18).tolist()
+        self._rows_n: list[list[float]] = []
+        self._rows_ab: list[list[float]] = []
+        self._rows_gb: list[list[float]] = []
+        self._j = 0
 
-    def _take(self, k: int) -> int:
-        """Make ``k`` buffered standard normals available; the index of the first."""
-        i = self._i
-        if i + k > len(self._buf):
-            self._buf = self._buf[i:] + self.rng.standard_normal(_BLOCK_TICKS * self._per_tick).tolist()
-            i = 0
-        self._i = i + k
-        return i
-
-    def _draw(self) -> None:
-        """New white noise for the next sensor period: IMU 6, position/velocity 6, attitude 6."""
-        i = self._take(18)
-        self._n = self._buf[i : i + 18]
+    def _refill(self) -> None:
+        """Draw the next _BLOCK_TICKS periods: noise rows and the walked biases after each."""
+        w = self._walk
+        if w > 0.0:
+            blk = self.rng.standard_normal((_BLOCK_TICKS, 24))
+            walk = np.empty((_BLOCK_TICKS + 1, 6))
+            walk[0, :3] = self.accel_bias
+            walk[0, 3:] = self.gyro_bias
+            np.multiply(blk[:, :6], w, out=walk[1:])
+            biases = np.cumsum(walk, axis=0)[1:]
+            self._rows_ab = biases[:, :3].tolist()
+            self._rows_gb = biases[:, 3:].tolist()
+            self._rows_n = blk[:, 6:].tolist()
+        else:
+            self._rows_n = self.rng.standard_normal((_BLOCK_TICKS, 18)).tolist()
+        self._j = 0
 
     def tick(self, t_s: float, position_ned_m: Vec3, velocity_ned_m_s: Vec3) -> None:
         """Advance the bias walk and record the truth for the delayed estimate."""
-        w = self._walk
-        i = self._i
-        b = self._buf
-        if i + self._per_tick > len(b):
-            b = self._buf = b[i:] + self.rng.standard_normal(_BLOCK_TICKS * self._per_tick).tolist()
-            i = 0
-        if w > 0.0:
-            ab, gb = self.accel_bias, self.gyro_bias
-            ab[0] += w * b[i]
-            ab[1] += w * b[i + 1]
-            ab[2] += w * b[i + 2]
-            gb[0] += w * b[i + 3]
-            gb[1] += w * b[i + 4]
-            gb[2] += w * b[i + 5]
-            i += 6
-        self._n = b[i : i + 18]
-        self._i = i + 18
+        j = self._j
+        if j >= len(self._rows_n):
+            self._refill()
+            j = 0
+        if self._walk > 0.0:
+            self.accel_bias = self._rows_ab[j]
+            self.gyro_bias = self._rows_gb[j]
+        self._n = self._rows_n[j]
+        self._j = j + 1
         self._hist.append((t_s, position_ned_m, velocity_ned_m_s))
 
     def imu(self, t_s: float, specific_force_frd_m_s2: Vec3, rates_frd_rad_s: Vec3) -> ImuSample:
