@@ -578,7 +578,7 @@ class Plant:
             self._ns = k + self._n_sens
         if k == self._na:
             self._na = k + self._n_att
-            # the attitude period (_attitude_tick, with _command and _sync_motors inlined)
+            # the attitude period: due target, controller, motors' lag state, mixer
             dl = self.delay
             dq = dl._q
             t_s = k * self.dt_s
