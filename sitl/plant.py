@@ -22,6 +22,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from math import atan2 as _atan2
+from typing import Any
 
 import numpy as np
 
@@ -168,6 +169,7 @@ class Plant:
         #: for the symmetric airframe and the thesis-pid attitude loop; False: the general
         #: path (body, task hook, controller, mixer as separate calls)
         self.fused = self.body.symmetric and self.attitude.mode == "thesis-pid"
+        self._fused_consts = self._make_fused_consts()
 
     # ------------------------------------------------------------------ time, commands
 
@@ -289,6 +291,30 @@ class Plant:
             self.body.run(n, self._u_cmd, ws.velocity_ned_m_s, ws.accel_ned_m_s2, self._tasks, k, nxt)
         self._k = k + n
 
+    def _make_fused_consts(self) -> tuple[Any, ...]:
+        """The constants of :meth:`_step_fused` (the parts' parameters are read at construction)."""
+        body, ctl, mixer = self.body, self.attitude, self.mixer
+        dt = body.dt_s
+        m = body.mass_kg
+        m_inv = 1.0 / m
+        jx, jy, jz = body.inertia
+        hr = body.half_rho
+        cdx, _, cdz = body.cda
+        kr = body.kr
+        att_dt = self._att_dt
+        cols = tuple(v for col in mixer._cols for v in col)
+        return (
+            self._n_att, self._n_wind, self._n_sens, self.dt_s,
+            # body (as RigidBody._run_symmetric computes them)
+            dt, 0.5 * dt, body.motor_alpha, body.ground_z, m, m_inv, body.g, jx, jy, jz,
+            1.0 / jx, 1.0 / jy, 1.0 / jz, hr, cdx, cdz, kr, hr * cdx * m_inv, hr * cdz * m_inv,
+            kr * m_inv, body.aero_on, _UNIT_Q_TOL / 0.75,
+            # attitude loop (as AttitudeController.update computes them)
+            att_dt, att_dt / (SETPOINT_RATE_TAU_S + att_dt), 1.0 / att_dt, *ctl._pid_flat, ctl._ilim,
+            # mixer and motors
+            mixer.max_motor_thrust_n, *cols, self.max_total_thrust_n, self._att_decay, self._motor_tau,
+        )
+
     def _step_fused(self, k0: int, n: int, na: int, nw: int, ns: int, nxt: int) -> None:
         """:meth:`step` in one loop: the body, the attitude loop and the mixer inlined.
 
@@ -308,25 +334,11 @@ class Plant:
         dq = dl._q
         delay_s = dl.delay_s
         armed = self.armed
-        n_att, n_wind, n_sens = self._n_att, self._n_wind, self._n_sens
-        dt_task = self.dt_s
-        # -- body (RigidBody._run_symmetric)
-        dt = body.dt_s
-        hdt = 0.5 * dt
-        al = body.motor_alpha
-        gz = body.ground_z
-        m = body.mass_kg
-        m_inv = 1.0 / m
-        g = body.g
-        jx, jy, jz = body.inertia
-        jxi, jyi, jzi = 1.0 / jx, 1.0 / jy, 1.0 / jz
-        hr = body.half_rho
-        cdx, _, cdz = body.cda
-        kr = body.kr
-        cxm, czm, krm = hr * cdx * m_inv, hr * cdz * m_inv, kr * m_inv
-        aero = body.aero_on
+        (n_att, n_wind, n_sens, dt_task, dt, hdt, al, gz, m, m_inv, g, jx, jy, jz, jxi, jyi, jzi,
+         hr, cdx, cdz, kr, cxm, czm, krm, aero, tol, att_dt, fa, finv, p0, i0, d0, p1, i1, d1, p2, i2,
+         d2, lim, fmax, a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5, c0, c1, c2, c3, c4, c5, d0_,
+         d1_, d2_, d3_, d4_, d5_, max_total, att_decay, motor_tau) = self._fused_consts
         sqrt = math.sqrt
-        tol = _UNIT_Q_TOL / 0.75
         tc, rc, pc, yc = self._u_cmd
         ws = self._wind_sample
         wvx, wvy, wvz = ws.velocity_ned_m_s
@@ -345,12 +357,7 @@ class Plant:
         fbx = fby = fbz = 0.0
         r00 = r11 = 1.0
         r01 = r10 = r20 = r21 = 0.0
-        # -- attitude loop (AttitudeController.update, thesis-pid)
-        att_dt = self._att_dt
-        fa = att_dt / (SETPOINT_RATE_TAU_S + att_dt)
-        finv = 1.0 / att_dt
-        p0, i0, d0, p1, i1, d1, p2, i2, d2 = ctl._pid_flat
-        lim = ctl._ilim
+        # -- attitude loop state (AttitudeController.update, thesis-pid)
         g0, g1, g2 = ctl._integ
         sr0, sr1, sr2 = ctl._sp_rate
         prev = ctl._prev_err
@@ -359,12 +366,7 @@ class Plant:
         if prev is not None:
             e0, e1, e2 = prev
         target = self._target
-        # -- mixer and motors (Mixer.allocate_flag, the per-motor lag of _tasks)
-        fmax = mixer.max_motor_thrust_n
-        (a0, a1, a2, a3, a4, a5), (b0, b1, b2, b3, b4, b5), (c0, c1, c2, c3, c4, c5), (
-            d0_, d1_, d2_, d3_, d4_, d5_) = mixer._cols
-        max_total = self.max_total_thrust_n
-        att_decay = self._att_decay
+        # -- mixer and motors state (Mixer.allocate_flag, the per-motor lag of _tasks)
         mc = self._motor_cmd
         mf0 = self._motor_f0
         mk0 = self._motor_k0
@@ -423,7 +425,7 @@ class Plant:
                         # the motors' lag state brought to now
                         if k != mk0:
                             steps = k - mk0
-                            if steps == n_att or self._motor_tau > 0.0:
+                            if steps == n_att or motor_tau > 0.0:
                                 dd = att_decay if steps == n_att else (1.0 - al) ** steps
                                 m0, m1, m2, m3, m4, m5 = mc
                                 f0, f1, f2, f3, f4, f5 = mf0
