@@ -227,6 +227,9 @@ async def _fly_app(ap: Any, scn: Any, row: str, run: PeerRun, rec: _Recorder, *,
         run.loop = {k: st.get(k) for k in ("clock", "telemetry_rate_hz", "controller_period_s", "latency_ms",
                                            "states_reused", "burst_states", "deadline_fallbacks",
                                            "watchdog_hold_events", "rate_changes")}
+        g = getattr(loop.controller, "gains", None)
+        if g is not None:  # the horizontal gains flown (the vehicle's own unless the config says "config")
+            run.loop["xy_gains"] = [g.xy_p, g.xy_vel_p, g.xy_vel_i, g.xy_vel_d]
         run.wind_commands = len(ap.wind_commands)
         _calm_for_landing(ap)
         try:

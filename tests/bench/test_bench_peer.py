@@ -9,8 +9,10 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from hexdob_gcs.bench.peer import APP_COLUMNS
 from hexdob_gcs.cli import main
 from sitl.peers import find_ardupilot
 
@@ -30,7 +32,7 @@ def test_peer_bench_flies_the_app_and_ardupilots_own_hold(tmp_path: Path, capsys
                    '[hover]\nposition_ned_m = [0.0, 0.0, -4.0]\n')
     out, md = tmp_path / "peer.json", tmp_path / "peer.md"
     rc = main(["bench", "--peer", "ardupilot", "--scenario", str(scn), "--controller", "dob,ardupilot",
-               "--peer-speedup", "4", "--json", str(out), "--md", str(md)])
+               "--peer-speedup", "4", "--json", str(out), "--md", str(md), "--traces", str(tmp_path / "tr")])
     err = capsys.readouterr()
     doc = json.loads(out.read_text())
     assert rc == 0, (err.err[-3000:], [r["error"] for r in doc["runs"]])
@@ -51,6 +53,15 @@ def test_peer_bench_flies_the_app_and_ardupilots_own_hold(tmp_path: Path, capsys
         assert r["wind_commands"] > 10  # the sine was driven on simulated time
     assert by["dob"]["loop"]["clock"] == "telemetry"
     assert by["dob"]["loop"]["states_reused"] == 0
+    # the cascade flew ArduPilot's own tuned gains (PSC_NE_POS_P, PSC_NE_VEL_*), not the config's PX4 ones
+    assert by["dob"]["loop"]["xy_gains"] == [1.0, 2.0, 1.0, 0.25]
+    for row in by:  # --traces: each run's series
+        tr = np.load(tmp_path / "tr" / f"sine-short_{row}_0.npz")
+        assert tr["ekf"].shape[1] == 2 and len(tr["ekf"]) > 100 and len(tr["truth"]) > 20
+        assert tr["app"].shape == ((len(tr["app"]), len(APP_COLUMNS)) if row == "dob" else (0, len(APP_COLUMNS)))
+    app = np.load(tmp_path / "tr" / "sine-short_dob_0.npz")["app"]
+    assert np.all(np.isfinite(app[:, APP_COLUMNS.index("d_hat_n_m_s2")]))
+    assert np.max(np.abs(app[:, APP_COLUMNS.index("d_hat_n_m_s2")])) > 0.3  # the sine's equivalent acceleration
     assert by["ardupilot"]["rms_xy_m"] < 1.0  # its own position hold in 5 +- 3 m/s
     (s,) = [x for x in doc["summary"] if x["controller"] == "dob"]
     assert s["ratio_to_ardupilot"] is not None and math.isfinite(s["ratio_to_ardupilot"])
