@@ -9,6 +9,12 @@ lag every step; attitude controller and mixer at ``attitude.rate_hz`` (500 Hz); 
 ``sim.wind_rate_hz`` (100 Hz, held between updates); sensor bias walk and the estimate
 history at ``sim.sensor_rate_hz`` (250 Hz).
 
+Speed (pure Python floats, the state in local variables for a whole call): the general
+path is :meth:`RigidBody.run` calling :meth:`Plant._tasks` before each slow-task step;
+for the default airframe (equal in-plane drag) with the thesis-pid loop,
+:meth:`Plant._step_fused` runs the same operations in one loop (``Plant.fused``; the unit
+tests check the two bit for bit).
+
 Target path: :meth:`set_attitude_target` enters a delay line; each target reaches the
 attitude controller ``attitude_delay_s`` (default 0.1 s, the thesis's Td) after it was
 set, in simulated time. Normalised thrust maps linearly to total thrust,
