@@ -161,6 +161,20 @@ def inertial_accel_from_imu(q: ArrayLike, specific_force_frd_m_s2: ArrayLike) ->
     return body_to_ned(q, specific_force_frd_m_s2) + np.array([0.0, 0.0, GRAVITY_M_S2])
 
 
+def inertial_accel_from_imu_floats(q_wxyz: tuple[float, float, float, float],
+                                   f_frd: tuple[float, float, float]) -> tuple[float, float, float]:
+    """:func:`inertial_accel_from_imu` on plain floats, for a unit quaternion ``(w, x, y, z)``
+    and a specific force ``(x, y, z)`` in FRD (m/s²): the telemetry path's (no numpy)."""
+    w, x, y, z = q_wxyz
+    fx, fy, fz = f_frd
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz = x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    return ((1.0 - 2.0 * (yy + zz)) * fx + 2.0 * (xy - wz) * fy + 2.0 * (xz + wy) * fz,
+            2.0 * (xy + wz) * fx + (1.0 - 2.0 * (xx + zz)) * fy + 2.0 * (yz - wx) * fz,
+            2.0 * (xz - wy) * fx + 2.0 * (yz + wx) * fy + (1.0 - 2.0 * (xx + yy)) * fz + GRAVITY_M_S2)
+
+
 def wrap_pi(angle_rad: float) -> float:
     """Wrap an angle to ``[-π, π)``."""
     return (angle_rad + math.pi) % (2 * math.pi) - math.pi

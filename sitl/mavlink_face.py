@@ -158,6 +158,11 @@ class MavCodec:
         return self.mav
 
 
+DATAGRAM_MAX_BYTES = 1200
+"""Largest coalesced telemetry datagram (B): under a 1500-byte Ethernet MTU with IP/UDP
+headers, as PX4's and ArduPilot's UDP links keep theirs."""
+
+
 @dataclass
 class LinkStats:
     """Transport counters of one link."""
@@ -223,6 +228,31 @@ class UdpLink(asyncio.DatagramProtocol):
             return
         try:
             self.transport.sendto(self.codec.encode(msg), self.peer)
+            self.stats.tx_datagrams += 1
+        except OSError:
+            self.stats.tx_errors += 1
+
+    def send_many(self, msgs: list[MavMessage]) -> None:
+        """Encode and send several messages in as few datagrams as fit
+        :data:`DATAGRAM_MAX_BYTES` (whole frames each), as ArduPilot's and PX4's own
+        links coalesce what one loop iteration wrote: one wake-up of the reader per burst."""
+        if self.transport is None or self.peer is None:
+            self.stats.tx_dropped_no_peer += len(msgs)
+            return
+        chunk = b""
+        for msg in msgs:
+            frame = self.codec.encode(msg)
+            if chunk and len(chunk) + len(frame) > DATAGRAM_MAX_BYTES:
+                self._sendto(chunk)
+                chunk = b""
+            chunk += frame
+        if chunk:
+            self._sendto(chunk)
+
+    def _sendto(self, data: bytes) -> None:
+        assert self.transport is not None
+        try:
+            self.transport.sendto(data, self.peer)
             self.stats.tx_datagrams += 1
         except OSError:
             self.stats.tx_errors += 1

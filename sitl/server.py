@@ -37,7 +37,7 @@ import struct
 import sys
 import time
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -426,6 +426,7 @@ class SitlServer:
         for link in self._links:
             if not link.udp.has_peer:
                 continue
+            due: list[str] = []
             for name, interval in link.interval_s.items():
                 if interval <= 0 or (link.drives_lockstep and self.clock.driven and name in LOCKSTEP_SET):
                     continue
@@ -433,12 +434,26 @@ class SitlServer:
                     # next due on the interval grid, without bursts after a pause
                     nxt = link.next_s[name] + interval
                     link.next_s[name] = nxt if nxt > t else t + interval
-                    self._send_stream(link, name)
+                    due.append(name)
+            if due:
+                self._send_streams(link, due)
 
     def _send_stream(self, link: _Link, name: str) -> None:
         msg = self._build(link, name)
         if msg is not None:
             link.udp.send(msg)
+
+    def _send_streams(self, link: _Link, names: Iterable[str]) -> None:
+        """The messages of one instant, coalesced into one datagram (or a few); the
+        truth (DEBUG_VECT WIND_TRUE) in its own datagram after them, so that a loop
+        answers the state before it reads the truth, as it did message by message (the
+        oracle and the d̂-error alignment rely on that, and so does the in-process engine)."""
+        names = list(names)
+        msgs = [m for m in (self._build(link, n) for n in names if n != "DEBUG_VECT") if m is not None]
+        if msgs:
+            link.udp.send_many(msgs)
+        if "DEBUG_VECT" in names:
+            self._send_stream(link, "DEBUG_VECT")
 
     def _build(self, link: _Link, name: str) -> MavMessage | None:
         b = link.udp.codec.builder
@@ -550,8 +565,7 @@ class SitlServer:
             # targets would circulate for good. Send the latest state again in case that
             # is what was lost.
             self.counters["lockstep_stale_targets"] += 1
-            for name in LOCKSTEP_SET:
-                self._send_stream(link, name)
+            self._send_streams(link, LOCKSTEP_SET)
             return
         if started and self.plant.on_ground:
             # the setpoint (already applied at this same time) survives: time is continuous
@@ -561,8 +575,7 @@ class SitlServer:
         self.advance(self.clock.lockstep_period_s)
         self.counters["lockstep_steps"] += 1
         self._ls_state_t_s = self.t_s
-        for name in LOCKSTEP_SET:
-            self._send_stream(link, name)
+        self._send_streams(link, LOCKSTEP_SET)
 
     def _h_command(self, link: _Link, msg: MavMessage) -> None:
         if not self._for_us(msg):

@@ -54,7 +54,7 @@ from hexdob_gcs.bench.runs import (
     RunSpec,
     make_bench_controller,
 )
-from hexdob_gcs.frames import GRAVITY_M_S2
+from hexdob_gcs.frames import inertial_accel_from_imu_floats
 from hexdob_gcs.types import AttitudeTarget, Setpoint, VehicleState, WindTruth
 
 __all__ = [
@@ -145,13 +145,7 @@ class _Wire:
          ) = _F19.unpack(_F19.pack(*pv, *qa, imu[1], imu[2], imu[3], *wa))
         n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
-        # a_ned = R(q) f_frd + [0, 0, g] (frames.inertial_accel_from_imu)
-        xx, yy, zz = qx * qx, qy * qy, qz * qz
-        xy, xz, yz = qx * qy, qx * qz, qy * qz
-        wx_, wy_, wz_ = qw * qx, qw * qy, qw * qz
-        ax = (1.0 - 2.0 * (yy + zz)) * fx + 2.0 * (xy - wz_) * fy + 2.0 * (xz + wy_) * fz
-        ay = 2.0 * (xy + wz_) * fx + (1.0 - 2.0 * (xx + zz)) * fy + 2.0 * (yz - wx_) * fz
-        az = 2.0 * (xz - wy_) * fx + 2.0 * (yz + wx_) * fy + (1.0 - 2.0 * (xx + yy)) * fz + GRAVITY_M_S2
+        ax, ay, az = inertial_accel_from_imu_floats((qw, qx, qy, qz), (fx, fy, fz))  # as the hub does
         t_s = max(t_ms / 1000.0, ta_ms / 1000.0, imu[0] / 1e6)
         st = VehicleState(t_s=t_s, position_ned_m=(px, py, pz), velocity_ned_m_s=(vx, vy, vz),
                           q_wxyz=(qw, qx, qy, qz), rates_frd_rad_s=(wr, wp, wy),

@@ -315,7 +315,7 @@ class TelemetryHub:
     def _on_attitude_quaternion(self, msg: Any, now: float) -> None:
         self._have_quat_msg = True
         q = (float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4))
-        qn = frames.quat_normalize(q)  # ValueError for a zero/non-finite quaternion: counted as bad
+        qn = frames.quat_normalize_floats(q)  # ValueError for a zero/non-finite quaternion: counted as bad
         _require_finite("body rates", (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)),
                         PLAUSIBLE_RATE_RAD_S)
         if self._stale(self._att, float(msg.time_boot_ms) / 1000.0):
@@ -384,8 +384,7 @@ class TelemetryHub:
             t_imu, f = self._imu
             if t_imu < _MAX_BOOT_TIME_S:
                 t_s = max(t_s, t_imu)
-            a = frames.inertial_accel_from_imu(q, f)
-            accel = (float(a[0]), float(a[1]), float(a[2]))
+            accel = frames.inertial_accel_from_imu_floats(q, f)
         state = VehicleState(
             t_s=t_s,
             position_ned_m=pos,
@@ -693,6 +692,8 @@ def encode_param(value: float, param_type: int, bytewise: bool) -> float:
 
 def _require_finite(what: str, values: tuple[float, ...], limit: float = math.inf) -> None:
     """Finite, and within ``limit`` in magnitude: anything else is not a real vehicle's."""
+    if -limit <= min(values) and max(values) <= limit and math.isfinite(sum(values)):
+        return  # the usual case, in three builtin calls (NaN fails the sum)
     if not all(math.isfinite(v) for v in values):
         raise ValueError(f"non-finite {what}: {values}")
     if any(abs(v) > limit for v in values):

@@ -102,6 +102,43 @@ async def test_sitl_server_in_process() -> None:
         transport.close()
 
 
+async def test_sitl_coalesces_an_instants_telemetry_into_one_datagram() -> None:
+    """As ArduPilot's and PX4's links do: the messages of one instant in one datagram
+    (whole frames, at most DATAGRAM_MAX_BYTES), the truth (DEBUG_VECT) in its own after them."""
+    from sitl.mavlink_face import DATAGRAM_MAX_BYTES, MavCodec
+
+    loop = asyncio.get_running_loop()
+    got: asyncio.Queue[bytes] = asyncio.Queue()
+
+    class Rx(asyncio.DatagramProtocol):
+        def datagram_received(self, data: bytes, addr: object) -> None:
+            got.put_nowait(data)
+
+    transport, _ = await loop.create_datagram_endpoint(Rx, local_addr=("127.0.0.1", 0))
+    port = transport.get_extra_info("sockname")[1]
+    codec = MavCodec(255, 0)
+    multi = truth_alone = 0
+    try:
+        async with SitlServer(api=f"udpout:127.0.0.1:{port}", gcs=None, speed=5.0) as srv:
+            t0 = srv.t_s
+            while srv.t_s < t0 + 1.0 or not (multi and truth_alone):
+                data = await asyncio.wait_for(got.get(), 5.0)
+                assert len(data) <= DATAGRAM_MAX_BYTES
+                msgs = codec.decode(data)
+                kinds = [m.get_type() for m in msgs]
+                if "DEBUG_VECT" in kinds:
+                    assert kinds == ["DEBUG_VECT"], kinds
+                    truth_alone += 1
+                stamps = {m.time_boot_ms for m in msgs if hasattr(m, "time_boot_ms")}
+                assert len(stamps) <= 1, (kinds, stamps)  # one instant per datagram
+                if {"LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"} <= set(kinds):
+                    multi += 1
+                assert srv.t_s < t0 + 20.0, "no coalesced state in 20 s of simulated time"
+    finally:
+        transport.close()
+    assert multi > 0 and truth_alone > 0
+
+
 async def _lockstep_flight(seed: int, mav_client) -> list[tuple[int, float, float, float]]:
     async with SitlProcess(lockstep=True, gcs=False, seed=seed, wind="steady-5") as sitl:
         c = mav_client(sitl.client_url)

@@ -70,3 +70,26 @@ def test_target_problem_norm_and_tilt() -> None:
     assert "tilt" in (target_problem(ok, tilt_max_deg=10.0) or "")
     assert "norm" in (target_problem(AttitudeTarget((1.01, 0.0, 0.0, 0.0), 0.5, 0.0, 0.0, 0.0),
                                      tilt_max_deg=30.0) or "")
+
+
+def test_inertial_accel_floats_equals_the_array_form() -> None:
+    rng = np.random.default_rng(3)
+    for q in _random_quats(200, seed=5):
+        qn = frames.quat_normalize_floats(tuple(q.tolist()))
+        f = tuple(rng.normal(scale=12.0, size=3).tolist())
+        want = frames.inertial_accel_from_imu(qn, f)
+        got = frames.inertial_accel_from_imu_floats(qn, f)  # type: ignore[arg-type]
+        assert got == pytest.approx(tuple(want.tolist()), abs=1e-12)
+    # at rest, level: the accelerometer's -g reads as no acceleration
+    assert frames.inertial_accel_from_imu_floats((1.0, 0.0, 0.0, 0.0), (0.0, 0.0, -frames.GRAVITY_M_S2)) == (0.0, 0.0, 0.0)
+
+
+def test_hub_finiteness_check_fast_path_is_exact() -> None:
+    from hexdob_gcs.link.hub import _require_finite
+
+    _require_finite("x", (1.0, -2.0, 3.0), 5.0)
+    _require_finite("x", (1e308, 1e308), math.inf)  # a sum that overflows is still finite values
+    for bad, limit in (((1.0, math.nan, 0.0), 5.0), ((math.inf, 0.0), math.inf), ((6.0, 0.0), 5.0),
+                       ((0.0, -6.0), 5.0), ((math.nan,), math.inf)):
+        with pytest.raises(ValueError):
+            _require_finite("x", bad, limit)
