@@ -200,8 +200,13 @@ class PositionHold:
     I_LIMIT_M_S2 = 3.0
     D_FILTER_TAU_S = 0.05
 
+    #: the face's names of (position P, velocity P, I, D)
+    XY_GAIN_NAMES = {"px4": ("MPC_XY_P", "MPC_XY_VEL_P_ACC", "MPC_XY_VEL_I_ACC", "MPC_XY_VEL_D_ACC"),
+                     "ardupilot": ("PSC_NE_POS_P", "PSC_NE_VEL_P", "PSC_NE_VEL_I", "PSC_NE_VEL_D")}
+
     def __init__(self, params: ParamTable) -> None:
         self.p = params
+        self._xy_names = self.XY_GAIN_NAMES[params.face]
         self.reset()
 
     def reset(self) -> None:
@@ -214,7 +219,8 @@ class PositionHold:
                tilt_max_rad: float) -> PlantCommand:
         g = self.p.get
         pos, vel = est.position_ned_m, est.velocity_ned_m_s
-        kp_xy, kp_z = g("MPC_XY_P", 0.95), g("MPC_Z_P", 1.0)
+        n_p, n_vp, n_vi, n_vd = self._xy_names
+        kp_xy, kp_z = g(n_p, 0.95), g("MPC_Z_P", 1.0)
         v_sp = [float(vel_ff[0]), float(vel_ff[1]), float(vel_ff[2])]
         for k, kp in ((0, kp_xy), (1, kp_xy), (2, kp_z)):
             target = pos_sp[k]
@@ -226,9 +232,9 @@ class PositionHold:
             v_sp[0] *= vxy_max / h
             v_sp[1] *= vxy_max / h
         v_sp[2] = min(max(v_sp[2], -g("MPC_Z_VEL_MAX_UP", 3.0)), g("MPC_Z_VEL_MAX_DN", 1.5))
-        kv_xy, kv_z = g("MPC_XY_VEL_P_ACC", 1.8), g("MPC_Z_VEL_P_ACC", 4.0)
-        ki_xy, ki_z = g("MPC_XY_VEL_I_ACC", 0.4), g("MPC_Z_VEL_I_ACC", 2.0)
-        kd_xy = g("MPC_XY_VEL_D_ACC", 0.2)
+        kv_xy, kv_z = g(n_vp, 1.8), g("MPC_Z_VEL_P_ACC", 4.0)
+        ki_xy, ki_z = g(n_vi, 0.4), g("MPC_Z_VEL_I_ACC", 2.0)
+        kd_xy = g(n_vd, 0.2)
         # derivative of the measured velocity, low-passed (the estimate is noisy)
         if self._v_prev is not None and dt_s > 0:
             alpha = dt_s / (self.D_FILTER_TAU_S + dt_s)

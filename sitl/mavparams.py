@@ -56,10 +56,16 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     _p("COM_DISARM_PRFLT", 10.0, -1.0, 20.0, "auto-disarm if armed but not taken off (s, <0 off)", faces="px4"),
     # --- PX4 multicopter position control (used by the onboard Hold/Land/Takeoff)
     _p("MPC_THR_HOVER", 0.5, 0.1, 0.8, "hover thrust (normalized); set from the plant at boot", faces="px4"),
-    _p("MPC_XY_P", 0.95, 0.0, 2.0, "hold: horizontal position gain (1/s)"),
-    _p("MPC_XY_VEL_P_ACC", 1.8, 1.2, 5.0, "hold: horizontal velocity P (m/s² per m/s)"),
-    _p("MPC_XY_VEL_I_ACC", 0.4, 0.0, 60.0, "hold: horizontal velocity I (m/s² per m)"),
-    _p("MPC_XY_VEL_D_ACC", 0.2, 0.0, 2.0, "hold: horizontal velocity D (m/s² per m/s²)"),
+    _p("MPC_XY_P", 0.95, 0.0, 2.0, "hold: horizontal position gain (1/s)", faces="px4"),
+    _p("MPC_XY_VEL_P_ACC", 1.8, 1.2, 5.0, "hold: horizontal velocity P (m/s² per m/s)", faces="px4"),
+    _p("MPC_XY_VEL_I_ACC", 0.4, 0.0, 60.0, "hold: horizontal velocity I (m/s² per m)", faces="px4"),
+    _p("MPC_XY_VEL_D_ACC", 0.2, 0.0, 2.0, "hold: horizontal velocity D (m/s² per m/s²)", faces="px4"),
+    # the same four gains under ArduPilot's names on its face (its PSC_NE_* position controller;
+    # values the PX4 face's, so both faces hold alike)
+    _p("PSC_NE_POS_P", 0.95, 0.0, 2.0, "hold: horizontal position gain (1/s)", faces="ardupilot"),
+    _p("PSC_NE_VEL_P", 1.8, 0.0, 6.0, "hold: horizontal velocity P (m/s² per m/s)", faces="ardupilot"),
+    _p("PSC_NE_VEL_I", 0.4, 0.0, 60.0, "hold: horizontal velocity I (m/s² per m)", faces="ardupilot"),
+    _p("PSC_NE_VEL_D", 0.2, 0.0, 2.0, "hold: horizontal velocity D (m/s² per m/s²)", faces="ardupilot"),
     _p("MPC_Z_P", 1.0, 0.1, 1.5, "hold: vertical position gain (1/s)"),
     _p("MPC_Z_VEL_P_ACC", 4.0, 2.0, 15.0, "hold: vertical velocity P (m/s² per m/s)"),
     _p("MPC_Z_VEL_I_ACC", 2.0, 0.2, 3.0, "hold: vertical velocity I (m/s² per m)"),

@@ -17,23 +17,37 @@ GUID_OPTIONS_THRUST = 8
 
 
 async def test_fly_ardupilot_guided_nogps_normalized_thrust(flyh: Any) -> None:
+    from hexdob_gcs.link import open_link
+
     sitl = SitlProcess(wind="steady-5", seed=2, lockstep=True, autopilot="ardupilot")
-    async with sitl, connect(sitl.client_url, clock="lockstep", on_exit="land") as vehicle:
-        link: Any = vehicle.link
-        assert link.autopilot is Autopilot.ARDUPILOT  # detected from the heartbeat
-        await vehicle.takeoff(1.5, settle_s=2.0)
-        hb = link.hub.heartbeat
-        assert hb.custom_mode == GUIDED_NOGPS and hb.mode is FlightMode.OFFBOARD
-        guid = await link.get_param("GUID_OPTIONS")
-        assert guid is not None and int(guid) & GUID_OPTIONS_THRUST  # thrust is normalized
-        hold = await vehicle.hold(8.0)
-        # normalized thrust holds height: the hover thrust is what the vehicle needs
-        st = vehicle.link.snapshot.state
-        assert st is not None and st.position_ned_m[2] == pytest.approx(vehicle.ground_down_m - 1.5, abs=0.15)
-        assert hold.rms_err_m < 0.3, hold.as_dict()
-        flyh.record_figure(test="ardupilot", wind="steady-5", hold_rms_m=hold.rms_err_m)
-        await vehicle.land()
-        assert not vehicle.link.snapshot.status.armed
+    async with sitl:
+        assert sitl.gcs_url is not None
+        async with open_link(sitl.gcs_url) as gcs:  # a user retunes its position controller
+            await gcs.wait_vehicle(timeout_s=10.0)
+            assert await gcs.set_param("PSC_NE_VEL_P", 2.2) == pytest.approx(2.2)
+        async with connect(sitl.client_url, clock="lockstep", on_exit="land") as vehicle:
+            await _fly_guided_nogps(vehicle, flyh)
+
+
+async def _fly_guided_nogps(vehicle: Any, flyh: Any) -> None:
+    link: Any = vehicle.link
+    assert link.autopilot is Autopilot.ARDUPILOT  # detected from the heartbeat
+    # the cascade flies the vehicle's own horizontal gains (ArduPilot's PSC_NE_* names)
+    g = vehicle.loop.controller.gains
+    assert (g.xy_p, g.xy_vel_p, g.xy_vel_i, g.xy_vel_d) == pytest.approx((0.95, 2.2, 0.4, 0.2))
+    await vehicle.takeoff(1.5, settle_s=2.0)
+    hb = link.hub.heartbeat
+    assert hb.custom_mode == GUIDED_NOGPS and hb.mode is FlightMode.OFFBOARD
+    guid = await link.get_param("GUID_OPTIONS")
+    assert guid is not None and int(guid) & GUID_OPTIONS_THRUST  # thrust is normalized
+    hold = await vehicle.hold(8.0)
+    # normalized thrust holds height: the hover thrust is what the vehicle needs
+    st = vehicle.link.snapshot.state
+    assert st is not None and st.position_ned_m[2] == pytest.approx(vehicle.ground_down_m - 1.5, abs=0.15)
+    assert hold.rms_err_m < 0.3, hold.as_dict()
+    flyh.record_figure(test="ardupilot", wind="steady-5", hold_rms_m=hold.rms_err_m)
+    await vehicle.land()
+    assert not vehicle.link.snapshot.status.armed
 
 
 @pytest.mark.parametrize(("on_exit", "mode_number"), [("hold", 5), ("land", 9)])
