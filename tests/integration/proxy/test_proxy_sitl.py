@@ -68,6 +68,10 @@ async def test_a_blackout_stops_both_directions_for_its_duration_then_traffic_re
     # 2 s of vehicle time, 3 s after the proxy first heard the vehicle
     async with rig("clean", overrides={"clock": "vehicle", "both.blackouts": [[3.0, 2.0]]}, speed=2.0) as r:
         c, proxy = r.client, r.proxy
+        # the rig is up once the vehicle's heartbeat came through; its clock starts with the
+        # first time-stamped frame, which may follow it (a loaded machine)
+        await c.wait_until(lambda: proxy.stats()["vehicle_origin_ms"] is not None, 20.0,
+                           "a time-stamped vehicle frame through the proxy")
         origin = proxy.stats()["vehicle_origin_ms"]
         assert origin is not None
         start_ms, end_ms = origin + 3000, origin + 5000
