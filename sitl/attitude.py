@@ -24,8 +24,6 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from math import atan2 as _atan2
-from math import sqrt as _sqrt
 
 from sitl.params import AttitudeParams
 
@@ -101,21 +99,7 @@ class AttitudeController:
         """
         if self._px4_mode:
             return self._update_px4(dt_s, rotation_error(q_wxyz, q_sp_wxyz), rates_frd_rad_s, integrate)
-        # rotation_error inlined (this runs at the attitude rate)
-        w0, x0, y0, z0 = q_wxyz
-        w1, x1, y1, z1 = q_sp_wxyz
-        we = w0 * w1 + x0 * x1 + y0 * y1 + z0 * z1
-        xe = w0 * x1 - x0 * w1 - y0 * z1 + z0 * y1
-        ye = w0 * y1 + x0 * z1 - y0 * w1 - z0 * x1
-        ze = w0 * z1 - x0 * y1 + y0 * x1 - z0 * w1
-        if we < 0.0:
-            we, xe, ye, ze = -we, -xe, -ye, -ze
-        sn = _sqrt(xe * xe + ye * ye + ze * ze)
-        if sn < 1e-9:
-            ex, ey, ez = 2.0 * xe, 2.0 * ye, 2.0 * ze
-        else:
-            k = 2.0 * _atan2(sn, we) / sn
-            ex, ey, ez = k * xe, k * ye, k * ze
+        ex, ey, ez = rotation_error(q_wxyz, q_sp_wxyz)
         wx, wy, wz = rates_frd_rad_s
         sr = self._sp_rate
         sr0, sr1, sr2 = sr

@@ -35,7 +35,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from hexdob_gcs.frames import GRAVITY_M_S2
+from hexdob_gcs.frames import GRAVITY_M_S2, dcm_to_quat_floats
 from sitl.mavparams import ParamTable
 
 # MAV_RESULT
@@ -132,25 +132,7 @@ def _quat_from_z_yaw(zx: float, zy: float, zz: float, yaw_rad: float) -> tuple[f
     # x_b = y_b × z_b
     xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx
     # rotation matrix columns (x_b, y_b, z_b) -> quaternion, w >= 0
-    m00, m01, m02 = xx, yx, zx
-    m10, m11, m12 = xy, yy, zy
-    m20, m21, m22 = xz, yz, zz
-    tr = m00 + m11 + m22
-    if tr > 0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        q = (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
-    elif m00 > m11 and m00 > m22:
-        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
-        q = ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
-    elif m11 > m22:
-        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
-        q = ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
-    else:
-        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
-        q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
-    n = math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
-    sign = 1.0 if q[0] >= 0 else -1.0
-    return (sign * q[0] / n, sign * q[1] / n, sign * q[2] / n, sign * q[3] / n)
+    return dcm_to_quat_floats(xx, yx, zx, xy, yy, zy, xz, yz, zz)
 
 
 def accel_to_attitude(accel_ned_m_s2: Sequence[float], yaw_rad: float, hover_thrust_norm: float,

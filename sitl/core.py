@@ -58,38 +58,6 @@ class Samples:
     truth: PlantTruth
 
 
-# Samples' and Estimate's slots, set directly (a frozen dataclass __init__ goes through
-# object.__setattr__ per field, twice the cost): both are built every control period.
-_new = object.__new__
-_SMP_T, _SMP_IMU, _SMP_POS, _SMP_ATT, _SMP_TRUTH = (Samples.__dict__[f].__set__ for f in Samples.__slots__)
-_EST_T, _EST_P, _EST_V, _EST_Q, _EST_OG = (Estimate.__dict__[f].__set__ for f in Estimate.__slots__)
-
-
-def _new_samples(t_s: float, imu: ImuSample, pos: PositionSample, att: AttitudeSample,
-                 truth: PlantTruth) -> Samples:
-    """``Samples(t_s, imu, pos, att, truth)``, built faster."""
-    o: Samples = _new(Samples)
-    _SMP_T(o, t_s)
-    _SMP_IMU(o, imu)
-    _SMP_POS(o, pos)
-    _SMP_ATT(o, att)
-    _SMP_TRUTH(o, truth)
-    return o
-
-
-def _new_estimate(t_s: float, position_ned_m: tuple[float, float, float],
-                  velocity_ned_m_s: tuple[float, float, float], q_wxyz: tuple[float, float, float, float],
-                  on_ground: bool) -> Estimate:
-    """``Estimate(t_s, p, v, q, on_ground)``, built faster."""
-    o: Estimate = _new(Estimate)
-    _EST_T(o, t_s)
-    _EST_P(o, position_ned_m)
-    _EST_V(o, velocity_ned_m_s)
-    _EST_Q(o, q_wxyz)
-    _EST_OG(o, on_ground)
-    return o
-
-
 def ned_to_frd(q: Sequence[float], v: Sequence[float]) -> tuple[float, float, float]:
     """R(q)ᵀ v: an NED vector in the body frame (pure Python)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
@@ -229,7 +197,7 @@ class SimCore:
         else:
             pos = p.position_estimate()
             att = p.attitude_estimate()
-        return _new_estimate(t, pos.position_ned_m, pos.velocity_ned_m_s, att.q_wxyz, p.body.on_ground)
+        return Estimate(t, pos.position_ned_m, pos.velocity_ned_m_s, att.q_wxyz, p.body.on_ground)
 
     def tick(self, steps: int | None = None) -> None:
         """One autopilot period: flight logic on the current estimate, arming, the offboard
@@ -279,7 +247,7 @@ class SimCore:
         p = self.plant
         t = self._t_offset_s + p.t_s
         if s is None or s.t_s != t:
-            s = _new_samples(t, p.imu(), p.position_estimate(), p.attitude_estimate(), p.truth)
+            s = Samples(t, p.imu(), p.position_estimate(), p.attitude_estimate(), p.truth)
             self._samples = s
         return s
 

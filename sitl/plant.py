@@ -598,23 +598,7 @@ class Plant:
                 q_sp, th = self._target
                 t0, t1, t2 = self.attitude.update(
                     self._att_dt, (qw, qx, qy, qz), (wx, wy, wz), q_sp, not on_ground)
-                k0 = self._motor_k0
-                if k != k0:
-                    if k - k0 == self._n_att:
-                        d = self._att_decay
-                        c0, c1, c2, c3, c4, c5 = self._motor_cmd
-                        f0, f1, f2, f3, f4, f5 = self._motor_f0
-                        self._motor_f0 = [c0 + (f0 - c0) * d, c1 + (f1 - c1) * d, c2 + (f2 - c2) * d,
-                                          c3 + (f3 - c3) * d, c4 + (f4 - c4) * d, c5 + (f5 - c5) * d]
-                    else:
-                        self._motor_f0 = self._motor_thrust_at(k)
-                    self._motor_k0 = k
-                thrust_n = th * self.max_total_thrust_n
-                mixer = self.mixer
-                f, saturated = mixer.allocate_flag(thrust_n, t0, t1, t2)
-                self._motor_cmd = f
-                self.saturated = saturated
-                self._u_cmd = mixer.wrench(f) if saturated else (thrust_n, t0, t1, t2)
+                self._command(th * self.max_total_thrust_n, (t0, t1, t2))
         na, nw, ns = self._na, self._nw, self._ns
         nxt = na if na < nw else nw
         ws = self._wind_sample

@@ -59,41 +59,6 @@ class AttitudeSample:
     rates_frd_rad_s: Vec3
 
 
-# The samples' slots, set directly: their frozen dataclass __init__ goes through
-# object.__setattr__ per field, twice the cost (these are built several times a period).
-_new = object.__new__
-_IMU_T, _IMU_F, _IMU_G = (ImuSample.__dict__[f].__set__ for f in ImuSample.__slots__)
-_POS_T, _POS_P, _POS_V = (PositionSample.__dict__[f].__set__ for f in PositionSample.__slots__)
-_ATT_T, _ATT_Q, _ATT_W = (AttitudeSample.__dict__[f].__set__ for f in AttitudeSample.__slots__)
-
-
-def _imu_sample(t_s: float, specific_force_frd_m_s2: Vec3, gyro_frd_rad_s: Vec3) -> ImuSample:
-    """``ImuSample(t_s, f, g)``, built faster."""
-    o: ImuSample = _new(ImuSample)
-    _IMU_T(o, t_s)
-    _IMU_F(o, specific_force_frd_m_s2)
-    _IMU_G(o, gyro_frd_rad_s)
-    return o
-
-
-def _position_sample(t_s: float, position_ned_m: Vec3, velocity_ned_m_s: Vec3) -> PositionSample:
-    """``PositionSample(t_s, p, v)``, built faster."""
-    o: PositionSample = _new(PositionSample)
-    _POS_T(o, t_s)
-    _POS_P(o, position_ned_m)
-    _POS_V(o, velocity_ned_m_s)
-    return o
-
-
-def _attitude_sample(t_s: float, q_wxyz: Quat, rates_frd_rad_s: Vec3) -> AttitudeSample:
-    """``AttitudeSample(t_s, q, w)``, built faster."""
-    o: AttitudeSample = _new(AttitudeSample)
-    _ATT_T(o, t_s)
-    _ATT_Q(o, q_wxyz)
-    _ATT_W(o, rates_frd_rad_s)
-    return o
-
-
 class Sensors:
     """Noise, bias and latency on top of the plant's truth.
 
@@ -168,7 +133,7 @@ class Sensors:
         ab, gb = self.accel_bias, self.gyro_bias
         f0, f1, f2 = specific_force_frd_m_s2
         w0, w1, w2 = rates_frd_rad_s
-        return _imu_sample(
+        return ImuSample(
             t_s,
             (f0 + ab[0] + na * n[0], f1 + ab[1] + na * n[1], f2 + ab[2] + na * n[2]),
             (w0 + gb[0] + ng * n[3], w1 + gb[1] + ng * n[4], w2 + gb[2] + ng * n[5]),
@@ -207,7 +172,7 @@ class Sensors:
         u, w, r = v
         pn = (x + sp * n[6], y + sp * n[7], z + sp * n[8])
         vn = (u + sv * n[9], w + sv * n[10], r + sv * n[11])
-        return _position_sample(t_used, pn, vn)
+        return PositionSample(t_used, pn, vn)
 
     def attitude(self, t_s: float, q_wxyz: Quat, rates_frd_rad_s: Vec3) -> AttitudeSample:
         """Estimator output: truth attitude (± noise) and bias-free noisy rates."""
@@ -226,4 +191,4 @@ class Sensors:
             q = (qw * s, qx * s, qy * s, qz * s)
         w0, w1, w2 = rates_frd_rad_s
         # the gyro's own white noise (the estimator removes only its bias)
-        return _attitude_sample(t_s, q, (w0 + ng * n[3], w1 + ng * n[4], w2 + ng * n[5]))
+        return AttitudeSample(t_s, q, (w0 + ng * n[3], w1 + ng * n[4], w2 + ng * n[5]))
