@@ -54,6 +54,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hexdob_gcs.frames import euler_from_quat
 from hexdob_gcs.schema import ConfigError
 
 PEER_SCENARIOS: tuple[str, ...] = ("steady-5", "dryden-light", "sine-5-3", "gust-1cos")
@@ -159,8 +160,6 @@ class _Recorder:
         t = s.t_s - self.t0_boot_s
         if not 0.0 <= t <= self.duration_s:
             return
-        from hexdob_gcs.frames import euler_from_quat
-
         d, tg, st = s.diag, s.target, s.state
         roll, pitch, _ = euler_from_quat(st.q_wxyz)
         nan2 = (math.nan, math.nan)

@@ -74,17 +74,21 @@ async def test_sitl_udpin_learns_peer_from_first_packet(mav_client) -> None:
     assert proc.returncode == 0
 
 
-async def test_sitl_server_in_process() -> None:
-    """SitlServer runs inside the caller's event loop (real UDP)."""
-    loop = asyncio.get_running_loop()
+async def _datagram_inbox() -> tuple[asyncio.DatagramTransport, int, asyncio.Queue[bytes]]:
+    """A loopback UDP socket whose datagrams land in a queue: (transport, port, queue)."""
     got: asyncio.Queue[bytes] = asyncio.Queue()
 
     class Rx(asyncio.DatagramProtocol):
         def datagram_received(self, data: bytes, addr: object) -> None:
             got.put_nowait(data)
 
-    transport, _ = await loop.create_datagram_endpoint(Rx, local_addr=("127.0.0.1", 0))
-    port = transport.get_extra_info("sockname")[1]
+    transport, _ = await asyncio.get_running_loop().create_datagram_endpoint(Rx, local_addr=("127.0.0.1", 0))
+    return transport, transport.get_extra_info("sockname")[1], got
+
+
+async def test_sitl_server_in_process() -> None:
+    """SitlServer runs inside the caller's event loop (real UDP)."""
+    transport, port, got = await _datagram_inbox()
     try:
         async with SitlServer(api=f"udpout:127.0.0.1:{port}", gcs=None, speed=5.0) as srv:
             from sitl.mavlink_face import MavCodec
@@ -107,15 +111,7 @@ async def test_sitl_coalesces_an_instants_telemetry_into_one_datagram() -> None:
     (whole frames, at most DATAGRAM_MAX_BYTES), the truth (DEBUG_VECT) in its own after them."""
     from sitl.mavlink_face import DATAGRAM_MAX_BYTES, MavCodec
 
-    loop = asyncio.get_running_loop()
-    got: asyncio.Queue[bytes] = asyncio.Queue()
-
-    class Rx(asyncio.DatagramProtocol):
-        def datagram_received(self, data: bytes, addr: object) -> None:
-            got.put_nowait(data)
-
-    transport, _ = await loop.create_datagram_endpoint(Rx, local_addr=("127.0.0.1", 0))
-    port = transport.get_extra_info("sockname")[1]
+    transport, port, got = await _datagram_inbox()
     codec = MavCodec(255, 0)
     multi = truth_alone = 0
     try:
