@@ -30,6 +30,7 @@ async def test_sitl_survives_random_bytes_and_hostile_messages(caplog: pytest.Lo
         transport, _ = await loop.create_datagram_endpoint(Rx, remote_addr=srv.api.udp.local)
         codec = MavCodec(255, 0)
         b = codec.builder
+        rx = srv.api.udp.codec.stats
         try:
             for i in range(600):
                 kind = i % 6
@@ -56,8 +57,10 @@ async def test_sitl_survives_random_bytes_and_hostile_messages(caplog: pytest.Lo
                                        b"MPC_XY_P", b"NOPE", b"\xff\xfe"])
                     data = codec.encode(b.param_set_encode(1, 1, name, rnd.choice(WEIRD), rnd.randrange(11)))
                 transport.sendto(data)
-                if i % 50 == 0:
-                    await asyncio.sleep(0)  # let the server's loop read (yield, not a timed wait)
+                # one datagram in flight at a time: a burst would overflow the socket's buffer
+                # on a loaded machine, and what the kernel drops never reaches the parser
+                while rx.rx_datagrams < i + 1:
+                    await asyncio.sleep(0)  # let the server's loop read it (a yield, not a timed wait)
             # still alive and answering: an ACK for a fresh request arrives
             transport.sendto(codec.encode(b.command_long_encode(1, 1, 512, 0, 242, 0, 0, 0, 0, 0, 0)))
             acked = False
@@ -65,7 +68,8 @@ async def test_sitl_survives_random_bytes_and_hostile_messages(caplog: pytest.Lo
                 data = await asyncio.wait_for(inbox.get(), 5.0)
                 acked = any(m.get_type() == "COMMAND_ACK" and m.command == 512 for m in codec.decode(data))
             stats = srv.stats()
-            assert stats["api_rx_bad"] > 50
+            assert rx.rx_datagrams == 601  # every datagram sent was parsed
+            assert stats["api_rx_bad"] > 150  # 229 with this seed
             assert stats["setpoints_rejected"] > 0
             assert all(math.isfinite(v) for v in srv.plant.truth.position_ned_m)
             assert srv._tasks and not any(t.done() for t in srv._tasks)
