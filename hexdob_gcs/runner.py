@@ -81,6 +81,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import enum
+import gc
 import logging
 import math
 import time
@@ -375,6 +376,8 @@ class ControlLoop:
         self._started_mono = math.nan
         self._first_t_s = math.nan
         self.last_sample: LoopSample | None = None
+        self._awaiting_state = False  # telemetry clock: the loop task waits in next_state
+        self._tele_last_t = -math.inf  # telemetry clock: vehicle time of the last state flown
 
     # -- commands from missions / the console (take effect at the next period) ---------
     @property
@@ -590,6 +593,10 @@ class ControlLoop:
         self._stop.clear()
         self._started_mono = time.monotonic()
         remove_listener = self.link.add_listener(self._on_link_event)
+        # What exists now is the app's long-lived state (configs, links, models, the
+        # console): out of every collection, so no period waits for a full one (23 ms seen
+        # from a 120 MB heap; what the loop makes from here on is collected as ever).
+        gc.freeze()
         try:
             self.clock = await self._resolve_clock()
             log.info("control loop: %s clock at %.0f Hz", self.clock, self.rate_hz)
@@ -606,6 +613,7 @@ class ControlLoop:
                 with contextlib.suppress(asyncio.CancelledError):
                     await supervisor
         finally:
+            gc.unfreeze()
             remove_listener()
             self._running = False
             self._stop.set()
@@ -697,7 +705,7 @@ class ControlLoop:
         if self.clock == "lockstep" and not self._echo:
             await self._drain_lockstep()
         # A lockstep plant sends nothing until it receives a target: prime it.
-        await self._send_idle_or_hold(None, hold=self._vehicle_airborne())
+        self._send_idle_or_hold(None, hold=self._vehicle_airborne())
         while not self._stop.is_set():
             if self._take_time_reset():
                 last_t, deadline_t = -math.inf, None
@@ -735,11 +743,11 @@ class ControlLoop:
             deadline_t += period
             dt = state.t_s - last_t if math.isfinite(last_t) else period
             last_t = state.t_s
-            await self._period(state, dt_s=min(max(dt, 0.25 * period), 10.0 * period))
+            self._period(state, dt_s=min(max(dt, 0.25 * period), 10.0 * period))
 
     async def _drain_lockstep(self, quiet_s: float = 0.1, max_s: float = 3.0) -> None:
         """Switch the plant to lockstep and wait until its free-running stream is silent."""
-        await self._send_idle_or_hold(None, hold=self._vehicle_airborne())
+        self._send_idle_or_hold(None, hold=self._vehicle_airborne())
         snap = self.link.snapshot.state
         last = snap.t_s if snap is not None else -math.inf
         t_end = time.monotonic() + max_s
@@ -752,48 +760,86 @@ class ControlLoop:
         self._sent_for_t = -math.inf
 
     async def _run_telemetry_clock(self) -> None:
-        """A period per complete new state, at once; deadline fallback when it is late."""
+        """A period per complete new state, at once; deadline fallback when it is late.
+
+        With a link that has a state hook, the period runs inside the link's receive
+        callback the moment the state is complete (:meth:`_on_state_now`), while this task
+        waits; this task flies what the hook did not (states that came while it was busy
+        elsewhere) and the deadline fallback.
+        """
         period = self.period_s
-        last_t = -math.inf
-        while not self._stop.is_set():
-            if self._take_time_reset():
-                last_t = -math.inf
-            age = self._telemetry_age()
-            stream_period = 1.0 / self.telemetry_rate_hz if math.isfinite(self.telemetry_rate_hz) else period
-            if self._watchdog is not Watchdog.OK or not math.isfinite(age):
-                wait_s = period
-            else:
-                # wake at the fallback deadline, and at the hold threshold at the latest
-                wait_s = max(1e-3, min(DEADLINE_PERIODS * stream_period - age, self.watchdog_hold_s - age))
-            try:
-                state = await self.link.next_state(last_t, timeout_s=wait_s)
-            except TelemetryTimeout:
+        self._tele_last_t = -math.inf
+        hooked = self.link.set_state_hook(self._on_state_now)
+        try:
+            while not self._stop.is_set():
+                if self._take_time_reset():
+                    self._tele_last_t = -math.inf
                 age = self._telemetry_age()
-                if (self._watchdog is Watchdog.OK and math.isfinite(age) and age <= self.watchdog_hold_s
-                        and self._last_target is not None):
-                    self._c.deadline_fallbacks += 1
-                    await self._send(self._last_target, self._last_state, math.nan)
+                stream_period = 1.0 / self.telemetry_rate_hz if math.isfinite(self.telemetry_rate_hz) else period
+                if self._watchdog is not Watchdog.OK or not math.isfinite(age):
+                    wait_s = period
                 else:
-                    await self._on_no_telemetry()
-                continue
-            except Exception as exc:  # a broken link must not kill the loop
-                self._problem(f"next_state failed: {exc!r}")
-                await asyncio.sleep(period)
-                continue
-            snap = self.link.snapshot
-            arrival = snap.t_mono_s if snap.state is state and math.isfinite(snap.t_mono_s) else time.monotonic()
-            # Several states may have come in one burst (a TCP chunk, a sped-up SITL):
-            # run a period for each, oldest first, so the filters see every sample.
-            batch = [st for st in self.link.states_since(last_t) if st.t_s <= state.t_s] or [state]
-            if len(batch) > 1:
-                self._c.burst_states += len(batch) - 1
-            for st in batch:
-                self._mark_arrival(st, arrival)
-                dt = st.t_s - last_t if math.isfinite(last_t) else period
-                if math.isfinite(last_t):
-                    self._note_interval(dt)
-                last_t = st.t_s
-                await self._period(st, dt_s=min(max(dt, 0.25 * period), 10.0 * period))
+                    # wake at the fallback deadline, and at the hold threshold at the latest
+                    wait_s = max(1e-3, min(DEADLINE_PERIODS * stream_period - age, self.watchdog_hold_s - age))
+                failure: Exception | None = None
+                state: VehicleState | None = None
+                self._awaiting_state = True
+                try:
+                    state = await self.link.next_state(self._tele_last_t, timeout_s=wait_s)
+                except TelemetryTimeout:
+                    pass
+                except Exception as exc:  # a broken link must not kill the loop
+                    failure = exc
+                finally:
+                    self._awaiting_state = False
+                if failure is not None:
+                    self._problem(f"next_state failed: {failure!r}")
+                    await asyncio.sleep(period)
+                    continue
+                if state is None:
+                    age = self._telemetry_age()
+                    if (self._watchdog is Watchdog.OK and math.isfinite(age) and age <= self.watchdog_hold_s
+                            and self._last_target is not None):
+                        self._c.deadline_fallbacks += 1
+                        self._send(self._last_target, self._last_state, math.nan)
+                    else:
+                        await self._on_no_telemetry()
+                    continue
+                if state.t_s <= self._tele_last_t:
+                    continue  # flown already, from the link's callback
+                snap = self.link.snapshot
+                arrival = snap.t_mono_s if snap.state is state and math.isfinite(snap.t_mono_s) else time.monotonic()
+                # Several states may have come in one burst (a TCP chunk, a sped-up SITL):
+                # run a period for each, oldest first, so the filters see every sample.
+                batch = [st for st in self.link.states_since(self._tele_last_t) if st.t_s <= state.t_s] or [state]
+                if len(batch) > 1:
+                    self._c.burst_states += len(batch) - 1
+                for st in batch:
+                    self._telemetry_period(st, arrival)
+        finally:
+            if hooked:
+                self.link.set_state_hook(None)
+
+    def _on_state_now(self, state: VehicleState, arrival_mono_s: float) -> None:
+        """The link's state hook: fly the period of a new state at once (telemetry clock).
+
+        Only while the loop task waits for a state, so the two never interleave: a state
+        that completes while the task is elsewhere is flown by the task when it is back.
+        """
+        if (not self._awaiting_state or self._stop.is_set() or self._time_reset
+                or not state.t_s > self._tele_last_t):
+            return
+        self._telemetry_period(state, arrival_mono_s)
+
+    def _telemetry_period(self, state: VehicleState, arrival_mono_s: float) -> None:
+        period = self.period_s
+        self._mark_arrival(state, arrival_mono_s)
+        last_t = self._tele_last_t
+        dt = state.t_s - last_t if math.isfinite(last_t) else period
+        if math.isfinite(last_t):
+            self._note_interval(dt)
+        self._tele_last_t = state.t_s
+        self._period(state, dt_s=min(max(dt, 0.25 * period), 10.0 * period))
 
     def _note_interval(self, dt_s: float) -> None:
         """Track the vehicle's stream rate; re-discretise the controller when it moved."""
@@ -868,7 +914,7 @@ class ControlLoop:
                 continue
             dt = period
             last_t = state.t_s
-            await self._period(state, dt_s=dt)
+            self._period(state, dt_s=dt)
 
     # -- one period --------------------------------------------------------------------
     def _telemetry_age(self) -> float:
@@ -890,7 +936,7 @@ class ControlLoop:
         if not math.isfinite(age):
             # Never had a state: keep priming (lockstep) at the control rate, idle only.
             if self._watchdog is Watchdog.OK:
-                await self._send_idle_or_hold(None, hold=self._vehicle_airborne())
+                self._send_idle_or_hold(None, hold=self._vehicle_airborne())
             return
         if age > self.watchdog_stop_s:
             if self._watchdog is not Watchdog.STOPPED:
@@ -910,7 +956,7 @@ class ControlLoop:
                 log.warning("telemetry %.2f s old: freezing d_hat, commanding level hover", age)
                 self.controller.set_dob_frozen(True)
             if self._watchdog is Watchdog.HOLD:
-                target = await self._send_idle_or_hold(self._last_state, hold=self._engaged or self._vehicle_airborne())
+                target = self._send_idle_or_hold(self._last_state, hold=self._engaged or self._vehicle_airborne())
                 self._emit_watchdog_sample(age, target)
             else:
                 self._emit_watchdog_sample(age, None)
@@ -920,7 +966,7 @@ class ControlLoop:
                 self.clock == "vehicle" or (self.clock == "lockstep" and self._echo)):
             if self.clock == "lockstep":
                 self._c.lockstep_resends += 1
-            await self._send(self._last_target, self._last_state, math.nan)
+            self._send(self._last_target, self._last_state, math.nan)
 
     def _emit_watchdog_sample(self, age: float, target: AttitudeTarget | None) -> None:
         now = time.monotonic()
@@ -948,7 +994,7 @@ class ControlLoop:
         status = self.link.snapshot.status
         return status.armed and status.landed_state is not LandedState.ON_GROUND
 
-    async def _send_idle_or_hold(self, state: VehicleState | None, hold: bool = False) -> AttitudeTarget | None:
+    def _send_idle_or_hold(self, state: VehicleState | None, hold: bool = False) -> AttitudeTarget | None:
         if hold:
             try:
                 target = self.controller.hold_level(state)
@@ -963,7 +1009,7 @@ class ControlLoop:
             self._c.invalid_targets += 1
             self._problem(f"hold/idle target invalid ({problem}): not sent")
             return None
-        await self._send(target, state, math.nan)
+        self._send(target, state, math.nan)
         return target
 
     def _check(self, target: AttitudeTarget) -> str | None:
@@ -976,7 +1022,7 @@ class ControlLoop:
             log.warning("control loop: %s", text)
         self._c.last_problem = text
 
-    async def _send(self, target: AttitudeTarget, state: VehicleState | None, arrival_mono: float) -> bool:
+    def _send(self, target: AttitudeTarget, state: VehicleState | None, arrival_mono: float) -> bool:
         if self._watchdog is Watchdog.STOPPED or self._handed_over:
             return False  # latched: the vehicle's failsafe (or its pilot) is in charge
         if self.clock == "lockstep" and not self._echo:
@@ -989,7 +1035,7 @@ class ControlLoop:
             self._sent_for_t = t_latest
         answers = state if state is not None else self._last_state
         try:
-            await self.link.send_attitude_target(target, answers_t_s=answers.t_s if answers is not None else None)
+            self.link.send_attitude_target_nowait(target, answers_t_s=answers.t_s if answers is not None else None)
         except Exception as exc:
             self._c.send_errors += 1
             self._problem(f"send failed: {exc!r}")
@@ -1004,7 +1050,7 @@ class ControlLoop:
         self._last_target = target
         return True
 
-    async def _period(self, state: VehicleState, dt_s: float) -> None:
+    def _period(self, state: VehicleState, dt_s: float) -> None:
         t_begin = time.monotonic()
         arrival = self._last_arrival_mono
         prev_period = t_begin - self._last_send_mono if math.isfinite(self._last_send_mono) else math.nan
@@ -1032,7 +1078,7 @@ class ControlLoop:
         if not state_is_finite(state):
             self._c.bad_states += 1
             self._problem("state has a non-finite value: sending a level hold")
-            target = await self._send_idle_or_hold(self._last_state, hold=self._engaged or self._vehicle_airborne())
+            target = self._send_idle_or_hold(self._last_state, hold=self._engaged or self._vehicle_airborne())
             self._finish(state, self._setpoint, target, None, prev_period, arrival)
             return
         self._last_state = state
@@ -1061,7 +1107,7 @@ class ControlLoop:
             except Exception as exc:
                 self._problem(f"oracle feedforward rejected: {exc!r}")
         if not self._engaged:
-            target = await self._send_idle_or_hold(state, hold=self._vehicle_airborne())
+            target = self._send_idle_or_hold(state, hold=self._vehicle_airborne())
             self._finish(state, setpoint, target, None, prev_period, arrival)
             return
         try:
@@ -1069,18 +1115,18 @@ class ControlLoop:
         except Exception as exc:
             self._c.controller_errors += 1
             self._problem(f"controller.update failed: {exc!r}: sending a level hold")
-            target = await self._send_idle_or_hold(state, hold=True)
+            target = self._send_idle_or_hold(state, hold=True)
             self._finish(state, setpoint, target, None, prev_period, arrival)
             return
         self._c.compute_s.append(time.monotonic() - t_begin)
         problem = self._check(candidate)
         if problem is None:
-            ok = await self._send(candidate, state, arrival)
+            ok = self._send(candidate, state, arrival)
             target = candidate if ok else None
         else:
             self._c.invalid_targets += 1
             self._problem(f"controller target rejected ({problem}): sending a level hold")
-            target = await self._send_idle_or_hold(state, hold=True)
+            target = self._send_idle_or_hold(state, hold=True)
         if target is None:
             self._c.unsent_periods += 1
         if self.tlog is not None and diag is not None:

@@ -64,6 +64,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--compute-clocks", default="auto", metavar="LIST",
                    help="loop clocks to measure (default auto = telemetry against a real-time vehicle; "
                         "also monotonic, telemetry)")
+    g.add_argument("--compute-placement", default="shared", metavar="LIST",
+                   help="where the app and the simulator run: pinned (the simulator on one CPU, the app on the "
+                        "others, as a vehicle on its own computer), shared (wherever the scheduler puts them); "
+                        "default shared; pinned,shared runs each case once per placement")
     g.add_argument("--compute-sim-nice", type=int, default=0, metavar="N",
                    help="run the simulators at this nice value (a separate computer on real hardware; on a "
                         "shared machine the simulator woken by each target preempts the app in its send)")

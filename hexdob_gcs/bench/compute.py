@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import math
 import os
@@ -69,6 +70,11 @@ TARGET_BACKENDS: dict[str, tuple[str, ...]] = {
 PEER_RATE_HZ = 100.0
 """Loop rate configured against ArduPilot and PX4 (the loop follows their stream anyway)."""
 TAKEOFF_ALT_M = 5.0
+PLACEMENTS = ("pinned", "shared")
+"""Where the app and the simulator run: ``pinned``, the simulator on one CPU and the app on
+the others, as a vehicle on its own computer would be; ``shared``, wherever the scheduler
+puts them (on a 2-core machine the simulator, woken by each target, runs on the app's core
+inside its send, and the two evict each other's caches)."""
 LOOP_LATENCY_GOAL_MS = {"p50": 0.3, "p99": 1.0}
 """Issue 9 item 4: telemetry → target p50 ≤ 0.3 ms, p99 ≤ 1 ms, no state used twice."""
 
@@ -165,8 +171,18 @@ def hold_figures(samples: list[tuple[float, float, float, bool]]) -> dict[str, A
 # -- 1. real-time case (runs in a child process) ------------------------------------------
 async def realtime_case(target: str, backend: str, rate_hz: float, hold_s: float, clock: str = "auto",
                         wind: str = "thesis-sines", seed: int = 0, stream_hz: float | None = None,
-                        px4_instance: int | None = None, sim_nice: int = 0) -> dict[str, Any]:
-    """One real-time case (see the module docstring); returns its figures."""
+                        px4_instance: int | None = None, sim_nice: int = 0,
+                        pin: bool = False) -> dict[str, Any]:
+    """One real-time case (see the module docstring); returns its figures.
+
+    ``pin``: the simulator on the last CPU and the app on the others (two computers on
+    real hardware: the vehicle never shares the ground station's core nor its caches).
+    """
+    cpus = sorted(os.sched_getaffinity(0))
+    pinned = pin and len(cpus) >= 2
+    if pinned:
+        # the simulator is started from here: it inherits the last CPU, the app then leaves it
+        os.sched_setaffinity(0, {cpus[0]})
     if target == "sitl":
         from sitl.launcher import SitlProcess
 
@@ -185,11 +201,21 @@ async def realtime_case(target: str, backend: str, rate_hz: float, hold_s: float
         raise ValueError(f"unknown target {target!r}; one of {', '.join(TARGETS)}")
     async with sim:
         pid = _sitl_pid(sim)
+        if pinned:
+            _set_affinity_all_threads(os.getpid(), set(cpus[1:]))
         if sim_nice and pid:
             os.setpriority(os.PRIO_PROCESS, pid, sim_nice)
         out = await _fly_case(sim, target, backend, rate_hz, hold_s, clock, wind, stream_hz)
         out["sim_nice"] = sim_nice
+        out["pinned"] = {"app": sorted(cpus[1:]), "sim": [cpus[0]]} if pinned else None
         return out
+
+
+def _set_affinity_all_threads(pid: int, cpus: set[int]) -> None:
+    """``sched_setaffinity`` for every thread of ``pid`` (it acts on one thread only)."""
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        with contextlib.suppress(ProcessLookupError, PermissionError):  # a thread that just ended
+            os.sched_setaffinity(int(tid), cpus)
 
 
 async def _fly_case(sim: Any, target: str, backend: str, rate_hz: float, hold_s: float, clock: str,
@@ -255,10 +281,12 @@ async def _fly_case(sim: Any, target: str, backend: str, rate_hz: float, hold_s:
 
 
 async def _child_case(target: str, rate_hz: float, backend: str, hold_s: float, clock: str,
-                      timeout_s: float, sim_nice: int = 0) -> dict[str, Any]:
+                      timeout_s: float, sim_nice: int = 0, placement: str = "shared") -> dict[str, Any]:
     cmd = [sys.executable, "-m", "hexdob_gcs.bench.compute", "case", "--target", target, "--rate", str(rate_hz),
            "--backend", backend, "--hold-s", str(hold_s), "--clock", clock, "--sim-nice", str(sim_nice)]
-    head = {"target": target, "rate_hz": rate_hz, "backend": backend, "clock_asked": clock}
+    if placement == "pinned":
+        cmd.append("--pin")
+    head = {"target": target, "rate_hz": rate_hz, "backend": backend, "clock_asked": clock, "placement": placement}
     proc = await asyncio.create_subprocess_exec(*cmd, stdout=asyncio.subprocess.PIPE,
                                                 stderr=asyncio.subprocess.PIPE)
     try:
@@ -271,7 +299,7 @@ async def _child_case(target: str, rate_hz: float, backend: str, hold_s: float, 
     if proc.returncode != 0 or not lines:
         tail = err.decode().strip().splitlines()[-3:]
         return {**head, "error": f"exit {proc.returncode}: {' | '.join(tail)}"}
-    return dict(json.loads(lines[-1]))
+    return {**head, **json.loads(lines[-1])}
 
 
 def _available(target: str) -> str | None:
@@ -422,6 +450,13 @@ async def run_compute(args: argparse.Namespace) -> dict[str, Any]:
     backends = [x.strip() for x in str(args.backends).split(",") if x.strip()]
     targets = [x.strip() for x in str(getattr(args, "compute_targets", "sitl")).split(",") if x.strip()]
     clocks = [x.strip() for x in str(getattr(args, "compute_clocks", "auto")).split(",") if x.strip()]
+    placements = [x.strip() for x in str(getattr(args, "compute_placement", "shared")).split(",") if x.strip()]
+    for pl in placements:
+        if pl not in PLACEMENTS:
+            raise ConfigError("--compute-placement", f"unknown placement {pl!r}; known: {', '.join(PLACEMENTS)}")
+    if "pinned" in placements and len(os.sched_getaffinity(0)) < 2:
+        raise ConfigError("--compute-placement", "pinned needs two CPUs (the app and the simulator each on its "
+                                                 "own); use --compute-placement shared")
     for t in targets:
         if t not in TARGETS:
             raise ConfigError("--compute-targets", f"unknown target {t!r}; known: {', '.join(TARGETS)}")
@@ -439,11 +474,12 @@ async def run_compute(args: argparse.Namespace) -> dict[str, Any]:
             print(f"[compute] {t}: skipped: {why}", file=sys.stderr, flush=True)
             continue
         plan += plan_cases([t], backends, rates, clocks)
-    for i, (t, b, r, clk) in enumerate(plan, 1):
-        print(f"[compute {i}/{len(plan)}] real time, {t}, {b}, {r:.0f} Hz, clock {clk}, {hold:.0f} s hold ...",
-              file=sys.stderr, flush=True)
+    runs = [(pl, *case) for case in plan for pl in placements]
+    for i, (pl, t, b, r, clk) in enumerate(runs, 1):
+        print(f"[compute {i}/{len(runs)}] real time, {t}, {b}, {r:.0f} Hz, clock {clk}, CPUs {pl}, "
+              f"{hold:.0f} s hold ...", file=sys.stderr, flush=True)
         cases.append(await _child_case(t, r, b, hold, clk, timeout_s=240.0 + 3 * hold,
-                                       sim_nice=int(getattr(args, "compute_sim_nice", 0))))
+                                       sim_nice=int(getattr(args, "compute_sim_nice", 0)), placement=pl))
     print("[compute] plant speed (headless) ...", file=sys.stderr, flush=True)
     speed = await asyncio.to_thread(plant_speed)
     soak_doc: dict[str, Any] | None = None
@@ -454,7 +490,7 @@ async def run_compute(args: argparse.Namespace) -> dict[str, Any]:
 
         soak_doc = await soak(float(args.soak_s), window_s=min(60.0, max(5.0, args.soak_s / 10)), progress=prog)
     return {
-        "schema": "hexdob-gcs-bench-compute/2",
+        "schema": "hexdob-gcs-bench-compute/3",
         "created_utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "cpus": os.cpu_count(),
         "load_avg_1min": round(os.getloadavg()[0], 2),
@@ -473,11 +509,12 @@ def _f(x: Any, nd: int = 2) -> str:
 
 def format_compute(doc: dict[str, Any]) -> str:
     """Plain-text (Markdown) tables of :func:`run_compute`'s result."""
-    lines = ["| vehicle | backend | rate Hz | clock | state Hz | latency p50/p99/max ms | jitter p50/p99/max ms "
+    lines = ["| vehicle | backend | rate Hz | clock | CPUs | state Hz | latency p50/p99/max ms | jitter p50/p99/max ms "
              "| used twice | burst | CPU app/sim | peak MB app/sim |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in doc["cases"]:
-        head = f"| {c.get('target', 'sitl')} | {c['backend']} | {c['rate_hz']:.0f} | {c.get('clock') or c.get('clock_asked')} "
+        head = (f"| {c.get('target', 'sitl')} | {c['backend']} | {c['rate_hz']:.0f} | {c.get('clock') or c.get('clock_asked')} "
+                f"| {c.get('placement', 'shared')} ")
         if "error" in c:
             lines.append(head + f"| FAILED: {c['error']} |")
             continue
@@ -522,9 +559,11 @@ def main(argv: list[str] | None = None) -> int:
                    help="nice value for the simulator process (a separate computer on real hardware: on a "
                         "shared 2-core machine the simulator, woken by each target, otherwise preempts the app "
                         "inside its send)")
+    c.add_argument("--pin", action="store_true",
+                   help="the simulator on the last CPU, the app on the others (two computers on real hardware)")
     a = p.parse_args(argv)
     doc = asyncio.run(realtime_case(a.target, a.backend, a.rate, a.hold_s, a.clock, stream_hz=a.stream_hz,
-                                    px4_instance=a.px4_instance, sim_nice=a.sim_nice))
+                                    px4_instance=a.px4_instance, sim_nice=a.sim_nice, pin=a.pin))
     print(json.dumps(doc, allow_nan=True))
     return 0
 

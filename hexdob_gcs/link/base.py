@@ -64,6 +64,11 @@ Listener = Callable[[Any], None]
 """Called with every decoded event (VehicleState, Heartbeat, StatusText, CommandResult,
 WindTruth, …). Must not block; exceptions are logged and swallowed."""
 
+StateHook = Callable[[VehicleState, float], None]
+"""Called with each complete new state and its arrival time (``time.monotonic`` s), on the
+event loop thread, inside the link's receive callback. Must not block; exceptions are
+logged and swallowed."""
+
 PacketListener = Callable[[str, bytes], None]
 """Called with ``("in" | "out", raw MAVLink packet)`` for every packet of the link (for
 ``.tlog`` files). Must not block; exceptions are logged and swallowed."""
@@ -144,13 +149,31 @@ class VehicleLink(abc.ABC):
         """Change flight mode; :class:`CommandDenied` with the reason if refused."""
 
     @abc.abstractmethod
-    async def send_attitude_target(self, target: AttitudeTarget, *, answers_t_s: float | None = None) -> None:
-        """Send one SET_ATTITUDE_TARGET (quaternion + normalized thrust, rates ignored).
+    def send_attitude_target_nowait(self, target: AttitudeTarget, *, answers_t_s: float | None = None) -> None:
+        """Send one SET_ATTITUDE_TARGET (quaternion + normalized thrust, rates ignored) now.
+
+        Both backends only pack the message and hand one datagram to the operating system,
+        so the send never waits: the control loop calls it from wherever the state that
+        the target answers was completed (see :meth:`set_state_hook`).
 
         ``answers_t_s`` is the vehicle time (s) of the state the target was computed from:
         backends that can stamp the message put it in ``time_boot_ms`` (the bundled
         SITL's lockstep echo, and logs on the vehicle's clock).
         """
+
+    async def send_attitude_target(self, target: AttitudeTarget, *, answers_t_s: float | None = None) -> None:
+        """:meth:`send_attitude_target_nowait`, for callers that await their sends."""
+        self.send_attitude_target_nowait(target, answers_t_s=answers_t_s)
+
+    def set_state_hook(self, hook: StateHook | None) -> bool:
+        """Call ``hook(state, arrival_mono_s)`` the moment a complete new state is assembled,
+        before any waiter of :meth:`next_state` wakes (``None`` removes it).
+
+        The control loop flies its period from there, inside the link's receive callback,
+        instead of a task switch later. Returns False when the backend has no such hook;
+        :meth:`next_state` is then the only way to the states. Default: False.
+        """
+        return False
 
     @abc.abstractmethod
     async def stop_setpoints(self) -> None:

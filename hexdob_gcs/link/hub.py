@@ -166,6 +166,8 @@ class TelemetryHub:
         self._vstatus = VehicleStatus()
         # events replaced on every set: waiters hold the one current when they started
         self._state_event = asyncio.Event()
+        #: called with each new state and its arrival, before any waiter wakes (the loop's period)
+        self.state_hook: Callable[[VehicleState, float], None] | None = None
         self._hb_event = asyncio.Event()
         self._ack_event = asyncio.Event()
         self._param_event = asyncio.Event()
@@ -398,6 +400,12 @@ class TelemetryHub:
         self._state_mono = now
         self._recent.append(state)
         self.status.last_telemetry_mono_s = now
+        hook = self.state_hook
+        if hook is not None:
+            try:
+                hook(state, now)
+            except Exception:  # the hook must never break the link
+                log.exception("state hook %r failed", hook)
         self._state_event = self._pulse(self._state_event)
         self.emit(state)
 

@@ -22,6 +22,7 @@ from hexdob_gcs.link.base import (
     LinkError,
     Listener,
     PacketListener,
+    StateHook,
     VehicleLink,
 )
 from hexdob_gcs.link.codec import MavCodec
@@ -702,7 +703,11 @@ class PymavlinkLink(VehicleLink):
 
     # -- setpoints -----------------------------------------------------------------
 
-    async def send_attitude_target(self, target: AttitudeTarget, *, answers_t_s: float | None = None) -> None:
+    def set_state_hook(self, hook: StateHook | None) -> bool:
+        self.hub.state_hook = hook
+        return True
+
+    def send_attitude_target_nowait(self, target: AttitudeTarget, *, answers_t_s: float | None = None) -> None:
         """One SET_ATTITUDE_TARGET; ``time_boot_ms`` is the vehicle time of the state it
         answers when given (the bundled SITL's lockstep echo; logs on the vehicle clock),
         else the link's own clock."""

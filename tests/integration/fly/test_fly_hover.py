@@ -39,7 +39,11 @@ def _check_pair(flyh: Any, flights: dict[str, Any], backend: str) -> None:
                       hold_rms_m=rms[ctl], hold_max_m=step(summary, "hold")["max_horizontal_error_m"],
                       wall_s=summary["_wall_s"], vehicle_s=summary["loop"]["elapsed_vehicle_s"],
                       latency_ms=summary["loop"]["latency_ms"], jitter_ms=summary["loop"]["jitter_ms"])
-    assert rms["dob"] * 2.0 <= rms["pid"], f"{backend}: DOB {rms['dob']:.3f} m vs PID {rms['pid']:.3f} m"
+    loops = {ctl: {k: flights[ctl][1]["loop"].get(k) for k in (
+        "clock", "telemetry_rate_hz", "controller_period_s", "rate_changes", "deadline_fallbacks",
+        "burst_states", "missed_deadlines", "watchdog_hold_events", "latency_ms")} for ctl in ("dob", "pid")}
+    assert rms["dob"] * 2.0 <= rms["pid"], (f"{backend}: DOB {rms['dob']:.3f} m vs PID {rms['pid']:.3f} m; "
+                                           f"loops {loops}; DOB stderr: {flights['dob'][2][-1500:]}")
 
 
 def test_fly_hover_dob_beats_pid_pymavlink(pymavlink_flights: dict[str, Any], flyh: Any) -> None:

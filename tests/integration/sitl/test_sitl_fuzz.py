@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import math
 import random
+from typing import Any
 
 import pytest
 
@@ -31,6 +32,16 @@ async def test_sitl_survives_random_bytes_and_hostile_messages(caplog: pytest.Lo
         codec = MavCodec(255, 0)
         b = codec.builder
         rx = srv.api.udp.codec.stats
+        parsed = asyncio.Event()  # set when the server's codec has taken a datagram
+        server_decode = srv.api.udp.codec.decode
+
+        def decode(data: bytes) -> list[Any]:
+            try:
+                return server_decode(data)
+            finally:
+                parsed.set()
+
+        srv.api.udp.codec.decode = decode  # type: ignore[method-assign]
         try:
             for i in range(600):
                 kind = i % 6
@@ -56,11 +67,11 @@ async def test_sitl_survives_random_bytes_and_hostile_messages(caplog: pytest.Lo
                     name = rnd.choice([b"COM_OF_LOSS_T", b"GUID_OPTIONS", b"SIM_SPEED", b"SIM_IDLE_T",
                                        b"MPC_XY_P", b"NOPE", b"\xff\xfe"])
                     data = codec.encode(b.param_set_encode(1, 1, name, rnd.choice(WEIRD), rnd.randrange(11)))
-                transport.sendto(data)
                 # one datagram in flight at a time: a burst would overflow the socket's buffer
                 # on a loaded machine, and what the kernel drops never reaches the parser
-                while rx.rx_datagrams < i + 1:
-                    await asyncio.sleep(0)  # let the server's loop read it (a yield, not a timed wait)
+                parsed.clear()
+                transport.sendto(data)
+                await asyncio.wait_for(parsed.wait(), 5.0)
             # still alive and answering: an ACK for a fresh request arrives
             transport.sendto(codec.encode(b.command_long_encode(1, 1, 512, 0, 242, 0, 0, 0, 0, 0, 0)))
             acked = False

@@ -38,7 +38,8 @@ class FakeLink(VehicleLink):
         self.sent: list[tuple[float, AttitudeTarget]] = []
         self.stop_calls = 0
         self.deny_arm: str | None = None
-        self.hang_after: int | None = None
+        self.hang_after: int | None = None  # after this many sends, next_state never returns
+        self._answers: set[asyncio.Task[None]] = set()
         self.stall_at_send: int | None = None  # lockstep: this send is answered late
         self.stall_s = 0.0
         self.pending = False
@@ -51,6 +52,9 @@ class FakeLink(VehicleLink):
         self._cond = asyncio.Condition()
         self._task: asyncio.Task[None] | None = None
         self._listeners: list[Callable[[Any], None]] = []
+        self.hookable = False  # offer a state hook (as both real backends do)
+        self._hook: Callable[[VehicleState, float], None] | None = None
+        self.sent_in_hook: list[int] = []  # per state published with a hook on: targets it drew at once
 
     async def open(self) -> None:
         if not self.lockstep:
@@ -81,11 +85,21 @@ class FakeLink(VehicleLink):
     def link_status(self) -> LinkStatus:
         return LinkStatus(connected=True)
 
+    def set_state_hook(self, hook: Callable[[VehicleState, float], None] | None) -> bool:
+        if not self.hookable:
+            return False
+        self._hook = hook
+        return True
+
     async def _publish(self) -> None:
         st = VehicleState(round(self.t_s, 9), tuple(self.pos), tuple(self.vel), (1.0, 0.0, 0.0, 0.0))  # type: ignore[arg-type]
         async with self._cond:
             self._state = st
             self._arrival = time.monotonic()
+            if self._hook is not None:
+                n = len(self.sent)
+                self._hook(st, self._arrival)
+                self.sent_in_hook.append(len(self.sent) - n)
             self._cond.notify_all()
 
     async def _free_run(self) -> None:
@@ -101,6 +115,9 @@ class FakeLink(VehicleLink):
             await self._publish()
 
     async def next_state(self, after_t_s: float, timeout_s: float) -> VehicleState:
+        if self.hang_after is not None and len(self.sent) >= self.hang_after:
+            await asyncio.Event().wait()  # a wait that never returns (a stuck driver)
+
         async def wait() -> VehicleState:
             async with self._cond:
                 await self._cond.wait_for(lambda: self._state is not None and self._state.t_s > after_t_s)
@@ -129,9 +146,7 @@ class FakeLink(VehicleLink):
     async def set_mode(self, mode: FlightMode) -> None:
         self.mode = mode
 
-    async def send_attitude_target(self, target: AttitudeTarget, *, answers_t_s: float | None = None) -> None:
-        if self.hang_after is not None and len(self.sent) >= self.hang_after:
-            await asyncio.Event().wait()  # a send that never returns (stuck driver)
+    def send_attitude_target_nowait(self, target: AttitudeTarget, *, answers_t_s: float | None = None) -> None:
         if self.pending:
             self.sends_while_pending += 1
         self.sent.append((time.monotonic(), target))
@@ -147,7 +162,10 @@ class FakeLink(VehicleLink):
                 self.pending = True
                 self._stall_task = asyncio.create_task(self._publish_later(self.stall_s))
                 return
-            await self._publish()
+            # the plant answers once the loop is back on the event loop, as over a socket
+            task = asyncio.get_running_loop().create_task(self._publish())
+            self._answers.add(task)
+            task.add_done_callback(self._answers.discard)
 
     async def _publish_later(self, delay_s: float) -> None:
         await asyncio.sleep(delay_s)  # the plant (not the test) is slow to answer

@@ -51,6 +51,32 @@ async def test_app_lockstep_vehicle_clock_one_target_per_period(fakes) -> None: 
     assert st["latency_ms"]["n"] > 100 and st["latency_ms"]["median"] < 5.0
 
 
+async def test_app_telemetry_clock_flies_each_state_inside_the_links_hook(fakes) -> None:  # type: ignore[no-untyped-def]
+    """With a state hook the period runs the moment the link completes a state, before any
+    task wakes; each state is flown once, by the hook or (when the loop task was busy) by
+    the task, never twice and never skipped."""
+    link, ctl = fakes.FakeLink(lockstep=False, free_rate_hz=100.0), fakes.FakeController()
+    link.hookable = True
+    await link.open()
+    try:
+        loop = ControlLoop(link, ctl, rate_hz=100.0, clock="telemetry")
+        loop.engage()
+        samples: list[LoopSample] = []
+        loop.add_sample_listener(samples.append)
+        await _run_until(loop, lambda s: s.t_s >= 1.0)
+    finally:
+        await link.close()
+    assert link._hook is None  # removed when the loop ended
+    flown = [s.t_s for s in samples if s.target is not None]
+    assert len(flown) >= 90 and len(set(flown)) == len(flown)  # no state twice
+    assert flown == sorted(flown) and all(b - a < 0.015 for a, b in zip(flown, flown[1:], strict=False))
+    assert len(ctl.updates) == len(flown)
+    # the free-running fake publishes one state per event-loop turn, so the task is always
+    # back in next_state by the next one: all but the first states go through the hook
+    assert sum(link.sent_in_hook) >= 0.9 * len(flown) and max(link.sent_in_hook) == 1
+    assert loop.stats()["states_reused"] == 0
+
+
 async def test_app_monotonic_clock_deadlines(fakes) -> None:  # type: ignore[no-untyped-def]
     FakeLink, FakeController = fakes.FakeLink, fakes.FakeController
     link, ctl = FakeLink(lockstep=False, free_rate_hz=50.0), FakeController()
