@@ -16,7 +16,10 @@ Clocks
     SITL free-running): each period starts the moment a complete new state has arrived
     (position, attitude and acceleration refreshed since the last one: see
     :class:`~hexdob_gcs.link.hub.TelemetryHub`), so the target goes out a fraction of a
-    millisecond after the telemetry it answers and no state is used twice. The loop
+    millisecond after the telemetry it answers and no state is used twice. With a link
+    that offers a state hook (both backends: :meth:`VehicleLink.set_state_hook`) the period
+    runs inside the link's receive callback, before any task wakes; the loop task flies
+    the states that came while it was elsewhere, and the fallback below. The loop
     follows the vehicle's real stream rate: it measures the state interval on the
     vehicle's clock and, when it differs from the configured period by more than 10 %,
     re-discretises the controller for it (``controller.set_period``) and says so (a rate
