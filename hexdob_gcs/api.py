@@ -100,6 +100,11 @@ APP_MODES = (FlightMode.OFFBOARD, FlightMode.GUIDED)
 LAND_DETECT_S = 10.0
 #: Vehicle time to wait in LAND mode for the vehicle to disarm itself (s).
 LAND_MODE_DISARM_S = 30.0
+#: Vehicle time to wait, after the vehicle accepted an arm, a disarm or a mode, for a
+#: heartbeat that shows it (s): PX4 and ArduPilot send one a second, and a loaded machine
+#: delays it past the link's own short wait (seen on PX4's SITL: a take-off aborted as
+#: "the vehicle disarmed" and a landing as "still armed", both accepted by the vehicle).
+HEARTBEAT_CONFIRM_S = 3.0
 
 
 @dataclass
@@ -467,6 +472,9 @@ class Vehicle:
         await self.link.set_mode(FlightMode.OFFBOARD)
         if not self.link.snapshot.status.armed:
             await self.link.arm()
+        status = lambda: self.link.snapshot.status  # noqa: E731
+        await self._wait_vehicle_s(HEARTBEAT_CONFIRM_S, lambda: status().armed and status().mode in (
+            FlightMode.OFFBOARD, FlightMode.UNKNOWN))
         self._flying = True
 
     def resume(self) -> None:
@@ -724,6 +732,8 @@ class Vehicle:
                     raise FlightAborted(f"landed, but the vehicle refused both the disarm ({exc}) and "
                                         f"LAND ({exc2}): it is still armed") from None
                 await self._wait_vehicle_s(LAND_MODE_DISARM_S, lambda: not status().armed)
+            else:
+                await self._wait_vehicle_s(HEARTBEAT_CONFIRM_S, lambda: not status().armed)
         if status().armed:
             raise FlightAborted(f"landed, but the vehicle is still armed{self._why()}")
         self._flying = False
