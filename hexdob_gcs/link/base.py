@@ -171,9 +171,14 @@ class VehicleLink(abc.ABC):
 
         The control loop flies its period from there, inside the link's receive callback,
         instead of a task switch later. Returns False when the backend has no such hook;
-        :meth:`next_state` is then the only way to the states. Default: False.
+        :meth:`next_state` is then the only way to the states. Default: the backend's
+        :class:`~hexdob_gcs.link.hub.TelemetryHub` calls it (both backends have one).
         """
-        return False
+        hub = getattr(self, "hub", None)
+        if hub is None:
+            return False
+        hub.state_hook = hook
+        return True
 
     @abc.abstractmethod
     async def stop_setpoints(self) -> None:

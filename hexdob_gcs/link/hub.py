@@ -25,7 +25,13 @@ from dataclasses import dataclass
 from typing import Any
 
 from hexdob_gcs import frames
-from hexdob_gcs.link.base import CommandDenied, ConnectTimeout, Listener, TelemetryTimeout
+from hexdob_gcs.link.base import (
+    CommandDenied,
+    ConnectTimeout,
+    Listener,
+    StateHook,
+    TelemetryTimeout,
+)
 from hexdob_gcs.link.flavours import (
     autopilot_from_heartbeat,
     decode_mode,
@@ -167,7 +173,7 @@ class TelemetryHub:
         # events replaced on every set: waiters hold the one current when they started
         self._state_event = asyncio.Event()
         #: called with each new state and its arrival, before any waiter wakes (the loop's period)
-        self.state_hook: Callable[[VehicleState, float], None] | None = None
+        self.state_hook: StateHook | None = None
         self._hb_event = asyncio.Event()
         self._ack_event = asyncio.Event()
         self._param_event = asyncio.Event()

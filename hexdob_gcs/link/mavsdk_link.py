@@ -49,7 +49,6 @@ from hexdob_gcs.link.base import (
     LinkError,
     Listener,
     PacketListener,
-    StateHook,
     VehicleLink,
 )
 from hexdob_gcs.link.codec import MavCodec, mavlink2
@@ -590,10 +589,6 @@ class MavsdkLink(VehicleLink):
             self._require_system("offboard")
             self._offboard = Offboard(self._raw_system)
         return self._offboard
-
-    def set_state_hook(self, hook: StateHook | None) -> bool:
-        self.hub.state_hook = hook
-        return True
 
     def send_attitude_target_nowait(self, target: AttitudeTarget, *, answers_t_s: float | None = None) -> None:
         """``offboard.set_attitude``; MAVSDK stamps the message itself (``answers_t_s``

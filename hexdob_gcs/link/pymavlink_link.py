@@ -22,7 +22,6 @@ from hexdob_gcs.link.base import (
     LinkError,
     Listener,
     PacketListener,
-    StateHook,
     VehicleLink,
 )
 from hexdob_gcs.link.codec import MavCodec
@@ -702,10 +701,6 @@ class PymavlinkLink(VehicleLink):
         return await self.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, (float(message_id), 1e6 / rate_hz))
 
     # -- setpoints -----------------------------------------------------------------
-
-    def set_state_hook(self, hook: StateHook | None) -> bool:
-        self.hub.state_hook = hook
-        return True
 
     def send_attitude_target_nowait(self, target: AttitudeTarget, *, answers_t_s: float | None = None) -> None:
         """One SET_ATTITUDE_TARGET; ``time_boot_ms`` is the vehicle time of the state it
