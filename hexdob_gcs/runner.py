@@ -168,7 +168,10 @@ class LoopSample:
 
     ``t_s`` vehicle time (s) of the state used (NaN if none); ``period_s`` monotonic time
     since the previous period's send; ``latency_s`` monotonic time from the state's
-    arrival to the end of the send (NaN when nothing was sent); ``target`` is what was
+    arrival to the moment the target was handed to the operating system (the datagram's
+    send call; NaN when nothing was sent); ``send_s`` how long that call then took to
+    return (on a shared CPU the kernel may run the woken vehicle inside it: the
+    operating system's share, not the app's); ``target`` is what was
     sent (``None`` when nothing was); ``diag`` is ``None`` when the controller did not
     run (not engaged, watchdog, bad input).
     """
@@ -186,6 +189,7 @@ class LoopSample:
     mono_s: float = float("nan")
     telemetry_age_s: float = float("nan")
     fence: str = ""  # the geofence's word on this period ("" = inside, nothing clipped)
+    send_s: float = float("nan")
 
 
 def _finite(*values: float) -> bool:
@@ -279,6 +283,7 @@ class _Counters:
     last_problem: str = ""
     periods_s: deque[float] = field(default_factory=lambda: deque(maxlen=20000))
     latencies_s: deque[float] = field(default_factory=lambda: deque(maxlen=20000))
+    sends_s: deque[float] = field(default_factory=lambda: deque(maxlen=20000))
     compute_s: deque[float] = field(default_factory=lambda: deque(maxlen=20000))
 
 
@@ -363,6 +368,8 @@ class ControlLoop:
         self._last_state: VehicleState | None = None
         self._last_arrival_mono = math.nan
         self._last_send_mono = math.nan
+        self._last_latency_s = math.nan  # of this period's send (arrival -> hand-off)
+        self._last_send_s = math.nan  # of this period's send (hand-off -> return)
         self._last_target: AttitudeTarget | None = None
         self._c = _Counters()
         self._sent_for_t = -math.inf  # lockstep: vehicle time of the state the last target answered
@@ -582,6 +589,7 @@ class ControlLoop:
             "period_ms": period,
             "jitter_ms": _percentiles(jitter),
             "latency_ms": _percentiles([x * 1e3 for x in c.latencies_s]),
+            "send_ms": _percentiles([x * 1e3 for x in c.sends_s]),
             "compute_ms": _percentiles([x * 1e3 for x in c.compute_s]),
             "elapsed_wall_s": elapsed_mono,
             "elapsed_vehicle_s": elapsed_vehicle,
@@ -1038,23 +1046,31 @@ class ControlLoop:
             self._sent_for_t = t_latest
         answers = state if state is not None else self._last_state
         try:
-            self.link.send_attitude_target_nowait(target, answers_t_s=answers.t_s if answers is not None else None)
+            handed = self.link.send_attitude_target_nowait(
+                target, answers_t_s=answers.t_s if answers is not None else None)
         except Exception as exc:
             self._c.send_errors += 1
             self._problem(f"send failed: {exc!r}")
             return False
         now = time.monotonic()
+        # The target is out when the link handed it to the operating system; a link that
+        # does not say when is timed to the return of its call.
+        out = handed if isinstance(handed, float) and handed <= now else now
         if math.isfinite(self._last_send_mono):
-            self._c.periods_s.append(now - self._last_send_mono)
-        self._last_send_mono = now
+            self._c.periods_s.append(out - self._last_send_mono)
+        self._last_send_mono = out
+        self._last_send_s = now - out
+        self._c.sends_s.append(now - out)
         if math.isfinite(arrival_mono):
-            self._c.latencies_s.append(now - arrival_mono)
+            self._last_latency_s = out - arrival_mono
+            self._c.latencies_s.append(out - arrival_mono)
         self._c.sent += 1
         self._last_target = target
         return True
 
     def _period(self, state: VehicleState, dt_s: float) -> None:
         t_begin = time.monotonic()
+        self._last_latency_s = self._last_send_s = math.nan
         arrival = self._last_arrival_mono
         prev_period = t_begin - self._last_send_mono if math.isfinite(self._last_send_mono) else math.nan
         if self._watchdog is Watchdog.STOPPED:
@@ -1160,12 +1176,13 @@ class ControlLoop:
             diag=diag,
             truth=self.link.snapshot.truth,
             period_s=period_s,
-            latency_s=now - arrival if target is not None and math.isfinite(arrival) else math.nan,
+            latency_s=self._last_latency_s if target is not None else math.nan,
             watchdog=self._watchdog,
             engaged=self._engaged,
             mono_s=now,
             telemetry_age_s=now - arrival if math.isfinite(arrival) else math.nan,
             fence=self.fence_condition,
+            send_s=self._last_send_s if target is not None else math.nan,
         )
         self._publish(sample)
 

@@ -18,8 +18,11 @@
    samples during the hold only. Reported over the hold:
 
    - telemetry → target latency (ms) p50 / p99 / max: from the arrival of the (complete)
-     state used to the end of the send (``LoopSample.latency_s``); also the loop's own
-     ``stats()["latency_ms"]`` over the whole flight;
+     state used to the moment its target was handed to the operating system
+     (``LoopSample.latency_s``); also the loop's own ``stats()["latency_ms"]`` over the
+     whole flight. Beside it, ``latency_returned_ms``: to the return of that send call
+     (``latency_s + send_s``; on a shared CPU the kernel often runs the woken simulator
+     inside the call, so this part is the scheduler's, not the app's);
    - period (ms) p50 and jitter ``|period - median period|`` (ms) p50 / p99 / max (the
      telemetry clock follows the vehicle's stream, so the period is its own);
    - states used twice (two controller updates on one state: counted from the samples,
@@ -141,8 +144,10 @@ async def _request_rates(link: Any, rate_hz: float) -> list[str]:
     return refused
 
 
-def hold_figures(samples: list[tuple[float, float, float, bool]]) -> dict[str, Any]:
-    """Figures of the hold from ``(t_s, period_s, latency_s, controller_ran)`` per period.
+def hold_figures(samples: list[tuple[float, float, float, bool]]
+                 | list[tuple[float, float, float, bool, float]]) -> dict[str, Any]:
+    """Figures of the hold from ``(t_s, period_s, latency_s, controller_ran[, send_s])``
+    per period.
 
     ``states_used_twice``: controller updates on the same state as the update before
     (same vehicle time); ``state_rate_hz``: distinct states used per second of vehicle
@@ -165,6 +170,8 @@ def hold_figures(samples: list[tuple[float, float, float, bool]]) -> dict[str, A
         "period_ms": pct(per),
         "jitter_ms": pct(np.abs(per - med)) if per.size else pct([]),
         "latency_ms": pct([s[2] for s in samples]),
+        "latency_returned_ms": pct([s[2] + s[4] for s in samples if len(s) > 4]),
+        "send_ms": pct([s[4] for s in samples if len(s) > 4]),
     }
 
 
@@ -227,7 +234,7 @@ async def _fly_case(sim: Any, target: str, backend: str, rate_hz: float, hold_s:
     # ArduPilot: the link's own stream rate (what a user gets) unless asked otherwise
     options: dict[str, Any] = {"stream_rate_hz": stream_hz} if target == "ardupilot" and stream_hz else {}
     autopilot = "ardupilot" if target == "ardupilot" else "px4"
-    samples: list[tuple[float, float, float, bool]] = []
+    samples: list[tuple[float, float, float, bool, float]] = []
     recording = [False]
     out: dict[str, Any] = {"target": target, "backend": backend, "rate_hz": rate_hz, "clock_asked": clock,
                            "wind": wind, "hold_s": hold_s}
@@ -237,7 +244,8 @@ async def _fly_case(sim: Any, target: str, backend: str, rate_hz: float, hold_s:
 
         def on_sample(s: Any) -> None:
             if recording[0]:
-                samples.append((s.t_s, s.period_s, s.latency_s, s.diag is not None))
+                samples.append((s.t_s, s.period_s, s.latency_s, s.diag is not None,
+                                getattr(s, "send_s", math.nan)))
 
         loop.add_sample_listener(on_sample)
         out["rate_requests_refused"] = (await _request_rates(vehicle.link, stream_hz or rate_hz)
@@ -490,7 +498,7 @@ async def run_compute(args: argparse.Namespace) -> dict[str, Any]:
 
         soak_doc = await soak(float(args.soak_s), window_s=min(60.0, max(5.0, args.soak_s / 10)), progress=prog)
     return {
-        "schema": "hexdob-gcs-bench-compute/3",
+        "schema": "hexdob-gcs-bench-compute/4",
         "created_utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "cpus": os.cpu_count(),
         "load_avg_1min": round(os.getloadavg()[0], 2),
@@ -509,9 +517,10 @@ def _f(x: Any, nd: int = 2) -> str:
 
 def format_compute(doc: dict[str, Any]) -> str:
     """Plain-text (Markdown) tables of :func:`run_compute`'s result."""
-    lines = ["| vehicle | backend | rate Hz | clock | CPUs | state Hz | latency p50/p99/max ms | jitter p50/p99/max ms "
+    lines = ["| vehicle | backend | rate Hz | clock | CPUs | state Hz | latency p50/p99/max ms "
+             "| to send's return p50/p99 ms | jitter p50/p99/max ms "
              "| used twice | burst | CPU app/sim | peak MB app/sim |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in doc["cases"]:
         head = (f"| {c.get('target', 'sitl')} | {c['backend']} | {c['rate_hz']:.0f} | {c.get('clock') or c.get('clock_asked')} "
                 f"| {c.get('placement', 'shared')} ")
@@ -519,8 +528,10 @@ def format_compute(doc: dict[str, Any]) -> str:
             lines.append(head + f"| FAILED: {c['error']} |")
             continue
         j, lat = c["jitter_ms"], c["latency_ms"]
+        ret = c.get("latency_returned_ms") or {}
         lines.append(
             head + f"| {_f(c.get('state_rate_hz'), 0)} | {_f(lat['p50'], 3)} / {_f(lat['p99'], 3)} / {_f(lat['max'], 2)} "
+            f"| {_f(ret.get('p50'), 3)} / {_f(ret.get('p99'), 3)} "
             f"| {_f(j['p50'], 3)} / {_f(j['p99'], 3)} / {_f(j['max'], 2)} | {c.get('states_used_twice', '-')} "
             f"| {c.get('burst_states', '-')} | {_f(c.get('cpu_app'))} / {_f(c.get('cpu_sitl'))} "
             f"| {_f(c.get('app_peak_mb'), 0)} / {_f(c.get('sitl_peak_mb'), 0)} |")

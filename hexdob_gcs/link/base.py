@@ -149,12 +149,19 @@ class VehicleLink(abc.ABC):
         """Change flight mode; :class:`CommandDenied` with the reason if refused."""
 
     @abc.abstractmethod
-    def send_attitude_target_nowait(self, target: AttitudeTarget, *, answers_t_s: float | None = None) -> None:
+    def send_attitude_target_nowait(self, target: AttitudeTarget, *,
+                                    answers_t_s: float | None = None) -> float | None:
         """Send one SET_ATTITUDE_TARGET (quaternion + normalized thrust, rates ignored) now.
 
         Both backends only pack the message and hand one datagram to the operating system,
         so the send never waits: the control loop calls it from wherever the state that
         the target answers was completed (see :meth:`set_state_hook`).
+
+        Returns the monotonic time (s) at which the target was handed on (the datagram's
+        send call; MAVSDK's ``set_attitude`` call), or ``None`` when the backend does not
+        say. The control loop's telemetry → target latency ends there: how long the send
+        call then takes is the operating system's (on a shared CPU the kernel often runs
+        the woken vehicle inside it), and is reported beside it.
 
         ``answers_t_s`` is the vehicle time (s) of the state the target was computed from:
         backends that can stamp the message put it in ``time_boot_ms`` (the bundled

@@ -17,13 +17,24 @@ timestamp), never handed on.
 
 from __future__ import annotations
 
+import struct
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+from pymavlink.generator.mavcrc import x25crc
 
 MAVLink = mavlink2.MAVLink
 MAVLinkMessage = mavlink2.MAVLink_message
+
+# SET_ATTITUDE_TARGET packed directly (the control loop's one message per period):
+# MAVLink 2 header without the start byte, the payload as pymavlink's dialect lays it out.
+_V2_HEADER = struct.Struct("<BBBBBBHB")  # len, incompat, compat, seq, sys, comp, msgid lo16, hi8
+_SET_ATTITUDE_TARGET = mavlink2.MAVLink_set_attitude_target_message
+_SAT_ID = mavlink2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
+_SAT_CRC_EXTRA = bytes((_SET_ATTITUDE_TARGET.crc_extra,))
+_SAT_PAYLOAD = _SET_ATTITUDE_TARGET.unpacker
 
 # A backward step of the sequence this small is read as reordering/duplication, not as
 # ~250 lost packets (UDP may reorder; a peer restarting resets to 0 and is one gap).
@@ -159,6 +170,28 @@ class MavCodec:
         self.mav.seq = (self.mav.seq + 1) % 256
         self.stats.sent += 1
         return buf
+
+    def pack_set_attitude_target(self, time_boot_ms: int, target_system: int, target_component: int,
+                                 type_mask: int, q: Sequence[float], thrust: float) -> bytes:
+        """SET_ATTITUDE_TARGET (body rates zero) packed with our identity and the next
+        sequence number: the same bytes as pymavlink's ``set_attitude_target_encode`` and
+        :meth:`pack`, in one struct call and one CRC instead of a message object per period
+        (a test holds them equal). Signed codecs take pymavlink's path (it signs)."""
+        mav = self.mav
+        if mav.signing.sign_outgoing:
+            return self.pack(mav.set_attitude_target_encode(
+                time_boot_ms, target_system, target_component, type_mask, list(q), 0.0, 0.0, 0.0, thrust))
+        payload = _SAT_PAYLOAD.pack(time_boot_ms, q[0], q[1], q[2], q[3], 0.0, 0.0, 0.0, thrust,
+                                    target_system, target_component, type_mask)
+        payload = payload.rstrip(b"\0") or payload[:1]  # MAVLink 2 drops trailing zeros
+        seq = mav.seq
+        header = _V2_HEADER.pack(len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent,
+                                 _SAT_ID & 0xFFFF, _SAT_ID >> 16)
+        body = header + payload
+        crc = x25crc(body + _SAT_CRC_EXTRA).crc
+        mav.seq = (seq + 1) % 256
+        self.stats.sent += 1
+        return b"\xfd" + body + struct.pack("<H", crc)
 
     def pack_as(self, msg: Any, system: int, component: int, seq: int) -> bytes:
         """Serialise ``msg`` as if sent by another system (to log MAVSDK's traffic)."""

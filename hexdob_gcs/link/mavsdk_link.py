@@ -590,7 +590,8 @@ class MavsdkLink(VehicleLink):
             self._offboard = Offboard(self._raw_system)
         return self._offboard
 
-    def send_attitude_target_nowait(self, target: AttitudeTarget, *, answers_t_s: float | None = None) -> None:
+    def send_attitude_target_nowait(self, target: AttitudeTarget, *,
+                                    answers_t_s: float | None = None) -> float | None:
         """``offboard.set_attitude``; MAVSDK stamps the message itself (``answers_t_s``
         is only used for the log record)."""
         from mavsdk.plugins.offboard import Attitude
@@ -600,7 +601,9 @@ class MavsdkLink(VehicleLink):
         off = self._offboard_plugin()
         # A direct call, not run_in_executor: it only packs and sends one UDP datagram,
         # and a thread hop per control period costs more than the call.
-        off.set_attitude(Attitude(math.degrees(roll), math.degrees(pitch), math.degrees(yaw), thrust))
+        att = Attitude(math.degrees(roll), math.degrees(pitch), math.degrees(yaw), thrust)
+        handed = time.monotonic()
+        off.set_attitude(att)
         if self._packet_listeners:
             fields = {
                 "message_id": 82,
@@ -611,6 +614,7 @@ class MavsdkLink(VehicleLink):
                 "body_yaw_rate": 0.0, "thrust": thrust, "thrust_body": [0.0, 0.0, 0.0],
             }
             self._log_packet("out", "SET_ATTITUDE_TARGET", fields, self.source_system, self.source_component)
+        return handed
 
     async def send_named_values(self, t_s: float, values: dict[str, float]) -> None:
         """NAMED_VALUE_FLOAT per value (MavlinkDirect), stamped with vehicle time ``t_s``."""

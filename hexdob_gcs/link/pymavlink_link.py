@@ -454,11 +454,17 @@ class PymavlinkLink(VehicleLink):
             except Exception:
                 log.exception("packet listener %r failed", cb)
 
-    def _send(self, msg: Any) -> None:
-        data = self.codec.pack(msg)
+    def _send(self, msg: Any) -> float:
+        """Pack and send ``msg``; the monotonic time (s) it was handed to the transport."""
+        return self._send_bytes(self.codec.pack(msg))
+
+    def _send_bytes(self, data: bytes) -> float:
+        """Send one packed message; the monotonic time (s) it was handed to the transport."""
+        handed = time.monotonic()
         self._transport.send(data)
         if self._packet_listeners:
             self._emit_packet("out", data)
+        return handed
 
     def _time_boot_ms(self) -> int:
         return int((time.monotonic() - self._boot_mono) * 1000) & 0xFFFFFFFF
@@ -702,26 +708,16 @@ class PymavlinkLink(VehicleLink):
 
     # -- setpoints -----------------------------------------------------------------
 
-    def send_attitude_target_nowait(self, target: AttitudeTarget, *, answers_t_s: float | None = None) -> None:
+    def send_attitude_target_nowait(self, target: AttitudeTarget, *,
+                                    answers_t_s: float | None = None) -> float | None:
         """One SET_ATTITUDE_TARGET; ``time_boot_ms`` is the vehicle time of the state it
         answers when given (the bundled SITL's lockstep echo; logs on the vehicle clock),
         else the link's own clock."""
         q, thrust = check_target(target)
         t_ms = (int(round(answers_t_s * 1000.0)) & 0xFFFFFFFF if answers_t_s is not None
                 and math.isfinite(answers_t_s) and answers_t_s >= 0.0 else self._time_boot_ms())
-        self._send(
-            self.codec.mav.set_attitude_target_encode(
-                t_ms,
-                self.target_system,
-                self.target_component,
-                ATTITUDE_TARGET_IGNORE_BODY_RATES,
-                list(q),
-                0.0,
-                0.0,
-                0.0,
-                thrust,
-            )
-        )
+        return self._send_bytes(self.codec.pack_set_attitude_target(
+            t_ms, self.target_system, self.target_component, ATTITUDE_TARGET_IGNORE_BODY_RATES, q, thrust))
 
     async def stop_setpoints(self) -> None:
         """Nothing to stop: this backend sends only what the caller sends."""

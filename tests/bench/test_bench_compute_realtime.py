@@ -25,7 +25,7 @@ def test_compute_realtime_case_against_the_bundled_sitl(tmp_path: Path, capsys: 
                "--compute-placement", placement, "--compute-s", "2", "--soak-s", "0", "--json", str(out)])
     assert rc == 0, capsys.readouterr().err
     doc = json.loads(out.read_text())
-    assert doc["schema"] == "hexdob-gcs-bench-compute/3" and doc["skipped"] == []
+    assert doc["schema"] == "hexdob-gcs-bench-compute/4" and doc["skipped"] == []
     (case,) = doc["cases"]
     assert "error" not in case, case
     assert case["placement"] == placement
@@ -37,6 +37,10 @@ def test_compute_realtime_case_against_the_bundled_sitl(tmp_path: Path, capsys: 
     assert case["states_used_twice"] == 0 and case["states_reused"] == 0
     assert case["updates"] > 50 and case["latency_ms"]["n"] > 50
     assert 0.0 < case["latency_ms"]["p50"] <= case["latency_ms"]["p99"] <= case["latency_ms"]["max"]
+    # to the send call, then the call itself: the returned figure is the sum, sample by sample
+    assert case["latency_returned_ms"]["n"] == case["latency_ms"]["n"] <= case["send_ms"]["n"]
+    assert case["send_ms"]["p50"] > 0.0
+    assert case["latency_returned_ms"]["p50"] >= case["latency_ms"]["p50"]
     assert 40.0 < case["state_rate_hz"] < 150.0  # the SITL was asked for 100 Hz
     assert case["altitude_m"] == pytest.approx(5.0, abs=0.5) and case["landed"] is True
     assert case["app_peak_mb"] > 10.0 and case["sitl_peak_mb"] > 10.0

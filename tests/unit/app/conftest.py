@@ -146,10 +146,14 @@ class FakeLink(VehicleLink):
     async def set_mode(self, mode: FlightMode) -> None:
         self.mode = mode
 
-    def send_attitude_target_nowait(self, target: AttitudeTarget, *, answers_t_s: float | None = None) -> None:
+    reports_handoff = False  # True: say the target was handed on when the call began
+
+    def send_attitude_target_nowait(self, target: AttitudeTarget, *,
+                                    answers_t_s: float | None = None) -> float | None:
         if self.pending:
             self.sends_while_pending += 1
         self.sent.append((time.monotonic(), target))
+        handed = self.sent[-1][0] if self.reports_handoff else None
         if self.lockstep and not self.cut:
             # level tilt -> horizontal accel g*tan(tilt), crude but enough for a loop test
             r, p, _ = frames.euler_from_quat(target.q_wxyz)
@@ -161,11 +165,12 @@ class FakeLink(VehicleLink):
             if self.stall_at_send is not None and len(self.sent) == self.stall_at_send:
                 self.pending = True
                 self._stall_task = asyncio.create_task(self._publish_later(self.stall_s))
-                return
+                return handed
             # the plant answers once the loop is back on the event loop, as over a socket
             task = asyncio.get_running_loop().create_task(self._publish())
             self._answers.add(task)
             task.add_done_callback(self._answers.discard)
+        return handed
 
     async def _publish_later(self, delay_s: float) -> None:
         await asyncio.sleep(delay_s)  # the plant (not the test) is slow to answer

@@ -51,6 +51,27 @@ async def test_app_lockstep_vehicle_clock_one_target_per_period(fakes) -> None: 
     assert st["latency_ms"]["n"] > 100 and st["latency_ms"]["median"] < 5.0
 
 
+async def test_app_latency_ends_when_the_link_handed_the_target_on(fakes) -> None:  # type: ignore[no-untyped-def]
+    """A link that says when it handed the target to the operating system ends the
+    telemetry → target latency there; the rest of its call is ``send_s``, beside it."""
+    link, ctl = fakes.FakeLink(lockstep=True), fakes.FakeController()
+    link.reports_handoff = True
+    loop = ControlLoop(link, ctl, rate_hz=100.0, clock="auto")
+    loop.engage()
+    samples: list[LoopSample] = []
+    loop.add_sample_listener(samples.append)
+    await _run_until(loop, lambda s: s.t_s >= 1.0)
+    handed = {id(target): t for t, target in link.sent}
+    flown = [s for s in samples if s.diag is not None and s.target is not None and math.isfinite(s.latency_s)]
+    assert len(flown) >= 90
+    for s in flown:
+        arrival = s.mono_s - s.telemetry_age_s
+        assert s.latency_s == pytest.approx(handed[id(s.target)] - arrival, abs=1e-9)
+        assert s.send_s >= 0.0 and arrival + s.latency_s + s.send_s <= s.mono_s + 1e-9
+    st = loop.stats()
+    assert st["send_ms"]["n"] >= st["latency_ms"]["n"] >= 90
+
+
 async def test_app_telemetry_clock_flies_each_state_inside_the_links_hook(fakes) -> None:  # type: ignore[no-untyped-def]
     """With a state hook the period runs the moment the link completes a state, before any
     task wakes; each state is flown once, by the hook or (when the loop task was busy) by

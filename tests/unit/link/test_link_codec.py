@@ -98,3 +98,25 @@ def test_pack_as_impersonates_for_logs() -> None:
     m = rx.feed(c.pack_as(c.mav.heartbeat_encode(13, 12, 1, 0, 3), 1, 1, 77))[0]
     assert (m.get_srcSystem(), m.get_srcComponent(), m.get_seq()) == (1, 1, 77)
     assert c.source_system == 245 and c.mav.seq == 0
+
+
+def test_link_codec_set_attitude_target_fast_path_is_pymavlinks_bytes() -> None:
+    """The control loop's per-period pack gives the bytes pymavlink gives (header,
+    trailing-zero truncation, sequence, CRC), for seeded random targets and the edge of
+    an all-zero tail; and it parses back to the same fields."""
+    import random
+
+    rng = random.Random(7)
+    fast, ref = MavCodec(245, 190), MavCodec(245, 190)
+    cases = [((1.0, 0.0, 0.0, 0.0), 0.0, 0, 0, 0), ((0.0, 0.0, 0.0, 0.0), 0.0, 0, 0, 0)]
+    for _ in range(300):
+        q = tuple(rng.uniform(-1.0, 1.0) for _ in range(4))
+        cases.append((q, rng.uniform(0.0, 1.0), rng.randrange(256), rng.randrange(256), rng.randrange(2**32)))
+    for q, thrust, sysid, compid, t_ms in cases:
+        a = fast.pack_set_attitude_target(t_ms, sysid, compid, 7, q, thrust)
+        b = ref.pack(ref.mav.set_attitude_target_encode(t_ms, sysid, compid, 7, list(q), 0.0, 0.0, 0.0, thrust))
+        assert a == b
+        (msg,) = MavCodec(1, 1).feed(a, datagram=True)
+        assert msg.get_type() == "SET_ATTITUDE_TARGET" and msg.time_boot_ms == t_ms
+        assert msg.target_system == sysid and msg.type_mask == 7
+    assert fast.stats.sent == ref.stats.sent == len(cases) and fast.mav.seq == ref.mav.seq
