@@ -104,6 +104,8 @@ class Counters:
     setpoints_unsupported: int = 0  # type_mask we do not follow (rates only ...)
     commands_denied: int = 0
     nan_params: int = 0
+    arms: int = 0  # disarmed -> armed transitions
+    setpoints_armed: int = 0  # setpoints that came while armed (ones that could move it)
 
 
 def _yaw_quat(yaw_rad: float) -> tuple[float, float, float, float]:
@@ -418,6 +420,7 @@ class FlightStack:
                 self.counters.commands_denied += 1
                 return DENIED, "Arm: Mode not armable"
             self.armed = True
+            self.counters.arms += 1
             self._armed_t = t_s
             if self._last_est is not None and on_ground:
                 self.home_ned_m = self._last_est.position_ned_m  # PX4 sets home at arming
@@ -513,6 +516,7 @@ class FlightStack:
                            type_mask: int) -> bool:
         """SET_ATTITUDE_TARGET; returns False when refused (counted). Never raises."""
         self.counters.setpoints += 1
+        self.counters.setpoints_armed += self.armed
         ignore_att = bool(type_mask & 128)
         ignore_thrust = bool(type_mask & 64)
         rates_given = (~type_mask) & 7
@@ -563,6 +567,7 @@ class FlightStack:
                         acc: Sequence[float], yaw_rad: float) -> bool:
         """SET_POSITION_TARGET_LOCAL_NED (frame LOCAL_NED): position, velocity or acceleration."""
         self.counters.setpoints += 1
+        self.counters.setpoints_armed += self.armed
         vals = [float(v) for v in (*pos, *vel, *acc)]
         use_pos = not (type_mask & 0b111)
         use_vel = not (type_mask & 0b111000)

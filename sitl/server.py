@@ -339,6 +339,8 @@ class SitlServer:
             "setpoints_clipped": c.setpoints_clipped,
             "setpoints_unsupported": c.setpoints_unsupported,
             "commands_denied": c.commands_denied,
+            "arms": c.arms,
+            "setpoints_armed": c.setpoints_armed,
             "param_sets_rejected": self.params.rejected_sets,
             "lag_events": self.clock.lag_events,
             "lockstep_resets": self.resets,

@@ -87,10 +87,15 @@ async def _fly_and_reboot(faults: Any, resume: bool) -> None:
         await second.stop()
     counts = second.exit_counts()
     assert counts, f"the new SITL logged no exit counts: {second.stderr_text()[-500:]}"
-    # the new vehicle heard the app (the link re-learned its address) and got no target
-    # before resume(); after it, the resumed flight's
+    # the new vehicle heard the app (the link re-learned its address); nothing armed it or
+    # reached it armed before resume(); after it, the resumed flight's targets. At most two
+    # blind level holds from the telemetry loss (one per LOCKSTEP_LOST_S, 2 s, before the
+    # app heard the new vehicle) may have reached its socket on a slow machine.
     assert counts["api_rx_messages"] > 0
-    assert counts["setpoints"] == 0 if not resume else 0 < counts["setpoints"] <= n_after
+    if resume:
+        assert counts["arms"] == 1 and 0 < counts["setpoints_armed"] <= counts["setpoints"] <= n_after + 2, counts
+    else:
+        assert counts["arms"] == 0 and counts["setpoints_armed"] == 0 and counts["setpoints"] <= 2, counts
 
 
 async def test_a_reboot_in_flight_is_a_take_over_and_nothing_flies_until_the_operator_resumes(faults: Any) -> None:
@@ -148,7 +153,13 @@ async def test_fly_exits_5_when_the_vehicle_reboots_in_flight(faults: Any) -> No
         assert summary.get("taken_over"), summary.get("error")
         assert any("rebooted" in t or "not asked by the app" in t for t in texts), texts
     counts = second.exit_counts()
-    assert counts and counts["setpoints"] == 0, counts  # not one target reached the rebooted vehicle
+    # Nothing flew the rebooted vehicle: it was never armed, and no target reached it armed.
+    assert counts and counts["arms"] == 0 and counts["setpoints_armed"] == 0, counts
+    # While the telemetry was lost the app sent its level hold blind, in lockstep one every
+    # LOCKSTEP_LOST_S (2 s) until its watchdog stop at 5 s: on a slow machine one or two of
+    # those can reach the new process between its socket opening and the app hearing it.
+    # Once the app has heard it, nothing more (a stream would be many).
+    assert counts["setpoints"] <= 2, counts
 
 
 async def test_ardupilot_reboot_over_tcp_reconnects_with_backoff_and_is_a_take_over(
