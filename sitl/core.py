@@ -95,10 +95,16 @@ class SimCore:
         ``"px4"`` or ``"ardupilot"``.
     params
         Start values of parameters (``SIM_LOCKSTEP`` ...), range-checked.
+    compiled_physics
+        Step the plant with the numba-compiled physics segment when numba is installed
+        (:meth:`Plant.use_compiled_kernel`: the same numbers; the in-process engine's
+        choice). Off by default: a SITL process start then neither imports numba nor loads
+        its compiled code.
     """
 
     def __init__(self, cfg: PlantConfig, wind: str | Mapping[str, Any] = "calm", seed: int = 0, *,
-                 face: str = "px4", params: Mapping[str, float] | None = None) -> None:
+                 face: str = "px4", params: Mapping[str, float] | None = None,
+                 compiled_physics: bool = False) -> None:
         if face not in ("px4", "ardupilot"):
             raise ValueError(f"face must be px4 or ardupilot, got {face!r}")
         self.cfg = cfg
@@ -111,6 +117,7 @@ class SimCore:
             self._wind_data = None
             self.wind_name = str(wind)
         self._calm = wind_mod.calm()
+        self.compiled_physics = bool(compiled_physics)
         self.plant = self.make_plant()
         self._base_wind = self.plant.wind
         self._t_offset_s = 0.0
@@ -141,7 +148,10 @@ class SimCore:
             w.seed(rng)
         else:
             w = wind_mod.load_wind(self.wind_name, rng)
-        return Plant(self.cfg, w, rng)
+        plant = Plant(self.cfg, w, rng)
+        if self.compiled_physics:
+            plant.use_compiled_kernel()
+        return plant
 
     def reinit(self) -> None:
         """Physics from config + seed again (vehicle at its boot pose, wind at t = 0,

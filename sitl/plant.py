@@ -25,9 +25,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from math import atan2 as _atan2
 from typing import Any
 
 import numpy as np
@@ -35,6 +34,9 @@ import numpy as np
 from sitl.allocation import Mixer
 from sitl.attitude import SETPOINT_RATE_TAU_S, AttitudeController, DelayLine
 from sitl.dynamics import _UNIT_Q_TOL, RigidBody
+from sitl.fused import N_STATE, S_MC
+from sitl.fused import kernel as fused_kernel
+from sitl.fused import segment as fused_segment
 from sitl.params import PlantConfig, load_plant_config
 from sitl.sensors import AttitudeSample, ImuSample, PositionSample, Sensors
 from sitl.wind import Wind, WindSample, load_wind
@@ -119,6 +121,10 @@ def _child(rng: np.random.Generator) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(int(rng.integers(0, 2**63 - 1))))
 
 
+_SENS_BUF = 8
+"""Sensor steps one physics segment records at most (a segment ends before the next)."""
+
+
 def _every(rate_hz: float, dt_s: float) -> int:
     return max(1, round(1.0 / (rate_hz * dt_s)))
 
@@ -176,6 +182,10 @@ class Plant:
         #: path (body, task hook, controller, mixer as separate calls)
         self.fused = self.body.symmetric and self.attitude.mode == "thesis-pid"
         self._fused_consts = self._make_fused_consts()
+        #: the :func:`sitl.fused.segment` :meth:`_step_fused` runs: interpreted, or compiled
+        #: after :meth:`use_compiled_kernel` (the same numbers)
+        self._kernel = fused_kernel()
+        self._sens_buf = self._make_sens_buf()
 
     # ------------------------------------------------------------------ time, commands
 
@@ -273,6 +283,23 @@ class Plant:
         self._truth_k = -1
         self._sf_k = -1
 
+    def use_compiled_kernel(self, on: bool = True) -> bool:
+        """Step with the numba-compiled :func:`sitl.fused.segment` (``on``, when numba is
+        installed) or the interpreted one: the same function, the same numbers. Returns
+        whether the compiled one is in use."""
+        self._kernel = fused_kernel(on)
+        self._sens_buf = self._make_sens_buf()
+        return self._kernel is not fused_segment
+
+    def _make_sens_buf(self) -> tuple[Any, Callable[[], Any]]:
+        """The segment's sensor-step buffer and how to read it as Python floats: a float64
+        array for the compiled segment, a list for the interpreted one."""
+        if self._kernel is fused_segment:
+            lst = [0.0] * (6 * _SENS_BUF)
+            return lst, lambda: lst
+        arr = np.zeros(6 * _SENS_BUF)
+        return arr, arr.tolist
+
     # ------------------------------------------------------------------ stepping
 
     def step(self, n: int = 1) -> None:
@@ -297,8 +324,9 @@ class Plant:
             self.body.run(n, self._u_cmd, ws.velocity_ned_m_s, ws.accel_ned_m_s2, self._tasks, k, nxt)
         self._k = k + n
 
-    def _make_fused_consts(self) -> tuple[Any, ...]:
-        """The constants of :meth:`_step_fused` (the parts' parameters are read at construction)."""
+    def _make_fused_consts(self) -> tuple[float, ...]:
+        """The constants of :func:`sitl.fused.segment` (the parts' parameters are read at
+        construction), all floats."""
         body, ctl, mixer = self.body, self.attitude, self.mixer
         dt = body.dt_s
         m = body.mass_kg
@@ -309,27 +337,30 @@ class Plant:
         kr = body.kr
         att_dt = self._att_dt
         cols = tuple(v for col in mixer._cols for v in col)
-        return (
-            self._n_att, self._n_wind, self._n_sens, self.dt_s,
+        return tuple(float(v) for v in (
             # body (as RigidBody._run_symmetric computes them)
             dt, 0.5 * dt, body.motor_alpha, body.ground_z, m, m_inv, body.g, jx, jy, jz,
             1.0 / jx, 1.0 / jy, 1.0 / jz, hr, cdx, cdz, kr, hr * cdx * m_inv, hr * cdz * m_inv,
-            kr * m_inv, body.aero_on, _UNIT_Q_TOL / 0.75,
+            kr * m_inv, _UNIT_Q_TOL / 0.75,
             # attitude loop (as AttitudeController.update computes them)
             att_dt, att_dt / (SETPOINT_RATE_TAU_S + att_dt), 1.0 / att_dt, *ctl._pid_flat, ctl._ilim,
             # mixer and motors
             mixer.max_motor_thrust_n, *cols, self.max_total_thrust_n, self._att_decay, self._motor_tau,
-        )
+        ))
 
     def _step_fused(self, k0: int, n: int, na: int, nw: int, ns: int, nxt: int) -> None:
-        """:meth:`step` in one loop: the body, the attitude loop and the mixer inlined.
+        """:meth:`step` as runs of :func:`sitl.fused.segment` (body, attitude loop and mixer
+        in one loop) between the slow Python tasks.
 
         Operation for operation the composition the general path runs —
         :meth:`RigidBody._run_symmetric` calling :meth:`_tasks`, which calls
         :meth:`AttitudeController.update` (thesis-pid) and :meth:`Mixer.allocate_flag` —
-        with every state in local variables over the whole call instead of attributes,
+        with every state carried through the segments as scalars instead of attributes,
         calls and tuples per attitude period (the same numbers, bit for bit: the unit
-        tests fly both). Taken when ``fused`` (symmetric airframe, thesis-pid).
+        tests fly both). A segment ends at the next wind update, sensor tick or attitude
+        step that takes a target off the delay line (the tasks run here, in the order
+        :meth:`_tasks` runs them), or at an allocation that saturates (run here by
+        :meth:`Mixer._saturate`). Taken when ``fused`` (symmetric airframe, thesis-pid).
         """
         body = self.body
         ctl = self.attitude
@@ -340,233 +371,95 @@ class Plant:
         dq = dl._q
         delay_s = dl.delay_s
         armed = self.armed
-        (n_att, n_wind, n_sens, dt_task, dt, hdt, al, gz, m, m_inv, g, jx, jy, jz, jxi, jyi, jzi,
-         hr, cdx, cdz, kr, cxm, czm, krm, aero, tol, att_dt, fa, finv, p0, i0, d0, p1, i1, d1, p2, i2,
-         d2, lim, fmax, a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5, c0, c1, c2, c3, c4, c5, d0_,
-         d1_, d2_, d3_, d4_, d5_, max_total, att_decay, motor_tau) = self._fused_consts
-        sqrt = math.sqrt
-        tc, rc, pc, yc = self._u_cmd
+        c = self._fused_consts
+        kern = self._kernel
+        n_att, n_wind, n_sens, dt_task = self._n_att, self._n_wind, self._n_sens, self.dt_s
+        aero = body.aero_on
         ws = self._wind_sample
         wvx, wvy, wvz = ws.velocity_ned_m_s
         wax, way, waz = ws.accel_ned_m_s2
-        gwaz = g + waz
-        px, py, pz, vx, vy, vz = body.px, body.py, body.pz, body.vx, body.vy, body.vz
-        qw, qx, qy, qz = body.qw, body.qx, body.qy, body.qz
-        wx, wy, wz = body.wx, body.wy, body.wz
-        th, tr, tp, ty = body.thrust_n, body.tau_roll, body.tau_pitch, body.tau_yaw
-        ax, ay, az = body.ax, body.ay, body.az
-        on_ground = body.on_ground
-        en = body._q_renorm_e2
-        zx = zy = ux = uy = uz = a = ea = 0.0
-        zz = 1.0
-        full = False
-        fbx = fby = fbz = 0.0
-        r00 = r11 = 1.0
-        r01 = r10 = r20 = r21 = 0.0
-        # -- attitude loop state (AttitudeController.update, thesis-pid)
         g0, g1, g2 = ctl._integ
         sr0, sr1, sr2 = ctl._sp_rate
         prev = ctl._prev_err
-        have_prev = prev is not None
         e0 = e1 = e2 = 0.0
         if prev is not None:
             e0, e1, e2 = prev
-        target = self._target
-        # -- mixer and motors state (Mixer.allocate_flag, the per-motor lag of _tasks)
-        mc = self._motor_cmd
-        mf0 = self._motor_f0
-        mk0 = self._motor_k0
-        saturated = self.saturated
-        for k in range(k0, k0 + n):
-            if k == nxt:
-                if k == nw:
-                    self._k = k
-                    ws = self._wind_sample = wind.update(k * dt_task, (px, py, pz))
-                    wvx, wvy, wvz = ws.velocity_ned_m_s
-                    wax, way, waz = ws.accel_ned_m_s2
-                    gwaz = g + waz
-                    nw = k + n_wind
-                if k == ns:
-                    self._k = k
-                    sens.tick(k * dt_task, (px, py, pz), (vx, vy, vz))
-                    ns = k + n_sens
-                if k == na:
-                    na = k + n_att
-                    t_s = k * dt_task
-                    if dq and dq[0][0] <= t_s - delay_s + 1e-9:  # DelayLine.pop_due's test
-                        due = dl.pop_due(t_s)
-                        if due is not None:
-                            target = due
-                    if armed:
-                        (sw, sx, sy, sz), tn = target
-                        # rotation_error(q, q_sp)
-                        we = qw * sw + qx * sx + qy * sy + qz * sz
-                        xe = qw * sx - qx * sw - qy * sz + qz * sy
-                        ye = qw * sy + qx * sz - qy * sw - qz * sx
-                        ze = qw * sz - qx * sy + qy * sx - qz * sw
-                        if we < 0.0:
-                            we, xe, ye, ze = -we, -xe, -ye, -ze
-                        sn = sqrt(xe * xe + ye * ye + ze * ze)
-                        if sn < 1e-9:
-                            ex, ey, ez = 2.0 * xe, 2.0 * ye, 2.0 * ze
-                        else:
-                            kk = 2.0 * _atan2(sn, we) / sn
-                            ex, ey, ez = kk * xe, kk * ye, kk * ze
-                        if have_prev:
-                            sr0 += fa * ((ex - e0) * finv + wx - sr0)
-                            sr1 += fa * ((ey - e1) * finv + wy - sr1)
-                            sr2 += fa * ((ez - e2) * finv + wz - sr2)
-                        e0, e1, e2 = ex, ey, ez
-                        have_prev = True
-                        if not on_ground:
-                            v0 = g0 + i0 * ex * att_dt
-                            v1 = g1 + i1 * ey * att_dt
-                            v2 = g2 + i2 * ez * att_dt
-                            g0 = lim if v0 > lim else (-lim if v0 < -lim else v0)
-                            g1 = lim if v1 > lim else (-lim if v1 < -lim else v1)
-                            g2 = lim if v2 > lim else (-lim if v2 < -lim else v2)
-                        t0 = p0 * ex + g0 + d0 * (sr0 - wx)
-                        t1 = p1 * ey + g1 + d1 * (sr1 - wy)
-                        t2 = p2 * ez + g2 + d2 * (sr2 - wz)
-                        # the motors' lag state brought to now
-                        if k != mk0:
-                            steps = k - mk0
-                            if steps == n_att or motor_tau > 0.0:
-                                dd = att_decay if steps == n_att else (1.0 - al) ** steps
-                                m0, m1, m2, m3, m4, m5 = mc
-                                f0, f1, f2, f3, f4, f5 = mf0
-                                mf0 = [m0 + (f0 - m0) * dd, m1 + (f1 - m1) * dd, m2 + (f2 - m2) * dd,
-                                       m3 + (f3 - m3) * dd, m4 + (f4 - m4) * dd, m5 + (f5 - m5) * dd]
-                            else:
-                                mf0 = list(mc)
-                            mk0 = k
-                        tn *= max_total
-                        f0 = a0 * tn + b0 * t0 + c0 * t1 + d0_ * t2
-                        f1 = a1 * tn + b1 * t0 + c1 * t1 + d1_ * t2
-                        f2 = a2 * tn + b2 * t0 + c2 * t1 + d2_ * t2
-                        f3 = a3 * tn + b3 * t0 + c3 * t1 + d3_ * t2
-                        f4 = a4 * tn + b4 * t0 + c4 * t1 + d4_ * t2
-                        f5 = a5 * tn + b5 * t0 + c5 * t1 + d5_ * t2
-                        if (0.0 <= f0 <= fmax and 0.0 <= f1 <= fmax and 0.0 <= f2 <= fmax
-                                and 0.0 <= f3 <= fmax and 0.0 <= f4 <= fmax and 0.0 <= f5 <= fmax):
-                            mc = [f0, f1, f2, f3, f4, f5]
-                            saturated = False
-                            tc, rc, pc, yc = tn, t0, t1, t2
-                        else:
-                            mc, saturated = mixer._saturate(tn, t0, t1, t2)
-                            tc, rc, pc, yc = mixer.wrench(mc) if saturated else (tn, t0, t1, t2)
-                nxt = na if na < nw else nw
-                if ns < nxt:
-                    nxt = ns
-            # -- one physics step (RigidBody._run_symmetric's loop body)
-            th += al * (tc - th)
-            tr += al * (rc - tr)
-            tp += al * (pc - tp)
-            ty += al * (yc - ty)
-            zx = 2.0 * (qx * qz + qw * qy)
-            zy = 2.0 * (qy * qz - qw * qx)
-            zz = 1.0 - 2.0 * (qx * qx + qy * qy)
-            if not aero:
-                c = -th * m_inv
-                ax = c * zx + wax
-                ay = c * zy + way
-                az = c * zz + gwaz
-            elif en <= tol:
-                full = False
-                ux = wvx - vx
-                uy = wvy - vy
-                uz = wvz - vz
-                sp = sqrt(ux * ux + uy * uy + uz * uz)
-                a = cxm * sp + krm * th
-                ea = (czm * sp - a) * (zx * ux + zy * uy + zz * uz)
-                c = ea - th * m_inv
-                ax = a * ux + c * zx + wax
-                ay = a * uy + c * zy + way
-                az = a * uz + c * zz + gwaz
-            else:
-                full = True
-                xy, xz, yz = qx * qy, qx * qz, qy * qz
-                wxq, wyq, wzq = qw * qx, qw * qy, qw * qz
-                r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-                r01 = 2.0 * (xy - wzq)
-                r10 = 2.0 * (xy + wzq)
-                r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-                r20 = 2.0 * (xz - wyq)
-                r21 = 2.0 * (yz + wxq)
-                ux, uy, uz = wvx - vx, wvy - vy, wvz - vz
-                bx = r00 * ux + r10 * uy + r20 * uz
-                by = r01 * ux + r11 * uy + r21 * uz
-                bz = zx * ux + zy * uy + zz * uz
-                kk = hr * sqrt(bx * bx + by * by + bz * bz)
-                krt = kr * th
-                fbx = (kk * cdx + krt) * bx
-                fby = (kk * cdx + krt) * by
-                fbz = kk * cdz * bz
-                fz_b = fbz - th
-                ax = (r00 * fbx + r01 * fby + zx * fz_b) * m_inv + wax
-                ay = (r10 * fbx + r11 * fby + zy * fz_b) * m_inv + way
-                az = (r20 * fbx + r21 * fby + zz * fz_b) * m_inv + g + waz
-            if on_ground:
-                if az >= 0.0:
-                    ax = ay = az = 0.0
-                    continue
-                on_ground = False
-            hx, hy, hz = jx * wx, jy * wy, jz * wz
-            wx += (tr - (wy * hz - wz * hy)) * jxi * dt
-            wy += (tp - (wz * hx - wx * hz)) * jyi * dt
-            wz += (ty - (wx * hy - wy * hx)) * jzi * dt
-            nqw = qw - (qx * wx + qy * wy + qz * wz) * hdt
-            nqx = qx + (qw * wx + qy * wz - qz * wy) * hdt
-            nqy = qy + (qw * wy + qz * wx - qx * wz) * hdt
-            qz += (qw * wz + qx * wy - qy * wx) * hdt
-            e = 1.0 - (nqw * nqw + nqx * nqx + nqy * nqy + qz * qz)
-            sc = 1.0 + 0.5 * e
-            qw = nqw * sc
-            qx = nqx * sc
-            qy = nqy * sc
-            qz *= sc
-            en = e * e
-            vx += ax * dt
-            vy += ay * dt
-            vz += az * dt
-            px += vx * dt
-            py += vy * dt
-            pz += vz * dt
-            if pz >= gz:
-                pz = gz
-                vx = vy = vz = 0.0
-                wx = wy = wz = 0.0
-                yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-                qw, qx, qy, qz = math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
-                en = 0.0
-                ax = ay = az = 0.0
-                on_ground = True
+        an0, an1, an2 = body.aero_ned_n
+        m0, m1, m2, m3, m4, m5 = self._motor_cmd
+        f0, f1, f2, f3, f4, f5 = self._motor_f0
+        tc, rc, pc, yc = self._u_cmd
+        st: tuple[Any, ...] = (
+            body.px, body.py, body.pz, body.vx, body.vy, body.vz,
+            body.qw, body.qx, body.qy, body.qz, body.wx, body.wy, body.wz,
+            body.thrust_n, body.tau_roll, body.tau_pitch, body.tau_yaw, body.ax, body.ay, body.az,
+            body.on_ground, body._q_renorm_e2, an0, an1, an2,
+            g0, g1, g2, sr0, sr1, sr2, e0, e1, e2, prev is not None,
+            m0, m1, m2, m3, m4, m5, f0, f1, f2, f3, f4, f5, self._motor_k0,
+            self.saturated, tc, rc, pc, yc)
+        (sw, sx, sy, sz), tn = target = self._target
+        sb, sb_read = self._sens_buf
+        k = k0
+        kend = k0 + n
+        while k < kend:
+            if k == nw:
+                self._k = k
+                ws = self._wind_sample = wind.update(k * dt_task, (st[0], st[1], st[2]))
+                wvx, wvy, wvz = ws.velocity_ned_m_s
+                wax, way, waz = ws.accel_ned_m_s2
+                nw = k + n_wind
+            if k == na and dq and dq[0][0] <= k * dt_task - delay_s + 1e-9:  # DelayLine.pop_due's test
+                due = dl.pop_due(k * dt_task)
+                if due is not None:
+                    (sw, sx, sy, sz), tn = target = due
+            # to the next wind update, at most _SENS_BUF sensor steps
+            k1 = ns + _SENS_BUF * n_sens
+            if nw < k1:
+                k1 = nw
+            if kend < k1:
+                k1 = kend
+            if dq:
+                # the segment ends before the next attitude step that takes a target
+                ka = na + n_att if na == k else na
+                h = dq[0][0]
+                while ka < k1:
+                    if h <= ka * dt_task - delay_s + 1e-9:
+                        k1 = ka
+                        break
+                    ka += n_att
+            ns0 = ns
+            r = kern(c, n_att, aero, armed, k, k1, na, n_sens, ns, sb, sw, sx, sy, sz, tn,
+                     wvx, wvy, wvz, wax, way, waz, *st)
+            k, na, ns, nt = r[1], r[2], r[3], r[4]
+            st = r[5:5 + N_STATE]
+            if nt:
+                # the sensor ticks of the segment, in order (they only record the truth)
+                v = sb_read()
+                for j in range(0, 6 * nt, 6):
+                    sens.tick(ns0 * dt_task, (v[j], v[j + 1], v[j + 2]), (v[j + 3], v[j + 4], v[j + 5]))
+                    ns0 += n_sens
+            if r[0]:
+                # the allocation saturates: the general one, then this step's physics
+                tn_n, t0, t1, t2 = r[5 + N_STATE:]
+                mc, saturated = mixer._saturate(tn_n, t0, t1, t2)
+                u = mixer.wrench(mc) if saturated else (tn_n, t0, t1, t2)
+                st = st[:S_MC] + tuple(mc) + st[S_MC + 6:S_MC + 13] + (saturated,) + u
         # -- write the state back
-        body.px, body.py, body.pz, body.vx, body.vy, body.vz = px, py, pz, vx, vy, vz
-        body.qw, body.qx, body.qy, body.qz = qw, qx, qy, qz
-        body.wx, body.wy, body.wz = wx, wy, wz
-        body.thrust_n, body.tau_roll, body.tau_pitch, body.tau_yaw = th, tr, tp, ty
-        body.ax, body.ay, body.az = ax, ay, az
-        body.on_ground = on_ground
-        body._q_renorm_e2 = en
-        if full:
-            body.aero_ned_n = (
-                r00 * fbx + r01 * fby + zx * fbz,
-                r10 * fbx + r11 * fby + zy * fbz,
-                r20 * fbx + r21 * fby + zz * fbz,
-            )
-        else:
-            body.aero_ned_n = ((a * ux + ea * zx) * m, (a * uy + ea * zy) * m, (a * uz + ea * zz) * m)
+        (body.px, body.py, body.pz, body.vx, body.vy, body.vz,
+         body.qw, body.qx, body.qy, body.qz, body.wx, body.wy, body.wz,
+         body.thrust_n, body.tau_roll, body.tau_pitch, body.tau_yaw, body.ax, body.ay, body.az,
+         body.on_ground, body._q_renorm_e2, an0, an1, an2,
+         g0, g1, g2, sr0, sr1, sr2, e0, e1, e2, have_prev,
+         m0, m1, m2, m3, m4, m5, f0, f1, f2, f3, f4, f5, self._motor_k0,
+         self.saturated, tc, rc, pc, yc) = st
+        body.aero_ned_n = (an0, an1, an2)
         ig = ctl._integ
         ig[0], ig[1], ig[2] = g0, g1, g2
         sr = ctl._sp_rate
         sr[0], sr[1], sr[2] = sr0, sr1, sr2
         ctl._prev_err = (e0, e1, e2) if have_prev else None
         self._target = target
-        self._motor_cmd = mc
-        self._motor_f0 = mf0
-        self._motor_k0 = mk0
-        self.saturated = saturated
+        self._motor_cmd = [m0, m1, m2, m3, m4, m5]
+        self._motor_f0 = [f0, f1, f2, f3, f4, f5]
         self._u_cmd = (tc, rc, pc, yc)
         self._na, self._nw, self._ns = na, nw, ns
 

@@ -98,12 +98,16 @@ class EngineOptions:
     4 ms (:meth:`sitl.core.SimCore.advance`; the same flight, faster).
     ``engage_lag_s``: :data:`ENGAGE_FIRST_STATE_LAG_S`, settable to reproduce one given
     MAVLink flight's engage moment (a multiple of the 0.01 s period).
+    ``compiled_physics``: step the plant with the numba-compiled physics segment
+    (:func:`sitl.fused.compiled`, the same function and numbers as the SITL server's
+    interpreted one; ignored without numba).
     """
 
     shadow: bool = True
     keep_trace: bool = True
     single_tick: bool = True
     engage_lag_s: float = ENGAGE_FIRST_STATE_LAG_S
+    compiled_physics: bool = True
 
 
 def _level_target(yaw_rad: float) -> AttitudeTarget:
@@ -189,7 +193,8 @@ def fly_inprocess(spec: RunSpec, *, vehicle_cfg: Any = None, ctrl_cfg: Any = Non
     core = SimCore.with_attitude_delay(
         plant_cfg if plant_cfg is not None else load_plant_config(), attitude_delay_s,
         wind=wind_data if wind_data is not None else scn.wind_arg(), seed=spec.seed, face="px4",
-        params={"SIM_LOCKSTEP": 1.0, "SIM_LS_ECHO": 1.0, "SIM_LOCKSTEP_T": LOCKSTEP_PERIOD_S})
+        params={"SIM_LOCKSTEP": 1.0, "SIM_LS_ECHO": 1.0, "SIM_LOCKSTEP_T": LOCKSTEP_PERIOD_S},
+        compiled_physics=opts.compiled_physics)
     wire = _Wire(core)
     ctl = make_bench_controller(spec.controller, spec, lambda: wire.truth, dt_s=LOCKSTEP_PERIOD_S,
                                 vehicle_cfg=vehicle_cfg, ctrl_cfg=ctrl_cfg)

@@ -1,7 +1,8 @@
 """The plant's fast paths against their general forms.
 
 - :meth:`Plant._step_fused` (one loop: body, attitude loop, mixer) against the general
-  path (:meth:`RigidBody.run` calling the plant's task hook): bit for bit;
+  path (:meth:`RigidBody.run` calling the plant's task hook): bit for bit; its segment
+  compiled by numba against the interpreted one: bit for bit;
 - :meth:`RigidBody._run_symmetric` (body z axis only) against :meth:`RigidBody._run_general`
   (full rotation matrix): to rounding;
 - the block-drawn sensor and Dryden noise against one draw per period: the same numbers.
@@ -80,6 +81,21 @@ def test_fused_step_is_the_general_path_bit_for_bit(cfg_name: str, wind: str) ->
         p = Plant(cfg, load_wind(wind), np.random.default_rng(11))
         assert p.fused  # every config above is a symmetric airframe with thesis-pid
         p.fused = fused
+        runs.append(_fly(p, np.random.default_rng(5), 400))
+    assert runs[0] == runs[1]
+
+
+@pytest.mark.parametrize("wind", ["calm", "dryden-moderate", "thesis-sines", "tether-pull"])
+@pytest.mark.parametrize("cfg_name", list(CONFIGS))
+def test_compiled_segment_is_the_interpreted_one_bit_for_bit(cfg_name: str, wind: str) -> None:
+    """The numba-compiled physics segment (the engine's) flies the interpreted one's
+    numbers (the SITL server's), bit for bit."""
+    pytest.importorskip("numba")
+    cfg = CONFIGS[cfg_name]
+    runs = []
+    for compiled in (True, False):
+        p = Plant(cfg, load_wind(wind), np.random.default_rng(11))
+        assert p.use_compiled_kernel(compiled) is compiled
         runs.append(_fly(p, np.random.default_rng(5), 400))
     assert runs[0] == runs[1]
 

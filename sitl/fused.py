@@ -1,0 +1,277 @@
+"""The plant's fused physics segment: body, attitude loop and mixer over a run of 1 kHz steps.
+
+:func:`segment` is the one implementation of what :meth:`sitl.plant.Plant._step_fused`
+does between the plant's slow Python tasks (wind update, sensor tick, a target leaving
+the delay line): operation for operation :meth:`sitl.dynamics.RigidBody._run_symmetric`
+with :meth:`sitl.attitude.AttitudeController.update` (thesis-pid) and
+:meth:`sitl.allocation.Mixer.allocate_flag` inlined, every state a scalar argument and
+returned in one tuple (the unit tests fly it against the general path bit for bit).
+
+It is plain Python over floats, so it runs as it is; :func:`compiled` gives the same
+function compiled by numba (``njit(cache=True)``: IEEE arithmetic, no fast-math, the
+C library's ``atan2``/``sin``/``cos``/``pow`` as CPython calls them, so the numbers are
+the same bit for bit, which the unit tests check). The in-process engine uses the
+compiled one (``SimCore(compiled_physics=True)``); the SITL server keeps the interpreted
+one by default, so that a SITL process start neither imports numba nor loads its cache.
+
+A segment stops early (``status`` 1) at an attitude step whose allocation leaves a motor
+out of range: the caller runs :meth:`sitl.allocation.Mixer._saturate` (the general
+allocation, in Python) and goes on from that step with the physics (``na`` has moved on,
+so the attitude step is not run twice).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+__all__ = ["N_STATE", "S_MC", "compiled", "kernel", "segment"]
+
+N_STATE = 53
+"""Length of the state part of :func:`segment`'s arguments and result."""
+S_MC = 35
+"""Index of the six motor commands in the state (then the six lagged thrusts, their step)."""
+
+
+def segment(c: tuple[float, ...], n_att: int, aero: bool, armed: bool, k: int, k1: int, na: int,
+            n_sens: int, ns: int, sb: Any,
+            sw: float, sx: float, sy: float, sz: float, tn: float,
+            wvx: float, wvy: float, wvz: float, wax: float, way: float, waz: float,
+            px: float, py: float, pz: float, vx: float, vy: float, vz: float,
+            qw: float, qx: float, qy: float, qz: float, wx: float, wy: float, wz: float,
+            th: float, tr: float, tp: float, ty: float, ax: float, ay: float, az: float,
+            on_ground: bool, en: float, an0: float, an1: float, an2: float,
+            g0: float, g1: float, g2: float, sr0: float, sr1: float, sr2: float,
+            e0: float, e1: float, e2: float, have_prev: bool,
+            m0: float, m1: float, m2: float, m3: float, m4: float, m5: float,
+            f0: float, f1: float, f2: float, f3: float, f4: float, f5: float, mk0: int,
+            saturated: bool, tc: float, rc: float, pc: float, yc: float,
+            ) -> tuple[Any, ...]:
+    """Steps ``k`` … ``k1 - 1`` with a fixed target and wind (see the module docstring).
+
+    At each sensor step (``ns``, then every ``n_sens``) the position and velocity are
+    written to ``sb`` (six floats a step, a list or a float64 array long enough for the
+    sensor steps before ``k1``), for the caller to tick the sensors with afterwards (they
+    only record, nothing here reads them).
+
+    Returns ``(status, k, na, ns, nt, *state, tn_n, t0, t1, t2)``: ``status`` 0 when all
+    steps ran (``k`` = ``k1``), 1 when the allocation at attitude step ``k`` needs
+    saturating (its physics not run yet; ``tn_n`` the collective thrust in N and
+    ``t0..t2`` the torques to allocate); ``nt`` the sensor steps written to ``sb``;
+    ``state`` in the order of the arguments from ``px`` on.
+    """
+    (dt, hdt, al, gz, m, m_inv, g, jx, jy, jz, jxi, jyi, jzi, hr, cdx, cdz, kr, cxm, czm, krm,
+     tol, att_dt, fa, finv, p0, i0, d0, p1, i1, d1, p2, i2, d2, lim, fmax, a0, a1, a2, a3, a4, a5,
+     b0, b1, b2, b3, b4, b5, c0, c1, c2, c3, c4, c5, d0_, d1_, d2_, d3_, d4_, d5_, max_total,
+     att_decay, motor_tau) = c
+    sqrt = math.sqrt
+    atan2 = math.atan2
+    gwaz = g + waz
+    zx = zy = ux = uy = uz = a = ea = 0.0
+    zz = 1.0
+    full = False
+    fbx = fby = fbz = 0.0
+    r00 = r11 = 1.0
+    r01 = r10 = r20 = r21 = 0.0
+    ran = False
+    status = 0
+    tn_n = t0 = t1 = t2 = 0.0
+    nt = 0
+    while k < k1:
+        if k == ns:
+            j = 6 * nt
+            sb[j] = px
+            sb[j + 1] = py
+            sb[j + 2] = pz
+            sb[j + 3] = vx
+            sb[j + 4] = vy
+            sb[j + 5] = vz
+            nt += 1
+            ns = k + n_sens
+        if k == na:
+            na = k + n_att
+            if armed:
+                # rotation_error(q, q_sp)
+                we = qw * sw + qx * sx + qy * sy + qz * sz
+                xe = qw * sx - qx * sw - qy * sz + qz * sy
+                ye = qw * sy + qx * sz - qy * sw - qz * sx
+                ze = qw * sz - qx * sy + qy * sx - qz * sw
+                if we < 0.0:
+                    we, xe, ye, ze = -we, -xe, -ye, -ze
+                sn = sqrt(xe * xe + ye * ye + ze * ze)
+                if sn < 1e-9:
+                    ex, ey, ez = 2.0 * xe, 2.0 * ye, 2.0 * ze
+                else:
+                    kk = 2.0 * atan2(sn, we) / sn
+                    ex, ey, ez = kk * xe, kk * ye, kk * ze
+                if have_prev:
+                    sr0 += fa * ((ex - e0) * finv + wx - sr0)
+                    sr1 += fa * ((ey - e1) * finv + wy - sr1)
+                    sr2 += fa * ((ez - e2) * finv + wz - sr2)
+                e0, e1, e2 = ex, ey, ez
+                have_prev = True
+                if not on_ground:
+                    v0 = g0 + i0 * ex * att_dt
+                    v1 = g1 + i1 * ey * att_dt
+                    v2 = g2 + i2 * ez * att_dt
+                    g0 = lim if v0 > lim else (-lim if v0 < -lim else v0)
+                    g1 = lim if v1 > lim else (-lim if v1 < -lim else v1)
+                    g2 = lim if v2 > lim else (-lim if v2 < -lim else v2)
+                t0 = p0 * ex + g0 + d0 * (sr0 - wx)
+                t1 = p1 * ey + g1 + d1 * (sr1 - wy)
+                t2 = p2 * ez + g2 + d2 * (sr2 - wz)
+                # the motors' lag state brought to now
+                if k != mk0:
+                    steps = k - mk0
+                    if steps == n_att or motor_tau > 0.0:
+                        dd = att_decay if steps == n_att else (1.0 - al) ** float(steps)
+                        f0 = m0 + (f0 - m0) * dd
+                        f1 = m1 + (f1 - m1) * dd
+                        f2 = m2 + (f2 - m2) * dd
+                        f3 = m3 + (f3 - m3) * dd
+                        f4 = m4 + (f4 - m4) * dd
+                        f5 = m5 + (f5 - m5) * dd
+                    else:
+                        f0, f1, f2, f3, f4, f5 = m0, m1, m2, m3, m4, m5
+                    mk0 = k
+                tn_n = tn * max_total
+                n0 = a0 * tn_n + b0 * t0 + c0 * t1 + d0_ * t2
+                n1 = a1 * tn_n + b1 * t0 + c1 * t1 + d1_ * t2
+                n2 = a2 * tn_n + b2 * t0 + c2 * t1 + d2_ * t2
+                n3 = a3 * tn_n + b3 * t0 + c3 * t1 + d3_ * t2
+                n4 = a4 * tn_n + b4 * t0 + c4 * t1 + d4_ * t2
+                n5 = a5 * tn_n + b5 * t0 + c5 * t1 + d5_ * t2
+                if (0.0 <= n0 <= fmax and 0.0 <= n1 <= fmax and 0.0 <= n2 <= fmax
+                        and 0.0 <= n3 <= fmax and 0.0 <= n4 <= fmax and 0.0 <= n5 <= fmax):
+                    m0, m1, m2, m3, m4, m5 = n0, n1, n2, n3, n4, n5
+                    saturated = False
+                    tc, rc, pc, yc = tn_n, t0, t1, t2
+                else:
+                    status = 1  # the caller saturates, then runs this step's physics
+                    break
+        # -- one physics step (RigidBody._run_symmetric's loop body)
+        ran = True
+        k += 1
+        th += al * (tc - th)
+        tr += al * (rc - tr)
+        tp += al * (pc - tp)
+        ty += al * (yc - ty)
+        zx = 2.0 * (qx * qz + qw * qy)
+        zy = 2.0 * (qy * qz - qw * qx)
+        zz = 1.0 - 2.0 * (qx * qx + qy * qy)
+        if not aero:
+            cc = -th * m_inv
+            ax = cc * zx + wax
+            ay = cc * zy + way
+            az = cc * zz + gwaz
+        elif en <= tol:
+            full = False
+            ux = wvx - vx
+            uy = wvy - vy
+            uz = wvz - vz
+            sp = sqrt(ux * ux + uy * uy + uz * uz)
+            a = cxm * sp + krm * th
+            ea = (czm * sp - a) * (zx * ux + zy * uy + zz * uz)
+            cc = ea - th * m_inv
+            ax = a * ux + cc * zx + wax
+            ay = a * uy + cc * zy + way
+            az = a * uz + cc * zz + gwaz
+        else:
+            full = True
+            xy, xz, yz = qx * qy, qx * qz, qy * qz
+            wxq, wyq, wzq = qw * qx, qw * qy, qw * qz
+            r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
+            r01 = 2.0 * (xy - wzq)
+            r10 = 2.0 * (xy + wzq)
+            r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
+            r20 = 2.0 * (xz - wyq)
+            r21 = 2.0 * (yz + wxq)
+            ux, uy, uz = wvx - vx, wvy - vy, wvz - vz
+            bx = r00 * ux + r10 * uy + r20 * uz
+            by = r01 * ux + r11 * uy + r21 * uz
+            bz = zx * ux + zy * uy + zz * uz
+            kk = hr * sqrt(bx * bx + by * by + bz * bz)
+            krt = kr * th
+            fbx = (kk * cdx + krt) * bx
+            fby = (kk * cdx + krt) * by
+            fbz = kk * cdz * bz
+            fz_b = fbz - th
+            ax = (r00 * fbx + r01 * fby + zx * fz_b) * m_inv + wax
+            ay = (r10 * fbx + r11 * fby + zy * fz_b) * m_inv + way
+            az = (r20 * fbx + r21 * fby + zz * fz_b) * m_inv + g + waz
+        if on_ground:
+            if az >= 0.0:
+                ax = ay = az = 0.0
+                continue
+            on_ground = False
+        hx, hy, hz = jx * wx, jy * wy, jz * wz
+        wx += (tr - (wy * hz - wz * hy)) * jxi * dt
+        wy += (tp - (wz * hx - wx * hz)) * jyi * dt
+        wz += (ty - (wx * hy - wy * hx)) * jzi * dt
+        nqw = qw - (qx * wx + qy * wy + qz * wz) * hdt
+        nqx = qx + (qw * wx + qy * wz - qz * wy) * hdt
+        nqy = qy + (qw * wy + qz * wx - qx * wz) * hdt
+        qz += (qw * wz + qx * wy - qy * wx) * hdt
+        e = 1.0 - (nqw * nqw + nqx * nqx + nqy * nqy + qz * qz)
+        sc = 1.0 + 0.5 * e
+        qw = nqw * sc
+        qx = nqx * sc
+        qy = nqy * sc
+        qz *= sc
+        en = e * e
+        vx += ax * dt
+        vy += ay * dt
+        vz += az * dt
+        px += vx * dt
+        py += vy * dt
+        pz += vz * dt
+        if pz >= gz:
+            pz = gz
+            vx = vy = vz = 0.0
+            wx = wy = wz = 0.0
+            yaw = atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+            qw, qx, qy, qz = math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
+            en = 0.0
+            ax = ay = az = 0.0
+            on_ground = True
+    if ran:
+        # the aerodynamic force of the last step (RigidBody.aero_ned_n)
+        if full:
+            an0 = r00 * fbx + r01 * fby + zx * fbz
+            an1 = r10 * fbx + r11 * fby + zy * fbz
+            an2 = r20 * fbx + r21 * fby + zz * fbz
+        else:
+            an0 = (a * ux + ea * zx) * m
+            an1 = (a * uy + ea * zy) * m
+            an2 = (a * uz + ea * zz) * m
+    return (status, k, na, ns, nt,
+            px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, th, tr, tp, ty, ax, ay, az,
+            on_ground, en, an0, an1, an2, g0, g1, g2, sr0, sr1, sr2, e0, e1, e2, have_prev,
+            m0, m1, m2, m3, m4, m5, f0, f1, f2, f3, f4, f5, mk0, saturated, tc, rc, pc, yc,
+            tn_n, t0, t1, t2)
+
+
+_compiled: Callable[..., tuple[Any, ...]] | None = None
+
+
+def compiled() -> Callable[..., tuple[Any, ...]]:
+    """:func:`segment` compiled by numba (numba imported and the function compiled, or
+    loaded from its cache, on the first call; raises ``ImportError`` without numba)."""
+    global _compiled
+    if _compiled is None:
+        import numba
+
+        _compiled = numba.njit(cache=True, nogil=True)(segment)
+    return _compiled
+
+
+def kernel(compiled_if_available: bool = False) -> Callable[..., tuple[Any, ...]]:
+    """:func:`segment`, or with ``compiled_if_available`` its compiled form when numba is
+    installed (the same numbers either way)."""
+    if compiled_if_available:
+        try:
+            return compiled()
+        except ImportError:
+            pass
+    return segment
