@@ -35,19 +35,9 @@ S_MC = 35
 
 
 def segment(c: tuple[float, ...], n_att: int, aero: bool, armed: bool, k: int, k1: int, na: int,
-            n_sens: int, ns: int, sb: Any,
-            sw: float, sx: float, sy: float, sz: float, tn: float,
+            n_sens: int, ns: int, sb: Any, sw: float, sx: float, sy: float, sz: float, tn: float,
             wvx: float, wvy: float, wvz: float, wax: float, way: float, waz: float,
-            px: float, py: float, pz: float, vx: float, vy: float, vz: float,
-            qw: float, qx: float, qy: float, qz: float, wx: float, wy: float, wz: float,
-            th: float, tr: float, tp: float, ty: float, ax: float, ay: float, az: float,
-            on_ground: bool, en: float, an0: float, an1: float, an2: float,
-            g0: float, g1: float, g2: float, sr0: float, sr1: float, sr2: float,
-            e0: float, e1: float, e2: float, have_prev: bool,
-            m0: float, m1: float, m2: float, m3: float, m4: float, m5: float,
-            f0: float, f1: float, f2: float, f3: float, f4: float, f5: float, mk0: int,
-            saturated: bool, tc: float, rc: float, pc: float, yc: float,
-            ) -> tuple[Any, ...]:
+            state: tuple[Any, ...]) -> tuple[Any, ...]:
     """Steps ``k`` … ``k1 - 1`` with a fixed target and wind (see the module docstring).
 
     At each sensor step (``ns``, then every ``n_sens``) the position and velocity are
@@ -55,12 +45,15 @@ def segment(c: tuple[float, ...], n_att: int, aero: bool, armed: bool, k: int, k
     sensor steps before ``k1``), for the caller to tick the sensors with afterwards (they
     only record, nothing here reads them).
 
-    Returns ``(status, k, na, ns, nt, *state, tn_n, t0, t1, t2)``: ``status`` 0 when all
+    Returns ``(status, k, na, ns, nt, state, tn_n, t0, t1, t2)``: ``status`` 0 when all
     steps ran (``k`` = ``k1``), 1 when the allocation at attitude step ``k`` needs
     saturating (its physics not run yet; ``tn_n`` the collective thrust in N and
     ``t0..t2`` the torques to allocate); ``nt`` the sensor steps written to ``sb``;
-    ``state`` in the order of the arguments from ``px`` on.
+    ``state`` (:data:`N_STATE` values) as :meth:`sitl.plant.Plant._step_fused` reads it.
     """
+    (px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, th, tr, tp, ty, ax, ay, az,
+     on_ground, en, an0, an1, an2, g0, g1, g2, sr0, sr1, sr2, e0, e1, e2, have_prev,
+     m0, m1, m2, m3, m4, m5, f0, f1, f2, f3, f4, f5, mk0, saturated, tc, rc, pc, yc) = state
     (dt, hdt, al, gz, m, m_inv, g, jx, jy, jz, jxi, jyi, jzi, hr, cdx, cdz, kr, cxm, czm, krm,
      tol, att_dt, fa, finv, p0, i0, d0, p1, i1, d1, p2, i2, d2, lim, fmax, a0, a1, a2, a3, a4, a5,
      b0, b1, b2, b3, b4, b5, c0, c1, c2, c3, c4, c5, d0_, d1_, d2_, d3_, d4_, d5_, max_total,
@@ -246,9 +239,9 @@ def segment(c: tuple[float, ...], n_att: int, aero: bool, armed: bool, k: int, k
             an1 = (a * uy + ea * zy) * m
             an2 = (a * uz + ea * zz) * m
     return (status, k, na, ns, nt,
-            px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, th, tr, tp, ty, ax, ay, az,
-            on_ground, en, an0, an1, an2, g0, g1, g2, sr0, sr1, sr2, e0, e1, e2, have_prev,
-            m0, m1, m2, m3, m4, m5, f0, f1, f2, f3, f4, f5, mk0, saturated, tc, rc, pc, yc,
+            (px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, th, tr, tp, ty, ax, ay, az,
+             on_ground, en, an0, an1, an2, g0, g1, g2, sr0, sr1, sr2, e0, e1, e2, have_prev,
+             m0, m1, m2, m3, m4, m5, f0, f1, f2, f3, f4, f5, mk0, saturated, tc, rc, pc, yc),
             tn_n, t0, t1, t2)
 
 

@@ -34,7 +34,7 @@ import numpy as np
 from sitl.allocation import Mixer
 from sitl.attitude import SETPOINT_RATE_TAU_S, AttitudeController, DelayLine
 from sitl.dynamics import _UNIT_Q_TOL, RigidBody
-from sitl.fused import N_STATE, S_MC
+from sitl.fused import S_MC
 from sitl.fused import kernel as fused_kernel
 from sitl.fused import segment as fused_segment
 from sitl.params import PlantConfig, load_plant_config
@@ -427,19 +427,17 @@ class Plant:
                         break
                     ka += n_att
             ns0 = ns
-            r = kern(c, n_att, aero, armed, k, k1, na, n_sens, ns, sb, sw, sx, sy, sz, tn,
-                     wvx, wvy, wvz, wax, way, waz, *st)
-            k, na, ns, nt = r[1], r[2], r[3], r[4]
-            st = r[5:5 + N_STATE]
+            status, k, na, ns, nt, st, tn_n, t0, t1, t2 = kern(
+                c, n_att, aero, armed, k, k1, na, n_sens, ns, sb, sw, sx, sy, sz, tn,
+                wvx, wvy, wvz, wax, way, waz, st)
             if nt:
                 # the sensor ticks of the segment, in order (they only record the truth)
                 v = sb_read()
                 for j in range(0, 6 * nt, 6):
                     sens.tick(ns0 * dt_task, (v[j], v[j + 1], v[j + 2]), (v[j + 3], v[j + 4], v[j + 5]))
                     ns0 += n_sens
-            if r[0]:
+            if status:
                 # the allocation saturates: the general one, then this step's physics
-                tn_n, t0, t1, t2 = r[5 + N_STATE:]
                 mc, saturated = mixer._saturate(tn_n, t0, t1, t2)
                 u = mixer.wrench(mc) if saturated else (tn_n, t0, t1, t2)
                 st = st[:S_MC] + tuple(mc) + st[S_MC + 6:S_MC + 13] + (saturated,) + u
