@@ -39,6 +39,7 @@ No asyncio, no threads, no clock: the result depends only on the spec and its se
 
 from __future__ import annotations
 
+import contextlib
 import math
 import struct
 import time
@@ -183,11 +184,34 @@ def fly_inprocess(spec: RunSpec, *, vehicle_cfg: Any = None, ctrl_cfg: Any = Non
     does). A vehicle that crashes is flown on to the end, as over MAVLink; the result's
     ``loop_stats["disarmed_in_flight"]`` says so.
     """
+    with one_blas_thread():
+        return _fly(spec, vehicle_cfg, ctrl_cfg, plant_cfg, attitude_delay_s, wind_data,
+                    options or EngineOptions())
+
+
+def one_blas_thread() -> contextlib.AbstractContextManager[Any]:
+    """BLAS/LAPACK on one thread while a flight is built and flown (``threadpoolctl``;
+    a no-op without it).
+
+    Building a controller solves a few 2×2 and 4×4 systems (the DOB filters' Tustin
+    discretisation); with OpenBLAS's thread pool awake, those calls took milliseconds
+    each on a loaded 2-core machine and its spinning threads went on burning CPU time
+    for a while after, a fifth of a whole flight's. The numbers are the same.
+    """
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
+
+
+def _fly(spec: RunSpec, vehicle_cfg: Any, ctrl_cfg: Any, plant_cfg: Any,
+         attitude_delay_s: float | None, wind_data: Mapping[str, Any] | None,
+         opts: EngineOptions) -> RunResult:
     from hexdob_gcs.runner import state_is_finite, target_problem
     from sitl.core import SimCore
     from sitl.params import load_plant_config
 
-    opts = options or EngineOptions()
     t_wall0 = time.perf_counter()
     scn = spec.scenario
     core = SimCore.with_attitude_delay(
