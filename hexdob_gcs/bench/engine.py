@@ -57,6 +57,7 @@ from hexdob_gcs.bench.runs import (
 )
 from hexdob_gcs.frames import inertial_accel_from_imu_floats
 from hexdob_gcs.types import AttitudeTarget, Setpoint, VehicleState, WindTruth
+from sitl.core import time_boot_ms, time_usec
 
 __all__ = [
     "ENGAGE_FIRST_STATE_LAG_S",
@@ -134,28 +135,37 @@ class _Wire:
         w, x, y, z = target.q_wxyz
         n = math.sqrt(w * w + x * x + y * y + z * z)
         thrust = min(1.0, max(0.0, float(target.thrust_norm)))
-        *q32, th32 = _F5.unpack(_F5.pack(w / n, x / n, y / n, z / n, thrust))
+        w32, x32, y32, z32, th32 = _F5.unpack(_F5.pack(w / n, x / n, y / n, z / n, thrust))
         core = self.core
-        core.stack.on_attitude_target(core.t_s, q32, th32, ATTITUDE_TARGET_IGNORE_BODY_RATES)
+        core.stack.on_attitude_target(core.t_s, (w32, x32, y32, z32), th32,
+                                      ATTITUDE_TARGET_IGNORE_BODY_RATES)
 
     def state(self) -> tuple[VehicleState, WindTruth]:
-        """The state the hub assembles from the lockstep burst, and that burst's truth."""
-        core = self.core
-        t_ms, *pv = core.local_position_ned()
-        ta_ms, *qa = core.attitude_quaternion()
-        imu = core.highres_imu()
-        tw_us, *wa = core.wind_truth()
+        """The state the hub assembles from the lockstep burst, and that burst's truth.
+
+        The fields are those :meth:`SimCore.local_position_ned`, ``attitude_quaternion``,
+        ``highres_imu`` (its time and specific force: the hub reads no other field) and
+        ``wind_truth`` return, read from the instant's one :meth:`SimCore.samples`.
+        """
+        s = self.core.samples()
+        pos, att = s.pos, s.att
+        p, v, q, r = pos.position_ned_m, pos.velocity_ned_m_s, att.q_wxyz, att.rates_frd_rad_s
+        f = s.imu.specific_force_frd_m_s2
+        wa = s.truth.wind_accel_ned_m_s2
         # every float through float32 at once (the same rounding as field by field)
         (px, py, pz, vx, vy, vz, qw, qx, qy, qz, wr, wp, wy, fx, fy, fz, dx, dy, dz
-         ) = _F19.unpack(_F19.pack(*pv, *qa, imu[1], imu[2], imu[3], *wa))
+         ) = _F19.unpack(_F19.pack(p[0], p[1], p[2], v[0], v[1], v[2], q[0], q[1], q[2], q[3],
+                                   r[0], r[1], r[2], f[0], f[1], f[2], wa[0], wa[1], wa[2]))
         n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
         ax, ay, az = inertial_accel_from_imu_floats((qw, qx, qy, qz), (fx, fy, fz))  # as the hub does
-        t_s = max(t_ms / 1000.0, ta_ms / 1000.0, imu[0] / 1e6)
-        st = VehicleState(t_s=t_s, position_ned_m=(px, py, pz), velocity_ned_m_s=(vx, vy, vz),
-                          q_wxyz=(qw, qx, qy, qz), rates_frd_rad_s=(wr, wp, wy),
-                          accel_ned_m_s2=(ax, ay, az))
-        return st, WindTruth(t_s=tw_us / 1e6, accel_ned_m_s2=(dx, dy, dz))
+        # time_boot_ms of the position and attitude, time_usec of the IMU and the truth
+        t_ms = time_boot_ms(s.t_s)
+        t_us = time_usec(s.t_s)
+        t_s = max(t_ms / 1000.0, t_us / 1e6)
+        st = VehicleState(t_s, (px, py, pz), (vx, vy, vz), (qw, qx, qy, qz), (wr, wp, wy),
+                          (ax, ay, az))
+        return st, WindTruth(t_us / 1e6, (dx, dy, dz))
 
 
 def fly_inprocess(spec: RunSpec, *, vehicle_cfg: Any = None, ctrl_cfg: Any = None,
