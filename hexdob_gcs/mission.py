@@ -49,6 +49,7 @@ from __future__ import annotations
 import math
 import tomllib
 from dataclasses import dataclass, field, fields
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -356,11 +357,11 @@ class LineReference:
     accel_m_s2: float = 0.5
     yaw_rad: float = 0.0
 
-    @property
+    @cached_property
     def length_m(self) -> float:
         return math.dist(self.start, self.end)
 
-    @property
+    @cached_property
     def cruise_m_s(self) -> float:
         d = [e - s for s, e in zip(self.start, self.end, strict=True)]
         length = self.length_m
@@ -371,7 +372,7 @@ class LineReference:
         limits = [self.speed_m_s / h if h > 1e-9 else math.inf, self.climb_speed_m_s / v if v > 1e-9 else math.inf]
         return min(limits)
 
-    @property
+    @cached_property
     def duration_s(self) -> float:
         length, vmax, a = self.length_m, self.cruise_m_s, self.accel_m_s2
         if length < 1e-9:
@@ -396,15 +397,23 @@ class LineReference:
             return length - 0.5 * a * r * r, a * r, -a if r > 0 else 0.0
         return 0.5 * a * t_acc * t_acc + vmax * (t - t_acc), vmax, 0.0
 
+    @cached_property
+    def _unit(self) -> Vec3:
+        """The line's direction (NED), its length's (unused for a point)."""
+        length = self.length_m
+        u0, u1, u2 = ((e - st) / length if length >= 1e-9 else 0.0
+                      for st, e in zip(self.start, self.end, strict=True))
+        return (u0, u1, u2)
+
     def setpoint(self, t_s: float) -> Setpoint:
         s, v, acc = self._progress(t_s)
-        length = self.length_m
-        if length < 1e-9:
+        if self.length_m < 1e-9:
             return Setpoint(self.end, yaw_rad=self.yaw_rad)
-        u = [(e - st) / length for st, e in zip(self.start, self.end, strict=True)]
-        pos = (self.start[0] + u[0] * s, self.start[1] + u[1] * s, self.start[2] + u[2] * s)
-        vel = (u[0] * v, u[1] * v, u[2] * v)
-        accel = (u[0] * acc, u[1] * acc, u[2] * acc)
+        u0, u1, u2 = self._unit
+        st = self.start
+        pos = (st[0] + u0 * s, st[1] + u1 * s, st[2] + u2 * s)
+        vel = (u0 * v, u1 * v, u2 * v)
+        accel = (u0 * acc, u1 * acc, u2 * acc)
         return Setpoint(pos, vel, accel, self.yaw_rad)
 
 

@@ -34,7 +34,7 @@ S_MC = 35
 """Index of the six motor commands in the state (then the six lagged thrusts, their step)."""
 
 
-def segment(c: tuple[float, ...], n_att: int, aero: bool, armed: bool, k: int, k1: int, na: int,
+def segment(c: Any, n_att: int, aero: bool, armed: bool, k: int, k1: int, na: int,
             n_sens: int, ns: int, sb: Any, sw: float, sx: float, sy: float, sz: float, tn: float,
             wvx: float, wvy: float, wvz: float, wax: float, way: float, waz: float,
             state: tuple[Any, ...]) -> tuple[Any, ...]:
@@ -54,10 +54,70 @@ def segment(c: tuple[float, ...], n_att: int, aero: bool, armed: bool, k: int, k
     (px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, th, tr, tp, ty, ax, ay, az,
      on_ground, en, an0, an1, an2, g0, g1, g2, sr0, sr1, sr2, e0, e1, e2, have_prev,
      m0, m1, m2, m3, m4, m5, f0, f1, f2, f3, f4, f5, mk0, saturated, tc, rc, pc, yc) = state
-    (dt, hdt, al, gz, m, m_inv, g, jx, jy, jz, jxi, jyi, jzi, hr, cdx, cdz, kr, cxm, czm, krm,
-     tol, att_dt, fa, finv, p0, i0, d0, p1, i1, d1, p2, i2, d2, lim, fmax, a0, a1, a2, a3, a4, a5,
-     b0, b1, b2, b3, b4, b5, c0, c1, c2, c3, c4, c5, d0_, d1_, d2_, d3_, d4_, d5_, max_total,
-     att_decay, motor_tau) = c
+    # the constants by index: ``c`` is a tuple (interpreted) or a float64 array (compiled,
+    # the cheaper argument to pass)
+    dt = c[0]
+    hdt = c[1]
+    al = c[2]
+    gz = c[3]
+    m = c[4]
+    m_inv = c[5]
+    g = c[6]
+    jx = c[7]
+    jy = c[8]
+    jz = c[9]
+    jxi = c[10]
+    jyi = c[11]
+    jzi = c[12]
+    hr = c[13]
+    cdx = c[14]
+    cdz = c[15]
+    kr = c[16]
+    cxm = c[17]
+    czm = c[18]
+    krm = c[19]
+    tol = c[20]
+    att_dt = c[21]
+    fa = c[22]
+    finv = c[23]
+    p0 = c[24]
+    i0 = c[25]
+    d0 = c[26]
+    p1 = c[27]
+    i1 = c[28]
+    d1 = c[29]
+    p2 = c[30]
+    i2 = c[31]
+    d2 = c[32]
+    lim = c[33]
+    fmax = c[34]
+    a0 = c[35]
+    a1 = c[36]
+    a2 = c[37]
+    a3 = c[38]
+    a4 = c[39]
+    a5 = c[40]
+    b0 = c[41]
+    b1 = c[42]
+    b2 = c[43]
+    b3 = c[44]
+    b4 = c[45]
+    b5 = c[46]
+    c0 = c[47]
+    c1 = c[48]
+    c2 = c[49]
+    c3 = c[50]
+    c4 = c[51]
+    c5 = c[52]
+    d0_ = c[53]
+    d1_ = c[54]
+    d2_ = c[55]
+    d3_ = c[56]
+    d4_ = c[57]
+    d5_ = c[58]
+    max_total = c[59]
+    att_decay = c[60]
+    motor_tau = c[61]
     sqrt = math.sqrt
     atan2 = math.atan2
     gwaz = g + waz

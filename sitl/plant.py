@@ -186,6 +186,7 @@ class Plant:
         #: after :meth:`use_compiled_kernel` (the same numbers)
         self._kernel = fused_kernel()
         self._sens_buf = self._make_sens_buf()
+        self._kernel_consts: Any = self._fused_consts
 
     # ------------------------------------------------------------------ time, commands
 
@@ -289,6 +290,8 @@ class Plant:
         whether the compiled one is in use."""
         self._kernel = fused_kernel(on)
         self._sens_buf = self._make_sens_buf()
+        self._kernel_consts = self._fused_consts if self._kernel is fused_segment else np.array(
+            self._fused_consts, dtype=np.float64)
         return self._kernel is not fused_segment
 
     def _make_sens_buf(self) -> tuple[Any, Callable[[], Any]]:
@@ -371,7 +374,7 @@ class Plant:
         dq = dl._q
         delay_s = dl.delay_s
         armed = self.armed
-        c = self._fused_consts
+        c = self._kernel_consts
         kern = self._kernel
         n_att, n_wind, n_sens, dt_task = self._n_att, self._n_wind, self._n_sens, self.dt_s
         aero = body.aero_on
