@@ -36,6 +36,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from hexdob_gcs.frames import GRAVITY_M_S2, dcm_to_quat_floats
+from hexdob_gcs.types import fast_init
 from sitl.mavparams import ParamTable
 
 # MAV_RESULT
@@ -75,6 +76,7 @@ AP_MODES: dict[int, tuple[str, Mode]] = {
 AP_GUIDED, AP_GUIDED_NOGPS = 4, 20
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Estimate:
     """What the onboard logic sees of the vehicle (NED m, m/s; FRD rad/s)."""
@@ -86,6 +88,7 @@ class Estimate:
     on_ground: bool
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class PlantCommand:
     """Attitude target for the plant's attitude loop: unit quaternion, thrust in [0, 1]."""

@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from hexdob_gcs.types import fast_init
 from sitl import wind as wind_mod
 from sitl.autopilot import Estimate, FlightStack, Mode
 from sitl.mavparams import ParamTable
@@ -47,6 +48,7 @@ MAG_NED_GAUSS = (0.21, 0.01, 0.42)
 """Earth magnetic field at home (gauss, NED)."""
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Samples:
     """The sensor reads of one instant, shared by every message of that instant."""

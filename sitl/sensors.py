@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hexdob_gcs.types import fast_init
 from sitl.params import SensorParams
 
 Vec3 = tuple[float, float, float]
@@ -32,6 +33,7 @@ Quat = tuple[float, float, float, float]
 _BLOCK_TICKS = 64
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class ImuSample:
     """IMU reading at ``t_s`` (s): specific force (m/s², FRD) and body rates (rad/s, FRD)."""
@@ -41,6 +43,7 @@ class ImuSample:
     gyro_frd_rad_s: Vec3
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class PositionSample:
     """Position (m) and velocity (m/s) estimate, NED, stamped with the time it describes."""
@@ -50,6 +53,7 @@ class PositionSample:
     velocity_ned_m_s: Vec3
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class AttitudeSample:
     """Attitude estimate ``[w,x,y,z]`` (body FRD → NED) and body rates (rad/s, FRD)."""

@@ -34,6 +34,7 @@ import numpy as np
 from scipy.linalg import expm, solve_continuous_lyapunov
 
 from hexdob_gcs.schema import ConfigError, from_dict, spec
+from hexdob_gcs.types import fast_init
 
 Vec3 = tuple[float, float, float]
 ZERO3: Vec3 = (0.0, 0.0, 0.0)
@@ -47,6 +48,7 @@ _DISCRETE_CACHE: dict[tuple[float, Vec3, Vec3, float], list[tuple[list[list[floa
 _GUST_BLOCK = 64
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class WindSample:
     """Air velocity (NED, m/s) and equivalent disturbance acceleration (NED, m/s²) at one time."""
