@@ -249,13 +249,15 @@ def _fly(spec: RunSpec, vehicle_cfg: Any, ctrl_cfg: Any, plant_cfg: Any,
     first_t: float | None = None
     last_t = -math.inf
     engaged = pending = armed_ok = False
+    send, advance, read_state = wire.send, core.advance, wire.state
+    single_tick = opts.single_tick
+    update, done = ctl.update, ctl.done.is_set
     for k in range(1, max_periods + 1):
-        wire.send(target)
-        counters["sent"] += 1
-        core.advance(period, single_tick=opts.single_tick)
+        send(target)
+        advance(period, single_tick=single_tick)
         if stack.events:
             stack.pop_events()
-        state, burst_truth = wire.state()
+        state, burst_truth = read_state()
         # -- one period of the control loop (hexdob_gcs.runner.ControlLoop._period)
         dt = state.t_s - last_t if math.isfinite(last_t) else period
         dt = min(max(dt, 0.25 * period), 10.0 * period)
@@ -274,7 +276,7 @@ def _fly(spec: RunSpec, vehicle_cfg: Any, ctrl_cfg: Any, plant_cfg: Any,
             target = _level_target(_yaw_of(state.q_wxyz))
         else:
             try:
-                cand, _diag = ctl.update(dt, state, loop_sp)
+                cand, _diag = update(dt, state, loop_sp)
             except Exception:
                 counters["controller_errors"] += 1
                 target = ctl.hold_level(state)
@@ -284,7 +286,6 @@ def _fly(spec: RunSpec, vehicle_cfg: Any, ctrl_cfg: Any, plant_cfg: Any,
                 else:
                     counters["invalid_targets"] += 1
                     target = ctl.hold_level(state)
-        counters["periods"] += 1
         # -- the bench's engage listener (hexdob_gcs.bench.runs.engage_at)
         if first_t is None:
             first_t = state.t_s - opts.engage_lag_s
@@ -298,13 +299,14 @@ def _fly(spec: RunSpec, vehicle_cfg: Any, ctrl_cfg: Any, plant_cfg: Any,
             armed_ok = stack.armed
         # the link reads the burst's WIND_TRUE after the loop answered its state
         wire.truth = burst_truth
-        if ctl.done.is_set():
+        if done():
             break
         if engaged and not stack.armed and not counters["disarmed_in_flight"]:
             # it crashed (auto-disarmed on the ground): flown on, as over MAVLink
             counters["disarmed_in_flight"] = 1
     else:
         raise RuntimeError(f"flight did not finish within {max_periods} periods")
+    counters["sent"] = counters["periods"] = k  # a target sent and a state answered each period
     wall = time.perf_counter() - t_wall0
     trace = Trace.from_rows(ctl.aligned_rows())
     has_dob = bool(getattr(inner, "has_dob", False)) and spec.controller != "dob-off"

@@ -209,6 +209,12 @@ class BenchController:
             "t_s", "position_ned_m", "setpoint_ned_m", "d_hat_m_s2", "d_true_m_s2", "u_r_m_s2",
             "u_m_s2", "tilt_cmd_deg", "tilt_actual_deg", "roll_deg", "pitch_deg", "thrust_norm",
             "saturated", "dob_on", "d_hat0_m_s2")}
+        r = self.rows
+        # the rows' appends, in the order _record fills them
+        self._append = tuple(r[k].append for k in (
+            "d_hat0_m_s2", "t_s", "position_ned_m", "setpoint_ned_m", "d_hat_m_s2", "d_true_m_s2",
+            "u_r_m_s2", "u_m_s2", "tilt_cmd_deg", "tilt_actual_deg", "roll_deg", "pitch_deg",
+            "thrust_norm", "saturated", "dob_on"))
         self.done = asyncio.Event()
         self.last_t_s = math.nan
         self.truth_age_max_s = 0.0
@@ -333,22 +339,23 @@ class BenchController:
         # and frames.tilt_rad (acos of R(q)[2, 2], the roll formula's denominator).
         w, x, y, z = frames.quat_normalize_floats(state.q_wxyz)
         r22 = 1 - 2 * (x * x + y * y)
-        r = self.rows
-        r["d_hat0_m_s2"].append(d0)
-        r["t_s"].append(t_rec)
-        r["position_ned_m"].append(state.position_ned_m)
-        r["setpoint_ned_m"].append(sp.position_ned_m)
-        r["d_hat_m_s2"].append(diag.d_hat_m_s2)
-        r["d_true_m_s2"].append(d_true)
-        r["u_r_m_s2"].append(diag.u_r_m_s2)
-        r["u_m_s2"].append(diag.u_m_s2)
-        r["tilt_cmd_deg"].append(diag.tilt_deg)
-        r["tilt_actual_deg"].append(math.degrees(math.acos(max(-1.0, min(1.0, r22)))))
-        r["roll_deg"].append(math.degrees(math.atan2(2 * (w * x + y * z), r22)))
-        r["pitch_deg"].append(math.degrees(math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))))
-        r["thrust_norm"].append(target.thrust_norm)
-        r["saturated"].append(bool(diag.tilt_saturated or diag.thrust_saturated))
-        r["dob_on"].append(bool(diag.dob_enabled))
+        (a_d0, a_t, a_pos, a_sp, a_dhat, a_dtrue, a_ur, a_u, a_tc, a_ta, a_roll, a_pitch, a_th,
+         a_sat, a_dob) = self._append
+        a_d0(d0)
+        a_t(t_rec)
+        a_pos(state.position_ned_m)
+        a_sp(sp.position_ned_m)
+        a_dhat(diag.d_hat_m_s2)
+        a_dtrue(d_true)
+        a_ur(diag.u_r_m_s2)
+        a_u(diag.u_m_s2)
+        a_tc(diag.tilt_deg)
+        a_ta(math.degrees(math.acos(max(-1.0, min(1.0, r22)))))
+        a_roll(math.degrees(math.atan2(2 * (w * x + y * z), r22)))
+        a_pitch(math.degrees(math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))))
+        a_th(target.thrust_norm)
+        a_sat(bool(diag.tilt_saturated or diag.thrust_saturated))
+        a_dob(bool(diag.dob_enabled))
 
 
 def base_controller(name: str) -> str:
