@@ -50,6 +50,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ground-station link (QGC, MAVProxy), same forms, or 'none'. Default %(default)s")
     p.add_argument("--wind", default="calm", help="bundled wind name (configs/wind/NAME.toml) or a TOML file")
     p.add_argument("--seed", type=int, default=0, help="seed of the one random generator (default 0)")
+    p.add_argument("--compiled-physics", action="store_true",
+                   help="step the plant's physics compiled by numba: the same numbers, faster, "
+                        "at the cost of importing numba and loading its cached code at start "
+                        "(compiling it, a few seconds, the first time)")
     p.add_argument("--speed", type=float, default=1.0, help="real-time factor K of free running (default 1)")
     p.add_argument("--lockstep", action="store_true",
                    help="each setpoint advances the plant one control period (see below)")
@@ -108,7 +112,7 @@ async def _serve(args: argparse.Namespace) -> int:
         seed=args.seed, speed=args.speed, lockstep=args.lockstep,
         lockstep_period_s=args.lockstep_period_s, idle_s=args.idle_s, autopilot=args.autopilot,
         config=args.config, attitude_delay_s=args.attitude_delay_s, duration_s=args.duration_s,
-        signing_key=key)
+        signing_key=key, compiled_physics=args.compiled_physics)
     try:
         server = SitlServer(opts)
         info = await server.start()

@@ -117,6 +117,7 @@ class SitlOptions:
     attitude_delay_s: float | None = None
     duration_s: float | None = None
     signing_key: bytes | None = None  # MAVLink 2 signing on every link (32 bytes)
+    compiled_physics: bool = False  # the plant's physics segment compiled by numba (same numbers)
 
 
 class _Link:
@@ -156,7 +157,7 @@ class SitlServer:
             "SIM_LOCKSTEP_T": opts.lockstep_period_s,
             "SIM_IDLE_T": opts.idle_s,
             "SIM_SPEED": opts.speed,
-        })
+        }, compiled_physics=opts.compiled_physics)
         self.clock = SimClock(speed=opts.speed, lockstep=opts.lockstep,
                               lockstep_period_s=opts.lockstep_period_s, idle_s=opts.idle_s)
         self.params.on_change(self._param_changed)

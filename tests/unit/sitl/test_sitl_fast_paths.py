@@ -202,3 +202,15 @@ def test_dryden_noise_drawn_in_blocks_is_five_draws_per_update() -> None:
               aw[1][0] * xw[0] + aw[1][1] * xw[1] + lw[1][0] * n3 + lw[1][1] * n4]
         want = (cu[0] * xu[0], cv[0] * xv[0] + cv[1] * xv[1], cw[0] * xw[0] + cw[1] * xw[1])
         assert d.gust_uvw(k * 0.01) == want
+
+
+def test_the_core_steps_with_the_compiled_segment_only_when_asked() -> None:
+    pytest.importorskip("numba")
+    from sitl.core import SimCore
+    from sitl.fused import segment
+
+    assert SimCore(PlantConfig()).plant._kernel is segment  # the SITL server's default
+    core = SimCore(PlantConfig(), compiled_physics=True)
+    assert core.plant._kernel is not segment
+    core.reinit()
+    assert core.plant._kernel is not segment
