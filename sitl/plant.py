@@ -12,8 +12,11 @@ history at ``sim.sensor_rate_hz`` (250 Hz).
 Speed (pure Python floats, the state in local variables for a whole call): the general
 path is :meth:`RigidBody.run` calling :meth:`Plant._tasks` before each slow-task step;
 for the default airframe (equal in-plane drag) with the thesis-pid loop,
-:meth:`Plant._step_fused` runs the same operations in one loop (``Plant.fused``; the unit
-tests check the two bit for bit).
+:meth:`Plant._step_fused` runs the same operations as segments of
+:func:`sitl.fused.segment` between the slow Python tasks (``Plant.fused``; the unit
+tests check the two bit for bit). That one function runs interpreted (the SITL server's
+default) or compiled by numba (:meth:`Plant.use_compiled_kernel`: the in-process
+engine, ``hexdob-sitl --compiled-physics``), the same numbers either way.
 
 Target path: :meth:`set_attitude_target` enters a delay line; each target reaches the
 attitude controller ``attitude_delay_s`` (default 0.1 s, the thesis's Td) after it was
