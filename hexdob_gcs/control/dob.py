@@ -243,5 +243,9 @@ class AccelDOB:
         self._a_last = a
         ya = self._f_accel.step_floats(a)
         yq = self._f_cmd.step_floats(self._line.step_floats(u))
-        self._d_hat = d = tuple([x - y for x, y in zip(ya, yq, strict=True)])
+        if len(ya) == 2 and len(yq) == 2:  # NED x, y: the common case, unrolled
+            d: tuple[float, ...] = (ya[0] - yq[0], ya[1] - yq[1])
+        else:
+            d = tuple([x - y for x, y in zip(ya, yq, strict=True)])
+        self._d_hat = d
         return d

@@ -323,6 +323,8 @@ class FractionalDelay:
         y = buf[head - n]
         y1 = buf[head - n - 1]
         g = 1.0 - frac
+        if len(y) == 2 and len(y1) == 2:  # NED x, y: the common case, unrolled
+            return (g * y[0] + frac * y1[0], g * y[1] + frac * y1[1])
         return tuple([g * a + frac * b for a, b in zip(y, y1, strict=True)])
 
     def resampled(self, delay_s: float, dt_s: float) -> FractionalDelay:
