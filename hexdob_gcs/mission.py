@@ -335,6 +335,9 @@ def load_mission(path: str | Path) -> Mission:
 # -- references -----------------------------------------------------------------------------
 
 
+_ZERO3: Vec3 = (0.0, 0.0, 0.0)
+
+
 def _smoothstep(x: float) -> float:
     """C¹ ease 0 → 1 on [0, 1] (3x² − 2x³)."""
     x = min(1.0, max(0.0, x))
@@ -490,7 +493,7 @@ class HoldReference:
     yaw_rad: float = 0.0
 
     def setpoint(self, t_s: float) -> Setpoint:
-        return Setpoint(self.point, yaw_rad=self.yaw_rad)
+        return Setpoint(self.point, _ZERO3, _ZERO3, self.yaw_rad)
 
 
 Reference = LineReference | PathReference | HoldReference

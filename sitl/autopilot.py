@@ -558,7 +558,7 @@ class FlightStack:
         q, clipped = limit_tilt(q, math.radians(self.params.get("SIM_SP_MAX_TILT", 80.0)))
         if clipped:
             self.counters.setpoints_clipped += 1
-        self._target = _Target("attitude", t_s, q_wxyz=q, thrust=thrust_v)
+        self._target = _Target("attitude", t_s, q, thrust_v)  # kind, t_s, q_wxyz, thrust
         self._last_setpoint_t = t_s
         return True
 

@@ -578,7 +578,7 @@ class Controller:
         of :attr:`dt_s` and advance one step per call, so call this at that rate
         (jitter of a few ms is harmless; :meth:`set_period` when the rate differs).
         """
-        if not (isinstance(dt_s, int | float) and math.isfinite(dt_s) and dt_s > 0.0):
+        if not (isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and dt_s > 0.0):
             raise ValueError(f"dt_s must be a positive finite period, got {dt_s!r}")
         # Plain floats throughout: numpy's per-call cost on 2- and 3-vectors would be most
         # of the period. Every input is checked before any state changes.
@@ -659,14 +659,14 @@ class Controller:
             raise ValueError("controller produced a non-finite target "
                                  f"{AttitudeTarget(q_t, thrust, roll, pitch, yaw)}")
         target = AttitudeTarget(q_t, thrust, roll, pitch, yaw)
-        diag = ControlDiagnostics(
-            u_r_m_s2=(u_rx, u_ry),
-            u_m_s2=(sx, sy),
-            d_hat_m_s2=(d_report[0], d_report[1]),
-            tilt_deg=math.degrees(tilt),
-            thrust_norm=thrust,
-            tilt_saturated=tilt_sat,
-            thrust_saturated=thrust_sat,
-            dob_enabled=self._dob_enabled,
+        diag = ControlDiagnostics(  # positional (cheaper): the fields in their order
+            (u_rx, u_ry),  # u_r_m_s2
+            (sx, sy),  # u_m_s2
+            (d_report[0], d_report[1]),  # d_hat_m_s2
+            math.degrees(tilt),  # tilt_deg
+            thrust,  # thrust_norm
+            tilt_sat,  # tilt_saturated
+            thrust_sat,  # thrust_saturated
+            self._dob_enabled,  # dob_enabled
         )
         return target, diag
