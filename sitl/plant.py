@@ -363,10 +363,12 @@ class Plant:
         :meth:`AttitudeController.update` (thesis-pid) and :meth:`Mixer.allocate_flag` —
         with every state carried through the segments as scalars instead of attributes,
         calls and tuples per attitude period (the same numbers, bit for bit: the unit
-        tests fly both). A segment ends at the next wind update, sensor tick or attitude
-        step that takes a target off the delay line (the tasks run here, in the order
-        :meth:`_tasks` runs them), or at an allocation that saturates (run here by
-        :meth:`Mixer._saturate`). Taken when ``fused`` (symmetric airframe, thesis-pid).
+        tests fly both). A segment ends at the next wind update or attitude step that takes
+        a target off the delay line (run here, before the segment, as :meth:`_tasks` runs
+        them), after ``_SENS_BUF`` sensor steps (the segment records the truth of each, the
+        sensors are ticked with it here: they only record), or at an allocation that
+        saturates (run here by :meth:`Mixer._saturate`). Taken when ``fused`` (symmetric
+        airframe, thesis-pid).
         """
         body = self.body
         ctl = self.attitude
