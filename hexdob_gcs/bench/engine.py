@@ -39,6 +39,7 @@ No asyncio, no threads, no clock: the result depends only on the spec and its se
 
 from __future__ import annotations
 
+import contextlib
 import math
 import struct
 import time
@@ -56,6 +57,7 @@ from hexdob_gcs.bench.runs import (
 )
 from hexdob_gcs.frames import inertial_accel_from_imu_floats
 from hexdob_gcs.types import AttitudeTarget, Setpoint, VehicleState, WindTruth
+from sitl.core import time_boot_ms, time_usec
 
 __all__ = [
     "ENGAGE_FIRST_STATE_LAG_S",
@@ -98,12 +100,16 @@ class EngineOptions:
     4 ms (:meth:`sitl.core.SimCore.advance`; the same flight, faster).
     ``engage_lag_s``: :data:`ENGAGE_FIRST_STATE_LAG_S`, settable to reproduce one given
     MAVLink flight's engage moment (a multiple of the 0.01 s period).
+    ``compiled_physics``: step the plant with the numba-compiled physics segment
+    (:func:`sitl.fused.compiled`, the same function and numbers as the SITL server's
+    interpreted one; ignored without numba).
     """
 
     shadow: bool = True
     keep_trace: bool = True
     single_tick: bool = True
     engage_lag_s: float = ENGAGE_FIRST_STATE_LAG_S
+    compiled_physics: bool = True
 
 
 def _level_target(yaw_rad: float) -> AttitudeTarget:
@@ -129,28 +135,37 @@ class _Wire:
         w, x, y, z = target.q_wxyz
         n = math.sqrt(w * w + x * x + y * y + z * z)
         thrust = min(1.0, max(0.0, float(target.thrust_norm)))
-        *q32, th32 = _F5.unpack(_F5.pack(w / n, x / n, y / n, z / n, thrust))
+        w32, x32, y32, z32, th32 = _F5.unpack(_F5.pack(w / n, x / n, y / n, z / n, thrust))
         core = self.core
-        core.stack.on_attitude_target(core.t_s, q32, th32, ATTITUDE_TARGET_IGNORE_BODY_RATES)
+        core.stack.on_attitude_target(core.t_s, (w32, x32, y32, z32), th32,
+                                      ATTITUDE_TARGET_IGNORE_BODY_RATES)
 
     def state(self) -> tuple[VehicleState, WindTruth]:
-        """The state the hub assembles from the lockstep burst, and that burst's truth."""
-        core = self.core
-        t_ms, *pv = core.local_position_ned()
-        ta_ms, *qa = core.attitude_quaternion()
-        imu = core.highres_imu()
-        tw_us, *wa = core.wind_truth()
+        """The state the hub assembles from the lockstep burst, and that burst's truth.
+
+        The fields are those :meth:`SimCore.local_position_ned`, ``attitude_quaternion``,
+        ``highres_imu`` (its time and specific force: the hub reads no other field) and
+        ``wind_truth`` return, read from the instant's one :meth:`SimCore.samples`.
+        """
+        s = self.core.samples()
+        pos, att = s.pos, s.att
+        p, v, q, r = pos.position_ned_m, pos.velocity_ned_m_s, att.q_wxyz, att.rates_frd_rad_s
+        f = s.imu.specific_force_frd_m_s2
+        wa = s.truth.wind_accel_ned_m_s2
         # every float through float32 at once (the same rounding as field by field)
         (px, py, pz, vx, vy, vz, qw, qx, qy, qz, wr, wp, wy, fx, fy, fz, dx, dy, dz
-         ) = _F19.unpack(_F19.pack(*pv, *qa, imu[1], imu[2], imu[3], *wa))
+         ) = _F19.unpack(_F19.pack(p[0], p[1], p[2], v[0], v[1], v[2], q[0], q[1], q[2], q[3],
+                                   r[0], r[1], r[2], f[0], f[1], f[2], wa[0], wa[1], wa[2]))
         n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
         ax, ay, az = inertial_accel_from_imu_floats((qw, qx, qy, qz), (fx, fy, fz))  # as the hub does
-        t_s = max(t_ms / 1000.0, ta_ms / 1000.0, imu[0] / 1e6)
-        st = VehicleState(t_s=t_s, position_ned_m=(px, py, pz), velocity_ned_m_s=(vx, vy, vz),
-                          q_wxyz=(qw, qx, qy, qz), rates_frd_rad_s=(wr, wp, wy),
-                          accel_ned_m_s2=(ax, ay, az))
-        return st, WindTruth(t_s=tw_us / 1e6, accel_ned_m_s2=(dx, dy, dz))
+        # time_boot_ms of the position and attitude, time_usec of the IMU and the truth
+        t_ms = time_boot_ms(s.t_s)
+        t_us = time_usec(s.t_s)
+        t_s = max(t_ms / 1000.0, t_us / 1e6)
+        st = VehicleState(t_s, (px, py, pz), (vx, vy, vz), (qw, qx, qy, qz), (wr, wp, wy),
+                          (ax, ay, az))
+        return st, WindTruth(t_us / 1e6, (dx, dy, dz))
 
 
 def fly_inprocess(spec: RunSpec, *, vehicle_cfg: Any = None, ctrl_cfg: Any = None,
@@ -179,17 +194,41 @@ def fly_inprocess(spec: RunSpec, *, vehicle_cfg: Any = None, ctrl_cfg: Any = Non
     does). A vehicle that crashes is flown on to the end, as over MAVLink; the result's
     ``loop_stats["disarmed_in_flight"]`` says so.
     """
+    with one_blas_thread():
+        return _fly(spec, vehicle_cfg, ctrl_cfg, plant_cfg, attitude_delay_s, wind_data,
+                    options or EngineOptions())
+
+
+def one_blas_thread() -> contextlib.AbstractContextManager[Any]:
+    """BLAS/LAPACK on one thread while a flight is built and flown (``threadpoolctl``;
+    a no-op without it).
+
+    Building a controller solves a few 2×2 and 4×4 systems (the DOB filters' Tustin
+    discretisation); with OpenBLAS's thread pool awake, those calls took milliseconds
+    each on a loaded 2-core machine and its spinning threads went on burning CPU time
+    for a while after, a fifth of a whole flight's. The numbers are the same.
+    """
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
+
+
+def _fly(spec: RunSpec, vehicle_cfg: Any, ctrl_cfg: Any, plant_cfg: Any,
+         attitude_delay_s: float | None, wind_data: Mapping[str, Any] | None,
+         opts: EngineOptions) -> RunResult:
     from hexdob_gcs.runner import state_is_finite, target_problem
     from sitl.core import SimCore
     from sitl.params import load_plant_config
 
-    opts = options or EngineOptions()
     t_wall0 = time.perf_counter()
     scn = spec.scenario
     core = SimCore.with_attitude_delay(
         plant_cfg if plant_cfg is not None else load_plant_config(), attitude_delay_s,
         wind=wind_data if wind_data is not None else scn.wind_arg(), seed=spec.seed, face="px4",
-        params={"SIM_LOCKSTEP": 1.0, "SIM_LS_ECHO": 1.0, "SIM_LOCKSTEP_T": LOCKSTEP_PERIOD_S})
+        params={"SIM_LOCKSTEP": 1.0, "SIM_LS_ECHO": 1.0, "SIM_LOCKSTEP_T": LOCKSTEP_PERIOD_S},
+        compiled_physics=opts.compiled_physics)
     wire = _Wire(core)
     ctl = make_bench_controller(spec.controller, spec, lambda: wire.truth, dt_s=LOCKSTEP_PERIOD_S,
                                 vehicle_cfg=vehicle_cfg, ctrl_cfg=ctrl_cfg)
@@ -210,13 +249,15 @@ def fly_inprocess(spec: RunSpec, *, vehicle_cfg: Any = None, ctrl_cfg: Any = Non
     first_t: float | None = None
     last_t = -math.inf
     engaged = pending = armed_ok = False
+    send, advance, read_state = wire.send, core.advance, wire.state
+    single_tick = opts.single_tick
+    update, done = ctl.update, ctl.done.is_set
     for k in range(1, max_periods + 1):
-        wire.send(target)
-        counters["sent"] += 1
-        core.advance(period, single_tick=opts.single_tick)
+        send(target)
+        advance(period, single_tick=single_tick)
         if stack.events:
             stack.pop_events()
-        state, burst_truth = wire.state()
+        state, burst_truth = read_state()
         # -- one period of the control loop (hexdob_gcs.runner.ControlLoop._period)
         dt = state.t_s - last_t if math.isfinite(last_t) else period
         dt = min(max(dt, 0.25 * period), 10.0 * period)
@@ -235,7 +276,7 @@ def fly_inprocess(spec: RunSpec, *, vehicle_cfg: Any = None, ctrl_cfg: Any = Non
             target = _level_target(_yaw_of(state.q_wxyz))
         else:
             try:
-                cand, _diag = ctl.update(dt, state, loop_sp)
+                cand, _diag = update(dt, state, loop_sp)
             except Exception:
                 counters["controller_errors"] += 1
                 target = ctl.hold_level(state)
@@ -245,7 +286,6 @@ def fly_inprocess(spec: RunSpec, *, vehicle_cfg: Any = None, ctrl_cfg: Any = Non
                 else:
                     counters["invalid_targets"] += 1
                     target = ctl.hold_level(state)
-        counters["periods"] += 1
         # -- the bench's engage listener (hexdob_gcs.bench.runs.engage_at)
         if first_t is None:
             first_t = state.t_s - opts.engage_lag_s
@@ -259,13 +299,14 @@ def fly_inprocess(spec: RunSpec, *, vehicle_cfg: Any = None, ctrl_cfg: Any = Non
             armed_ok = stack.armed
         # the link reads the burst's WIND_TRUE after the loop answered its state
         wire.truth = burst_truth
-        if ctl.done.is_set():
+        if done():
             break
         if engaged and not stack.armed and not counters["disarmed_in_flight"]:
             # it crashed (auto-disarmed on the ground): flown on, as over MAVLink
             counters["disarmed_in_flight"] = 1
     else:
         raise RuntimeError(f"flight did not finish within {max_periods} periods")
+    counters["sent"] = counters["periods"] = k  # a target sent and a state answered each period
     wall = time.perf_counter() - t_wall0
     trace = Trace.from_rows(ctl.aligned_rows())
     has_dob = bool(getattr(inner, "has_dob", False)) and spec.controller != "dob-off"
