@@ -31,6 +31,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from sitl.fused import saturate6, wrench6
+
 SQRT3_2 = math.sqrt(3.0) / 2.0
 
 #: Unit geometry: (x/l, y/l, spin sign) of motors 1..6.
@@ -110,44 +112,20 @@ class Mixer:
     def _saturate(
         self, thrust_n: float, tau_roll: float, tau_pitch: float, tau_yaw: float
     ) -> tuple[list[float], bool]:
-        """The general allocation: yaw scaled down, collective shifted, motors clipped."""
-        fmax = self.max_motor_thrust_n
-        c0, c1, c2, c3 = self._cols
-        base = [a * thrust_n + b * tau_roll + c * tau_pitch for a, b, c in zip(c0, c1, c2, strict=True)]
-        yaw = [d * tau_yaw for d in c3]
-        f = [u + v for u, v in zip(base, yaw, strict=True)]
-        lo, hi = min(f), max(f)
-        if lo >= 0.0 and hi <= fmax:
-            return f, False
-        # 1) scale yaw down so it does not push a motor out of range on its own
-        k = 1.0
-        for i in range(6):
-            if yaw[i] > 0.0 and base[i] + yaw[i] > fmax:
-                k = min(k, max(0.0, (fmax - base[i]) / yaw[i]))
-            elif yaw[i] < 0.0 and base[i] + yaw[i] < 0.0:
-                k = min(k, max(0.0, -base[i] / yaw[i]))
-        f = [base[i] + k * yaw[i] for i in range(6)]
-        lo, hi = min(f), max(f)
-        # 2) shift the collective (keeps the torques) when the spread fits
-        if hi - lo <= fmax:
-            if lo < 0.0:
-                f = [v - lo for v in f]
-            elif hi > fmax:
-                f = [v - (hi - fmax) for v in f]
-        # 3) clip what is still out of range
-        return [0.0 if v < 0.0 else (fmax if v > fmax else v) for v in f], True
+        """The general allocation: yaw scaled down, collective shifted, motors clipped
+        (:func:`sitl.fused.saturate6`, which the plant's fused step runs too)."""
+        a, b, c, d = self._cols  # six motors each
+        f0, f1, f2, f3, f4, f5, saturated = saturate6(
+            self.max_motor_thrust_n, a[0], a[1], a[2], a[3], a[4], a[5], b[0], b[1], b[2], b[3], b[4], b[5],
+            c[0], c[1], c[2], c[3], c[4], c[5], d[0], d[1], d[2], d[3], d[4], d[5],
+            thrust_n, tau_roll, tau_pitch, tau_yaw)
+        return [f0, f1, f2, f3, f4, f5], saturated
 
     def wrench(self, motor_thrust_n: list[float] | tuple[float, ...]) -> tuple[float, float, float, float]:
-        """U = Z·Π: (T, τ_roll, τ_pitch, τ_yaw) of the given motor thrusts."""
-        _, (r10, r11, r12, r13, r14, r15), (r20, r21, r22, r23, r24, r25), (
-            r30, r31, r32, r33, r34, r35) = self._rows
-        f0, f1, f2, f3, f4, f5 = motor_thrust_n
-        return (
-            f0 + f1 + f2 + f3 + f4 + f5,
-            r10 * f0 + r11 * f1 + r12 * f2 + r13 * f3 + r14 * f4 + r15 * f5,
-            r20 * f0 + r21 * f1 + r22 * f2 + r23 * f3 + r24 * f4 + r25 * f5,
-            r30 * f0 + r31 * f1 + r32 * f2 + r33 * f3 + r34 * f4 + r35 * f5,
-        )
+        """U = Z·Π: (T, τ_roll, τ_pitch, τ_yaw) of the given motor thrusts
+        (:func:`sitl.fused.wrench6`)."""
+        _, r1, r2, r3 = self._rows
+        return wrench6(*r1, *r2, *r3, *motor_thrust_n)
 
 
 def pwm_from_thrust(thrust_n: float, slope_n_per_us: float = 0.025628, offset_n: float = -29.7089) -> float:

@@ -14,10 +14,11 @@ the same bit for bit, which the unit tests check). The in-process engine uses th
 compiled one (``SimCore(compiled_physics=True)``); the SITL server keeps the interpreted
 one by default, so that a SITL process start neither imports numba nor loads its cache.
 
-A segment stops early (``status`` 1) at an attitude step whose allocation leaves a motor
-out of range: the caller runs :meth:`sitl.allocation.Mixer._saturate` (the general
-allocation, in Python) and goes on from that step with the physics (``na`` has moved on,
-so the attitude step is not run twice).
+An attitude step whose allocation leaves a motor out of range runs the general allocation,
+:func:`saturate6` (which :meth:`sitl.allocation.Mixer._saturate` calls too), and the
+wrench of its result, :func:`wrench6` (:meth:`sitl.allocation.Mixer.wrench`), inside the
+segment: a vehicle that saturates often (a small τ against a long delay, as sweeps fly on
+purpose) stays in the compiled loop.
 """
 
 from __future__ import annotations
@@ -26,12 +27,79 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["N_STATE", "S_MC", "compiled", "kernel", "segment"]
+__all__ = ["N_STATE", "S_MC", "compiled", "kernel", "saturate6", "segment", "wrench6"]
 
 N_STATE = 53
 """Length of the state part of :func:`segment`'s arguments and result."""
 S_MC = 35
 """Index of the six motor commands in the state (then the six lagged thrusts, their step)."""
+
+
+def saturate6(fmax: float, a0: float, a1: float, a2: float, a3: float, a4: float, a5: float,
+              b0: float, b1: float, b2: float, b3: float, b4: float, b5: float,
+              c0: float, c1: float, c2: float, c3: float, c4: float, c5: float,
+              d0: float, d1: float, d2: float, d3: float, d4: float, d5: float,
+              tn: float, tr: float, tp: float, ty: float
+              ) -> tuple[float, float, float, float, float, float, bool]:
+    """The hexarotor's general allocation (:meth:`sitl.allocation.Mixer._saturate` calls it,
+    and so does :func:`segment`): motor thrusts ``f = a·T + b·τr + c·τp + d·τy`` (columns
+    of the allocation matrix, N), and when one is out of ``[0, fmax]``: the yaw scaled down
+    so it does not push a motor out of range on its own, the collective shifted (keeping
+    the torques) when the spread fits, then what is still out of range clipped.
+
+    Returns the six thrusts (N) and whether saturation changed them.
+    """
+    # the roll/pitch/thrust part and the yaw part of each motor
+    e0 = a0 * tn + b0 * tr + c0 * tp
+    e1 = a1 * tn + b1 * tr + c1 * tp
+    e2 = a2 * tn + b2 * tr + c2 * tp
+    e3 = a3 * tn + b3 * tr + c3 * tp
+    e4 = a4 * tn + b4 * tr + c4 * tp
+    e5 = a5 * tn + b5 * tr + c5 * tp
+    y0, y1, y2, y3, y4, y5 = d0 * ty, d1 * ty, d2 * ty, d3 * ty, d4 * ty, d5 * ty
+    f0, f1, f2, f3, f4, f5 = e0 + y0, e1 + y1, e2 + y2, e3 + y3, e4 + y4, e5 + y5
+    if min(f0, f1, f2, f3, f4, f5) >= 0.0 and max(f0, f1, f2, f3, f4, f5) <= fmax:
+        return f0, f1, f2, f3, f4, f5, False
+    # 1) scale the yaw down so it does not push a motor out of range on its own
+    k = 1.0
+    for e, y in ((e0, y0), (e1, y1), (e2, y2), (e3, y3), (e4, y4), (e5, y5)):
+        if y > 0.0 and e + y > fmax:
+            k = min(k, max(0.0, (fmax - e) / y))
+        elif y < 0.0 and e + y < 0.0:
+            k = min(k, max(0.0, -e / y))
+    f0, f1, f2, f3, f4, f5 = e0 + k * y0, e1 + k * y1, e2 + k * y2, e3 + k * y3, e4 + k * y4, e5 + k * y5
+    lo = min(f0, f1, f2, f3, f4, f5)
+    hi = max(f0, f1, f2, f3, f4, f5)
+    # 2) shift the collective (keeps the torques) when the spread fits
+    if hi - lo <= fmax:
+        if lo < 0.0:
+            f0, f1, f2, f3, f4, f5 = f0 - lo, f1 - lo, f2 - lo, f3 - lo, f4 - lo, f5 - lo
+        elif hi > fmax:
+            s = hi - fmax
+            f0, f1, f2, f3, f4, f5 = f0 - s, f1 - s, f2 - s, f3 - s, f4 - s, f5 - s
+    # 3) clip what is still out of range
+    return (0.0 if f0 < 0.0 else (fmax if f0 > fmax else f0),
+            0.0 if f1 < 0.0 else (fmax if f1 > fmax else f1),
+            0.0 if f2 < 0.0 else (fmax if f2 > fmax else f2),
+            0.0 if f3 < 0.0 else (fmax if f3 > fmax else f3),
+            0.0 if f4 < 0.0 else (fmax if f4 > fmax else f4),
+            0.0 if f5 < 0.0 else (fmax if f5 > fmax else f5), True)
+
+
+def wrench6(r10: float, r11: float, r12: float, r13: float, r14: float, r15: float,
+            r20: float, r21: float, r22: float, r23: float, r24: float, r25: float,
+            r30: float, r31: float, r32: float, r33: float, r34: float, r35: float,
+            f0: float, f1: float, f2: float, f3: float, f4: float, f5: float
+            ) -> tuple[float, float, float, float]:
+    """U = Z·Π of six motor thrusts (N): collective thrust (N) and the roll, pitch and yaw
+    torques (N·m) from rows 1-3 of the allocation matrix Z (:meth:`sitl.allocation.Mixer.wrench`
+    calls it, and so does :func:`segment` after a saturation)."""
+    return (
+        f0 + f1 + f2 + f3 + f4 + f5,
+        r10 * f0 + r11 * f1 + r12 * f2 + r13 * f3 + r14 * f4 + r15 * f5,
+        r20 * f0 + r21 * f1 + r22 * f2 + r23 * f3 + r24 * f4 + r25 * f5,
+        r30 * f0 + r31 * f1 + r32 * f2 + r33 * f3 + r34 * f4 + r35 * f5,
+    )
 
 
 def segment(c: Any, n_att: int, aero: bool, armed: bool, k: int, k1: int, na: int,
@@ -45,11 +113,9 @@ def segment(c: Any, n_att: int, aero: bool, armed: bool, k: int, k1: int, na: in
     sensor steps before ``k1``), for the caller to tick the sensors with afterwards (they
     only record, nothing here reads them).
 
-    Returns ``(status, k, na, ns, nt, state, tn_n, t0, t1, t2)``: ``status`` 0 when all
-    steps ran (``k`` = ``k1``), 1 when the allocation at attitude step ``k`` needs
-    saturating (its physics not run yet; ``tn_n`` the collective thrust in N and
-    ``t0..t2`` the torques to allocate); ``nt`` the sensor steps written to ``sb``;
-    ``state`` (:data:`N_STATE` values) as :meth:`sitl.plant.Plant._step_fused` reads it.
+    Returns ``(k, na, ns, nt, state)``: ``k`` = ``k1``, the next attitude and sensor
+    steps, ``nt`` the sensor steps written to ``sb``, and ``state`` (:data:`N_STATE`
+    values) as :meth:`sitl.plant.Plant._step_fused` reads it.
     """
     (px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, th, tr, tp, ty, ax, ay, az,
      on_ground, en, an0, an1, an2, g0, g1, g2, sr0, sr1, sr2, e0, e1, e2, have_prev,
@@ -58,7 +124,8 @@ def segment(c: Any, n_att: int, aero: bool, armed: bool, k: int, k1: int, na: in
     (dt, hdt, al, gz, m, m_inv, g, jx, jy, jz, jxi, jyi, jzi, hr, cdx, cdz, kr, cxm, czm, krm,
      tol, att_dt, fa, finv, p0, i0, d0, p1, i1, d1, p2, i2, d2, lim, fmax, a0, a1, a2, a3, a4, a5,
      b0, b1, b2, b3, b4, b5, c0, c1, c2, c3, c4, c5, d0_, d1_, d2_, d3_, d4_, d5_, max_total,
-     att_decay, motor_tau) = c
+     att_decay, motor_tau, z10, z11, z12, z13, z14, z15, z20, z21, z22, z23, z24, z25,
+     z30, z31, z32, z33, z34, z35) = c
     sqrt = math.sqrt
     atan2 = math.atan2
     gwaz = g + waz
@@ -69,7 +136,6 @@ def segment(c: Any, n_att: int, aero: bool, armed: bool, k: int, k1: int, na: in
     r00 = r11 = 1.0
     r01 = r10 = r20 = r21 = 0.0
     ran = False
-    status = 0
     tn_n = t0 = t1 = t2 = 0.0
     nt = 0
     while k < k1:
@@ -142,8 +208,14 @@ def segment(c: Any, n_att: int, aero: bool, armed: bool, k: int, k1: int, na: in
                     saturated = False
                     tc, rc, pc, yc = tn_n, t0, t1, t2
                 else:
-                    status = 1  # the caller saturates, then runs this step's physics
-                    break
+                    m0, m1, m2, m3, m4, m5, saturated = saturate6(
+                        fmax, a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5, c0, c1, c2, c3, c4, c5,
+                        d0_, d1_, d2_, d3_, d4_, d5_, tn_n, t0, t1, t2)
+                    if saturated:
+                        tc, rc, pc, yc = wrench6(z10, z11, z12, z13, z14, z15, z20, z21, z22, z23, z24, z25,
+                                                 z30, z31, z32, z33, z34, z35, m0, m1, m2, m3, m4, m5)
+                    else:
+                        tc, rc, pc, yc = tn_n, t0, t1, t2
         # -- one physics step (RigidBody._run_symmetric's loop body)
         ran = True
         k += 1
@@ -239,11 +311,10 @@ def segment(c: Any, n_att: int, aero: bool, armed: bool, k: int, k1: int, na: in
             an0 = (a * ux + ea * zx) * m
             an1 = (a * uy + ea * zy) * m
             an2 = (a * uz + ea * zz) * m
-    return (status, k, na, ns, nt,
+    return (k, na, ns, nt,
             (px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, th, tr, tp, ty, ax, ay, az,
              on_ground, en, an0, an1, an2, g0, g1, g2, sr0, sr1, sr2, e0, e1, e2, have_prev,
-             m0, m1, m2, m3, m4, m5, f0, f1, f2, f3, f4, f5, mk0, saturated, tc, rc, pc, yc),
-            tn_n, t0, t1, t2)
+             m0, m1, m2, m3, m4, m5, f0, f1, f2, f3, f4, f5, mk0, saturated, tc, rc, pc, yc))
 
 
 _compiled: Callable[..., tuple[Any, ...]] | None = None
@@ -254,9 +325,18 @@ def compiled() -> Callable[..., tuple[Any, ...]]:
     loaded from its cache, on the first call; raises ``ImportError`` without numba)."""
     global _compiled
     if _compiled is None:
+        import types
+
         import numba
 
-        _compiled = numba.njit(cache=True, nogil=True)(segment)
+        # the same segment, its two helpers resolved to their compiled forms
+        glb = dict(segment.__globals__)
+        glb["saturate6"] = numba.njit(cache=True, nogil=True)(saturate6)
+        glb["wrench6"] = numba.njit(cache=True, nogil=True)(wrench6)
+        seg = types.FunctionType(segment.__code__, glb, segment.__name__, segment.__defaults__)
+        seg.__qualname__ = segment.__qualname__
+        seg.__module__ = segment.__module__
+        _compiled = numba.njit(cache=True, nogil=True)(seg)
     return _compiled
 
 

@@ -37,7 +37,6 @@ import numpy as np
 from sitl.allocation import Mixer
 from sitl.attitude import SETPOINT_RATE_TAU_S, AttitudeController, DelayLine
 from sitl.dynamics import _UNIT_Q_TOL, RigidBody
-from sitl.fused import S_MC
 from sitl.fused import kernel as fused_kernel
 from sitl.fused import segment as fused_segment
 from sitl.params import PlantConfig, load_plant_config
@@ -352,6 +351,8 @@ class Plant:
             att_dt, att_dt / (SETPOINT_RATE_TAU_S + att_dt), 1.0 / att_dt, *ctl._pid_flat, ctl._ilim,
             # mixer and motors
             mixer.max_motor_thrust_n, *cols, self.max_total_thrust_n, self._att_decay, self._motor_tau,
+            # the wrench of a saturated allocation: rows 1-3 of Z (as Mixer.wrench reads them)
+            *(v for row in mixer._rows[1:] for v in row),
         ))
 
     def _step_fused(self, k0: int, n: int, na: int, nw: int, ns: int, nxt: int) -> None:
@@ -366,13 +367,12 @@ class Plant:
         tests fly both). A segment ends at the next wind update or attitude step that takes
         a target off the delay line (run here, before the segment, as :meth:`_tasks` runs
         them), after ``_SENS_BUF`` sensor steps (the segment records the truth of each, the
-        sensors are ticked with it here: they only record), or at an allocation that
-        saturates (run here by :meth:`Mixer._saturate`). Taken when ``fused`` (symmetric
-        airframe, thesis-pid).
+        sensors are ticked with it here: they only record); an allocation that saturates
+        runs inside it (:func:`sitl.fused.saturate6`, what :meth:`Mixer._saturate` runs).
+        Taken when ``fused`` (symmetric airframe, thesis-pid).
         """
         body = self.body
         ctl = self.attitude
-        mixer = self.mixer
         sens = self.sensors
         wind = self.wind
         dl = self.delay
@@ -435,7 +435,7 @@ class Plant:
                         break
                     ka += n_att
             ns0 = ns
-            status, k, na, ns, nt, st, tn_n, t0, t1, t2 = kern(
+            k, na, ns, nt, st = kern(
                 c, n_att, aero, armed, k, k1, na, n_sens, ns, sb, sw, sx, sy, sz, tn,
                 wvx, wvy, wvz, wax, way, waz, st)
             if nt:
@@ -444,11 +444,6 @@ class Plant:
                 for j in range(0, 6 * nt, 6):
                     sens.tick(ns0 * dt_task, (v[j], v[j + 1], v[j + 2]), (v[j + 3], v[j + 4], v[j + 5]))
                     ns0 += n_sens
-            if status:
-                # the allocation saturates: the general one, then this step's physics
-                mc, saturated = mixer._saturate(tn_n, t0, t1, t2)
-                u = mixer.wrench(mc) if saturated else (tn_n, t0, t1, t2)
-                st = st[:S_MC] + tuple(mc) + st[S_MC + 6:S_MC + 13] + (saturated,) + u
         # -- write the state back
         (body.px, body.py, body.pz, body.vx, body.vy, body.vz,
          body.qw, body.qx, body.qy, body.qz, body.wx, body.wy, body.wz,
