@@ -85,7 +85,7 @@ def run_flight(flight: Flight) -> dict[str, Any]:
     A flight that cannot be flown (a config the controller refuses) gives a record with
     ``error`` set, not an exception: the sweep goes on.
     """
-    from hexdob_gcs.bench.engine import EngineOptions, fly_inprocess
+    from hexdob_gcs.bench.engine import EngineOptions, fly_inprocess, one_blas_thread
     from hexdob_gcs.bench.runs import ENGAGE_AT_S, RunSpec
     from hexdob_gcs.sweep.spec import code_fingerprint
 
@@ -94,7 +94,10 @@ def run_flight(flight: Flight) -> dict[str, Any]:
     rec: dict[str, Any] = {"key": flight.key, "params": flight.params,
                            "tracking": bool(flight.scenario.tracking), "code": code_fingerprint()}
     try:
-        rec["stability"] = stability_of(flight)
+        # the margin's few small matrix products on one BLAS thread too: an awake OpenBLAS
+        # pool spins on the other core after them, against the other worker's flight
+        with one_blas_thread():
+            rec["stability"] = stability_of(flight)
         with warnings.catch_warnings():
             # a sweep flies taus below the full-loop bound on purpose; the record says so
             warnings.simplefilter("ignore", RuntimeWarning)
@@ -177,10 +180,17 @@ def connect(workers: int | None = None, scheduler: str | None = None) -> Iterato
         finally:
             client.close()
         return
+    import dask
+
     n = workers if workers is not None else (os.cpu_count() or 1)
-    # loopback only, no dashboard; the scheduler's small HTTP server picks a free port
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                           dashboard_address=None, silence_logs=logging.ERROR)
+    # loopback only, no dashboard; the scheduler's small HTTP server picks a free port.
+    # The workers' statistical profiler (a thread sampling the flight's stack every 10 ms
+    # for the dashboard nobody looks at here) and GIL monitor are off: a flight is one
+    # long pure-Python task, and they cost it several per cent.
+    with dask.config.set({"distributed.worker.profile.enabled": False,
+                          "distributed.admin.system-monitor.gil.enabled": False}):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address=None, silence_logs=logging.ERROR)
     try:
         client = Client(cluster)
         try:
