@@ -92,28 +92,10 @@ class Mixer:
         """Like :meth:`allocate`, also saying whether saturation changed the wrench.
 
         When it did not, ``Z·Π = U`` exactly (Z has full row rank), so callers can skip
-        recomputing the wrench.
+        recomputing the wrench. The allocation is :func:`sitl.fused.saturate6` (yaw scaled
+        down, collective shifted, motors clipped, when a motor is out of range), which the
+        plant's fused step runs too.
         """
-        # unrolled over the six motors (the hot path: every attitude period)
-        fmax = self.max_motor_thrust_n
-        (a0, a1, a2, a3, a4, a5), (b0, b1, b2, b3, b4, b5), (c0, c1, c2, c3, c4, c5), (
-            d0, d1, d2, d3, d4, d5) = self._cols
-        f0 = a0 * thrust_n + b0 * tau_roll + c0 * tau_pitch + d0 * tau_yaw
-        f1 = a1 * thrust_n + b1 * tau_roll + c1 * tau_pitch + d1 * tau_yaw
-        f2 = a2 * thrust_n + b2 * tau_roll + c2 * tau_pitch + d2 * tau_yaw
-        f3 = a3 * thrust_n + b3 * tau_roll + c3 * tau_pitch + d3 * tau_yaw
-        f4 = a4 * thrust_n + b4 * tau_roll + c4 * tau_pitch + d4 * tau_yaw
-        f5 = a5 * thrust_n + b5 * tau_roll + c5 * tau_pitch + d5 * tau_yaw
-        if (0.0 <= f0 <= fmax and 0.0 <= f1 <= fmax and 0.0 <= f2 <= fmax and 0.0 <= f3 <= fmax
-                and 0.0 <= f4 <= fmax and 0.0 <= f5 <= fmax):
-            return [f0, f1, f2, f3, f4, f5], False
-        return self._saturate(thrust_n, tau_roll, tau_pitch, tau_yaw)
-
-    def _saturate(
-        self, thrust_n: float, tau_roll: float, tau_pitch: float, tau_yaw: float
-    ) -> tuple[list[float], bool]:
-        """The general allocation: yaw scaled down, collective shifted, motors clipped
-        (:func:`sitl.fused.saturate6`, which the plant's fused step runs too)."""
         a, b, c, d = self._cols  # six motors each
         f0, f1, f2, f3, f4, f5, saturated = saturate6(
             self.max_motor_thrust_n, a[0], a[1], a[2], a[3], a[4], a[5], b[0], b[1], b[2], b[3], b[4], b[5],

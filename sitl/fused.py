@@ -3,9 +3,9 @@
 :func:`segment` is the one implementation of what :meth:`sitl.plant.Plant._step_fused`
 does between the plant's slow Python tasks (wind update, sensor tick, a target leaving
 the delay line): operation for operation :meth:`sitl.dynamics.RigidBody._run_symmetric`
-with :meth:`sitl.attitude.AttitudeController.update` (thesis-pid) and
-:meth:`sitl.allocation.Mixer.allocate_flag` inlined, every state a scalar argument and
-returned in one tuple (the unit tests fly it against the general path bit for bit).
+with :meth:`sitl.attitude.AttitudeController.update` (thesis-pid) inlined, every state a
+scalar argument and returned in one tuple (the unit tests fly it against the general path
+bit for bit).
 
 It is plain Python over floats, so it runs as it is; :func:`compiled` gives the same
 function compiled by numba (``njit(cache=True)``: IEEE arithmetic, no fast-math, the
@@ -14,11 +14,11 @@ the same bit for bit, which the unit tests check). The in-process engine uses th
 compiled one (``SimCore(compiled_physics=True)``); the SITL server keeps the interpreted
 one by default, so that a SITL process start neither imports numba nor loads its cache.
 
-An attitude step whose allocation leaves a motor out of range runs the general allocation,
-:func:`saturate6` (which :meth:`sitl.allocation.Mixer._saturate` calls too), and the
-wrench of its result, :func:`wrench6` (:meth:`sitl.allocation.Mixer.wrench`), inside the
-segment: a vehicle that saturates often (a small τ against a long delay, as sweeps fly on
-purpose) stays in the compiled loop.
+The allocation is one function, :func:`saturate6`, which
+:meth:`sitl.allocation.Mixer.allocate_flag` calls too, and the wrench of a saturated
+allocation :func:`wrench6` (:meth:`sitl.allocation.Mixer.wrench`): compiled with the
+segment, so a vehicle that saturates often (a small τ against a long delay, as sweeps fly
+on purpose) stays in the compiled loop.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ def saturate6(fmax: float, a0: float, a1: float, a2: float, a3: float, a4: float
               d0: float, d1: float, d2: float, d3: float, d4: float, d5: float,
               tn: float, tr: float, tp: float, ty: float
               ) -> tuple[float, float, float, float, float, float, bool]:
-    """The hexarotor's general allocation (:meth:`sitl.allocation.Mixer._saturate` calls it,
+    """The hexarotor's allocation (:meth:`sitl.allocation.Mixer.allocate_flag` calls it,
     and so does :func:`segment`): motor thrusts ``f = a·T + b·τr + c·τp + d·τy`` (columns
     of the allocation matrix, N), and when one is out of ``[0, fmax]``: the yaw scaled down
     so it does not push a motor out of range on its own, the collective shifted (keeping
@@ -196,26 +196,14 @@ def segment(c: Any, n_att: int, aero: bool, armed: bool, k: int, k1: int, na: in
                         f0, f1, f2, f3, f4, f5 = m0, m1, m2, m3, m4, m5
                     mk0 = k
                 tn_n = tn * max_total
-                n0 = a0 * tn_n + b0 * t0 + c0 * t1 + d0_ * t2
-                n1 = a1 * tn_n + b1 * t0 + c1 * t1 + d1_ * t2
-                n2 = a2 * tn_n + b2 * t0 + c2 * t1 + d2_ * t2
-                n3 = a3 * tn_n + b3 * t0 + c3 * t1 + d3_ * t2
-                n4 = a4 * tn_n + b4 * t0 + c4 * t1 + d4_ * t2
-                n5 = a5 * tn_n + b5 * t0 + c5 * t1 + d5_ * t2
-                if (0.0 <= n0 <= fmax and 0.0 <= n1 <= fmax and 0.0 <= n2 <= fmax
-                        and 0.0 <= n3 <= fmax and 0.0 <= n4 <= fmax and 0.0 <= n5 <= fmax):
-                    m0, m1, m2, m3, m4, m5 = n0, n1, n2, n3, n4, n5
-                    saturated = False
-                    tc, rc, pc, yc = tn_n, t0, t1, t2
+                m0, m1, m2, m3, m4, m5, saturated = saturate6(
+                    fmax, a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5, c0, c1, c2, c3, c4, c5,
+                    d0_, d1_, d2_, d3_, d4_, d5_, tn_n, t0, t1, t2)
+                if saturated:
+                    tc, rc, pc, yc = wrench6(z10, z11, z12, z13, z14, z15, z20, z21, z22, z23, z24, z25,
+                                             z30, z31, z32, z33, z34, z35, m0, m1, m2, m3, m4, m5)
                 else:
-                    m0, m1, m2, m3, m4, m5, saturated = saturate6(
-                        fmax, a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5, c0, c1, c2, c3, c4, c5,
-                        d0_, d1_, d2_, d3_, d4_, d5_, tn_n, t0, t1, t2)
-                    if saturated:
-                        tc, rc, pc, yc = wrench6(z10, z11, z12, z13, z14, z15, z20, z21, z22, z23, z24, z25,
-                                                 z30, z31, z32, z33, z34, z35, m0, m1, m2, m3, m4, m5)
-                    else:
-                        tc, rc, pc, yc = tn_n, t0, t1, t2
+                    tc, rc, pc, yc = tn_n, t0, t1, t2
         # -- one physics step (RigidBody._run_symmetric's loop body)
         ran = True
         k += 1

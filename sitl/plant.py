@@ -367,8 +367,8 @@ class Plant:
         tests fly both). A segment ends at the next wind update or attitude step that takes
         a target off the delay line (run here, before the segment, as :meth:`_tasks` runs
         them), after ``_SENS_BUF`` sensor steps (the segment records the truth of each, the
-        sensors are ticked with it here: they only record); an allocation that saturates
-        runs inside it (:func:`sitl.fused.saturate6`, what :meth:`Mixer._saturate` runs).
+        sensors are ticked with it here: they only record). The allocation is
+        :func:`sitl.fused.saturate6`, what :meth:`Mixer.allocate_flag` runs.
         Taken when ``fused`` (symmetric airframe, thesis-pid).
         """
         body = self.body
