@@ -1060,10 +1060,10 @@ class ControlLoop:
             self._c.periods_s.append(out - self._last_send_mono)
         self._last_send_mono = out
         self._last_send_s = now - out
-        self._c.sends_s.append(now - out)
+        self._c.sends_s.append(self._last_send_s)
         if math.isfinite(arrival_mono):
             self._last_latency_s = out - arrival_mono
-            self._c.latencies_s.append(out - arrival_mono)
+            self._c.latencies_s.append(self._last_latency_s)
         self._c.sent += 1
         self._last_target = target
         return True

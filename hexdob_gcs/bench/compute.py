@@ -144,10 +144,9 @@ async def _request_rates(link: Any, rate_hz: float) -> list[str]:
     return refused
 
 
-def hold_figures(samples: list[tuple[float, float, float, bool]]
-                 | list[tuple[float, float, float, bool, float]]) -> dict[str, Any]:
-    """Figures of the hold from ``(t_s, period_s, latency_s, controller_ran[, send_s])``
-    per period.
+def hold_figures(samples: list[tuple[float, float, float, bool, float]]) -> dict[str, Any]:
+    """Figures of the hold from ``(t_s, period_s, latency_s, controller_ran, send_s)`` per
+    period.
 
     ``states_used_twice``: controller updates on the same state as the update before
     (same vehicle time); ``state_rate_hz``: distinct states used per second of vehicle
@@ -170,8 +169,8 @@ def hold_figures(samples: list[tuple[float, float, float, bool]]
         "period_ms": pct(per),
         "jitter_ms": pct(np.abs(per - med)) if per.size else pct([]),
         "latency_ms": pct([s[2] for s in samples]),
-        "latency_returned_ms": pct([s[2] + s[4] for s in samples if len(s) > 4]),
-        "send_ms": pct([s[4] for s in samples if len(s) > 4]),
+        "latency_returned_ms": pct([s[2] + s[4] for s in samples]),
+        "send_ms": pct([s[4] for s in samples]),
     }
 
 
