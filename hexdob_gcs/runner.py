@@ -368,6 +368,7 @@ class ControlLoop:
         self._last_state: VehicleState | None = None
         self._last_arrival_mono = math.nan
         self._last_send_mono = math.nan
+        self._resumed_mono = math.nan  # the operator's last resume(): the stall watchdog counts from it too
         self._last_latency_s = math.nan  # of this period's send (arrival -> hand-off)
         self._last_send_s = math.nan  # of this period's send (hand-off -> return)
         self._last_target: AttitudeTarget | None = None
@@ -444,6 +445,9 @@ class ControlLoop:
     def resume(self) -> None:
         """Clear a latched watchdog stop or hand-over (after the operator has seen what happened)."""
         self._handed_over = ""
+        # No send while handed over or stopped is not a stall: the stall watchdog counts
+        # from now, else it would stop the stream the resumed loop has not sent yet.
+        self._resumed_mono = time.monotonic()
         if self._watchdog is Watchdog.STOPPED:
             self._watchdog = Watchdog.OK
             self.controller.set_dob_frozen(False)
@@ -656,18 +660,27 @@ class ControlLoop:
                 return
             except TimeoutError:
                 pass
-            last = self._last_send_mono
-            if self._watchdog is Watchdog.STOPPED or self._handed_over or not math.isfinite(last):
-                continue
-            if time.monotonic() - last > self.watchdog_stop_s:
+            quiet = self._quiet_s(time.monotonic())
+            if quiet is not None and quiet > self.watchdog_stop_s:
                 self._watchdog = Watchdog.STOPPED
                 self._c.watchdog_stop_events += 1
                 self._c.loop_stalls += 1
-                log.warning("control loop stalled for %.2f s: stopping the setpoint stream", time.monotonic() - last)
+                log.warning("control loop stalled for %.2f s: stopping the setpoint stream", quiet)
                 try:
                     await asyncio.wait_for(self.link.stop_setpoints(), timeout=2.0)
                 except Exception as exc:
                     self._problem(f"stop_setpoints failed: {exc!r}")
+
+    def _quiet_s(self, now_mono: float) -> float | None:
+        """How long (s) the loop has not sent while it should have, or None when it is not
+        its to send (stopped, handed over, not started yet). Counted from the last send or
+        the last :meth:`resume`, whichever is later."""
+        if self._watchdog is Watchdog.STOPPED or self._handed_over:
+            return None
+        if not math.isfinite(self._last_send_mono):
+            return None
+        resumed = self._resumed_mono if math.isfinite(self._resumed_mono) else -math.inf
+        return now_mono - max(self._last_send_mono, resumed)
 
     async def _resolve_clock(self) -> str:
         if self.clock_requested == "lockstep":

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import time
 
 import pytest
 
@@ -246,6 +247,27 @@ async def test_app_stalled_loop_stops_the_stream(fakes) -> None:  # type: ignore
         task.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await task
+
+
+async def test_app_resume_after_a_hand_over_is_not_a_stall(fakes) -> None:  # type: ignore[no-untyped-def]
+    """No send while handed over (a reboot, the pilot) is not the loop stuck: once the
+    operator resumes, the stall watchdog counts from the resume, not from the last target
+    sent before the hand-over, else it stops the stream the resumed loop is about to send
+    (CI: "Switching to Offboard is currently not available" after resume())."""
+    link, ctl = fakes.FakeLink(lockstep=True), fakes.FakeController()
+    loop = ControlLoop(link, ctl, rate_hz=100.0, clock="vehicle", watchdog_stop_s=0.5, watchdog_hold_s=0.2)
+    sent_mono = time.monotonic() - 10.0  # the last target, long before
+    loop._last_send_mono = sent_mono
+    assert loop._quiet_s(sent_mono + 10.0) == pytest.approx(10.0)  # sending was its job: a stall
+    loop.hand_over("the vehicle rebooted")
+    assert loop._quiet_s(sent_mono + 10.0) is None  # not its job while handed over
+    loop.resume()
+    resumed = loop._resumed_mono
+    assert resumed >= sent_mono + 10.0 - 1e-3
+    assert loop._quiet_s(resumed) == pytest.approx(0.0)
+    assert loop._quiet_s(resumed + 0.4) < loop.watchdog_stop_s
+    assert loop._quiet_s(resumed + 0.6) > loop.watchdog_stop_s  # and still a stall if it never sends
+    await asyncio.gather(*loop._background)  # the hand-over's stop_setpoints
 
 
 async def test_app_lockstep_late_answer_draws_no_second_target(fakes) -> None:  # type: ignore[no-untyped-def]
