@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+from sitl.fused import body_steps
 from sitl.params import PlantConfig
 
 Vec3 = tuple[float, float, float]
@@ -187,6 +188,21 @@ class RigidBody:
         else:
             self._run_general(n, u_cmd, wind_vel_ned, wind_acc_ned, hook, k0, k_hook)
 
+    def step_consts(self) -> tuple[float, ...]:
+        """The constants of :func:`sitl.fused.body_steps` (:data:`sitl.fused.N_BODY` floats),
+        from the body's parameters now."""
+        dt = self.dt_s
+        m = self.mass_kg
+        m_inv = 1.0 / m
+        jx, jy, jz = self.inertia
+        hr = self.half_rho
+        cdx, _, cdz = self.cda
+        kr = self.kr
+        return tuple(float(v) for v in (
+            dt, 0.5 * dt, self.motor_alpha, self.ground_z, m, m_inv, self.g, jx, jy, jz,
+            1.0 / jx, 1.0 / jy, 1.0 / jz, hr, cdx, cdz, kr, hr * cdx * m_inv, hr * cdz * m_inv,
+            kr * m_inv, _UNIT_Q_TOL / 0.75))
+
     def _run_symmetric(
         self,
         n: int,
@@ -197,159 +213,32 @@ class RigidBody:
         k0: int,
         kh: int,
     ) -> None:
-        """:meth:`run` for CdA_x = CdA_y (equal to :meth:`_run_general` up to rounding).
-
-        With equal in-plane drag the body drag matrix is ``D = a·I + (b − a)·ẑ ẑᵀ`` (a the
-        in-plane coefficient incl. rotor drag, b the vertical one), and for a unit
-        quaternion ``R Rᵀ = I``, so the NED drag ``R D Rᵀ v_r = a·v_r + (b − a)(ẑ_b·v_r)·ẑ_b``
-        needs only the body z axis ``ẑ_b`` (R's third column), along which the thrust acts
-        too: no full rotation matrix. The renormalised quaternion is unit only to
-        ``|1 − |q|²| ≈ ¾·ε²`` (ε the drift of one step, ~(ω·dt/2)²); where that exceeds
-        :data:`_UNIT_Q_TOL` (fast rotation) the step takes the general formula, which the
-        residual non-orthogonality of R changes by more than rounding.
-        """
-        dt = self.dt_s
-        hdt = 0.5 * dt
-        al = self.motor_alpha
-        gz = self.ground_z
-        m = self.mass_kg
-        m_inv = 1.0 / m
-        g = self.g
-        jx, jy, jz = self.inertia
-        jxi, jyi, jzi = 1.0 / jx, 1.0 / jy, 1.0 / jz
-        hr = self.half_rho
-        cdx, _, cdz = self.cda
-        kr = self.kr
-        cxm, czm, krm = hr * cdx * m_inv, hr * cdz * m_inv, kr * m_inv
+        """:meth:`run` for CdA_x = CdA_y (equal to :meth:`_run_general` up to rounding):
+        :func:`sitl.fused.body_steps` (the step and why it needs only the body z axis) between
+        the hook's calls."""
+        cb = self.step_consts()
         aero = self.aero_on
-        sqrt = math.sqrt
-        tol = _UNIT_Q_TOL / 0.75
         tc, rc, pc, yc = u_cmd
         wvx, wvy, wvz = wind_vel_ned
         wax, way, waz = wind_acc_ned
-        gwaz = g + waz
-        px, py, pz, vx, vy, vz = self.px, self.py, self.pz, self.vx, self.vy, self.vz
-        qw, qx, qy, qz = self.qw, self.qx, self.qy, self.qz
-        wx, wy, wz = self.wx, self.wy, self.wz
-        th, tr, tp, ty = self.thrust_n, self.tau_roll, self.tau_pitch, self.tau_yaw
-        ax, ay, az = self.ax, self.ay, self.az
-        on_ground = self.on_ground
-        en = self._q_renorm_e2
-        zx = zy = ux = uy = uz = a = ea = 0.0
-        zz = 1.0
-        full = False
-        fbx = fby = fbz = 0.0
-        r00 = r11 = 1.0
-        r01 = r10 = r20 = r21 = 0.0
-        for k in range(k0, k0 + n):
+        st = (self.px, self.py, self.pz, self.vx, self.vy, self.vz, self.qw, self.qx, self.qy, self.qz,
+              self.wx, self.wy, self.wz, self.thrust_n, self.tau_roll, self.tau_pitch, self.tau_yaw,
+              self.ax, self.ay, self.az, self.on_ground, self._q_renorm_e2)
+        an: tuple[float, ...] = (0.0, 0.0, 0.0)  # the last step's aerodynamic force (none: zero)
+        k = k0
+        kend = k0 + n
+        while k < kend:
             if k == kh:
                 kh, (tc, rc, pc, yc), (wvx, wvy, wvz), (wax, way, waz) = hook(  # type: ignore[misc]
-                    k, px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, on_ground)
-                gwaz = g + waz
-            th += al * (tc - th)
-            tr += al * (rc - tr)
-            tp += al * (pc - tp)
-            ty += al * (yc - ty)
-            # body z axis in NED (third column of R)
-            zx = 2.0 * (qx * qz + qw * qy)
-            zy = 2.0 * (qy * qz - qw * qx)
-            zz = 1.0 - 2.0 * (qx * qx + qy * qy)
-            if not aero:
-                c = -th * m_inv
-                ax = c * zx + wax
-                ay = c * zy + way
-                az = c * zz + gwaz
-            elif en <= tol:
-                full = False
-                ux = wvx - vx
-                uy = wvy - vy
-                uz = wvz - vz
-                sp = sqrt(ux * ux + uy * uy + uz * uz)
-                a = cxm * sp + krm * th
-                ea = (czm * sp - a) * (zx * ux + zy * uy + zz * uz)
-                c = ea - th * m_inv
-                ax = a * ux + c * zx + wax
-                ay = a * uy + c * zy + way
-                az = a * uz + c * zz + gwaz
-            else:
-                # R orthogonal only to more than rounding: the general formula
-                full = True
-                xy, xz, yz = qx * qy, qx * qz, qy * qz
-                wxq, wyq, wzq = qw * qx, qw * qy, qw * qz
-                r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-                r01 = 2.0 * (xy - wzq)
-                r10 = 2.0 * (xy + wzq)
-                r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-                r20 = 2.0 * (xz - wyq)
-                r21 = 2.0 * (yz + wxq)
-                ux, uy, uz = wvx - vx, wvy - vy, wvz - vz
-                bx = r00 * ux + r10 * uy + r20 * uz
-                by = r01 * ux + r11 * uy + r21 * uz
-                bz = zx * ux + zy * uy + zz * uz
-                kk = hr * sqrt(bx * bx + by * by + bz * bz)
-                krt = kr * th
-                fbx = (kk * cdx + krt) * bx
-                fby = (kk * cdx + krt) * by
-                fbz = kk * cdz * bz
-                fz_b = fbz - th
-                ax = (r00 * fbx + r01 * fby + zx * fz_b) * m_inv + wax
-                ay = (r10 * fbx + r11 * fby + zy * fz_b) * m_inv + way
-                az = (r20 * fbx + r21 * fby + zz * fz_b) * m_inv + g + waz
-            if on_ground:
-                if az >= 0.0:
-                    ax = ay = az = 0.0
-                    continue
-                on_ground = False
-            # rotation: J ω̇ = τ − ω × Jω
-            hx, hy, hz = jx * wx, jy * wy, jz * wz
-            wx += (tr - (wy * hz - wz * hy)) * jxi * dt
-            wy += (tp - (wz * hx - wx * hz)) * jyi * dt
-            wz += (ty - (wx * hy - wy * hx)) * jzi * dt
-            # q̇ = ½ q ⊗ (0, ω) (q + (−a)·h is q − a·h exactly)
-            nw = qw - (qx * wx + qy * wy + qz * wz) * hdt
-            nx = qx + (qw * wx + qy * wz - qz * wy) * hdt
-            ny = qy + (qw * wy + qz * wx - qx * wz) * hdt
-            qz += (qw * wz + qx * wy - qy * wx) * hdt
-            # renormalise (first-order: the drift per step is ~1e-8); 1 + e/2 is 1.5 − |q|²/2
-            e = 1.0 - (nw * nw + nx * nx + ny * ny + qz * qz)
-            sc = 1.0 + 0.5 * e
-            qw = nw * sc
-            qx = nx * sc
-            qy = ny * sc
-            qz *= sc
-            en = e * e
-            vx += ax * dt
-            vy += ay * dt
-            vz += az * dt
-            px += vx * dt
-            py += vy * dt
-            pz += vz * dt
-            if pz >= gz:
-                # touchdown: rest on the ground, level, heading kept
-                pz = gz
-                vx = vy = vz = 0.0
-                wx = wy = wz = 0.0
-                yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-                qw, qx, qy, qz = math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
-                en = 0.0
-                ax = ay = az = 0.0
-                on_ground = True
-        self.px, self.py, self.pz, self.vx, self.vy, self.vz = px, py, pz, vx, vy, vz
-        self.qw, self.qx, self.qy, self.qz = qw, qx, qy, qz
-        self.wx, self.wy, self.wz = wx, wy, wz
-        self.thrust_n, self.tau_roll, self.tau_pitch, self.tau_yaw = th, tr, tp, ty
-        self.ax, self.ay, self.az = ax, ay, az
-        self.on_ground = on_ground
-        self._q_renorm_e2 = en
-        # the last step's aerodynamic force (N, NED); (0, 0, 0) with the aero off
-        if full:
-            self.aero_ned_n = (
-                r00 * fbx + r01 * fby + zx * fbz,
-                r10 * fbx + r11 * fby + zy * fbz,
-                r20 * fbx + r21 * fby + zz * fbz,
-            )
-        else:
-            self.aero_ned_n = ((a * ux + ea * zx) * m, (a * uy + ea * zy) * m, (a * uz + ea * zz) * m)
+                    k, *st[:13], st[20])
+            k1 = kh if k < kh < kend else kend
+            out = body_steps(cb, aero, k, k1, tc, rc, pc, yc, wvx, wvy, wvz, wax, way, waz, *st)
+            st, an = out[:22], out[22:]
+            k = k1
+        (self.px, self.py, self.pz, self.vx, self.vy, self.vz, self.qw, self.qx, self.qy, self.qz,
+         self.wx, self.wy, self.wz, self.thrust_n, self.tau_roll, self.tau_pitch, self.tau_yaw,
+         self.ax, self.ay, self.az, self.on_ground, self._q_renorm_e2) = st
+        self.aero_ned_n = an  # type: ignore[assignment]
 
     def _run_general(
         self,

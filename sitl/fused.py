@@ -2,10 +2,11 @@
 
 :func:`segment` is the one implementation of what :meth:`sitl.plant.Plant._step_fused`
 does between the plant's slow Python tasks (wind update, sensor tick, a target leaving
-the delay line): operation for operation :meth:`sitl.dynamics.RigidBody._run_symmetric`
-with :meth:`sitl.attitude.AttitudeController.update` (thesis-pid) inlined, every state a
-scalar argument and returned in one tuple (the unit tests fly it against the general path
-bit for bit).
+the delay line): operation for operation the general path, with
+:meth:`sitl.attitude.AttitudeController.update` (thesis-pid) inlined, every state a scalar
+argument and returned in one tuple (the unit tests fly it against the general path bit for
+bit). The body's steps between attitude steps are :func:`body_steps`, which the general
+path (:meth:`sitl.dynamics.RigidBody._run_symmetric`) runs between its owner's tasks too.
 
 It is plain Python over floats, so it runs as it is; :func:`compiled` gives the same
 function compiled by numba (``njit(cache=True)``: IEEE arithmetic, no fast-math, the
@@ -27,7 +28,7 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["N_STATE", "S_MC", "compiled", "kernel", "saturate6", "segment", "wrench6"]
+__all__ = ["N_BODY", "N_STATE", "S_MC", "body_steps", "compiled", "kernel", "saturate6", "segment", "wrench6"]
 
 N_STATE = 53
 """Length of the state part of :func:`segment`'s arguments and result."""
@@ -102,6 +103,149 @@ def wrench6(r10: float, r11: float, r12: float, r13: float, r14: float, r15: flo
     )
 
 
+N_BODY = 21
+"""Length of the body's constants, the first part of :func:`segment`'s (``RigidBody.step_consts``)."""
+
+
+def body_steps(cb: Any, aero: bool, k: int, k1: int, tc: float, rc: float, pc: float, yc: float,
+               wvx: float, wvy: float, wvz: float, wax: float, way: float, waz: float,
+               px: float, py: float, pz: float, vx: float, vy: float, vz: float,
+               qw: float, qx: float, qy: float, qz: float, wx: float, wy: float, wz: float,
+               th: float, tr: float, tp: float, ty: float, ax: float, ay: float, az: float,
+               on_ground: bool, en: float) -> tuple[Any, ...]:
+    """The rigid body's physics steps ``k`` … ``k1 - 1`` (``k1 > k``) with the command
+    ``(tc, rc, pc, yc)`` (N, N·m) and the wind held: the motors' lag, drag, gravity, the
+    rotation and the translation, the ground (the one implementation: the general path
+    :meth:`sitl.dynamics.RigidBody._run_symmetric` calls it between its owner's tasks,
+    :func:`segment` between attitude steps).
+
+    ``cb``: the :data:`N_BODY` constants (``RigidBody.step_consts``). Returns the state in
+    the order of the arguments from ``px`` on, then the aerodynamic force (N, NED) of the
+    last step.
+
+    With equal in-plane drag (the airframes this runs for) the body drag matrix is
+    ``D = a·I + (b − a)·ẑ ẑᵀ`` (a the in-plane coefficient incl. rotor drag, b the vertical
+    one), and for a unit quaternion ``R Rᵀ = I``, so the NED drag
+    ``R D Rᵀ v_r = a·v_r + (b − a)(ẑ_b·v_r)·ẑ_b`` needs only the body z axis ``ẑ_b`` (R's
+    third column), along which the thrust acts too: no full rotation matrix. The
+    renormalised quaternion is unit only to ``|1 − |q|²| ≈ ¾·ε²`` (ε the drift of one step,
+    ~(ω·dt/2)²); where that exceeds ``tol`` (fast rotation) the step takes the general
+    formula, which the residual non-orthogonality of R changes by more than rounding.
+    """
+    (dt, hdt, al, gz, m, m_inv, g, jx, jy, jz, jxi, jyi, jzi, hr, cdx, cdz, kr, cxm, czm, krm,
+     tol) = cb
+    sqrt = math.sqrt
+    atan2 = math.atan2
+    gwaz = g + waz
+    zx = zy = ux = uy = uz = a = ea = 0.0
+    zz = 1.0
+    full = False
+    fbx = fby = fbz = 0.0
+    r00 = r11 = 1.0
+    r01 = r10 = r20 = r21 = 0.0
+    while k < k1:
+        k += 1
+        th += al * (tc - th)
+        tr += al * (rc - tr)
+        tp += al * (pc - tp)
+        ty += al * (yc - ty)
+        # body z axis in NED (third column of R)
+        zx = 2.0 * (qx * qz + qw * qy)
+        zy = 2.0 * (qy * qz - qw * qx)
+        zz = 1.0 - 2.0 * (qx * qx + qy * qy)
+        if not aero:
+            cc = -th * m_inv
+            ax = cc * zx + wax
+            ay = cc * zy + way
+            az = cc * zz + gwaz
+        elif en <= tol:
+            full = False
+            ux = wvx - vx
+            uy = wvy - vy
+            uz = wvz - vz
+            sp = sqrt(ux * ux + uy * uy + uz * uz)
+            a = cxm * sp + krm * th
+            ea = (czm * sp - a) * (zx * ux + zy * uy + zz * uz)
+            cc = ea - th * m_inv
+            ax = a * ux + cc * zx + wax
+            ay = a * uy + cc * zy + way
+            az = a * uz + cc * zz + gwaz
+        else:
+            # R orthogonal only to more than rounding: the general formula
+            full = True
+            xy, xz, yz = qx * qy, qx * qz, qy * qz
+            wxq, wyq, wzq = qw * qx, qw * qy, qw * qz
+            r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
+            r01 = 2.0 * (xy - wzq)
+            r10 = 2.0 * (xy + wzq)
+            r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
+            r20 = 2.0 * (xz - wyq)
+            r21 = 2.0 * (yz + wxq)
+            ux, uy, uz = wvx - vx, wvy - vy, wvz - vz
+            bx = r00 * ux + r10 * uy + r20 * uz
+            by = r01 * ux + r11 * uy + r21 * uz
+            bz = zx * ux + zy * uy + zz * uz
+            kk = hr * sqrt(bx * bx + by * by + bz * bz)
+            krt = kr * th
+            fbx = (kk * cdx + krt) * bx
+            fby = (kk * cdx + krt) * by
+            fbz = kk * cdz * bz
+            fz_b = fbz - th
+            ax = (r00 * fbx + r01 * fby + zx * fz_b) * m_inv + wax
+            ay = (r10 * fbx + r11 * fby + zy * fz_b) * m_inv + way
+            az = (r20 * fbx + r21 * fby + zz * fz_b) * m_inv + g + waz
+        if on_ground:
+            if az >= 0.0:
+                ax = ay = az = 0.0
+                continue
+            on_ground = False
+        # rotation: J ω̇ = τ − ω × Jω
+        hx, hy, hz = jx * wx, jy * wy, jz * wz
+        wx += (tr - (wy * hz - wz * hy)) * jxi * dt
+        wy += (tp - (wz * hx - wx * hz)) * jyi * dt
+        wz += (ty - (wx * hy - wy * hx)) * jzi * dt
+        # q̇ = ½ q ⊗ (0, ω) (q + (−a)·h is q − a·h exactly)
+        nqw = qw - (qx * wx + qy * wy + qz * wz) * hdt
+        nqx = qx + (qw * wx + qy * wz - qz * wy) * hdt
+        nqy = qy + (qw * wy + qz * wx - qx * wz) * hdt
+        qz += (qw * wz + qx * wy - qy * wx) * hdt
+        # renormalise (first-order: the drift per step is ~1e-8); 1 + e/2 is 1.5 − |q|²/2
+        e = 1.0 - (nqw * nqw + nqx * nqx + nqy * nqy + qz * qz)
+        sc = 1.0 + 0.5 * e
+        qw = nqw * sc
+        qx = nqx * sc
+        qy = nqy * sc
+        qz *= sc
+        en = e * e
+        vx += ax * dt
+        vy += ay * dt
+        vz += az * dt
+        px += vx * dt
+        py += vy * dt
+        pz += vz * dt
+        if pz >= gz:
+            # touchdown: rest on the ground, level, heading kept
+            pz = gz
+            vx = vy = vz = 0.0
+            wx = wy = wz = 0.0
+            yaw = atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+            qw, qx, qy, qz = math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
+            en = 0.0
+            ax = ay = az = 0.0
+            on_ground = True
+    # the aerodynamic force of the last step (RigidBody.aero_ned_n)
+    if full:
+        an0 = r00 * fbx + r01 * fby + zx * fbz
+        an1 = r10 * fbx + r11 * fby + zy * fbz
+        an2 = r20 * fbx + r21 * fby + zz * fbz
+    else:
+        an0 = (a * ux + ea * zx) * m
+        an1 = (a * uy + ea * zy) * m
+        an2 = (a * uz + ea * zz) * m
+    return (px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, th, tr, tp, ty, ax, ay, az,
+            on_ground, en, an0, an1, an2)
+
+
 def segment(c: Any, n_att: int, aero: bool, armed: bool, k: int, k1: int, na: int,
             n_sens: int, ns: int, sb: Any, sw: float, sx: float, sy: float, sz: float, tn: float,
             wvx: float, wvy: float, wvz: float, wax: float, way: float, waz: float,
@@ -120,22 +264,16 @@ def segment(c: Any, n_att: int, aero: bool, armed: bool, k: int, k1: int, na: in
     (px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, th, tr, tp, ty, ax, ay, az,
      on_ground, en, an0, an1, an2, g0, g1, g2, sr0, sr1, sr2, e0, e1, e2, have_prev,
      m0, m1, m2, m3, m4, m5, f0, f1, f2, f3, f4, f5, mk0, saturated, tc, rc, pc, yc) = state
-    # ``c``: a tuple (interpreted) or a float64 array (compiled: the cheaper argument)
-    (dt, hdt, al, gz, m, m_inv, g, jx, jy, jz, jxi, jyi, jzi, hr, cdx, cdz, kr, cxm, czm, krm,
-     tol, att_dt, fa, finv, p0, i0, d0, p1, i1, d1, p2, i2, d2, lim, fmax, a0, a1, a2, a3, a4, a5,
+    # ``c``: a tuple (interpreted) or a float64 array (compiled: the cheaper argument);
+    # the body's constants first (body_steps reads them), then the attitude loop's and the mixer's
+    cb = c[:N_BODY]
+    al = cb[2]
+    (att_dt, fa, finv, p0, i0, d0, p1, i1, d1, p2, i2, d2, lim, fmax, a0, a1, a2, a3, a4, a5,
      b0, b1, b2, b3, b4, b5, c0, c1, c2, c3, c4, c5, d0_, d1_, d2_, d3_, d4_, d5_, max_total,
      att_decay, motor_tau, z10, z11, z12, z13, z14, z15, z20, z21, z22, z23, z24, z25,
-     z30, z31, z32, z33, z34, z35) = c
+     z30, z31, z32, z33, z34, z35) = c[N_BODY:]
     sqrt = math.sqrt
     atan2 = math.atan2
-    gwaz = g + waz
-    zx = zy = ux = uy = uz = a = ea = 0.0
-    zz = 1.0
-    full = False
-    fbx = fby = fbz = 0.0
-    r00 = r11 = 1.0
-    r01 = r10 = r20 = r21 = 0.0
-    ran = False
     tn_n = t0 = t1 = t2 = 0.0
     nt = 0
     while k < k1:
@@ -204,101 +342,16 @@ def segment(c: Any, n_att: int, aero: bool, armed: bool, k: int, k1: int, na: in
                                              z30, z31, z32, z33, z34, z35, m0, m1, m2, m3, m4, m5)
                 else:
                     tc, rc, pc, yc = tn_n, t0, t1, t2
-        # -- one physics step (RigidBody._run_symmetric's loop body)
-        ran = True
-        k += 1
-        th += al * (tc - th)
-        tr += al * (rc - tr)
-        tp += al * (pc - tp)
-        ty += al * (yc - ty)
-        zx = 2.0 * (qx * qz + qw * qy)
-        zy = 2.0 * (qy * qz - qw * qx)
-        zz = 1.0 - 2.0 * (qx * qx + qy * qy)
-        if not aero:
-            cc = -th * m_inv
-            ax = cc * zx + wax
-            ay = cc * zy + way
-            az = cc * zz + gwaz
-        elif en <= tol:
-            full = False
-            ux = wvx - vx
-            uy = wvy - vy
-            uz = wvz - vz
-            sp = sqrt(ux * ux + uy * uy + uz * uz)
-            a = cxm * sp + krm * th
-            ea = (czm * sp - a) * (zx * ux + zy * uy + zz * uz)
-            cc = ea - th * m_inv
-            ax = a * ux + cc * zx + wax
-            ay = a * uy + cc * zy + way
-            az = a * uz + cc * zz + gwaz
-        else:
-            full = True
-            xy, xz, yz = qx * qy, qx * qz, qy * qz
-            wxq, wyq, wzq = qw * qx, qw * qy, qw * qz
-            r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-            r01 = 2.0 * (xy - wzq)
-            r10 = 2.0 * (xy + wzq)
-            r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-            r20 = 2.0 * (xz - wyq)
-            r21 = 2.0 * (yz + wxq)
-            ux, uy, uz = wvx - vx, wvy - vy, wvz - vz
-            bx = r00 * ux + r10 * uy + r20 * uz
-            by = r01 * ux + r11 * uy + r21 * uz
-            bz = zx * ux + zy * uy + zz * uz
-            kk = hr * sqrt(bx * bx + by * by + bz * bz)
-            krt = kr * th
-            fbx = (kk * cdx + krt) * bx
-            fby = (kk * cdx + krt) * by
-            fbz = kk * cdz * bz
-            fz_b = fbz - th
-            ax = (r00 * fbx + r01 * fby + zx * fz_b) * m_inv + wax
-            ay = (r10 * fbx + r11 * fby + zy * fz_b) * m_inv + way
-            az = (r20 * fbx + r21 * fby + zz * fz_b) * m_inv + g + waz
-        if on_ground:
-            if az >= 0.0:
-                ax = ay = az = 0.0
-                continue
-            on_ground = False
-        hx, hy, hz = jx * wx, jy * wy, jz * wz
-        wx += (tr - (wy * hz - wz * hy)) * jxi * dt
-        wy += (tp - (wz * hx - wx * hz)) * jyi * dt
-        wz += (ty - (wx * hy - wy * hx)) * jzi * dt
-        nqw = qw - (qx * wx + qy * wy + qz * wz) * hdt
-        nqx = qx + (qw * wx + qy * wz - qz * wy) * hdt
-        nqy = qy + (qw * wy + qz * wx - qx * wz) * hdt
-        qz += (qw * wz + qx * wy - qy * wx) * hdt
-        e = 1.0 - (nqw * nqw + nqx * nqx + nqy * nqy + qz * qz)
-        sc = 1.0 + 0.5 * e
-        qw = nqw * sc
-        qx = nqx * sc
-        qy = nqy * sc
-        qz *= sc
-        en = e * e
-        vx += ax * dt
-        vy += ay * dt
-        vz += az * dt
-        px += vx * dt
-        py += vy * dt
-        pz += vz * dt
-        if pz >= gz:
-            pz = gz
-            vx = vy = vz = 0.0
-            wx = wy = wz = 0.0
-            yaw = atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-            qw, qx, qy, qz = math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
-            en = 0.0
-            ax = ay = az = 0.0
-            on_ground = True
-    if ran:
-        # the aerodynamic force of the last step (RigidBody.aero_ned_n)
-        if full:
-            an0 = r00 * fbx + r01 * fby + zx * fbz
-            an1 = r10 * fbx + r11 * fby + zy * fbz
-            an2 = r20 * fbx + r21 * fby + zz * fbz
-        else:
-            an0 = (a * ux + ea * zx) * m
-            an1 = (a * uy + ea * zy) * m
-            an2 = (a * uz + ea * zz) * m
+        # -- the body's steps to the next sensor or attitude step
+        kb = na if na < ns else ns
+        if k1 < kb:
+            kb = k1
+        (px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, th, tr, tp, ty, ax, ay, az,
+         on_ground, en, an0, an1, an2) = body_steps(
+            cb, aero, k, kb, tc, rc, pc, yc, wvx, wvy, wvz, wax, way, waz,
+            px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, th, tr, tp, ty, ax, ay, az,
+            on_ground, en)
+        k = kb
     return (k, na, ns, nt,
             (px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, th, tr, tp, ty, ax, ay, az,
              on_ground, en, an0, an1, an2, g0, g1, g2, sr0, sr1, sr2, e0, e1, e2, have_prev,
@@ -317,10 +370,10 @@ def compiled() -> Callable[..., tuple[Any, ...]]:
 
         import numba
 
-        # the same segment, its two helpers resolved to their compiled forms
+        # the same segment, its helpers resolved to their compiled forms
         glb = dict(segment.__globals__)
-        glb["saturate6"] = numba.njit(cache=True, nogil=True)(saturate6)
-        glb["wrench6"] = numba.njit(cache=True, nogil=True)(wrench6)
+        for helper in (body_steps, saturate6, wrench6):
+            glb[helper.__name__] = numba.njit(cache=True, nogil=True)(helper)
         seg = types.FunctionType(segment.__code__, glb, segment.__name__, segment.__defaults__)
         seg.__qualname__ = segment.__qualname__
         seg.__module__ = segment.__module__

@@ -36,7 +36,7 @@ import numpy as np
 
 from sitl.allocation import Mixer
 from sitl.attitude import SETPOINT_RATE_TAU_S, AttitudeController, DelayLine
-from sitl.dynamics import _UNIT_Q_TOL, RigidBody
+from sitl.dynamics import RigidBody
 from sitl.fused import kernel as fused_kernel
 from sitl.fused import segment as fused_segment
 from sitl.params import PlantConfig, load_plant_config
@@ -333,20 +333,9 @@ class Plant:
         """The constants of :func:`sitl.fused.segment` (the parts' parameters are read at
         construction), all floats."""
         body, ctl, mixer = self.body, self.attitude, self.mixer
-        dt = body.dt_s
-        m = body.mass_kg
-        m_inv = 1.0 / m
-        jx, jy, jz = body.inertia
-        hr = body.half_rho
-        cdx, _, cdz = body.cda
-        kr = body.kr
         att_dt = self._att_dt
         cols = tuple(v for col in mixer._cols for v in col)
-        return tuple(float(v) for v in (
-            # body (as RigidBody._run_symmetric computes them)
-            dt, 0.5 * dt, body.motor_alpha, body.ground_z, m, m_inv, body.g, jx, jy, jz,
-            1.0 / jx, 1.0 / jy, 1.0 / jz, hr, cdx, cdz, kr, hr * cdx * m_inv, hr * cdz * m_inv,
-            kr * m_inv, _UNIT_Q_TOL / 0.75,
+        return body.step_consts() + tuple(float(v) for v in (
             # attitude loop (as AttitudeController.update computes them)
             att_dt, att_dt / (SETPOINT_RATE_TAU_S + att_dt), 1.0 / att_dt, *ctl._pid_flat, ctl._ilim,
             # mixer and motors
