@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from typing import Any
 
 from sitl.params import AttitudeParams
 
@@ -51,6 +52,38 @@ def rotation_error(q: Quat, q_sp: Quat) -> tuple[float, float, float]:
     return (k * xe, k * ye, k * ze)
 
 
+def thesis_pid(cp: Any, integrate: bool, ex: float, ey: float, ez: float, wx: float, wy: float, wz: float,
+               g0: float, g1: float, g2: float, sr0: float, sr1: float, sr2: float,
+               e0: float, e1: float, e2: float, have_prev: bool) -> tuple[float, ...]:
+    """One period of the thesis-pid law (eq. 2.17, PID on the angle error) as a pure function:
+    :meth:`AttitudeController.update` and the plant's fused segment both run it.
+
+    ``cp``: ``(dt_s, a, 1/dt_s, P, I, D of roll, pitch, yaw, integrator limit)``, ``a`` the
+    set-point rate filter's ``dt / (SETPOINT_RATE_TAU_S + dt)``. ``(ex, ey, ez)`` the
+    rotation error (rad, :func:`rotation_error`), ``(wx, wy, wz)`` the body rates (rad/s);
+    ``g*`` the integrators (N·m), ``sr*`` the filtered set-point rate (rad/s), ``e*`` the
+    previous error (when ``have_prev``). ``integrate=False`` holds the integrators (on the
+    ground).
+
+    Returns the torques (roll, pitch, yaw; N·m, FRD), then the new ``g*`` and ``sr*``.
+    """
+    dt_s, a, inv, p0, i0, d0, p1, i1, d1, p2, i2, d2, lim = cp
+    if have_prev:
+        # ė ≈ ṡ − ω  ⇒  ṡ ≈ Δe/dt + ω; low-pass it (see module docstring)
+        sr0 += a * ((ex - e0) * inv + wx - sr0)
+        sr1 += a * ((ey - e1) * inv + wy - sr1)
+        sr2 += a * ((ez - e2) * inv + wz - sr2)
+    if integrate:
+        v0 = g0 + i0 * ex * dt_s
+        v1 = g1 + i1 * ey * dt_s
+        v2 = g2 + i2 * ez * dt_s
+        g0 = lim if v0 > lim else (-lim if v0 < -lim else v0)
+        g1 = lim if v1 > lim else (-lim if v1 < -lim else v1)
+        g2 = lim if v2 > lim else (-lim if v2 < -lim else v2)
+    return (p0 * ex + g0 + d0 * (sr0 - wx), p1 * ey + g1 + d1 * (sr1 - wy), p2 * ez + g2 + d2 * (sr2 - wz),
+            g0, g1, g2, sr0, sr1, sr2)
+
+
 class AttitudeController:
     """Attitude target → body torques (N·m).
 
@@ -75,7 +108,7 @@ class AttitudeController:
         self._px4_mode = self.mode == "px4"
         # the set-point rate filter's constants for the last dt (the attitude period)
         self._rate_dt = 0.0
-        self._rate_a = self._rate_inv = 0.0
+        self._cp: tuple[float, ...] = ()  # thesis_pid's constants for that dt
         self.reset()
 
     def reset(self) -> None:
@@ -101,40 +134,17 @@ class AttitudeController:
             return self._update_px4(dt_s, rotation_error(q_wxyz, q_sp_wxyz), rates_frd_rad_s, integrate)
         ex, ey, ez = rotation_error(q_wxyz, q_sp_wxyz)
         wx, wy, wz = rates_frd_rad_s
-        sr = self._sp_rate
-        sr0, sr1, sr2 = sr
+        if dt_s != self._rate_dt:
+            self._rate_dt = dt_s
+            self._cp = (dt_s, dt_s / (SETPOINT_RATE_TAU_S + dt_s), 1.0 / dt_s, *self._pid_flat, self._ilim)
         prev = self._prev_err
+        e0, e1, e2 = (0.0, 0.0, 0.0) if prev is None else prev
         self._prev_err = (ex, ey, ez)
-        if prev is not None:
-            # ė ≈ ṡ − ω  ⇒  ṡ ≈ Δe/dt + ω; low-pass it (see module docstring)
-            if dt_s != self._rate_dt:
-                self._rate_dt = dt_s
-                self._rate_a = dt_s / (SETPOINT_RATE_TAU_S + dt_s)
-                self._rate_inv = 1.0 / dt_s
-            a = self._rate_a
-            inv = self._rate_inv
-            e0, e1, e2 = prev
-            sr0 += a * ((ex - e0) * inv + wx - sr0)
-            sr1 += a * ((ey - e1) * inv + wy - sr1)
-            sr2 += a * ((ez - e2) * inv + wz - sr2)
-            sr[0], sr[1], sr[2] = sr0, sr1, sr2
-        p0, i0, d0, p1, i1, d1, p2, i2, d2 = self._pid_flat
-        ig = self._integ
-        g0, g1, g2 = ig
-        if integrate:
-            lim = self._ilim
-            v0 = g0 + i0 * ex * dt_s
-            v1 = g1 + i1 * ey * dt_s
-            v2 = g2 + i2 * ez * dt_s
-            g0 = lim if v0 > lim else (-lim if v0 < -lim else v0)
-            g1 = lim if v1 > lim else (-lim if v1 < -lim else v1)
-            g2 = lim if v2 > lim else (-lim if v2 < -lim else v2)
-            ig[0], ig[1], ig[2] = g0, g1, g2
-        return (
-            p0 * ex + g0 + d0 * (sr0 - wx),
-            p1 * ey + g1 + d1 * (sr1 - wy),
-            p2 * ez + g2 + d2 * (sr2 - wz),
-        )
+        ig, sr = self._integ, self._sp_rate
+        t0, t1, t2, ig[0], ig[1], ig[2], sr[0], sr[1], sr[2] = thesis_pid(
+            self._cp, integrate, ex, ey, ez, wx, wy, wz, ig[0], ig[1], ig[2], sr[0], sr[1], sr[2],
+            e0, e1, e2, prev is not None)
+        return (t0, t1, t2)
 
     def _update_px4(
         self, dt_s: float, err: tuple[float, float, float], rates: tuple[float, float, float], integrate: bool

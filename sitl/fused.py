@@ -2,11 +2,12 @@
 
 :func:`segment` is the one implementation of what :meth:`sitl.plant.Plant._step_fused`
 does between the plant's slow Python tasks (wind update, sensor tick, a target leaving
-the delay line): operation for operation the general path, with
-:meth:`sitl.attitude.AttitudeController.update` (thesis-pid) inlined, every state a scalar
-argument and returned in one tuple (the unit tests fly it against the general path bit for
-bit). The body's steps between attitude steps are :func:`body_steps`, which the general
-path (:meth:`sitl.dynamics.RigidBody._run_symmetric`) runs between its owner's tasks too.
+the delay line): operation for operation the general path, every state a scalar argument
+and returned in one tuple (the unit tests fly it against the general path bit for bit). It
+calls what the general path calls: :func:`body_steps` for the body's steps between
+attitude steps (:meth:`sitl.dynamics.RigidBody._run_symmetric` runs it between its owner's
+tasks), and :func:`sitl.attitude.rotation_error` and :func:`sitl.attitude.thesis_pid` for
+the attitude loop (:meth:`sitl.attitude.AttitudeController.update`).
 
 It is plain Python over floats, so it runs as it is; :func:`compiled` gives the same
 function compiled by numba (``njit(cache=True)``: IEEE arithmetic, no fast-math, the
@@ -28,7 +29,9 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["N_BODY", "N_STATE", "S_MC", "body_steps", "compiled", "kernel", "saturate6", "segment", "wrench6"]
+from sitl.attitude import rotation_error, thesis_pid
+
+__all__ = ["N_BODY", "N_PID", "N_STATE", "S_MC", "body_steps", "compiled", "kernel", "saturate6", "segment", "wrench6"]
 
 N_STATE = 53
 """Length of the state part of :func:`segment`'s arguments and result."""
@@ -105,6 +108,8 @@ def wrench6(r10: float, r11: float, r12: float, r13: float, r14: float, r15: flo
 
 N_BODY = 21
 """Length of the body's constants, the first part of :func:`segment`'s (``RigidBody.step_consts``)."""
+N_PID = 13
+"""Length of the attitude loop's constants (:func:`sitl.attitude.thesis_pid`'s ``cp``), the next part."""
 
 
 def body_steps(cb: Any, aero: bool, k: int, k1: int, tc: float, rc: float, pc: float, yc: float,
@@ -268,12 +273,10 @@ def segment(c: Any, n_att: int, aero: bool, armed: bool, k: int, k1: int, na: in
     # the body's constants first (body_steps reads them), then the attitude loop's and the mixer's
     cb = c[:N_BODY]
     al = cb[2]
-    (att_dt, fa, finv, p0, i0, d0, p1, i1, d1, p2, i2, d2, lim, fmax, a0, a1, a2, a3, a4, a5,
-     b0, b1, b2, b3, b4, b5, c0, c1, c2, c3, c4, c5, d0_, d1_, d2_, d3_, d4_, d5_, max_total,
-     att_decay, motor_tau, z10, z11, z12, z13, z14, z15, z20, z21, z22, z23, z24, z25,
-     z30, z31, z32, z33, z34, z35) = c[N_BODY:]
-    sqrt = math.sqrt
-    atan2 = math.atan2
+    cp = c[N_BODY:N_BODY + N_PID]
+    (fmax, a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5, c0, c1, c2, c3, c4, c5, d0_, d1_, d2_, d3_, d4_, d5_,
+     max_total, att_decay, motor_tau, z10, z11, z12, z13, z14, z15, z20, z21, z22, z23, z24, z25,
+     z30, z31, z32, z33, z34, z35) = c[N_BODY + N_PID:]
     tn_n = t0 = t1 = t2 = 0.0
     nt = 0
     while k < k1:
@@ -290,35 +293,11 @@ def segment(c: Any, n_att: int, aero: bool, armed: bool, k: int, k1: int, na: in
         if k == na:
             na = k + n_att
             if armed:
-                # rotation_error(q, q_sp)
-                we = qw * sw + qx * sx + qy * sy + qz * sz
-                xe = qw * sx - qx * sw - qy * sz + qz * sy
-                ye = qw * sy + qx * sz - qy * sw - qz * sx
-                ze = qw * sz - qx * sy + qy * sx - qz * sw
-                if we < 0.0:
-                    we, xe, ye, ze = -we, -xe, -ye, -ze
-                sn = sqrt(xe * xe + ye * ye + ze * ze)
-                if sn < 1e-9:
-                    ex, ey, ez = 2.0 * xe, 2.0 * ye, 2.0 * ze
-                else:
-                    kk = 2.0 * atan2(sn, we) / sn
-                    ex, ey, ez = kk * xe, kk * ye, kk * ze
-                if have_prev:
-                    sr0 += fa * ((ex - e0) * finv + wx - sr0)
-                    sr1 += fa * ((ey - e1) * finv + wy - sr1)
-                    sr2 += fa * ((ez - e2) * finv + wz - sr2)
+                ex, ey, ez = rotation_error((qw, qx, qy, qz), (sw, sx, sy, sz))
+                t0, t1, t2, g0, g1, g2, sr0, sr1, sr2 = thesis_pid(
+                    cp, not on_ground, ex, ey, ez, wx, wy, wz, g0, g1, g2, sr0, sr1, sr2, e0, e1, e2, have_prev)
                 e0, e1, e2 = ex, ey, ez
                 have_prev = True
-                if not on_ground:
-                    v0 = g0 + i0 * ex * att_dt
-                    v1 = g1 + i1 * ey * att_dt
-                    v2 = g2 + i2 * ez * att_dt
-                    g0 = lim if v0 > lim else (-lim if v0 < -lim else v0)
-                    g1 = lim if v1 > lim else (-lim if v1 < -lim else v1)
-                    g2 = lim if v2 > lim else (-lim if v2 < -lim else v2)
-                t0 = p0 * ex + g0 + d0 * (sr0 - wx)
-                t1 = p1 * ey + g1 + d1 * (sr1 - wy)
-                t2 = p2 * ez + g2 + d2 * (sr2 - wz)
                 # the motors' lag state brought to now
                 if k != mk0:
                     steps = k - mk0
@@ -372,7 +351,7 @@ def compiled() -> Callable[..., tuple[Any, ...]]:
 
         # the same segment, its helpers resolved to their compiled forms
         glb = dict(segment.__globals__)
-        for helper in (body_steps, saturate6, wrench6):
+        for helper in (body_steps, rotation_error, saturate6, thesis_pid, wrench6):
             glb[helper.__name__] = numba.njit(cache=True, nogil=True)(helper)
         seg = types.FunctionType(segment.__code__, glb, segment.__name__, segment.__defaults__)
         seg.__qualname__ = segment.__qualname__

@@ -336,7 +336,7 @@ class Plant:
         att_dt = self._att_dt
         cols = tuple(v for col in mixer._cols for v in col)
         return body.step_consts() + tuple(float(v) for v in (
-            # attitude loop (as AttitudeController.update computes them)
+            # attitude loop (sitl.attitude.thesis_pid's constants, as AttitudeController.update makes them)
             att_dt, att_dt / (SETPOINT_RATE_TAU_S + att_dt), 1.0 / att_dt, *ctl._pid_flat, ctl._ilim,
             # mixer and motors
             mixer.max_motor_thrust_n, *cols, self.max_total_thrust_n, self._att_decay, self._motor_tau,
