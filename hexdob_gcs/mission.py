@@ -402,7 +402,7 @@ class LineReference:
 
     @cached_property
     def _unit(self) -> Vec3:
-        """The line's direction (NED), its length's (unused for a point)."""
+        """The line's unit direction (NED); zeros for a point (where it is not used)."""
         length = self.length_m
         u0, u1, u2 = ((e - st) / length if length >= 1e-9 else 0.0
                       for st, e in zip(self.start, self.end, strict=True))

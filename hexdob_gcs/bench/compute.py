@@ -243,8 +243,7 @@ async def _fly_case(sim: Any, target: str, backend: str, rate_hz: float, hold_s:
 
         def on_sample(s: Any) -> None:
             if recording[0]:
-                samples.append((s.t_s, s.period_s, s.latency_s, s.diag is not None,
-                                getattr(s, "send_s", math.nan)))
+                samples.append((s.t_s, s.period_s, s.latency_s, s.diag is not None, s.send_s))
 
         loop.add_sample_listener(on_sample)
         out["rate_requests_refused"] = (await _request_rates(vehicle.link, stream_hz or rate_hz)

@@ -209,12 +209,7 @@ class BenchController:
             "t_s", "position_ned_m", "setpoint_ned_m", "d_hat_m_s2", "d_true_m_s2", "u_r_m_s2",
             "u_m_s2", "tilt_cmd_deg", "tilt_actual_deg", "roll_deg", "pitch_deg", "thrust_norm",
             "saturated", "dob_on", "d_hat0_m_s2")}
-        r = self.rows
-        # the rows' appends, in the order _record fills them
-        self._append = tuple(r[k].append for k in (
-            "d_hat0_m_s2", "t_s", "position_ned_m", "setpoint_ned_m", "d_hat_m_s2", "d_true_m_s2",
-            "u_r_m_s2", "u_m_s2", "tilt_cmd_deg", "tilt_actual_deg", "roll_deg", "pitch_deg",
-            "thrust_norm", "saturated", "dob_on"))
+        self._append = tuple(col.append for col in self.rows.values())  # in the rows' order
         self.done = asyncio.Event()
         self.last_t_s = math.nan
         self.truth_age_max_s = 0.0
@@ -339,9 +334,8 @@ class BenchController:
         # and frames.tilt_rad (acos of R(q)[2, 2], the roll formula's denominator).
         w, x, y, z = frames.quat_normalize_floats(state.q_wxyz)
         r22 = 1 - 2 * (x * x + y * y)
-        (a_d0, a_t, a_pos, a_sp, a_dhat, a_dtrue, a_ur, a_u, a_tc, a_ta, a_roll, a_pitch, a_th,
-         a_sat, a_dob) = self._append
-        a_d0(d0)
+        (a_t, a_pos, a_sp, a_dhat, a_dtrue, a_ur, a_u, a_tc, a_ta, a_roll, a_pitch, a_th,
+         a_sat, a_dob, a_d0) = self._append
         a_t(t_rec)
         a_pos(state.position_ned_m)
         a_sp(sp.position_ned_m)
@@ -356,6 +350,7 @@ class BenchController:
         a_th(target.thrust_norm)
         a_sat(bool(diag.tilt_saturated or diag.thrust_saturated))
         a_dob(bool(diag.dob_enabled))
+        a_d0(d0)
 
 
 def base_controller(name: str) -> str:
