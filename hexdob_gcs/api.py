@@ -100,11 +100,70 @@ APP_MODES = (FlightMode.OFFBOARD, FlightMode.GUIDED)
 LAND_DETECT_S = 10.0
 #: Vehicle time to wait in LAND mode for the vehicle to disarm itself (s).
 LAND_MODE_DISARM_S = 30.0
+#: Touchdown by the estimate: within this of the take-off height (m), still (|vz| below
+#: TOUCHDOWN_STILL_M_S) for TOUCHDOWN_STILL_S of vehicle time.
+TOUCHDOWN_NEAR_M = 0.08
+TOUCHDOWN_STILL_M_S = 0.1
+TOUCHDOWN_STILL_S = 0.5
+#: Touchdown by the thrust: the landing's command held at its lower limit, below hover,
+#: for this long (s of vehicle time). A vehicle in the air would be falling at most of g
+#: all that time; one on the ground whose height estimate drifts (a baro, a starved
+#: estimator: PX4's SITL under CPU load read 0.4-0.9 m above the ground while resting on
+#: it, for a minute) is seen by this one.
+TOUCHDOWN_LOW_THRUST_S = 2.0
+#: ... while the estimate is within this of the take-off height (m).
+TOUCHDOWN_LOW_THRUST_NEAR_M = 2.0
 #: Vehicle time to wait, after the vehicle accepted an arm, a disarm or a mode, for a
 #: heartbeat that shows it (s): PX4 and ArduPilot send one a second, and a loaded machine
 #: delays it past the link's own short wait (seen on PX4's SITL: a take-off aborted as
 #: "the vehicle disarmed" and a landing as "still armed", both accepted by the vehicle).
 HEARTBEAT_CONFIRM_S = 3.0
+
+
+class Touchdown:
+    """When a landing has touched down, from one control period after another.
+
+    On the ground when the vehicle says so (``ON_GROUND``), or by the estimate: within
+    :data:`TOUCHDOWN_NEAR_M` of the take-off height and still for :data:`TOUCHDOWN_STILL_S`,
+    or by the thrust: the command at its lower limit for :data:`TOUCHDOWN_LOW_THRUST_S`
+    within :data:`TOUCHDOWN_LOW_THRUST_NEAR_M` of the take-off height (all vehicle time).
+    ``ground_down_m``: the take-off height (NED down, m), ``None`` when unknown (then only
+    the vehicle's word counts).
+    """
+
+    def __init__(self, ground_down_m: float | None) -> None:
+        self.ground_down_m = ground_down_m
+        self._still_since = math.nan
+        self._low_since = math.nan
+        self.how = ""  # what decided it: "vehicle", "estimate" or "thrust"
+
+    def update(self, t_s: float, down_m: float, v_down_m_s: float, thrust_at_floor: bool,
+               vehicle_on_ground: bool) -> bool:
+        """One period: vehicle time (s), height and vertical speed estimates (NED, m, m/s),
+        whether the command is at its lower thrust limit, the vehicle's landed state."""
+        if vehicle_on_ground:
+            self.how = "vehicle"
+            return True
+        g = self.ground_down_m
+        if g is None or not (math.isfinite(t_s) and math.isfinite(down_m)):
+            return False
+        if down_m > g - TOUCHDOWN_NEAR_M and abs(v_down_m_s) < TOUCHDOWN_STILL_M_S:
+            if not math.isfinite(self._still_since):
+                self._still_since = t_s
+            if t_s - self._still_since >= TOUCHDOWN_STILL_S:
+                self.how = "estimate"
+                return True
+        else:
+            self._still_since = math.nan
+        if thrust_at_floor and down_m > g - TOUCHDOWN_LOW_THRUST_NEAR_M:
+            if not math.isfinite(self._low_since):
+                self._low_since = t_s
+            if t_s - self._low_since >= TOUCHDOWN_LOW_THRUST_S:
+                self.how = "thrust"
+                return True
+        else:
+            self._low_since = math.nan
+        return False
 
 
 @dataclass
@@ -661,35 +720,34 @@ class Vehicle:
         ref = LineReference(here, bottom, speed_m_s=1.0, climb_speed_m_s=descent_speed_m_s,
                             yaw_rad=self.loop.setpoint.yaw_rad)
         self.loop.set_fence_floor(False)  # the fence's floor must not hold the descent
-        still_since: list[float] = []
+        touchdown = Touchdown(self.ground_down_m)
+        hover = float(getattr(self.loop.controller, "hover_thrust_norm", 0.5))
 
         dob_on = [bool(getattr(self.loop.controller, "dob_enabled", False))]
 
         def touched_down(s: LoopSample) -> bool:
-            if self.link.snapshot.status.landed_state is LandedState.ON_GROUND:
-                return True
+            on_ground = self.link.snapshot.status.landed_state is LandedState.ON_GROUND
             st = s.state
             if st is None:
-                return False
+                return on_ground
             if dob_on[0] and self.ground_down_m is not None and st.position_ned_m[2] > self.ground_down_m - 0.3:
                 # Near the ground, contact and ground effect are "disturbances" the DOB
                 # would fight with tilt at touchdown: ramp its correction out.
                 self.loop.set_dob(False)
                 dob_on[0] = False
-            on_ground = (self.ground_down_m is not None and st.position_ned_m[2] > self.ground_down_m - 0.08
-                         and abs(st.velocity_ned_m_s[2]) < 0.1)
-            if not on_ground:
-                still_since.clear()
-                return False
-            if not still_since:
-                still_since.append(st.t_s)
-            return st.t_s - still_since[0] >= 0.5
+            at_floor = (s.diag is not None and s.diag.thrust_saturated and s.target is not None
+                        and s.target.thrust_norm < hover)
+            return touchdown.update(st.t_s, st.position_ned_m[2], st.velocity_ned_m_s[2], at_floor, on_ground)
 
         st = self._begin("land")
         self.loop.set_reference(ref)
         try:
             sample = await self._wait(touched_down, 30.0 + 3.0 * timeout_s, "land", vehicle_timeout_s=timeout_s)
             st.touchdown_t_s = sample.t_s
+            if touchdown.how == "thrust":
+                log.info("touchdown: the thrust at its lower limit for %.0f s, %.2f m above the take-off "
+                         "height by the estimate", TOUCHDOWN_LOW_THRUST_S,
+                         (touchdown.ground_down_m or 0.0) - (sample.state.position_ned_m[2] if sample.state else 0.0))
             # on the ground: level, minimum thrust, for as long as the vehicle's own land
             # detector takes (it refuses to disarm before)
             self._disarm_expected = True
