@@ -29,8 +29,9 @@ the link and the log close.
 The flight procedures (take-off, hold, land, disarm) exist once, here, as methods of
 :class:`Vehicle`: ``hexdob-gcs fly``, missions, the console and ``bench`` all call them.
 
-Landing (:meth:`Vehicle.land`): descend to the ground, then hold minimum thrust until the
-vehicle's own land detector says ON_GROUND (EXTENDED_SYS_STATE), then disarm; if the
+Landing (:meth:`Vehicle.land`): descend to the ground (touchdown: :class:`Touchdown`), then
+hold minimum thrust until the vehicle's own land detector says ON_GROUND
+(EXTENDED_SYS_STATE), then disarm; if the
 vehicle refuses (ArduPilot answers DENIED until its detector agrees), switch it to LAND
 and wait for it to disarm itself. It succeeds only when the vehicle is disarmed.
 
