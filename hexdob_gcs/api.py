@@ -56,6 +56,8 @@ from typing import Any
 
 from hexdob_gcs import frames
 from hexdob_gcs.control.geofence import Geofence
+from hexdob_gcs.flight import failsafe as fs
+from hexdob_gcs.flight.handover import HandBack, hand_back, spawn
 from hexdob_gcs.link.base import CommandDenied, LinkError, VehicleLink
 from hexdob_gcs.link.flavours import VEHICLE_PARAMS
 from hexdob_gcs.mission import (
@@ -88,6 +90,17 @@ class FlightAborted(RuntimeError):
 
 class TakenOver(FlightAborted):
     """Someone else flies the vehicle now (pilot, another ground station, its failsafe)."""
+
+
+class UnsafeFailsafe(CommandDenied):
+    """The pre-flight check found that the vehicle would drift or do nothing if the app
+    were gone: take-off refused, with the parameters to set (``report``)."""
+
+    def __init__(self, report: fs.FailsafeReport) -> None:
+        self.report = report
+        fix = f"; set {report.fix_text()} (or fly with --configure-failsafe)" if report.fixes else ""
+        super().__init__("take-off", 2, "the vehicle's own failsafe would not take over if the app were gone: "
+                         + "; ".join(report.problems) + fix + " (--accept-failsafe-risk flies anyway)")
 
 
 class GeofenceStop(FlightAborted):
@@ -288,6 +301,15 @@ class Vehicle:
         self._last_mode: FlightMode | None = None
         self._last_armed: bool | None = None
         self._last_watchdog = Watchdog.OK
+        #: the pre-flight failsafe check (:func:`connect` runs it) and what it may do
+        self.preflight: fs.Preflight | None = None
+        #: how the app handed the vehicle back to its own hold (None while it flies it)
+        self.handed_back: HandBack | None = None
+        self._hand_back_task: asyncio.Task[Any] | None = None
+        #: called with the :class:`HandBack` once the vehicle has been handed back
+        self.on_hand_back: Callable[[HandBack], None] | None = None
+        self._tasks: set[asyncio.Task[Any]] = set()
+        loop.on_give_up = self._give_up
         self._remove = [link.add_listener(self._on_event), loop.add_sample_listener(self._on_sample)]
 
     # -- bookkeeping ---------------------------------------------------------------------
@@ -322,6 +344,31 @@ class Vehicle:
         self.events.append(VehicleEvent(t_mono_s, "takeover", reason, 2))
         self.loop.hand_over(reason)
         log.warning("%s", reason)
+
+    def _give_up(self, reason: str) -> None:
+        """The control loop stops flying on its own decision: hand the vehicle back."""
+        if not self._flying or self.taken_over or self._hand_back_task is not None:
+            return
+        self.events.append(VehicleEvent(time.monotonic(), "handover", f"the app stops: {reason}", 3))
+        self._hand_back_task = spawn(self._hand_back(reason, "land" if self.on_exit == "land" else "hold"),
+                                     self._tasks)
+
+    def _request(self, mode: FlightMode) -> None:
+        self._requested_mode = mode
+
+    async def _hand_back(self, reason: str, prefer: str) -> HandBack:
+        """The one hand-over (:func:`hexdob_gcs.flight.handover.hand_back`), recorded."""
+        report = self.preflight.report if self.preflight is not None else None
+        wait = report.takeover_s + 5.0 if report is not None and report.takeover_s is not None else None
+        res = await hand_back(self.link, prefer=prefer, reason=reason, request_mode=self._request,
+                              stop_stream=self.loop.hand_over, failsafe_wait_s=wait)
+        self.handed_back = res
+        self._flying = False
+        self.events.append(VehicleEvent(time.monotonic(), "handover", res.how, 4 if res.confirmed else 2))
+        if self.on_hand_back is not None:
+            with contextlib.suppress(Exception):
+                self.on_hand_back(res)
+        return res
 
     def _on_sample(self, sample: LoopSample) -> None:
         if sample.watchdog is not self._last_watchdog:
@@ -385,6 +432,11 @@ class Vehicle:
             raise TakenOver(self.taken_over)
         if self._fence_tripped and not self._fence_handling:
             raise GeofenceStop(f"geofence: {self._fence_tripped}")
+        if self.handed_back is not None or self._hand_back_task is not None:
+            how = self.handed_back.how if self.handed_back is not None else "handing over"
+            raise FlightAborted(f"the app handed the vehicle back ({how})")
+        if self.loop.failure:
+            raise FlightAborted(self.loop.failure)
         if self.loop.watchdog is Watchdog.STOPPED:
             raise FlightAborted("telemetry lost: the app stopped its setpoint stream (vehicle failsafe in charge)")
         if not self.loop.running:
@@ -522,6 +574,9 @@ class Vehicle:
                                 "say which one to fly with --system-id (target_system)")
         if self.taken_over:
             raise TakenOver(f"{self.taken_over}; call resume() once it is safe to fly it again")
+        pre = self.preflight
+        if pre is not None and not pre.report.safe and pre.policy != "accept":
+            raise UnsafeFailsafe(pre.report)
         st0 = await self.link.next_state(-math.inf, timeout_s=timeout_s)
         # PX4 accepts OFFBOARD only after setpoints have streamed (> 2 Hz) for a while.
         t_need = st0.t_s + stream_s
@@ -542,6 +597,9 @@ class Vehicle:
         next :meth:`start_offboard` (or :meth:`hold_here`) may fly it again."""
         self.taken_over = ""
         self._flying = False
+        self.handed_back = None
+        self._hand_back_task = None
+        self.link.suspend_heartbeat(False)
         self.loop.resume()
 
     async def take_over(self) -> None:
@@ -797,23 +855,16 @@ class Vehicle:
             raise FlightAborted(f"landed, but the vehicle is still armed{self._why()}")
         self._flying = False
 
-    async def release(self, mode: str | None = None, timeout_s: float = 5.0) -> None:
-        """Hand the vehicle back: HOLD/LAND (``mode`` or ``on_exit``) while still streaming."""
+    async def release(self, mode: str | None = None) -> HandBack | None:
+        """Hand the vehicle back to its own hold or LAND (``mode`` or ``on_exit``) while the
+        targets still stream (:func:`hexdob_gcs.flight.handover.hand_back`); None when
+        there is nothing to hand back (on the ground, taken over, ``on_exit = "none"``)."""
+        if self._hand_back_task is not None:
+            return await asyncio.shield(self._hand_back_task)  # the loop gave up already
         mode = self.on_exit if mode is None else mode
         if mode == "none" or not self._flying or self.taken_over:
-            return  # after a take-over the mode is someone else's: never touch it
-        status = self.link.snapshot.status
-        if not status.armed or status.landed_state is LandedState.ON_GROUND:
-            self._flying = False
-            return
-        fm = FlightMode.HOLD if mode == "hold" else FlightMode.LAND
-        self._requested_mode = fm
-        try:
-            await asyncio.wait_for(self.link.set_mode(fm), timeout_s)
-            log.info("vehicle left in %s", fm.value)
-        except (CommandDenied, LinkError, TimeoutError) as exc:
-            log.warning("could not switch the vehicle to %s: %s", fm.value, exc)
-        self._flying = False
+            return None  # after a take-over the mode is someone else's: never touch it
+        return await self._hand_back("the app stops", mode)
 
     def close(self) -> None:
         for r in self._remove:
@@ -841,6 +892,8 @@ async def connect(
     link_options: dict[str, Any] | None = None,
     link: VehicleLink | None = None,
     controller_wrapper: Callable[[Any], Any] | None = None,
+    failsafe: str = "check",
+    source_system: int | None = None,
 ) -> AsyncIterator[Vehicle]:
     """Connect to a vehicle and yield a :class:`Vehicle` flown by the app.
 
@@ -875,6 +928,15 @@ async def connect(
         offboard-loss timeout (:func:`watchdog_stop_for`).
     link
         An already created (not opened) link to use instead of ``open_link(url, ...)``.
+    failsafe
+        The pre-flight failsafe check (:mod:`hexdob_gcs.flight.failsafe`), run before the
+        app takes control: ``"check"`` refuses take-off (:class:`UnsafeFailsafe`) when the
+        vehicle would do nothing or drift with the app gone; ``"configure"`` sets the
+        parameters it names, reads them back, and checks again; ``"accept"`` flies anyway.
+        The report is :attr:`Vehicle.preflight`.
+    source_system
+        The app's own MAVLink system id; ``None``: the vehicle's GCS id on ArduPilot
+        (``MAV_GCS_SYSID``, so its GCS failsafe sees the app), else 245.
     controller_wrapper
         Called with the controller built for the vehicle; the loop flies what it returns
         (the bench wraps it with its recorder; the wrapper must delegate what it does not
@@ -889,15 +951,21 @@ async def connect(
     ctl_cfg = load_controller_config(controller_config, override_tau=override_tau)
     rate = float(rate_hz if rate_hz is not None else ctl_cfg.loop_rate_hz)
     make_controller(controller, veh_cfg, ctl_cfg, 1.0 / rate)  # refuse a bad config before any I/O
+    if failsafe not in fs.POLICIES:
+        raise ValueError(f"failsafe = {failsafe!r}: use one of {', '.join(fs.POLICIES)}")
     writer = TlogWriter(tlog) if tlog is not None else None
+    ids = {"source_system": source_system} if source_system is not None else {}
     the_link = link if link is not None else open_link(url, backend, autopilot=autopilot,
-                                                        target_system=system_id, **(link_options or {}))
+                                                        target_system=system_id, **ids, **(link_options or {}))
     removers: list[Callable[[], None]] = []
     try:
         async with the_link:
             if writer is not None:
                 removers.append(_attach_tlog(the_link, writer))
             await the_link.wait_vehicle(timeout_s=connect_timeout_s)
+            if source_system is None:
+                await fs.adopt_gcs_id(the_link)
+            preflight = await fs.preflight(the_link, failsafe)
             vehicle_gains = ctl_cfg.position_gains == "vehicle"
             own = (await read_vehicle_limits(the_link, gains=vehicle_gains) if vehicle_params
                    else VehicleLimits())
@@ -925,6 +993,7 @@ async def connect(
             if writer is not None and not _has_packet_tap(the_link):
                 removers.append(loop.add_sample_listener(_fallback_logger(writer)))
             vehicle = Vehicle(the_link, loop, on_exit=on_exit)
+            vehicle.preflight = preflight
             task = asyncio.create_task(loop.run(), name="control-loop")
             try:
                 yield vehicle

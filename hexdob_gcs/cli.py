@@ -17,6 +17,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("hexdob_gcs.demo", "fly the bundled SITL in wind with the console (the main job)"),
     "console": ("hexdob_gcs.tui.app", "operator console connected to a vehicle"),
     "fly": ("hexdob_gcs.fly", "fly a mission file offboard with the DOB controller"),
+    "check": ("hexdob_gcs.checkcmd", "what the vehicle does on its own if the app is gone (its failsafe), "
+              "and the parameters to set"),
     "analyze": ("hexdob_gcs.analyze", "robust-stability analysis of the DOB: ||dQ||inf, tau bound"),
     "bench": ("hexdob_gcs.bench.cli", "wind-rejection and compute benchmarks against peer controllers"),
     "log": ("hexdob_gcs.logcmd", "inspect and export .tlog flight logs (CSV)"),

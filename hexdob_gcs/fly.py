@@ -88,6 +88,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--on-exit", choices=("hold", "land", "none"), default=None,
                    help="mode a still-flying vehicle is left in (default: the mission's on_exit)")
     p.add_argument("--timeout", type=float, default=10.0, metavar="S", help="wait this long for the vehicle (s)")
+    add_failsafe_arguments(p)
     p.add_argument("--signing-key", metavar="FILE", default=None,
                    help="MAVLink 2 signing: FILE holds a passphrase (its SHA-256 is the key, as MAVProxy's "
                         "'signing setup'); sign everything, accept only signed messages (pymavlink backend)")
@@ -100,6 +101,30 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--write-model", metavar="FILE", default=None,
                    help="save the fitted model as an 'identify --write' snippet for the next flight's "
                         "--controller-config (only a fit that passed its checks)")
+
+
+def add_failsafe_arguments(p: argparse.ArgumentParser) -> None:
+    """The pre-flight failsafe check's options (``fly``, ``check``, ``console``)."""
+    g = p.add_argument_group("what the vehicle does if the app is gone (checked before take-off)")
+    x = g.add_mutually_exclusive_group()
+    x.add_argument("--configure-failsafe", dest="failsafe", action="store_const", const="configure",
+                   default="check", help="set the failsafe parameters the check asks for, read them back, "
+                                         "and say what changed")
+    x.add_argument("--accept-failsafe-risk", dest="failsafe", action="store_const", const="accept",
+                   help="fly even though the vehicle would drift or do nothing if the app were gone")
+    g.add_argument("--source-system", type=_system_id, default=None, metavar="N",
+                   help="the app's own MAVLink system id (default: the vehicle's GCS id on ArduPilot, "
+                        "MAV_GCS_SYSID, so its GCS failsafe sees the app; 245 on PX4)")
+
+
+def _system_id(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number: give a MAVLink system id 1..255") from None
+    if not 1 <= v <= 255:
+        raise argparse.ArgumentTypeError(f"{v}: a MAVLink system id is 1..255")
+    return v
 
 
 def resolve_mission_path(name: str) -> Path:
@@ -118,10 +143,12 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"hexdob-gcs fly: mission error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
+    args.handback = []
     try:
         result = asyncio.run(fly(args, mission))
     except KeyboardInterrupt:
-        print("hexdob-gcs fly: interrupted; vehicle handed back, log closed", file=sys.stderr)
+        how = args.handback[-1] if args.handback else "no vehicle was flying"
+        print(f"hexdob-gcs fly: interrupted; {how}; log closed", file=sys.stderr)
         return 130
     code, summary = result
     if args.json:
@@ -335,10 +362,18 @@ async def _fly_url(args: argparse.Namespace, mission: Any, url: str, clock: str,
             connect_timeout_s=args.timeout,
             system_id=args.system_id,
             link_options=getattr(args, "link_options", None),
+            failsafe=getattr(args, "failsafe", "check"),
+            source_system=getattr(args, "source_system", None),
         ) as vehicle:
+            vehicle.on_hand_back = lambda res: _said_hand_back(args, res)
+            if vehicle.preflight is not None:
+                summary["failsafe_check"] = vehicle.preflight.report.as_dict()
+                summary["failsafe_changes"] = vehicle.preflight.changes
             if not args.json:
                 print(f"connected to {url} ({vehicle.link.autopilot.value}, {args.backend}); "
                       f"flying {mission.defaults.name!r} with {args.controller}", file=sys.stderr)
+                if vehicle.preflight is not None:
+                    print(vehicle.preflight.text(), file=sys.stderr)
                 from hexdob_gcs import autoid
 
                 autoid.watch(vehicle, lambda text, sev: print(f"  {text}", file=sys.stderr))
@@ -386,6 +421,14 @@ async def _fly_url(args: argparse.Namespace, mission: Any, url: str, clock: str,
     if vehicle is not None:
         summary["loop"] = vehicle.loop.stats()
     return code
+
+
+def _said_hand_back(args: argparse.Namespace, res: Any) -> None:
+    text = f"vehicle handed back: {res.how}"
+    if hasattr(args, "handback"):
+        args.handback.append(text)
+    if not args.json:
+        print(f"  {text}", file=sys.stderr)
 
 
 def _fill_summary(summary: dict[str, Any], vehicle: Any) -> None:

@@ -387,6 +387,11 @@ class ControlLoop:
         self._started_mono = math.nan
         self._first_t_s = math.nan
         self.last_sample: LoopSample | None = None
+        #: called once with the reason when the loop gives up flying on its own decision
+        #: (telemetry lost, the loop stalled or failed): the vehicle is handed back to its own
+        #: hold (:func:`hexdob_gcs.flight.handover.hand_back`)
+        self.on_give_up: Callable[[str], None] | None = None
+        self.failure = ""  # why run() failed ("" while it runs, or after a clean stop)
         self._awaiting_state = False  # telemetry clock: the loop task waits in next_state
         self._tele_last_t = -math.inf  # telemetry clock: vehicle time of the last state flown
 
@@ -623,6 +628,10 @@ class ControlLoop:
                     await self._run_telemetry_clock()
                 else:
                     await self._run_monotonic_clock()
+            except Exception as exc:  # a bug, not the vehicle: hand it back, never exit silently
+                self.failure = f"control loop failed: {exc!r}"
+                log.exception("%s", self.failure)
+                self._give_up(self.failure)
             finally:
                 supervisor.cancel()
                 with contextlib.suppress(asyncio.CancelledError):
@@ -666,10 +675,20 @@ class ControlLoop:
                 self._c.watchdog_stop_events += 1
                 self._c.loop_stalls += 1
                 log.warning("control loop stalled for %.2f s: stopping the setpoint stream", quiet)
+                self._give_up(f"the control loop stalled for {quiet:.1f} s")
                 try:
                     await asyncio.wait_for(self.link.stop_setpoints(), timeout=2.0)
                 except Exception as exc:
                     self._problem(f"stop_setpoints failed: {exc!r}")
+
+    def _give_up(self, reason: str) -> None:
+        """Tell the owner the loop stops flying on its own decision (never raises)."""
+        if self.on_give_up is None:
+            return
+        try:
+            self.on_give_up(reason)
+        except Exception as exc:
+            self._problem(f"on_give_up failed: {exc!r}")
 
     def _quiet_s(self, now_mono: float) -> float | None:
         """How long (s) the loop has not sent while it should have, or None when it is not
@@ -967,6 +986,7 @@ class ControlLoop:
                 self._watchdog = Watchdog.STOPPED
                 self._c.watchdog_stop_events += 1
                 log.warning("telemetry %.2f s old: stopping the setpoint stream (vehicle failsafe takes over)", age)
+                self._give_up(f"telemetry lost for {age:.1f} s")
                 try:
                     await self.link.stop_setpoints()
                 except Exception as exc:

@@ -309,6 +309,8 @@ class FlightStack:
     _hold: PositionHold | None = None
     _target_timeout_latched: _Target | None = None
     home_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    _gcs_heartbeat_t: float | None = None  # ArduPilot face: vehicle time of the GCS's last heartbeat
+    gcs_failsafe: bool = False
 
     def __post_init__(self) -> None:
         if self.face not in ("px4", "ardupilot"):
@@ -654,6 +656,8 @@ class FlightStack:
         elif self.mode is Mode.LAND and self._airborne_since_arm and self.landed:
             self._disarm("Disarming motors: landed")
             return
+        else:
+            self._gcs_failsafe_check(t_s)
         # offboard loss (PX4) and guided timeout (ArduPilot, handled in _control)
         if self.face == "px4":
             loss_t = p.get("COM_OF_LOSS_T", 1.0)
@@ -673,6 +677,36 @@ class FlightStack:
             if -(est.position_ned_m[2] - home_z) >= self._takeoff_alt_m - 0.15:
                 self._enter(Mode.HOLD, t_s)
                 self._say(SEV_INFO, "Takeoff complete, holding")
+
+    def on_gcs_heartbeat(self, t_s: float, system_id: int) -> None:
+        """A ground station's HEARTBEAT: the ArduPilot face's GCS failsafe counts those from
+        MAV_GCS_SYSID (.. MAV_GCS_SYSID_HI) only, as ArduPilot does."""
+        if self.face != "ardupilot":
+            return
+        lo = int(self.params.get("MAV_GCS_SYSID", 255))
+        hi = max(lo, int(self.params.get("MAV_GCS_SYSID_HI", 0)))
+        if lo <= system_id <= hi:
+            self._gcs_heartbeat_t = t_s
+            if self.gcs_failsafe:
+                self.gcs_failsafe = False
+                self._say(SEV_INFO, "GCS Failsafe Cleared")
+
+    def _gcs_failsafe_check(self, t_s: float) -> None:
+        """ArduPilot Copter's GCS failsafe: FS_GCS_ENABLE after FS_GCS_TIMEOUT without the
+        GCS's heartbeat (once one was heard), armed; FS_OPTIONS bit 4 leaves pilot modes be."""
+        p = self.params
+        enable = int(p.get("FS_GCS_ENABLE", 0))
+        last = self._gcs_heartbeat_t
+        if (enable == 0 or last is None or self.gcs_failsafe or not self.armed
+                or t_s - last <= p.get("FS_GCS_TIMEOUT", 5.0)):
+            return
+        self.gcs_failsafe = True
+        pilot_mode = self.mode in (Mode.HOLD, Mode.ALT_HOLD)
+        if (pilot_mode and int(p.get("FS_OPTIONS", 16)) & 16) or self.mode is Mode.LAND:
+            self._say(SEV_WARNING, "GCS Failsafe On: continuing")
+            return
+        self._say(SEV_WARNING, "GCS Failsafe")
+        self._enter(Mode.LAND, t_s, 9)
 
     def _takeoff_ref_z(self) -> float:
         return self.home_ned_m[2]

@@ -52,6 +52,9 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
        "PX4's default is 0; the SITL uses 4 (land) so a lost link ends on the ground",
        is_int=True, faces="px4"),
     _p("COM_FAIL_ACT_T", 5.0, 0.0, 25.0, "time held in Hold before the failsafe action (s)", faces="px4"),
+    _p("NAV_DLL_ACT", 0, 0, 6, "data-link loss action (not simulated: the offboard-loss failsafe acts first)",
+       is_int=True, faces="px4"),
+    _p("COM_DL_LOSS_T", 10.0, 0.0, 300.0, "data-link loss timeout (s)", faces="px4"),
     _p("COM_DISARM_LAND", 2.0, -1.0, 20.0, "auto-disarm this long after landing (s, <0 off)", faces="px4"),
     _p("COM_DISARM_PRFLT", 10.0, -1.0, 20.0, "auto-disarm if armed but not taken off (s, <0 off)", faces="px4"),
     # --- PX4 multicopter position control (used by the onboard Hold/Land/Takeoff)
@@ -89,6 +92,21 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     _p("PILOT_SPEED_DN", 1.5, 0.5, 5.0, "descent rate for a climb-rate thrust of 0.0 (m/s)", faces="ardupilot"),
     _p("LAND_SPEED", 0.5, 0.3, 2.0, "land: final descent speed (m/s)", faces="ardupilot"),
     _p("SYSID_THISMAV", 1, 1, 255, "system id (read only in the SITL)", is_int=True, faces="ardupilot"),
+    # --- ArduPilot Copter GCS failsafe (ArduCopter 4.8's names and defaults)
+    _p("FS_GCS_ENABLE", 0, 0, 7,
+       "GCS failsafe when the GCS heartbeat stops: 0 off, 1 RTL, 3/4 SmartRTL, 5 LAND, 7 BRAKE "
+       "(all simulated as LAND)", is_int=True, faces="ardupilot"),
+    _p("FS_GCS_TIMEOUT", 5.0, 2.0, 120.0, "GCS failsafe timeout (s of vehicle time)", faces="ardupilot"),
+    _p("FS_OPTIONS", 16, 0, 65535,
+       "failsafe options: bit 4 (16) continue in pilot-controlled modes (LOITER, ALT_HOLD) on a GCS failsafe",
+       is_int=True, faces="ardupilot"),
+    _p("MAV_GCS_SYSID", 255, 1, 255, "the GCS whose heartbeat the GCS failsafe counts", is_int=True,
+       faces="ardupilot"),
+    _p("MAV_GCS_SYSID_HI", 0, 0, 255, "upper end of a range of GCS ids (0: only MAV_GCS_SYSID)", is_int=True,
+       faces="ardupilot"),
+    _p("FENCE_ENABLE", 0, 0, 1, "fence (not simulated)", is_int=True, faces="ardupilot"),
+    _p("FENCE_ACTION", 1, 0, 7, "fence action (not simulated)", is_int=True, faces="ardupilot"),
+    _p("FENCE_RADIUS", 150.0, 30.0, 10000.0, "fence radius (m, not simulated)", faces="ardupilot"),
     # --- simulator (the plant); applied at run time where the plant allows it
     _p("SIM_ATT_DELAY", 0.1, 0.0, 1.0,
        "extra delay in the attitude-target path (s); read at start (--attitude-delay-s)"),

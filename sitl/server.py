@@ -528,6 +528,8 @@ class SitlServer:
         link = self._link_of(udp)
         kind = msg.get_type()
         if kind == "HEARTBEAT":
+            if int(msg.type) == 6:  # MAV_TYPE_GCS: the ArduPilot face's GCS failsafe counts it
+                self.stack.on_gcs_heartbeat(self.t_s, msg.get_srcSystem())
             if "first_heartbeat_" + link.name not in self.counters:
                 self.counters["first_heartbeat_" + link.name] = 1
                 LOG.info("%s link: client %d/%d (type %d) says hello", link.name, msg.get_srcSystem(),

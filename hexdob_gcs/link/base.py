@@ -230,6 +230,24 @@ class VehicleLink(abc.ABC):
         """Write one vehicle parameter; the value it echoes. Optional for backends."""
         raise LinkError(f"{type(self).__name__} cannot write parameters")
 
+    @property
+    def source_system(self) -> int:
+        """The app's own MAVLink system id on this link (its heartbeats' source)."""
+        return int(getattr(self, "_source_system", 0))
+
+    @source_system.setter
+    def source_system(self, system_id: int) -> None:
+        self._source_system = int(system_id)
+
+    def set_source_system(self, system_id: int) -> bool:
+        """Speak as ``system_id`` from now on; False where the backend cannot change it."""
+        return False
+
+    def suspend_heartbeat(self, suspended: bool) -> bool:
+        """Stop (``True``) or restart the app's heartbeat, so a vehicle that counts it (the
+        ArduPilot GCS failsafe) sees the app gone; False where the backend cannot."""
+        return False
+
     def add_packet_listener(self, listener: PacketListener) -> Callable[[], None]:
         """Register a listener for every raw packet, both directions; returns a remover.
 

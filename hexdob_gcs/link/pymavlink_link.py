@@ -58,6 +58,8 @@ FORCE_DISARM_MAGIC = 21196.0
 MAV_TYPE_GCS = 6
 MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_ACTIVE = 4
+#: A heartbeat goes with a target at least this often in the vehicle's time (s).
+HEARTBEAT_VEHICLE_S = 0.25
 ATTITUDE_TARGET_IGNORE_BODY_RATES = 0b111
 
 TCP_RECONNECT_S = 0.5  # first reconnect attempt after a TCP vehicle closed the connection
@@ -369,8 +371,11 @@ class PymavlinkLink(VehicleLink):
         self.signing_key = signing_key
         self.hub = TelemetryHub(target_system, target_component, autopilot, url=url)
         self.hub.own_system = source_system
+        self._source_system = source_system
         self.target_component = target_component
         self.heartbeat_rate_hz = heartbeat_rate_hz
+        self._hb_suspended = False
+        self._hb_vehicle_t = -math.inf  # vehicle time of the last heartbeat sent with a target
         self.stream_rate_hz = stream_rate_hz
         self.set_guid_options = set_guid_options
         self._transport = _make_transport(self.url, self._on_bytes)
@@ -470,7 +475,27 @@ class PymavlinkLink(VehicleLink):
         return int((time.monotonic() - self._boot_mono) * 1000) & 0xFFFFFFFF
 
     def _send_heartbeat(self) -> None:
+        if self._hb_suspended:
+            return
         self._send(self.codec.mav.heartbeat_encode(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE))
+
+    def set_source_system(self, system_id: int) -> bool:
+        if not 1 <= int(system_id) <= 255:
+            raise ValueError(f"source system {system_id}: a MAVLink system id is 1..255")
+        self._source_system = int(system_id)
+        self.codec.mav.srcSystem = int(system_id)
+        self.hub.own_system = int(system_id)
+        self._send_heartbeat()  # the vehicle hears the new id at once
+        return True
+
+    def suspend_heartbeat(self, suspended: bool) -> bool:
+        if self._hb_suspended != bool(suspended):
+            log.warning("GCS heartbeat %s", "stopped: the vehicle's GCS failsafe may act" if suspended
+                        else "sent again")
+        self._hb_suspended = bool(suspended)
+        if not suspended:
+            self._send_heartbeat()
+        return True
 
     async def _heartbeats(self) -> None:
         period = 1.0 / self.heartbeat_rate_hz
@@ -716,6 +741,11 @@ class PymavlinkLink(VehicleLink):
         q, thrust = check_target(target)
         t_ms = (int(round(answers_t_s * 1000.0)) & 0xFFFFFFFF if answers_t_s is not None
                 and math.isfinite(answers_t_s) and answers_t_s >= 0.0 else self._time_boot_ms())
+        if answers_t_s is not None and not answers_t_s - HEARTBEAT_VEHICLE_S < self._hb_vehicle_t <= answers_t_s:
+            # a heartbeat at least every HEARTBEAT_VEHICLE_S of the vehicle's own time: a SITL
+            # faster than real time counts its GCS failsafe on that clock
+            self._hb_vehicle_t = answers_t_s
+            self._send_heartbeat()
         return self._send_bytes(self.codec.pack_set_attitude_target(
             t_ms, self.target_system, self.target_component, ATTITUDE_TARGET_IGNORE_BODY_RATES, q, thrust))
 
