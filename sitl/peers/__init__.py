@@ -2,7 +2,7 @@
 
 - :class:`ArduPilotSitl`: ArduCopter's SITL (hexa), its wind driven from the project's
   wind files on simulated time, simulator truth from ``SIM_STATE``;
-- :class:`Px4Sitl`: PX4's SITL with its SIH physics (no wind);
+- :class:`Px4Sitl`: PX4's SITL with its SIH physics (a steady wind on the v1.18 build);
 - :func:`find_ardupilot` / :func:`find_px4`: the binaries, or None (tests skip then,
   saying why); :class:`PeerNotFound` names every place looked at.
 

@@ -4,10 +4,11 @@
 
     python -m sitl.peers ardupilot --wind steady-5 --speedup 5 --param GUID_OPTIONS=8
     python -m sitl.peers px4 --instance 3
+    python -m sitl.peers px4 --wind steady-5         # PX4 v1.18's SIH: SIH_WIND_N = 5
 
 It prints one JSON line when the autopilot is ready (its URLs: ``client_url`` for
-``hexdob-gcs fly --connect``, ``gcs_url`` for MAVProxy/QGC), drives the wind (ArduPilot),
-and stops the autopilot cleanly on Ctrl-C or SIGTERM. Exit codes: 0 stopped on request,
+``hexdob-gcs fly --connect``, ``gcs_url`` for MAVProxy/QGC), drives the wind (ArduPilot;
+PX4 v1.18 takes a steady one at boot), and stops the autopilot cleanly on Ctrl-C or SIGTERM. Exit codes: 0 stopped on request,
 2 bad arguments (wind, parameter), 3 no binary, 4 the autopilot failed to start or died.
 """
 
@@ -60,10 +61,13 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--keep-files", action="store_true", help="keep the run directory (log, logs/)")
     a.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                    help="parameter at boot (repeatable)")
-    x = sub.add_parser("px4", help="PX4 SITL with SIH (HEXDOB_PX4_SITL or ../shared/peers/px4)")
+    x = sub.add_parser("px4", help="PX4 SITL with SIH (HEXDOB_PX4_SITL, else ../shared/peers/px4-1.18, "
+                       "else ../shared/peers/px4)")
     x.add_argument("--instance", type=int, default=None, help="instance i (system id i+1; default: first free ≥ 1)")
     x.add_argument("--ulog", action="store_true", help="keep PX4's ULog on (paths printed at exit)")
-    x.add_argument("--wind", default="calm", help="only calm: SIH has no wind")
+    x.add_argument("--wind", default="calm", help="wind name (configs/wind/) or TOML path (default calm); "
+                   "PX4 v1.18's SIH takes one steady horizontal wind (SIH_WIND_N/E, e.g. steady-5), "
+                   "the v1.17 build only calm")
     x.add_argument("--home", type=_home, default=None, help="LAT,LON,ALT_M")
     x.add_argument("--keep-files", action="store_true", help="keep the run directory")
     x.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
@@ -120,6 +124,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except PeerNotFound as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 3
+    except WindNotSupported as exc:  # PX4: the build found at start has no SIH wind
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     except (PeerStartError, KeyError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 4

@@ -6,11 +6,17 @@
         mav.add_any_connection(px4.mavsdk_url)     # udpin://127.0.0.1:14543 (offboard / API link)
         ...                                        # pymavlink GCS: px4.gcs_url (udpout:127.0.0.1:18573)
 
-It does what ``../shared/peers/px4/start.sh`` does, in Python and as the owner of the
-process: a fresh run directory in a temporary folder (a private copy of ``etc/`` with
-the GCS link's remote port moved off 14550 to 14560+i, a private ``bin/`` with the
-``px4-<command>`` links), fresh parameters, ``PX4_PARAM_<NAME>`` for ``params``, then
-``bin/px4 -d -i INSTANCE etc`` from ``rootfs/`` with ``PX4_SIM_MODEL=sihsim_quadx``.
+It does what the build's ``start.sh`` does, in Python and as the owner of the process: a
+fresh run directory in a temporary folder (a private copy of ``etc/`` with the GCS link's
+remote port moved off 14550 to 14560+i, a private ``bin/`` with the ``px4-<command>``
+links), fresh parameters, ``PX4_PARAM_<NAME>`` for ``params``, ``PX4_NET_INTERFACE``
+unset (it would bind the links to an interface and broadcast), then ``bin/px4 -d -i
+INSTANCE etc`` from ``rootfs/`` with ``PX4_SIM_MODEL=sihsim_quadx``.
+
+Builds: ``../shared/peers/px4-1.18`` (v1.18-dev, SIH with wind) is preferred when present,
+else ``../shared/peers/px4`` (v1.17-dev, SIH without wind); ``$HEXDOB_PX4_SITL`` (a folder
+or its ``bin/px4``) overrides both. Whether a build has SIH wind is read from its binary
+(:func:`px4_has_wind`: the parameter name ``SIH_WIND_N`` among its strings).
 The child gets SIGKILL from the kernel if this process dies (``PR_SET_PDEATHSIG``) and
 is stopped by its PID (SIGTERM, SIGKILL after ``stop_timeout_s``).
 
@@ -21,16 +27,27 @@ normally); without it PX4 still sends only to localhost ("MAVLink only on localh
 Ready = a HEARTBEAT from system ``instance + 1``, ``SYS_STATUS`` with the pre-arm check
 bit healthy (PX4 arms at that moment, measured) and a ``HOME_POSITION``; the launcher
 listens for them on the GCS link's remote port (14560+i) and then closes it again, so
-a user can take either form of :attr:`Px4Sitl.gcs_url`. SIH has no wind: any wind
-other than calm is refused.
+a user can take either form of :attr:`Px4Sitl.gcs_url`.
+
+Wind: a build with SIH wind takes one *steady*, uniform, horizontal wind, as the boot
+parameters ``SIH_WIND_N`` / ``SIH_WIND_E`` (m/s, meteorological: the direction the wind
+blows FROM; ``SIH_WIND_N = 5`` pushes the vehicle south). The project's winds are air
+velocities (NED, where the air moves TO), so ``SIH_WIND_N = -v_north`` and
+``SIH_WIND_E = -v_east`` (:func:`sih_wind_params`; ``steady-5``, air moving south at
+5 m/s, is ``SIH_WIND_N = 5``). :meth:`Px4Sitl.set_wind` changes it in flight. Gusts,
+sines, turbulence, vertical wind and forces are refused with :class:`WindNotSupported`,
+and so is any wind but calm on a build without SIH wind.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import math
+import mmap
 import os
+import re
 import shutil
 import tempfile
 import time
@@ -43,7 +60,6 @@ from sitl.peers.common import (
     InstanceLock,
     PeerNotFound,
     PeerStartError,
-    env_or_default,
     log_tail,
     pid_alive,
     spawn_owned,
@@ -51,19 +67,43 @@ from sitl.peers.common import (
     udp_port_free,
 )
 from sitl.peers.mavconn import MavConn, MavConnClosed
-from sitl.wind import Wind, load_wind
+from sitl.wind import (
+    CompositeWind,
+    ConstantWind,
+    DrydenWind,
+    OneMinusCosineGust,
+    SinesWind,
+    TetherPull,
+    Wind,
+    load_wind,
+)
 
 PX4_ENV = "HEXDOB_PX4_SITL"
-DEFAULT_PX4 = SHARED_PEERS / "px4"
+#: v1.18-dev: SIH with wind (``SIH_WIND_N/E``); preferred when present.
+DEFAULT_PX4_118 = SHARED_PEERS / "px4-1.18"
+#: v1.17-dev: SIH without wind.
+DEFAULT_PX4_117 = SHARED_PEERS / "px4"
+#: Where PX4 is looked for when ``$HEXDOB_PX4_SITL`` is not set, in order.
+DEFAULT_PX4S = (DEFAULT_PX4_118, DEFAULT_PX4_117)
+#: The preferred default (the first of :data:`DEFAULT_PX4S`).
+DEFAULT_PX4 = DEFAULT_PX4_118
 MAV_SYS_STATUS_PREARM_CHECK = 1 << 28
+MAV_PARAM_TYPE_REAL32 = 9
 LAUNCHER_SYSID = 246
 LAUNCHER_COMPID = 25
 #: Instances 0..19: 14540+i and 14560+i must not overlap across instances.
 MAX_INSTANCE = 19
+#: SIH's wind parameters (m/s, the direction the wind blows FROM).
+SIH_WIND_PARAMS = ("SIH_WIND_N", "SIH_WIND_E")
+#: Below this an air velocity component counts as zero (m/s, m/s²).
+_ZERO_TOL = 1e-9
+
+_WIND_ELSEWHERE = ("for gusts, sines, turbulence or forces use ArduPilotSitl (SIM_WIND_*) or the bundled SITL")
 
 
 class WindNotSupported(ValueError):
-    """PX4's SIH simulates no wind: only a calm wind can be asked for."""
+    """A wind PX4's SIH cannot fly: anything but calm on a build without SIH wind, and
+    anything but one steady horizontal air velocity on a build with it."""
 
 
 def _px4_folder_ok(p: Path) -> bool:
@@ -71,14 +111,28 @@ def _px4_folder_ok(p: Path) -> bool:
         and (p / "commands.txt").is_file()
 
 
-def find_px4() -> Path | None:
-    """The PX4 SITL folder (holding ``bin/px4``, ``etc/``, ``commands.txt``), or None."""
-    p, _ = env_or_default(PX4_ENV, DEFAULT_PX4)
-    if p is None:
-        return None
+def _folder_of(p: Path) -> Path:
     if p.is_file() and p.name == "px4" and p.parent.name == "bin":  # the binary itself
-        p = p.parent.parent
-    return p.resolve() if _px4_folder_ok(p) else None
+        return p.parent.parent
+    return p
+
+
+def find_px4() -> Path | None:
+    """The PX4 SITL folder (holding ``bin/px4``, ``etc/``, ``commands.txt``), or None.
+
+    ``$HEXDOB_PX4_SITL`` (a folder or its ``bin/px4``) when set, else the first of
+    :data:`DEFAULT_PX4S` that holds one (the 1.18 build with wind before the 1.17 one).
+    """
+    env = os.environ.get(PX4_ENV)
+    candidates = [_folder_of(Path(env).expanduser())] if env else list(DEFAULT_PX4S)
+    for p in candidates:
+        if _px4_folder_ok(p):
+            return p.resolve()
+    return None
+
+
+def _defaults_text() -> str:
+    return " or ".join(str(d) for d in DEFAULT_PX4S)
 
 
 def require_px4() -> Path:
@@ -89,11 +143,57 @@ def require_px4() -> Path:
     env = os.environ.get(PX4_ENV)
     if env:
         where = (f"${PX4_ENV}={env} is not a PX4 SITL folder (bin/px4, etc/, commands.txt); "
-                 f"the default {DEFAULT_PX4} is not used while the variable is set")
+                 f"the defaults {_defaults_text()} are not used while the variable is set")
     else:
-        where = (f"${PX4_ENV} is not set and {DEFAULT_PX4} holds no PX4 SITL (bin/px4, etc/, commands.txt); "
-                 f"set {PX4_ENV} to that folder")
+        where = (f"${PX4_ENV} is not set and neither {_defaults_text()} holds a PX4 SITL (bin/px4, etc/, "
+                 f"commands.txt); set {PX4_ENV} to that folder")
     raise PeerNotFound(f"no PX4 SITL: {where}")
+
+
+@functools.lru_cache(maxsize=16)
+def _binary_has(path: str, _mtime_ns: int, _size: int, needle: bytes) -> bool:
+    with open(path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as m:
+        return m.find(needle) >= 0
+
+
+def px4_has_wind(folder: str | Path) -> bool:
+    """Whether the PX4 build in ``folder`` (or its ``bin/px4``) has SIH wind.
+
+    Read from the binary itself: PX4 keeps every parameter name as a NUL-terminated string,
+    and ``SIH_WIND_N`` is there exactly when SIH has wind (v1.18-dev, "SIH Simulator: Add
+    wind" #26467). The ROMFS (``etc/``) does not name it. A few ms (mmap), cached by the
+    binary's size and mtime. False when there is no binary.
+    """
+    b = _folder_of(Path(folder)) / "bin" / "px4"
+    try:
+        st = b.stat()
+        return _binary_has(str(b.resolve()), st.st_mtime_ns, st.st_size, b"\0SIH_WIND_N\0")
+    except (OSError, ValueError):  # missing, unreadable, or empty (mmap of 0 bytes)
+        return False
+
+
+def find_px4_with_wind() -> Path | None:
+    """A PX4 SITL folder whose SIH has wind, or None.
+
+    ``$HEXDOB_PX4_SITL`` when it names one with wind, else the first default with wind.
+    """
+    env = os.environ.get(PX4_ENV)
+    candidates = ([_folder_of(Path(env).expanduser())] if env else []) + list(DEFAULT_PX4S)
+    for p in candidates:
+        if _px4_folder_ok(p) and px4_has_wind(p):
+            return p.resolve()
+    return None
+
+
+def require_px4_with_wind() -> Path:
+    """:func:`find_px4_with_wind`, or :class:`PeerNotFound` naming the places looked at."""
+    p = find_px4_with_wind()
+    if p is not None:
+        return p
+    env = os.environ.get(PX4_ENV)
+    looked = ([f"${PX4_ENV}={env}"] if env else []) + [str(d) for d in DEFAULT_PX4S]
+    raise PeerNotFound(f"no PX4 SITL with SIH wind (SIH_WIND_N in bin/px4; PX4 v1.18): looked at "
+                       f"{', '.join(looked)}")
 
 
 def px4_ports(i: int) -> dict[str, int]:
@@ -103,13 +203,122 @@ def px4_ports(i: int) -> dict[str, int]:
             "gimbal_out": 13280 + i, "truth_out": 19410 + i}
 
 
+def _as_wind(wind: str | Path | Wind) -> Wind:
+    return load_wind(wind) if isinstance(wind, (str, Path)) else wind
+
+
+def _wind_name(wind: str | Path | Wind) -> str:
+    return str(wind) if isinstance(wind, (str, Path)) else str(getattr(wind, "name", "wind"))
+
+
 def _is_calm(wind: str | Path | Wind) -> bool:
-    w = load_wind(wind) if isinstance(wind, (str, Path)) else wind
+    w = _as_wind(wind)
     for t in (0.0, 1.0, 7.3, 60.0):
         s = w.update(t, (0.0, 0.0, -5.0))
         if any(abs(v) > 1e-9 for v in (*s.velocity_ned_m_s, *s.accel_ned_m_s2)):
             return False
     return True
+
+
+def _refuse_unsteady(wind_name: str, where: str, reason: str) -> WindNotSupported:
+    return WindNotSupported(
+        f"wind {wind_name!r}: component {where} cannot be flown against PX4's SIH: {reason}. SIH's wind is "
+        "SIH_WIND_N/E only, one steady, uniform, horizontal air velocity; supported on PX4: calm, steady-5, "
+        f"or any wind file of constant horizontal velocity components only; {_WIND_ELSEWHERE}")
+
+
+def _steady_velocity(w: Wind, wind_name: str, label: str) -> tuple[float, float]:
+    """The constant horizontal air velocity (north, east) of ``w``, or :class:`WindNotSupported`."""
+    if isinstance(w, CompositeWind):
+        n = e = 0.0
+        for i, p in enumerate(w.parts):
+            pn, pe = _steady_velocity(p, wind_name, f"{label}[{i}]")
+            n, e = n + pn, e + pe
+        return n, e
+    where = f"{wind_name}{label}"
+    if isinstance(w, ConstantWind):
+        s = w.update(0.0, (0.0, 0.0, 0.0))
+        if any(abs(a) > _ZERO_TOL for a in s.accel_ned_m_s2):
+            raise _refuse_unsteady(wind_name, f"{where} (constant)",
+                                   f"it has an equivalent acceleration {list(s.accel_ned_m_s2)} m/s² "
+                                   "(a force, not an air velocity)")
+        if abs(s.velocity_ned_m_s[2]) > _ZERO_TOL:
+            raise _refuse_unsteady(wind_name, f"{where} (constant)",
+                                   f"it has a vertical air velocity ({s.velocity_ned_m_s[2]:g} m/s down)")
+        return s.velocity_ned_m_s[0], s.velocity_ned_m_s[1]
+    if isinstance(w, SinesWind):
+        # _terms: (axis index, amplitude, omega, phase), the model's own parsed terms
+        varying = any(abs(amp) > _ZERO_TOL and om != 0.0 for _, amp, om, _ in w._terms)
+        if varying:
+            raise _refuse_unsteady(wind_name, f'{where} (sines, quantity = "{w.quantity}")',
+                                   "it varies in time (sinusoids)")
+        v = w.value(0.0)
+        if w.quantity != "velocity" and any(abs(x) > _ZERO_TOL for x in v):
+            raise _refuse_unsteady(wind_name, f'{where} (sines, quantity = "{w.quantity}")',
+                                   "it is an equivalent acceleration (a force), not an air velocity")
+        if w.quantity != "velocity":
+            return 0.0, 0.0
+        if abs(v[2]) > _ZERO_TOL:
+            raise _refuse_unsteady(wind_name, f"{where} (sines)", f"it has a vertical air velocity ({v[2]:g} m/s)")
+        return v[0], v[1]
+    if isinstance(w, OneMinusCosineGust):
+        if abs(w.amplitude_m_s) > _ZERO_TOL:
+            raise _refuse_unsteady(wind_name, f"{where} (gust-1cos)",
+                                   f"it is a gust ({w.amplitude_m_s:g} m/s on its mean)")
+        if abs(w.mean[2]) > _ZERO_TOL:
+            raise _refuse_unsteady(wind_name, f"{where} (gust-1cos)", "its mean has a vertical part")
+        return w.mean[0], w.mean[1]
+    if isinstance(w, DrydenWind):
+        raise _refuse_unsteady(wind_name, f"{where} (dryden)", "it is turbulence (SIH has none)")
+    if isinstance(w, TetherPull):
+        raise _refuse_unsteady(wind_name, f"{where} (tether)",
+                               "a tether pull is an equivalent acceleration (a force), not an air velocity")
+    raise _refuse_unsteady(wind_name, f"{where} ({type(w).__name__})",
+                           "this wind model is not one the PX4 launcher knows to be steady")
+
+
+def sih_wind_params(wind: str | Path | Wind) -> dict[str, float]:
+    """``{"SIH_WIND_N": …, "SIH_WIND_E": …}`` (m/s) for a steady wind (a name, path or model).
+
+    The project's air velocity is where the air moves TO (NED); SIH's parameters are where
+    the wind blows FROM (``SIH_WIND_N = 5``: from the north, pushing the vehicle south), so
+    ``SIH_WIND_N = -v_north``, ``SIH_WIND_E = -v_east``. ``steady-5`` (air velocity
+    ``[-5, 0, 0]``) is ``SIH_WIND_N = 5, SIH_WIND_E = 0``; calm is both 0.
+
+    Raises :class:`WindNotSupported` (naming the component and what PX4 can fly) for a wind
+    that varies in time (gusts, sines, Dryden turbulence), has a vertical part or is a force
+    (an equivalent acceleration, a tether); :class:`~hexdob_gcs.schema.ConfigError` for an
+    unknown name or a bad file.
+    """
+    w = _as_wind(wind)
+    if _is_calm(w):
+        return {"SIH_WIND_N": 0.0, "SIH_WIND_E": 0.0}
+    n, e = _steady_velocity(w, _wind_name(wind), "")
+    return {"SIH_WIND_N": 0.0 - n, "SIH_WIND_E": 0.0 - e}  # 0.0 - x: never -0.0
+
+
+def _no_wind_in_build(wind_name: str, folder: Path | None) -> WindNotSupported:
+    build = f"the build at {folder}" if folder is not None else "this build"
+    return WindNotSupported(
+        f"wind {wind_name!r}: PX4's SIH simulator has no wind model in {build} (no SIH_WIND_N/E parameters), "
+        f"so only 'calm' can be flown against it; a steady horizontal wind (e.g. steady-5) needs the PX4 "
+        f"v1.18 build ({DEFAULT_PX4_118}, or ${PX4_ENV} naming it); {_WIND_ELSEWHERE}")
+
+
+def patch_gcs_line(text: str, gcs_remote_port: int) -> str:
+    """``px4-rc.mavlink`` with ``-o PORT`` added after ``-f`` on the GCS link's line.
+
+    The line is ``mavlink start -x -u $udp_gcs_port_local -r 4000000 -f`` (v1.17) or the
+    same with `` $mavlink_network_interface_arg`` at the end (v1.18); it must be there once.
+    """
+    pat = re.compile(r"^(mavlink start -x -u \$udp_gcs_port_local -r 4000000 -f)"
+                     r"( \$mavlink_network_interface_arg)?[ \t]*$", re.MULTILINE)
+    new, n = pat.subn(lambda m: f"{m.group(1)} -o {gcs_remote_port}{m.group(2) or ''}", text)
+    if n != 1:
+        raise PeerStartError(f"cannot move PX4's GCS remote port off 14550: {n} lines "
+                             "'mavlink start -x -u $udp_gcs_port_local -r 4000000 -f [$mavlink_network_interface_arg]' "
+                             "in px4-rc.mavlink (expected 1)")
+    return new
 
 
 class Px4Sitl:
@@ -124,9 +333,14 @@ class Px4Sitl:
         parameters at boot (``PX4_PARAM_<NAME>``), read back before ready.
     ulog
         keep PX4's ULog on (``.ulg`` files in :attr:`ulog_paths` after stop; the run
-        directory is then kept). Off by default (``SDLOG_BACKEND = 0``: no logger).
+        directory is then kept). Off by default (``SDLOG_BACKEND = 0``: no logger; the
+        v1.17 ROMFS also gets ``SDLOG_MODE = -1``, as before).
     wind
-        only ``"calm"`` (SIH has no wind): anything else raises :class:`WindNotSupported`.
+        a name in ``configs/wind/``, a TOML path or a model. On a build with SIH wind
+        (:attr:`has_wind`, PX4 v1.18) a steady horizontal wind, given at boot as
+        ``SIH_WIND_N/E`` (:func:`sih_wind_params`, read back before ready); on a build
+        without, only calm. Anything else raises :class:`WindNotSupported` here (when the
+        build is known: ``folder``, or the one :func:`find_px4` finds) or at start.
     speed_factor
         ``PX4_SIM_SPEED_FACTOR`` (SIH runs at 1.0 by default; PX4 scales its link-loss
         timeouts with it).
@@ -146,10 +360,19 @@ class Px4Sitl:
                  ready_timeout_s: float = 60.0, stop_timeout_s: float = 10.0, keep_files: bool = False) -> None:
         if instance is not None and not (0 <= instance <= MAX_INSTANCE):
             raise ValueError(f"PX4 instance must be in [0, {MAX_INSTANCE}], got {instance}")
+        self._folder_arg = None if folder is None else Path(folder)
+        self.wind_name = _wind_name(wind)
+        #: the boot parameters of the wind (``SIH_WIND_N/E``, m/s); empty when calm
+        self.sih_wind: dict[str, float] = {}
         if not _is_calm(wind):
-            name = wind if isinstance(wind, (str, Path)) else getattr(wind, "name", "wind")
-            raise WindNotSupported(f"wind {str(name)!r}: PX4's SIH simulator has no wind model, so only 'calm' "
-                                   "can be flown against PX4; use ArduPilotSitl (or the bundled SITL) for wind")
+            build = self._folder_arg if self._folder_arg is not None else find_px4()
+            if build is not None and not px4_has_wind(build):
+                raise _no_wind_in_build(self.wind_name, build)
+            self.sih_wind = sih_wind_params(wind)  # refuses what is not steady, whatever the build
+            clash = sorted(k for k in (params or {}) if k in SIH_WIND_PARAMS)
+            if clash:
+                raise ValueError(f"parameters {', '.join(clash)} and wind {self.wind_name!r}: give the wind "
+                                 "one way (wind=, or the SIH_WIND_* parameters with wind='calm')")
         if not (0.1 <= speed_factor <= 20.0):
             raise ValueError(f"speed_factor must be in [0.1, 20], got {speed_factor}")
         for k in params or {}:
@@ -160,7 +383,6 @@ class Px4Sitl:
         self.ulog = ulog
         self.speed_factor = float(speed_factor)
         self.home_arg = home
-        self._folder_arg = None if folder is None else Path(folder)
         self.ready_timeout_s = ready_timeout_s
         self.stop_timeout_s = stop_timeout_s
         self.keep_files = keep_files or ulog
@@ -172,11 +394,15 @@ class Px4Sitl:
         self.proc: asyncio.subprocess.Process | None = None
         self.returncode: int | None = None
         self.lo_bind: Path | None = None
+        #: the run's ROMFS is v1.18's (its mavlink lines end with $mavlink_network_interface_arg)
+        self.new_romfs = False
         self.ready_wall_s: float | None = None
         self.home: tuple[float, float, float] | None = None
         self.statustexts: list[str] = []
         self._lock: InstanceLock | None = None
         self._log_file: IO[bytes] | None = None
+        self._pconn: MavConn | None = None
+        self._pconn_heard = False
         self._t_spawn = 0.0
 
     # ------------------------------------------------------------------ URLs
@@ -217,6 +443,16 @@ class Px4Sitl:
         return f"udpin:127.0.0.1:{19410 + self._i()}"
 
     @property
+    def has_wind(self) -> bool:
+        """Whether this launcher's PX4 build has SIH wind (``SIH_WIND_N/E``; PX4 v1.18).
+
+        The started build; before start, ``folder`` or the one :func:`find_px4` finds
+        (False when there is none).
+        """
+        build = self.folder or self._folder_arg or find_px4()
+        return build is not None and px4_has_wind(build)
+
+    @property
     def pid(self) -> int | None:
         return self.proc.pid if self.proc is not None else None
 
@@ -235,7 +471,9 @@ class Px4Sitl:
         return {"peer": "px4", "system_id": self.system_id, "instance": self.instance,
                 "mavsdk_url": self.mavsdk_url, "client_url": self.client_url, "gcs_url": self.gcs_url,
                 "gcs_listen_url": self.gcs_listen_url, "truth_url": self.truth_url, "pid": self.pid,
-                "log_path": str(self.log_path), "ulog": self.ulog, "ready_wall_s": self.ready_wall_s}
+                "log_path": str(self.log_path), "ulog": self.ulog, "ready_wall_s": self.ready_wall_s,
+                "folder": str(self.folder), "has_wind": self.has_wind, "wind": self.wind_name,
+                "sih_wind": self.sih_wind}
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -275,13 +513,13 @@ class Px4Sitl:
             with contextlib.suppress(OSError):
                 p.chmod(p.stat().st_mode | 0o200)  # the source may be read-only
         rc = run / "etc" / "init.d-posix" / "px4-rc.mavlink"
-        gcs_remote = 14560 + i
-        old = "mavlink start -x -u $udp_gcs_port_local -r 4000000 -f\n"
         text = rc.read_text(encoding="utf-8")
-        if old not in text:
-            raise PeerStartError(f"cannot move PX4's GCS remote port off 14550: no line {old.strip()!r} in {rc}")
-        rc.write_text(text.replace(old, f"mavlink start -x -u $udp_gcs_port_local -r 4000000 -f -o {gcs_remote}\n"),
-                      encoding="utf-8")
+        try:
+            rc.write_text(patch_gcs_line(text, 14560 + i), encoding="utf-8")
+        except PeerStartError as exc:
+            raise PeerStartError(f"{exc} ({rc})") from None
+        # v1.18's ROMFS: "... $mavlink_network_interface_arg" (PX4_NET_INTERFACE, unset below)
+        self.new_romfs = "$mavlink_network_interface_arg" in text
         (run / "rootfs").mkdir()
         b = run / "bin"
         b.mkdir()
@@ -298,20 +536,24 @@ class Px4Sitl:
         if not _px4_folder_ok(folder):
             raise PeerNotFound(f"{folder} is not a PX4 SITL folder (bin/px4, etc/, commands.txt)")
         self.folder = folder
+        if self.sih_wind and not px4_has_wind(folder):
+            raise _no_wind_in_build(self.wind_name, folder)
         i = self._take_instance()
         self.workdir = self._make_rundir(folder, i)
         self.log_path = self.workdir / "px4.log"
         env = {k: v for k, v in os.environ.items() if not k.startswith("PX4_PARAM_")}
+        env.pop("PX4_NET_INTERFACE", None)  # v1.18: would bind MAVLink to that interface and broadcast
         env.update({"PX4_SIM_MODEL": "sihsim_quadx", "PX4_SIMULATOR": "sihsim",
                     "PATH": f"{self.workdir / 'bin'}{os.pathsep}{env.get('PATH', '')}"})
         if not self.ulog:
             env["PX4_PARAM_SDLOG_BACKEND"] = "0"  # no logger at all (SDLOG_MODE -1 still logs when armed)
-            env["PX4_PARAM_SDLOG_MODE"] = "-1"
+            if not self.new_romfs:  # v1.17, as before; v1.18: SDLOG_MODE -1 does not stop it anyway
+                env["PX4_PARAM_SDLOG_MODE"] = "-1"
         if self.speed_factor != 1.0:
             env["PX4_SIM_SPEED_FACTOR"] = repr(self.speed_factor)
         if self.home_arg is not None:
             env["PX4_HOME_LAT"], env["PX4_HOME_LON"], env["PX4_HOME_ALT"] = (repr(float(x)) for x in self.home_arg)
-        for k, v in self.params.items():
+        for k, v in {**self.params, **self.sih_wind}.items():
             env[f"PX4_PARAM_{k}"] = str(int(v)) if float(v).is_integer() else repr(v)
         lo = self._find_lo_bind()
         if lo is not None:
@@ -329,11 +571,11 @@ class Px4Sitl:
             self.proc = await spawn_owned([str(self.workdir / "bin" / "px4"), "-d", "-i", str(i),
                                            str(self.workdir / "etc")], cwd=self.workdir / "rootfs", env=env,
                                           log=self._log_file)
+            self._pconn = pconn  # kept for set_wind (closed by stop)
             await self._wait_ready(conn)
             await self._verify_params(pconn)
         finally:
             conn.close()
-            pconn.close()
         self.ready_wall_s = time.monotonic() - self._t_spawn
 
     @staticmethod
@@ -384,16 +626,25 @@ class Px4Sitl:
         finally:
             remove()
 
-    async def _verify_params(self, conn: MavConn) -> None:
-        """Read every boot parameter back on the onboard link (PX4 answers on the link that asked)."""
-        if not self.params:
+    async def _hear_onboard(self, conn: MavConn) -> None:
+        """Until PX4 has sent on the onboard link once (the listener learns its address so)."""
+        if self._pconn_heard:
             return
         sysid = self._i() + 1
-        try:  # the listener learns PX4's address from PX4's own packets
+        try:
             await conn.wait(lambda m: m.get_srcSystem() == sysid, 10.0)
         except TimeoutError:
             raise PeerStartError("PX4 sent nothing on its onboard link (14280+i → 14030+i) in 10 s") from None
-        for name, want in self.params.items():
+        self._pconn_heard = True
+
+    async def _verify_params(self, conn: MavConn) -> None:
+        """Read every boot parameter back on the onboard link (PX4 answers on the link that asked)."""
+        want_all = {**self.params, **self.sih_wind}
+        if not want_all:
+            return
+        sysid = self._i() + 1
+        await self._hear_onboard(conn)
+        for name, want in want_all.items():
             got = None
             for _ in range(3):
                 conn.mav.param_request_read_send(sysid, 1, name.encode("ascii"), -1)
@@ -408,8 +659,48 @@ class Px4Sitl:
             if not math.isclose(got, want, rel_tol=1e-5, abs_tol=1e-6):
                 raise PeerStartError(f"PX4 parameter {name}: asked {want:g} at boot, PX4 has {got:g}")
 
+    async def set_wind(self, wind: str | Path | Wind) -> dict[str, float]:
+        """Change SIH's steady wind in flight: ``PARAM_SET`` of ``SIH_WIND_N/E``, each read back.
+
+        Over the launcher's own link (the onboard one, 14280+i → 14030+i). SIH applies them
+        at once. Returns the parameters set (:func:`sih_wind_params`); raises
+        :class:`WindNotSupported` for a wind SIH cannot fly or a build without SIH wind,
+        ``RuntimeError`` when PX4 is not running, ``TimeoutError`` when PX4 does not confirm.
+        """
+        if self._pconn is None or not self._pconn.is_open or not self.running:
+            raise RuntimeError("PX4 is not running: start the launcher first")
+        if not self.has_wind:
+            if _is_calm(wind):
+                return {}
+            raise _no_wind_in_build(_wind_name(wind), self.folder)
+        want = sih_wind_params(wind)
+        conn = self._pconn
+        await self._hear_onboard(conn)
+        sysid = self._i() + 1
+        for name, value in want.items():
+            def confirms(m: Any, name: str = name, value: float = value) -> bool:
+                return bool(m.param_id == name) and math.isclose(_px4_param_value(m), value, rel_tol=1e-5,
+                                                                 abs_tol=1e-6)
+
+            for _ in range(3):
+                conn.mav.param_set_send(sysid, 1, name.encode("ascii"), value, MAV_PARAM_TYPE_REAL32)
+                try:
+                    await conn.wait_type("PARAM_VALUE", 2.0, confirms)
+                    break
+                except TimeoutError:
+                    continue
+            else:
+                raise TimeoutError(f"PX4 did not confirm {name} = {value:g} (3 PARAM_SETs, 2 s each)")
+        self.sih_wind = {} if _is_calm(wind) else want
+        self.wind_name = _wind_name(wind)
+        return want
+
     async def stop(self) -> int | None:
         """Stop PX4 (SIGTERM, then SIGKILL), release the instance, clean up (idempotent)."""
+        if self._pconn is not None:
+            self._pconn.close()
+            self._pconn = None
+            self._pconn_heard = False
         self.returncode = await stop_process(self.proc, self.stop_timeout_s)
         if self._log_file is not None:
             self._log_file.close()

@@ -74,8 +74,8 @@ def test_env_var_may_name_the_binary_or_its_folder(monkeypatch: pytest.MonkeyPat
 async def test_cli_refuses_what_cannot_run_with_a_message_and_exit_code(tmp_path: Path) -> None:
     rc, out, err = await _cli("ardupilot", "--wind", "thesis-sines")
     assert rc == 2 and "equivalent acceleration" in err and "Traceback" not in err and out == ""
-    rc, _, err = await _cli("px4", "--wind", "steady-5")
-    assert rc == 2 and "no wind model" in err and "Traceback" not in err
+    rc, _, err = await _cli("px4", "--wind", "dryden-light")
+    assert rc == 2 and "turbulence" in err and "Traceback" not in err
     rc, _, err = await _cli("ardupilot", "--param", "GUID_OPTIONS")
     assert rc == 2 and "NAME=VALUE" in err
     rc, _, err = await _cli("ardupilot", env={ARDUPILOT_ENV: str(tmp_path / "none")})

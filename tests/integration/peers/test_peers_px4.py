@@ -97,6 +97,12 @@ async def test_ulog_on_keeps_a_ulg_and_off_writes_none(px4_factory: Factory) -> 
 
 
 def test_wind_is_refused_for_sih() -> None:
-    with pytest.raises(WindNotSupported, match="SIH simulator has no wind"):
-        Px4Sitl(wind="steady-5")
+    # the v1.17 build has no wind at all; v1.18's SIH takes only a steady horizontal one
+    from sitl.peers.px4 import DEFAULT_PX4_117, px4_has_wind
+
+    if DEFAULT_PX4_117.is_dir() and not px4_has_wind(DEFAULT_PX4_117):
+        with pytest.raises(WindNotSupported, match="SIH simulator has no wind"):
+            Px4Sitl(wind="steady-5", folder=DEFAULT_PX4_117)
+    with pytest.raises(WindNotSupported, match="gust"):
+        Px4Sitl(wind="gust-1cos")
     Px4Sitl(wind="calm")  # calm is fine
