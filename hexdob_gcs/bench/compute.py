@@ -238,7 +238,7 @@ async def _fly_case(sim: Any, target: str, backend: str, rate_hz: float, hold_s:
     out: dict[str, Any] = {"target": target, "backend": backend, "rate_hz": rate_hz, "clock_asked": clock,
                            "wind": wind, "hold_s": hold_s}
     async with connect(url, backend, "dob", autopilot=autopilot, rate_hz=rate_hz, clock=clock,
-                       connect_timeout_s=30.0, link_options=options) as vehicle:
+                       connect_timeout_s=30.0, link_options=options, failsafe="configure") as vehicle:
         loop = vehicle.loop
 
         def on_sample(s: Any) -> None:

@@ -201,7 +201,7 @@ async def _fly_app(ap: Any, scn: Any, row: str, run: PeerRun, rec: _Recorder, *,
     alt = -scn.start_ned_m[2]
     async with connect(ap.client_url, "pymavlink", row, autopilot="ardupilot", clock="auto", rate_hz=rate_hz,
                        vehicle_config=vehicle_config, controller_config=controller_config,
-                       connect_timeout_s=30.0, on_exit="land",
+                       connect_timeout_s=30.0, on_exit="land", failsafe="configure",
                        link_options={"stream_rate_hz": stream_hz}) as vehicle:
         loop = vehicle.loop
 

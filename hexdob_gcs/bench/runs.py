@@ -515,7 +515,7 @@ async def fly(spec: RunSpec, *, backend: str = "pymavlink", timeout_s: float | N
         async with connect(url, backend, base_controller(spec.controller), link=link,
                            rate_hz=1.0 / LOCKSTEP_PERIOD_S, clock="lockstep", vehicle_config=vehicle_config,
                            controller_config=controller_config, vehicle_params=False,
-                           connect_timeout_s=15.0, controller_wrapper=wrap) as vehicle:
+                           connect_timeout_s=15.0, controller_wrapper=wrap, failsafe="configure") as vehicle:
             ctl = holder["ctl"]
             loop = vehicle.loop
             try:

@@ -353,6 +353,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--identify", action="store_true",
                         help="after each take-off, identify the inner loop and switch the DOB to the fit if it "
                              "passes its checks (the i key does it at any time in the air)")
+    from hexdob_gcs.fly import add_failsafe_arguments
+
+    add_failsafe_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -371,6 +374,8 @@ def run(args: argparse.Namespace) -> int:
         rate_hz=args.rate_hz,
         log_dir=args.log_dir,
         identify=args.identify,
+        failsafe=args.failsafe,
+        source_system=args.source_system,
     )
     app = ConsoleApp(backend, refresh_hz=args.refresh_hz, takeoff_alt_m=args.takeoff_alt_m)
     code = app.run()

@@ -107,8 +107,12 @@ class LiveBackend:
         system_id: int | None = None,
         history_window_s: float = 20.0,
         identify: bool = False,
+        failsafe: str = "check",
+        source_system: int | None = None,
     ) -> None:
         self.url = url
+        self.failsafe = failsafe
+        self.source_system = source_system
         self.backend_name = backend
         self.controller_name = controller
         self.autopilot = autopilot
@@ -196,8 +200,12 @@ class LiveBackend:
                     url, self.backend_name, self.controller_name, autopilot=self.autopilot,
                     rate_hz=self.rate_hz, clock=self.clock, vehicle_config=self.vehicle_config,
                     controller_config=self.controller_config, on_exit="hold",
-                    connect_timeout_s=self.connect_timeout_s, system_id=self.system_id))
+                    connect_timeout_s=self.connect_timeout_s, system_id=self.system_id,
+                    failsafe=self.failsafe, source_system=self.source_system))
                 self.link = self.vehicle.link
+                if self.vehicle.preflight is not None:
+                    for line in self.vehicle.preflight.text().splitlines():
+                        self._event(line.strip())
                 self.loop = self.vehicle.loop
                 self.controller = self.loop.controller
                 self.link.add_listener(self._on_link_event)

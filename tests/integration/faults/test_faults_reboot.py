@@ -166,7 +166,7 @@ async def test_ardupilot_reboot_over_tcp_reconnects_with_backoff_and_is_a_take_o
         ardupilot_factory: Any, faults: Any) -> None:
     first = await ardupilot_factory(speedup=5.0)
     instance = first.instance
-    async with connect(first.client_url, controller="pid", on_exit="land") as v:
+    async with connect(first.client_url, controller="pid", on_exit="land", failsafe="configure") as v:
         link: Any = v.link
         targets = faults.TargetTap().attach(link, v.loop)
         await v.takeoff(1.5, settle_s=1.0)

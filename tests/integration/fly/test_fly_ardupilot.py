@@ -25,7 +25,8 @@ async def test_fly_ardupilot_guided_nogps_normalized_thrust(flyh: Any) -> None:
         async with open_link(sitl.gcs_url) as gcs:  # a user retunes its position controller
             await gcs.wait_vehicle(timeout_s=10.0)
             assert await gcs.set_param("PSC_NE_VEL_P", 2.2) == pytest.approx(2.2)
-        async with connect(sitl.client_url, clock="lockstep", on_exit="land") as vehicle:
+        async with connect(sitl.client_url, clock="lockstep", on_exit="land",
+                           failsafe="configure") as vehicle:
             await _fly_guided_nogps(vehicle, flyh)
 
 
@@ -64,7 +65,8 @@ async def test_fly_ardupilot_exit_leaves_loiter_or_land(on_exit: str, mode_numbe
             seen = asyncio.Event()
             gcs.add_listener(lambda ev: seen.set() if isinstance(ev, Heartbeat) and ev.custom_mode == mode_number
                              and ev.armed else None)
-            async with connect(sitl.client_url, clock="lockstep", on_exit=on_exit) as vehicle:
+            async with connect(sitl.client_url, clock="lockstep", on_exit=on_exit,
+                               failsafe="configure") as vehicle:
                 await vehicle.takeoff(1.0, settle_s=0.5)
                 await vehicle.hold(1.0)
             # leaving the context while airborne hands the vehicle to LOITER / LAND

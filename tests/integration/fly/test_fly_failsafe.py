@@ -83,12 +83,15 @@ async def test_fly_link_cut_trips_app_watchdog_then_sitl_failsafe(backend: str, 
     await relay.start()
     gcs_texts: list[str] = []
     got_failsafe_text = asyncio.Event()
+    in_hold_seen = asyncio.Event()
 
     def on_gcs(ev: Any) -> None:
         if isinstance(ev, StatusText):
             gcs_texts.append(ev.text)
             if "offboard lost" in ev.text.lower():
                 got_failsafe_text.set()
+        if isinstance(ev, Heartbeat) and ev.mode is FlightMode.HOLD and ev.armed:
+            in_hold_seen.set()
 
     url = f"udpin://127.0.0.1:{relay.app_port}" if backend == "mavsdk" else f"udpin:127.0.0.1:{relay.app_port}"
     rate = 100.0 if lockstep else 50.0
@@ -114,10 +117,14 @@ async def test_fly_link_cut_trips_app_watchdog_then_sitl_failsafe(backend: str, 
                 assert 0.95 <= t_stop <= 1.3, t_stop
                 with pytest.raises(FlightAborted, match="telemetry lost"):
                     await asyncio.wait_for(hold, 5.0)
-                # The SITL gets no setpoint for COM_OF_LOSS_T = 1 s and falls back to
-                # HOLD, saying so (seen on its GCS link, which the cut does not touch).
-                await asyncio.wait_for(got_failsafe_text.wait(), 6.0)
+                # The vehicle is in its own HOLD (seen on its GCS link, which the cut does
+                # not touch): with the whole link gone the SITL got no setpoint for
+                # COM_OF_LOSS_T = 1 s and fell back to HOLD, saying so; with only telemetry
+                # gone the app's hand-back (HOLD commanded as it gave up) got there first.
+                await asyncio.wait_for(in_hold_seen.wait(), 6.0)
                 t_failsafe = time.monotonic() - t_cut
+                if cut == "both":
+                    await asyncio.wait_for(got_failsafe_text.wait(), 6.0)
                 print(f"{backend}: hold {t_hold:.2f} s, stop {t_stop:.2f} s, SITL failsafe {t_failsafe:.2f} s after the cut")
                 # app stop at 1 s + COM_OF_LOSS_T 1 s: without the app stopping MAVSDK's
                 # resend, the SITL would only fall back after MAVSDK gives the system up

@@ -29,7 +29,7 @@ async def test_ardupilot_mission_ends_disarmed_without_complaints(ardupilot_fact
     ap = await ardupilot_factory(speedup=SPEEDUP, wind="steady-5")
     ap.start_wind()
     mission = load_mission(resolve_mission_path("ci_hover"))
-    async with connect(ap.client_url, controller="pid") as vehicle:
+    async with connect(ap.client_url, controller="pid", failsafe="configure") as vehicle:
         steps = await run_mission(vehicle, mission)
         assert all(s.completed for s in steps)
         assert not vehicle.link.snapshot.status.armed  # success means disarmed
@@ -50,7 +50,7 @@ async def test_ardupilot_pilot_mode_change_stops_the_targets(ardupilot_factory: 
     ap = await ardupilot_factory(speedup=SPEEDUP)
     async with open_link(ap.gcs_url, source_system=255) as gcs:
         await gcs.wait_vehicle(10.0)
-        async with connect(ap.client_url, controller="pid", on_exit="land") as vehicle:
+        async with connect(ap.client_url, controller="pid", on_exit="land", failsafe="configure") as vehicle:
             sent = [0]
             vehicle.link.add_packet_listener(
                 lambda d, b: sent.__setitem__(0, sent[0] + 1) if d == "out" and len(b) > 9
@@ -76,11 +76,12 @@ async def test_ardupilot_pilot_mode_change_stops_the_targets(ardupilot_factory: 
 async def test_ardupilot_link_loss_leaves_it_to_its_own_failsafe(ardupilot_factory: Any) -> None:
     """The app as ArduPilot's ground station (system 255, MAV_GCS_SYSID): with
     FS_GCS_ENABLE = 1 ArduPilot switches to RTL (or LAND this close to home) when the
-    GCS heartbeats stop for FS_GCS_TIMEOUT (the app beats at 2 Hz of its time). When the link is back the app sees the mode
+    GCS heartbeats stop for FS_GCS_TIMEOUT (the app takes the vehicle's GCS id and beats every
+    0.25 s of its time by itself: no option needed). When the link is back the app sees the mode
     it did not ask for, reports it as a take-over and sends nothing more (ARDUPILOT.md)."""
-    ap = await ardupilot_factory(speedup=SPEEDUP, params={"FS_GCS_ENABLE": 1, "FS_GCS_TIMEOUT": 3})
+    ap = await ardupilot_factory(speedup=SPEEDUP, params={"FS_GCS_ENABLE": 1, "FS_GCS_TIMEOUT": 2})
     async with FaultProxy("tcpin:127.0.0.1:0", ap.client_url, "clean", seed=1) as proxy, \
-            connect(proxy.app_url, controller="pid", link_options={"source_system": 255, "heartbeat_rate_hz": 2.0 * SPEEDUP}) as vehicle:
+            connect(proxy.app_url, controller="pid") as vehicle:
         await vehicle.takeoff(2.0, settle_s=1.0)
         hold = asyncio.create_task(vehicle.hold(120.0))
         t0 = vehicle.loop.last_sample.t_s  # type: ignore[union-attr]

@@ -52,7 +52,8 @@ async def test_ardupilot_attitude_loop_identified_in_flight_and_applied(ardupilo
     path.write_text(MISSION, encoding="utf-8")
     mission = load_mission(path)
     cfg = ["configs/controller.toml", "configs/bench/models/ardupilot-model.toml"]
-    async with connect(ap.client_url, controller="dob", controller_config=cfg) as vehicle:
+    async with connect(ap.client_url, controller="dob", controller_config=cfg,
+                       failsafe="configure") as vehicle:
         steps = await run_mission(vehicle, mission)
         assert all(s.completed for s in steps), [(s.name, s.error) for s in steps]
         (r,) = autoid.results(vehicle)

@@ -40,7 +40,7 @@ async def test_the_app_flies_ardupilot_with_signing_on(ardupilot_factory: Any, t
     mission = parse_mission({"mission": {"name": "signed", "climb_speed_m_s": 1.0}, "step": [
         {"type": "takeoff", "alt_m": 2.0, "settle_s": 2.0}, {"type": "hold", "duration_s": 3.0},
         {"type": "land"}]})
-    async with connect(ap.gcs_url, controller="pid",
+    async with connect(ap.gcs_url, controller="pid", failsafe="configure",
                        link_options={"signing_key": load_signing_key(key_file)}) as vehicle:
         steps = await run_mission(vehicle, mission)
         assert all(s.completed for s in steps), [s.error for s in steps]
