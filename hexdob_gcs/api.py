@@ -487,7 +487,7 @@ class Vehicle:
         except TimeoutError:
             raise FlightAborted(f"{what}: not done within {timeout_s:.0f} s (wall clock)") from None
         except RuntimeError as exc:
-            raise FlightAborted(f"{what}: {exc}") from None
+            raise FlightAborted(f"{what}: {self.loop.failure or exc}") from None
         if problem:
             raise type(problem[0])(f"{what}: {problem[0]}")
         if late:
