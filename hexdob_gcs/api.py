@@ -22,9 +22,12 @@ mode, then arms (PX4's order), then climbs.
 
 Durations (``hold(30)``, ``settle_s``) are **vehicle** time, so a lockstep SITL flies
 them faster than real time. On leaving the ``async with`` (normally, on an exception or
-Ctrl-C) a vehicle still in the air is switched to HOLD (PX4 AUTO.LOITER / ArduPilot
-LOITER) or LAND (``on_exit``) while the stream still runs, then the stream stops and
-the link and the log close.
+Ctrl-C) a vehicle still in the air is handed back to its own hold (PX4 Hold / ArduPilot
+BRAKE) or LAND (``on_exit``) while the stream still runs, then the stream stops and
+the link and the log close; so is it when the control loop gives up by itself (telemetry
+lost, a stall, a failure): :mod:`hexdob_gcs.flight.handover`. Before the app takes
+control, the vehicle's own failsafe is checked (:mod:`hexdob_gcs.flight.failsafe`):
+take-off is refused when it would do nothing or drift with the app gone.
 
 The flight procedures (take-off, hold, land, disarm) exist once, here, as methods of
 :class:`Vehicle`: ``hexdob-gcs fly``, missions, the console and ``bench`` all call them.
@@ -110,6 +113,9 @@ class GeofenceStop(FlightAborted):
 #: Modes in which the app's attitude targets fly the vehicle (ArduPilot: GUIDED_NOGPS is
 #: OFFBOARD; GUIDED obeys them too). Leaving them, unasked, is a take-over.
 APP_MODES = (FlightMode.OFFBOARD, FlightMode.GUIDED)
+#: When the loop gives up (telemetry lost, a stall, a failure): wall time for each hand-back
+#: mode command and its heartbeat (s).
+GIVE_UP_COMMAND_S = 1.5
 #: Vehicle time to wait at minimum thrust for the vehicle's own land detector (s).
 LAND_DETECT_S = 10.0
 #: Vehicle time to wait in LAND mode for the vehicle to disarm itself (s).
@@ -318,8 +324,11 @@ class Vehicle:
             self.events.append(VehicleEvent(event.t_mono_s, "statustext", event.text, event.severity))
         elif isinstance(event, Heartbeat):
             if self._last_mode is not None and event.mode is not self._last_mode:
-                self.events.append(VehicleEvent(event.t_mono_s, "mode", f"{self._last_mode.value} -> {event.mode.value}"))
-                if (self._flying and event.mode not in APP_MODES and event.mode is not FlightMode.UNKNOWN
+                # the app flies it, or handed it back unconfirmed: a mode now is news
+                ours = self._flying or (self.handed_back is not None and not self.handed_back.confirmed)
+                self.events.append(VehicleEvent(event.t_mono_s, "mode", f"{self._last_mode.value} -> {event.mode.value}",
+                                                4 if ours else 6))
+                if (ours and event.mode not in APP_MODES and event.mode is not FlightMode.UNKNOWN
                         and event.mode is not self._requested_mode):
                     self._take_over(event.t_mono_s, f"the vehicle left {self._last_mode.value} for "
                                     f"{event.mode.value}, not asked by the app (pilot, another ground "
@@ -350,20 +359,24 @@ class Vehicle:
         if not self._flying or self.taken_over or self._hand_back_task is not None:
             return
         self.events.append(VehicleEvent(time.monotonic(), "handover", f"the app stops: {reason}", 3))
-        self._hand_back_task = spawn(self._hand_back(reason, "land" if self.on_exit == "land" else "hold"),
-                                     self._tasks)
+        # the link may be gone: one short try, so no retry arrives late over the failsafe
+        self._hand_back_task = spawn(self._hand_back(reason, "land" if self.on_exit == "land" else "hold",
+                                                     command_s=GIVE_UP_COMMAND_S), self._tasks)
 
     def _request(self, mode: FlightMode) -> None:
         self._requested_mode = mode
 
-    async def _hand_back(self, reason: str, prefer: str) -> HandBack:
+    async def _hand_back(self, reason: str, prefer: str, command_s: float | None = None) -> HandBack:
         """The one hand-over (:func:`hexdob_gcs.flight.handover.hand_back`), recorded."""
         report = self.preflight.report if self.preflight is not None else None
         wait = report.takeover_s + 5.0 if report is not None and report.takeover_s is not None else None
+        timing = {"command_s": command_s, "confirm_s": command_s} if command_s is not None else {}
         res = await hand_back(self.link, prefer=prefer, reason=reason, request_mode=self._request,
-                              stop_stream=self.loop.hand_over, failsafe_wait_s=wait)
+                              stop_stream=self.loop.hand_over, failsafe_wait_s=wait, **timing)
         self.handed_back = res
         self._flying = False
+        if not res.confirmed:
+            self._requested_mode = None  # whatever mode comes now is the vehicle's own doing
         self.events.append(VehicleEvent(time.monotonic(), "handover", res.how, 4 if res.confirmed else 2))
         if self.on_hand_back is not None:
             with contextlib.suppress(Exception):
@@ -395,7 +408,7 @@ class Vehicle:
         out = []
         for e in self.events:
             low = e.text.lower()
-            if e.kind in ("watchdog", "takeover", "reboot") or (e.kind == "statustext" and ("failsafe" in low or "lost" in low or e.severity <= 3)) or e.kind == "mode" and e.text.startswith(FlightMode.OFFBOARD.value) and self._flying:
+            if e.kind in ("watchdog", "takeover", "reboot", "handover") or (e.kind == "statustext" and ("failsafe" in low or "lost" in low or e.severity <= 3)) or e.kind == "mode" and e.text.startswith(FlightMode.OFFBOARD.value) and e.severity <= 4:
                 out.append(e)
         return out
 
@@ -432,13 +445,13 @@ class Vehicle:
             raise TakenOver(self.taken_over)
         if self._fence_tripped and not self._fence_handling:
             raise GeofenceStop(f"geofence: {self._fence_tripped}")
+        if self.loop.watchdog is Watchdog.STOPPED:
+            raise FlightAborted("telemetry lost: the app stopped its setpoint stream (vehicle failsafe in charge)")
+        if self.loop.failure:
+            raise FlightAborted(self.loop.failure)
         if self.handed_back is not None or self._hand_back_task is not None:
             how = self.handed_back.how if self.handed_back is not None else "handing over"
             raise FlightAborted(f"the app handed the vehicle back ({how})")
-        if self.loop.failure:
-            raise FlightAborted(self.loop.failure)
-        if self.loop.watchdog is Watchdog.STOPPED:
-            raise FlightAborted("telemetry lost: the app stopped its setpoint stream (vehicle failsafe in charge)")
         if not self.loop.running:
             raise FlightAborted("the control loop is not running")
         if not self._flying:

@@ -83,6 +83,7 @@ class FlightMode(enum.Enum):
     RTL = "RTL"
     MISSION = "MISSION"
     GUIDED = "GUIDED"  # ArduPilot GUIDED
+    BRAKE = "BRAKE"  # ArduPilot BRAKE: stop and hold position and height, no pilot input needed
     ACRO = "ACRO"
 
 

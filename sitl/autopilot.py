@@ -71,8 +71,11 @@ AP_MODES: dict[int, tuple[str, Mode]] = {
     5: ("LOITER", Mode.HOLD),
     9: ("LAND", Mode.LAND),
     16: ("POSHOLD", Mode.HOLD),
+    17: ("BRAKE", Mode.HOLD),
     20: ("GUIDED_NOGPS", Mode.OFFBOARD),
 }
+#: ArduPilot's pilot-controlled modes (FS_OPTIONS bit 4 lets a GCS failsafe leave them be)
+AP_PILOT_MODES = (0, 2, 5, 16)
 AP_GUIDED, AP_GUIDED_NOGPS = 4, 20
 
 
@@ -701,7 +704,7 @@ class FlightStack:
                 or t_s - last <= p.get("FS_GCS_TIMEOUT", 5.0)):
             return
         self.gcs_failsafe = True
-        pilot_mode = self.mode in (Mode.HOLD, Mode.ALT_HOLD)
+        pilot_mode = self.ap_mode_number in AP_PILOT_MODES
         if (pilot_mode and int(p.get("FS_OPTIONS", 16)) & 16) or self.mode is Mode.LAND:
             self._say(SEV_WARNING, "GCS Failsafe On: continuing")
             return

@@ -52,6 +52,7 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
        "PX4's default is 0; the SITL uses 4 (land) so a lost link ends on the ground",
        is_int=True, faces="px4"),
     _p("COM_FAIL_ACT_T", 5.0, 0.0, 25.0, "time held in Hold before the failsafe action (s)", faces="px4"),
+    _p("NAV_RCL_ACT", 2, 0, 6, "RC-loss action (not simulated: the SITL has no RC)", is_int=True, faces="px4"),
     _p("NAV_DLL_ACT", 0, 0, 6, "data-link loss action (not simulated: the offboard-loss failsafe acts first)",
        is_int=True, faces="px4"),
     _p("COM_DL_LOSS_T", 10.0, 0.0, 300.0, "data-link loss timeout (s)", faces="px4"),

@@ -34,7 +34,7 @@ armed) ends the case at once with ``status = "refused"`` and the app's reason.
 Then for ``observe_s`` seconds of vehicle time the observer records, from its own
 connection (ArduPilot: SERIAL1, ``ArduPilotSitl.gcs_url``, as system 247 so that it never
 counts as the ground station ``MAV_GCS_SYSID``; PX4: its GCS link's remote port,
-``Px4Sitl.gcs_listen_url``, without sending a heartbeat): the flight modes (HEARTBEAT
+``Px4Sitl.gcs_listen_url``, without sending a heartbeat): the flight modes (HEARTBEAT at 10 Hz,
 ``custom_mode``, :func:`hexdob_gcs.link.flavours.mode_name`), armed state,
 ``EXTENDED_SYS_STATE.landed_state``, STATUSTEXTs and the position: the simulator's truth
 (ArduPilot ``SIM_STATE`` through :meth:`ArduPilotSitl.record_truth`, PX4 SIH
@@ -435,7 +435,6 @@ async def _run_px4(case: str, wind: str, event_after_s: float, observe_s: float,
                    peer_params: dict[str, float], start_timeout_s: float) -> dict[str, Any]:
     from sitl.peers import Px4Sitl
     from sitl.peers.common import PeerStartError
-    from sitl.peers.mavconn import MavConn
     from sitl.peers.px4 import WindNotSupported
 
     res = _skeleton("px4", case, wind, event_after_s, observe_s, 1.0, app_args, peer_params)
@@ -461,18 +460,22 @@ async def _run_px4(case: str, wind: str, event_after_s: float, observe_s: float,
         obs.px4_home = px.home
         # the GCS link's remote port: PX4 streams there by itself; nothing is sent but
         # parameter reads (no heartbeat: the observer must not look like a ground station)
-        gcs = await MavConn.udp_listen("127.0.0.1", 14560 + i, src_system=OBSERVER_SYSID,
-                                       src_component=OBSERVER_COMPID)
+        gcs = await _udp_listen(14560 + i)
         conns.append(gcs)
         gcs.add_listener(obs.on_message)
-        truth = await MavConn.udp_listen("127.0.0.1", 19410 + i, src_system=OBSERVER_SYSID,
-                                         src_component=OBSERVER_COMPID)
+        truth = await _udp_listen(19410 + i)
         conns.append(truth)
         truth.add_listener(obs.on_px4_truth)
         try:
             await gcs.wait_type("HEARTBEAT", 10.0, lambda m: m.get_srcSystem() == px.system_id)
         except TimeoutError:
             raise AppLossError(f"no PX4 heartbeat on its GCS link (udp 14560+{i}) in 10 s") from None
+        # HEARTBEAT at 10 Hz (PX4's default is 1 Hz), EXTENDED_SYS_STATE: commands from system
+        # 247 on this link, never a heartbeat (PX4 counts a GCS by its heartbeats)
+        acks = await _ask_streams(gcs, px.system_id, {0: 10.0, 245: 2.0})
+        if acks.get(0) != 0:
+            res["notes"].append(f"PX4 did not accept HEARTBEAT at 10 Hz on its GCS link (result {acks.get(0)}): "
+                                "mode change times are to its default 1 Hz")
         res["failsafe_params_before"] = await _read_params(gcs, px.system_id, _FAILSAFE_PARAMS["px4"], True)
 
         await _fly_case(res, case, "px4", px.client_url, obs, obs.now, lambda: list(obs.truth), 1.0, app_args,
@@ -484,6 +487,22 @@ async def _run_px4(case: str, wind: str, event_after_s: float, observe_s: float,
         await px.stop()
     res["wall_s"] = _r(time.monotonic() - t0, 1)
     return res
+
+
+async def _udp_listen(port: int, timeout_s: float = 3.0) -> Any:
+    """Bind 127.0.0.1:port for the observer, retrying while the launcher's own listener there
+    (closed as it became ready) is still being torn down by the event loop."""
+    from sitl.peers.mavconn import MavConn
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return await MavConn.udp_listen("127.0.0.1", port, src_system=OBSERVER_SYSID,
+                                            src_component=OBSERVER_COMPID)
+        except OSError as exc:
+            if time.monotonic() > deadline:
+                raise AppLossError(f"cannot listen on UDP 127.0.0.1:{port} for the observer: {exc}") from None
+            await asyncio.sleep(0.05)  # the socket closes on a later loop iteration
 
 
 async def _wait_vehicle_time(now: Callable[[], float], t: float, wall_timeout_s: float, what: str,

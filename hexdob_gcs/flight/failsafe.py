@@ -34,7 +34,8 @@ Why these values (:func:`assess` asks for them, ``--configure-failsafe`` sets th
   two cannot trip it.
 - ArduPilot ``MAV_GCS_SYSID``: the app speaks as the vehicle's GCS id by default; with an
   explicit ``--source-system`` the vehicle's id is set to the app's.
-- PX4 ``COM_OF_LOSS_T`` within (0, 2] s (1 s is PX4's default) and ``COM_OBL_RC_ACT`` one
+- PX4 ``COM_OF_LOSS_T`` within (0, 5] s (1 s is PX4's default; the app's own watchdog
+  follows it up to 5 s) and ``COM_OBL_RC_ACT`` one
   that holds, returns or lands (5 Hold where it is not: PX4's own position hold).
 """
 
@@ -61,7 +62,7 @@ ARDUPILOT_GCS_ACTIONS = {
 }
 #: PX4 COM_OBL_RC_ACT: the offboard-loss action.
 PX4_OBL_ACTIONS = {
-    0: "Position mode (Hold without a pilot's RC)",
+    0: "Position mode",
     1: "Altitude mode",
     2: "Manual (stabilized)",
     3: "Return",
@@ -82,7 +83,7 @@ ARDUPILOT_FS_OPTIONS_MAX = 0xFFFF
 #: What --configure-failsafe sets, and the bounds the check holds.
 ARDUPILOT_FS_GCS_TIMEOUT_S = 2.0  # its minimum (range 2..120 s)
 ARDUPILOT_GCS_ACTION = 1  # RTL
-PX4_OF_LOSS_MAX_S = 2.0
+PX4_OF_LOSS_MAX_S = 5.0  # the app's own watchdog stop follows it up to 5 s
 PX4_OBL_ACTION = 5  # Hold
 
 ARDUPILOT_PARAMS = ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FS_OPTIONS", "GUID_TIMEOUT", "FENCE_ENABLE",
@@ -90,7 +91,13 @@ ARDUPILOT_PARAMS = ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FS_OPTIONS", "GUID_TIMEO
 #: the GCS id: this firmware's names first, then the older one
 ARDUPILOT_GCS_ID_PARAMS = ("MAV_GCS_SYSID", "SYSID_MYGCS")
 ARDUPILOT_GCS_ID_HI = "MAV_GCS_SYSID_HI"
-PX4_PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "NAV_DLL_ACT", "COM_DL_LOSS_T")
+PX4_PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "NAV_RCL_ACT", "NAV_DLL_ACT", "COM_DL_LOSS_T")
+#: PX4 NAV_RCL_ACT: the RC-loss action, which PX4 runs instead of a pilot mode it cannot
+#: fly without RC (measured on PX4 v1.18's SITL, no RC, COM_OBL_RC_ACT = 0: AUTO.RTL 1.8 s
+#: after the app was killed, 3.0 m from where it was, landed at home)
+PX4_RCL_ACTIONS = {0: "nothing (disabled)", 1: "Hold", 2: "Return", 3: "Land", 4: "Return", 5: "Terminate",
+                   6: "Disarm"}
+PX4_SAFE_RCL = (1, 2, 3, 4)
 #: optional: informative only, never a reason to refuse
 OPTIONAL_PARAMS = frozenset({"FENCE_ENABLE", "FENCE_ACTION", "FENCE_RADIUS", "NAV_DLL_ACT", "COM_DL_LOSS_T",
                              ARDUPILOT_GCS_ID_HI, "FS_OPTIONS"})
@@ -101,6 +108,7 @@ RANGES: dict[str, tuple[float, float]] = {
     "GUID_TIMEOUT": (0.1, 60), "MAV_GCS_SYSID": (1, 255), "SYSID_MYGCS": (1, 255),
     ARDUPILOT_GCS_ID_HI: (0, 255), "FENCE_ENABLE": (0, 3), "FENCE_ACTION": (0, 7), "FENCE_RADIUS": (0, 10000),
     "COM_OF_LOSS_T": (0, 60), "COM_OBL_RC_ACT": (0, 7), "NAV_DLL_ACT": (0, 6), "COM_DL_LOSS_T": (0, 300),
+    "NAV_RCL_ACT": (0, 6),
 }
 
 
@@ -281,7 +289,12 @@ def _assess_px4(params: Mapping[str, float | None], own: int) -> FailsafeReport:
         return rep
     loss = float(params["COM_OF_LOSS_T"] or 0.0)
     act = int(params["COM_OBL_RC_ACT"] or 0)
-    rep.targets_stop = f"offboard-loss failsafe after COM_OF_LOSS_T = {loss:g} s: {PX4_OBL_ACTIONS[act]}"
+    rcl = int(params["NAV_RCL_ACT"] or 0)
+    what = PX4_OBL_ACTIONS[act]
+    if act in (0, 1, 2):  # a pilot's mode: without RC PX4 runs its RC-loss action instead
+        what += (f" with a pilot's RC; without one the RC-loss action NAV_RCL_ACT = {rcl}: "
+                 f"{PX4_RCL_ACTIONS.get(rcl, str(rcl))}")
+    rep.targets_stop = f"offboard-loss failsafe after COM_OF_LOSS_T = {loss:g} s: {what}"
     rep.takeover_s, rep.takeover_param = loss, "COM_OF_LOSS_T"
     dll, dll_t = params.get("NAV_DLL_ACT"), params.get("COM_DL_LOSS_T")
     rep.app_gone = rep.targets_stop
@@ -289,7 +302,12 @@ def _assess_px4(params: Mapping[str, float | None], own: int) -> FailsafeReport:
     if dll is not None and int(dll) != 0:
         rep.link_lost += f"; after COM_DL_LOSS_T = {_fmt(dll_t)} s the data-link failsafe: " \
                          f"{PX4_DLL_ACTIONS.get(int(dll), str(int(dll)))}"
-    if act not in PX4_SAFE_OBL:
+    if act == 0 and rcl not in PX4_SAFE_RCL:
+        rep.problems.append(f"COM_OBL_RC_ACT = 0 (Position mode) without a pilot's RC runs NAV_RCL_ACT = {rcl} "
+                            f"({PX4_RCL_ACTIONS.get(rcl, str(rcl))})")
+        rep.fixes.append(FailsafeFix("COM_OBL_RC_ACT", PX4_OBL_ACTION, 0.0,
+                                     "Hold: PX4's own position hold when offboard is lost, RC or not"))
+    elif act not in PX4_SAFE_OBL:
         rep.problems.append(f"COM_OBL_RC_ACT = {act} ({PX4_OBL_ACTIONS[act]}) neither holds, returns nor lands")
         rep.fixes.append(FailsafeFix("COM_OBL_RC_ACT", PX4_OBL_ACTION, float(act),
                                      "Hold: PX4's own position hold when offboard is lost"))
@@ -297,9 +315,6 @@ def _assess_px4(params: Mapping[str, float | None], own: int) -> FailsafeReport:
         rep.problems.append(f"COM_OF_LOSS_T = {loss:g} s: the vehicle flies a stale target that long")
         rep.fixes.append(FailsafeFix("COM_OF_LOSS_T", 1.0, loss, "PX4's default: the failsafe acts 1 s after "
                                      "the last target"))
-    if act == 0:
-        rep.notes.append("COM_OBL_RC_ACT = 0 asks for Position mode, which needs a pilot's RC; without one "
-                         "PX4 falls back to its own hold")
     rep.safe = not rep.problems
     return rep
 

@@ -6,7 +6,8 @@ lost. The vehicle is never left in the app's mode (PX4 OFFBOARD, ArduPilot GUIDE
 where it would level and drift with the wind once the targets stop):
 
 1. command the vehicle's own position hold while the app's targets still stream: PX4
-   Hold; ArduPilot LOITER (it refuses without a good position estimate: then LAND);
+   Hold; ArduPilot BRAKE (:func:`hold_modes` says why not LOITER; it refuses without a
+   good position estimate: then LAND);
    ``prefer="land"`` asks for LAND at once;
 2. wait for a heartbeat that shows it; confirmed, the app stops streaming;
 3. not confirmed (the link is gone one way or both): the app stops its heartbeat, so
@@ -71,17 +72,26 @@ async def _heartbeat_where(link: VehicleLink, pred: Callable[[Heartbeat], bool],
         remove()
 
 
-def hold_modes(prefer: str) -> tuple[FlightMode, ...]:
-    """The modes to try, in order: the vehicle's own hold, then LAND."""
+def hold_modes(autopilot: Autopilot, prefer: str) -> tuple[FlightMode, ...]:
+    """The modes to try, in order: the vehicle's own hold, then LAND.
+
+    ArduPilot's hold is BRAKE, not LOITER: LOITER climbs or descends with the pilot's
+    throttle, and with no pilot at the sticks (RC throttle at its minimum, as in its SITL)
+    it descended 10 m to the ground within 5 s of a Ctrl-C; BRAKE stops and holds position
+    and height on its own (a pilot takes over with the mode switch). Both need a position
+    estimate: without one ArduPilot refuses, and LAND follows.
+    """
     if prefer == "land":
         return (FlightMode.LAND,)
-    return (FlightMode.HOLD, FlightMode.LAND)
+    hold = FlightMode.BRAKE if autopilot is Autopilot.ARDUPILOT else FlightMode.HOLD
+    return (hold, FlightMode.LAND)
 
 
 async def hand_back(link: VehicleLink, *, prefer: str = "hold", reason: str = "",
                     request_mode: Callable[[FlightMode], None] | None = None,
                     stop_stream: Callable[[str], None] | None = None,
-                    confirm_s: float = CONFIRM_S, failsafe_wait_s: float | None = None) -> HandBack:
+                    confirm_s: float = CONFIRM_S, command_s: float = CONFIRM_S + 2.0,
+                    failsafe_wait_s: float | None = None) -> HandBack:
     """Put the vehicle in its own hold (or LAND) before the app stops (see the module doc).
 
     Parameters
@@ -100,6 +110,9 @@ async def hand_back(link: VehicleLink, *, prefer: str = "hold", reason: str = ""
         mode, or when only its failsafe can take over.
     confirm_s
         Wall time to wait for each mode's heartbeat (s).
+    command_s
+        Wall time to wait for each mode command's answer (s); its retries end with it, so
+        a command sent into a dead link cannot arrive late and override the failsafe.
     failsafe_wait_s
         Unconfirmed: how long (wall s) to keep streaming for the vehicle's GCS failsafe
         (ArduPilot; default :data:`FAILSAFE_WAIT_S`).
@@ -108,12 +121,15 @@ async def hand_back(link: VehicleLink, *, prefer: str = "hold", reason: str = ""
     if not status.armed or status.landed_state is LandedState.ON_GROUND:
         return HandBack(status.mode.value, True, "on the ground: nothing to hand over")
     why = f" ({reason})" if reason else ""
-    for fm in hold_modes(prefer):
+    for fm in hold_modes(link.autopilot, prefer):
         if request_mode is not None:
             request_mode(fm)
         try:
-            await asyncio.wait_for(link.set_mode(fm), confirm_s + 2.0)
+            await asyncio.wait_for(link.set_mode(fm), command_s)
         except CommandDenied as exc:
+            if exc.result < 0:  # no COMMAND_ACK at all: the link is gone, not a refusal
+                log.warning("no answer to %s: %s", fm.value, exc)
+                break
             log.warning("the vehicle refused %s: %s", fm.value, exc)
             continue
         except (LinkError, TimeoutError) as exc:

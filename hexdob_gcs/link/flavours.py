@@ -109,6 +109,7 @@ _COPTER_ENCODE: dict[FlightMode, int] = {
     FlightMode.RTL: 6,
     FlightMode.LAND: 9,
     FlightMode.POSCTL: 16,
+    FlightMode.BRAKE: 17,
     FlightMode.OFFBOARD: 20,  # attitude + thrust targets without GPS: GUIDED_NOGPS
 }
 _COPTER_DECODE: dict[int, FlightMode] = {
@@ -121,6 +122,7 @@ _COPTER_DECODE: dict[int, FlightMode] = {
     6: FlightMode.RTL,
     9: FlightMode.LAND,
     16: FlightMode.POSCTL,
+    17: FlightMode.BRAKE,
     20: FlightMode.OFFBOARD,
 }
 

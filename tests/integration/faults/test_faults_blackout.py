@@ -167,12 +167,15 @@ async def test_a_5s_blackout_leaves_the_vehicle_to_its_failsafe_and_the_app_does
             await v.hold(60.0)
         assert v.loop.watchdog is Watchdog.STOPPED
         n_stopped = r.targets.count
-        n_cmds = len(r.targets.commands)
         # the vehicle's own failsafe (seen on the GCS link, which the blackout does not touch)
         await faults.wait_mode(r.gcs, (FlightMode.HOLD, FlightMode.LAND), 20.0)
         # the link comes back: the app sees the failsafe's mode and reports a take-over
         mode = await faults.wait_mode(v.link, (FlightMode.HOLD, FlightMode.LAND), 20.0)
         assert "not asked by the app" in v.taken_over and mode.value in v.taken_over
+        # (the app's hand-back asked for HOLD into the dead link when it gave up, one short
+        # try; from the take-over on it asks for nothing)
+        assert v.handed_back is not None and not v.handed_back.confirmed, v.handed_back
+        n_cmds = len(r.targets.commands)
         t_back = await faults.vehicle_seconds(v.link, 2.0)  # two seconds of vehicle time with the link up
         assert r.targets.count == n_stopped, "the app sent targets after stopping its stream"
         assert not r.targets.mode_commands_since(n_cmds), "the app changed the mode after the take-over"

@@ -51,8 +51,9 @@ async def _fly_guided_nogps(vehicle: Any, flyh: Any) -> None:
     assert not vehicle.link.snapshot.status.armed
 
 
-@pytest.mark.parametrize(("on_exit", "mode_number"), [("hold", 5), ("land", 9)])
-async def test_fly_ardupilot_exit_leaves_loiter_or_land(on_exit: str, mode_number: int) -> None:
+# hold: BRAKE, not LOITER (LOITER follows the pilot's throttle: at its minimum it descends)
+@pytest.mark.parametrize(("on_exit", "mode_number"), [("hold", 17), ("land", 9)])
+async def test_fly_ardupilot_exit_leaves_brake_or_land(on_exit: str, mode_number: int) -> None:
     import asyncio
 
     from hexdob_gcs.link import open_link
@@ -69,5 +70,5 @@ async def test_fly_ardupilot_exit_leaves_loiter_or_land(on_exit: str, mode_numbe
                                failsafe="configure") as vehicle:
                 await vehicle.takeoff(1.0, settle_s=0.5)
                 await vehicle.hold(1.0)
-            # leaving the context while airborne hands the vehicle to LOITER / LAND
+            # leaving the context while airborne hands the vehicle to BRAKE / LAND
             await asyncio.wait_for(seen.wait(), 5.0)

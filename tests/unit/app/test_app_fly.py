@@ -24,7 +24,9 @@ def test_app_fly_arm_refused(fakes: Any, monkeypatch: pytest.MonkeyPatch, tmp_pa
 
     monkeypatch.setattr(link_pkg, "open_link", fake_open_link)
     log = tmp_path / "r.tlog"
-    rc = main(["fly", "ci_hover", "--connect", "udpin:127.0.0.1:1", "--clock", "vehicle", "--log", str(log)])
+    # a generic fake autopilot: its failsafe cannot be read, so the risk is accepted here
+    rc = main(["fly", "ci_hover", "--connect", "udpin:127.0.0.1:1", "--clock", "vehicle", "--log", str(log),
+               "--accept-failsafe-risk"])
     err = capsys.readouterr().err
     assert rc == 4
     assert "vehicle refused: step 1 (takeoff): arm denied: Arm: Mode not armable" in err, err
@@ -40,7 +42,7 @@ def test_app_api_connect_flies_the_fake(fakes: Any) -> None:
 
     async def go() -> Any:
         link = fakes.FakeLink(lockstep=True)
-        async with connect("udpin:127.0.0.1:1", link=link, clock="vehicle", controller="pid") as v:
+        async with connect("udpin:127.0.0.1:1", link=link, clock="vehicle", controller="pid", failsafe="accept") as v:
             from hexdob_gcs.api import FlightAborted
 
             with pytest.raises(FlightAborted, match="takeoff"):

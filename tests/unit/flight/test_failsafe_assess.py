@@ -11,7 +11,8 @@ from hexdob_gcs.types import Autopilot
 AP_DEFAULTS = {"FS_GCS_ENABLE": 0.0, "FS_GCS_TIMEOUT": 5.0, "FS_OPTIONS": 16.0, "GUID_TIMEOUT": 3.0,
                "FENCE_ENABLE": 0.0, "FENCE_ACTION": 1.0, "FENCE_RADIUS": 150.0, "MAV_GCS_SYSID": 255.0,
                "MAV_GCS_SYSID_HI": 0.0}
-PX4_DEFAULTS = {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0.0, "NAV_DLL_ACT": 0.0, "COM_DL_LOSS_T": 10.0}
+PX4_DEFAULTS = {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0.0, "NAV_RCL_ACT": 2.0, "NAV_DLL_ACT": 0.0,
+                "COM_DL_LOSS_T": 10.0}
 
 
 def fixes(rep: object) -> dict[str, float]:
@@ -101,7 +102,16 @@ def test_ardupilot_fence_is_reported_beside_the_drift() -> None:
 def test_px4_defaults_are_safe_and_take_over_after_com_of_loss_t() -> None:
     rep = assess(Autopilot.PX4, PX4_DEFAULTS, 245)
     assert rep.safe and rep.takeover_s == 1.0 and rep.takeover_param == "COM_OF_LOSS_T"
-    assert "Position mode" in rep.targets_stop
+    assert "Position mode with a pilot's RC; without one the RC-loss action NAV_RCL_ACT = 2: Return" \
+        in rep.targets_stop
+
+
+@pytest.mark.parametrize(("rcl", "safe"), [(0, False), (1, True), (2, True), (3, True), (5, False), (6, False)])
+def test_px4_position_mode_without_rc_is_the_rc_loss_action(rcl: int, safe: bool) -> None:
+    rep = assess(Autopilot.PX4, {**PX4_DEFAULTS, "NAV_RCL_ACT": float(rcl)}, 245)
+    assert rep.safe is safe
+    if not safe:
+        assert fixes(rep) == {"COM_OBL_RC_ACT": 5.0} and "NAV_RCL_ACT" in rep.problems[0]
 
 
 @pytest.mark.parametrize(("act", "safe"), [(0, True), (1, False), (2, False), (3, True), (4, True),
@@ -116,6 +126,7 @@ def test_px4_offboard_loss_actions(act: int, safe: bool) -> None:
 def test_px4_long_offboard_loss_timeout_is_refused() -> None:
     rep = assess(Autopilot.PX4, {**PX4_DEFAULTS, "COM_OF_LOSS_T": 30.0}, 245)
     assert not rep.safe and fixes(rep) == {"COM_OF_LOSS_T": 1.0}
+    assert assess(Autopilot.PX4, {**PX4_DEFAULTS, "COM_OF_LOSS_T": 5.0}, 245).safe  # the app's watchdog follows
 
 
 def test_px4_data_link_action_is_reported_for_a_lost_link() -> None:

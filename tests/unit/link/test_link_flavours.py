@@ -14,7 +14,10 @@ def test_px4_custom_mode_matches_the_documented_constants() -> None:
     assert fl.px4_split(0x03040000) == (4, 3)
 
 
-@pytest.mark.parametrize("mode", [m for m in FlightMode if m not in (FlightMode.UNKNOWN, FlightMode.GUIDED)])
+ARDUPILOT_ONLY = (FlightMode.GUIDED, FlightMode.BRAKE)
+
+
+@pytest.mark.parametrize("mode", [m for m in FlightMode if m is not FlightMode.UNKNOWN and m not in ARDUPILOT_ONLY])
 def test_px4_round_trip(mode: FlightMode) -> None:
     main, sub = fl.px4_encode(mode)
     assert fl.px4_decode(fl.px4_custom_mode(main, sub)) is mode
@@ -24,8 +27,9 @@ def test_px4_decodes_main_mode_with_unexpected_sub_and_unknowns() -> None:
     assert fl.px4_decode(fl.px4_custom_mode(3, 9)) is FlightMode.POSCTL
     assert fl.px4_decode(fl.px4_custom_mode(4, 9)) is FlightMode.UNKNOWN
     assert fl.px4_decode(fl.px4_custom_mode(42)) is FlightMode.UNKNOWN
-    with pytest.raises(ValueError, match="GUIDED has no PX4 equivalent"):
-        fl.px4_encode(FlightMode.GUIDED)
+    for mode in ARDUPILOT_ONLY:
+        with pytest.raises(ValueError, match=f"{mode.value} has no PX4 equivalent"):
+            fl.px4_encode(mode)
 
 
 def test_ardupilot_mapping() -> None:
