@@ -835,6 +835,47 @@ def _figures(res: dict[str, Any], obs: _Observation, truth_samples: list[tuple[f
                                            and res["mode_change_s"] <= exit_s)
 
 
+# ---------------------------------------------------------------------------------- goals
+
+#: Issue 22's goals: drift before the vehicle holds or lands (m), by case and autopilot.
+GOAL_DRIFT_M = {("ardupilot", "kill"): 10.0, ("ardupilot", "blackout"): 10.0, ("px4", "kill"): 5.0,
+                ("px4", "blackout"): 5.0, ("ardupilot", "sigint"): 1.0, ("px4", "sigint"): 1.0}
+#: ... and the vehicle's failsafe delay it must take over within, plus this (s).
+GOAL_TAKEOVER_MARGIN_S = 1.0
+TAKEOVER_PARAM = {"ardupilot": "FS_GCS_TIMEOUT", "px4": "COM_OF_LOSS_T"}
+
+
+def goals(r: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Each goal of a result: what it asks, what was measured, met or not (None: not measured)."""
+    peer, case = r.get("peer"), r.get("case")
+    out: list[dict[str, Any]] = []
+    drift = r.get("max_dist_until_own_mode_m")
+    if case == "sigint":
+        before = r.get("own_mode_before_app_exit")
+        out.append({"goal": "own hold or landing before the app exits", "measured": before,
+                    "met": None if before is None else bool(before)})
+    else:
+        name = TAKEOVER_PARAM.get(str(peer), "")
+        limit = (r.get("failsafe_params_after") or {}).get(name)
+        took = r.get("mode_change_s")
+        bound = None if limit is None else float(limit) + GOAL_TAKEOVER_MARGIN_S
+        out.append({"goal": f"failsafe within {name} + {GOAL_TAKEOVER_MARGIN_S:g} s"
+                            + (f" ({bound:g} s)" if bound is not None else ""),
+                    "measured": took, "met": None if took is None or bound is None else took <= bound})
+    lim = GOAL_DRIFT_M.get((str(peer), str(case)))
+    if lim is not None:
+        out.append({"goal": f"drift <= {lim:g} m before it holds or lands", "measured": drift,
+                    "met": None if drift is None else drift <= lim})
+    return out
+
+
+def goals_cell(r: Mapping[str, Any]) -> str:
+    gs = goals(r)
+    if any(g["met"] is None for g in gs):
+        return "not measured"
+    return "met" if all(g["met"] for g in gs) else "MISSED: " + "; ".join(g["goal"] for g in gs if not g["met"])
+
+
 # ---------------------------------------------------------------------------------- report
 
 
@@ -852,7 +893,8 @@ def table(results: Sequence[Mapping[str, Any]]) -> str:
     """A markdown table of results (one row per case)."""
     head = ["peer", "case", "wind", "event (s into hold)", "mode change (s)", "mode after",
             "max dist (m)", "max dist to own mode +5 s (m)", "dist 40 s (m)", "downwind (m)", "height lost (m)",
-            "landed / disarmed", "final from home (m)", "app exit (s, code)", "own mode before app exit", "status"]
+            "landed / disarmed", "final from home (m)", "app exit (s, code)", "own mode before app exit", "goals",
+            "status"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in results:
         code = r.get("app_exit_code")
@@ -869,7 +911,8 @@ def table(results: Sequence[Mapping[str, Any]]) -> str:
                _cell(r.get("max_dist_until_own_mode_m")), _cell((r.get("dist_at_s") or {}).get("40")),
                _cell(r.get("downwind_m")), _cell(r.get("height_lost_m")),
                f"{_cell(r.get('landed'))} / {_cell(r.get('disarmed'))}", _cell(r.get("final_dist_from_home_m")),
-               exit_cell, _cell(r.get("own_mode_before_app_exit")) if r.get("case") == "sigint" else "-", status]
+               exit_cell, _cell(r.get("own_mode_before_app_exit")) if r.get("case") == "sigint" else "-",
+               goals_cell(r), status]
         lines.append("| " + " | ".join(str(c).replace("|", "/").replace("\n", " ") for c in row) + " |")
     return "\n".join(lines)
 
@@ -925,35 +968,80 @@ def main(argv: Sequence[str] | None = None) -> int:
     if bad or not cases:
         p.error(f"--case: {', '.join(bad) or 'none given'}: use {', '.join(CASES)} or all")
     app_args = [*args.app_arg, *app_tail]
+    try:
+        results = run_cases([args.peer], cases, wind=args.wind, event_after_s=args.event_after_s,
+                            observe_s=args.observe_s, app_args=app_args, peer_params=dict(args.peer_param),
+                            speedup=args.speedup)
+    except PeerNotFound as exc:
+        print(f"apploss: {exc}", file=sys.stderr)
+        return 3
+    except ValueError as exc:
+        print(f"apploss: {exc}", file=sys.stderr)
+        return 2
+    command = ["python", "-m", "hexdob_gcs.bench.apploss", *(sys.argv[1:] if argv is None else argv)]
+    write_results(results, command, args.json, args.md)
+    return 0 if all(r["status"] == "ok" for r in results) else 1
+
+
+def run_cases(peers: Sequence[str], cases: Sequence[str], **kw: Any) -> list[dict[str, Any]]:
+    """:func:`run_case` for each peer and case, in turn (each its own SITL), saying each on
+    stderr; a case that could not run is a result with its ``error``."""
     results: list[dict[str, Any]] = []
-    for case in cases:
-        print(f"apploss: {args.peer} {case} in {args.wind} (event {args.event_after_s:g} s into the hold, "
-              f"observe {args.observe_s:g} s) ...", file=sys.stderr)
-        try:
-            r = asyncio.run(run_case(args.peer, case, wind=args.wind, event_after_s=args.event_after_s,
-                                     observe_s=args.observe_s, app_args=app_args,
-                                     peer_params=dict(args.peer_param), speedup=args.speedup))
-        except PeerNotFound as exc:
-            print(f"apploss: {exc}", file=sys.stderr)
-            return 3
-        except ValueError as exc:
-            print(f"apploss: {exc}", file=sys.stderr)
-            return 2
-        except AppLossError as exc:
-            r = _skeleton(args.peer, case, args.wind, args.event_after_s, args.observe_s, args.speedup, app_args,
-                          dict(args.peer_param))
-            r["error"] = str(exc)
-        results.append(r)
-        print(f"apploss: {case}: {r['status']}{(': ' + r['error']) if r['error'] else ''}", file=sys.stderr)
+    for peer in peers:
+        for case in cases:
+            print(f"apploss: {peer} {case} in {kw.get('wind', 'steady-5')} (event {kw.get('event_after_s', 25.0):g} s "
+                  f"into the hold, observe {kw.get('observe_s', 60.0):g} s) ...", file=sys.stderr)
+            try:
+                r = asyncio.run(run_case(peer, case, **kw))
+            except AppLossError as exc:
+                r = _skeleton(peer, case, kw.get("wind", "steady-5"), kw.get("event_after_s", 25.0),
+                              kw.get("observe_s", 60.0), kw.get("speedup", 5.0), kw.get("app_args", ()),
+                              kw.get("peer_params") or {})
+                r["error"] = str(exc)
+            results.append(r)
+            print(f"apploss: {peer} {case}: {r['status']}{(': ' + r['error']) if r['error'] else ''}; "
+                  f"goals {goals_cell(r)}", file=sys.stderr)
+    return results
+
+
+def write_results(results: Sequence[Mapping[str, Any]], command: Sequence[str], json_path: str | None,
+                  md_path: str | None) -> None:
+    """Print the table; write the JSON document and the markdown table where asked."""
     text = table(results)
     print(text)
-    if args.md:
-        Path(args.md).write_text(text + "\n", encoding="utf-8")
-    if args.json:
+    if md_path:
+        Path(md_path).write_text(text + "\n", encoding="utf-8")
+    if json_path:
         doc = {"schema": SCHEMA, "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-               "command": ["python", "-m", "hexdob_gcs.bench.apploss", *(sys.argv[1:] if argv is None else argv)],
-               "results": results}
-        Path(args.json).write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n", encoding="utf-8")
+               "command": list(command), "results": list(results),
+               "goals": [{"peer": r["peer"], "case": r["case"], "goals": goals(r)} for r in results]}
+        Path(json_path).write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n", encoding="utf-8")
+
+
+def run_bench(args: argparse.Namespace) -> int:
+    """``hexdob-gcs bench --app-loss PEERS``: the cases against each peer, the vehicle
+    configured by the app's own check (``--configure-failsafe``)."""
+    from sitl.peers.common import PeerNotFound
+
+    peers = [x.strip() for x in args.app_loss.split(",") if x.strip()]
+    cases = [x.strip() for x in args.app_loss_cases.split(",") if x.strip()]
+    bad = [x for x in peers if x not in PEERS] + [x for x in cases if x not in CASES]
+    if bad or not peers or not cases:
+        print(f"hexdob-gcs bench: --app-loss {args.app_loss} --app-loss-cases {args.app_loss_cases}: "
+              f"use peers {', '.join(PEERS)} and cases {', '.join(CASES)}", file=sys.stderr)
+        return 2
+    try:
+        results = run_cases(peers, cases, wind=args.app_loss_wind, event_after_s=args.app_loss_event_s,
+                            observe_s=args.app_loss_observe_s, app_args=["--configure-failsafe"],
+                            speedup=args.peer_speedup)
+    except PeerNotFound as exc:
+        print(f"hexdob-gcs bench: {exc}", file=sys.stderr)
+        return 3
+    except ValueError as exc:
+        print(f"hexdob-gcs bench: {exc}", file=sys.stderr)
+        return 2
+    json_path = None if args.json in (None, "-") else args.json
+    write_results(results, ["hexdob-gcs", "bench", *sys.argv[2:]], json_path, args.md)
     return 0 if all(r["status"] == "ok" for r in results) else 1
 
 

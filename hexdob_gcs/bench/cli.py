@@ -88,6 +88,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     pg.add_argument("--peer-stream-hz", type=float, default=100.0, metavar="HZ",
                     help="state stream rate asked of ArduPilot, in its simulated time (default 100, "
                          "the app's own for fly and identify)")
+    al = p.add_argument_group("when the app is gone (--app-loss; hexdob_gcs/bench/apploss.py)")
+    al.add_argument("--app-loss", metavar="PEER[,PEER]",
+                    help="ardupilot, px4: fly 'hexdob-gcs fly --configure-failsafe' against the peer's own SITL, make "
+                         "the app go away in its hold (--app-loss-cases: kill = SIGKILL, blackout = the link cut "
+                         "for good, sigint = Ctrl-C) and record what the vehicle does on its own; table and goals")
+    al.add_argument("--app-loss-cases", default="kill,blackout,sigint", metavar="LIST")
+    al.add_argument("--app-loss-wind", default="steady-5", metavar="WIND",
+                    help="a wind the peers can fly (default steady-5; PX4 takes steady winds only)")
+    al.add_argument("--app-loss-event-s", type=float, default=25.0, metavar="S",
+                    help="vehicle time into the hold at which the app goes (default 25 s)")
+    al.add_argument("--app-loss-observe-s", type=float, default=60.0, metavar="S",
+                    help="vehicle time observed after it (default 60 s)")
     lf = p.add_argument_group("link faults (--link-faults; hexdob_gcs/bench/linkfaults.py)")
     lf.add_argument("--link-faults", metavar="PROFILE[,PROFILE...]",
                     help="fly the scenario (default thesis-sines) through the fault proxy with each profile "
@@ -260,6 +272,10 @@ def run(args: argparse.Namespace) -> int:
         from hexdob_gcs.bench import peer
 
         return peer.run(args)
+    if args.app_loss:
+        from hexdob_gcs.bench import apploss
+
+        return apploss.run_bench(args)
     if args.link_faults:
         from hexdob_gcs.bench import linkfaults
 
