@@ -8,7 +8,10 @@ stderr and exit non-zero; they never print a traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import difflib
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -48,11 +51,35 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+def _subparser(parser: argparse.ArgumentParser, name: str) -> argparse.ArgumentParser | None:
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return action.choices.get(name)
+    return None
+
+
+def _refuse_unknown(parser: argparse.ArgumentParser, command: str | None, extras: list[str]) -> None:
+    """An unknown option: the command's own usage, and the option it most likely meant."""
+    sub = _subparser(parser, command) if command else None
+    target = sub or parser
+    known = [o for a in target._actions for o in a.option_strings]
+    hints = []
+    for e in extras:
+        if e.startswith("-"):
+            near = difflib.get_close_matches(e.split("=", 1)[0], known, n=1, cutoff=0.7)
+            hints.append(f"{e} (did you mean {near[0]}?)" if near else e)
+        else:
+            hints.append(e)
+    target.error("unrecognized arguments: " + " ".join(hints))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args_list = list(sys.argv[1:] if argv is None else argv)
     command = next((a for a in args_list if not a.startswith("-")), None)
     parser = build_parser(command if command in SUBCOMMANDS else None)
-    args = parser.parse_args(args_list)
+    args, extras = parser.parse_known_args(args_list)
+    if extras:
+        _refuse_unknown(parser, command if command in SUBCOMMANDS else None, extras)
     if not getattr(args, "command", None):
         parser.print_help()
         return 2
@@ -67,6 +94,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"hexdob-gcs {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # the reader went away (`... | head`): end quietly, as a Unix tool does
+        with contextlib.suppress(OSError):
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":

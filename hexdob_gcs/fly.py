@@ -87,7 +87,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "new telemetry state)")
     p.add_argument("--on-exit", choices=("hold", "land", "none"), default=None,
                    help="mode a still-flying vehicle is left in (default: the mission's on_exit)")
-    p.add_argument("--timeout", type=float, default=10.0, metavar="S", help="wait this long for the vehicle (s)")
+    p.add_argument("--timeout", type=_positive_s, default=10.0, metavar="S", help="wait this long for the vehicle (s)")
     add_failsafe_arguments(p)
     p.add_argument("--signing-key", metavar="FILE", default=None,
                    help="MAVLink 2 signing: FILE holds a passphrase (its SHA-256 is the key, as MAVProxy's "
@@ -117,6 +117,16 @@ def add_failsafe_arguments(p: argparse.ArgumentParser) -> None:
                         "MAV_GCS_SYSID, so its GCS failsafe sees the app; 245 on PX4)")
 
 
+def _positive_s(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not (math.isfinite(v) and v > 0.0):
+        raise argparse.ArgumentTypeError(f"{text}: give a time in seconds above 0")
+    return v
+
+
 def _system_id(text: str) -> int:
     try:
         v = int(text)
@@ -138,8 +148,14 @@ def run(args: argparse.Namespace) -> int:
     from hexdob_gcs.mission import load_mission
     from hexdob_gcs.schema import ConfigError
 
+    path = resolve_mission_path(args.mission)
+    if not path.exists():
+        there = ", ".join(sorted(p.stem for p in MISSIONS_DIR.glob("*.toml")))
+        print(f"hexdob-gcs fly: no mission {args.mission!r} ({path} does not exist): give a TOML file or one "
+              f"of {there} ({MISSIONS_DIR})", file=sys.stderr)
+        return EXIT_CONFIG
     try:
-        mission = load_mission(resolve_mission_path(args.mission))
+        mission = load_mission(path)
     except ConfigError as exc:
         print(f"hexdob-gcs fly: mission error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
@@ -223,6 +239,11 @@ async def fly(args: argparse.Namespace, mission: Any) -> tuple[int, dict[str, An
                                     "(mavsdk 4 has no signing API); use --backend pymavlink")
                 summary["exit_code"] = EXIT_CONFIG
                 return EXIT_CONFIG, summary
+        misplaced = _misplaced_options(args)
+        if misplaced:
+            summary["error"] = misplaced
+            summary["exit_code"] = EXIT_CONFIG
+            return EXIT_CONFIG, summary
         if args.sitl_peer is not None:
             if args.sitl is not None:
                 summary["error"] = "give --sitl (the bundled SITL) or --sitl-peer (a real autopilot's SITL), not both"
@@ -240,6 +261,27 @@ async def fly(args: argparse.Namespace, mission: Any) -> tuple[int, dict[str, An
     summary["wall_s"] = time.monotonic() - t_wall0
     summary["exit_code"] = code
     return code, summary
+
+
+def _misplaced_options(args: argparse.Namespace) -> str:
+    """The bundled SITL takes ``--sitl WIND`` and ``--speed``, a peer ``--wind`` and
+    ``--speedup``: an option of the other kind is refused rather than ignored."""
+    if args.sitl_peer is None and (args.wind != "calm" or args.speedup is not None or args.peer_param):
+        given = [o for o, v in (("--wind", args.wind != "calm"), ("--speedup", args.speedup is not None),
+                                ("--peer-param", bool(args.peer_param))) if v]
+        return (f"{' and '.join(given)} belong to --sitl-peer (ArduPilot's or PX4's own SITL); the bundled "
+                "SITL takes its wind as --sitl WIND and its speed as --speed")
+    if args.sitl_peer is not None and (args.speed is not None or args.lockstep is not None):
+        return ("--speed and --lockstep belong to the bundled SITL (--sitl); a peer's speed is --speedup, "
+                "its wind --wind")
+    if args.sitl is not None:
+        from sitl.wind import load_wind
+
+        try:
+            load_wind(args.sitl)
+        except (OSError, ValueError) as exc:
+            return f"--sitl {args.sitl}: {exc}"
+    return ""
 
 
 #: Wall time (s) a lockstep SITL started by ``--sitl`` waits without setpoints before it free-runs.

@@ -72,6 +72,7 @@ import json
 import math
 import os
 import re
+import shlex
 import signal
 import struct
 import sys
@@ -1032,7 +1033,8 @@ def run_bench(args: argparse.Namespace) -> int:
         return 2
     try:
         results = run_cases(peers, cases, wind=args.app_loss_wind, event_after_s=args.app_loss_event_s,
-                            observe_s=args.app_loss_observe_s, app_args=["--configure-failsafe"],
+                            observe_s=args.app_loss_observe_s,
+                            app_args=["--configure-failsafe", *shlex.split(args.app_loss_fly_args)],
                             speedup=args.peer_speedup)
     except PeerNotFound as exc:
         print(f"hexdob-gcs bench: {exc}", file=sys.stderr)

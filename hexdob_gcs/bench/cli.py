@@ -100,6 +100,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                     help="vehicle time into the hold at which the app goes (default 25 s)")
     al.add_argument("--app-loss-observe-s", type=float, default=60.0, metavar="S",
                     help="vehicle time observed after it (default 60 s)")
+    al.add_argument("--app-loss-fly-args", default="", metavar="'ARGS'",
+                    help="more arguments for 'hexdob-gcs fly', one string (e.g. \"--controller-config A.toml\")")
     lf = p.add_argument_group("link faults (--link-faults; hexdob_gcs/bench/linkfaults.py)")
     lf.add_argument("--link-faults", metavar="PROFILE[,PROFILE...]",
                     help="fly the scenario (default thesis-sines) through the fault proxy with each profile "
