@@ -71,6 +71,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(uniform air velocity only: constant, velocity sines, gusts, turbulence)")
     g.add_argument("--speedup", type=float, default=None, metavar="K",
                    help="--sitl-peer ardupilot: simulation speed-up (default 5; PX4's SIH runs at 1)")
+    g.add_argument("--peer-instance", type=int, default=None, metavar="N",
+                   help="the peer's instance (ports move with it: ArduPilot N >= 3, TCP 5760+10N; PX4 i, UDP "
+                        "14540+i, system id i+1); default: the first free one")
     g.add_argument("--peer-param", action="append", default=[], metavar="NAME=VALUE",
                    help="a parameter of the peer autopilot at boot (repeatable)")
     p.add_argument("--system-id", type=int, default=None, metavar="N",
@@ -266,9 +269,11 @@ async def fly(args: argparse.Namespace, mission: Any) -> tuple[int, dict[str, An
 def _misplaced_options(args: argparse.Namespace) -> str:
     """The bundled SITL takes ``--sitl WIND`` and ``--speed``, a peer ``--wind`` and
     ``--speedup``: an option of the other kind is refused rather than ignored."""
-    if args.sitl_peer is None and (args.wind != "calm" or args.speedup is not None or args.peer_param):
+    if args.sitl_peer is None and (args.wind != "calm" or args.speedup is not None or args.peer_param
+                                   or args.peer_instance is not None):
         given = [o for o, v in (("--wind", args.wind != "calm"), ("--speedup", args.speedup is not None),
-                                ("--peer-param", bool(args.peer_param))) if v]
+                                ("--peer-param", bool(args.peer_param)),
+                                ("--peer-instance", args.peer_instance is not None)) if v]
         return (f"{' and '.join(given)} belong to --sitl-peer (ArduPilot's or PX4's own SITL); the bundled "
                 "SITL takes its wind as --sitl WIND and its speed as --speed")
     if args.sitl_peer is not None and (args.speed is not None or args.lockstep is not None):
@@ -347,13 +352,13 @@ async def _fly_with_peer(args: argparse.Namespace, mission: Any, summary: dict[s
     try:
         if args.sitl_peer == "ardupilot":
             speedup = args.speedup if args.speedup is not None else 5.0
-            peer = ArduPilotSitl(speedup=speedup, wind=args.wind, params=params)
+            peer = ArduPilotSitl(speedup=speedup, wind=args.wind, params=params, instance=args.peer_instance)
         else:
             if args.speedup not in (None, 1.0):
                 summary["error"] = "--speedup: PX4's SIH simulation runs in real time only"
                 return EXIT_CONFIG
             speedup = 1.0
-            peer = Px4Sitl(params=params, wind=args.wind)
+            peer = Px4Sitl(params=params, wind=args.wind, instance=args.peer_instance)
     except (WindNotExpressible, WindNotSupported) as exc:
         summary["error"] = f"--wind {args.wind}: {exc}"
         return EXIT_CONFIG

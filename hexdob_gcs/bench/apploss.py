@@ -850,7 +850,9 @@ def goals(r: Mapping[str, Any]) -> list[dict[str, Any]]:
     """Each goal of a result: what it asks, what was measured, met or not (None: not measured)."""
     peer, case = r.get("peer"), r.get("case")
     out: list[dict[str, Any]] = []
-    drift = r.get("max_dist_until_own_mode_m")
+    observed = r.get("observed_s") is not None
+    # never in its own mode within the window: the drift is the whole window's
+    drift = r.get("max_dist_until_own_mode_m") if r.get("mode_change_s") is not None else r.get("max_dist_m")
     if case == "sigint":
         before = r.get("own_mode_before_app_exit")
         out.append({"goal": "own hold or landing before the app exits", "measured": before,
@@ -860,9 +862,12 @@ def goals(r: Mapping[str, Any]) -> list[dict[str, Any]]:
         limit = (r.get("failsafe_params_after") or {}).get(name)
         took = r.get("mode_change_s")
         bound = None if limit is None else float(limit) + GOAL_TAKEOVER_MARGIN_S
+        if took is None:  # observed and nothing took over: missed; not observed: not measured
+            met = False if observed else None
+        else:
+            met = None if bound is None else took <= bound
         out.append({"goal": f"failsafe within {name} + {GOAL_TAKEOVER_MARGIN_S:g} s"
-                            + (f" ({bound:g} s)" if bound is not None else ""),
-                    "measured": took, "met": None if took is None or bound is None else took <= bound})
+                            + (f" ({bound:g} s)" if bound is not None else ""), "measured": took, "met": met})
     lim = GOAL_DRIFT_M.get((str(peer), str(case)))
     if lim is not None:
         out.append({"goal": f"drift <= {lim:g} m before it holds or lands", "measured": drift,

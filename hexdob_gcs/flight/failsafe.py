@@ -224,7 +224,7 @@ def _assess_ardupilot(params: Mapping[str, float | None], own: int) -> FailsafeR
     rep.unreadable = _bad_values(params, (*ARDUPILOT_PARAMS, id_name, ARDUPILOT_GCS_ID_HI))
     guid = params.get("GUID_TIMEOUT")
     rep.targets_stop = (f"GUIDED_NOGPS flies the last target for GUID_TIMEOUT = {_fmt(guid)} s, then levels and "
-                        "drifts with the wind; the app commands LOITER (or LAND) itself before it stops")
+                        "drifts with the wind; the app commands BRAKE (or LAND) itself before it stops")
     if rep.unreadable:
         rep.app_gone = rep.link_lost = "unknown: " + "; ".join(rep.unreadable)
         rep.problems.append("cannot tell what the vehicle does: " + "; ".join(rep.unreadable))
@@ -271,9 +271,9 @@ def _assess_ardupilot(params: Mapping[str, float | None], own: int) -> FailsafeR
             rep.fixes.append(FailsafeFix("GUID_TIMEOUT", want + 1.0, guid,
                                          "keep the app's last target until the GCS failsafe acts"))
     rep.link_lost = rep.app_gone
-    if int(params.get("FS_OPTIONS") or 0) & 16:
-        rep.notes.append("FS_OPTIONS bit 4 (continue in pilot-controlled modes): after the app hands over to "
-                         "LOITER the vehicle stays in LOITER when the app exits")
+    if enable != 0 and sees_app:
+        rep.notes.append(f"after the app hands over to BRAKE and exits, the GCS failsafe goes on to "
+                         f"{ARDUPILOT_GCS_ACTIONS[enable]} (BRAKE is not a pilot's mode)")
     rep.safe = not rep.problems
     if rep.safe:
         rep.fixes.clear()

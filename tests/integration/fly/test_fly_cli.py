@@ -47,7 +47,7 @@ def test_fly_cli_mission_error_names_step_and_field(flyh: Any, tmp_path: Path) -
     assert rc == 2
     assert "step 2 (goto).position_ned_m" in err and "3 values" in err, err
     rc, _, err = flyh.fly_cli("no-such-mission", timeout_s=30)
-    assert rc == 2 and "no such mission file" in err
+    assert rc == 2 and "no mission 'no-such-mission'" in err and "hover" in err  # and the ones there are
 
 
 async def test_fly_vehicle_refusal_carries_the_reason() -> None:
