@@ -960,7 +960,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """0: every case ran; 1: a case did not (refused, app exited early, error); 2: bad arguments; 3: no SITL."""
-    from sitl.peers.common import PeerNotFound
 
     args_in = list(sys.argv[1:] if argv is None else argv)
     app_tail: list[str] = []
@@ -973,19 +972,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     bad = [c for c in cases if c not in CASES]
     if bad or not cases:
         p.error(f"--case: {', '.join(bad) or 'none given'}: use {', '.join(CASES)} or all")
-    app_args = [*args.app_arg, *app_tail]
+    command = ["python", "-m", "hexdob_gcs.bench.apploss", *(sys.argv[1:] if argv is None else argv)]
+    return _run_and_report("apploss", [args.peer], cases, command, args.json, args.md, wind=args.wind,
+                           event_after_s=args.event_after_s, observe_s=args.observe_s,
+                           app_args=[*args.app_arg, *app_tail], peer_params=dict(args.peer_param),
+                           speedup=args.speedup)
+
+
+def _run_and_report(prog: str, peers: Sequence[str], cases: Sequence[str], command: Sequence[str],
+                    json_path: str | None, md_path: str | None, **kw: Any) -> int:
+    """:func:`run_cases`, then :func:`write_results`; the exit status (0 all ran, 1 one did
+    not, 2 a bad argument, 3 no SITL)."""
+    from sitl.peers.common import PeerNotFound
+
     try:
-        results = run_cases([args.peer], cases, wind=args.wind, event_after_s=args.event_after_s,
-                            observe_s=args.observe_s, app_args=app_args, peer_params=dict(args.peer_param),
-                            speedup=args.speedup)
+        results = run_cases(peers, cases, **kw)
     except PeerNotFound as exc:
-        print(f"apploss: {exc}", file=sys.stderr)
+        print(f"{prog}: {exc}", file=sys.stderr)
         return 3
     except ValueError as exc:
-        print(f"apploss: {exc}", file=sys.stderr)
+        print(f"{prog}: {exc}", file=sys.stderr)
         return 2
-    command = ["python", "-m", "hexdob_gcs.bench.apploss", *(sys.argv[1:] if argv is None else argv)]
-    write_results(results, command, args.json, args.md)
+    write_results(results, command, json_path, md_path)
     return 0 if all(r["status"] == "ok" for r in results) else 1
 
 
@@ -1027,7 +1035,6 @@ def write_results(results: Sequence[Mapping[str, Any]], command: Sequence[str], 
 def run_bench(args: argparse.Namespace) -> int:
     """``hexdob-gcs bench --app-loss PEERS``: the cases against each peer, the vehicle
     configured by the app's own check (``--configure-failsafe``)."""
-    from sitl.peers.common import PeerNotFound
 
     peers = [x.strip() for x in args.app_loss.split(",") if x.strip()]
     cases = [x.strip() for x in args.app_loss_cases.split(",") if x.strip()]
@@ -1036,20 +1043,12 @@ def run_bench(args: argparse.Namespace) -> int:
         print(f"hexdob-gcs bench: --app-loss {args.app_loss} --app-loss-cases {args.app_loss_cases}: "
               f"use peers {', '.join(PEERS)} and cases {', '.join(CASES)}", file=sys.stderr)
         return 2
-    try:
-        results = run_cases(peers, cases, wind=args.app_loss_wind, event_after_s=args.app_loss_event_s,
-                            observe_s=args.app_loss_observe_s,
-                            app_args=["--configure-failsafe", *shlex.split(args.app_loss_fly_args)],
-                            speedup=args.peer_speedup)
-    except PeerNotFound as exc:
-        print(f"hexdob-gcs bench: {exc}", file=sys.stderr)
-        return 3
-    except ValueError as exc:
-        print(f"hexdob-gcs bench: {exc}", file=sys.stderr)
-        return 2
     json_path = None if args.json in (None, "-") else args.json
-    write_results(results, ["hexdob-gcs", "bench", *sys.argv[2:]], json_path, args.md)
-    return 0 if all(r["status"] == "ok" for r in results) else 1
+    return _run_and_report("hexdob-gcs bench", peers, cases, ["hexdob-gcs", "bench", *sys.argv[2:]], json_path,
+                           args.md, wind=args.app_loss_wind, event_after_s=args.app_loss_event_s,
+                           observe_s=args.app_loss_observe_s,
+                           app_args=["--configure-failsafe", *shlex.split(args.app_loss_fly_args)],
+                           speedup=args.peer_speedup)
 
 
 if __name__ == "__main__":
