@@ -1,4 +1,4 @@
-"""Safe when the app is gone, proven on the real autopilots in a steady 5 m/s wind.
+"""Safe when the app is gone, proven on ArduPilot's own SITL in a steady 5 m/s wind (PX4: test_apploss_px4.py).
 
 ``hexdob-gcs fly`` runs as a subprocess against ArduPilot's and PX4's own SITL
 (:mod:`hexdob_gcs.bench.apploss`), and during its hold it is killed (SIGKILL), its link is
@@ -86,19 +86,3 @@ async def test_ardupilot_with_its_defaults_take_off_is_refused_naming_the_fix(ar
     assert r["status"] == "refused" and r["refused"], r["error"]
     assert r["app_exit_code"] == 4 and "FS_GCS_ENABLE=1 FS_GCS_TIMEOUT=2" in r["refusal"]
     assert r["armed_at_event"] is None  # it never flew
-
-
-async def test_px4_app_killed_its_offboard_loss_failsafe_takes_over(px4_folder: Path) -> None:
-    r = await run_case("px4", "kill", wind="steady-5", event_after_s=5.0, observe_s=8.0)
-    _goals_met(r)
-    assert r["mode_after"] in ("AUTO.RTL", "AUTO.LOITER", "AUTO.LAND")
-
-
-async def test_px4_ctrl_c_hands_over_to_hold_before_the_app_exits(px4_folder: Path) -> None:
-    r = await run_case("px4", "sigint", wind="steady-5", event_after_s=5.0, observe_s=8.0)
-    print(table([r]))
-    assert r["status"] == "ok", (r["error"], r["app_stderr_tail"][-2000:])
-    assert r["own_mode_before_app_exit"] is True and r["mode_after"] == "AUTO.LOITER"
-    # PX4's own Hold, entered at a 27 deg lean with its integrator empty, gives ground back
-    # before it holds: 2.1-2.7 m measured, over the issue's 1 m goal (docs/app-loss.md)
-    assert r["max_dist_until_own_mode_m"] <= 5.0, r["track"][:12]
