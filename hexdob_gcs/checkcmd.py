@@ -34,7 +34,7 @@ async def check(args: argparse.Namespace) -> tuple[int, dict[str, Any]]:
     """Connect, read, judge (and configure if asked); (exit status, report dict)."""
     from hexdob_gcs.flight import failsafe as fs
     from hexdob_gcs.link import open_link
-    from hexdob_gcs.link.base import ConnectTimeout, LinkError, UnsupportedUrl
+    from hexdob_gcs.link.base import CommandDenied, ConnectTimeout, LinkError, UnsupportedUrl
 
     if args.failsafe == "accept":
         return EXIT_CONFIG, {"error": "--accept-failsafe-risk means nothing to check: it is for fly"}
@@ -46,7 +46,7 @@ async def check(args: argparse.Namespace) -> tuple[int, dict[str, Any]]:
             adopted = await fs.adopt_gcs_id(link) if args.source_system is None else ""
             try:
                 pre = await fs.preflight(link, args.failsafe)
-            except RuntimeError as exc:  # a write not echoed
+            except CommandDenied as exc:  # a write not echoed
                 return EXIT_DENIED, {"error": f"--configure-failsafe: {exc}"}
     except UnsupportedUrl as exc:
         return EXIT_CONNECT, {"error": f"bad URL: {exc}"}

@@ -47,6 +47,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from hexdob_gcs.link.base import CommandDenied
 from hexdob_gcs.types import Autopilot
 
 #: ArduPilot FS_GCS_ENABLE: what the GCS failsafe does (ArduCopter 4.x).
@@ -350,8 +351,8 @@ async def read_failsafe_params(link: Any, autopilot: Autopilot, timeout_s: float
 async def configure_failsafe(link: Any, report: FailsafeReport, timeout_s: float = 2.0) -> list[str]:
     """Write ``report.fixes``, read each back, and say what changed (one line each).
 
-    Raises :class:`RuntimeError` naming the parameter when a write is not echoed with the
-    value asked for.
+    Raises :class:`~hexdob_gcs.link.base.CommandDenied` naming the parameter when a write
+    is not echoed with the value asked for.
     """
     done = []
     for fix in report.fixes:
@@ -359,7 +360,9 @@ async def configure_failsafe(link: Any, report: FailsafeReport, timeout_s: float
         if got is None:
             got = await link.get_param(fix.name, timeout_s=timeout_s)
         if got is None or abs(float(got) - fix.value) > 1e-3 * max(1.0, abs(fix.value)):
-            raise RuntimeError(f"could not set {fix.name} = {fix.value:g} (the vehicle has {_fmt(got)})")
+            raise CommandDenied("configure failsafe", 4,
+                                f"could not set {fix.name} = {fix.value:g} (the vehicle has {_fmt(got)}); "
+                                f"set {report.fix_text()} by hand")
         done.append(f"{fix.name}: {_fmt(fix.was)} -> {float(got):g} ({fix.why})")
     return done
 

@@ -142,3 +142,43 @@ def test_px4_missing_parameter_refuses() -> None:
 def test_generic_autopilot_is_never_safe() -> None:
     rep = assess(Autopilot.GENERIC, {}, 245)
     assert not rep.safe and "neither PX4 nor ArduPilot" in rep.problems[0]
+
+
+class _Link:
+    """A vehicle's parameters over a fake link: reads answer, writes echo ``echo`` or the value."""
+
+    autopilot = Autopilot.ARDUPILOT
+    source_system = 255
+
+    def __init__(self, params: dict[str, float], refuse: str = "") -> None:
+        self.params = dict(params)
+        self.refuse = refuse
+        self.writes: list[tuple[str, float]] = []
+
+    async def get_param(self, name: str, timeout_s: float = 2.0) -> float | None:
+        return self.params.get(name)
+
+    async def set_param(self, name: str, value: float, timeout_s: float = 2.0) -> float | None:
+        self.writes.append((name, value))
+        if name != self.refuse:
+            self.params[name] = value
+        return self.params.get(name)
+
+
+async def test_configure_writes_reads_back_and_checks_again() -> None:
+    from hexdob_gcs.flight.failsafe import preflight
+
+    link = _Link(AP_DEFAULTS)
+    pre = await preflight(link, "configure")
+    assert pre.report.safe and link.writes == [("FS_GCS_ENABLE", 1.0), ("FS_GCS_TIMEOUT", 2.0)]
+    assert pre.changes[0].startswith("FS_GCS_ENABLE: 0 -> 1")
+    check_only = await preflight(_Link(AP_DEFAULTS), "check")
+    assert not check_only.report.safe and not check_only.changes
+
+
+async def test_configure_that_the_vehicle_does_not_take_is_refused_naming_the_parameter() -> None:
+    from hexdob_gcs.flight.failsafe import preflight
+    from hexdob_gcs.link.base import CommandDenied
+
+    with pytest.raises(CommandDenied, match="could not set FS_GCS_TIMEOUT = 2 .the vehicle has 5"):
+        await preflight(_Link(AP_DEFAULTS, refuse="FS_GCS_TIMEOUT"), "configure")
