@@ -84,6 +84,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pymavlink.dialects.v20.common import MAV_CMD_SET_MESSAGE_INTERVAL
+
 from hexdob_gcs.link.flavours import mode_name
 from hexdob_gcs.types import Autopilot
 
@@ -106,7 +108,6 @@ DIST_AT_S = (10.0, 20.0, 40.0, 60.0)
 #: Observer's MAVLink identity: not 255 (MAV_GCS_SYSID) and not the launchers' 246.
 OBSERVER_SYSID, OBSERVER_COMPID = 247, 191
 EXIT_DENIED = 4  # hexdob-gcs fly: refused by the vehicle
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_LANDED_STATE_ON_GROUND = 1
 LANDED_STATES = {0: "UNDEFINED", 1: "ON_GROUND", 2: "IN_AIR", 3: "TAKEOFF", 4: "LANDING"}

@@ -61,6 +61,8 @@ from typing import Any
 
 import numpy as np
 
+from hexdob_gcs.link.streams import request_state_rates
+
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 TARGETS: tuple[str, ...] = ("sitl", "ardupilot", "px4")
@@ -126,22 +128,6 @@ def _sitl_pid(sitl: Any) -> int | None:
 def _cpu_self() -> float:
     r = resource.getrusage(resource.RUSAGE_SELF)
     return r.ru_utime + r.ru_stime
-
-
-STATE_MESSAGES = {"LOCAL_POSITION_NED": 32, "ATTITUDE_QUATERNION": 31, "HIGHRES_IMU": 105, "DEBUG_VECT": 250}
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-
-
-async def _request_rates(link: Any, rate_hz: float) -> list[str]:
-    """SET_MESSAGE_INTERVAL for the bundled SITL's state messages at the loop rate (both
-    backends' ``command_long``); returns what was refused."""
-    refused: list[str] = []
-    for name, msg_id in STATE_MESSAGES.items():
-        try:
-            await link.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg_id), 1e6 / rate_hz))
-        except Exception as exc:
-            refused.append(f"{name}: {exc}")
-    return refused
 
 
 def hold_figures(samples: list[tuple[float, float, float, bool, float]]) -> dict[str, Any]:
@@ -246,7 +232,7 @@ async def _fly_case(sim: Any, target: str, backend: str, rate_hz: float, hold_s:
                 samples.append((s.t_s, s.period_s, s.latency_s, s.diag is not None, s.send_s))
 
         loop.add_sample_listener(on_sample)
-        out["rate_requests_refused"] = (await _request_rates(vehicle.link, stream_hz or rate_hz)
+        out["rate_requests_refused"] = (await request_state_rates(vehicle.link, stream_hz or rate_hz)
                                         if target == "sitl" else [])
         await vehicle.takeoff(TAKEOFF_ALT_M, climb_speed_m_s=1.0, settle_s=2.0)
         st0 = loop.stats()

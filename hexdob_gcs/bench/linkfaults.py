@@ -80,6 +80,7 @@ from hexdob_gcs.bench.runs import (
     engage_at,
     make_bench_controller,
 )
+from hexdob_gcs.link.streams import request_state_rates
 from hexdob_gcs.schema import ConfigError
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -95,8 +96,6 @@ REALTIME_RATE_HZ = 100.0
 #: The SITL's ``--idle-s`` when the profile has blackouts (s): the vehicle must fly on
 #: its own during them, as a real one does, instead of waiting for the link.
 BLACKOUT_IDLE_S = 0.5
-STATE_MESSAGES = {"LOCAL_POSITION_NED": 32, "ATTITUDE_QUATERNION": 31, "HIGHRES_IMU": 105, "DEBUG_VECT": 250}
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
 SOAK_WINDOW_S = 60.0
 #: A wall gap between two consecutive states longer than this counts as a stall (s).
 STALL_S = 1.0
@@ -176,17 +175,6 @@ class LinkRunResult:
 
 def _has_blackouts(profile: Any) -> bool:
     return bool(profile.uplink.blackouts or profile.downlink.blackouts)
-
-
-async def request_state_rates(link: Any, rate_hz: float) -> list[str]:
-    """SET_MESSAGE_INTERVAL for the state messages at ``rate_hz``; returns what was refused."""
-    refused: list[str] = []
-    for name, msg_id in STATE_MESSAGES.items():
-        try:
-            await link.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg_id), 1e6 / rate_hz))
-        except Exception as exc:
-            refused.append(f"{name}: {exc}")
-    return refused
 
 
 async def fly_link(spec: RunSpec, profile: Any, *, clock: str = "lockstep", proxy_seed: int | None = None,

@@ -54,6 +54,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pymavlink.dialects.v20.common import MAV_CMD_SET_MESSAGE_INTERVAL
+
 from hexdob_gcs.frames import euler_from_quat
 from hexdob_gcs.schema import ConfigError
 
@@ -79,7 +81,6 @@ GOALS: tuple[tuple[str, float], ...] = (("sine-5-3", 0.25), ("gust-1cos", 0.25),
 SCHEMA = "hexdob-gcs-bench-peer/1"
 
 MAV_CMD_DO_SET_MODE, MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_NAV_TAKEOFF = 176, 400, 22
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MSG_LOCAL_POSITION_NED, MSG_EXTENDED_SYS_STATE = 32, 245
 AP_GUIDED, AP_LAND = 4, 9
 MAV_FRAME_LOCAL_NED = 1

@@ -42,6 +42,8 @@ from collections.abc import Callable
 from types import SimpleNamespace
 from typing import Any
 
+from pymavlink.dialects.v20.common import MAV_CMD_SET_MESSAGE_INTERVAL
+
 from hexdob_gcs import frames
 from hexdob_gcs.link.base import (
     CommandDenied,
@@ -80,7 +82,6 @@ log = logging.getLogger(__name__)
 _WANTED = frozenset(_HANDLERS) | {"PARAM_VALUE"}
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_DO_SET_MODE = 176
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
 
 # MAVSDK's Action/Offboard result names -> the MAV_RESULT they stand for (-1: no ack)
 _RESULT_OF = {

@@ -17,6 +17,8 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from pymavlink.dialects.v20.common import MAV_CMD_SET_MESSAGE_INTERVAL
+
 from hexdob_gcs.link.base import (
     CommandDenied,
     LinkError,
@@ -51,7 +53,6 @@ log = logging.getLogger(__name__)
 
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_DO_SET_MODE = 176
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_MESSAGE = 512
 MAV_RESULT_IN_PROGRESS = 5
 FORCE_DISARM_MAGIC = 21196.0

@@ -19,6 +19,8 @@ import logging
 from collections.abc import Awaitable, Callable
 from typing import Any
 
+from pymavlink.dialects.v20.common import MAV_CMD_SET_MESSAGE_INTERVAL
+
 from hexdob_gcs.link.flavours import (
     ARDUPILOT_STREAM_CHECK_S,
     STREAM_RATE_OK,
@@ -88,3 +90,19 @@ class StreamKeeper:
                 got_hz = (counts.get(name, 0) - counts0.get(name, 0)) / dt
                 if got_hz < STREAM_RATE_OK * 1e6 / us:
                     await self._ask(name, msg_id, us)
+
+
+#: The bundled SITL's state messages (and its true wind) by name and MAVLink id.
+STATE_MESSAGES = {"LOCAL_POSITION_NED": 32, "ATTITUDE_QUATERNION": 31, "HIGHRES_IMU": 105, "DEBUG_VECT": 250}
+
+
+async def request_state_rates(link: Any, rate_hz: float) -> list[str]:
+    """SET_MESSAGE_INTERVAL for :data:`STATE_MESSAGES` at ``rate_hz`` over ``link``'s
+    ``command_long`` (both backends); returns what was refused, one line each."""
+    refused: list[str] = []
+    for name, msg_id in STATE_MESSAGES.items():
+        try:
+            await link.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg_id), 1e6 / rate_hz))
+        except Exception as exc:
+            refused.append(f"{name}: {exc}")
+    return refused

@@ -56,6 +56,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+from pymavlink.dialects.v20.common import MAV_CMD_SET_MESSAGE_INTERVAL
+
 from sitl.peers.common import (
     SHARED_PEERS,
     InstanceLock,
@@ -102,7 +104,6 @@ LOCATION_SCALING_FACTOR_M = 0.011131884502145034
 
 LAUNCHER_SYSID = 246  # not 255 (MAV_GCS_SYSID): the launcher must not mask the GCS failsafe
 LAUNCHER_COMPID = 25  # MAV_COMP_ID_USER1
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_MESSAGE = 512
 MSG_ATTITUDE, MSG_SIM_STATE, MSG_EKF_STATUS_REPORT = 30, 108, 193
 MSG_SYS_STATUS, MSG_GPS_RAW_INT, MSG_GPS_GLOBAL_ORIGIN, MSG_HOME_POSITION = 1, 24, 49, 242
