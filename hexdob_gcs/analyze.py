@@ -346,9 +346,9 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise SystemExit(f"hexdob-gcs analyze: --delta-file {args.delta_file}: {exc}") from None
     if args.json:
-        from hexdob_gcs.identify.cli import _json_clean
+        from hexdob_gcs.jsonutil import json_clean
 
-        print(json.dumps(_json_clean(res), allow_nan=False))
+        print(json.dumps(json_clean(res), allow_nan=False))
     else:
         print(format_report(res))
         if ident is not None:

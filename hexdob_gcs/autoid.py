@@ -75,6 +75,7 @@ from typing import Any
 import numpy as np
 
 from hexdob_gcs.control.stability import DEFAULT_DELAY_VARIATION, DEFAULT_MARGIN
+from hexdob_gcs.jsonutil import json_clean
 from hexdob_gcs.mission import ExciteSpec, IdentifyStep, Mission, TakeoffStep, parse_mission
 from hexdob_gcs.schema import ConfigError
 
@@ -282,20 +283,6 @@ def controller_snapshot(ctrl: Any, margin: float) -> dict[str, Any]:
 # ---------------------------------------------------------------------------------------
 # The worker: fit and assess (pure numpy/scipy and the identify pipeline)
 # ---------------------------------------------------------------------------------------
-
-
-def _clean(o: Any) -> Any:
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, np.generic):
-        return _clean(o.item())
-    if isinstance(o, dict):
-        return {str(k): _clean(v) for k, v in o.items()}
-    if isinstance(o, list | tuple):
-        return [_clean(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return _clean(o.tolist())
-    return o
 
 
 def nominal_from(proposal: dict[str, Any]) -> Any:
@@ -576,14 +563,14 @@ def fit_and_assess(payload: dict[str, Any]) -> dict[str, Any]:
                             level=float(o.get("level", 0.95)), detrend_hz=float(o.get("detrend_hz", 0.0)),
                             delay_variation=float(o.get("delay_variation", DEFAULT_DELAY_VARIATION)))
     except IdentifyError as exc:
-        return _clean({"error": {"problem": exc.problem, "reason": str(exc)}, "fit_s": time.perf_counter() - t0})
+        return json_clean({"error": {"problem": exc.problem, "reason": str(exc)}, "fit_s": time.perf_counter() - t0})
     except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:  # e.g. no tau meets the margin
-        return _clean({"error": {"problem": "fit", "reason": f"no model for the controller: {exc}"},
+        return json_clean({"error": {"problem": "fit", "reason": f"no model for the controller: {exc}"},
                        "fit_s": time.perf_counter() - t0})
     out = assess(res, snap, axes, th)
     out["identify"] = res
     out["fit_s"] = time.perf_counter() - t0
-    return _clean(out)
+    return json_clean(out)
 
 
 async def _run_worker(payload: dict[str, Any], executor: str, timeout_s: float,

@@ -29,6 +29,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from hexdob_gcs.jsonutil import json_clean
+
 CONTROLLERS = ("dob", "dob-thesis", "pid", "pid-noi", "oracle")
 MISSIONS_DIR = Path(__file__).resolve().parents[1] / "configs" / "missions"
 
@@ -181,17 +183,6 @@ def run(args: argparse.Namespace) -> int:
 
 def _json_default(o: Any) -> Any:
     return str(o)
-
-
-def json_clean(o: Any) -> Any:
-    """Replace NaN/inf by ``None`` so the output is strict JSON."""
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, dict):
-        return {k: json_clean(v) for k, v in o.items()}
-    if isinstance(o, list | tuple):
-        return [json_clean(v) for v in o]
-    return o
 
 
 async def fly(args: argparse.Namespace, mission: Any) -> tuple[int, dict[str, Any]]:

@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
         if args.json:
             import json
 
-            from hexdob_gcs.fly import json_clean
+            from hexdob_gcs.jsonutil import json_clean
 
             print(json.dumps(json_clean(info), allow_nan=False))
         else:

@@ -53,6 +53,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from hexdob_gcs.jsonutil import json_clean
+
 SCHEMA = "hexdob-gcs-bench/1"
 
 GOALS_VS_PID: tuple[tuple[str, float], ...] = (
@@ -200,17 +202,7 @@ def build_report(runs: list[dict[str, Any]], config: dict[str, Any], command: st
 
 def dumps(doc: dict[str, Any]) -> str:
     """JSON text; refuses NaN/Infinity so the file is strict JSON."""
-    return json.dumps(_clean(doc), indent=1, allow_nan=False)
-
-
-def _clean(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_clean(v) for v in x]
-    if isinstance(x, float):
-        return round(x, 6) if math.isfinite(x) else None
-    return x
+    return json.dumps(json_clean(doc, 6), indent=1, allow_nan=False)
 
 
 def _fmt(x: Any, nd: int = 3) -> str:

@@ -59,6 +59,7 @@ from hexdob_gcs.control.stability import (
     tau_recommended_delay,
 )
 from hexdob_gcs.identify.logs import AttitudeLog, LogError, read_log
+from hexdob_gcs.jsonutil import json_clean
 
 SCHEMA = "hexdob-identify/1"
 AXES = ("roll", "pitch")
@@ -633,18 +634,6 @@ def format_report(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _json_clean(o: Any) -> Any:
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, dict):
-        return {str(k): _json_clean(v) for k, v in o.items()}
-    if isinstance(o, list | tuple):
-        return [_json_clean(v) for v in o]
-    if isinstance(o, np.generic):
-        return _json_clean(o.item())
-    return o
-
-
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``hexdob-gcs identify``."""
     def fail(msg: str) -> int:
@@ -678,7 +667,7 @@ def run(args: argparse.Namespace) -> int:
         except OSError as exc:
             return fail(f"--write {args.write}: {exc}")
     if args.json:
-        print(json.dumps(_json_clean(res), allow_nan=False))
+        print(json.dumps(json_clean(res), allow_nan=False))
     else:
         print(format_report(res))
         if args.write:

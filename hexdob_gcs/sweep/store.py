@@ -21,28 +21,19 @@ the only part that depends on where and when the flight ran.
 from __future__ import annotations
 
 import json
-import math
 import os
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any, TextIO
 
+from hexdob_gcs.jsonutil import json_clean
+
 RESULTS_NAME = "flights.jsonl"
-
-
-def _clean(obj: Any) -> Any:
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, Mapping):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_clean(v) for v in obj]
-    return obj
 
 
 def dumps(record: Mapping[str, Any]) -> str:
     """One record as a JSON line (no newline), non-finite floats as null."""
-    return json.dumps(_clean(record), sort_keys=True, allow_nan=False, separators=(",", ":"))
+    return json.dumps(json_clean(record), sort_keys=True, allow_nan=False, separators=(",", ":"))
 
 
 class ResultStore:
