@@ -176,8 +176,10 @@ def _print_summary(res: dict[str, Any]) -> None:
         print(f"  DOB reduces the RMS horizontal error {off['rms_err_m'] / on['rms_err_m']:.1f}×")
     lp = res["loop"]
     if lp.get("jitter_ms"):
+        from hexdob_gcs.runner import clock_text
+
         j, lat = lp["jitter_ms"], lp["latency_ms"]
-        print(f"  loop: {lp['clock']} clock {lp['rate_hz']:g} Hz, {lp['sent']} sent, missed "
+        print(f"  loop: {clock_text(lp)}, {lp['sent']} sent, missed "
               f"{lp['missed_deadlines']}, jitter p99 {j['p99']:.2f} ms, latency p99 {lat['p99']:.2f} ms")
     print(f"  landed: mode {res['final_mode']}, armed {res['armed']}")
 

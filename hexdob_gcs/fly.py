@@ -547,6 +547,8 @@ def format_summary(s: dict[str, Any]) -> str:
         )
     loop = s.get("loop")
     if loop:
+        from hexdob_gcs.runner import clock_text
+
         lat, jit = loop["latency_ms"], loop["jitter_ms"]
         if loop["clock"] == "monotonic":
             timing = f"period jitter p99 {_f(jit['p99'], '{:.2f}')} / max {_f(jit['max'], '{:.2f}')} ms"
@@ -554,7 +556,7 @@ def format_summary(s: dict[str, Any]) -> str:
             ratio = loop["elapsed_vehicle_s"] / loop["elapsed_wall_s"] if loop["elapsed_wall_s"] else math.nan
             timing = f"vehicle time x{_f(ratio, '{:.1f}')} of wall time"
         lines.append(
-            f"loop: {loop['clock']} clock {loop['rate_hz']:.0f} Hz, {loop['sent']} targets, "
+            f"loop: {clock_text(loop)}, {loop['sent']} targets, "
             f"latency (telemetry in -> target out) median {_f(lat['median'], '{:.2f}')} / p99 {_f(lat['p99'], '{:.2f}')}"
             f" / max {_f(lat['max'], '{:.2f}')} ms, {timing}, missed deadlines {loop['missed_deadlines']}, "
             f"invalid targets {loop['invalid_targets']}, "

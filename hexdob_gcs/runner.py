@@ -248,6 +248,19 @@ def level_target(thrust_norm: float, yaw_rad: float = 0.0) -> AttitudeTarget:
     )
 
 
+def clock_text(stats: dict[str, Any]) -> str:
+    """``"telemetry clock 50 Hz (the vehicle's stream; 100 Hz configured)"`` from
+    :meth:`ControlLoop.stats`: the rate the controller actually ran at, and the configured
+    one where they differ (the telemetry clock follows the vehicle's stream)."""
+    rate = float(stats.get("rate_hz") or math.nan)
+    period = float(stats.get("controller_period_s") or math.nan)
+    flown = 1.0 / period if period > 0.0 else rate
+    text = f"{stats.get('clock')} clock {flown:.0f} Hz"
+    if math.isfinite(rate) and math.isfinite(flown) and abs(flown - rate) > 0.01 * rate:
+        text += f" (the vehicle's stream; {rate:g} Hz configured)"
+    return text
+
+
 def _percentiles(values: list[float] | deque[float]) -> dict[str, float]:
     if not values:
         return {"n": 0, "median": math.nan, "p99": math.nan, "max": math.nan, "mean": math.nan}

@@ -261,9 +261,11 @@ class LiveBackend:
         s = self.final_stats
         if not s:
             return []
+        from hexdob_gcs.runner import clock_text
+
         j, lat = s["jitter_ms"], s["latency_ms"]
         return [
-            f"control loop: {s['clock']} clock, {s['rate_hz']:g} Hz, {s['sent']} targets sent, "
+            f"control loop: {clock_text(s)}, {s['sent']} targets sent, "
             f"missed deadlines {s['missed_deadlines']}",
             f"  jitter ms median {j['median']:.3f} p99 {j['p99']:.3f} max {j['max']:.3f}; "
             f"latency ms median {lat['median']:.3f} p99 {lat['p99']:.3f} max {lat['max']:.3f}",
