@@ -976,9 +976,7 @@ async def connect(
             if writer is not None:
                 removers.append(_attach_tlog(the_link, writer))
             await the_link.wait_vehicle(timeout_s=connect_timeout_s)
-            if source_system is None:
-                await fs.adopt_gcs_id(the_link)
-            preflight = await fs.preflight(the_link, failsafe)
+            preflight = await fs.preflight(the_link, failsafe, adopt_gcs_id=source_system is None)
             vehicle_gains = ctl_cfg.position_gains == "vehicle"
             own = (await read_vehicle_limits(the_link, gains=vehicle_gains) if vehicle_params
                    else VehicleLimits())

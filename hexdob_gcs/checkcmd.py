@@ -43,9 +43,8 @@ async def check(args: argparse.Namespace) -> tuple[int, dict[str, Any]]:
         link = open_link(args.connect, args.backend, autopilot=args.autopilot, target_system=args.system_id, **ids)
         async with link:
             await link.wait_vehicle(timeout_s=args.timeout)
-            adopted = await fs.adopt_gcs_id(link) if args.source_system is None else ""
             try:
-                pre = await fs.preflight(link, args.failsafe)
+                pre = await fs.preflight(link, args.failsafe, adopt_gcs_id=args.source_system is None)
             except CommandDenied as exc:  # a write not echoed
                 return EXIT_DENIED, {"error": f"--configure-failsafe: {exc}"}
     except UnsupportedUrl as exc:
@@ -54,7 +53,7 @@ async def check(args: argparse.Namespace) -> tuple[int, dict[str, Any]]:
         return EXIT_CONNECT, {"error": f"no vehicle: {exc}"}
     except LinkError as exc:
         return EXIT_CONNECT, {"error": f"link error: {exc}"}
-    out = {"report": pre.report.as_dict(), "changes": pre.changes, "text": pre.text(), "identity": adopted}
+    out = {"report": pre.report.as_dict(), "changes": pre.changes, "text": pre.text(), "identity": pre.identity}
     return (EXIT_OK if pre.report.safe else EXIT_DENIED), out
 
 

@@ -74,7 +74,6 @@ import os
 import re
 import shlex
 import signal
-import struct
 import sys
 import tempfile
 import time
@@ -88,6 +87,7 @@ from pymavlink.dialects.v20.common import MAV_CMD_SET_MESSAGE_INTERVAL
 
 from hexdob_gcs.link.flavours import mode_name
 from hexdob_gcs.types import Autopilot
+from sitl.peers.px4 import px4_param_value
 
 SCHEMA = "hexdob-gcs/apploss/1"
 PEERS = ("ardupilot", "px4")
@@ -268,16 +268,6 @@ def _at(samples: Sequence[tuple[float, float, float, float]], t: float) -> tuple
     return best
 
 
-def _px4_param_value(m: Any) -> float:
-    """PX4 sends integer parameters bytewise in the float (MAV_PARAM_TYPE_UINT8..INT32)."""
-    t = int(m.param_type)
-    if t in (1, 2, 3, 4, 5, 6):
-        fmt = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}[t]
-        raw = struct.pack("<f", m.param_value)
-        return float(struct.unpack(fmt, raw[:struct.calcsize(fmt)])[0])
-    return float(m.param_value)
-
-
 async def _read_params(conn: Any, sysid: int, names: Sequence[str], px4: bool,
                        timeout_s: float = 1.0) -> dict[str, float]:
     """Best effort PARAM_REQUEST_READ of each name (missing ones are left out)."""
@@ -293,7 +283,7 @@ async def _read_params(conn: Any, sysid: int, names: Sequence[str], px4: bool,
                 continue
             except ConnectionError:
                 return out
-            out[name] = _px4_param_value(m) if px4 else float(m.param_value)
+            out[name] = px4_param_value(m) if px4 else float(m.param_value)
             break
     return out
 
@@ -522,14 +512,14 @@ async def _wait_vehicle_time(now: Callable[[], float], t: float, wall_timeout_s:
 
 
 async def _start_app(argv: list[str], now: Callable[[], float]) -> _App:
-    from sitl.peers.common import _pdeathsig_preexec
+    from sitl.peers.common import pdeathsig_preexec
 
     env = dict(os.environ)
     env["PYTHONUNBUFFERED"] = "1"
     proc = await asyncio.create_subprocess_exec(
         *argv, stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
         env=env, start_new_session=True,  # its own process group: Ctrl-C semantics, and no stray children
-        preexec_fn=_pdeathsig_preexec(os.getpid()))
+        preexec_fn=pdeathsig_preexec(os.getpid()))
     app = _App(proc, argv, time.monotonic(), start_vehicle_s=now())
 
     async def pump(stream: asyncio.StreamReader | None, sink: deque[str], watch: bool) -> None:

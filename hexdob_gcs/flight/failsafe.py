@@ -379,6 +379,7 @@ class Preflight:
     report: FailsafeReport
     changes: list[str]
     policy: str
+    identity: str = ""  # the GCS id the app took, in words ("" when it kept its own)
 
     def text(self) -> str:
         lines = [self.report.text()]
@@ -388,37 +389,34 @@ class Preflight:
         return "\n".join(lines)
 
 
-async def preflight(link: Any, policy: str = "check", timeout_s: float = 1.5) -> Preflight:
+async def preflight(link: Any, policy: str = "check", timeout_s: float = 1.5, *,
+                    adopt_gcs_id: bool = False) -> Preflight:
     """Read and judge the vehicle's failsafe; with ``policy="configure"`` set the fixes,
-    read them back and judge again (see :data:`POLICIES`)."""
+    read them back and judge again (see :data:`POLICIES`).
+
+    ``adopt_gcs_id`` (the app's id was not given): on ArduPilot the app speaks as the
+    vehicle's GCS id from the parameters read (``MAV_GCS_SYSID``, older ``SYSID_MYGCS``),
+    so its GCS failsafe counts the app's heartbeat; :attr:`Preflight.identity` says so.
+    """
     if policy not in POLICIES:
         raise ValueError(f"failsafe policy {policy!r}: use one of {', '.join(POLICIES)}")
     params = await read_failsafe_params(link, link.autopilot, timeout_s)
+    identity = _adopt_gcs_id(link, params) if adopt_gcs_id else ""
     report = assess(link.autopilot, params, link.source_system)
     changes: list[str] = []
     if not report.safe and policy == "configure" and report.fixes and not report.unreadable:
         changes = await configure_failsafe(link, report)
         params = await read_failsafe_params(link, link.autopilot, timeout_s)
         report = assess(link.autopilot, params, link.source_system)
-    return Preflight(report, changes, policy)
+    return Preflight(report, changes, policy, identity)
 
 
-async def adopt_gcs_id(link: Any, timeout_s: float = 1.5) -> str:
-    """ArduPilot: speak as the vehicle's GCS id (``MAV_GCS_SYSID``, older ``SYSID_MYGCS``),
-    so its GCS failsafe counts the app's heartbeat. Returns what it did ("" for nothing)."""
+def _adopt_gcs_id(link: Any, params: Mapping[str, float | None]) -> str:
     if link.autopilot is not Autopilot.ARDUPILOT:
         return ""
-    for name in ARDUPILOT_GCS_ID_PARAMS:
-        try:
-            v = await link.get_param(name, timeout_s=timeout_s)
-        except Exception:
-            v = None
-        if v is None:
-            continue
-        gcs = int(v)
-        if not 1 <= gcs <= 255 or gcs == link.source_system:
-            return ""
-        if link.set_source_system(gcs):
-            return f"speaking as MAVLink system {gcs}, the vehicle's GCS id ({name})"
+    name, value = _ardupilot_gcs_id(params)
+    if value is None or not 1 <= int(value) <= 255 or int(value) == link.source_system:
         return ""
+    if link.set_source_system(int(value)):
+        return f"speaking as MAVLink system {int(value)}, the vehicle's GCS id ({name})"
     return ""

@@ -51,7 +51,7 @@ def log_tail(path: Path | None, n_chars: int = 2500) -> str:
     return data[-n_chars:].decode("utf-8", errors="replace")
 
 
-def _pdeathsig_preexec(parent_pid: int) -> Any:
+def pdeathsig_preexec(parent_pid: int) -> Any:
     """``preexec_fn``: SIGKILL the child when its parent dies; exit at once if it already has."""
 
     def preexec() -> None:  # runs in the child between fork and exec
@@ -72,7 +72,7 @@ async def spawn_owned(argv: Sequence[str], *, cwd: Path, env: Mapping[str, str],
     """
     return await asyncio.create_subprocess_exec(
         *argv, cwd=str(cwd), env=dict(env), stdin=asyncio.subprocess.DEVNULL,
-        stdout=log, stderr=asyncio.subprocess.STDOUT, preexec_fn=_pdeathsig_preexec(os.getpid()))
+        stdout=log, stderr=asyncio.subprocess.STDOUT, preexec_fn=pdeathsig_preexec(os.getpid()))
 
 
 async def stop_process(proc: asyncio.subprocess.Process | None, timeout_s: float,

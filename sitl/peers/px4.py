@@ -652,7 +652,7 @@ class Px4Sitl:
                     m = await conn.wait_type("PARAM_VALUE", 3.0, _param_is(name))
                 except TimeoutError:
                     continue
-                got = _px4_param_value(m)
+                got = px4_param_value(m)
                 break
             if got is None:
                 raise PeerStartError(f"PX4 parameter {name}: no PARAM_VALUE (unknown parameter?)")
@@ -679,7 +679,7 @@ class Px4Sitl:
         sysid = self._i() + 1
         for name, value in want.items():
             def confirms(m: Any, name: str = name, value: float = value) -> bool:
-                return bool(m.param_id == name) and math.isclose(_px4_param_value(m), value, rel_tol=1e-5,
+                return bool(m.param_id == name) and math.isclose(px4_param_value(m), value, rel_tol=1e-5,
                                                                  abs_tol=1e-6)
 
             for _ in range(3):
@@ -717,7 +717,7 @@ def _param_is(name: str) -> Callable[[Any], bool]:
     return lambda m: bool(m.param_id == name)
 
 
-def _px4_param_value(m: Any) -> float:
+def px4_param_value(m: Any) -> float:
     """PARAM_VALUE's value: PX4 sends integers bytewise in the float (MAV_PARAM_TYPE_INT32 = 6)."""
     import struct
 
