@@ -13,7 +13,7 @@ refused with :class:`TauConfigError` (a :class:`~hexdob_gcs.schema.ConfigError` 
 override, which prints a warning on stderr.
 
 This is the edge: the control core (:mod:`hexdob_gcs.control`) never sees these classes;
-:mod:`hexdob_gcs.controllers` turns them into its plain values.
+:mod:`hexdob_gcs.named_controllers` turns them into its plain values.
 """
 
 from __future__ import annotations

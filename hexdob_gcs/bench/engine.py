@@ -14,7 +14,7 @@ as a lockstep MAVLink flight of :func:`hexdob_gcs.bench.runs.fly`:
   engages :data:`~hexdob_gcs.bench.runs.ENGAGE_AT_S` of vehicle time after the first
   state, resets, takes off at ``CLIMB_M_S`` and flies the scenario for ``takeoff_s +
   duration_s``; every target is checked as the control loop checks it
-  (:func:`hexdob_gcs.runner.target_problem`, a level hold instead of a bad target).
+  (:func:`hexdob_gcs.flight.loop.target_problem`, a level hold instead of a bad target).
 
 What the wire does to the numbers is reproduced, not skipped: each period the target
 is applied, the core advances one lockstep period (0.01 s, in autopilot ticks), then the
@@ -113,7 +113,7 @@ class EngineOptions:
 
 
 def _level_target(yaw_rad: float) -> AttitudeTarget:
-    from hexdob_gcs.runner import level_target
+    from hexdob_gcs.flight.loop import level_target
 
     return level_target(IDLE_THRUST_NORM, yaw_rad)
 
@@ -218,7 +218,7 @@ def one_blas_thread() -> contextlib.AbstractContextManager[Any]:
 def _fly(spec: RunSpec, vehicle_cfg: Any, ctrl_cfg: Any, plant_cfg: Any,
          attitude_delay_s: float | None, wind_data: Mapping[str, Any] | None,
          opts: EngineOptions) -> RunResult:
-    from hexdob_gcs.runner import state_is_finite, target_problem
+    from hexdob_gcs.flight.loop import state_is_finite, target_problem
     from sitl.core import SimCore
     from sitl.params import load_plant_config
 
@@ -258,7 +258,7 @@ def _fly(spec: RunSpec, vehicle_cfg: Any, ctrl_cfg: Any, plant_cfg: Any,
         if stack.events:
             stack.pop_events()
         state, burst_truth = read_state()
-        # -- one period of the control loop (hexdob_gcs.runner.ControlLoop._period)
+        # -- one period of the control loop (hexdob_gcs.flight.loop.ControlLoop._period)
         dt = state.t_s - last_t if math.isfinite(last_t) else period
         dt = min(max(dt, 0.25 * period), 10.0 * period)
         last_t = state.t_s

@@ -208,9 +208,9 @@ async def fly_link(spec: RunSpec, profile: Any, *, clock: str = "lockstep", prox
     """
     from hexdob_gcs.api import read_vehicle_limits, watchdog_stop_for
     from hexdob_gcs.bench.metrics import Trace, compute_metrics
+    from hexdob_gcs.flight.loop import ControlLoop, Watchdog
     from hexdob_gcs.link import open_link
     from hexdob_gcs.proxy import FaultProxy, load_profile
-    from hexdob_gcs.runner import ControlLoop, Watchdog
     from hexdob_gcs.types import Setpoint
     from sitl.launcher import SitlProcess
 
@@ -604,9 +604,9 @@ async def soak(sim_s: float, *, profile: str = "loss10", seed: int = 0, wind: st
     """A lockstep hover of ``sim_s`` simulated seconds through the proxy (see the module doc)."""
     from hexdob_gcs.api import read_vehicle_limits, watchdog_stop_for
     from hexdob_gcs.config import load_controller_config, load_vehicle_config
-    from hexdob_gcs.controllers import make_controller
+    from hexdob_gcs.flight.loop import ControlLoop
     from hexdob_gcs.link import open_link
-    from hexdob_gcs.runner import ControlLoop
+    from hexdob_gcs.named_controllers import make_controller
     from hexdob_gcs.types import Setpoint
     from sitl.launcher import SitlProcess
 
@@ -791,7 +791,7 @@ def _diff(a: Any, b: Any) -> str:
 
 # -- the command ---------------------------------------------------------------------------
 def run(args: argparse.Namespace) -> int:
-    """``bench --link-faults ...`` (dispatched from :mod:`hexdob_gcs.bench.cli`)."""
+    """``bench --link-faults ...`` (dispatched from :mod:`hexdob_gcs.cli.bench`)."""
     from hexdob_gcs.bench.report import dumps, write_out
 
     out = sys.stderr if args.json == "-" else sys.stdout

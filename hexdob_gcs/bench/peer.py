@@ -155,7 +155,7 @@ class _Recorder:
     app: list[tuple[float, ...]] = field(default_factory=list)  # the app's periods, APP_COLUMNS
 
     def add_app(self, s: Any) -> None:
-        """One period of the app's loop (a :class:`~hexdob_gcs.runner.LoopSample` with a state)."""
+        """One period of the app's loop (a :class:`~hexdob_gcs.flight.loop.LoopSample` with a state)."""
         if not math.isfinite(self.t0_boot_s) or s.state is None:
             return
         t = s.t_s - self.t0_boot_s

@@ -132,7 +132,7 @@ class BenchPlan:
 
     def __init__(self, scenario: Scenario, engage_state: VehicleState) -> None:
         from hexdob_gcs.api import climb_reference
-        from hexdob_gcs.mission import HoldReference
+        from hexdob_gcs.flight.mission import HoldReference
 
         self.scenario = scenario
         self.climb = climb_reference(engage_state.position_ned_m, climb_alt_m(scenario), CLIMB_M_S,
@@ -354,7 +354,7 @@ class BenchController:
 
 
 def base_controller(name: str) -> str:
-    """The :func:`~hexdob_gcs.controllers.make_controller` name of a bench controller."""
+    """The :func:`~hexdob_gcs.named_controllers.make_controller` name of a bench controller."""
     return "dob" if name == "dob-off" else name
 
 
@@ -373,7 +373,7 @@ def make_bench_controller(name: str, spec: RunSpec, truth_source: Any, *, dt_s: 
     Without ``follow_loop`` the wrapper flies :class:`BenchPlan` itself (for callers that
     drive the loop without the flight procedures)."""
     from hexdob_gcs.config import load_controller_config, load_vehicle_config
-    from hexdob_gcs.controllers import make_controller
+    from hexdob_gcs.named_controllers import make_controller
 
     check_plan(spec.scenario)
     vcfg = vehicle_cfg if vehicle_cfg is not None else load_vehicle_config()

@@ -17,7 +17,7 @@ PX4 PositionControl style: the controller is built from plain values
 :class:`ControlLimits`), changed at run time by setters (:meth:`Controller.set_q_tau`,
 :meth:`Controller.set_model`, :meth:`Controller.set_period`, the DOB switches), stepped by
 :meth:`Controller.update` and read by getters. It knows nothing of the app's config
-files: ``hexdob_gcs.controllers.make_controller`` builds the named controllers
+files: ``hexdob_gcs.named_controllers.make_controller`` builds the named controllers
 (``"dob"``, ``"dob-thesis"``, ``"pid"``, ``"pid-noi"``, ``"oracle"``) from them.
 
 Pure: numpy/scipy only, no clocks; NaN or infinite inputs raise ``ValueError`` before

@@ -1,6 +1,6 @@
 """Sans-IO core of the fault proxy: frames in at a time, frames out at release times.
 
-:class:`ProxyCore` owns one :class:`~hexdob_gcs.proxy.frames.FrameSplitter` and one
+:class:`ProxyCore` owns one :class:`~hexdob_gcs.proxy.framing.FrameSplitter` and one
 :class:`FaultChannel` per direction. It is fed ``(direction, t_s, bytes)``, cuts the bytes
 into frames, decides each frame's fate and schedules it; the transport asks for what is
 due (:meth:`ProxyCore.pop_due`) and when to ask next (:meth:`ProxyCore.next_release_s`).
@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from hexdob_gcs.proxy.frames import (
+from hexdob_gcs.proxy.framing import (
     FrameSplitter,
     Kind,
     Unit,

@@ -120,7 +120,7 @@ def stability_curves(delays_s: Sequence[float], *, a0: float, a1: float, margin:
         tau_min_full_loop,
         tau_recommended_delay,
     )
-    from hexdob_gcs.controllers import nominal_from_config
+    from hexdob_gcs.named_controllers import nominal_from_config
 
     c = ctrl_cfg
     outer = outer_loop_tf(c.mpc_xy_p, c.mpc_xy_vel_p, c.mpc_xy_vel_i, c.mpc_xy_vel_d, c.vel_deriv_lpf_hz)

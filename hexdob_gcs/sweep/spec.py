@@ -58,9 +58,9 @@ FORMAT_VERSION = 2
 
 _CODE_ROOTS = ("hexdob_gcs/control",)
 _CODE_FILES = ("hexdob_gcs/bench/engine.py", "hexdob_gcs/bench/runs.py", "hexdob_gcs/bench/metrics.py",
-               "hexdob_gcs/bench/scenarios.py", "hexdob_gcs/controllers.py", "hexdob_gcs/config.py",
-               "hexdob_gcs/frames.py", "hexdob_gcs/types.py", "hexdob_gcs/runner.py", "hexdob_gcs/api.py",
-               "hexdob_gcs/mission.py", "hexdob_gcs/schema.py", "sitl/core.py", "sitl/plant.py",
+               "hexdob_gcs/bench/scenarios.py", "hexdob_gcs/named_controllers.py", "hexdob_gcs/config.py",
+               "hexdob_gcs/frames.py", "hexdob_gcs/types.py", "hexdob_gcs/flight/loop.py", "hexdob_gcs/flight/vehicle.py",
+               "hexdob_gcs/flight/mission.py", "hexdob_gcs/schema.py", "sitl/core.py", "sitl/plant.py",
                "sitl/dynamics.py", "sitl/attitude.py", "sitl/allocation.py", "sitl/sensors.py", "sitl/wind.py",
                "sitl/autopilot.py", "sitl/params.py", "sitl/mavparams.py")
 

@@ -91,7 +91,7 @@ class Candidate:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from hexdob_gcs.sweep.cli import add_common
+    from hexdob_gcs.cli.sweep import add_common
 
     add_common(p)
     p.add_argument("--write", metavar="TOML", help="where to write the chosen controller config "
@@ -109,7 +109,7 @@ def feasible(c: Candidate, delays_s: list[float], base_ctrl: dict[str, Any], bas
     """(ok, worst ‖ΔQ‖∞, worst ‖ΔT‖∞) of a candidate over the delays."""
     from hexdob_gcs.config import ControllerConfig, VehicleConfig
     from hexdob_gcs.control.stability import hinf_delay, hinf_delay_full_loop, outer_loop_tf
-    from hexdob_gcs.controllers import nominal_from_config
+    from hexdob_gcs.named_controllers import nominal_from_config
 
     ctrl = from_dict(ControllerConfig, {**base_ctrl, **c.overrides(), "q_tau_override": True}, "controller")
     veh = from_dict(VehicleConfig, base_vehicle, "vehicle")
@@ -190,8 +190,8 @@ def write_config(path: Path, ctrl: Any, header: list[str]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from hexdob_gcs.cli.sweep import check_common, fly_all, out_dir
     from hexdob_gcs.config import ControllerConfig, load_controller_config
-    from hexdob_gcs.sweep.cli import check_common, fly_all, out_dir
     from hexdob_gcs.sweep.spec import describe, load_spec
     from hexdob_gcs.sweep.store import ResultStore
 

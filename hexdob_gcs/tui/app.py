@@ -78,7 +78,7 @@ class _PanelLogHandler(logging.Handler):
     def emit(self, record: logging.LogRecord) -> None:
         if record.name.startswith("hexdob_gcs.link") and record.levelno < logging.ERROR:
             return
-        if record.levelno < logging.WARNING and not record.name.startswith("hexdob_gcs.runner"):
+        if record.levelno < logging.WARNING and not record.name.startswith("hexdob_gcs.flight.loop"):
             return
         sev = 3 if record.levelno >= logging.ERROR else 4 if record.levelno >= logging.WARNING else 6
         try:
@@ -353,7 +353,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--identify", action="store_true",
                         help="after each take-off, identify the inner loop and switch the DOB to the fit if it "
                              "passes its checks (the i key does it at any time in the air)")
-    from hexdob_gcs.fly import add_failsafe_arguments
+    from hexdob_gcs.cli.fly import add_failsafe_arguments
 
     add_failsafe_arguments(parser)
 

@@ -185,7 +185,7 @@ class IdentifyingBackend(Protocol):
 
     async def identify(self) -> None:
         """Excite roll and pitch around the point held, fit in the background, switch the
-        DOB to the fit if it passes its checks (:mod:`hexdob_gcs.autoid`); progress and the
+        DOB to the fit if it passes its checks (:mod:`hexdob_gcs.flight.autoid`); progress and the
         verdict come as events. Refused when not flying or while another flight action runs."""
         ...
 

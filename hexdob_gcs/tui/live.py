@@ -1,6 +1,6 @@
 """The live :class:`~hexdob_gcs.tui.backend.ConsoleBackend`: a real link and control loop.
 
-The link, the controller and the :class:`~hexdob_gcs.runner.ControlLoop` run in their
+The link, the controller and the :class:`~hexdob_gcs.flight.loop.ControlLoop` run in their
 own thread with their own asyncio event loop, so the screen's rendering (a few ms per
 frame) never sits between a telemetry message and the target it causes. The UI thread
 only
@@ -261,7 +261,7 @@ class LiveBackend:
         s = self.final_stats
         if not s:
             return []
-        from hexdob_gcs.runner import clock_text
+        from hexdob_gcs.flight.loop import clock_text
 
         j, lat = s["jitter_ms"], s["latency_ms"]
         return [
@@ -488,8 +488,8 @@ class LiveBackend:
         self._start_flight_task(self._identify(), "identifying")
 
     async def _identify(self) -> None:
-        """Excite, fit in a worker, switch the DOB if the fit passes (:mod:`hexdob_gcs.autoid`)."""
-        from hexdob_gcs import autoid
+        """Excite, fit in a worker, switch the DOB if the fit passes (:mod:`hexdob_gcs.flight.autoid`)."""
+        from hexdob_gcs.flight import autoid
 
         self._activity = "identifying"
         r = await autoid.identify_in_flight(self.vehicle, apply=True, on_event=self._event)
@@ -552,7 +552,7 @@ class LiveBackend:
         self._close_tlog()
 
     async def _a_mission(self, path: str) -> None:
-        from hexdob_gcs.mission import load_mission
+        from hexdob_gcs.flight.mission import load_mission
         from hexdob_gcs.schema import ConfigError
 
         try:

@@ -3,7 +3,7 @@
 In one process the console's rendering and the control loop share the GIL and one
 scheduler slot; on a busy 2-core machine that showed as control-loop stalls of 100 ms and
 more. :class:`ProcessBackend` starts a child process (``spawn``: no textual, no inherited
-threads) that owns the link, the controller, the :class:`~hexdob_gcs.runner.ControlLoop`
+threads) that owns the link, the controller, the :class:`~hexdob_gcs.flight.loop.ControlLoop`
 and, for the demo, the SITL. The child publishes one :class:`ConsoleView` (plus new log
 events) at the screen's refresh rate over a pipe; actions go the other way as small
 ``(id, name, args)`` calls and come back as done or refused-with-reason.

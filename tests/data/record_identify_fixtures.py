@@ -57,7 +57,7 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from hexdob_gcs.api import connect, run_mission  # noqa: E402
-from hexdob_gcs.mission import parse_mission  # noqa: E402
+from hexdob_gcs.flight.mission import parse_mission  # noqa: E402
 from hexdob_gcs.tlog import debug_vect_name, iter_tlog, packet_length  # noqa: E402
 from sitl.peers.common import stop_process  # noqa: E402
 

@@ -10,24 +10,24 @@ import sys
 HEADLESS = [
     "hexdob_gcs.control",
     "hexdob_gcs.link",
-    "hexdob_gcs.runner",
+    "hexdob_gcs.flight.loop",
     "hexdob_gcs.api",
-    "hexdob_gcs.mission",
+    "hexdob_gcs.flight.mission",
     "hexdob_gcs.tlog",
-    "hexdob_gcs.fly",
-    "hexdob_gcs.autoid",
-    "hexdob_gcs.excite",
+    "hexdob_gcs.cli.fly",
+    "hexdob_gcs.flight.autoid",
+    "hexdob_gcs.flight.excite",
     "hexdob_gcs.identify",
     "hexdob_gcs.proxy",
     "hexdob_gcs.sweep",
     "hexdob_gcs.bench",
-    "hexdob_gcs.signingcmd",
+    "hexdob_gcs.cli.signing",
     "sitl",
     # the console's data side and its control process are headless too
     "hexdob_gcs.tui.backend",
     "hexdob_gcs.tui.live",
     "hexdob_gcs.tui.proc",
-    "hexdob_gcs.demo",
+    "hexdob_gcs.cli.demo",
 ]
 
 
@@ -48,7 +48,7 @@ def _submodules(pkg: str) -> list[str]:
 
 def test_tui_headless_modules_do_not_import_textual() -> None:
     mods = [m for pkg in HEADLESS for m in _submodules(pkg)]
-    assert "hexdob_gcs.runner" in mods and "sitl.server" in mods
+    assert "hexdob_gcs.flight.loop" in mods and "sitl.server" in mods
     code = (
         "import importlib, json, sys\n"
         f"mods = {mods!r}\n"

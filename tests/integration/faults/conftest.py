@@ -6,7 +6,7 @@ proxy is :class:`hexdob_gcs.proxy.FaultProxy` in the test's event loop, the app 
 
 - :class:`TargetTap` decodes every SET_ATTITUDE_TARGET the app's link sends (its packet
   listener, the bytes that go on the wire) and checks each with the app's own rule
-  (:func:`hexdob_gcs.runner.target_problem`);
+  (:func:`hexdob_gcs.flight.loop.target_problem`);
 - :class:`StateTap` keeps the LOCAL_POSITION_NED the vehicle sent for each of its times,
   as the app received them, and every call of the controller (vehicle time, dt, the
   state's position), to tell whether the controller ever ran on a repeated, older or
@@ -29,7 +29,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from hexdob_gcs import frames
-from hexdob_gcs.runner import target_problem
+from hexdob_gcs.flight.loop import target_problem
 from hexdob_gcs.types import AttitudeTarget, FlightMode, Heartbeat
 from sitl.launcher import SitlProcess
 from sitl.peers.pytest_plugin import ardupilot_binary, ardupilot_factory  # noqa: F401  (fixtures by name)

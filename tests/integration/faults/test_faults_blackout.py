@@ -28,9 +28,9 @@ import pytest
 
 from hexdob_gcs import frames
 from hexdob_gcs.api import FlightAborted, TakenOver, Vehicle, connect
+from hexdob_gcs.flight.loop import LoopSample, Watchdog
 from hexdob_gcs.link import open_link
 from hexdob_gcs.proxy import FaultProxy
-from hexdob_gcs.runner import LoopSample, Watchdog
 from hexdob_gcs.types import FlightMode, Heartbeat, StatusText
 from sitl.launcher import SitlProcess
 

@@ -18,7 +18,7 @@ codec's ``received``, ``bad_packets`` and ``garbage_bytes``; for the frames that
 through from the vehicle's ids, its message counts, and ``rejected_messages`` for every
 one of the absurd state messages (and for nothing else); and not one vehicle state may
 come of an item. Every target the app sends meanwhile is decoded from the wire and must
-pass :func:`hexdob_gcs.runner.target_problem`; the loop must keep running and the flight
+pass :func:`hexdob_gcs.flight.loop.target_problem`; the loop must keep running and the flight
 (hold, then land) must complete.
 
 Frames that spoof the vehicle with *plausible* values (its HEARTBEAT with another mode, its

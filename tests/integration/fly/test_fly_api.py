@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 
 from hexdob_gcs.api import connect
-from hexdob_gcs.runner import LoopSample
+from hexdob_gcs.flight.loop import LoopSample
 from sitl.launcher import SitlProcess
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]

@@ -15,8 +15,8 @@ from typing import Any
 import pytest
 
 from hexdob_gcs.api import FlightAborted, connect
+from hexdob_gcs.flight.loop import Watchdog
 from hexdob_gcs.link import open_link
-from hexdob_gcs.runner import Watchdog
 from hexdob_gcs.types import FlightMode, Heartbeat, StatusText
 from sitl.launcher import SitlProcess
 

@@ -23,7 +23,7 @@ from typing import Any
 
 import pytest
 
-from hexdob_gcs.identify.cli import identify_logs
+from hexdob_gcs.cli.identify import identify_logs
 
 DATA = Path(__file__).resolve().parents[2] / "data"
 PAIRS = {

@@ -10,9 +10,9 @@ from typing import Any
 import pytest
 
 from hexdob_gcs.api import TakenOver, connect, run_mission
-from hexdob_gcs.fly import resolve_mission_path
+from hexdob_gcs.cli.fly import resolve_mission_path
+from hexdob_gcs.flight.mission import load_mission
 from hexdob_gcs.link import open_link
-from hexdob_gcs.mission import load_mission
 from hexdob_gcs.proxy import FaultProxy
 from hexdob_gcs.types import FlightMode
 

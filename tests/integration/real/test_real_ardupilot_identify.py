@@ -10,11 +10,11 @@ from typing import Any
 
 import pytest
 
-from hexdob_gcs import autoid
 from hexdob_gcs.api import connect, run_mission
+from hexdob_gcs.cli.identify import DEFAULT_DELAY_VARIATION
 from hexdob_gcs.control.stability import tau_recommended_delay
-from hexdob_gcs.identify.cli import DEFAULT_DELAY_VARIATION
-from hexdob_gcs.mission import load_mission
+from hexdob_gcs.flight import autoid
+from hexdob_gcs.flight.mission import load_mission
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(300)]
 

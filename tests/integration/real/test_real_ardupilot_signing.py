@@ -12,8 +12,8 @@ import pytest
 
 from hexdob_gcs.api import connect, run_mission
 from hexdob_gcs.cli import main
+from hexdob_gcs.flight.mission import parse_mission
 from hexdob_gcs.link.signing import load_signing_key
-from hexdob_gcs.mission import parse_mission
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(240)]
 

@@ -8,7 +8,7 @@ from typing import Any
 import pytest
 
 from hexdob_gcs.api import connect, run_mission
-from hexdob_gcs.mission import parse_mission
+from hexdob_gcs.flight.mission import parse_mission
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(240)]
 

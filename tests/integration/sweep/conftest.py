@@ -48,7 +48,7 @@ def small_spec(tmp_path: Path) -> Path:
 @pytest.fixture(scope="session")
 def reference(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """key -> metrics of the small spec, flown one after another in this process."""
-    from hexdob_gcs.sweep.runner import run_flight
+    from hexdob_gcs.sweep.cluster import run_flight
     from hexdob_gcs.sweep.spec import load_spec
 
     p = tmp_path_factory.mktemp("ref") / "small.toml"

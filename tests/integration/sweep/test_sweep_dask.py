@@ -13,7 +13,7 @@ from typing import Any
 import pytest
 
 from hexdob_gcs.cli import main
-from hexdob_gcs.sweep.runner import run_sweep
+from hexdob_gcs.sweep.cluster import run_sweep
 from hexdob_gcs.sweep.spec import load_spec
 from hexdob_gcs.sweep.store import ResultStore
 

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from hexdob_gcs.autoid import detrend_hz_for, parse_sets, with_identify
-from hexdob_gcs.excite import Schedule, manoeuvre_length_s, shape
-from hexdob_gcs.mission import ExciteSpec, HoldStep, IdentifyStep, TakeoffStep, parse_mission
+from hexdob_gcs.flight.autoid import detrend_hz_for, parse_sets, with_identify
+from hexdob_gcs.flight.excite import Schedule, manoeuvre_length_s, shape
+from hexdob_gcs.flight.mission import ExciteSpec, HoldStep, IdentifyStep, TakeoffStep, parse_mission
 from hexdob_gcs.schema import ConfigError
 from hexdob_gcs.tlog import TlogWriter, iter_tlog, markers
 

@@ -16,10 +16,10 @@ from hexdob_gcs.control.controller import Controller, ControlLimits, DobSpec
 from hexdob_gcs.control.nominal import pid_attitude_loop
 from hexdob_gcs.control.position import CascadeGains
 from hexdob_gcs.control.qfilter import QFilterSpec
-from hexdob_gcs.controllers import make_controller
-from hexdob_gcs.excite import Schedule
+from hexdob_gcs.flight.excite import Schedule
+from hexdob_gcs.flight.mission import ExciteSpec
 from hexdob_gcs.frames import euler_from_quat, tilt_rad
-from hexdob_gcs.mission import ExciteSpec
+from hexdob_gcs.named_controllers import make_controller
 from hexdob_gcs.types import Setpoint, VehicleState
 
 

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from hexdob_gcs import autoid
 from hexdob_gcs.config import load_controller_config, load_vehicle_config
-from hexdob_gcs.controllers import make_controller
-from hexdob_gcs.excite import Schedule
-from hexdob_gcs.mission import ExciteSpec
+from hexdob_gcs.flight import autoid
+from hexdob_gcs.flight.excite import Schedule
+from hexdob_gcs.flight.mission import ExciteSpec
+from hexdob_gcs.named_controllers import make_controller
 
 DT = 0.01
 
@@ -146,7 +146,7 @@ def test_app_excite_passed_fit_gives_a_snippet_the_next_flight_loads(clean_fit, 
 
 async def test_app_excite_fit_worker_process_gives_the_same_result_as_in_process(clean_fit) -> None:
     # what runs against a real-time vehicle: the same payload through the worker process
-    # (python -c … runpy hexdob_gcs.autoid, niced), JSON both ways
+    # (python -c … runpy hexdob_gcs.flight.autoid, niced), JSON both ways
     out = await autoid._run_worker(_payload(_recording(SPEC), spec=SPEC), "process", 120.0, autoid.WORKER_NICE)
     assert out["checks"] == clean_fit["checks"]
     assert out["proposal"] == clean_fit["proposal"]

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from hexdob_gcs.mission import (
+from hexdob_gcs.flight.mission import (
     GotoStep,
     HoldStep,
     LineReference,

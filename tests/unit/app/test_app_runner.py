@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from hexdob_gcs.runner import ControlLoop, LoopSample, Watchdog, level_target, target_problem
+from hexdob_gcs.flight.loop import ControlLoop, LoopSample, Watchdog, level_target, target_problem
 from hexdob_gcs.types import AttitudeTarget, Setpoint
 
 

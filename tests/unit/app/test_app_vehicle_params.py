@@ -9,7 +9,7 @@ import pytest
 
 from hexdob_gcs.api import VehicleLimits, read_vehicle_limits
 from hexdob_gcs.config import ConfigError, ControllerConfig, VehicleConfig, load_controller_config
-from hexdob_gcs.controllers import make_controller
+from hexdob_gcs.named_controllers import make_controller
 from hexdob_gcs.types import Autopilot
 
 

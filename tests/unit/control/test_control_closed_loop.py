@@ -12,7 +12,7 @@ import pytest
 from hexdob_gcs.config import ControllerConfig, VehicleConfig
 from hexdob_gcs.control.axis_sim import AxisSimResult, simulate_axis, thesis_sines
 from hexdob_gcs.control.lti import DiscreteFilter
-from hexdob_gcs.controllers import make_controller
+from hexdob_gcs.named_controllers import make_controller
 
 DT = 0.01
 

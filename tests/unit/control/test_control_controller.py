@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 from hexdob_gcs.config import ControllerConfig, VehicleConfig
 from hexdob_gcs.control.controller import Controller
 from hexdob_gcs.control.stability import TauBelowBound
-from hexdob_gcs.controllers import CONTROLLER_NAMES, make_controller
 from hexdob_gcs.frames import quat_from_euler, tilt_rad
+from hexdob_gcs.named_controllers import CONTROLLER_NAMES, make_controller
 from hexdob_gcs.types import Setpoint, VehicleState
 
 DT = 0.01

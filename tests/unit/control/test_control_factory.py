@@ -1,4 +1,4 @@
-"""The edge factory ``hexdob_gcs.controllers``: configs (and the vehicle's own values) in,
+"""The edge factory ``hexdob_gcs.named_controllers``: configs (and the vehicle's own values) in,
 plain values for the core out."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ import pytest
 
 from hexdob_gcs.config import ControllerConfig, TauConfigError, VehicleConfig
 from hexdob_gcs.control.stability import TauBelowBound
-from hexdob_gcs.controllers import CONTROLLER_NAMES, make_controller, nominal_from_config
 from hexdob_gcs.frames import tilt_rad
+from hexdob_gcs.named_controllers import CONTROLLER_NAMES, make_controller, nominal_from_config
 from hexdob_gcs.schema import ConfigError
 from hexdob_gcs.types import Setpoint, VehicleState
 

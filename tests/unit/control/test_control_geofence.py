@@ -7,7 +7,7 @@ import math
 import pytest
 
 from hexdob_gcs.control.geofence import Geofence, breach, contain
-from hexdob_gcs.mission import parse_mission
+from hexdob_gcs.flight.mission import parse_mission
 from hexdob_gcs.schema import ConfigError
 
 C = (10.0, -5.0, 0.0)  # take-off point NED (ground at down = 0)

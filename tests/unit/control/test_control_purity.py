@@ -12,7 +12,7 @@ shared value modules of the package, kept on purpose:
 
 Neither imports anything else of the app; this test would see it if one did (they are
 imported in the same subprocess). Everything else (config, schema, link, runner, …) is
-the edge: :mod:`hexdob_gcs.controllers` builds the core's plain values from the configs.
+the edge: :mod:`hexdob_gcs.named_controllers` builds the core's plain values from the configs.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ def test_the_check_sees_an_app_import() -> None:
     """The same probe, on a module that does import the app, reports it (not vacuous)."""
     code = (
         "import sys\n"
-        "import hexdob_gcs.controllers\n"
+        "import hexdob_gcs.named_controllers\n"
         f"allowed = {ALLOWED!r}\n"
         "core = lambda m: m == 'hexdob_gcs.control' or m.startswith('hexdob_gcs.control.')\n"
         "print(','.join(sorted(m for m in sys.modules if m.split('.')[0] == 'hexdob_gcs'\n"
@@ -56,4 +56,4 @@ def test_the_check_sees_an_app_import() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
                          check=True)
     seen = out.stdout.strip().split(",")
-    assert "hexdob_gcs.controllers" in seen and "hexdob_gcs.config" in seen
+    assert "hexdob_gcs.named_controllers" in seen and "hexdob_gcs.config" in seen

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hexdob_gcs import frames
-from hexdob_gcs.runner import _finite, state_is_finite, target_problem
+from hexdob_gcs.flight.loop import _finite, state_is_finite, target_problem
 from hexdob_gcs.types import AttitudeTarget, VehicleState
 
 

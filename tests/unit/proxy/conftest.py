@@ -11,7 +11,7 @@ import pytest
 from pymavlink.dialects.v10 import ardupilotmega as mavlink1
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from hexdob_gcs.proxy.frames import crc16_mcrf4xx
+from hexdob_gcs.proxy.framing import crc16_mcrf4xx
 
 UNKNOWN_MSGID = 60123  # not in the ardupilotmega dialect
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from hexdob_gcs.proxy.core import LogHistogram, ProxyCore, Release
-from hexdob_gcs.proxy.frames import split_all
+from hexdob_gcs.proxy.framing import split_all
 from hexdob_gcs.proxy.profile import builtin_profiles, load_profile, profile_from_dict
 
 N = 20000

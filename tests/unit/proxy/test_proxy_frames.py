@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.generator.mavcrc import x25crc_slow
 
-from hexdob_gcs.proxy.frames import (
+from hexdob_gcs.proxy.framing import (
     FrameSplitter,
     Kind,
     Unit,
@@ -170,7 +170,7 @@ def test_bit_flips_are_rejected_by_pymavlinks_crc(packer: Callable[..., Any], py
 
 def test_the_undetectable_pattern_check_matches_the_real_crc(packer: Callable[..., Any]) -> None:
     """The linear shortcut (no CRC_EXTRA needed) agrees with recomputing the CRC."""
-    from hexdob_gcs.proxy.frames import CRC_LEN, dialect_crc_extras
+    from hexdob_gcs.proxy.framing import CRC_LEN, dialect_crc_extras
 
     rnd = random.Random(5)
     p = packer()

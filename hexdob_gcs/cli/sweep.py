@@ -64,7 +64,7 @@ def out_dir(args: argparse.Namespace, name: str) -> Path:
 
 def fly_all(args: argparse.Namespace, flights: list[Any], store: Any, label: str) -> int:
     """Fly what is missing; 0 when every flight is stored, 1 when some were lost or failed."""
-    from hexdob_gcs.sweep.runner import run_sweep
+    from hexdob_gcs.sweep.cluster import run_sweep
 
     missing = sum(1 for f in {f.key: f for f in flights}.values() if f.key not in store)
     print(f"{label}: {len({f.key for f in flights})} flights, {len({f.key for f in flights}) - missing} "

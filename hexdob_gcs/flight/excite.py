@@ -7,7 +7,7 @@ the point the vehicle holds now and adds small roll/pitch offsets to the attitud
 
     settle | manoeuvre 1 | settle | manoeuvre 2 (sign flipped) | settle | … | settle
 
-Signals (Δ = ``half_period_s``, A = ``amplitude_deg``; :class:`~hexdob_gcs.mission.ExciteSpec`):
+Signals (Δ = ``half_period_s``, A = ``amplitude_deg``; :class:`~hexdob_gcs.flight.mission.ExciteSpec`):
 
 ``doublet``   +A for Δ, −A for Δ.
 ``3211``      +A for 3Δ, −A for 2Δ, +A for Δ, −A for Δ (a 3-2-1-1 multistep).
@@ -31,8 +31,8 @@ achieved, which is right whatever part of the command the loop contributed
 sent, excitation included (CONTROL.md care 4), so d̂ stays the disturbance.
 
 The DOB flies the step with a slow, safe τ (``safe_delay_s``, see
-:class:`~hexdob_gcs.mission.ExciteSpec`), switched bumplessly at its start and back at
-its end (``keep_tau=True`` leaves it for the caller: :mod:`hexdob_gcs.autoid` holds with
+:class:`~hexdob_gcs.flight.mission.ExciteSpec`), switched bumplessly at its start and back at
+its end (``keep_tau=True`` leaves it for the caller: :mod:`hexdob_gcs.flight.autoid` holds with
 it while it fits, then switches to the fitted model or back to the configured τ).
 
 Safety: the offset is added before the controller's tilt and thrust limits, so every
@@ -60,14 +60,15 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, cast
 
-from hexdob_gcs.api import FlightAborted, StepStats
 from hexdob_gcs.control.stability import DEFAULT_MARGIN, tau_recommended_delay
-from hexdob_gcs.mission import ExciteSpec
+from hexdob_gcs.flight.errors import FlightAborted
+from hexdob_gcs.flight.mission import ExciteSpec
+from hexdob_gcs.flight.stats import StepStats
 from hexdob_gcs.types import Setpoint, Vec3
 
 if TYPE_CHECKING:
-    from hexdob_gcs.api import Vehicle
-    from hexdob_gcs.runner import LoopSample
+    from hexdob_gcs.flight.loop import LoopSample
+    from hexdob_gcs.flight.vehicle import Vehicle
 
 log = logging.getLogger(__name__)
 

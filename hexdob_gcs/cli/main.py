@@ -17,18 +17,18 @@ from collections.abc import Sequence
 
 # name -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("hexdob_gcs.demo", "fly the bundled SITL in wind with the console (the main job)"),
+    "demo": ("hexdob_gcs.cli.demo", "fly the bundled SITL in wind with the console (the main job)"),
     "console": ("hexdob_gcs.tui.app", "operator console connected to a vehicle"),
-    "fly": ("hexdob_gcs.fly", "fly a mission file offboard with the DOB controller"),
-    "check": ("hexdob_gcs.checkcmd", "what the vehicle does on its own if the app is gone (its failsafe), "
+    "fly": ("hexdob_gcs.cli.fly", "fly a mission file offboard with the DOB controller"),
+    "check": ("hexdob_gcs.cli.check", "what the vehicle does on its own if the app is gone (its failsafe), "
               "and the parameters to set"),
-    "analyze": ("hexdob_gcs.analyze", "robust-stability analysis of the DOB: ||dQ||inf, tau bound"),
-    "bench": ("hexdob_gcs.bench.cli", "wind-rejection and compute benchmarks against peer controllers"),
-    "log": ("hexdob_gcs.logcmd", "inspect and export .tlog flight logs (CSV)"),
-    "signing": ("hexdob_gcs.signingcmd", "MAVLink 2 signing: hand a key to a vehicle, check it, remove it"),
-    "identify": ("hexdob_gcs.identify.cli", "fit the attitude loop (delay, lag) from flight logs and choose tau"),
-    "proxy": ("hexdob_gcs.proxy.cli", "fault-injecting MAVLink proxy (loss, delay, corruption, blackouts) for tests and bench"),
-    "sweep": ("hexdob_gcs.sweep.cli", "fly a grid or random sample of in-process flights on dask (tau, delays, airframes, winds, seeds)"),
+    "analyze": ("hexdob_gcs.cli.analyze", "robust-stability analysis of the DOB: ||dQ||inf, tau bound"),
+    "bench": ("hexdob_gcs.cli.bench", "wind-rejection and compute benchmarks against peer controllers"),
+    "log": ("hexdob_gcs.cli.log", "inspect and export .tlog flight logs (CSV)"),
+    "signing": ("hexdob_gcs.cli.signing", "MAVLink 2 signing: hand a key to a vehicle, check it, remove it"),
+    "identify": ("hexdob_gcs.cli.identify", "fit the attitude loop (delay, lag) from flight logs and choose tau"),
+    "proxy": ("hexdob_gcs.cli.proxy", "fault-injecting MAVLink proxy (loss, delay, corruption, blackouts) for tests and bench"),
+    "sweep": ("hexdob_gcs.cli.sweep", "fly a grid or random sample of in-process flights on dask (tau, delays, airframes, winds, seeds)"),
     "tune": ("hexdob_gcs.sweep.tune", "choose tau and a1 (and velocity gains) from in-process flights under the stability margin"),
 }
 

@@ -66,7 +66,7 @@ def stability_of(flight: Flight) -> dict[str, Any] | None:
     position loop closed (``control/stability.py``). ``None`` for controllers without a DOB.
     """
     from hexdob_gcs.control.stability import outer_loop_tf
-    from hexdob_gcs.controllers import nominal_from_config
+    from hexdob_gcs.named_controllers import nominal_from_config
 
     tau = flight_tau_s(flight)
     if tau is None:

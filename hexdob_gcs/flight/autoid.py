@@ -9,12 +9,12 @@ key, and mission steps ``type = "identify"`` (``fit``/``apply``). One run
    each control period, the attitude target sent (at the vehicle time of the state it
    answers: the chain the DOB sees, app → vehicle → response) and the attitude of that
    state.
-2. **Fit**, in a worker process (``python -m hexdob_gcs.autoid``; in a thread against a
+2. **Fit**, in a worker process (``python -m hexdob_gcs.flight.autoid``; in a thread against a
    lockstep SITL, see :data:`WORKER_NICE`), with exactly the pipeline of ``hexdob-gcs
    identify``: lag + delay and second-order + delay (and eq. 2.18 when the DOB flies that
    form), chosen on held-out manoeuvres, block-bootstrap intervals, Welch FRF and
    coherence, one nominal and τ for both axes over the confidence region
-   (:func:`hexdob_gcs.identify.cli.recommend`). One difference: command and response are
+   (:func:`hexdob_gcs.cli.identify.recommend`). One difference: command and response are
    first high-passed alike (zero phase, well below the excitation's band,
    :func:`detrend_hz_for`): the same linear filter on both leaves the inner loop's
    transfer function as it is and takes out what the position loop and the wind
@@ -75,8 +75,8 @@ from typing import Any
 import numpy as np
 
 from hexdob_gcs.control.stability import DEFAULT_DELAY_VARIATION, DEFAULT_MARGIN
+from hexdob_gcs.flight.mission import ExciteSpec, IdentifyStep, Mission, TakeoffStep, parse_mission
 from hexdob_gcs.jsonutil import json_clean
-from hexdob_gcs.mission import ExciteSpec, IdentifyStep, Mission, TakeoffStep, parse_mission
 from hexdob_gcs.schema import ConfigError
 
 log = logging.getLogger(__name__)
@@ -186,7 +186,7 @@ class AutoIdResult:
         """The ``identify --write`` controller snippet of the fit (None unless it passed)."""
         if not self.passed or self.identify is None:
             return None
-        from hexdob_gcs.identify.cli import snippet_text
+        from hexdob_gcs.cli.identify import snippet_text
 
         return snippet_text(self.identify)
 
@@ -303,8 +303,8 @@ def nominal_from(proposal: dict[str, Any]) -> Any:
 
 
 def _plants(ax: dict[str, Any]) -> list[Any]:
+    from hexdob_gcs.cli.identify import model_from_dict
     from hexdob_gcs.control.identify import Model
-    from hexdob_gcs.identify.cli import model_from_dict
 
     point = model_from_dict(ax["model"])
     out = [point]
@@ -405,9 +405,10 @@ def fit_recording(rec: dict[str, Any], *, axes: Sequence[str], loop_rate_hz: flo
     """``identify_logs``' result for a recording instead of log files (the same pipeline).
 
     ``detrend_hz`` > 0 high-passes command and response alike first (:func:`_pieces`).
-    ``delay_variation``: :func:`hexdob_gcs.identify.cli.recommend`'s.
+    ``delay_variation``: :func:`hexdob_gcs.cli.identify.recommend`'s.
     Raises :class:`~hexdob_gcs.control.identify.IdentifyError` when no axis gives a model.
     """
+    from hexdob_gcs.cli.identify import SCHEMA, _axis_dict, recommend
     from hexdob_gcs.control.identify import (
         IdentifyError,
         PidGains,
@@ -415,7 +416,6 @@ def fit_recording(rec: dict[str, Any], *, axes: Sequence[str], loop_rate_hz: flo
         identify_axis,
         resample_many,
     )
-    from hexdob_gcs.identify.cli import SCHEMA, _axis_dict, recommend
     from hexdob_gcs.identify.logs import AttitudeLog
 
     t = np.asarray(rec["t_s"], float)
@@ -582,7 +582,7 @@ async def _run_worker(payload: dict[str, Any], executor: str, timeout_s: float,
     env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
     # lower the priority first, then import numpy/scipy (a second of CPU at start-up)
     boot = (f"import os, runpy\ntry:\n    os.nice({int(nice)})\nexcept OSError:\n    pass\n"
-            "runpy.run_module('hexdob_gcs.autoid', run_name='__main__')")
+            "runpy.run_module('hexdob_gcs.flight.autoid', run_name='__main__')")
     proc = await asyncio.create_subprocess_exec(
         sys.executable, "-c", boot, stdin=asyncio.subprocess.PIPE,
         stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE, env=env)
@@ -642,7 +642,7 @@ async def identify_in_flight(vehicle: Any, spec: ExciteSpec | None = None, *, fi
     Never raises for a bad fit or an aborted excitation (the result says so, the vehicle
     holds); raises :class:`~hexdob_gcs.api.FlightAborted` when the flight itself fails.
     """
-    from hexdob_gcs.excite import ExcitationAborted
+    from hexdob_gcs.flight.excite import ExcitationAborted
 
     if executor not in EXECUTORS:
         raise ValueError(f"executor = {executor!r}: use one of {', '.join(EXECUTORS)}")
@@ -762,7 +762,7 @@ async def run_step(vehicle: Any, step: IdentifyStep) -> Any:
 
     An aborted excitation fails the step and the mission when ``on_abort = "fail"``.
     """
-    from hexdob_gcs.excite import ExcitationAborted
+    from hexdob_gcs.flight.excite import ExcitationAborted
 
     r = await identify_in_flight(vehicle, step.excite_only(), fit=step.fit, apply=step.apply,
                                  n_draws=step.draws, seed=step.seed)
@@ -811,13 +811,13 @@ def with_identify(mission: Mission, sets: dict[str, Any] | None = None) -> Missi
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m hexdob_gcs.autoid``: the fit worker (JSON payload on stdin, result on stdout).
+    """``python -m hexdob_gcs.flight.autoid``: the fit worker (JSON payload on stdin, result on stdout).
 
     :func:`_run_worker` starts it with its priority already lowered.
     """
     raw = sys.stdin.buffer.read()
     dump = os.environ.get("HEXDOB_AUTOID_DUMP")
-    if dump:  # keep the payload for offline analysis (python -m hexdob_gcs.autoid < FILE)
+    if dump:  # keep the payload for offline analysis (python -m hexdob_gcs.flight.autoid < FILE)
         with contextlib.suppress(OSError):
             Path(dump).write_bytes(raw)
     out = fit_and_assess(json.loads(raw))

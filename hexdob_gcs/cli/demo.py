@@ -176,7 +176,7 @@ def _print_summary(res: dict[str, Any]) -> None:
         print(f"  DOB reduces the RMS horizontal error {off['rms_err_m'] / on['rms_err_m']:.1f}×")
     lp = res["loop"]
     if lp.get("jitter_ms"):
-        from hexdob_gcs.runner import clock_text
+        from hexdob_gcs.flight.loop import clock_text
 
         j, lat = lp["jitter_ms"], lp["latency_ms"]
         print(f"  loop: {clock_text(lp)}, {lp['sent']} sent, missed "

@@ -15,7 +15,13 @@ import json
 import sys
 from typing import Any
 
-from hexdob_gcs.fly import EXIT_CONFIG, EXIT_CONNECT, EXIT_DENIED, EXIT_OK, add_failsafe_arguments
+from hexdob_gcs.cli.fly import (
+    EXIT_CONFIG,
+    EXIT_CONNECT,
+    EXIT_DENIED,
+    EXIT_OK,
+    add_failsafe_arguments,
+)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

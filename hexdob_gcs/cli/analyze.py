@@ -33,7 +33,7 @@ from hexdob_gcs.control.stability import (
     tau_min_full_loop,
     tau_recommended_delay,
 )
-from hexdob_gcs.controllers import nominal_from_config
+from hexdob_gcs.named_controllers import nominal_from_config
 
 DEFAULT_TAUS_S = (0.04, 0.05, 0.10, 0.25)
 TABLE_DELAYS_S = (0.05, 0.10, 0.20)
@@ -204,7 +204,7 @@ def format_report(res: dict[str, Any]) -> str:
 
 def load_identified(args: argparse.Namespace) -> dict[str, Any]:
     """The identify result of ``--model FILE`` (JSON or snippet) or ``--log LOG…``."""
-    from hexdob_gcs.identify.cli import identify_logs, result_from_snippet
+    from hexdob_gcs.cli.identify import identify_logs, result_from_snippet
     from hexdob_gcs.identify.logs import LogError
 
     if args.log:
@@ -246,8 +246,8 @@ def analyze_identified(ident: dict[str, Any], taus_s: list[float], q_a0: float, 
     confidence region) and the measured FRF on its coherent band as frequency-data Δ."""
     import numpy as np
 
+    from hexdob_gcs.cli.identify import _frf, _region, axis_taus, recommend
     from hexdob_gcs.control.robust import analysis_grid, delta_envelope, model_delta, nominal_of
-    from hexdob_gcs.identify.cli import _frf, _region, axis_taus, recommend
 
     dt = 1.0 / loop_rate_hz
     w = analysis_grid(dt)

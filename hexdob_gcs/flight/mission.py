@@ -121,7 +121,7 @@ class PathStep(StepCommon):
     laps: int = field(default=1, metadata=spec(1, 100, "number of laps"))
 
 
-#: Excitation signals of the identify step (:mod:`hexdob_gcs.excite`).
+#: Excitation signals of the identify step (:mod:`hexdob_gcs.flight.excite`).
 EXCITE_SIGNALS = ("doublet", "3211", "step", "chirp")
 #: Axes the identify step excites: one, or both one after the other (roll first).
 EXCITE_AXES = ("roll", "pitch", "both")
@@ -133,7 +133,7 @@ class ExciteSpec:
 
     Roll/pitch offsets added to the attitude target around a steady hover, one axis at a
     time, ``repetitions`` manoeuvres per axis with ``settle_s`` of quiet hover before,
-    between and after them (see :mod:`hexdob_gcs.excite` for the shapes). Consecutive
+    between and after them (see :mod:`hexdob_gcs.flight.excite` for the shapes). Consecutive
     manoeuvres alternate their sign so that the drift they cause cancels.
 
     ``half_period_s`` is Δ: each half of a doublet, the unit of a 3-2-1-1 (3Δ, 2Δ, Δ, Δ),
@@ -187,7 +187,7 @@ class IdentifyStep(StepCommon, ExciteSpec):
     The excitation fields are :class:`ExciteSpec`'s. ``fit`` fits the inner-loop model
     from the step's data after it (in a worker process; the vehicle holds meanwhile) and
     reports it; ``apply`` also switches the DOB to it, bumplessly, when the fit passes the
-    quality checks of :mod:`hexdob_gcs.autoid` (a refused fit keeps the configured model
+    quality checks of :mod:`hexdob_gcs.flight.autoid` (a refused fit keeps the configured model
     and never fails the mission). ``on_abort``: what an excitation aborted for drift does:
     ``"fail"`` fails the step and the mission (the vehicle is left holding the point),
     ``"continue"`` reports it and goes on with the next step. ``draws`` and ``seed``: the

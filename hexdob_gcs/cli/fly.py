@@ -29,10 +29,11 @@ import time
 from pathlib import Path
 from typing import Any
 
+from hexdob_gcs.config import CONFIG_DIR
 from hexdob_gcs.jsonutil import json_clean
 
 CONTROLLERS = ("dob", "dob-thesis", "pid", "pid-noi", "oracle")
-MISSIONS_DIR = Path(__file__).resolve().parents[1] / "configs" / "missions"
+MISSIONS_DIR = CONFIG_DIR / "missions"
 
 EXIT_OK, EXIT_CONFIG, EXIT_CONNECT, EXIT_DENIED, EXIT_ABORTED = 0, 2, 3, 4, 5
 
@@ -99,7 +100,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "'signing setup'); sign everything, accept only signed messages (pymavlink backend)")
     p.add_argument("--identify", action="store_true",
                    help="after the take-off, excite roll and pitch, fit the inner-loop model (the vehicle holds "
-                        "meanwhile) and switch the DOB to it if the fit passes its checks (hexdob_gcs.autoid)")
+                        "meanwhile) and switch the DOB to it if the fit passes its checks (hexdob_gcs.flight.autoid)")
     p.add_argument("--identify-set", metavar="KEY=VALUE", action="append", default=[],
                    help="a field of that identify step (mission step 'identify'), e.g. amplitude_deg=3, "
                         "signal=3211, axes=roll, half_period_s=0.4 (repeatable)")
@@ -150,7 +151,7 @@ def resolve_mission_path(name: str) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hexdob_gcs.mission import load_mission
+    from hexdob_gcs.flight.mission import load_mission
     from hexdob_gcs.schema import ConfigError
 
     path = resolve_mission_path(args.mission)
@@ -200,7 +201,7 @@ async def fly(args: argparse.Namespace, mission: Any) -> tuple[int, dict[str, An
         load_vehicle_config(args.vehicle_config)
         load_controller_config(args.controller_config, override_tau=args.override_tau)
         if getattr(args, "identify", False):
-            from hexdob_gcs import autoid
+            from hexdob_gcs.flight import autoid
 
             mission = autoid.with_identify(mission, autoid.parse_sets(args.identify_set or []))
         args.fence = None
@@ -412,7 +413,7 @@ async def _fly_url(args: argparse.Namespace, mission: Any, url: str, clock: str,
                       f"flying {mission.defaults.name!r} with {args.controller}", file=sys.stderr)
                 if vehicle.preflight is not None:
                     print(vehicle.preflight.text(), file=sys.stderr)
-                from hexdob_gcs import autoid
+                from hexdob_gcs.flight import autoid
 
                 autoid.watch(vehicle, lambda text, sev: print(f"  {text}", file=sys.stderr))
 
@@ -486,7 +487,7 @@ def _fill_summary(summary: dict[str, Any], vehicle: Any) -> None:
 
 def _fill_identify(summary: dict[str, Any], vehicle: Any, write_model: str | None) -> None:
     """The identification runs (``--identify``, identify steps) and ``--write-model``."""
-    from hexdob_gcs import autoid
+    from hexdob_gcs.flight import autoid
 
     runs = autoid.results(vehicle)
     if not runs and write_model is None:
@@ -547,7 +548,7 @@ def format_summary(s: dict[str, Any]) -> str:
         )
     loop = s.get("loop")
     if loop:
-        from hexdob_gcs.runner import clock_text
+        from hexdob_gcs.flight.loop import clock_text
 
         lat, jit = loop["latency_ms"], loop["jitter_ms"]
         if loop["clock"] == "monotonic":

@@ -1,0 +1,3 @@
+from hexdob_gcs.cli.main import main
+
+raise SystemExit(main())

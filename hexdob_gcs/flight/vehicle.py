@@ -1,0 +1,991 @@
+"""An async Python API for scripts: connect, take off, fly, hold, land.
+
+::
+
+    import asyncio
+    from hexdob_gcs.api import connect
+
+    async def main():
+        async with connect("udpin:127.0.0.1:14540") as vehicle:
+            await vehicle.takeoff(2.0)
+            await vehicle.hold(30)
+            await vehicle.land()
+
+    asyncio.run(main())
+
+``connect`` opens the link, waits for the vehicle, builds the controller
+(:func:`hexdob_gcs.named_controllers.make_controller`), starts the
+:class:`~hexdob_gcs.flight.loop.ControlLoop` and yields a :class:`Vehicle`. The app flies
+everything itself with attitude targets in OFFBOARD (ArduPilot: GUIDED_NOGPS with
+normalized thrust): :meth:`Vehicle.takeoff` streams setpoints first, then switches the
+mode, then arms (PX4's order), then climbs.
+
+Durations (``hold(30)``, ``settle_s``) are **vehicle** time, so a lockstep SITL flies
+them faster than real time. On leaving the ``async with`` (normally, on an exception or
+Ctrl-C) a vehicle still in the air is handed back to its own hold (PX4 Hold / ArduPilot
+BRAKE) or LAND (``on_exit``) while the stream still runs, then the stream stops and
+the link and the log close; so is it when the control loop gives up by itself (telemetry
+lost, a stall, a failure): :mod:`hexdob_gcs.flight.handover`. Before the app takes
+control, the vehicle's own failsafe is checked (:mod:`hexdob_gcs.flight.failsafe`):
+take-off is refused when it would do nothing or drift with the app gone.
+
+The flight procedures (take-off, hold, land, disarm) exist once, here, as methods of
+:class:`Vehicle`: ``hexdob-gcs fly``, missions, the console and ``bench`` all call them.
+
+Landing (:meth:`Vehicle.land`): descend to the ground (touchdown: :class:`Touchdown`), then
+hold minimum thrust until the vehicle's own land detector says ON_GROUND
+(EXTENDED_SYS_STATE), then disarm; if the
+vehicle refuses (ArduPilot answers DENIED until its detector agrees), switch it to LAND
+and wait for it to disarm itself. It succeeds only when the vehicle is disarmed.
+
+Never fight the pilot: when someone else changes the mode away from the app's
+(OFFBOARD, ArduPilot GUIDED / GUIDED_NOGPS) or disarms the vehicle, or the vehicle's
+own failsafe does, the loop stops sending at once (:meth:`ControlLoop.hand_over`), the
+step fails with :class:`TakenOver` (``fly`` exits 5), and nothing the app does on exit
+touches the mode again.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from collections.abc import AsyncIterator, Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from hexdob_gcs import frames
+from hexdob_gcs.control.geofence import Geofence
+from hexdob_gcs.flight import failsafe as fs
+from hexdob_gcs.flight.errors import FlightAborted, GeofenceStop, TakenOver, UnsafeFailsafe
+from hexdob_gcs.flight.handover import HandBack, hand_back, spawn
+from hexdob_gcs.flight.limits import VehicleLimits, read_vehicle_limits, watchdog_stop_for
+from hexdob_gcs.flight.loop import ControlLoop, LoopSample, ReferenceLike, Watchdog
+from hexdob_gcs.flight.mission import (
+    HoldReference,
+    LineReference,
+    PathReference,
+    Reference,
+)
+from hexdob_gcs.flight.stats import StepStats, VehicleEvent
+from hexdob_gcs.link.base import CommandDenied, LinkError, VehicleLink
+from hexdob_gcs.types import (
+    FlightMode,
+    Heartbeat,
+    LandedState,
+    Setpoint,
+    StatusText,
+    Vec3,
+    VehicleRebooted,
+)
+
+log = logging.getLogger(__name__)
+
+ON_EXIT = ("hold", "land", "none")
+
+
+
+
+
+
+
+
+
+
+#: Modes in which the app's attitude targets fly the vehicle (ArduPilot: GUIDED_NOGPS is
+#: OFFBOARD; GUIDED obeys them too). Leaving them, unasked, is a take-over.
+APP_MODES = (FlightMode.OFFBOARD, FlightMode.GUIDED)
+#: When the loop gives up (telemetry lost, a stall, a failure): wall time for each hand-back
+#: mode command and its heartbeat (s).
+GIVE_UP_COMMAND_S = 1.5
+#: Vehicle time to wait at minimum thrust for the vehicle's own land detector (s).
+LAND_DETECT_S = 10.0
+#: Vehicle time to wait in LAND mode for the vehicle to disarm itself (s).
+LAND_MODE_DISARM_S = 30.0
+#: Touchdown by the estimate: within this of the take-off height (m), still (|vz| below
+#: TOUCHDOWN_STILL_M_S) for TOUCHDOWN_STILL_S of vehicle time.
+TOUCHDOWN_NEAR_M = 0.08
+TOUCHDOWN_STILL_M_S = 0.1
+TOUCHDOWN_STILL_S = 0.5
+#: Touchdown by the thrust: the landing's command held at its lower limit, below hover,
+#: for this long (s of vehicle time). A vehicle in the air would be falling at most of g
+#: all that time; one on the ground whose height estimate drifts (a baro, a starved
+#: estimator: PX4's SITL under CPU load read 0.4-0.9 m above the ground while resting on
+#: it, for a minute) is seen by this one.
+TOUCHDOWN_LOW_THRUST_S = 2.0
+#: ... while the estimate is within this of the take-off height (m).
+TOUCHDOWN_LOW_THRUST_NEAR_M = 2.0
+#: Vehicle time to wait, after the vehicle accepted an arm, a disarm or a mode, for a
+#: heartbeat that shows it (s): PX4 and ArduPilot send one a second, and a loaded machine
+#: delays it past the link's own short wait (seen on PX4's SITL: a take-off aborted as
+#: "the vehicle disarmed" and a landing as "still armed", both accepted by the vehicle).
+HEARTBEAT_CONFIRM_S = 3.0
+
+
+class Touchdown:
+    """When a landing has touched down, from one control period after another.
+
+    On the ground when the vehicle says so (``ON_GROUND``), or by the estimate: within
+    :data:`TOUCHDOWN_NEAR_M` of the take-off height and still for :data:`TOUCHDOWN_STILL_S`,
+    or by the thrust: the command at its lower limit for :data:`TOUCHDOWN_LOW_THRUST_S`
+    within :data:`TOUCHDOWN_LOW_THRUST_NEAR_M` of the take-off height (all vehicle time).
+    ``ground_down_m``: the take-off height (NED down, m), ``None`` when unknown (then only
+    the vehicle's word counts).
+    """
+
+    def __init__(self, ground_down_m: float | None) -> None:
+        self.ground_down_m = ground_down_m
+        self._still_since = math.nan
+        self._low_since = math.nan
+        self.how = ""  # what decided it: "vehicle", "estimate" or "thrust"
+
+    def update(self, t_s: float, down_m: float, v_down_m_s: float, thrust_at_floor: bool,
+               vehicle_on_ground: bool) -> bool:
+        """One period: vehicle time (s), height and vertical speed estimates (NED, m, m/s),
+        whether the command is at its lower thrust limit, the vehicle's landed state."""
+        if vehicle_on_ground:
+            self.how = "vehicle"
+            return True
+        g = self.ground_down_m
+        if g is None or not (math.isfinite(t_s) and math.isfinite(down_m)):
+            return False
+        if down_m > g - TOUCHDOWN_NEAR_M and abs(v_down_m_s) < TOUCHDOWN_STILL_M_S:
+            if not math.isfinite(self._still_since):
+                self._still_since = t_s
+            if t_s - self._still_since >= TOUCHDOWN_STILL_S:
+                self.how = "estimate"
+                return True
+        else:
+            self._still_since = math.nan
+        if thrust_at_floor and down_m > g - TOUCHDOWN_LOW_THRUST_NEAR_M:
+            if not math.isfinite(self._low_since):
+                self._low_since = t_s
+            if t_s - self._low_since >= TOUCHDOWN_LOW_THRUST_S:
+                self.how = "thrust"
+                return True
+        else:
+            self._low_since = math.nan
+        return False
+
+
+
+
+
+
+class Vehicle:
+    """A connected vehicle flown by the app's control loop (see the module doc)."""
+
+    def __init__(self, link: VehicleLink, loop: ControlLoop, *, on_exit: str = "hold") -> None:
+        if on_exit not in ON_EXIT:
+            raise ValueError(f"on_exit = {on_exit!r}: use one of {', '.join(ON_EXIT)}")
+        self.link = link
+        self.loop = loop
+        self.on_exit = on_exit
+        self.steps: list[StepStats] = []
+        self.events: list[VehicleEvent] = []
+        self.ground_down_m: float | None = None
+        self.taken_over = ""  # why someone else flies it now ("" while the app does)
+        self.geofence: Geofence | None = None
+        self.fence_breaches: list[VehicleEvent] = []
+        self._fence_tripped = ""  # the reason, latched until the fence hold has been flown
+        self._fence_handling = False
+        self._step: StepStats | None = None
+        self._flying = False  # we put it in OFFBOARD and armed it
+        self._requested_mode: FlightMode | None = None  # the last mode the app asked for
+        self._disarm_expected = False  # the app disarms (or lets LAND disarm) after touchdown
+        self._last_mode: FlightMode | None = None
+        self._last_armed: bool | None = None
+        self._last_watchdog = Watchdog.OK
+        #: the pre-flight failsafe check (:func:`connect` runs it) and what it may do
+        self.preflight: fs.Preflight | None = None
+        #: how the app handed the vehicle back to its own hold (None while it flies it)
+        self.handed_back: HandBack | None = None
+        self._hand_back_task: asyncio.Task[Any] | None = None
+        #: called with the :class:`HandBack` once the vehicle has been handed back
+        self.on_hand_back: Callable[[HandBack], None] | None = None
+        self._tasks: set[asyncio.Task[Any]] = set()
+        loop.on_give_up = self._give_up
+        self._remove = [link.add_listener(self._on_event), loop.add_sample_listener(self._on_sample)]
+
+    # -- bookkeeping ---------------------------------------------------------------------
+    def _on_event(self, event: Any) -> None:
+        if isinstance(event, StatusText):
+            self.events.append(VehicleEvent(event.t_mono_s, "statustext", event.text, event.severity))
+        elif isinstance(event, Heartbeat):
+            if self._last_mode is not None and event.mode is not self._last_mode:
+                # the app flies it, or handed it back unconfirmed: a mode now is news
+                ours = self._flying or (self.handed_back is not None and not self.handed_back.confirmed)
+                self.events.append(VehicleEvent(event.t_mono_s, "mode", f"{self._last_mode.value} -> {event.mode.value}",
+                                                4 if ours else 6))
+                if (ours and event.mode not in APP_MODES and event.mode is not FlightMode.UNKNOWN
+                        and event.mode is not self._requested_mode):
+                    self._take_over(event.t_mono_s, f"the vehicle left {self._last_mode.value} for "
+                                    f"{event.mode.value}, not asked by the app (pilot, another ground "
+                                    f"station or its own failsafe){self._why(1.0)}")
+            if self._last_armed is not None and event.armed != self._last_armed:
+                self.events.append(VehicleEvent(event.t_mono_s, "armed", "armed" if event.armed else "disarmed"))
+                if self._flying and not event.armed and not self._disarm_expected:
+                    self._take_over(event.t_mono_s, f"the vehicle was disarmed, not by the app{self._why(1.0)}")
+            self._last_mode, self._last_armed = event.mode, event.armed
+        elif isinstance(event, VehicleRebooted):
+            self.events.append(VehicleEvent(event.t_mono_s, "reboot", f"the vehicle rebooted (its clock went "
+                                            f"from {event.previous_t_s:.1f} s back to {event.new_t_s:.1f} s)", 2))
+            if self._flying or self.loop.engaged:
+                self._take_over(event.t_mono_s, "the vehicle rebooted: offboard control stopped; resume only "
+                                "after checking it")
+
+    def _take_over(self, t_mono_s: float, reason: str) -> None:
+        """Someone else flies it: stop the targets at once, remember why, never fight."""
+        if self.taken_over:
+            return
+        self.taken_over = reason
+        self.events.append(VehicleEvent(t_mono_s, "takeover", reason, 2))
+        self.loop.hand_over(reason)
+        log.warning("%s", reason)
+
+    def _give_up(self, reason: str) -> None:
+        """The control loop stops flying on its own decision: hand the vehicle back."""
+        if not self._flying or self.taken_over or self._hand_back_task is not None:
+            return
+        self.events.append(VehicleEvent(time.monotonic(), "handover", f"the app stops: {reason}", 3))
+        # the link may be gone: one short try, so no retry arrives late over the failsafe
+        self._hand_back_task = spawn(self._hand_back(reason, "land" if self.on_exit == "land" else "hold",
+                                                     command_s=GIVE_UP_COMMAND_S), self._tasks)
+
+    def _request(self, mode: FlightMode) -> None:
+        self._requested_mode = mode
+
+    async def _hand_back(self, reason: str, prefer: str, command_s: float | None = None) -> HandBack:
+        """The one hand-over (:func:`hexdob_gcs.flight.handover.hand_back`), recorded."""
+        report = self.preflight.report if self.preflight is not None else None
+        wait = report.takeover_s + 5.0 if report is not None and report.takeover_s is not None else None
+        timing = {"command_s": command_s, "confirm_s": command_s} if command_s is not None else {}
+        res = await hand_back(self.link, prefer=prefer, reason=reason, request_mode=self._request,
+                              stop_stream=self.loop.hand_over, failsafe_wait_s=wait, **timing)
+        self.handed_back = res
+        self._flying = False
+        if not res.confirmed:
+            self._requested_mode = None  # whatever mode comes now is the vehicle's own doing
+        self.events.append(VehicleEvent(time.monotonic(), "handover", res.how, 4 if res.confirmed else 2))
+        if self.on_hand_back is not None:
+            with contextlib.suppress(Exception):
+                self.on_hand_back(res)
+        return res
+
+    def _on_sample(self, sample: LoopSample) -> None:
+        if sample.watchdog is not self._last_watchdog:
+            self.events.append(
+                VehicleEvent(sample.mono_s, "watchdog", f"app watchdog {self._last_watchdog.name} -> {sample.watchdog.name}"
+                             f" (telemetry {sample.telemetry_age_s:.2f} s old)", 4)
+            )
+            self._last_watchdog = sample.watchdog
+        if sample.fence and not self._fence_tripped and not self._fence_handling:
+            self._fence_tripped = sample.fence
+            ev = VehicleEvent(sample.mono_s, "geofence", f"geofence at t={sample.t_s:.1f} s: {sample.fence}", 4)
+            self.events.append(ev)
+            self.fence_breaches.append(ev)
+            if self.loop.tlog is not None:
+                with contextlib.suppress(Exception):
+                    self.loop.tlog.write_marker(sample.t_s, "FENCE", 1.0)
+                    self.loop.tlog.write_statustext(f"geofence: {sample.fence}", severity=4)
+        if self._step is not None:
+            self._step.add(sample)
+
+    def failsafes(self) -> list[VehicleEvent]:
+        """Events that mean something took over from the app: failsafe texts, mode
+        changes away from OFFBOARD we did not ask for, the app's own watchdog."""
+        out = []
+        for e in self.events:
+            low = e.text.lower()
+            if e.kind in ("watchdog", "takeover", "reboot", "handover") or (e.kind == "statustext" and ("failsafe" in low or "lost" in low or e.severity <= 3)) or e.kind == "mode" and e.text.startswith(FlightMode.OFFBOARD.value) and e.severity <= 4:
+                out.append(e)
+        return out
+
+    def _begin(self, name: str) -> StepStats:
+        self._end(True)
+        dob = bool(getattr(self.loop.controller, "dob_enabled", False))
+        st = StepStats(len(self.steps), name, dob)
+        self.steps.append(st)
+        self._step = st
+        return st
+
+    def _end(self, completed: bool, error: str = "") -> None:
+        if self._step is not None:
+            self._step.completed = completed
+            self._step.error = error
+        self._step = None
+
+    # -- state -----------------------------------------------------------------------
+    @property
+    def position_ned_m(self) -> Vec3 | None:
+        st = self.link.snapshot.state
+        return st.position_ned_m if st else None
+
+    @property
+    def armed(self) -> bool:
+        return self.link.snapshot.status.armed
+
+    def set_dob(self, enabled: bool) -> None:
+        """Switch the DOB correction on or off (bumpless, at the next period)."""
+        self.loop.set_dob(enabled)
+
+    def _check_flying(self) -> None:
+        if self.taken_over:
+            raise TakenOver(self.taken_over)
+        if self._fence_tripped and not self._fence_handling:
+            raise GeofenceStop(f"geofence: {self._fence_tripped}")
+        if self.loop.watchdog is Watchdog.STOPPED:
+            raise FlightAborted("telemetry lost: the app stopped its setpoint stream (vehicle failsafe in charge)")
+        if self.loop.failure:
+            raise FlightAborted(self.loop.failure)
+        if self.handed_back is not None or self._hand_back_task is not None:
+            how = self.handed_back.how if self.handed_back is not None else "handing over"
+            raise FlightAborted(f"the app handed the vehicle back ({how})")
+        if not self.loop.running:
+            raise FlightAborted("the control loop is not running")
+        if not self._flying:
+            return
+        status = self.link.snapshot.status
+        if not status.armed:
+            raise FlightAborted(f"the vehicle disarmed{self._why()}")
+        if status.mode not in (FlightMode.OFFBOARD, FlightMode.UNKNOWN):
+            raise FlightAborted(f"the vehicle left OFFBOARD for {status.mode.value}{self._why()}")
+
+    def _why(self, within_s: float = 3.0) -> str:
+        """The vehicle's latest STATUSTEXT of the last ``within_s`` (s), as a reason."""
+        now = time.monotonic()
+        texts = [e.text for e in self.events if e.kind == "statustext" and now - e.t_mono_s <= within_s]
+        return f" ({texts[-1]})" if texts else ""
+
+    async def _wait(self, done: Callable[[LoopSample], bool], timeout_s: float, what: str, *,
+                    vehicle_timeout_s: float | None = None) -> LoopSample:
+        """Wait for ``done(sample)`` while checking every period that the flight is healthy.
+
+        ``vehicle_timeout_s``: give up after that much vehicle time (a starved real-time
+        SITL's clock runs slow); ``timeout_s`` of wall clock then only caps it.
+        """
+        self._check_flying()
+        problem: list[FlightAborted] = []
+        last = self.loop.last_sample
+        t0 = last.t_s if last is not None else math.nan
+        late: list[bool] = []
+
+        def pred(s: LoopSample) -> bool:
+            try:
+                self._check_flying()
+            except FlightAborted as exc:
+                problem.append(exc)
+                return True
+            if done(s):
+                return True
+            if vehicle_timeout_s is not None and math.isfinite(t0) and math.isfinite(s.t_s) \
+                    and s.t_s - t0 >= vehicle_timeout_s:
+                late.append(True)
+                return True
+            return False
+
+        try:
+            sample = await self.loop.wait_for(pred, timeout_s)
+        except TimeoutError:
+            raise FlightAborted(f"{what}: not done within {timeout_s:.0f} s (wall clock)") from None
+        except RuntimeError as exc:
+            raise FlightAborted(f"{what}: {self.loop.failure or exc}") from None
+        if problem:
+            raise type(problem[0])(f"{what}: {problem[0]}")
+        if late:
+            raise FlightAborted(f"{what}: not done within {vehicle_timeout_s:.0f} s of vehicle time")
+        return sample
+
+    async def _fly(self, name: str, reference: Reference | ReferenceLike, duration_s: float, *,
+                   done: Callable[[LoopSample], bool] | None = None, timeout_s: float | None = None,
+                   start_at_t_s: float | None = None, engage: bool = False) -> StepStats:
+        """Follow ``reference``; finish when its time has passed and ``done`` holds.
+
+        ``engage``: the controller takes over with the reference (take-off).
+        ``start_at_t_s``: the reference starts (and the controller engages) in the control
+        period after the first one whose vehicle time is at or past it, not at once; the
+        current reference goes on until then (see :meth:`takeoff`).
+        """
+        if not self.loop.engaged and not engage:
+            raise FlightAborted(f"{name}: not flying; call takeoff() first (or take_over() an airborne vehicle)")
+        wait_s = 0.0
+        if start_at_t_s is not None:
+            last = self.loop.last_sample
+            t_now = last.t_s if last is not None else math.nan
+            if math.isfinite(t_now) and t_now >= start_at_t_s:
+                raise FlightAborted(f"{name}: vehicle time {t_now:.3f} s is already past start_at_t_s = "
+                                    f"{start_at_t_s:.3f} s (arming or the step before took longer)")
+            wait_s = start_at_t_s - t_now if math.isfinite(t_now) else 0.0
+        st = self._begin(name)
+        started = [start_at_t_s is None]
+
+        def start() -> None:
+            self.loop.set_reference(reference)
+            if engage:
+                self.loop.engage()
+
+        def trigger(s: LoopSample) -> None:
+            # runs inside the loop's period: the reference (and the engage) take effect at
+            # the next period, whatever the event loop does meanwhile
+            if not started[0] and start_at_t_s is not None and math.isfinite(s.t_s) \
+                    and s.t_s >= start_at_t_s - 1e-9:
+                started[0] = True
+                start()
+
+        remove_trigger = self.loop.add_sample_listener(trigger) if start_at_t_s is not None else None
+        if start_at_t_s is None:
+            start()
+        wall = timeout_s if timeout_s is not None else 30.0 + 5.0 * (duration_s + wait_s)
+
+        def finished(s: LoopSample) -> bool:
+            if not started[0]:
+                return False
+            el = self.loop.reference_elapsed_s
+            return math.isfinite(el) and el >= duration_s and (done is None or done(s))
+
+        try:
+            await self._wait(finished, wall, name)
+        except BaseException as exc:
+            self._end(False, str(exc) or type(exc).__name__)
+            raise
+        finally:
+            if remove_trigger is not None:
+                remove_trigger()
+        self._end(True)
+        return st
+
+    def _here(self) -> Vec3:
+        sp = self.loop.setpoint
+        st = self.link.snapshot.state
+        if self.loop.engaged or st is None:
+            return sp.position_ned_m
+        return st.position_ned_m
+
+    # -- actions ------------------------------------------------------------------------
+    async def start_offboard(self, *, stream_s: float = 0.5, timeout_s: float = 10.0) -> None:
+        """Stream idle setpoints, switch to OFFBOARD, arm (PX4's order). Idempotent.
+
+        Raises :class:`CommandDenied` with the vehicle's reason if mode or arming is refused.
+        """
+        if self._flying:
+            return
+        others = self.link.other_autopilots
+        if others and getattr(getattr(self.link, "hub", None), "target_system_requested", 1) is None:
+            raise CommandDenied("arm", 2, f"several vehicles on this link (systems "
+                                f"{', '.join(str(s) for s in sorted([self.link.target_system, *others]))}): "
+                                "say which one to fly with --system-id (target_system)")
+        if self.taken_over:
+            raise TakenOver(f"{self.taken_over}; call resume() once it is safe to fly it again")
+        pre = self.preflight
+        if pre is not None and not pre.report.safe and pre.policy != "accept":
+            raise UnsafeFailsafe(pre.report)
+        st0 = await self.link.next_state(-math.inf, timeout_s=timeout_s)
+        # PX4 accepts OFFBOARD only after setpoints have streamed (> 2 Hz) for a while.
+        t_need = st0.t_s + stream_s
+        mono_need = time.monotonic() + min(stream_s, 0.5)
+        await self.loop.wait_for(lambda s: s.t_s >= t_need and time.monotonic() >= mono_need, timeout_s)
+        self._requested_mode = FlightMode.OFFBOARD
+        self._disarm_expected = False
+        await self.link.set_mode(FlightMode.OFFBOARD)
+        if not self.link.snapshot.status.armed:
+            await self.link.arm()
+        status = lambda: self.link.snapshot.status  # noqa: E731
+        await self._wait_vehicle_s(HEARTBEAT_CONFIRM_S, lambda: status().armed and status().mode in (
+            FlightMode.OFFBOARD, FlightMode.UNKNOWN))
+        self._flying = True
+
+    def resume(self) -> None:
+        """The operator takes the vehicle back after a take-over or a watchdog stop: the
+        next :meth:`start_offboard` (or :meth:`hold_here`) may fly it again."""
+        self.taken_over = ""
+        self._flying = False
+        self.handed_back = None
+        self._hand_back_task = None
+        self.link.suspend_heartbeat(False)
+        self.loop.resume()
+
+    async def take_over(self) -> None:
+        """Start flying an already airborne vehicle: hold where it is now (OFFBOARD, armed)."""
+        if self.loop.engaged:
+            return
+        state = await self.link.next_state(-math.inf, timeout_s=10.0)
+        if self.ground_down_m is None and self.link.snapshot.status.landed_state is LandedState.ON_GROUND:
+            self.ground_down_m = state.position_ned_m[2]
+        self.loop.setpoint = Setpoint(state.position_ned_m, yaw_rad=frames.yaw_from_quat(state.q_wxyz))
+        await self.start_offboard()
+        self.loop.engage()
+
+    async def takeoff(self, alt_m: float = 2.0, *, climb_speed_m_s: float = 0.5, settle_s: float = 1.0,
+                      timeout_s: float | None = None, start_at_t_s: float | None = None) -> StepStats:
+        """Arm in OFFBOARD and climb ``alt_m`` (m) above the current point, then settle.
+
+        ``start_at_t_s`` (vehicle time, s): the controller engages and the climb starts in
+        the control period after the first one at or past that time, from where the
+        vehicle is in that period (:func:`climb_reference`), however long arming took.
+        Benchmarks use it so that every controller meets the same wind at the same moment
+        of a lockstep SITL's time. :class:`FlightAborted` if arming ended after it.
+        """
+        if not (math.isfinite(alt_m) and 0.2 <= alt_m <= 100.0):
+            raise ValueError(f"takeoff alt_m = {alt_m}: must be within [0.2, 100] m")
+        if start_at_t_s is not None and not math.isfinite(start_at_t_s):
+            raise ValueError(f"takeoff start_at_t_s = {start_at_t_s}: must be a finite vehicle time")
+        state = await self.link.next_state(-math.inf, timeout_s=10.0)
+        start = state.position_ned_m
+        if self.ground_down_m is None:
+            self.ground_down_m = start[2]
+        if self.geofence is not None and not self.loop.engaged:
+            self.loop.set_geofence(self.geofence, start)  # centred on the take-off point
+        if not self.loop.engaged:
+            self.loop.setpoint = Setpoint(start, yaw_rad=frames.yaw_from_quat(state.q_wxyz))
+        await self.start_offboard()
+        if start_at_t_s is not None and not self.loop.engaged:
+            climb = _ClimbFromEngage(self.link, alt_m, climb_speed_m_s)
+            return await self._fly("takeoff", climb, climb.duration_s + settle_s, timeout_s=timeout_s,
+                                   start_at_t_s=start_at_t_s, engage=True)
+        here = self._here() if self.loop.engaged else start
+        top = (here[0], here[1], start[2] - alt_m)
+        ref = LineReference(here, top, speed_m_s=1.0, climb_speed_m_s=climb_speed_m_s,
+                            yaw_rad=self.loop.setpoint.yaw_rad)
+        self.loop.set_reference(ref)
+        self.loop.engage()
+        return await self._fly("takeoff", ref, ref.duration_s + settle_s, timeout_s=timeout_s)
+
+    async def goto(self, north_m: float, east_m: float, down_m: float, *, speed_m_s: float = 1.0,
+                   climb_speed_m_s: float = 0.5, tolerance_m: float = 0.3, settle_s: float = 1.0,
+                   timeout_s: float | None = None) -> StepStats:
+        """Fly a straight line to the NED point (m) within the speed limits (m/s)."""
+        target = (float(north_m), float(east_m), float(down_m))
+        if not all(math.isfinite(v) for v in target):
+            raise ValueError(f"goto target {target} has a non-finite value")
+        ref = LineReference(self._here(), target, speed_m_s=speed_m_s, climb_speed_m_s=climb_speed_m_s,
+                            yaw_rad=self.loop.setpoint.yaw_rad)
+
+        def near(s: LoopSample) -> bool:
+            return s.state is not None and math.dist(s.state.position_ned_m, target) <= tolerance_m
+
+        return await self._fly("goto", ref, ref.duration_s + settle_s, done=near, timeout_s=timeout_s)
+
+    async def follow(self, reference: ReferenceLike, duration_s: float, *, name: str = "follow",
+                     start_at_t_s: float | None = None, timeout_s: float | None = None) -> StepStats:
+        """Follow any reference (``reference.setpoint(t)``, t = vehicle time since it
+        started, s) for ``duration_s`` (vehicle time, s): a path of the caller's own (the
+        bench's figure-8). ``start_at_t_s`` as in :meth:`takeoff`: the current reference
+        goes on until the period after the first one at or past that vehicle time."""
+        if not (math.isfinite(duration_s) and duration_s >= 0.0):
+            raise ValueError(f"{name} duration_s = {duration_s}: must be >= 0")
+        return await self._fly(name, reference, duration_s, start_at_t_s=start_at_t_s, timeout_s=timeout_s)
+
+    async def hold(self, duration_s: float) -> StepStats:
+        """Hold the current reference point for ``duration_s`` (vehicle time, s)."""
+        if not (math.isfinite(duration_s) and duration_s >= 0.0):
+            raise ValueError(f"hold duration_s = {duration_s}: must be >= 0")
+        return await self._fly("hold", HoldReference(self._here(), self.loop.setpoint.yaw_rad), duration_s)
+
+    def set_geofence(self, fence: Geofence | None) -> None:
+        """Fly inside ``fence`` (a cylinder around the take-off point; None: no fence).
+
+        At the fence the app stops pushing outwards (the setpoint is kept inside), the
+        current step fails with :class:`GeofenceStop`, and :func:`run_mission` then holds
+        at the fence for ``fence.land_after_s`` and lands (:meth:`fence_hold_and_land`).
+        Set before :meth:`takeoff`; set while flying, it is centred on the take-off point
+        if known, else where the vehicle is.
+        """
+        self.geofence = fence
+        if fence is None:
+            self.loop.set_geofence(None)
+        elif self.loop.engaged:
+            st = self.link.snapshot.state
+            here = st.position_ned_m if st is not None else self.loop.setpoint.position_ned_m
+            ground = self.ground_down_m if self.ground_down_m is not None else here[2]
+            self.loop.set_geofence(fence, (here[0], here[1], ground))
+
+    async def fence_hold_and_land(self) -> StepStats:
+        """Hold at the fence (the contained setpoint) for ``land_after_s``, then land."""
+        fence = self.geofence
+        wait_s = fence.land_after_s if fence is not None else 0.0
+        self._fence_handling = True
+        try:
+            point = self.loop.setpoint
+            await self._fly("fence hold", HoldReference(point.position_ned_m, point.yaw_rad), wait_s)
+            return await self.land()
+        finally:
+            self._fence_handling = False
+            self._fence_tripped = ""
+
+    async def hold_here(self) -> None:
+        """Hold where the vehicle is now (the console's hold key), taking it back into the
+        app's mode if the operator had lost it (a take-over, a watchdog stop)."""
+        state = self.link.snapshot.state
+        if state is None:
+            raise FlightAborted("hold: no position telemetry from the vehicle yet")
+        if self.taken_over or self.loop.watchdog is Watchdog.STOPPED:
+            self.resume()
+        self.loop.setpoint = Setpoint(state.position_ned_m, yaw_rad=frames.yaw_from_quat(state.q_wxyz))
+        if not self.loop.engaged:
+            await self.start_offboard()
+            self.loop.engage()
+        elif self.link.snapshot.status.mode not in APP_MODES:
+            self._requested_mode = FlightMode.OFFBOARD
+            await self.link.set_mode(FlightMode.OFFBOARD)
+            self._flying = True
+
+    async def disarm(self, force: bool = False) -> None:
+        """Disarm (``force``: even in the air, motors stop at once) and stop flying."""
+        self._disarm_expected = True
+        self.loop.disengage(landed=True)
+        await self.link.disarm(force=force)
+        self._flying = False
+
+    async def path(self, shape: str = "figure8", *, size_m: float = 1.5, period_s: float = 16.0,
+                   laps: int = 1) -> StepStats:
+        """Fly a closed path (``figure8``, ``circle``, ``line``) from the current point."""
+        ref = PathReference(self._here(), shape, size_m, period_s, laps, self.loop.setpoint.yaw_rad)
+        return await self._fly(f"path:{shape}", ref, ref.duration_s)
+
+    async def figure8(self, size_m: float = 1.5, period_s: float = 16.0, laps: int = 1) -> StepStats:
+        """A figure-8: ``size_m`` north either side, half of it east, one lap per ``period_s``."""
+        return await self.path("figure8", size_m=size_m, period_s=period_s, laps=laps)
+
+    async def excite(self, spec: Any = None, *, on_event: Callable[[str, int], None] | None = None,
+                     keep_tau: bool = False, **fields: Any) -> StepStats:
+        """Roll/pitch doublets (3-2-1-1s, steps, chirps) around the point held now, to
+        identify the attitude loop (:func:`hexdob_gcs.flight.excite.excite`).
+
+        ``spec`` is a :class:`hexdob_gcs.flight.mission.ExciteSpec` (or an identify step), or
+        give its fields (``amplitude_deg=3.0, axes="roll"``). Raises
+        :class:`hexdob_gcs.flight.excite.ExcitationAborted` when the vehicle drifts more than
+        ``abort_drift_m`` (it holds the point again). The DOB flies it with a safe τ;
+        ``keep_tau`` leaves that τ on afterwards (for a caller that fits and switches).
+        """
+        from hexdob_gcs.flight import excite
+        from hexdob_gcs.flight.mission import ExciteSpec
+
+        if spec is None:
+            spec = ExciteSpec(**fields)
+        elif fields:
+            raise ValueError("give either spec or its fields, not both")
+        return await excite.excite(self, spec.excite_only(), on_event=on_event, keep_tau=keep_tau)
+
+    async def land(self, *, descent_speed_m_s: float = 0.5, disarm: bool = True,
+                   timeout_s: float = 60.0) -> StepStats:
+        """Descend at ``descent_speed_m_s`` to the ground, then disarm (see the module doc).
+
+        Raises :class:`FlightAborted` if the vehicle does not touch down within
+        ``timeout_s`` (vehicle time; the wall clock caps it at 30 s + 3 × that) or is
+        still armed at the end.
+        """
+        here = self._here()
+        ground = self.ground_down_m if self.ground_down_m is not None else here[2] + 100.0
+        # aim a little below the ground so the vehicle settles on it, not above it
+        bottom = (here[0], here[1], ground + 0.3)
+        ref = LineReference(here, bottom, speed_m_s=1.0, climb_speed_m_s=descent_speed_m_s,
+                            yaw_rad=self.loop.setpoint.yaw_rad)
+        self.loop.set_fence_floor(False)  # the fence's floor must not hold the descent
+        touchdown = Touchdown(self.ground_down_m)
+        hover = float(getattr(self.loop.controller, "hover_thrust_norm", 0.5))
+
+        dob_on = [bool(getattr(self.loop.controller, "dob_enabled", False))]
+
+        def touched_down(s: LoopSample) -> bool:
+            on_ground = self.link.snapshot.status.landed_state is LandedState.ON_GROUND
+            st = s.state
+            if st is None:
+                return on_ground
+            if dob_on[0] and self.ground_down_m is not None and st.position_ned_m[2] > self.ground_down_m - 0.3:
+                # Near the ground, contact and ground effect are "disturbances" the DOB
+                # would fight with tilt at touchdown: ramp its correction out.
+                self.loop.set_dob(False)
+                dob_on[0] = False
+            at_floor = (s.diag is not None and s.diag.thrust_saturated and s.target is not None
+                        and s.target.thrust_norm < hover)
+            return touchdown.update(st.t_s, st.position_ned_m[2], st.velocity_ned_m_s[2], at_floor, on_ground)
+
+        st = self._begin("land")
+        self.loop.set_reference(ref)
+        try:
+            sample = await self._wait(touched_down, 30.0 + 3.0 * timeout_s, "land", vehicle_timeout_s=timeout_s)
+            st.touchdown_t_s = sample.t_s
+            if touchdown.how == "thrust":
+                log.info("touchdown: the thrust at its lower limit for %.0f s, %.2f m above the take-off "
+                         "height by the estimate", TOUCHDOWN_LOW_THRUST_S,
+                         (touchdown.ground_down_m or 0.0) - (sample.state.position_ned_m[2] if sample.state else 0.0))
+            # on the ground: level, minimum thrust, for as long as the vehicle's own land
+            # detector takes (it refuses to disarm before)
+            self._disarm_expected = True
+            self.loop.disengage(landed=True)
+            if disarm:
+                await self._disarm_on_the_ground()
+        except BaseException as exc:
+            self._end(False, str(exc) or type(exc).__name__)
+            raise
+        self._end(True)
+        return st
+
+    async def _wait_vehicle_s(self, duration_s: float, done: Callable[[], bool]) -> bool:
+        """Wait up to ``duration_s`` of vehicle time for ``done()``; True if it came true."""
+        if done():
+            return True
+        t0 = self.loop.last_sample.t_s if self.loop.last_sample is not None else math.nan
+        with contextlib.suppress(TimeoutError, RuntimeError):
+            await self.loop.wait_for(
+                lambda s: done() or (math.isfinite(t0) and math.isfinite(s.t_s) and s.t_s - t0 >= duration_s),
+                30.0 + 3.0 * duration_s)
+        return done()
+
+    async def _disarm_on_the_ground(self) -> None:
+        """Minimum thrust until ON_GROUND, disarm; else LAND mode and its own disarm."""
+        status = lambda: self.link.snapshot.status  # noqa: E731
+        await self._wait_vehicle_s(LAND_DETECT_S, lambda: not status().armed
+                                   or status().landed_state is LandedState.ON_GROUND)
+        if status().armed:
+            try:
+                await self.link.disarm()
+            except CommandDenied as exc:
+                self.events.append(VehicleEvent(time.monotonic(), "land", f"disarm refused ({exc}): "
+                                                "switching to LAND to let the vehicle disarm itself", 4))
+                log.warning("disarm refused after touchdown (%s): LAND mode, waiting for its own disarm", exc)
+                self._requested_mode = FlightMode.LAND
+                try:
+                    await self.link.set_mode(FlightMode.LAND)
+                except (CommandDenied, LinkError) as exc2:
+                    raise FlightAborted(f"landed, but the vehicle refused both the disarm ({exc}) and "
+                                        f"LAND ({exc2}): it is still armed") from None
+                await self._wait_vehicle_s(LAND_MODE_DISARM_S, lambda: not status().armed)
+            else:
+                await self._wait_vehicle_s(HEARTBEAT_CONFIRM_S, lambda: not status().armed)
+        if status().armed:
+            raise FlightAborted(f"landed, but the vehicle is still armed{self._why()}")
+        self._flying = False
+
+    async def release(self, mode: str | None = None) -> HandBack | None:
+        """Hand the vehicle back to its own hold or LAND (``mode`` or ``on_exit``) while the
+        targets still stream (:func:`hexdob_gcs.flight.handover.hand_back`); None when
+        there is nothing to hand back (on the ground, taken over, ``on_exit = "none"``)."""
+        if self._hand_back_task is not None:
+            return await asyncio.shield(self._hand_back_task)  # the loop gave up already
+        mode = self.on_exit if mode is None else mode
+        if mode == "none" or not self._flying or self.taken_over:
+            return None  # after a take-over the mode is someone else's: never touch it
+        return await self._hand_back("the app stops", mode)
+
+    def close(self) -> None:
+        for r in self._remove:
+            r()
+
+
+@contextlib.asynccontextmanager
+async def connect(
+    url: str,
+    backend: str = "pymavlink",
+    controller: str = "dob",
+    *,
+    autopilot: str | None = None,
+    rate_hz: float | None = None,
+    clock: str = "auto",
+    vehicle_config: str | Path | None = None,
+    controller_config: str | Path | Sequence[str | Path] | None = None,
+    override_tau: bool = False,
+    tlog: str | Path | None = None,
+    on_exit: str = "hold",
+    connect_timeout_s: float = 10.0,
+    system_id: int | None = None,
+    vehicle_params: bool = True,
+    watchdog_stop_s: float | None = None,
+    link_options: dict[str, Any] | None = None,
+    link: VehicleLink | None = None,
+    controller_wrapper: Callable[[Any], Any] | None = None,
+    failsafe: str = "check",
+    source_system: int | None = None,
+) -> AsyncIterator[Vehicle]:
+    """Connect to a vehicle and yield a :class:`Vehicle` flown by the app.
+
+    Parameters
+    ----------
+    url
+        Connection URL (pymavlink or MAVSDK form, see :func:`hexdob_gcs.link.open_link`).
+    backend
+        ``"pymavlink"`` or ``"mavsdk"``.
+    controller
+        ``dob``, ``dob-thesis``, ``pid``, ``pid-noi`` or ``oracle``.
+    rate_hz
+        Control rate (default: the controller config's ``loop_rate_hz``).
+    clock
+        ``auto``, ``vehicle`` (fast/lockstep SITL) or ``monotonic`` (hardware).
+    tlog
+        Write a ``.tlog`` of both directions plus d̂, u_r, u to this path.
+    on_exit
+        ``hold``, ``land`` or ``none``: what a still-flying vehicle is left in.
+    controller_config
+        A controller config file, or several: later files override earlier keys (e.g. the
+        user's config, then a model snippet written by ``hexdob-gcs identify --write``).
+    system_id
+        The vehicle's MAVLink system id; ``None`` flies the only autopilot on the link.
+    vehicle_params
+        Read the vehicle's own hover thrust (MOT_THST_HOVER, MPC_THR_HOVER) and tilt limit
+        (ATC_ANGLE_MAX, MPC_TILTMAX_AIR) after connecting: the hover is used unless the
+        vehicle config fixes ``hover_thrust_norm``; the vehicle's tilt limit caps the
+        commanded one.
+    watchdog_stop_s
+        Telemetry age (s) at which the loop stops its stream; default: the vehicle's own
+        offboard-loss timeout (:func:`watchdog_stop_for`).
+    link
+        An already created (not opened) link to use instead of ``open_link(url, ...)``.
+    failsafe
+        The pre-flight failsafe check (:mod:`hexdob_gcs.flight.failsafe`), run before the
+        app takes control: ``"check"`` refuses take-off (:class:`UnsafeFailsafe`) when the
+        vehicle would do nothing or drift with the app gone; ``"configure"`` sets the
+        parameters it names, reads them back, and checks again; ``"accept"`` flies anyway.
+        The report is :attr:`Vehicle.preflight`.
+    source_system
+        The app's own MAVLink system id; ``None``: the vehicle's GCS id on ArduPilot
+        (``MAV_GCS_SYSID``, so its GCS failsafe sees the app), else 245.
+    controller_wrapper
+        Called with the controller built for the vehicle; the loop flies what it returns
+        (the bench wraps it with its recorder; the wrapper must delegate what it does not
+        define, e.g. ``__getattr__`` to the controller).
+    """
+    from hexdob_gcs.config import load_controller_config, load_vehicle_config
+    from hexdob_gcs.link import open_link
+    from hexdob_gcs.named_controllers import make_controller
+    from hexdob_gcs.tlog import TlogWriter
+
+    veh_cfg = load_vehicle_config(vehicle_config)
+    ctl_cfg = load_controller_config(controller_config, override_tau=override_tau)
+    rate = float(rate_hz if rate_hz is not None else ctl_cfg.loop_rate_hz)
+    make_controller(controller, veh_cfg, ctl_cfg, 1.0 / rate)  # refuse a bad config before any I/O
+    if failsafe not in fs.POLICIES:
+        raise ValueError(f"failsafe = {failsafe!r}: use one of {', '.join(fs.POLICIES)}")
+    writer = TlogWriter(tlog) if tlog is not None else None
+    ids = {"source_system": source_system} if source_system is not None else {}
+    the_link = link if link is not None else open_link(url, backend, autopilot=autopilot,
+                                                        target_system=system_id, **ids, **(link_options or {}))
+    removers: list[Callable[[], None]] = []
+    try:
+        async with the_link:
+            if writer is not None:
+                removers.append(_attach_tlog(the_link, writer))
+            await the_link.wait_vehicle(timeout_s=connect_timeout_s)
+            preflight = await fs.preflight(the_link, failsafe, adopt_gcs_id=source_system is None)
+            vehicle_gains = ctl_cfg.position_gains == "vehicle"
+            own = (await read_vehicle_limits(the_link, gains=vehicle_gains) if vehicle_params
+                   else VehicleLimits())
+            ctl = make_controller(controller, veh_cfg, ctl_cfg, 1.0 / rate,
+                                  hover_thrust_norm=own.hover_thrust_norm, tilt_max_deg=own.tilt_max_deg,
+                                  xy_gains=own.xy_gains if vehicle_gains else None)
+            if own.hover_thrust_norm is not None or own.tilt_max_deg is not None:
+                log.info("vehicle's own hover thrust %s, tilt limit %s deg; flying with hover %.3f, tilt <= %.1f deg",
+                         own.hover_thrust_norm, own.tilt_max_deg, ctl.hover_thrust_norm, ctl.tilt_max_deg)
+            if own.xy_gains is not None and vehicle_gains:
+                log.info("the vehicle's own position gains (%s): %s", own.xy_gains_from,
+                         ", ".join(f"{g:g}" for g in own.xy_gains))
+            if controller_wrapper is not None:
+                ctl = controller_wrapper(ctl)
+            loop = ControlLoop(
+                the_link,
+                ctl,
+                rate_hz=rate,
+                clock=clock,
+                tlog=writer,
+                tilt_max_deg=ctl.tilt_max_deg,
+                thrust_max=ctl_cfg.thrust_max_norm,
+                watchdog_stop_s=watchdog_stop_s if watchdog_stop_s is not None else watchdog_stop_for(own, 0.3),
+            )
+            if writer is not None and not _has_packet_tap(the_link):
+                removers.append(loop.add_sample_listener(_fallback_logger(writer)))
+            vehicle = Vehicle(the_link, loop, on_exit=on_exit)
+            vehicle.preflight = preflight
+            task = asyncio.create_task(loop.run(), name="control-loop")
+            try:
+                yield vehicle
+            finally:
+                try:
+                    await asyncio.shield(vehicle.release())
+                except BaseException as exc:  # Ctrl-C during release: still stop cleanly below
+                    log.warning("release interrupted: %r", exc)
+                loop.stop()
+                with contextlib.suppress(BaseException):
+                    await asyncio.wait_for(asyncio.shield(task), 2.0)
+                if not task.done():
+                    task.cancel()
+                with contextlib.suppress(BaseException):
+                    await the_link.stop_setpoints()
+                vehicle.close()
+    finally:
+        for r in removers:
+            r()
+        if writer is not None:
+            writer.close()
+
+
+def climb_reference(start_ned_m: Vec3, alt_m: float, climb_speed_m_s: float,
+                    yaw_rad: float = 0.0) -> LineReference:
+    """The take-off climb of :meth:`Vehicle.takeoff` with ``start_at_t_s``: straight up
+    ``alt_m`` (m) from ``start_ned_m`` (NED, m) at ``climb_speed_m_s`` (m/s), at rest at
+    both ends (the in-process bench engine flies the same one)."""
+    top = (start_ned_m[0], start_ned_m[1], start_ned_m[2] - alt_m)
+    return LineReference(start_ned_m, top, speed_m_s=1.0, climb_speed_m_s=climb_speed_m_s, yaw_rad=yaw_rad)
+
+
+class _ClimbFromEngage:
+    """:func:`climb_reference` from where the vehicle is in the first period it is flown
+    (the link's newest state then, at its heading): with ``start_at_t_s`` the engage
+    moment is known only when it comes."""
+
+    def __init__(self, link: VehicleLink, alt_m: float, climb_speed_m_s: float) -> None:
+        self._link = link
+        self._alt_m = alt_m
+        self._climb_m_s = climb_speed_m_s
+        self.line: LineReference | None = None
+        self.duration_s = climb_reference((0.0, 0.0, 0.0), alt_m, climb_speed_m_s).duration_s
+
+    def setpoint(self, t_s: float) -> Setpoint:
+        if self.line is None:
+            st = self._link.snapshot.state
+            if st is None:  # cannot happen once the loop has run a period
+                raise RuntimeError("take-off: no state to climb from")
+            self.line = climb_reference(st.position_ned_m, self._alt_m, self._climb_m_s,
+                                        frames.yaw_from_quat(st.q_wxyz))
+        return self.line.setpoint(t_s)
+
+
+
+
+
+
+
+
+
+
+
+
+def _has_packet_tap(link: VehicleLink) -> bool:
+    return type(link).add_packet_listener is not VehicleLink.add_packet_listener
+
+
+def _attach_tlog(link: VehicleLink, writer: Any) -> Callable[[], None]:
+    """Log every raw packet of the link (both directions) into ``writer``."""
+
+    def on_packet(direction: str, data: bytes) -> None:
+        writer.write_packet(data)
+
+    return link.add_packet_listener(on_packet)
+
+
+def _fallback_logger(writer: Any) -> Callable[[LoopSample], None]:
+    """For backends without raw packets: re-encode the states used and the targets sent."""
+    last_truth_t = [math.nan]
+
+    def on_sample(s: LoopSample) -> None:
+        if s.state is not None and s.diag is not None:
+            writer.write_state(s.state)
+        if s.target is not None and s.state is not None:
+            writer.write_target(s.state.t_s, s.target)
+        if s.truth is not None and s.truth.t_s != last_truth_t[0]:
+            last_truth_t[0] = s.truth.t_s
+            writer.write_truth(s.truth.t_s, s.truth.accel_ned_m_s2)
+
+    return on_sample
+
+
