@@ -15,6 +15,7 @@ This module is pure (numpy only) and is shared by ``hexdob_gcs`` and ``sitl``.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -59,19 +60,53 @@ def quat_from_euler(roll_rad: float, pitch_rad: float, yaw_rad: float) -> FloatA
     )
 
 
-def euler_from_quat(q: ArrayLike) -> tuple[float, float, float]:
-    """ZYX Euler angles ``(roll, pitch, yaw)`` in rad of a quaternion ``[w, x, y, z]``."""
-    w, x, y, z = quat_normalize_floats(q)
+def euler_from_unit_quat(q: Sequence[float]) -> tuple[float, float, float]:
+    """ZYX Euler angles ``(roll, pitch, yaw)`` in rad of a quaternion ``(w, x, y, z)`` already
+    of unit norm (plain floats, not normalised again: the plant's and the telemetry path's).
+
+    The one expression of each angle: :func:`euler_from_quat` and the bench's recorder
+    call it, so their numbers agree bit for bit.
+    """
+    w, x, y, z = q
     roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    sinp = max(-1.0, min(1.0, 2 * (w * y - z * x)))
-    pitch = math.asin(sinp)
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
     yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     return roll, pitch, yaw
+
+
+def yaw_from_unit_quat(q: Sequence[float]) -> float:
+    """Heading ψ (rad, ZYX) of a unit quaternion ``(w, x, y, z)`` (not normalised again)."""
+    w, x, y, z = q
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def tilt_from_unit_quat(q: Sequence[float]) -> float:
+    """Tilt (rad) of a unit quaternion ``(w, x, y, z)`` (not normalised again): the angle
+    between body z and NED z, ``acos(R(q)[2, 2])``."""
+    x, y = q[1], q[2]
+    return math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y))))
+
+
+def euler_from_quat(q: ArrayLike) -> tuple[float, float, float]:
+    """ZYX Euler angles ``(roll, pitch, yaw)`` in rad of a quaternion ``[w, x, y, z]``."""
+    return euler_from_unit_quat(quat_normalize_floats(q))
 
 
 def yaw_from_quat(q: ArrayLike) -> float:
     """Heading ψ (rad, ZYX) of a quaternion ``[w, x, y, z]``."""
     return euler_from_quat(q)[2]
+
+
+def roll_pitch_from_quats(q: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """ZYX roll and pitch (rad) of ``[w, x, y, z]`` rows (an ``(n, 4)`` array), each row
+    normalised first (a zero row gives NaN): :func:`euler_from_quat` vectorised, for logs."""
+    qa = np.asarray(q, dtype=float)
+    n = np.linalg.norm(qa, axis=1)
+    n[n == 0] = np.nan
+    w, x, y, z = (qa / n[:, None]).T
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    return np.asarray(roll, float), np.asarray(pitch, float)
 
 
 def quat_to_dcm(q: ArrayLike) -> FloatArray:
@@ -148,8 +183,7 @@ def ned_to_body(q: ArrayLike, v_ned: ArrayLike) -> FloatArray:
 
 def tilt_rad(q: ArrayLike) -> float:
     """Angle (rad) between body z (down) and NED z: the vehicle's tilt."""
-    _, x, y, _ = quat_normalize_floats(q)
-    return math.acos(max(-1.0, min(1.0, 1 - 2 * (x * x + y * y))))  # R(q)[2, 2]
+    return tilt_from_unit_quat(quat_normalize_floats(q))
 
 
 def inertial_accel_from_imu(q: ArrayLike, specific_force_frd_m_s2: ArrayLike) -> FloatArray:

@@ -35,7 +35,12 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from hexdob_gcs.frames import GRAVITY_M_S2, dcm_to_quat_floats
+from hexdob_gcs.frames import (
+    GRAVITY_M_S2,
+    dcm_to_quat_floats,
+    tilt_from_unit_quat,
+    yaw_from_unit_quat,
+)
 from hexdob_gcs.types import fast_init
 from sitl.mavparams import ParamTable
 
@@ -118,17 +123,6 @@ def _yaw_quat(yaw_rad: float) -> tuple[float, float, float, float]:
     return (math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2))
 
 
-def _yaw_of(q: Sequence[float]) -> float:
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
-def _tilt_of(q: Sequence[float]) -> float:
-    # R[2,2] = 1 - 2(x² + y²) for a unit quaternion: cosine of the tilt
-    c = 1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2])
-    return math.acos(max(-1.0, min(1.0, c)))
-
-
 def _quat_from_z_yaw(zx: float, zy: float, zz: float, yaw_rad: float) -> tuple[float, float, float, float]:
     """Unit quaternion whose body z axis (down, NED) is the unit vector z and whose x axis is
     as close to heading ``yaw_rad`` as z allows (pure Python: this runs at 250 Hz)."""
@@ -165,7 +159,7 @@ def accel_to_attitude(accel_ned_m_s2: Sequence[float], yaw_rad: float, hover_thr
 
 def limit_tilt(q_wxyz: Sequence[float], tilt_max_rad: float) -> tuple[tuple[float, float, float, float], bool]:
     """Scale the tilt of a unit quaternion down to ``tilt_max_rad`` keeping its axis and yaw."""
-    tilt = _tilt_of(q_wxyz)
+    tilt = tilt_from_unit_quat(q_wxyz)
     if tilt <= tilt_max_rad:
         return (float(q_wxyz[0]), float(q_wxyz[1]), float(q_wxyz[2]), float(q_wxyz[3])), False
     w, x, y, z = (float(v) for v in q_wxyz)
@@ -173,7 +167,7 @@ def limit_tilt(q_wxyz: Sequence[float], tilt_max_rad: float) -> tuple[tuple[floa
     zx, zy = 2 * (x * z + w * y), 2 * (y * z - w * x)
     h = math.hypot(zx, zy) or 1.0
     st, ct = math.sin(tilt_max_rad), math.cos(tilt_max_rad)
-    return _quat_from_z_yaw(zx / h * st, zy / h * st, ct, _yaw_of(q_wxyz)), True
+    return _quat_from_z_yaw(zx / h * st, zy / h * st, ct, yaw_from_unit_quat(q_wxyz)), True
 
 
 class PositionHold:
@@ -402,7 +396,7 @@ class FlightStack:
             if est is not None:
                 # hold where the mode was entered, with the heading of that moment
                 self._hold_pos = est.position_ned_m
-                self._hold_yaw = _yaw_of(est.q_wxyz)
+                self._hold_yaw = yaw_from_unit_quat(est.q_wxyz)
             if self._hold is not None and prev is Mode.OFFBOARD:
                 self._hold.reset()
 
@@ -608,7 +602,7 @@ class FlightStack:
             self.home_ned_m = est.position_ned_m
         if first or self._hold_pos is None:
             self._hold_pos = est.position_ned_m
-            self._hold_yaw = _yaw_of(est.q_wxyz)
+            self._hold_yaw = yaw_from_unit_quat(est.q_wxyz)
         self._supervise(t_s, est)
         if not self.armed:
             self._thrust_cmd = 0.0
@@ -781,7 +775,7 @@ class FlightStack:
             if self.face == "px4":
                 return PlantCommand(tg.q_wxyz, tg.thrust)
             q, _ = limit_tilt(tg.q_wxyz, tilt_max)
-            tilt = _tilt_of(q)
+            tilt = tilt_from_unit_quat(q)
             cos_t = max(math.cos(tilt), 0.5)
             if int(self.params.get("GUID_OPTIONS", 0)) & 8:
                 # normalized thrust with ArduPilot's angle boost
@@ -792,7 +786,7 @@ class FlightStack:
                 "PILOT_SPEED_DN", 1.5))
             if est.on_ground and vz_up <= 0:
                 return PlantCommand(q, 0.0)
-            vert = self._hold.update(dt, est, (None, None, None), (0.0, 0.0, -vz_up), _yaw_of(q),
+            vert = self._hold.update(dt, est, (None, None, None), (0.0, 0.0, -vz_up), yaw_from_unit_quat(q),
                                      hover, math.radians(1.0))
             # the z-loop's thrust for a level vehicle, boosted for the commanded tilt
             return PlantCommand(q, min(1.0, vert.thrust_norm / cos_t))

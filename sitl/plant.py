@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from hexdob_gcs.frames import yaw_from_unit_quat
 from sitl.allocation import Mixer
 from sitl.attitude import SETPOINT_RATE_TAU_S, AttitudeController, DelayLine
 from sitl.dynamics import RigidBody
@@ -591,5 +592,5 @@ class Plant:
 
     def _level_q(self) -> Quat:
         b = self.body
-        yaw = math.atan2(2.0 * (b.qw * b.qz + b.qx * b.qy), 1.0 - 2.0 * (b.qy * b.qy + b.qz * b.qz))
+        yaw = yaw_from_unit_quat((b.qw, b.qx, b.qy, b.qz))
         return (math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw))

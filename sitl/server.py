@@ -42,6 +42,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from hexdob_gcs.frames import euler_from_unit_quat, yaw_from_unit_quat
 from hexdob_gcs.link.flavours import BUNDLED_SITL_PRODUCT_ID, BUNDLED_SITL_VENDOR_ID
 from sitl.autopilot import (
     ACCEPTED,
@@ -470,7 +471,7 @@ class SitlServer:
             return b.local_position_ned_encode(*core.local_position_ned())
         if name == "ATTITUDE":
             att = core.samples().att
-            r, pch, y = _euler(att.q_wxyz)
+            r, pch, y = euler_from_unit_quat(att.q_wxyz)
             w = att.rates_frd_rad_s
             return b.attitude_encode(t_ms, r, pch, y, w[0], w[1], w[2])
         if name == "ATTITUDE_QUATERNION":
@@ -485,7 +486,7 @@ class SitlServer:
             pos = s.pos
             p, v = pos.position_ned_m, pos.velocity_ned_m_s
             lat, lon = _latlon(p[0], p[1])
-            yaw = math.degrees(_euler(s.att.q_wxyz)[2]) % 360.0
+            yaw = math.degrees(yaw_from_unit_quat(s.att.q_wxyz)) % 360.0
             return b.global_position_int_encode(
                 t_ms, int(lat * 1e7), int(lon * 1e7), int((HOME_ALT_M - p[2]) * 1000),
                 int(-p[2] * 1000), _i16(v[0] * 100), _i16(v[1] * 100), _i16(v[2] * 100),
@@ -796,15 +797,6 @@ def _param_id(raw: Any) -> str:
     if isinstance(raw, bytes):
         raw = raw.decode("ascii", "replace")
     return str(raw).split("\x00", 1)[0].strip()
-
-
-def _euler(q: Sequence[float]) -> tuple[float, float, float]:
-    """ZYX Euler angles (rad) of a unit quaternion; pure Python (runs per message)."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, yaw
 
 
 def _i16(v: float) -> int:

@@ -55,7 +55,7 @@ from hexdob_gcs.bench.runs import (
     RunSpec,
     make_bench_controller,
 )
-from hexdob_gcs.frames import inertial_accel_from_imu_floats
+from hexdob_gcs.frames import inertial_accel_from_imu_floats, yaw_from_unit_quat
 from hexdob_gcs.types import AttitudeTarget, Setpoint, VehicleState, WindTruth
 from sitl.core import time_boot_ms, time_usec
 
@@ -116,11 +116,6 @@ def _level_target(yaw_rad: float) -> AttitudeTarget:
     from hexdob_gcs.flight.loop import level_target
 
     return level_target(IDLE_THRUST_NORM, yaw_rad)
-
-
-def _yaw_of(q: tuple[float, float, float, float]) -> float:
-    w, x, y, z = q
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 class _Wire:
@@ -273,7 +268,7 @@ def _fly(spec: RunSpec, vehicle_cfg: Any, ctrl_cfg: Any, plant_cfg: Any,
             counters["bad_states"] += 1
             target = ctl.hold_level(None) if engaged else _level_target(loop_sp.yaw_rad)
         elif not engaged:
-            target = _level_target(_yaw_of(state.q_wxyz))
+            target = _level_target(yaw_from_unit_quat(state.q_wxyz))
         else:
             try:
                 cand, _diag = update(dt, state, loop_sp)

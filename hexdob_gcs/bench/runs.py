@@ -331,9 +331,9 @@ class BenchController:
                 diag: ControlDiagnostics, d_true: tuple[float, float],
                 d0: tuple[float, float]) -> None:
         # One normalisation for the three angles: frames.euler_from_quat's roll and pitch
-        # and frames.tilt_rad (acos of R(q)[2, 2], the roll formula's denominator).
-        w, x, y, z = frames.quat_normalize_floats(state.q_wxyz)
-        r22 = 1 - 2 * (x * x + y * y)
+        # and frames.tilt_rad, the same expressions on the same unit quaternion.
+        q = frames.quat_normalize_floats(state.q_wxyz)
+        roll, pitch, _ = frames.euler_from_unit_quat(q)
         (a_t, a_pos, a_sp, a_dhat, a_dtrue, a_ur, a_u, a_tc, a_ta, a_roll, a_pitch, a_th,
          a_sat, a_dob, a_d0) = self._append
         a_t(t_rec)
@@ -344,9 +344,9 @@ class BenchController:
         a_ur(diag.u_r_m_s2)
         a_u(diag.u_m_s2)
         a_tc(diag.tilt_deg)
-        a_ta(math.degrees(math.acos(max(-1.0, min(1.0, r22)))))
-        a_roll(math.degrees(math.atan2(2 * (w * x + y * z), r22)))
-        a_pitch(math.degrees(math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))))
+        a_ta(math.degrees(frames.tilt_from_unit_quat(q)))
+        a_roll(math.degrees(roll))
+        a_pitch(math.degrees(pitch))
         a_th(target.thrust_norm)
         a_sat(bool(diag.tilt_saturated or diag.thrust_saturated))
         a_dob(bool(diag.dob_enabled))

@@ -49,6 +49,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from hexdob_gcs.frames import roll_pitch_from_quats as roll_pitch_from_quat  # rows of [w, x, y, z]
+
 FloatArray = NDArray[np.float64]
 
 ULOG_MAGIC = b"ULog\x01\x12\x35"
@@ -92,17 +94,6 @@ class AttitudeLog:
         if name == "pitch":
             return self.t_cmd_s, self.pitch_cmd_rad, self.t_att_s, self.pitch_rad
         raise ValueError(f"axis must be roll or pitch, got {name!r}")
-
-
-def roll_pitch_from_quat(q: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """ZYX roll and pitch (rad) of ``[w, x, y, z]`` rows (normalised first)."""
-    q = np.asarray(q, dtype=float)
-    n = np.linalg.norm(q, axis=1)
-    n[n == 0] = np.nan
-    w, x, y, z = (q / n[:, None]).T
-    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
-    return np.asarray(roll, float), np.asarray(pitch, float)
 
 
 def sniff_format(path: str | Path) -> str:

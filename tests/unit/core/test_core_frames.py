@@ -68,3 +68,24 @@ def test_zero_quaternion_is_refused() -> None:
         frames.quat_normalize([0, 0, 0, 0])
     with pytest.raises(ValueError):
         frames.quat_normalize([math.nan, 0, 0, 1])
+
+
+@given(angles, pitches, angles)
+def test_unit_quat_forms_are_the_normalising_ones_bit_for_bit(roll: float, pitch: float, yaw: float) -> None:
+    """The plant's and the engine's forms (no second normalisation) give exactly the numbers
+    of euler_from_quat / yaw_from_quat / tilt_rad on the normalised quaternion."""
+    q = frames.quat_normalize_floats(frames.quat_from_euler(roll, pitch, yaw))
+    assert frames.euler_from_unit_quat(q) == frames.euler_from_quat(q)
+    assert frames.yaw_from_unit_quat(q) == frames.yaw_from_quat(q)
+    assert frames.tilt_from_unit_quat(q) == frames.tilt_rad(q)
+
+
+def test_roll_pitch_rows_match_the_scalar_form() -> None:
+    rows = np.array([frames.quat_from_euler(r, p, y) * s
+                     for r, p, y, s in [(0.1, -0.2, 0.3, 1.0), (-0.4, 0.5, 1.2, 2.5), (0.0, 0.0, -3.0, 0.3)]])
+    roll, pitch = frames.roll_pitch_from_quats(rows)
+    for i, q in enumerate(rows):
+        r, p, _ = frames.euler_from_quat(q)
+        assert math.isclose(roll[i], r, abs_tol=1e-12) and math.isclose(pitch[i], p, abs_tol=1e-12)
+    roll0, pitch0 = frames.roll_pitch_from_quats(np.zeros((1, 4)))
+    assert math.isnan(roll0[0]) and math.isnan(pitch0[0])  # a zero row is no attitude
