@@ -8,9 +8,11 @@ Run ``python -m sitl.bench_speed`` (``--json`` for one JSON object on stdout,
   MAVLink: one attitude target in, 10 physics steps, truth + IMU + position + attitude
   estimate out.
 
+- ``mavlink-telemetry-50hz/steady-5``: the whole SITL server with its full telemetry
+  encoded and sent over loopback UDP (:func:`sitl.server.bench_case`).
+
 The figure is the best of ``--repeat`` runs (these machines are shared; the best run is
-the least disturbed); the median is printed too. Other modules add rows (the MAVLink
-face's figure) with :func:`register`: a function ``fn(sim_s) -> wall_s``.
+the least disturbed); the median is printed too.
 """
 
 from __future__ import annotations
@@ -27,15 +29,8 @@ import numpy as np
 
 from sitl.params import load_plant_config
 from sitl.plant import Plant
+from sitl.server import bench_case
 from sitl.wind import load_wind
-
-#: name → fn(sim_s) -> wall seconds; filled by :func:`register`.
-EXTRA_SCENARIOS: dict[str, Callable[[float], float]] = {}
-
-
-def register(name: str, fn: Callable[[float], float]) -> None:
-    """Add a scenario: ``fn(sim_s)`` simulates ``sim_s`` seconds and returns the wall time (s)."""
-    EXTRA_SCENARIOS[name] = fn
 
 
 def _hovering_plant(wind: str, seed: int = 1) -> Plant:
@@ -84,7 +79,7 @@ def scenarios() -> dict[str, Callable[[float], float]]:
     out: dict[str, Callable[[float], float]] = {"physics-only": physics_only}
     for w in ("calm", "thesis-sines", "dryden-moderate"):
         out[f"offboard-100hz/{w}"] = offboard_loop(w)
-    out.update(EXTRA_SCENARIOS)
+    out["mavlink-telemetry-50hz/steady-5"] = lambda sim_s: bench_case("telemetry_50hz", sim_s, "steady-5")
     return out
 
 
@@ -159,8 +154,6 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sitl.bench_speed", description=__doc__.split("\n")[0])
     add_arguments(parser)
     args = parser.parse_args(argv)
-    # The server registers its "with full MAVLink telemetry" row when imported.
-    import sitl.server  # noqa: F401
     return run(args)
 
 

@@ -874,19 +874,6 @@ def run_bench(sim_s: float = 20.0, seed: int = 0, wind: str = "steady-5", repeat
             for case in BENCH_CASES}
 
 
-def _register_with_bench_speed() -> None:
-    """Add the MAVLink figure to ``python -m sitl.bench_speed`` (B's benchmark) when loaded."""
-    try:
-        from sitl import bench_speed
-    except ImportError:  # pragma: no cover - the benchmark module is optional
-        return
-    bench_speed.register("mavlink-telemetry-50hz/steady-5",
-                         lambda sim_s: bench_case("telemetry_50hz", sim_s, "steady-5"))
-
-
-_register_with_bench_speed()
-
-
 def _bench_main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m sitl.server", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
