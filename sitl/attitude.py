@@ -26,7 +26,7 @@ import math
 from collections import deque
 from typing import Any
 
-from sitl.params import AttitudeParams
+from sitl.plant_config import AttitudeParams
 
 #: Time constant (s) of the low-pass on the target's rate used by the D term.
 SETPOINT_RATE_TAU_S = 0.005

@@ -42,7 +42,7 @@ from hexdob_gcs.frames import (
     yaw_from_unit_quat,
 )
 from hexdob_gcs.types import fast_init
-from sitl.mavparams import ParamTable
+from sitl.param_table import ParamTable
 
 # MAV_RESULT
 ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4

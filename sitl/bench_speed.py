@@ -27,8 +27,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from sitl.params import load_plant_config
 from sitl.plant import Plant
+from sitl.plant_config import load_plant_config
 from sitl.server import bench_case
 from sitl.wind import load_wind
 

@@ -35,9 +35,9 @@ import numpy as np
 from hexdob_gcs.types import fast_init
 from sitl import wind as wind_mod
 from sitl.autopilot import Estimate, FlightStack, Mode
-from sitl.mavparams import ParamTable
-from sitl.params import PlantConfig
+from sitl.param_table import ParamTable
 from sitl.plant import AttitudeSample, ImuSample, Plant, PlantTruth, PositionSample
+from sitl.plant_config import PlantConfig
 
 AUTOPILOT_TICK_S = 0.004
 """Onboard logic and telemetry scheduling granularity (s): 250 Hz."""

@@ -28,7 +28,7 @@ import math
 from collections.abc import Callable
 
 from sitl.fused import body_steps
-from sitl.params import PlantConfig
+from sitl.plant_config import PlantConfig
 
 Vec3 = tuple[float, float, float]
 Wrench = tuple[float, float, float, float]

@@ -40,7 +40,7 @@ from sitl.attitude import SETPOINT_RATE_TAU_S, AttitudeController, DelayLine
 from sitl.dynamics import RigidBody
 from sitl.fused import kernel as fused_kernel
 from sitl.fused import segment as fused_segment
-from sitl.params import PlantConfig, load_plant_config
+from sitl.plant_config import PlantConfig, load_plant_config
 from sitl.sensors import AttitudeSample, ImuSample, PositionSample, Sensors
 from sitl.wind import Wind, WindSample, load_wind
 

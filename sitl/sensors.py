@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hexdob_gcs.types import fast_init
-from sitl.params import SensorParams
+from sitl.plant_config import SensorParams
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]

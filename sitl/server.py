@@ -54,9 +54,9 @@ from sitl.autopilot import (
 from sitl.clock import SimClock
 from sitl.core import AUTOPILOT_TICK_S, HOME_ALT_M, SimCore
 from sitl.mavlink_face import LinkError, LinkUrl, MavMessage, UdpLink, open_udp_link, parse_url
-from sitl.mavparams import ParamTable
-from sitl.params import PlantConfig, load_plant_config
+from sitl.param_table import ParamTable
 from sitl.plant import Plant
+from sitl.plant_config import PlantConfig, load_plant_config
 
 LOG = logging.getLogger("sitl")
 

@@ -311,7 +311,7 @@ def _available(target: str) -> str | None:
 # -- 2. SITL speed -------------------------------------------------------------------------
 def plant_speed(sim_s: float = 20.0) -> dict[str, Any]:
     """Simulated seconds per wall second of the bare plant hovering (1 kHz physics)."""
-    from sitl.params import load_plant_config
+    from sitl.plant_config import load_plant_config
     from sitl.plant import Plant
     from sitl.wind import load_wind
 

@@ -215,7 +215,7 @@ def _fly(spec: RunSpec, vehicle_cfg: Any, ctrl_cfg: Any, plant_cfg: Any,
          opts: EngineOptions) -> RunResult:
     from hexdob_gcs.flight.loop import state_is_finite, target_problem
     from sitl.core import SimCore
-    from sitl.params import load_plant_config
+    from sitl.plant_config import load_plant_config
 
     t_wall0 = time.perf_counter()
     scn = spec.scenario

@@ -62,7 +62,7 @@ _CODE_FILES = ("hexdob_gcs/bench/engine.py", "hexdob_gcs/bench/runs.py", "hexdob
                "hexdob_gcs/frames.py", "hexdob_gcs/types.py", "hexdob_gcs/flight/loop.py", "hexdob_gcs/flight/vehicle.py",
                "hexdob_gcs/flight/mission.py", "hexdob_gcs/schema.py", "sitl/core.py", "sitl/plant.py",
                "sitl/dynamics.py", "sitl/attitude.py", "sitl/allocation.py", "sitl/sensors.py", "sitl/wind.py",
-               "sitl/autopilot.py", "sitl/params.py", "sitl/mavparams.py")
+               "sitl/autopilot.py", "sitl/plant_config.py", "sitl/param_table.py")
 
 
 @functools.lru_cache(maxsize=1)
@@ -190,7 +190,7 @@ class SweepSpec:
     def flights(self) -> list[Flight]:
         """Every flight, in a stable order (points, then scenario, controller, seed)."""
         from hexdob_gcs.config import ControllerConfig, VehicleConfig
-        from sitl.params import PlantConfig
+        from sitl.plant_config import PlantConfig
 
         out: list[Flight] = []
         winds = {id(s): wind_data_of(s) for s in self.scenarios}
@@ -307,7 +307,7 @@ TOP_KEYS = ("sweep", "grid", "random", "tune")
 
 def _fields_of(ns: str) -> type:
     from hexdob_gcs.config import ControllerConfig, VehicleConfig
-    from sitl.params import PlantConfig
+    from sitl.plant_config import PlantConfig
 
     return {"controller": ControllerConfig, "vehicle": VehicleConfig, "plant": PlantConfig}[ns]
 
@@ -431,7 +431,7 @@ def spec_from_dict(raw: Mapping[str, Any], *, base_dir: Path | None = None, sour
     """Validate a parsed spec (see :func:`load_spec`)."""
     from hexdob_gcs.bench.scenarios import Scenario, load_scenario
     from hexdob_gcs.config import load_controller_config, load_vehicle_config
-    from sitl.params import load_plant_config
+    from sitl.plant_config import load_plant_config
 
     base_dir = base_dir or Path.cwd()
     unknown = sorted(set(raw) - set(TOP_KEYS))

@@ -13,7 +13,7 @@ from hexdob_gcs.bench.engine import EngineOptions, fly_inprocess
 from hexdob_gcs.bench.runs import RunSpec
 from hexdob_gcs.bench.scenarios import Scenario, load_scenario
 from sitl.core import SimCore
-from sitl.params import load_plant_config
+from sitl.plant_config import load_plant_config
 from sitl.server import SitlServer
 
 

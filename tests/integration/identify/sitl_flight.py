@@ -189,7 +189,7 @@ def fly(client_url: str, out_dir: Path, *, name: str = "flight", hover_norm: flo
 
 
 def plant_config(delay_s: float, heavy: bool, tmp: Path) -> tuple[Any, Path | None]:
-    from sitl.params import load_plant_config
+    from sitl.plant_config import load_plant_config
 
     path = None
     if heavy:

@@ -15,7 +15,7 @@ from sitl.autopilot import (
     accel_to_attitude,
     limit_tilt,
 )
-from sitl.mavparams import ParamTable, decode_int_bytewise, encode_int_bytewise
+from sitl.param_table import ParamTable, decode_int_bytewise, encode_int_bytewise
 
 AIR = Estimate(0.0, (0.0, 0.0, -5.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), on_ground=False)
 GROUND = Estimate(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), on_ground=True)

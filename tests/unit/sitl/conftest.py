@@ -8,8 +8,8 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from sitl.params import PlantConfig, SensorParams
 from sitl.plant import Plant
+from sitl.plant_config import PlantConfig, SensorParams
 from sitl.wind import Wind, calm
 
 QUIET_SENSORS = SensorParams(

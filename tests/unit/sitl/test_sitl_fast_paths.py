@@ -19,8 +19,8 @@ import pytest
 
 from hexdob_gcs.frames import quat_from_euler
 from sitl.dynamics import RigidBody
-from sitl.params import AeroParams, AttitudeParams, PlantConfig, SensorParams, VehicleParams
 from sitl.plant import Plant
+from sitl.plant_config import AeroParams, AttitudeParams, PlantConfig, SensorParams, VehicleParams
 from sitl.sensors import Sensors
 from sitl.wind import DrydenWind, load_wind
 

@@ -12,8 +12,8 @@ from scipy import signal
 
 from hexdob_gcs.frames import GRAVITY_M_S2, euler_from_quat, quat_from_euler
 from sitl.dynamics import aero_force_frd
-from sitl.params import AeroParams, AttitudeParams, PlantConfig, SensorParams, VehicleParams
 from sitl.plant import Plant
+from sitl.plant_config import AeroParams, AttitudeParams, PlantConfig, SensorParams, VehicleParams
 from sitl.wind import ConstantWind, load_wind
 
 Mk = Callable[..., Plant]
@@ -163,7 +163,7 @@ def test_px4_mode_tracks_an_attitude_step(mk: Mk) -> None:
 
 
 def test_steady_5_m_s_wind_gives_the_stated_drag_force(mk: Mk) -> None:
-    # stated in sitl/params.py: ½ρ·CdA·|v|·v + k_r·T·v = 1.531 + 1.957 = 3.488 N at hover
+    # stated in sitl/plant_config.py: ½ρ·CdA·|v|·v + k_r·T·v = 1.531 + 1.957 = 3.488 N at hover
     body = 0.5 * 1.225 * 0.10 * 5.0 * 5.0
     weight = 3.99 * GRAVITY_M_S2
     rotor = 0.01 * weight * 5.0

@@ -11,8 +11,8 @@ import pytest
 
 from hexdob_gcs.frames import GRAVITY_M_S2
 from hexdob_gcs.schema import ConfigError
-from sitl.params import PlantConfig, SensorParams, load_plant_config
 from sitl.plant import Plant
+from sitl.plant_config import PlantConfig, SensorParams, load_plant_config
 from sitl.sensors import Sensors
 
 
