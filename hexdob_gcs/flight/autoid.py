@@ -4,7 +4,7 @@ Used by ``hexdob-gcs fly --identify``, ``hexdob-gcs console --identify`` and its
 key, and mission steps ``type = "identify"`` (``fit``/``apply``). One run
 (:func:`identify_in_flight`):
 
-1. **Excite** (:meth:`hexdob_gcs.api.Vehicle.excite`: doublets, 3-2-1-1s, steps or a
+1. **Excite** (:func:`hexdob_gcs.flight.excite.excite`: doublets, 3-2-1-1s, steps or a
    chirp on roll, then pitch, around the point held) while a sample listener records,
    each control period, the attitude target sent (at the vehicle time of the state it
    answers: the chain the DOB sees, app → vehicle → response) and the attitude of that
@@ -46,8 +46,9 @@ key, and mission steps ``type = "identify"`` (``fit``/``apply``). One run
    bumplessly between two periods. Otherwise the configured model stays and the result
    says why.
 
-Results are kept per vehicle (:func:`results`), so ``fly`` and the console can report
-them however the run was started; :meth:`AutoIdResult.snippet` is the controller config
+Results are kept by the vehicle itself (:attr:`hexdob_gcs.flight.vehicle.Vehicle.identifications`,
+read with :func:`results`), so ``fly`` and the console can report them however the run
+was started; :meth:`AutoIdResult.snippet` is the controller config
 snippet of ``identify --write`` for the next flight's ``--controller-config``.
 
 Headless: no textual here (a test checks it).
@@ -66,7 +67,6 @@ import sys
 import time
 import tomllib
 import warnings
-import weakref
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -74,8 +74,29 @@ from typing import Any
 
 import numpy as np
 
-from hexdob_gcs.control.stability import DEFAULT_DELAY_VARIATION, DEFAULT_MARGIN
+from hexdob_gcs.control import nominal as nm
+from hexdob_gcs.control.identify import (
+    IdentifyError,
+    Model,
+    PidGains,
+    frequency_response,
+    identify_axis,
+    resample_many,
+)
+from hexdob_gcs.control.lti import TransferFunction
+from hexdob_gcs.control.qfilter import q_tf
+from hexdob_gcs.control.robust import analysis_grid
+from hexdob_gcs.control.stability import (
+    DEFAULT_DELAY_VARIATION,
+    DEFAULT_MARGIN,
+    outer_loop_tf,
+    tau_min_delay,
+    tau_min_full_loop,
+)
+from hexdob_gcs.flight.excite import ExcitationAborted, excite
 from hexdob_gcs.flight.mission import ExciteSpec, IdentifyStep, Mission, TakeoffStep, parse_mission
+from hexdob_gcs.flight.stats import StepStats
+from hexdob_gcs.flight.vehicle import Vehicle
 from hexdob_gcs.jsonutil import json_clean
 from hexdob_gcs.schema import ConfigError
 
@@ -108,34 +129,18 @@ class Thresholds:
 
 
 # ---------------------------------------------------------------------------------------
-# Per-vehicle results and event sinks
+# Per-vehicle results and event sinks: the vehicle's own record (Vehicle.identifications)
 # ---------------------------------------------------------------------------------------
 
 
-@dataclass
-class _Book:
-    results: list[AutoIdResult] = field(default_factory=list)
-    sink: EventSink | None = None
-
-
-_BOOKS: weakref.WeakKeyDictionary[Any, _Book] = weakref.WeakKeyDictionary()
-
-
-def _book(vehicle: Any) -> _Book:
-    b = _BOOKS.get(vehicle)
-    if b is None:
-        b = _BOOKS[vehicle] = _Book()
-    return b
-
-
-def results(vehicle: Any) -> list[AutoIdResult]:
+def results(vehicle: Vehicle) -> list[AutoIdResult]:
     """Every identification run on ``vehicle`` so far, oldest first."""
-    return list(_book(vehicle).results)
+    return [r for r in vehicle.identifications.runs if isinstance(r, AutoIdResult)]
 
 
-def watch(vehicle: Any, on_event: EventSink | None) -> None:
+def watch(vehicle: Vehicle, on_event: EventSink | None) -> None:
     """Send the progress lines of every run on ``vehicle`` to ``on_event(text, severity)``."""
-    _book(vehicle).sink = on_event
+    vehicle.identifications.on_event = on_event
 
 
 # ---------------------------------------------------------------------------------------
@@ -172,7 +177,7 @@ class AutoIdResult:
     controller_after: dict[str, Any] | None = None
     fit_wall_s: float = math.nan
     identify: dict[str, Any] | None = None
-    stats: Any = None  # the excitation step's StepStats
+    stats: StepStats | None = None  # the excitation step's
 
     @property
     def applied(self) -> bool:
@@ -285,10 +290,8 @@ def controller_snapshot(ctrl: Any, margin: float) -> dict[str, Any]:
 # ---------------------------------------------------------------------------------------
 
 
-def nominal_from(proposal: dict[str, Any]) -> Any:
+def nominal_from(proposal: dict[str, Any]) -> nm.NominalModel:
     """The :class:`~hexdob_gcs.control.nominal.NominalModel` of a recommendation."""
-    from hexdob_gcs.control import nominal as nm
-
     c = proposal["controller"]
     kind = c["nominal_model"]
     if kind == "lag":
@@ -304,7 +307,6 @@ def nominal_from(proposal: dict[str, Any]) -> Any:
 
 def _plants(ax: dict[str, Any]) -> list[Any]:
     from hexdob_gcs.cli.identify import model_from_dict
-    from hexdob_gcs.control.identify import Model
 
     point = model_from_dict(ax["model"])
     out = [point]
@@ -317,9 +319,6 @@ def _plants(ax: dict[str, Any]) -> list[Any]:
 def _norms(w: np.ndarray, plants: Sequence[Any], nominal_fr: np.ndarray, model_delay_s: float,
            tau_s: float, a0: float, a1: float, outer: Sequence[float]) -> tuple[float, float]:
     """(‖Δ·Q‖∞, ‖Δ·T‖∞) over the plants, for a DOB with this nominal, delay and τ."""
-    from hexdob_gcs.control.qfilter import q_tf
-    from hexdob_gcs.control.stability import outer_loop_tf
-
     lag = np.exp(-1j * w * model_delay_s)
     n = nominal_fr * lag
     env = np.zeros_like(w)
@@ -409,13 +408,6 @@ def fit_recording(rec: dict[str, Any], *, axes: Sequence[str], loop_rate_hz: flo
     Raises :class:`~hexdob_gcs.control.identify.IdentifyError` when no axis gives a model.
     """
     from hexdob_gcs.cli.identify import SCHEMA, _axis_dict, recommend
-    from hexdob_gcs.control.identify import (
-        IdentifyError,
-        PidGains,
-        frequency_response,
-        identify_axis,
-        resample_many,
-    )
     from hexdob_gcs.identify.logs import AttitudeLog
 
     t = np.asarray(rec["t_s"], float)
@@ -471,10 +463,6 @@ def fit_recording(rec: dict[str, Any], *, axes: Sequence[str], loop_rate_hz: flo
 def assess(res: dict[str, Any], snap: dict[str, Any], axes: Sequence[str],
            thresholds: Thresholds = Thresholds()) -> dict[str, Any]:
     """The quality checks, the proposal, and the margins before and after (module doc)."""
-    from hexdob_gcs.control.lti import TransferFunction
-    from hexdob_gcs.control.robust import analysis_grid
-    from hexdob_gcs.control.stability import outer_loop_tf, tau_min_delay, tau_min_full_loop
-
     th = thresholds
     checks: list[dict[str, Any]] = []
 
@@ -549,8 +537,6 @@ def assess(res: dict[str, Any], snap: dict[str, Any], axes: Sequence[str],
 
 def fit_and_assess(payload: dict[str, Any]) -> dict[str, Any]:
     """Worker entry: fit the recording and assess it (JSON in, JSON-able out)."""
-    from hexdob_gcs.control.identify import IdentifyError
-
     snap = payload["controller"]
     o = payload["options"]
     th = Thresholds(**payload.get("thresholds", {}))
@@ -606,8 +592,6 @@ async def _run_worker(payload: dict[str, Any], executor: str, timeout_s: float,
 
 async def _apply(ctrl: Any, proposal: dict[str, Any], snap: dict[str, Any]) -> dict[str, Any]:
     """Switch the controller to the proposal (between two periods of the loop)."""
-    from hexdob_gcs.control.stability import outer_loop_tf, tau_min_delay, tau_min_full_loop
-
     c = proposal["controller"]
     nominal = nominal_from(proposal)
     md, an, tau = float(c["model_delay_s"]), float(c["delay_s"]), float(c["q_tau_s"])
@@ -626,7 +610,7 @@ async def _apply(ctrl: Any, proposal: dict[str, Any], snap: dict[str, Any]) -> d
             "warnings": [str(w.message) for w in caught]}
 
 
-async def identify_in_flight(vehicle: Any, spec: ExciteSpec | None = None, *, fit: bool = True,
+async def identify_in_flight(vehicle: Vehicle, spec: ExciteSpec | None = None, *, fit: bool = True,
                              apply: bool = True, on_event: EventSink | None = None,
                              thresholds: Thresholds = Thresholds(), margin: float | None = None,
                              seed: int = 0, n_draws: int = 100, level: float = 0.95,
@@ -642,15 +626,13 @@ async def identify_in_flight(vehicle: Any, spec: ExciteSpec | None = None, *, fi
     Never raises for a bad fit or an aborted excitation (the result says so, the vehicle
     holds); raises :class:`~hexdob_gcs.api.FlightAborted` when the flight itself fails.
     """
-    from hexdob_gcs.flight.excite import ExcitationAborted
-
     if executor not in EXECUTORS:
         raise ValueError(f"executor = {executor!r}: use one of {', '.join(EXECUTORS)}")
-    book = _book(vehicle)
+    book = vehicle.identifications
 
     def event(text: str, severity: int = 6) -> None:
         log.info("%s", text)
-        for sink in (on_event, book.sink):
+        for sink in (on_event, book.on_event):
             if sink is not None:
                 try:
                     sink(text, severity)
@@ -658,14 +640,14 @@ async def identify_in_flight(vehicle: Any, spec: ExciteSpec | None = None, *, fi
                     log.warning("identify event sink failed: %r", exc)
 
     def finish(r: AutoIdResult) -> AutoIdResult:
-        book.results.append(r)
+        book.runs.append(r)
         for line in r.lines():
             event(line, 6 if r.status in ("applied", "passed", "recorded") else 4)
         return r
 
     spec = spec if spec is not None else ExciteSpec()
     loop = vehicle.loop
-    ctrl = loop.controller
+    ctrl: Any = loop.controller  # the DOB controller (duck-typed: q_tau_s, set_q_tau, set_model)
     if margin is None:  # the controller config's hinf_margin
         margin = float(getattr(ctrl, "margin", DEFAULT_MARGIN))
     snap = controller_snapshot(ctrl, margin) \
@@ -673,7 +655,7 @@ async def identify_in_flight(vehicle: Any, spec: ExciteSpec | None = None, *, fi
     rec = Recording()
     remove = loop.add_sample_listener(rec)
     try:
-        st = await vehicle.excite(spec, on_event=event, keep_tau=fit)
+        st = await excite(vehicle, spec, on_event=event, keep_tau=fit)
     except ExcitationAborted as exc:
         stats = getattr(exc, "stats", None)
         return finish(AutoIdResult("aborted", f"{exc}; the configured model is kept",
@@ -695,13 +677,13 @@ async def identify_in_flight(vehicle: Any, spec: ExciteSpec | None = None, *, fi
             event(f"identify: DOB tau back to the configured {snap['q_tau_s']:.3f} s")
 
 
-async def _fit_and_switch(vehicle: Any, result: AutoIdResult, rec: Recording, spec: ExciteSpec,
+async def _fit_and_switch(vehicle: Vehicle, result: AutoIdResult, rec: Recording, spec: ExciteSpec,
                           snap: dict[str, Any] | None, event: EventSink, *, apply: bool, thresholds: Thresholds,
                           seed: int, n_draws: int, level: float, executor: str,
                           fit_timeout_s: float, detrend: bool) -> AutoIdResult:
     from hexdob_gcs.identify.logs import LogError
 
-    ctrl = vehicle.loop.controller
+    ctrl: Any = vehicle.loop.controller
     if snap is None:
         result.status, result.reason = "failed", f"controller {getattr(ctrl, 'name', '?')!r} has no DOB model to fit"
         return result
@@ -757,18 +739,16 @@ async def _fit_and_switch(vehicle: Any, result: AutoIdResult, rec: Recording, sp
     return result
 
 
-async def run_step(vehicle: Any, step: IdentifyStep) -> Any:
+async def run_step(vehicle: Vehicle, step: IdentifyStep) -> StepStats:
     """A mission's identify step (``run_mission``): returns the excitation's StepStats.
 
     An aborted excitation fails the step and the mission when ``on_abort = "fail"``.
     """
-    from hexdob_gcs.flight.excite import ExcitationAborted
-
     r = await identify_in_flight(vehicle, step.excite_only(), fit=step.fit, apply=step.apply,
                                  n_draws=step.draws, seed=step.seed)
-    if r.status == "aborted" and (step.on_abort == "fail" or r.stats is None):
-        # refused before it began (e.g. an amplitude too large for the tilt limit): a
-        # configuration error, whatever on_abort says
+    if r.stats is None or (r.status == "aborted" and step.on_abort == "fail"):
+        # no stats: refused before it began (e.g. an amplitude too large for the tilt
+        # limit), a configuration error, whatever on_abort says (every run that flew has them)
         raise ExcitationAborted(r.reason)
     return r.stats
 

@@ -1,7 +1,8 @@
 """Excite the attitude loop for identification: the signals and the step that flies them.
 
-:func:`excite` is the procedure behind :meth:`hexdob_gcs.api.Vehicle.excite`, the mission
-step ``type = "identify"``, ``fly --identify`` and the console's identify key. It holds
+:func:`excite` (``await excite(vehicle, amplitude_deg=3.0)``) is the procedure behind the
+mission step ``type = "identify"``, ``fly --identify`` and the console's identify key; it
+flies through :meth:`hexdob_gcs.flight.vehicle.Vehicle.follow`, as any step. It holds
 the point the vehicle holds now and adds small roll/pitch offsets to the attitude target
 (:meth:`hexdob_gcs.control.controller.Controller.set_excitation`), one axis at a time::
 
@@ -58,17 +59,15 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, cast
+from typing import Any, cast
 
 from hexdob_gcs.control.stability import DEFAULT_MARGIN, tau_recommended_delay
 from hexdob_gcs.flight.errors import FlightAborted
+from hexdob_gcs.flight.loop import ControlLoop, LoopSample
 from hexdob_gcs.flight.mission import ExciteSpec
 from hexdob_gcs.flight.stats import StepStats
+from hexdob_gcs.flight.vehicle import Vehicle
 from hexdob_gcs.types import Setpoint, Vec3
-
-if TYPE_CHECKING:
-    from hexdob_gcs.flight.loop import LoopSample
-    from hexdob_gcs.flight.vehicle import Vehicle
 
 log = logging.getLogger(__name__)
 
@@ -250,25 +249,9 @@ def safe_tau_s(ctrl: Any, safe_delay_s: float, margin: float = DEFAULT_MARGIN) -
     return tau if tau > float(ctrl.q_tau_s) + 1e-9 else None
 
 
-async def excite(vehicle: Vehicle, spec: ExciteSpec | None = None, *, name: str = "identify",
-                 on_event: EventSink | None = None, timeout_s: float | None = None,
-                 keep_tau: bool = False) -> StepStats:
-    """Fly the excitation ``spec`` around the point held now; returns the step's stats.
-
-    ``keep_tau``: leave the DOB at the step's safe τ afterwards (the caller restores it);
-    after a failure it is always restored.
-
-    Raises
-    ------
-    ExcitationAborted
-        Drift beyond ``spec.abort_drift_m`` (the vehicle holds the point again), an
-        amplitude over half the tilt limit, or a controller that cannot excite.
-    FlightAborted
-        Not flying, or the flight itself failed (as any step).
-    """
-    spec = spec if spec is not None else ExciteSpec()
-    loop = vehicle.loop
-    ctrl: Any = loop.controller
+def _check(loop: ControlLoop, ctrl: Any, spec: ExciteSpec, name: str) -> None:
+    """Refuse before anything moves: not flying, a controller that cannot excite, or an
+    amplitude over half the tilt limit."""
     if not loop.engaged:
         raise FlightAborted(f"{name}: not flying; call takeoff() first")
     if not hasattr(ctrl, "set_excitation"):
@@ -277,18 +260,32 @@ async def excite(vehicle: Vehicle, spec: ExciteSpec | None = None, *, name: str 
     if spec.amplitude_deg > MAX_AMPLITUDE_OF_TILT * tilt_max:
         raise _refuse(f"amplitude {spec.amplitude_deg:g} deg is more than half the tilt limit "
                       f"{tilt_max:g} deg: the position loop must keep authority; lower amplitude_deg")
-    sp = loop.setpoint
-    point, yaw = sp.position_ned_m, sp.yaw_rad
-    schedule = Schedule.of(spec)
-    ref = ExcitationReference(point, yaw, schedule, ctrl.set_excitation)
 
-    def event(text: str, severity: int = 6) -> None:
+
+class _Run:
+    """One excitation step as the loop flies it: its progress events and log markers
+    (:meth:`on_sample`, a sample listener) and when it ends (:meth:`done`, each period)."""
+
+    def __init__(self, loop: ControlLoop, spec: ExciteSpec, on_event: EventSink | None) -> None:
+        self.loop = loop
+        self.spec = spec
+        self.on_event = on_event
+        sp = loop.setpoint
+        self.point = sp.position_ned_m
+        self.schedule = Schedule.of(spec)
+        self.ref = ExcitationReference(self.point, sp.yaw_rad, self.schedule,
+                                       cast(Any, loop.controller).set_excitation)
+        self.active: Manoeuvre | None = None
+        self.abort = ""
+        self.started = False
+
+    def event(self, text: str, severity: int = 6) -> None:
         log.info("%s", text)
-        if on_event is not None:
-            on_event(text, severity)
+        if self.on_event is not None:
+            self.on_event(text, severity)
 
-    def mark(t_s: float, marker: str, value: float, text: str | None = None) -> None:
-        w = loop.tlog
+    def mark(self, t_s: float, marker: str, value: float, text: str | None = None) -> None:
+        w = self.loop.tlog
         if w is None:
             return
         try:
@@ -298,80 +295,114 @@ async def excite(vehicle: Vehicle, spec: ExciteSpec | None = None, *, name: str 
         except Exception as exc:  # the log must never stop the flight
             log.warning("identify marker not logged: %r", exc)
 
-    state: dict[str, Any] = {"t0": math.nan, "active": None, "abort": "", "started": False}
-    limit = spec.abort_drift_m
-
-    def on_sample(s: LoopSample) -> None:
-        el = loop.reference_elapsed_s
+    def on_sample(self, s: LoopSample) -> None:
+        el = self.loop.reference_elapsed_s
         if not math.isfinite(el) or not math.isfinite(s.t_s):
             return
-        if not state["started"]:
-            state["started"] = True
-            state["t0"] = s.t_s - el
-            mark(s.t_s, "EXCITE", 1.0, f"identify: start {spec.signal} {spec.amplitude_deg:g}deg")
-        m = schedule.active(el) if not ref.stopped else None
-        if m is not state["active"]:
-            if state["active"] is not None:
-                mark(s.t_s, "EXC_AXIS", 0.0)
+        spec = self.spec
+        if not self.started:
+            self.started = True
+            self.mark(s.t_s, "EXCITE", 1.0, f"identify: start {spec.signal} {spec.amplitude_deg:g}deg")
+        m = self.schedule.active(el) if not self.ref.stopped else None
+        if m is not self.active:
+            if self.active is not None:
+                self.mark(s.t_s, "EXC_AXIS", 0.0)
             if m is not None:
-                mark(s.t_s, "EXC_AXIS", AXIS_CODE[m.axis], f"identify: {m.axis} {m.number}/{spec.repetitions}")
-                event(f"identify: {m.axis} {spec.signal} {m.number}/{spec.repetitions}")
-            state["active"] = m
+                self.mark(s.t_s, "EXC_AXIS", AXIS_CODE[m.axis], f"identify: {m.axis} {m.number}/{spec.repetitions}")
+                self.event(f"identify: {m.axis} {spec.signal} {m.number}/{spec.repetitions}")
+            self.active = m
 
-    def done(s: LoopSample) -> bool:
-        el = loop.reference_elapsed_s
-        if ref.problem and not state["abort"]:
-            state["abort"] = f"the controller refused the excitation: {ref.problem}"
+    def _drift(self, s: LoopSample, el: float) -> str:
+        """Why the vehicle is too far from the hold point ("" while it is not)."""
         st = s.state
-        if st is not None and not state["abort"]:
-            dh = math.hypot(st.position_ned_m[0] - point[0], st.position_ned_m[1] - point[1])
-            dv = abs(st.position_ned_m[2] - point[2])
-            if dh > limit or dv > limit:
-                which = f"{dh:.2f} m horizontally" if dh > limit else f"{dv:.2f} m vertically"
-                state["abort"] = (f"aborted: the vehicle drifted {which} from the hold point "
-                                  f"(abort_drift_m = {limit:g} m) at {el:.1f} s into the step; "
-                                  "holding the point again")
-        if state["abort"]:
-            ref.stop()  # this very period: the next target has no offset
-            return True
-        return math.isfinite(el) and el >= schedule.duration_s
+        if st is None:
+            return ""
+        point, limit = self.point, self.spec.abort_drift_m
+        dh = math.hypot(st.position_ned_m[0] - point[0], st.position_ned_m[1] - point[1])
+        dv = abs(st.position_ned_m[2] - point[2])
+        if dh <= limit and dv <= limit:
+            return ""
+        which = f"{dh:.2f} m horizontally" if dh > limit else f"{dv:.2f} m vertically"
+        return (f"aborted: the vehicle drifted {which} from the hold point "
+                f"(abort_drift_m = {limit:g} m) at {el:.1f} s into the step; holding the point again")
 
+    def done(self, s: LoopSample) -> bool:
+        el = self.loop.reference_elapsed_s
+        if self.ref.problem and not self.abort:
+            self.abort = f"the controller refused the excitation: {self.ref.problem}"
+        if not self.abort:
+            self.abort = self._drift(s, el)
+        if self.abort:
+            self.ref.stop()  # this very period: the next target has no offset
+            return True
+        return math.isfinite(el) and el >= self.schedule.duration_s
+
+    def end_marks(self, t_last_s: float) -> None:
+        """The closing markers, at the step's last vehicle time (else the loop's latest)."""
+        last = self.loop.last_sample
+        t_mark = t_last_s if math.isfinite(t_last_s) else (last.t_s if last else 0.0)
+        if self.active is not None:
+            self.mark(t_mark, "EXC_AXIS", 0.0)
+        self.mark(t_mark, "EXCITE", -1.0 if self.abort else 0.0,
+                  "identify: aborted (drift)" if self.abort else "identify: end")
+
+
+async def excite(vehicle: Vehicle, spec: ExciteSpec | None = None, *, name: str = "identify",
+                 on_event: EventSink | None = None, timeout_s: float | None = None,
+                 keep_tau: bool = False, **fields: Any) -> StepStats:
+    """Fly the excitation ``spec`` around the point held now; returns the step's stats.
+
+    ``spec`` is an :class:`~hexdob_gcs.flight.mission.ExciteSpec` (or an identify step:
+    its excitation fields are flown), or give its fields (``amplitude_deg=3.0,
+    axes="roll"``). ``keep_tau``: leave the DOB at the step's safe τ afterwards (the
+    caller restores it); after a failure it is always restored. ``timeout_s``: wall
+    clock (default 60 s + 5 × the schedule's duration).
+
+    Raises
+    ------
+    ExcitationAborted
+        Drift beyond ``spec.abort_drift_m`` (the vehicle holds the point again), an
+        amplitude over half the tilt limit, or a controller that cannot excite.
+    FlightAborted
+        Not flying, or the flight itself failed (as any step).
+    """
+    if spec is not None and fields:
+        raise ValueError("give either spec or its fields, not both")
+    spec = (spec if spec is not None else ExciteSpec(**fields)).excite_only()
+    loop = vehicle.loop
+    ctrl: Any = loop.controller
+    _check(loop, ctrl, spec, name)
+    run = _Run(loop, spec, on_event)
     tau_cfg = float(ctrl.q_tau_s) if hasattr(ctrl, "q_tau_s") else math.nan
     tau_safe = safe_tau_s(ctrl, spec.safe_delay_s)
     tau_text = (f"; DOB tau {tau_cfg:.3f} -> {tau_safe:.3f} s while exciting (safe for "
                 f"{spec.safe_delay_s:g} s of delay)" if tau_safe is not None else "")
-    event(f"identify: {schedule.describe()}, abort beyond {limit:g} m{tau_text}")
-    remove = loop.add_sample_listener(on_sample)
-    wall = timeout_s if timeout_s is not None else 60.0 + 5.0 * schedule.duration_s
+    run.event(f"identify: {run.schedule.describe()}, abort beyond {spec.abort_drift_m:g} m{tau_text}")
+    remove = loop.add_sample_listener(run.on_sample)
+    wall = timeout_s if timeout_s is not None else 60.0 + 5.0 * run.schedule.duration_s
     t_last = math.nan
     ok = False
     try:
         if tau_safe is not None:
             ctrl.set_q_tau(tau_safe)  # larger than the configured: always accepted, bumpless
-        # any reference with setpoint(t) flies (the loop's ReferenceLike); _fly's hint
-        # names the mission's own three
-        st = await vehicle._fly(name, cast(Any, ref), 0.0, done=done, timeout_s=wall)
+        st = await vehicle.follow(run.ref, 0.0, name=name, done=run.done, timeout_s=wall)
         t_last = st.t_end_s
-        ok = not state["abort"]
+        ok = not run.abort
     finally:
         # stopped, the reference only holds the point: the loop keeps flying it until the
         # next step (or the operator) sets another
-        ref.stop()
+        run.ref.stop()
         remove()
         if tau_safe is not None and (not ok or not keep_tau):
             ctrl.set_q_tau(tau_cfg, override=True)  # it flew before: no new check
-        t_mark = t_last if math.isfinite(t_last) else (loop.last_sample.t_s if loop.last_sample else 0.0)
-        if state["active"] is not None:
-            mark(t_mark, "EXC_AXIS", 0.0)
-        mark(t_mark, "EXCITE", -1.0 if state["abort"] else 0.0,
-             "identify: aborted (drift)" if state["abort"] else "identify: end")
-    if state["abort"]:
+        run.end_marks(t_last)
+    if run.abort:
         st.completed = False
-        st.error = state["abort"]
-        event(f"identify: {state['abort']}", 4)
-        exc = _refuse(state["abort"])
+        st.error = run.abort
+        run.event(f"identify: {run.abort}", 4)
+        exc = _refuse(run.abort)
         exc.stats = st
         raise exc
-    event(f"identify: excitation done ({st.duration_s:.1f} s, max tilt {st.max_tilt_deg:.1f} deg, "
-          f"max error {st.max_err_m:.2f} m)")
+    run.event(f"identify: excitation done ({st.duration_s:.1f} s, max tilt {st.max_tilt_deg:.1f} deg, "
+              f"max error {st.max_err_m:.2f} m)")
     return st

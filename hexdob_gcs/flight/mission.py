@@ -129,7 +129,7 @@ EXCITE_AXES = ("roll", "pitch", "both")
 
 @dataclass(frozen=True)
 class ExciteSpec:
-    """The excitation of an identify step (and of :meth:`hexdob_gcs.api.Vehicle.excite`).
+    """The excitation of an identify step (and of :func:`hexdob_gcs.flight.excite.excite`).
 
     Roll/pitch offsets added to the attitude target around a steady hover, one axis at a
     time, ``repetitions`` manoeuvres per axis with ``settle_s`` of quiet hover before,

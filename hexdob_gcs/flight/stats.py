@@ -1,10 +1,12 @@
-"""What a flight did: per-step statistics and the vehicle events a summary reports."""
+"""What a flight did: per-step statistics, the vehicle events a summary reports, and the
+in-flight identifications run on it."""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 from hexdob_gcs.flight.loop import LoopSample, Watchdog
 from hexdob_gcs.flight.mission import horizontal_error_m
@@ -105,3 +107,26 @@ class VehicleEvent:
     kind: str  # "statustext" | "mode" | "armed" | "watchdog"
     text: str
     severity: int = 6
+
+
+class IdentifyRun(Protocol):
+    """What one in-flight identification leaves on the vehicle
+    (:class:`hexdob_gcs.flight.autoid.AutoIdResult` is the one kind there is)."""
+
+    status: str
+    reason: str
+
+    def lines(self) -> list[str]: ...
+
+    def as_dict(self) -> dict[str, Any]: ...
+
+
+@dataclass
+class IdentifyRecord:
+    """The in-flight identifications of one vehicle (:attr:`Vehicle.identifications`):
+    every run so far, oldest first, and where their progress lines go
+    (``on_event(text, severity)``, e.g. ``fly``'s terminal), however a run was started
+    (a mission step, ``fly --identify``, the console)."""
+
+    runs: list[IdentifyRun] = field(default_factory=list)
+    on_event: Callable[[str, int], None] | None = None

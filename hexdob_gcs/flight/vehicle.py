@@ -69,7 +69,7 @@ from hexdob_gcs.flight.mission import (
     PathReference,
     Reference,
 )
-from hexdob_gcs.flight.stats import StepStats, VehicleEvent
+from hexdob_gcs.flight.stats import IdentifyRecord, StepStats, VehicleEvent
 from hexdob_gcs.link.base import CommandDenied, LinkError, VehicleLink
 from hexdob_gcs.types import (
     FlightMode,
@@ -205,6 +205,8 @@ class Vehicle:
         self._hand_back_task: asyncio.Task[Any] | None = None
         #: called with the :class:`HandBack` once the vehicle has been handed back
         self.on_hand_back: Callable[[HandBack], None] | None = None
+        #: the in-flight identifications run on it (:mod:`hexdob_gcs.flight.autoid`)
+        self.identifications = IdentifyRecord()
         self._tasks: set[asyncio.Task[Any]] = set()
         loop.on_give_up = self._give_up
         self._remove = [link.add_listener(self._on_event), loop.add_sample_listener(self._on_sample)]
@@ -568,14 +570,19 @@ class Vehicle:
         return await self._fly("goto", ref, ref.duration_s + settle_s, done=near, timeout_s=timeout_s)
 
     async def follow(self, reference: ReferenceLike, duration_s: float, *, name: str = "follow",
-                     start_at_t_s: float | None = None, timeout_s: float | None = None) -> StepStats:
+                     done: Callable[[LoopSample], bool] | None = None, start_at_t_s: float | None = None,
+                     timeout_s: float | None = None) -> StepStats:
         """Follow any reference (``reference.setpoint(t)``, t = vehicle time since it
-        started, s) for ``duration_s`` (vehicle time, s): a path of the caller's own (the
-        bench's figure-8). ``start_at_t_s`` as in :meth:`takeoff`: the current reference
-        goes on until the period after the first one at or past that vehicle time."""
+        started, s) for ``duration_s`` (vehicle time, s), then until ``done(sample)`` holds
+        (checked each control period, inside it): a path of the caller's own (the bench's
+        figure-8), the excitation of :func:`hexdob_gcs.flight.excite.excite`. The step is
+        named ``name`` in :attr:`steps`. ``start_at_t_s`` as in :meth:`takeoff`: the current
+        reference goes on until the period after the first one at or past that vehicle
+        time. ``timeout_s``: wall clock (default 30 s + 5 × the duration)."""
         if not (math.isfinite(duration_s) and duration_s >= 0.0):
             raise ValueError(f"{name} duration_s = {duration_s}: must be >= 0")
-        return await self._fly(name, reference, duration_s, start_at_t_s=start_at_t_s, timeout_s=timeout_s)
+        return await self._fly(name, reference, duration_s, done=done, start_at_t_s=start_at_t_s,
+                               timeout_s=timeout_s)
 
     async def hold(self, duration_s: float) -> StepStats:
         """Hold the current reference point for ``duration_s`` (vehicle time, s)."""
@@ -647,26 +654,6 @@ class Vehicle:
     async def figure8(self, size_m: float = 1.5, period_s: float = 16.0, laps: int = 1) -> StepStats:
         """A figure-8: ``size_m`` north either side, half of it east, one lap per ``period_s``."""
         return await self.path("figure8", size_m=size_m, period_s=period_s, laps=laps)
-
-    async def excite(self, spec: Any = None, *, on_event: Callable[[str, int], None] | None = None,
-                     keep_tau: bool = False, **fields: Any) -> StepStats:
-        """Roll/pitch doublets (3-2-1-1s, steps, chirps) around the point held now, to
-        identify the attitude loop (:func:`hexdob_gcs.flight.excite.excite`).
-
-        ``spec`` is a :class:`hexdob_gcs.flight.mission.ExciteSpec` (or an identify step), or
-        give its fields (``amplitude_deg=3.0, axes="roll"``). Raises
-        :class:`hexdob_gcs.flight.excite.ExcitationAborted` when the vehicle drifts more than
-        ``abort_drift_m`` (it holds the point again). The DOB flies it with a safe τ;
-        ``keep_tau`` leaves that τ on afterwards (for a caller that fits and switches).
-        """
-        from hexdob_gcs.flight import excite
-        from hexdob_gcs.flight.mission import ExciteSpec
-
-        if spec is None:
-            spec = ExciteSpec(**fields)
-        elif fields:
-            raise ValueError("give either spec or its fields, not both")
-        return await excite.excite(self, spec.excite_only(), on_event=on_event, keep_tau=keep_tau)
 
     async def land(self, *, descent_speed_m_s: float = 0.5, disarm: bool = True,
                    timeout_s: float = 60.0) -> StepStats:
