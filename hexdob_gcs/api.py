@@ -14,8 +14,10 @@
     asyncio.run(main())
 
 This module only re-exports: the vehicle and its procedures live in
-:mod:`hexdob_gcs.flight.vehicle`, the control loop in :mod:`hexdob_gcs.flight.loop`,
-missions in :mod:`hexdob_gcs.flight.mission` (see ``docs/architecture.md``).
+:mod:`hexdob_gcs.flight.vehicle`, ``connect`` in :mod:`hexdob_gcs.flight.session`, the
+control loop in :mod:`hexdob_gcs.flight.loop`, missions in :mod:`hexdob_gcs.flight.mission`,
+excitation and in-flight identification in :mod:`hexdob_gcs.flight.excite` and
+:mod:`hexdob_gcs.flight.autoid` (see ``docs/architecture.md``).
 """
 
 from __future__ import annotations
@@ -25,16 +27,10 @@ from hexdob_gcs.flight.limits import VehicleLimits, read_vehicle_limits, watchdo
 from hexdob_gcs.flight.loop import ControlLoop, LoopSample
 from hexdob_gcs.flight.mission import Mission, parse_mission
 from hexdob_gcs.flight.procedures import run_mission
+from hexdob_gcs.flight.session import connect
 from hexdob_gcs.flight.stats import StepStats, VehicleEvent
-from hexdob_gcs.flight.vehicle import (
-    ON_EXIT,
-    TOUCHDOWN_LOW_THRUST_S,
-    TOUCHDOWN_STILL_S,
-    Touchdown,
-    Vehicle,
-    climb_reference,
-    connect,
-)
+from hexdob_gcs.flight.touchdown import TOUCHDOWN_LOW_THRUST_S, TOUCHDOWN_STILL_S, Touchdown
+from hexdob_gcs.flight.vehicle import ON_EXIT, Vehicle, climb_reference
 
 __all__ = [
     "ON_EXIT", "TOUCHDOWN_LOW_THRUST_S", "TOUCHDOWN_STILL_S", "ControlLoop", "FlightAborted",

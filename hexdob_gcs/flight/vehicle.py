@@ -1,4 +1,4 @@
-"""An async Python API for scripts: connect, take off, fly, hold, land.
+"""The vehicle flown by the app and its flight procedures: take off, fly, hold, land.
 
 ::
 
@@ -13,8 +13,8 @@
 
     asyncio.run(main())
 
-``connect`` opens the link, waits for the vehicle, builds the controller
-(:func:`hexdob_gcs.named_controllers.make_controller`), starts the
+``connect`` (:mod:`hexdob_gcs.flight.session`) opens the link, waits for the vehicle,
+builds the controller (:func:`hexdob_gcs.named_controllers.make_controller`), starts the
 :class:`~hexdob_gcs.flight.loop.ControlLoop` and yields a :class:`Vehicle`. The app flies
 everything itself with attitude targets in OFFBOARD (ArduPilot: GUIDED_NOGPS with
 normalized thrust): :meth:`Vehicle.takeoff` streams setpoints first, then switches the
@@ -32,7 +32,8 @@ take-off is refused when it would do nothing or drift with the app gone.
 The flight procedures (take-off, hold, land, disarm) exist once, here, as methods of
 :class:`Vehicle`: ``hexdob-gcs fly``, missions, the console and ``bench`` all call them.
 
-Landing (:meth:`Vehicle.land`): descend to the ground (touchdown: :class:`Touchdown`), then
+Landing (:meth:`Vehicle.land`): descend to the ground (touchdown:
+:class:`~hexdob_gcs.flight.touchdown.Touchdown`), then
 hold minimum thrust until the vehicle's own land detector says ON_GROUND
 (EXTENDED_SYS_STATE), then disarm; if the
 vehicle refuses (ArduPilot answers DENIED until its detector agrees), switch it to LAND
@@ -52,16 +53,14 @@ import contextlib
 import logging
 import math
 import time
-from collections.abc import AsyncIterator, Callable, Sequence
-from pathlib import Path
+from collections.abc import Callable
 from typing import Any
 
 from hexdob_gcs import frames
 from hexdob_gcs.control.geofence import Geofence
 from hexdob_gcs.flight import failsafe as fs
 from hexdob_gcs.flight.errors import FlightAborted, GeofenceStop, TakenOver, UnsafeFailsafe
-from hexdob_gcs.flight.handover import HandBack, hand_back, spawn
-from hexdob_gcs.flight.limits import VehicleLimits, read_vehicle_limits, watchdog_stop_for
+from hexdob_gcs.flight.handover import APP_MODES, HandBack, hand_back, spawn
 from hexdob_gcs.flight.loop import ControlLoop, LoopSample, ReferenceLike, Watchdog
 from hexdob_gcs.flight.mission import (
     HoldReference,
@@ -70,6 +69,7 @@ from hexdob_gcs.flight.mission import (
     Reference,
 )
 from hexdob_gcs.flight.stats import IdentifyRecord, StepStats, VehicleEvent
+from hexdob_gcs.flight.touchdown import TOUCHDOWN_LOW_THRUST_S, Touchdown
 from hexdob_gcs.link.base import CommandDenied, LinkError, VehicleLink
 from hexdob_gcs.types import (
     FlightMode,
@@ -85,18 +85,7 @@ log = logging.getLogger(__name__)
 
 ON_EXIT = ("hold", "land", "none")
 
-
-
-
-
-
-
-
-
-
-#: Modes in which the app's attitude targets fly the vehicle (ArduPilot: GUIDED_NOGPS is
-#: OFFBOARD; GUIDED obeys them too). Leaving them, unasked, is a take-over.
-APP_MODES = (FlightMode.OFFBOARD, FlightMode.GUIDED)
+# APP_MODES (handover): the app's targets fly the vehicle there; leaving them, unasked, is a take-over.
 #: When the loop gives up (telemetry lost, a stall, a failure): wall time for each hand-back
 #: mode command and its heartbeat (s).
 GIVE_UP_COMMAND_S = 1.5
@@ -104,74 +93,11 @@ GIVE_UP_COMMAND_S = 1.5
 LAND_DETECT_S = 10.0
 #: Vehicle time to wait in LAND mode for the vehicle to disarm itself (s).
 LAND_MODE_DISARM_S = 30.0
-#: Touchdown by the estimate: within this of the take-off height (m), still (|vz| below
-#: TOUCHDOWN_STILL_M_S) for TOUCHDOWN_STILL_S of vehicle time.
-TOUCHDOWN_NEAR_M = 0.08
-TOUCHDOWN_STILL_M_S = 0.1
-TOUCHDOWN_STILL_S = 0.5
-#: Touchdown by the thrust: the landing's command held at its lower limit, below hover,
-#: for this long (s of vehicle time). A vehicle in the air would be falling at most of g
-#: all that time; one on the ground whose height estimate drifts (a baro, a starved
-#: estimator: PX4's SITL under CPU load read 0.4-0.9 m above the ground while resting on
-#: it, for a minute) is seen by this one.
-TOUCHDOWN_LOW_THRUST_S = 2.0
-#: ... while the estimate is within this of the take-off height (m).
-TOUCHDOWN_LOW_THRUST_NEAR_M = 2.0
 #: Vehicle time to wait, after the vehicle accepted an arm, a disarm or a mode, for a
 #: heartbeat that shows it (s): PX4 and ArduPilot send one a second, and a loaded machine
 #: delays it past the link's own short wait (seen on PX4's SITL: a take-off aborted as
 #: "the vehicle disarmed" and a landing as "still armed", both accepted by the vehicle).
 HEARTBEAT_CONFIRM_S = 3.0
-
-
-class Touchdown:
-    """When a landing has touched down, from one control period after another.
-
-    On the ground when the vehicle says so (``ON_GROUND``), or by the estimate: within
-    :data:`TOUCHDOWN_NEAR_M` of the take-off height and still for :data:`TOUCHDOWN_STILL_S`,
-    or by the thrust: the command at its lower limit for :data:`TOUCHDOWN_LOW_THRUST_S`
-    within :data:`TOUCHDOWN_LOW_THRUST_NEAR_M` of the take-off height (all vehicle time).
-    ``ground_down_m``: the take-off height (NED down, m), ``None`` when unknown (then only
-    the vehicle's word counts).
-    """
-
-    def __init__(self, ground_down_m: float | None) -> None:
-        self.ground_down_m = ground_down_m
-        self._still_since = math.nan
-        self._low_since = math.nan
-        self.how = ""  # what decided it: "vehicle", "estimate" or "thrust"
-
-    def update(self, t_s: float, down_m: float, v_down_m_s: float, thrust_at_floor: bool,
-               vehicle_on_ground: bool) -> bool:
-        """One period: vehicle time (s), height and vertical speed estimates (NED, m, m/s),
-        whether the command is at its lower thrust limit, the vehicle's landed state."""
-        if vehicle_on_ground:
-            self.how = "vehicle"
-            return True
-        g = self.ground_down_m
-        if g is None or not (math.isfinite(t_s) and math.isfinite(down_m)):
-            return False
-        if down_m > g - TOUCHDOWN_NEAR_M and abs(v_down_m_s) < TOUCHDOWN_STILL_M_S:
-            if not math.isfinite(self._still_since):
-                self._still_since = t_s
-            if t_s - self._still_since >= TOUCHDOWN_STILL_S:
-                self.how = "estimate"
-                return True
-        else:
-            self._still_since = math.nan
-        if thrust_at_floor and down_m > g - TOUCHDOWN_LOW_THRUST_NEAR_M:
-            if not math.isfinite(self._low_since):
-                self._low_since = t_s
-            if t_s - self._low_since >= TOUCHDOWN_LOW_THRUST_S:
-                self.how = "thrust"
-                return True
-        else:
-            self._low_since = math.nan
-        return False
-
-
-
-
 
 
 class Vehicle:
@@ -762,150 +688,6 @@ class Vehicle:
             r()
 
 
-@contextlib.asynccontextmanager
-async def connect(
-    url: str,
-    backend: str = "pymavlink",
-    controller: str = "dob",
-    *,
-    autopilot: str | None = None,
-    rate_hz: float | None = None,
-    clock: str = "auto",
-    vehicle_config: str | Path | None = None,
-    controller_config: str | Path | Sequence[str | Path] | None = None,
-    override_tau: bool = False,
-    tlog: str | Path | None = None,
-    on_exit: str = "hold",
-    connect_timeout_s: float = 10.0,
-    system_id: int | None = None,
-    vehicle_params: bool = True,
-    watchdog_stop_s: float | None = None,
-    link_options: dict[str, Any] | None = None,
-    link: VehicleLink | None = None,
-    controller_wrapper: Callable[[Any], Any] | None = None,
-    failsafe: str = "check",
-    source_system: int | None = None,
-) -> AsyncIterator[Vehicle]:
-    """Connect to a vehicle and yield a :class:`Vehicle` flown by the app.
-
-    Parameters
-    ----------
-    url
-        Connection URL (pymavlink or MAVSDK form, see :func:`hexdob_gcs.link.open_link`).
-    backend
-        ``"pymavlink"`` or ``"mavsdk"``.
-    controller
-        ``dob``, ``dob-thesis``, ``pid``, ``pid-noi`` or ``oracle``.
-    rate_hz
-        Control rate (default: the controller config's ``loop_rate_hz``).
-    clock
-        ``auto``, ``vehicle`` (fast/lockstep SITL) or ``monotonic`` (hardware).
-    tlog
-        Write a ``.tlog`` of both directions plus d̂, u_r, u to this path.
-    on_exit
-        ``hold``, ``land`` or ``none``: what a still-flying vehicle is left in.
-    controller_config
-        A controller config file, or several: later files override earlier keys (e.g. the
-        user's config, then a model snippet written by ``hexdob-gcs identify --write``).
-    system_id
-        The vehicle's MAVLink system id; ``None`` flies the only autopilot on the link.
-    vehicle_params
-        Read the vehicle's own hover thrust (MOT_THST_HOVER, MPC_THR_HOVER) and tilt limit
-        (ATC_ANGLE_MAX, MPC_TILTMAX_AIR) after connecting: the hover is used unless the
-        vehicle config fixes ``hover_thrust_norm``; the vehicle's tilt limit caps the
-        commanded one.
-    watchdog_stop_s
-        Telemetry age (s) at which the loop stops its stream; default: the vehicle's own
-        offboard-loss timeout (:func:`watchdog_stop_for`).
-    link
-        An already created (not opened) link to use instead of ``open_link(url, ...)``.
-    failsafe
-        The pre-flight failsafe check (:mod:`hexdob_gcs.flight.failsafe`), run before the
-        app takes control: ``"check"`` refuses take-off (:class:`UnsafeFailsafe`) when the
-        vehicle would do nothing or drift with the app gone; ``"configure"`` sets the
-        parameters it names, reads them back, and checks again; ``"accept"`` flies anyway.
-        The report is :attr:`Vehicle.preflight`.
-    source_system
-        The app's own MAVLink system id; ``None``: the vehicle's GCS id on ArduPilot
-        (``MAV_GCS_SYSID``, so its GCS failsafe sees the app), else 245.
-    controller_wrapper
-        Called with the controller built for the vehicle; the loop flies what it returns
-        (the bench wraps it with its recorder; the wrapper must delegate what it does not
-        define, e.g. ``__getattr__`` to the controller).
-    """
-    from hexdob_gcs.config import load_controller_config, load_vehicle_config
-    from hexdob_gcs.link import open_link
-    from hexdob_gcs.named_controllers import make_controller
-    from hexdob_gcs.tlog import TlogWriter
-
-    veh_cfg = load_vehicle_config(vehicle_config)
-    ctl_cfg = load_controller_config(controller_config, override_tau=override_tau)
-    rate = float(rate_hz if rate_hz is not None else ctl_cfg.loop_rate_hz)
-    make_controller(controller, veh_cfg, ctl_cfg, 1.0 / rate)  # refuse a bad config before any I/O
-    if failsafe not in fs.POLICIES:
-        raise ValueError(f"failsafe = {failsafe!r}: use one of {', '.join(fs.POLICIES)}")
-    writer = TlogWriter(tlog) if tlog is not None else None
-    ids = {"source_system": source_system} if source_system is not None else {}
-    the_link = link if link is not None else open_link(url, backend, autopilot=autopilot,
-                                                        target_system=system_id, **ids, **(link_options or {}))
-    removers: list[Callable[[], None]] = []
-    try:
-        async with the_link:
-            if writer is not None:
-                removers.append(_attach_tlog(the_link, writer))
-            await the_link.wait_vehicle(timeout_s=connect_timeout_s)
-            preflight = await fs.preflight(the_link, failsafe, adopt_gcs_id=source_system is None)
-            vehicle_gains = ctl_cfg.position_gains == "vehicle"
-            own = (await read_vehicle_limits(the_link, gains=vehicle_gains) if vehicle_params
-                   else VehicleLimits())
-            ctl = make_controller(controller, veh_cfg, ctl_cfg, 1.0 / rate,
-                                  hover_thrust_norm=own.hover_thrust_norm, tilt_max_deg=own.tilt_max_deg,
-                                  xy_gains=own.xy_gains if vehicle_gains else None)
-            if own.hover_thrust_norm is not None or own.tilt_max_deg is not None:
-                log.info("vehicle's own hover thrust %s, tilt limit %s deg; flying with hover %.3f, tilt <= %.1f deg",
-                         own.hover_thrust_norm, own.tilt_max_deg, ctl.hover_thrust_norm, ctl.tilt_max_deg)
-            if own.xy_gains is not None and vehicle_gains:
-                log.info("the vehicle's own position gains (%s): %s", own.xy_gains_from,
-                         ", ".join(f"{g:g}" for g in own.xy_gains))
-            if controller_wrapper is not None:
-                ctl = controller_wrapper(ctl)
-            loop = ControlLoop(
-                the_link,
-                ctl,
-                rate_hz=rate,
-                clock=clock,
-                tlog=writer,
-                tilt_max_deg=ctl.tilt_max_deg,
-                thrust_max=ctl_cfg.thrust_max_norm,
-                watchdog_stop_s=watchdog_stop_s if watchdog_stop_s is not None else watchdog_stop_for(own, 0.3),
-            )
-            if writer is not None and not _has_packet_tap(the_link):
-                removers.append(loop.add_sample_listener(_fallback_logger(writer)))
-            vehicle = Vehicle(the_link, loop, on_exit=on_exit)
-            vehicle.preflight = preflight
-            task = asyncio.create_task(loop.run(), name="control-loop")
-            try:
-                yield vehicle
-            finally:
-                try:
-                    await asyncio.shield(vehicle.release())
-                except BaseException as exc:  # Ctrl-C during release: still stop cleanly below
-                    log.warning("release interrupted: %r", exc)
-                loop.stop()
-                with contextlib.suppress(BaseException):
-                    await asyncio.wait_for(asyncio.shield(task), 2.0)
-                if not task.done():
-                    task.cancel()
-                with contextlib.suppress(BaseException):
-                    await the_link.stop_setpoints()
-                vehicle.close()
-    finally:
-        for r in removers:
-            r()
-        if writer is not None:
-            writer.close()
-
-
 def climb_reference(start_ned_m: Vec3, alt_m: float, climb_speed_m_s: float,
                     yaw_rad: float = 0.0) -> LineReference:
     """The take-off climb of :meth:`Vehicle.takeoff` with ``start_at_t_s``: straight up
@@ -935,44 +717,3 @@ class _ClimbFromEngage:
             self.line = climb_reference(st.position_ned_m, self._alt_m, self._climb_m_s,
                                         frames.yaw_from_quat(st.q_wxyz))
         return self.line.setpoint(t_s)
-
-
-
-
-
-
-
-
-
-
-
-
-def _has_packet_tap(link: VehicleLink) -> bool:
-    return type(link).add_packet_listener is not VehicleLink.add_packet_listener
-
-
-def _attach_tlog(link: VehicleLink, writer: Any) -> Callable[[], None]:
-    """Log every raw packet of the link (both directions) into ``writer``."""
-
-    def on_packet(direction: str, data: bytes) -> None:
-        writer.write_packet(data)
-
-    return link.add_packet_listener(on_packet)
-
-
-def _fallback_logger(writer: Any) -> Callable[[LoopSample], None]:
-    """For backends without raw packets: re-encode the states used and the targets sent."""
-    last_truth_t = [math.nan]
-
-    def on_sample(s: LoopSample) -> None:
-        if s.state is not None and s.diag is not None:
-            writer.write_state(s.state)
-        if s.target is not None and s.state is not None:
-            writer.write_target(s.state.t_s, s.target)
-        if s.truth is not None and s.truth.t_s != last_truth_t[0]:
-            last_truth_t[0] = s.truth.t_s
-            writer.write_truth(s.truth.t_s, s.truth.accel_ned_m_s2)
-
-    return on_sample
-
-

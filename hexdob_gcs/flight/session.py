@@ -1,0 +1,221 @@
+"""A flight session: open the link, build the controller and the control loop, yield the
+:class:`~hexdob_gcs.flight.vehicle.Vehicle`, and on leaving hand a still-flying vehicle
+back, stop the loop and close the link and the log (:func:`connect`).
+
+::
+
+    async with connect("udpin:127.0.0.1:14540") as vehicle:
+        await vehicle.takeoff(2.0)
+        await vehicle.land()
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+from collections.abc import AsyncIterator, Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from hexdob_gcs.config import (
+    ControllerConfig,
+    VehicleConfig,
+    load_controller_config,
+    load_vehicle_config,
+)
+from hexdob_gcs.flight import failsafe as fs
+from hexdob_gcs.flight.limits import VehicleLimits, read_vehicle_limits, watchdog_stop_for
+from hexdob_gcs.flight.loop import ControlLoop, LoopSample
+from hexdob_gcs.flight.vehicle import Vehicle
+from hexdob_gcs.link import open_link
+from hexdob_gcs.link.base import VehicleLink
+from hexdob_gcs.named_controllers import make_controller
+from hexdob_gcs.tlog import TlogWriter
+
+log = logging.getLogger(__name__)
+
+
+@contextlib.asynccontextmanager
+async def connect(
+    url: str, backend: str = "pymavlink", controller: str = "dob", *, autopilot: str | None = None,
+    rate_hz: float | None = None, clock: str = "auto", vehicle_config: str | Path | None = None,
+    controller_config: str | Path | Sequence[str | Path] | None = None, override_tau: bool = False,
+    tlog: str | Path | None = None, on_exit: str = "hold", connect_timeout_s: float = 10.0,
+    system_id: int | None = None, vehicle_params: bool = True, watchdog_stop_s: float | None = None,
+    link_options: dict[str, Any] | None = None, link: VehicleLink | None = None,
+    controller_wrapper: Callable[[Any], Any] | None = None, failsafe: str = "check",
+    source_system: int | None = None,
+) -> AsyncIterator[Vehicle]:
+    """Connect to a vehicle and yield a :class:`Vehicle` flown by the app.
+
+    Parameters
+    ----------
+    url
+        Connection URL (pymavlink or MAVSDK form, see :func:`hexdob_gcs.link.open_link`).
+    backend
+        ``"pymavlink"`` or ``"mavsdk"``.
+    controller
+        ``dob``, ``dob-thesis``, ``pid``, ``pid-noi`` or ``oracle``.
+    rate_hz
+        Control rate (default: the controller config's ``loop_rate_hz``).
+    clock
+        ``auto``, ``vehicle`` (fast/lockstep SITL) or ``monotonic`` (hardware).
+    tlog
+        Write a ``.tlog`` of both directions plus d̂, u_r, u to this path.
+    on_exit
+        ``hold``, ``land`` or ``none``: what a still-flying vehicle is left in.
+    controller_config
+        A controller config file, or several: later files override earlier keys (e.g. the
+        user's config, then a model snippet written by ``hexdob-gcs identify --write``).
+    system_id
+        The vehicle's MAVLink system id; ``None`` flies the only autopilot on the link.
+    vehicle_params
+        Read the vehicle's own hover thrust (MOT_THST_HOVER, MPC_THR_HOVER) and tilt limit
+        (ATC_ANGLE_MAX, MPC_TILTMAX_AIR) after connecting: the hover is used unless the
+        vehicle config fixes ``hover_thrust_norm``; the vehicle's tilt limit caps the
+        commanded one.
+    watchdog_stop_s
+        Telemetry age (s) at which the loop stops its stream; default: the vehicle's own
+        offboard-loss timeout (:func:`watchdog_stop_for`).
+    link
+        An already created (not opened) link to use instead of ``open_link(url, ...)``.
+    failsafe
+        The pre-flight failsafe check (:mod:`hexdob_gcs.flight.failsafe`), run before the
+        app takes control: ``"check"`` refuses take-off (:class:`UnsafeFailsafe`) when the
+        vehicle would do nothing or drift with the app gone; ``"configure"`` sets the
+        parameters it names, reads them back, and checks again; ``"accept"`` flies anyway.
+        The report is :attr:`Vehicle.preflight`.
+    source_system
+        The app's own MAVLink system id; ``None``: the vehicle's GCS id on ArduPilot
+        (``MAV_GCS_SYSID``, so its GCS failsafe sees the app), else 245.
+    controller_wrapper
+        Called with the controller built for the vehicle; the loop flies what it returns
+        (the bench wraps it with its recorder; the wrapper must delegate what it does not
+        define, e.g. ``__getattr__`` to the controller).
+    """
+    plan = _Plan.of(controller, vehicle_config, controller_config, override_tau, rate_hz, failsafe)
+    writer = TlogWriter(tlog) if tlog is not None else None
+    ids = {"source_system": source_system} if source_system is not None else {}
+    the_link = link if link is not None else open_link(url, backend, autopilot=autopilot,
+                                                        target_system=system_id, **ids, **(link_options or {}))
+    removers: list[Callable[[], None]] = []
+    try:
+        async with the_link:
+            if writer is not None:
+                removers.append(_attach_tlog(the_link, writer))
+            await the_link.wait_vehicle(timeout_s=connect_timeout_s)
+            preflight = await fs.preflight(the_link, failsafe, adopt_gcs_id=source_system is None)
+            own, ctl = await _controller_for(the_link, plan, vehicle_params, controller_wrapper)
+            loop = ControlLoop(the_link, ctl, rate_hz=plan.rate_hz, clock=clock, tlog=writer,
+                               tilt_max_deg=ctl.tilt_max_deg, thrust_max=plan.ctl_cfg.thrust_max_norm,
+                               watchdog_stop_s=watchdog_stop_s if watchdog_stop_s is not None
+                               else watchdog_stop_for(own, 0.3))
+            if writer is not None and not _has_packet_tap(the_link):
+                removers.append(loop.add_sample_listener(_fallback_logger(writer)))
+            vehicle = Vehicle(the_link, loop, on_exit=on_exit)
+            vehicle.preflight = preflight
+            async with _loop_running(vehicle):
+                yield vehicle
+    finally:
+        for r in removers:
+            r()
+        if writer is not None:
+            writer.close()
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """What :func:`connect` checked before any I/O: the configs, the control rate (Hz)."""
+
+    controller: str
+    veh_cfg: VehicleConfig
+    ctl_cfg: ControllerConfig
+    rate_hz: float
+
+    @classmethod
+    def of(cls, controller: str, vehicle_config: str | Path | None,
+           controller_config: str | Path | Sequence[str | Path] | None, override_tau: bool,
+           rate_hz: float | None, failsafe: str) -> _Plan:
+        veh_cfg = load_vehicle_config(vehicle_config)
+        ctl_cfg = load_controller_config(controller_config, override_tau=override_tau)
+        rate = float(rate_hz if rate_hz is not None else ctl_cfg.loop_rate_hz)
+        make_controller(controller, veh_cfg, ctl_cfg, 1.0 / rate)  # refuse a bad config before any I/O
+        if failsafe not in fs.POLICIES:
+            raise ValueError(f"failsafe = {failsafe!r}: use one of {', '.join(fs.POLICIES)}")
+        return cls(controller, veh_cfg, ctl_cfg, rate)
+
+
+async def _controller_for(link: VehicleLink, plan: _Plan, vehicle_params: bool,
+                          wrapper: Callable[[Any], Any] | None) -> tuple[VehicleLimits, Any]:
+    """The vehicle's own limits (when read) and the controller built for them (wrapped)."""
+    ctl_cfg = plan.ctl_cfg
+    vehicle_gains = ctl_cfg.position_gains == "vehicle"
+    own = (await read_vehicle_limits(link, gains=vehicle_gains) if vehicle_params
+           else VehicleLimits())
+    ctl = make_controller(plan.controller, plan.veh_cfg, ctl_cfg, 1.0 / plan.rate_hz,
+                          hover_thrust_norm=own.hover_thrust_norm, tilt_max_deg=own.tilt_max_deg,
+                          xy_gains=own.xy_gains if vehicle_gains else None)
+    if own.hover_thrust_norm is not None or own.tilt_max_deg is not None:
+        log.info("vehicle's own hover thrust %s, tilt limit %s deg; flying with hover %.3f, tilt <= %.1f deg",
+                 own.hover_thrust_norm, own.tilt_max_deg, ctl.hover_thrust_norm, ctl.tilt_max_deg)
+    if own.xy_gains is not None and vehicle_gains:
+        log.info("the vehicle's own position gains (%s): %s", own.xy_gains_from,
+                 ", ".join(f"{g:g}" for g in own.xy_gains))
+    return own, (wrapper(ctl) if wrapper is not None else ctl)
+
+
+@contextlib.asynccontextmanager
+async def _loop_running(vehicle: Vehicle) -> AsyncIterator[Vehicle]:
+    """Run the vehicle's control loop while the body runs; after it (normally, on an
+    exception or Ctrl-C) hand a still-flying vehicle back, stop the loop and the stream."""
+    loop, the_link = vehicle.loop, vehicle.link
+    task = asyncio.create_task(loop.run(), name="control-loop")
+    try:
+        yield vehicle
+    finally:
+        try:
+            await asyncio.shield(vehicle.release())
+        except BaseException as exc:  # Ctrl-C during release: still stop cleanly below
+            log.warning("release interrupted: %r", exc)
+        loop.stop()
+        with contextlib.suppress(BaseException):
+            await asyncio.wait_for(asyncio.shield(task), 2.0)
+        if not task.done():
+            task.cancel()
+        with contextlib.suppress(BaseException):
+            await the_link.stop_setpoints()
+        vehicle.close()
+
+
+def _has_packet_tap(link: VehicleLink) -> bool:
+    return type(link).add_packet_listener is not VehicleLink.add_packet_listener
+
+
+def _attach_tlog(link: VehicleLink, writer: Any) -> Callable[[], None]:
+    """Log every raw packet of the link (both directions) into ``writer``."""
+
+    def on_packet(direction: str, data: bytes) -> None:
+        writer.write_packet(data)
+
+    return link.add_packet_listener(on_packet)
+
+
+def _fallback_logger(writer: Any) -> Callable[[LoopSample], None]:
+    """For backends without raw packets: re-encode the states used and the targets sent."""
+    last_truth_t = [math.nan]
+
+    def on_sample(s: LoopSample) -> None:
+        if s.state is not None and s.diag is not None:
+            writer.write_state(s.state)
+        if s.target is not None and s.state is not None:
+            writer.write_target(s.state.t_s, s.target)
+        if s.truth is not None and s.truth.t_s != last_truth_t[0]:
+            last_truth_t[0] = s.truth.t_s
+            writer.write_truth(s.truth.t_s, s.truth.accel_ned_m_s2)
+
+    return on_sample
+
+
