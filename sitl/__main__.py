@@ -94,8 +94,8 @@ def _check(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
 
 
 async def _serve(args: argparse.Namespace) -> int:
+    from hexdob_gcs.link.base import LinkError
     from hexdob_gcs.schema import ConfigError
-    from sitl.mavlink_face import LinkError
     from sitl.server import SitlOptions, SitlServer
 
     key = None

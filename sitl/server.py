@@ -43,6 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from hexdob_gcs.frames import euler_from_unit_quat, yaw_from_unit_quat
+from hexdob_gcs.link.base import LinkError
 from hexdob_gcs.link.flavours import BUNDLED_SITL_PRODUCT_ID, BUNDLED_SITL_VENDOR_ID
 from sitl.autopilot import (
     ACCEPTED,
@@ -53,7 +54,7 @@ from sitl.autopilot import (
 )
 from sitl.clock import SimClock
 from sitl.core import AUTOPILOT_TICK_S, HOME_ALT_M, SimCore
-from sitl.mavlink_face import LinkError, LinkUrl, MavMessage, UdpLink, open_udp_link, parse_url
+from sitl.mavlink_face import MavMessage, UdpLink, client_url_for, open_udp_link, parse_link_url
 from sitl.param_table import ParamTable
 from sitl.plant import Plant
 from sitl.plant_config import PlantConfig, load_plant_config
@@ -240,8 +241,8 @@ class SitlServer:
         """Open the links (raises :class:`LinkError`, e.g. port in use) and start serving."""
         if self._started:
             return self.ready_info()
-        api_url = parse_url(self.opts.api, "--api")
-        gcs_url = None if self.opts.gcs in (None, "", "none") else parse_url(str(self.opts.gcs), "--gcs")
+        api_url = parse_link_url(self.opts.api, "--api")
+        gcs_url = None if self.opts.gcs in (None, "", "none") else parse_link_url(str(self.opts.gcs), "--gcs")
         rates = {n: (r if self.face == "px4" else 0.0) for n, (_, r) in STREAMS.items()}
         api = await open_udp_link("api", api_url, "--api", self._on_message, self.opts.signing_key)
         self.api = _Link(api, rates)
@@ -269,7 +270,7 @@ class SitlServer:
         return {
             "ready": True,
             "api": self.api.udp.address_for_clients(),
-            "api_url": str(self.api.udp.url),
+            "api_url": self.api.udp.url.pymavlink(),
             "api_local": f"{self.api.udp.local[0]}:{self.api.udp.local[1]}" if self.api.udp.local else None,
             "gcs": self.gcs.udp.address_for_clients() if self.gcs else None,
             "autopilot": self.face,
@@ -283,7 +284,7 @@ class SitlServer:
     def client_url(self) -> str:
         """pymavlink URL of the API link for a client (``udpin:H:P`` when we send to H:P)."""
         assert self.api is not None
-        return _client_url(self.api.udp.url, self.api.udp.address_for_clients())
+        return client_url_for(self.api.udp.url, self.api.udp.address_for_clients())
 
     @property
     def mavsdk_url(self) -> str:
@@ -293,7 +294,7 @@ class SitlServer:
     def gcs_url(self) -> str | None:
         if self.gcs is None:
             return None
-        return _client_url(self.gcs.udp.url, self.gcs.udp.address_for_clients())
+        return client_url_for(self.gcs.udp.url, self.gcs.udp.address_for_clients())
 
     def stop(self) -> None:
         """Ask :meth:`run` to return (safe from any task)."""
@@ -349,13 +350,13 @@ class SitlServer:
             **dict(self.counters),
         }
         for link in self._links:
-            cs, ls = link.udp.codec.stats, link.udp.stats
-            out[f"{link.name}_rx_messages"] = cs.rx_messages
-            out[f"{link.name}_rx_bad"] = cs.rx_bad
-            out[f"{link.name}_rx_unsigned"] = cs.rx_unsigned
-            out[f"{link.name}_rx_bad_signature"] = cs.rx_bad_signature
-            out[f"{link.name}_tx_messages"] = cs.tx_messages
-            out[f"{link.name}_tx_errors"] = ls.tx_errors
+            cs = link.udp.codec.stats
+            out[f"{link.name}_rx_messages"] = cs.received
+            out[f"{link.name}_rx_bad"] = link.udp.rx_bad
+            out[f"{link.name}_rx_unsigned"] = cs.unsigned_rejected
+            out[f"{link.name}_rx_bad_signature"] = cs.bad_signature
+            out[f"{link.name}_tx_messages"] = cs.sent
+            out[f"{link.name}_tx_errors"] = link.udp.endpoint.tx_errors
         if self.ignored_messages:
             out["ignored_messages"] = dict(self.ignored_messages)
         return out
@@ -460,7 +461,7 @@ class SitlServer:
             self._send_stream(link, "DEBUG_VECT")
 
     def _build(self, link: _Link, name: str) -> MavMessage | None:
-        b = link.udp.codec.builder
+        b = link.udp.codec.mav
         core = self.core
         t = self.t_s
         t_ms = round(t * 1000) & 0xFFFFFFFF
@@ -505,7 +506,7 @@ class SitlServer:
 
     def _heartbeat(self, link: _Link) -> MavMessage:
         st = self.stack
-        return link.udp.codec.builder.heartbeat_encode(
+        return link.udp.codec.mav.heartbeat_encode(
             13, 12 if self.face == "px4" else 3, st.base_mode, st.custom_mode, st.system_status)
 
     def _send_heartbeat_all(self) -> None:
@@ -515,10 +516,10 @@ class SitlServer:
     def _statustext(self, severity: int, text: str) -> None:
         LOG.info("STATUSTEXT %d: %s", severity, text)
         for link in self._links:
-            link.udp.send(link.udp.codec.builder.statustext_encode(severity, text.encode()[:50]))
+            link.udp.send(link.udp.codec.mav.statustext_encode(severity, text.encode()[:50]))
 
     def _ack(self, link: _Link, msg: MavMessage, command: int, result: int) -> None:
-        link.udp.send(link.udp.codec.builder.command_ack_encode(
+        link.udp.send(link.udp.codec.mav.command_ack_encode(
             command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
 
     # ------------------------------------------------------------------ input
@@ -636,7 +637,7 @@ class SitlServer:
             if name is None and mid != 0:
                 return UNSUPPORTED
             iv = 1_000_000 if mid == 0 else int(link.interval_s[name] * 1e6) if name else 0
-            link.udp.send(link.udp.codec.builder.message_interval_encode(mid, iv if iv > 0 else -1))
+            link.udp.send(link.udp.codec.mav.message_interval_encode(mid, iv if iv > 0 else -1))
             return ACCEPTED
         if cmd == 512:  # REQUEST_MESSAGE
             if self._nan(p[0]):
@@ -699,7 +700,7 @@ class SitlServer:
         caps = CAPABILITIES | (CAP_BYTEWISE if self.face == "px4" else CAP_BYTEWISE | CAP_C_CAST)
         version = (1 << 24) | (15 << 16) | (0 << 8) | 255 if self.face == "px4" else \
             (4 << 24) | (6 << 16) | (0 << 8) | 255
-        return link.udp.codec.builder.autopilot_version_encode(
+        return link.udp.codec.mav.autopilot_version_encode(
             caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, BUNDLED_SITL_VENDOR_ID,
             BUNDLED_SITL_PRODUCT_ID, 0x5151_0000 + self.opts.seed)
 
@@ -736,12 +737,12 @@ class SitlServer:
 
     def _param_value(self, link: _Link, name: str) -> None:
         pt = self.params
-        link.udp.send(link.udp.codec.builder.param_value_encode(
+        link.udp.send(link.udp.codec.mav.param_value_encode(
             name.encode(), pt.wire_value(name), pt.wire_type(name), len(pt), pt.index_of(name)))
 
     def _h_misc(self, link: _Link, msg: MavMessage) -> None:
         kind = msg.get_type()
-        b = link.udp.codec.builder
+        b = link.udp.codec.mav
         if kind == "TIMESYNC":
             if int(msg.tc1) == 0:
                 link.udp.send(b.timesync_encode(round(self.t_s * 1e9), int(msg.ts1)))
@@ -807,11 +808,6 @@ def _latlon(north_m: float, east_m: float) -> tuple[float, float]:
     lat = HOME_LAT_DEG + math.degrees(north_m / EARTH_RADIUS_M)
     lon = HOME_LON_DEG + math.degrees(east_m / (EARTH_RADIUS_M * math.cos(math.radians(HOME_LAT_DEG))))
     return lat, lon
-
-
-def _client_url(url: LinkUrl, address: str) -> str:
-    # we send to a fixed peer -> the client listens there; we listen -> the client sends to us
-    return f"{'udpin' if url.mode == 'udpout' else 'udpout'}:{address}"
 
 
 # ---------------------------------------------------------------------------- benchmark

@@ -37,7 +37,15 @@ class LinkError(Exception):
 
 
 class UnsupportedUrl(LinkError, ValueError):
-    """The connection URL has an unknown scheme or a malformed address."""
+    """The connection URL has an unknown scheme or a malformed address.
+
+    ``reason`` is the why alone (e.g. ``"port 'x' is not a number"``), for a caller that
+    words the message its own way (the SITL names its option and its two forms).
+    """
+
+    def __init__(self, message: str, reason: str = "") -> None:
+        super().__init__(message)
+        self.reason = reason or message
 
 
 class ConnectTimeout(LinkError, TimeoutError):

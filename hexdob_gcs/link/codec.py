@@ -7,7 +7,11 @@ whatever bytes arrived (datagrams, TCP chunks, serial reads) and send what it pa
 It also keeps the link statistics pymavlink does not keep per source: sequence gaps
 per ``(sysid, compid)`` counted as lost packets, packets failing their CRC (or otherwise
 unparseable after a valid start byte) as bad packets, and bytes skipped while hunting
-for a start byte as garbage.
+for a start byte as garbage (``garbage_bytes``, in ``garbage_runs`` runs).
+
+It is the project's one MAVLink codec: the app's pymavlink and MAVSDK links, the
+bundled SITL (:mod:`sitl.mavlink_face`) and the peer launchers (:mod:`sitl.peers.mavconn`)
+all parse and pack through it.
 
 With a signing key (:mod:`hexdob_gcs.link.signing`) every packed message is signed and
 only correctly signed messages come out of :meth:`MavCodec.feed`; the others are counted
@@ -58,6 +62,7 @@ class CodecStats:
     lost: int = 0
     bad_packets: int = 0
     garbage_bytes: int = 0
+    garbage_runs: int = 0  # runs of bytes skipped hunting for a start byte (one BAD_DATA each)
     unsigned_rejected: int = 0
     bad_signature: int = 0
     sent: int = 0
@@ -121,6 +126,7 @@ class MavCodec:
                     continue
                 if "prefix" in reason.lower():
                     self.stats.garbage_bytes += len(getattr(msg, "data", b"") or b"") or 1
+                    self.stats.garbage_runs += 1
                 else:
                     self.stats.bad_packets += 1
                 continue

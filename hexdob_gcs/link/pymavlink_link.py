@@ -36,6 +36,7 @@ from hexdob_gcs.link.flavours import (
 )
 from hexdob_gcs.link.hub import COMMAND_NAMES, MAV_PARAM_TYPE_REAL32, TelemetryHub, encode_param
 from hexdob_gcs.link.streams import StreamKeeper
+from hexdob_gcs.link.transport import DatagramEndpoint, bind_address
 from hexdob_gcs.link.urls import LinkUrl, Transport, parse_url
 from hexdob_gcs.types import (
     AttitudeTarget,
@@ -94,61 +95,48 @@ class _Transport:
         return None
 
 
-class _UdpProtocol(asyncio.DatagramProtocol):
-    def __init__(self, owner: _UdpTransport) -> None:
-        self.owner = owner
-
-    def datagram_received(self, data: bytes, addr: Any) -> None:
-        owner = self.owner
-        owner.last_addr = addr
-        owner.on_bytes(data)
-
-    def error_received(self, exc: Exception) -> None:
-        # ICMP port unreachable while the vehicle is not up yet: expected, keep going.
-        log.debug("udp error on %s: %s", self.owner.url, exc)
-
-
 class _UdpTransport(_Transport):
+    """UDP on the shared :class:`~hexdob_gcs.link.transport.DatagramEndpoint`."""
+
     def __init__(self, url: LinkUrl, on_bytes: Callable[[bytes], None]) -> None:
         super().__init__(url, on_bytes)
         # udpin: reply to the address the *vehicle* last spoke from (set by the link when a
         # datagram held a target message), not to whatever else writes to our port.
         self.learn_peer = url.transport is Transport.UDP_IN
-        self.peer: Any = None if self.learn_peer else (url.host, url.port)
-        self.last_addr: Any = None
-        self._tr: asyncio.DatagramTransport | None = None
+        self.endpoint = DatagramEndpoint(self._datagram, None if self.learn_peer else (url.host, url.port),
+                                         f"udp {url}")
+
+    def _datagram(self, data: bytes, addr: Any) -> None:
+        self.on_bytes(data)
+
+    @property
+    def peer(self) -> Any:
+        return self.endpoint.peer
+
+    @peer.setter
+    def peer(self, addr: Any) -> None:
+        self.endpoint.peer = addr
+
+    @property
+    def last_addr(self) -> Any:
+        """The sender of the latest datagram."""
+        return self.endpoint.last_addr
 
     async def open(self) -> None:
-        loop = asyncio.get_running_loop()
         try:
-            if self.learn_peer:
-                tr, _ = await loop.create_datagram_endpoint(
-                    lambda: _UdpProtocol(self), local_addr=(self.url.host, self.url.port)
-                )
-            else:
-                tr, _ = await loop.create_datagram_endpoint(
-                    lambda: _UdpProtocol(self), local_addr=("0.0.0.0", 0)
-                )
+            await self.endpoint.open(bind_address(self.url))
         except OSError as exc:
             raise LinkError(f"cannot open {self.url}: {exc}") from exc
-        self._tr = tr
 
     def send(self, data: bytes) -> None:
-        if self._tr is None or self.peer is None:
-            return  # udpin: nobody to talk to until the vehicle speaks
-        self._tr.sendto(data, self.peer)
+        self.endpoint.send(data)  # udpin: dropped until the vehicle speaks
 
     async def close(self) -> None:
-        if self._tr is not None:
-            self._tr.close()
-            self._tr = None
+        self.endpoint.close()
 
     @property
     def local_address(self) -> tuple[str, int] | None:
-        if self._tr is None:
-            return None
-        addr = self._tr.get_extra_info("sockname")
-        return (str(addr[0]), int(addr[1]))
+        return self.endpoint.local_address
 
 
 class _TcpTransport(_Transport):

@@ -91,7 +91,7 @@ _SERIAL_DEVICE = re.compile(r"^(/dev/[^,:\s]+|COM\d+)$", re.IGNORECASE)
 
 
 def _bad(url: str, why: str) -> UnsupportedUrl:
-    return UnsupportedUrl(f"cannot use connection URL {url!r}: {why}; accepted forms: {ACCEPTED_FORMS}")
+    return UnsupportedUrl(f"cannot use connection URL {url!r}: {why}; accepted forms: {ACCEPTED_FORMS}", why)
 
 
 def _port(url: str, text: str, bind: bool) -> int:

@@ -28,7 +28,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import socket
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -36,6 +35,7 @@ from types import TracebackType
 from typing import Any, Self
 
 from hexdob_gcs.link.base import UnsupportedUrl
+from hexdob_gcs.link.transport import DatagramEndpoint, bind_address
 from hexdob_gcs.link.urls import LinkUrl, Transport, parse_url
 from hexdob_gcs.proxy.core import BOTH, ProxyCore, Release, _directions
 from hexdob_gcs.proxy.profile import FaultProfile, load_profile
@@ -44,8 +44,8 @@ log = logging.getLogger(__name__)
 
 MAX_DATAGRAM_BYTES = 1472  # one Ethernet MTU of UDP payload; MAVLink frames are <= 280 bytes
 TCP_WRITE_LIMIT_BYTES = 1 << 20  # beyond this much unsent data to a TCP peer, drop (overflow)
-TCP_BACKOFF_S = (0.2, 5.0)
-UDP_BUFFER_BYTES = 1 << 21  # receive buffer asked for each UDP socket  # first and longest wait between TCP reconnects
+TCP_BACKOFF_S = (0.2, 5.0)  # first and longest wait between TCP reconnects
+UDP_BUFFER_BYTES = 1 << 21  # receive buffer asked for each UDP socket
 
 
 class ProxyError(Exception):
@@ -64,10 +64,6 @@ class ProxyTimeout(ProxyError, TimeoutError):
     """A peer did not show up in time."""
 
 
-def _loopback(host: str) -> bool:
-    return host.startswith("127.") or host in ("localhost", "::1")
-
-
 def _reachable_host(host: str) -> str:
     """The address a local client uses to reach a socket bound to ``host``."""
     return "127.0.0.1" if host in ("", "0.0.0.0") else host
@@ -77,13 +73,12 @@ class _Endpoint:
     """One side of the proxy: receives bytes for one direction, sends the other's."""
 
     stream = False
+    peer: Any = None  # whom it sends to
 
     def __init__(self, proxy: FaultProxy, side: str, url: LinkUrl) -> None:
         self.proxy = proxy
         self.side = side  # "app" or "vehicle"
         self.url = url
-        self.peer: Any = None
-        self.send_errors = 0
 
     async def open(self) -> None:
         raise NotImplementedError
@@ -99,67 +94,58 @@ class _Endpoint:
     def local_address(self) -> tuple[str, int] | None:
         return None
 
+    @property
+    def send_errors(self) -> int:
+        """Failed sends and ICMP errors (only UDP has them)."""
+        return 0
 
-class _UdpEndpoint(_Endpoint, asyncio.DatagramProtocol):
+
+class _UdpEndpoint(_Endpoint):
+    """A UDP side on the shared :class:`~hexdob_gcs.link.transport.DatagramEndpoint`; its own
+    need is the peer rule: ``udpin`` answers the sender of the last CRC-valid frame."""
+
     def __init__(self, proxy: FaultProxy, side: str, url: LinkUrl) -> None:
         super().__init__(proxy, side, url)
         self.learn_peer = url.transport is Transport.UDP_IN
-        if not self.learn_peer:
-            self.peer = (url.host, url.port)
-        self._tr: asyncio.DatagramTransport | None = None
+        self.udp = DatagramEndpoint(self._datagram, None if self.learn_peer else (url.host, url.port),
+                                    f"{side} side {url}")
+
+    @property
+    def peer(self) -> Any:
+        return self.udp.peer
+
+    @peer.setter
+    def peer(self, addr: Any) -> None:
+        self.udp.peer = addr
+
+    @property
+    def send_errors(self) -> int:
+        return self.udp.tx_errors
 
     async def open(self) -> None:
-        loop = asyncio.get_running_loop()
-        if self.learn_peer:
-            local = (self.url.host, self.url.port)
-        else:
-            local = ("127.0.0.1" if _loopback(self.url.host) else "0.0.0.0", 0)
+        local = bind_address(self.url)
         try:
-            tr, _ = await loop.create_datagram_endpoint(lambda: self, local_addr=local)
+            await self.udp.open(local, rcvbuf_bytes=UDP_BUFFER_BYTES)
         except OSError as exc:
             raise ProxyOpenError(f"{self.side} side: cannot bind UDP {local[0]}:{local[1]} for {self.url}: {exc}") from exc
-        sock = tr.get_extra_info("socket")
-        if sock is not None:
-            # Room for bursts while the event loop is busy elsewhere (capped by net.core.rmem_max).
-            with contextlib.suppress(OSError):
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_BUFFER_BYTES)
-        self._tr = tr
 
-    # asyncio protocol
-    def datagram_received(self, data: bytes, addr: Any) -> None:
+    def _datagram(self, data: bytes, addr: Any) -> None:
         valid = self.proxy._on_bytes(self.side, data)
-        if self.learn_peer and valid and addr != self.peer:
-            if self.peer is not None:
-                log.info("%s side: peer moved from %s to %s", self.side, self.peer, addr)
-            self.peer = addr
-
-    def error_received(self, exc: Exception) -> None:
-        # ICMP port unreachable while nobody listens yet: expected, keep going
-        self.send_errors += 1
-        log.debug("%s side %s: %s", self.side, self.url, exc)
+        udp = self.udp
+        if self.learn_peer and valid and addr != udp.peer:
+            if udp.peer is not None:
+                log.info("%s side: peer moved from %s to %s", self.side, udp.peer, addr)
+            udp.peer = addr
 
     def send(self, data: bytes) -> str | None:
-        if self._tr is None or self.peer is None:
-            return "no_peer"
-        try:
-            self._tr.sendto(data, self.peer)
-        except OSError as exc:
-            self.send_errors += 1
-            log.debug("%s side: sendto %s: %s", self.side, self.peer, exc)
-            return "send_error"
-        return None
+        return self.udp.send(data)
 
     async def close(self) -> None:
-        if self._tr is not None:
-            self._tr.close()
-            self._tr = None
+        self.udp.close()
 
     @property
     def local_address(self) -> tuple[str, int] | None:
-        if self._tr is None:
-            return None
-        addr = self._tr.get_extra_info("sockname")
-        return (str(addr[0]), int(addr[1]))
+        return self.udp.local_address
 
 
 class _TcpEndpoint(_Endpoint):

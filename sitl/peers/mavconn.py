@@ -1,9 +1,11 @@
 """A small asyncio MAVLink connection for the peer launchers (TCP client or UDP listener).
 
-pymavlink's generated ``MAVLink`` object parses bytes and packs messages (sans-IO); an
-asyncio protocol moves them. Every wait is on a message with a deadline. The launchers
-use their own connection (never the app's link), so this stays independent of
-``hexdob_gcs.link``.
+The app's codec (:class:`hexdob_gcs.link.codec.MavCodec`, pymavlink's generated object,
+sans-IO) parses bytes and packs messages; TCP moves them on an asyncio protocol, UDP on
+the app's :class:`~hexdob_gcs.link.transport.DatagramEndpoint`; URLs are read by the
+app's parser. Every wait is on a message with a deadline. The launchers use their own
+connection, never the app's vehicle link (a peer must come up without the app's
+link logic in the way).
 """
 
 from __future__ import annotations
@@ -13,7 +15,10 @@ import contextlib
 from collections.abc import Callable
 from typing import Any
 
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+from hexdob_gcs.link.base import UnsupportedUrl
+from hexdob_gcs.link.codec import MavCodec
+from hexdob_gcs.link.transport import DatagramEndpoint
+from hexdob_gcs.link.urls import Transport, parse_url
 
 Listener = Callable[[Any], None]
 Pred = Callable[[Any], bool]
@@ -33,24 +38,24 @@ class _Writer:
         self.conn._write(data)
 
 
-class MavConn(asyncio.Protocol, asyncio.DatagramProtocol):
+class MavConn(asyncio.Protocol):
     """One MAVLink 2 connection.
 
-    Use :meth:`tcp` or :meth:`udp_listen`; send with ``conn.mav.<message>_send(...)``
-    (pymavlink's generated senders); read with :meth:`add_listener`, :meth:`wait` and
-    :attr:`latest`.
+    Use :meth:`tcp`, :meth:`udp_listen`, :meth:`udp_connect` or :meth:`open_url`; send with
+    ``conn.mav.<message>_send(...)`` (pymavlink's generated senders); read with
+    :meth:`add_listener`, :meth:`wait` and :attr:`latest`.
     """
 
     def __init__(self, src_system: int, src_component: int) -> None:
-        self.mav: Any = mavlink2.MAVLink(_Writer(self), srcSystem=src_system, srcComponent=src_component)
-        self.mav.robust_parsing = True
+        self.codec = MavCodec(src_system, src_component)
+        self.mav: Any = self.codec.mav
+        self.mav.file = _Writer(self)  # the generated *_send methods write here
         self.latest: dict[str, Any] = {}
         self.n_rx = 0
         self._listeners: list[Listener] = []
         self._waiters: list[tuple[Pred, asyncio.Future[Any]]] = []
-        self._transport: asyncio.BaseTransport | None = None
-        self._udp_peer: tuple[str, int] | None = None
-        self._is_udp = False
+        self._transport: asyncio.BaseTransport | None = None  # TCP
+        self._udp: DatagramEndpoint | None = None
         self._fixed_peer = False
         self.closed = asyncio.Event()
 
@@ -67,45 +72,44 @@ class MavConn(asyncio.Protocol, asyncio.DatagramProtocol):
     @classmethod
     async def udp_listen(cls, host: str, port: int, *, src_system: int, src_component: int) -> MavConn:
         """Bind a UDP port and take whatever MAVLink arrives (replies go to the last sender)."""
-        loop = asyncio.get_running_loop()
         conn = cls(src_system, src_component)
-        conn._is_udp = True
-        await loop.create_datagram_endpoint(lambda: conn, local_addr=(host, port))
+        await conn._open_udp((host, port), None)
         return conn
 
     @classmethod
     async def udp_connect(cls, host: str, port: int, *, src_system: int, src_component: int) -> MavConn:
         """Send to a UDP server (pymavlink's ``udpout``): the peer answers to our ephemeral port."""
-        loop = asyncio.get_running_loop()
         conn = cls(src_system, src_component)
-        conn._is_udp = True
-        await loop.create_datagram_endpoint(lambda: conn, local_addr=(host, 0))
-        conn._udp_peer = (host, port)
         conn._fixed_peer = True
+        await conn._open_udp((host, 0), (host, port))
         return conn
+
+    async def _open_udp(self, local: tuple[str, int], peer: tuple[str, int] | None) -> None:
+        self._udp = DatagramEndpoint(self._datagram, peer, "launcher link")
+        await self._udp.open(local)
 
     @classmethod
     async def open_url(cls, url: str, *, src_system: int, src_component: int) -> MavConn:
         """``tcp:H:P``, ``udpin:H:P`` or ``udpout:H:P`` (pymavlink spellings; ``//`` forms too)."""
-        kind, _, rest = url.replace("://", ":").partition(":")
-        host, _, port_s = rest.rpartition(":")
+        forms = "expected tcp:HOST:PORT, udpin:HOST:PORT or udpout:HOST:PORT"
         try:
-            port = int(port_s)
-        except ValueError:
-            raise ValueError(f"bad MAVLink URL {url!r}: expected tcp:HOST:PORT, udpin:HOST:PORT or udpout:HOST:PORT") from None
-        host = host or "127.0.0.1"
-        if kind == "tcp":
-            return await cls.tcp(host, port, src_system=src_system, src_component=src_component)
-        if kind == "udpin":
-            return await cls.udp_listen(host, port, src_system=src_system, src_component=src_component)
-        if kind == "udpout":
-            return await cls.udp_connect(host, port, src_system=src_system, src_component=src_component)
-        raise ValueError(f"bad MAVLink URL {url!r}: scheme {kind!r} is not tcp, udpin or udpout")
+            u = parse_url(url)
+        except UnsupportedUrl as exc:
+            raise ValueError(f"bad MAVLink URL {url!r}: {exc.reason}; {forms}") from None
+        if u.transport is Transport.TCP:
+            return await cls.tcp(u.host, u.port, src_system=src_system, src_component=src_component)
+        if u.transport is Transport.UDP_IN:
+            return await cls.udp_listen(u.host, u.port, src_system=src_system, src_component=src_component)
+        if u.transport is Transport.UDP_OUT:
+            return await cls.udp_connect(u.host, u.port, src_system=src_system, src_component=src_component)
+        raise ValueError(f"bad MAVLink URL {url!r}: scheme {u.transport.value!r} is not tcp, udpin or udpout")
 
     def close(self) -> None:
         """Close the transport (idempotent); pending waits fail with :class:`MavConnClosed`."""
         if self._transport is not None:
             self._transport.close()
+        if self._udp is not None:
+            self._udp.close()
         self._finish()
 
     def _finish(self) -> None:
@@ -116,8 +120,13 @@ class MavConn(asyncio.Protocol, asyncio.DatagramProtocol):
         self._waiters.clear()
 
     @property
+    def local_address(self) -> tuple[str, int] | None:
+        """The bound (host, port) of a UDP connection (None for TCP)."""
+        return self._udp.local_address if self._udp is not None else None
+
+    @property
     def is_open(self) -> bool:
-        return self._transport is not None and not self.closed.is_set()
+        return (self._transport is not None or self._udp is not None) and not self.closed.is_set()
 
     # ------------------------------------------------------------------ protocol callbacks
 
@@ -128,24 +137,19 @@ class MavConn(asyncio.Protocol, asyncio.DatagramProtocol):
         self._finish()
 
     def data_received(self, data: bytes) -> None:
-        self._feed(data)
+        self._feed(data, datagram=False)
 
-    def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
-        if not self._fixed_peer:
-            self._udp_peer = (str(addr[0]), int(addr[1]))
-        self._feed(data)
+    def _datagram(self, data: bytes, addr: Any) -> None:
+        if not self._fixed_peer and self._udp is not None:
+            self._udp.peer = (str(addr[0]), int(addr[1]))  # replies go to the last sender
+        self._feed(data, datagram=True)
 
-    def error_received(self, exc: Exception) -> None:  # UDP: ICMP port unreachable etc.
-        pass
-
-    def _feed(self, data: bytes) -> None:
+    def _feed(self, data: bytes, *, datagram: bool) -> None:
         try:
-            msgs = self.mav.parse_buffer(data)
-        except Exception:  # a corrupt frame: robust_parsing drops most; never kill the link
+            msgs = self.codec.feed(data, datagram=datagram)
+        except Exception:  # a corrupt frame: robust parsing drops most; never kill the link
             return
-        for m in msgs or ():
-            if m.get_type() == "BAD_DATA":
-                continue
+        for m in msgs:
             self.n_rx += 1
             self.latest[m.get_type()] = m
             for cb in list(self._listeners):
@@ -167,15 +171,18 @@ class MavConn(asyncio.Protocol, asyncio.DatagramProtocol):
                 self._waiters = keep
 
     def _write(self, data: bytes) -> None:
-        t = self._transport
-        if t is None or self.closed.is_set():
+        if self.closed.is_set():
             raise MavConnClosed("connection closed")
-        if self._is_udp:  # (3.11's selector datagram transport is no asyncio.DatagramTransport)
-            if self._udp_peer is not None:
-                t.sendto(data, self._udp_peer)  # type: ignore[attr-defined]
-        else:
-            assert isinstance(t, asyncio.WriteTransport)
-            t.write(data)
+        if self._udp is not None:
+            if self._udp.transport is None:
+                raise MavConnClosed("connection closed")
+            self._udp.send(data)  # dropped while no peer has spoken (udp_listen)
+            return
+        t = self._transport
+        if t is None:
+            raise MavConnClosed("connection closed")
+        assert isinstance(t, asyncio.WriteTransport)
+        t.write(data)
 
     # ------------------------------------------------------------------ reading
 

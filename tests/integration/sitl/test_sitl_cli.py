@@ -91,13 +91,13 @@ async def test_sitl_server_in_process() -> None:
     transport, port, got = await _datagram_inbox()
     try:
         async with SitlServer(api=f"udpout:127.0.0.1:{port}", gcs=None, speed=5.0) as srv:
-            from sitl.mavlink_face import MavCodec
+            from hexdob_gcs.link.codec import MavCodec
 
             codec = MavCodec(255, 0)
             kinds: set[str] = set()
             while not {"HEARTBEAT", "LOCAL_POSITION_NED", "HIGHRES_IMU", "DEBUG_VECT"} <= kinds:
                 data = await asyncio.wait_for(got.get(), 5.0)
-                kinds |= {m.get_type() for m in codec.decode(data)}
+                kinds |= {m.get_type() for m in codec.feed(data, datagram=True)}
             t0 = srv.t_s
             while srv.t_s < t0 + 1.0:  # 5x real time: about 0.2 s of wall time
                 await asyncio.wait_for(got.get(), 5.0)
@@ -109,7 +109,8 @@ async def test_sitl_server_in_process() -> None:
 async def test_sitl_coalesces_an_instants_telemetry_into_one_datagram() -> None:
     """As ArduPilot's and PX4's links do: the messages of one instant in one datagram
     (whole frames, at most DATAGRAM_MAX_BYTES), the truth (DEBUG_VECT) in its own after them."""
-    from sitl.mavlink_face import DATAGRAM_MAX_BYTES, MavCodec
+    from hexdob_gcs.link.codec import MavCodec
+    from sitl.mavlink_face import DATAGRAM_MAX_BYTES
 
     transport, port, got = await _datagram_inbox()
     codec = MavCodec(255, 0)
@@ -120,7 +121,7 @@ async def test_sitl_coalesces_an_instants_telemetry_into_one_datagram() -> None:
             while srv.t_s < t0 + 1.0 or not (multi and truth_alone):
                 data = await asyncio.wait_for(got.get(), 5.0)
                 assert len(data) <= DATAGRAM_MAX_BYTES
-                msgs = codec.decode(data)
+                msgs = codec.feed(data, datagram=True)
                 kinds = [m.get_type() for m in msgs]
                 if "DEBUG_VECT" in kinds:
                     assert kinds == ["DEBUG_VECT"], kinds
