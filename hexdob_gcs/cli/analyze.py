@@ -2,7 +2,10 @@
 
 Prints ‖Δ·Q‖∞ for Δ = e^(−s·Td) − 1 over τ and Td, the smallest stable τ (τ_min), the
 τ recommended for the margin (smallest τ with ‖Δ·Q‖∞ ≤ margin) and the Q bandwidth.
-``--json`` prints one JSON object instead.
+``--json`` prints one JSON object instead. With ``--model``/``--log``, the τ an identified
+model allows over its confidence region. This module parses the options and prints; the
+analysis is :func:`hexdob_gcs.control.robust.delay_analysis` and
+:func:`hexdob_gcs.identify.recommend.analyze_identified`.
 """
 
 from __future__ import annotations
@@ -11,8 +14,9 @@ import argparse
 import json
 import math
 import sys
-from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from hexdob_gcs.config import (
     ControllerConfig,
@@ -20,23 +24,19 @@ from hexdob_gcs.config import (
     load_controller_config,
     load_vehicle_config,
 )
+from hexdob_gcs.control.identify import IdentifyError
 from hexdob_gcs.control.lti import TransferFunction
 from hexdob_gcs.control.qfilter import q_bandwidth_rad_s
-from hexdob_gcs.control.stability import (
-    DEFAULT_MARGIN,
-    hinf_delay,
-    hinf_delay_full_loop,
-    hinf_freq_data,
-    outer_loop_tf,
-    tau_min_delay,
-    tau_min_freq_data,
-    tau_min_full_loop,
-    tau_recommended_delay,
-)
+from hexdob_gcs.control.robust import delay_analysis, freq_data_analysis
+from hexdob_gcs.control.stability import DEFAULT_MARGIN, outer_loop_tf
+from hexdob_gcs.identify.logs import LogError
+from hexdob_gcs.identify.pipeline import identify_logs
+from hexdob_gcs.identify.recommend import analyze_identified
+from hexdob_gcs.identify.snippet import read_identified
+from hexdob_gcs.jsonutil import json_clean
 from hexdob_gcs.named_controllers import nominal_from_config
 
 DEFAULT_TAUS_S = (0.04, 0.05, 0.10, 0.25)
-TABLE_DELAYS_S = (0.05, 0.10, 0.20)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -73,8 +73,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def load_delta_csv(path: str) -> tuple[Any, Any]:
     """Read ``w_rad_s,re,im`` or ``w_rad_s,mag`` rows; returns ``(w, delta)`` arrays."""
-    import numpy as np
-
     try:
         data = np.loadtxt(path, delimiter=",", comments="#", ndmin=2)
     except (OSError, ValueError) as exc:
@@ -101,51 +99,8 @@ def full_loop_models(vehicle: VehicleConfig, ctrl: ControllerConfig
     return nominal_from_config(vehicle, ctrl).tf, outer, ctrl.model_delay_s
 
 
-def analyze(delay_s: float, taus_s: list[float], q_a0: float, q_a1: float,
-            margin: float, full_loop: tuple[TransferFunction, TransferFunction, float] | None = None
-            ) -> dict[str, Any]:
-    """The analysis as a plain dict (the ``--json`` object).
-
-    With ``full_loop = (Λn, O, Td_model)`` it adds ``full_loop``: ‖Δ·T‖∞ with the outer
-    position loop closed and the delay the DOB models in the loop (see
-    :func:`~hexdob_gcs.control.stability.hinf_delay_full_loop`).
-    """
-    delays = sorted(set(TABLE_DELAYS_S) | {delay_s})
-    tau_min = tau_min_delay(delay_s, q_a0, q_a1)
-    tau_rec = tau_recommended_delay(delay_s, q_a0, q_a1, margin)
-    bw = q_bandwidth_rad_s(tau_rec, q_a0, q_a1)
-    res: dict[str, Any] = {
-        "delay_s": delay_s,
-        "q_a0": q_a0,
-        "q_a1": q_a1,
-        "margin": margin,
-        "tau_min_s": tau_min,
-        "tau_recommended_s": tau_rec,
-        "hinf_at_recommended": hinf_delay(delay_s, tau_rec, q_a0, q_a1),
-        "q_bandwidth_rad_s": bw,
-        "q_bandwidth_hz": bw / (2.0 * math.pi),
-        "hinf": [{"tau_s": t, "norm": hinf_delay(delay_s, t, q_a0, q_a1),
-                  "q_bandwidth_rad_s": q_bandwidth_rad_s(t, q_a0, q_a1)} for t in taus_s],
-        "table": [{"delay_s": d, "tau_min_s": tau_min_delay(d, q_a0, q_a1),
-                   "norms": [{"tau_s": t, "norm": hinf_delay(d, t, q_a0, q_a1)} for t in taus_s]}
-                  for d in delays],
-    }
-    if full_loop is not None:
-        nom, outer, tm = full_loop
-        res["full_loop"] = {
-            "model_delay_s": tm,
-            "tau_min_s": tau_min_full_loop(delay_s, nom, outer, q_a0, q_a1, model_delay_s=tm),
-            "hinf_at_recommended": hinf_delay_full_loop(delay_s, tau_rec, nom, outer, q_a0, q_a1,
-                                                        model_delay_s=tm),
-            "hinf": [{"tau_s": t, "norm": hinf_delay_full_loop(delay_s, t, nom, outer, q_a0, q_a1,
-                                                               model_delay_s=tm)}
-                     for t in taus_s],
-        }
-    return res
-
-
 def format_report(res: dict[str, Any]) -> str:
-    """Human-readable text of :func:`analyze`'s result."""
+    """Human-readable text of :func:`~hexdob_gcs.control.robust.delay_analysis`'s result."""
     taus = [h["tau_s"] for h in res["hinf"]]
     lines = [
         f"DOB robust stability: ||Delta*Q||inf < 1 with Delta = exp(-s*Td) - 1, "
@@ -204,75 +159,20 @@ def format_report(res: dict[str, Any]) -> str:
 
 def load_identified(args: argparse.Namespace) -> dict[str, Any]:
     """The identify result of ``--model FILE`` (JSON or snippet) or ``--log LOG…``."""
-    from hexdob_gcs.cli.identify import identify_logs, result_from_snippet
-    from hexdob_gcs.identify.logs import LogError
-
     if args.log:
-        from hexdob_gcs.control.identify import IdentifyError
-
         try:
             return identify_logs(args.log, system_id=args.system_id, seed=args.seed,
                                  n_draws=args.draws, loop_rate_hz=args.loop_rate or 100.0)
         except (LogError, IdentifyError) as exc:
             raise AnalyzeInputError(f"--log: {exc}") from None
-    path = str(args.model)
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise AnalyzeInputError(f"--model {path}: {exc.strerror or exc}") from None
-    if text.lstrip().startswith("{"):
-        try:
-            res = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise AnalyzeInputError(f"--model {path}: not valid JSON ({exc})") from None
-        if not isinstance(res, dict) or res.get("schema") != "hexdob-identify/1":
-            raise AnalyzeInputError(f"--model {path}: not the JSON of `hexdob-gcs identify --json` "
-                                    "(schema hexdob-identify/1)")
-        return res
-    try:
-        return result_from_snippet(path)
+        return read_identified(str(args.model))
     except LogError as exc:
         raise AnalyzeInputError(f"--model {exc}") from None
 
 
 class AnalyzeInputError(Exception):
     """A bad --model / --log input: one line for stderr."""
-
-
-def analyze_identified(ident: dict[str, Any], taus_s: list[float], q_a0: float, q_a1: float,
-                       margin: float, loop_rate_hz: float) -> dict[str, Any]:
-    """τ_min and the recommended τ of an identified model, per axis and DOB form, with the
-    fit's uncertainty carried through: the worst case over the bootstrap draws (the
-    confidence region) and the measured FRF on its coherent band as frequency-data Δ."""
-    import numpy as np
-
-    from hexdob_gcs.cli.identify import _frf, _region, axis_taus, recommend
-    from hexdob_gcs.control.robust import analysis_grid, delta_envelope, model_delta, nominal_of
-
-    dt = 1.0 / loop_rate_hz
-    w = analysis_grid(dt)
-    out: dict[str, Any] = {"source": [lg.get("path") for lg in ident.get("logs", [])], "axes": {},
-                           "loop_rate_hz": loop_rate_hz}
-    for ax, a in ident["axes"].items():
-        if a.get("status") != "ok":
-            out["axes"][ax] = {"status": "refused", "reason": a.get("reason")}
-            continue
-        point, draws = _region(a)
-        fw, fh, band, coh = _frf(a)
-        t = axis_taus(point, draws, fw, fh, band, margin=margin, a0=q_a0, a1=q_a1, dt_s=dt, coherence=coh)
-        nom = nominal_of(point)
-        table = {}
-        for form in ("thesis", "delayed"):
-            md = 0.0 if form == "thesis" else point.delay_s
-            env = np.maximum(np.abs(model_delta(w, point, nom, md)),
-                             delta_envelope(w, draws, nom, md) if draws else 0.0)
-            table[form] = [{"tau_s": tau, "norm_region": hinf_freq_data(w, env, tau, q_a0, q_a1)}
-                           for tau in taus_s]
-        out["axes"][ax] = {"status": "ok", "model": a["model"], "draws": len(draws), "tau": t,
-                           "hinf": table}
-    if any(v["status"] == "ok" for v in out["axes"].values()):
-        out["recommendation"] = recommend(ident, loop_rate_hz=loop_rate_hz, margin=margin, a0=q_a0, a1=q_a1)
-    return out
 
 
 def format_identified(ident: dict[str, Any]) -> str:
@@ -331,23 +231,16 @@ def run(args: argparse.Namespace) -> int:
         if args.delay_s is None and ident.get("recommendation"):
             # the pure-delay table at the delay the DOB does not model
             delay = float(ident["recommendation"]["controller"]["delay_s"])
-    res = analyze(delay, taus, a0, a1, margin, models)
+    res = delay_analysis(delay, taus, a0, a1, margin, models)
     if ident is not None:
         res["identified"] = ident
     if args.delta_file:
         w, delta = load_delta_csv(args.delta_file)
         try:
-            res["freq_data"] = {
-                "file": args.delta_file,
-                "tau_min_s": tau_min_freq_data(w, delta, a0, a1),
-                "tau_recommended_s": tau_min_freq_data(w, delta, a0, a1, level=margin),
-                "hinf": [{"tau_s": t, "norm": hinf_freq_data(w, delta, t, a0, a1)} for t in taus],
-            }
+            res["freq_data"] = {"file": args.delta_file, **freq_data_analysis(w, delta, taus, a0, a1, margin)}
         except ValueError as exc:
             raise SystemExit(f"hexdob-gcs analyze: --delta-file {args.delta_file}: {exc}") from None
     if args.json:
-        from hexdob_gcs.jsonutil import json_clean
-
         print(json.dumps(json_clean(res), allow_nan=False))
     else:
         print(format_report(res))

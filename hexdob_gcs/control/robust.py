@@ -17,6 +17,10 @@ smallest τ with ``sup_ω envelope(ω)·|Q(jω)| ≤ margin``
 A measured frequency response ``H(jω)`` on its coherent band gives frequency-data Δ the
 same way (``P = H``).
 
+:func:`delay_analysis` and :func:`freq_data_analysis` are ``hexdob-gcs analyze``'s tables:
+``‖Δ·Q‖∞`` for the pure delay ``Δ = e^(−s·Td) − 1`` over τ and Td (and with the outer
+position loop closed), and for a measured Δ.
+
 Pure: numpy and the control core only.
 """
 
@@ -25,12 +29,24 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from hexdob_gcs.control.identify import FrequencyResponse, Model
-from hexdob_gcs.control.stability import DEFAULT_MARGIN, hinf_freq_data, tau_min_freq_data
+from hexdob_gcs.control.lti import TransferFunction
+from hexdob_gcs.control.qfilter import q_bandwidth_rad_s, q_mag
+from hexdob_gcs.control.stability import (
+    DEFAULT_MARGIN,
+    hinf_delay,
+    hinf_delay_full_loop,
+    hinf_freq_data,
+    tau_min_delay,
+    tau_min_freq_data,
+    tau_min_full_loop,
+    tau_recommended_delay,
+)
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
@@ -129,8 +145,6 @@ def tau_for_delta(w_rad_s: ArrayLike, delta_mag: ArrayLike, *, form: str, model_
     t_min = tau_min_freq_data(w, d, a0, a1, level=1.0)
     t_rec = tau_min_freq_data(w, d, a0, a1, level=margin)
     t_rec = max(math.ceil(t_rec / round_to_s - 1e-9) * round_to_s, min_tau_s)
-    from hexdob_gcs.control.qfilter import q_mag
-
     vals = d * q_mag(w, t_rec, a0, a1)
     k = int(np.argmax(vals))
     return RobustTau(form, model_delay_s, margin, t_min, t_rec,
@@ -168,3 +182,89 @@ def robust_taus(point: Model, draws: Sequence[Model], *, margin: float = DEFAULT
                                        source=f"measured FRF on the coherent band ({wf.size} points)")
         out[form] = res
     return out
+
+
+# ---------------------------------------------------------------------------------------
+# The pure-delay analysis (hexdob-gcs analyze)
+# ---------------------------------------------------------------------------------------
+
+#: The delays (s) the ``analyze`` table always shows, besides the one asked for.
+TABLE_DELAYS_S = (0.05, 0.10, 0.20)
+
+
+def _full_loop_table(delay_s: float, taus_s: Sequence[float], tau_rec: float, q_a0: float, q_a1: float,
+                     full_loop: tuple[TransferFunction, TransferFunction, float]) -> dict[str, Any]:
+    nom, outer, tm = full_loop
+    return {
+        "model_delay_s": tm,
+        "tau_min_s": tau_min_full_loop(delay_s, nom, outer, q_a0, q_a1, model_delay_s=tm),
+        "hinf_at_recommended": hinf_delay_full_loop(delay_s, tau_rec, nom, outer, q_a0, q_a1,
+                                                    model_delay_s=tm),
+        "hinf": [{"tau_s": t, "norm": hinf_delay_full_loop(delay_s, t, nom, outer, q_a0, q_a1,
+                                                           model_delay_s=tm)}
+                 for t in taus_s],
+    }
+
+
+def delay_analysis(delay_s: float, taus_s: Sequence[float], q_a0: float, q_a1: float, margin: float,
+                   full_loop: tuple[TransferFunction, TransferFunction, float] | None = None
+                   ) -> dict[str, Any]:
+    """Robust stability of the DOB against a pure delay: the ``analyze --json`` object.
+
+    Parameters
+    ----------
+    delay_s
+        The inner-loop delay Td the DOB does not model (s).
+    taus_s
+        Q-filter time constants to tabulate (s).
+    q_a0, q_a1, margin
+        Q-filter coefficients and the small-gain margin of the recommendation.
+    full_loop
+        ``(Λn, O, Td_model)``: the nominal, the outer position loop ``O(s) = C(s)/s²`` and
+        the delay the DOB models (s); adds ``full_loop``, ``‖Δ·T‖∞`` with the position loop
+        closed (see :func:`~hexdob_gcs.control.stability.hinf_delay_full_loop`).
+
+    Returns
+    -------
+    dict
+        ``tau_min_s`` (smallest stable τ), ``tau_recommended_s`` (smallest τ with
+        ``‖Δ·Q‖∞ ≤ margin``), the Q bandwidth there (rad/s, Hz), ``hinf`` at each τ and
+        ``table``: ``‖Δ·Q‖∞`` over τ for :data:`TABLE_DELAYS_S` and ``delay_s``.
+    """
+    delays = sorted(set(TABLE_DELAYS_S) | {delay_s})
+    tau_min = tau_min_delay(delay_s, q_a0, q_a1)
+    tau_rec = tau_recommended_delay(delay_s, q_a0, q_a1, margin)
+    bw = q_bandwidth_rad_s(tau_rec, q_a0, q_a1)
+    res: dict[str, Any] = {
+        "delay_s": delay_s,
+        "q_a0": q_a0,
+        "q_a1": q_a1,
+        "margin": margin,
+        "tau_min_s": tau_min,
+        "tau_recommended_s": tau_rec,
+        "hinf_at_recommended": hinf_delay(delay_s, tau_rec, q_a0, q_a1),
+        "q_bandwidth_rad_s": bw,
+        "q_bandwidth_hz": bw / (2.0 * math.pi),
+        "hinf": [{"tau_s": t, "norm": hinf_delay(delay_s, t, q_a0, q_a1),
+                  "q_bandwidth_rad_s": q_bandwidth_rad_s(t, q_a0, q_a1)} for t in taus_s],
+        "table": [{"delay_s": d, "tau_min_s": tau_min_delay(d, q_a0, q_a1),
+                   "norms": [{"tau_s": t, "norm": hinf_delay(d, t, q_a0, q_a1)} for t in taus_s]}
+                  for d in delays],
+    }
+    if full_loop is not None:
+        res["full_loop"] = _full_loop_table(delay_s, taus_s, tau_rec, q_a0, q_a1, full_loop)
+    return res
+
+
+def freq_data_analysis(w_rad_s: ArrayLike, delta: ArrayLike, taus_s: Sequence[float], q_a0: float,
+                       q_a1: float, margin: float) -> dict[str, Any]:
+    """``τ_min``, the τ for the margin and ``‖Δ·Q‖∞`` at each τ for a measured ``Δ(jω)``.
+
+    ``delta`` is complex or its magnitude, at ``w_rad_s`` (rad/s). Raises ``ValueError``
+    when no τ meets the bound (:func:`~hexdob_gcs.control.stability.tau_min_freq_data`).
+    """
+    return {
+        "tau_min_s": tau_min_freq_data(w_rad_s, delta, q_a0, q_a1),
+        "tau_recommended_s": tau_min_freq_data(w_rad_s, delta, q_a0, q_a1, level=margin),
+        "hinf": [{"tau_s": t, "norm": hinf_freq_data(w_rad_s, delta, t, q_a0, q_a1)} for t in taus_s],
+    }

@@ -97,6 +97,10 @@ from hexdob_gcs.flight.excite import ExcitationAborted, excite
 from hexdob_gcs.flight.mission import ExciteSpec, IdentifyStep, Mission, TakeoffStep, parse_mission
 from hexdob_gcs.flight.stats import StepStats
 from hexdob_gcs.flight.vehicle import Vehicle
+from hexdob_gcs.identify.pipeline import axis_result_dict as _axis_dict
+from hexdob_gcs.identify.recommend import recommend
+from hexdob_gcs.identify.result import SCHEMA, model_from_dict
+from hexdob_gcs.identify.snippet import snippet_text
 from hexdob_gcs.jsonutil import json_clean
 from hexdob_gcs.schema import ConfigError
 
@@ -191,8 +195,6 @@ class AutoIdResult:
         """The ``identify --write`` controller snippet of the fit (None unless it passed)."""
         if not self.passed or self.identify is None:
             return None
-        from hexdob_gcs.cli.identify import snippet_text
-
         return snippet_text(self.identify)
 
     def lines(self) -> list[str]:
@@ -306,8 +308,6 @@ def nominal_from(proposal: dict[str, Any]) -> nm.NominalModel:
 
 
 def _plants(ax: dict[str, Any]) -> list[Any]:
-    from hexdob_gcs.cli.identify import model_from_dict
-
     point = model_from_dict(ax["model"])
     out = [point]
     for d in (ax.get("bootstrap") or {}).get("draws_models", []):
@@ -407,7 +407,6 @@ def fit_recording(rec: dict[str, Any], *, axes: Sequence[str], loop_rate_hz: flo
     ``delay_variation``: :func:`hexdob_gcs.cli.identify.recommend`'s.
     Raises :class:`~hexdob_gcs.control.identify.IdentifyError` when no axis gives a model.
     """
-    from hexdob_gcs.cli.identify import SCHEMA, _axis_dict, recommend
     from hexdob_gcs.identify.logs import AttitudeLog
 
     t = np.asarray(rec["t_s"], float)

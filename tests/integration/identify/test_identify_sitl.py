@@ -17,10 +17,10 @@ import pytest
 from sitl_flight import fly_sitl, plant_step_truth_model
 
 from hexdob_gcs.cli import main
-from hexdob_gcs.cli.identify import model_from_dict
 from hexdob_gcs.config import load_controller_config
 from hexdob_gcs.control.identify import Model
 from hexdob_gcs.control.robust import analysis_grid, model_delta, nominal_of, tau_for_delta
+from hexdob_gcs.identify.result import model_from_dict
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 

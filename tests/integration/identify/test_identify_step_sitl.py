@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 from hexdob_gcs.api import FlightAborted, connect, run_mission
-from hexdob_gcs.cli.identify import identify_logs
 from hexdob_gcs.flight.excite import Schedule
 from hexdob_gcs.flight.mission import parse_mission
 from hexdob_gcs.frames import euler_from_quat, tilt_rad
+from hexdob_gcs.identify.pipeline import identify_logs
 from hexdob_gcs.tlog import markers
 from sitl.launcher import SitlProcess
 

@@ -11,8 +11,7 @@ from typing import Any
 import pytest
 
 from hexdob_gcs.api import connect, run_mission
-from hexdob_gcs.cli.identify import DEFAULT_DELAY_VARIATION
-from hexdob_gcs.control.stability import tau_recommended_delay
+from hexdob_gcs.control.stability import DEFAULT_DELAY_VARIATION, tau_recommended_delay
 from hexdob_gcs.flight import autoid
 from hexdob_gcs.flight.mission import load_mission
 

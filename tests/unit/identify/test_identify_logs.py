@@ -105,8 +105,7 @@ def test_identify_cli_json_write_and_analyze(tlog, tmp_path, capsys) -> None:
 
 
 def test_tau_budgets_the_delay_varying_in_flight(tlog, tmp_path, capsys) -> None:
-    from hexdob_gcs.cli.identify import DEFAULT_DELAY_VARIATION
-    from hexdob_gcs.control.stability import tau_recommended_delay
+    from hexdob_gcs.control.stability import DEFAULT_DELAY_VARIATION, tau_recommended_delay
 
     recs = {}
     for f in (0.0, DEFAULT_DELAY_VARIATION, 3.0):
