@@ -66,6 +66,7 @@ from sitl.peers.common import (
     env_or_default,
     log_tail,
     pid_alive,
+    say_waiting,
     spawn_owned,
     stop_process,
     tcp_port_free,
@@ -611,6 +612,11 @@ class ArduPilotSitl:
         conn = self._need_conn()
         wall_deadline = self._t_spawn + self.ready_timeout_wall_s
         asked_origin = -1e9
+        if not self.is_ready():
+            say_waiting(f"ArduPilot SITL (instance {self.instance}) to be ready to fly in GUIDED: its "
+                        f"EKF, a 3D GPS fix, origin and home, pre-arm checks (some 40 s of simulated "
+                        f"time, {40.0 / self.speedup:.0f} s at speedup {self.speedup:g}; at most "
+                        f"{self.ready_timeout_sim_s:g} s simulated, {self.ready_timeout_wall_s:g} s wall)")
         while not self.is_ready():
             if self.time_boot_s > self.ready_timeout_sim_s:
                 raise PeerStartError(self._not_ready_text(f"{self.ready_timeout_sim_s:g} s of simulated time"))

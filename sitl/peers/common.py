@@ -5,7 +5,8 @@
   (``prctl(PR_SET_PDEATHSIG)``), so a killed test never leaves an autopilot behind;
 - :class:`InstanceLock` serialises launchers of this project on one instance number
   (a lock file held for the launcher's life), on top of the port checks that keep
-  clear of anything else on the machine.
+  clear of anything else on the machine;
+- :func:`say_waiting` tells the user, on stderr, what a long wait is for.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import fcntl
 import os
 import signal
 import socket
+import sys
 import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -49,6 +51,12 @@ def log_tail(path: Path | None, n_chars: int = 2500) -> str:
     except OSError:
         return ""
     return data[-n_chars:].decode("utf-8", errors="replace")
+
+
+def say_waiting(what: str) -> None:
+    """One line on stderr (where the launchers' other messages go) as a wait of more than
+    a couple of seconds starts, so a silent terminal is never all the user sees."""
+    print(f"sitl.peers: waiting for {what} ...", file=sys.stderr, flush=True)
 
 
 def pdeathsig_preexec(parent_pid: int) -> Any:

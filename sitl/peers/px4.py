@@ -62,6 +62,7 @@ from sitl.peers.common import (
     PeerStartError,
     log_tail,
     pid_alive,
+    say_waiting,
     spawn_owned,
     stop_process,
     udp_port_free,
@@ -606,6 +607,8 @@ class Px4Sitl:
                 self.statustexts.append(str(m.text))
 
         remove = conn.add_listener(on_msg)
+        say_waiting(f"PX4 SITL (instance {self.instance}) to boot: a heartbeat, pre-arm checks passed "
+                    f"and a home position (at most {self.ready_timeout_s:g} s)")
         try:
             while not (seen["hb"] and seen["prearm"] and self.home is not None):
                 now = time.monotonic()
