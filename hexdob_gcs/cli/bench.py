@@ -23,6 +23,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from hexdob_gcs.cli import options as opt
+from hexdob_gcs.cli.exits import ExitCode
 from hexdob_gcs.schema import ConfigError
 
 
@@ -37,22 +39,28 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed-base", type=int, default=0, metavar="S", help="first seed (default 0)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="recorded flight per run in simulated seconds (default: the scenario's)")
-    p.add_argument("--json", metavar="PATH", help="write the JSON report here ('-' for stdout)")
+    opt.add_json_file(p, what="the report")
     p.add_argument("--md", metavar="PATH", help="write the table and goals as Markdown here")
     p.add_argument("--plot", metavar="DIR", help="draw thesis Figs. 6.2, 6.3, 7.2, 7.3 (PNG) here")
     p.add_argument("--traces", metavar="DIR", help="save every run's trace as .npz here")
-    p.add_argument("--backend", default="pymavlink", choices=("pymavlink",),
-                   help="link backend of the suite runs: pymavlink (MAVSDK re-sends setpoints "
-                        "by itself at 20 Hz, which would step a lockstep plant; it is measured "
-                        "in --compute, in real time)")
-    p.add_argument("--vehicle-config", metavar="FILE", help="vehicle TOML (default configs/vehicle.toml)")
-    p.add_argument("--controller-config", action="append", metavar="FILE",
-                   help="controller TOML (default configs/controller.toml); repeatable: later files "
-                        "override earlier keys (e.g. configs/controller.toml, then a model snippet)")
-    p.add_argument("--sitl-arg", action="append", default=[], metavar="ARG",
-                   help="extra argument for every SITL, e.g. --sitl-arg=--attitude-delay-s=0.05 "
-                        "or --sitl-arg=--config=FILE (repeatable; for what-if runs)")
+    opt.add_backend(p, choices=("pymavlink",),
+                    help="link backend of the suite runs: pymavlink (MAVSDK re-sends setpoints "
+                         "by itself at 20 Hz, which would step a lockstep plant; it is measured "
+                         "in --compute, in real time)")
+    opt.add_vehicle_config(p)
+    opt.add_controller_config(p, help="controller TOML (default configs/controller.toml); repeatable: later "
+                                      "files override earlier keys (e.g. configs/controller.toml, then a model "
+                                      "snippet)")
+    opt.add_sitl_args(p, help="extra argument for every SITL, e.g. --sitl-arg=--attitude-delay-s=0.05 "
+                              "or --sitl-arg=--config=FILE (repeatable; for what-if runs)")
     p.add_argument("--run-timeout", type=float, default=None, metavar="S", help="wall-time limit per run")
+    _add_compute_arguments(p)
+    _add_peer_arguments(p)
+    _add_app_loss_arguments(p)
+    _add_link_fault_arguments(p)
+
+
+def _add_compute_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("compute figures (--compute)")
     g.add_argument("--compute", action="store_true",
                    help="measure loop timing (telemetry -> target latency, jitter, states used twice), CPU "
@@ -78,6 +86,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="real-time hold per (rate, backend) case (default 20 s)")
     g.add_argument("--soak-s", type=float, default=3600.0, metavar="S",
                    help="simulated length of the lockstep soak flight (default 3600 s; 0 = skip)")
+
+
+def _add_peer_arguments(p: argparse.ArgumentParser) -> None:
     pg = p.add_argument_group("against a real autopilot (--peer; hexdob_gcs/bench/peer.py)")
     pg.add_argument("--peer", metavar="AUTOPILOT", choices=("ardupilot",),
                     help="fly the scenarios ArduPilot's SITL can express (default steady-5, dryden-light, sine-5-3, "
@@ -88,6 +99,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     pg.add_argument("--peer-stream-hz", type=float, default=100.0, metavar="HZ",
                     help="state stream rate asked of ArduPilot, in its simulated time (default 100, "
                          "the app's own for fly and identify)")
+
+
+def _add_app_loss_arguments(p: argparse.ArgumentParser) -> None:
     al = p.add_argument_group("when the app is gone (--app-loss; hexdob_gcs/bench/apploss.py)")
     al.add_argument("--app-loss", metavar="PEER[,PEER]",
                     help="ardupilot, px4: fly 'hexdob-gcs fly --configure-failsafe' against the peer's own SITL, make "
@@ -102,6 +116,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                     help="vehicle time observed after it (default 60 s)")
     al.add_argument("--app-loss-fly-args", default="", metavar="'ARGS'",
                     help="more arguments for 'hexdob-gcs fly', one string (e.g. \"--controller-config A.toml\")")
+
+
+def _add_link_fault_arguments(p: argparse.ArgumentParser) -> None:
     lf = p.add_argument_group("link faults (--link-faults; hexdob_gcs/bench/linkfaults.py)")
     lf.add_argument("--link-faults", metavar="PROFILE[,PROFILE...]",
                     help="fly the scenario (default thesis-sines) through the fault proxy with each profile "
@@ -160,86 +177,14 @@ def _configs(args: argparse.Namespace) -> tuple[Any, Any]:
 
 
 async def _suite(args: argparse.Namespace) -> dict[str, Any]:
+    """The wind suite: choose, fly every run (a failed run is a record, not the end), report."""
     from hexdob_gcs.bench import report
-    from hexdob_gcs.bench.runs import (
-        CONTROLLERS,
-        EXTRA_CONTROLLERS,
-        LOCKSTEP_PERIOD_S,
-        RunSpec,
-        check_plan,
-        fly,
-    )
-    from hexdob_gcs.bench.scenarios import load_scenario, load_suite
+    from hexdob_gcs.bench.runs import LOCKSTEP_PERIOD_S, RunSpec
 
-    scenarios = [s.with_duration(args.duration) for s in load_suite(_split(args.scenario) or None)]
-    for s in scenarios:
-        check_plan(s)
-    controllers = _split(args.controller) or list(CONTROLLERS)
-    for c in controllers:
-        if c not in CONTROLLERS + EXTRA_CONTROLLERS:
-            raise ConfigError("--controller", f"unknown controller {c!r}; known: {', '.join(CONTROLLERS + EXTRA_CONTROLLERS)}")
-    if args.seeds < 1:
-        raise ConfigError("--seeds", f"must be at least 1, got {args.seeds}")
-    seeds = list(range(args.seed_base, args.seed_base + args.seeds))
-    _configs(args)
-
+    scenarios, controllers, seeds = _suite_choice(args)
     plan = [RunSpec(s, c, seed) for s in scenarios for seed in seeds for c in controllers]
-    extra: list[tuple[str, RunSpec]] = []
-    if args.plot:
-        sines = next((s for s in scenarios if s.name == "thesis-sines"), None) or \
-            load_scenario("thesis-sines").with_duration(args.duration)
-        tether = next((s for s in scenarios if s.name == "tether-pull"), None) or \
-            load_scenario("tether-pull").with_duration(args.duration)
-        extra.append(("sines_no_dob", RunSpec(sines, "dob-off", seeds[0])))
-        if not any(p.scenario.name == "thesis-sines" and p.controller == "dob" and p.seed == seeds[0] for p in plan):
-            extra.append(("sines_dob", RunSpec(sines, "dob", seeds[0])))
-        extra.append(("toggle", RunSpec(tether, "dob", seeds[0], dob_on_at_s=0.5 * tether.duration_s)))
-
-    prog = Progress(len(plan) + len(extra))
-    runs: list[dict[str, Any]] = []
-    keep: dict[str, Any] = {}
-    traces_dir = Path(args.traces) if args.traces else None
-    if traces_dir:
-        traces_dir.mkdir(parents=True, exist_ok=True)
-    for tag, spec in [(None, p) for p in plan] + [(t, p) for t, p in extra]:
-        label = f"{spec.scenario.name} {spec.controller} seed {spec.seed}" + (f" ({tag})" if tag else "")
-        prog.show(label)
-        t0 = time.monotonic()
-        try:
-            res = await fly(spec, backend=args.backend, timeout_s=args.run_timeout,
-                            vehicle_config=args.vehicle_config, controller_config=args.controller_config,
-                            sitl_args=list(args.sitl_arg))
-        except Exception as exc:  # a failed run is a record, not the end of the bench
-            err = f"{type(exc).__name__}: {exc}"
-            if tag is None:
-                runs.append(report.run_record(spec.scenario.name, spec.controller, spec.seed, None,
-                                              tracking=spec.scenario.tracking, sim_s=0.0,
-                                              wall_s=time.monotonic() - t0, error=err))
-            prog.show(f"{label}: FAILED {err}", advance=True)
-            print(f"\nbench: {label} failed: {err}", file=sys.stderr)
-            continue
-        m = res.metrics
-        if tag is None:
-            rec = report.run_record(spec.scenario.name, spec.controller, spec.seed, m.as_dict(),
-                                    tracking=spec.scenario.tracking, sim_s=res.sim_s, wall_s=res.wall_s)
-            rec["lockstep_resends_dropped"] = res.resends_dropped
-            rec["loop"] = res.loop_stats
-            rec["landed"] = res.landed
-            if res.land_error:
-                rec["land_error"] = res.land_error
-                print(f"\nbench: {label}: the landing after the record failed: {res.land_error}", file=sys.stderr)
-            runs.append(rec)
-        if traces_dir:
-            res.trace.save(str(traces_dir / f"{spec.scenario.name}_{spec.controller}_{spec.seed}{'_' + tag if tag else ''}.npz"))
-        if spec.seed == seeds[0]:
-            if tag:
-                keep[tag] = res.trace
-            elif spec.scenario.name == "thesis-sines" and spec.controller == "dob":
-                keep["sines_dob"] = res.trace
-        prim = m.track_mean_3d_m if spec.scenario.tracking else m.rms_xy_m
-        prog.show(f"{label}: {prim:.3f} m ({res.sim_s / max(res.wall_s, 1e-9):.1f}x)", advance=True)
-    prog.close()
-
+    extra = _plot_runs(args, scenarios, plan, seeds[0]) if args.plot else []
+    runs, keep = await _fly_suite(args, plan, extra, seeds[0])
     config = {
         "scenarios": [s.name for s in scenarios],
         "controllers": controllers,
@@ -255,33 +200,137 @@ async def _suite(args: argparse.Namespace) -> dict[str, Any]:
     cmd = "hexdob-gcs bench " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if len(sys.argv) > 1 else "hexdob-gcs bench"
     doc = report.build_report(runs, config, cmd)
     if args.plot:
-        from hexdob_gcs.bench import plots
-
-        try:
-            paths = plots.draw_all(Path(args.plot), sines_no_dob=keep.get("sines_no_dob"),
-                                   sines_dob=keep.get("sines_dob"), toggle=keep.get("toggle"))
-            doc["plots"] = [str(p) for p in paths]
-        except plots.PlotUnavailable as exc:
-            print(f"hexdob-gcs bench: {exc}", file=sys.stderr)
-            doc["plots"] = []
+        doc["plots"] = _draw_plots(Path(args.plot), keep)
     return doc
 
 
-def run(args: argparse.Namespace) -> int:
+def _suite_choice(args: argparse.Namespace) -> tuple[list[Any], list[str], list[int]]:
+    """(scenarios, controllers, seeds) of the suite, checked before anything flies."""
+    from hexdob_gcs.bench.runs import CONTROLLERS, EXTRA_CONTROLLERS, check_plan
+    from hexdob_gcs.bench.scenarios import load_suite
+
+    scenarios = [s.with_duration(args.duration) for s in load_suite(_split(args.scenario) or None)]
+    for s in scenarios:
+        check_plan(s)
+    controllers = _split(args.controller) or list(CONTROLLERS)
+    for c in controllers:
+        if c not in CONTROLLERS + EXTRA_CONTROLLERS:
+            raise ConfigError("--controller", f"unknown controller {c!r}; known: {', '.join(CONTROLLERS + EXTRA_CONTROLLERS)}")
+    if args.seeds < 1:
+        raise ConfigError("--seeds", f"must be at least 1, got {args.seeds}")
+    seeds = list(range(args.seed_base, args.seed_base + args.seeds))
+    _configs(args)
+    return scenarios, controllers, seeds
+
+
+def _plot_runs(args: argparse.Namespace, scenarios: list[Any], plan: list[Any], seed: int) -> list[tuple[str, Any]]:
+    """The runs ``--plot`` needs besides the plan, tagged: the sines without and with the
+    DOB, the tether pull with the DOB switched on half-way."""
+    from hexdob_gcs.bench.runs import RunSpec
+    from hexdob_gcs.bench.scenarios import load_scenario
+
+    sines = next((s for s in scenarios if s.name == "thesis-sines"), None) or \
+        load_scenario("thesis-sines").with_duration(args.duration)
+    tether = next((s for s in scenarios if s.name == "tether-pull"), None) or \
+        load_scenario("tether-pull").with_duration(args.duration)
+    extra = [("sines_no_dob", RunSpec(sines, "dob-off", seed))]
+    if not any(p.scenario.name == "thesis-sines" and p.controller == "dob" and p.seed == seed for p in plan):
+        extra.append(("sines_dob", RunSpec(sines, "dob", seed)))
+    extra.append(("toggle", RunSpec(tether, "dob", seed, dob_on_at_s=0.5 * tether.duration_s)))
+    return extra
+
+
+async def _fly_suite(args: argparse.Namespace, plan: list[Any], extra: list[tuple[str, Any]],
+                     seed0: int) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """Fly the plan (records) and the plot runs (traces only); (records, kept traces)."""
+    prog = Progress(len(plan) + len(extra))
+    runs: list[dict[str, Any]] = []
+    keep: dict[str, Any] = {}
+    traces_dir = Path(args.traces) if args.traces else None
+    if traces_dir:
+        traces_dir.mkdir(parents=True, exist_ok=True)
+    for tag, spec in [(None, p) for p in plan] + [(t, p) for t, p in extra]:
+        res = await _fly_run(args, spec, tag, prog, runs)
+        if res is None:
+            continue
+        if traces_dir:
+            res.trace.save(str(traces_dir / f"{spec.scenario.name}_{spec.controller}_{spec.seed}{'_' + tag if tag else ''}.npz"))
+        if spec.seed == seed0:
+            if tag:
+                keep[tag] = res.trace
+            elif spec.scenario.name == "thesis-sines" and spec.controller == "dob":
+                keep["sines_dob"] = res.trace
+    prog.close()
+    return runs, keep
+
+
+async def _fly_run(args: argparse.Namespace, spec: Any, tag: str | None, prog: Progress,
+                   runs: list[dict[str, Any]]) -> Any:
+    """Fly one run; a run of the plan (``tag`` None) appends its record to ``runs``.
+    Returns the result, or None when the run failed (its record says why)."""
+    from hexdob_gcs.bench import report
+    from hexdob_gcs.bench.runs import fly
+
+    label = f"{spec.scenario.name} {spec.controller} seed {spec.seed}" + (f" ({tag})" if tag else "")
+    prog.show(label)
+    t0 = time.monotonic()
+    try:
+        res = await fly(spec, backend=args.backend, timeout_s=args.run_timeout,
+                        vehicle_config=args.vehicle_config, controller_config=args.controller_config,
+                        sitl_args=list(args.sitl_arg))
+    except Exception as exc:  # a failed run is a record, not the end of the bench
+        err = f"{type(exc).__name__}: {exc}"
+        if tag is None:
+            runs.append(report.run_record(spec.scenario.name, spec.controller, spec.seed, None,
+                                          tracking=spec.scenario.tracking, sim_s=0.0,
+                                          wall_s=time.monotonic() - t0, error=err))
+        prog.show(f"{label}: FAILED {err}", advance=True)
+        print(f"\nbench: {label} failed: {err}", file=sys.stderr)
+        return None
+    m = res.metrics
+    if tag is None:
+        rec = report.run_record(spec.scenario.name, spec.controller, spec.seed, m.as_dict(),
+                                tracking=spec.scenario.tracking, sim_s=res.sim_s, wall_s=res.wall_s)
+        rec["lockstep_resends_dropped"] = res.resends_dropped
+        rec["loop"] = res.loop_stats
+        rec["landed"] = res.landed
+        if res.land_error:
+            rec["land_error"] = res.land_error
+            print(f"\nbench: {label}: the landing after the record failed: {res.land_error}", file=sys.stderr)
+        runs.append(rec)
+    prim = m.track_mean_3d_m if spec.scenario.tracking else m.rms_xy_m
+    prog.show(f"{label}: {prim:.3f} m ({res.sim_s / max(res.wall_s, 1e-9):.1f}x)", advance=True)
+    return res
+
+
+def _draw_plots(out: Path, keep: dict[str, Any]) -> list[str]:
+    """Thesis Figs. 6.2, 6.3, 7.2, 7.3 from the kept traces; [] without matplotlib (said why)."""
+    from hexdob_gcs.bench import plots
+
+    try:
+        paths = plots.draw_all(out, sines_no_dob=keep.get("sines_no_dob"),
+                               sines_dob=keep.get("sines_dob"), toggle=keep.get("toggle"))
+    except plots.PlotUnavailable as exc:
+        print(f"hexdob-gcs bench: {exc}", file=sys.stderr)
+        return []
+    return [str(p) for p in paths]
+
+
+def run(args: argparse.Namespace) -> ExitCode:
     from hexdob_gcs.bench import report
 
     if args.peer:
         from hexdob_gcs.bench import peer
 
-        return peer.run(args)
+        return ExitCode(peer.run(args))
     if args.app_loss:
         from hexdob_gcs.bench import apploss
 
-        return apploss.run_bench(args)
+        return ExitCode(apploss.run_bench(args))
     if args.link_faults:
         from hexdob_gcs.bench import linkfaults
 
-        return linkfaults.run(args)
+        return ExitCode(linkfaults.run(args))
     if args.soak:
         raise ConfigError("--soak", "give the profile to soak through with --link-faults PROFILE")
     if args.compute:
@@ -291,7 +340,7 @@ def run(args: argparse.Namespace) -> int:
         print(compute.format_compute(doc), file=sys.stdout if args.json != "-" else sys.stderr)
         if args.json:
             report.write_out(args.json, report.dumps(doc))
-        return 0
+        return ExitCode.OK
     args._git_sha = report.git_sha(Path(__file__).resolve().parents[2])
     doc = asyncio.run(_suite(args))
     out = sys.stderr if args.json == "-" else sys.stdout
@@ -307,5 +356,5 @@ def run(args: argparse.Namespace) -> int:
     failed = sum(1 for r in doc["runs"] if not r["ok"])
     if failed:
         print(f"hexdob-gcs bench: {failed} run(s) failed (see 'error' in the JSON)", file=sys.stderr)
-        return 1
-    return 0
+        return ExitCode.INCOMPLETE
+    return ExitCode.OK

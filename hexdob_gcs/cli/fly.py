@@ -13,9 +13,14 @@ a fast clock ``--speed`` for MAVSDK, which re-sends setpoints by itself and woul
 lockstep). The summary gives, per step, RMS and max horizontal error, d̂ statistics
 (and its error against the SITL's true disturbance), and every failsafe seen.
 
-Exit status: 0 done; 2 bad mission/config/arguments; 3 no connection (bad URL, no
-vehicle); 4 vehicle refused a command (the reason from COMMAND_ACK/STATUSTEXT); 5 flight
-aborted (failsafe, lost telemetry); 130 Ctrl-C. The log is closed intact in every case.
+The ``tilt`` column is the largest tilt the app commanded in the step (degrees from
+level; the vehicle's own tilt limit caps it).
+
+Exit status (:class:`hexdob_gcs.cli.exits.ExitCode`): 0 done; 2 bad mission, config or
+arguments; 3 no connection (bad URL, no vehicle); 4 vehicle refused a command (the reason
+from COMMAND_ACK/STATUSTEXT); 5 flight aborted (failsafe, lost telemetry) or taken over;
+130 Ctrl-C, which says what it left: nothing connected yet, or the mode the vehicle was
+handed back in. The log is closed intact in every case.
 """
 
 from __future__ import annotations
@@ -26,38 +31,32 @@ import json
 import math
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from hexdob_gcs.cli import exits
+from hexdob_gcs.cli import options as opt
+from hexdob_gcs.cli.exits import ExitCode
 from hexdob_gcs.config import CONFIG_DIR
 from hexdob_gcs.jsonutil import json_clean
 
-CONTROLLERS = ("dob", "dob-thesis", "pid", "pid-noi", "oracle")
 MISSIONS_DIR = CONFIG_DIR / "missions"
-
-EXIT_OK, EXIT_CONFIG, EXIT_CONNECT, EXIT_DENIED, EXIT_ABORTED = 0, 2, 3, 4, 5
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("mission", metavar="MISSION", help="mission TOML file, or a name in configs/missions/")
-    p.add_argument("--connect", metavar="URL", default=None,
-                   help="vehicle URL (pymavlink udpin:H:P / MAVSDK udpin://H:P forms); default udpin:0.0.0.0:14540")
-    p.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink")
-    p.add_argument("--controller", choices=CONTROLLERS, default="dob")
-    p.add_argument("--autopilot", choices=("px4", "ardupilot"), default=None,
-                   help="force the autopilot flavour (default: from the heartbeat; with --sitl: px4)")
+    opt.add_connect(p, default=None)  # the default follows --backend (opt.default_url)
+    opt.add_backend(p)
+    opt.add_controller(p)
+    opt.add_autopilot(p, help="force the autopilot flavour (default: from the heartbeat; with --sitl: px4)")
     p.add_argument("--log", metavar="PATH", default=None, help="write a .tlog (both directions + d̂, u_r, u)")
-    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    p.add_argument("--sitl", metavar="WIND", default=None,
-                   help="start the bundled SITL with this wind (name in configs/wind/ or a file)")
-    p.add_argument("--speed", type=float, default=None,
-                   help="SITL clock speed-up when not in lockstep (default 4 with --backend mavsdk)")
-    p.add_argument("--lockstep", dest="lockstep", action="store_true", default=None,
-                   help="force SITL lockstep (default with pymavlink)")
-    p.add_argument("--no-lockstep", dest="lockstep", action="store_false")
-    p.add_argument("--seed", type=int, default=1, help="SITL random seed (default 1)")
-    p.add_argument("--sitl-arg", action="append", default=[], metavar="ARG",
-                   help="extra argument for hexdob-sitl (repeatable)")
+    opt.add_json(p)
+    opt.add_sitl_wind(p, help="start the bundled SITL with this wind (name in configs/wind/ or a file)")
+    opt.add_sitl_speed(p, help="SITL clock speed-up when not in lockstep (default 4 with --backend mavsdk)")
+    opt.add_lockstep(p, negatable=True, help="force SITL lockstep (default with pymavlink)")
+    opt.add_seed(p, default=1, of="the SITL's random draws")
+    opt.add_sitl_args(p, help="extra argument for hexdob-sitl (repeatable)")
     f = p.add_argument_group("geofence: a cylinder around the take-off point (overrides the mission's [geofence])")
     f.add_argument("--fence-radius-m", type=float, default=None, metavar="R", help="horizontal radius (m)")
     f.add_argument("--fence-max-alt-m", type=float, default=None, metavar="H", help="ceiling above take-off (m)")
@@ -65,6 +64,34 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="floor above take-off (m), applied once climbed through (default 0: none)")
     f.add_argument("--fence-land-after-s", type=float, default=5.0, metavar="S",
                    help="at the fence: hold this long, then land (default 5 s)")
+    _add_peer_arguments(p)
+    opt.add_system_id(p, help="MAVLink system id of the vehicle to fly (default: the only autopilot on the link; "
+                              "PX4 instance i is system i + 1)")
+    opt.add_configs(p)
+    p.add_argument("--override-tau", action="store_true", help="accept a q_tau_s below the stability bound")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ", help="control rate (default from the controller config)")
+    p.add_argument("--clock", choices=("auto", "telemetry", "vehicle", "lockstep", "monotonic"), default=None,
+                   help="loop clock (default auto: lockstep against a lockstep SITL, else a period per "
+                        "new telemetry state)")
+    p.add_argument("--on-exit", choices=("hold", "land", "none"), default=None,
+                   help="mode a still-flying vehicle is left in (default: the mission's on_exit)")
+    opt.add_timeout(p)
+    opt.add_failsafe(p)
+    opt.add_signing_key(p, help="MAVLink 2 signing: FILE holds a passphrase (its SHA-256 is the key, as MAVProxy's "
+                                "'signing setup'); sign everything, accept only signed messages (pymavlink backend)")
+    p.add_argument("--identify", action="store_true",
+                   help="after the take-off, excite roll and pitch, fit the inner-loop model (the vehicle holds "
+                        "meanwhile) and switch the DOB to it if the fit passes its checks (hexdob_gcs.flight.autoid)")
+    p.add_argument("--identify-set", metavar="KEY=VALUE", action="append", default=[],
+                   help="a field of that identify step (mission step 'identify'), e.g. amplitude_deg=3, "
+                        "signal=3211, axes=roll, half_period_s=0.4 (repeatable)")
+    p.add_argument("--write-model", metavar="FILE", default=None,
+                   help="save the fitted model as an 'identify --write' snippet for the next flight's "
+                        "--controller-config (only a fit that passed its checks)")
+
+
+def _add_peer_arguments(p: argparse.ArgumentParser) -> None:
+    """``--sitl-peer`` and its options (the real autopilots' own SITL, :mod:`sitl.peers`)."""
     g = p.add_argument_group("the real autopilots' own SITL (../shared/peers, or $HEXDOB_ARDUPILOT_SITL / "
                              "$HEXDOB_PX4_SITL)")
     g.add_argument("--sitl-peer", choices=("ardupilot", "px4"), default=None,
@@ -79,68 +106,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "14540+i, system id i+1); default: the first free one")
     g.add_argument("--peer-param", action="append", default=[], metavar="NAME=VALUE",
                    help="a parameter of the peer autopilot at boot (repeatable)")
-    p.add_argument("--system-id", type=int, default=None, metavar="N",
-                   help="MAVLink system id of the vehicle to fly (default: the only autopilot on the link; "
-                        "PX4 instance i is system i + 1)")
-    p.add_argument("--vehicle-config", metavar="FILE", default=None)
-    p.add_argument("--controller-config", metavar="FILE", action="append", default=None,
-                   help="controller config; repeat to layer files, later keys win (e.g. your config, "
-                        "then a model from 'hexdob-gcs identify --write')")
-    p.add_argument("--override-tau", action="store_true", help="accept a q_tau_s below the stability bound")
-    p.add_argument("--rate", type=float, default=None, metavar="HZ", help="control rate (default from the controller config)")
-    p.add_argument("--clock", choices=("auto", "telemetry", "vehicle", "lockstep", "monotonic"), default=None,
-                   help="loop clock (default auto: lockstep against a lockstep SITL, else a period per "
-                        "new telemetry state)")
-    p.add_argument("--on-exit", choices=("hold", "land", "none"), default=None,
-                   help="mode a still-flying vehicle is left in (default: the mission's on_exit)")
-    p.add_argument("--timeout", type=_positive_s, default=10.0, metavar="S", help="wait this long for the vehicle (s)")
-    add_failsafe_arguments(p)
-    p.add_argument("--signing-key", metavar="FILE", default=None,
-                   help="MAVLink 2 signing: FILE holds a passphrase (its SHA-256 is the key, as MAVProxy's "
-                        "'signing setup'); sign everything, accept only signed messages (pymavlink backend)")
-    p.add_argument("--identify", action="store_true",
-                   help="after the take-off, excite roll and pitch, fit the inner-loop model (the vehicle holds "
-                        "meanwhile) and switch the DOB to it if the fit passes its checks (hexdob_gcs.flight.autoid)")
-    p.add_argument("--identify-set", metavar="KEY=VALUE", action="append", default=[],
-                   help="a field of that identify step (mission step 'identify'), e.g. amplitude_deg=3, "
-                        "signal=3211, axes=roll, half_period_s=0.4 (repeatable)")
-    p.add_argument("--write-model", metavar="FILE", default=None,
-                   help="save the fitted model as an 'identify --write' snippet for the next flight's "
-                        "--controller-config (only a fit that passed its checks)")
-
-
-def add_failsafe_arguments(p: argparse.ArgumentParser) -> None:
-    """The pre-flight failsafe check's options (``fly``, ``check``, ``console``)."""
-    g = p.add_argument_group("what the vehicle does if the app is gone (checked before take-off)")
-    x = g.add_mutually_exclusive_group()
-    x.add_argument("--configure-failsafe", dest="failsafe", action="store_const", const="configure",
-                   default="check", help="set the failsafe parameters the check asks for, read them back, "
-                                         "and say what changed")
-    x.add_argument("--accept-failsafe-risk", dest="failsafe", action="store_const", const="accept",
-                   help="fly even though the vehicle would drift or do nothing if the app were gone")
-    g.add_argument("--source-system", type=_system_id, default=None, metavar="N",
-                   help="the app's own MAVLink system id (default: the vehicle's GCS id on ArduPilot, "
-                        "MAV_GCS_SYSID, so its GCS failsafe sees the app; 245 on PX4)")
-
-
-def _positive_s(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
-    if not (math.isfinite(v) and v > 0.0):
-        raise argparse.ArgumentTypeError(f"{text}: give a time in seconds above 0")
-    return v
-
-
-def _system_id(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number: give a MAVLink system id 1..255") from None
-    if not 1 <= v <= 255:
-        raise argparse.ArgumentTypeError(f"{v}: a MAVLink system id is 1..255")
-    return v
 
 
 def resolve_mission_path(name: str) -> Path:
@@ -150,7 +115,16 @@ def resolve_mission_path(name: str) -> Path:
     return MISSIONS_DIR / f"{name}.toml"
 
 
-def run(args: argparse.Namespace) -> int:
+@dataclass
+class Progress:
+    """How far the command got, for the line Ctrl-C prints (:func:`interrupted_text`)."""
+
+    url: str | None = None  #: waiting for a vehicle there
+    vehicle: Any = None  #: connected (a :class:`hexdob_gcs.flight.vehicle.Vehicle`)
+    on_exit: str = "hold"  #: what a still-flying vehicle is left in
+
+
+def run(args: argparse.Namespace) -> ExitCode:
     from hexdob_gcs.flight.mission import load_mission
     from hexdob_gcs.schema import ConfigError
 
@@ -159,103 +133,121 @@ def run(args: argparse.Namespace) -> int:
         there = ", ".join(sorted(p.stem for p in MISSIONS_DIR.glob("*.toml")))
         print(f"hexdob-gcs fly: no mission {args.mission!r} ({path} does not exist): give a TOML file or one "
               f"of {there} ({MISSIONS_DIR})", file=sys.stderr)
-        return EXIT_CONFIG
+        return ExitCode.BAD_INPUT
     try:
         mission = load_mission(path)
     except ConfigError as exc:
         print(f"hexdob-gcs fly: mission error: {exc}", file=sys.stderr)
-        return EXIT_CONFIG
-    args.handback = []
+        return ExitCode.BAD_INPUT
+    args.progress = Progress(on_exit=args.on_exit or mission.defaults.on_exit)
     try:
-        result = asyncio.run(fly(args, mission))
+        code, summary = asyncio.run(fly(args, mission))
     except KeyboardInterrupt:
-        how = args.handback[-1] if args.handback else "no vehicle was flying"
-        print(f"hexdob-gcs fly: interrupted; {how}; log closed", file=sys.stderr)
-        return 130
-    code, summary = result
+        print(f"hexdob-gcs fly: interrupted; {interrupted_text(args.progress)}; log closed", file=sys.stderr)
+        return ExitCode.INTERRUPTED
     if args.json:
         print(json.dumps(json_clean(summary), default=_json_default, allow_nan=False))
     elif summary.get("steps") or not summary.get("error"):
         print(format_summary(summary))
-    if code != EXIT_OK and summary.get("error"):
+    if code != ExitCode.OK and summary.get("error"):
         print(f"hexdob-gcs fly: {summary['error']}", file=sys.stderr)
     return code
+
+
+def interrupted_text(progress: Progress) -> str:
+    """What Ctrl-C left: nothing connected yet, or the mode the vehicle is in."""
+    vehicle = progress.vehicle
+    if vehicle is None:
+        return "nothing connected yet" + (f" (waiting for a vehicle on {progress.url})" if progress.url else "")
+    if vehicle.handed_back is not None:
+        return hand_back_text(vehicle.handed_back)
+    status = vehicle.link.snapshot.status
+    where = f"the vehicle is in {status.mode.value}, {'armed' if status.armed else 'disarmed'}"
+    if vehicle.taken_over:
+        return f"{where}: taken over before ({vehicle.taken_over})"
+    if progress.on_exit == "none" and status.armed:
+        return f"{where}: left as it was (on_exit = none)"
+    return f"{where}: nothing to hand back"
+
+
+def hand_back_text(res: Any) -> str:
+    """One line for a :class:`hexdob_gcs.flight.handover.HandBack`, naming the mode."""
+    text = f"vehicle handed back: {res.how}"
+    if res.mode in res.how:
+        return text
+    return f"{text}; " + (f"it is in {res.mode}" if res.confirmed else f"its last heartbeat said {res.mode}")
 
 
 def _json_default(o: Any) -> Any:
     return str(o)
 
 
-async def fly(args: argparse.Namespace, mission: Any) -> tuple[int, dict[str, Any]]:
+async def fly(args: argparse.Namespace, mission: Any) -> tuple[ExitCode, dict[str, Any]]:
     """Run the mission; returns (exit status, summary dict). Never raises for user errors."""
     from hexdob_gcs.schema import ConfigError
 
     summary: dict[str, Any] = {"mission": mission.defaults.name, "source": mission.source,
                                "controller": args.controller, "backend": args.backend, "steps": [],
                                "error": "", "log": args.log}
+    if not hasattr(args, "progress"):  # called as a library function
+        args.progress = Progress(on_exit=args.on_exit or mission.defaults.on_exit)
     t_wall0 = time.monotonic()
     try:
-        # Check the configs before anything starts (a SITL, a link): fail fast and clearly.
-        from hexdob_gcs.config import load_controller_config, load_vehicle_config
-
-        load_vehicle_config(args.vehicle_config)
-        load_controller_config(args.controller_config, override_tau=args.override_tau)
-        if getattr(args, "identify", False):
-            from hexdob_gcs.flight import autoid
-
-            mission = autoid.with_identify(mission, autoid.parse_sets(args.identify_set or []))
-        args.fence = None
-        if args.fence_radius_m is not None or args.fence_max_alt_m is not None:
-            from hexdob_gcs.control.geofence import Geofence
-
-            if args.fence_radius_m is None or args.fence_max_alt_m is None:
-                summary["error"] = "geofence: give both --fence-radius-m and --fence-max-alt-m"
-                summary["exit_code"] = EXIT_CONFIG
-                return EXIT_CONFIG, summary
-            try:
-                args.fence = Geofence(args.fence_radius_m, args.fence_max_alt_m, args.fence_min_alt_m,
-                                      args.fence_land_after_s)
-            except ValueError as exc:
-                summary["error"] = f"--fence-*: {exc}"
-                summary["exit_code"] = EXIT_CONFIG
-                return EXIT_CONFIG, summary
-        args.link_options = {}
-        if args.signing_key is not None:
-            from hexdob_gcs.link.signing import SigningKeyError, load_signing_key
-
-            try:
-                args.link_options["signing_key"] = load_signing_key(args.signing_key)
-            except SigningKeyError as exc:
-                summary["error"] = str(exc)
-                summary["exit_code"] = EXIT_CONFIG
-                return EXIT_CONFIG, summary
-            if args.backend == "mavsdk":
-                summary["error"] = ("--signing-key: the MAVSDK backend cannot sign MAVLink 2 messages "
-                                    "(mavsdk 4 has no signing API); use --backend pymavlink")
-                summary["exit_code"] = EXIT_CONFIG
-                return EXIT_CONFIG, summary
-        misplaced = _misplaced_options(args)
-        if misplaced:
-            summary["error"] = misplaced
-            summary["exit_code"] = EXIT_CONFIG
-            return EXIT_CONFIG, summary
-        if args.sitl_peer is not None:
-            if args.sitl is not None:
-                summary["error"] = "give --sitl (the bundled SITL) or --sitl-peer (a real autopilot's SITL), not both"
-                code = EXIT_CONFIG
-            else:
-                code = await _fly_with_peer(args, mission, summary)
+        mission, problem = _prepare(args, mission)
+        if problem:
+            summary["error"] = problem
+            code = ExitCode.BAD_INPUT
+        elif args.sitl_peer is not None:
+            code = await _fly_with_peer(args, mission, summary)
         elif args.sitl is not None:
             code = await _fly_with_sitl(args, mission, summary)
         else:
-            url = args.connect or ("udpin://0.0.0.0:14540" if args.backend == "mavsdk" else "udpin:0.0.0.0:14540")
+            url = args.connect or opt.default_url(args.backend)
             code = await _fly_url(args, mission, url, args.clock or "auto", summary)
     except ConfigError as exc:
         summary["error"] = f"config error: {exc}"
-        code = EXIT_CONFIG
+        code = ExitCode.BAD_INPUT
     summary["wall_s"] = time.monotonic() - t_wall0
     summary["exit_code"] = code
     return code, summary
+
+
+def _prepare(args: argparse.Namespace, mission: Any) -> tuple[Any, str]:
+    """Check everything that can be checked before a SITL or a link starts (fail fast and
+    clearly): the configs (a ConfigError), the geofence, the signing key, options that
+    belong to the other kind of SITL. Returns (the mission to fly, the problem or "");
+    sets ``args.fence`` and ``args.link_options``."""
+    opt.check_configs(args, override_tau=args.override_tau)
+    if getattr(args, "identify", False):
+        from hexdob_gcs.flight import autoid
+
+        mission = autoid.with_identify(mission, autoid.parse_sets(args.identify_set or []))
+    args.fence = None
+    if args.fence_radius_m is not None or args.fence_max_alt_m is not None:
+        from hexdob_gcs.control.geofence import Geofence
+
+        if args.fence_radius_m is None or args.fence_max_alt_m is None:
+            return mission, "geofence: give both --fence-radius-m and --fence-max-alt-m"
+        try:
+            args.fence = Geofence(args.fence_radius_m, args.fence_max_alt_m, args.fence_min_alt_m,
+                                  args.fence_land_after_s)
+        except ValueError as exc:
+            return mission, f"--fence-*: {exc}"
+    args.link_options = {}
+    if args.signing_key is not None:
+        from hexdob_gcs.link.signing import SigningKeyError, load_signing_key
+
+        try:
+            args.link_options["signing_key"] = load_signing_key(args.signing_key)
+        except SigningKeyError as exc:
+            return mission, str(exc)
+        if args.backend == "mavsdk":
+            return mission, ("--signing-key: the MAVSDK backend cannot sign MAVLink 2 messages "
+                             "(mavsdk 4 has no signing API); use --backend pymavlink")
+    misplaced = _misplaced_options(args)
+    if not misplaced and args.sitl_peer is not None and args.sitl is not None:
+        misplaced = "give --sitl (the bundled SITL) or --sitl-peer (a real autopilot's SITL), not both"
+    return mission, misplaced
 
 
 def _misplaced_options(args: argparse.Namespace) -> str:
@@ -271,21 +263,14 @@ def _misplaced_options(args: argparse.Namespace) -> str:
     if args.sitl_peer is not None and (args.speed is not None or args.lockstep is not None):
         return ("--speed and --lockstep belong to the bundled SITL (--sitl); a peer's speed is --speedup, "
                 "its wind --wind")
-    if args.sitl is not None:
-        from sitl.wind import load_wind
-
-        try:
-            load_wind(args.sitl)
-        except (OSError, ValueError) as exc:
-            return f"--sitl {args.sitl}: {exc}"
-    return ""
+    return opt.sitl_wind_problem("--sitl", args.sitl)
 
 
 #: Wall time (s) a lockstep SITL started by ``--sitl`` waits without setpoints before it free-runs.
 LOCKSTEP_IDLE_S = 2.0
 
 
-async def _fly_with_sitl(args: argparse.Namespace, mission: Any, summary: dict[str, Any]) -> int:
+async def _fly_with_sitl(args: argparse.Namespace, mission: Any, summary: dict[str, Any]) -> ExitCode:
     from sitl.launcher import SitlProcess
 
     lockstep = args.lockstep if args.lockstep is not None else args.backend == "pymavlink"
@@ -314,7 +299,7 @@ async def _fly_with_sitl(args: argparse.Namespace, mission: Any, summary: dict[s
         if summary.get("error"):
             raise
         summary["error"] = f"could not start the SITL: {exc}"
-        return EXIT_CONNECT
+        return ExitCode.NO_CONNECTION
 
 
 def _peer_params(items: list[str]) -> dict[str, float]:
@@ -330,7 +315,7 @@ def _peer_params(items: list[str]) -> dict[str, float]:
     return out
 
 
-async def _fly_with_peer(args: argparse.Namespace, mission: Any, summary: dict[str, Any]) -> int:
+async def _fly_with_peer(args: argparse.Namespace, mission: Any, summary: dict[str, Any]) -> ExitCode:
     """Start ArduPilot's or PX4's own SITL (owned, loopback only, always stopped) and fly it."""
     from sitl.peers import ArduPilotSitl, PeerNotFound, PeerStartError, Px4Sitl, WindNotExpressible
     from sitl.peers.px4 import WindNotSupported
@@ -339,7 +324,7 @@ async def _fly_with_peer(args: argparse.Namespace, mission: Any, summary: dict[s
         params = _peer_params(args.peer_param)
     except ValueError as exc:
         summary["error"] = str(exc)
-        return EXIT_CONFIG
+        return ExitCode.BAD_INPUT
     peer: Any
     try:
         if args.sitl_peer == "ardupilot":
@@ -348,18 +333,18 @@ async def _fly_with_peer(args: argparse.Namespace, mission: Any, summary: dict[s
         else:
             if args.speedup not in (None, 1.0):
                 summary["error"] = "--speedup: PX4's SIH simulation runs in real time only"
-                return EXIT_CONFIG
+                return ExitCode.BAD_INPUT
             speedup = 1.0
             peer = Px4Sitl(params=params, wind=args.wind, instance=args.peer_instance)
     except (WindNotExpressible, WindNotSupported) as exc:
         summary["error"] = f"--wind {args.wind}: {exc}"
-        return EXIT_CONFIG
+        return ExitCode.BAD_INPUT
     except PeerNotFound as exc:
         summary["error"] = f"--sitl-peer {args.sitl_peer}: {exc}"
-        return EXIT_CONNECT
+        return ExitCode.NO_CONNECTION
     except (ValueError, OSError) as exc:
         summary["error"] = f"--sitl-peer {args.sitl_peer}: {exc}"
-        return EXIT_CONFIG
+        return ExitCode.BAD_INPUT
     summary["sitl_peer"] = {"autopilot": args.sitl_peer, "wind": args.wind, "speedup": speedup, "params": params}
     try:
         async with peer:
@@ -370,104 +355,109 @@ async def _fly_with_peer(args: argparse.Namespace, mission: Any, summary: dict[s
             return await _fly_url(args, mission, url, args.clock or "auto", summary)
     except PeerNotFound as exc:
         summary["error"] = f"--sitl-peer {args.sitl_peer}: {exc}"
-        return EXIT_CONNECT
+        return ExitCode.NO_CONNECTION
     except PeerStartError as exc:
         summary["error"] = f"--sitl-peer {args.sitl_peer} did not start: {exc}"
-        return EXIT_CONNECT
+        return ExitCode.NO_CONNECTION
 
 
-async def _fly_url(args: argparse.Namespace, mission: Any, url: str, clock: str, summary: dict[str, Any]) -> int:
-    from hexdob_gcs.api import FlightAborted, TakenOver, connect, run_mission
-    from hexdob_gcs.link.base import CommandDenied, ConnectTimeout, LinkError, UnsupportedUrl
+async def _fly_url(args: argparse.Namespace, mission: Any, url: str, clock: str,
+                   summary: dict[str, Any]) -> ExitCode:
+    """Connect to ``url``, fly the mission, fill ``summary``; the exit status."""
+    from hexdob_gcs.api import connect
+    from hexdob_gcs.link.base import LinkError
     from hexdob_gcs.schema import ConfigError
 
     summary["url"] = url
     summary["clock"] = clock
+    args.progress.url = url
     vehicle = None
-    code = EXIT_OK
     try:
-        async with connect(
-            url,
-            args.backend,
-            args.controller,
-            autopilot=args.autopilot,
-            rate_hz=args.rate,
-            clock=clock,
-            vehicle_config=args.vehicle_config,
-            controller_config=args.controller_config,
-            override_tau=args.override_tau,
-            tlog=args.log,
-            on_exit=args.on_exit or mission.defaults.on_exit,
-            connect_timeout_s=args.timeout,
-            system_id=args.system_id,
-            link_options=getattr(args, "link_options", None),
-            failsafe=getattr(args, "failsafe", "check"),
-            source_system=getattr(args, "source_system", None),
-        ) as vehicle:
-            vehicle.on_hand_back = lambda res: _said_hand_back(args, res)
-            if vehicle.preflight is not None:
-                summary["failsafe_check"] = vehicle.preflight.report.as_dict()
-                summary["failsafe_changes"] = vehicle.preflight.changes
-            if not args.json:
-                print(f"connected to {url} ({vehicle.link.autopilot.value}, {args.backend}); "
-                      f"flying {mission.defaults.name!r} with {args.controller}", file=sys.stderr)
-                if vehicle.preflight is not None:
-                    print(vehicle.preflight.text(), file=sys.stderr)
-                from hexdob_gcs.flight import autoid
-
-                autoid.watch(vehicle, lambda text, sev: print(f"  {text}", file=sys.stderr))
-
-            def on_step(i: int, st: Any) -> None:
-                if not args.json:
-                    print(f"  {mission.step_name(i)} done: RMS {st.rms_err_m:.3f} m, "
-                          f"max {st.max_err_m:.3f} m", file=sys.stderr)
-
-            if getattr(args, "fence", None) is not None:
-                vehicle.set_geofence(args.fence)
-            try:
-                await run_mission(vehicle, mission, on_step)
-            except TakenOver as exc:
-                summary["error"] = f"taken over: {exc}"
-                summary["taken_over"] = str(exc)
-                code = EXIT_ABORTED
-            except FlightAborted as exc:
-                summary["error"] = f"flight aborted: {exc}"
-                code = EXIT_ABORTED
-            except CommandDenied as exc:
-                summary["error"] = f"vehicle refused: {exc}"
-                code = EXIT_DENIED
-            finally:
-                _fill_summary(summary, vehicle)
-                _fill_identify(summary, vehicle, getattr(args, "write_model", None))
-    except UnsupportedUrl as exc:
-        summary["error"] = f"bad URL: {exc}"
-        code = EXIT_CONNECT
-    except ConnectTimeout as exc:
-        summary["error"] = f"no vehicle: {exc}"
-        code = EXIT_CONNECT
-    except CommandDenied as exc:
-        summary["error"] = f"vehicle refused: {exc}"
-        code = EXIT_DENIED
-    except LinkError as exc:
-        summary["error"] = f"link error: {exc}"
-        code = EXIT_CONNECT
-    except ConfigError as exc:
-        summary["error"] = f"config error: {exc}"
-        code = EXIT_CONFIG
-    except ValueError as exc:  # unknown controller, tau below the bound, ...
-        summary["error"] = f"bad argument: {exc}"
-        code = EXIT_CONFIG
+        async with connect(url, args.backend, args.controller, **_connect_options(args, mission, clock)) as vehicle:
+            args.progress.vehicle = vehicle
+            _connected(args, vehicle, url, mission, summary)
+            code = await _fly_mission(args, vehicle, mission, summary)
+    except (LinkError, ConfigError, ValueError) as exc:
+        known = exits.for_error(exc)
+        if known is None:
+            raise
+        code, summary["error"] = known
     if vehicle is not None:
         summary["loop"] = vehicle.loop.stats()
     return code
 
 
+def _connect_options(args: argparse.Namespace, mission: Any, clock: str) -> dict[str, Any]:
+    """The keyword arguments of :func:`hexdob_gcs.api.connect` from the command line."""
+    return {
+        "autopilot": args.autopilot,
+        "rate_hz": args.rate,
+        "clock": clock,
+        "vehicle_config": args.vehicle_config,
+        "controller_config": args.controller_config,
+        "override_tau": args.override_tau,
+        "tlog": args.log,
+        "on_exit": args.on_exit or mission.defaults.on_exit,
+        "connect_timeout_s": args.timeout,
+        "system_id": args.system_id,
+        "link_options": getattr(args, "link_options", None),
+        "failsafe": getattr(args, "failsafe", "check"),
+        "source_system": getattr(args, "source_system", None),
+    }
+
+
+def _connected(args: argparse.Namespace, vehicle: Any, url: str, mission: Any, summary: dict[str, Any]) -> None:
+    """Record the pre-flight check and, unless --json, say what is flown and follow the
+    in-flight identification."""
+    vehicle.on_hand_back = lambda res: _said_hand_back(args, res)
+    if vehicle.preflight is not None:
+        summary["failsafe_check"] = vehicle.preflight.report.as_dict()
+        summary["failsafe_changes"] = vehicle.preflight.changes
+    if args.json:
+        return
+    print(f"connected to {url} ({vehicle.link.autopilot.value}, {args.backend}); "
+          f"flying {mission.defaults.name!r} with {args.controller}", file=sys.stderr)
+    if vehicle.preflight is not None:
+        print(vehicle.preflight.text(), file=sys.stderr)
+    from hexdob_gcs.flight import autoid
+
+    autoid.watch(vehicle, lambda text, sev: print(f"  {text}", file=sys.stderr))
+
+
+async def _fly_mission(args: argparse.Namespace, vehicle: Any, mission: Any, summary: dict[str, Any]) -> ExitCode:
+    """Fly the steps; a step that stops is the summary's error and the exit status."""
+    from hexdob_gcs.api import FlightAborted, TakenOver, run_mission
+    from hexdob_gcs.link.base import CommandDenied
+
+    def on_step(i: int, st: Any) -> None:
+        if not args.json:
+            print(f"  {mission.step_name(i)} done: RMS {st.rms_err_m:.3f} m, "
+                  f"max {st.max_err_m:.3f} m", file=sys.stderr)
+
+    if getattr(args, "fence", None) is not None:
+        vehicle.set_geofence(args.fence)
+    code = ExitCode.OK
+    try:
+        await run_mission(vehicle, mission, on_step)
+    except TakenOver as exc:
+        summary["error"] = f"taken over: {exc}"
+        summary["taken_over"] = str(exc)
+        code = ExitCode.ABORTED
+    except FlightAborted as exc:
+        summary["error"] = f"flight aborted: {exc}"
+        code = ExitCode.ABORTED
+    except CommandDenied as exc:
+        summary["error"] = f"vehicle refused: {exc}"
+        code = ExitCode.REFUSED
+    finally:
+        _fill_summary(summary, vehicle)
+        _fill_identify(summary, vehicle, getattr(args, "write_model", None))
+    return code
+
+
 def _said_hand_back(args: argparse.Namespace, res: Any) -> None:
-    text = f"vehicle handed back: {res.how}"
-    if hasattr(args, "handback"):
-        args.handback.append(text)
     if not args.json:
-        print(f"  {text}", file=sys.stderr)
+        print(f"  {hand_back_text(res)}", file=sys.stderr)
 
 
 def _fill_summary(summary: dict[str, Any], vehicle: Any) -> None:
@@ -515,6 +505,11 @@ def _fill_identify(summary: dict[str, Any], vehicle: Any, write_model: str | Non
     summary["model_file"] = write_model
 
 
+#: Under the step table: what its ``tilt`` column is (``StepStats.max_tilt_deg``, the
+#: largest tilt of the attitude targets the app sent in the step).
+TILT_LEGEND = "   tilt: the largest tilt the app commanded in the step, degrees from level"
+
+
 def _f(v: Any, fmt: str = "{:.3f}") -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "-"
@@ -546,6 +541,7 @@ def format_summary(s: dict[str, Any]) -> str:
             f"{_f(st['dhat_rms_error_vs_truth_m_s2'], '{:.2f}'):>7} {_f(st['max_tilt_deg'], '{:.1f}'):>5}  "
             f"{'ok' if st['completed'] else 'FAILED: ' + st['error']}"
         )
+    lines.append(TILT_LEGEND)
     loop = s.get("loop")
     if loop:
         from hexdob_gcs.flight.loop import clock_text

@@ -21,6 +21,8 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+from hexdob_gcs.cli import options as opt
+from hexdob_gcs.cli.exits import ExitCode
 from hexdob_gcs.tlog import DIAG_COLUMNS, debug_vect_name, diagnostics_rows, iter_tlog
 
 
@@ -28,7 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="log_command", metavar="ACTION")
     info = sub.add_parser("info", help="summarise a .tlog")
     info.add_argument("file", metavar="FILE.tlog")
-    info.add_argument("--json", action="store_true", help="print the summary as JSON")
+    opt.add_json(info)
     c = sub.add_parser("csv", help="export a .tlog to CSV")
     c.add_argument("file", metavar="FILE.tlog")
     c.add_argument("-o", "--output", metavar="OUT.csv", default=None, help="output file (default: stdout)")
@@ -36,15 +38,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="export every message of this MAVLink type with all its fields instead of the per-period table")
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> ExitCode:
     cmd = getattr(args, "log_command", None)
     if cmd is None:
         print("hexdob-gcs log: say what to do: 'log info FILE' or 'log csv FILE -o OUT.csv'", file=sys.stderr)
-        return 2
+        return ExitCode.BAD_INPUT
     path = Path(args.file)
     if not path.is_file():
         print(f"hexdob-gcs log: no such log file {str(path)!r}", file=sys.stderr)
-        return 2
+        return ExitCode.BAD_INPUT
     if cmd == "info":
         info = log_info(path)
         if args.json:
@@ -55,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
             print(json.dumps(json_clean(info), allow_nan=False))
         else:
             print(format_info(info))
-        return 0
+        return ExitCode.OK
     if args.type:
         n = export_messages_csv(path, args.type, args.output)
     else:
@@ -65,8 +67,8 @@ def run(args: argparse.Namespace) -> int:
     if n == 0:
         what = f"no {args.type} messages" if args.type else "no control-period diagnostics (DHAT records)"
         print(f"hexdob-gcs log: {what} in {path}", file=sys.stderr)
-        return 1
-    return 0
+        return ExitCode.INCOMPLETE
+    return ExitCode.OK
 
 
 def _open_out(output: str | None) -> Any:

@@ -1,8 +1,9 @@
 """`hexdob-gcs` command line: one subcommand per module, imported only when used.
 
-Each subcommand module exposes ``add_arguments(parser)`` and ``run(args) -> int``.
-Errors the user can fix (bad config, bad URL, no vehicle) print one clear line on
-stderr and exit non-zero; they never print a traceback.
+Each subcommand module exposes ``add_arguments(parser)`` and ``run(args) -> ExitCode``;
+the options several commands share are :mod:`hexdob_gcs.cli.options`. Errors the user
+can fix (bad config, bad URL, no vehicle) print one clear line on stderr and exit with
+the code :mod:`hexdob_gcs.cli.exits` gives them; they never print a traceback.
 """
 
 from __future__ import annotations
@@ -15,10 +16,12 @@ import os
 import sys
 from collections.abc import Sequence
 
+from hexdob_gcs.cli.exits import ExitCode, table_text
+
 # name -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("hexdob_gcs.cli.demo", "fly the bundled SITL in wind with the console (the main job)"),
-    "console": ("hexdob_gcs.tui.app", "operator console connected to a vehicle"),
+    "console": ("hexdob_gcs.cli.console", "operator console connected to a vehicle"),
     "fly": ("hexdob_gcs.cli.fly", "fly a mission file offboard with the DOB controller"),
     "check": ("hexdob_gcs.cli.check", "what the vehicle does on its own if the app is gone (its failsafe), "
               "and the parameters to set"),
@@ -29,7 +32,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "identify": ("hexdob_gcs.cli.identify", "fit the attitude loop (delay, lag) from flight logs and choose tau"),
     "proxy": ("hexdob_gcs.cli.proxy", "fault-injecting MAVLink proxy (loss, delay, corruption, blackouts) for tests and bench"),
     "sweep": ("hexdob_gcs.cli.sweep", "fly a grid or random sample of in-process flights on dask (tau, delays, airframes, winds, seeds)"),
-    "tune": ("hexdob_gcs.sweep.tune", "choose tau and a1 (and velocity gains) from in-process flights under the stability margin"),
+    "tune": ("hexdob_gcs.cli.tune", "choose tau and a1 (and velocity gains) from in-process flights under the stability margin"),
 }
 
 
@@ -39,6 +42,8 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hexdob-gcs",
         description="MAVLink ground station and offboard DOB acceleration controller.",
+        epilog="exit status (every command):\n" + table_text(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"hexdob-gcs {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -74,6 +79,7 @@ def _refuse_unknown(parser: argparse.ArgumentParser, command: str | None, extras
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command; its exit status (an :class:`~hexdob_gcs.cli.exits.ExitCode`)."""
     args_list = list(sys.argv[1:] if argv is None else argv)
     command = next((a for a in args_list if not a.startswith("-")), None)
     parser = build_parser(command if command in SUBCOMMANDS else None)
@@ -82,7 +88,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         _refuse_unknown(parser, command if command in SUBCOMMANDS else None, extras)
     if not getattr(args, "command", None):
         parser.print_help()
-        return 2
+        return ExitCode.BAD_INPUT
     mod = importlib.import_module(args._module)
     from hexdob_gcs.schema import ConfigError
 
@@ -90,16 +96,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(mod.run(args) or 0)
     except ConfigError as exc:
         print(f"hexdob-gcs {args.command}: config error: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.BAD_INPUT
     except KeyboardInterrupt:
         print(f"hexdob-gcs {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return ExitCode.INTERRUPTED
     except BrokenPipeError:
         # the reader went away (`... | head`): end quietly, as a Unix tool does
         with contextlib.suppress(OSError):
             devnull = os.open(os.devnull, os.O_WRONLY)
             os.dup2(devnull, sys.stdout.fileno())
-        return 0
+        return ExitCode.OK
 
 
 if __name__ == "__main__":

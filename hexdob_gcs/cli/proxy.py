@@ -12,6 +12,8 @@ import sys
 import textwrap
 from typing import Any
 
+from hexdob_gcs.cli import options as opt
+from hexdob_gcs.cli.exits import ExitCode
 from hexdob_gcs.proxy.profile import FAULT_KEYS, builtin_profiles, parse_override
 
 DESCRIPTION = """\
@@ -86,14 +88,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the vehicle side, e.g. udpin:127.0.0.1:14540 (the vehicle sends there) or tcp:127.0.0.1:5760")
     p.add_argument("--profile", default="clean", metavar="NAME|FILE",
                    help="built-in profile name or TOML file (default clean)")
-    p.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
+    opt.add_seed(p, default=0, of="every random draw")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a profile key, e.g. both.loss=0.1, uplink.delay_s=0.05, clock=vehicle, "
                    "'both.blackouts=[[10,2]]' (TOML values; repeatable)")
     p.add_argument("--duration-s", type=float, default=None, help="stop after this many seconds (default: until Ctrl-C)")
     p.add_argument("--stats-interval-s", type=float, default=30.0,
                    help="log a statistics line this often (s; 0 = never; default 30)")
-    p.add_argument("--json", action="store_true", help="print the final statistics as one JSON object")
+    opt.add_json(p, what="the final statistics")
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
 
 
@@ -154,23 +156,23 @@ async def _serve(args: argparse.Namespace, overrides: dict[str, Any]) -> dict[st
                 loop.remove_signal_handler(sig)
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> ExitCode:
     from hexdob_gcs.proxy.profile import load_profile
     from hexdob_gcs.proxy.transport import ProxyOpenError, ProxyUrlError
 
     logging.basicConfig(level=getattr(logging, args.log_level), format="%(asctime)s %(name)s: %(message)s")
     if args.duration_s is not None and not args.duration_s > 0:
         print(f"hexdob-gcs proxy: --duration-s must be > 0, got {args.duration_s}", file=sys.stderr)
-        return 2
+        return ExitCode.BAD_INPUT
     overrides = dict(parse_override(text) for text in args.overrides)
     load_profile(args.profile, overrides, "--set")  # a profile error exits 2 before any socket opens
     try:
         stats = asyncio.run(_serve(args, overrides))
     except (ProxyUrlError, ProxyOpenError) as exc:
         print(f"hexdob-gcs proxy: {exc}", file=sys.stderr)
-        return 3
+        return ExitCode.NO_CONNECTION
     if args.json:
         print(json.dumps(stats, sort_keys=True))
     else:
         print(format_stats(stats))
-    return 0
+    return ExitCode.OK

@@ -15,8 +15,8 @@ that the vehicle's messages come back signed with that key. ``check`` connects w
 key and reports what was accepted and refused. ``remove`` sends the all-zero key (the
 vehicle stops signing) and checks that unsigned messages come back.
 
-Exit status: 0 done; 2 bad arguments or key file; 3 no vehicle; 4 the vehicle did not
-take (or drop) the key.
+Exit status (:class:`~hexdob_gcs.cli.exits.ExitCode`): 0 done; 2 bad arguments or key
+file; 3 bad URL or no vehicle; 4 the vehicle did not take (or drop) the key.
 """
 
 from __future__ import annotations
@@ -26,15 +26,17 @@ import asyncio
 import sys
 from typing import Any
 
-EXIT_OK, EXIT_ARGS, EXIT_CONNECT, EXIT_REFUSED = 0, 2, 3, 4
+from hexdob_gcs.cli import exits
+from hexdob_gcs.cli import options as opt
+from hexdob_gcs.cli.exits import ExitCode
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("action", choices=("setup", "check", "remove"))
-    p.add_argument("--connect", metavar="URL", required=True, help="vehicle URL (pymavlink or MAVSDK form)")
-    p.add_argument("--signing-key", metavar="FILE", required=True, help="file holding the passphrase")
-    p.add_argument("--system-id", type=int, default=None, metavar="N", help="vehicle system id (default: the only one)")
-    p.add_argument("--timeout", type=float, default=10.0, metavar="S", help="wait this long for the vehicle (s)")
+    opt.add_connect(p, required=True)
+    opt.add_signing_key(p, required=True, help="file holding the passphrase")
+    opt.add_system_id(p)
+    opt.add_timeout(p)
 
 
 async def _heartbeats(link: Any, n: int, timeout_s: float) -> int:
@@ -62,8 +64,8 @@ async def _heartbeats(link: Any, n: int, timeout_s: float) -> int:
     return got
 
 
-async def _run(args: argparse.Namespace, key: bytes) -> tuple[int, str]:
-    from hexdob_gcs.link import ConnectTimeout, LinkError, open_link
+async def _run(args: argparse.Namespace, key: bytes) -> tuple[ExitCode, str]:
+    from hexdob_gcs.link import LinkError, open_link
     from hexdob_gcs.link.signing import enable_signing
 
     signed_from_start = args.action in ("check", "remove")
@@ -87,19 +89,20 @@ async def _run(args: argparse.Namespace, key: bytes) -> tuple[int, str]:
                       f"{st.bad_signature} wrongly signed")
             if args.action == "remove":
                 if n < 2:
-                    return EXIT_REFUSED, f"the vehicle did not come back unsigned ({counts})"
-                return EXIT_OK, f"signing removed: the vehicle talks unsigned again ({counts})"
+                    return ExitCode.REFUSED, f"the vehicle did not come back unsigned ({counts})"
+                return ExitCode.OK, f"signing removed: the vehicle talks unsigned again ({counts})"
             if n < 2 or good == 0:
                 what = "take the key" if args.action == "setup" else "sign with this key"
-                return EXIT_REFUSED, f"the vehicle did not {what} ({counts})"
-            return EXIT_OK, f"signing {'set up' if args.action == 'setup' else 'checked'}: {counts}"
-    except ConnectTimeout as exc:
-        return EXIT_CONNECT, f"no vehicle: {exc}"
+                return ExitCode.REFUSED, f"the vehicle did not {what} ({counts})"
+            return ExitCode.OK, f"signing {'set up' if args.action == 'setup' else 'checked'}: {counts}"
     except LinkError as exc:
-        return EXIT_CONNECT, f"link error: {exc}"
+        known = exits.for_error(exc)
+        if known is None:
+            raise
+        return known
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> ExitCode:
     from hexdob_gcs.link.signing import SigningKeyError, load_signing_key
     from hexdob_gcs.link.urls import parse_url
 
@@ -108,10 +111,10 @@ def run(args: argparse.Namespace) -> int:
         parse_url(args.connect)
     except SigningKeyError as exc:
         print(f"hexdob-gcs signing: {exc}", file=sys.stderr)
-        return EXIT_ARGS
-    except ValueError as exc:
+        return ExitCode.BAD_INPUT
+    except ValueError as exc:  # UnsupportedUrl: the table's "bad URL", as for fly and check
         print(f"hexdob-gcs signing: bad URL: {exc}", file=sys.stderr)
-        return EXIT_ARGS
+        return ExitCode.NO_CONNECTION
     code, text = asyncio.run(_run(args, key))
     print(f"hexdob-gcs signing {args.action}: {text}", file=sys.stderr if code else sys.stdout)
     return code

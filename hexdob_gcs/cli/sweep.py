@@ -22,6 +22,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from hexdob_gcs.cli.exits import ExitCode
 from hexdob_gcs.schema import ConfigError
 
 
@@ -62,15 +63,15 @@ def out_dir(args: argparse.Namespace, name: str) -> Path:
     return Path(args.out) if args.out else Path("out") / "sweeps" / name
 
 
-def fly_all(args: argparse.Namespace, flights: list[Any], store: Any, label: str) -> int:
-    """Fly what is missing; 0 when every flight is stored, 1 when some were lost or failed."""
+def fly_all(args: argparse.Namespace, flights: list[Any], store: Any, label: str) -> ExitCode:
+    """Fly what is missing; OK when every flight is stored, INCOMPLETE when some were lost or failed."""
     from hexdob_gcs.sweep.cluster import run_sweep
 
     missing = sum(1 for f in {f.key: f for f in flights}.values() if f.key not in store)
     print(f"{label}: {len({f.key for f in flights})} flights, {len({f.key for f in flights}) - missing} "
           f"already in {store.path}, {missing} to fly", file=sys.stderr, flush=True)
     if missing == 0:
-        return 0
+        return ExitCode.OK
     try:
         run = run_sweep(flights, store, workers=args.workers, scheduler=args.scheduler,
                         progress=not args.no_progress)
@@ -94,10 +95,10 @@ def fly_all(args: argparse.Namespace, flights: list[Any], store: Any, label: str
               file=sys.stderr)
     if run.failed:
         print(f"{label}: {run.failed} flights failed (see 'error' in {store.path})", file=sys.stderr)
-    return 1 if run.lost or run.failed else 0
+    return ExitCode.INCOMPLETE if run.lost or run.failed else ExitCode.OK
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> ExitCode:
     from hexdob_gcs.sweep import report
     from hexdob_gcs.sweep.spec import describe, load_spec
     from hexdob_gcs.sweep.store import ResultStore
@@ -108,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
     flights = spec.flights()
     if args.dry_run:
         print(f"dry run: {len(flights)} flights would be flown; nothing flown", file=sys.stderr)
-        return 0
+        return ExitCode.OK
     store = ResultStore(out_dir(args, spec.name))
     rc = fly_all(args, flights, store, f"sweep {spec.name!r}")
     keys = {f.key for f in flights}
@@ -131,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
                                 vehicle_cfg=base_veh, title=f"sweep {spec.name}")
         except report.PlotUnavailable as exc:
             print(f"hexdob-gcs sweep: {exc}", file=sys.stderr)
-            return 2
+            return ExitCode.BAD_INPUT
         except ValueError as exc:
             raise ConfigError("--x/--y", str(exc)) from None
         print(f"plot: {p}")

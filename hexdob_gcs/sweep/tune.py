@@ -90,14 +90,6 @@ class Candidate:
                 "model_delay_s": self.model_delay_s}
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    from hexdob_gcs.cli.sweep import add_common
-
-    add_common(p)
-    p.add_argument("--write", metavar="TOML", help="where to write the chosen controller config "
-                                                   "(default OUT/[tune].output)")
-
-
 def spec_delays(sp: SweepSpec) -> list[float]:
     """The plant attitude delays (s) the spec's flights meet."""
     vals = {float(p["plant.attitude.attitude_delay_s"]) for p in sp.points() if "plant.attitude.attitude_delay_s" in p}

@@ -1,4 +1,5 @@
-"""`hexdob-gcs console --connect URL`: the operator console.
+"""The operator console's screen (``hexdob-gcs console``, whose command line is
+:mod:`hexdob_gcs.cli.console`, and the demo).
 
 Layout (80×24 and up)::
 
@@ -23,10 +24,8 @@ refusal is logged with its reason.
 
 from __future__ import annotations
 
-import argparse
 import logging
 import math
-import sys
 import time
 from collections import deque
 from collections.abc import Awaitable, Callable
@@ -328,59 +327,3 @@ def refresh_stats(app: ConsoleApp) -> dict[str, float]:
     mean = sum(dts) / len(dts)
     return {"hz": 1.0 / mean if mean > 0 else math.nan,
             "p95_interval_s": dts[min(len(dts) - 1, int(0.95 * len(dts)))]}
-
-
-# ---- command line -------------------------------------------------------------------
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--connect", metavar="URL", default="udpin:0.0.0.0:14540",
-                        help="vehicle URL, pymavlink (udpin:H:P, tcp:H:P, /dev/ttyX,BAUD) or "
-                             "MAVSDK form (udpin://H:P); default %(default)s")
-    parser.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink")
-    parser.add_argument("--controller", default="dob", help="dob, dob-thesis, pid, pid-noi")
-    parser.add_argument("--autopilot", choices=("px4", "ardupilot"), default=None,
-                        help="override the flavour detected from the heartbeat")
-    parser.add_argument("--system-id", type=int, default=None, metavar="N",
-                        help="MAVLink system id of the vehicle (default: the only autopilot on the link)")
-    parser.add_argument("--vehicle-config", metavar="FILE", default=None)
-    parser.add_argument("--controller-config", metavar="FILE", action="append", default=None,
-                        help="controller config; repeat to layer files (later keys win)")
-    parser.add_argument("--rate-hz", type=float, default=100.0, help="control loop rate")
-    parser.add_argument("--refresh-hz", type=float, default=10.0, help="screen refresh rate")
-    parser.add_argument("--takeoff-alt-m", type=float, default=2.0)
-    parser.add_argument("--log-dir", default=".", help="where the log key writes .tlog files")
-    parser.add_argument("--identify", action="store_true",
-                        help="after each take-off, identify the inner loop and switch the DOB to the fit if it "
-                             "passes its checks (the i key does it at any time in the air)")
-    from hexdob_gcs.cli.fly import add_failsafe_arguments
-
-    add_failsafe_arguments(parser)
-
-
-def run(args: argparse.Namespace) -> int:
-    from hexdob_gcs.tui.proc import ProcessBackend
-
-    # the link and the control loop run in their own process: the screen cannot delay them
-    backend = ProcessBackend(
-        publish_hz=args.refresh_hz,
-        url=args.connect,
-        backend=args.backend,
-        controller=args.controller,
-        autopilot=args.autopilot,
-        system_id=args.system_id,
-        vehicle_config=args.vehicle_config,
-        controller_config=args.controller_config,
-        rate_hz=args.rate_hz,
-        log_dir=args.log_dir,
-        identify=args.identify,
-        failsafe=args.failsafe,
-        source_system=args.source_system,
-    )
-    app = ConsoleApp(backend, refresh_hz=args.refresh_hz, takeoff_alt_m=args.takeoff_alt_m)
-    code = app.run()
-    for line in backend.exit_report():
-        print(line)
-    if app.failure:
-        print(f"hexdob-gcs console: {app.failure}", file=sys.stderr)
-    return int(code or 0)

@@ -25,8 +25,10 @@ import tempfile
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
+from hexdob_gcs.cli.exits import ExitCode, for_start
 from hexdob_gcs.tui.backend import ActionRefused, ConsoleEvent, ConsoleView, LinkView
 
 log = logging.getLogger(__name__)
@@ -71,21 +73,8 @@ def _child_main(conn: Any, kwargs: dict[str, Any], publish_hz: float) -> None:
     """Entry point of the control process: serve one LiveBackend over ``conn``."""
     from hexdob_gcs.tui.live import LiveBackend
 
-    send_lock = threading.Lock()
-
-    def send(msg: tuple[Any, ...]) -> None:
-        with send_lock, contextlib.suppress(OSError, BrokenPipeError):
-            conn.send(msg)
-
-    # The console owns the terminal: anything this process would print (a stray warning,
-    # a C-level message) goes to a log file instead, and log records become events.
-    log_path = os.path.join(tempfile.gettempdir(), f"hexdob-control-{os.getpid()}.log")
-    out = open(log_path, "a", buffering=1)  # noqa: SIM115 (lives as long as the process)
-    os.dup2(out.fileno(), 1)
-    os.dup2(out.fileno(), 2)
-    sys.stdout = sys.stderr = out
-    logging.captureWarnings(True)  # warnings (e.g. τ below the full-loop bound) as events
-
+    send = _sender(conn)
+    log_path = _quiet_stdio()
     backend = LiveBackend(**kwargs)
     backend._events.append(ConsoleEvent(f"control process {os.getpid()}, its stderr: {log_path}", 7))
     root = logging.getLogger()
@@ -95,28 +84,67 @@ def _child_main(conn: Any, kwargs: dict[str, Any], publish_hz: float) -> None:
     root.setLevel(logging.INFO)
 
     stop = threading.Event()
-
-    def publisher() -> None:
-        period = 1.0 / publish_hz
-        while not stop.is_set():
-            t0 = time.monotonic()
-            try:
-                send(("view", backend.view(), backend.drain_events()))
-            except Exception as exc:  # a view bug must not end the flight
-                send(("events", [ConsoleEvent(f"view failed: {exc!r}", 3)]))
-            stop.wait(max(0.0, period - (time.monotonic() - t0)))
-
-    pub = threading.Thread(target=publisher, name="hexdob-view-publisher", daemon=True)
+    pub = threading.Thread(target=_publish, args=(backend, send, stop, publish_hz),
+                           name="hexdob-view-publisher", daemon=True)
     pub.start()
     try:
         backend.start_blocking(timeout_s=None)
     except BaseException as exc:
-        send(("failed", f"{type(exc).__name__}: {exc}"))
+        # with the code the table gives this failure (3 no vehicle, 2 a config, ...)
+        send(("failed", f"{type(exc).__name__}: {exc}", int(for_start(exc)[0])))
         stop.set()
         return
     send(("ready",))
+    try:
+        _serve_calls(conn, backend, send)
+    finally:
+        backend.close_blocking(timeout_s=15.0)
+        stop.set()
+        pub.join(timeout=2.0)
+        send(("view", backend.view(), backend.drain_events()))
+        send(("closed", backend.exit_report(), backend.final_stats))
 
-    def _done(call_id: int, fut: Any) -> None:
+
+def _sender(conn: Any) -> Callable[[tuple[Any, ...]], None]:
+    """``send(msg)`` over the pipe from any thread; a pipe already gone is ignored."""
+    send_lock = threading.Lock()
+
+    def send(msg: tuple[Any, ...]) -> None:
+        with send_lock, contextlib.suppress(OSError, BrokenPipeError):
+            conn.send(msg)
+
+    return send
+
+
+def _quiet_stdio() -> str:
+    """The console owns the terminal: anything this process would print (a stray warning,
+    a C-level message) goes to a log file instead; returns its path."""
+    log_path = os.path.join(tempfile.gettempdir(), f"hexdob-control-{os.getpid()}.log")
+    out = open(log_path, "a", buffering=1)  # noqa: SIM115 (lives as long as the process)
+    os.dup2(out.fileno(), 1)
+    os.dup2(out.fileno(), 2)
+    sys.stdout = sys.stderr = out
+    logging.captureWarnings(True)  # warnings (e.g. τ below the full-loop bound) as events
+    return log_path
+
+
+def _publish(backend: Any, send: Callable[[tuple[Any, ...]], None], stop: threading.Event,
+             publish_hz: float) -> None:
+    """Publisher thread: one view (and the new events) per screen refresh until ``stop``."""
+    period = 1.0 / publish_hz
+    while not stop.is_set():
+        t0 = time.monotonic()
+        try:
+            send(("view", backend.view(), backend.drain_events()))
+        except Exception as exc:  # a view bug must not end the flight
+            send(("events", [ConsoleEvent(f"view failed: {exc!r}", 3)]))
+        stop.wait(max(0.0, period - (time.monotonic() - t0)))
+
+
+def _serve_calls(conn: Any, backend: Any, send: Callable[[tuple[Any, ...]], None]) -> None:
+    """Run the console's actions in the control thread until it closes or goes away."""
+
+    def done(call_id: int, fut: Any) -> None:
         try:
             value = fut.result()
         except ActionRefused as exc:
@@ -126,28 +154,21 @@ def _child_main(conn: Any, kwargs: dict[str, Any], publish_hz: float) -> None:
         else:
             send(("result", call_id, True, value))
 
-    try:
-        while True:
-            try:
-                msg = conn.recv()
-            except (EOFError, OSError):
-                break  # the console went away: land nothing, just leave it in HOLD
-            if msg[0] == "close":
-                break
-            if msg[0] == "call":
-                _, call_id, name, args = msg
-                method = getattr(backend, _ACTIONS[name])
-                if backend._aloop is None:
-                    send(("result", call_id, False, "not connected to a vehicle yet"))
-                    continue
-                fut = asyncio.run_coroutine_threadsafe(method(*args), backend._aloop)
-                fut.add_done_callback(functools.partial(_done, call_id))
-    finally:
-        backend.close_blocking(timeout_s=15.0)
-        stop.set()
-        pub.join(timeout=2.0)
-        send(("view", backend.view(), backend.drain_events()))
-        send(("closed", backend.exit_report(), backend.final_stats))
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return  # the console went away: land nothing, just leave it in HOLD
+        if msg[0] == "close":
+            return
+        if msg[0] == "call":
+            _, call_id, name, args = msg
+            method = getattr(backend, _ACTIONS[name])
+            if backend._aloop is None:
+                send(("result", call_id, False, "not connected to a vehicle yet"))
+                continue
+            fut = asyncio.run_coroutine_threadsafe(method(*args), backend._aloop)
+            fut.add_done_callback(functools.partial(done, call_id))
 
 
 class ProcessBackend:
@@ -172,6 +193,8 @@ class ProcessBackend:
         self._send_lock = threading.Lock()
         self._exit_report: list[str] = []
         self.final_stats: dict[str, Any] | None = None
+        #: why the child could not start, as the exit status the table gives it (None: it started)
+        self.failure_code: ExitCode | None = None
 
     # ---- process plumbing -------------------------------------------------------------
 
@@ -220,6 +243,7 @@ class ProcessBackend:
             elif kind == "ready" and self._ready is not None:
                 loop.call_soon_threadsafe(settle, self._ready, True, None)
             elif kind == "failed" and self._ready is not None:
+                self.failure_code = ExitCode(msg[2])
                 loop.call_soon_threadsafe(settle, self._ready, False, ConnectionError(msg[1]))
             elif kind == "result":
                 entry = self._pending.pop(msg[1], None)

@@ -1,0 +1,26 @@
+"""``hexdob-gcs tune SPEC.toml``: choose τ and a1 (and the velocity gains) from flights.
+
+The command line only: the search, the flights and the written config are
+:mod:`hexdob_gcs.sweep.tune` (its docstring has the ``[tune]`` keys). It takes the
+options of ``sweep`` (:func:`hexdob_gcs.cli.sweep.add_common`) and ``--write``.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from hexdob_gcs.cli.exits import ExitCode
+from hexdob_gcs.cli.sweep import add_common
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_common(p)
+    p.add_argument("--write", metavar="TOML", help="where to write the chosen controller config "
+                                                   "(default OUT/[tune].output)")
+
+
+def run(args: argparse.Namespace) -> ExitCode:
+    # the sweep layer pulls in numpy, scipy and dask: only when tune runs
+    from hexdob_gcs.sweep import tune
+
+    return ExitCode(tune.run(args))
