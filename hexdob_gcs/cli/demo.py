@@ -18,8 +18,14 @@ import json
 import math
 import sys
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
+
+from hexdob_gcs.cli import exits
+from hexdob_gcs.cli import options as opt
+from hexdob_gcs.cli.console import report_exit
+from hexdob_gcs.cli.exits import ExitCode
 
 SETTLE_S = 3.0  # skip this much of each phase: the transient after a DOB switch
 
@@ -90,27 +96,23 @@ class _Collector:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--wind", default="thesis-sines",
-                        help="wind scenario name (configs/wind/) or TOML file; default %(default)s")
-    parser.add_argument("--seed", type=int, default=1)
+    opt.add_sitl_wind(parser, flag="--wind", default="thesis-sines",
+                      help="wind scenario name (configs/wind/) or TOML file; default %(default)s")
+    opt.add_seed(parser, default=1, of="the SITL's random draws")
     parser.add_argument("--headless", action="store_true",
                         help="fly without the screen and print a summary")
     parser.add_argument("--duration-s", type=float, default=None,
                         help="headless: seconds of hold (half DOB on, half off; default 40); "
                              "console: quit after this many seconds (default: until q)")
     parser.add_argument("--alt-m", type=float, default=2.0, help="take-off height (m)")
-    parser.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink")
-    parser.add_argument("--controller", default="dob", help="dob, dob-thesis, pid, …")
-    parser.add_argument("--speed", type=float, default=1.0,
-                        help="SITL clock speed-up (headless runs may use >1)")
-    parser.add_argument("--lockstep", action="store_true",
-                        help="SITL in lockstep: the plant steps once per target (CI, slow machines)")
-    parser.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
-                        help="the SITL's MAVLink face")
-    parser.add_argument("--rate-hz", type=float, default=100.0)
-    parser.add_argument("--refresh-hz", type=float, default=10.0)
-    parser.add_argument("--json", action="store_true", help="headless: print the summary as JSON")
-    parser.add_argument("--log-dir", default=".", help="where the console's log key writes")
+    opt.add_backend(parser)
+    opt.add_controller(parser)
+    opt.add_sitl_speed(parser, default=1.0, help="SITL clock speed-up (headless runs may use >1)")
+    opt.add_lockstep(parser, negatable=False,
+                     help="SITL in lockstep: the plant steps once per target (CI, slow machines)")
+    opt.add_autopilot(parser, default="px4", help="the SITL's MAVLink face")
+    opt.add_screen(parser)
+    opt.add_json(parser, what="the headless summary")
 
 
 def _live_kwargs(args: argparse.Namespace) -> dict[str, Any]:
@@ -123,27 +125,36 @@ def _live_kwargs(args: argparse.Namespace) -> dict[str, Any]:
             "clock": clock, "sitl": sitl_kwargs, "log_dir": args.log_dir}
 
 
-def run_headless(args: argparse.Namespace) -> dict[str, Any]:
-    """Take off, hold DOB on, hold DOB off, land; return the summary (also for tests)."""
+#: Default hold of the headless demo (vehicle time, s): half with the DOB on, half off.
+HEADLESS_HOLD_S = 40.0
+
+
+def run_headless(args: argparse.Namespace, say: Callable[[str], None] = lambda text: None) -> dict[str, Any]:
+    """Take off, hold DOB on, hold DOB off, land; return the summary (also for tests).
+
+    ``say`` gets one line at the start of each phase (what the demo waits for)."""
     from hexdob_gcs.tui.live import LiveBackend
 
     backend = LiveBackend(**_live_kwargs(args))
-    duration = 40.0 if args.duration_s is None else float(args.duration_s)
+    duration = HEADLESS_HOLD_S if args.duration_s is None else float(args.duration_s)
     if duration <= 2 * SETTLE_S:
-        raise SystemExit(f"hexdob-gcs demo: --duration-s {duration:g} too short; use > {2 * SETTLE_S:g} s")
+        raise ValueError(f"--duration-s {duration:g} too short; use > {2 * SETTLE_S:g} s")
     collector = _Collector()
     result: dict[str, Any] = {"wind": args.wind, "seed": args.seed, "controller": args.controller,
                               "backend": args.backend}
+    say(f"starting the bundled SITL (wind {args.wind}, seed {args.seed}) and waiting for its vehicle…")
     backend.start_blocking(timeout_s=60.0)
     try:
         backend.loop.add_sample_listener(collector)
         timeout = 60.0 + 5.0 * duration / max(args.speed, 0.1)
+        say(f"taking off to {args.alt_m:g} m…")
         backend.call_blocking(lambda: backend._a_takeoff(args.alt_m), timeout_s=30.0)
         backend.call_blocking(lambda: backend.wait_activity("holding", 60.0), timeout_s=timeout)
         has_dob = bool(getattr(backend.controller, "has_dob", False))
         phases = [("dob on", True), ("dob off", False)] if has_dob else [(args.controller, None)]
         phase_s = duration / len(phases)
         for name, dob in phases:
+            say(f"holding {phase_s:g} s of vehicle time with {_phase_words(name, dob)}…")
             if dob is not None:
                 backend.call_blocking(functools.partial(backend._a_set_dob, dob), timeout_s=10.0)
             collector.start(name)
@@ -151,6 +162,7 @@ def run_headless(args: argparse.Namespace) -> dict[str, Any]:
             collector.stop()
         if has_dob:
             backend.call_blocking(lambda: backend._a_set_dob(True), timeout_s=10.0)
+        say("landing (until the vehicle disarms)…")
         backend.call_blocking(lambda: backend.vehicle.land(), timeout_s=timeout)
         result["phases"] = [p.summary() for p in collector.phases]
         result["final_mode"] = backend.link.snapshot.status.mode.value
@@ -158,9 +170,14 @@ def run_headless(args: argparse.Namespace) -> dict[str, Any]:
     finally:
         backend.close_blocking()
     s = backend.final_stats or {}
-    result["loop"] = {k: s.get(k) for k in ("clock", "rate_hz", "sent", "missed_deadlines",
+    # controller_period_s: the rate the loop ran at (the vehicle's stream), for clock_text
+    result["loop"] = {k: s.get(k) for k in ("clock", "rate_hz", "controller_period_s", "sent", "missed_deadlines",
                                             "jitter_ms", "latency_ms", "watchdog_hold_events")}
     return result
+
+
+def _phase_words(name: str, dob: bool | None) -> str:
+    return name if dob is None else f"the DOB {'on' if dob else 'off'}"
 
 
 def _print_summary(res: dict[str, Any]) -> None:
@@ -184,20 +201,22 @@ def _print_summary(res: dict[str, Any]) -> None:
     print(f"  landed: mode {res['final_mode']}, armed {res['armed']}")
 
 
-def run(args: argparse.Namespace) -> int:
-    if args.headless:
-        from hexdob_gcs.link.base import LinkError
+def problem(args: argparse.Namespace) -> str:
+    """What refuses the demo before the SITL starts ("" if nothing): a typo is exit 2."""
+    if args.headless and args.duration_s is not None and args.duration_s <= 2 * SETTLE_S:
+        return f"--duration-s {args.duration_s:g} too short; use > {2 * SETTLE_S:g} s"
+    if args.duration_s is not None and not args.duration_s > 0:
+        return f"--duration-s {args.duration_s:g}: give a time in seconds above 0"
+    return opt.sitl_wind_problem("--wind", args.wind) or opt.refresh_problem(args)
 
-        try:
-            res = run_headless(args)
-        except (LinkError, TimeoutError) as exc:
-            print(f"hexdob-gcs demo: {type(exc).__name__}: {exc}", file=sys.stderr)
-            return 1
-        if args.json:
-            print(json.dumps(res, indent=2, default=str))
-        else:
-            _print_summary(res)
-        return 0
+
+def run(args: argparse.Namespace) -> ExitCode:
+    refused = problem(args)
+    if refused:
+        print(f"hexdob-gcs demo: {refused}", file=sys.stderr)
+        return ExitCode.BAD_INPUT
+    if args.headless:
+        return _run_headless(args)
 
     from hexdob_gcs.tui.app import ConsoleApp
     from hexdob_gcs.tui.proc import ProcessBackend
@@ -206,9 +225,27 @@ def run(args: argparse.Namespace) -> int:
     backend = ProcessBackend(publish_hz=args.refresh_hz, **_live_kwargs(args))
     app = ConsoleApp(backend, refresh_hz=args.refresh_hz, takeoff_alt_m=args.alt_m,
                      autostart="takeoff", duration_s=args.duration_s)
-    code = app.run()
-    for line in backend.exit_report():
-        print(line)
-    if app.failure:
-        print(f"hexdob-gcs demo: {app.failure}", file=sys.stderr)
-    return int(code or 0)
+    app.run()
+    return report_exit("demo", app, backend)
+
+
+def _run_headless(args: argparse.Namespace) -> ExitCode:
+    from hexdob_gcs.link.base import LinkError
+    from hexdob_gcs.schema import ConfigError
+    from hexdob_gcs.tui.backend import ActionRefused
+
+    def say(text: str) -> None:
+        if not args.json:
+            print(f"demo: {text}", file=sys.stderr, flush=True)
+
+    try:
+        res = run_headless(args, say)
+    except (LinkError, ConfigError, ActionRefused, OSError, RuntimeError, TimeoutError) as exc:
+        code, text = exits.for_start(exc)
+        print(f"hexdob-gcs demo: {text}", file=sys.stderr)
+        return code
+    if args.json:
+        print(json.dumps(res, indent=2, default=str))
+    else:
+        _print_summary(res)
+    return ExitCode.OK
