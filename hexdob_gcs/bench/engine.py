@@ -51,17 +51,22 @@ from hexdob_gcs.bench.metrics import Trace, compute_metrics
 from hexdob_gcs.bench.runs import (
     ENGAGE_AT_S,
     LOCKSTEP_PERIOD_S,
+    BenchController,
     RunResult,
     RunSpec,
     make_bench_controller,
 )
+from hexdob_gcs.control.period import Fallback, Outcome, control_period, period_dt
+from hexdob_gcs.flight.loop import level_target, state_is_finite, target_problem
 from hexdob_gcs.frames import inertial_accel_from_imu_floats, yaw_from_unit_quat
 from hexdob_gcs.types import AttitudeTarget, Setpoint, VehicleState, WindTruth
-from sitl.core import time_boot_ms, time_usec
+from sitl.core import SimCore, time_boot_ms, time_usec
+from sitl.plant_config import load_plant_config
 
 __all__ = [
     "ENGAGE_FIRST_STATE_LAG_S",
     "EngineOptions",
+    "LockstepWire",
     "fly_inprocess",
 ]
 
@@ -113,13 +118,14 @@ class EngineOptions:
 
 
 def _level_target(yaw_rad: float) -> AttitudeTarget:
-    from hexdob_gcs.flight.loop import level_target
-
     return level_target(IDLE_THRUST_NORM, yaw_rad)
 
 
-class _Wire:
-    """The lockstep link seen from the loop: targets in, states and truth out."""
+class LockstepWire:
+    """The lockstep link seen from the loop: targets in, states and truth out.
+
+    ``truth`` is the SITL's true disturbance the loop has read so far (the previous
+    burst's: the engine sets it after the loop answered a state)."""
 
     def __init__(self, core: Any) -> None:
         self.core = core
@@ -213,10 +219,6 @@ def one_blas_thread() -> contextlib.AbstractContextManager[Any]:
 def _fly(spec: RunSpec, vehicle_cfg: Any, ctrl_cfg: Any, plant_cfg: Any,
          attitude_delay_s: float | None, wind_data: Mapping[str, Any] | None,
          opts: EngineOptions) -> RunResult:
-    from hexdob_gcs.flight.loop import state_is_finite, target_problem
-    from sitl.core import SimCore
-    from sitl.plant_config import load_plant_config
-
     t_wall0 = time.perf_counter()
     scn = spec.scenario
     core = SimCore.with_attitude_delay(
@@ -224,29 +226,57 @@ def _fly(spec: RunSpec, vehicle_cfg: Any, ctrl_cfg: Any, plant_cfg: Any,
         wind=wind_data if wind_data is not None else scn.wind_arg(), seed=spec.seed, face="px4",
         params={"SIM_LOCKSTEP": 1.0, "SIM_LS_ECHO": 1.0, "SIM_LOCKSTEP_T": LOCKSTEP_PERIOD_S},
         compiled_physics=opts.compiled_physics)
-    wire = _Wire(core)
+    wire = LockstepWire(core)
     ctl = make_bench_controller(spec.controller, spec, lambda: wire.truth, dt_s=LOCKSTEP_PERIOD_S,
                                 vehicle_cfg=vehicle_cfg, ctrl_cfg=ctrl_cfg)
     if not opts.shadow:
         ctl._shadow = None
+    counters = _fly_periods(core, wire, ctl, scn, opts)
+    wall = time.perf_counter() - t_wall0
+    trace = Trace.from_rows(ctl.aligned_rows())
+    has_dob = bool(getattr(ctl.inner, "has_dob", False)) and spec.controller != "dob-off"
+    metrics = compute_metrics(trace, scn.warmup_s, has_dob=has_dob)
+    sim = float(trace.t_s[-1] - trace.t_s[0]) if len(trace) else 0.0
+    if not opts.keep_trace:
+        trace = Trace.from_rows({k: [] for k in ctl.rows})
+    return RunResult(spec, trace, metrics, has_dob, sim, wall, 0, counters)
+
+
+_COUNTED: dict[Outcome, str] = {Outcome.BAD_STATE: "bad_states", Outcome.CONTROLLER_ERROR: "controller_errors",
+                                Outcome.INVALID_TARGET: "invalid_targets"}
+"""The loop's counter of each period outcome that sends a fallback (IDLE counts nothing)."""
+
+
+def _check_target(target: AttitudeTarget) -> str | None:
+    """The control loop's check with its default limits."""
+    return target_problem(target, tilt_max_deg=LOOP_TILT_MAX_DEG)
+
+
+def _fly_periods(core: Any, wire: LockstepWire, ctl: BenchController, scn: Any, opts: EngineOptions) -> dict[str, int]:
+    """Fly the lockstep periods until the controller's recorded flight is done; the counters.
+
+    Each period: the target goes out, the core advances, the state comes back; then the
+    control loop's period (:func:`hexdob_gcs.control.period.control_period`, as
+    :meth:`hexdob_gcs.flight.loop.ControlLoop._period` flies it), the bench's engage rule
+    and its commands between steps.
+    """
     inner = ctl.inner
     oracle = bool(getattr(inner, "is_oracle", False))
     period = LOCKSTEP_PERIOD_S
     loop_sp = Setpoint(position_ned_m=scn.start_ned_m)
     stack = core.stack
-    total_s = ENGAGE_AT_S + scn.takeoff_s + scn.duration_s + 2.0
-    max_periods = int(total_s / period) + 10
+    max_periods = int((ENGAGE_AT_S + scn.takeoff_s + scn.duration_s + 2.0) / period) + 10
     counters = {"periods": 0, "sent": 0, "invalid_targets": 0, "controller_errors": 0,
                 "bad_states": 0, "disarmed_in_flight": 0}
-
     # prime: the loop's first target (no state yet): level, idle, the setpoint's heading
     target = _level_target(loop_sp.yaw_rad)
     first_t: float | None = None
     last_t = -math.inf
+    last_state: VehicleState | None = None
     engaged = pending = armed_ok = False
     send, advance, read_state = wire.send, core.advance, wire.state
-    single_tick = opts.single_tick
-    update, done = ctl.update, ctl.done.is_set
+    single_tick, engage_lag_s = opts.single_tick, opts.engage_lag_s
+    update, hold_level, done = ctl.update, ctl.hold_level, ctl.done.is_set
     for k in range(1, max_periods + 1):
         send(target)
         advance(period, single_tick=single_tick)
@@ -254,36 +284,32 @@ def _fly(spec: RunSpec, vehicle_cfg: Any, ctrl_cfg: Any, plant_cfg: Any,
             stack.pop_events()
         state, burst_truth = read_state()
         # -- one period of the control loop (hexdob_gcs.flight.loop.ControlLoop._period)
-        dt = state.t_s - last_t if math.isfinite(last_t) else period
-        dt = min(max(dt, 0.25 * period), 10.0 * period)
+        dt = period_dt(state.t_s, last_t, period)
         last_t = state.t_s
         if pending:
             ctl.reset()
             engaged, pending = True, False
-        if oracle:
-            tr = wire.truth
-            inner.set_disturbance_feedforward(
-                (tr.accel_ned_m_s2[0], tr.accel_ned_m_s2[1]) if tr is not None else None)
-        if not state_is_finite(state):
-            counters["bad_states"] += 1
-            target = ctl.hold_level(None) if engaged else _level_target(loop_sp.yaw_rad)
-        elif not engaged:
-            target = _level_target(yaw_from_unit_quat(state.q_wxyz))
+        ok = state_is_finite(state)
+        if ok:
+            last_state = state
+            if oracle:
+                tr = wire.truth
+                inner.set_disturbance_feedforward(
+                    (tr.accel_ned_m_s2[0], tr.accel_ned_m_s2[1]) if tr is not None else None)
+        p = control_period(update, state, loop_sp, dt, state_ok=ok, engaged=engaged, last_state=last_state,
+                           check=_check_target)
+        cand, src = p.target, p.fallback_from
+        if p.outcome is Outcome.SEND and cand is not None:
+            target = cand
         else:
-            try:
-                cand, _diag = update(dt, state, loop_sp)
-            except Exception:
-                counters["controller_errors"] += 1
-                target = ctl.hold_level(state)
-            else:
-                if target_problem(cand, tilt_max_deg=LOOP_TILT_MAX_DEG) is None:
-                    target = cand
-                else:
-                    counters["invalid_targets"] += 1
-                    target = ctl.hold_level(state)
+            if p.outcome is not Outcome.IDLE:
+                counters[_COUNTED[p.outcome]] += 1
+            # the vehicle is never airborne before the engage: the idle target, not a hold
+            target = hold_level(src) if p.fallback is Fallback.HOLD else _level_target(
+                yaw_from_unit_quat(src.q_wxyz) if src is not None else loop_sp.yaw_rad)
         # -- the bench's engage listener (hexdob_gcs.bench.runs.engage_at)
         if first_t is None:
-            first_t = state.t_s - opts.engage_lag_s
+            first_t = state.t_s - engage_lag_s
         if armed_ok and not engaged and not pending and state.t_s - first_t >= ENGAGE_AT_S - 1e-9:
             pending = True
         # -- commands between steps: arm, then OFFBOARD (the bench's _start_offboard)
@@ -302,15 +328,7 @@ def _fly(spec: RunSpec, vehicle_cfg: Any, ctrl_cfg: Any, plant_cfg: Any,
     else:
         raise RuntimeError(f"flight did not finish within {max_periods} periods")
     counters["sent"] = counters["periods"] = k  # a target sent and a state answered each period
-    wall = time.perf_counter() - t_wall0
-    trace = Trace.from_rows(ctl.aligned_rows())
-    has_dob = bool(getattr(inner, "has_dob", False)) and spec.controller != "dob-off"
-    metrics = compute_metrics(trace, scn.warmup_s, has_dob=has_dob)
-    sim = float(trace.t_s[-1] - trace.t_s[0]) if len(trace) else 0.0
-    if not opts.keep_trace:
-        trace = Trace.from_rows({k: [] for k in ctl.rows})
-    return RunResult(spec, trace, metrics, has_dob, sim, wall, 0, counters)
-
+    return counters
 
 
 # ---------------------------------------------------------------------------- benchmark

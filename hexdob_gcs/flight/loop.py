@@ -97,6 +97,7 @@ from hexdob_gcs import frames
 from hexdob_gcs.control.geofence import Geofence
 from hexdob_gcs.control.geofence import breach as geofence_breach
 from hexdob_gcs.control.geofence import contain as geofence_contain
+from hexdob_gcs.control.period import Fallback, Outcome, control_period
 from hexdob_gcs.link.base import TelemetryTimeout, VehicleLink
 from hexdob_gcs.link.flavours import SITL_LOCKSTEP_ECHO_PARAM, SITL_LOCKSTEP_PARAM
 from hexdob_gcs.types import (
@@ -1114,6 +1115,32 @@ class ControlLoop:
         self._last_target = target
         return True
 
+    def _period_inputs(self, state: VehicleState) -> Setpoint:
+        """The setpoint a period with a finite ``state`` flies (the reference's, within the
+        fence); the oracle is given the SITL's true disturbance."""
+        if self._reference is not None:
+            if self._reference_t0 is None:
+                self._reference_t0 = state.t_s
+            try:
+                sp = self._reference.setpoint(state.t_s - self._reference_t0)
+            except Exception as exc:
+                self._problem(f"reference failed: {exc!r}")
+                sp = self._setpoint
+            if _finite(*sp.position_ned_m, *sp.velocity_ned_m_s, *sp.accel_ned_m_s2, sp.yaw_rad):
+                self._setpoint = sp
+        setpoint = self._setpoint
+        if self._fence is not None:
+            setpoint = self._apply_fence(state, setpoint)
+        if getattr(self.controller, "is_oracle", False):
+            # The oracle cancels the SITL's true disturbance (benchmark reference only).
+            truth = self.link.snapshot.truth
+            ff = (truth.accel_ned_m_s2[0], truth.accel_ned_m_s2[1]) if truth is not None else None
+            try:
+                self.controller.set_disturbance_feedforward(ff)  # type: ignore[attr-defined]
+            except Exception as exc:
+                self._problem(f"oracle feedforward rejected: {exc!r}")
+        return setpoint
+
     def _period(self, state: VehicleState, dt_s: float) -> None:
         t_begin = time.monotonic()
         self._last_latency_s = self._last_send_s = math.nan
@@ -1139,69 +1166,41 @@ class ControlLoop:
             self._engaged = True
             self._engage_pending = False
 
-        target: AttitudeTarget | None
-        if not state_is_finite(state):
-            self._c.bad_states += 1
-            self._problem("state has a non-finite value: sending a level hold")
-            target = self._send_idle_or_hold(self._last_state, hold=self._engaged or self._vehicle_airborne())
-            self._finish(state, self._setpoint, target, None, prev_period, arrival)
-            return
-        self._last_state = state
-
-        if self._reference is not None:
-            if self._reference_t0 is None:
-                self._reference_t0 = state.t_s
-            try:
-                sp = self._reference.setpoint(state.t_s - self._reference_t0)
-            except Exception as exc:
-                self._problem(f"reference failed: {exc!r}")
-                sp = self._setpoint
-            if _finite(*sp.position_ned_m, *sp.velocity_ned_m_s, *sp.accel_ned_m_s2, sp.yaw_rad):
-                self._setpoint = sp
+        finite = state_is_finite(state)
         setpoint = self._setpoint
-        if self._fence is not None:
-            setpoint = self._apply_fence(state, setpoint)
-
-        diag: ControlDiagnostics | None = None
-        if getattr(self.controller, "is_oracle", False):
-            # The oracle cancels the SITL's true disturbance (benchmark reference only).
-            truth = self.link.snapshot.truth
-            ff = (truth.accel_ned_m_s2[0], truth.accel_ned_m_s2[1]) if truth is not None else None
-            try:
-                self.controller.set_disturbance_feedforward(ff)  # type: ignore[attr-defined]
-            except Exception as exc:
-                self._problem(f"oracle feedforward rejected: {exc!r}")
-        if not self._engaged:
-            target = self._send_idle_or_hold(state, hold=self._vehicle_airborne())
-            self._finish(state, setpoint, target, None, prev_period, arrival)
-            return
-        try:
-            candidate, diag = self.controller.update(dt_s, state, setpoint)
-        except Exception as exc:
-            self._c.controller_errors += 1
-            self._problem(f"controller.update failed: {exc!r}: sending a level hold")
-            target = self._send_idle_or_hold(state, hold=True)
-            self._finish(state, setpoint, target, None, prev_period, arrival)
-            return
-        self._c.compute_s.append(time.monotonic() - t_begin)
-        problem = self._check(candidate)
-        if problem is None:
-            ok = self._send(candidate, state, arrival)
-            target = candidate if ok else None
+        if finite:
+            self._last_state = state
+            setpoint = self._period_inputs(state)
+        # The period's decision is hexdob_gcs.control.period's (the in-process engine's too).
+        p = control_period(self.controller.update, state, setpoint, dt_s, state_ok=finite,
+                           engaged=self._engaged, last_state=self._last_state, check=self._check)
+        out, target = p.outcome, p.target
+        if p.diag is not None:  # the controller ran
+            self._c.compute_s.append(time.monotonic() - t_begin)
+        if out is Outcome.SEND and target is not None:
+            target = target if self._send(target, state, arrival) else None
         else:
-            self._c.invalid_targets += 1
-            self._problem(f"controller target rejected ({problem}): sending a level hold")
-            target = self._send_idle_or_hold(state, hold=True)
-        if target is None:
+            if out is Outcome.BAD_STATE:
+                self._c.bad_states += 1
+                self._problem("state has a non-finite value: sending a level hold")
+            elif out is Outcome.CONTROLLER_ERROR:
+                self._c.controller_errors += 1
+                self._problem(f"controller.update failed: {p.problem}: sending a level hold")
+            elif out is Outcome.INVALID_TARGET:
+                self._c.invalid_targets += 1
+                self._problem(f"controller target rejected ({p.problem}): sending a level hold")
+            hold = p.fallback is Fallback.HOLD or self._vehicle_airborne()
+            target = self._send_idle_or_hold(p.fallback_from, hold=hold)
+        if target is None and p.diag is not None:
             self._c.unsent_periods += 1
-        if self.tlog is not None and diag is not None:
+        if self.tlog is not None and p.diag is not None:
             try:
                 self.tlog.write_diagnostics(
-                    state.t_s, diag, setpoint=setpoint, state=state, watchdog_level=int(self._watchdog)
+                    state.t_s, p.diag, setpoint=setpoint, state=state, watchdog_level=int(self._watchdog)
                 )
             except Exception as exc:
                 self._problem(f"tlog write failed: {exc!r}")
-        self._finish(state, setpoint, target, diag, prev_period, arrival)
+        self._finish(state, setpoint, target, p.diag, prev_period, arrival)
 
     def _finish(
         self,
