@@ -569,6 +569,8 @@ class Controller:
                               float(self.hover_thrust_norm), 0.0, 0.0, float(yaw))
 
     # -- the period ---------------------------------------------------------------------
+    # layout: hot path: the float-path controller update, once per control period; its stages
+    # stay inline on plain floats (a call per stage is a measurable share of an engine period)
     def update(self, dt_s: float, state: VehicleState, setpoint: Setpoint
                ) -> tuple[AttitudeTarget, ControlDiagnostics]:
         """One control period; raises ``ValueError`` on NaN/inf input (state unchanged).
