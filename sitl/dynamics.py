@@ -240,6 +240,7 @@ class RigidBody:
          self.ax, self.ay, self.az, self.on_ground, self._q_renorm_e2) = st
         self.aero_ned_n = an  # type: ignore[assignment]
 
+    # layout: hot path: the body's 1 kHz integration loop with its state in locals (every physics step runs it)
     def _run_general(
         self,
         n: int,

@@ -112,6 +112,7 @@ N_PID = 13
 """Length of the attitude loop's constants (:func:`sitl.attitude.thesis_pid`'s ``cp``), the next part."""
 
 
+# layout: hot path: the body's 1 kHz integration compiled by numba, every state a local scalar (one loop, no calls)
 def body_steps(cb: Any, aero: bool, k: int, k1: int, tc: float, rc: float, pc: float, yc: float,
                wvx: float, wvy: float, wvz: float, wax: float, way: float, waz: float,
                px: float, py: float, pz: float, vx: float, vy: float, vz: float,
@@ -251,6 +252,7 @@ def body_steps(cb: Any, aero: bool, k: int, k1: int, tc: float, rc: float, pc: f
             on_ground, en, an0, an1, an2)
 
 
+# layout: hot path: the fused physics segment compiled by numba; scalars in and out, one loop (the general path bit for bit)
 def segment(c: Any, n_att: int, aero: bool, armed: bool, k: int, k1: int, na: int,
             n_sens: int, ns: int, sb: Any, sw: float, sx: float, sy: float, sz: float, tn: float,
             wvx: float, wvy: float, wvz: float, wax: float, way: float, waz: float,

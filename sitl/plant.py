@@ -345,6 +345,7 @@ class Plant:
             *(v for row in mixer._rows[1:] for v in row),
         ))
 
+    # layout: hot path: unpacks the plant into the fused segment's scalars and back around each compiled run
     def _step_fused(self, k0: int, n: int, na: int, nw: int, ns: int, nxt: int) -> None:
         """:meth:`step` as runs of :func:`sitl.fused.segment` (body, attitude loop and mixer
         in one loop) between the slow Python tasks.

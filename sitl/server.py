@@ -37,7 +37,7 @@ import struct
 import sys
 import time
 from collections import Counter
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -611,60 +611,73 @@ class SitlServer:
         return bad
 
     def _command(self, link: _Link, msg: MavMessage, cmd: int, p: list[float]) -> int | None:
-        st = self.stack
-        t = self.t_s
-        if cmd == 400:  # COMPONENT_ARM_DISARM
-            if self._nan(p[0]) or p[0] not in (0.0, 1.0):
-                return DENIED
-            force = math.isfinite(p[1]) and int(p[1]) == 21196
-            return st.arm(t, p[0] == 1.0, force, self.plant.on_ground)[0]
-        if cmd == 176:  # DO_SET_MODE
-            if self._nan(p[0], p[1]):
-                return DENIED
-            if self.face == "px4":
-                sub = int(p[2]) if math.isfinite(p[2]) else 0
-                return st.set_mode_px4(t, int(p[1]), sub)[0]
-            return st.set_mode_ardupilot(t, int(p[1]))[0]
-        if cmd == 511:  # SET_MESSAGE_INTERVAL
-            if self._nan(p[0], p[1]):
-                return DENIED
-            return self._set_interval(link, int(p[0]), p[1])
-        if cmd == 510:  # GET_MESSAGE_INTERVAL
-            if self._nan(p[0]):
-                return DENIED
-            mid = int(p[0])
-            name = STREAM_BY_ID.get(mid)
-            if name is None and mid != 0:
-                return UNSUPPORTED
-            iv = 1_000_000 if mid == 0 else int(link.interval_s[name] * 1e6) if name else 0
-            link.udp.send(link.udp.codec.mav.message_interval_encode(mid, iv if iv > 0 else -1))
-            return ACCEPTED
-        if cmd == 512:  # REQUEST_MESSAGE
-            if self._nan(p[0]):
-                return DENIED
-            mid = int(p[0])
-            return ACCEPTED if mid in (148, 0) or mid in STREAM_BY_ID else UNSUPPORTED
-        if cmd in (520, 410):  # REQUEST_AUTOPILOT_CAPABILITIES, GET_HOME_POSITION
-            return ACCEPTED
-        if cmd == 22:  # NAV_TAKEOFF: PX4 p7 = AMSL altitude, ArduPilot p7 = relative
-            alt: float | None = None
-            if math.isfinite(p[6]):
-                alt = p[6] - HOME_ALT_M if self.face == "px4" else p[6]
-            if self.face == "ardupilot" and st.ap_mode_number != 4:
-                st.counters.commands_denied += 1
-                return DENIED
-            return st.takeoff(t, alt)[0]
-        if cmd == 21:  # NAV_LAND
-            return st.land(t)[0]
-        if cmd == 185:  # DO_FLIGHTTERMINATION (MAVSDK kill): motors off at once, even in the air
-            if self._nan(p[0]):
-                return DENIED
-            if p[0] >= 0.5:
-                return st.arm(t, False, True, self.plant.on_ground)[0]
-            return ACCEPTED
-        self.counters["unknown_commands"] += 1
-        LOG.debug("unsupported command %d from %d/%d", cmd, msg.get_srcSystem(), msg.get_srcComponent())
-        return UNSUPPORTED
+        """The MAV_RESULT of COMMAND_LONG/INT ``cmd`` with parameters ``p`` (None: no ACK)."""
+        handler = _COMMANDS.get(cmd)
+        if handler is None:
+            self.counters["unknown_commands"] += 1
+            LOG.debug("unsupported command %d from %d/%d", cmd, msg.get_srcSystem(), msg.get_srcComponent())
+            return UNSUPPORTED
+        return handler(self, link, p)
+
+    def _cmd_arm(self, link: _Link, p: list[float]) -> int | None:  # COMPONENT_ARM_DISARM
+        if self._nan(p[0]) or p[0] not in (0.0, 1.0):
+            return DENIED
+        force = math.isfinite(p[1]) and int(p[1]) == 21196
+        return self.stack.arm(self.t_s, p[0] == 1.0, force, self.plant.on_ground)[0]
+
+    def _cmd_set_mode(self, link: _Link, p: list[float]) -> int | None:  # DO_SET_MODE
+        if self._nan(p[0], p[1]):
+            return DENIED
+        if self.face == "px4":
+            sub = int(p[2]) if math.isfinite(p[2]) else 0
+            return self.stack.set_mode_px4(self.t_s, int(p[1]), sub)[0]
+        return self.stack.set_mode_ardupilot(self.t_s, int(p[1]))[0]
+
+    def _cmd_set_interval(self, link: _Link, p: list[float]) -> int | None:  # SET_MESSAGE_INTERVAL
+        if self._nan(p[0], p[1]):
+            return DENIED
+        return self._set_interval(link, int(p[0]), p[1])
+
+    def _cmd_get_interval(self, link: _Link, p: list[float]) -> int | None:  # GET_MESSAGE_INTERVAL
+        if self._nan(p[0]):
+            return DENIED
+        mid = int(p[0])
+        name = STREAM_BY_ID.get(mid)
+        if name is None and mid != 0:
+            return UNSUPPORTED
+        iv = 1_000_000 if mid == 0 else int(link.interval_s[name] * 1e6) if name else 0
+        link.udp.send(link.udp.codec.mav.message_interval_encode(mid, iv if iv > 0 else -1))
+        return ACCEPTED
+
+    def _cmd_request_message(self, link: _Link, p: list[float]) -> int | None:  # REQUEST_MESSAGE
+        if self._nan(p[0]):
+            return DENIED
+        mid = int(p[0])
+        return ACCEPTED if mid in (148, 0) or mid in STREAM_BY_ID else UNSUPPORTED
+
+    def _cmd_accept(self, link: _Link, p: list[float]) -> int | None:
+        return ACCEPTED  # REQUEST_AUTOPILOT_CAPABILITIES, GET_HOME_POSITION: answered after the ACK
+
+    def _cmd_takeoff(self, link: _Link, p: list[float]) -> int | None:  # NAV_TAKEOFF
+        # PX4: p7 = AMSL altitude, ArduPilot: p7 = relative
+        alt: float | None = None
+        if math.isfinite(p[6]):
+            alt = p[6] - HOME_ALT_M if self.face == "px4" else p[6]
+        if self.face == "ardupilot" and self.stack.ap_mode_number != 4:
+            self.stack.counters.commands_denied += 1
+            return DENIED
+        return self.stack.takeoff(self.t_s, alt)[0]
+
+    def _cmd_land(self, link: _Link, p: list[float]) -> int | None:  # NAV_LAND
+        return self.stack.land(self.t_s)[0]
+
+    def _cmd_terminate(self, link: _Link, p: list[float]) -> int | None:
+        # DO_FLIGHTTERMINATION (MAVSDK kill): motors off at once, even in the air
+        if self._nan(p[0]):
+            return DENIED
+        if p[0] >= 0.5:
+            return self.stack.arm(self.t_s, False, True, self.plant.on_ground)[0]
+        return ACCEPTED
 
     def _set_interval(self, link: _Link, mid: int, interval_us: float) -> int:
         if mid == 0:  # HEARTBEAT stays at 1 Hz wall time
@@ -791,6 +804,21 @@ _HANDLERS: dict[str, Any] = {
     "MISSION_REQUEST_LIST": SitlServer._h_misc,
     "REQUEST_DATA_STREAM": SitlServer._h_misc,
     "FILE_TRANSFER_PROTOCOL": SitlServer._h_misc,
+}
+
+
+#: COMMAND_LONG/INT id -> :class:`SitlServer` handler (``None`` result: no ACK)
+_COMMANDS: dict[int, Callable[[SitlServer, _Link, list[float]], int | None]] = {
+    400: SitlServer._cmd_arm,
+    176: SitlServer._cmd_set_mode,
+    511: SitlServer._cmd_set_interval,
+    510: SitlServer._cmd_get_interval,
+    512: SitlServer._cmd_request_message,
+    520: SitlServer._cmd_accept,
+    410: SitlServer._cmd_accept,
+    22: SitlServer._cmd_takeoff,
+    21: SitlServer._cmd_land,
+    185: SitlServer._cmd_terminate,
 }
 
 

@@ -210,12 +210,11 @@ class FaultChannel:
         f = self.faults
         st = self.stats
         frame = unit.is_frame
-        n = len(unit.data)
         if frame:
             st.frames_in += 1
-            st.bytes_in += n
+            st.bytes_in += len(unit.data)
         else:
-            st.garbage_bytes_in += n
+            st.garbage_bytes_in += len(unit.data)
         # one draw per stream per unit, whatever happens (see the module docstring)
         u_loss = self._u_loss.next()
         u_state = self._u_burst_state.next()
@@ -225,31 +224,55 @@ class FaultChannel:
         u_jit = self._u_jitter.next()
         z_jit = self._z_jitter.next()
         u_reorder = self._u_reorder.next()
-        burst_lost = u_bloss < (f.burst_loss_bad if self.burst_bad else f.burst_loss_good)
-        if self.burst_bad:
-            self.burst_bad = not (u_state < f.burst_p_bad_good)
-        else:
-            self.burst_bad = u_state < f.burst_p_good_bad
-        reason = None
-        if blackout:
-            reason = "blackout"
-        elif u_loss < f.loss:
-            reason = "loss"
-        elif burst_lost:
-            reason = "burst"
+        reason = self._loss_reason(blackout, u_loss, u_state, u_bloss)
         if reason is not None:
             if frame:
                 st.dropped[reason] += 1
             else:
                 st.garbage_chunks_dropped += 1
             return []
-        data = unit.data
-        flipped = 0
-        if frame and (u_corrupt < f.corrupt or f.corrupt_byte_rate > 0.0):
-            data, flipped = self._corrupt(unit, u_corrupt < f.corrupt)
-            if flipped:
-                st.corrupted += 1
-                st.corrupted_bits += flipped
+        data, flipped = self._maybe_corrupt(unit, u_corrupt)
+        release_s = self._release_time(t_s, u_jit, z_jit, u_reorder, frame)
+        out = [self._push(release_s, data, unit.kind, False, flipped)]
+        if frame:
+            self._count_release(t_s, release_s)
+        if u_dup < f.duplicate:
+            out.append(self._push(release_s + f.duplicate_delay_s, data, unit.kind, True, flipped))
+            if frame:
+                st.duplicated += 1
+        return out
+
+    def _loss_reason(self, blackout: bool, u_loss: float, u_state: float, u_bloss: float) -> str | None:
+        """Why a unit is lost (``blackout``, ``loss``, ``burst``), None when it goes on; steps
+        the Gilbert-Elliott burst state either way."""
+        f = self.faults
+        burst_lost = u_bloss < (f.burst_loss_bad if self.burst_bad else f.burst_loss_good)
+        if self.burst_bad:
+            self.burst_bad = not (u_state < f.burst_p_bad_good)
+        else:
+            self.burst_bad = u_state < f.burst_p_good_bad
+        if blackout:
+            return "blackout"
+        if u_loss < f.loss:
+            return "loss"
+        if burst_lost:
+            return "burst"
+        return None
+
+    def _maybe_corrupt(self, unit: Unit, u_corrupt: float) -> tuple[bytes, int]:
+        """The unit's bytes after bit corruption (frames only) and the number of bits flipped."""
+        f = self.faults
+        if not (unit.is_frame and (u_corrupt < f.corrupt or f.corrupt_byte_rate > 0.0)):
+            return unit.data, 0
+        data, flipped = self._corrupt(unit, u_corrupt < f.corrupt)
+        if flipped:
+            self.stats.corrupted += 1
+            self.stats.corrupted_bits += flipped
+        return data, flipped
+
+    def _release_time(self, t_s: float, u_jit: float, z_jit: float, u_reorder: float, frame: bool) -> float:
+        """When a unit arriving at ``t_s`` leaves: delay, jitter, order kept or not, held back."""
+        f = self.faults
         delay_s = f.delay_s
         if f.jitter_s > 0.0:
             delay_s += (2.0 * u_jit - 1.0) * f.jitter_s if f.jitter_dist == "uniform" else z_jit * f.jitter_s
@@ -261,22 +284,20 @@ class FaultChannel:
         if u_reorder < f.reorder:
             release_s += f.reorder_hold_s
             if frame:
-                st.reorder_held += 1
-        out = [self._push(release_s, data, unit.kind, False, flipped)]
-        if frame:
-            applied = release_s - t_s
-            st.delay.add(applied)
-            if applied > 0.0:
-                st.delayed += 1
-            if release_s < self._max_release_s:
-                st.reordered += 1  # it overtakes at least one earlier frame
-            else:
-                self._max_release_s = release_s
-        if u_dup < f.duplicate:
-            out.append(self._push(release_s + f.duplicate_delay_s, data, unit.kind, True, flipped))
-            if frame:
-                st.duplicated += 1
-        return out
+                self.stats.reorder_held += 1
+        return release_s
+
+    def _count_release(self, t_s: float, release_s: float) -> None:
+        """A frame's delay and whether it overtakes an earlier one, in the statistics."""
+        st = self.stats
+        applied = release_s - t_s
+        st.delay.add(applied)
+        if applied > 0.0:
+            st.delayed += 1
+        if release_s < self._max_release_s:
+            st.reordered += 1  # it overtakes at least one earlier frame
+        else:
+            self._max_release_s = release_s
 
     def _corrupt(self, unit: Unit, by_count: bool) -> tuple[bytes, int]:
         f = self.faults

@@ -238,30 +238,9 @@ def _steady_velocity(w: Wind, wind_name: str, label: str) -> tuple[float, float]
         return n, e
     where = f"{wind_name}{label}"
     if isinstance(w, ConstantWind):
-        s = w.update(0.0, (0.0, 0.0, 0.0))
-        if any(abs(a) > _ZERO_TOL for a in s.accel_ned_m_s2):
-            raise _refuse_unsteady(wind_name, f"{where} (constant)",
-                                   f"it has an equivalent acceleration {list(s.accel_ned_m_s2)} m/s² "
-                                   "(a force, not an air velocity)")
-        if abs(s.velocity_ned_m_s[2]) > _ZERO_TOL:
-            raise _refuse_unsteady(wind_name, f"{where} (constant)",
-                                   f"it has a vertical air velocity ({s.velocity_ned_m_s[2]:g} m/s down)")
-        return s.velocity_ned_m_s[0], s.velocity_ned_m_s[1]
+        return _constant_velocity(w, wind_name, where)
     if isinstance(w, SinesWind):
-        # _terms: (axis index, amplitude, omega, phase), the model's own parsed terms
-        varying = any(abs(amp) > _ZERO_TOL and om != 0.0 for _, amp, om, _ in w._terms)
-        if varying:
-            raise _refuse_unsteady(wind_name, f'{where} (sines, quantity = "{w.quantity}")',
-                                   "it varies in time (sinusoids)")
-        v = w.value(0.0)
-        if w.quantity != "velocity" and any(abs(x) > _ZERO_TOL for x in v):
-            raise _refuse_unsteady(wind_name, f'{where} (sines, quantity = "{w.quantity}")',
-                                   "it is an equivalent acceleration (a force), not an air velocity")
-        if w.quantity != "velocity":
-            return 0.0, 0.0
-        if abs(v[2]) > _ZERO_TOL:
-            raise _refuse_unsteady(wind_name, f"{where} (sines)", f"it has a vertical air velocity ({v[2]:g} m/s)")
-        return v[0], v[1]
+        return _sines_velocity(w, wind_name, where)
     if isinstance(w, OneMinusCosineGust):
         if abs(w.amplitude_m_s) > _ZERO_TOL:
             raise _refuse_unsteady(wind_name, f"{where} (gust-1cos)",
@@ -276,6 +255,35 @@ def _steady_velocity(w: Wind, wind_name: str, label: str) -> tuple[float, float]
                                "a tether pull is an equivalent acceleration (a force), not an air velocity")
     raise _refuse_unsteady(wind_name, f"{where} ({type(w).__name__})",
                            "this wind model is not one the PX4 launcher knows to be steady")
+
+
+def _constant_velocity(w: ConstantWind, wind_name: str, where: str) -> tuple[float, float]:
+    s = w.update(0.0, (0.0, 0.0, 0.0))
+    if any(abs(a) > _ZERO_TOL for a in s.accel_ned_m_s2):
+        raise _refuse_unsteady(wind_name, f"{where} (constant)",
+                               f"it has an equivalent acceleration {list(s.accel_ned_m_s2)} m/s² "
+                               "(a force, not an air velocity)")
+    if abs(s.velocity_ned_m_s[2]) > _ZERO_TOL:
+        raise _refuse_unsteady(wind_name, f"{where} (constant)",
+                               f"it has a vertical air velocity ({s.velocity_ned_m_s[2]:g} m/s down)")
+    return s.velocity_ned_m_s[0], s.velocity_ned_m_s[1]
+
+
+def _sines_velocity(w: SinesWind, wind_name: str, where: str) -> tuple[float, float]:
+    # _terms: (axis index, amplitude, omega, phase), the model's own parsed terms
+    varying = any(abs(amp) > _ZERO_TOL and om != 0.0 for _, amp, om, _ in w._terms)
+    if varying:
+        raise _refuse_unsteady(wind_name, f'{where} (sines, quantity = "{w.quantity}")',
+                               "it varies in time (sinusoids)")
+    v = w.value(0.0)
+    if w.quantity != "velocity" and any(abs(x) > _ZERO_TOL for x in v):
+        raise _refuse_unsteady(wind_name, f'{where} (sines, quantity = "{w.quantity}")',
+                               "it is an equivalent acceleration (a force), not an air velocity")
+    if w.quantity != "velocity":
+        return 0.0, 0.0
+    if abs(v[2]) > _ZERO_TOL:
+        raise _refuse_unsteady(wind_name, f"{where} (sines)", f"it has a vertical air velocity ({v[2]:g} m/s)")
+    return v[0], v[1]
 
 
 def sih_wind_params(wind: str | Path | Wind) -> dict[str, float]:
