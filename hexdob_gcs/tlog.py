@@ -316,6 +316,79 @@ def _f32(v: float) -> float:
 # ---------------------------------------------------------------------------------------
 
 
+class TlogFrames:
+    """The records of a ``.tlog``'s bytes, in file order: ``(t_us, packet)`` pairs.
+
+    ``t_us`` is the record's 8-byte big-endian time stamp (µs since the Unix epoch) and
+    ``packet`` the raw MAVLink packet after it. Where the framing is lost (a byte that
+    starts no MAVLink packet) the scan moves on one byte at a time; a record cut off by
+    the end of the data ends the iteration. After a complete iteration :attr:`tail_bytes`
+    is the number of bytes at the end that formed no whole record (0 for a file that
+    ended cleanly).
+
+    This is the one reader of the framing: :func:`iter_tlog` decodes what it yields, and
+    the identification's reader (:mod:`hexdob_gcs.identify.logs`) picks the packets it
+    needs by their header first (:func:`packet_message_id`).
+    """
+
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+        self.tail_bytes = 0
+
+    def __iter__(self) -> Iterator[tuple[int, bytes]]:
+        data = self.data
+        off = 0
+        n_data = len(data)
+        while off + 8 < n_data:
+            (t_us,) = _TS.unpack_from(data, off)
+            n = packet_length(data, off + 8)
+            if n is None:
+                # Lost framing: scan forward for the next plausible record.
+                off += 1
+                continue
+            if off + 8 + n > n_data:
+                break
+            raw = data[off + 8 : off + 8 + n]
+            off += 8 + n
+            yield t_us, raw
+        self.tail_bytes = n_data - off
+
+
+def looks_like_tlog(head: bytes) -> bool:
+    """True when ``head`` (a file's first bytes, at least 9) starts like a ``.tlog``: a
+    plausible µs time stamp followed by a MAVLink v1 or v2 magic byte."""
+    if len(head) < 9 or head[8] not in (MAVLINK_V1_MAGIC, MAVLINK_V2_MAGIC):
+        return False
+    (t_us,) = _TS.unpack_from(head, 0)
+    return bool(0 < t_us < 2**62)
+
+
+def packet_message_id(raw: bytes) -> int:
+    """The message id in a raw MAVLink packet's header (v2: 24 bits, v1: one byte)."""
+    return (raw[7] | (raw[8] << 8) | (raw[9] << 16)) if raw[0] == MAVLINK_V2_MAGIC else raw[5]
+
+
+def packet_source_system(raw: bytes) -> int:
+    """The sender's system id in a raw MAVLink packet's header."""
+    return raw[5] if raw[0] == MAVLINK_V2_MAGIC else raw[3]
+
+
+def new_parser() -> Any:
+    """A pymavlink parser (common + ArduPilot dialect, v2) that survives bad input."""
+    parser = mavlink2.MAVLink(None)
+    parser.robust_parsing = True
+    return parser
+
+
+def decode_packet(parser: Any, raw: bytes) -> list[Any]:
+    """The messages of one raw packet (CRC failures, unknown ids and BAD_DATA dropped)."""
+    try:
+        msgs = parser.parse_buffer(raw) or []
+    except Exception:  # a bad record must not stop reading the log
+        return []
+    return [m for m in msgs if m.get_type() != "BAD_DATA"]
+
+
 @dataclass(frozen=True, slots=True)
 class TlogRecord:
     """One decoded record: wall-clock time (Unix s), the pymavlink message, its raw bytes."""
@@ -332,29 +405,9 @@ def iter_tlog(path: str | Path, types: Iterable[str] | None = None) -> Iterator[
     ends the iteration. ``types`` filters by message name (``"DEBUG_VECT"``, ...).
     """
     wanted = {t.upper() for t in types} if types is not None else None
-    data = Path(path).read_bytes()
-    parser = mavlink2.MAVLink(None)
-    parser.robust_parsing = True
-    off = 0
-    n_data = len(data)
-    while off + 8 < n_data:
-        (t_us,) = _TS.unpack_from(data, off)
-        n = packet_length(data, off + 8)
-        if n is None:
-            # Lost framing: scan forward for the next plausible record.
-            off += 1
-            continue
-        if off + 8 + n > n_data:
-            break
-        raw = data[off + 8 : off + 8 + n]
-        off += 8 + n
-        try:
-            msgs = parser.parse_buffer(raw) or []
-        except Exception:  # a bad record must not stop reading the log
-            continue
-        for msg in msgs:
-            if msg.get_type() == "BAD_DATA":
-                continue
+    parser = new_parser()
+    for t_us, raw in TlogFrames(Path(path).read_bytes()):
+        for msg in decode_packet(parser, raw):
             if wanted is not None and msg.get_type() not in wanted:
                 continue
             yield TlogRecord(t_us / 1e6, msg, raw)

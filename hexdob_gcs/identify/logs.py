@@ -40,7 +40,6 @@ Bad input raises :class:`LogError` naming the file and the problem.
 from __future__ import annotations
 
 import math
-import struct
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -50,6 +49,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hexdob_gcs.frames import roll_pitch_from_quats as roll_pitch_from_quat  # rows of [w, x, y, z]
+from hexdob_gcs.tlog import (
+    TlogFrames,
+    debug_vect_name,
+    decode_packet,
+    looks_like_tlog,
+    new_parser,
+    packet_message_id,
+    packet_source_system,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -109,10 +117,8 @@ def sniff_format(path: str | Path) -> str:
         return "ulog"
     if head.startswith(DATAFLASH_MAGIC):
         return "dataflash"
-    if len(head) >= 9 and head[8] in (0xFD, 0xFE):
-        (t_us,) = struct.unpack(">Q", head[:8])
-        if 0 < t_us < 2**62:
-            return "tlog"
+    if looks_like_tlog(head):
+        return "tlog"
     raise LogError(p, "not a flight log this tool reads (expected a MAVLink .tlog, a PX4 .ulg "
                    "or an ArduPilot dataflash .bin; the first bytes match none of them)")
 
@@ -134,53 +140,27 @@ def read_log(path: str | Path, system_id: int | None = None) -> AttitudeLog:
 
 def _scan_tlog(path: Path) -> tuple[list[tuple[float, Any]], int]:
     """Decoded ``(host_time_s, msg)`` in file order and the number of trailing bytes that
-    did not form a whole record (a truncated file)."""
-    from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+    did not form a whole record (a truncated file).
 
-    from hexdob_gcs.tlog import packet_length
-
-    data = path.read_bytes()
-    parser = mavlink2.MAVLink(None)
-    parser.robust_parsing = True
+    Only the messages identification reads are decoded (parsing every record is most of
+    the cost), picked by the id in their header; after a sender's first ``DHAT`` its other
+    DEBUG_VECT are skipped (one says it is this app).
+    """
+    frames = TlogFrames(path.read_bytes())
+    parser = new_parser()
     out: list[tuple[float, Any]] = []
     dhat_seen: set[int] = set()
-    off = 0
-    n = len(data)
-    tail = 0
-    while off + 8 < n:
-        (t_us,) = struct.unpack_from(">Q", data, off)
-        k = packet_length(data, off + 8)
-        if k is None:
-            off += 1
-            continue
-        if off + 8 + k > n:
-            tail = n - off
-            break
-        raw = data[off + 8:off + 8 + k]
-        off += 8 + k
-        # decode only what identification reads (parsing every record is most of the cost)
-        mid = (raw[7] | (raw[8] << 8) | (raw[9] << 16)) if raw[0] == 0xFD else raw[5]
+    for t_us, raw in frames:
+        mid = packet_message_id(raw)
         if mid not in _WANTED_IDS:
             continue
-        if mid == _DEBUG_VECT_ID:
-            src = raw[5] if raw[0] == 0xFD else raw[3]
-            if src in dhat_seen:
-                continue
-        try:
-            msgs = parser.parse_buffer(raw) or []
-        except Exception:  # one corrupt record must not stop the read
+        if mid == _DEBUG_VECT_ID and packet_source_system(raw) in dhat_seen:
             continue
-        for m in msgs:
-            if m.get_type() == "BAD_DATA":
-                continue
-            if mid == _DEBUG_VECT_ID:
-                name = m.name.decode("ascii", "replace") if isinstance(m.name, bytes) else str(m.name)
-                if name.rstrip("\x00") == "DHAT":
-                    dhat_seen.add(m.get_srcSystem())
+        for m in decode_packet(parser, raw):
+            if mid == _DEBUG_VECT_ID and debug_vect_name(m) == "DHAT":
+                dhat_seen.add(m.get_srcSystem())
             out.append((t_us * 1e-6, m))
-    if off < n and tail == 0:
-        tail = n - off
-    return out, tail
+    return out, frames.tail_bytes
 
 
 # HEARTBEAT, ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, GLOBAL_POSITION_INT,
@@ -344,6 +324,142 @@ def _lag_xcorr(t_a: FloatArray, a: FloatArray, t_b: FloatArray, b: FloatArray,
     return float(k * dt)
 
 
+@dataclass
+class _TlogStreams:
+    """What :func:`read_tlog` collects from the records, by stream (vehicle time, s)."""
+
+    att_t: list[float] = field(default_factory=list)
+    att_rp: list[tuple[float, float]] = field(default_factory=list)
+    quat_t: list[float] = field(default_factory=list)
+    quat_q: list[list[float]] = field(default_factory=list)
+    echo_t: list[float] = field(default_factory=list)  # the vehicle's ATTITUDE_TARGET
+    echo_q: list[list[float]] = field(default_factory=list)
+    #: per ground system: (file index, host time s, q, time_boot_ms as s) of each SET_ATTITUDE_TARGET
+    sent: dict[int, list[tuple[int, float, list[float], float]]] = field(
+        default_factory=lambda: defaultdict(list))
+    app_systems: set[int] = field(default_factory=set)  # senders of this app's DHAT records
+
+
+def _collect(records: list[tuple[float, Any]], vehicle: int) -> _TlogStreams:
+    st = _TlogStreams()
+    for i, (h, m) in enumerate(records):
+        kind = m.get_type()
+        src = m.get_srcSystem()
+        if src == vehicle:
+            if kind == "ATTITUDE":
+                st.att_t.append(m.time_boot_ms * 1e-3)
+                st.att_rp.append((m.roll, m.pitch))
+            elif kind == "ATTITUDE_QUATERNION":
+                st.quat_t.append(m.time_boot_ms * 1e-3)
+                st.quat_q.append([m.q1, m.q2, m.q3, m.q4])
+            elif kind == "ATTITUDE_TARGET" and not (m.type_mask & ATTITUDE_IGNORE):
+                st.echo_t.append(m.time_boot_ms * 1e-3)
+                st.echo_q.append(list(m.q))
+        elif kind == "SET_ATTITUDE_TARGET" and m.target_system in (0, vehicle) \
+                and not (m.type_mask & ATTITUDE_IGNORE):
+            st.sent[src].append((i, h, list(m.q), m.time_boot_ms * 1e-3))
+        elif kind == "DEBUG_VECT" and debug_vect_name(m) == "DHAT":
+            st.app_systems.add(src)
+    return st
+
+
+def _response(p: Path, st: _TlogStreams, vehicle: int) -> tuple[FloatArray, FloatArray, FloatArray, str]:
+    """``(t_s, roll_rad, pitch_rad, source)`` of the vehicle's attitude: ATTITUDE, else
+    ATTITUDE_QUATERNION."""
+    if st.att_t:
+        rp = np.asarray(st.att_rp)
+        return (np.asarray(st.att_t), rp[:, 0], rp[:, 1],
+                f"ATTITUDE from system {vehicle} (time_boot_ms)")
+    if st.quat_t:
+        roll, pitch = roll_pitch_from_quat(np.asarray(st.quat_q))
+        return (np.asarray(st.quat_t), roll, pitch,
+                f"ATTITUDE_QUATERNION from system {vehicle} (time_boot_ms)")
+    # _choose_vehicle guarantees one of them
+    raise LogError(p, f"no attitude messages from system {vehicle}")
+
+
+def _sender(st: _TlogStreams) -> int | None:
+    """The ground system whose targets are the command: this app's if it logged its
+    controller, else the one that sent most; None when nobody sent any."""
+    if not st.sent:
+        return None
+    own = [s for s in st.sent if s in st.app_systems]
+    return max(own or list(st.sent), key=lambda s: len(st.sent[s]))
+
+
+@dataclass
+class _Command:
+    t_s: FloatArray
+    roll_rad: FloatArray
+    pitch_rad: FloatArray
+    source: str
+    send_to_setpoint_s: float | None = None
+
+
+def _echoed_command(s_stamp: FloatArray, rc: FloatArray, pc: FloatArray, sender: int,
+                    notes: list[str]) -> _Command:
+    """The targets at the vehicle time of the state each answers (their own stamps)."""
+    # a target answering an older state than one already sent (the loop's first
+    # periods, a re-sent state) came after it: the vehicle flew the newer one first
+    late = _late_answers(s_stamp)
+    if np.any(late):
+        notes.append(f"{int(late.sum())} target(s) answering an older state than one sent "
+                     "before them: dropped")
+        keep = ~late
+        s_stamp, rc, pc = s_stamp[keep], rc[keep], pc[keep]
+    notes.append("the targets carry the vehicle time of the state they answer: the fitted "
+                 "delay is the whole chain the DOB sees (downlink, the app, uplink, the "
+                 "vehicle's loop), and does not depend on the host's timing")
+    return _Command(s_stamp, rc, pc, f"SET_ATTITUDE_TARGET from system {sender}, each at the vehicle time of "
+                    "the state it answers (its time_boot_ms echoes the vehicle's stamps)")
+
+
+def _sent_command(p: Path, records: list[tuple[float, Any]], vehicle: int, sender: int, st: _TlogStreams,
+                  notes: list[str]) -> _Command:
+    """The SET_ATTITUDE_TARGET of ``sender`` on the vehicle clock (module docstring)."""
+    rows = st.sent[sender]
+    if len(rows) < 2:
+        raise LogError(p, f"only {len(rows)} SET_ATTITUDE_TARGET from system {sender}")
+    s_idx = np.asarray([r[0] for r in rows], float)
+    s_host = np.asarray([r[1] for r in rows], float)
+    s_stamp = np.asarray([r[3] for r in rows], float)
+    rc, pc = roll_pitch_from_quat(np.asarray([r[2] for r in rows]))
+    if _echoes_vehicle_time(s_idx, s_stamp, records, vehicle):
+        cmd = _echoed_command(s_stamp, rc, pc, sender, notes)
+    else:
+        vidx, vhost, vtime = _mapper(records, vehicle)
+        cmd = _Command(_map_to_vehicle(s_idx, s_host, vidx, vhost, vtime), rc, pc,
+                       f"SET_ATTITUDE_TARGET from system {sender}, mapped to the vehicle clock through "
+                       "the log's host time stamps")
+    if st.echo_t:
+        te = np.asarray(st.echo_t)
+        re_, _ = roll_pitch_from_quat(np.asarray(st.echo_q))
+        order = np.argsort(cmd.t_s, kind="stable")
+        cmd.send_to_setpoint_s = _lag_xcorr(cmd.t_s[order], cmd.roll_rad[order], te, re_)
+        if cmd.send_to_setpoint_s is not None:
+            notes.append(f"the vehicle's ATTITUDE_TARGET follows the app's send by "
+                         f"{cmd.send_to_setpoint_s * 1e3:.1f} ms (part of the fitted delay)")
+    return cmd
+
+
+def _command(p: Path, records: list[tuple[float, Any]], vehicle: int, st: _TlogStreams,
+             notes: list[str]) -> _Command:
+    """The attitude command, in the order of preference of the module docstring."""
+    sender = _sender(st)
+    if sender is not None and (sender in st.app_systems or not st.echo_t):
+        return _sent_command(p, records, vehicle, sender, st, notes)
+    if st.echo_t:
+        rc, pc = roll_pitch_from_quat(np.asarray(st.echo_q))
+        if st.sent:
+            notes.append("SET_ATTITUDE_TARGET from other systems present; the vehicle's echo is used")
+        return _Command(np.asarray(st.echo_t), rc, pc,
+                        f"ATTITUDE_TARGET from system {vehicle} (the autopilot's echo, time_boot_ms)")
+    kinds = Counter(m.get_type() for _, m in records)
+    raise LogError(p, "no attitude commands: neither ATTITUDE_TARGET from the vehicle nor "
+                   f"SET_ATTITUDE_TARGET to system {vehicle} is in the log (it holds "
+                   f"{', '.join(f'{k} {v}' for k, v in kinds.most_common(8))})")
+
+
 def read_tlog(path: str | Path, system_id: int | None = None) -> AttitudeLog:
     """Attitude command and response from a MAVLink ``.tlog`` (see the module docstring)."""
     p = Path(path)
@@ -354,102 +470,11 @@ def read_tlog(path: str | Path, system_id: int | None = None) -> AttitudeLog:
     if tail:
         notes.append(f"the last {tail} bytes are not a whole record (file truncated); ignored")
     vehicle = _choose_vehicle(p, records, system_id)
-    # response
-    att_t: list[float] = []
-    att_rp: list[tuple[float, float]] = []
-    quat_t: list[float] = []
-    quat_q: list[list[float]] = []
-    echo_t: list[float] = []
-    echo_q: list[list[float]] = []
-    sent: dict[int, list[tuple[int, float, list[float], float]]] = defaultdict(list)
-    app_systems: set[int] = set()
-    for i, (h, m) in enumerate(records):
-        kind = m.get_type()
-        src = m.get_srcSystem()
-        if src == vehicle:
-            if kind == "ATTITUDE":
-                att_t.append(m.time_boot_ms * 1e-3)
-                att_rp.append((m.roll, m.pitch))
-            elif kind == "ATTITUDE_QUATERNION":
-                quat_t.append(m.time_boot_ms * 1e-3)
-                quat_q.append([m.q1, m.q2, m.q3, m.q4])
-            elif kind == "ATTITUDE_TARGET" and not (m.type_mask & ATTITUDE_IGNORE):
-                echo_t.append(m.time_boot_ms * 1e-3)
-                echo_q.append(list(m.q))
-        else:
-            if kind == "SET_ATTITUDE_TARGET" and m.target_system in (0, vehicle) \
-                    and not (m.type_mask & ATTITUDE_IGNORE):
-                sent[src].append((i, h, list(m.q), m.time_boot_ms * 1e-3))
-            elif kind == "DEBUG_VECT":
-                name = m.name.decode("ascii", "replace") if isinstance(m.name, bytes) else str(m.name)
-                if name.rstrip("\x00") == "DHAT":
-                    app_systems.add(src)
-    if att_t:
-        t_att = np.asarray(att_t)
-        rp = np.asarray(att_rp)
-        roll, pitch = rp[:, 0], rp[:, 1]
-        response = f"ATTITUDE from system {vehicle} (time_boot_ms)"
-    elif quat_t:
-        t_att = np.asarray(quat_t)
-        roll, pitch = roll_pitch_from_quat(np.asarray(quat_q))
-        response = f"ATTITUDE_QUATERNION from system {vehicle} (time_boot_ms)"
-    else:  # _choose_vehicle guarantees one of them
-        raise LogError(p, f"no attitude messages from system {vehicle}")
-    sender = None
-    if sent:
-        own = [s for s in sent if s in app_systems]
-        sender = max(own or list(sent), key=lambda s: len(sent[s]))
-    use_sent = sender is not None and (sender in app_systems or not echo_t)
-    send_to_sp = None
-    if use_sent and sender is not None:
-        rows = sent[sender]
-        if len(rows) < 2:
-            raise LogError(p, f"only {len(rows)} SET_ATTITUDE_TARGET from system {sender}")
-        vidx, vhost, vtime = _mapper(records, vehicle)
-        s_idx = np.asarray([r[0] for r in rows], float)
-        s_host = np.asarray([r[1] for r in rows], float)
-        s_stamp = np.asarray([r[3] for r in rows], float)
-        rc, pc = roll_pitch_from_quat(np.asarray([r[2] for r in rows]))
-        if _echoes_vehicle_time(s_idx, s_stamp, records, vehicle):
-            # a target answering an older state than one already sent (the loop's first
-            # periods, a re-sent state) came after it: the vehicle flew the newer one first
-            late = _late_answers(s_stamp)
-            if np.any(late):
-                notes.append(f"{int(late.sum())} target(s) answering an older state than one sent "
-                             "before them: dropped")
-                keep = ~late
-                s_stamp, rc, pc = s_stamp[keep], rc[keep], pc[keep]
-            t_cmd = s_stamp
-            command = (f"SET_ATTITUDE_TARGET from system {sender}, each at the vehicle time of the "
-                       "state it answers (its time_boot_ms echoes the vehicle's stamps)")
-            notes.append("the targets carry the vehicle time of the state they answer: the fitted "
-                         "delay is the whole chain the DOB sees (downlink, the app, uplink, the "
-                         "vehicle's loop), and does not depend on the host's timing")
-        else:
-            t_cmd = _map_to_vehicle(s_idx, s_host, vidx, vhost, vtime)
-            command = (f"SET_ATTITUDE_TARGET from system {sender}, mapped to the vehicle clock through "
-                       "the log's host time stamps")
-        if echo_t:
-            te = np.asarray(echo_t)
-            re_, _ = roll_pitch_from_quat(np.asarray(echo_q))
-            order = np.argsort(t_cmd, kind="stable")
-            send_to_sp = _lag_xcorr(t_cmd[order], rc[order], te, re_)
-            if send_to_sp is not None:
-                notes.append(f"the vehicle's ATTITUDE_TARGET follows the app's send by "
-                             f"{send_to_sp * 1e3:.1f} ms (part of the fitted delay)")
-    elif echo_t:
-        t_cmd = np.asarray(echo_t)
-        rc, pc = roll_pitch_from_quat(np.asarray(echo_q))
-        command = f"ATTITUDE_TARGET from system {vehicle} (the autopilot's echo, time_boot_ms)"
-        if sent:
-            notes.append("SET_ATTITUDE_TARGET from other systems present; the vehicle's echo is used")
-    else:
-        kinds = Counter(m.get_type() for _, m in records)
-        raise LogError(p, "no attitude commands: neither ATTITUDE_TARGET from the vehicle nor "
-                       f"SET_ATTITUDE_TARGET to system {vehicle} is in the log (it holds "
-                       f"{', '.join(f'{k} {v}' for k, v in kinds.most_common(8))})")
-    return AttitudeLog(str(p), "tlog", command, response, t_cmd, rc, pc, t_att,
-                       np.asarray(roll, float), np.asarray(pitch, float), vehicle, send_to_sp,
+    st = _collect(records, vehicle)
+    t_att, roll, pitch, response = _response(p, st, vehicle)
+    cmd = _command(p, records, vehicle, st, notes)
+    return AttitudeLog(str(p), "tlog", cmd.source, response, cmd.t_s, cmd.roll_rad, cmd.pitch_rad, t_att,
+                       np.asarray(roll, float), np.asarray(pitch, float), vehicle, cmd.send_to_setpoint_s,
                        tuple(notes))
 
 
