@@ -58,7 +58,7 @@ if str(REPO) not in sys.path:
 
 from hexdob_gcs.api import connect, run_mission  # noqa: E402
 from hexdob_gcs.flight.mission import parse_mission  # noqa: E402
-from hexdob_gcs.tlog import debug_vect_name, iter_tlog, packet_length  # noqa: E402
+from hexdob_gcs.tlog import TlogFrames, debug_vect_name, iter_tlog, packet_message_id  # noqa: E402
 from sitl.peers.common import stop_process  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
@@ -92,22 +92,6 @@ KEEP_IDS = frozenset((0, 30, 31, 32, 33, 82, 83, 85, 250, 251))
 MARGIN_S = 3.0
 
 
-def _records(data: bytes) -> list[tuple[int, int, int]]:
-    """``(offset, length, message id)`` of every whole tlog record (8-byte stamp + packet)."""
-    out = []
-    off, n = 0, len(data)
-    while off + 8 < n:
-        k = packet_length(data, off + 8)
-        if k is None or off + 8 + k > n:
-            off += 1
-            continue
-        raw = data[off + 8:off + 8 + k]
-        mid = (raw[7] | (raw[8] << 8) | (raw[9] << 16)) if raw[0] == 0xFD else raw[5]
-        out.append((off, 8 + k, mid))
-        off += 8 + k
-    return out
-
-
 def excite_window(app_tlog: Path) -> tuple[float, float]:
     """Host time (s, the tlog's own stamps) of the identify step's start and end: the
     records of the app's EXCITE markers."""
@@ -121,10 +105,9 @@ def trim_tlog(src: Path, dst: Path, host_lo_s: float, host_hi_s: float) -> dict[
     """Copy the records of ``src`` with a host stamp in ``[lo, hi]`` and a kept id to ``dst``."""
     data = src.read_bytes()
     parts = []
-    for off, k, mid in _records(data):
-        (t_us,) = struct.unpack_from(">Q", data, off)
-        if mid in KEEP_IDS and host_lo_s <= t_us * 1e-6 <= host_hi_s:
-            parts.append(data[off:off + k])
+    for t_us, raw in TlogFrames(data):
+        if packet_message_id(raw) in KEEP_IDS and host_lo_s <= t_us * 1e-6 <= host_hi_s:
+            parts.append(struct.pack(">Q", t_us) + raw)
     out = b"".join(parts)
     dst.write_bytes(out)
     return {"from": str(src), "to": str(dst), "bytes_in": len(data), "bytes_out": len(out),
