@@ -11,43 +11,12 @@ controller (``hexdob_gcs.control.controller.Controller``)::
 
 Clocks
 ------
-``clock="telemetry"``
-    For a vehicle that runs on its own (hardware, ArduPilot's and PX4's SITL, the bundled
-    SITL free-running): each period starts the moment a complete new state has arrived
-    (position, attitude and acceleration refreshed since the last one: see
-    :class:`~hexdob_gcs.link.hub.TelemetryHub`), so the target goes out a fraction of a
-    millisecond after the telemetry it answers and no state is used twice. With a link
-    that offers a state hook (both backends: :meth:`VehicleLink.set_state_hook`) the period
-    runs inside the link's receive callback, before any task wakes; the loop task flies
-    the states that came while it was elsewhere, and the fallback below. The loop
-    follows the vehicle's real stream rate: it measures the state interval on the
-    vehicle's clock and, when it differs from the configured period by more than 10 %,
-    re-discretises the controller for it (``controller.set_period``) and says so (a rate
-    below the configured one is logged as a warning and reported in :meth:`stats`).
-    Deadline fallback: when the next state is later than 1.5 stream periods, the last
-    target is sent again (the vehicle's setpoint stream must not lapse) without running
-    the controller on an old state; the watchdog takes over beyond ``watchdog_hold_s``.
-``clock="lockstep"``
-    For the bundled SITL in lockstep (its parameter ``SIM_LOCKSTEP`` = 1): every target
-    advances the plant one period, after which it sends the new state. The loop sets the
-    SITL's ``SIM_LS_ECHO`` = 1 and stamps each target with the vehicle time of the state
-    it answers (``time_boot_ms``); the SITL then steps only for a target that answers its
-    latest state, so re-sending the last target after :data:`LOCKSTEP_RESEND_S` of wall
-    time without a new state is always safe (it recovers a lost datagram either way) and
-    two targets can never circulate. Backends that cannot stamp targets (MAVSDK) fall
-    back to the older rule: one target per answered state, a re-send only after
-    :data:`LOCKSTEP_LOST_S`, and a drain of the free-running stream before the first.
-``clock="vehicle"``
-    For a SITL that runs faster than real time: periods on the *vehicle's* time grid
-    (``t0 + k / rate_hz``), each on the first state at or after its deadline.
-``clock="monotonic"``
-    Deadlines on ``time.monotonic`` at ``t0 + k / rate_hz`` (absolute, so sleeps never
-    accumulate drift); each period uses the latest state, which may be one already used
-    (counted as ``states_reused``). A deadline missed by more than a period is skipped
-    (counted), not made up with a burst.
-``clock="auto"``
-    Asks the vehicle, never times it: when AUTOPILOT_VERSION says it is the bundled SITL
-    and its ``SIM_LOCKSTEP`` parameter reads 1, ``lockstep``; otherwise ``telemetry``.
+When a period runs is the clock's: ``telemetry`` (a period per new state, the default
+against a real vehicle), ``lockstep`` (the bundled SITL in lockstep: one target per
+answered state), ``vehicle`` (the vehicle's time grid), ``monotonic`` (wall-clock
+deadlines), or ``auto`` (asks the vehicle). Each is a small strategy in
+:mod:`hexdob_gcs.flight.clocks`, chosen once when :meth:`ControlLoop.run` starts; the loop
+runs the one chosen.
 
 The DOB's input
 ---------------
@@ -83,14 +52,11 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import enum
 import gc
 import logging
 import math
 import time
-from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from hexdob_gcs import frames
@@ -98,8 +64,16 @@ from hexdob_gcs.control.geofence import Geofence
 from hexdob_gcs.control.geofence import breach as geofence_breach
 from hexdob_gcs.control.geofence import contain as geofence_contain
 from hexdob_gcs.control.period import Fallback, Outcome, control_period
-from hexdob_gcs.link.base import TelemetryTimeout, VehicleLink
-from hexdob_gcs.link.flavours import SITL_LOCKSTEP_ECHO_PARAM, SITL_LOCKSTEP_PARAM
+from hexdob_gcs.flight.clocks import (
+    CLOCKS,
+    MAX_RATE_HZ,
+    MIN_RATE_HZ,
+    Clock,
+    ClockDriver,
+    choose_clock,
+)
+from hexdob_gcs.flight.loopstats import LoopCounters, LoopSample, Watchdog, clock_text, percentiles
+from hexdob_gcs.link.base import VehicleLink
 from hexdob_gcs.types import (
     AttitudeTarget,
     ControlDiagnostics,
@@ -107,36 +81,12 @@ from hexdob_gcs.types import (
     Setpoint,
     VehicleRebooted,
     VehicleState,
-    WindTruth,
 )
 
 log = logging.getLogger(__name__)
 
-CLOCKS = ("auto", "telemetry", "vehicle", "lockstep", "monotonic")
-
-#: Lockstep without the echo protocol: wall time without a new state after which a
-#: target may be sent again (s).
-LOCKSTEP_LOST_S = 2.0
-#: Lockstep with the echo protocol: wall time without a new state after which the last
-#: target is sent again (s). Safe at any value: a stale echo never steps the plant.
-LOCKSTEP_RESEND_S = 0.02
-#: How long the auto clock waits for AUTOPILOT_VERSION before treating the vehicle as real (s).
-VEHICLE_INFO_WAIT_S = 3.0
-#: Telemetry clock: states per rate estimate, and the relative change that re-discretises.
-RATE_WINDOW = 50
-RATE_TOLERANCE = 0.10
-#: Telemetry clock: a state later than this many stream periods triggers the deadline fallback.
-DEADLINE_PERIODS = 1.5
-MAX_RATE_HZ = 250.0
-MIN_RATE_HZ = 10.0
-
-
-class Watchdog(enum.IntEnum):
-    """Watchdog level of a period (the tlog's ``WDOG`` value)."""
-
-    OK = 0
-    HOLD = 1  # telemetry stale: DOB frozen, level hover commanded
-    STOPPED = 2  # telemetry lost: nothing sent, vehicle failsafe in charge
+__all__ = ["CLOCKS", "ControlLoop", "ControllerLike", "LoopSample", "ReferenceLike", "Watchdog", "clock_text",
+           "level_target", "state_is_finite", "target_problem"]
 
 
 class ControllerLike(Protocol):
@@ -161,36 +111,6 @@ class ReferenceLike(Protocol):
     """A reference trajectory: setpoint as a function of elapsed vehicle time (s)."""
 
     def setpoint(self, t_s: float) -> Setpoint: ...
-
-
-@dataclass(frozen=True, slots=True)
-class LoopSample:
-    """One control period, as the loop saw and did it.
-
-    ``t_s`` vehicle time (s) of the state used (NaN if none); ``period_s`` monotonic time
-    since the previous period's send; ``latency_s`` monotonic time from the state's
-    arrival to the moment the target was handed to the operating system (the datagram's
-    send call; NaN when nothing was sent); ``send_s`` how long that call then took to
-    return (on a shared CPU the kernel may run the woken vehicle inside it: the
-    operating system's share, not the app's); ``target`` is what was
-    sent (``None`` when nothing was); ``diag`` is ``None`` when the controller did not
-    run (not engaged, watchdog, bad input).
-    """
-
-    t_s: float
-    state: VehicleState | None
-    setpoint: Setpoint
-    target: AttitudeTarget | None
-    diag: ControlDiagnostics | None
-    truth: WindTruth | None
-    period_s: float
-    latency_s: float
-    watchdog: Watchdog
-    engaged: bool = True
-    mono_s: float = float("nan")
-    telemetry_age_s: float = float("nan")
-    fence: str = ""  # the geofence's word on this period ("" = inside, nothing clipped)
-    send_s: float = float("nan")
 
 
 def _finite(*values: float) -> bool:
@@ -249,56 +169,20 @@ def level_target(thrust_norm: float, yaw_rad: float = 0.0) -> AttitudeTarget:
     )
 
 
-def clock_text(stats: dict[str, Any]) -> str:
-    """``"telemetry clock 50 Hz (the vehicle's stream; 100 Hz configured)"`` from
-    :meth:`ControlLoop.stats`: the rate the controller actually ran at, and the configured
-    one where they differ (the telemetry clock follows the vehicle's stream)."""
-    rate = float(stats.get("rate_hz") or math.nan)
-    period = float(stats.get("controller_period_s") or math.nan)
-    flown = 1.0 / period if period > 0.0 else rate
-    text = f"{stats.get('clock')} clock {flown:.0f} Hz"
-    if math.isfinite(rate) and math.isfinite(flown) and abs(flown - rate) > 0.01 * rate:
-        text += f" (the vehicle's stream; {rate:g} Hz configured)"
-    return text
-
-
-def _percentiles(values: list[float] | deque[float]) -> dict[str, float]:
-    if not values:
-        return {"n": 0, "median": math.nan, "p99": math.nan, "max": math.nan, "mean": math.nan}
-    s = sorted(values)
-    n = len(s)
-
-    def pct(p: float) -> float:
-        i = min(n - 1, max(0, int(math.ceil(p / 100.0 * n)) - 1))
-        return s[i]
-
-    return {"n": n, "median": pct(50), "p99": pct(99), "max": s[-1], "mean": sum(s) / n}
-
-
-@dataclass
-class _Counters:
-    periods: int = 0
-    sent: int = 0
-    send_errors: int = 0
-    invalid_targets: int = 0
-    unsent_periods: int = 0
-    controller_errors: int = 0
-    bad_states: int = 0
-    missed_deadlines: int = 0
-    watchdog_hold_events: int = 0
-    watchdog_stop_events: int = 0
-    loop_stalls: int = 0
-    lockstep_resends_suppressed: int = 0
-    lockstep_resends: int = 0
-    deadline_fallbacks: int = 0
-    states_reused: int = 0
-    burst_states: int = 0
-    rate_changes: int = 0
-    last_problem: str = ""
-    periods_s: deque[float] = field(default_factory=lambda: deque(maxlen=20000))
-    latencies_s: deque[float] = field(default_factory=lambda: deque(maxlen=20000))
-    sends_s: deque[float] = field(default_factory=lambda: deque(maxlen=20000))
-    compute_s: deque[float] = field(default_factory=lambda: deque(maxlen=20000))
+def _check_arguments(rate_hz: float, clock: str, watchdog_hold_s: float, watchdog_stop_s: float,
+                     thrust_min: float, idle_thrust_norm: float, thrust_max: float) -> None:
+    """Refuse what :class:`ControlLoop` cannot run with (ValueError)."""
+    if not MIN_RATE_HZ <= rate_hz <= MAX_RATE_HZ:
+        raise ValueError(f"rate_hz = {rate_hz}: must be within [{MIN_RATE_HZ}, {MAX_RATE_HZ}] Hz")
+    if clock not in CLOCKS:
+        raise ValueError(f"clock = {clock!r}: use one of {', '.join(CLOCKS)}")
+    if not 0.0 < watchdog_hold_s < watchdog_stop_s:
+        raise ValueError(
+            f"watchdog_hold_s = {watchdog_hold_s}, watchdog_stop_s = {watchdog_stop_s}: "
+            "need 0 < hold < stop"
+        )
+    if not 0.0 <= thrust_min <= idle_thrust_norm <= thrust_max <= 1.0:
+        raise ValueError("need 0 <= thrust_min <= idle_thrust_norm <= thrust_max <= 1")
 
 
 class ControlLoop:
@@ -313,7 +197,8 @@ class ControlLoop:
     rate_hz
         Control rate, 10..250 Hz (default 100).
     clock
-        ``"auto"``, ``"vehicle"``, ``"lockstep"`` or ``"monotonic"``.
+        ``"auto"``, ``"telemetry"``, ``"vehicle"``, ``"lockstep"`` or ``"monotonic"``
+        (:mod:`hexdob_gcs.flight.clocks`).
     watchdog_hold_s, watchdog_stop_s
         Telemetry age (s) at which the loop freezes the DOB and levels, and at which it
         stops sending.
@@ -342,23 +227,14 @@ class ControlLoop:
         thrust_max: float = 1.0,
         idle_thrust_norm: float = 0.0,
     ) -> None:
-        if not MIN_RATE_HZ <= rate_hz <= MAX_RATE_HZ:
-            raise ValueError(f"rate_hz = {rate_hz}: must be within [{MIN_RATE_HZ}, {MAX_RATE_HZ}] Hz")
-        if clock not in CLOCKS:
-            raise ValueError(f"clock = {clock!r}: use one of {', '.join(CLOCKS)}")
-        if not 0.0 < watchdog_hold_s < watchdog_stop_s:
-            raise ValueError(
-                f"watchdog_hold_s = {watchdog_hold_s}, watchdog_stop_s = {watchdog_stop_s}: "
-                "need 0 < hold < stop"
-            )
-        if not 0.0 <= thrust_min <= idle_thrust_norm <= thrust_max <= 1.0:
-            raise ValueError("need 0 <= thrust_min <= idle_thrust_norm <= thrust_max <= 1")
+        _check_arguments(rate_hz, clock, watchdog_hold_s, watchdog_stop_s, thrust_min, idle_thrust_norm,
+                         thrust_max)
         self.link = link
         self.controller = controller
         self.rate_hz = float(rate_hz)
         self.period_s = 1.0 / self.rate_hz
         self.clock_requested = clock
-        self.clock: str | None = None  # resolved in run()
+        self._clock: Clock | None = None  # chosen in run() (flight.clocks.choose_clock)
         self.watchdog_hold_s = watchdog_hold_s
         self.watchdog_stop_s = watchdog_stop_s
         self.tlog = tlog
@@ -366,7 +242,18 @@ class ControlLoop:
         self.thrust_min = thrust_min
         self.thrust_max = thrust_max
         self.idle_thrust_norm = idle_thrust_norm
+        #: called once with the reason when the loop gives up flying on its own decision
+        #: (telemetry lost, the loop stalled or failed): the vehicle is handed back to its own
+        #: hold (:func:`hexdob_gcs.flight.handover.hand_back`)
+        self.on_give_up: Callable[[str], None] | None = None
+        self.failure = ""  # why run() failed ("" while it runs, or after a clean stop)
+        self.last_sample: LoopSample | None = None
+        self._init_commands()
+        self._init_running()
+        self._init_fence()
 
+    def _init_commands(self) -> None:
+        """What missions and the console set (taken at the next period)."""
         self._setpoint = Setpoint((0.0, 0.0, 0.0))
         self._reference: ReferenceLike | None = None
         self._reference_t0: float | None = None
@@ -374,6 +261,10 @@ class ControlLoop:
         self._engage_pending = False
         self._landed = False
         self._dob_request: bool | None = None
+        self._handed_over = ""  # why someone else flies the vehicle now ("" = we do)
+
+    def _init_running(self) -> None:
+        """The running loop's state: listeners, the watchdog, the last state and send."""
         self._listeners: list[Callable[[LoopSample], None]] = []
         self._background: set[asyncio.Task[None]] = set()
         self._stop = asyncio.Event()
@@ -386,28 +277,26 @@ class ControlLoop:
         self._last_latency_s = math.nan  # of this period's send (arrival -> hand-off)
         self._last_send_s = math.nan  # of this period's send (hand-off -> return)
         self._last_target: AttitudeTarget | None = None
-        self._c = _Counters()
-        self._sent_for_t = -math.inf  # lockstep: vehicle time of the state the last target answered
-        self._echo = False  # lockstep: the SITL steps only for targets echoing its latest state
-        self._handed_over = ""  # why someone else flies the vehicle now ("" = we do)
+        self._c = LoopCounters()
         self._time_reset = False  # the vehicle rebooted: its clock starts again
+        self._started_mono = math.nan
+        self._first_t_s = math.nan
+
+    def _init_fence(self) -> None:
         self._fence: Geofence | None = None
         self._fence_center: tuple[float, float, float] | None = None
         self._fence_floor = False
         self.fence_condition = ""
-        self._intervals: deque[float] = deque(maxlen=RATE_WINDOW)
-        self._n_intervals = 0
-        self.telemetry_rate_hz = math.nan
-        self._started_mono = math.nan
-        self._first_t_s = math.nan
-        self.last_sample: LoopSample | None = None
-        #: called once with the reason when the loop gives up flying on its own decision
-        #: (telemetry lost, the loop stalled or failed): the vehicle is handed back to its own
-        #: hold (:func:`hexdob_gcs.flight.handover.hand_back`)
-        self.on_give_up: Callable[[str], None] | None = None
-        self.failure = ""  # why run() failed ("" while it runs, or after a clean stop)
-        self._awaiting_state = False  # telemetry clock: the loop task waits in next_state
-        self._tele_last_t = -math.inf  # telemetry clock: vehicle time of the last state flown
+
+    @property
+    def clock(self) -> str | None:
+        """The clock the loop runs on (:data:`CLOCKS`; ``None`` until :meth:`run` chose it)."""
+        return self._clock.name if self._clock is not None else None
+
+    @property
+    def telemetry_rate_hz(self) -> float:
+        """The vehicle's measured state rate (Hz; NaN unless the telemetry clock measured it)."""
+        return self._clock.stream_rate_hz if self._clock is not None else math.nan
 
     # -- commands from missions / the console (take effect at the next period) ---------
     @property
@@ -577,7 +466,7 @@ class ControlLoop:
     def stats(self) -> dict[str, Any]:
         """Counters and percentiles: period (jitter), latency, compute time, all in ms."""
         c = self._c
-        period = _percentiles([p * 1e3 for p in c.periods_s])
+        period = percentiles([p * 1e3 for p in c.periods_s])
         jitter = [abs(p - self.period_s) * 1e3 for p in c.periods_s]
         elapsed_mono = time.monotonic() - self._started_mono if math.isfinite(self._started_mono) else math.nan
         elapsed_vehicle = (
@@ -598,7 +487,7 @@ class ControlLoop:
             "watchdog_stop_events": c.watchdog_stop_events,
             "loop_stalls": c.loop_stalls,
             "lockstep_resends_suppressed": c.lockstep_resends_suppressed,
-            "lockstep_echo": self._echo,
+            "lockstep_echo": self._clock is not None and self._clock.echo,
             "lockstep_resends": c.lockstep_resends,
             "deadline_fallbacks": c.deadline_fallbacks,
             "states_reused": c.states_reused,
@@ -610,10 +499,10 @@ class ControlLoop:
             "handed_over": self._handed_over,
             "last_problem": c.last_problem,
             "period_ms": period,
-            "jitter_ms": _percentiles(jitter),
-            "latency_ms": _percentiles([x * 1e3 for x in c.latencies_s]),
-            "send_ms": _percentiles([x * 1e3 for x in c.sends_s]),
-            "compute_ms": _percentiles([x * 1e3 for x in c.compute_s]),
+            "jitter_ms": percentiles(jitter),
+            "latency_ms": percentiles([x * 1e3 for x in c.latencies_s]),
+            "send_ms": percentiles([x * 1e3 for x in c.sends_s]),
+            "compute_ms": percentiles([x * 1e3 for x in c.compute_s]),
             "elapsed_wall_s": elapsed_mono,
             "elapsed_vehicle_s": elapsed_vehicle,
         }
@@ -632,16 +521,11 @@ class ControlLoop:
         # from a 120 MB heap; what the loop makes from here on is collected as ever).
         gc.freeze()
         try:
-            self.clock = await self._resolve_clock()
-            log.info("control loop: %s clock at %.0f Hz", self.clock, self.rate_hz)
+            clock = self._clock = await choose_clock(self.clock_requested, _ClockPort(self))
+            log.info("control loop: %s clock at %.0f Hz", clock.name, self.rate_hz)
             supervisor = asyncio.create_task(self._supervise(), name="control-loop-supervisor")
             try:
-                if self.clock in ("vehicle", "lockstep"):
-                    await self._run_vehicle_clock()
-                elif self.clock == "telemetry":
-                    await self._run_telemetry_clock()
-                else:
-                    await self._run_monotonic_clock()
+                await clock.run()
             except Exception as exc:  # a bug, not the vehicle: hand it back, never exit silently
                 self.failure = f"control loop failed: {exc!r}"
                 log.exception("%s", self.failure)
@@ -661,13 +545,9 @@ class ControlLoop:
             # every vehicle time the loop keeps belongs to the old boot: start again, or
             # next_state(last_t) would ignore the new vehicle until its clock passed the old
             self._time_reset = True
-            self._sent_for_t = -math.inf
-            self._intervals.clear()
             self._first_t_s = math.nan
-
-    def _take_time_reset(self) -> bool:
-        reset, self._time_reset = self._time_reset, False
-        return reset
+            if self._clock is not None:
+                self._clock.restart()
 
     async def _supervise(self) -> None:
         """Stall watchdog: the loop itself stuck (a send or a wait that never returns).
@@ -715,265 +595,6 @@ class ControlLoop:
         resumed = self._resumed_mono if math.isfinite(self._resumed_mono) else -math.inf
         return now_mono - max(self._last_send_mono, resumed)
 
-    async def _resolve_clock(self) -> str:
-        if self.clock_requested == "lockstep":
-            await self._setup_lockstep()
-            return "lockstep"
-        if self.clock_requested != "auto":
-            return self.clock_requested
-        info = self.link.vehicle_info or await self.link.wait_vehicle_info(VEHICLE_INFO_WAIT_S)
-        if info is not None and info.bundled_sitl:
-            try:
-                lockstep = await self.link.get_param(SITL_LOCKSTEP_PARAM, timeout_s=2.0)
-            except Exception as exc:  # a backend that cannot read parameters
-                self._problem(f"could not read {SITL_LOCKSTEP_PARAM}: {exc!r}")
-                lockstep = None
-            if lockstep is not None and lockstep >= 0.5:
-                await self._setup_lockstep()
-                return "lockstep"
-        return "telemetry"
-
-    async def _setup_lockstep(self) -> None:
-        """Switch the SITL's echo protocol on when the backend stamps its targets."""
-        self._echo = False
-        if not getattr(self.link, "stamps_targets", False):
-            return
-        got: float | None = None
-        for _ in range(3):  # a loaded machine can miss one 2 s exchange; read it back to be sure
-            try:
-                got = await self.link.set_param(SITL_LOCKSTEP_ECHO_PARAM, 1.0, timeout_s=2.0)
-                if got is None:
-                    got = await self.link.get_param(SITL_LOCKSTEP_ECHO_PARAM, timeout_s=2.0)
-            except Exception as exc:
-                self._problem(f"could not set {SITL_LOCKSTEP_ECHO_PARAM}: {exc!r}")
-                got = None
-            if got is not None:
-                break
-        self._echo = got is not None and got >= 0.5
-        if not self._echo:
-            log.warning("the SITL did not take %s = 1: lockstep without the echo protocol",
-                        SITL_LOCKSTEP_ECHO_PARAM)
-
-    async def _run_vehicle_clock(self) -> None:
-        """Deadlines on the vehicle's time grid; each new state at a deadline -> one period."""
-        period = self.period_s
-        last_t = -math.inf
-        deadline_t: float | None = None
-        if self.clock == "lockstep" and not self._echo:
-            await self._drain_lockstep()
-        # A lockstep plant sends nothing until it receives a target: prime it.
-        self._send_idle_or_hold(None, hold=self._vehicle_airborne())
-        while not self._stop.is_set():
-            if self._take_time_reset():
-                last_t, deadline_t = -math.inf, None
-            age = self._telemetry_age()
-            if self._watchdog is not Watchdog.OK or not math.isfinite(age):
-                wait_s = period
-            else:
-                # Wake up at the hold threshold at the latest; in between, every LOCKSTEP_RESEND_S
-                # re-send the last target in case a lockstep plant lost it.
-                wait_s = min(max(period, self.watchdog_hold_s - age), LOCKSTEP_RESEND_S)
-            try:
-                state = await self.link.next_state(last_t, timeout_s=wait_s)
-            except TelemetryTimeout:
-                await self._on_no_telemetry()
-                continue
-            except Exception as exc:  # a broken link must not kill the loop
-                self._problem(f"next_state failed: {exc!r}")
-                await asyncio.sleep(period)
-                continue
-            now = time.monotonic()
-            self._mark_arrival(state, now)
-            if deadline_t is None:
-                deadline_t = state.t_s
-            if state.t_s < deadline_t - 0.5 * period:
-                last_t = state.t_s
-                continue  # telemetry faster than the control rate: wait for the deadline
-            late = state.t_s - deadline_t
-            if late > 0.5 * period:
-                # Vehicle time jumped (a lost period, or a SITL resetting its time base):
-                # count what was missed and re-anchor the grid on this state.
-                self._c.missed_deadlines += int(late / period + 0.5)
-                deadline_t = state.t_s
-            # Next deadline one period on, on the grid (no drift); states are matched to
-            # it within half a period, which absorbs the ms rounding of time_boot_ms.
-            deadline_t += period
-            dt = state.t_s - last_t if math.isfinite(last_t) else period
-            last_t = state.t_s
-            self._period(state, dt_s=min(max(dt, 0.25 * period), 10.0 * period))
-
-    async def _drain_lockstep(self, quiet_s: float = 0.1, max_s: float = 3.0) -> None:
-        """Switch the plant to lockstep and wait until its free-running stream is silent."""
-        self._send_idle_or_hold(None, hold=self._vehicle_airborne())
-        snap = self.link.snapshot.state
-        last = snap.t_s if snap is not None else -math.inf
-        t_end = time.monotonic() + max_s
-        while time.monotonic() < t_end and not self._stop.is_set():
-            try:
-                last = (await self.link.next_state(last, timeout_s=quiet_s)).t_s
-            except TelemetryTimeout:
-                break
-        # The priming target that follows is the one target in flight.
-        self._sent_for_t = -math.inf
-
-    async def _run_telemetry_clock(self) -> None:
-        """A period per complete new state, at once; deadline fallback when it is late.
-
-        With a link that has a state hook, the period runs inside the link's receive
-        callback the moment the state is complete (:meth:`_on_state_now`), while this task
-        waits; this task flies what the hook did not (states that came while it was busy
-        elsewhere) and the deadline fallback.
-        """
-        period = self.period_s
-        self._tele_last_t = -math.inf
-        hooked = self.link.set_state_hook(self._on_state_now)
-        try:
-            while not self._stop.is_set():
-                if self._take_time_reset():
-                    self._tele_last_t = -math.inf
-                age = self._telemetry_age()
-                stream_period = 1.0 / self.telemetry_rate_hz if math.isfinite(self.telemetry_rate_hz) else period
-                if self._watchdog is not Watchdog.OK or not math.isfinite(age):
-                    wait_s = period
-                else:
-                    # wake at the fallback deadline, and at the hold threshold at the latest
-                    wait_s = max(1e-3, min(DEADLINE_PERIODS * stream_period - age, self.watchdog_hold_s - age))
-                failure: Exception | None = None
-                state: VehicleState | None = None
-                self._awaiting_state = True
-                try:
-                    state = await self.link.next_state(self._tele_last_t, timeout_s=wait_s)
-                except TelemetryTimeout:
-                    pass
-                except Exception as exc:  # a broken link must not kill the loop
-                    failure = exc
-                finally:
-                    self._awaiting_state = False
-                if failure is not None:
-                    self._problem(f"next_state failed: {failure!r}")
-                    await asyncio.sleep(period)
-                    continue
-                if state is None:
-                    age = self._telemetry_age()
-                    if (self._watchdog is Watchdog.OK and math.isfinite(age) and age <= self.watchdog_hold_s
-                            and self._last_target is not None):
-                        self._c.deadline_fallbacks += 1
-                        self._send(self._last_target, self._last_state, math.nan)
-                    else:
-                        await self._on_no_telemetry()
-                    continue
-                if state.t_s <= self._tele_last_t:
-                    continue  # flown already, from the link's callback
-                snap = self.link.snapshot
-                arrival = snap.t_mono_s if snap.state is state and math.isfinite(snap.t_mono_s) else time.monotonic()
-                # Several states may have come in one burst (a TCP chunk, a sped-up SITL):
-                # run a period for each, oldest first, so the filters see every sample.
-                batch = [st for st in self.link.states_since(self._tele_last_t) if st.t_s <= state.t_s] or [state]
-                if len(batch) > 1:
-                    self._c.burst_states += len(batch) - 1
-                for st in batch:
-                    self._telemetry_period(st, arrival)
-        finally:
-            if hooked:
-                self.link.set_state_hook(None)
-
-    def _on_state_now(self, state: VehicleState, arrival_mono_s: float) -> None:
-        """The link's state hook: fly the period of a new state at once (telemetry clock).
-
-        Only while the loop task waits for a state, so the two never interleave: a state
-        that completes while the task is elsewhere is flown by the task when it is back.
-        """
-        if (not self._awaiting_state or self._stop.is_set() or self._time_reset
-                or not state.t_s > self._tele_last_t):
-            return
-        self._telemetry_period(state, arrival_mono_s)
-
-    def _telemetry_period(self, state: VehicleState, arrival_mono_s: float) -> None:
-        period = self.period_s
-        self._mark_arrival(state, arrival_mono_s)
-        last_t = self._tele_last_t
-        dt = state.t_s - last_t if math.isfinite(last_t) else period
-        if math.isfinite(last_t):
-            self._note_interval(dt)
-        self._tele_last_t = state.t_s
-        self._period(state, dt_s=min(max(dt, 0.25 * period), 10.0 * period))
-
-    def _note_interval(self, dt_s: float) -> None:
-        """Track the vehicle's stream rate; re-discretise the controller when it moved."""
-        if not dt_s > 0.0:
-            return
-        self._intervals.append(dt_s)
-        self._n_intervals += 1
-        if self._n_intervals % RATE_WINDOW:
-            return
-        # The stream's period is the mean interval, not the median: a jittery sender
-        # (12, 12, 6 ms... seen from the bundled SITL in real time) has a median above its
-        # period. Gaps (over four times the median) are no part of the stream's rate.
-        med = sorted(self._intervals)[len(self._intervals) // 2]
-        kept = [x for x in self._intervals if x <= 4.0 * med]
-        period = sum(kept) / len(kept)
-        if not 1.0 / MAX_RATE_HZ <= period <= 1.0 / MIN_RATE_HZ:
-            return  # not a stream rate (a gap, a burst): keep what we had
-        self.telemetry_rate_hz = 1.0 / period
-        ctl_dt = float(getattr(self.controller, "dt_s", self.period_s))
-        if abs(period - ctl_dt) <= RATE_TOLERANCE * ctl_dt:
-            return
-        set_period = getattr(self.controller, "set_period", None)
-        if set_period is None:
-            return
-        try:
-            set_period(period)
-        except Exception as exc:
-            self._problem(f"controller.set_period({period:.4f}) failed: {exc!r}")
-            return
-        self._c.rate_changes += 1
-        if self.telemetry_rate_hz < self.rate_hz * (1.0 - RATE_TOLERANCE):
-            log.warning("the vehicle streams its state at %.0f Hz, below the configured loop rate %.0f Hz: "
-                        "the loop follows %.0f Hz", self.telemetry_rate_hz, self.rate_hz, self.telemetry_rate_hz)
-        else:
-            log.info("the loop follows the vehicle's %.0f Hz telemetry", self.telemetry_rate_hz)
-
-    async def _run_monotonic_clock(self) -> None:
-        """Absolute monotonic deadlines; each period uses the latest state."""
-        period = self.period_s
-        loop_t0 = time.monotonic()
-        k = 0
-        last_t = -math.inf
-        while not self._stop.is_set():
-            k += 1
-            deadline = loop_t0 + k * period
-            delay = deadline - time.monotonic()
-            if delay > 0:
-                try:
-                    await asyncio.wait_for(self._stop.wait(), timeout=delay)
-                    break
-                except TimeoutError:
-                    pass
-            late = time.monotonic() - deadline
-            if late > period:
-                skipped = int(late / period)
-                self._c.missed_deadlines += skipped
-                k += skipped
-            if self._take_time_reset():
-                last_t = -math.inf
-            snap = self.link.snapshot
-            state = snap.state
-            if state is None:
-                await self._on_no_telemetry()
-                continue
-            if state.t_s != last_t:
-                self._mark_arrival(state, snap.t_mono_s if math.isfinite(snap.t_mono_s) else time.monotonic())
-            else:
-                self._c.states_reused += 1
-            age = self._telemetry_age()
-            if age > self.watchdog_hold_s:
-                await self._on_no_telemetry()
-                continue
-            dt = period
-            last_t = state.t_s
-            self._period(state, dt_s=dt)
-
-    # -- one period --------------------------------------------------------------------
     def _telemetry_age(self) -> float:
         if not math.isfinite(self._last_arrival_mono):
             return math.inf
@@ -1020,10 +641,8 @@ class ControlLoop:
                 self._emit_watchdog_sample(age, None)
             return
         # young enough: a lockstep plant waiting for a target (or a lost datagram)
-        if self._watchdog is Watchdog.OK and self._last_target is not None and (
-                self.clock == "vehicle" or (self.clock == "lockstep" and self._echo)):
-            if self.clock == "lockstep":
-                self._c.lockstep_resends += 1
+        if (self._watchdog is Watchdog.OK and self._last_target is not None and self._clock is not None
+                and self._clock.quiet_resend()):
             self._send(self._last_target, self._last_state, math.nan)
 
     def _emit_watchdog_sample(self, age: float, target: AttitudeTarget | None) -> None:
@@ -1083,14 +702,8 @@ class ControlLoop:
     def _send(self, target: AttitudeTarget, state: VehicleState | None, arrival_mono: float) -> bool:
         if self._watchdog is Watchdog.STOPPED or self._handed_over:
             return False  # latched: the vehicle's failsafe (or its pilot) is in charge
-        if self.clock == "lockstep" and not self._echo:
-            latest = self.link.snapshot.state
-            t_latest = latest.t_s if latest is not None else -math.inf
-            if (math.isfinite(self._sent_for_t) and t_latest <= self._sent_for_t
-                    and time.monotonic() - self._last_send_mono < LOCKSTEP_LOST_S):
-                self._c.lockstep_resends_suppressed += 1
-                return False  # the plant has not answered the last target yet
-            self._sent_for_t = t_latest
+        if self._clock is not None and not self._clock.may_send(self._last_send_mono):
+            return False  # lockstep: the plant has not answered the last target yet
         answers = state if state is not None else self._last_state
         try:
             handed = self.link.send_attitude_target_nowait(
@@ -1238,3 +851,72 @@ class ControlLoop:
                 cb(sample)
             except Exception as exc:  # a listener must never break the loop
                 self._problem(f"sample listener failed: {exc!r}")
+
+
+class _ClockPort(ClockDriver):
+    """What the loop's clock sees of it (:class:`hexdob_gcs.flight.clocks.ClockDriver`)."""
+
+    def __init__(self, loop: ControlLoop) -> None:
+        self._loop = loop
+        self.link = loop.link
+        self.controller = loop.controller
+        self.rate_hz = loop.rate_hz
+        self.period_s = loop.period_s
+        self.watchdog_hold_s = loop.watchdog_hold_s
+
+    @property
+    def counters(self) -> LoopCounters:
+        return self._loop._c
+
+    @property
+    def watchdog(self) -> Watchdog:
+        return self._loop._watchdog
+
+    @property
+    def stopping(self) -> bool:
+        return self._loop._stop.is_set()
+
+    @property
+    def time_reset_pending(self) -> bool:
+        return self._loop._time_reset
+
+    @property
+    def has_last_target(self) -> bool:
+        return self._loop._last_target is not None
+
+    async def wait_stop(self, timeout_s: float) -> bool:
+        try:
+            await asyncio.wait_for(self._loop._stop.wait(), timeout=timeout_s)
+        except TimeoutError:
+            return False
+        return True
+
+    def take_time_reset(self) -> bool:
+        loop = self._loop
+        reset, loop._time_reset = loop._time_reset, False
+        return reset
+
+    def telemetry_age_s(self) -> float:
+        return self._loop._telemetry_age()
+
+    def mark_arrival(self, state: VehicleState, arrival_mono: float) -> None:
+        self._loop._mark_arrival(state, arrival_mono)
+
+    def fly_period(self, state: VehicleState, dt_s: float) -> None:
+        self._loop._period(state, dt_s)
+
+    async def no_telemetry(self) -> None:
+        await self._loop._on_no_telemetry()
+
+    def prime(self) -> None:
+        loop = self._loop
+        loop._send_idle_or_hold(None, hold=loop._vehicle_airborne())
+
+    def resend_last(self) -> bool:
+        loop = self._loop
+        if loop._last_target is None:
+            return False
+        return loop._send(loop._last_target, loop._last_state, math.nan)
+
+    def problem(self, text: str) -> None:
+        self._loop._problem(text)

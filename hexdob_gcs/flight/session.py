@@ -97,33 +97,24 @@ async def connect(
         define, e.g. ``__getattr__`` to the controller).
     """
     plan = _Plan.of(controller, vehicle_config, controller_config, override_tau, rate_hz, failsafe)
-    writer = TlogWriter(tlog) if tlog is not None else None
+    out = _TlogOut(tlog)
     ids = {"source_system": source_system} if source_system is not None else {}
     the_link = link if link is not None else open_link(url, backend, autopilot=autopilot,
                                                         target_system=system_id, **ids, **(link_options or {}))
-    removers: list[Callable[[], None]] = []
-    try:
+    with out:  # closed after the link
         async with the_link:
-            if writer is not None:
-                removers.append(_attach_tlog(the_link, writer))
+            out.attach_link(the_link)
             await the_link.wait_vehicle(timeout_s=connect_timeout_s)
             preflight = await fs.preflight(the_link, failsafe, adopt_gcs_id=source_system is None)
             own, ctl = await _controller_for(the_link, plan, vehicle_params, controller_wrapper)
-            loop = ControlLoop(the_link, ctl, rate_hz=plan.rate_hz, clock=clock, tlog=writer,
-                               tilt_max_deg=ctl.tilt_max_deg, thrust_max=plan.ctl_cfg.thrust_max_norm,
-                               watchdog_stop_s=watchdog_stop_s if watchdog_stop_s is not None
-                               else watchdog_stop_for(own, 0.3))
-            if writer is not None and not _has_packet_tap(the_link):
-                removers.append(loop.add_sample_listener(_fallback_logger(writer)))
+            stop_s = watchdog_stop_s if watchdog_stop_s is not None else watchdog_stop_for(own, 0.3)
+            loop = ControlLoop(the_link, ctl, rate_hz=plan.rate_hz, clock=clock, tlog=out.writer, watchdog_stop_s=stop_s,
+                               tilt_max_deg=ctl.tilt_max_deg, thrust_max=plan.ctl_cfg.thrust_max_norm)
+            out.attach_loop(loop, the_link)
             vehicle = Vehicle(the_link, loop, on_exit=on_exit)
             vehicle.preflight = preflight
             async with _loop_running(vehicle):
                 yield vehicle
-    finally:
-        for r in removers:
-            r()
-        if writer is not None:
-            writer.close()
 
 
 @dataclass(frozen=True)
@@ -188,6 +179,32 @@ async def _loop_running(vehicle: Vehicle) -> AsyncIterator[Vehicle]:
         with contextlib.suppress(BaseException):
             await the_link.stop_setpoints()
         vehicle.close()
+
+
+class _TlogOut:
+    """The session's ``.tlog`` (none for ``path = None``): every raw packet of the link, or,
+    for a backend without them, the states and targets of the loop's samples."""
+
+    def __init__(self, path: str | Path | None) -> None:
+        self.writer = TlogWriter(path) if path is not None else None
+        self._removers: list[Callable[[], None]] = []
+
+    def attach_link(self, link: VehicleLink) -> None:
+        if self.writer is not None:
+            self._removers.append(_attach_tlog(link, self.writer))
+
+    def attach_loop(self, loop: ControlLoop, link: VehicleLink) -> None:
+        if self.writer is not None and not _has_packet_tap(link):
+            self._removers.append(loop.add_sample_listener(_fallback_logger(self.writer)))
+
+    def __enter__(self) -> _TlogOut:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for r in self._removers:
+            r()
+        if self.writer is not None:
+            self.writer.close()
 
 
 def _has_packet_tap(link: VehicleLink) -> bool:

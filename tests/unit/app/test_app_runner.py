@@ -9,7 +9,9 @@ import time
 
 import pytest
 
+from hexdob_gcs.flight.clocks import StreamRate
 from hexdob_gcs.flight.loop import ControlLoop, LoopSample, Watchdog, level_target, target_problem
+from hexdob_gcs.flight.loopstats import LoopCounters
 from hexdob_gcs.types import AttitudeTarget, Setpoint
 
 
@@ -287,12 +289,11 @@ async def test_app_lockstep_late_answer_draws_no_second_target(fakes) -> None:  
 async def test_app_stream_rate_is_the_mean_interval_of_a_jittery_sender(fakes) -> None:  # type: ignore[no-untyped-def]
     """12, 12, 6 ms... (seen from the bundled SITL in real time): the median says 83 Hz, the
     stream is 100 Hz; the controller's period must stay 10 ms. A gap is not part of the rate."""
-    FakeLink, FakeController = fakes.FakeLink, fakes.FakeController
-    link, ctl = FakeLink(lockstep=False, free_rate_hz=100.0), FakeController()
-    loop = ControlLoop(link, ctl, rate_hz=100.0, clock="telemetry")
+    ctl = fakes.FakeController()
+    rate = StreamRate(ctl, 100.0, LoopCounters(), lambda text: None)  # the telemetry clock's measure
     pattern = [0.012, 0.012, 0.006]
     for i in range(149):
-        loop._note_interval(pattern[i % 3])
-    loop._note_interval(0.5)  # one gap in the window
-    assert loop.stats()["telemetry_rate_hz"] == pytest.approx(100.0, rel=0.02)
+        rate.note(pattern[i % 3])
+    rate.note(0.5)  # one gap in the window
+    assert rate.rate_hz == pytest.approx(100.0, rel=0.02)
     assert not ctl.periods_set  # within tolerance of the configured 10 ms: no re-discretisation
