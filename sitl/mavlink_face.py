@@ -26,7 +26,7 @@ from typing import Any
 
 from hexdob_gcs.link.base import LinkError, UnsupportedUrl
 from hexdob_gcs.link.codec import MavCodec
-from hexdob_gcs.link.transport import Address, DatagramEndpoint, bind_address
+from hexdob_gcs.link.transport import Address, DatagramEndpoint
 from hexdob_gcs.link.urls import LinkUrl, Transport, parse_url
 
 LOG = logging.getLogger("sitl.mavlink")
@@ -92,8 +92,7 @@ class UdpLink:
         self.codec = MavCodec(SYSTEM_ID, COMPONENT_ID, signing_key=signing_key)
         self.stats = LinkStats()
         self._on_message = on_message
-        fixed = (url.host, url.port) if url.transport is Transport.UDP_OUT else None
-        self.endpoint = DatagramEndpoint(self._datagram, fixed, f"{name} link")
+        self.endpoint = DatagramEndpoint.for_url(url, self._datagram, f"{name} link")
         self.local: tuple[str, int] | None = None
         self._peer_rx_mono_s = 0.0
 
@@ -104,7 +103,7 @@ class UdpLink:
 
     async def open(self) -> None:
         """Bind the socket (``OSError`` when it cannot be)."""
-        await self.endpoint.open(bind_address(self.url))
+        await self.endpoint.open()
         self.local = self.endpoint.local_address
 
     def _datagram(self, data: bytes, addr: Address) -> None:
@@ -113,7 +112,7 @@ class UdpLink:
         ep = self.endpoint
         # learn the peer from its first packet; follow a new one only once the old peer
         # has been silent for PEER_SILENT_S (a restarted client gets a new port)
-        if self.url.transport is Transport.UDP_IN and source != ep.peer and (
+        if ep.learns_peer and source != ep.peer and (
                 ep.peer is None or now - self._peer_rx_mono_s > PEER_SILENT_S):
             LOG.info("%s link: peer %s:%d learned from its packet", self.name, *source)
             ep.peer = source

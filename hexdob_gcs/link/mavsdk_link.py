@@ -49,19 +49,15 @@ from hexdob_gcs.link.base import (
     CommandDenied,
     ConnectTimeout,
     LinkError,
-    Listener,
-    PacketListener,
-    VehicleLink,
 )
 from hexdob_gcs.link.codec import MavCodec, mavlink2
 from hexdob_gcs.link.flavours import (
     ARDUPILOT_STREAM_CHECK_S,
     GUID_OPTIONS_THRUST_BIT,
-    ThrustSemantics,
     set_mode_params,
-    thrust_semantics,
 )
 from hexdob_gcs.link.hub import _HANDLERS, MAV_PARAM_TYPE_REAL32, TelemetryHub, encode_param
+from hexdob_gcs.link.hub_link import HubLink
 from hexdob_gcs.link.pymavlink_link import cancel_tasks, check_target
 from hexdob_gcs.link.streams import StreamKeeper
 from hexdob_gcs.link.urls import Transport, parse_url
@@ -70,11 +66,6 @@ from hexdob_gcs.types import (
     Autopilot,
     CommandResult,
     FlightMode,
-    Heartbeat,
-    LinkStatus,
-    Snapshot,
-    VehicleInfo,
-    VehicleState,
 )
 
 log = logging.getLogger(__name__)
@@ -131,8 +122,12 @@ def _mavsdk_url(url: str) -> str:
     return u.mavsdk()
 
 
-class MavsdkLink(VehicleLink):
-    """A vehicle link on MAVSDK 4. See :func:`hexdob_gcs.link.open_link`."""
+class MavsdkLink(HubLink):
+    """A vehicle link on MAVSDK 4. See :func:`hexdob_gcs.link.open_link`.
+
+    Its packet listeners see every message the link used (re-encoded with pymavlink) and
+    every target sent.
+    """
 
     backend = "mavsdk"
 
@@ -179,7 +174,7 @@ class MavsdkLink(VehicleLink):
         self._offboard: Any = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._tasks: list[asyncio.Task[None]] = []
-        self._packet_listeners: list[PacketListener] = []
+        self._init_packet_taps()
         self._system_ready = asyncio.Event()
         self._closing = False
         self._opened = False
@@ -251,15 +246,6 @@ class MavsdkLink(VehicleLink):
         finally:
             await new_systems.aclose()
 
-    @property
-    def target_system(self) -> int:
-        """The vehicle's system id (-1 until a vehicle was found when none was given)."""
-        return self.hub.target_system
-
-    @property
-    def vehicle_info(self) -> VehicleInfo | None:
-        return self.hub.info
-
     def _attach(self, system: Any) -> None:
         from mavsdk.plugins.action import Action
         from mavsdk.plugins.mavlink_direct import MavlinkDirect
@@ -317,11 +303,7 @@ class MavsdkLink(VehicleLink):
             data = self._codec.pack_as(msg, sysid, compid, 0)
         except Exception:  # a field MAVSDK spells differently: skip that record
             return
-        for cb in list(self._packet_listeners):
-            try:
-                cb(direction, data)
-            except Exception:
-                log.exception("packet listener %r failed", cb)
+        self._emit_packet(direction, data)
 
     # -- waiting -------------------------------------------------------------------
 
@@ -339,48 +321,6 @@ class MavsdkLink(VehicleLink):
             await self.hub.wait_heartbeat(max(0.0, deadline - loop.time()))
         except ConnectTimeout as exc:
             raise ConnectTimeout(f"MAVSDK ({self.mavsdk_url}): {exc}") from None
-
-    # -- telemetry -----------------------------------------------------------------
-
-    @property
-    def autopilot(self) -> Autopilot:  # type: ignore[override]
-        return self.hub.autopilot
-
-    @property
-    def heartbeat(self) -> Heartbeat | None:
-        return self.hub.heartbeat
-
-    @property
-    def snapshot(self) -> Snapshot:
-        return self.hub.snapshot
-
-    @property
-    def link_status(self) -> LinkStatus:
-        return self.hub.link_status
-
-    async def next_state(self, after_t_s: float, timeout_s: float) -> VehicleState:
-        return await self.hub.next_state(after_t_s, timeout_s)
-
-    def states_since(self, after_t_s: float) -> list[VehicleState]:
-        return self.hub.states_since(after_t_s)
-
-    def add_listener(self, listener: Listener) -> Callable[[], None]:
-        return self.hub.add_listener(listener)
-
-    def add_packet_listener(self, listener: PacketListener) -> Callable[[], None]:
-        """Every message the link used (re-encoded with pymavlink) and every target sent."""
-        self._packet_listeners.append(listener)
-
-        def remove() -> None:
-            with contextlib.suppress(ValueError):
-                self._packet_listeners.remove(listener)
-
-        return remove
-
-    @property
-    def thrust_semantics(self) -> ThrustSemantics:
-        guid = self.hub.params.get("GUID_OPTIONS")
-        return thrust_semantics(self.autopilot, None if guid is None else int(guid))
 
     # -- MAVSDK calls as futures -----------------------------------------------------
 

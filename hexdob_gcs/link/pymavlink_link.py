@@ -22,32 +22,23 @@ from pymavlink.dialects.v20.common import MAV_CMD_SET_MESSAGE_INTERVAL
 from hexdob_gcs.link.base import (
     CommandDenied,
     LinkError,
-    Listener,
-    PacketListener,
-    VehicleLink,
 )
 from hexdob_gcs.link.codec import MavCodec
 from hexdob_gcs.link.flavours import (
     ARDUPILOT_STREAM_CHECK_S,
     GUID_OPTIONS_THRUST_BIT,
-    ThrustSemantics,
     set_mode_params,
-    thrust_semantics,
 )
 from hexdob_gcs.link.hub import COMMAND_NAMES, MAV_PARAM_TYPE_REAL32, TelemetryHub, encode_param
+from hexdob_gcs.link.hub_link import HubLink
 from hexdob_gcs.link.streams import StreamKeeper
-from hexdob_gcs.link.transport import DatagramEndpoint, bind_address
+from hexdob_gcs.link.transport import DatagramEndpoint
 from hexdob_gcs.link.urls import LinkUrl, Transport, parse_url
 from hexdob_gcs.types import (
     AttitudeTarget,
     Autopilot,
     CommandResult,
     FlightMode,
-    Heartbeat,
-    LinkStatus,
-    Snapshot,
-    VehicleInfo,
-    VehicleState,
 )
 
 log = logging.getLogger(__name__)
@@ -96,35 +87,23 @@ class _Transport:
 
 
 class _UdpTransport(_Transport):
-    """UDP on the shared :class:`~hexdob_gcs.link.transport.DatagramEndpoint`."""
+    """UDP on the shared :class:`~hexdob_gcs.link.transport.DatagramEndpoint`.
+
+    On ``udpin`` the link points :attr:`endpoint`'s peer at the address the *vehicle*
+    last spoke from (a datagram holding a target message), not at whatever else writes
+    to our port.
+    """
 
     def __init__(self, url: LinkUrl, on_bytes: Callable[[bytes], None]) -> None:
         super().__init__(url, on_bytes)
-        # udpin: reply to the address the *vehicle* last spoke from (set by the link when a
-        # datagram held a target message), not to whatever else writes to our port.
-        self.learn_peer = url.transport is Transport.UDP_IN
-        self.endpoint = DatagramEndpoint(self._datagram, None if self.learn_peer else (url.host, url.port),
-                                         f"udp {url}")
+        self.endpoint = DatagramEndpoint.for_url(url, self._datagram, f"udp {url}")
 
     def _datagram(self, data: bytes, addr: Any) -> None:
         self.on_bytes(data)
 
-    @property
-    def peer(self) -> Any:
-        return self.endpoint.peer
-
-    @peer.setter
-    def peer(self, addr: Any) -> None:
-        self.endpoint.peer = addr
-
-    @property
-    def last_addr(self) -> Any:
-        """The sender of the latest datagram."""
-        return self.endpoint.last_addr
-
     async def open(self) -> None:
         try:
-            await self.endpoint.open(bind_address(self.url))
+            await self.endpoint.open()
         except OSError as exc:
             raise LinkError(f"cannot open {self.url}: {exc}") from exc
 
@@ -333,7 +312,7 @@ def check_target(target: AttitudeTarget) -> tuple[tuple[float, float, float, flo
 # -- the link --------------------------------------------------------------------------
 
 
-class PymavlinkLink(VehicleLink):
+class PymavlinkLink(HubLink):
     """A vehicle link on pymavlink's codec. See :func:`hexdob_gcs.link.open_link`."""
 
     backend = "pymavlink"
@@ -369,7 +348,7 @@ class PymavlinkLink(VehicleLink):
         self.set_guid_options = set_guid_options
         self._transport = _make_transport(self.url, self._on_bytes)
         self._tasks: list[asyncio.Task[None]] = []
-        self._packet_listeners: list[PacketListener] = []
+        self._init_packet_taps()
         self._boot_mono = time.monotonic()
         self._opened = False
         self._greeted = False
@@ -377,23 +356,6 @@ class PymavlinkLink(VehicleLink):
         self._streams = StreamKeeper(self.hub, self._request_interval, lambda: stream_rate_hz, stream_check_s)
 
     # -- plumbing ------------------------------------------------------------------
-
-    @property
-    def autopilot(self) -> Autopilot:  # type: ignore[override]
-        return self.hub.autopilot
-
-    @property
-    def target_system(self) -> int:
-        """The vehicle's system id (-1 until a vehicle was found when none was given)."""
-        return self.hub.target_system
-
-    @property
-    def vehicle_info(self) -> VehicleInfo | None:
-        return self.hub.info
-
-    @property
-    def heartbeat(self) -> Heartbeat | None:
-        return self.hub.heartbeat
 
     @property
     def local_address(self) -> tuple[str, int] | None:
@@ -416,13 +378,14 @@ class PymavlinkLink(VehicleLink):
             hub.handle(msg.get_type(), msg, src_sys, src_comp)  # may adopt the vehicle's id
             if (
                 isinstance(tr, _UdpTransport)
-                and tr.learn_peer
+                and tr.endpoint.learns_peer
                 and src_sys == hub.target_system
-                and tr.peer != tr.last_addr
+                and tr.endpoint.peer != tr.endpoint.last_addr
             ):
-                if tr.peer is not None:
-                    log.warning("vehicle moved from %s to %s", tr.peer, tr.last_addr)
-                tr.peer = tr.last_addr
+                ep = tr.endpoint
+                if ep.peer is not None:
+                    log.warning("vehicle moved from %s to %s", ep.peer, ep.last_addr)
+                ep.peer = ep.last_addr
         stats = self.codec.stats
         hub.status.packets_lost = self.codec.lost_from(self.target_system, self.target_component)
         hub.status.bad_packets = stats.bad_packets + hub.rejected_messages
@@ -440,13 +403,6 @@ class PymavlinkLink(VehicleLink):
             # keeper asks for the streams again once it sees them missing)
             self._reboots_seen = hub.reboots
             self._tasks.append(asyncio.create_task(self._request_info(), name="identify-again"))
-
-    def _emit_packet(self, direction: str, data: bytes) -> None:
-        for cb in list(self._packet_listeners):
-            try:
-                cb(direction, data)
-            except Exception:
-                log.exception("packet listener %r failed", cb)
 
     def _send(self, msg: Any) -> float:
         """Pack and send ``msg``; the monotonic time (s) it was handed to the transport."""
@@ -546,40 +502,6 @@ class PymavlinkLink(VehicleLink):
 
     async def wait_vehicle(self, timeout_s: float = 10.0) -> None:
         await self.hub.wait_heartbeat(timeout_s)
-
-    # -- telemetry -----------------------------------------------------------------
-
-    @property
-    def snapshot(self) -> Snapshot:
-        return self.hub.snapshot
-
-    @property
-    def link_status(self) -> LinkStatus:
-        return self.hub.link_status
-
-    async def next_state(self, after_t_s: float, timeout_s: float) -> VehicleState:
-        return await self.hub.next_state(after_t_s, timeout_s)
-
-    def states_since(self, after_t_s: float) -> list[VehicleState]:
-        return self.hub.states_since(after_t_s)
-
-    def add_listener(self, listener: Listener) -> Callable[[], None]:
-        return self.hub.add_listener(listener)
-
-    def add_packet_listener(self, listener: PacketListener) -> Callable[[], None]:
-        self._packet_listeners.append(listener)
-
-        def remove() -> None:
-            with contextlib.suppress(ValueError):
-                self._packet_listeners.remove(listener)
-
-        return remove
-
-    @property
-    def thrust_semantics(self) -> ThrustSemantics:
-        """What the vehicle does with the thrust field (ArduPilot: from GUID_OPTIONS)."""
-        guid = self.hub.params.get("GUID_OPTIONS")
-        return thrust_semantics(self.autopilot, None if guid is None else int(guid))
 
     # -- commands ------------------------------------------------------------------
 

@@ -60,22 +60,42 @@ class DatagramEndpoint(asyncio.DatagramProtocol):
         For log lines (e.g. ``"api link"``, ``"vehicle side"``).
     """
 
-    def __init__(self, on_datagram: OnDatagram, peer: Address | None = None, name: str = "udp") -> None:
+    def __init__(self, on_datagram: OnDatagram, peer: Address | None = None, name: str = "udp",
+                 url: LinkUrl | None = None) -> None:
         self.on_datagram = on_datagram
         self.peer: Address | None = peer
         self.name = name
+        self.url = url
         self.last_addr: Address | None = None  # the sender of the latest datagram
         self.transport: asyncio.DatagramTransport | None = None
         self.tx_datagrams = 0
         self.tx_dropped_no_peer = 0
         self.tx_errors = 0  # sendto failures and ICMP errors (port unreachable ...)
 
-    async def open(self, local_addr: tuple[str, int], *, rcvbuf_bytes: int | None = None) -> None:
-        """Bind ``local_addr`` (no address reuse: a taken port raises ``OSError``, EADDRINUSE).
+    @classmethod
+    def for_url(cls, url: LinkUrl, on_datagram: OnDatagram, name: str = "udp") -> DatagramEndpoint:
+        """An endpoint (not yet open) for a ``udpin``/``udpout`` URL: the ``udpout`` peer set,
+        :meth:`open` binding at :func:`bind_address`."""
+        if url.transport not in (Transport.UDP_IN, Transport.UDP_OUT):
+            raise ValueError(f"{url} is not a UDP URL")
+        return cls(on_datagram, None if url.transport is Transport.UDP_IN else (url.host, url.port), name, url)
+
+    @property
+    def learns_peer(self) -> bool:
+        """A ``udpin`` endpoint: its user picks the peer from what arrives."""
+        return self.url is not None and self.url.transport is Transport.UDP_IN
+
+    async def open(self, local_addr: tuple[str, int] | None = None, *, rcvbuf_bytes: int | None = None) -> None:
+        """Bind ``local_addr`` (default: :func:`bind_address` of the URL); no address reuse: a
+        taken port raises ``OSError`` (EADDRINUSE).
 
         ``rcvbuf_bytes`` asks for a receive buffer this large (capped by the kernel's
         ``net.core.rmem_max``), room for bursts while the event loop is busy elsewhere.
         """
+        if local_addr is None:
+            if self.url is None:
+                raise ValueError("open() needs local_addr for an endpoint made without a URL")
+            local_addr = bind_address(self.url)
         loop = asyncio.get_running_loop()
         await loop.create_datagram_endpoint(lambda: self, local_addr=local_addr)
         if rcvbuf_bytes is not None and self.transport is not None:
@@ -136,10 +156,7 @@ class DatagramEndpoint(asyncio.DatagramProtocol):
 
 async def open_udp(url: LinkUrl, on_datagram: OnDatagram, *, name: str = "udp",
                    rcvbuf_bytes: int | None = None) -> DatagramEndpoint:
-    """A :class:`DatagramEndpoint` for a ``udpin``/``udpout`` URL, bound at
-    :func:`bind_address` (the ``udpout`` peer set). Raises ``OSError`` (the user words it)."""
-    if url.transport not in (Transport.UDP_IN, Transport.UDP_OUT):
-        raise ValueError(f"{url} is not a UDP URL")
-    ep = DatagramEndpoint(on_datagram, None if url.transport is Transport.UDP_IN else (url.host, url.port), name)
-    await ep.open(bind_address(url), rcvbuf_bytes=rcvbuf_bytes)
+    """:meth:`DatagramEndpoint.for_url`, opened. Raises ``OSError`` (the user words it)."""
+    ep = DatagramEndpoint.for_url(url, on_datagram, name)
+    await ep.open(rcvbuf_bytes=rcvbuf_bytes)
     return ep

@@ -106,33 +106,27 @@ class _UdpEndpoint(_Endpoint):
 
     def __init__(self, proxy: FaultProxy, side: str, url: LinkUrl) -> None:
         super().__init__(proxy, side, url)
-        self.learn_peer = url.transport is Transport.UDP_IN
-        self.udp = DatagramEndpoint(self._datagram, None if self.learn_peer else (url.host, url.port),
-                                    f"{side} side {url}")
+        self.udp = DatagramEndpoint.for_url(url, self._datagram, f"{side} side {url}")
 
     @property
     def peer(self) -> Any:
         return self.udp.peer
-
-    @peer.setter
-    def peer(self, addr: Any) -> None:
-        self.udp.peer = addr
 
     @property
     def send_errors(self) -> int:
         return self.udp.tx_errors
 
     async def open(self) -> None:
-        local = bind_address(self.url)
         try:
-            await self.udp.open(local, rcvbuf_bytes=UDP_BUFFER_BYTES)
+            await self.udp.open(rcvbuf_bytes=UDP_BUFFER_BYTES)
         except OSError as exc:
+            local = bind_address(self.url)
             raise ProxyOpenError(f"{self.side} side: cannot bind UDP {local[0]}:{local[1]} for {self.url}: {exc}") from exc
 
     def _datagram(self, data: bytes, addr: Any) -> None:
         valid = self.proxy._on_bytes(self.side, data)
         udp = self.udp
-        if self.learn_peer and valid and addr != udp.peer:
+        if udp.learns_peer and valid and addr != udp.peer:
             if udp.peer is not None:
                 log.info("%s side: peer moved from %s to %s", self.side, udp.peer, addr)
             udp.peer = addr
