@@ -302,6 +302,9 @@ async def _fly_with_sitl(args: argparse.Namespace, mission: Any, summary: dict[s
         return ExitCode.NO_CONNECTION
 
 
+PEER_NAMES = {"ardupilot": "ArduPilot", "px4": "PX4"}
+
+
 def _peer_params(items: list[str]) -> dict[str, float]:
     out: dict[str, float] = {}
     for item in items:
@@ -346,6 +349,9 @@ async def _fly_with_peer(args: argparse.Namespace, mission: Any, summary: dict[s
         summary["error"] = f"--sitl-peer {args.sitl_peer}: {exc}"
         return ExitCode.BAD_INPUT
     summary["sitl_peer"] = {"autopilot": args.sitl_peer, "wind": args.wind, "speedup": speedup, "params": params}
+    if not args.json:  # a long wait: ArduPilot's EKF and GPS take 10 s and more
+        print(f"starting {PEER_NAMES[args.sitl_peer]}'s own SITL (wind {args.wind}) and waiting until it can "
+              "take off (EKF, GPS fix, pre-arm checks)…", file=sys.stderr, flush=True)
     try:
         async with peer:
             url = peer.mavsdk_url if args.backend == "mavsdk" else peer.client_url
