@@ -71,6 +71,8 @@ from hexdob_gcs.flight.mission import (
 from hexdob_gcs.flight.stats import IdentifyRecord, StepStats, VehicleEvent
 from hexdob_gcs.flight.touchdown import TOUCHDOWN_LOW_THRUST_S, Touchdown
 from hexdob_gcs.link.base import CommandDenied, LinkError, VehicleLink
+from hexdob_gcs.link.flavours import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, flight_mode_name
+from hexdob_gcs.link.flavours import mode_name as custom_mode_name
 from hexdob_gcs.types import (
     FlightMode,
     Heartbeat,
@@ -100,6 +102,15 @@ LAND_MODE_DISARM_S = 30.0
 HEARTBEAT_CONFIRM_S = 3.0
 
 
+def heartbeat_mode_name(hb: Heartbeat) -> str:
+    """The heartbeat's mode in its autopilot's own words (:func:`flight_mode_name`); one
+    the app has no :class:`FlightMode` for by its raw number's name (ArduPilot ``CIRCLE``,
+    PX4 ``AUTO.READY``)."""
+    if hb.mode is FlightMode.UNKNOWN and hb.base_mode & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        return custom_mode_name(hb.autopilot, hb.custom_mode)
+    return flight_mode_name(hb.autopilot, hb.mode)
+
+
 class Vehicle:
     """A connected vehicle flown by the app's control loop (see the module doc)."""
 
@@ -122,6 +133,7 @@ class Vehicle:
         self._requested_mode: FlightMode | None = None  # the last mode the app asked for
         self._disarm_expected = False  # the app disarms (or lets LAND disarm) after touchdown
         self._last_mode: FlightMode | None = None
+        self._last_mode_name = ""  # the autopilot's own name of it
         self._last_armed: bool | None = None
         self._last_watchdog = Watchdog.OK
         #: the pre-flight failsafe check (:func:`connect` runs it) and what it may do
@@ -142,27 +154,38 @@ class Vehicle:
         if isinstance(event, StatusText):
             self.events.append(VehicleEvent(event.t_mono_s, "statustext", event.text, event.severity))
         elif isinstance(event, Heartbeat):
-            if self._last_mode is not None and event.mode is not self._last_mode:
-                # the app flies it, or handed it back unconfirmed: a mode now is news
-                ours = self._flying or (self.handed_back is not None and not self.handed_back.confirmed)
-                self.events.append(VehicleEvent(event.t_mono_s, "mode", f"{self._last_mode.value} -> {event.mode.value}",
-                                                4 if ours else 6))
-                if (ours and event.mode not in APP_MODES and event.mode is not FlightMode.UNKNOWN
-                        and event.mode is not self._requested_mode):
-                    self._take_over(event.t_mono_s, f"the vehicle left {self._last_mode.value} for "
-                                    f"{event.mode.value}, not asked by the app (pilot, another ground "
-                                    f"station or its own failsafe){self._why(1.0)}")
-            if self._last_armed is not None and event.armed != self._last_armed:
-                self.events.append(VehicleEvent(event.t_mono_s, "armed", "armed" if event.armed else "disarmed"))
-                if self._flying and not event.armed and not self._disarm_expected:
-                    self._take_over(event.t_mono_s, f"the vehicle was disarmed, not by the app{self._why(1.0)}")
-            self._last_mode, self._last_armed = event.mode, event.armed
+            self._on_heartbeat(event)
         elif isinstance(event, VehicleRebooted):
             self.events.append(VehicleEvent(event.t_mono_s, "reboot", f"the vehicle rebooted (its clock went "
                                             f"from {event.previous_t_s:.1f} s back to {event.new_t_s:.1f} s)", 2))
             if self._flying or self.loop.engaged:
                 self._take_over(event.t_mono_s, "the vehicle rebooted: offboard control stopped; resume only "
                                 "after checking it")
+
+    def _on_heartbeat(self, hb: Heartbeat) -> None:
+        """A mode or arming change, in the autopilot's own mode names; unasked while the app
+        flies it: a take-over."""
+        name = heartbeat_mode_name(hb)
+        if self._last_mode is not None and hb.mode is not self._last_mode:
+            # the app flies it, or handed it back unconfirmed: a mode now is news
+            ours = self._flying or (self.handed_back is not None and not self.handed_back.confirmed)
+            self.events.append(VehicleEvent(hb.t_mono_s, "mode", f"{self._last_mode_name} -> {name}",
+                                            4 if ours else 6))
+            if (ours and hb.mode not in APP_MODES and hb.mode is not FlightMode.UNKNOWN
+                    and hb.mode is not self._requested_mode):
+                self._take_over(hb.t_mono_s, f"the vehicle left {self._last_mode_name} for "
+                                f"{name}, not asked by the app (pilot, another ground "
+                                f"station or its own failsafe){self._why(1.0)}")
+        if self._last_armed is not None and hb.armed != self._last_armed:
+            self.events.append(VehicleEvent(hb.t_mono_s, "armed", "armed" if hb.armed else "disarmed"))
+            if self._flying and not hb.armed and not self._disarm_expected:
+                self._take_over(hb.t_mono_s, f"the vehicle was disarmed, not by the app{self._why(1.0)}")
+        self._last_mode, self._last_mode_name, self._last_armed = hb.mode, name, hb.armed
+
+    def mode_name(self, mode: FlightMode) -> str:
+        """``mode`` in this vehicle's autopilot's own words (ArduPilot: ``GUIDED_NOGPS`` for
+        OFFBOARD, ``LOITER`` for HOLD, ...: :func:`hexdob_gcs.link.flavours.flight_mode_name`)."""
+        return flight_mode_name(self.link.autopilot, mode)
 
     def _take_over(self, t_mono_s: float, reason: str) -> None:
         """Someone else flies it: stop the targets at once, remember why, never fight."""
@@ -223,11 +246,13 @@ class Vehicle:
 
     def failsafes(self) -> list[VehicleEvent]:
         """Events that mean something took over from the app: failsafe texts, mode
-        changes away from OFFBOARD we did not ask for, the app's own watchdog."""
+        changes away from OFFBOARD (ArduPilot: GUIDED_NOGPS) we did not ask for, the app's
+        own watchdog."""
+        left_app_mode = self.mode_name(FlightMode.OFFBOARD) + " -> "
         out = []
         for e in self.events:
             low = e.text.lower()
-            if e.kind in ("watchdog", "takeover", "reboot", "handover") or (e.kind == "statustext" and ("failsafe" in low or "lost" in low or e.severity <= 3)) or e.kind == "mode" and e.text.startswith(FlightMode.OFFBOARD.value) and e.severity <= 4:
+            if e.kind in ("watchdog", "takeover", "reboot", "handover") or (e.kind == "statustext" and ("failsafe" in low or "lost" in low or e.severity <= 3)) or e.kind == "mode" and e.text.startswith(left_app_mode) and e.severity <= 4:
                 out.append(e)
         return out
 
@@ -279,7 +304,8 @@ class Vehicle:
         if not status.armed:
             raise FlightAborted(f"the vehicle disarmed{self._why()}")
         if status.mode not in (FlightMode.OFFBOARD, FlightMode.UNKNOWN):
-            raise FlightAborted(f"the vehicle left OFFBOARD for {status.mode.value}{self._why()}")
+            raise FlightAborted(f"the vehicle left {self.mode_name(FlightMode.OFFBOARD)} for "
+                                f"{self.mode_name(status.mode)}{self._why()}")
 
     def _why(self, within_s: float = 3.0) -> str:
         """The vehicle's latest STATUSTEXT of the last ``within_s`` (s), as a reason."""

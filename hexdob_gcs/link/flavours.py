@@ -197,6 +197,17 @@ def mode_name(autopilot: Autopilot, custom_mode: int) -> str:
     return main_name
 
 
+def flight_mode_name(autopilot: Autopilot, mode: FlightMode) -> str:
+    """``mode`` in the autopilot's own words, for what the app reports: ArduPilot Copter's
+    mode names (``GUIDED_NOGPS`` for the app's OFFBOARD, ``LOITER`` for HOLD, ``ALT_HOLD``,
+    ``STABILIZE``, ``POSHOLD``, ``AUTO``, ``BRAKE``, ``RTL``, ``LAND``); PX4's (and a generic
+    autopilot's, read as PX4) are the app's own (``OFFBOARD``, ``HOLD``, ``POSCTL``, ``RTL``,
+    ``LAND``); a mode the autopilot has no number for keeps the app's name."""
+    if autopilot is Autopilot.ARDUPILOT and mode in _COPTER_ENCODE:
+        return COPTER_MODE_NAMES[_COPTER_ENCODE[mode]]
+    return mode.value
+
+
 # -- ArduPilot streams and thrust semantics -------------------------------------------
 
 # Message ids the app needs from ArduPilot, asked for with SET_MESSAGE_INTERVAL.
