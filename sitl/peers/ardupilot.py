@@ -47,14 +47,13 @@ import asyncio
 import contextlib
 import math
 import os
-import shutil
 import statistics
 import tempfile
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 from pymavlink.dialects.v20.common import MAV_CMD_SET_MESSAGE_INTERVAL
 
@@ -62,13 +61,12 @@ from sitl.peers.common import (
     SHARED_PEERS,
     InstanceLock,
     PeerNotFound,
+    PeerProcess,
     PeerStartError,
     env_or_default,
     log_tail,
-    pid_alive,
     say_waiting,
     spawn_owned,
-    stop_process,
     tcp_port_free,
     udp_port_free,
 )
@@ -206,7 +204,7 @@ class TruthRecorder:
         self.stop()
 
 
-class ArduPilotSitl:
+class ArduPilotSitl(PeerProcess):
     """ArduCopter's SITL (hexa) in a subprocess, as an async context manager.
 
     Parameters
@@ -277,15 +275,9 @@ class ArduPilotSitl:
         self.telemetry_rate_hz = float(telemetry_rate_hz)
         self.wind_step_s = float(wind_step_s)
         self.wind_tc_s = float(wind_tc_s)
-        self.keep_files = keep_files
-        self.stop_timeout_s = stop_timeout_s
+        self._init_process(stop_timeout_s, keep_files)
 
         self.binary: Path | None = None
-        self.instance: int | None = None
-        self.workdir: Path | None = None
-        self.log_path: Path | None = None
-        self.proc: asyncio.subprocess.Process | None = None
-        self.returncode: int | None = None
         self.conn: MavConn | None = None
         self.home: tuple[float, float, float] | None = None  # lat deg, lon deg, alt m AMSL
         self.origin_e7: tuple[int, int, float] | None = None  # lat e7, lon e7, alt m AMSL
@@ -297,9 +289,6 @@ class ArduPilotSitl:
         self.wind_log: list[tuple[float, float, float, float]] = []
         self.wind_commands: list[WindCommand] = []
         self.wind_epoch_boot_s: float | None = None
-        self._lock: InstanceLock | None = None
-        self._log_file: IO[bytes] | None = None
-        self._t_spawn = 0.0
         self._truth: TruthSample | None = None
         self._recorders: list[TruthRecorder] = []
         self._last_ekf_flags: int | None = None
@@ -341,10 +330,6 @@ class ArduPilotSitl:
         """SERIAL1, free for a second GCS (MAVProxy) or a test (``tcp:127.0.0.1:5762+10N``)."""
         return f"tcp:127.0.0.1:{self.serial1_port}"
 
-    @property
-    def pid(self) -> int | None:
-        return self.proc.pid if self.proc is not None else None
-
     def _need_instance(self) -> int:
         if self.instance is None:
             raise RuntimeError("no instance yet: start the launcher first")
@@ -364,22 +349,8 @@ class ArduPilotSitl:
 
     # ------------------------------------------------------------------ lifecycle
 
-    async def __aenter__(self) -> ArduPilotSitl:
-        await self.start()
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        await self.stop()
-
-    async def start(self) -> None:
-        """Spawn, start the simulation, open the launcher's link, verify parameters, wait ready."""
-        try:
-            await self._start()
-        except BaseException:
-            await self.stop()
-            raise
-
     async def _start(self) -> None:
+        """Spawn, start the simulation, open the launcher's link, verify parameters, wait ready."""
         self.binary = (self._binary_arg.resolve() if self._binary_arg is not None else require_ardupilot())
         folder = self.binary.parent
         lo_bind = folder / "lo_bind.so"
@@ -450,14 +421,8 @@ class ArduPilotSitl:
         raise PeerStartError("no free ArduPilot instance in 3..99")
 
     async def _discard_attempt(self) -> None:
-        await stop_process(self.proc, self.stop_timeout_s)
+        await self._end_process(keep_workdir=True)  # the next attempt runs in the same directory
         self.proc = None
-        if self._log_file is not None:
-            self._log_file.close()
-            self._log_file = None
-        if self._lock is not None:
-            self._lock.release()
-            self._lock = None
         self.instance = None
 
     async def _wait_log(self, line: str, timeout_s: float) -> str:
@@ -522,21 +487,7 @@ class ArduPilotSitl:
         self._wind_active = False
         if self.conn is not None:
             self.conn.close()
-        proc = self.proc
-        self.returncode = await stop_process(proc, self.stop_timeout_s)
-        if self._log_file is not None:
-            self._log_file.close()
-            self._log_file = None
-        if self._lock is not None:
-            self._lock.release()
-            self._lock = None
-        if self.workdir is not None and not self.keep_files:
-            shutil.rmtree(self.workdir, ignore_errors=True)
-        return self.returncode
-
-    @property
-    def running(self) -> bool:
-        return self.proc is not None and self.proc.returncode is None and pid_alive(self.proc.pid)
+        return await self._end_process()
 
     # ------------------------------------------------------------------ messages
 

@@ -6,7 +6,10 @@
 - :class:`InstanceLock` serialises launchers of this project on one instance number
   (a lock file held for the launcher's life), on top of the port checks that keep
   clear of anything else on the machine;
-- :func:`say_waiting` tells the user, on stderr, what a long wait is for.
+- :func:`say_waiting` tells the user, on stderr, what a long wait is for;
+- :class:`PeerProcess` is what both launchers are around their autopilot's process: an
+  async context manager that always stops what it started, the process, its log file,
+  its instance lock and its run directory.
 """
 
 from __future__ import annotations
@@ -17,13 +20,14 @@ import ctypes
 import errno
 import fcntl
 import os
+import shutil
 import signal
 import socket
 import sys
 import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Self
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 SHARED_PEERS = REPO_ROOT.parent / "shared" / "peers"
@@ -177,6 +181,72 @@ class InstanceLock:
                 fcntl.flock(self._fd, fcntl.LOCK_UN)
             os.close(self._fd)
             self._fd = None
+
+
+class PeerProcess:
+    """An autopilot process owned by a launcher (``async with``: started, always stopped).
+
+    A subclass calls :meth:`_init_process` in its ``__init__``, implements :meth:`_start`
+    (spawn with :func:`spawn_owned` into :attr:`proc`, logging to :attr:`_log_file`, holding
+    :attr:`_lock`) and :meth:`stop` (its own links, then :meth:`_end_process`).
+    """
+
+    def _init_process(self, stop_timeout_s: float, keep_files: bool) -> None:
+        self.stop_timeout_s = stop_timeout_s
+        self.keep_files = keep_files
+        self.instance: int | None = None
+        self.workdir: Path | None = None
+        self.log_path: Path | None = None
+        self.proc: asyncio.subprocess.Process | None = None
+        self.returncode: int | None = None
+        self._lock: InstanceLock | None = None
+        self._log_file: IO[bytes] | None = None
+        self._t_spawn = 0.0
+
+    async def __aenter__(self) -> Self:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.stop()
+
+    async def start(self) -> None:
+        """Start the autopilot and wait until it is ready; on any failure (cancellation
+        too) everything started so far is stopped before the error goes on."""
+        try:
+            await self._start()
+        except BaseException:
+            await self.stop()
+            raise
+
+    async def _start(self) -> None:
+        raise NotImplementedError
+
+    async def stop(self) -> int | None:
+        """Stop everything this launcher started (idempotent); return the exit code."""
+        return await self._end_process()
+
+    async def _end_process(self, *, keep_workdir: bool = False) -> int | None:
+        """SIGTERM (SIGKILL after :attr:`stop_timeout_s`), the log closed, the instance
+        released, the run directory removed unless kept; the exit code."""
+        self.returncode = await stop_process(self.proc, self.stop_timeout_s)
+        if self._log_file is not None:
+            self._log_file.close()
+            self._log_file = None
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
+        if self.workdir is not None and not (self.keep_files or keep_workdir):
+            shutil.rmtree(self.workdir, ignore_errors=True)
+        return self.returncode
+
+    @property
+    def pid(self) -> int | None:
+        return self.proc.pid if self.proc is not None else None
+
+    @property
+    def running(self) -> bool:
+        return self.proc is not None and self.proc.returncode is None and pid_alive(self.proc.pid)
 
 
 def env_or_default(var: str, default: Path) -> tuple[Path | None, str]:

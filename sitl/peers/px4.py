@@ -41,7 +41,6 @@ and so is any wind but calm on a build without SIH wind.
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import functools
 import math
@@ -53,18 +52,17 @@ import tempfile
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 from sitl.peers.common import (
     SHARED_PEERS,
     InstanceLock,
     PeerNotFound,
+    PeerProcess,
     PeerStartError,
     log_tail,
-    pid_alive,
     say_waiting,
     spawn_owned,
-    stop_process,
     udp_port_free,
 )
 from sitl.peers.mavconn import MavConn, MavConnClosed
@@ -330,7 +328,7 @@ def patch_gcs_line(text: str, gcs_remote_port: int) -> str:
     return new
 
 
-class Px4Sitl:
+class Px4Sitl(PeerProcess):
     """PX4 SITL (SIH quadrotor) in a subprocess, as an async context manager.
 
     Parameters
@@ -393,26 +391,17 @@ class Px4Sitl:
         self.speed_factor = float(speed_factor)
         self.home_arg = home
         self.ready_timeout_s = ready_timeout_s
-        self.stop_timeout_s = stop_timeout_s
-        self.keep_files = keep_files or ulog
+        self._init_process(stop_timeout_s, keep_files or ulog)
 
         self.folder: Path | None = None
-        self.instance: int | None = None
-        self.workdir: Path | None = None
-        self.log_path: Path | None = None
-        self.proc: asyncio.subprocess.Process | None = None
-        self.returncode: int | None = None
         self.lo_bind: Path | None = None
         #: the run's ROMFS is v1.18's (its mavlink lines end with $mavlink_network_interface_arg)
         self.new_romfs = False
         self.ready_wall_s: float | None = None
         self.home: tuple[float, float, float] | None = None
         self.statustexts: list[str] = []
-        self._lock: InstanceLock | None = None
-        self._log_file: IO[bytes] | None = None
         self._pconn: MavConn | None = None
         self._pconn_heard = False
-        self._t_spawn = 0.0
 
     # ------------------------------------------------------------------ URLs
 
@@ -462,14 +451,6 @@ class Px4Sitl:
         return build is not None and px4_has_wind(build)
 
     @property
-    def pid(self) -> int | None:
-        return self.proc.pid if self.proc is not None else None
-
-    @property
-    def running(self) -> bool:
-        return self.proc is not None and self.proc.returncode is None and pid_alive(self.proc.pid)
-
-    @property
     def ulog_paths(self) -> list[Path]:
         """The ``.ulg`` files PX4 wrote (``rootfs/log/<date>/*.ulg``; with ``ulog=True``)."""
         if self.workdir is None:
@@ -485,20 +466,6 @@ class Px4Sitl:
                 "sih_wind": self.sih_wind}
 
     # ------------------------------------------------------------------ lifecycle
-
-    async def __aenter__(self) -> Px4Sitl:
-        await self.start()
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        await self.stop()
-
-    async def start(self) -> None:
-        try:
-            await self._start()
-        except BaseException:
-            await self.stop()
-            raise
 
     def _take_instance(self) -> int:
         candidates = [self._fixed_instance] if self._fixed_instance is not None else list(range(1, MAX_INSTANCE + 1))
@@ -712,16 +679,7 @@ class Px4Sitl:
             self._pconn.close()
             self._pconn = None
             self._pconn_heard = False
-        self.returncode = await stop_process(self.proc, self.stop_timeout_s)
-        if self._log_file is not None:
-            self._log_file.close()
-            self._log_file = None
-        if self._lock is not None:
-            self._lock.release()
-            self._lock = None
-        if self.workdir is not None and not self.keep_files:
-            shutil.rmtree(self.workdir, ignore_errors=True)
-        return self.returncode
+        return await self._end_process()
 
 
 def _param_is(name: str) -> Callable[[Any], bool]:
