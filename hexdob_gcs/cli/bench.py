@@ -32,9 +32,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", action="append", metavar="NAME|FILE",
                    help="scenario name (configs/bench/NAME.toml) or file; repeatable, "
                         "comma-separated allowed (default: the public suite)")
-    p.add_argument("--controller", action="append", metavar="LIST",
-                   help="controllers, comma-separated and/or repeated "
-                        "(default dob,dob-thesis,pid,pid-noi,oracle; also dob-off)")
+    opt.add_controller(p, several=True, help="controllers, comma-separated and/or repeated "
+                                              "(default dob,dob-thesis,pid,pid-noi,oracle; also dob-off)")
     p.add_argument("--seeds", type=int, default=1, metavar="N", help="seeds per scenario (default 1)")
     p.add_argument("--seed-base", type=int, default=0, metavar="S", help="first seed (default 0)")
     p.add_argument("--duration", type=float, default=None, metavar="S",

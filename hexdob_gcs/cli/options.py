@@ -125,8 +125,13 @@ def add_failsafe(p: argparse.ArgumentParser) -> None:
 # ---- controller and configs ---------------------------------------------------------
 
 
-def add_controller(p: Parser, *, help: str | None = None) -> None:
-    """``--controller NAME``: one of the named controllers (default dob)."""
+def add_controller(p: Parser, *, several: bool = False, help: str | None = None) -> None:
+    """``--controller NAME``: one of the named controllers (default dob). ``several``:
+    ``--controller LIST``, comma-separated and repeatable, no default, the command checks
+    the names (``bench``: it also has ``dob-off`` and the peers' own controllers)."""
+    if several:
+        p.add_argument("--controller", action="append", metavar="LIST", help=help)
+        return
     # named_controllers pulls in scipy (1.5 s): only the commands that fly pay for it
     from hexdob_gcs.named_controllers import CONTROLLER_NAMES
 
