@@ -32,7 +32,7 @@ from hexdob_gcs.link.flavours import (
 from hexdob_gcs.link.hub import COMMAND_NAMES, MAV_PARAM_TYPE_REAL32, TelemetryHub, encode_param
 from hexdob_gcs.link.hub_link import HubLink
 from hexdob_gcs.link.streams import StreamKeeper
-from hexdob_gcs.link.transport import DatagramEndpoint
+from hexdob_gcs.link.transport import DatagramEndpoint, TcpListener
 from hexdob_gcs.link.urls import LinkUrl, Transport, parse_url
 from hexdob_gcs.types import (
     AttitudeTarget,
@@ -130,14 +130,14 @@ class _TcpTransport(_Transport):
         super().__init__(url, on_bytes)
         self._writer: asyncio.StreamWriter | None = None
         self._reader_task: asyncio.Task[None] | None = None
-        self._server: asyncio.Server | None = None
+        self._server: TcpListener | None = None
         self._closing = False
         self.reconnects = 0
 
     async def open(self) -> None:
         if self.url.transport is Transport.TCP_IN:
             try:
-                self._server = await asyncio.start_server(self._on_client, self.url.host, self.url.port)
+                self._server = await TcpListener.start(self._on_client, self.url.host, self.url.port)
             except OSError as exc:
                 raise LinkError(f"cannot listen on {self.url}: {exc}") from exc
             return
@@ -208,17 +208,12 @@ class _TcpTransport(_Transport):
                 await self._writer.wait_closed()
             self._writer = None
         if self._server is not None:
-            self._server.close()
-            with contextlib.suppress(Exception):
-                await self._server.wait_closed()
+            await self._server.close()
             self._server = None
 
     @property
     def local_address(self) -> tuple[str, int] | None:
-        if self._server is not None and self._server.sockets:
-            addr = self._server.sockets[0].getsockname()
-            return (str(addr[0]), int(addr[1]))
-        return None
+        return self._server.local_address if self._server is not None else None
 
 
 class _SerialTransport(_Transport):

@@ -1,5 +1,6 @@
 """The one asyncio UDP datagram endpoint: every MAVLink mover of the project sends and
-receives its datagrams through :class:`DatagramEndpoint`.
+receives its datagrams through :class:`DatagramEndpoint` (and listens for TCP clients
+through :class:`TcpListener`).
 
 Its users are the app's pymavlink link (:mod:`hexdob_gcs.link.pymavlink_link`), the fault
 proxy's UDP sides (:mod:`hexdob_gcs.proxy.transport`), the bundled SITL's links
@@ -20,7 +21,7 @@ import asyncio
 import contextlib
 import logging
 import socket
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from typing import Any
 
 from hexdob_gcs.link.urls import LinkUrl, Transport
@@ -160,3 +161,36 @@ async def open_udp(url: LinkUrl, on_datagram: OnDatagram, *, name: str = "udp",
     ep = DatagramEndpoint.for_url(url, on_datagram, name)
     await ep.open(rcvbuf_bytes=rcvbuf_bytes)
     return ep
+
+
+OnClient = Callable[[asyncio.StreamReader, asyncio.StreamWriter], Awaitable[None] | None]
+
+
+class TcpListener:
+    """A listening TCP socket (``tcpin:``): :meth:`start` binds, each client goes to
+    ``on_client(reader, writer)``; what a second client means is the user's (the app's
+    link serves the first only, the proxy lets a new one replace the old)."""
+
+    def __init__(self, server: asyncio.Server) -> None:
+        self._server: asyncio.Server | None = server
+
+    @classmethod
+    async def start(cls, on_client: OnClient, host: str, port: int) -> TcpListener:
+        """Listen on ``host:port``; ``OSError`` when it cannot (the user words it)."""
+        return cls(await asyncio.start_server(on_client, host, port))
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        """The bound (host, port), None once closed."""
+        if self._server is not None and self._server.sockets:
+            addr = self._server.sockets[0].getsockname()
+            return (str(addr[0]), int(addr[1]))
+        return None
+
+    async def close(self) -> None:
+        """Stop listening (idempotent; connected clients are their user's to close)."""
+        if self._server is not None:
+            self._server.close()
+            with contextlib.suppress(Exception):
+                await self._server.wait_closed()
+            self._server = None

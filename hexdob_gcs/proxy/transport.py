@@ -35,7 +35,7 @@ from types import TracebackType
 from typing import Any, Self
 
 from hexdob_gcs.link.base import UnsupportedUrl
-from hexdob_gcs.link.transport import DatagramEndpoint, bind_address
+from hexdob_gcs.link.transport import DatagramEndpoint, TcpListener, bind_address
 from hexdob_gcs.link.urls import LinkUrl, Transport, parse_url
 from hexdob_gcs.proxy.core import BOTH, ProxyCore, Release, _directions
 from hexdob_gcs.proxy.profile import FaultProfile, load_profile
@@ -151,7 +151,7 @@ class _TcpEndpoint(_Endpoint):
         super().__init__(proxy, side, url)
         self.server_mode = url.transport is Transport.TCP_IN
         self._writer: asyncio.StreamWriter | None = None
-        self._server: asyncio.Server | None = None
+        self._server: TcpListener | None = None
         self._reader_task: asyncio.Task[None] | None = None
         self._closing = False
         self.connects = 0
@@ -159,7 +159,7 @@ class _TcpEndpoint(_Endpoint):
     async def open(self) -> None:
         if self.server_mode:
             try:
-                self._server = await asyncio.start_server(self._on_client, self.url.host, self.url.port)
+                self._server = await TcpListener.start(self._on_client, self.url.host, self.url.port)
             except OSError as exc:
                 raise ProxyOpenError(f"{self.side} side: cannot listen on {self.url}: {exc}") from exc
             return
@@ -254,17 +254,12 @@ class _TcpEndpoint(_Endpoint):
         self._closing = True
         self._detach()
         if self._server is not None:
-            self._server.close()
-            with contextlib.suppress(Exception):
-                await self._server.wait_closed()
+            await self._server.close()
             self._server = None
 
     @property
     def local_address(self) -> tuple[str, int] | None:
-        if self._server is not None and self._server.sockets:
-            addr = self._server.sockets[0].getsockname()
-            return (str(addr[0]), int(addr[1]))
-        return None
+        return self._server.local_address if self._server is not None else None
 
 
 def _endpoint(proxy: FaultProxy, side: str, url: LinkUrl) -> _Endpoint:
