@@ -19,12 +19,12 @@ import logging
 import signal
 import sys
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:
-    from sitl.server import SitlServer
-
+from hexdob_gcs.link.base import LinkError
+from hexdob_gcs.link.signing import SigningKeyError, load_signing_key
+from hexdob_gcs.schema import ConfigError
 from sitl.clock import __doc__ as CLOCK_DOC
+from sitl.server import SitlOptions, SitlServer
 
 EPILOG = (CLOCK_DOC or "").split("\n", 1)[1] + """
 Examples
@@ -94,14 +94,8 @@ def _check(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
 
 
 async def _serve(args: argparse.Namespace) -> int:
-    from hexdob_gcs.link.base import LinkError
-    from hexdob_gcs.schema import ConfigError
-    from sitl.server import SitlOptions, SitlServer
-
     key = None
     if args.signing_key is not None:
-        from hexdob_gcs.link.signing import SigningKeyError, load_signing_key
-
         try:
             key = load_signing_key(args.signing_key)
         except SigningKeyError as exc:

@@ -101,6 +101,8 @@ def open_link(
         "target_component": target_component,
         **options,
     }
+    # the backends are imported here: a user of the codec alone (the SITL) loads neither,
+    # and mavsdk is an optional dependency
     if backend == "pymavlink":
         from hexdob_gcs.link.pymavlink_link import PymavlinkLink
 

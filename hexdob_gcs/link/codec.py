@@ -29,6 +29,8 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from pymavlink.generator.mavcrc import x25crc
 
+from hexdob_gcs.link.signing import enable_signing
+
 MAVLink = mavlink2.MAVLink
 MAVLinkMessage = mavlink2.MAVLink_message
 
@@ -86,8 +88,6 @@ class MavCodec:
         self.mav.robust_parsing = True
         self.stats = CodecStats()
         if signing_key is not None:
-            from hexdob_gcs.link.signing import enable_signing
-
             enable_signing(self.mav, signing_key, link_id)
 
     @property

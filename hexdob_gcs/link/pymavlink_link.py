@@ -31,6 +31,7 @@ from hexdob_gcs.link.flavours import (
 )
 from hexdob_gcs.link.hub import COMMAND_NAMES, MAV_PARAM_TYPE_REAL32, TelemetryHub, encode_param
 from hexdob_gcs.link.hub_link import HubLink
+from hexdob_gcs.link.signing import signing_timestamp
 from hexdob_gcs.link.streams import StreamKeeper
 from hexdob_gcs.link.transport import DatagramEndpoint, TcpListener
 from hexdob_gcs.link.urls import LinkUrl, Transport, parse_url
@@ -625,8 +626,6 @@ class PymavlinkLink(HubLink):
         off on the vehicle (``signing remove``). The vehicle does not acknowledge it:
         check that its messages come signed afterwards (``link_status``).
         """
-        from hexdob_gcs.link.signing import signing_timestamp
-
         k = bytes(32) if remove else (key if key is not None else self.signing_key)
         if k is None or len(k) != 32:
             raise LinkError("setup_vehicle_signing needs a 32-byte key (open the link with signing_key=...)")

@@ -34,6 +34,9 @@ from typing import Any
 
 import numpy as np
 
+from hexdob_gcs.proxy.core import ProxyCore
+from hexdob_gcs.proxy.profile import load_profile
+
 REPO = Path(__file__).resolve().parents[2]
 
 
@@ -57,9 +60,6 @@ def _frames(n: int) -> list[bytes]:
 
 
 def bench_core(n: int, profiles: list[str]) -> list[dict[str, Any]]:
-    from hexdob_gcs.proxy.core import ProxyCore
-    from hexdob_gcs.proxy.profile import load_profile
-
     frames = _frames(n)
     rows = []
     for name in profiles:

@@ -54,6 +54,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+from sitl.peers.ardupilot import DEFAULT_ARDUPILOT, find_ardupilot
 from sitl.peers.common import (
     SHARED_PEERS,
     InstanceLock,
@@ -556,8 +557,6 @@ class Px4Sitl(PeerProcess):
 
     @staticmethod
     def _find_lo_bind() -> Path | None:
-        from sitl.peers.ardupilot import DEFAULT_ARDUPILOT, find_ardupilot
-
         for d in (find_ardupilot(), DEFAULT_ARDUPILOT):
             if d is not None and (d.parent / "lo_bind.so").is_file():
                 return (d.parent / "lo_bind.so").resolve()
