@@ -33,9 +33,11 @@
      (``VmHWM``, MB) of both.
 
    The case code uses only :func:`~hexdob_gcs.api.connect`, ``takeoff``, ``hold``,
-   ``land`` and the loop's samples and ``stats()``, so the same file measures an older
-   app too (``python -m hexdob_gcs.bench.compute case ...`` with that app first on
-   ``PYTHONPATH``): that is how the "before" figures were taken.
+   ``land`` and the loop's samples and ``stats()`` (through the bench's one flight,
+   :func:`hexdob_gcs.bench.flight.fly_bench`, which uses nothing else), so the same file
+   measures an older app too (``python -m hexdob_gcs.bench.compute case ...`` with that
+   app first on ``PYTHONPATH`` and this file and ``bench/flight.py`` in it): that is how
+   the "before" figures were taken.
 2. **SITL speed**: simulated seconds per wall second of the bare plant (1 kHz physics,
    hover, no MAVLink).
 3. **Soak**: a lockstep flight of ``--soak-s`` simulated seconds (one hour for the real
@@ -57,11 +59,16 @@ import os
 import resource
 import sys
 import time
+from datetime import UTC, datetime
 from typing import Any
 
 import numpy as np
 
+from hexdob_gcs.bench.flight import fly_bench, land_step, takeoff_step
+from hexdob_gcs.bench.runs import LOCKSTEP_PERIOD_S, SITL_IDLE_S
 from hexdob_gcs.link.streams import request_state_rates
+from hexdob_gcs.schema import ConfigError
+from sitl.launcher import SitlProcess
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
@@ -176,8 +183,6 @@ async def realtime_case(target: str, backend: str, rate_hz: float, hold_s: float
         # the simulator is started from here: it inherits the last CPU, the app then leaves it
         os.sched_setaffinity(0, {cpus[0]})
     if target == "sitl":
-        from sitl.launcher import SitlProcess
-
         sim: Any = SitlProcess(wind=wind, seed=seed, lockstep=False)
     elif target == "ardupilot":
         from sitl.peers import ArduPilotSitl
@@ -212,52 +217,32 @@ def _set_affinity_all_threads(pid: int, cpus: set[int]) -> None:
 
 async def _fly_case(sim: Any, target: str, backend: str, rate_hz: float, hold_s: float, clock: str,
                     wind: str, stream_hz: float | None) -> dict[str, Any]:
-    from hexdob_gcs.api import connect
+    from hexdob_gcs.api import connect  # the flight layer (pymavlink): only for the flights
 
-    pid = _sitl_pid(sim)
     url = sim.mavsdk_url if backend == "mavsdk" else sim.client_url
     # ArduPilot: the link's own stream rate (what a user gets) unless asked otherwise
     options: dict[str, Any] = {"stream_rate_hz": stream_hz} if target == "ardupilot" and stream_hz else {}
     autopilot = "ardupilot" if target == "ardupilot" else "px4"
-    samples: list[tuple[float, float, float, bool, float]] = []
-    recording = [False]
+    case = _HoldCase(_sitl_pid(sim), hold_s)
     out: dict[str, Any] = {"target": target, "backend": backend, "rate_hz": rate_hz, "clock_asked": clock,
                            "wind": wind, "hold_s": hold_s}
-    async with connect(url, backend, "dob", autopilot=autopilot, rate_hz=rate_hz, clock=clock,
-                       connect_timeout_s=30.0, link_options=options, failsafe="configure") as vehicle:
-        loop = vehicle.loop
 
-        def on_sample(s: Any) -> None:
-            if recording[0]:
-                samples.append((s.t_s, s.period_s, s.latency_s, s.diag is not None, s.send_s))
-
-        loop.add_sample_listener(on_sample)
+    async def takeoff(vehicle: Any) -> None:
         out["rate_requests_refused"] = (await request_state_rates(vehicle.link, stream_hz or rate_hz)
                                         if target == "sitl" else [])
         await vehicle.takeoff(TAKEOFF_ALT_M, climb_speed_m_s=1.0, settle_s=2.0)
-        st0 = loop.stats()
-        cpu_app0, cpu_sim0 = _cpu_self(), (proc_cpu_s(pid) if pid else math.nan)
-        w0 = time.monotonic()
-        recording[0] = True
-        await vehicle.hold(hold_s)
-        recording[0] = False
-        wall = time.monotonic() - w0
-        st1 = loop.stats()
-        out["cpu_app"] = round((_cpu_self() - cpu_app0) / wall, 4)
-        cpu_sim = (proc_cpu_s(pid) - cpu_sim0) / wall if pid else math.nan
-        out["cpu_sitl"] = round(cpu_sim, 4) if math.isfinite(cpu_sim) else None
-        mem_sim = proc_mem_mb(pid) if pid else {"peak_mb": math.nan}
-        out["sitl_peak_mb"] = round(mem_sim["peak_mb"], 1) if math.isfinite(mem_sim["peak_mb"]) else None
-        st = vehicle.link.snapshot.state
-        out["altitude_m"] = round(-st.position_ned_m[2], 2) if st is not None else None
-        try:
-            await vehicle.land()
-            out["landed"] = True
-        except Exception as exc:  # the figures are the hold's; a landing problem is noted
-            out["landed"] = False
-            out["land_error"] = f"{type(exc).__name__}: {exc}"
-    out.update(hold_figures(samples))
-    out["hold_wall_s"] = round(wall, 2)
+
+    vehicle = connect(url, backend, "dob", autopilot=autopilot, rate_hz=rate_hz, clock=clock,
+                      connect_timeout_s=30.0, link_options=options, failsafe="configure")
+    flight = await fly_bench(vehicle, takeoff=takeoff, record=case.hold, land=land_step(),
+                             listeners=[case.on_sample])
+    out.update(flight.recorded)
+    out["landed"] = flight.landed
+    if not flight.landed:
+        out["land_error"] = flight.land_error
+    out.update(hold_figures(case.samples))
+    out["hold_wall_s"] = round(case.wall_s, 2)
+    st0, st1 = case.stats0, flight.stats
     out["clock"] = st1.get("clock")
     for k in ("states_reused", "burst_states", "deadline_fallbacks", "missed_deadlines", "watchdog_hold_events"):
         if k in st1:
@@ -270,6 +255,41 @@ async def _fly_case(sim: Any, target: str, backend: str, rate_hz: float, hold_s:
     out["app_peak_mb"] = round(max(mem_app["peak_mb"],
                                    resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e6), 1)
     return out
+
+
+class _HoldCase:
+    """A real-time case's hold: the loop's samples while it lasts (``(t_s, period_s,
+    latency_s, controller_ran, send_s)``), and the CPU and memory it cost."""
+
+    def __init__(self, pid: int | None, hold_s: float) -> None:
+        self.pid, self.hold_s = pid, hold_s
+        self.samples: list[tuple[float, float, float, bool, float]] = []
+        self.recording = False
+        self.stats0: dict[str, Any] = {}
+        self.wall_s = math.nan
+
+    def on_sample(self, s: Any) -> None:
+        if self.recording:
+            self.samples.append((s.t_s, s.period_s, s.latency_s, s.diag is not None, s.send_s))
+
+    async def hold(self, vehicle: Any) -> dict[str, Any]:
+        """Hold ``hold_s``, recording; the CPU shares, the SITL's peak memory, the altitude."""
+        pid, loop = self.pid, vehicle.loop
+        self.stats0 = loop.stats()
+        cpu_app0, cpu_sim0 = _cpu_self(), (proc_cpu_s(pid) if pid else math.nan)
+        w0 = time.monotonic()
+        self.recording = True
+        await vehicle.hold(self.hold_s)
+        self.recording = False
+        self.wall_s = wall = time.monotonic() - w0
+        out: dict[str, Any] = {"cpu_app": round((_cpu_self() - cpu_app0) / wall, 4)}
+        cpu_sim = (proc_cpu_s(pid) - cpu_sim0) / wall if pid else math.nan
+        out["cpu_sitl"] = round(cpu_sim, 4) if math.isfinite(cpu_sim) else None
+        mem_sim = proc_mem_mb(pid) if pid else {"peak_mb": math.nan}
+        out["sitl_peak_mb"] = round(mem_sim["peak_mb"], 1) if math.isfinite(mem_sim["peak_mb"]) else None
+        st = vehicle.link.snapshot.state
+        out["altitude_m"] = round(-st.position_ned_m[2], 2) if st is not None else None
+        return out
 
 
 async def _child_case(target: str, rate_hz: float, backend: str, hold_s: float, clock: str,
@@ -311,8 +331,8 @@ def _available(target: str) -> str | None:
 # -- 2. SITL speed -------------------------------------------------------------------------
 def plant_speed(sim_s: float = 20.0) -> dict[str, Any]:
     """Simulated seconds per wall second of the bare plant hovering (1 kHz physics)."""
-    from sitl.plant_config import load_plant_config
     from sitl.plant import Plant
+    from sitl.plant_config import load_plant_config
     from sitl.wind import load_wind
 
     plant = Plant(load_plant_config(None), load_wind("thesis-sines"), np.random.default_rng(0))
@@ -333,69 +353,74 @@ def plant_speed(sim_s: float = 20.0) -> dict[str, Any]:
 
 
 # -- 3. soak -------------------------------------------------------------------------------
+class _SoakWindows:
+    """The compute soak's windows of the hold: speed, latency, memory and CPU of the app and
+    the SITL, the hold's RMS and the vehicle-clock drift (a :func:`fly_bench` listener)."""
+
+    def __init__(self, sim_s: float, window_s: float, pid: int | None, progress: Any) -> None:
+        self.sim_s, self.window_s, self.pid, self.progress = sim_s, window_s, pid, progress
+        self.windows: list[dict[str, Any]] = []
+        self.st: dict[str, Any] = {"t0": None, "n": 0, "lat": [], "w_start_t": None, "w_start_wall": None,
+                                   "cpu_app": None, "cpu_sitl": None, "err2": 0.0, "ne": 0, "on": False}
+
+    def _close_window(self, t: float, now: float) -> None:
+        st, pid = self.st, self.pid
+        dt_sim = t - st["w_start_t"]
+        dt_wall = now - st["w_start_wall"]
+        ca, cs = _cpu_self(), (proc_cpu_s(pid) if pid else math.nan)
+        app, sm = proc_mem_mb("self"), (proc_mem_mb(pid) if pid else {"rss_mb": math.nan})
+        self.windows.append({
+            "t_end_s": round(t - st["t0"], 2),
+            "speed_x": round(dt_sim / dt_wall, 2) if dt_wall > 0 else None,
+            "latency_ms": pct(st["lat"]),
+            "app_rss_mb": round(app["rss_mb"], 2), "sitl_rss_mb": round(sm["rss_mb"], 2),
+            "cpu_app": round((ca - st["cpu_app"]) / dt_wall, 3),
+            "cpu_sitl": round((cs - st["cpu_sitl"]) / dt_wall, 3) if pid else None,
+            "rms_xy_m": round(math.sqrt(st["err2"] / max(1, st["ne"])), 4),
+            "clock_drift_s": round((t - st["t0"]) - st["n"] * LOCKSTEP_PERIOD_S, 6),
+        })
+        st.update(lat=[], w_start_t=t, w_start_wall=now, cpu_app=ca, cpu_sitl=cs, err2=0.0, ne=0)
+        if self.progress:
+            self.progress(t - st["t0"], self.sim_s, self.windows[-1])
+
+    def on_sample(self, s: Any) -> None:
+        st = self.st
+        if not st["on"] or s.state is None or s.diag is None:
+            return
+        t = s.t_s
+        now = time.monotonic()
+        if st["t0"] is None:
+            st.update(t0=t, w_start_t=t, w_start_wall=now, cpu_app=_cpu_self(),
+                      cpu_sitl=proc_cpu_s(self.pid) if self.pid else math.nan)
+            return
+        st["n"] += 1
+        st["lat"].append(s.latency_s)
+        p, sp = s.state.position_ned_m, s.setpoint.position_ned_m
+        st["err2"] += (p[0] - sp[0]) ** 2 + (p[1] - sp[1]) ** 2
+        st["ne"] += 1
+        if t - st["w_start_t"] >= self.window_s - 1e-9:
+            self._close_window(t, now)
+
+    async def hold(self, vehicle: Any) -> None:
+        """The recorded part: the hold of ``sim_s``, windows counted."""
+        self.st["on"] = True
+        await vehicle.hold(self.sim_s)
+        self.st["on"] = False
+
+
 async def soak(sim_s: float, window_s: float = 60.0, wind: str = "thesis-sines",
                progress: Any = None) -> dict[str, Any]:
     """Lockstep flight of ``sim_s`` simulated seconds with the procedures; memory and
     timing per window of the hold."""
-    from hexdob_gcs.api import connect
-    from hexdob_gcs.bench.runs import LOCKSTEP_PERIOD_S, SITL_IDLE_S
-    from sitl.launcher import SitlProcess
+    from hexdob_gcs.api import connect  # the flight layer (pymavlink): only for the flights
 
-    windows: list[dict[str, Any]] = []
     async with SitlProcess(wind=wind, seed=0, lockstep=True, extra_args=["--idle-s", str(SITL_IDLE_S)]) as sitl:
-        pid = _sitl_pid(sitl)
-        async with connect(sitl.client_url, "pymavlink", "dob", rate_hz=1.0 / LOCKSTEP_PERIOD_S, clock="lockstep",
-                           vehicle_params=False, connect_timeout_s=15.0) as vehicle:
-            loop = vehicle.loop
-            st: dict[str, Any] = {"t0": None, "n": 0, "lat": [], "w_start_t": None, "w_start_wall": None,
-                                  "cpu_app": None, "cpu_sitl": None, "err2": 0.0, "ne": 0, "on": False}
-
-            def close_window(t: float, now: float) -> None:
-                dt_sim = t - st["w_start_t"]
-                dt_wall = now - st["w_start_wall"]
-                ca, cs = _cpu_self(), (proc_cpu_s(pid) if pid else math.nan)
-                app, sm = proc_mem_mb("self"), (proc_mem_mb(pid) if pid else {"rss_mb": math.nan})
-                windows.append({
-                    "t_end_s": round(t - st["t0"], 2),
-                    "speed_x": round(dt_sim / dt_wall, 2) if dt_wall > 0 else None,
-                    "latency_ms": pct(st["lat"]),
-                    "app_rss_mb": round(app["rss_mb"], 2), "sitl_rss_mb": round(sm["rss_mb"], 2),
-                    "cpu_app": round((ca - st["cpu_app"]) / dt_wall, 3),
-                    "cpu_sitl": round((cs - st["cpu_sitl"]) / dt_wall, 3) if pid else None,
-                    "rms_xy_m": round(math.sqrt(st["err2"] / max(1, st["ne"])), 4),
-                    "clock_drift_s": round((t - st["t0"]) - st["n"] * LOCKSTEP_PERIOD_S, 6),
-                })
-                st.update(lat=[], w_start_t=t, w_start_wall=now, cpu_app=ca, cpu_sitl=cs, err2=0.0, ne=0)
-                if progress:
-                    progress(t - st["t0"], sim_s, windows[-1])
-
-            def on_sample(s: Any) -> None:
-                if not st["on"] or s.state is None or s.diag is None:
-                    return
-                t = s.t_s
-                now = time.monotonic()
-                if st["t0"] is None:
-                    st.update(t0=t, w_start_t=t, w_start_wall=now, cpu_app=_cpu_self(),
-                              cpu_sitl=proc_cpu_s(pid) if pid else math.nan)
-                    return
-                st["n"] += 1
-                st["lat"].append(s.latency_s)
-                p, sp = s.state.position_ned_m, s.setpoint.position_ned_m
-                st["err2"] += (p[0] - sp[0]) ** 2 + (p[1] - sp[1]) ** 2
-                st["ne"] += 1
-                if t - st["w_start_t"] >= window_s - 1e-9:
-                    close_window(t, now)
-
-            loop.add_sample_listener(on_sample)
-            await vehicle.start_offboard(stream_s=0.02)
-            await vehicle.takeoff(10.0, climb_speed_m_s=2.0, settle_s=10.0)
-            w0 = time.monotonic()
-            st["on"] = True
-            await vehicle.hold(sim_s)
-            st["on"] = False
-            wall = time.monotonic() - w0
-            stats = loop.stats()
-            await vehicle.land(descent_speed_m_s=2.0)
+        meter = _SoakWindows(sim_s, window_s, _sitl_pid(sitl), progress)
+        vehicle = connect(sitl.client_url, "pymavlink", "dob", rate_hz=1.0 / LOCKSTEP_PERIOD_S, clock="lockstep",
+                          vehicle_params=False, connect_timeout_s=15.0)
+        flight = await fly_bench(vehicle, takeoff=takeoff_step(10.0, climb_speed_m_s=2.0, settle_s=10.0, stream_s=0.02),
+                                 record=meter.hold, land=land_step(2.0, catch=()), listeners=[meter.on_sample])
+    wall, stats, windows = flight.record_wall_s, flight.stats, meter.windows
     out: dict[str, Any] = {"sim_s": sim_s, "wall_s": round(wall, 1), "speed_x": round(sim_s / wall, 2),
                            "window_s": window_s, "windows": windows,
                            "missed_deadlines": stats.get("missed_deadlines"),
@@ -434,10 +459,6 @@ def plan_cases(targets: list[str], backends: list[str], rates: list[float], cloc
 
 async def run_compute(args: argparse.Namespace) -> dict[str, Any]:
     """All compute figures for ``hexdob-gcs bench --compute``."""
-    from datetime import UTC, datetime
-
-    from hexdob_gcs.schema import ConfigError
-
     rates = [float(x) for x in str(args.rates).split(",") if x.strip()]
     backends = [x.strip() for x in str(args.backends).split(",") if x.strip()]
     targets = [x.strip() for x in str(getattr(args, "compute_targets", "sitl")).split(",") if x.strip()]

@@ -47,7 +47,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from hexdob_gcs.bench.metrics import Trace, compute_metrics
+from hexdob_gcs.bench.metrics import Trace
 from hexdob_gcs.bench.runs import (
     ENGAGE_AT_S,
     LOCKSTEP_PERIOD_S,
@@ -55,6 +55,7 @@ from hexdob_gcs.bench.runs import (
     RunResult,
     RunSpec,
     make_bench_controller,
+    recorded_flight,
 )
 from hexdob_gcs.control.period import Fallback, Outcome, control_period, period_dt
 from hexdob_gcs.flight.loop import level_target, state_is_finite, target_problem
@@ -233,10 +234,7 @@ def _fly(spec: RunSpec, vehicle_cfg: Any, ctrl_cfg: Any, plant_cfg: Any,
         ctl._shadow = None
     counters = _fly_periods(core, wire, ctl, scn, opts)
     wall = time.perf_counter() - t_wall0
-    trace = Trace.from_rows(ctl.aligned_rows())
-    has_dob = bool(getattr(ctl.inner, "has_dob", False)) and spec.controller != "dob-off"
-    metrics = compute_metrics(trace, scn.warmup_s, has_dob=has_dob)
-    sim = float(trace.t_s[-1] - trace.t_s[0]) if len(trace) else 0.0
+    trace, metrics, has_dob, sim = recorded_flight(ctl, spec)
     if not opts.keep_trace:
         trace = Trace.from_rows({k: [] for k in ctl.rows})
     return RunResult(spec, trace, metrics, has_dob, sim, wall, 0, counters)
@@ -307,12 +305,12 @@ def _fly_periods(core: Any, wire: LockstepWire, ctl: BenchController, scn: Any, 
             # the vehicle is never airborne before the engage: the idle target, not a hold
             target = hold_level(src) if p.fallback is Fallback.HOLD else _level_target(
                 yaw_from_unit_quat(src.q_wxyz) if src is not None else loop_sp.yaw_rad)
-        # -- the bench's engage listener (hexdob_gcs.bench.runs.engage_at)
+        # -- the bench's engage listener (hexdob_gcs.bench.flight.engage_at)
         if first_t is None:
             first_t = state.t_s - engage_lag_s
         if armed_ok and not engaged and not pending and state.t_s - first_t >= ENGAGE_AT_S - 1e-9:
             pending = True
-        # -- commands between steps: arm, then OFFBOARD (the bench's _start_offboard)
+        # -- commands between steps: arm, then OFFBOARD (as hexdob_gcs.bench.flight.engage_at)
         if k == ARM_AT_PERIOD:
             stack.arm(core.t_s, True, False, core.plant.on_ground)
         elif k == OFFBOARD_AT_PERIOD:

@@ -72,16 +72,30 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from hexdob_gcs.bench.compute import proc_mem_mb
+from hexdob_gcs.bench.flight import LoopVehicle, fly_bench
+from hexdob_gcs.bench.report import dumps, git_sha, write_out
 from hexdob_gcs.bench.runs import (
+    CONTROLLERS,
     ENGAGE_AT_S,
+    EXTRA_CONTROLLERS,
     LOCKSTEP_PERIOD_S,
     SITL_IDLE_S,
     RunSpec,
-    engage_at,
     make_bench_controller,
+    recorded_flight,
 )
+from hexdob_gcs.bench.scenarios import load_scenario
+from hexdob_gcs.config import load_controller_config, load_vehicle_config
+from hexdob_gcs.flight.limits import read_vehicle_limits, watchdog_stop_for
+from hexdob_gcs.link import open_link
+from hexdob_gcs.link.flavours import SITL_LOCKSTEP_ECHO_PARAM
 from hexdob_gcs.link.streams import request_state_rates
+from hexdob_gcs.named_controllers import make_controller
+from hexdob_gcs.proxy import FaultProxy, load_profile
 from hexdob_gcs.schema import ConfigError
+from hexdob_gcs.types import Setpoint
+from sitl.launcher import SitlProcess, free_udp_port
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 SCHEMA = "hexdob-gcs/link-faults/1"
@@ -206,143 +220,147 @@ async def fly_link(spec: RunSpec, profile: Any, *, clock: str = "lockstep", prox
         The flight could not finish (the loop stopped its stream, the vehicle took over,
         the wall-time budget ran out).
     """
-    from hexdob_gcs.api import read_vehicle_limits, watchdog_stop_for
-    from hexdob_gcs.bench.metrics import Trace, compute_metrics
-    from hexdob_gcs.flight.loop import ControlLoop, Watchdog
-    from hexdob_gcs.link import open_link
-    from hexdob_gcs.proxy import FaultProxy, load_profile
-    from hexdob_gcs.types import Setpoint
-    from sitl.launcher import SitlProcess
-
     if clock not in LINK_CLOCKS:
         raise ConfigError("--link-clock", f"{clock!r} is not one of {', '.join(LINK_CLOCKS)}")
     prof = load_profile(profile)
     lockstep = clock == "lockstep"
     scn = spec.scenario
-    sim_total = scn.takeoff_s + scn.duration_s
     # lockstep through a delayed link steps once per round trip: allow for it
-    budget = timeout_s if timeout_s is not None else 120.0 + (30.0 if lockstep else 3.0) * sim_total
+    budget = timeout_s if timeout_s is not None else 120.0 + (30.0 if lockstep else 3.0) * (scn.takeoff_s + scn.duration_s)
     idle_s = BLACKOUT_IDLE_S if _has_blackouts(prof) else SITL_IDLE_S
     t_wall0 = time.monotonic()
     rate_hz = 1.0 / LOCKSTEP_PERIOD_S if lockstep else REALTIME_RATE_HZ
-    stats: dict[str, Any] = {}
     sitl = SitlProcess(wind=scn.wind_arg(), seed=spec.seed, lockstep=lockstep, gcs=False,
                        extra_args=["--idle-s", str(idle_s), *(sitl_args or [])], stop_timeout_s=10.0)
     async with sitl, FaultProxy("udpin:127.0.0.1:0", sitl.client_url, "clean",
                                 seed=spec.seed if proxy_seed is None else proxy_seed,
                                 stats_interval_s=0) as proxy:
         async with open_link(proxy.app_url, "pymavlink") as link:
-            await link.wait_vehicle(timeout_s=15.0)
-            got = await link.set_param("COM_OF_LOSS_T", float(offboard_loss_s))
-            if got is None or abs(got - offboard_loss_s) > 1e-3:
-                raise LinkRunError(f"the SITL did not take COM_OF_LOSS_T = {offboard_loss_s} (it has {got})")
-            limits = await read_vehicle_limits(link)
-            stop_s = watchdog_stop_for(limits, 0.3)
-            if lockstep:
-                await _echo_on(link)
-            else:
-                refused = await request_state_rates(link, rate_hz)
-                if refused:
-                    raise LinkRunError(f"the SITL refused the state rates: {'; '.join(refused)}")
+            stop_s = await _prepare_link(link, 15.0, offboard_loss_s, lockstep=lockstep, rate_hz=rate_hz)
             ctl = make_bench_controller(spec.controller, spec, lambda: link.snapshot.truth,
                                         dt_s=1.0 / rate_hz, vehicle_cfg=vehicle_cfg, ctrl_cfg=ctrl_cfg)
-            loop = ControlLoop(link, ctl, rate_hz=rate_hz, clock="lockstep" if lockstep else "telemetry",
-                               watchdog_stop_s=stop_s)
-            loop.setpoint = Setpoint(position_ned_m=scn.start_ned_m)
-            if on_ready is not None:
-                on_ready(FlightTap(sitl, proxy, link, loop, ctl))
-            engaged = asyncio.Event()
-            remove = loop.add_sample_listener(lambda s: engaged.set() if s.engaged else None)
-            faults_on: list[tuple[float, float]] = []  # (vehicle time, monotonic time) it began
-            last_seen = [math.nan, math.nan]
-
-            def switch_faults_on(s: Any) -> None:
-                t0 = ctl.t0_s
-                if not faults_on and t0 is not None and math.isfinite(s.t_s) and s.t_s >= t0 + (faults_from_s or 0.0):
-                    faults_on.append((s.t_s, s.mono_s))
-                    proxy.set_profile(prof)
-
-            def note(s: Any) -> None:
-                if math.isfinite(s.t_s):
-                    last_seen[0], last_seen[1] = s.t_s, s.mono_s
-
-            loop.add_sample_listener(note)
-
-            if faults_from_s is not None:
-                loop.add_sample_listener(switch_faults_on)
-            task = asyncio.create_task(loop.run())
-            try:
-                await _arm(link)
-                await engage_at(link, loop, task, ENGAGE_AT_S if lockstep else None)
-                await asyncio.wait_for(engaged.wait(), 15.0)
-                remove()
-                if faults_from_s is None:
-                    proxy.set_profile(prof)  # the faults from the moment the controller flies
-                    last = loop.last_sample
-                    faults_on.append((last.t_s if last is not None else math.nan, time.monotonic()))
-                done = asyncio.create_task(ctl.done.wait())
-                stopped = asyncio.create_task(loop.wait_for(lambda s: s.watchdog is Watchdog.STOPPED, budget))
-                finished, _ = await asyncio.wait({done, task, stopped}, timeout=budget,
-                                                 return_when=asyncio.FIRST_COMPLETED)
-                for t in (done, stopped):
-                    if t not in finished:
-                        t.cancel()
-                st = loop.stats()
-                if task in finished:
-                    task.result()
-                    raise LinkRunError("the control loop ended before the flight was complete")
-                if stopped in finished and not stopped.cancelled() and stopped.exception() is None:
-                    raise LinkRunError(
-                        f"telemetry lost for {stop_s:g} s at record t = {ctl.last_t_s:.1f} s: the loop stopped "
-                        "its stream and the vehicle's own failsafe took over")
-                if done not in finished:
-                    raise LinkRunError(
-                        f"did not finish in {budget:.0f} s wall (reached record t = {ctl.last_t_s:.1f} s; "
-                        f"{st.get('periods')} periods, {st.get('sent')} sent, watchdog {st.get('watchdog')})")
-            finally:
-                stats = loop.stats()
-                loop.stop()
-                try:
-                    await asyncio.wait_for(task, 5.0)
-                except (TimeoutError, asyncio.CancelledError, Exception):
-                    task.cancel()
+            faults = _FaultSwitch(proxy, prof, ctl, faults_from_s)
+            vehicle = LoopVehicle(link, ctl, rate_hz=rate_hz, clock="lockstep" if lockstep else "telemetry",
+                                  watchdog_stop_s=stop_s, setpoint=Setpoint(position_ned_m=scn.start_ned_m))
+            tap = (lambda v: on_ready(FlightTap(sitl, proxy, link, v.loop, ctl))) if on_ready is not None else None
+            steps = _LinkSteps(ctl, faults, ENGAGE_AT_S if lockstep else None, budget, stop_s, tap)
+            flight = await fly_bench(vehicle, takeoff=steps.takeoff, record=steps.record, listeners=faults.listeners)
         proxy_stats = proxy.stats()
     wall = time.monotonic() - t_wall0
-    trace = Trace.from_rows(ctl.aligned_rows())
-    has_dob = bool(getattr(ctl.inner, "has_dob", False)) and spec.controller != "dob-off"
-    metrics = compute_metrics(trace, scn.warmup_s, has_dob=has_dob)
-    sim = float(trace.t_s[-1] - trace.t_s[0]) if len(trace) else 0.0
-    on_t, on_mono = faults_on[0] if faults_on else (math.nan, math.nan)
+    trace, metrics, _has_dob, sim = recorded_flight(ctl, spec)
     return LinkRunResult(prof.name, spec.controller, spec.seed, clock, metrics, trace, sim, wall,
-                         loop_stats=stats, proxy_stats=proxy_stats, sitl_counts=sitl.exit_counts(),
-                         watchdog_stop_s=stop_s, faulted_sim_s=last_seen[0] - on_t,
-                         faulted_wall_s=last_seen[1] - on_mono)
+                         loop_stats=flight.stats, proxy_stats=proxy_stats, sitl_counts=sitl.exit_counts(),
+                         watchdog_stop_s=stop_s, faulted_sim_s=faults.sim_s(), faulted_wall_s=faults.wall_s())
+
+
+@dataclass
+class _LinkSteps:
+    """:func:`fly_link`'s take-off and recorded part (:func:`fly_bench`'s steps)."""
+
+    ctl: Any
+    faults: _FaultSwitch
+    engage_at_s: float | None
+    budget_s: float
+    stop_s: float
+    tap: Callable[[LoopVehicle], None] | None = None
+
+    async def takeoff(self, v: LoopVehicle) -> None:
+        """Engage over the clean link (a user retries these by hand), then the faults on
+        (unless they come on at a record time)."""
+        if self.tap is not None:
+            self.tap(v)
+        engaged = asyncio.Event()
+        remove = v.loop.add_sample_listener(lambda s: engaged.set() if s.engaged else None)
+        await v.engage(self.engage_at_s, arm_tries=3)
+        await asyncio.wait_for(engaged.wait(), 15.0)
+        remove()
+        if self.faults.from_s is None:
+            self.faults.on_now(v.loop)  # the faults from the moment the controller flies
+
+    async def record(self, v: LoopVehicle) -> None:
+        """Until the controller has flown its plan (raises :class:`LinkRunError` else)."""
+        ctl, budget = self.ctl, self.budget_s
+        ended = await v.until(ctl.done, budget, watchdog_stop=True)
+        st = v.loop.stats()
+        if "loop ended" in ended:
+            raise LinkRunError("the control loop ended before the flight was complete")
+        if "stopped" in ended:
+            raise LinkRunError(
+                f"telemetry lost for {self.stop_s:g} s at record t = {ctl.last_t_s:.1f} s: the loop stopped "
+                "its stream and the vehicle's own failsafe took over")
+        if "done" not in ended:
+            raise LinkRunError(
+                f"did not finish in {budget:.0f} s wall (reached record t = {ctl.last_t_s:.1f} s; "
+                f"{st.get('periods')} periods, {st.get('sent')} sent, watchdog {st.get('watchdog')})")
+
+
+class _FaultSwitch:
+    """Switches the proxy's profile on (at a record time, or now) and notes when, and the
+    last period the loop flew after (vehicle time s, monotonic s)."""
+
+    def __init__(self, proxy: Any, profile: Any, ctl: Any, from_s: float | None) -> None:
+        self.proxy, self.profile, self.ctl, self.from_s = proxy, profile, ctl, from_s
+        self.on: tuple[float, float] | None = None  # (vehicle time, monotonic time) it began
+        self.last_seen = (math.nan, math.nan)
+        self.listeners: list[Callable[[Any], None]] = [self._note]
+        if from_s is not None:
+            self.listeners.append(self._switch_at)
+
+    def _note(self, s: Any) -> None:
+        if math.isfinite(s.t_s):
+            self.last_seen = (s.t_s, s.mono_s)
+
+    def _switch_at(self, s: Any) -> None:
+        t0 = self.ctl.t0_s
+        if self.on is None and t0 is not None and math.isfinite(s.t_s) and s.t_s >= t0 + (self.from_s or 0.0):
+            self.on = (s.t_s, s.mono_s)
+            self.proxy.set_profile(self.profile)
+
+    def on_now(self, loop: Any) -> None:
+        self.proxy.set_profile(self.profile)
+        last = loop.last_sample
+        self.on = (last.t_s if last is not None else math.nan, time.monotonic())
+
+    def sim_s(self) -> float:
+        """Vehicle time flown with the profile on (s)."""
+        return self.last_seen[0] - (self.on[0] if self.on is not None else math.nan)
+
+    def wall_s(self) -> float:
+        """The wall time that took (s)."""
+        return self.last_seen[1] - (self.on[1] if self.on is not None else math.nan)
+
+
+async def _prepare_link(link: Any, wait_s: float, offboard_loss_s: float, *, lockstep: bool, rate_hz: float,
+                        check_loss: bool = True) -> float:
+    """The vehicle on ``link`` readied for a flight without the procedures; its watchdog stop (s).
+
+    ``COM_OF_LOSS_T`` = ``offboard_loss_s`` (read back when ``check_loss``), the loop's
+    watchdog stop following the vehicle's own timeout (:func:`hexdob_gcs.api.watchdog_stop_for`);
+    lockstep: the echo protocol on; real time: the state streams at ``rate_hz``.
+    """
+    await link.wait_vehicle(timeout_s=wait_s)
+    got = await link.set_param("COM_OF_LOSS_T", float(offboard_loss_s))
+    if check_loss and (got is None or abs(got - offboard_loss_s) > 1e-3):
+        raise LinkRunError(f"the SITL did not take COM_OF_LOSS_T = {offboard_loss_s} (it has {got})")
+    limits = await read_vehicle_limits(link)
+    if lockstep:
+        await _echo_on(link)
+    else:
+        refused = await request_state_rates(link, rate_hz)
+        if refused:
+            raise LinkRunError(f"the SITL refused the state rates: {'; '.join(refused)}")
+    return watchdog_stop_for(limits, 0.3)
 
 
 async def _echo_on(link: Any, tries: int = 5) -> None:
     """``SIM_LS_ECHO`` = 1 on the SITL before the loop starts (the loop sets it too, with a
     single 2 s try: on a starved machine that can fail, and the loop would fall back to
     lockstep without the echo, one re-send per 2 s)."""
-    from hexdob_gcs.link.flavours import SITL_LOCKSTEP_ECHO_PARAM
-
     for _ in range(tries):
         got = await link.set_param(SITL_LOCKSTEP_ECHO_PARAM, 1.0, timeout_s=2.0)
         if got is not None and got >= 0.5:
             return
     raise LinkRunError(f"the SITL did not take {SITL_LOCKSTEP_ECHO_PARAM} = 1 in {tries} tries")
-
-
-async def _arm(link: Any, tries: int = 3) -> None:
-    """Arm, asking again when no answer came (a starved machine can miss the 2 s of one try)."""
-    from hexdob_gcs.link.base import CommandDenied
-
-    for i in range(tries):
-        try:
-            await link.arm()
-            return
-        except CommandDenied as exc:
-            if exc.result != -1 or i == tries - 1:  # refused, or never answered: give up
-                raise
 
 
 # -- the table -----------------------------------------------------------------------------
@@ -462,8 +480,6 @@ def markdown(doc: dict[str, Any]) -> str:
 
 def _check_profile(name: str) -> None:
     """Load ``name`` now, so a bad profile fails before anything flies, naming the option."""
-    from hexdob_gcs.proxy import load_profile
-
     try:
         load_profile(name)
     except ConfigError as exc:
@@ -482,10 +498,6 @@ def _split(values: list[str] | str | None) -> list[str]:
 
 async def run_table(args: argparse.Namespace) -> dict[str, Any]:
     """Fly every (profile, controller, seed) and build the JSON document."""
-    from hexdob_gcs.bench.runs import CONTROLLERS, EXTRA_CONTROLLERS
-    from hexdob_gcs.bench.scenarios import load_scenario
-    from hexdob_gcs.config import load_controller_config, load_vehicle_config
-
     profiles = _split(args.link_faults)
     for p in profiles:
         _check_profile(p)
@@ -521,8 +533,6 @@ async def run_table(args: argparse.Namespace) -> dict[str, Any]:
         runs.append(rec)
         print(f"{label}: rms {rec['rms_xy_m']:.3f} m, max {rec['max_xy_m']:.3f} m, "
               f"{rec['wall_s']:.0f} s wall ({(time.monotonic() - t0) / 60:.1f} min so far)", file=sys.stderr, flush=True)
-    from hexdob_gcs.bench.report import git_sha
-
     config = {
         "profiles": profiles, "controllers": controllers, "seeds": seeds, "scenario": scn.name,
         "duration_s": scn.duration_s, "takeoff_s": scn.takeoff_s, "warmup_s": scn.warmup_s,
@@ -540,8 +550,6 @@ def _command() -> str:
 
 # -- the soak ------------------------------------------------------------------------------
 def _proc_rss_mb(pid: int | str) -> float:
-    from hexdob_gcs.bench.compute import proc_mem_mb
-
     try:
         return float(proc_mem_mb(pid)["rss_mb"])
     except OSError:
@@ -553,8 +561,6 @@ class ProxyProcess:
     ``app_url``, the proxy sends there; the SITL sends to the proxy's vehicle side."""
 
     def __init__(self, vehicle_url: str, profile: str, seed: int) -> None:
-        from sitl.launcher import free_udp_port
-
         self.app_port = free_udp_port()
         self.vehicle_url = vehicle_url
         self.profile = profile
@@ -598,164 +604,180 @@ class ProxyProcess:
             self.stats = dict(json.loads(lines[-1]))
 
 
+class _SoakMeter:
+    """The soak's measurements: per-window memory, speed and gaps, and the step checks
+    (see the module doc); its steps and listener are :func:`fly_bench`'s."""
+
+    def __init__(self, sim_s: float, window_s: float, period_s: float, pids: dict[str, Any],
+                 progress: Callable[[dict[str, Any]], None] | None, budget_s: float) -> None:
+        self.sim_s, self.window_s, self.period_s = sim_s, window_s, period_s
+        self.pids, self.progress, self.budget_s = pids, progress, budget_s
+        self.windows: list[dict[str, Any]] = []
+        self.done = asyncio.Event()
+        self.st: dict[str, Any] = {
+            "t0": None, "last_t": None, "last_wall": None, "answered": 0, "controller_runs": 0,
+            "bad_steps": 0, "repeats": 0, "backwards": 0, "max_gap_wall_s": 0.0, "stalls": 0,
+            "w_t": None, "w_wall": None, "w_gap": 0.0, "w_answered": 0, "err2": 0.0, "ne": 0,
+            "answered_all": 0, "last_answer_t": -math.inf,
+        }
+        self.w0 = math.nan
+        self.mem0: dict[str, float] = {}
+
+    def counting(self, ctl: Any) -> Any:
+        """``ctl`` with its updates counted (``controller_runs``)."""
+        inner_update = ctl.update
+
+        def counted_update(dt_s: float, state: Any, setpoint: Any) -> Any:
+            self.st["controller_runs"] += 1
+            return inner_update(dt_s, state, setpoint)
+
+        ctl.update = counted_update
+        return ctl
+
+    def rss(self) -> dict[str, float]:
+        return {k: (_proc_rss_mb(v) if v is not None else math.nan) for k, v in self.pids.items()}
+
+    def _close_window(self, t: float, now: float) -> None:
+        st = self.st
+        mem = self.rss()
+        dt_wall = now - st["w_wall"]
+        w = {"t_end_s": round(t - st["t0"], 2),
+             "speed_x": round((t - st["w_t"]) / dt_wall, 3) if dt_wall > 0 else None,
+             "app_rss_mb": round(mem["app"], 2), "sitl_rss_mb": round(mem["sitl"], 2),
+             "proxy_rss_mb": round(mem["proxy"], 2), "max_gap_wall_s": round(st["w_gap"], 3),
+             "answered": st["w_answered"],
+             "rms_xy_m": round(math.sqrt(st["err2"] / st["ne"]), 4) if st["ne"] else None}
+        self.windows.append(w)
+        st.update(w_t=t, w_wall=now, w_gap=0.0, w_answered=0, err2=0.0, ne=0)
+        if self.progress is not None:
+            self.progress(w)
+
+    def on_sample(self, s: Any) -> None:
+        st = self.st
+        if s.state is not None and s.target is not None and s.t_s > st["last_answer_t"]:
+            # a target for a state newer than any answered before: one plant step each
+            st["last_answer_t"] = s.t_s
+            st["answered_all"] += 1
+        if s.state is None or not s.engaged or s.diag is None:
+            return
+        t, now = s.t_s, s.mono_s
+        if st["t0"] is None:
+            st.update(t0=t, last_t=t, last_wall=now, w_t=t, w_wall=now, answered=1)
+            return
+        self._step(t, now)
+        if t - st["t0"] > 20.0:
+            p = s.state.position_ned_m
+            st["err2"] += p[0] ** 2 + p[1] ** 2
+            st["ne"] += 1
+        if t - st["w_t"] >= self.window_s - 1e-9:
+            self._close_window(t, now)
+        if t - st["t0"] >= self.sim_s:
+            self.done.set()
+
+    def _step(self, t: float, now: float) -> None:
+        """One more answered state at vehicle time ``t`` (s), monotonic ``now`` (s)."""
+        st = self.st
+        step = t - st["last_t"]
+        if step <= 0.0:
+            st["repeats" if step == 0.0 else "backwards"] += 1
+        elif abs(step - self.period_s) > 0.25 * self.period_s:
+            st["bad_steps"] += 1  # a state skipped or a double step
+        gap = now - st["last_wall"]
+        st["max_gap_wall_s"] = max(st["max_gap_wall_s"], gap)
+        st["w_gap"] = max(st["w_gap"], gap)
+        if gap > STALL_S:
+            st["stalls"] += 1
+        st.update(last_t=t, last_wall=now)
+        st["answered"] += 1
+        st["w_answered"] += 1
+
+    async def engage(self, v: LoopVehicle) -> None:
+        """The take-off: the controller engages at the hover setpoint (no climb)."""
+        self.w0 = time.monotonic()
+        self.mem0 = self.rss()
+        try:
+            await v.engage(ENGAGE_AT_S)
+        except (TimeoutError, RuntimeError) as exc:
+            s = v.loop.stats()
+            raise LinkRunError(
+                f"arming and engaging through the link failed ({type(exc).__name__}: {exc}); loop: "
+                f"{s.get('periods')} periods, {s.get('sent')} sent, {s.get('lockstep_resends')} re-sends, "
+                f"echo {s.get('lockstep_echo')}, watchdog {s.get('watchdog')}, "
+                f"last problem {s.get('last_problem')!r}") from exc
+
+    async def hover(self, v: LoopVehicle) -> None:
+        """The recorded part: until ``sim_s`` of vehicle time since the first engaged state."""
+        if "done" not in await v.until(self.done, self.budget_s):
+            st = self.st
+            raise LinkRunError(f"soak ended early at t = {(st['last_t'] or 0) - (st['t0'] or 0):.1f} s "
+                               f"(watchdog {v.loop.watchdog.name}, {v.loop.stats().get('last_problem')!r})")
+
+    def doc(self, *, profile: str, seed: int, wind: str, wall_s: float, mem_end: dict[str, float],
+            stats: dict[str, Any], link_counts: dict[str, Any], counts: dict[str, Any],
+            proxy_stats: dict[str, Any]) -> dict[str, Any]:
+        """The soak's JSON document (``hexdob-gcs/link-soak/1``)."""
+        st, windows, sim_s = self.st, self.windows, self.sim_s
+        steps = (int(counts["setpoints"]) - int(counts.get("lockstep_stale_targets", 0))) if counts else None
+        out: dict[str, Any] = {
+            "schema": SOAK_SCHEMA, "created_utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+            "command": _command(), "profile": profile, "seed": seed, "wind": wind,
+            "sim_s": sim_s, "wall_s": round(wall_s, 1), "speed_x": round(sim_s / wall_s, 3) if wall_s > 0 else None,
+            "window_s": self.window_s, "windows": windows,
+            "memory_start_mb": {k: round(v, 2) for k, v in self.mem0.items()},
+            "memory_end_mb": {k: round(v, 2) for k, v in mem_end.items()},
+            "stalls": st["stalls"], "max_gap_wall_s": round(st["max_gap_wall_s"], 3),
+            "answered_states": st["answered"], "controller_runs": st["controller_runs"],
+            "answered_states_all": st["answered_all"],
+            "repeated_states": st["repeats"], "backward_states": st["backwards"],
+            "irregular_steps": st["bad_steps"],
+            "sitl_steps": steps, "sitl_setpoints": counts.get("setpoints"),
+            "sitl_stale_targets": counts.get("lockstep_stale_targets"),
+            "sitl_idle_periods": counts.get("lockstep_idle_periods", 0),
+            "sitl_sim_time_s": counts.get("sim_time_s"),
+            "loop": {k: stats.get(k) for k in ("periods", "sent", "lockstep_echo", "lockstep_resends",
+                                                "watchdog_hold_events", "watchdog_stop_events", "loop_stalls",
+                                                "invalid_targets", "controller_errors", "bad_states",
+                                                "missed_deadlines")},
+            "link": link_counts,
+            "proxy": {d: {k: (proxy_stats.get(d) or {}).get(k) for k in ("frames_in", "frames_out", "dropped_total")}
+                      for d in ("uplink", "downlink")},
+        }
+        if len(windows) >= 2:
+            first, last = windows[0], windows[-1]
+            for k in ("app", "sitl", "proxy"):
+                out[f"{k}_growth_mb"] = round(last[f"{k}_rss_mb"] - first[f"{k}_rss_mb"], 2)
+        return out
+
+
 async def soak(sim_s: float, *, profile: str = "loss10", seed: int = 0, wind: str = "thesis-sines",
                window_s: float = SOAK_WINDOW_S, progress: Callable[[dict[str, Any]], None] | None = None,
                timeout_s: float | None = None) -> dict[str, Any]:
     """A lockstep hover of ``sim_s`` simulated seconds through the proxy (see the module doc)."""
-    from hexdob_gcs.api import read_vehicle_limits, watchdog_stop_for
-    from hexdob_gcs.config import load_controller_config, load_vehicle_config
-    from hexdob_gcs.flight.loop import ControlLoop
-    from hexdob_gcs.link import open_link
-    from hexdob_gcs.named_controllers import make_controller
-    from hexdob_gcs.types import Setpoint
-    from sitl.launcher import SitlProcess
-
     vcfg, ccfg = load_vehicle_config(None), load_controller_config(None)
     period = LOCKSTEP_PERIOD_S
-    windows: list[dict[str, Any]] = []
-    st: dict[str, Any] = {
-        "t0": None, "last_t": None, "last_wall": None, "answered": 0, "controller_runs": 0,
-        "bad_steps": 0, "repeats": 0, "backwards": 0, "max_gap_wall_s": 0.0, "stalls": 0,
-        "w_t": None, "w_wall": None, "w_gap": 0.0, "w_answered": 0, "err2": 0.0, "ne": 0,
-        "answered_all": 0, "last_answer_t": -math.inf,
-    }
     budget = timeout_s if timeout_s is not None else 300.0 + 10.0 * sim_s
     sitl = SitlProcess(wind=wind, seed=seed, lockstep=True, gcs=False,
                        extra_args=["--idle-s", str(SITL_IDLE_S)], stop_timeout_s=20.0)
     proxy = ProxyProcess(sitl.client_url, profile, seed)
     async with sitl, proxy, open_link(proxy.app_url, "pymavlink") as link:
-        await link.wait_vehicle(timeout_s=20.0)
-        await link.set_param("COM_OF_LOSS_T", OFFBOARD_LOSS_S)
-        await _echo_on(link)
-        limits = await read_vehicle_limits(link)
-        ctl = make_controller("dob", vcfg, ccfg, period)
-        inner_update = ctl.update
-
-        def counted_update(dt_s: float, state: Any, setpoint: Any) -> Any:
-            st["controller_runs"] += 1
-            return inner_update(dt_s, state, setpoint)
-
-        ctl.update = counted_update  # type: ignore[method-assign]
+        stop_s = await _prepare_link(link, 20.0, OFFBOARD_LOSS_S, lockstep=True, rate_hz=1.0 / period,
+                                     check_loss=False)
+        meter = _SoakMeter(sim_s, window_s, period, {"app": "self", "sitl": sitl.pid, "proxy": proxy.pid},
+                           progress, budget)
+        ctl = meter.counting(make_controller("dob", vcfg, ccfg, period))
         # A stall of the shared machine must be measured, not end the soak: the stop is
         # far beyond the vehicle's own timeout here (the hold at 0.3 s still acts, counted).
-        loop = ControlLoop(link, ctl, rate_hz=1.0 / period, clock="lockstep",
-                           watchdog_stop_s=max(SOAK_WATCHDOG_STOP_S, watchdog_stop_for(limits, 0.3)))
-        loop.setpoint = Setpoint(position_ned_m=(0.0, 0.0, -10.0))
-        done = asyncio.Event()
-        pids = {"app": "self", "sitl": sitl.pid, "proxy": proxy.pid}
-
-        def rss() -> dict[str, float]:
-            return {k: (_proc_rss_mb(v) if v is not None else math.nan) for k, v in pids.items()}
-
-        def close_window(t: float, now: float) -> None:
-            mem = rss()
-            dt_wall = now - st["w_wall"]
-            w = {"t_end_s": round(t - st["t0"], 2),
-                 "speed_x": round((t - st["w_t"]) / dt_wall, 3) if dt_wall > 0 else None,
-                 "app_rss_mb": round(mem["app"], 2), "sitl_rss_mb": round(mem["sitl"], 2),
-                 "proxy_rss_mb": round(mem["proxy"], 2), "max_gap_wall_s": round(st["w_gap"], 3),
-                 "answered": st["w_answered"],
-                 "rms_xy_m": round(math.sqrt(st["err2"] / st["ne"]), 4) if st["ne"] else None}
-            windows.append(w)
-            st.update(w_t=t, w_wall=now, w_gap=0.0, w_answered=0, err2=0.0, ne=0)
-            if progress is not None:
-                progress(w)
-
-        def on_sample(s: Any) -> None:
-            if s.state is not None and s.target is not None and s.t_s > st["last_answer_t"]:
-                # a target for a state newer than any answered before: one plant step each
-                st["last_answer_t"] = s.t_s
-                st["answered_all"] += 1
-            if s.state is None or not s.engaged or s.diag is None:
-                return
-            t, now = s.t_s, s.mono_s
-            if st["t0"] is None:
-                st.update(t0=t, last_t=t, last_wall=now, w_t=t, w_wall=now, answered=1)
-                return
-            step = t - st["last_t"]
-            if step <= 0.0:
-                st["repeats" if step == 0.0 else "backwards"] += 1
-            elif abs(step - period) > 0.25 * period:
-                st["bad_steps"] += 1  # a state skipped or a double step
-            gap = now - st["last_wall"]
-            st["max_gap_wall_s"] = max(st["max_gap_wall_s"], gap)
-            st["w_gap"] = max(st["w_gap"], gap)
-            if gap > STALL_S:
-                st["stalls"] += 1
-            st.update(last_t=t, last_wall=now)
-            st["answered"] += 1
-            st["w_answered"] += 1
-            if t - st["t0"] > 20.0:
-                p = s.state.position_ned_m
-                st["err2"] += p[0] ** 2 + p[1] ** 2
-                st["ne"] += 1
-            if t - st["w_t"] >= window_s - 1e-9:
-                close_window(t, now)
-            if t - st["t0"] >= sim_s:
-                done.set()
-
-        loop.add_sample_listener(on_sample)
-        task = asyncio.create_task(loop.run())
-        w0 = time.monotonic()
-        mem0 = rss()
-        try:
-            try:
-                await engage_at(link, loop, task, ENGAGE_AT_S)
-            except (TimeoutError, RuntimeError) as exc:
-                s = loop.stats()
-                raise LinkRunError(
-                    f"arming and engaging through the link failed ({type(exc).__name__}: {exc}); loop: "
-                    f"{s.get('periods')} periods, {s.get('sent')} sent, {s.get('lockstep_resends')} re-sends, "
-                    f"echo {s.get('lockstep_echo')}, watchdog {s.get('watchdog')}, "
-                    f"last problem {s.get('last_problem')!r}") from exc
-            waiter = asyncio.create_task(done.wait())
-            fin, _ = await asyncio.wait({waiter, task}, timeout=budget, return_when=asyncio.FIRST_COMPLETED)
-            if waiter not in fin:
-                waiter.cancel()
-                raise LinkRunError(f"soak ended early at t = {(st['last_t'] or 0) - (st['t0'] or 0):.1f} s "
-                                   f"(watchdog {loop.watchdog.name}, {loop.stats().get('last_problem')!r})")
-        finally:
-            stats = loop.stats()
-            loop.stop()
-            try:
-                await asyncio.wait_for(task, 5.0)
-            except (TimeoutError, asyncio.CancelledError, Exception):
-                task.cancel()
-        wall = time.monotonic() - w0
-        mem_end = rss()
+        vehicle = LoopVehicle(link, ctl, rate_hz=1.0 / period, clock="lockstep",
+                              watchdog_stop_s=max(SOAK_WATCHDOG_STOP_S, stop_s),
+                              setpoint=Setpoint(position_ned_m=(0.0, 0.0, -10.0)))
+        flight = await fly_bench(vehicle, takeoff=meter.engage, record=meter.hover, listeners=[meter.on_sample])
+        wall = time.monotonic() - meter.w0
+        mem_end = meter.rss()
         codec = link.codec.stats if hasattr(link, "codec") else None
         link_counts = {"packets_lost": link.link_status.packets_lost, "bad_packets": link.link_status.bad_packets,
                        "received": codec.received if codec else None}
-    counts = sitl.exit_counts()
-    steps = (int(counts["setpoints"]) - int(counts.get("lockstep_stale_targets", 0))) if counts else None
-    out: dict[str, Any] = {
-        "schema": SOAK_SCHEMA, "created_utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
-        "command": _command(), "profile": profile, "seed": seed, "wind": wind,
-        "sim_s": sim_s, "wall_s": round(wall, 1), "speed_x": round(sim_s / wall, 3) if wall > 0 else None,
-        "window_s": window_s, "windows": windows,
-        "memory_start_mb": {k: round(v, 2) for k, v in mem0.items()},
-        "memory_end_mb": {k: round(v, 2) for k, v in mem_end.items()},
-        "stalls": st["stalls"], "max_gap_wall_s": round(st["max_gap_wall_s"], 3),
-        "answered_states": st["answered"], "controller_runs": st["controller_runs"],
-        "answered_states_all": st["answered_all"],
-        "repeated_states": st["repeats"], "backward_states": st["backwards"],
-        "irregular_steps": st["bad_steps"],
-        "sitl_steps": steps, "sitl_setpoints": counts.get("setpoints"),
-        "sitl_stale_targets": counts.get("lockstep_stale_targets"),
-        "sitl_idle_periods": counts.get("lockstep_idle_periods", 0),
-        "sitl_sim_time_s": counts.get("sim_time_s"),
-        "loop": {k: stats.get(k) for k in ("periods", "sent", "lockstep_echo", "lockstep_resends", "watchdog_hold_events",
-                                            "watchdog_stop_events", "loop_stalls", "invalid_targets",
-                                            "controller_errors", "bad_states", "missed_deadlines")},
-        "link": link_counts,
-        "proxy": {d: {k: (proxy.stats.get(d) or {}).get(k) for k in ("frames_in", "frames_out", "dropped_total")}
-                  for d in ("uplink", "downlink")},
-    }
-    if len(windows) >= 2:
-        first, last = windows[0], windows[-1]
-        for k in ("app", "sitl", "proxy"):
-            out[f"{k}_growth_mb"] = round(last[f"{k}_rss_mb"] - first[f"{k}_rss_mb"], 2)
-    return out
+    return meter.doc(profile=profile, seed=seed, wind=wind, wall_s=wall, mem_end=mem_end, stats=flight.stats,
+                     link_counts=link_counts, counts=sitl.exit_counts(), proxy_stats=proxy.stats)
 
 
 def format_soak(doc: dict[str, Any]) -> str:
@@ -792,8 +814,6 @@ def _diff(a: Any, b: Any) -> str:
 # -- the command ---------------------------------------------------------------------------
 def run(args: argparse.Namespace) -> int:
     """``bench --link-faults ...`` (dispatched from :mod:`hexdob_gcs.cli.bench`)."""
-    from hexdob_gcs.bench.report import dumps, write_out
-
     out = sys.stderr if args.json == "-" else sys.stdout
     if args.soak:
         profiles = _split(args.link_faults)

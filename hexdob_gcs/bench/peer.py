@@ -56,6 +56,7 @@ from typing import Any
 
 from pymavlink.dialects.v20.common import MAV_CMD_SET_MESSAGE_INTERVAL
 
+from hexdob_gcs.bench.flight import fly_bench, land_step, takeoff_step
 from hexdob_gcs.frames import euler_from_quat
 from hexdob_gcs.schema import ConfigError
 
@@ -197,23 +198,19 @@ def _finite(x: Any) -> Any:
 # -- the app's rows ------------------------------------------------------------------------
 async def _fly_app(ap: Any, scn: Any, row: str, run: PeerRun, rec: _Recorder, *, vehicle_config: Any,
                    controller_config: Any, stream_hz: float, rate_hz: float | None) -> None:
-    from hexdob_gcs.api import connect
+    from hexdob_gcs.api import connect  # the flight layer (pymavlink): only for the app's rows
 
-    alt = -scn.start_ned_m[2]
-    async with connect(ap.client_url, "pymavlink", row, autopilot="ardupilot", clock="auto", rate_hz=rate_hz,
-                       vehicle_config=vehicle_config, controller_config=controller_config,
-                       connect_timeout_s=30.0, on_exit="land", failsafe="configure",
-                       link_options={"stream_rate_hz": stream_hz}) as vehicle:
+    gains: list[Any] = []
+
+    def on_sample(s: Any) -> None:
+        if s.diag is not None and s.state is not None:
+            rec.add("ekf", s.t_s, s.state.position_ned_m, s.setpoint.position_ned_m)
+            rec.add_app(s)
+
+    async def record(vehicle: Any) -> None:
+        """The hold in the wind, from PREROLL_S before record time 0; then calm air."""
         loop = vehicle.loop
-
-        def on_sample(s: Any) -> None:
-            if s.diag is not None and s.state is not None:
-                rec.add("ekf", s.t_s, s.state.position_ned_m, s.setpoint.position_ned_m)
-                rec.add_app(s)
-
-        loop.add_sample_listener(on_sample)
-        await vehicle.takeoff(alt, climb_speed_m_s=1.0, settle_s=SETTLE_S)
-        hold = vehicle.loop.setpoint.position_ned_m
+        hold = loop.setpoint.position_ned_m
         run.hold_ned_m = hold
         last = loop.last_sample
         t_now = last.t_s if last is not None else ap.time_boot_s
@@ -223,21 +220,25 @@ async def _fly_app(ap: Any, scn: Any, row: str, run: PeerRun, rec: _Recorder, *,
             await vehicle.hold(PREROLL_S + scn.duration_s + 0.2)
         for s in truth.samples:
             rec.add("truth", s.time_boot_s, s.position_ned_m, hold)
-        st = loop.stats()
-        run.loop = {k: st.get(k) for k in ("clock", "telemetry_rate_hz", "controller_period_s", "latency_ms",
-                                           "states_reused", "burst_states", "deadline_fallbacks",
-                                           "watchdog_hold_events", "rate_changes")}
         g = getattr(loop.controller, "gains", None)
         if g is not None:  # the horizontal gains flown (the vehicle's own unless the config says "config")
-            run.loop["xy_gains"] = [g.xy_p, g.xy_vel_p, g.xy_vel_i, g.xy_vel_d]
+            gains.append([g.xy_p, g.xy_vel_p, g.xy_vel_i, g.xy_vel_d])
         run.wind_commands = len(ap.wind_commands)
         _calm_for_landing(ap)
-        try:
-            await vehicle.land()
-            run.landed = True
-        except Exception as exc:  # the figures are the hold's; the landing is reported
-            run.landed = False
-            run.land_error = f"{type(exc).__name__}: {exc}"
+
+    vehicle = connect(ap.client_url, "pymavlink", row, autopilot="ardupilot", clock="auto", rate_hz=rate_hz,
+                      vehicle_config=vehicle_config, controller_config=controller_config,
+                      connect_timeout_s=30.0, on_exit="land", failsafe="configure",
+                      link_options={"stream_rate_hz": stream_hz})
+    flight = await fly_bench(vehicle, takeoff=takeoff_step(-scn.start_ned_m[2], climb_speed_m_s=1.0, settle_s=SETTLE_S),
+                             record=record, land=land_step(), listeners=[on_sample])
+    st = flight.stats
+    run.loop = {k: st.get(k) for k in ("clock", "telemetry_rate_hz", "controller_period_s", "latency_ms",
+                                       "states_reused", "burst_states", "deadline_fallbacks",
+                                       "watchdog_hold_events", "rate_changes")}
+    if gains:
+        run.loop["xy_gains"] = gains[0]
+    run.landed, run.land_error = flight.landed, flight.land_error
     rec.figures(run)
     if not rec.complete:
         raise PeerRunError(f"the hold ended at record t = {rec.ekf[-1][0] if rec.ekf else math.nan:.1f} s")
@@ -358,20 +359,7 @@ async def _fly_guided(ap: Any, scn: Any, run: PeerRun, rec: _Recorder, *, stream
             await conn.wait_type("LOCAL_POSITION_NED", 5.0)
 
     try:
-        for msg_id, hz in ((MSG_LOCAL_POSITION_NED, stream_hz), (MSG_EXTENDED_SYS_STATE, 2.0)):
-            await g.command(MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
-        p0 = await conn.wait_type("LOCAL_POSITION_NED", 10.0)
-        await g.need("GUIDED", MAV_CMD_DO_SET_MODE, 1, AP_GUIDED)
-        await g.wait_heartbeat(lambda m: int(m.custom_mode) == AP_GUIDED, 5.0, "GUIDED")
-        await g.need("arming", MAV_CMD_COMPONENT_ARM_DISARM, 1)
-        await g.need("take-off", MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt)
-        hold = (float(p0.x), float(p0.y), float(p0.z) - alt)
-        run.hold_ned_m = hold
-        try:
-            await conn.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.z < hold[2] + 0.3,
-                            30.0 + 3.0 * alt / speed)
-        except TimeoutError:
-            raise PeerRunError(f"ArduPilot's take-off did not reach {alt:g} m") from None
+        hold = run.hold_ned_m = await _guided_takeoff(g, conn, alt, speed, stream_hz)
         target[0] = hold  # its own position hold at the same point as the app's rows
         sender = asyncio.create_task(send_targets())
         await wait_sim(SETTLE_S)
@@ -401,6 +389,26 @@ async def _fly_guided(ap: Any, scn: Any, run: PeerRun, rec: _Recorder, *, stream
     rec.figures(run)
     if not rec.complete:
         raise PeerRunError(f"the hold ended at record t = {rec.ekf[-1][0] if rec.ekf else math.nan:.1f} s")
+
+
+async def _guided_takeoff(g: _Guided, conn: Any, alt: float, speed: float, stream_hz: float
+                         ) -> tuple[float, float, float]:
+    """ArduPilot's own take-off in GUIDED to ``alt`` (m) above where it stands; the hold
+    point (NED, m) once it is within 0.3 m of it."""
+    for msg_id, hz in ((MSG_LOCAL_POSITION_NED, stream_hz), (MSG_EXTENDED_SYS_STATE, 2.0)):
+        await g.command(MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+    p0 = await conn.wait_type("LOCAL_POSITION_NED", 10.0)
+    await g.need("GUIDED", MAV_CMD_DO_SET_MODE, 1, AP_GUIDED)
+    await g.wait_heartbeat(lambda m: int(m.custom_mode) == AP_GUIDED, 5.0, "GUIDED")
+    await g.need("arming", MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    await g.need("take-off", MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt)
+    hold = (float(p0.x), float(p0.y), float(p0.z) - alt)
+    try:
+        await conn.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.z < hold[2] + 0.3,
+                        30.0 + 3.0 * alt / speed)
+    except TimeoutError:
+        raise PeerRunError(f"ArduPilot's take-off did not reach {alt:g} m") from None
+    return hold
 
 
 # -- one run -------------------------------------------------------------------------------

@@ -47,6 +47,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hexdob_gcs import frames
+from hexdob_gcs.bench.flight import fly_bench, land_step
 from hexdob_gcs.bench.metrics import RunMetrics, Trace, compute_metrics
 from hexdob_gcs.bench.scenarios import Scenario
 from hexdob_gcs.schema import ConfigError
@@ -353,6 +354,16 @@ class BenchController:
         a_d0(d0)
 
 
+def recorded_flight(ctl: BenchController, spec: RunSpec) -> tuple[Trace, RunMetrics, bool, float]:
+    """What ``ctl`` recorded of a flight of ``spec``: its trace, the metrics after the
+    scenario's warm-up, whether a DOB flew, and the recorded span of vehicle time (s)."""
+    trace = Trace.from_rows(ctl.aligned_rows())
+    has_dob = bool(getattr(ctl.inner, "has_dob", False)) and spec.controller != "dob-off"
+    metrics = compute_metrics(trace, spec.scenario.warmup_s, has_dob=has_dob)
+    sim = float(trace.t_s[-1] - trace.t_s[0]) if len(trace) else 0.0
+    return trace, metrics, has_dob, sim
+
+
 def base_controller(name: str) -> str:
     """The :func:`~hexdob_gcs.named_controllers.make_controller` name of a bench controller."""
     return "dob" if name == "dob-off" else name
@@ -382,103 +393,63 @@ def make_bench_controller(name: str, spec: RunSpec, truth_source: Any, *, dt_s: 
     return wrap_controller(name, inner, spec, truth_source, follow_loop=follow_loop)
 
 
-async def engage_at(link: Any, loop: Any, task: asyncio.Task[Any], at_s: float | None,
-                    timeout_s: float = 15.0) -> None:
-    """Arm, switch to OFFBOARD while the loop streams idle targets, then engage the loop.
+class _Procedures:
+    """The bench's plan flown with the flight procedures on a connected vehicle whose loop
+    flies the wrapped controller (``follow_loop=True``): :func:`fly_bench`'s steps."""
 
-    For loops driven without the flight procedures (the link-fault runs; the bench's
-    own flights use :meth:`hexdob_gcs.api.Vehicle.takeoff` with ``start_at_t_s``). With
-    ``at_s`` (lockstep), the controller takes over at the first period whose vehicle
-    time is ``at_s`` after the first one the loop saw (deterministic, see
-    :data:`ENGAGE_AT_S`); otherwise at once.
-    """
-    first: list[float] = []
-    ready = asyncio.Event()
-    armed_ok = [False]
-    engaged = asyncio.Event()
+    def __init__(self, spec: RunSpec, truth_source: Any, *, budget_s: float,
+                 engage_at_s: float = ENGAGE_AT_S, period_s: float = LOCKSTEP_PERIOD_S,
+                 stream_s: float = OFFBOARD_STREAM_S) -> None:
+        self.spec = spec
+        self.truth_source = truth_source
+        self.budget_s = budget_s
+        self.engage_at_s = engage_at_s
+        self.period_s = period_s
+        self.stream_s = stream_s
+        self.ctl: BenchController | None = None
+        self.first_t_s = math.nan
 
-    def on_sample(s: Any) -> None:
-        if not math.isfinite(s.t_s):
-            return
-        if not first:
-            first.append(s.t_s)
-        if at_s is not None and armed_ok[0] and not engaged.is_set() and s.t_s - first[0] >= at_s - 1e-9:
-            loop.engage()
-            engaged.set()
-        if at_s is not None and not armed_ok[0] and first and s.t_s - first[0] >= at_s:
-            ready.set()  # too late: the handshake did not finish in time
+    def wrap(self, inner: Any) -> BenchController:
+        """``connect``'s controller wrapper: the bench's recorder around the vehicle's controller."""
+        self.ctl = wrap_controller(self.spec.controller, inner, self.spec, self.truth_source, follow_loop=True)
+        return self.ctl
 
-    remove = loop.add_sample_listener(on_sample)
-    try:
-        await _start_offboard(link, loop, task, timeout_s)
-        if at_s is None:
-            loop.engage()
-            return
-        if ready.is_set():
-            raise RuntimeError(f"arming and OFFBOARD took longer than {at_s} s of simulated time")
-        armed_ok[0] = True
-        await asyncio.wait_for(engaged.wait(), timeout_s)
-    finally:
-        remove()
+    async def takeoff(self, vehicle: Any) -> None:
+        """Engage ``engage_at_s`` after the first state the loop saw, then climb
+        (:meth:`~hexdob_gcs.api.Vehicle.takeoff`) and hold until record time 0."""
+        scn = self.spec.scenario
+        first = await vehicle.loop.wait_for(lambda s: math.isfinite(s.t_s), 15.0)
+        self.first_t_s = first.t_s
+        await vehicle.start_offboard(stream_s=self.stream_s)
+        await vehicle.takeoff(climb_alt_m(scn), climb_speed_m_s=CLIMB_M_S, settle_s=takeoff_settle_s(scn),
+                              start_at_t_s=first.t_s + self.engage_at_s)
 
+    async def record(self, vehicle: Any) -> None:
+        """The recorded flight: the figure-8 from record time 0, or the hold at the top."""
+        ctl = self.ctl
+        assert ctl is not None and ctl.t0_s is not None  # the controller has flown the take-off
+        scn, t0, period_s = self.spec.scenario, ctl.t0_s, self.period_s
+        if scn.path == "figure8":
+            sp = vehicle.loop.setpoint
+            ref = Figure8Reference(scn, sp.position_ned_m, sp.yaw_rad)
+            # the trigger period is the one before record time 0: the path starts at t_rec = 0
+            await vehicle.follow(ref, scn.duration_s + 2.0 * period_s, name="path:figure8",
+                                 start_at_t_s=t0 - 1.5 * period_s)
+        else:
+            last = vehicle.loop.last_sample
+            now = last.t_s if last is not None else t0
+            await vehicle.hold(max(0.0, t0 + scn.duration_s - now) + 2.0 * period_s)
+        if not ctl.done.is_set():
+            raise RuntimeError(f"the flight procedures ended at record t = {ctl.last_t_s:.2f} s, before "
+                               f"the recorded {scn.duration_s:g} s")
 
-async def _start_offboard(link: Any, loop: Any, loop_task: asyncio.Task[Any], timeout_s: float) -> None:
-    """Arm and switch to OFFBOARD while the loop streams setpoints (PX4 wants them first)."""
-    from hexdob_gcs.types import FlightMode
-
-    await link.arm()
-    deadline = time.monotonic() + timeout_s
-    last: Exception | None = None
-    while time.monotonic() < deadline:
-        if loop_task.done():
-            loop_task.result()
-        try:
-            await link.set_mode(FlightMode.OFFBOARD)
-            return
-        except Exception as exc:  # refused until setpoints stream: retry
-            last = exc
-            await asyncio.sleep(0.05)
-    raise RuntimeError(f"OFFBOARD not accepted within {timeout_s} s: {last}")
-
-
-async def fly_plan(vehicle: Any, ctl: BenchController, *, first_t_s: float, engage_at_s: float = ENGAGE_AT_S,
-                   period_s: float = LOCKSTEP_PERIOD_S, land: bool = True,
-                   stream_s: float = OFFBOARD_STREAM_S) -> tuple[bool | None, str]:
-    """Fly the bench's plan with the flight procedures on a connected ``vehicle`` whose
-    loop flies ``ctl`` (``follow_loop=True``). Returns (landed, land error).
-
-    ``first_t_s``: vehicle time of the first state the loop saw; the controller engages
-    ``engage_at_s`` after it. ``period_s``: the loop's period (lockstep: exact), used to
-    start a figure-8 exactly at record time 0.
-    """
-    scn = ctl.spec.scenario
-    await vehicle.start_offboard(stream_s=stream_s)
-    await vehicle.takeoff(climb_alt_m(scn), climb_speed_m_s=CLIMB_M_S, settle_s=takeoff_settle_s(scn),
-                          start_at_t_s=first_t_s + engage_at_s)
-    t0 = ctl.t0_s
-    assert t0 is not None  # the controller has flown the take-off
-    if scn.path == "figure8":
-        sp = vehicle.loop.setpoint
-        ref = Figure8Reference(scn, sp.position_ned_m, sp.yaw_rad)
-        # the trigger period is the one before record time 0: the path starts at t_rec = 0
-        await vehicle.follow(ref, scn.duration_s + 2.0 * period_s, name="path:figure8",
-                             start_at_t_s=t0 - 1.5 * period_s)
-    else:
-        last = vehicle.loop.last_sample
-        now = last.t_s if last is not None else t0
-        await vehicle.hold(max(0.0, t0 + scn.duration_s - now) + 2.0 * period_s)
-    if not ctl.done.is_set():
-        raise RuntimeError(f"the flight procedures ended at record t = {ctl.last_t_s:.2f} s, before "
-                           f"the recorded {scn.duration_s:g} s")
-    if not land:
-        return None, ""
-    from hexdob_gcs.api import FlightAborted
-
-    try:
-        await vehicle.land(descent_speed_m_s=LAND_DESCENT_M_S)
-    except FlightAborted as exc:
-        return False, str(exc)
-    return True, ""
+    def timed_out(self, vehicle: Any) -> TimeoutError:
+        st = vehicle.loop.stats()
+        reached = self.ctl.last_t_s if self.ctl is not None else math.nan
+        return TimeoutError(
+            f"run did not finish in {self.budget_s:.0f} s wall (reached record t = {reached:.1f} s; "
+            f"loop: {st.get('periods')} periods, {st.get('sent')} sent, watchdog {st.get('watchdog')}, "
+            f"last problem {st.get('last_problem')!r})")
 
 
 async def fly(spec: RunSpec, *, backend: str = "pymavlink", timeout_s: float | None = None,
@@ -492,7 +463,8 @@ async def fly(spec: RunSpec, *, backend: str = "pymavlink", timeout_s: float | N
     The vehicle's own hover thrust and tilt limit are not read (the bench flies the
     configured vehicle, as the in-process engine does).
     """
-    from hexdob_gcs.api import connect
+    # the flight layer and the SITL launcher: kept out of the engine's and the sweep's imports
+    from hexdob_gcs.api import FlightAborted, connect
     from hexdob_gcs.link import open_link
     from sitl.launcher import SitlProcess
 
@@ -501,42 +473,26 @@ async def fly(spec: RunSpec, *, backend: str = "pymavlink", timeout_s: float | N
     sim_total = ENGAGE_AT_S + scn.takeoff_s + scn.duration_s + (10.0 if land else 0.0)
     budget = timeout_s if timeout_s is not None else 60.0 + 2.0 * sim_total
     t_wall0 = time.monotonic()
-    holder: dict[str, BenchController] = {}
     async with SitlProcess(wind=scn.wind_arg(), seed=spec.seed, lockstep=True,
                            extra_args=["--idle-s", str(SITL_IDLE_S), *(sitl_args or [])]) as sitl:
         url = sitl.client_url if backend == "pymavlink" else sitl.mavsdk_url
         link = open_link(url, backend)
-
-        def wrap(inner: Any) -> BenchController:
-            holder["ctl"] = wrap_controller(spec.controller, inner, spec, lambda: link.snapshot.truth,
-                                            follow_loop=True)
-            return holder["ctl"]
-
-        async with connect(url, backend, base_controller(spec.controller), link=link,
-                           rate_hz=1.0 / LOCKSTEP_PERIOD_S, clock="lockstep", vehicle_config=vehicle_config,
-                           controller_config=controller_config, vehicle_params=False,
-                           connect_timeout_s=15.0, controller_wrapper=wrap, failsafe="configure") as vehicle:
-            ctl = holder["ctl"]
-            loop = vehicle.loop
-            try:
-                first = await loop.wait_for(lambda s: math.isfinite(s.t_s), 15.0)
-                landed, land_error = await asyncio.wait_for(
-                    fly_plan(vehicle, ctl, first_t_s=first.t_s, land=land), budget)
-            except TimeoutError:
-                st = loop.stats()
-                raise TimeoutError(
-                    f"run did not finish in {budget:.0f} s wall (reached record t = {ctl.last_t_s:.1f} s; "
-                    f"loop: {st.get('periods')} periods, {st.get('sent')} sent, watchdog {st.get('watchdog')}, "
-                    f"last problem {st.get('last_problem')!r})") from None
-            stats = loop.stats()
-            steps = [s.as_dict() for s in vehicle.steps]
-            engaged_after = (ctl.t0_s - scn.takeoff_s - first.t_s) if ctl.t0_s is not None else math.nan
+        plan = _Procedures(spec, lambda: link.snapshot.truth, budget_s=budget)
+        vehicle = connect(url, backend, base_controller(spec.controller), link=link,
+                          rate_hz=1.0 / LOCKSTEP_PERIOD_S, clock="lockstep", vehicle_config=vehicle_config,
+                          controller_config=controller_config, vehicle_params=False, connect_timeout_s=15.0,
+                          controller_wrapper=plan.wrap, failsafe="configure")
+        flight = await fly_bench(vehicle, takeoff=plan.takeoff, record=plan.record,
+                                 land=land_step(LAND_DESCENT_M_S, catch=FlightAborted, named=False) if land else None,
+                                 budget_s=budget, on_timeout=plan.timed_out)
     wall = time.monotonic() - t_wall0
-    trace = Trace.from_rows(ctl.aligned_rows())
-    has_dob = bool(getattr(ctl.inner, "has_dob", False)) and spec.controller != "dob-off"
-    metrics = compute_metrics(trace, scn.warmup_s, has_dob=has_dob)
-    sim = float(trace.t_s[-1] - trace.t_s[0]) if len(trace) else 0.0
+    ctl = plan.ctl
+    assert ctl is not None
+    engaged_after = (ctl.t0_s - scn.takeoff_s - plan.first_t_s) if ctl.t0_s is not None else math.nan
+    trace, metrics, has_dob, sim = recorded_flight(ctl, spec)
+    stats = flight.stats_end
     return RunResult(spec, trace, metrics, has_dob, sim, wall, int(stats.get("lockstep_resends_suppressed", 0)),
                      {k: stats.get(k) for k in ("periods", "sent", "missed_deadlines", "watchdog_hold_events",
                                                  "controller_errors", "invalid_targets")},
-                     landed=landed, land_error=land_error, steps=steps, engage_after_first_s=engaged_after)
+                     landed=flight.landed, land_error=flight.land_error, steps=flight.steps,
+                     engage_after_first_s=engaged_after)
