@@ -37,10 +37,10 @@ from typing import Any
 import numpy as np
 
 from hexdob_gcs.control.identify import IdentifyError
+from hexdob_gcs.control.robust import FRF_BOUND_COHERENCE
 from hexdob_gcs.control.stability import DEFAULT_DELAY_VARIATION, DEFAULT_MARGIN
 from hexdob_gcs.identify.logs import LogError
 from hexdob_gcs.identify.pipeline import identify_logs
-from hexdob_gcs.identify.recommend import FRF_BOUND_COHERENCE
 from hexdob_gcs.identify.result import model_from_dict
 from hexdob_gcs.identify.snippet import snippet_text
 from hexdob_gcs.jsonutil import json_clean

@@ -89,23 +89,51 @@ def delta_envelope(w_rad_s: ArrayLike, plants: Iterable[Model], nominal: Model,
     return env
 
 
-def frf_delta(frf: FrequencyResponse, nominal: Model, model_delay_s: float,
+@dataclass(frozen=True)
+class MeasuredFrf:
+    """A measured frequency response as plain arrays.
+
+    ``omega_rad_s`` (rad/s) and ``h`` (complex), the coherent band ``band_rad_s`` (rad/s;
+    ``(nan, nan)`` when nothing was coherent) and the coherence γ² (``None`` when not
+    known). :meth:`of` takes a :class:`~hexdob_gcs.control.identify.FrequencyResponse`.
+    """
+
+    omega_rad_s: FloatArray
+    h: ComplexArray
+    band_rad_s: tuple[float, float]
+    coherence: FloatArray | None = None
+
+    @classmethod
+    def of(cls, frf: FrequencyResponse) -> MeasuredFrf:
+        return cls(frf.omega_rad_s, frf.h, frf.band_rad_s, frf.coherence)
+
+    def band_mask(self) -> NDArray[np.bool_]:
+        """The finite points on the coherent band (all False without a band)."""
+        lo, hi = self.band_rad_s
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            return np.zeros(self.omega_rad_s.size, dtype=bool)
+        w = self.omega_rad_s
+        return np.asarray((w >= lo) & (w <= hi) & np.isfinite(self.h), dtype=bool)
+
+
+def _frf_delta_all(frf: MeasuredFrf, nominal: Model, model_delay_s: float) -> ComplexArray:
+    """``Δ(jω) = H(jω)/(Λn(jω)e^(−jω·Td_model)) − 1`` at every point of the FRF."""
+    w = frf.omega_rad_s
+    n = nominal.freqresp(w, with_delay=False) / nominal.gain * np.exp(-1j * w * model_delay_s)
+    return np.asarray(frf.h / n - 1.0, dtype=np.complex128)
+
+
+def frf_delta(frf: FrequencyResponse | MeasuredFrf, nominal: Model, model_delay_s: float,
               coherent_only: bool = True) -> tuple[FloatArray, ComplexArray]:
     """Measured ``Δ(jω) = H(jω)/(Λn(jω)e^(−jω·Td_model)) − 1`` on the coherent band.
 
     The band is the widest contiguous stretch with ``γ² ≥`` the threshold
     (:attr:`FrequencyResponse.band_rad_s`): isolated coherent points outside it are
-    chance with few averages and are not used.
+    chance with few averages and are not used. Returns ``(ω, Δ)`` there (rad/s).
     """
-    sel = np.isfinite(frf.h)
-    if coherent_only:
-        lo, hi = frf.band_rad_s
-        if not (math.isfinite(lo) and math.isfinite(hi)):
-            return np.zeros(0), np.zeros(0, dtype=np.complex128)
-        sel = sel & (frf.omega_rad_s >= lo) & (frf.omega_rad_s <= hi)
-    w = frf.omega_rad_s[sel]
-    n = nominal.freqresp(w, with_delay=False) / nominal.gain * np.exp(-1j * w * model_delay_s)
-    return w, np.asarray(frf.h[sel] / n - 1.0, dtype=np.complex128)
+    m = frf if isinstance(frf, MeasuredFrf) else MeasuredFrf.of(frf)
+    sel = m.band_mask() if coherent_only else np.isfinite(m.h)
+    return m.omega_rad_s[sel], _frf_delta_all(m, nominal, model_delay_s)[sel]
 
 
 @dataclass(frozen=True)
@@ -151,37 +179,73 @@ def tau_for_delta(w_rad_s: ArrayLike, delta_mag: ArrayLike, *, form: str, model_
                      hinf_freq_data(w, d, t_rec, a0, a1), float(w[k]), source)
 
 
+#: Coherence above which the measured FRF bounds τ (the band's looser 0.6 is reported only):
+#: with a handful of Welch averages a γ² of 0.6-0.9 still leaves errors of tens of percent
+#: in |H|, which would set τ by estimation noise rather than by the vehicle.
+FRF_BOUND_COHERENCE = 0.9
+
+
+def _frf_taus(frf: MeasuredFrf, nom: Model, md: float, trusted_coherence: float, **kw: Any
+              ) -> dict[str, RobustTau]:
+    """``frf`` (the coherent band) and ``frf_trusted`` (γ² ≥ ``trusted_coherence``) τ."""
+    sel = frf.band_mask()
+    if not np.any(sel):
+        return {}
+    w = frf.omega_rad_s
+    dm = np.abs(_frf_delta_all(frf, nom, md))
+    out = {"frf": tau_for_delta(w[sel], dm[sel], model_delay_s=md,
+                                source=f"measured FRF on the coherent band ({int(sel.sum())} points)", **kw)}
+    strong = sel & (frf.coherence >= trusted_coherence) if frf.coherence is not None else sel
+    if np.any(strong):
+        out["frf_trusted"] = tau_for_delta(w[strong], dm[strong], model_delay_s=md, source=(
+            f"measured FRF where gamma^2 >= {trusted_coherence:g} ({int(strong.sum())} points)"), **kw)
+    return out
+
+
 def robust_taus(point: Model, draws: Sequence[Model], *, margin: float = DEFAULT_MARGIN,
                 a0: float = 1.0, a1: float = 2.0, dt_s: float | None = None,
-                min_tau_s: float = 0.0, frf: FrequencyResponse | None = None,
-                nominal: Model | None = None) -> dict[str, dict[str, RobustTau]]:
+                min_tau_s: float = 0.0, frf: FrequencyResponse | MeasuredFrf | None = None,
+                nominal: Model | None = None, trusted_coherence: float = FRF_BOUND_COHERENCE
+                ) -> dict[str, dict[str, RobustTau]]:
     """τ over the confidence region, for both DOB forms.
 
-    Returns ``{form: {"point": …, "region": …, "frf": …}}``: ``point`` uses the point
-    estimate alone, ``region`` the worst case over the point and every draw, ``frf`` the
-    measured Δ on the coherent band (when ``frf`` is given and has a coherent band).
-    ``nominal`` defaults to the point estimate's shape (unit gain, no delay).
+    Returns ``{form: {"point": …, "region": …[, "frf": …, "frf_trusted": …]}}``: ``point``
+    uses the point estimate alone, ``region`` the worst case over the point and every
+    draw, ``frf`` the measured Δ on the coherent band and ``frf_trusted`` on its points
+    with ``γ² ≥ trusted_coherence`` (when ``frf`` is given and has them). ``nominal``
+    defaults to the point estimate's shape (unit gain, no delay); ``dt_s`` (s) extends
+    the grid past the control rate's Nyquist frequency. :func:`pick_tau` chooses among them.
     """
     w = analysis_grid(dt_s)
     nom = nominal or nominal_of(point)
+    m = None if frf is None else (frf if isinstance(frf, MeasuredFrf) else MeasuredFrf.of(frf))
     out: dict[str, dict[str, RobustTau]] = {}
     for form in DOB_FORMS:
         md = 0.0 if form == "thesis" else point.delay_s
-        res = {}
+        kw: dict[str, Any] = {"form": form, "margin": margin, "a0": a0, "a1": a1, "min_tau_s": min_tau_s}
         env_p = np.abs(model_delta(w, point, nom, md))
-        res["point"] = tau_for_delta(w, env_p, form=form, model_delay_s=md, margin=margin, a0=a0,
-                                     a1=a1, min_tau_s=min_tau_s, source="point estimate")
         env = np.maximum(env_p, delta_envelope(w, draws, nom, md)) if draws else env_p
-        res["region"] = tau_for_delta(w, env, form=form, model_delay_s=md, margin=margin, a0=a0,
-                                      a1=a1, min_tau_s=min_tau_s,
-                                      source=f"worst case over {len(draws)} bootstrap draws")
-        wf, df = frf_delta(frf, nom, md) if frf is not None else (np.zeros(0), None)
-        if wf.size and df is not None:
-            res["frf"] = tau_for_delta(wf, np.abs(df), form=form, model_delay_s=md, margin=margin,
-                                       a0=a0, a1=a1, min_tau_s=min_tau_s,
-                                       source=f"measured FRF on the coherent band ({wf.size} points)")
+        res = {"point": tau_for_delta(w, env_p, model_delay_s=md, source="point estimate", **kw),
+               "region": tau_for_delta(w, env, model_delay_s=md,
+                                       source=f"worst case over {len(draws)} bootstrap draws", **kw)}
+        if m is not None:
+            res.update(_frf_taus(m, nom, md, trusted_coherence, **kw))
         out[form] = res
     return out
+
+
+def pick_tau(taus: dict[str, RobustTau]) -> tuple[RobustTau, str, float]:
+    """The τ to use of one form's :func:`robust_taus`: ``(pick, bound_by, tau_min_s)``.
+
+    The region's, or the trusted FRF's when that is larger; ``tau_min_s`` is the larger
+    of the two bounds (s).
+    """
+    pick, why = taus["region"], "confidence region"
+    trusted = taus.get("frf_trusted")
+    if trusted is not None and trusted.tau_recommended_s > pick.tau_recommended_s:
+        pick, why = trusted, "measured FRF (larger than the region's)"
+    tau_min = max(taus["region"].tau_min_s, trusted.tau_min_s if trusted is not None else 0.0)
+    return pick, why, tau_min
 
 
 # ---------------------------------------------------------------------------------------

@@ -23,11 +23,14 @@ import numpy as np
 
 from hexdob_gcs.control.identify import Model
 from hexdob_gcs.control.robust import (
+    DOB_FORMS,
+    MeasuredFrf,
     analysis_grid,
     delta_envelope,
     model_delta,
     nominal_of,
-    tau_for_delta,
+    pick_tau,
+    robust_taus,
 )
 from hexdob_gcs.control.stability import (
     DEFAULT_DELAY_VARIATION,
@@ -43,36 +46,6 @@ from hexdob_gcs.identify.result import (
     model_from_dict,
     region_of,
 )
-
-#: Coherence above which the measured FRF bounds τ (the band's looser 0.6 is reported only):
-#: with a handful of Welch averages a γ² of 0.6-0.9 still leaves errors of tens of percent
-#: in |H|, which would set τ by estimation noise rather than by the vehicle.
-FRF_BOUND_COHERENCE = 0.9
-#: The two forms of the DOB, in report order.
-FORMS = ("thesis", "delayed")
-
-
-def _tau(w: np.ndarray, delta_mag: np.ndarray, source: str, *, form: str, model_delay_s: float,
-         margin: float, a0: float, a1: float, dt_s: float) -> dict[str, Any]:
-    """:func:`~hexdob_gcs.control.robust.tau_for_delta` as a dict, at least two periods."""
-    return tau_for_delta(w, delta_mag, form=form, model_delay_s=model_delay_s, margin=margin, a0=a0,
-                         a1=a1, min_tau_s=2.0 * dt_s, source=source).as_dict()
-
-
-def _frf_taus(res: dict[str, Any], frf_w: np.ndarray, frf_h: np.ndarray, band: tuple[float, float],
-              coherence: np.ndarray | None, nom: Model, **kw: Any) -> None:
-    """Add ``frf`` (the coherent band) and ``frf_trusted`` (γ² ≥ 0.9) to one form's entry."""
-    sel = (frf_w >= band[0]) & (frf_w <= band[1]) & np.isfinite(frf_h)
-    if not np.any(sel):
-        return
-    n = nom.freqresp(frf_w, with_delay=False) / nom.gain * np.exp(-1j * frf_w * kw["model_delay_s"])
-    dm = np.abs(frf_h / n - 1.0)
-    res["frf"] = _tau(frf_w[sel], dm[sel], f"measured FRF on the coherent band ({int(sel.sum())} points)",
-                      **kw)
-    strong = sel & (coherence >= FRF_BOUND_COHERENCE) if coherence is not None else sel
-    if np.any(strong):
-        res["frf_trusted"] = _tau(frf_w[strong], dm[strong], (
-            f"measured FRF where gamma^2 >= {FRF_BOUND_COHERENCE:g} ({int(strong.sum())} points)"), **kw)
 
 
 def axis_taus(point: Model, draws: Sequence[Model], frf_w: np.ndarray | None, frf_h: np.ndarray | None,
@@ -99,30 +72,23 @@ def axis_taus(point: Model, draws: Sequence[Model], frf_w: np.ndarray | None, fr
     -------
     dict
         ``{form: {"point", "region"[, "frf", "frf_trusted"], "tau_min_s",
-        "tau_recommended_s", "bound_by"}}`` for ``form`` in ``("thesis", "delayed")``.
-        The recommendation is the larger of the region's and the measured FRF's where
-        ``γ² ≥ 0.9``; the FRF over the whole coherent band (``γ² ≥ 0.6``) is reported too.
+        "tau_recommended_s", "bound_by"}}`` for ``form`` in ``("thesis", "delayed")``
+        (:func:`~hexdob_gcs.control.robust.robust_taus` and
+        :func:`~hexdob_gcs.control.robust.pick_tau` as plain data): the recommendation is
+        the larger of the region's and the measured FRF's where ``γ² ≥ 0.9``; the FRF
+        over the whole coherent band (``γ² ≥ 0.6``) is reported too.
     """
-    w = analysis_grid(dt_s)
-    nom = nominal or nominal_of(point)
+    frf = None
+    if frf_w is not None and frf_h is not None and band is not None and finite_band(band):
+        frf = MeasuredFrf(frf_w, frf_h, band, coherence)
+    taus = robust_taus(point, draws, margin=margin, a0=a0, a1=a1, dt_s=dt_s, min_tau_s=2.0 * dt_s,
+                       frf=frf, nominal=nominal)
     out: dict[str, Any] = {}
-    for form in FORMS:
-        md = 0.0 if form == "thesis" else point.delay_s
-        env_p = np.abs(model_delta(w, point, nom, md))
-        env = np.maximum(env_p, delta_envelope(w, draws, nom, md)) if draws else env_p
-        kw: dict[str, Any] = {"form": form, "model_delay_s": md, "margin": margin, "a0": a0, "a1": a1, "dt_s": dt_s}
-        res: dict[str, Any] = {
-            "point": _tau(w, env_p, "point estimate", **kw),
-            "region": _tau(w, env, f"worst case over {len(draws)} bootstrap draws", **kw),
-        }
-        pick, why = res["region"], "confidence region"
-        if frf_w is not None and frf_h is not None and band is not None and finite_band(band):
-            _frf_taus(res, frf_w, frf_h, band, coherence, nom, **kw)
-            trusted = res.get("frf_trusted")
-            if trusted is not None and trusted["tau_recommended_s"] > pick["tau_recommended_s"]:
-                pick, why = trusted, "measured FRF (larger than the region's)"
-        res["tau_min_s"] = max(res["region"]["tau_min_s"], res.get("frf_trusted", {}).get("tau_min_s", 0.0))
-        res["tau_recommended_s"] = pick["tau_recommended_s"]
+    for form, t in taus.items():
+        res: dict[str, Any] = {k: v.as_dict() for k, v in t.items()}
+        pick, why, tau_min = pick_tau(t)
+        res["tau_min_s"] = tau_min
+        res["tau_recommended_s"] = pick.tau_recommended_s
         res["bound_by"] = why
         out[form] = res
     return out
@@ -163,7 +129,7 @@ def _nominal_candidate(src: str, fitted: dict[str, dict[str, Any]], *, margin: f
         w, h, band, coh = frf_of(ax2)
         rel = axis_taus(nom_point, [point2, *draws2], w, h, band, margin=margin, a0=a0, a1=a1,
                         dt_s=dt, nominal=nominal, coherence=coh)
-        per_axis[other] = {f: rel[f]["tau_recommended_s"] for f in FORMS}
+        per_axis[other] = {f: rel[f]["tau_recommended_s"] for f in DOB_FORMS}
         worst_tau = max(worst_tau, rel["delayed"]["tau_recommended_s"])
         worst_thesis = max(worst_thesis, rel["thesis"]["tau_recommended_s"])
         lo, hi = _delay_interval(ax2, point2, draws2, level)
@@ -257,7 +223,7 @@ def _region_norms(point: Model, draws: Sequence[Model], taus_s: Sequence[float],
     """Worst-case ``‖Δ·Q‖∞`` over the point and the draws at each τ, for both DOB forms."""
     nom = nominal_of(point)
     table = {}
-    for form in FORMS:
+    for form in DOB_FORMS:
         md = 0.0 if form == "thesis" else point.delay_s
         env = np.maximum(np.abs(model_delta(w, point, nom, md)),
                          delta_envelope(w, draws, nom, md) if draws else 0.0)

@@ -102,12 +102,12 @@ def test_a_fit_no_tau_can_keep_the_margin_for_is_refused_with_exit_2(
     # seen with MAVProxy's 4 Hz streams: the fit's region is so wide that no tau up to 100 s
     # keeps ||dQ||inf under the margin; that is a refusal naming the axis, not a traceback
     from hexdob_gcs.cli import main
-    from hexdob_gcs.identify import recommend
+    from hexdob_gcs.control import robust
 
     def no_tau(*a: object, **k: object) -> object:
         raise ValueError("no tau up to 100.0 s gives ||dQ||inf < 0.5")
 
-    monkeypatch.setattr(recommend, "tau_for_delta", no_tau)
+    monkeypatch.setattr(robust, "tau_for_delta", no_tau)
     rc = main(["identify", str(DATA / "px4_identify.tlog"), "--draws", "20", "--json"])
     err = capsys.readouterr().err
     assert rc == 2, err
