@@ -42,8 +42,13 @@ from typing import Any
 
 import numpy as np
 
+from hexdob_gcs.config import ControllerConfig, VehicleConfig, load_controller_config
+from hexdob_gcs.control.stability import hinf_delay, hinf_delay_full_loop, outer_loop_tf
+from hexdob_gcs.named_controllers import nominal_from_config
 from hexdob_gcs.schema import ConfigError, from_dict, spec
-from hexdob_gcs.sweep.spec import Axis, SweepSpec
+from hexdob_gcs.sweep.report import p95, record_value
+from hexdob_gcs.sweep.spec import Axis, SweepSpec, describe, load_spec
+from hexdob_gcs.sweep.store import ResultStore
 
 TUNED_KEYS = ("q_tau_s", "q_a1", "mpc_xy_vel_p", "mpc_xy_vel_i")
 VEL_P_FACTORS = (0.75, 1.0, 4.0 / 3.0)
@@ -99,10 +104,6 @@ def spec_delays(sp: SweepSpec) -> list[float]:
 def feasible(c: Candidate, delays_s: list[float], base_ctrl: dict[str, Any], base_vehicle: dict[str, Any],
              margin: float, level: float) -> tuple[bool, float, float]:
     """(ok, worst ‖ΔQ‖∞, worst ‖ΔT‖∞) of a candidate over the delays."""
-    from hexdob_gcs.config import ControllerConfig, VehicleConfig
-    from hexdob_gcs.control.stability import hinf_delay, hinf_delay_full_loop, outer_loop_tf
-    from hexdob_gcs.named_controllers import nominal_from_config
-
     ctrl = from_dict(ControllerConfig, {**base_ctrl, **c.overrides(), "q_tau_override": True}, "controller")
     veh = from_dict(VehicleConfig, base_vehicle, "vehicle")
     outer = outer_loop_tf(ctrl.mpc_xy_p, ctrl.mpc_xy_vel_p, ctrl.mpc_xy_vel_i, ctrl.mpc_xy_vel_d, ctrl.vel_deriv_lpf_hz)
@@ -153,8 +154,6 @@ def _baseline_flights(sp: SweepSpec) -> list[Any]:
 
 
 def _score(store: Any, flights: list[Any], metric: str) -> dict[str, float]:
-    from hexdob_gcs.sweep.report import p95, record_value
-
     vals = [record_value(store.records[f.key], metric) if f.key in store.records else math.inf for f in flights]
     finite = all(math.isfinite(v) for v in vals)
     return {"p95": p95(vals), "mean": float(np.mean(vals)) if finite else math.inf,
@@ -181,14 +180,73 @@ def write_config(path: Path, ctrl: Any, header: list[str]) -> None:
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
-def run(args: argparse.Namespace) -> int:
-    from hexdob_gcs.cli.sweep import check_common, fly_all, out_dir
-    from hexdob_gcs.config import ControllerConfig, load_controller_config
-    from hexdob_gcs.sweep.spec import describe, load_spec
-    from hexdob_gcs.sweep.store import ResultStore
+@dataclass
+class _Tuning:
+    """One ``tune`` of a spec: its cells' delays, the limits, the candidates' checks."""
 
-    check_common(args)
-    sp = load_spec(args.spec)
+    sp: SweepSpec
+    tune: TuneSection
+    delays: list[float]
+    margin: float
+    models: tuple[float, ...]
+    info: dict[Candidate, tuple[float, float]] = field(default_factory=dict)  # (||dQ||, ||dT||)
+
+    @property
+    def base(self) -> dict[str, Any]:
+        return self.sp.base_ctrl
+
+    def screen(self, cands: list[Candidate]) -> list[Candidate]:
+        """The candidates that keep the margin for every delay (each one's norms noted)."""
+        ok = []
+        for c in cands:
+            good, dq, full = feasible(c, self.delays, self.base, self.sp.base_vehicle, self.margin,
+                                      self.tune.full_loop_level)
+            self.info[c] = (dq, full)
+            if good:
+                ok.append(c)
+        return ok
+
+    def gains(self) -> list[tuple[float, float]]:
+        vp0, vi0 = float(self.base["mpc_xy_vel_p"]), float(self.base["mpc_xy_vel_i"])
+        if not self.tune.velocity_gains:
+            return [(vp0, vi0)]
+        return [(vp0 * a, vi0 * b) for a in VEL_P_FACTORS for b in VEL_I_FACTORS]
+
+    def taus(self) -> list[float]:
+        return [float(t) for t in np.geomspace(self.tune.tau_s.low, self.tune.tau_s.high, self.tune.coarse)]
+
+    def coarse(self) -> list[Candidate]:
+        """The coarse grid, and the smallest τ that keeps the margin per a1 (and gains,
+        model): usually where the best is."""
+        tune, gains = self.tune, self.gains()
+        cands = [Candidate(round(t, 4), a, vp, vi, m) for t in self.taus() for a in tune.a1 for vp, vi in gains
+                 for m in self.models]
+        for a in tune.a1:
+            for vp, vi in gains:
+                for m in self.models:
+                    tb = tau_boundary(a, vp, vi, self.delays, self.base, self.sp.base_vehicle, self.margin,
+                                      tune.full_loop_level, tune.tau_s.low, tune.tau_s.high, model_delay_s=m)
+                    if tb is not None:
+                        cands.append(Candidate(tb, a, vp, vi, m))
+        return list(dict.fromkeys(cands))
+
+    def fine(self, best: Candidate, flown: dict[Candidate, Any]) -> list[Candidate]:
+        """The refine pass's grid about ``best`` (τ between its coarse neighbours, a1 half
+        way to its neighbours), without what was flown."""
+        taus = self.taus()
+        i = taus.index(min(taus, key=lambda t: abs(t - best.tau_s)))
+        lo, hi = taus[max(i - 1, 0)], taus[min(i + 1, len(taus) - 1)]
+        a_sorted = sorted(self.tune.a1)
+        j = a_sorted.index(best.a1)
+        a_ref = sorted({best.a1, 0.5 * (best.a1 + a_sorted[max(j - 1, 0)]),
+                        0.5 * (best.a1 + a_sorted[min(j + 1, len(a_sorted) - 1)])})
+        fine = [Candidate(round(float(t), 4), round(a, 4), best.vel_p, best.vel_i, best.model_delay_s)
+                for t in np.geomspace(lo, hi, self.tune.refine) for a in a_ref]
+        return [c for c in dict.fromkeys(fine) if c not in flown]
+
+
+def _tuning(sp: SweepSpec) -> _Tuning:
+    """The spec's ``[tune]`` checked against its axes and delays."""
     try:
         tune = from_dict(TuneSection, sp.tune, "tune")
     except ConfigError as exc:
@@ -202,50 +260,39 @@ def run(args: argparse.Namespace) -> int:
     base = sp.base_ctrl
     margin = tune.margin if tune.margin is not None else float(base["hinf_margin"])
     delays = spec_delays(sp)
-    metric = sp.section.metric
     models = tune.model_delay_s or (float(base["model_delay_s"]),)
     for i, m in enumerate(models):
         if m > min(delays) + 1e-9:
             raise ConfigError(f"tune.model_delay_s[{i}]", f"{m} s models more delay than the smallest plant "
                               f"delay of the spec ({min(delays):g} s)", sp.source)
+    return _Tuning(sp, tune, delays, margin, models)
+
+
+def _best(scores: dict[Candidate, dict[str, float]]) -> Candidate:
+    return min(scores, key=lambda c: (scores[c]["p95"], scores[c]["mean"]))
+
+
+def run(args: argparse.Namespace) -> int:
+    # the sweep command's flying and options (cli/, the layer above: not at import time)
+    from hexdob_gcs.cli.sweep import check_common, fly_all, out_dir
+
+    check_common(args)
+    sp = load_spec(args.spec)
+    tn = _tuning(sp)
+    tune, delays, metric = tn.tune, tn.delays, sp.section.metric
     print(describe(sp).replace(f"{sp.count()} flights", "cells") + "\n  (tune flies the dob controller on every cell)",
           file=sys.stderr)
-    print(f"tune: delays {', '.join(f'{d:g}' for d in delays)} s (model delay {base['model_delay_s']:g} s); "
-          f"keep ||dQ||inf <= {margin:g} and ||dT||inf < {tune.full_loop_level:g}", file=sys.stderr)
-
-    vp0, vi0 = float(base["mpc_xy_vel_p"]), float(base["mpc_xy_vel_i"])
-    gains = [(vp0 * a, vi0 * b) for a in VEL_P_FACTORS for b in VEL_I_FACTORS] if tune.velocity_gains else [(vp0, vi0)]
-    taus = [float(t) for t in np.geomspace(tune.tau_s.low, tune.tau_s.high, tune.coarse)]
-
-    def screen(cands: list[Candidate]) -> tuple[list[Candidate], dict[Candidate, tuple[float, float]]]:
-        ok, info = [], {}
-        for c in cands:
-            good, dq, full = feasible(c, delays, base, sp.base_vehicle, margin, tune.full_loop_level)
-            info[c] = (dq, full)
-            if good:
-                ok.append(c)
-        return ok, info
-
-    coarse = [Candidate(round(t, 4), a, vp, vi, m) for t in taus for a in tune.a1 for vp, vi in gains
-              for m in models]
-    # the smallest tau that keeps the margin, per a1 (and gains, model): usually where the best is
-    for a in tune.a1:
-        for vp, vi in gains:
-            for m in models:
-                tb = tau_boundary(a, vp, vi, delays, base, sp.base_vehicle, margin, tune.full_loop_level,
-                                  tune.tau_s.low, tune.tau_s.high, model_delay_s=m)
-                if tb is not None:
-                    coarse.append(Candidate(tb, a, vp, vi, m))
-    coarse = list(dict.fromkeys(coarse))
-    coarse_ok, info = screen(coarse)
+    print(f"tune: delays {', '.join(f'{d:g}' for d in delays)} s (model delay {tn.base['model_delay_s']:g} s); "
+          f"keep ||dQ||inf <= {tn.margin:g} and ||dT||inf < {tune.full_loop_level:g}", file=sys.stderr)
+    coarse = tn.coarse()
+    coarse_ok = tn.screen(coarse)
     print(f"tune: coarse pass: {len(coarse_ok)} of {len(coarse)} candidates keep the margin", file=sys.stderr)
     if not coarse_ok:
         raise ConfigError("tune.tau_s", f"no candidate in [{tune.tau_s.low}, {tune.tau_s.high}] s keeps the "
                           f"margin for delays up to {max(delays):g} s: raise tau_s.high")
     cells = sp.count() // max(1, len(sp.section.controllers))
-    n_flights = (len(coarse_ok) + 1) * cells
-    print(f"tune: {cells} cells per candidate; coarse pass + current config = {n_flights} flights, "
-          f"refine pass up to {tune.refine * 3 * cells} more", file=sys.stderr)
+    print(f"tune: {cells} cells per candidate; coarse pass + current config = {(len(coarse_ok) + 1) * cells} "
+          f"flights, refine pass up to {tune.refine * 3 * cells} more", file=sys.stderr)
     if args.dry_run:
         print("dry run: nothing flown", file=sys.stderr)
         return 0
@@ -254,63 +301,66 @@ def run(args: argparse.Namespace) -> int:
     by_cand = {c: _with_candidates(sp, [c]) for c in coarse_ok}
     rc = fly_all(args, base_flights + [f for fl in by_cand.values() for f in fl], store, "tune coarse")
     scores = {c: _score(store, fl, metric) for c, fl in by_cand.items()}
-    best = min(scores, key=lambda c: (scores[c]["p95"], scores[c]["mean"]))
-
+    best = _best(scores)
     if tune.refine > 0:
-        i = taus.index(min(taus, key=lambda t: abs(t - best.tau_s)))
-        lo = taus[max(i - 1, 0)]
-        hi = taus[min(i + 1, len(taus) - 1)]
-        a_sorted = sorted(tune.a1)
-        j = a_sorted.index(best.a1)
-        a_ref = sorted({best.a1, 0.5 * (best.a1 + a_sorted[max(j - 1, 0)]),
-                        0.5 * (best.a1 + a_sorted[min(j + 1, len(a_sorted) - 1)])})
-        fine = [Candidate(round(float(t), 4), round(a, 4), best.vel_p, best.vel_i, best.model_delay_s)
-                for t in np.geomspace(lo, hi, tune.refine) for a in a_ref]
-        fine = [c for c in dict.fromkeys(fine) if c not in scores]
-        fine_ok, info2 = screen(fine)
-        info.update(info2)
+        fine_ok = tn.screen(tn.fine(best, scores))
         print(f"tune: refine pass around tau = {best.tau_s:g} s, a1 = {best.a1:g}: {len(fine_ok)} candidates",
               file=sys.stderr)
         by_fine = {c: _with_candidates(sp, [c]) for c in fine_ok}
         rc = max(rc, fly_all(args, [f for fl in by_fine.values() for f in fl], store, "tune refine"))
         scores.update({c: _score(store, fl, metric) for c, fl in by_fine.items()})
-        best = min(scores, key=lambda c: (scores[c]["p95"], scores[c]["mean"]))
+        best = _best(scores)
     store.close()
-
     cur = _score(store, base_flights, metric)
-    base_cfg = from_dict(ControllerConfig, {**base}, "controller")
-    cur_tau = base_cfg.effective_q_tau_s()
+    gain = _print_ranking(tn, scores, best, cur)
+    _write_tuned(args, tn, store, scores[best], best, cur, gain)
+    return rc
+
+
+def _print_ranking(tn: _Tuning, scores: dict[Candidate, dict[str, float]], best: Candidate,
+                   cur: dict[str, float]) -> float:
+    """The twelve best candidates, the current config and the tuned one; the tuned one's
+    p95 gain over the current (%)."""
     ranked = sorted(scores, key=lambda c: (scores[c]["p95"], scores[c]["mean"]))
     print("\n  tau_s     a1  vel_p  vel_i  model_s  ||dQ||  ||dT||      p95     mean    worst")
     for c in ranked[:12]:
         s = scores[c]
-        dq, full = info[c]
+        dq, full = tn.info[c]
         mark = "  <- chosen" if c == best else ""
         print(f"  {c.tau_s:5.3f}  {c.a1:5.2f}  {c.vel_p:5.2f}  {c.vel_i:5.2f}  {c.model_delay_s:7.3f}  {dq:6.3f}  {full:6.3f}  "
               f"{s['p95']:7.4f}  {s['mean']:7.4f}  {s['worst']:7.4f}{mark}")
     sb = scores[best]
     gain = (1.0 - sb["p95"] / cur["p95"]) * 100.0 if cur["p95"] > 0 and math.isfinite(cur["p95"]) else math.nan
+    base_cfg = from_dict(ControllerConfig, {**tn.base}, "controller")
+    cur_tau = base_cfg.effective_q_tau_s()
     cur_ok, cur_dq, cur_full = feasible(Candidate(cur_tau, base_cfg.q_a1, base_cfg.mpc_xy_vel_p, base_cfg.mpc_xy_vel_i,
                                                   base_cfg.model_delay_s),
-                                        delays, base, sp.base_vehicle, margin, tune.full_loop_level)
+                                        tn.delays, tn.base, tn.sp.base_vehicle, tn.margin, tn.tune.full_loop_level)
     keeps = "keeps" if cur_ok else "does NOT keep"
     print(f"\ncurrent config {keeps} the margin for these delays (||dQ||inf {cur_dq:.3f}, ||dT||inf {cur_full:.3f})")
     print(f"current config (tau = {cur_tau:.3f} s, a1 = {base_cfg.q_a1:g}): p95 {cur['p95']:.4f} m, "
           f"mean {cur['mean']:.4f} m, worst {cur['worst']:.4f} m over {cur['n']} flights")
-    gains_text = f", vel_p = {best.vel_p:.3g}, vel_i = {best.vel_i:.3g}" if tune.velocity_gains else ""
-    if tune.model_delay_s:
+    gains_text = f", vel_p = {best.vel_p:.3g}, vel_i = {best.vel_i:.3g}" if tn.tune.velocity_gains else ""
+    if tn.tune.model_delay_s:
         gains_text += f", model_delay_s = {best.model_delay_s:g}"
     print(f"tuned (tau = {best.tau_s:.3f} s, a1 = {best.a1:g}{gains_text}): p95 {sb['p95']:.4f} m, "
           f"mean {sb['mean']:.4f} m, worst {sb['worst']:.4f} m: p95 {gain:+.1f} % better than current")
-    # the written config: the base with the chosen values and the delay it was checked for
+    return gain
+
+
+def _write_tuned(args: argparse.Namespace, tn: _Tuning, store: Any, sb: dict[str, float], best: Candidate,
+                 cur: dict[str, float], gain: float) -> None:
+    """The chosen config: the base with the chosen values and the delay it was checked for."""
+    base, delays = tn.base, tn.delays
     td_max = max(0.0, max(delays) - best.model_delay_s)
     out_cfg = from_dict(ControllerConfig, {**base, **best.overrides(), "delay_s": round(td_max, 6),
                                            "hinf_margin": float(base["hinf_margin"]),
                                            # the gains it was chosen with, not a vehicle's own
                                            "position_gains": "config"}, "controller")
-    path = Path(args.write) if args.write else store.dir / tune.output
+    path = Path(args.write) if args.write else store.dir / tn.tune.output
+    metric = tn.sp.section.metric
     metric_name = "RMS (tracking) error" if metric == "auto" else metric
-    dq, full = info[best]
+    dq, full = tn.info[best]
     write_config(path, out_cfg, [
         f"written by hexdob-gcs tune {args.spec}",
         f"chosen over {sb['n']} flights per candidate: p95 {metric_name} {sb['p95']:.4f} m "
@@ -319,4 +369,3 @@ def run(args: argparse.Namespace) -> int:
     ])
     load_controller_config(path)  # it must load as a --controller-config
     print(f"config: {path}")
-    return rc
