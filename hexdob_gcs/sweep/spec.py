@@ -51,7 +51,17 @@ from typing import Any
 
 import numpy as np
 
+from hexdob_gcs.bench.runs import CONTROLLERS, EXTRA_CONTROLLERS
+from hexdob_gcs.bench.scenarios import Scenario, load_scenario
+from hexdob_gcs.config import (
+    ControllerConfig,
+    VehicleConfig,
+    load_controller_config,
+    load_vehicle_config,
+)
 from hexdob_gcs.schema import ConfigError, from_dict, spec, to_dict
+from sitl import wind as wind_mod
+from sitl.plant_config import PlantConfig, load_plant_config
 
 FORMAT_VERSION = 2
 """Part of every flight key (with :func:`code_fingerprint`)."""
@@ -189,9 +199,6 @@ class SweepSpec:
 
     def flights(self) -> list[Flight]:
         """Every flight, in a stable order (points, then scenario, controller, seed)."""
-        from hexdob_gcs.config import ControllerConfig, VehicleConfig
-        from sitl.plant_config import PlantConfig
-
         out: list[Flight] = []
         winds = {id(s): wind_data_of(s) for s in self.scenarios}
         for point in self.points():
@@ -280,8 +287,6 @@ def flight_key(scenario: Any, wind_data: Mapping[str, Any], controller: str, see
 
 def wind_data_of(scenario: Any) -> dict[str, Any]:
     """The parsed wind file of a scenario (validated), as ``SimCore`` takes it."""
-    from sitl import wind as wind_mod
-
     arg = scenario.wind_arg()
     p = Path(arg)
     if not p.suffix and not p.exists():
@@ -292,7 +297,7 @@ def wind_data_of(scenario: Any) -> dict[str, Any]:
     try:
         data = tomllib.loads(p.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("<toml>", f"not valid TOML: {exc}", str(p)) from None
+        raise ConfigError("", f"not valid TOML: {exc}", str(p)) from None
     data.setdefault("name", p.stem)
     try:
         wind_mod.wind_from_dict(data, name=p.stem)
@@ -306,9 +311,6 @@ TOP_KEYS = ("sweep", "grid", "random", "tune")
 
 
 def _fields_of(ns: str) -> type:
-    from hexdob_gcs.config import ControllerConfig, VehicleConfig
-    from sitl.plant_config import PlantConfig
-
     return {"controller": ControllerConfig, "vehicle": VehicleConfig, "plant": PlantConfig}[ns]
 
 
@@ -366,35 +368,44 @@ def _axes_from(table: Any, path: str, bases: Mapping[str, Mapping[str, Any]], ra
             raise ConfigError(f"{path}.{ns}", f"expected a table of {ns} keys, got {sub!r}")
         for rel, value in _leaves(_fields_of(ns), sub, f"{path}.{ns}"):
             full = f"{path}.{ns}.{rel}"
-            axis = f"{ns}.{rel}"
             if not random or isinstance(value, list):
-                if not isinstance(value, list) or not value:
-                    raise ConfigError(full, f"expected a non-empty array of values, got {value!r}")
-                vals = tuple(_check_value(ns, rel, v, f"{full}[{i}]", bases[ns]) for i, v in enumerate(value))
-                if len(set(map(repr, vals))) != len(vals):
-                    raise ConfigError(full, f"repeated values in {list(value)!r}")
-                out.append((axis, vals))
-                continue
-            if not isinstance(value, Mapping):
-                raise ConfigError(full, "expected an array (a choice) or a table {low, high, log}")
-            unknown = sorted(set(value) - {"low", "high", "log"})
-            if unknown:
-                raise ConfigError(f"{full}.{unknown[0]}", "unknown key; allowed keys here are: high, log, low")
-            if "low" not in value or "high" not in value:
-                raise ConfigError(full, "needs low and high")
-            lo = _check_value(ns, rel, value["low"], f"{full}.low", bases[ns])
-            hi = _check_value(ns, rel, value["high"], f"{full}.high", bases[ns])
-            if not isinstance(lo, float) or not isinstance(hi, float):
-                raise ConfigError(full, "low/high need a number-valued key (use an array of choices)")
-            if not hi > lo:
-                raise ConfigError(f"{full}.high", f"{hi} must be above low = {lo}")
-            log = value.get("log", False)
-            if not isinstance(log, bool):
-                raise ConfigError(f"{full}.log", f"expected true or false, got {log!r}")
-            if log and lo <= 0:
-                raise ConfigError(f"{full}.low", "log = true needs low > 0")
-            out.append((axis, {"low": lo, "high": hi, "log": log}))
+                out.append((f"{ns}.{rel}", _axis_values(ns, rel, value, full, bases[ns])))
+            else:
+                out.append((f"{ns}.{rel}", _axis_range(ns, rel, value, full, bases[ns])))
     return out
+
+
+def _axis_values(ns: str, rel: str, value: Any, full: str, base: Mapping[str, Any]) -> tuple[Any, ...]:
+    """A grid axis (or a random choice): its values, each checked."""
+    if not isinstance(value, list) or not value:
+        raise ConfigError(full, f"expected a non-empty array of values, got {value!r}")
+    vals = tuple(_check_value(ns, rel, v, f"{full}[{i}]", base) for i, v in enumerate(value))
+    if len(set(map(repr, vals))) != len(vals):
+        raise ConfigError(full, f"repeated values in {list(value)!r}")
+    return vals
+
+
+def _axis_range(ns: str, rel: str, value: Any, full: str, base: Mapping[str, Any]) -> dict[str, Any]:
+    """A random axis drawn from ``{low, high, log}``, checked."""
+    if not isinstance(value, Mapping):
+        raise ConfigError(full, "expected an array (a choice) or a table {low, high, log}")
+    unknown = sorted(set(value) - {"low", "high", "log"})
+    if unknown:
+        raise ConfigError(f"{full}.{unknown[0]}", "unknown key; allowed keys here are: high, log, low")
+    if "low" not in value or "high" not in value:
+        raise ConfigError(full, "needs low and high")
+    lo = _check_value(ns, rel, value["low"], f"{full}.low", base)
+    hi = _check_value(ns, rel, value["high"], f"{full}.high", base)
+    if not isinstance(lo, float) or not isinstance(hi, float):
+        raise ConfigError(full, "low/high need a number-valued key (use an array of choices)")
+    if not hi > lo:
+        raise ConfigError(f"{full}.high", f"{hi} must be above low = {lo}")
+    log = value.get("log", False)
+    if not isinstance(log, bool):
+        raise ConfigError(f"{full}.log", f"expected true or false, got {log!r}")
+    if log and lo <= 0:
+        raise ConfigError(f"{full}.low", "log = true needs low > 0")
+    return {"low": lo, "high": hi, "log": log}
 
 
 def _resolve_path(value: str, base_dir: Path) -> str:
@@ -411,9 +422,9 @@ def load_spec(path: str | Path, *, base_dir: Path | None = None) -> SweepSpec:
     try:
         raw = tomllib.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise ConfigError("<file>", f"no such file {str(p)!r}") from None
+        raise ConfigError("", f"no such file {str(p)!r}") from None
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("<toml>", f"not valid TOML: {exc}", str(p)) from None
+        raise ConfigError("", f"not valid TOML: {exc}", str(p)) from None
     try:
         return spec_from_dict(raw, base_dir=base_dir or p.resolve().parent, source=str(p))
     except ConfigError as exc:
@@ -429,23 +440,42 @@ def _cwd_or(base_dir: Path, value: str) -> str:
 
 def spec_from_dict(raw: Mapping[str, Any], *, base_dir: Path | None = None, source: str = "") -> SweepSpec:
     """Validate a parsed spec (see :func:`load_spec`)."""
-    from hexdob_gcs.bench.scenarios import Scenario, load_scenario
-    from hexdob_gcs.config import load_controller_config, load_vehicle_config
-    from sitl.plant_config import load_plant_config
-
     base_dir = base_dir or Path.cwd()
     unknown = sorted(set(raw) - set(TOP_KEYS))
     if unknown:
         raise ConfigError(unknown[0], f"unknown table; allowed: {', '.join(TOP_KEYS)}")
     sec = from_dict(SweepSection, raw.get("sweep", {}), "sweep")
-    from hexdob_gcs.bench.runs import CONTROLLERS, EXTRA_CONTROLLERS
-
     if not sec.controllers:
         raise ConfigError("sweep.controllers", "needs at least one controller")
     for i, c in enumerate(sec.controllers):
         if c not in CONTROLLERS + EXTRA_CONTROLLERS:
             raise ConfigError(f"sweep.controllers[{i}]", f"unknown controller {c!r}; known: "
                               f"{', '.join(CONTROLLERS + EXTRA_CONTROLLERS)}")
+    scenarios = _scenarios(sec, base_dir)
+    seeds = _seeds(sec)
+
+    def _cfg(key: str, value: str | None, load: Any) -> dict[str, Any]:
+        try:
+            obj = load(_cwd_or(base_dir, value)) if value else load(None)
+        except ConfigError as exc:
+            raise ConfigError(f"sweep.{key}", str(exc)) from None
+        return to_dict(obj)
+
+    base_ctrl = _cfg("controller_config", sec.controller_config, load_controller_config)
+    base_vehicle = _cfg("vehicle_config", sec.vehicle_config, load_vehicle_config)
+    base_plant = _cfg("plant_config", sec.plant_config, load_plant_config)
+    bases = {"controller": base_ctrl, "vehicle": base_vehicle, "plant": base_plant}
+    grid = [Axis(a, v) for a, v in _axes_from(raw.get("grid", {}), "grid", bases, random=False)]
+    rnd, samples, rseed = _random_section(raw.get("random", {}), bases, grid)
+    tune = raw.get("tune", {})
+    if not isinstance(tune, Mapping):
+        raise ConfigError("tune", "expected a table")
+    return SweepSpec(sec, grid, rnd, samples, rseed, base_ctrl, base_vehicle, base_plant,
+                     scenarios, seeds, source, dict(tune))
+
+
+def _scenarios(sec: SweepSection, base_dir: Path) -> list[Scenario]:
+    """The spec's scenarios (or hovers in its winds), with its duration, take-off and warm-up."""
     if sec.scenarios and sec.winds:
         raise ConfigError("sweep.winds", "give scenarios or winds, not both")
     scenarios: list[Scenario] = []
@@ -477,28 +507,23 @@ def spec_from_dict(raw: Mapping[str, Any], *, base_dir: Path | None = None, sour
                 raise ConfigError("sweep.warmup_s", f"{sec.warmup_s} must be shorter than the duration {s.duration_s}")
             s = dataclasses.replace(s, warmup_s=sec.warmup_s)
         fixed.append(s)
+    return fixed
+
+
+def _seeds(sec: SweepSection) -> list[int]:
     if isinstance(sec.seeds, int):
         if sec.seeds < 1:
             raise ConfigError("sweep.seeds", f"must be at least 1, got {sec.seeds}")
-        seeds = list(range(sec.seed_base, sec.seed_base + sec.seeds))
-    else:
-        seeds = [int(s) for s in sec.seeds]
-        if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
-            raise ConfigError("sweep.seeds", f"needs distinct seeds >= 0, got {list(sec.seeds)}")
+        return list(range(sec.seed_base, sec.seed_base + sec.seeds))
+    seeds = [int(s) for s in sec.seeds]
+    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
+        raise ConfigError("sweep.seeds", f"needs distinct seeds >= 0, got {list(sec.seeds)}")
+    return seeds
 
-    def _cfg(key: str, value: str | None, load: Any) -> dict[str, Any]:
-        try:
-            obj = load(_cwd_or(base_dir, value)) if value else load(None)
-        except ConfigError as exc:
-            raise ConfigError(f"sweep.{key}", str(exc)) from None
-        return to_dict(obj)
 
-    base_ctrl = _cfg("controller_config", sec.controller_config, load_controller_config)
-    base_vehicle = _cfg("vehicle_config", sec.vehicle_config, load_vehicle_config)
-    base_plant = _cfg("plant_config", sec.plant_config, load_plant_config)
-    bases = {"controller": base_ctrl, "vehicle": base_vehicle, "plant": base_plant}
-    grid = [Axis(a, v) for a, v in _axes_from(raw.get("grid", {}), "grid", bases, random=False)]
-    rnd_raw = raw.get("random", {})
+def _random_section(rnd_raw: Any, bases: Mapping[str, Mapping[str, Any]], grid: list[Axis]
+                    ) -> tuple[dict[str, Any], int, int]:
+    """The ``[random]`` table: its axes, its number of samples and its seed."""
     rnd = dict(_axes_from(rnd_raw, "random", bases, random=True)) if rnd_raw else {}
     rnd = {k: (tuple(v) if isinstance(v, tuple) else v) for k, v in rnd.items()}
     samples = rnd_raw.get("samples", 1 if not rnd else None) if rnd_raw else 0
@@ -511,11 +536,7 @@ def spec_from_dict(raw: Mapping[str, Any], *, base_dir: Path | None = None, sour
     rseed = rnd_raw.get("seed", 0) if rnd_raw else 0
     if not isinstance(rseed, int) or isinstance(rseed, bool) or rseed < 0:
         raise ConfigError("random.seed", f"needs an integer >= 0, got {rseed!r}")
-    tune = raw.get("tune", {})
-    if not isinstance(tune, Mapping):
-        raise ConfigError("tune", "expected a table")
-    return SweepSpec(sec, grid, rnd, int(samples or 0), int(rseed), base_ctrl, base_vehicle, base_plant,
-                     fixed, seeds, source, dict(tune))
+    return rnd, int(samples or 0), int(rseed)
 
 
 def describe(spec: SweepSpec) -> str:
