@@ -89,6 +89,13 @@ def delta_envelope(w_rad_s: ArrayLike, plants: Iterable[Model], nominal: Model,
     return env
 
 
+def region_envelope(w_rad_s: ArrayLike, point: Model, draws: Sequence[Model], nominal: Model,
+                    model_delay_s: float) -> FloatArray:
+    """``max |Δ(jω)|`` over the point estimate and its bootstrap draws (the confidence region)."""
+    env_p = np.abs(model_delta(w_rad_s, point, nominal, model_delay_s))
+    return np.maximum(env_p, delta_envelope(w_rad_s, draws, nominal, model_delay_s)) if draws else env_p
+
+
 @dataclass(frozen=True)
 class MeasuredFrf:
     """A measured frequency response as plain arrays.
@@ -224,9 +231,8 @@ def robust_taus(point: Model, draws: Sequence[Model], *, margin: float = DEFAULT
         md = 0.0 if form == "thesis" else point.delay_s
         kw: dict[str, Any] = {"form": form, "margin": margin, "a0": a0, "a1": a1, "min_tau_s": min_tau_s}
         env_p = np.abs(model_delta(w, point, nom, md))
-        env = np.maximum(env_p, delta_envelope(w, draws, nom, md)) if draws else env_p
         res = {"point": tau_for_delta(w, env_p, model_delay_s=md, source="point estimate", **kw),
-               "region": tau_for_delta(w, env, model_delay_s=md,
+               "region": tau_for_delta(w, region_envelope(w, point, draws, nom, md), model_delay_s=md,
                                        source=f"worst case over {len(draws)} bootstrap draws", **kw)}
         if m is not None:
             res.update(_frf_taus(m, nom, md, trusted_coherence, **kw))

@@ -26,10 +26,9 @@ from hexdob_gcs.control.robust import (
     DOB_FORMS,
     MeasuredFrf,
     analysis_grid,
-    delta_envelope,
-    model_delta,
     nominal_of,
     pick_tau,
+    region_envelope,
     robust_taus,
 )
 from hexdob_gcs.control.stability import (
@@ -225,8 +224,7 @@ def _region_norms(point: Model, draws: Sequence[Model], taus_s: Sequence[float],
     table = {}
     for form in DOB_FORMS:
         md = 0.0 if form == "thesis" else point.delay_s
-        env = np.maximum(np.abs(model_delta(w, point, nom, md)),
-                         delta_envelope(w, draws, nom, md) if draws else 0.0)
+        env = region_envelope(w, point, draws, nom, md)
         table[form] = [{"tau_s": tau, "norm_region": hinf_freq_data(w, env, tau, q_a0, q_a1)}
                        for tau in taus_s]
     return table
