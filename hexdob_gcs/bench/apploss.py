@@ -741,8 +741,41 @@ def _figures(res: dict[str, Any], obs: _Observation, truth_samples: list[tuple[f
     home = _home(obs, samples)
     res["home_ned_m"] = None if home is None else [_r(x, 3) for x in home]
     t_ev = res["event_s"]
-    # the mode timeline (changes only), relative to the event when there is one
-    ref = t_ev if t_ev is not None else 0.0
+    _timeline(res, obs, t_ev if t_ev is not None else 0.0)
+    if t_ev is None:
+        return
+    t_end = t_ev + float(res["observe_s"])
+    change = _modes_after_event(res, obs, t_ev, t_end)
+    p_ev = _at(samples, t_ev)
+    win = [s for s in samples if t_ev <= s[0] <= t_end + 1e-6]
+    res["n_position_samples"] = len(win)
+    if p_ev is None or not win:
+        res["status"] = "error" if res["status"] == "ok" else res["status"]
+        res["error"] = res["error"] or "no position samples around the event"
+        return
+
+    def height(s: Sequence[float]) -> float:
+        return (home[2] - s[3]) if home is not None else -s[3]
+
+    res["observed_s"] = _r(win[-1][0] - t_ev, 3)
+    res["position_at_event_ned_m"] = [_r(x, 3) for x in p_ev[1:]]
+    res["height_at_event_m"] = _r(height(p_ev), 3)
+    _drift(res, win, p_ev, height, change, t_ev)
+    _where_it_ended(res, obs, win, p_ev, home, height, t_end)
+    res["track"] = _track(win, p_ev, height, t_ev)
+    exit_s = res.get("app_exit_s")
+    if res["case"] == "sigint":
+        res["own_mode_before_app_exit"] = (res["mode_change_s"] is not None and exit_s is not None
+                                           and res["mode_change_s"] <= exit_s)
+
+
+_Sample = tuple[float, float, float, float]
+"""A position sample: vehicle time (s), north, east, down (m)."""
+
+
+def _timeline(res: dict[str, Any], obs: _Observation, ref: float) -> None:
+    """The mode timeline (changes only) and the status texts since the app started, in
+    seconds from ``ref`` (the event, when there is one)."""
     modes: list[dict[str, Any]] = []
     last: tuple[str, bool] | None = None
     for b in obs.beats:
@@ -753,11 +786,11 @@ def _figures(res: dict[str, Any], obs: _Observation, truth_samples: list[tuple[f
     t_from = res["app_start_s"] if res["app_start_s"] is not None else -math.inf
     res["statustexts"] = [{"t_s": _r(t - ref, 2), "severity": sev, "text": txt}
                           for t, sev, txt in obs.statustexts if t >= t_from][:200]
-    if t_ev is None:
-        return
-    observe_s = float(res["observe_s"])
-    t_end = t_ev + observe_s
-    app_mode = res["app_mode"]
+
+
+def _modes_after_event(res: dict[str, Any], obs: _Observation, t_ev: float, t_end: float) -> Any:
+    """The mode and arming at the event, the pilot's sticks, the vehicle's first mode
+    other than the app's and its disarm after it; that mode change's heartbeat (or None)."""
     k = obs.event_beat_index if obs.event_beat_index is not None else sum(b.t_s <= t_ev for b in obs.beats)
     before = obs.beats[:k]
     if before:
@@ -766,30 +799,22 @@ def _figures(res: dict[str, Any], obs: _Observation, truth_samples: list[tuple[f
     after = [b for b in obs.beats[k:] if b.t_s <= t_end + 1e-6]
     rc = [c for t, c in obs.rc if t <= t_ev]
     res["rc_channels_1_4_at_event_us"] = rc[-1] if rc else None
-    change = next((b for b in after if b.mode != app_mode), None)
+    change = next((b for b in after if b.mode != res["app_mode"]), None)
     if change is not None:
         res["mode_change_s"] = _r(change.t_s - t_ev, 3)
         res["mode_after"] = change.mode
     disarm = next((b for b in after if not b.armed), None)
     res["disarmed"] = disarm is not None
     res["disarm_s"] = None if disarm is None else _r(disarm.t_s - t_ev, 3)
-    p_ev = _at(samples, t_ev)
-    win = [s for s in samples if t_ev <= s[0] <= t_end + 1e-6]
-    res["n_position_samples"] = len(win)
-    if p_ev is None or not win:
-        res["status"] = "error" if res["status"] == "ok" else res["status"]
-        res["error"] = res["error"] or "no position samples around the event"
-        return
-    res["observed_s"] = _r(win[-1][0] - t_ev, 3)
-    res["position_at_event_ned_m"] = [_r(x, 3) for x in p_ev[1:]]
-    h_ev = (home[2] - p_ev[3]) if home is not None else -p_ev[3]
-    res["height_at_event_m"] = _r(h_ev, 3)
+    return change
 
-    def height(s: Sequence[float]) -> float:
-        return (home[2] - s[3]) if home is not None else -s[3]
 
-    dists = [_hdist(s[1:3], p_ev[1:3]) for s in win]
-    res["max_dist_m"] = _r(max(dists), 2)
+def _drift(res: dict[str, Any], win: Sequence[_Sample], p_ev: _Sample, height: Callable[[Sequence[float]], float],
+           change: Any, t_ev: float) -> None:
+    """How far the vehicle went from where it was at the event (``t_ev``, s), and how much
+    height it lost: over the window, until its own mode took over, at the DIST_AT_S marks."""
+    h_ev = height(p_ev)
+    res["max_dist_m"] = _r(max(_hdist(s[1:3], p_ev[1:3]) for s in win), 2)
     res["height_lost_m"] = _r(max(0.0, h_ev - min(height(s) for s in win)), 2)
     if change is not None:
         t_own = change.t_s + OWN_MODE_EXTRA_S
@@ -797,9 +822,15 @@ def _figures(res: dict[str, Any], obs: _Observation, truth_samples: list[tuple[f
         if part:
             res["max_dist_until_own_mode_m"] = _r(max(_hdist(s[1:3], p_ev[1:3]) for s in part), 2)
             res["height_lost_until_own_mode_m"] = _r(max(0.0, h_ev - min(height(s) for s in part)), 2)
+    observe_s = float(res["observe_s"])
     res["dist_at_s"] = {f"{k:g}": _r(_hdist(s[1:3], p_ev[1:3]), 2)
                         for k in DIST_AT_S if k <= observe_s + 1e-6
                         for s in [_at(win, t_ev + k)] if s is not None and s[0] >= t_ev + k - 1.0}
+
+
+def _where_it_ended(res: dict[str, Any], obs: _Observation, win: Sequence[_Sample], p_ev: _Sample,
+                    home: Sequence[float] | None, height: Callable[[Sequence[float]], float], t_end: float) -> None:
+    """Where the window ended: from the event point, downwind, above and from home, landed."""
     end = win[-1]
     dn, de = end[1] - p_ev[1], end[2] - p_ev[2]
     res["final_dist_from_event_m"] = _r(math.hypot(dn, de), 2)
@@ -814,17 +845,18 @@ def _figures(res: dict[str, Any], obs: _Observation, truth_samples: list[tuple[f
     res["landed_state"] = LANDED_STATES.get(landed_end[-1], str(landed_end[-1])) if landed_end else None
     res["landed"] = bool((landed_end and landed_end[-1] == MAV_LANDED_STATE_ON_GROUND)
                          or (home is not None and height(end) < 0.5))
-    # a 1 Hz track relative to the event position: [t, north, east, height]
+
+
+def _track(win: Sequence[_Sample], p_ev: _Sample, height: Callable[[Sequence[float]], float],
+           t_ev: float) -> list[list[float | None]]:
+    """A 1 Hz track relative to the event position: [t, north, east, height]."""
     track, nxt = [], t_ev
     for s in win:
         if s[0] >= nxt:
             track.append([_r(s[0] - t_ev, 2), _r(s[1] - p_ev[1], 2), _r(s[2] - p_ev[2], 2), _r(height(s), 2)])
             nxt += 1.0
-    res["track"] = track
-    exit_s = res.get("app_exit_s")
-    if res["case"] == "sigint":
-        res["own_mode_before_app_exit"] = (res["mode_change_s"] is not None and exit_s is not None
-                                           and res["mode_change_s"] <= exit_s)
+    return track
+
 
 
 # ---------------------------------------------------------------------------------- goals
