@@ -27,6 +27,8 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class Interval:
+    """A percentile interval ``[low, high]`` of one parameter and its point estimate (its unit)."""
+
     low: float
     high: float
     point: float
