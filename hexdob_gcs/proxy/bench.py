@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from hexdob_gcs.link.codec import MavCodec
 from hexdob_gcs.proxy.core import ProxyCore
 from hexdob_gcs.proxy.profile import load_profile
 
@@ -41,9 +42,8 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def _frames(n: int) -> list[bytes]:
-    from pymavlink.dialects.v20 import ardupilotmega as mavlink2
-
-    mav: Any = mavlink2.MAVLink(None, 1, 1)
+    codec = MavCodec(1, 1)
+    mav = codec.mav
     out = []
     for i in range(n):
         if i % 4 == 0:
@@ -54,8 +54,7 @@ def _frames(n: int) -> list[bytes]:
             m = mav.attitude_quaternion_encode(i, 1.0, 0.0, 0.0, 0.0, 0.01, 0.02, 0.03)
         else:
             m = mav.attitude_encode(i, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
-        out.append(m.pack(mav))
-        mav.seq = (mav.seq + 1) % 256
+        out.append(codec.pack(m))
     return out
 
 
@@ -115,10 +114,8 @@ def _sockets(vehicle_port: int, app_port: int) -> tuple[socket.socket, socket.so
 
 
 def _heartbeat() -> bytes:
-    from pymavlink.dialects.v20 import ardupilotmega as mavlink2
-
-    mav: Any = mavlink2.MAVLink(None, 1, 1)
-    return bytes(mav.heartbeat_encode(13, 12, 1, 0, 3).pack(mav))
+    codec = MavCodec(1, 1)
+    return codec.pack(codec.mav.heartbeat_encode(13, 12, 1, 0, 3))
 
 
 def _is_heartbeat(data: bytes) -> bool:
