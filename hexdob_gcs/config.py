@@ -348,7 +348,7 @@ def load_controller_config(path: ControllerPaths = None, override_tau: bool = Fa
     try:
         cfg = from_dict(ControllerConfig, merged, "controller")
     except ConfigError as exc:
-        raise ConfigError(exc.key_path, str(exc).split(": ", 1)[-1], source(exc.key_path)) from None
+        raise ConfigError(exc.key_path, exc.message, source(exc.key_path)) from None
     if override_tau and not cfg.q_tau_override:
         cfg = dataclasses.replace(cfg, q_tau_override=True)
     if cfg.q_tau_s is not None:

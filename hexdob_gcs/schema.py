@@ -31,14 +31,17 @@ T = TypeVar("T")
 class ConfigError(ValueError):
     """A configuration value is missing, unknown, of the wrong type or out of range.
 
-    ``key_path`` names the offending key (``controller.dob.q_tau_s``); ``source`` the file.
+    ``key_path`` names the offending key (``controller.dob.q_tau_s``; empty for the file
+    itself: missing, unreadable, not TOML); ``source`` the file.
     """
 
     def __init__(self, key_path: str, message: str, source: str | None = None) -> None:
         self.key_path = key_path
+        self.message = message
         self.source = source
         where = f"{source}: " if source else ""
-        super().__init__(f"{where}{key_path}: {message}")
+        key = f"{key_path}: " if key_path else ""
+        super().__init__(f"{where}{key}{message}")
 
 
 def spec(
@@ -153,7 +156,7 @@ def from_dict(cls: type[T], data: Mapping[str, Any], path: str = "") -> T:
         obj = cls(**kwargs)
     except ConfigError as exc:
         if path and not exc.key_path.startswith(path):
-            raise ConfigError(f"{prefix}{exc.key_path}", str(exc).split(": ", 1)[-1]) from None
+            raise ConfigError(f"{prefix}{exc.key_path}", exc.message) from None
         raise
     return obj
 
@@ -161,20 +164,29 @@ def from_dict(cls: type[T], data: Mapping[str, Any], path: str = "") -> T:
 def load_toml_table(source: str | Path, section: str | None = None) -> dict[str, Any]:
     """Read a TOML file (or one top-level table of it) as a plain dict, unvalidated.
 
-    A missing file, invalid TOML or a ``section`` that is not a table raises
-    :class:`ConfigError` naming the file; a missing ``section`` gives ``{}``.
+    A missing file, invalid TOML, a ``section`` that is not a table, a key outside any
+    table or a file with tables but not ``section`` raises :class:`ConfigError` naming the
+    file; an empty file gives ``{}``.
     """
     p = Path(source)
     try:
         raw = tomllib.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise ConfigError("<file>", f"no such file {str(p)!r}", str(p)) from None
+        raise ConfigError("", f"no such file {str(p)!r}", str(p)) from None
     except IsADirectoryError:
-        raise ConfigError("<file>", f"{str(p)!r} is a directory, not a TOML file", str(p)) from None
+        raise ConfigError("", f"{str(p)!r} is a directory, not a TOML file", str(p)) from None
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("<toml>", f"not valid TOML: {exc}", str(p)) from None
+        raise ConfigError("", f"not valid TOML: {exc}", str(p)) from None
     if section is None:
         return raw
+    if section in raw and not isinstance(raw[section], dict):
+        raise ConfigError(section, f"expected a table [{section}], got {type(raw[section]).__name__}", str(p))
+    stray = sorted(k for k, v in raw.items() if not isinstance(v, dict))
+    if stray:
+        raise ConfigError(stray[0], f"a key outside any table; this file's settings go under [{section}]", str(p))
+    if raw and section not in raw:
+        raise ConfigError("", f"no [{section}] table (the file has {', '.join(f'[{k}]' for k in raw)}): "
+                          f"is it the right file?", str(p))
     data = raw.get(section, {})
     if not isinstance(data, dict):
         raise ConfigError(section, f"expected a table [{section}], got {type(data).__name__}", str(p))
@@ -190,7 +202,7 @@ def load_toml(cls: type[T], source: str | Path, section: str | None = None) -> T
     try:
         return from_dict(cls, data, section or "")
     except ConfigError as exc:
-        raise ConfigError(exc.key_path, str(exc).split(": ", 1)[-1], str(Path(source))) from None
+        raise ConfigError(exc.key_path, exc.message, str(Path(source))) from None
 
 
 def to_dict(obj: Any) -> dict[str, Any]:

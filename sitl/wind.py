@@ -624,9 +624,9 @@ def load_wind(name_or_path: str | Path, rng: np.random.Generator | None = None) 
     try:
         raw = tomllib.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise ConfigError("<file>", f"no such file {str(p)!r}", str(p)) from None
+        raise ConfigError("", f"no such file {str(p)!r}", str(p)) from None
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("<toml>", f"not valid TOML: {exc}", str(p)) from None
+        raise ConfigError("", f"not valid TOML: {exc}", str(p)) from None
     try:
         w = wind_from_dict(raw, name=p.stem)
     except ConfigError as exc:

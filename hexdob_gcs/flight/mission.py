@@ -324,11 +324,11 @@ def load_mission(path: str | Path) -> Mission:
     try:
         data = tomllib.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise ConfigError("<file>", f"no such mission file {str(p)!r}", str(p)) from None
+        raise ConfigError("", f"no such mission file {str(p)!r}", str(p)) from None
     except IsADirectoryError:
-        raise ConfigError("<file>", f"{str(p)!r} is a directory, not a mission file", str(p)) from None
+        raise ConfigError("", f"{str(p)!r} is a directory, not a mission file", str(p)) from None
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("<toml>", f"not valid TOML: {exc}", str(p)) from None
+        raise ConfigError("", f"not valid TOML: {exc}", str(p)) from None
     return parse_mission(data, str(p))
 
 

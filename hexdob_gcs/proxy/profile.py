@@ -235,9 +235,9 @@ def load_profile(profile: str | Path | FaultProfile | Mapping[str, Any],
         try:
             raw = tomllib.loads(path.read_text(encoding="utf-8"))
         except FileNotFoundError:
-            raise ConfigError("<file>", f"no such file {str(path)!r}", source) from None
+            raise ConfigError("", f"no such file {str(path)!r}", source) from None
         except tomllib.TOMLDecodeError as exc:
-            raise ConfigError("<toml>", f"not valid TOML: {exc}", source) from None
+            raise ConfigError("", f"not valid TOML: {exc}", source) from None
         name = path.stem
     try:
         base = profile_from_dict(raw, name=name)

@@ -204,8 +204,13 @@ def report(root: Path) -> str:
     pkgs: dict[str, list[int]] = defaultdict(list)
     for mod, n in lay.modules.items():
         parts = mod.split(".")
-        key = ".".join(parts[:2]) + "/" if len(parts) > 2 or mod.endswith(("__init__",)) else \
-            (parts[0] + " (loose)" if len(parts) == 2 else parts[0])
+        is_pkg = any(o.startswith(mod + ".") for o in lay.modules)
+        if len(parts) == 1:
+            key = parts[0] + "/ (package)"
+        elif is_pkg or len(parts) > 2:
+            key = ".".join(parts[:2]).replace(".", "/") + "/"
+        else:
+            key = parts[0] + "/ (loose modules)"
         pkgs[key].append(n)
     fn = max(lay.functions, key=lambda s: s.lines)
     cl = max(lay.classes, key=lambda s: s.lines)

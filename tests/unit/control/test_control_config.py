@@ -117,7 +117,7 @@ def test_merged_errors_name_the_file_that_set_the_key(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r"b\.toml: controller\.second_order_zeta: -1\.0 is out of range"):
         load_controller_config([a, b])
     b.write_text("[controller]\nnot toml at all\n", encoding="utf-8")
-    with pytest.raises(ConfigError, match=r"b\.toml: <toml>: not valid TOML"):
+    with pytest.raises(ConfigError, match=r"b\.toml: not valid TOML"):
         load_controller_config([a, b])
     b.write_text("controller = 3\n", encoding="utf-8")
     with pytest.raises(ConfigError, match=r"b\.toml: controller: expected a table"):

@@ -72,12 +72,18 @@ def test_zero_quaternion_is_refused() -> None:
 
 @given(angles, pitches, angles)
 def test_unit_quat_forms_are_the_normalising_ones_bit_for_bit(roll: float, pitch: float, yaw: float) -> None:
-    """The plant's and the engine's forms (no second normalisation) give exactly the numbers
-    of euler_from_quat / yaw_from_quat / tilt_rad on the normalised quaternion."""
-    q = frames.quat_normalize_floats(frames.quat_from_euler(roll, pitch, yaw))
-    assert frames.euler_from_unit_quat(q) == frames.euler_from_quat(q)
-    assert frames.yaw_from_unit_quat(q) == frames.yaw_from_quat(q)
-    assert frames.tilt_from_unit_quat(q) == frames.tilt_rad(q)
+    """The plant's and the engine's forms (no second normalisation) are the normalising ones'
+    arithmetic: bit for bit after the one normalisation, and within an ulp of a second one
+    (normalising an already unit quaternion again may move its last bit)."""
+    raw = frames.quat_from_euler(roll, pitch, yaw) * 1.7
+    q = frames.quat_normalize_floats(raw)
+    assert frames.euler_from_unit_quat(q) == frames.euler_from_quat(raw)
+    assert frames.yaw_from_unit_quat(q) == frames.yaw_from_quat(raw)
+    assert frames.tilt_from_unit_quat(q) == frames.tilt_rad(raw)
+    # asin/acos near their ends amplify that last bit: a few 1e-8 rad at the most
+    for a, b in zip(frames.euler_from_unit_quat(q), frames.euler_from_quat(q), strict=True):
+        assert abs(a - b) <= 1e-7
+    assert abs(frames.tilt_from_unit_quat(q) - frames.tilt_rad(q)) <= 1e-7
 
 
 def test_roll_pitch_rows_match_the_scalar_form() -> None:

@@ -68,8 +68,15 @@ def test_load_toml_table_reads_one_table_or_names_the_file(tmp_path: Path) -> No
     p = tmp_path / "c.toml"
     p.write_text("[outer]\nrate_hz = 5\n[other]\nx = 1\n", encoding="utf-8")
     assert load_toml_table(p, "outer") == {"rate_hz": 5}
-    assert load_toml_table(p, "missing") == {}
     assert load_toml_table(p)["other"] == {"x": 1}
+    # a file with tables but not the one asked for is the wrong file, not the defaults
+    with pytest.raises(ConfigError, match=r"c\.toml: no \[missing\] table \(the file has \[outer\], \[other\]\)"):
+        load_toml_table(p, "missing")
+    p.write_text("", encoding="utf-8")
+    assert load_toml_table(p, "missing") == {}
+    p.write_text("rate_hz = 5\n[outer]\n", encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"c\.toml: rate_hz: a key outside any table; .* go under \[outer\]"):
+        load_toml_table(p, "outer")
     p.write_text("outer = 3\n", encoding="utf-8")
     with pytest.raises(ConfigError, match=r"c\.toml: outer: expected a table \[outer\], got int"):
         load_toml_table(p, "outer")
