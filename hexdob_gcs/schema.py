@@ -80,6 +80,43 @@ def _check_number(value: Any, path: str, meta: Mapping[str, Any], want_int: bool
     return int(value) if want_int else float(value)
 
 
+def _convert_str(value: Any, path: str, meta: Mapping[str, Any]) -> str:
+    if not isinstance(value, str):
+        raise ConfigError(path, f"expected a string, got {value!r}")
+    choices = meta.get("choices")
+    if choices and value not in choices:
+        raise ConfigError(path, f"{value!r} is not one of {', '.join(choices)}")
+    return value
+
+
+def _convert_bool(value: Any, path: str, meta: Mapping[str, Any]) -> bool:
+    if not isinstance(value, bool):
+        raise ConfigError(path, f"expected true or false, got {value!r}")
+    return value
+
+
+_SCALARS: dict[Any, Any] = {
+    float: lambda v, path, meta: _check_number(v, path, meta, want_int=False),
+    int: lambda v, path, meta: _check_number(v, path, meta, want_int=True),
+    bool: _convert_bool,
+    str: _convert_str,
+}
+
+
+def _convert_array(value: Any, tp: Any, path: str, meta: Mapping[str, Any]) -> tuple[Any, ...] | list[Any]:
+    """A TOML array as ``tuple[X, ...]``, a fixed ``tuple[X, Y]`` or ``list[X]``."""
+    args = typing.get_args(tp)
+    if not isinstance(value, list | tuple) or (typing.get_origin(tp) is list and not isinstance(value, list)):
+        raise ConfigError(path, f"expected an array, got {type(value).__name__}")
+    if typing.get_origin(tp) is list:
+        return [_convert(v, args[0], f"{path}[{i}]", meta) for i, v in enumerate(value)]
+    if len(args) == 2 and args[1] is Ellipsis:
+        return tuple(_convert(v, args[0], f"{path}[{i}]", meta) for i, v in enumerate(value))
+    if len(value) != len(args):
+        raise ConfigError(path, f"expected an array of {len(args)} values, got {len(value)}")
+    return tuple(_convert(v, a, f"{path}[{i}]", meta) for i, (v, a) in enumerate(zip(value, args, strict=True)))
+
+
 def _convert(value: Any, tp: Any, path: str, meta: Mapping[str, Any]) -> Any:
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):
@@ -91,35 +128,10 @@ def _convert(value: Any, tp: Any, path: str, meta: Mapping[str, Any]) -> Any:
         if not isinstance(value, Mapping):
             raise ConfigError(path, f"expected a table, got {type(value).__name__}")
         return from_dict(tp, value, path)
-    if tp is float:
-        return _check_number(value, path, meta, want_int=False)
-    if tp is int:
-        return _check_number(value, path, meta, want_int=True)
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(path, f"expected true or false, got {value!r}")
-        return value
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(path, f"expected a string, got {value!r}")
-        choices = meta.get("choices")
-        if choices and value not in choices:
-            raise ConfigError(path, f"{value!r} is not one of {', '.join(choices)}")
-        return value
-    if origin is tuple:
-        args = typing.get_args(tp)
-        if not isinstance(value, list | tuple):
-            raise ConfigError(path, f"expected an array, got {type(value).__name__}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(v, args[0], f"{path}[{i}]", meta) for i, v in enumerate(value))
-        if len(value) != len(args):
-            raise ConfigError(path, f"expected an array of {len(args)} values, got {len(value)}")
-        return tuple(_convert(v, a, f"{path}[{i}]", meta) for i, (v, a) in enumerate(zip(value, args, strict=True)))
-    if origin is list:
-        (arg,) = typing.get_args(tp)
-        if not isinstance(value, list):
-            raise ConfigError(path, f"expected an array, got {type(value).__name__}")
-        return [_convert(v, arg, f"{path}[{i}]", meta) for i, v in enumerate(value)]
+    if tp in _SCALARS:
+        return _SCALARS[tp](value, path, meta)
+    if origin in (tuple, list):
+        return _convert_array(value, tp, path, meta)
     if origin is dict or tp is dict:
         if not isinstance(value, Mapping):
             raise ConfigError(path, f"expected a table, got {type(value).__name__}")

@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from hexdob_gcs.cli import options as opt
+from hexdob_gcs.cli.exits import ExitCode
 from hexdob_gcs.config import (
     ControllerConfig,
     VehicleConfig,
@@ -39,12 +41,16 @@ from hexdob_gcs.named_controllers import nominal_from_config
 DEFAULT_TAUS_S = (0.04, 0.05, 0.10, 0.25)
 
 
+class AnalyzeInputError(Exception):
+    """A bad --model / --log input: one line for stderr."""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of the ``analyze`` subcommand."""
-    parser.add_argument("--config", action="append", default=None,
-                        help="controller TOML (defaults: configs/controller.toml); repeat to layer files "
-                        "(later keys win); supplies delay_s, model_delay_s, the model, q_a0, q_a1, "
-                        "hinf_margin unless given below")
+    opt.add_controller_config(parser, flag="--config",
+                              help="controller TOML (defaults: configs/controller.toml); repeat to layer files "
+                              "(later keys win); supplies delay_s, model_delay_s, the model, q_a0, q_a1, "
+                              "hinf_margin unless given below")
     parser.add_argument("--delay-s", type=float, default=None,
                         help="extra inner-loop delay Td (s); default 0.1 or the config's delay_s")
     parser.add_argument("--tau-s", type=float, action="append", default=None,
@@ -53,8 +59,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--q-a1", type=float, default=None, help="Q-filter a1 (default 2)")
     parser.add_argument("--margin", type=float, default=None,
                         help=f"recommend the smallest tau with ||dQ||inf <= margin (default {DEFAULT_MARGIN})")
-    parser.add_argument("--vehicle-config", help="vehicle TOML (default configs/vehicle.toml): "
-                        "attitude gains and J for the full-loop check")
+    opt.add_vehicle_config(parser, help="vehicle TOML (default configs/vehicle.toml): "
+                           "attitude gains and J for the full-loop check")
     parser.add_argument("--delta-file", metavar="CSV",
                         help="measured uncertainty Delta(jw) as CSV rows 'w_rad_s,re,im' or "
                         "'w_rad_s,mag' ('#' comments): adds ||Delta*Q||inf and tau_min for it")
@@ -63,12 +69,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "`identify --write`; adds tau over its confidence region and measured FRF")
     parser.add_argument("--log", metavar="LOG", nargs="+", default=None,
                         help="flight log(s): run `identify` on them first, then as --model")
-    parser.add_argument("--system-id", type=int, default=None, help="--log: the vehicle's system id")
-    parser.add_argument("--seed", type=int, default=0, help="--log: bootstrap seed (default 0)")
+    opt.add_system_id(parser, help="--log: the vehicle's system id")
+    opt.add_seed(parser, default=0, of="the bootstrap (--log)")
     parser.add_argument("--draws", type=int, default=200, help="--log: bootstrap draws (default 200)")
     parser.add_argument("--loop-rate", type=float, default=None, metavar="HZ",
                         help="control loop rate for the identified model (default the model's, or 100)")
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    opt.add_json(parser, what="the analysis")
 
 
 def load_delta_csv(path: str) -> tuple[Any, Any]:
@@ -76,18 +82,18 @@ def load_delta_csv(path: str) -> tuple[Any, Any]:
     try:
         data = np.loadtxt(path, delimiter=",", comments="#", ndmin=2)
     except (OSError, ValueError) as exc:
-        raise SystemExit(f"hexdob-gcs analyze: --delta-file {path}: {exc}") from None
+        raise AnalyzeInputError(f"--delta-file {path}: {exc}") from None
     if data.shape[1] == 3:
         return data[:, 0], data[:, 1] + 1j * data[:, 2]
     if data.shape[1] == 2:
         return data[:, 0], data[:, 1]
-    raise SystemExit(f"hexdob-gcs analyze: --delta-file {path}: expected 2 or 3 columns, "
+    raise AnalyzeInputError(f"--delta-file {path}: expected 2 or 3 columns, "
                      f"got {data.shape[1]}")
 
 
 def _positive(name: str, v: float) -> float:
     if not (math.isfinite(v) and v > 0.0):
-        raise SystemExit(f"hexdob-gcs analyze: {name} must be a positive number, got {v!r}")
+        raise AnalyzeInputError(f"{name} must be a positive number, got {v!r}")
     return v
 
 
@@ -171,10 +177,6 @@ def load_identified(args: argparse.Namespace) -> dict[str, Any]:
         raise AnalyzeInputError(f"--model {exc}") from None
 
 
-class AnalyzeInputError(Exception):
-    """A bad --model / --log input: one line for stderr."""
-
-
 def format_identified(ident: dict[str, Any]) -> str:
     lines = ["", "Identified model (" + ", ".join(str(s) for s in ident["source"]) + "):"]
     for ax, a in ident["axes"].items():
@@ -201,17 +203,25 @@ def format_identified(ident: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> ExitCode:
     """Entry point of ``hexdob-gcs analyze``."""
+    try:
+        return _run(args)
+    except AnalyzeInputError as exc:
+        print(f"hexdob-gcs analyze: {exc}", file=sys.stderr)
+        return ExitCode.BAD_INPUT
+
+
+def _run(args: argparse.Namespace) -> ExitCode:
     cfg = load_controller_config(args.config, override_tau=True) if args.config else None
     delay = args.delay_s if args.delay_s is not None else (cfg.analysis_delay_s if cfg else 0.1)
     if not (math.isfinite(delay) and delay >= 0.0):
-        raise SystemExit(f"hexdob-gcs analyze: --delay-s must be >= 0, got {delay!r}")
+        raise AnalyzeInputError(f"--delay-s must be >= 0, got {delay!r}")
     a0 = _positive("--q-a0", args.q_a0 if args.q_a0 is not None else (cfg.q_a0 if cfg else 1.0))
     a1 = _positive("--q-a1", args.q_a1 if args.q_a1 is not None else (cfg.q_a1 if cfg else 2.0))
     margin = args.margin if args.margin is not None else (cfg.hinf_margin if cfg else DEFAULT_MARGIN)
     if not (0.0 < margin < 1.0):
-        raise SystemExit(f"hexdob-gcs analyze: --margin must be in (0, 1), got {margin!r}")
+        raise AnalyzeInputError(f"--margin must be in (0, 1), got {margin!r}")
     taus = [_positive("--tau-s", t) for t in (args.tau_s or list(DEFAULT_TAUS_S))]
     vehicle = load_vehicle_config(args.vehicle_config)
     models = full_loop_models(vehicle, cfg if cfg is not None else load_controller_config(
@@ -219,13 +229,8 @@ def run(args: argparse.Namespace) -> int:
     ident = None
     if args.model or args.log:
         if args.model and args.log:
-            print("hexdob-gcs analyze: give --model or --log, not both", file=sys.stderr)
-            return 2
-        try:
-            raw = load_identified(args)
-        except AnalyzeInputError as exc:
-            print(f"hexdob-gcs analyze: {exc}", file=sys.stderr)
-            return 2
+            raise AnalyzeInputError("give --model or --log, not both")
+        raw = load_identified(args)
         rate = args.loop_rate or float(raw.get("loop_rate_hz", 100.0))
         ident = analyze_identified(raw, taus, a0, a1, margin, rate)
         if args.delay_s is None and ident.get("recommendation"):
@@ -239,11 +244,11 @@ def run(args: argparse.Namespace) -> int:
         try:
             res["freq_data"] = {"file": args.delta_file, **freq_data_analysis(w, delta, taus, a0, a1, margin)}
         except ValueError as exc:
-            raise SystemExit(f"hexdob-gcs analyze: --delta-file {args.delta_file}: {exc}") from None
+            raise AnalyzeInputError(f"--delta-file {args.delta_file}: {exc}") from None
     if args.json:
         print(json.dumps(json_clean(res), allow_nan=False))
     else:
         print(format_report(res))
         if ident is not None:
             print(format_identified(ident))
-    return 0
+    return ExitCode.OK

@@ -148,7 +148,7 @@ def run_headless(args: argparse.Namespace, say: Callable[[str], None] = lambda t
         backend.loop.add_sample_listener(collector)
         timeout = 60.0 + 5.0 * duration / max(args.speed, 0.1)
         say(f"taking off to {args.alt_m:g} m…")
-        backend.call_blocking(lambda: backend._a_takeoff(args.alt_m), timeout_s=30.0)
+        backend.call_blocking(lambda: backend.act_takeoff(args.alt_m), timeout_s=30.0)
         backend.call_blocking(lambda: backend.wait_activity("holding", 60.0), timeout_s=timeout)
         has_dob = bool(getattr(backend.controller, "has_dob", False))
         phases = [("dob on", True), ("dob off", False)] if has_dob else [(args.controller, None)]
@@ -156,12 +156,12 @@ def run_headless(args: argparse.Namespace, say: Callable[[str], None] = lambda t
         for name, dob in phases:
             say(f"holding {phase_s:g} s of vehicle time with {_phase_words(name, dob)}…")
             if dob is not None:
-                backend.call_blocking(functools.partial(backend._a_set_dob, dob), timeout_s=10.0)
+                backend.call_blocking(functools.partial(backend.act_set_dob, dob), timeout_s=10.0)
             collector.start(name)
-            backend.call_blocking(lambda: backend._hold_for(phase_s), timeout_s=timeout)
+            backend.call_blocking(lambda: backend.hold_for(phase_s), timeout_s=timeout)
             collector.stop()
         if has_dob:
-            backend.call_blocking(lambda: backend._a_set_dob(True), timeout_s=10.0)
+            backend.call_blocking(lambda: backend.act_set_dob(True), timeout_s=10.0)
         say("landing (until the vehicle disarms)…")
         backend.call_blocking(lambda: backend.vehicle.land(), timeout_s=timeout)
         result["phases"] = [p.summary() for p in collector.phases]

@@ -36,6 +36,8 @@ from typing import Any
 
 import numpy as np
 
+from hexdob_gcs.cli import options as opt
+from hexdob_gcs.cli.exits import ExitCode
 from hexdob_gcs.control.identify import IdentifyError
 from hexdob_gcs.control.robust import FRF_BOUND_COHERENCE
 from hexdob_gcs.control.stability import DEFAULT_DELAY_VARIATION, DEFAULT_MARGIN
@@ -56,10 +58,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", choices=MODEL_CHOICES, default="auto",
                    help="report this model (auto: chosen on held-out manoeuvres); pid = thesis "
                    "eq. 2.18 from --vehicle-config's attitude gains and inertia")
-    p.add_argument("--vehicle-config", metavar="TOML", default=None,
-                   help="vehicle config with att_p/i/d_gain and inertia: adds the eq. 2.18 (pid) "
-                   "candidate (default for --model pid: configs/vehicle.toml)")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    opt.add_vehicle_config(p, metavar="TOML",
+                           help="vehicle config with att_p/i/d_gain and inertia: adds the eq. 2.18 (pid) "
+                           "candidate (default for --model pid: configs/vehicle.toml)")
+    opt.add_json(p, what="the result")
     p.add_argument("--write", metavar="FILE", default=None,
                    help="write a [controller] TOML snippet for --controller-config")
     p.add_argument("--margin", type=float, default=DEFAULT_MARGIN,
@@ -69,9 +71,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         f"(default {DEFAULT_DELAY_VARIATION:g}; 0 for a lockstep SITL log, whose chain cannot vary)")
     p.add_argument("--loop-rate", type=float, default=100.0, metavar="HZ",
                    help="control loop rate the model is for (default 100): tau >= 2 periods")
-    p.add_argument("--system-id", type=int, default=None, metavar="N",
-                   help="the vehicle's MAVLink system id in a .tlog (default: found)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default 0)")
+    opt.add_system_id(p, help="the vehicle's MAVLink system id in a .tlog (default: found)")
+    opt.add_seed(p, default=0, of="the bootstrap")
     p.add_argument("--draws", type=int, default=200, help="bootstrap draws (default 200)")
     p.add_argument("--level", type=float, default=0.95, help="interval level (default 0.95)")
 
@@ -192,11 +193,11 @@ def format_report(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> ExitCode:
     """Entry point of ``hexdob-gcs identify``."""
-    def fail(msg: str) -> int:
+    def fail(msg: str) -> ExitCode:
         print(f"hexdob-gcs identify: {msg}", file=sys.stderr)
-        return 2
+        return ExitCode.BAD_INPUT
 
     if not (0.0 < args.margin < 1.0):
         return fail(f"--margin must be in (0, 1), got {args.margin!r}")
@@ -230,4 +231,4 @@ def run(args: argparse.Namespace) -> int:
         print(format_report(res))
         if args.write:
             print(f"wrote {args.write}")
-    return 0
+    return ExitCode.OK

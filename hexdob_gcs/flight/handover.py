@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from hexdob_gcs.link.base import CommandDenied, LinkError, VehicleLink
+from hexdob_gcs.link.flavours import flight_mode_name
 from hexdob_gcs.types import Autopilot, FlightMode, Heartbeat, LandedState
 
 log = logging.getLogger(__name__)
@@ -70,6 +71,11 @@ async def _heartbeat_where(link: VehicleLink, pred: Callable[[Heartbeat], bool],
         return False
     finally:
         remove()
+
+
+def _name(link: VehicleLink, mode: FlightMode) -> str:
+    """A mode as the vehicle's own autopilot names it (ArduPilot: LOITER, not HOLD)."""
+    return flight_mode_name(link.autopilot, mode)
 
 
 def hold_modes(autopilot: Autopilot, prefer: str) -> tuple[FlightMode, ...]:
@@ -119,7 +125,7 @@ async def hand_back(link: VehicleLink, *, prefer: str = "hold", reason: str = ""
     """
     status = link.snapshot.status
     if not status.armed or status.landed_state is LandedState.ON_GROUND:
-        return HandBack(status.mode.value, True, "on the ground: nothing to hand over")
+        return HandBack(_name(link, status.mode), True, "on the ground: nothing to hand over")
     why = f" ({reason})" if reason else ""
     for fm in hold_modes(link.autopilot, prefer):
         if request_mode is not None:
@@ -128,20 +134,20 @@ async def hand_back(link: VehicleLink, *, prefer: str = "hold", reason: str = ""
             await asyncio.wait_for(link.set_mode(fm), command_s)
         except CommandDenied as exc:
             if exc.result < 0:  # no COMMAND_ACK at all: the link is gone, not a refusal
-                log.warning("no answer to %s: %s", fm.value, exc)
+                log.warning("no answer to %s: %s", _name(link, fm), exc)
                 break
-            log.warning("the vehicle refused %s: %s", fm.value, exc)
+            log.warning("the vehicle refused %s: %s", _name(link, fm), exc)
             continue
         except (LinkError, TimeoutError) as exc:
-            log.warning("could not command %s: %s", fm.value, exc)
+            log.warning("could not command %s: %s", _name(link, fm), exc)
             break  # no answer: the link is gone; a second mode would not get through either
         def shows(hb: Heartbeat, fm: FlightMode = fm) -> bool:
             return hb.mode is fm or not hb.armed
 
         if await _heartbeat_where(link, shows, confirm_s):
             if stop_stream is not None:
-                stop_stream(f"handed over to the vehicle's {fm.value}{why}")
-            mode = link.heartbeat.mode.value if link.heartbeat is not None else fm.value
+                stop_stream(f"handed over to the vehicle's {_name(link, fm)}{why}")
+            mode = _name(link, link.heartbeat.mode if link.heartbeat is not None else fm)
             log.info("vehicle handed over to its own %s%s", mode, why)
             return HandBack(mode, True, f"the vehicle is in its own {mode}")
     return await _leave_to_failsafe(link, why, stop_stream, failsafe_wait_s)
@@ -155,7 +161,7 @@ async def _leave_to_failsafe(link: VehicleLink, why: str, stop_stream: Callable[
         # PX4's offboard-loss failsafe acts when the targets stop: stop them now
         if stop_stream is not None:
             stop_stream(f"no hold confirmed: left to the vehicle's offboard-loss failsafe{why}")
-        return HandBack(link.snapshot.status.mode.value, False,
+        return HandBack(_name(link, link.snapshot.status.mode), False,
                         "no hold confirmed: the target stream stopped for the vehicle's own failsafe")
     wait_s = FAILSAFE_WAIT_S if failsafe_wait_s is None or not math.isfinite(failsafe_wait_s) else failsafe_wait_s
     log.warning("no hold confirmed%s: the app's heartbeat stopped, its hold stream goes on for up to %.1f s "
@@ -164,7 +170,7 @@ async def _leave_to_failsafe(link: VehicleLink, why: str, stop_stream: Callable[
     took = await _heartbeat_where(link, lambda hb: hb.mode not in APP_MODES or not hb.armed, wait_s)
     if stop_stream is not None:
         stop_stream(f"left to the vehicle's GCS failsafe{why}")
-    mode = link.snapshot.status.mode.value
+    mode = _name(link, link.snapshot.status.mode)
     if took:
         return HandBack(mode, False, f"the vehicle's failsafe took over ({mode}) "
                                      f"{time.monotonic() - t0:.1f} s after the app's heartbeat stopped")

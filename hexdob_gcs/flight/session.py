@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from hexdob_gcs import link as link_pkg
 from hexdob_gcs.config import (
     ControllerConfig,
     VehicleConfig,
@@ -30,7 +31,6 @@ from hexdob_gcs.flight import failsafe as fs
 from hexdob_gcs.flight.limits import VehicleLimits, read_vehicle_limits, watchdog_stop_for
 from hexdob_gcs.flight.loop import ControlLoop, LoopSample
 from hexdob_gcs.flight.vehicle import Vehicle
-from hexdob_gcs.link import open_link
 from hexdob_gcs.link.base import VehicleLink
 from hexdob_gcs.named_controllers import make_controller
 from hexdob_gcs.tlog import TlogWriter
@@ -99,7 +99,7 @@ async def connect(
     plan = _Plan.of(controller, vehicle_config, controller_config, override_tau, rate_hz, failsafe)
     out = _TlogOut(tlog)
     ids = {"source_system": source_system} if source_system is not None else {}
-    the_link = link if link is not None else open_link(url, backend, autopilot=autopilot,
+    the_link = link if link is not None else link_pkg.open_link(url, backend, autopilot=autopilot,
                                                         target_system=system_id, **ids, **(link_options or {}))
     with out:  # closed after the link
         async with the_link:

@@ -66,13 +66,11 @@ from sitl.plant_config import PlantConfig, load_plant_config
 FORMAT_VERSION = 2
 """Part of every flight key (with :func:`code_fingerprint`)."""
 
-_CODE_ROOTS = ("hexdob_gcs/control",)
-_CODE_FILES = ("hexdob_gcs/bench/engine.py", "hexdob_gcs/bench/runs.py", "hexdob_gcs/bench/metrics.py",
-               "hexdob_gcs/bench/scenarios.py", "hexdob_gcs/named_controllers.py", "hexdob_gcs/config.py",
-               "hexdob_gcs/frames.py", "hexdob_gcs/types.py", "hexdob_gcs/flight/loop.py", "hexdob_gcs/flight/vehicle.py",
-               "hexdob_gcs/flight/mission.py", "hexdob_gcs/schema.py", "sitl/core.py", "sitl/plant.py",
-               "sitl/dynamics.py", "sitl/attitude.py", "sitl/allocation.py", "sitl/sensors.py", "sitl/wind.py",
-               "sitl/autopilot.py", "sitl/plant_config.py", "sitl/param_table.py")
+# whole folders: a module added to one of them (a period, a clock, the fused physics) is
+# part of the fingerprint without anyone remembering to list it
+_CODE_ROOTS = ("hexdob_gcs/control", "hexdob_gcs/flight", "hexdob_gcs/bench", "sitl")
+_CODE_FILES = ("hexdob_gcs/named_controllers.py", "hexdob_gcs/config.py", "hexdob_gcs/frames.py",
+               "hexdob_gcs/types.py", "hexdob_gcs/schema.py")
 
 
 @functools.lru_cache(maxsize=1)

@@ -420,12 +420,15 @@ class LiveBackend:
     async def _wait(self, pred: Callable[[Any], bool], timeout_s: float) -> Any:
         return await self.loop.wait_for(pred, timeout_s)
 
-    async def _a_arm(self) -> None:
+    # The actions as coroutines on the control thread: act_<name> is what the console's
+    # process backend (tui/proc.py) and the headless demo run; arm(), takeoff()... below
+    # are the thread-safe forms the screen calls.
+    async def act_arm(self) -> None:
         if self.link.snapshot.status.armed:
             raise ActionRefused("already armed")
         await self._vehicle_cmd(self.link.arm())
 
-    async def _a_disarm(self, force: bool) -> None:
+    async def act_disarm(self, force: bool) -> None:
         if not self.link.snapshot.status.armed:
             raise ActionRefused("already disarmed")
         if self._flight_task is not None:
@@ -433,7 +436,7 @@ class LiveBackend:
         await self._vehicle_cmd(self.vehicle.disarm(force=force))
         self._activity = "idle"
 
-    async def _a_takeoff(self, alt_m: float) -> None:
+    async def act_takeoff(self, alt_m: float) -> None:
         """The app's own take-off (:meth:`hexdob_gcs.api.Vehicle.takeoff`), as ``fly`` flies it."""
         if not 0.2 <= alt_m <= 100.0:
             raise ActionRefused(f"take-off height {alt_m} m: use 0.2–100 m")
@@ -454,7 +457,7 @@ class LiveBackend:
 
         self._start_flight_task(climb(), "taking off")
 
-    async def _a_hold(self) -> None:
+    async def act_hold(self) -> None:
         if not self.loop.engaged or not self.link.snapshot.status.armed:
             raise ActionRefused("not flying (take off first)")
         self._state_or_refuse()
@@ -464,7 +467,7 @@ class LiveBackend:
         self._activity = "holding"
         await self._vehicle_cmd(self.vehicle.hold_here())
 
-    async def _a_land(self) -> None:
+    async def act_land(self) -> None:
         if not self.loop.engaged or not self._in_air():
             raise ActionRefused("not in the air")
         self._mission = ""
@@ -476,7 +479,7 @@ class LiveBackend:
 
         self._start_flight_task(land(), "landing")
 
-    async def _a_identify(self) -> None:
+    async def act_identify(self) -> None:
         """Start :meth:`_identify` as the flight task (the key and ``--identify``)."""
         if not self.loop.engaged or not self._in_air():
             raise ActionRefused("not in the air (take off first)")
@@ -496,14 +499,14 @@ class LiveBackend:
         self._activity = "holding" if self._in_air() else "idle"
         self._event(f"identify: {r.status}", 6 if r.passed else 4)
 
-    async def _a_set_dob(self, enabled: bool) -> None:
+    async def act_set_dob(self, enabled: bool) -> None:
         if not getattr(self.controller, "has_dob", False):
             raise ActionRefused(f"controller {self.controller_name!r} has no DOB")
         self.loop.set_dob(enabled)
         # applied at the next period; wait for it so the screen shows the truth
         await self._wait(lambda s: s.diag is None or s.diag.dob_enabled == enabled, 2.0)
 
-    async def _a_step_tau(self, up: bool) -> float:
+    async def act_step_tau(self, up: bool) -> float:
         from hexdob_gcs.control.stability import TauBelowBound
 
         ctrl = self.controller
@@ -522,7 +525,7 @@ class LiveBackend:
             raise ActionRefused(f"τ {new:.3f} s refused: {exc}") from None
         return float(ctrl.q_tau_s)
 
-    async def _a_start_log(self, path: str | None) -> str:
+    async def act_start_log(self, path: str | None) -> str:
         from hexdob_gcs.tlog import TlogWriter
 
         if self._tlog is not None:
@@ -546,12 +549,12 @@ class LiveBackend:
                 self.loop.tlog = None
             w.close()
 
-    async def _a_stop_log(self) -> None:
+    async def act_stop_log(self) -> None:
         if self._tlog is None:
             raise ActionRefused("not logging")
         self._close_tlog()
 
-    async def _a_mission(self, path: str) -> None:
+    async def act_mission(self, path: str) -> None:
         from hexdob_gcs.flight.mission import load_mission
         from hexdob_gcs.schema import ConfigError
 
@@ -591,7 +594,7 @@ class LiveBackend:
             return
         await self._wait(lambda s: self._activity == activity, timeout_s)
 
-    async def _hold_for(self, duration_s: float) -> None:
+    async def hold_for(self, duration_s: float) -> None:
         """Wait ``duration_s`` of vehicle time (the SITL may run faster than real time)."""
         if duration_s <= 0:
             return
@@ -613,35 +616,35 @@ class LiveBackend:
     # ---- the protocol ---------------------------------------------------------------
 
     async def arm(self) -> None:
-        await self._call(self._a_arm)
+        await self._call(self.act_arm)
 
     async def disarm(self, force: bool = False) -> None:
-        await self._call(lambda: self._a_disarm(force))
+        await self._call(lambda: self.act_disarm(force))
 
     async def takeoff(self, alt_m: float) -> None:
         # the mission and the take-off watcher share the flight-task slot
-        await self._call(lambda: self._a_takeoff(alt_m))
+        await self._call(lambda: self.act_takeoff(alt_m))
 
     async def hold(self) -> None:
-        await self._call(self._a_hold)
+        await self._call(self.act_hold)
 
     async def land(self) -> None:
-        await self._call(self._a_land)
+        await self._call(self.act_land)
 
     async def set_dob(self, enabled: bool) -> None:
-        await self._call(lambda: self._a_set_dob(enabled))
+        await self._call(lambda: self.act_set_dob(enabled))
 
     async def step_tau(self, up: bool) -> float:
-        return await self._call(lambda: self._a_step_tau(up))
+        return await self._call(lambda: self.act_step_tau(up))
 
     async def start_mission(self, path: str) -> None:
-        await self._call(lambda: self._a_mission(path))
+        await self._call(lambda: self.act_mission(path))
 
     async def start_log(self, path: str | None = None) -> str:
-        return await self._call(lambda: self._a_start_log(path))
+        return await self._call(lambda: self.act_start_log(path))
 
     async def stop_log(self) -> None:
-        await self._call(self._a_stop_log)
+        await self._call(self.act_stop_log)
 
     async def identify(self) -> None:
-        await self._call(self._a_identify)
+        await self._call(self.act_identify)

@@ -35,17 +35,17 @@ log = logging.getLogger(__name__)
 
 # action name -> LiveBackend coroutine method (run in the child's control thread)
 _ACTIONS = {
-    "arm": "_a_arm",
-    "disarm": "_a_disarm",
-    "takeoff": "_a_takeoff",
-    "hold": "_a_hold",
-    "land": "_a_land",
-    "set_dob": "_a_set_dob",
-    "step_tau": "_a_step_tau",
-    "start_mission": "_a_mission",
-    "start_log": "_a_start_log",
-    "stop_log": "_a_stop_log",
-    "identify": "_a_identify",
+    "arm": "act_arm",
+    "disarm": "act_disarm",
+    "takeoff": "act_takeoff",
+    "hold": "act_hold",
+    "land": "act_land",
+    "set_dob": "act_set_dob",
+    "step_tau": "act_step_tau",
+    "start_mission": "act_mission",
+    "start_log": "act_start_log",
+    "stop_log": "act_stop_log",
+    "identify": "act_identify",
 }
 
 

@@ -57,15 +57,15 @@ async def test_tui_live_takeoff_dob_off_on_land(wait_for: Callable[..., Any], er
 
             # hold with the DOB, then without it: the vehicle drifts with the wind
             rec.start("dob on")
-            await backend._call(lambda: backend._hold_for(8.0))
+            await backend._call(lambda: backend.hold_for(8.0))
             rec.stop()
             await pilot.press("d")
             await wait_until(pilot, lambda: not app.view.dob.enabled, 10, "DOB off")
             await pilot.pause(0.3)
             assert "DOB OFF" in _text(app, ControlPanel)
-            await backend._call(lambda: backend._hold_for(3.0))  # the drift builds up
+            await backend._call(lambda: backend.hold_for(3.0))  # the drift builds up
             rec.start("dob off")
-            await backend._call(lambda: backend._hold_for(8.0))
+            await backend._call(lambda: backend.hold_for(8.0))
             rec.stop()
             assert rec.rms("dob off") > 2.0 * rec.rms("dob on"), rec.errors.keys()
             await pilot.press("d")

@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[3]
 CLI = ROOT / "hexdob_gcs" / "cli"
 #: Command modules being rewritten by the identification split (issue 17 item 3); they
 #: join the static check once they return table members.
-PENDING = {"identify", "analyze"}
+PENDING: set[str] = set()
 
 
 def _free_udp_port() -> int:

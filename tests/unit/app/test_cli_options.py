@@ -14,7 +14,7 @@ from hexdob_gcs.cli.main import build_parser
 
 CLI = Path(__file__).resolve().parents[3] / "hexdob_gcs" / "cli"
 #: Being rewritten by the identification split (issue 17 item 3); they adopt the options after.
-PENDING = {"identify", "analyze"}
+PENDING: set[str] = set()
 SHARED = {"--connect", "--backend", "--autopilot", "--system-id", "--source-system", "--timeout", "--controller",
           "--vehicle-config", "--controller-config", "--seed", "--json", "--signing-key", "--sitl-arg", "--speed",
           "--lockstep", "--configure-failsafe", "--accept-failsafe-risk", "--rate-hz", "--refresh-hz", "--log-dir"}

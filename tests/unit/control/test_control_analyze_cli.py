@@ -71,5 +71,5 @@ def test_analyze_measured_delta_file(tmp_path, capsys: pytest.CaptureFixture[str
     res = json.loads(capsys.readouterr().out)
     assert res["freq_data"]["tau_min_s"] == pytest.approx(res["tau_min_s"], rel=2e-3)
     p.write_text("1,2,3,4\n", encoding="utf-8")
-    with pytest.raises(SystemExit, match="columns"):
-        main(["analyze", "--delta-file", str(p)])
+    assert main(["analyze", "--delta-file", str(p)]) == 2
+    assert "--delta-file" in (err := capsys.readouterr().err) and "expected 2 or 3 columns, got 4" in err, err
