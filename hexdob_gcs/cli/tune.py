@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 
 from hexdob_gcs.cli.exits import ExitCode
-from hexdob_gcs.cli.sweep import add_common
+from hexdob_gcs.cli.sweep import add_common, check_common, fly_all, out_dir
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -23,4 +23,6 @@ def run(args: argparse.Namespace) -> ExitCode:
     # the sweep layer pulls in numpy, scipy and dask: only when tune runs
     from hexdob_gcs.sweep import tune
 
-    return ExitCode(tune.run(args))
+    check_common(args)
+    return ExitCode(tune.run(args.spec, fly=lambda flights, store, label: fly_all(args, flights, store, label),
+                             out_dir=lambda name: out_dir(args, name), write=args.write, dry_run=args.dry_run))

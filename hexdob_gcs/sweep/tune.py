@@ -32,10 +32,10 @@ printed. The chosen config is written as a complete ``[controller]`` TOML usable
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -250,7 +250,7 @@ def _tuning(sp: SweepSpec) -> _Tuning:
     try:
         tune = from_dict(TuneSection, sp.tune, "tune")
     except ConfigError as exc:
-        raise ConfigError(exc.key_path, str(exc).split(": ", 1)[-1], sp.source) from None
+        raise ConfigError(exc.key_path, exc.message, sp.source) from None
     tuned_axes = {f"controller.{k}" for k in TUNED_KEYS[:2] + (TUNED_KEYS[2:] if tune.velocity_gains else ())}
     if tune.model_delay_s:
         tuned_axes.add("controller.model_delay_s")
@@ -272,12 +272,17 @@ def _best(scores: dict[Candidate, dict[str, float]]) -> Candidate:
     return min(scores, key=lambda c: (scores[c]["p95"], scores[c]["mean"]))
 
 
-def run(args: argparse.Namespace) -> int:
-    # the sweep command's flying and options (cli/, the layer above: not at import time)
-    from hexdob_gcs.cli.sweep import check_common, fly_all, out_dir
+#: Flies a list of flights into a store under a label; returns the exit status (0 or 1):
+#: the sweep command's (local cluster or a scheduler, progress), given by the command line.
+FlyAll = Callable[[list[Any], Any, str], int]
 
-    check_common(args)
-    sp = load_spec(args.spec)
+
+def run(spec_path: str, *, fly: FlyAll, out_dir: Callable[[str], Path], write: str | None = None,
+        dry_run: bool = False) -> int:
+    """Tune the spec at ``spec_path``: the coarse pass, the refine pass, the ranking (printed)
+    and the chosen config (written to ``write``, default ``OUT/[tune].output``); flights are
+    flown by ``fly`` into the store at ``out_dir(name)``. Returns 0, or 1 when flights failed."""
+    sp = load_spec(spec_path)
     tn = _tuning(sp)
     tune, delays, metric = tn.tune, tn.delays, sp.section.metric
     print(describe(sp).replace(f"{sp.count()} flights", "cells") + "\n  (tune flies the dob controller on every cell)",
@@ -293,13 +298,13 @@ def run(args: argparse.Namespace) -> int:
     cells = sp.count() // max(1, len(sp.section.controllers))
     print(f"tune: {cells} cells per candidate; coarse pass + current config = {(len(coarse_ok) + 1) * cells} "
           f"flights, refine pass up to {tune.refine * 3 * cells} more", file=sys.stderr)
-    if args.dry_run:
+    if dry_run:
         print("dry run: nothing flown", file=sys.stderr)
         return 0
-    store = ResultStore(out_dir(args, sp.name + "-tune"))
+    store = ResultStore(out_dir(sp.name + "-tune"))
     base_flights = _baseline_flights(sp)
     by_cand = {c: _with_candidates(sp, [c]) for c in coarse_ok}
-    rc = fly_all(args, base_flights + [f for fl in by_cand.values() for f in fl], store, "tune coarse")
+    rc = fly(base_flights + [f for fl in by_cand.values() for f in fl], store, "tune coarse")
     scores = {c: _score(store, fl, metric) for c, fl in by_cand.items()}
     best = _best(scores)
     if tune.refine > 0:
@@ -307,13 +312,13 @@ def run(args: argparse.Namespace) -> int:
         print(f"tune: refine pass around tau = {best.tau_s:g} s, a1 = {best.a1:g}: {len(fine_ok)} candidates",
               file=sys.stderr)
         by_fine = {c: _with_candidates(sp, [c]) for c in fine_ok}
-        rc = max(rc, fly_all(args, [f for fl in by_fine.values() for f in fl], store, "tune refine"))
+        rc = max(rc, fly([f for fl in by_fine.values() for f in fl], store, "tune refine"))
         scores.update({c: _score(store, fl, metric) for c, fl in by_fine.items()})
         best = _best(scores)
     store.close()
     cur = _score(store, base_flights, metric)
     gain = _print_ranking(tn, scores, best, cur)
-    _write_tuned(args, tn, store, scores[best], best, cur, gain)
+    _write_tuned(spec_path, write, tn, store, scores[best], best, cur, gain)
     return rc
 
 
@@ -348,7 +353,7 @@ def _print_ranking(tn: _Tuning, scores: dict[Candidate, dict[str, float]], best:
     return gain
 
 
-def _write_tuned(args: argparse.Namespace, tn: _Tuning, store: Any, sb: dict[str, float], best: Candidate,
+def _write_tuned(spec_path: str, write: str | None, tn: _Tuning, store: Any, sb: dict[str, float], best: Candidate,
                  cur: dict[str, float], gain: float) -> None:
     """The chosen config: the base with the chosen values and the delay it was checked for."""
     base, delays = tn.base, tn.delays
@@ -357,12 +362,12 @@ def _write_tuned(args: argparse.Namespace, tn: _Tuning, store: Any, sb: dict[str
                                            "hinf_margin": float(base["hinf_margin"]),
                                            # the gains it was chosen with, not a vehicle's own
                                            "position_gains": "config"}, "controller")
-    path = Path(args.write) if args.write else store.dir / tn.tune.output
+    path = Path(write) if write else store.dir / tn.tune.output
     metric = tn.sp.section.metric
     metric_name = "RMS (tracking) error" if metric == "auto" else metric
     dq, full = tn.info[best]
     write_config(path, out_cfg, [
-        f"written by hexdob-gcs tune {args.spec}",
+        f"written by hexdob-gcs tune {spec_path}",
         f"chosen over {sb['n']} flights per candidate: p95 {metric_name} {sb['p95']:.4f} m "
         f"(current config {cur['p95']:.4f} m, {gain:+.1f} %)",
         f"for plant delays {', '.join(f'{d:g}' for d in delays)} s: ||dQ||inf <= {dq:.3f}, ||dT||inf <= {full:.3f}",
