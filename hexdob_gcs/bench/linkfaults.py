@@ -74,14 +74,13 @@ from typing import Any
 
 from hexdob_gcs.bench.compute import proc_mem_mb
 from hexdob_gcs.bench.flight import LoopVehicle, fly_bench
-from hexdob_gcs.bench.report import dumps, git_sha, write_out
+from hexdob_gcs.bench.report import dumps, git_sha, write_out, write_reports
 from hexdob_gcs.bench.runs import (
-    CONTROLLERS,
     ENGAGE_AT_S,
-    EXTRA_CONTROLLERS,
     LOCKSTEP_PERIOD_S,
     SITL_IDLE_S,
     RunSpec,
+    check_controllers,
     make_bench_controller,
     recorded_flight,
 )
@@ -501,10 +500,7 @@ async def run_table(args: argparse.Namespace) -> dict[str, Any]:
     profiles = _split(args.link_faults)
     for p in profiles:
         _check_profile(p)
-    controllers = _split(args.controller) or list(DEFAULT_CONTROLLERS)
-    for c in controllers:
-        if c not in CONTROLLERS + EXTRA_CONTROLLERS:
-            raise ConfigError("--controller", f"unknown controller {c!r}; known: {', '.join(CONTROLLERS + EXTRA_CONTROLLERS)}")
+    controllers = check_controllers(_split(args.controller) or list(DEFAULT_CONTROLLERS))
     scenarios = _split(args.scenario) or ["thesis-sines"]
     if len(scenarios) != 1:
         raise ConfigError("--scenario", "--link-faults flies one scenario; give one name or file")
@@ -835,12 +831,4 @@ def run(args: argparse.Namespace) -> int:
         return 0
     doc = asyncio.run(run_table(args))
     print(table(doc["summary"]), file=out)
-    if args.json:
-        write_out(args.json, dumps(doc))
-    if args.md:
-        write_out(args.md, markdown(doc))
-    failed = sum(1 for r in doc["runs"] if not r["ok"])
-    if failed:
-        print(f"hexdob-gcs bench: {failed} link-fault run(s) failed (see 'error' in the JSON)", file=sys.stderr)
-        return 1
-    return 0
+    return write_reports(doc, args.json, args.md, markdown, "hexdob-gcs bench: link-fault")

@@ -636,7 +636,7 @@ async def run_peer(args: argparse.Namespace, progress: Any = None) -> dict[str, 
 
 def run(args: argparse.Namespace) -> int:
     """``hexdob-gcs bench --peer ardupilot``; exit 1 when a run failed."""
-    from hexdob_gcs.bench.report import dumps, write_out
+    from hexdob_gcs.bench.report import write_reports
     from sitl.peers import PeerNotFound
 
     def progress(i: int, n: int, label: str, res: PeerRun | None) -> None:
@@ -657,12 +657,4 @@ def run(args: argparse.Namespace) -> int:
     print(table(doc["summary"]), file=out)
     if doc["goals"]:
         print("goals:\n" + goals_text(doc["goals"]), file=out)
-    if args.json:
-        write_out(args.json, dumps(doc))
-    if args.md:
-        write_out(args.md, markdown(doc))
-    failed = sum(1 for r in doc["runs"] if not r["ok"])
-    if failed:
-        print(f"hexdob-gcs bench --peer: {failed} run(s) failed (see 'error' in the JSON)", file=sys.stderr)
-        return 1
-    return 0
+    return write_reports(doc, args.json, args.md, markdown, "hexdob-gcs bench --peer")

@@ -48,6 +48,7 @@ import json
 import math
 import statistics
 import subprocess
+import sys
 from collections.abc import Iterable
 from datetime import UTC, datetime
 from pathlib import Path
@@ -267,3 +268,20 @@ def write_out(path: str, text: str) -> None:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text(text + "\n", encoding="utf-8")
+
+
+def write_reports(doc: dict[str, Any], json_path: str | None, md_path: str | None,
+                  markdown_of: Any, what: str) -> int:
+    """Write a bench document's JSON (and Markdown, ``markdown_of(doc)``) where asked, and
+    say how many of its runs failed: the status a bench mode exits with (0, or 1 with a
+    line on stderr naming ``what`` failed)."""
+    if json_path:
+        write_out(json_path, dumps(doc))
+    if md_path:
+        write_out(md_path, markdown_of(doc))
+    failed = sum(1 for r in doc["runs"] if not r["ok"])
+    if failed:
+        print(f"{what}: {failed} run(s) failed (see 'error' in the JSON)", file=sys.stderr)
+        return 1
+    return 0
+

@@ -58,6 +58,16 @@ CONTROLLERS: tuple[str, ...] = ("dob", "dob-thesis", "pid", "pid-noi", "oracle")
 EXTRA_CONTROLLERS: tuple[str, ...] = ("dob-off",)
 """``dob-off``: the ``dob`` controller with its DOB disabled all flight (plots)."""
 
+
+def check_controllers(names: list[str] | tuple[str, ...], key: str = "--controller") -> list[str]:
+    """The bench controllers ``names``, checked: an unknown one is a ConfigError naming
+    ``key`` (an option, or a spec's ``sweep.controllers``, indexed) and the known ones."""
+    for i, c in enumerate(names):
+        if c not in CONTROLLERS + EXTRA_CONTROLLERS:
+            where = key if key.startswith("--") else f"{key}[{i}]"
+            raise ConfigError(where, f"unknown controller {c!r}; known: {', '.join(CONTROLLERS + EXTRA_CONTROLLERS)}")
+    return list(names)
+
 ENGAGE_AT_S = 3.0
 """Vehicle time after the first state the loop saw at which the controller takes over (s).
 

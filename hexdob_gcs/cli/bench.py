@@ -205,16 +205,13 @@ async def _suite(args: argparse.Namespace) -> dict[str, Any]:
 
 def _suite_choice(args: argparse.Namespace) -> tuple[list[Any], list[str], list[int]]:
     """(scenarios, controllers, seeds) of the suite, checked before anything flies."""
-    from hexdob_gcs.bench.runs import CONTROLLERS, EXTRA_CONTROLLERS, check_plan
+    from hexdob_gcs.bench.runs import CONTROLLERS, check_controllers, check_plan
     from hexdob_gcs.bench.scenarios import load_suite
 
     scenarios = [s.with_duration(args.duration) for s in load_suite(_split(args.scenario) or None)]
     for s in scenarios:
         check_plan(s)
-    controllers = _split(args.controller) or list(CONTROLLERS)
-    for c in controllers:
-        if c not in CONTROLLERS + EXTRA_CONTROLLERS:
-            raise ConfigError("--controller", f"unknown controller {c!r}; known: {', '.join(CONTROLLERS + EXTRA_CONTROLLERS)}")
+    controllers = check_controllers(_split(args.controller) or list(CONTROLLERS))
     if args.seeds < 1:
         raise ConfigError("--seeds", f"must be at least 1, got {args.seeds}")
     seeds = list(range(args.seed_base, args.seed_base + args.seeds))
@@ -348,12 +345,4 @@ def run(args: argparse.Namespace) -> ExitCode:
         print("goals:\n" + report.goals_text(doc["goals"]), file=out)
     for p in doc.get("plots", []):
         print(f"plot: {p}", file=out)
-    if args.json:
-        report.write_out(args.json, report.dumps(doc))
-    if args.md:
-        report.write_out(args.md, report.markdown(doc))
-    failed = sum(1 for r in doc["runs"] if not r["ok"])
-    if failed:
-        print(f"hexdob-gcs bench: {failed} run(s) failed (see 'error' in the JSON)", file=sys.stderr)
-        return ExitCode.INCOMPLETE
-    return ExitCode.OK
+    return ExitCode(report.write_reports(doc, args.json, args.md, report.markdown, "hexdob-gcs bench"))

@@ -37,7 +37,7 @@ FloatArray = NDArray[np.float64]
 DEFAULT_MARGIN = 0.5
 
 #: The fraction of the fitted delay that τ is budgeted for on top of the fit's own
-#: uncertainty (see :func:`hexdob_gcs.cli.identify.recommend`): the delay of a real vehicle's chain varies in
+#: uncertainty (see :func:`hexdob_gcs.identify.recommend.recommend`): the delay of a real vehicle's chain varies in
 #: flight (ArduPilot's SITL at speed-up 2: 28 to 43 ms between flights, axes and winds;
 #: PX4's SIH 20 to 47 ms run to run), and the τ that keeps the margin for one flight's
 #: interval alone sits at the edge of stability. Calibrated on ArduPilot's SITL (second

@@ -14,7 +14,7 @@ key, and mission steps ``type = "identify"`` (``fit``/``apply``). One run
    identify``: lag + delay and second-order + delay (and eq. 2.18 when the DOB flies that
    form), chosen on held-out manoeuvres, block-bootstrap intervals, Welch FRF and
    coherence, one nominal and τ for both axes over the confidence region
-   (:func:`hexdob_gcs.cli.identify.recommend`). One difference: command and response are
+   (:func:`hexdob_gcs.identify.recommend.recommend`). One difference: command and response are
    first high-passed alike (zero phase, well below the excitation's band,
    :func:`detrend_hz_for`): the same linear filter on both leaves the inner loop's
    transfer function as it is and takes out what the position loop and the wind
@@ -97,8 +97,7 @@ from hexdob_gcs.flight.excite import ExcitationAborted, excite
 from hexdob_gcs.flight.mission import ExciteSpec, IdentifyStep, Mission, TakeoffStep, parse_mission
 from hexdob_gcs.flight.stats import StepStats
 from hexdob_gcs.flight.vehicle import Vehicle
-from hexdob_gcs.identify.pipeline import axis_result_dict as _axis_dict
-from hexdob_gcs.identify.recommend import recommend
+from hexdob_gcs.identify.pipeline import axis_result_dict, finish_result
 from hexdob_gcs.identify.result import SCHEMA, model_from_dict
 from hexdob_gcs.identify.snippet import snippet_text
 from hexdob_gcs.jsonutil import json_clean
@@ -404,7 +403,7 @@ def fit_recording(rec: dict[str, Any], *, axes: Sequence[str], loop_rate_hz: flo
     """``identify_logs``' result for a recording instead of log files (the same pipeline).
 
     ``detrend_hz`` > 0 high-passes command and response alike first (:func:`_pieces`).
-    ``delay_variation``: :func:`hexdob_gcs.cli.identify.recommend`'s.
+    ``delay_variation``: :func:`hexdob_gcs.identify.recommend.recommend`'s.
     Raises :class:`~hexdob_gcs.control.identify.IdentifyError` when no axis gives a model.
     """
     from hexdob_gcs.identify.logs import AttitudeLog
@@ -437,7 +436,7 @@ def fit_recording(rec: dict[str, Any], *, axes: Sequence[str], loop_rate_hz: flo
             # nothing far below its corner, where the spectra would then be leakage
             with contextlib.suppress(IdentifyError):
                 r = dataclasses.replace(r, frf=frequency_response(resample_many([x.axis(ax) for x in raw_logs])))
-        out_axes[ax] = _axis_dict(r, margin=margin, a0=a0, a1=a1, dt_ctrl_s=1.0 / loop_rate_hz, forced=None)
+        out_axes[ax] = axis_result_dict(r, margin=margin, a0=a0, a1=a1, dt_ctrl_s=1.0 / loop_rate_hz, forced=None)
     res: dict[str, Any] = {
         "schema": SCHEMA,
         "logs": [{"path": f"in-flight recording ({t.size} periods, {t[-1] - t[0]:.1f} s from t = {t[0]:.1f} s)"
@@ -449,14 +448,8 @@ def fit_recording(rec: dict[str, Any], *, axes: Sequence[str], loop_rate_hz: flo
         "seed": seed, "draws": n_draws, "level": level, "margin": margin, "loop_rate_hz": loop_rate_hz,
         "q_a0": a0, "q_a1": a1, "axes": out_axes,
     }
-    if not any(v.get("status") == "ok" for v in out_axes.values()):
-        why = "; ".join(f"{ax}: {v['reason']}" for ax, v in out_axes.items())
-        first = next(iter(out_axes.values()))
-        raise IdentifyError(first.get("problem", "fit"), why)
-    res["recommendation"] = recommend(res, loop_rate_hz=loop_rate_hz, margin=margin, a0=a0, a1=a1,
-                                      delay_variation=delay_variation)
-    res["run_time_s"] = time.perf_counter() - t0
-    return res
+    return finish_result(res, loop_rate_hz=loop_rate_hz, margin=margin, a0=a0, a1=a1,
+                         delay_variation=delay_variation, started_s=t0)
 
 
 def assess(res: dict[str, Any], snap: dict[str, Any], axes: Sequence[str],

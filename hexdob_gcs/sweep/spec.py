@@ -51,7 +51,7 @@ from typing import Any
 
 import numpy as np
 
-from hexdob_gcs.bench.runs import CONTROLLERS, EXTRA_CONTROLLERS
+from hexdob_gcs.bench.runs import check_controllers
 from hexdob_gcs.bench.scenarios import Scenario, load_scenario
 from hexdob_gcs.config import (
     ControllerConfig,
@@ -445,10 +445,7 @@ def spec_from_dict(raw: Mapping[str, Any], *, base_dir: Path | None = None, sour
     sec = from_dict(SweepSection, raw.get("sweep", {}), "sweep")
     if not sec.controllers:
         raise ConfigError("sweep.controllers", "needs at least one controller")
-    for i, c in enumerate(sec.controllers):
-        if c not in CONTROLLERS + EXTRA_CONTROLLERS:
-            raise ConfigError(f"sweep.controllers[{i}]", f"unknown controller {c!r}; known: "
-                              f"{', '.join(CONTROLLERS + EXTRA_CONTROLLERS)}")
+    check_controllers(sec.controllers, "sweep.controllers")
     scenarios = _scenarios(sec, base_dir)
     seeds = _seeds(sec)
 
