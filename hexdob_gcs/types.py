@@ -177,7 +177,10 @@ class VehicleInfo:
 
     ``bundled_sitl`` is True for this project's own SITL (its vendor/product ids,
     :data:`hexdob_gcs.link.flavours.BUNDLED_SITL_VENDOR_ID`): only then does the app ask
-    for the SITL-only streams (the true wind) and use its lockstep protocol.
+    for the SITL-only streams (the true wind) and use its lockstep protocol. ``uid`` is
+    the board's 64-bit unique id and ``uid2`` its 18-byte form (MAVLink 2 extension;
+    empty when not sent), both zero when the vehicle has none
+    (:class:`hexdob_gcs.identify.store.VehicleIdentity` keys the model store on them).
     """
 
     system_id: int
@@ -187,6 +190,7 @@ class VehicleInfo:
     uid: int = 0
     capabilities: int = 0
     bundled_sitl: bool = False
+    uid2: bytes = b""
 
     @property
     def version_text(self) -> str:

@@ -159,8 +159,21 @@ def result_from_snippet(path: str) -> dict[str, Any]:
     is not a snippet.
     """
     try:
-        raw = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, tomllib.TOMLDecodeError) as exc:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise LogError(path, f"cannot read the model snippet: {exc}") from None
+    return result_from_snippet_text(text, path)
+
+
+def result_from_snippet_text(text: str, path: str) -> dict[str, Any]:
+    """:func:`result_from_snippet` of a snippet's text; ``path`` names it in errors.
+
+    Raises :class:`~hexdob_gcs.identify.logs.LogError` for text that is not TOML or not
+    a snippet.
+    """
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
         raise LogError(path, f"cannot read the model snippet: {exc}") from None
     ident = raw.get("identify")
     if not isinstance(ident, dict) or ident.get("schema") != SCHEMA:

@@ -444,6 +444,7 @@ class TelemetryHub:
             system_id=self.target_system, vendor_id=vendor, product_id=product,
             flight_sw_version=int(msg.flight_sw_version), uid=int(msg.uid),
             capabilities=int(msg.capabilities), bundled_sitl=is_bundled_sitl(vendor, product),
+            uid2=uid2_bytes(getattr(msg, "uid2", None)),
         )
         self._info_event = self._pulse(self._info_event)
         self.emit(self.info)
@@ -702,6 +703,18 @@ def encode_param(value: float, param_type: int, bytewise: bool) -> float:
         raw = struct.pack(fmt, int(value)).ljust(4, b"\x00")
         return float(struct.unpack("<f", raw)[0])
     return float(value)
+
+
+def uid2_bytes(field: Any) -> bytes:
+    """AUTOPILOT_VERSION.uid2 as bytes: pymavlink gives a list of ints, MAVSDK's JSON a
+    list too; ``b""`` when absent (a MAVLink 1 message) or all zero (not reported)."""
+    if field is None:
+        return b""
+    try:
+        raw = field.encode("latin-1") if isinstance(field, str) else bytes(int(b) & 0xFF for b in field)
+    except (TypeError, ValueError):
+        return b""
+    return raw if any(raw) else b""
 
 
 def _require_finite(what: str, values: tuple[float, ...], limit: float = math.inf) -> None:
