@@ -19,6 +19,9 @@ drag plus 0.01·39.13·5 = 1.957 N of rotor drag: 3.488 N, an equivalent acceler
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -187,3 +190,19 @@ def load_plant_config(path: str | Path | None = None) -> PlantConfig:
             return PlantConfig()
         path = DEFAULT_PLANT_CONFIG
     return load_toml(PlantConfig, path)
+
+
+def airframe_uid(cfg: PlantConfig) -> int:
+    """The 64-bit uid the SITL reports in AUTOPILOT_VERSION for this airframe (nonzero).
+
+    A hash of the airframe: the vehicle's body, rotors and motors, its drag and its
+    attitude controller, so a different airframe is a different vehicle to the app's
+    model store, and the same airframe the same one whatever the seed, wind or clock.
+    Left out: the attitude-target delay (``SIM_ATT_DELAY``, a parameter the app reads
+    into the model's fingerprint instead), the sensors and the integration settings.
+    """
+    att = dataclasses.asdict(cfg.attitude)
+    att.pop("attitude_delay_s")
+    frame = {"vehicle": dataclasses.asdict(cfg.vehicle), "aero": dataclasses.asdict(cfg.aero), "attitude": att}
+    digest = hashlib.blake2b(json.dumps(frame, sort_keys=True).encode(), digest_size=8).digest()
+    return int.from_bytes(digest, "big") or 1

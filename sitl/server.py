@@ -57,7 +57,7 @@ from sitl.core import AUTOPILOT_TICK_S, HOME_ALT_M, SimCore
 from sitl.mavlink_face import MavMessage, UdpLink, client_url_for, open_udp_link, parse_link_url
 from sitl.param_table import ParamTable
 from sitl.plant import Plant
-from sitl.plant_config import PlantConfig, load_plant_config
+from sitl.plant_config import PlantConfig, airframe_uid, load_plant_config
 
 LOG = logging.getLogger("sitl")
 
@@ -163,6 +163,8 @@ class SitlServer:
         self.clock = SimClock(speed=opts.speed, lockstep=opts.lockstep,
                               lockstep_period_s=opts.lockstep_period_s, idle_s=opts.idle_s)
         self.params.on_change(self._param_changed)
+        # AUTOPILOT_VERSION.uid: the airframe's own, so the app's model store tells airframes apart
+        self._uid = airframe_uid(cfg)
         self._links: list[_Link] = []
         self.api: _Link | None = None
         self.gcs: _Link | None = None
@@ -715,7 +717,7 @@ class SitlServer:
             (4 << 24) | (6 << 16) | (0 << 8) | 255
         return link.udp.codec.mav.autopilot_version_encode(
             caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, BUNDLED_SITL_VENDOR_ID,
-            BUNDLED_SITL_PRODUCT_ID, 0x5151_0000 + self.opts.seed)
+            BUNDLED_SITL_PRODUCT_ID, self._uid)
 
     def _h_param(self, link: _Link, msg: MavMessage) -> None:
         kind = msg.get_type()
