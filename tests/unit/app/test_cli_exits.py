@@ -42,7 +42,8 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     empty = d / "empty.tlog"
     TlogWriter(empty).close()
     return {"bad": str(bad), "key": str(key), "empty": str(empty), "missing": str(d / "missing.toml"),
-            "out": str(d / "out.csv"), "free": f"udpin:127.0.0.1:{_free_udp_port()}"}
+            "out": str(d / "out.csv"), "free": f"udpin:127.0.0.1:{_free_udp_port()}",
+            "store": str(d / "models")}
 
 
 # (argv with {placeholders} of the files fixture, the code the table gives it)
@@ -73,6 +74,10 @@ CASES: list[tuple[list[str], ExitCode]] = [
     (["signing", "check", "--connect", "{free}", "--signing-key", "{key}", "--timeout", "0.3"],
      ExitCode.NO_CONNECTION),
     (["identify", "{missing}"], ExitCode.BAD_INPUT),
+    (["models", "list"], ExitCode.OK),
+    (["models", "show", "nosuch"], ExitCode.BAD_INPUT),
+    (["models", "import", "{bad}"], ExitCode.BAD_INPUT),
+    (["models", "forget"], ExitCode.BAD_INPUT),
     (["proxy", "--listen", "udpin:127.0.0.1:0", "--vehicle", "udpin:127.0.0.1:0", "--profile", "nope"],
      ExitCode.BAD_INPUT),
     (["proxy", "--listen", "udpfoo:127.0.0.1:0", "--vehicle", "udpin:127.0.0.1:0"], ExitCode.NO_CONNECTION),
@@ -91,6 +96,7 @@ def test_each_command_exits_by_the_table(argv: list[str], code: ExitCode, files:
                                          capsys: pytest.CaptureFixture[str],
                                          monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(ROOT)
+    monkeypatch.setenv("HEXDOB_MODEL_STORE", files["store"])  # models: never the user's own store
     try:
         rc = main([a.format(**files) for a in argv])
     except SystemExit as exc:  # argparse
