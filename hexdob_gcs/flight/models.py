@@ -65,19 +65,15 @@ async def read_params(link: Any, names: Sequence[str], timeout_s: float = DEFAUL
 
     async def read(name: str) -> float | None:
         try:
-            v = await link.get_param(name, timeout_s=timeout_s)
+            # the backend bounds its own wait; this bounds a backend that does not
+            async with asyncio.timeout(timeout_s + 0.25):
+                v = await link.get_param(name, timeout_s=timeout_s)
         except Exception:  # a link error (or a backend without parameters) is a read that failed
             return None
         return float(v) if v is not None else None
 
     names = list(dict.fromkeys(names))
-    if not names:
-        return {}
-    try:
-        async with asyncio.timeout(timeout_s + 0.5):
-            values = await asyncio.gather(*(read(n) for n in names))
-    except TimeoutError:
-        return dict.fromkeys(names)
+    values = await asyncio.gather(*(read(n) for n in names))
     return dict(zip(names, values, strict=True))
 
 
