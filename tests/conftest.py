@@ -18,3 +18,26 @@ import pytest
 def pytest_configure(config: pytest.Config) -> None:
     if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
         signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+#: Files that run the autopilots' own SITLs (ArduPilot, PX4): one xdist group, so they
+#: run one after another on one worker (each is a real-time simulator with processes of
+#: its own; two at once on a 2-core machine slow each other past their bounds) while the
+#: other workers fly the bundled SITL.
+PEER_FILES = (
+    "tests/integration/real/",
+    "tests/integration/peers/",
+    "tests/bench/test_bench_peer.py",
+    "tests/integration/proxy/test_proxy_ardupilot.py",
+)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Group the tests for ``--dist loadgroup`` (tests/run.sh): a file's tests stay on one
+    worker (they share its module-scoped SITL), and the peer files share one worker."""
+    for item in items:
+        if item.get_closest_marker("xdist_group") is not None:
+            continue
+        path = item.nodeid.split("::", 1)[0]
+        group = "peers" if path.startswith(PEER_FILES) else path
+        item.add_marker(pytest.mark.xdist_group(group))

@@ -16,7 +16,9 @@ echo "== ruff"
 echo "== mypy"
 "$VENV/bin/mypy"
 echo "== pytest"
-# two workers, a test file each at a time: most flights are a SITL and the app taking turns
-# (one core between them) or a real-time flight waiting on the clock, so two files at once
-# fill a 2-core machine; HEXDOB_TEST_WORKERS=0 runs everything in this process.
-"$VENV/bin/python" -m pytest -n "${HEXDOB_TEST_WORKERS:-2}" --dist loadfile "$@"
+# three workers on two cores, a test file each at a time (a file's tests share its SITL):
+# most flights are a SITL and the app taking turns (one core between them) or a real-time
+# flight waiting on the clock. The files that run ArduPilot's or PX4's own SITL are one
+# group (tests/conftest.py): they run one after another on one worker, beside the bundled
+# SITL's flights on the other two. HEXDOB_TEST_WORKERS=0 runs everything in this process.
+"$VENV/bin/python" -m pytest -n "${HEXDOB_TEST_WORKERS:-3}" --dist loadgroup "$@"
