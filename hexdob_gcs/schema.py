@@ -173,7 +173,7 @@ def from_dict(cls: type[T], data: Mapping[str, Any], path: str = "") -> T:
     return obj
 
 
-def load_toml_table(source: str | Path, section: str | None = None) -> dict[str, Any]:
+def load_toml_table(source: str | Path, section: str | None = None, *, what: str = "") -> dict[str, Any]:
     """Read a TOML file (or one top-level table of it) as a plain dict, unvalidated.
 
     A missing file, invalid TOML, a ``section`` that is not a table, a key outside any
@@ -184,9 +184,9 @@ def load_toml_table(source: str | Path, section: str | None = None) -> dict[str,
     try:
         raw = tomllib.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise ConfigError("", f"no such file {str(p)!r}", str(p)) from None
+        raise ConfigError("", f"no such {what or 'file'} {str(p)!r}", str(p)) from None
     except IsADirectoryError:
-        raise ConfigError("", f"{str(p)!r} is a directory, not a TOML file", str(p)) from None
+        raise ConfigError("", f"{str(p)!r} is a directory, not a {what or 'TOML file'}", str(p)) from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("", f"not valid TOML: {exc}", str(p)) from None
     if section is None:

@@ -47,14 +47,13 @@ or sped-up SITL flies the same mission as real time does.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field, fields
 from functools import cached_property
 from pathlib import Path
 from typing import Any
 
 from hexdob_gcs.control.geofence import Geofence
-from hexdob_gcs.schema import ConfigError, from_dict, spec
+from hexdob_gcs.schema import ConfigError, from_dict, load_toml_table, spec
 from hexdob_gcs.types import Setpoint, Vec3
 
 # -- step definitions ---------------------------------------------------------------------
@@ -321,14 +320,7 @@ def parse_mission(data: dict[str, Any], source: str | None = None) -> Mission:
 def load_mission(path: str | Path) -> Mission:
     """Read and validate a mission TOML file."""
     p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError("", f"no such mission file {str(p)!r}", str(p)) from None
-    except IsADirectoryError:
-        raise ConfigError("", f"{str(p)!r} is a directory, not a mission file", str(p)) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("", f"not valid TOML: {exc}", str(p)) from None
+    data = load_toml_table(p, what="mission file")
     return parse_mission(data, str(p))
 
 
