@@ -30,6 +30,7 @@ from pymavlink import mavutil
 
 from hexdob_gcs.tlog import TlogWriter
 from hexdob_gcs.types import ControlDiagnostics
+from sitl.param_table import decode_int_bytewise, encode_int_bytewise
 
 G = 9.80665
 PX4_OFFBOARD = 6
@@ -126,36 +127,70 @@ def fly(client_url: str, out_dir: Path, *, name: str = "flight", hover_norm: flo
     state: dict[str, Any] = {}
     last_t = [-1]
 
-    def step(roll: float, pitch: float, thrust: float) -> None:
-        # stamped as the app stamps its targets: the vehicle time of the state it answers
-        answers = max((state[k].time_boot_ms for k in ("LOCAL_POSITION_NED", "ATTITUDE") if k in state),
-                      default=0)
-        send(conn.mav.set_attitude_target_encode(answers, 1, 1, 7, quat(roll, pitch), 0.0, 0.0, 0.0, thrust))
-        # the lockstep reply ends with DEBUG_VECT WIND_TRUE stamped with the new time
+    def set_int_param(name: str, value: int) -> int:
+        send(conn.mav.param_set_encode(1, 1, name.encode(), encode_int_bytewise(value), 6))
+        return decode_int_bytewise(recv(("PARAM_VALUE",), lambda m: m.param_id == name).param_value)
+
+    def target(answers_ms: int, roll: float, pitch: float, thrust: float) -> None:
+        q = quat(roll, pitch)
+        send(conn.mav.set_attitude_target_encode(answers_ms, 1, 1, 7, q, 0.0, 0.0, 0.0, thrust))
+
+    def reply(repeat: bool = False) -> None:
+        """Read up to the next lockstep state: it ends with DEBUG_VECT WIND_TRUE stamped
+        with its time, after the LOCAL_POSITION_NED of that time. ``repeat``: the state
+        that comes twice in a row (see :func:`start_lockstep`)."""
+        prev = None
         while True:
             m = recv(("LOCAL_POSITION_NED", "ATTITUDE", "DEBUG_VECT"))
             state[m.get_type()] = m
-            if m.get_type() == "DEBUG_VECT" and m.time_usec // 1000 > last_t[0] and \
-                    "LOCAL_POSITION_NED" in state and state["LOCAL_POSITION_NED"].time_boot_ms * 1000 >= \
-                    m.time_usec - 1000:
+            if m.get_type() != "DEBUG_VECT" or "LOCAL_POSITION_NED" not in state or \
+                    state["LOCAL_POSITION_NED"].time_boot_ms * 1000 < m.time_usec - 1000:
+                continue
+            if (m.time_usec == prev) if repeat else (m.time_usec // 1000 > last_t[0]):
                 last_t[0] = m.time_usec // 1000
                 return
+            prev = m.time_usec
+
+    def start_lockstep(thrust: float) -> None:
+        """The first target starts lockstep: the SITL re-initialises the physics on the
+        ground and steps once. The states it streamed while free running before that may
+        still be on their way, and nothing in their stamps tells them from the reply, so
+        the target goes twice: the copy answers no state the SITL has (SIM_LS_ECHO = 1),
+        does not step, and makes it send its latest state again. The state that arrives
+        twice in a row is the lockstep one; whatever came before it was free running."""
+        for _ in range(2):
+            target(0, 0.0, 0.0, thrust)
+        reply(repeat=True)
+
+    def step(roll: float, pitch: float, thrust: float) -> None:
+        # stamped as the app stamps its targets: the vehicle time of the state it answers;
+        # under SIM_LS_ECHO = 1 only a target answering the SITL's latest state steps it,
+        # so exactly one target circulates whatever the host's timing
+        target(state["LOCAL_POSITION_NED"].time_boot_ms, roll, pitch, thrust)
+        reply()
 
     t_wall = time.monotonic()
     try:
         send(conn.mav.heartbeat_encode(6, 8, 0, 0, 4))
         recv(("HEARTBEAT",), lambda m: m.get_srcSystem() == 1)
+        # the app's lockstep protocol (hexdob_gcs.flight.clocks.LockstepClock): the SITL
+        # steps only for a target that answers its latest state
+        assert set_int_param("SIM_LS_ECHO", 1) == 1, "SIM_LS_ECHO refused"
         assert command(400, 1).result == 0, "arm refused"
-        for _ in range(20):
+        start_lockstep(0.1)
+        for _ in range(19):
             step(0.0, 0.0, 0.1)
         assert command(176, 1, PX4_OFFBOARD, 0).result == 0, "OFFBOARD refused"
-        t0 = state["LOCAL_POSITION_NED"].time_boot_ms * 1e-3
+        # flight time in whole milliseconds since t0: the vehicle time at which lockstep
+        # started depends on how long the SITL free-ran before it (wall time), and float
+        # differences of those stamps would move a doublet's edge or the end by a step
+        t0_ms = state["LOCAL_POSITION_NED"].time_boot_ms
         total = settle_s + 2 * doublets * every_s + tail_s
         n = 0
         max_tilt = 0.0
         while True:
             lp = state["LOCAL_POSITION_NED"]
-            t = lp.time_boot_ms * 1e-3 - t0
+            t = (lp.time_boot_ms - t0_ms) * 1e-3
             if t > total:
                 break
             ez = -2.0 - lp.z
@@ -175,7 +210,7 @@ def fly(client_url: str, out_dir: Path, *, name: str = "flight", hover_norm: flo
                                       False, False, False)
             writer.write_diagnostics(lp.time_boot_ms * 1e-3, diag)
             n += 1
-        sim = state["LOCAL_POSITION_NED"].time_boot_ms * 1e-3 - t0
+        sim = (state["LOCAL_POSITION_NED"].time_boot_ms - t0_ms) * 1e-3
     finally:
         writer.close()
         mp.close()
@@ -270,7 +305,9 @@ async def fly_sitl(delay_s: float, out_dir: Path, *, heavy: bool = False, seed: 
 
     cfg, cfg_path = plant_config(delay_s, heavy, out_dir)
     truth = plant_step_truth(cfg)
-    args = ["--attitude-delay-s", str(delay_s)]
+    # --idle-s 10: a host that stalls the client mid-flight (a loaded machine) must not
+    # make the SITL free-run for however long the stall lasts (its default is 0.5 s)
+    args = ["--attitude-delay-s", str(delay_s), "--idle-s", "10"]
     if cfg_path is not None:
         args += ["--config", str(cfg_path)]
     hover = cfg.vehicle.mass_kg * G / cfg.vehicle.max_total_thrust_n
