@@ -903,6 +903,11 @@ class _ClockPort(ClockDriver):
         self._loop._mark_arrival(state, arrival_mono)
 
     def fly_period(self, state: VehicleState, dt_s: float) -> None:
+        if self._loop._stop.is_set():
+            # stop() came while the clock waited for this state: the loop returns after the
+            # current period, it does not start one more (no controller run, no target
+            # after the stop; the telemetry clock's state hook refuses it the same way)
+            return
         self._loop._period(state, dt_s)
 
     async def no_telemetry(self) -> None:
