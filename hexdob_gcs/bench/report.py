@@ -49,7 +49,7 @@ import math
 import statistics
 import subprocess
 import sys
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -271,7 +271,7 @@ def write_out(path: str, text: str) -> None:
 
 
 def write_reports(doc: dict[str, Any], json_path: str | None, md_path: str | None,
-                  markdown_of: Any, what: str) -> int:
+                  markdown_of: Callable[[dict[str, Any]], str], what: str) -> int:
     """Write a bench document's JSON (and Markdown, ``markdown_of(doc)``) where asked, and
     say how many of its runs failed: the status a bench mode exits with (0, or 1 with a
     line on stderr naming ``what`` failed)."""

@@ -35,7 +35,6 @@ class Layout:
     functions: list[Span] = field(default_factory=list)
     classes: list[Span] = field(default_factory=list)
     inner_imports: int = 0
-    imports: dict[str, set[str]] = field(default_factory=lambda: defaultdict(set))
     #: every import, inside functions too (what a circle held together by
     #: imports inside functions shows in)
     all_imports: dict[str, set[str]] = field(default_factory=lambda: defaultdict(set))
@@ -95,8 +94,6 @@ def measure(root: Path) -> Layout:
                 elif isinstance(node, ast.ClassDef):
                     n = (node.end_lineno or node.lineno) - node.lineno + 1
                     out.classes.append(Span(f"{mod}.{node.name}", str(path.relative_to(root)), n))
-            for node in tree.body:
-                _top_imports(out, mod, is_pkg, node)
             for node in ast.walk(tree):
                 if isinstance(node, ast.Import):
                     for alias in node.names:
@@ -117,42 +114,14 @@ def measure(root: Path) -> Layout:
     return out
 
 
-def _top_imports(out: Layout, mod: str, is_pkg: bool, node: ast.stmt) -> None:
-    """Module-level imports (under ``if TYPE_CHECKING`` they do not run)."""
-    if isinstance(node, ast.If):
-        test = node.test
-        if isinstance(test, ast.Name) and test.id == "TYPE_CHECKING":
-            return
-        for sub in node.body + node.orelse:
-            _top_imports(out, mod, is_pkg, sub)
-        return
-    if isinstance(node, ast.Try):
-        for sub in node.body:
-            _top_imports(out, mod, is_pkg, sub)
-        return
-    if isinstance(node, ast.Import):
-        for alias in node.names:
-            if alias.name.split(".")[0] in PACKAGES:
-                out.imports[mod].add(alias.name)
-    elif isinstance(node, ast.ImportFrom):
-        target = _resolve(mod, is_pkg, node)
-        if target.split(".")[0] not in PACKAGES:
-            return
-        for alias in node.names:
-            sub = f"{target}.{alias.name}"
-            out.imports[mod].add(sub)
-        out.imports[mod].add(target)
-
-
-def circles(layout: Layout, inner: bool = True) -> list[list[str]]:
-    """Strongly connected groups of modules in the import graph (with
-    ``inner``, imports inside functions count too).  A package's
+def circles(layout: Layout) -> list[list[str]]:
+    """Strongly connected groups of modules in the import graph, imports
+    inside functions counted (a circle held by them is still one).  A package's
     ``__init__`` is left out: importing its own submodules to re-export
     them is not a circle."""
     known = {m for m in layout.modules
              if not any(o.startswith(m + ".") for o in layout.modules)}
-    edges = layout.all_imports if inner else layout.imports
-    graph = {m: {t for t in edges.get(m, ()) if t in known and t != m} for m in known}
+    graph = {m: {t for t in layout.all_imports.get(m, ()) if t in known and t != m} for m in known}
     index: dict[str, int] = {}
     low: dict[str, int] = {}
     stack: list[str] = []
