@@ -145,6 +145,8 @@ class Vehicle:
         self.on_hand_back: Callable[[HandBack], None] | None = None
         #: the in-flight identifications run on it (:mod:`hexdob_gcs.flight.autoid`)
         self.identifications = IdentifyRecord()
+        self._dob_wanted = bool(getattr(loop.controller, "dob_enabled", False))
+        self._dob_inhibit = ""  # why the DOB is held off (inhibit_dob), "" when it is not
         self._tasks: set[asyncio.Task[Any]] = set()
         loop.on_give_up = self._give_up
         self._remove = [link.add_listener(self._on_event), loop.add_sample_listener(self._on_sample)]
@@ -281,8 +283,41 @@ class Vehicle:
         return self.link.snapshot.status.armed
 
     def set_dob(self, enabled: bool) -> None:
-        """Switch the DOB correction on or off (bumpless, at the next period)."""
-        self.loop.set_dob(enabled)
+        """Switch the DOB correction on or off (bumpless, at the next period).
+
+        While the DOB is inhibited (:meth:`inhibit_dob`) an ``enabled`` request is
+        remembered and applied by :meth:`allow_dob`, not now."""
+        self._dob_wanted = bool(enabled)
+        self.loop.set_dob(self._dob_wanted and not self._dob_inhibit)
+
+    @property
+    def dob_inhibited(self) -> str:
+        """Why the DOB is held off whatever a step asks (``""``: it is not)."""
+        return self._dob_inhibit
+
+    def inhibit_dob(self, reason: str, severity: int = 5) -> None:
+        """Fly the cascade alone (the DOB ramped out, bumplessly) until :meth:`allow_dob`,
+        whatever the steps ask meanwhile; ``reason`` is reported (an event, STATUSTEXT in
+        the tlog). Used before the vehicle's own model is known and by the model guard."""
+        self._dob_inhibit = reason or "DOB held off"
+        self.loop.set_dob(False)
+        self.report("model", self._dob_inhibit, severity)
+
+    def allow_dob(self, reason: str = "") -> None:
+        """End :meth:`inhibit_dob`: the DOB comes back (ramped) if the steps want it."""
+        was = self._dob_inhibit
+        self._dob_inhibit = ""
+        self.loop.set_dob(self._dob_wanted)
+        if was and reason:
+            self.report("model", reason, 6)
+
+    def report(self, kind: str, text: str, severity: int = 6) -> None:
+        """An event of the app's own (the summary's ``events``; STATUSTEXT in the tlog)."""
+        self.events.append(VehicleEvent(time.monotonic(), kind, text, severity))
+        if self.loop.tlog is not None:
+            with contextlib.suppress(Exception):
+                self.loop.tlog.write_statustext(text, severity=severity)
+        log.info("%s", text)
 
     def _check_flying(self) -> None:
         if self.taken_over:
