@@ -318,6 +318,24 @@ def _controller_paths(path: ControllerPaths) -> list[Path]:
     return paths if paths else _controller_paths(None)
 
 
+#: The ``[controller]`` keys that say which inner-loop model the DOB flies (and its τ): a
+#: controller config that sets one of them gives the model (:func:`model_keys_set`).
+MODEL_KEYS: tuple[str, ...] = ("nominal_model", "lag_time_constant_s", "second_order_omega_rad_s",
+                               "second_order_zeta", "model_delay_s", "delay_s", "q_tau_s")
+
+
+def model_keys_set(path: ControllerPaths) -> list[tuple[str, str]]:
+    """``(key, file)`` for each :data:`MODEL_KEYS` key the given controller config files set
+    (none for ``None``: the shipped default config gives no vehicle's model). Raises
+    :class:`ConfigError` for a file that cannot be read, as :func:`load_controller_config`."""
+    paths = [] if path is None else [Path(path)] if isinstance(path, str | Path) else [Path(x) for x in path]
+    out = []
+    for p in paths:
+        table = load_toml_table(p, "controller")
+        out += [(k, str(p)) for k in MODEL_KEYS if k in table]
+    return out
+
+
 def load_controller_config(path: ControllerPaths = None, override_tau: bool = False
                            ) -> ControllerConfig:
     """Read ``[controller]`` from ``path``: one file, several, or None (the default file).

@@ -85,6 +85,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--identify-set", metavar="KEY=VALUE", action="append", default=[],
                    help="a field of that identify step (mission step 'identify'), e.g. amplitude_deg=3, "
                         "signal=3211, axes=roll, half_period_s=0.4 (repeatable)")
+    opt.add_no_identify(p)
     p.add_argument("--write-model", metavar="FILE", default=None,
                    help="save the fitted model as an 'identify --write' snippet for the next flight's "
                         "--controller-config (only a fit that passed its checks)")
@@ -409,6 +410,7 @@ def _connect_options(args: argparse.Namespace, mission: Any, clock: str) -> dict
         "link_options": getattr(args, "link_options", None),
         "failsafe": getattr(args, "failsafe", "check"),
         "source_system": getattr(args, "source_system", None),
+        "model": opt.model_policy(args, mission),
     }
 
 
@@ -425,6 +427,8 @@ def _connected(args: argparse.Namespace, vehicle: Any, url: str, mission: Any, s
           f"flying {mission.defaults.name!r} with {args.controller}", file=sys.stderr)
     if vehicle.preflight is not None:
         print(vehicle.preflight.text(), file=sys.stderr)
+    if vehicle.model_choice is not None:
+        print(f"DOB model: {vehicle.model_choice.text}", file=sys.stderr)
     from hexdob_gcs.flight import autoid
 
     autoid.watch(vehicle, lambda text, sev: print(f"  {text}", file=sys.stderr))
@@ -472,6 +476,8 @@ def _fill_summary(summary: dict[str, Any], vehicle: Any) -> None:
     summary["events"] = [{"kind": e.kind, "text": e.text} for e in vehicle.events]
     summary["loop"] = vehicle.loop.stats()
     summary["autopilot"] = vehicle.link.autopilot.value
+    if vehicle.model_choice is not None:
+        summary["model"] = vehicle.model_choice.as_dict()
     if vehicle.taken_over:
         summary["taken_over"] = vehicle.taken_over
     if vehicle.geofence is not None:
@@ -567,6 +573,8 @@ def format_summary(s: dict[str, Any]) -> str:
         )
     for run in s.get("identify") or []:
         lines += run.get("lines", [])
+    if s.get("model"):
+        lines.append(f"DOB model: {s['model']['text']}")
     if s.get("model_file") or s.get("model_file_note"):
         lines.append(f"model: wrote {s['model_file']}" if s.get("model_file") else s["model_file_note"])
     gf = s.get("geofence")

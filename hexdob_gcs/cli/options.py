@@ -158,6 +158,21 @@ def add_configs(p: Parser) -> None:
     add_controller_config(p)
 
 
+def add_no_identify(p: Parser) -> None:
+    """``--no-identify``: a vehicle with no model of its own flies the cascade alone."""
+    p.add_argument("--no-identify", action="store_true",
+                   help="a vehicle with no stored model (and none given with --controller-config) flies the "
+                        "cascade alone, without the DOB, instead of being identified after the take-off")
+
+
+def model_policy(args: argparse.Namespace, mission: Any = None) -> str:
+    """``connect(model=...)`` for the command line: the vehicle's own model, identified by
+    default unless ``--no-identify`` or the mission's ``identify = "never"``."""
+    never = getattr(args, "no_identify", False) or (
+        mission is not None and getattr(mission.defaults, "identify", "auto") == "never")
+    return "no-identify" if never else "auto"
+
+
 def check_configs(args: argparse.Namespace, *, override_tau: bool = False) -> None:
     """Load both configs before anything starts: a bad file is a ConfigError (exit 2)."""
     # scipy, as in add_controller

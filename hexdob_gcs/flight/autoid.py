@@ -632,7 +632,7 @@ async def identify_in_flight(vehicle: Vehicle, spec: ExciteSpec | None = None, *
                     log.warning("identify event sink failed: %r", exc)
 
     def finish(r: AutoIdResult) -> AutoIdResult:
-        book.runs.append(r)
+        book.add(r)
         for line in r.lines():
             event(line, 6 if r.status in ("applied", "passed", "recorded") else 4)
         return r

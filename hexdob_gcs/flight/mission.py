@@ -230,6 +230,10 @@ class MissionDefaults:
     speed_m_s: float = field(default=1.0, metadata=spec(0.0, 15.0, "horizontal speed limit (m/s)", lo_open=True))
     climb_speed_m_s: float = field(default=0.5, metadata=spec(0.0, 5.0, "vertical speed limit (m/s)", lo_open=True))
     on_exit: str = field(default="hold", metadata=spec(doc="mode to leave the vehicle in", choices=("hold", "land")))
+    identify: str = field(default="auto", metadata=spec(
+        doc="a vehicle with no model of its own: auto = hold with the cascade alone, identify it after the "
+            "take-off and fly the DOB on it; never = the cascade alone (hexdob_gcs.flight.ownmodel)",
+        choices=("auto", "never")))
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-from hexdob_gcs.flight import autoid
+from hexdob_gcs.flight import autoid, ownmodel
 from hexdob_gcs.flight import mission as m
 from hexdob_gcs.flight.errors import FlightAborted, GeofenceStop
 from hexdob_gcs.flight.stats import StepStats
@@ -87,4 +87,16 @@ async def run_mission(vehicle: Vehicle, mission: Any,
         out.append(st)
         if on_step is not None:
             on_step(i, st)
+        if isinstance(step, m.TakeoffStep) and ownmodel.pending(vehicle) and not _identifies(mission):
+            n0 = len(vehicle.steps)
+            run = await ownmodel.identify_now(vehicle)  # the vehicle's own model, by default
+            for extra in vehicle.steps[n0:]:  # its settle and excitation: part of the take-off's step
+                extra.index = i
+            if run.stats is not None:
+                out.append(run.stats)  # its progress goes to the identification's own events
     return out
+
+
+def _identifies(mission: Any) -> bool:
+    """The mission has an identify step of its own that fits and applies a model."""
+    return any(isinstance(s, m.IdentifyStep) and s.fit and s.apply for s in mission.steps)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
 import math
 from collections.abc import AsyncIterator, Callable, Sequence
@@ -28,11 +29,14 @@ from hexdob_gcs.config import (
     load_vehicle_config,
 )
 from hexdob_gcs.flight import failsafe as fs
+from hexdob_gcs.flight import ownmodel
 from hexdob_gcs.flight.limits import VehicleLimits, read_vehicle_limits, watchdog_stop_for
 from hexdob_gcs.flight.loop import ControlLoop, LoopSample
 from hexdob_gcs.flight.vehicle import Vehicle
+from hexdob_gcs.identify.store import ModelStore
 from hexdob_gcs.link.base import VehicleLink
 from hexdob_gcs.named_controllers import make_controller
+from hexdob_gcs.schema import ConfigError
 from hexdob_gcs.tlog import TlogWriter
 
 log = logging.getLogger(__name__)
@@ -47,7 +51,7 @@ async def connect(
     system_id: int | None = None, vehicle_params: bool = True, watchdog_stop_s: float | None = None,
     link_options: dict[str, Any] | None = None, link: VehicleLink | None = None,
     controller_wrapper: Callable[[Any], Any] | None = None, failsafe: str = "check",
-    source_system: int | None = None,
+    source_system: int | None = None, model: str = "config", model_store: ModelStore | None = None,
 ) -> AsyncIterator[Vehicle]:
     """Connect to a vehicle and yield a :class:`Vehicle` flown by the app.
 
@@ -59,24 +63,20 @@ async def connect(
         ``"pymavlink"`` or ``"mavsdk"``.
     controller
         ``dob``, ``dob-thesis``, ``pid``, ``pid-noi`` or ``oracle``.
-    rate_hz
-        Control rate (default: the controller config's ``loop_rate_hz``).
-    clock
-        ``auto``, ``vehicle`` (fast/lockstep SITL) or ``monotonic`` (hardware).
-    tlog
-        Write a ``.tlog`` of both directions plus d̂, u_r, u to this path.
-    on_exit
-        ``hold``, ``land`` or ``none``: what a still-flying vehicle is left in.
+    rate_hz, clock
+        Control rate (default: the controller config's ``loop_rate_hz``); the loop's clock
+        (:func:`hexdob_gcs.flight.clocks.choose_clock`: ``auto``, ``vehicle``, ``monotonic`` ...).
+    tlog, on_exit
+        Write a ``.tlog`` of both directions plus d̂, u_r, u to this path; ``hold``, ``land``
+        or ``none``: what a still-flying vehicle is left in.
     controller_config
         A controller config file, or several: later files override earlier keys (e.g. the
         user's config, then a model snippet written by ``hexdob-gcs identify --write``).
     system_id
         The vehicle's MAVLink system id; ``None`` flies the only autopilot on the link.
     vehicle_params
-        Read the vehicle's own hover thrust (MOT_THST_HOVER, MPC_THR_HOVER) and tilt limit
-        (ATC_ANGLE_MAX, MPC_TILTMAX_AIR) after connecting: the hover is used unless the
-        vehicle config fixes ``hover_thrust_norm``; the vehicle's tilt limit caps the
-        commanded one.
+        Read the vehicle's own hover thrust and tilt limit (MOT_THST_HOVER, ATC_ANGLE_MAX; PX4
+        MPC_THR_HOVER, MPC_TILTMAX_AIR), flown unless the vehicle config fixes the hover.
     watchdog_stop_s
         Telemetry age (s) at which the loop stops its stream; default: the vehicle's own
         offboard-loss timeout (:func:`watchdog_stop_for`).
@@ -91,12 +91,17 @@ async def connect(
     source_system
         The app's own MAVLink system id; ``None``: the vehicle's GCS id on ArduPilot
         (``MAV_GCS_SYSID``, so its GCS failsafe sees the app), else 245.
+    model, model_store
+        Which inner-loop model the DOB flies (:mod:`hexdob_gcs.flight.ownmodel`, which
+        says how ``"auto"`` and ``"no-identify"`` choose; ``"config"``: the controller
+        config's as loaded) and the store it looks in (default: the user's); the choice
+        is :attr:`Vehicle.model_choice`.
     controller_wrapper
         Called with the controller built for the vehicle; the loop flies what it returns
         (the bench wraps it with its recorder; the wrapper must delegate what it does not
         define, e.g. ``__getattr__`` to the controller).
     """
-    plan = _Plan.of(controller, vehicle_config, controller_config, override_tau, rate_hz, failsafe)
+    plan = _Plan.of(controller, vehicle_config, controller_config, override_tau, rate_hz, failsafe, model)
     out = _TlogOut(tlog)
     ids = {"source_system": source_system} if source_system is not None else {}
     the_link = link if link is not None else link_pkg.open_link(url, backend, autopilot=autopilot,
@@ -106,6 +111,8 @@ async def connect(
             out.attach_link(the_link)
             await the_link.wait_vehicle(timeout_s=connect_timeout_s)
             preflight = await fs.preflight(the_link, failsafe, adopt_gcs_id=source_system is None)
+            plan, choice = await plan.for_vehicle(the_link, model, controller_config, override_tau, model_store, url,
+                                                  backend)
             own, ctl = await _controller_for(the_link, plan, vehicle_params, controller_wrapper)
             stop_s = watchdog_stop_s if watchdog_stop_s is not None else watchdog_stop_for(own, 0.3)
             loop = ControlLoop(the_link, ctl, rate_hz=plan.rate_hz, clock=clock, tlog=out.writer, watchdog_stop_s=stop_s,
@@ -113,6 +120,7 @@ async def connect(
             out.attach_loop(loop, the_link)
             vehicle = Vehicle(the_link, loop, on_exit=on_exit)
             vehicle.preflight = preflight
+            ownmodel.attach(vehicle, choice, model_store)
             async with _loop_running(vehicle):
                 yield vehicle
 
@@ -129,14 +137,36 @@ class _Plan:
     @classmethod
     def of(cls, controller: str, vehicle_config: str | Path | None,
            controller_config: str | Path | Sequence[str | Path] | None, override_tau: bool,
-           rate_hz: float | None, failsafe: str) -> _Plan:
+           rate_hz: float | None, failsafe: str, model: str = "config") -> _Plan:
         veh_cfg = load_vehicle_config(vehicle_config)
         ctl_cfg = load_controller_config(controller_config, override_tau=override_tau)
         rate = float(rate_hz if rate_hz is not None else ctl_cfg.loop_rate_hz)
         make_controller(controller, veh_cfg, ctl_cfg, 1.0 / rate)  # refuse a bad config before any I/O
         if failsafe not in fs.POLICIES:
             raise ValueError(f"failsafe = {failsafe!r}: use one of {', '.join(fs.POLICIES)}")
+        if model not in ownmodel.POLICIES:
+            raise ValueError(f"model = {model!r}: use one of {', '.join(ownmodel.POLICIES)}")
         return cls(controller, veh_cfg, ctl_cfg, rate)
+
+    async def for_vehicle(self, link: VehicleLink, policy: str, given: str | Path | Sequence[str | Path] | None,
+                          override_tau: bool, store: ModelStore | None, url: str, backend: str
+                          ) -> tuple[_Plan, ownmodel.ModelChoice]:
+        """The model to fly on the vehicle on ``link`` (:func:`ownmodel.choose`) and the plan
+        with a stored or shipped model merged into the controller config; when the
+        controller config refuses that model, the plan as it was and the choice to identify
+        instead."""
+        choice = await ownmodel.choose(link, policy, given=given, store=store, url=url, backend=backend,
+                                       loop_rate_hz=self.rate_hz)
+        paths = ownmodel.controller_paths(choice, given)
+        if paths is None:
+            return self, choice
+        try:
+            ctl_cfg = load_controller_config(paths, override_tau=override_tau)
+            make_controller(self.controller, self.veh_cfg, ctl_cfg, 1.0 / self.rate_hz)
+        except (ConfigError, ValueError) as exc:
+            err = exc if isinstance(exc, ConfigError) else ConfigError("controller", str(exc))
+            return self, ownmodel.fallback(choice, err, policy)
+        return dataclasses.replace(self, ctl_cfg=ctl_cfg), choice
 
 
 async def _controller_for(link: VehicleLink, plan: _Plan, vehicle_params: bool,

@@ -3,6 +3,7 @@ in-flight identifications run on it."""
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -130,3 +131,14 @@ class IdentifyRecord:
 
     runs: list[IdentifyRun] = field(default_factory=list)
     on_event: Callable[[str, int], None] | None = None
+    #: called with each run as it is recorded (:mod:`hexdob_gcs.flight.ownmodel` stores an applied fit)
+    on_result: Callable[[IdentifyRun], None] | None = None
+
+    def add(self, run: IdentifyRun) -> None:
+        """Record a finished run and tell :attr:`on_result` (whose failure is logged, never raised)."""
+        self.runs.append(run)
+        if self.on_result is not None:
+            try:
+                self.on_result(run)
+            except Exception as exc:  # storing a model must never stop the flight
+                logging.getLogger(__name__).warning("identify result hook failed: %r", exc)

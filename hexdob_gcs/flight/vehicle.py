@@ -147,6 +147,8 @@ class Vehicle:
         self.identifications = IdentifyRecord()
         self._dob_wanted = bool(getattr(loop.controller, "dob_enabled", False))
         self._dob_inhibit = ""  # why the DOB is held off (inhibit_dob), "" when it is not
+        #: which model the DOB flies and where it came from (:class:`hexdob_gcs.flight.ownmodel.ModelChoice`)
+        self.model_choice: Any = None
         self._tasks: set[asyncio.Task[Any]] = set()
         loop.on_give_up = self._give_up
         self._remove = [link.add_listener(self._on_event), loop.add_sample_listener(self._on_sample)]
@@ -260,7 +262,9 @@ class Vehicle:
 
     def _begin(self, name: str) -> StepStats:
         self._end(True)
-        dob = bool(getattr(self.loop.controller, "dob_enabled", False))
+        # what the step flies: the DOB switch asked for (the loop applies it at its next period)
+        dob = (self._dob_wanted and not self._dob_inhibit
+               and bool(getattr(self.loop.controller, "has_dob", False)))
         st = StepStats(len(self.steps), name, dob)
         self.steps.append(st)
         self._step = st

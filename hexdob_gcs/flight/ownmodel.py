@@ -1,0 +1,292 @@
+"""The vehicle's own model: which inner-loop model the DOB flies on the vehicle connected,
+and identification by default when there is none (``fly``, missions, the console).
+
+:func:`choose` decides, once connected and before the controller is built, in this order:
+
+1. **given**: a controller config the user gave sets the model (a key of
+   :data:`hexdob_gcs.config.MODEL_KEYS`): flown as given, nothing looked up;
+2. **stored**: the user's model store (:class:`hexdob_gcs.identify.store.ModelStore`)
+   holds a model for this vehicle's identity whose parameter fingerprint still matches;
+3. **shipped**: a model shipped in ``configs/models/`` for this vehicle (the bundled
+   SITL's default airframe: the thesis vehicle, which the shipped controller config
+   describes), fingerprint matching too;
+4. otherwise the vehicle is new to the app: **identify** (the default) holds with the
+   cascade alone (DOB off: never worse than the autopilot's own hold), identifies the
+   attitude loop in flight after the take-off (:func:`identify_now`), switches to the DOB
+   on the fitted model bumplessly and stores it; **cascade** (``--no-identify``, mission
+   ``identify = "never"``) flies the cascade alone with a warning.
+
+A stored model that cannot be used (not TOML, a field out of range, another vehicle's,
+parameters changed, a vehicle that answers none of its attitude-loop parameters) is not
+flown: the reason is reported and the next source is tried. Policy ``"config"`` (the
+library's default, :func:`hexdob_gcs.flight.session.connect`) flies the controller config
+as loaded, as before the store existed.
+
+Every fit that passes its checks and is applied in flight (identification by default,
+``fly --identify``, a mission step, the console's ``i``) is stored for the vehicle
+(:func:`attach` hooks the vehicle's identification record).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hexdob_gcs.config import CONFIG_DIR, model_keys_set
+from hexdob_gcs.flight.models import link_info, param_fingerprint, vehicle_identity
+from hexdob_gcs.identify.store import (
+    LinkInfo,
+    ModelStore,
+    ParamFingerprint,
+    StoredModel,
+    StoreError,
+    VehicleIdentity,
+)
+from hexdob_gcs.schema import ConfigError
+
+log = logging.getLogger(__name__)
+
+#: ``connect(model=...)``: the vehicle's own model (``auto``), the same without
+#: identifying an unknown vehicle (``no-identify``), or the controller config as loaded.
+POLICIES = ("auto", "no-identify", "config")
+#: The models shipped with the app, one per vehicle it knows (the bundled SITL's default airframe).
+SHIPPED_MODELS_DIR = CONFIG_DIR / "models"
+#: What each source is called in the console and the summary.
+SOURCE_NAMES = {"given": "given (--controller-config)", "stored": "from the model store",
+                "shipped": "shipped for this vehicle", "identify": "none yet: identifying in flight",
+                "identified": "identified in this flight", "cascade": "none: the cascade alone",
+                "config": "the controller config", "no-dob": "no DOB flown"}
+
+
+@dataclass
+class ModelChoice:
+    """Which model the DOB flies and why (:attr:`hexdob_gcs.flight.vehicle.Vehicle.model_choice`).
+
+    ``source``: a key of :data:`SOURCE_NAMES`. ``path``: the model file flown (stored or
+    shipped; None otherwise). ``notes``: why a stored model was not used, and the like.
+    """
+
+    source: str
+    text: str
+    path: Path | None = None
+    saved_utc: str = ""
+    identity: VehicleIdentity | None = None
+    fingerprint: ParamFingerprint = field(default_factory=ParamFingerprint)
+    link: LinkInfo = field(default_factory=LinkInfo)
+    notes: list[str] = field(default_factory=list)
+    stored_path: Path | None = None  #: where a model identified in this flight was stored
+
+    @property
+    def identify_pending(self) -> bool:
+        """The vehicle still needs its model identified in flight."""
+        return self.source == "identify"
+
+    @property
+    def holds_dob_off(self) -> bool:
+        """The DOB is held off until a model is identified (or for the whole flight)."""
+        return self.source in ("identify", "cascade")
+
+    def as_dict(self) -> dict[str, Any]:
+        ident = self.identity
+        return {"source": self.source, "text": self.text, "path": str(self.path) if self.path else None,
+                "saved_utc": self.saved_utc or None, "vehicle": ident.label if ident else None,
+                "key": ident.key if ident else None, "fingerprint": self.fingerprint.digest or None,
+                "notes": list(self.notes), "stored_path": str(self.stored_path) if self.stored_path else None}
+
+
+def _stored_text(stored: StoredModel, where: str) -> str:
+    axes = ", ".join(f"{a.axis} {a.text()}" for a in stored.axes)
+    return f"model {where} for {stored.key} (saved {stored.saved_utc}; {axes})"
+
+
+def _try_store(store: ModelStore, identity: VehicleIdentity, fp: ParamFingerprint, where: str,
+               notes: list[str]) -> StoredModel | None:
+    """The model ``store`` holds for ``identity`` if it can be flown; else None, the reason
+    appended to ``notes``."""
+    try:
+        stored = store.load(identity)
+    except StoreError as exc:
+        notes.append(f"the {where} model cannot be used: {exc}")
+        return None
+    if stored is None:
+        return None
+    ok, why = store.check(stored, fp)
+    if not ok:
+        notes.append(f"the {where} model for {stored.key} is not flown: {why}")
+        return None
+    return stored
+
+
+async def choose(link: Any, policy: str, *, given: str | Path | Sequence[str | Path] | None,
+                 store: ModelStore | None = None, shipped: ModelStore | None = None,
+                 url: str = "", backend: str = "pymavlink", loop_rate_hz: float = 100.0) -> ModelChoice:
+    """Which model to fly on the vehicle connected over ``link`` (see the module doc).
+
+    Raises ``ValueError`` for an unknown ``policy``; :class:`ConfigError` for a given
+    controller config that cannot be read (checked before the link opened, so not here).
+    """
+    if policy not in POLICIES:
+        raise ValueError(f"model = {policy!r}: use one of {', '.join(POLICIES)}")
+    if policy == "config":
+        return ModelChoice("config", "the controller config's model")
+    keys = model_keys_set(given)
+    if keys:
+        files = sorted({f for _, f in keys})
+        return ModelChoice("given", f"the model given in {', '.join(files)} "
+                           f"({', '.join(sorted({k for k, _ in keys}))})", path=Path(files[-1]))
+    identity = await vehicle_identity(link)
+    fp = await param_fingerprint(link)
+    info = link_info(url, backend, loop_rate_hz)
+    notes: list[str] = []
+    if identity.weak:
+        notes.append(f"the vehicle reports no uid (AUTOPILOT_VERSION): its model is kept under {identity.key}, "
+                     "which alike vehicles on the same system id share")
+    user = store if store is not None else ModelStore()
+    for src, st, where in (("stored", user, "stored"),
+                           ("shipped", shipped if shipped is not None else ModelStore(SHIPPED_MODELS_DIR),
+                            "shipped")):
+        got = _try_store(st, identity, fp, where, notes)
+        if got is not None:
+            return ModelChoice(src, _stored_text(got, where), got.path, got.saved_utc, identity, fp, info, notes)
+    if policy == "no-identify":
+        return ModelChoice("cascade", f"no model of {identity.label} and identification is off "
+                           "(--no-identify): flying the cascade alone, without the DOB", None, "", identity, fp,
+                           info, notes)
+    return ModelChoice("identify", f"no model of {identity.label} yet: holding with the cascade alone "
+                       "(DOB off) and identifying it after the take-off", None, "", identity, fp, info, notes)
+
+
+def controller_paths(choice: ModelChoice, given: str | Path | Sequence[str | Path] | None) -> list[Path] | None:
+    """The controller config files to build the controller from: the given ones (None:
+    the default), then the stored or shipped model file when that is what is flown."""
+    if choice.source not in ("stored", "shipped") or choice.path is None:
+        return None
+    base = [] if given is None else [Path(given)] if isinstance(given, str | Path) else [Path(p) for p in given]
+    if not base:
+        from hexdob_gcs.config import DEFAULT_CONTROLLER_TOML
+
+        base = [DEFAULT_CONTROLLER_TOML] if DEFAULT_CONTROLLER_TOML.exists() else []
+    return [*base, choice.path]
+
+
+def fallback(choice: ModelChoice, exc: ConfigError, policy: str) -> ModelChoice:
+    """The choice when the stored or shipped model file was refused by the controller config
+    (out of range for it, a τ below its bound): identify (or the cascade) instead."""
+    note = f"the {choice.source} model {choice.path} is refused by the controller config: {exc}"
+    src = "cascade" if policy == "no-identify" else "identify"
+    what = ("flying the cascade alone (--no-identify)" if src == "cascade"
+            else "holding with the cascade alone and identifying it after the take-off")
+    return ModelChoice(src, f"no usable model: {what}", None, "", choice.identity, choice.fingerprint,
+                       choice.link, [*choice.notes, note])
+
+
+# ---------------------------------------------------------------------------------------
+# In flight
+# ---------------------------------------------------------------------------------------
+
+
+def attach(vehicle: Any, choice: ModelChoice, store: ModelStore | None = None) -> None:
+    """Put ``choice`` on the vehicle, hold the DOB off while it says so, and store every fit
+    applied in flight from now on (the vehicle's identification record)."""
+    vehicle.model_choice = choice
+    for note in choice.notes:
+        vehicle.report("model", note, 4)
+    has_dob = bool(getattr(vehicle.loop.controller, "has_dob", False))
+    if not has_dob:
+        choice.source, choice.text = "no-dob", f"controller {getattr(vehicle.loop.controller, 'name', '?')} flies no DOB"
+        return
+    if choice.holds_dob_off:
+        vehicle.inhibit_dob(choice.text, 4)
+    else:
+        vehicle.report("model", f"DOB model: {choice.text}", 6)
+    the_store = store
+
+    def on_result(run: Any) -> None:
+        _after_fit(vehicle, run, the_store)
+
+    vehicle.identifications.on_result = on_result
+
+
+def _after_fit(vehicle: Any, run: Any, store: ModelStore | None) -> None:
+    """A fit finished in flight: store it when applied, let the DOB fly it; else say what is flown."""
+    choice: ModelChoice | None = getattr(vehicle, "model_choice", None)
+    if choice is None:
+        return
+    if not getattr(run, "applied", False):
+        if choice.holds_dob_off:
+            why = getattr(run, "reason", "no model")
+            vehicle.report("model", f"identification gave no model ({why}): the cascade alone flies on, "
+                           "without the DOB; identify again (console i, fly --identify)", 4)
+        return
+    stored_at = _store(vehicle, run, choice, store)
+    ctrl = vehicle.loop.controller
+    when = "identified in this flight"
+    choice.source = "identified"
+    choice.path = stored_at
+    choice.stored_path = stored_at
+    choice.text = (f"{ctrl.nominal.describe()} + {1e3 * float(ctrl.model_delay_s):.1f} ms delay, tau "
+                   f"{float(ctrl.q_tau_s):.3f} s, {when}" + (f", stored in {stored_at}" if stored_at else ""))
+    if vehicle.dob_inhibited:
+        vehicle.allow_dob(f"DOB on, on the vehicle's own model: {choice.text}")
+
+
+def _store(vehicle: Any, run: Any, choice: ModelChoice, store: ModelStore | None) -> Path | None:
+    """Save an applied fit for the vehicle; the path, or None (reported) when it cannot be."""
+    if choice.identity is None or run.identify is None:
+        return None
+    st = store if store is not None else ModelStore()
+    try:
+        path = st.save(choice.identity, run.identify, choice.fingerprint, choice.link)
+    except StoreError as exc:
+        vehicle.report("model", f"the identified model is flown but not stored: {exc}", 4)
+        return None
+    vehicle.report("model", f"model stored for {choice.identity.key}: {path}", 6)
+    return path
+
+
+#: Vehicle seconds held before the identification by default: the take-off's transient
+#: settles, and the hold measures how far the wind already pushes the vehicle.
+SETTLE_BEFORE_S = 5.0
+
+
+def excite_spec_after(hold: Any) -> Any:
+    """The excitation of the identification by default, after a hold whose stats are
+    ``hold``: the default :class:`~hexdob_gcs.flight.mission.ExciteSpec`, its drift abort
+    widened to what the wind already does to the cascade alone (1.5 × the hold's largest
+    error + 0.5 m, at least the default), so a windy hold is not an abort by itself."""
+    from hexdob_gcs.flight.mission import ExciteSpec
+
+    spec = ExciteSpec()
+    worst = float(getattr(hold, "max_err_m", 0.0) or 0.0)
+    if worst == worst:  # not NaN
+        spec = dataclasses.replace(spec, abort_drift_m=min(max(spec.abort_drift_m, 1.5 * worst + 0.5), 50.0))
+    return spec
+
+
+async def identify_now(vehicle: Any) -> Any:
+    """The identification by default: hold :data:`SETTLE_BEFORE_S`, excite, fit, and
+    (through :func:`attach`'s hook) switch the DOB on to the fitted model and store it.
+    Returns the run (:class:`hexdob_gcs.flight.autoid.AutoIdResult`)."""
+    from hexdob_gcs.flight import autoid
+
+    vehicle.report("model", "identifying the vehicle's attitude loop (the cascade alone holds meanwhile)", 5)
+    hold = await vehicle.hold(SETTLE_BEFORE_S)
+    hold.name = "settle (auto)"
+    run = await autoid.identify_in_flight(vehicle, excite_spec_after(hold))
+    if run.stats is not None:
+        run.stats.name = "identify (auto)"
+    return run
+
+
+def pending(vehicle: Any) -> bool:
+    """The vehicle flies without its model and identification by default is on."""
+    choice: ModelChoice | None = getattr(vehicle, "model_choice", None)
+    return choice is not None and choice.identify_pending and not _ran_since(vehicle)
+
+
+def _ran_since(vehicle: Any) -> bool:
+    return bool(getattr(vehicle.identifications, "runs", None))
