@@ -6,16 +6,23 @@ control (``bash tests/run.sh &``, ``nohup``) sets SIGINT to *ignored*, and an ig
 signal stays ignored across ``exec``: the children would never see the Ctrl-C and those
 tests would fail for a reason that is not the product's. The suite restores SIGINT to
 Python's own handler, as in a terminal, so that children start with its default.
+
+The model store (``$HEXDOB_MODEL_STORE``) is a fresh folder of each test process's own,
+inherited by the commands the tests start: no test reads or writes the user's store, and
+every flight meets a vehicle the app has not stored a model of unless a test stores one.
 """
 
 from __future__ import annotations
 
+import os
 import signal
+import tempfile
 
 import pytest
 
 
 def pytest_configure(config: pytest.Config) -> None:
+    os.environ["HEXDOB_MODEL_STORE"] = tempfile.mkdtemp(prefix="hexdob-test-store-")
     if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
         signal.signal(signal.SIGINT, signal.default_int_handler)
 
