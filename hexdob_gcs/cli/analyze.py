@@ -30,10 +30,10 @@ from hexdob_gcs.control.identify import IdentifyError
 from hexdob_gcs.control.lti import TransferFunction
 from hexdob_gcs.control.qfilter import q_bandwidth_rad_s
 from hexdob_gcs.control.robust import delay_analysis, freq_data_analysis
-from hexdob_gcs.control.stability import DEFAULT_MARGIN, outer_loop_tf
+from hexdob_gcs.control.stability import DEFAULT_DELAY_VARIATION, DEFAULT_MARGIN, outer_loop_tf
 from hexdob_gcs.identify.logs import LogError
-from hexdob_gcs.identify.pipeline import identify_logs
-from hexdob_gcs.identify.recommend import analyze_identified
+from hexdob_gcs.identify.pipeline import DEFAULT_DRAWS, identify_logs, outer_from_controller
+from hexdob_gcs.identify.recommend import analyze_identified, recommend_settings
 from hexdob_gcs.identify.snippet import read_identified
 from hexdob_gcs.jsonutil import json_clean
 from hexdob_gcs.named_controllers import nominal_from_config
@@ -71,7 +71,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="flight log(s): run `identify` on them first, then as --model")
     opt.add_system_id(parser, help="--log: the vehicle's system id")
     opt.add_seed(parser, default=0, of="the bootstrap (--log)")
-    parser.add_argument("--draws", type=int, default=200, help="--log: bootstrap draws (default 200)")
+    parser.add_argument("--draws", type=int, default=DEFAULT_DRAWS,
+                        help=f"--log: bootstrap draws (default {DEFAULT_DRAWS}, as identify and in flight)")
+    parser.add_argument("--delay-variation", type=float, default=None, metavar="F",
+                        help="the identified model's tau budget for the delay varying in flight (default: "
+                             "the one it was identified with, so the tau is identify's)")
     parser.add_argument("--loop-rate", type=float, default=None, metavar="HZ",
                         help="control loop rate for the identified model (default the model's, or 100)")
     opt.add_json(parser, what="the analysis")
@@ -168,7 +172,10 @@ def load_identified(args: argparse.Namespace) -> dict[str, Any]:
     if args.log:
         try:
             return identify_logs(args.log, system_id=args.system_id, seed=args.seed,
-                                 n_draws=args.draws, loop_rate_hz=args.loop_rate or 100.0)
+                                 n_draws=args.draws, loop_rate_hz=args.loop_rate or 100.0,
+                                 outer=outer_from_controller(args.config),
+                                 delay_variation=(args.delay_variation if args.delay_variation is not None
+                                                  else DEFAULT_DELAY_VARIATION))
         except (LogError, IdentifyError) as exc:
             raise AnalyzeInputError(f"--log: {exc}") from None
     try:
@@ -200,6 +207,14 @@ def format_identified(ident: dict[str, Any]) -> str:
     rec = ident.get("recommendation")
     if rec:
         lines.append("  controller: " + ", ".join(f"{k} = {v}" for k, v in rec["controller"].items()))
+        diff = ident.get("differs") or {}
+        if diff:
+            lines.append("  (not identify's answer: " + "; ".join(
+                f"{k} {v['asked']} here, {v['identified']} when identified" for k, v in diff.items()) + ")")
+        else:
+            lines.append("  (the settings the model was identified with: the same answer as identify)")
+        if rec.get("no_tau"):
+            lines.append(f"  no usable tau: {rec['no_tau']}")
     return "\n".join(lines)
 
 
@@ -232,7 +247,12 @@ def _run(args: argparse.Namespace) -> ExitCode:
             raise AnalyzeInputError("give --model or --log, not both")
         raw = load_identified(args)
         rate = args.loop_rate or float(raw.get("loop_rate_hz", 100.0))
-        ident = analyze_identified(raw, taus, a0, a1, margin, rate)
+        # the model's own settings unless asked otherwise: the same tau as identify wrote
+        own = recommend_settings(raw)
+        m_id = margin if args.margin is not None or own["margin"] is None else float(own["margin"])
+        a0_id = a0 if args.q_a0 is not None else float(own["q_a0"])
+        a1_id = a1 if args.q_a1 is not None else float(own["q_a1"])
+        ident = analyze_identified(raw, taus, a0_id, a1_id, m_id, rate, delay_variation=args.delay_variation)
         if args.delay_s is None and ident.get("recommendation"):
             # the pure-delay table at the delay the DOB does not model
             delay = float(ident["recommendation"]["controller"]["delay_s"])

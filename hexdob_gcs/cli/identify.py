@@ -21,8 +21,18 @@ model, ``model_delay_s``, ``delay_s`` = the delay uncertainty the DOB does not m
 by the controller, read by ``analyze``). This module only parses the options and prints;
 the identification is the library :mod:`hexdob_gcs.identify`.
 
-Exit codes: 0 a model was fitted, 2 bad input (no such file, wrong format, no attitude,
-no excitation, gaps, time going backwards), with one line on stderr naming the problem.
+Exit codes: 0 a model was fitted on every axis asked for; 1 (INCOMPLETE) a report but no
+model: an axis asked for was refused (e.g. no excitation on it in a plain hover: the
+other axis's model alone is not written) or no τ is stable for the model, with what is
+missing and how to fly it on stderr; 2 bad input (no such file, wrong format, no
+attitude, no excitation on any axis, gaps, time going backwards), with one line on stderr
+naming the problem.
+
+A log that holds identify steps (their ``EXCITE``/``EXC_AXIS`` markers, written by
+``fly --identify`` and mission steps ``type = "identify"``) is fitted on those steps
+alone, with the manoeuvres at their logged times: the same data, windows, candidates,
+bootstrap and τ as the in-flight fit of that flight
+(:func:`hexdob_gcs.identify.pipeline.identify_attitude`).
 """
 
 from __future__ import annotations
@@ -42,10 +52,11 @@ from hexdob_gcs.control.identify import IdentifyError
 from hexdob_gcs.control.robust import FRF_BOUND_COHERENCE
 from hexdob_gcs.control.stability import DEFAULT_DELAY_VARIATION, DEFAULT_MARGIN
 from hexdob_gcs.identify.logs import LogError
-from hexdob_gcs.identify.pipeline import identify_logs
+from hexdob_gcs.identify.pipeline import DEFAULT_DRAWS, identify_logs, outer_from_controller
 from hexdob_gcs.identify.result import model_from_dict
 from hexdob_gcs.identify.snippet import snippet_text
 from hexdob_gcs.jsonutil import json_clean
+from hexdob_gcs.schema import ConfigError
 
 MODEL_CHOICES = ("auto", "lag", "second-order", "pid")
 FRF_TABLE_HZ = (0.2, 0.5, 1.0, 2.0, 3.0, 5.0)
@@ -73,7 +84,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="control loop rate the model is for (default 100): tau >= 2 periods")
     opt.add_system_id(p, help="the vehicle's MAVLink system id in a .tlog (default: found)")
     opt.add_seed(p, default=0, of="the bootstrap")
-    p.add_argument("--draws", type=int, default=200, help="bootstrap draws (default 200)")
+    p.add_argument("--draws", type=int, default=DEFAULT_DRAWS,
+                   help=f"bootstrap draws (default {DEFAULT_DRAWS}, as in flight)")
+    opt.add_controller_config(p, help="controller TOML whose position-loop gains (mpc_xy_*) bound tau with "
+                              "the outer loop closed (default configs/controller.toml; in flight the "
+                              "controller's own gains, which may be the vehicle's)")
     p.add_argument("--level", type=float, default=0.95, help="interval level (default 0.95)")
 
 
@@ -193,33 +208,79 @@ def format_report(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+HOW_TO_EXCITE = ("fly the excitation step: `hexdob-gcs fly MISSION --identify` (or a mission step "
+                 "type = \"identify\"), which flies doublets on roll, then pitch, and logs when")
+
+
+def incomplete_reason(res: dict[str, Any]) -> str:
+    """Why the result is not a model to fly ("" when it is): an axis asked for was refused
+    (the other's model alone says nothing of it), or no τ is stable for the model."""
+    why = []
+    for ax, a in res["axes"].items():
+        if a.get("status") == "ok":
+            continue
+        if a.get("problem") == "margin":
+            why.append(f"{ax}: the model fitted, but no tau is stable for it")
+        else:
+            why.append(f"{ax} was refused ({a.get('problem')}): {a.get('reason')}")
+    rec = res.get("recommendation") or {}
+    if rec.get("no_tau"):
+        why.append(f"the model fitted, but {rec['no_tau']}")
+    if not why:
+        return ""
+    if any(a.get("problem") in ("excitation", "short") for a in res["axes"].values()):
+        why.append(HOW_TO_EXCITE)
+    return "; ".join(why)
+
+
+def _bad_option(args: argparse.Namespace) -> str:
+    """The first option out of range, as the line to print ("" when all are good)."""
+    if not (0.0 < args.margin < 1.0):
+        return f"--margin must be in (0, 1), got {args.margin!r}"
+    if not (math.isfinite(args.loop_rate) and args.loop_rate > 0):
+        return f"--loop-rate must be a positive number of Hz, got {args.loop_rate!r}"
+    if not (math.isfinite(args.delay_variation) and 0.0 <= args.delay_variation <= 10.0):
+        return (f"--delay-variation must be a fraction in [0, 10] (1: the delay may double), "
+                f"got {args.delay_variation!r}")
+    if args.draws < 20:
+        return f"--draws must be at least 20 for percentile intervals, got {args.draws}"
+    if not (0.5 <= args.level < 1.0):
+        return f"--level must be in [0.5, 1), got {args.level!r}"
+    return ""
+
+
 def run(args: argparse.Namespace) -> ExitCode:
     """Entry point of ``hexdob-gcs identify``."""
     def fail(msg: str) -> ExitCode:
         print(f"hexdob-gcs identify: {msg}", file=sys.stderr)
         return ExitCode.BAD_INPUT
 
-    if not (0.0 < args.margin < 1.0):
-        return fail(f"--margin must be in (0, 1), got {args.margin!r}")
-    if not (math.isfinite(args.loop_rate) and args.loop_rate > 0):
-        return fail(f"--loop-rate must be a positive number of Hz, got {args.loop_rate!r}")
-    if not (math.isfinite(args.delay_variation) and 0.0 <= args.delay_variation <= 10.0):
-        return fail(f"--delay-variation must be a fraction in [0, 10] (1: the delay may double), "
-                    f"got {args.delay_variation!r}")
-    if args.draws < 20:
-        return fail(f"--draws must be at least 20 for percentile intervals, got {args.draws}")
-    if not (0.5 <= args.level < 1.0):
-        return fail(f"--level must be in [0.5, 1), got {args.level!r}")
+    bad = _bad_option(args)
+    if bad:
+        return fail(bad)
+    try:
+        outer = outer_from_controller(args.controller_config)
+    except (ConfigError, OSError, ValueError) as exc:
+        return fail(f"--controller-config: {exc}")
     try:
         res = identify_logs(args.logs, axis=args.axis, model=args.model, margin=args.margin,
                             loop_rate_hz=args.loop_rate, system_id=args.system_id, seed=args.seed,
                             n_draws=args.draws, level=args.level, vehicle_config=args.vehicle_config,
-                            delay_variation=args.delay_variation)
+                            delay_variation=args.delay_variation, outer=outer)
     except LogError as exc:
         return fail(str(exc))
     except IdentifyError as exc:
         where = ", ".join(args.logs)
         return fail(f"{where}: {exc}")
+    missing = incomplete_reason(res)
+    if missing:
+        # a model from part of the axes asked for (or with no usable tau) is not one to fly
+        if args.json:
+            print(json.dumps(json_clean({**res, "incomplete": missing}), allow_nan=False))
+        else:
+            print(format_report(res))
+        print(f"hexdob-gcs identify: no model written: {missing}", file=sys.stderr)
+        return ExitCode.INCOMPLETE
     if args.write:
         try:
             Path(args.write).write_text(snippet_text(res), encoding="utf-8")

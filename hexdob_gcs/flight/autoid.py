@@ -75,14 +75,7 @@ from typing import Any
 import numpy as np
 
 from hexdob_gcs.control import nominal as nm
-from hexdob_gcs.control.identify import (
-    IdentifyError,
-    Model,
-    PidGains,
-    frequency_response,
-    identify_axis,
-    resample_many,
-)
+from hexdob_gcs.control.identify import IdentifyError, Model
 from hexdob_gcs.control.lti import TransferFunction
 from hexdob_gcs.control.qfilter import q_tf
 from hexdob_gcs.control.robust import analysis_grid
@@ -93,12 +86,12 @@ from hexdob_gcs.control.stability import (
     tau_min_delay,
     tau_min_full_loop,
 )
-from hexdob_gcs.flight.excite import ExcitationAborted, excite
+from hexdob_gcs.flight.excite import ExcitationAborted, choose_amplitude, excite
 from hexdob_gcs.flight.mission import ExciteSpec, IdentifyStep, Mission, TakeoffStep, parse_mission
 from hexdob_gcs.flight.stats import StepStats
 from hexdob_gcs.flight.vehicle import Vehicle
-from hexdob_gcs.identify.pipeline import axis_result_dict, finish_result
-from hexdob_gcs.identify.result import SCHEMA, model_from_dict
+from hexdob_gcs.identify.pipeline import DEFAULT_DRAWS, identify_attitude
+from hexdob_gcs.identify.result import model_from_dict
 from hexdob_gcs.identify.snippet import snippet_text
 from hexdob_gcs.jsonutil import json_clean
 from hexdob_gcs.schema import ConfigError
@@ -165,7 +158,9 @@ class AutoIdResult:
 
     ``status``: ``"applied"`` (checks passed, DOB switched), ``"passed"`` (checks passed,
     not applied: ``apply=False`` or no DOB), ``"refused"`` (a check failed),
-    ``"no model"`` (the fit itself refused the data), ``"aborted"`` (the excitation
+    ``"no model"`` (the fit itself refused the data), ``"no tau"`` (the model fitted but
+    no τ is stable for it: the DOB is held off, the cascade flies alone), ``"aborted"``
+    (the excitation
     stopped early), ``"recorded"`` (excitation only, ``fit=False``), ``"failed"`` (the
     fit worker failed).
     """
@@ -181,6 +176,7 @@ class AutoIdResult:
     fit_wall_s: float = math.nan
     identify: dict[str, Any] | None = None
     stats: StepStats | None = None  # the excitation step's
+    amplitude: dict[str, Any] | None = None  # how the amplitude was chosen (excite.AmplitudeChoice)
 
     @property
     def applied(self) -> bool:
@@ -199,6 +195,8 @@ class AutoIdResult:
     def lines(self) -> list[str]:
         """The summary, a few lines of text."""
         out = []
+        if self.amplitude:
+            out.append(f"identify: {self.amplitude['text']}")
         for ax, m in self.models.items():
             iv = m.get("intervals") or {}
 
@@ -226,7 +224,8 @@ class AutoIdResult:
             if not c["ok"]:
                 out.append(f"identify: check {c['name']} FAILED: {c['text']}")
         verdict = {"applied": "APPLIED", "passed": "PASSED (not applied)", "refused": "NOT APPLIED",
-                   "no model": "NOT APPLIED", "aborted": "NOT APPLIED", "failed": "NOT APPLIED",
+                   "no model": "NOT APPLIED", "no tau": "NOT APPLIED", "aborted": "NOT APPLIED",
+                   "failed": "NOT APPLIED",
                    "recorded": "RECORDED"}.get(self.status, self.status.upper())
         out.append(f"identify: {verdict}: {self.reason}")
         return out
@@ -235,7 +234,7 @@ class AutoIdResult:
         return {"status": self.status, "applied": self.applied, "reason": self.reason,
                 "excite": self.excite, "checks": self.checks, "models": self.models,
                 "before": self.before, "after": self.after, "controller_after": self.controller_after,
-                "fit_wall_s": self.fit_wall_s, "lines": self.lines()}
+                "fit_wall_s": self.fit_wall_s, "amplitude": self.amplitude, "lines": self.lines()}
 
 
 # ---------------------------------------------------------------------------------------
@@ -250,6 +249,13 @@ class Recording:
         self.t_s: list[float] = []
         self.q_cmd: list[tuple[float, ...]] = []
         self.q: list[tuple[float, ...]] = []
+        #: the excitation's markers ``(t_s, name, value)``, as the tlog gets them (ms)
+        self.markers: list[tuple[float, str, float]] = []
+
+    def marker(self, t_s: float, name: str, value: float) -> None:
+        """:func:`~hexdob_gcs.flight.excite.excite`'s ``on_marker``: kept at the tlog's
+        resolution (whole ms of vehicle time), so the flight's log gives the same windows."""
+        self.markers.append((max(0, int(round(t_s * 1e3))) / 1e3, name, float(value)))
 
     def __call__(self, s: Any) -> None:
         if s.state is None or s.target is None or s.diag is None or not math.isfinite(s.t_s):
@@ -260,15 +266,17 @@ class Recording:
         self.q_cmd.append(tuple(s.target.q_wxyz))
         self.q.append(tuple(s.state.q_wxyz))
 
-    def arrays(self) -> dict[str, list[float]]:
+    def arrays(self) -> dict[str, list[Any]]:
         from hexdob_gcs.identify.logs import roll_pitch_from_quat
 
+        marks = [list(m) for m in self.markers]
         if len(self.t_s) < 2:
-            return {"t_s": list(self.t_s), "roll_cmd": [], "pitch_cmd": [], "roll": [], "pitch": []}
+            return {"t_s": list(self.t_s), "roll_cmd": [], "pitch_cmd": [], "roll": [], "pitch": [],
+                    "markers": marks}
         rc, pc = roll_pitch_from_quat(np.asarray(self.q_cmd))
         r, p = roll_pitch_from_quat(np.asarray(self.q))
         return {"t_s": list(self.t_s), "roll_cmd": rc.tolist(), "pitch_cmd": pc.tolist(),
-                "roll": r.tolist(), "pitch": p.tolist()}
+                "roll": r.tolist(), "pitch": p.tolist(), "markers": marks}
 
 
 def controller_snapshot(ctrl: Any, margin: float) -> dict[str, Any]:
@@ -348,108 +356,42 @@ def _model_summary(ax: dict[str, Any]) -> dict[str, Any]:
             "excitation": ax["excitation"]["description"]}
 
 
-def detrend_hz_for(spec: ExciteSpec) -> float:
-    """The high-pass corner (Hz) the fit removes the closed loop's slow content below.
-
-    Well under the excitation's own band: 0.25/Δ for doublets, 0.1/Δ for 3-2-1-1s and
-    steps, half the start frequency for chirps; within [0.05, 1] Hz.
-    """
-    if spec.signal == "chirp":
-        f = 0.5 * spec.chirp_f0_hz
-    elif spec.signal == "doublet":
-        f = 0.25 / spec.half_period_s
-    else:
-        f = 0.1 / spec.half_period_s
-    return min(max(f, 0.05), 1.0)
-
-
-def _pieces(rec: dict[str, Any], detrend_hz: float) -> list[dict[str, np.ndarray]]:
-    """The recording cut at gaps (> 3 periods), each piece high-passed (zero phase) alike.
-
-    Command and response both go through the same linear filter, which leaves the inner
-    loop's transfer function between them as it is; what it takes out is the slow
-    content the position loop and the wind compensation put into both (a 5 m/s² wind
-    holds the vehicle at 25° and sways it at 0.1-0.3 Hz), which would otherwise set the
-    excitation finder's noise threshold above the manoeuvres themselves. (Far below the
-    corner both are nearly gone, so the frequency response there is left to the raw
-    data: see :func:`fit_recording`.)
-    """
-    from scipy import signal
+def recording_log(rec: dict[str, Any]) -> Any:
+    """The recording as the :class:`~hexdob_gcs.identify.logs.AttitudeLog` a log of the
+    flight gives: the same arrays on the vehicle clock and the same identify-step markers
+    (:func:`~hexdob_gcs.identify.logs.excitation_from_markers`)."""
+    from hexdob_gcs.identify.logs import AttitudeLog, excitation_from_markers
 
     t = np.asarray(rec["t_s"], float)
-    cols = {k: np.asarray(rec[k], float) for k in ("roll_cmd", "pitch_cmd", "roll", "pitch")}
-    if t.size < 4:
-        return [{"t_s": t, **cols}]
-    dt = float(np.median(np.diff(t)))
-    cuts = np.nonzero(np.diff(t) > 3.0 * dt)[0] + 1
-    out = []
-    sos = signal.butter(2, detrend_hz, btype="highpass", fs=1.0 / dt, output="sos") \
-        if 0.0 < detrend_hz < 0.5 / dt else None
-    for idx in np.split(np.arange(t.size), cuts):
-        piece = {"t_s": t[idx], **{k: v[idx] for k, v in cols.items()}}
-        if sos is not None:
-            if idx.size <= 3 * (2 * len(sos) + 1) or idx.size * dt < 2.0 / detrend_hz:
-                continue  # too short to filter (and to identify from)
-            for k in cols:
-                piece[k] = signal.sosfiltfilt(sos, piece[k])
-        out.append(piece)
-    return out or [{"t_s": t, **cols}]
+    spans, mans, _ = excitation_from_markers([(float(m[0]), str(m[1]), float(m[2]))
+                                              for m in rec.get("markers", [])])
+    return AttitudeLog("in-flight", "recording",
+                       "attitude targets sent by the app, at the vehicle time of the state each answers",
+                       "the attitude of each state the control loop used", t,
+                       np.asarray(rec["roll_cmd"], float), np.asarray(rec["pitch_cmd"], float), t,
+                       np.asarray(rec["roll"], float), np.asarray(rec["pitch"], float),
+                       excite_spans=spans, manoeuvres=mans)
 
 
 def fit_recording(rec: dict[str, Any], *, axes: Sequence[str], loop_rate_hz: float, margin: float,
-                  a0: float, a1: float, pid: dict[str, float] | None = None, seed: int = 0,
-                  n_draws: int = 200, level: float = 0.95, detrend_hz: float = 0.0,
-                  delay_variation: float = DEFAULT_DELAY_VARIATION) -> dict[str, Any]:
-    """``identify_logs``' result for a recording instead of log files (the same pipeline).
+                  a0: float, a1: float, seed: int = 0, n_draws: int = DEFAULT_DRAWS, level: float = 0.95,
+                  delay_variation: float = DEFAULT_DELAY_VARIATION,
+                  outer: Sequence[float] | None = None) -> dict[str, Any]:
+    """``identify``'s result for a recording instead of log files: the one pipeline
+    (:func:`hexdob_gcs.identify.pipeline.identify_attitude`), the same candidates, data,
+    windows, bootstrap and recommendation as ``identify`` on the flight's log.
 
-    ``detrend_hz`` > 0 high-passes command and response alike first (:func:`_pieces`).
-    ``delay_variation``: :func:`hexdob_gcs.identify.recommend.recommend`'s.
     Raises :class:`~hexdob_gcs.control.identify.IdentifyError` when no axis gives a model.
     """
-    from hexdob_gcs.identify.logs import AttitudeLog
-
-    t = np.asarray(rec["t_s"], float)
-
-    def as_logs(pieces: list[dict[str, np.ndarray]]) -> list[AttitudeLog]:
-        return [AttitudeLog("in-flight", "recording",
-                            "attitude targets sent by the app, at the vehicle time of the state each answers",
-                            "the attitude of each state the control loop used", p["t_s"], p["roll_cmd"],
-                            p["pitch_cmd"], p["t_s"], p["roll"], p["pitch"]) for p in pieces]
-
-    logs = as_logs(_pieces(rec, detrend_hz))
-    raw_logs = as_logs(_pieces(rec, 0.0)) if detrend_hz > 0 else logs
-    lg = logs[0]
-    gains = PidGains(**pid) if pid else None
-    kinds = ["lag", "second-order"] + (["pid"] if gains is not None else [])
-    rng = np.random.default_rng(seed)
-    out_axes: dict[str, Any] = {}
-    t0 = time.perf_counter()
-    for ax in axes:
-        try:
-            r = identify_axis(ax, [x.axis(ax) for x in logs], rng, kinds=kinds, pid=gains, n_draws=n_draws,
-                              level=level)
-        except IdentifyError as exc:
-            out_axes[ax] = {"status": "refused", "problem": exc.problem, "reason": str(exc)}
-            continue
-        if raw_logs is not logs:
-            # the frequency response of the data as flown: the high-pass leaves almost
-            # nothing far below its corner, where the spectra would then be leakage
-            with contextlib.suppress(IdentifyError):
-                r = dataclasses.replace(r, frf=frequency_response(resample_many([x.axis(ax) for x in raw_logs])))
-        out_axes[ax] = axis_result_dict(r, margin=margin, a0=a0, a1=a1, dt_ctrl_s=1.0 / loop_rate_hz, forced=None)
-    res: dict[str, Any] = {
-        "schema": SCHEMA,
-        "logs": [{"path": f"in-flight recording ({t.size} periods, {t[-1] - t[0]:.1f} s from t = {t[0]:.1f} s)"
-                  if t.size else "in-flight recording (empty)", "format": lg.fmt,
-                  "command_source": lg.command_source, "response_source": lg.response_source,
-                  "vehicle_system": None, "send_to_setpoint_s": None,
-                  "notes": [f"command and response high-passed alike at {detrend_hz:g} Hz (zero phase)"]
-                  if detrend_hz > 0 else []}],
-        "seed": seed, "draws": n_draws, "level": level, "margin": margin, "loop_rate_hz": loop_rate_hz,
-        "q_a0": a0, "q_a1": a1, "axes": out_axes,
-    }
-    return finish_result(res, loop_rate_hz=loop_rate_hz, margin=margin, a0=a0, a1=a1,
-                         delay_variation=delay_variation, started_s=t0)
+    lg = recording_log(rec)
+    t = lg.t_cmd_s
+    entry = {"path": f"in-flight recording ({t.size} periods, {t[-1] - t[0]:.1f} s from t = {t[0]:.1f} s)"
+             if t.size else "in-flight recording (empty)", "format": lg.fmt,
+             "command_source": lg.command_source, "response_source": lg.response_source,
+             "vehicle_system": None, "send_to_setpoint_s": None, "notes": []}
+    return identify_attitude([lg], axes=axes, margin=margin, loop_rate_hz=loop_rate_hz, seed=seed,
+                             n_draws=n_draws, level=level, q_a0=a0, q_a1=a1, delay_variation=delay_variation,
+                             outer=outer, log_entries=[entry])
 
 
 def assess(res: dict[str, Any], snap: dict[str, Any], axes: Sequence[str],
@@ -489,14 +431,9 @@ def assess(res: dict[str, Any], snap: dict[str, Any], axes: Sequence[str],
     an_new = float(c["delay_s"])
     a0, a1, outer, dt = snap["a0"], snap["a1"], snap["outer"], snap["dt_s"]
     new_nom = nominal_from(proposal)
+    # the recommendation already holds the full-loop bound of this position loop (it was
+    # made with it, as identify's is with the controller config's): the check is below
     fl = tau_min_full_loop(an_new, new_nom.tf, outer_loop_tf(*outer), a0, a1, model_delay_s=md_new)
-    if math.isfinite(fl) and tau_new < fl:
-        # the recommendation knows no position loop: with it closed, the bound is higher
-        # (a slow loop, a long delay): propose the bound itself, the margin is checked below
-        tau_new = math.ceil(fl * 1000 - 1e-9) / 1000
-        c["q_tau_s"] = tau_new
-        rec.setdefault("notes", []).append(
-            f"q_tau_s raised to the full-loop bound {tau_new:.3f} s (outer position loop closed)")
     f_hi = min(th.coherence_f_hi_hz, 1.0 / (2.0 * math.pi * tau_new))
     coh = {ax: _coherence(a, th.coherence_f_lo_hz, f_hi) for ax, a in fitted.items()}
     check("coherence", all(math.isfinite(v) and v >= th.coherence_min for v in coh.values()),
@@ -527,28 +464,61 @@ def assess(res: dict[str, Any], snap: dict[str, Any], axes: Sequence[str],
     return out
 
 
-def fit_and_assess(payload: dict[str, Any]) -> dict[str, Any]:
-    """Worker entry: fit the recording and assess it (JSON in, JSON-able out)."""
+#: What a fit that yields no usable τ says (a result, never an exception).
+NO_TAU = "the model fitted, but no tau is stable for it: flying the cascade alone"
+
+
+def no_tau_reason(res: dict[str, Any]) -> str:
+    """Why the fitted model has no usable τ ("" when it has one): an axis refused for
+    the margin, or the recommendation's full-loop test."""
+    why = [f"{ax}: {a['reason']}" for ax, a in res.get("axes", {}).items()
+           if a.get("status") != "ok" and a.get("problem") == "margin"]
+    rec = res.get("recommendation") or {}
+    if rec.get("no_tau"):
+        why.append(str(rec["no_tau"]))
+    return "; ".join(why)
+
+
+def _fit_and_assess(payload: dict[str, Any]) -> dict[str, Any]:
     snap = payload["controller"]
     o = payload["options"]
     th = Thresholds(**payload.get("thresholds", {}))
     axes = payload["axes"]
-    t0 = time.perf_counter()
     try:
         res = fit_recording(payload["recording"], axes=axes, loop_rate_hz=1.0 / snap["dt_s"],
-                            margin=snap["margin"], a0=snap["a0"], a1=snap["a1"], pid=o.get("pid"),
-                            seed=int(o.get("seed", 0)), n_draws=int(o.get("n_draws", 200)),
-                            level=float(o.get("level", 0.95)), detrend_hz=float(o.get("detrend_hz", 0.0)),
-                            delay_variation=float(o.get("delay_variation", DEFAULT_DELAY_VARIATION)))
+                            margin=snap["margin"], a0=snap["a0"], a1=snap["a1"],
+                            seed=int(o.get("seed", 0)), n_draws=int(o.get("n_draws", DEFAULT_DRAWS)),
+                            level=float(o.get("level", 0.95)),
+                            delay_variation=float(o.get("delay_variation", DEFAULT_DELAY_VARIATION)),
+                            outer=snap["outer"])
     except IdentifyError as exc:
-        return json_clean({"error": {"problem": exc.problem, "reason": str(exc)}, "fit_s": time.perf_counter() - t0})
+        problem = "no tau" if exc.problem == "margin" else exc.problem
+        return {"error": {"problem": problem, "reason": f"{NO_TAU} ({exc})" if problem == "no tau" else str(exc)}}
     except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:  # e.g. no tau meets the margin
-        return json_clean({"error": {"problem": "fit", "reason": f"no model for the controller: {exc}"},
-                       "fit_s": time.perf_counter() - t0})
+        return {"error": {"problem": "no tau", "reason": f"{NO_TAU} ({exc})"}}
+    why = no_tau_reason(res)
+    if why:
+        return {"error": {"problem": "no tau", "reason": f"{NO_TAU} ({why})"}, "identify": res}
     out = assess(res, snap, axes, th)
     out["identify"] = res
+    return out
+
+
+def fit_and_assess(payload: dict[str, Any]) -> dict[str, Any]:
+    """Worker entry: fit the recording and assess it (JSON in, JSON-able out).
+
+    Never raises: a refusal, a model with no usable τ (``problem "no tau"``) and any
+    failure of the fit itself are an ``"error"`` entry saying so (the worker process
+    and thread print no traceback; the log keeps it at debug level).
+    """
+    t0 = time.perf_counter()
+    try:
+        out = _fit_and_assess(payload)
+    except Exception as exc:
+        log.debug("identify: the fit failed", exc_info=True)
+        out = {"error": {"problem": "fit", "reason": f"the fit failed ({type(exc).__name__}: {exc})"}}
     out["fit_s"] = time.perf_counter() - t0
-    return json_clean(out)
+    return dict(json_clean(out))
 
 
 async def _run_worker(payload: dict[str, Any], executor: str, timeout_s: float,
@@ -605,12 +575,13 @@ async def _apply(ctrl: Any, proposal: dict[str, Any], snap: dict[str, Any]) -> d
 async def identify_in_flight(vehicle: Vehicle, spec: ExciteSpec | None = None, *, fit: bool = True,
                              apply: bool = True, on_event: EventSink | None = None,
                              thresholds: Thresholds = Thresholds(), margin: float | None = None,
-                             seed: int = 0, n_draws: int = 100, level: float = 0.95,
-                             executor: str = "auto", fit_timeout_s: float = FIT_TIMEOUT_S,
-                             detrend: bool = True) -> AutoIdResult:
+                             seed: int = 0, n_draws: int = DEFAULT_DRAWS, level: float = 0.95,
+                             executor: str = "auto", fit_timeout_s: float = FIT_TIMEOUT_S) -> AutoIdResult:
     """Excite, fit, check and (``apply``) switch the DOB; see the module doc.
 
-    ``detrend``: high-pass command and response alike before the fit (:func:`detrend_hz_for`).
+    ``spec.amplitude = "auto"`` (the default) chooses the amplitude from the tilt margin
+    the wind leaves first (:func:`hexdob_gcs.flight.excite.choose_amplitude`; the choice
+    is :attr:`AutoIdResult.amplitude`).
     ``executor``: ``"process"`` (a worker process), ``"thread"`` (a thread of this
     process), ``"auto"``: a thread against a lockstep SITL, a process otherwise (see
     :data:`WORKER_NICE`).
@@ -645,22 +616,27 @@ async def identify_in_flight(vehicle: Vehicle, spec: ExciteSpec | None = None, *
     snap = controller_snapshot(ctrl, margin) \
         if hasattr(ctrl, "new_observer") else None
     rec = Recording()
-    remove = loop.add_sample_listener(rec)
+    choice = None
     try:
-        st = await excite(vehicle, spec, on_event=event, keep_tau=fit)
+        spec, choice = await choose_amplitude(vehicle, spec.excite_only(), on_event=event)
+        remove = loop.add_sample_listener(rec)
+        try:
+            st = await excite(vehicle, spec, on_event=event, keep_tau=fit, on_marker=rec.marker)
+        finally:
+            remove()
     except ExcitationAborted as exc:
         stats = getattr(exc, "stats", None)
         return finish(AutoIdResult("aborted", f"{exc}; the configured model is kept",
-                                   excite=stats.as_dict() if stats is not None else None, stats=stats))
-    finally:
-        remove()
-    result = AutoIdResult("recorded", "excitation flown; no fit asked for", excite=st.as_dict(), stats=st)
+                                   excite=stats.as_dict() if stats is not None else None, stats=stats,
+                                   amplitude=choice.as_dict() if choice is not None else None))
+    result = AutoIdResult("recorded", "excitation flown; no fit asked for", excite=st.as_dict(), stats=st,
+                          amplitude=choice.as_dict())
     if not fit:
         return finish(result)
     try:
         return finish(await _fit_and_switch(vehicle, result, rec, spec, snap, event, apply=apply,
                                             thresholds=thresholds, seed=seed, n_draws=n_draws, level=level,
-                                            executor=executor, fit_timeout_s=fit_timeout_s, detrend=detrend))
+                                            executor=executor, fit_timeout_s=fit_timeout_s))
     finally:
         # the excitation's safe tau stays on while fitting; unless the fitted model took
         # over, the configured tau comes back (it flew before: no new check)
@@ -672,23 +648,17 @@ async def identify_in_flight(vehicle: Vehicle, spec: ExciteSpec | None = None, *
 async def _fit_and_switch(vehicle: Vehicle, result: AutoIdResult, rec: Recording, spec: ExciteSpec,
                           snap: dict[str, Any] | None, event: EventSink, *, apply: bool, thresholds: Thresholds,
                           seed: int, n_draws: int, level: float, executor: str,
-                          fit_timeout_s: float, detrend: bool) -> AutoIdResult:
-    from hexdob_gcs.identify.logs import LogError
-
+                          fit_timeout_s: float) -> AutoIdResult:
     ctrl: Any = vehicle.loop.controller
     if snap is None:
         result.status, result.reason = "failed", f"controller {getattr(ctrl, 'name', '?')!r} has no DOB model to fit"
         return result
     axes = ["roll", "pitch"] if spec.axes == "both" else [spec.axes]
-    pid = None
-    if snap["kind"] == "pid" and {"inertia_kg_m2", "p_gain", "i_gain", "d_gain"} <= set(snap["params"]):
-        pid = {k: snap["params"][k] for k in ("inertia_kg_m2", "p_gain", "i_gain", "d_gain")}
     lockstep = getattr(vehicle.loop, "clock", None) == "lockstep"
     # in lockstep each target carries the vehicle time of the state it answers and the
     # plant waits for it: the chain's delay cannot vary, so τ needs no allowance for it
     payload = {"recording": rec.arrays(), "axes": axes, "controller": snap,
-               "options": {"seed": seed, "n_draws": n_draws, "level": level, "pid": pid,
-                           "detrend_hz": detrend_hz_for(spec) if detrend else 0.0,
+               "options": {"seed": seed, "n_draws": n_draws, "level": level,
                            "delay_variation": 0.0 if lockstep else DEFAULT_DELAY_VARIATION},
                "thresholds": dataclasses.asdict(thresholds)}
     if executor == "auto":
@@ -697,12 +667,20 @@ async def _fit_and_switch(vehicle: Vehicle, result: AutoIdResult, rec: Recording
     t0 = time.monotonic()
     try:
         out = await _run_worker(payload, executor, fit_timeout_s, WORKER_NICE)
-    except (RuntimeError, OSError, TimeoutError, ValueError, LogError) as exc:
+    except Exception as exc:
+        log.debug("identify: the fit worker failed", exc_info=True)
         result.status, result.reason = "failed", f"the fit did not finish: {exc}; the configured model is kept"
         result.fit_wall_s = time.monotonic() - t0
         return result
     result.fit_wall_s = time.monotonic() - t0
     if "error" in out:
+        result.identify = out.get("identify")
+        if out["error"]["problem"] == "no tau":
+            result.status, result.reason = "no tau", out["error"]["reason"]
+            if snap["has_dob"] and not getattr(vehicle, "dob_inhibited", ""):
+                with contextlib.suppress(Exception):
+                    vehicle.inhibit_dob(f"identify: {NO_TAU}", 4)
+            return result
         result.status = "no model"
         result.reason = f"{out['error']['reason']}; the configured model is kept"
         return result

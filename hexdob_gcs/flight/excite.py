@@ -38,7 +38,11 @@ it while it fits, then switches to the fitted model or back to the configured τ
 
 Safety: the offset is added before the controller's tilt and thrust limits, so every
 target stays within ``tilt_max_deg`` (an amplitude over half the limit is refused before
-anything moves, so the position loop keeps authority). The step aborts, puts the
+anything moves, so the position loop keeps authority). With ``amplitude = "auto"`` (the
+default) the amplitude is chosen from the margin the wind leaves: :func:`choose_amplitude`
+holds the point for ``probe_s`` first and flies :data:`AUTO_MARGIN_SHARE` of the margin
+between the largest tilt commanded there and the limit, at most ``amplitude_deg``; with
+less than :data:`AUTO_MIN_AMPLITUDE_DEG` to fly it refuses, before any manoeuvre. The step aborts, puts the
 vehicle back to holding the point and raises :class:`ExcitationAborted` naming the
 distance, when the vehicle gets more than ``abort_drift_m`` from the point (horizontally
 or vertically).
@@ -55,6 +59,7 @@ below), so a lockstep SITL flies exactly the same excitation as real time.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Callable
@@ -64,18 +69,26 @@ from typing import Any, cast
 from hexdob_gcs.control.stability import DEFAULT_MARGIN, tau_recommended_delay
 from hexdob_gcs.flight.errors import FlightAborted
 from hexdob_gcs.flight.loop import ControlLoop, LoopSample
-from hexdob_gcs.flight.mission import ExciteSpec
+from hexdob_gcs.flight.mission import ExciteSpec, HoldReference
 from hexdob_gcs.flight.stats import StepStats
 from hexdob_gcs.flight.vehicle import Vehicle
 from hexdob_gcs.types import Setpoint, Vec3
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ExciteSpec", "ExcitationAborted", "ExcitationReference", "Manoeuvre", "Schedule", "excite",
-           "manoeuvre_length_s", "safe_tau_s", "shape"]
+__all__ = ["AmplitudeChoice", "ExciteSpec", "ExcitationAborted", "ExcitationReference", "Manoeuvre",
+           "Schedule", "amplitude_for_margin", "choose_amplitude", "excite", "manoeuvre_length_s", "safe_tau_s",
+           "shape"]
 
 #: Largest amplitude, as a fraction of the controller's tilt limit, the step accepts.
 MAX_AMPLITUDE_OF_TILT = 0.5
+#: ``amplitude = "auto"``: the share of the tilt margin (limit minus the hold's largest
+#: commanded tilt) the excitation may take; the rest is the position loop's, for the wind
+#: varying beyond what the probe saw and for its own answer to the manoeuvres.
+AUTO_MARGIN_SHARE = 0.5
+#: ``amplitude = "auto"``: below this amplitude (deg) the step is not flown (the fit needs
+#: manoeuvres well above the attitude noise; identify's own floor is 0.5 deg).
+AUTO_MIN_AMPLITUDE_DEG = 1.0
 #: Fade of a chirp at each end: this fraction of its duration, at most CHIRP_FADE_MAX_S.
 CHIRP_FADE = 0.1
 CHIRP_FADE_MAX_S = 2.0
@@ -83,6 +96,7 @@ CHIRP_FADE_MAX_S = 2.0
 AXIS_CODE = {"roll": 1.0, "pitch": 2.0}
 
 EventSink = Callable[[str, int], None]
+MarkerSink = Callable[[float, str, float], None]
 
 
 class ExcitationAborted(FlightAborted):
@@ -236,6 +250,98 @@ def _refuse(why: str) -> ExcitationAborted:
     return ExcitationAborted(f"identify: {why}")
 
 
+@dataclass(frozen=True)
+class AmplitudeChoice:
+    """How the excitation's amplitude was chosen (``amplitude = "auto"``; degrees, s)."""
+
+    mode: str  # "auto" or "fixed"
+    amplitude_deg: float  # flown (0: not flown, the margin was too small)
+    bound_deg: float  # amplitude_deg of the spec: the largest flown
+    tilt_limit_deg: float  # the controller's (the vehicle's own caps it)
+    hold_tilt_deg: float  # largest commanded tilt over the probe (nan: fixed)
+    probe_s: float  # vehicle time probed (s)
+
+    @property
+    def margin_deg(self) -> float:
+        return self.tilt_limit_deg - self.hold_tilt_deg
+
+    def describe(self) -> str:
+        if self.mode == "fixed":
+            return f"amplitude {self.amplitude_deg:g} deg (fixed)"
+        return (f"amplitude {self.amplitude_deg:.2f} deg: the hold took up to {self.hold_tilt_deg:.1f} deg of "
+                f"tilt over {self.probe_s:.1f} s, leaving {self.margin_deg:.1f} deg to the "
+                f"{self.tilt_limit_deg:g} deg limit; {AUTO_MARGIN_SHARE:g} of it, at most {self.bound_deg:g} deg")
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"mode": self.mode, "amplitude_deg": self.amplitude_deg, "bound_deg": self.bound_deg,
+                "tilt_limit_deg": self.tilt_limit_deg, "hold_tilt_deg": self.hold_tilt_deg,
+                "margin_deg": self.margin_deg, "probe_s": self.probe_s, "text": self.describe()}
+
+
+def amplitude_for_margin(bound_deg: float, tilt_limit_deg: float, hold_tilt_deg: float) -> float:
+    """The ``"auto"`` amplitude (deg): :data:`AUTO_MARGIN_SHARE` of the margin the hold
+    leaves to the tilt limit, at most ``bound_deg`` and half the limit; 0 when that is
+    below :data:`AUTO_MIN_AMPLITUDE_DEG` (or the hold's tilt is unknown)."""
+    if not (math.isfinite(hold_tilt_deg) and math.isfinite(tilt_limit_deg)):
+        return 0.0
+    a = min(bound_deg, MAX_AMPLITUDE_OF_TILT * tilt_limit_deg,
+            AUTO_MARGIN_SHARE * (tilt_limit_deg - max(hold_tilt_deg, 0.0)))
+    return round(a, 2) if a >= AUTO_MIN_AMPLITUDE_DEG else 0.0
+
+
+class _TiltProbe:
+    """Sample listener: the largest commanded tilt (deg) of the periods the controller ran."""
+
+    def __init__(self) -> None:
+        self.max_deg = -math.inf
+        self.t0_s = math.nan
+        self.t1_s = math.nan
+
+    def __call__(self, s: LoopSample) -> None:
+        if s.diag is None or not math.isfinite(s.t_s):
+            return
+        if not math.isfinite(self.t0_s):
+            self.t0_s = s.t_s
+        self.t1_s = s.t_s
+        self.max_deg = max(self.max_deg, float(s.diag.tilt_deg))
+
+
+async def choose_amplitude(vehicle: Vehicle, spec: ExciteSpec, *, on_event: EventSink | None = None
+                           ) -> tuple[ExciteSpec, AmplitudeChoice]:
+    """The spec with its amplitude chosen (``amplitude = "fixed"``: as given, nothing flown).
+
+    ``"auto"``: hold the point held now for ``spec.probe_s`` (vehicle time), take the
+    largest tilt the controller commands there, and fly :func:`amplitude_for_margin`.
+    Raises :class:`ExcitationAborted` (before any manoeuvre; the vehicle holds) when the
+    margin leaves less than :data:`AUTO_MIN_AMPLITUDE_DEG`.
+    """
+    loop = vehicle.loop
+    ctrl: Any = loop.controller
+    limit = float(getattr(ctrl, "tilt_max_deg", math.nan))
+    if spec.amplitude == "fixed":
+        return spec, AmplitudeChoice("fixed", spec.amplitude_deg, spec.amplitude_deg, limit, math.nan, 0.0)
+    if not loop.engaged:
+        raise FlightAborted("identify: not flying; call takeoff() first")
+    probe = _TiltProbe()
+    sp = loop.setpoint
+    remove = loop.add_sample_listener(probe)
+    try:
+        await vehicle.follow(HoldReference(sp.position_ned_m, sp.yaw_rad), spec.probe_s, name="identify probe")
+    finally:
+        remove()
+    seen = probe.t1_s - probe.t0_s if math.isfinite(probe.t0_s) else 0.0
+    amp = amplitude_for_margin(spec.amplitude_deg, limit, probe.max_deg)
+    choice = AmplitudeChoice("auto", amp, spec.amplitude_deg, limit, probe.max_deg, seen)
+    if amp <= 0.0:
+        raise _refuse(f"not flown: the hold took up to {probe.max_deg:.1f} deg of tilt over {seen:.1f} s, "
+                      f"leaving {choice.margin_deg:.1f} deg to the {limit:g} deg tilt limit: an excitation "
+                      f"of at least {AUTO_MIN_AMPLITUDE_DEG:g} deg needs {AUTO_MIN_AMPLITUDE_DEG / AUTO_MARGIN_SHARE:g}"
+                      " deg of margin; identify in less wind (or fly amplitude = \"fixed\" at your own risk)")
+    if on_event is not None:
+        on_event(f"identify: {choice.describe()}", 6)
+    return dataclasses.replace(spec, amplitude="fixed", amplitude_deg=amp), choice
+
+
 def safe_tau_s(ctrl: Any, safe_delay_s: float, margin: float = DEFAULT_MARGIN) -> float | None:
     """The τ (s) the DOB flies the excitation with, or None to keep the configured one.
 
@@ -266,10 +372,12 @@ class _Run:
     """One excitation step as the loop flies it: its progress events and log markers
     (:meth:`on_sample`, a sample listener) and when it ends (:meth:`done`, each period)."""
 
-    def __init__(self, loop: ControlLoop, spec: ExciteSpec, on_event: EventSink | None) -> None:
+    def __init__(self, loop: ControlLoop, spec: ExciteSpec, on_event: EventSink | None,
+                 on_marker: MarkerSink | None = None) -> None:
         self.loop = loop
         self.spec = spec
         self.on_event = on_event
+        self.on_marker = on_marker
         sp = loop.setpoint
         self.point = sp.position_ned_m
         self.schedule = Schedule.of(spec)
@@ -285,6 +393,11 @@ class _Run:
             self.on_event(text, severity)
 
     def mark(self, t_s: float, marker: str, value: float, text: str | None = None) -> None:
+        if self.on_marker is not None:
+            try:
+                self.on_marker(t_s, marker, value)
+            except Exception as exc:  # a recorder must never stop the flight
+                log.warning("identify marker not recorded: %r", exc)
         w = self.loop.tlog
         if w is None:
             return
@@ -349,20 +462,24 @@ class _Run:
 
 async def excite(vehicle: Vehicle, spec: ExciteSpec | None = None, *, name: str = "identify",
                  on_event: EventSink | None = None, timeout_s: float | None = None,
-                 keep_tau: bool = False, **fields: Any) -> StepStats:
+                 keep_tau: bool = False, on_marker: MarkerSink | None = None, **fields: Any) -> StepStats:
     """Fly the excitation ``spec`` around the point held now; returns the step's stats.
 
     ``spec`` is an :class:`~hexdob_gcs.flight.mission.ExciteSpec` (or an identify step:
     its excitation fields are flown), or give its fields (``amplitude_deg=3.0,
-    axes="roll"``). ``keep_tau``: leave the DOB at the step's safe τ afterwards (the
-    caller restores it); after a failure it is always restored. ``timeout_s``: wall
+    axes="roll"``). With ``amplitude = "auto"`` the amplitude is chosen first
+    (:func:`choose_amplitude`: a hold of ``probe_s`` measuring the tilt margin). ``keep_tau``: leave the DOB at the step's safe τ afterwards (the
+    caller restores it); after a failure it is always restored. ``on_marker(t_s, name,
+    value)``: each marker the tlog gets (``EXCITE``, ``EXC_AXIS``), also without a tlog,
+    so an in-flight fit knows the manoeuvres' times as a log of the flight does. ``timeout_s``: wall
     clock (default 60 s + 5 × the schedule's duration).
 
     Raises
     ------
     ExcitationAborted
         Drift beyond ``spec.abort_drift_m`` (the vehicle holds the point again), an
-        amplitude over half the tilt limit, or a controller that cannot excite.
+        amplitude over half the tilt limit, too little tilt margin for an ``"auto"``
+        amplitude, or a controller that cannot excite.
     FlightAborted
         Not flying, or the flight itself failed (as any step).
     """
@@ -371,8 +488,11 @@ async def excite(vehicle: Vehicle, spec: ExciteSpec | None = None, *, name: str 
     spec = (spec if spec is not None else ExciteSpec(**fields)).excite_only()
     loop = vehicle.loop
     ctrl: Any = loop.controller
+    if spec.amplitude == "auto":
+        _check(loop, ctrl, dataclasses.replace(spec, amplitude_deg=0.0), name)
+        spec, _ = await choose_amplitude(vehicle, spec, on_event=on_event)
     _check(loop, ctrl, spec, name)
-    run = _Run(loop, spec, on_event)
+    run = _Run(loop, spec, on_event, on_marker)
     tau_cfg = float(ctrl.q_tau_s) if hasattr(ctrl, "q_tau_s") else math.nan
     tau_safe = safe_tau_s(ctrl, spec.safe_delay_s)
     tau_text = (f"; DOB tau {tau_cfg:.3f} -> {tau_safe:.3f} s while exciting (safe for "

@@ -124,6 +124,7 @@ class PathStep(StepCommon):
 EXCITE_SIGNALS = ("doublet", "3211", "step", "chirp")
 #: Axes the identify step excites: one, or both one after the other (roll first).
 EXCITE_AXES = ("roll", "pitch", "both")
+EXCITE_AMPLITUDE = ("auto", "fixed")
 
 
 @dataclass(frozen=True)
@@ -139,6 +140,14 @@ class ExciteSpec:
     the hold time of a step. Keep it near the inner loop's own time scale (delay plus time
     constant): 0.5 s identifies the bundled SITL's loop well, 0.3 s biased its lag fit.
 
+    ``amplitude = "auto"`` (the default): the step first holds the point for ``probe_s``,
+    measuring the largest tilt the controller commands there (what the wind takes), and
+    flies ``min(amplitude_deg, half the margin left to the tilt limit)``
+    (:func:`hexdob_gcs.flight.excite.choose_amplitude`): in calm air the amplitude asked
+    for, in a strong wind less, and no step at all (a reported refusal) when the margin
+    leaves less than 1 deg. ``"fixed"`` flies ``amplitude_deg`` as given (refused above
+    half the tilt limit).
+
     ``safe_delay_s``: the model is what is in doubt, so the DOB flies the step with its τ
     raised (bumplessly, never lowered) to the one that keeps ‖Δ·Q‖∞ ≤ 0.5 for this much
     unmodelled delay: a DOB whose configured model is wrong enough to oscillate (the
@@ -147,8 +156,17 @@ class ExciteSpec:
     """
 
     signal: str = field(default="doublet", metadata=spec(doc="excitation signal", choices=EXCITE_SIGNALS))
-    amplitude_deg: float = field(default=4.0, metadata=spec(0.0, 15.0, "roll/pitch offset amplitude (deg)",
+    amplitude_deg: float = field(default=4.0, metadata=spec(0.0, 15.0, "roll/pitch offset amplitude (deg); "
+                                                            "with amplitude = auto, the largest flown",
                                                             lo_open=True))
+    amplitude: str = field(default="auto", metadata=spec(doc="auto: the amplitude is chosen from the tilt "
+                                                         "margin the wind leaves, measured over probe_s of "
+                                                         "hold before the step (at most amplitude_deg); "
+                                                         "fixed: amplitude_deg as given",
+                                                         choices=EXCITE_AMPLITUDE))
+    probe_s: float = field(default=8.0, metadata=spec(1.0, 120.0, "amplitude = auto: hold this long (s) "
+                                                      "before the step, measuring the tilt the wind takes "
+                                                      "(cover a gust or a wind period)"))
     half_period_s: float = field(default=0.5, metadata=spec(0.05, 5.0, "doublet half / 3-2-1-1 unit / step "
                                                             "hold time Δ (s)"))
     repetitions: int = field(default=5, metadata=spec(1, 50, "manoeuvres per axis (chirp: sweeps per axis)"))
@@ -197,7 +215,8 @@ class IdentifyStep(StepCommon, ExciteSpec):
     apply: bool = False
     on_abort: str = field(default="fail", metadata=spec(doc="mission on an aborted excitation",
                                                         choices=IDENTIFY_ON_ABORT))
-    draws: int = field(default=100, metadata=spec(20, 2000, "bootstrap draws of the fit"))
+    draws: int = field(default=200, metadata=spec(20, 2000, "bootstrap draws of the fit (as identify's "
+                                                           "default: the same log gives the same answer)"))
     seed: int = field(default=0, metadata=spec(0, 2**31 - 1, "seed of the fit's bootstrap"))
 
 

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter, defaultdict
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -94,6 +95,11 @@ class AttitudeLog:
     vehicle_system: int | None = None
     send_to_setpoint_s: float | None = None
     notes: tuple[str, ...] = field(default_factory=tuple)
+    #: the identify steps flown (their ``EXCITE`` markers): ``(t0_s, t1_s)`` on the
+    #: vehicle clock, completed steps only; empty for a log without them
+    excite_spans: tuple[tuple[float, float], ...] = ()
+    #: the manoeuvres of those steps (``EXC_AXIS`` markers): ``(axis, t0_s, t1_s)``
+    manoeuvres: tuple[tuple[str, float, float], ...] = ()
 
     def axis(self, name: str) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """``(t_cmd_s, cmd_rad, t_att_s, att_rad)`` of ``"roll"`` or ``"pitch"``."""
@@ -102,6 +108,50 @@ class AttitudeLog:
         if name == "pitch":
             return self.t_cmd_s, self.pitch_cmd_rad, self.t_att_s, self.pitch_rad
         raise ValueError(f"axis must be roll or pitch, got {name!r}")
+
+
+#: The identify step's markers (:meth:`hexdob_gcs.tlog.TlogWriter.write_marker`): EXCITE
+#: 1 start / 0 end / −1 aborted, EXC_AXIS 1 roll / 2 pitch at a manoeuvre's start, 0 at its end.
+AXIS_OF_CODE = {1: "roll", 2: "pitch"}
+
+
+def excitation_from_markers(marks: Sequence[tuple[float, str, float]]
+                            ) -> tuple[tuple[tuple[float, float], ...], tuple[tuple[str, float, float], ...], int]:
+    """The identify steps and their manoeuvres from ``(t_s, name, value)`` markers in time order.
+
+    Returns ``(spans, manoeuvres, aborted)``: the completed steps' ``(t0_s, t1_s)``, the
+    manoeuvres inside them ``(axis, t0_s, t1_s)``, and how many aborted steps were left
+    out (in-flight identification fits no aborted step either). The in-flight fit
+    (:mod:`hexdob_gcs.flight.autoid`) and ``identify`` on the flight's log read the same
+    markers through this one function.
+    """
+    spans: list[tuple[float, float]] = []
+    mans: list[tuple[str, float, float]] = []
+    aborted = 0
+    start: float | None = None
+    step_mans: list[tuple[str, float, float]] = []
+    open_man: tuple[str, float] | None = None
+    for t, name, v in marks:
+        code = int(round(v))
+        if name == "EXCITE":
+            if code == 1:
+                start, step_mans, open_man = t, [], None
+            elif start is not None:
+                if open_man is not None:
+                    step_mans.append((open_man[0], open_man[1], t))
+                if code == 0:
+                    spans.append((start, t))
+                    mans += step_mans
+                else:
+                    aborted += 1
+                start, open_man = None, None
+        elif name == "EXC_AXIS" and start is not None:
+            if open_man is not None:
+                step_mans.append((open_man[0], open_man[1], t))
+                open_man = None
+            if code in AXIS_OF_CODE:
+                open_man = (AXIS_OF_CODE[code], t)
+    return tuple(spans), tuple(mans), aborted
 
 
 def sniff_format(path: str | Path) -> str:
@@ -165,8 +215,9 @@ def _scan_tlog(path: Path) -> tuple[list[tuple[float, Any]], int]:
 
 # HEARTBEAT, ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, GLOBAL_POSITION_INT,
 # SET_ATTITUDE_TARGET, ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED, DEBUG_VECT
-_WANTED_IDS = frozenset((0, 30, 31, 32, 33, 82, 83, 85, 250))
+_WANTED_IDS = frozenset((0, 30, 31, 32, 33, 82, 83, 85, 250, 251))
 _DEBUG_VECT_ID = 250
+_MARKERS = ("EXCITE", "EXC_AXIS")
 _VEHICLE_TIMED = ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "ATTITUDE_TARGET",
                   "GLOBAL_POSITION_INT", "POSITION_TARGET_LOCAL_NED")
 
@@ -338,6 +389,7 @@ class _TlogStreams:
     sent: dict[int, list[tuple[int, float, list[float], float]]] = field(
         default_factory=lambda: defaultdict(list))
     app_systems: set[int] = field(default_factory=set)  # senders of this app's DHAT records
+    markers: list[tuple[int, float, str, float]] = field(default_factory=list)  # (sender, t_s, name, value)
 
 
 def _collect(records: list[tuple[float, Any]], vehicle: int) -> _TlogStreams:
@@ -360,6 +412,8 @@ def _collect(records: list[tuple[float, Any]], vehicle: int) -> _TlogStreams:
             st.sent[src].append((i, h, list(m.q), m.time_boot_ms * 1e-3))
         elif kind == "DEBUG_VECT" and debug_vect_name(m) == "DHAT":
             st.app_systems.add(src)
+        elif kind == "NAMED_VALUE_FLOAT" and debug_vect_name(m) in _MARKERS:
+            st.markers.append((src, m.time_boot_ms * 1e-3, debug_vect_name(m), float(m.value)))
     return st
 
 
@@ -473,9 +527,14 @@ def read_tlog(path: str | Path, system_id: int | None = None) -> AttitudeLog:
     st = _collect(records, vehicle)
     t_att, roll, pitch, response = _response(p, st, vehicle)
     cmd = _command(p, records, vehicle, st, notes)
+    # the app's markers (its tlog writer's own system id, not always the link's)
+    marks = [(t, name, v) for src, t, name, v in st.markers if src != vehicle]
+    spans, mans, aborted = excitation_from_markers(marks)
+    if aborted:
+        notes.append(f"{aborted} aborted identify step(s) in the log: not used")
     return AttitudeLog(str(p), "tlog", cmd.source, response, cmd.t_s, cmd.roll_rad, cmd.pitch_rad, t_att,
                        np.asarray(roll, float), np.asarray(pitch, float), vehicle, cmd.send_to_setpoint_s,
-                       tuple(notes))
+                       tuple(notes), spans, mans)
 
 
 # ---------------------------------------------------------------------------------------

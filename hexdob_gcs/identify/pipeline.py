@@ -10,6 +10,7 @@ identification builds the same result from a recording with :func:`axis_result_d
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Sequence
@@ -17,12 +18,16 @@ from typing import Any
 
 import numpy as np
 
-from hexdob_gcs.config import load_vehicle_config
+from hexdob_gcs.config import load_controller_config, load_vehicle_config
 from hexdob_gcs.control.identify import AxisResult, IdentifyError, PidGains, identify_axis
 from hexdob_gcs.control.stability import DEFAULT_DELAY_VARIATION, DEFAULT_MARGIN
 from hexdob_gcs.identify.logs import AttitudeLog, read_log
 from hexdob_gcs.identify.recommend import axis_taus, recommend
 from hexdob_gcs.identify.result import AXES, SCHEMA, bootstrap_dict, interval_dict, model_dict
+
+#: Bootstrap draws of every identification (``identify``, ``analyze --log``, in flight):
+#: the same data and seed give the same intervals and τ wherever they are asked.
+DEFAULT_DRAWS = 200
 
 #: The selection criterion, in words (reported with every selection).
 CRITERION = ("lowest n_v*ln(RSS_v/n_v) + k*ln(n_v) on held-out manoeuvres "
@@ -109,7 +114,8 @@ def log_entry(lg: AttitudeLog) -> dict[str, Any]:
 
 
 def finish_result(res: dict[str, Any], *, loop_rate_hz: float, margin: float, a0: float, a1: float,
-                  delay_variation: float, started_s: float) -> dict[str, Any]:
+                  delay_variation: float, started_s: float, outer: Sequence[float] | None = None
+                  ) -> dict[str, Any]:
     """Add the recommendation and the run time (s since ``started_s``, ``perf_counter``).
 
     Raises :class:`~hexdob_gcs.control.identify.IdentifyError` when no axis of
@@ -122,7 +128,7 @@ def finish_result(res: dict[str, Any], *, loop_rate_hz: float, margin: float, a0
         first = next(iter(out_axes.values()))
         raise IdentifyError(first.get("problem", "fit"), why)
     res["recommendation"] = recommend(res, loop_rate_hz=loop_rate_hz, margin=margin, a0=a0, a1=a1,
-                                      delay_variation=delay_variation)
+                                      delay_variation=delay_variation, outer=outer)
     res["run_time_s"] = time.perf_counter() - started_s
     return res
 
@@ -131,26 +137,96 @@ def _identify_one(ax: str, logs: Sequence[AttitudeLog], rng: np.random.Generator
                   force: str | None, pid: PidGains | None, n_draws: int, level: float, margin: float,
                   a0: float, a1: float, dt_ctrl_s: float) -> dict[str, Any]:
     """One axis's entry: the fit's, or a refusal naming the problem."""
+    known = [(t0, t1) for lg in logs for a, t0, t1 in lg.manoeuvres if a == ax]
+    flown = any(lg.manoeuvres for lg in logs)
     try:
         r = identify_axis(ax, [lg.axis(ax) for lg in logs], rng, kinds=kinds, force=force, pid=pid,
-                          n_draws=n_draws, level=level)
+                          n_draws=n_draws, level=level, known_s=known if flown else None)
     except IdentifyError as exc:
         return {"status": "refused", "problem": exc.problem, "reason": str(exc)}
     try:
         return axis_result_dict(r, margin=margin, a0=a0, a1=a1, dt_ctrl_s=dt_ctrl_s, forced=force)
     except ValueError as exc:  # no tau keeps the margin over this fit (stability.tau_for_margin)
         return {"status": "refused", "problem": "margin",
-                "reason": f"no Q-filter tau keeps ||dQ||inf <= {margin:g} over the {ax} fit and its "
-                          f"confidence region ({exc}): fly a longer or larger excitation, or "
-                          f"lower --margin"}
+                "reason": f"the model fitted, but no Q-filter tau keeps ||dQ||inf <= {margin:g} over the {ax} "
+                          f"fit and its confidence region ({exc})"}
+
+
+def excitation_pieces(logs: Sequence[AttitudeLog]) -> tuple[list[AttitudeLog], list[str]]:
+    """The data the fit uses: each log cut to the identify steps it marks (else whole).
+
+    In flight the fit sees the identify step alone; a log of that flight marks the step
+    (``EXCITE``), so ``identify`` on it fits the same data. Returns the pieces and a note
+    per log that was cut.
+    """
+    out: list[AttitudeLog] = []
+    notes: list[str] = []
+    for lg in logs:
+        if not lg.excite_spans:
+            out.append(lg)
+            continue
+        for t0, t1 in lg.excite_spans:
+            kc = (lg.t_cmd_s >= t0) & (lg.t_cmd_s <= t1)
+            ka = (lg.t_att_s >= t0) & (lg.t_att_s <= t1)
+            out.append(dataclasses.replace(
+                lg, t_cmd_s=lg.t_cmd_s[kc], roll_cmd_rad=lg.roll_cmd_rad[kc], pitch_cmd_rad=lg.pitch_cmd_rad[kc],
+                t_att_s=lg.t_att_s[ka], roll_rad=lg.roll_rad[ka], pitch_rad=lg.pitch_rad[ka],
+                manoeuvres=tuple(m for m in lg.manoeuvres if t0 <= m[1] <= t1)))
+        spans = ", ".join(f"{a:.1f}-{b:.1f} s" for a, b in lg.excite_spans)
+        notes.append(f"{lg.path}: fitted on the identify step(s) it marks ({spans} of vehicle time, "
+                     f"{len(lg.manoeuvres)} manoeuvres at their logged times), as in flight; the rest is not used")
+    return out, notes
+
+
+def identify_attitude(logs: Sequence[AttitudeLog], *, axes: Sequence[str] = AXES, model: str = "auto",
+                      pid: PidGains | None = None, margin: float = DEFAULT_MARGIN, loop_rate_hz: float = 100.0,
+                      seed: int = 0, n_draws: int = DEFAULT_DRAWS, level: float = 0.95, q_a0: float = 1.0,
+                      q_a1: float = 2.0, delay_variation: float = DEFAULT_DELAY_VARIATION,
+                      outer: Sequence[float] | None = None, log_entries: list[dict[str, Any]] | None = None
+                      ) -> dict[str, Any]:
+    """The one identification pipeline: ``identify``, ``analyze --log`` and in-flight fits.
+
+    The data (:func:`excitation_pieces`), the manoeuvres (the logged ones, else found),
+    the candidates (lag and second-order; eq. 2.18 only when ``pid`` gains are given),
+    the bootstrap (``seed``, ``n_draws``), the τ and the recommendation
+    (:func:`.recommend.recommend`, with ``outer`` the position loop's gains for the
+    full-loop bound) are the same wherever it is asked; the result records every
+    setting it used, so ``analyze --model`` recomputes the same τ from a snippet.
+    """
+    t0 = time.perf_counter()
+    pieces, notes = excitation_pieces(logs)
+    kinds = ["lag", "second-order"] + (["pid"] if pid is not None else [])
+    rng = np.random.default_rng(seed)
+    force = None if model == "auto" else model
+    out_axes = {ax: _identify_one(ax, pieces, rng, kinds=kinds, force=force, pid=pid, n_draws=n_draws,
+                                  level=level, margin=margin, a0=q_a0, a1=q_a1, dt_ctrl_s=1.0 / loop_rate_hz)
+                for ax in axes}
+    entries = log_entries if log_entries is not None else [log_entry(lg) for lg in logs]
+    for e, note in zip(entries, notes, strict=False):
+        e.setdefault("notes", []).append(note)
+    res: dict[str, Any] = {
+        "schema": SCHEMA, "logs": entries, "seed": seed, "draws": n_draws, "level": level, "margin": margin,
+        "loop_rate_hz": loop_rate_hz, "q_a0": q_a0, "q_a1": q_a1, "delay_variation": delay_variation,
+        "outer": list(outer) if outer is not None else None, "kinds": kinds, "axes": out_axes,
+    }
+    return finish_result(res, loop_rate_hz=loop_rate_hz, margin=margin, a0=q_a0, a1=q_a1,
+                         delay_variation=delay_variation, started_s=t0, outer=outer)
+
+
+def outer_from_controller(path: str | Sequence[str] | None) -> list[float]:
+    """The position loop's gains ``[xy_p, xy_vel_p, xy_vel_i, xy_vel_d, vel_deriv_lpf_hz]``
+    of a controller config (default ``configs/controller.toml``)."""
+    c = load_controller_config(path, override_tau=True)
+    return [c.mpc_xy_p, c.mpc_xy_vel_p, c.mpc_xy_vel_i, c.mpc_xy_vel_d, c.vel_deriv_lpf_hz]
 
 
 def identify_logs(paths: Sequence[str], *, axis: str = "both", model: str = "auto",
                   margin: float = DEFAULT_MARGIN, loop_rate_hz: float = 100.0,
-                  system_id: int | None = None, seed: int = 0, n_draws: int = 200,
+                  system_id: int | None = None, seed: int = 0, n_draws: int = DEFAULT_DRAWS,
                   level: float = 0.95, vehicle_config: str | None = None,
                   q_a0: float = 1.0, q_a1: float = 2.0,
-                  delay_variation: float = DEFAULT_DELAY_VARIATION) -> dict[str, Any]:
+                  delay_variation: float = DEFAULT_DELAY_VARIATION,
+                  outer: Sequence[float] | None = None) -> dict[str, Any]:
     """Read the logs and identify each axis; the ``identify --json`` object.
 
     Parameters
@@ -171,31 +247,19 @@ def identify_logs(paths: Sequence[str], *, axis: str = "both", model: str = "aut
         Bootstrap seed, draws and interval level.
     vehicle_config
         Vehicle TOML whose attitude gains add the eq. 2.18 candidate.
-    delay_variation
-        :func:`~hexdob_gcs.identify.recommend.recommend`'s.
+    delay_variation, outer
+        :func:`~hexdob_gcs.identify.recommend.recommend`'s (``outer``: the position
+        loop's gains for the full-loop bound on τ, :func:`outer_from_controller`).
 
     Raises :class:`~hexdob_gcs.identify.logs.LogError` for an unreadable log,
     :class:`~hexdob_gcs.control.identify.IdentifyError` when no axis could be identified
-    (the message gives each axis's reason).
+    (the message gives each axis's reason). :func:`identify_attitude` does the rest.
     """
-    t0 = time.perf_counter()
     logs: list[AttitudeLog] = [read_log(p, system_id) for p in paths]
     pid = None
     if vehicle_config is not None or model == "pid":
         pid = pid_from_vehicle(vehicle_config)
-    kinds = ["lag", "second-order"] + (["pid"] if pid is not None else [])
-    rng = np.random.default_rng(seed)
     axes = AXES if axis == "both" else (axis,)
-    force = None if model == "auto" else model
-    out_axes = {ax: _identify_one(ax, logs, rng, kinds=kinds, force=force, pid=pid, n_draws=n_draws,
-                                  level=level, margin=margin, a0=q_a0, a1=q_a1, dt_ctrl_s=1.0 / loop_rate_hz)
-                for ax in axes}
-    res: dict[str, Any] = {
-        "schema": SCHEMA,
-        "logs": [log_entry(lg) for lg in logs],
-        "seed": seed, "draws": n_draws, "level": level, "margin": margin, "loop_rate_hz": loop_rate_hz,
-        "q_a0": q_a0, "q_a1": q_a1,
-        "axes": out_axes,
-    }
-    return finish_result(res, loop_rate_hz=loop_rate_hz, margin=margin, a0=q_a0, a1=q_a1,
-                         delay_variation=delay_variation, started_s=t0)
+    return identify_attitude(logs, axes=axes, model=model, pid=pid, margin=margin, loop_rate_hz=loop_rate_hz,
+                             seed=seed, n_draws=n_draws, level=level, q_a0=q_a0, q_a1=q_a1,
+                             delay_variation=delay_variation, outer=outer)

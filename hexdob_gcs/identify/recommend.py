@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from hexdob_gcs.control import nominal as nm
 from hexdob_gcs.control.identify import Model
 from hexdob_gcs.control.robust import (
     DOB_FORMS,
@@ -34,7 +35,9 @@ from hexdob_gcs.control.robust import (
 from hexdob_gcs.control.stability import (
     DEFAULT_DELAY_VARIATION,
     hinf_freq_data,
+    outer_loop_tf,
     tau_min_delay,
+    tau_min_full_loop,
     tau_recommended_delay,
 )
 from hexdob_gcs.identify.result import (
@@ -159,8 +162,25 @@ def _model_keys(nom: Model, loop_rate_hz: float) -> tuple[dict[str, Any], list[s
     return ctrl, notes
 
 
+def _full_loop_bound(ctrl: dict[str, Any], outer: Sequence[float], a0: float, a1: float) -> float:
+    """τ_min with the position loop ``outer`` closed, for the ``[controller]`` keys ``ctrl``
+    (their nominal as rounded, the delay left unmodelled, the delay modelled)."""
+    if ctrl["nominal_model"] == "lag":
+        nom = nm.first_order_lag(float(ctrl["lag_time_constant_s"]))
+    elif ctrl["nominal_model"] == "second-order":
+        nom = nm.second_order(float(ctrl["second_order_omega_rad_s"]), float(ctrl["second_order_zeta"]))
+    else:
+        return math.nan  # eq. 2.18: its gains are the vehicle config's; the controller checks it
+    try:
+        return float(tau_min_full_loop(float(ctrl["delay_s"]), nom.tf, outer_loop_tf(*outer), a0, a1,
+                                       model_delay_s=float(ctrl["model_delay_s"])))
+    except ValueError:  # no tau up to the search's end keeps the full loop stable
+        return math.inf
+
+
 def recommend(res: dict[str, Any], *, loop_rate_hz: float, margin: float, a0: float = 1.0,
-              a1: float = 2.0, delay_variation: float = DEFAULT_DELAY_VARIATION) -> dict[str, Any]:
+              a1: float = 2.0, delay_variation: float = DEFAULT_DELAY_VARIATION,
+              outer: Sequence[float] | None = None) -> dict[str, Any]:
     """One nominal model, delay and τ for the controller (it uses one Λn on both axes).
 
     Each fitted axis's point model is tried as the nominal against every fitted axis's
@@ -177,6 +197,11 @@ def recommend(res: dict[str, Any], *, loop_rate_hz: float, margin: float, a0: fl
     flight's bootstrap can show, and the fit's own interval then gives a τ at the edge of
     stability. 0 for a chain that cannot vary (the bundled SITL in lockstep, where each
     target carries the vehicle time of the state it answers).
+
+    ``outer``: the position loop's gains ``(xy_p, xy_vel_p, xy_vel_i, xy_vel_d,
+    vel_deriv_lpf_hz)``; ``q_tau_s`` is then raised, if needed, to the full-loop bound
+    with that loop closed (the small-gain test on Q alone ignores it). The controller
+    checks the same bound when it takes the model, so this is the τ it will fly.
 
     Returns the ``recommendation`` entry of the identify result: ``controller`` (the keys
     for ``--controller-config``), the nominal and the axis it came from, the τ of both
@@ -201,6 +226,17 @@ def recommend(res: dict[str, Any], *, loop_rate_hz: float, margin: float, a0: fl
     ctrl["model_delay_s"] = round(nom.delay_s, 4)
     ctrl["delay_s"] = delay_s
     ctrl["q_tau_s"] = q_tau
+    full_loop = math.nan
+    no_tau = ""
+    if outer is not None:
+        full_loop = _full_loop_bound(ctrl, outer, a0, a1)
+        if full_loop == math.inf:
+            no_tau = ("no tau keeps ||dT||inf < 1 with the position loop closed (the full-loop test) for "
+                      "this model")
+        elif math.isfinite(full_loop) and q_tau < full_loop:
+            ctrl["q_tau_s"] = _ceil_ms(full_loop)
+            notes.append(f"q_tau_s raised from {q_tau:.3f} s to the full-loop bound {ctrl['q_tau_s']:.3f} s "
+                         "(outer position loop closed)")
     thesis_delay = round(nom.delay_s + best["delay_uncertainty_s"] + dt + allowance, 4)
     return {"axis": best["axis"], "nominal": best["nominal"], "controller": ctrl,
             "tau_delayed_s": best["tau_delayed_s"], "tau_thesis_s": best["tau_thesis_s"],
@@ -209,7 +245,8 @@ def recommend(res: dict[str, Any], *, loop_rate_hz: float, margin: float, a0: fl
                                            tau_recommended_delay(thesis_delay, a0, a1, margin))},
             "per_axis": best["per_axis"], "delay_uncertainty_s": best["delay_uncertainty_s"],
             "delay_variation": delay_variation, "delay_allowance_s": allowance,
-            "config_tau_min_s": tau_min_delay(delay_s, a0, a1), "notes": notes}
+            "config_tau_min_s": tau_min_delay(delay_s, a0, a1), "full_loop_tau_min_s": full_loop,
+            "outer": list(outer) if outer is not None else None, "no_tau": no_tau, "notes": notes}
 
 
 # ---------------------------------------------------------------------------------------
@@ -230,15 +267,26 @@ def _region_norms(point: Model, draws: Sequence[Model], taus_s: Sequence[float],
     return table
 
 
+def recommend_settings(ident: dict[str, Any]) -> dict[str, Any]:
+    """The settings an identify result's recommendation was made with (its own record;
+    a result written before they were recorded: the defaults)."""
+    return {"margin": ident.get("margin"), "q_a0": ident.get("q_a0", 1.0), "q_a1": ident.get("q_a1", 2.0),
+            "delay_variation": ident.get("delay_variation", DEFAULT_DELAY_VARIATION),
+            "loop_rate_hz": ident.get("loop_rate_hz", 100.0), "outer": ident.get("outer")}
+
+
 def analyze_identified(ident: dict[str, Any], taus_s: Sequence[float], q_a0: float, q_a1: float,
-                       margin: float, loop_rate_hz: float) -> dict[str, Any]:
+                       margin: float, loop_rate_hz: float, *, delay_variation: float | None = None,
+                       outer: Sequence[float] | None = None) -> dict[str, Any]:
     """τ_min and the recommended τ of an identified model, per axis and DOB form.
 
     The fit's uncertainty is carried through: the worst case over the bootstrap draws
     (the confidence region) and the measured FRF on its coherent band as frequency-data
     Δ; ``hinf`` tabulates the worst-case ``‖Δ·Q‖∞`` at each of ``taus_s`` (s). With a
-    fitted axis, ``recommendation`` is :func:`recommend`'s (this ``margin``, no delay
-    variation allowance beyond its default).
+    fitted axis, ``recommendation`` is :func:`recommend`'s with these settings
+    (``delay_variation`` and ``outer`` default to the result's own record, so a snippet
+    gives back the τ that ``identify`` wrote); ``differs`` names every setting that is
+    not the one the model was identified with (then the τ may differ, and that is why).
     """
     dt = 1.0 / loop_rate_hz
     w = analysis_grid(dt)
@@ -253,6 +301,14 @@ def analyze_identified(ident: dict[str, Any], taus_s: Sequence[float], q_a0: flo
         t = axis_taus(point, draws, fw, fh, band, margin=margin, a0=q_a0, a1=q_a1, dt_s=dt, coherence=coh)
         out["axes"][ax] = {"status": "ok", "model": a["model"], "draws": len(draws), "tau": t,
                            "hinf": _region_norms(point, draws, taus_s, w, q_a0, q_a1)}
+    rec_set = recommend_settings(ident)
+    dv = rec_set["delay_variation"] if delay_variation is None else delay_variation
+    ol = rec_set["outer"] if outer is None else list(outer)
+    asked = {"margin": margin, "q_a0": q_a0, "q_a1": q_a1, "delay_variation": dv, "loop_rate_hz": loop_rate_hz,
+             "outer": ol}
+    out["differs"] = {k: {"identified": rec_set[k], "asked": v} for k, v in asked.items()
+                      if rec_set[k] is not None and v != rec_set[k]}
     if any(v["status"] == "ok" for v in out["axes"].values()):
-        out["recommendation"] = recommend(ident, loop_rate_hz=loop_rate_hz, margin=margin, a0=q_a0, a1=q_a1)
+        out["recommendation"] = recommend(ident, loop_rate_hz=loop_rate_hz, margin=margin, a0=q_a0, a1=q_a1,
+                                          delay_variation=dv, outer=ol)
     return out

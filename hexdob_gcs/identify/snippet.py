@@ -126,6 +126,12 @@ def snippet_text(res: dict[str, Any]) -> str:
               f"margin = {toml_value(float(res['margin']))}",
               f"loop_rate_hz = {toml_value(float(res['loop_rate_hz']))}",
               f"nominal_axis = {toml_value(res['recommendation']['axis'])}"]
+    # the settings the recommendation was made with: analyze --model recomputes the same tau
+    for key in ("q_a0", "q_a1", "delay_variation", "seed", "draws"):
+        if isinstance(res.get(key), int | float):
+            lines.append(f"{key} = {toml_value(res[key])}")
+    if res.get("outer"):
+        lines.append(f"outer = {toml_value([float(v) for v in res['outer']])}")
     for ax, a in res["axes"].items():
         if a["status"] == "ok":
             lines += _axis_table(ax, a)
@@ -182,9 +188,13 @@ def result_from_snippet_text(text: str, path: str) -> dict[str, Any]:
     axes = {ax: _axis_from_table(ident[ax]) for ax in AXES if isinstance(ident.get(ax), dict)}
     if not axes:
         raise LogError(path, "the [identify] table holds no fitted axis")
-    return {"schema": SCHEMA, "axes": axes, "margin": float(ident.get("margin", DEFAULT_MARGIN)),
-            "loop_rate_hz": float(ident.get("loop_rate_hz", 100.0)), "logs": [{"path": path}],
-            "controller": raw.get("controller", {})}
+    out = {"schema": SCHEMA, "axes": axes, "margin": float(ident.get("margin", DEFAULT_MARGIN)),
+           "loop_rate_hz": float(ident.get("loop_rate_hz", 100.0)), "logs": [{"path": path}],
+           "controller": raw.get("controller", {})}
+    for key in ("q_a0", "q_a1", "delay_variation", "seed", "draws", "outer"):
+        if key in ident:
+            out[key] = ident[key]
+    return out
 
 
 def read_identified(path: str) -> dict[str, Any]:

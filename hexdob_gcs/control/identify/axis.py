@@ -44,6 +44,7 @@ def identify_axis(
     rate_hz: float | None = None,
     max_delay_s: float = 0.5,
     bootstrap_all: bool = False,
+    known_s: Sequence[tuple[float, float]] | None = None,
 ) -> AxisResult:
     """Resample, find the excitation, fit and select, bootstrap and estimate the FRF.
 
@@ -52,10 +53,11 @@ def identify_axis(
 
     ``force`` picks the reported model regardless of the selection (``--model``); the
     selection is still run and reported. ``bootstrap_all`` bootstraps every candidate
-    (their intervals are reported too), else only the chosen one.
+    (their intervals are reported too), else only the chosen one. ``known_s``: the
+    manoeuvres' spans when the flight logged them (:func:`find_excitation`).
     """
     data = resample_many(series, rate_hz=rate_hz)
-    exc = find_excitation(data)
+    exc = find_excitation(data, known_s=known_s)
     kinds = list(kinds)
     if force is not None and force not in kinds:
         kinds.append(force)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -109,25 +109,38 @@ class _SegmentExcitation:
     parts: list[FloatArray]  # the command in each window
 
 
+def _known_mask(seg: Segment, known_s: Sequence[tuple[float, float]]) -> NDArray[np.bool_]:
+    """The samples of ``seg`` inside one of the ``known_s`` spans ``(t0_s, t1_s)``."""
+    t = seg.t_s
+    on = np.zeros(seg.n, dtype=bool)
+    for t0, t1 in known_s:
+        on |= (t >= t0) & (t < t1)
+    return on
+
+
 def _segment_excitation(si: int, seg: Segment, dt: float, *, min_amplitude_rad: float, trend_hz: float,
-                        pre_s: float, post_s: float, merge_s: float, max_window_s: float) -> _SegmentExcitation:
+                        pre_s: float, post_s: float, merge_s: float, max_window_s: float,
+                        known_s: Sequence[tuple[float, float]] | None = None) -> _SegmentExcitation:
     """The manoeuvre windows of one segment (see :func:`find_excitation`)."""
     dev = _trend_departure(seg.u, dt, trend_hz)
     mad = float(np.median(np.abs(dev - np.median(dev)))) * 1.4826
     thr = max(min_amplitude_rad, 4.0 * mad)
-    on = np.abs(dev) > thr
+    on = np.abs(dev) > thr if known_s is None else _known_mask(seg, known_s)
     if not on.any():
         return _SegmentExcitation([], 0.0, mad, [])
-    runs = _runs(on, int(round(merge_s / dt)))
+    runs = _runs(on, int(round(merge_s / dt)) if known_s is None else 1)
     pre_n, post_n = int(round(pre_s / dt)), int(round(post_s / dt))
     max_n = max(int(round(max_window_s / dt)), pre_n + post_n + 2)
     windows: list[Window] = []
     parts: list[FloatArray] = []
+    # manoeuvres flown at a known time are windows whatever the command's size; the
+    # refusal below still asks for min_amplitude_rad off the trend inside them
+    known = known_s is not None
     for p0, p1 in _padded_pieces(runs, seg.n, pre_n, post_n, max_n):
         if p1 - p0 < max(8, int(round(0.5 / dt))):
             continue
         act = float(np.count_nonzero(on[p0:p1])) * dt
-        if act < 2.0 * dt:
+        if act < 2.0 * dt or (known and float(np.max(np.abs(dev[p0:p1]))) < min_amplitude_rad):
             continue
         windows.append(Window(si, int(p0), int(p1), seg.t0_s + p0 * dt, act,
                               float(np.max(np.abs(dev[p0:p1])))))
@@ -167,8 +180,16 @@ def find_excitation(
     min_windows: int = 2,
     min_active_s: float = 1.0,
     min_band_hz: float = 0.5,
+    known_s: Sequence[tuple[float, float]] | None = None,
 ) -> Excitation:
     """Manoeuvre windows where the command has content.
+
+    ``known_s``: the manoeuvres' own spans ``(t0_s, t1_s)`` on the data's clock, when the
+    flight says when it flew them (the identify step's ``EXC_AXIS`` markers, or its
+    schedule in flight): those are the excited samples, whatever else the command does
+    meanwhile (a wind's sway of the closed loop raises the threshold above manoeuvres the
+    vehicle did fly). A manoeuvre whose command departs less than ``min_amplitude_rad``
+    from its trend is left out.
 
     A sample is *excited* when the command departs from its slow trend (a zero-phase
     high-pass at ``trend_hz``: what a position loop does is slower) by more than
@@ -192,7 +213,8 @@ def find_excitation(
     noises: list[float] = []
     for si, seg in enumerate(data.segments):
         se = _segment_excitation(si, seg, dt, min_amplitude_rad=min_amplitude_rad, trend_hz=trend_hz,
-                                 pre_s=pre_s, post_s=post_s, merge_s=merge_s, max_window_s=max_window_s)
+                                 pre_s=pre_s, post_s=post_s, merge_s=merge_s, max_window_s=max_window_s,
+                                 known_s=known_s)
         noises.append(se.noise_rad)
         amp_all = max(amp_all, se.amplitude_rad)
         for w in se.windows:

@@ -7,8 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from hexdob_gcs.flight.autoid import detrend_hz_for, parse_sets, with_identify
-from hexdob_gcs.flight.excite import Schedule, manoeuvre_length_s, shape
+from hexdob_gcs.flight.autoid import parse_sets, with_identify
+from hexdob_gcs.flight.excite import (
+    AUTO_MIN_AMPLITUDE_DEG,
+    Schedule,
+    amplitude_for_margin,
+    manoeuvre_length_s,
+    shape,
+)
 from hexdob_gcs.flight.mission import ExciteSpec, HoldStep, IdentifyStep, TakeoffStep, parse_mission
 from hexdob_gcs.schema import ConfigError
 from hexdob_gcs.tlog import TlogWriter, iter_tlog, markers
@@ -95,7 +101,8 @@ def test_app_excite_identify_step_schema_and_errors() -> None:
         ({"signal": "sine"}, "signal", "not one of"),
         ({"chirp_f0_hz": 2.0, "chirp_f1_hz": 1.0}, "chirp_f1_hz", "must be above"),
         ({"on_abort": "land"}, "on_abort", "not one of"),
-        ({"amplitude": 3}, "amplitude", "unknown key"),
+        ({"amplitude": 3}, "amplitude", "expected a string"),
+            ({"amplitude_typo": 3}, "amplitude_typo", "unknown key"),
         ({"abort_drift_m": 0}, "abort_drift_m", "out of range"),
     ]:
         with pytest.raises(ConfigError) as ei:
@@ -121,11 +128,27 @@ def test_app_excite_fly_identify_inserts_the_step_after_the_takeoff() -> None:
         with_identify(parse_mission({"step": [{"type": "hold"}]}))
 
 
-def test_app_excite_detrend_corner_is_below_the_excitation_band() -> None:
-    assert detrend_hz_for(ExciteSpec()) == pytest.approx(0.5)  # doublets, Δ = 0.5 s: energy near 0.5-1.5 Hz
-    assert detrend_hz_for(ExciteSpec(signal="3211", half_period_s=0.5)) == pytest.approx(0.2)
-    assert detrend_hz_for(ExciteSpec(signal="chirp", chirp_f0_hz=0.3)) == pytest.approx(0.15)
-    assert detrend_hz_for(ExciteSpec(signal="step", half_period_s=5.0)) == pytest.approx(0.05)
+def test_app_excite_auto_amplitude_takes_half_the_tilt_margin_the_wind_leaves() -> None:
+    # calm: the amplitude asked for; sine-5-3 on ArduPilot (24 deg of a 30 deg limit): half
+    # of the 6 deg left; no margin: not flown (0); never over half the limit
+    assert amplitude_for_margin(4.0, 30.0, 0.3) == 4.0
+    assert amplitude_for_margin(4.0, 30.0, 24.1) == pytest.approx(2.95)
+    assert amplitude_for_margin(4.0, 30.0, 29.0) == 0.0
+    assert amplitude_for_margin(4.0, 30.0, 30.0 - 2 * AUTO_MIN_AMPLITUDE_DEG + 0.01) == 0.0
+    assert amplitude_for_margin(15.0, 20.0, 0.0) == 10.0
+    assert amplitude_for_margin(4.0, 30.0, float("nan")) == 0.0
+
+
+def test_app_excite_amplitude_knob_is_validated_with_its_name() -> None:
+    from hexdob_gcs.flight.mission import parse_mission
+    from hexdob_gcs.schema import ConfigError
+
+    with pytest.raises(ConfigError, match="amplitude"):
+        parse_mission({"step": [{"type": "identify", "amplitude": "big"}]})
+    with pytest.raises(ConfigError, match="probe_s"):
+        parse_mission({"step": [{"type": "identify", "probe_s": 0.1}]})
+    step = parse_mission({"step": [{"type": "identify", "amplitude": "fixed", "amplitude_deg": 3}]}).steps[0]
+    assert step.amplitude == "fixed" and step.amplitude_deg == 3
 
 
 def test_app_excite_tlog_markers_round_trip(tmp_path) -> None:

@@ -32,7 +32,12 @@ def _recording(spec: ExciteSpec, *, t_s: float = 0.16, delay_s: float = 0.12, no
     cmd = exc + sway
     a, b, c, d, _ = signal.cont2discrete(signal.tf2ss([1.0], [t_s, 1.0]), DT, method="zoh")
     n = int(round(delay_s / DT))
-    out = {"t_s": (100.0 + t).tolist()}
+    out: dict = {"t_s": (100.0 + t).tolist()}
+    # the step's markers, as excite() gives them (EXCITE, EXC_AXIS at each manoeuvre)
+    marks = [[100.0, "EXCITE", 1.0]]
+    for m in sch.manoeuvres:
+        marks += [[100.0 + m.t0_s, "EXC_AXIS", 1.0 if m.axis == "roll" else 2.0], [100.0 + m.t1_s, "EXC_AXIS", 0.0]]
+    out["markers"] = marks + [[100.0 + t[-1], "EXCITE", 0.0]]
     for i, ax in enumerate(("roll", "pitch")):
         u = np.concatenate([np.zeros(n), cmd[:-n, i]]) if n else cmd[:, i]
         y = signal.dlsim((a, b, c, d, DT), u)[1][:, 0]
@@ -45,8 +50,7 @@ def _payload(rec, *, spec: ExciteSpec, n_draws: int = 20) -> dict:
     ctrl = make_controller("dob", load_vehicle_config(None), load_controller_config(None), DT)
     snap = autoid.controller_snapshot(ctrl, 0.5)
     return {"recording": rec, "axes": ["roll", "pitch"], "controller": snap,
-            "options": {"seed": 0, "n_draws": n_draws, "level": 0.95, "pid": None,
-                        "detrend_hz": autoid.detrend_hz_for(spec)}}
+            "options": {"seed": 0, "n_draws": n_draws, "level": 0.95}}
 
 
 def test_the_controller_configs_hinf_margin_reaches_the_controller() -> None:
@@ -94,16 +98,30 @@ def test_app_excite_fit_finds_the_loop_passes_the_checks_and_proposes_a_safe_tau
 
 def test_app_excite_fit_sees_through_a_slow_sway_of_the_closed_loop() -> None:
     # ±3 deg of sway at 0.28 Hz in the command, and so in the response (a sine wind's
-    # compensation) hides 4 deg doublets from the excitation finder unless both are
-    # high-passed alike first
+    # compensation), hides 4 deg doublets from the excitation finder; the step's markers
+    # say when they were flown, and the fit (no filtering: the sway is in the command it
+    # simulates) finds the loop
     rec = _recording(SPEC, sway_deg=3.0, seed=1)
     payload = _payload(rec, spec=SPEC)
-    raw = autoid.fit_and_assess({**payload, "options": {**payload["options"], "detrend_hz": 0.0}})
-    detrended = autoid.fit_and_assess(payload)
-    assert "error" not in detrended
+    unmarked = autoid.fit_and_assess({**payload, "recording": {**rec, "markers": []}})
+    marked = autoid.fit_and_assess(payload)
+    assert "error" not in marked
     for ax in ("roll", "pitch"):
-        assert detrended["models"][ax]["delay_s"] == pytest.approx(0.12, abs=0.01)
-    assert "error" in raw and "no usable excitation" in raw["error"]["reason"]  # the same data, raw
+        assert marked["models"][ax]["delay_s"] == pytest.approx(0.12, abs=0.01)
+        assert marked["models"][ax]["manoeuvres"] == 4
+    assert "error" in unmarked and "no usable excitation" in unmarked["error"]["reason"]  # the same data
+
+
+def test_app_excite_fit_never_raises_a_fit_with_no_tau_is_a_result() -> None:
+    # a payload the fit cannot use at all, and one whose worker blows up: results, not tracebacks
+    out = autoid.fit_and_assess({"controller": {}, "options": {}, "axes": ["roll"], "recording": {}})
+    assert out["error"]["problem"] == "fit" and "fit failed" in out["error"]["reason"]
+    json.dumps(out, allow_nan=False)
+    res = {"axes": {"roll": {"status": "refused", "problem": "margin", "reason": "no tau up to 100 s"}},
+           "recommendation": None}
+    assert "no tau up to 100 s" in autoid.no_tau_reason(res)
+    r = autoid.AutoIdResult("no tau", f"{autoid.NO_TAU} (roll: no tau up to 100 s)")
+    assert "flying the cascade alone" in "\n".join(r.lines()) and r.snippet() is None
 
 
 def test_app_excite_fit_refuses_a_too_small_excitation_and_says_why() -> None:
