@@ -11,6 +11,12 @@ its own turbulence), each seed and each row:
   :meth:`~hexdob_gcs.api.Vehicle.land`), the loop on the telemetry clock, the vehicle's
   own hover thrust and tilt limit;
 - ``pid``: the same with the app's cascade alone (DOB off);
+- ``dob-defaults``: exactly what ``hexdob-gcs fly`` does for a new user: no model file, no
+  flag, an empty model store (:mod:`hexdob_gcs.flight.ownmodel`): the cascade alone holds
+  after the take-off while the attitude loop is identified in the scenario's own wind, then
+  the DOB flies the fitted model and it is stored; the hold is recorded after that;
+- ``dob-stored``: the second flight, from the model the ``dob-defaults`` run of the same
+  scenario and seed stored (no identify step: the run fails if there is one);
 - ``ardupilot``: ArduPilot's own GUIDED position hold at the same point: GUIDED, arm,
   ``MAV_CMD_NAV_TAKEOFF`` to the same height, then ``SET_POSITION_TARGET_LOCAL_NED``
   with the position only (type mask 0x0DF8) at 10 Hz, LAND to finish (ARDUPILOT.md).
@@ -47,8 +53,10 @@ import argparse
 import asyncio
 import math
 import shlex
+import shutil
 import statistics
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -64,6 +72,9 @@ PEER_SCENARIOS: tuple[str, ...] = ("steady-5", "dryden-light", "sine-5-3", "gust
 """The default scenarios: steady 5 m/s, 5 m/s with turbulence, 5 + 3 sin(2πt/8) m/s, the
 3 → 9 → 3 m/s gust (issue 9)."""
 PEER_ROWS: tuple[str, ...] = ("dob", "pid", "ardupilot")
+#: Rows that fly the vehicle's own model (``connect(model="auto")``) from a per-run store.
+OWN_MODEL_ROWS: tuple[str, ...] = ("dob-defaults", "dob-stored")
+KNOWN_ROWS: tuple[str, ...] = (*PEER_ROWS, *OWN_MODEL_ROWS)
 MAX_METRIC_SCENARIOS = ("gust-1cos",)
 """Scenarios whose headline figure is the maximum horizontal error."""
 PREROLL_S = 5.0
@@ -79,6 +90,11 @@ PEER_PARAMS: dict[str, float] = {"GUID_OPTIONS": 8.0}
 ArduPilot's own position hold ignores it), so all rows fly the same vehicle."""
 GOALS: tuple[tuple[str, float], ...] = (("sine-5-3", 0.25), ("gust-1cos", 0.25), ("steady-5", 1.0))
 """dob / ardupilot limits on the headline figure (issues 9 and 10)."""
+OWN_MODEL_GOALS: tuple[tuple[str, float], ...] = (("calm", 1.0), ("steady-5", 1.0), ("sine-5-3", 0.25),
+                                                  ("gust-1cos", 0.3))
+"""dob-defaults and dob-stored / ardupilot limits (issue 18: the first flight of a new user)."""
+ROW_GOALS: dict[str, tuple[tuple[str, float], ...]] = {"dob": GOALS, "dob-defaults": OWN_MODEL_GOALS,
+                                                       "dob-stored": OWN_MODEL_GOALS}
 SCHEMA = "hexdob-gcs-bench-peer/1"
 
 MAV_CMD_DO_SET_MODE, MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_NAV_TAKEOFF = 176, 400, 22
@@ -115,6 +131,7 @@ class PeerRun:
     land_error: str = ""
     loop: dict[str, Any] | None = None
     wind_commands: int = 0
+    model: dict[str, Any] | None = None  # the own-model rows: which model was flown (ModelChoice.as_dict)
 
     def record(self) -> dict[str, Any]:
         d = {k: _finite(v) for k, v in self.__dict__.items()}
@@ -197,8 +214,14 @@ def _finite(x: Any) -> Any:
 
 # -- the app's rows ------------------------------------------------------------------------
 async def _fly_app(ap: Any, scn: Any, row: str, run: PeerRun, rec: _Recorder, *, vehicle_config: Any,
-                   controller_config: Any, stream_hz: float, rate_hz: float | None) -> None:
+                   controller_config: Any, stream_hz: float, rate_hz: float | None,
+                   model_store: Path | None = None) -> None:
     from hexdob_gcs.api import connect  # the flight layer (pymavlink): only for the app's rows
+    from hexdob_gcs.flight import ownmodel
+    from hexdob_gcs.identify.store import ModelStore
+
+    own = row in OWN_MODEL_ROWS
+    store = ModelStore(model_store) if own and model_store is not None else None
 
     gains: list[Any] = []
 
@@ -210,6 +233,11 @@ async def _fly_app(ap: Any, scn: Any, row: str, run: PeerRun, rec: _Recorder, *,
     async def record(vehicle: Any) -> None:
         """The hold in the wind, from PREROLL_S before record time 0; then calm air."""
         loop = vehicle.loop
+        if own:
+            _own_model_before_record(vehicle, row, run)
+            if ownmodel.pending(vehicle):
+                await ownmodel.identify_now(vehicle)  # in the scenario's wind, as `fly` would
+            run.model = vehicle.model_choice.as_dict() if vehicle.model_choice is not None else None
         hold = loop.setpoint.position_ned_m
         run.hold_ned_m = hold
         last = loop.last_sample
@@ -226,10 +254,12 @@ async def _fly_app(ap: Any, scn: Any, row: str, run: PeerRun, rec: _Recorder, *,
         run.wind_commands = len(ap.wind_commands)
         _calm_for_landing(ap)
 
-    vehicle = connect(ap.client_url, "pymavlink", row, autopilot="ardupilot", clock="auto", rate_hz=rate_hz,
-                      vehicle_config=vehicle_config, controller_config=controller_config,
+    vehicle = connect(ap.client_url, "pymavlink", "dob" if own else row, autopilot="ardupilot", clock="auto",
+                      rate_hz=rate_hz, vehicle_config=None if own else vehicle_config,
+                      controller_config=None if own else controller_config,
                       connect_timeout_s=30.0, on_exit="land", failsafe="configure",
-                      link_options={"stream_rate_hz": stream_hz})
+                      link_options={"stream_rate_hz": stream_hz}, model="auto" if own else "config",
+                      model_store=store)
     flight = await fly_bench(vehicle, takeoff=takeoff_step(-scn.start_ned_m[2], climb_speed_m_s=1.0, settle_s=SETTLE_S),
                              record=record, land=land_step(), listeners=[on_sample])
     st = flight.stats
@@ -242,6 +272,18 @@ async def _fly_app(ap: Any, scn: Any, row: str, run: PeerRun, rec: _Recorder, *,
     rec.figures(run)
     if not rec.complete:
         raise PeerRunError(f"the hold ended at record t = {rec.ekf[-1][0] if rec.ekf else math.nan:.1f} s")
+
+
+def _own_model_before_record(vehicle: Any, row: str, run: PeerRun) -> None:
+    """The own-model rows' precondition: ``dob-stored`` must fly a stored model (the
+    ``dob-defaults`` run before it stored one), ``dob-defaults`` must start without one."""
+    choice = vehicle.model_choice
+    src = choice.source if choice is not None else "?"
+    if row == "dob-stored" and src != "stored":
+        raise PeerRunError(f"dob-stored: no stored model was flown ({choice.text if choice else 'no choice'}); "
+                           "run dob-defaults of the same scenario and seed first")
+    if row == "dob-defaults" and src not in ("identify", "identified"):
+        raise PeerRunError(f"dob-defaults: the store was not empty ({choice.text if choice else '?'})")
 
 
 def _calm_for_landing(ap: Any) -> None:
@@ -414,7 +456,8 @@ async def _guided_takeoff(g: _Guided, conn: Any, alt: float, speed: float, strea
 # -- one run -------------------------------------------------------------------------------
 async def fly_peer(scn: Any, row: str, seed: int, *, speedup: float = 5.0, vehicle_config: Any = None,
                    controller_config: Any = None, stream_hz: float = 100.0, rate_hz: float | None = None,
-                   timeout_s: float | None = None, trace_path: Path | None = None) -> PeerRun:
+                   timeout_s: float | None = None, trace_path: Path | None = None,
+                   model_store: Path | None = None) -> PeerRun:
     """Fly one row of one scenario on a fresh ArduPilot SITL (see the module docstring); with
     ``trace_path``, its series are saved there (:meth:`_Recorder.save`), a failed run's too."""
     from sitl.peers import ArduPilotSitl
@@ -422,7 +465,7 @@ async def fly_peer(scn: Any, row: str, seed: int, *, speedup: float = 5.0, vehic
     run = PeerRun(scn.name, row, seed)
     rec = _Recorder(scn.warmup_s, scn.duration_s)
     t0 = time.monotonic()
-    sim_total = 60.0 + SETTLE_S + PREROLL_S + scn.duration_s + 40.0
+    sim_total = 60.0 + SETTLE_S + PREROLL_S + scn.duration_s + 40.0 + (90.0 if row == "dob-defaults" else 0.0)
     budget = timeout_s if timeout_s is not None else 120.0 + 3.0 * sim_total / speedup
     try:
         async with ArduPilotSitl(speedup=speedup, wind=scn.wind_arg(), params=PEER_PARAMS) as ap:
@@ -431,7 +474,8 @@ async def fly_peer(scn: Any, row: str, seed: int, *, speedup: float = 5.0, vehic
                 coro = _fly_guided(ap, scn, run, rec, stream_hz=stream_hz)
             else:
                 coro = _fly_app(ap, scn, row, run, rec, vehicle_config=vehicle_config,
-                                controller_config=controller_config, stream_hz=stream_hz, rate_hz=rate_hz)
+                                controller_config=controller_config, stream_hz=stream_hz, rate_hz=rate_hz,
+                                model_store=model_store)
             await asyncio.wait_for(coro, budget)
             run.sim_s = ap.time_boot_s - t_sim0
         run.ok = True
@@ -479,12 +523,13 @@ def summarize(runs: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], list[di
             a, b = s[k], ref.get(k)
             s[rk] = a / b if a is not None and b else None
     goals = []
-    for scn, limit in GOALS:
-        d = by.get((scn, "dob"))
-        if d is not None and d["ratio_to_ardupilot"] is not None:
-            v = d["ratio_to_ardupilot"]
-            goals.append({"goal": f"dob/ardupilot {scn} ({headline(scn)})", "value": round(v, 3), "limit": limit,
-                          "met": v <= limit, "truth_value": _round(d["truth_ratio_to_ardupilot"])})
+    for row, row_goals in ROW_GOALS.items():
+        for scn, limit in row_goals:
+            d = by.get((scn, row))
+            if d is not None and d["ratio_to_ardupilot"] is not None:
+                v = d["ratio_to_ardupilot"]
+                goals.append({"goal": f"{row}/ardupilot {scn} ({headline(scn)})", "value": round(v, 3),
+                              "limit": limit, "met": v <= limit, "truth_value": _round(d["truth_ratio_to_ardupilot"])})
     return out, goals
 
 
@@ -591,8 +636,11 @@ async def run_peer(args: argparse.Namespace, progress: Any = None) -> dict[str, 
             raise ConfigError("--scenario", f"{s.name}: the peer benchmark holds a point (path = \"hover\")")
     rows = _split(args.controller) or list(PEER_ROWS)
     for r in rows:
-        if r not in PEER_ROWS:
-            raise ConfigError("--controller", f"unknown row {r!r} for --peer ardupilot; known: {', '.join(PEER_ROWS)}")
+        if r not in KNOWN_ROWS:
+            raise ConfigError("--controller", f"unknown row {r!r} for --peer ardupilot; known: {', '.join(KNOWN_ROWS)}")
+    if "dob-stored" in rows and ("dob-defaults" not in rows or rows.index("dob-stored") < rows.index("dob-defaults")):
+        raise ConfigError("--controller", "dob-stored flies the model dob-defaults stored: list dob-defaults before it")
+    stores = Path(tempfile.mkdtemp(prefix="hexdob-peer-store-"))  # empty at the start, per scenario and seed
     if args.seeds < 1:
         raise ConfigError("--seeds", f"must be at least 1, got {args.seeds}")
     if not 0.5 <= args.peer_speedup <= 20.0:
@@ -608,10 +656,14 @@ async def run_peer(args: argparse.Namespace, progress: Any = None) -> dict[str, 
     for i, (s, r, seed) in enumerate(plan, 1):
         if progress:
             progress(i, len(plan), f"{s.name} {r} #{seed}", None)
+        store = stores / f"{s.name}_{seed}"
+        if r == "dob-defaults":
+            shutil.rmtree(store, ignore_errors=True)  # a first flight: nothing stored
         res = await fly_peer(s, r, seed, speedup=args.peer_speedup, vehicle_config=args.vehicle_config,
                              controller_config=args.controller_config, stream_hz=args.peer_stream_hz,
                              timeout_s=args.run_timeout,
-                             trace_path=traces / f"{s.name}_{r}_{seed}.npz" if traces else None)
+                             trace_path=traces / f"{s.name}_{r}_{seed}.npz" if traces else None,
+                             model_store=store)
         runs.append(res.record())
         if progress:
             progress(i, len(plan), f"{s.name} {r} #{seed}", res)

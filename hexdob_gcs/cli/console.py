@@ -31,6 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--identify", action="store_true",
                         help="after each take-off, identify the inner loop and switch the DOB to the fit if it "
                              "passes its checks (the i key does it at any time in the air)")
+    opt.add_no_identify(parser)
     opt.add_failsafe(parser)
 
 
@@ -74,6 +75,7 @@ def run(args: argparse.Namespace) -> ExitCode:
         identify=args.identify,
         failsafe=args.failsafe,
         source_system=args.source_system,
+        model=opt.model_policy(args),
     )
     app = ConsoleApp(backend, refresh_hz=args.refresh_hz, takeoff_alt_m=args.takeoff_alt_m)
     app.run()

@@ -45,7 +45,9 @@ between the largest tilt commanded there and the limit, at most ``amplitude_deg`
 less than :data:`AUTO_MIN_AMPLITUDE_DEG` to fly it refuses, before any manoeuvre. The step aborts, puts the
 vehicle back to holding the point and raises :class:`ExcitationAborted` naming the
 distance, when the vehicle gets more than ``abort_drift_m`` from the point (horizontally
-or vertically).
+or vertically) beyond what the wind already did to it in the probe's hold (its largest
+error there: in a strong wind the cascade alone may hold a metre off, and that is not the
+excitation's doing).
 
 Logging: with a ``.tlog`` open, the step writes markers at vehicle time (NAMED_VALUE_FLOAT
 ``EXCITE`` 1/0/−1 at its start, end, abort; ``EXC_AXIS`` 1 roll / 2 pitch / 0 at each
@@ -260,6 +262,7 @@ class AmplitudeChoice:
     tilt_limit_deg: float  # the controller's (the vehicle's own caps it)
     hold_tilt_deg: float  # largest commanded tilt over the probe (nan: fixed)
     probe_s: float  # vehicle time probed (s)
+    hold_err_m: float = 0.0  # largest distance from the point over the probe (m; 0: fixed)
 
     @property
     def margin_deg(self) -> float:
@@ -294,6 +297,7 @@ class _TiltProbe:
 
     def __init__(self) -> None:
         self.max_deg = -math.inf
+        self.max_err_m = 0.0
         self.t0_s = math.nan
         self.t1_s = math.nan
 
@@ -304,6 +308,11 @@ class _TiltProbe:
             self.t0_s = s.t_s
         self.t1_s = s.t_s
         self.max_deg = max(self.max_deg, float(s.diag.tilt_deg))
+        if s.state is not None:
+            p, q = s.state.position_ned_m, s.setpoint.position_ned_m
+            err = math.hypot(p[0] - q[0], p[1] - q[1], p[2] - q[2])
+            if math.isfinite(err):
+                self.max_err_m = max(self.max_err_m, err)
 
 
 async def choose_amplitude(vehicle: Vehicle, spec: ExciteSpec, *, on_event: EventSink | None = None
@@ -331,7 +340,7 @@ async def choose_amplitude(vehicle: Vehicle, spec: ExciteSpec, *, on_event: Even
         remove()
     seen = probe.t1_s - probe.t0_s if math.isfinite(probe.t0_s) else 0.0
     amp = amplitude_for_margin(spec.amplitude_deg, limit, probe.max_deg)
-    choice = AmplitudeChoice("auto", amp, spec.amplitude_deg, limit, probe.max_deg, seen)
+    choice = AmplitudeChoice("auto", amp, spec.amplitude_deg, limit, probe.max_deg, seen, probe.max_err_m)
     if amp <= 0.0:
         raise _refuse(f"not flown: the hold took up to {probe.max_deg:.1f} deg of tilt over {seen:.1f} s, "
                       f"leaving {choice.margin_deg:.1f} deg to the {limit:g} deg tilt limit: an excitation "
@@ -373,9 +382,11 @@ class _Run:
     (:meth:`on_sample`, a sample listener) and when it ends (:meth:`done`, each period)."""
 
     def __init__(self, loop: ControlLoop, spec: ExciteSpec, on_event: EventSink | None,
-                 on_marker: MarkerSink | None = None) -> None:
+                 on_marker: MarkerSink | None = None, drift_base_m: float = 0.0) -> None:
         self.loop = loop
         self.spec = spec
+        #: the abort distance: abort_drift_m beyond the probe hold's own largest error (m)
+        self.drift_limit_m = spec.abort_drift_m + max(drift_base_m, 0.0)
         self.on_event = on_event
         self.on_marker = on_marker
         sp = loop.setpoint
@@ -430,14 +441,15 @@ class _Run:
         st = s.state
         if st is None:
             return ""
-        point, limit = self.point, self.spec.abort_drift_m
+        point, limit = self.point, self.drift_limit_m
         dh = math.hypot(st.position_ned_m[0] - point[0], st.position_ned_m[1] - point[1])
         dv = abs(st.position_ned_m[2] - point[2])
         if dh <= limit and dv <= limit:
             return ""
         which = f"{dh:.2f} m horizontally" if dh > limit else f"{dv:.2f} m vertically"
         return (f"aborted: the vehicle drifted {which} from the hold point "
-                f"(abort_drift_m = {limit:g} m) at {el:.1f} s into the step; holding the point again")
+                f"(abort at {limit:.2f} m: abort_drift_m = {self.spec.abort_drift_m:g} m beyond the hold's own "
+                f"error) at {el:.1f} s into the step; holding the point again")
 
     def done(self, s: LoopSample) -> bool:
         el = self.loop.reference_elapsed_s
@@ -488,16 +500,18 @@ async def excite(vehicle: Vehicle, spec: ExciteSpec | None = None, *, name: str 
     spec = (spec if spec is not None else ExciteSpec(**fields)).excite_only()
     loop = vehicle.loop
     ctrl: Any = loop.controller
+    drift_base_m = 0.0
     if spec.amplitude == "auto":
         _check(loop, ctrl, dataclasses.replace(spec, amplitude_deg=0.0), name)
-        spec, _ = await choose_amplitude(vehicle, spec, on_event=on_event)
+        spec, choice = await choose_amplitude(vehicle, spec, on_event=on_event)
+        drift_base_m = choice.hold_err_m
     _check(loop, ctrl, spec, name)
-    run = _Run(loop, spec, on_event, on_marker)
+    run = _Run(loop, spec, on_event, on_marker, drift_base_m)
     tau_cfg = float(ctrl.q_tau_s) if hasattr(ctrl, "q_tau_s") else math.nan
     tau_safe = safe_tau_s(ctrl, spec.safe_delay_s)
     tau_text = (f"; DOB tau {tau_cfg:.3f} -> {tau_safe:.3f} s while exciting (safe for "
                 f"{spec.safe_delay_s:g} s of delay)" if tau_safe is not None else "")
-    run.event(f"identify: {run.schedule.describe()}, abort beyond {spec.abort_drift_m:g} m{tau_text}")
+    run.event(f"identify: {run.schedule.describe()}, abort beyond {run.drift_limit_m:.2f} m{tau_text}")
     remove = loop.add_sample_listener(run.on_sample)
     wall = timeout_s if timeout_s is not None else 60.0 + 5.0 * run.schedule.duration_s
     t_last = math.nan

@@ -29,7 +29,6 @@ Every fit that passes its checks and is applied in flight (identification by def
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -89,6 +88,17 @@ class ModelChoice:
     def holds_dob_off(self) -> bool:
         """The DOB is held off until a model is identified (or for the whole flight)."""
         return self.source in ("identify", "cascade")
+
+    @property
+    def short(self) -> str:
+        """A few words for the console: where the model flown comes from, and when."""
+        day = self.saved_utc[:10]
+        return {"given": f"given ({self.path.name if self.path else 'config'})",
+                "stored": f"stored, fitted {day}", "shipped": "shipped for this vehicle",
+                "identify": "none yet: identifying after take-off (i)",
+                "identified": "identified in this flight" + (", stored" if self.stored_path else ""),
+                "cascade": "none: cascade alone (i identifies)", "config": "the controller config's",
+                "no-dob": ""}.get(self.source, self.source)
 
     def as_dict(self) -> dict[str, Any]:
         ident = self.identity
@@ -248,35 +258,14 @@ def _store(vehicle: Any, run: Any, choice: ModelChoice, store: ModelStore | None
     return path
 
 
-#: Vehicle seconds held before the identification by default: the take-off's transient
-#: settles, and the hold measures how far the wind already pushes the vehicle.
-SETTLE_BEFORE_S = 5.0
-
-
-def excite_spec_after(hold: Any) -> Any:
-    """The excitation of the identification by default, after a hold whose stats are
-    ``hold``: the default :class:`~hexdob_gcs.flight.mission.ExciteSpec`, its drift abort
-    widened to what the wind already does to the cascade alone (1.5 × the hold's largest
-    error + 0.5 m, at least the default), so a windy hold is not an abort by itself."""
-    from hexdob_gcs.flight.mission import ExciteSpec
-
-    spec = ExciteSpec()
-    worst = float(getattr(hold, "max_err_m", 0.0) or 0.0)
-    if worst == worst:  # not NaN
-        spec = dataclasses.replace(spec, abort_drift_m=min(max(spec.abort_drift_m, 1.5 * worst + 0.5), 50.0))
-    return spec
-
-
 async def identify_now(vehicle: Any) -> Any:
-    """The identification by default: hold :data:`SETTLE_BEFORE_S`, excite, fit, and
-    (through :func:`attach`'s hook) switch the DOB on to the fitted model and store it.
+    """The identification by default: the default identify step (its probe hold chooses
+    the amplitude from the wind's tilt margin), fit, and (through :func:`attach`'s hook) switch the DOB on to the fitted model and store it.
     Returns the run (:class:`hexdob_gcs.flight.autoid.AutoIdResult`)."""
     from hexdob_gcs.flight import autoid
 
     vehicle.report("model", "identifying the vehicle's attitude loop (the cascade alone holds meanwhile)", 5)
-    hold = await vehicle.hold(SETTLE_BEFORE_S)
-    hold.name = "settle (auto)"
-    run = await autoid.identify_in_flight(vehicle, excite_spec_after(hold))
+    run = await autoid.identify_in_flight(vehicle)
     if run.stats is not None:
         run.stats.name = "identify (auto)"
     return run

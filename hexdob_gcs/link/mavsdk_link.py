@@ -66,6 +66,7 @@ from hexdob_gcs.types import (
     Autopilot,
     CommandResult,
     FlightMode,
+    VehicleInfo,
 )
 
 log = logging.getLogger(__name__)
@@ -73,6 +74,7 @@ log = logging.getLogger(__name__)
 _WANTED = frozenset(_HANDLERS) | {"PARAM_VALUE"}
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_REQUEST_MESSAGE = 512
 
 # MAVSDK's Action/Offboard result names -> the MAV_RESULT they stand for (-1: no ack)
 _RESULT_OF = {
@@ -464,6 +466,20 @@ class MavsdkLink(HubLink):
             json.dumps(fields),
         )
         self._direct.send_message(msg)
+
+    async def wait_vehicle_info(self, timeout_s: float) -> VehicleInfo | None:
+        """The vehicle's AUTOPILOT_VERSION. MAVSDK asks for it on connecting, often before
+        this link listens to MavlinkDirect: when it has not been seen, ask again
+        (MAV_CMD_REQUEST_MESSAGE 148, sent without waiting for an ack), up to ``timeout_s``."""
+        info = await self.hub.wait_info(min(0.2, timeout_s))
+        if info is not None or self.target_system < 0:
+            return info
+        with contextlib.suppress(Exception):  # a link that cannot send: no identity, not an error
+            self._send_direct("COMMAND_LONG", {
+                "target_system": self.target_system, "target_component": self.target_component,
+                "command": MAV_CMD_REQUEST_MESSAGE, "confirmation": 0, "param1": 148.0, "param2": 0.0,
+                "param3": 0.0, "param4": 0.0, "param5": 0.0, "param6": 0.0, "param7": 0.0})
+        return await self.hub.wait_info(timeout_s)
 
     async def get_param(self, name: str, timeout_s: float = 2.0) -> float | None:
         """Read one parameter (PARAM_REQUEST_READ via MavlinkDirect); None if no answer."""

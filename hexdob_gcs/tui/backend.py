@@ -58,6 +58,7 @@ class DobView:
     q_tau_s: float = float("nan")
     tau_min_s: float = float("nan")
     controller: str = ""
+    model: str = ""  # where the model flown comes from (ModelChoice.short), "" when not known
 
 
 @dataclass(frozen=True, slots=True)

@@ -88,6 +88,10 @@ class LiveBackend:
         The vehicle's MAVLink system id (None: the only autopilot on the link).
     identify : bool
         After every take-off, identify the inner loop (:meth:`identify`) before holding.
+    model : str
+        Which model the DOB flies (``connect(model=...)``, :mod:`hexdob_gcs.flight.ownmodel`):
+        ``"auto"`` the vehicle's own, identified after the first take-off when the app has
+        none; ``"no-identify"`` the cascade alone then; ``"config"`` the controller config's.
     """
 
     def __init__(
@@ -109,8 +113,10 @@ class LiveBackend:
         identify: bool = False,
         failsafe: str = "check",
         source_system: int | None = None,
+        model: str = "auto",
     ) -> None:
         self.url = url
+        self.model_policy = model
         self.failsafe = failsafe
         self.source_system = source_system
         self.backend_name = backend
@@ -201,8 +207,12 @@ class LiveBackend:
                     rate_hz=self.rate_hz, clock=self.clock, vehicle_config=self.vehicle_config,
                     controller_config=self.controller_config, on_exit="hold",
                     connect_timeout_s=self.connect_timeout_s, system_id=self.system_id,
-                    failsafe=self.failsafe, source_system=self.source_system))
+                    failsafe=self.failsafe, source_system=self.source_system, model=self.model_policy))
                 self.link = self.vehicle.link
+                if self.vehicle.model_choice is not None:
+                    for note in self.vehicle.model_choice.notes:
+                        self._event(note, 4)
+                    self._event(f"DOB model: {self.vehicle.model_choice.text}")
                 if self.vehicle.preflight is not None:
                     for line in self.vehicle.preflight.text().splitlines():
                         self._event(line.strip())
@@ -334,9 +344,11 @@ class LiveBackend:
         dob = DobView()
         if ctrl is not None:
             has = bool(getattr(ctrl, "has_dob", False))
+            choice = getattr(self.vehicle, "model_choice", None)
             dob = DobView(has, bool(ctrl.dob_enabled) if has else False,
                           float(ctrl.q_tau_s) if has else math.nan,
-                          float(ctrl.tau_min_s) if has else math.nan, ctrl.name)
+                          float(ctrl.tau_min_s) if has else math.nan, ctrl.name,
+                          choice.short if choice is not None else "")
         state = snap.state
         return ConsoleView(
             link=LinkView(self.url, ls.connected, ls.heartbeat_age_s, ls.messages_per_s, ls.packets_lost),
@@ -448,11 +460,13 @@ class LiveBackend:
         # stream established, OFFBOARD, arm: refusals come back to the operator with the reason
         await self._vehicle_cmd(self.vehicle.start_offboard(), timeout_s=15.0)
 
+        from hexdob_gcs.flight import ownmodel
+
         async def climb() -> None:
             await self.vehicle.takeoff(alt_m, climb_speed_m_s=TAKEOFF_CLIMB_M_S, settle_s=0.0)
             self._event(f"take-off: reached {alt_m:g} m, holding")
             self._activity = "holding"
-            if self.identify_after_takeoff:
+            if self.identify_after_takeoff or ownmodel.pending(self.vehicle):
                 await self._identify()
 
         self._start_flight_task(climb(), "taking off")
@@ -502,7 +516,9 @@ class LiveBackend:
     async def act_set_dob(self, enabled: bool) -> None:
         if not getattr(self.controller, "has_dob", False):
             raise ActionRefused(f"controller {self.controller_name!r} has no DOB")
-        self.loop.set_dob(enabled)
+        if enabled and self.vehicle.dob_inhibited:
+            raise ActionRefused(f"the DOB is held off: {self.vehicle.dob_inhibited}; identify the vehicle (i)")
+        self.vehicle.set_dob(enabled)
         # applied at the next period; wait for it so the screen shows the truth
         await self._wait(lambda s: s.diag is None or s.diag.dob_enabled == enabled, 2.0)
 

@@ -108,7 +108,10 @@ class LinkPanel(ViewPanel):
                 batt += f" {st.battery_remaining_pct:.0f}%"
         l4 = Text(landed + batt)
         l5 = Text(link.url or NA, style="dim")
-        return [l1, l2, l3, l4, l5]
+        lines = [l1, l2, l3, l4, l5]
+        if dob.has_dob and dob.model and height >= 6:
+            lines.insert(1, Text(f"model {dob.model}", style="dim"))
+        return lines
 
 
 class PositionPanel(ViewPanel):
@@ -170,7 +173,10 @@ class ControlPanel(ViewPanel):
         l5 = Text.assemble((f"watchdog {loop.watchdog}", wd_style), "  ", log)
         if view.log_path and width >= 36:
             l5.append(" " + view.log_path, style="dim")
-        return [l1, l2, l3, l4, l5]
+        lines = [l1, l2, l3, l4, l5]
+        if dob.has_dob and dob.model and height >= 6:
+            lines.insert(1, Text(f"model {dob.model}", style="dim"))
+        return lines
 
 
 class TrackPlot(ViewPanel):
