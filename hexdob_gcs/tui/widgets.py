@@ -108,10 +108,7 @@ class LinkPanel(ViewPanel):
                 batt += f" {st.battery_remaining_pct:.0f}%"
         l4 = Text(landed + batt)
         l5 = Text(link.url or NA, style="dim")
-        lines = [l1, l2, l3, l4, l5]
-        if dob.has_dob and dob.model and height >= 6:
-            lines.insert(1, Text(f"model {dob.model}", style="dim"))
-        return lines
+        return [l1, l2, l3, l4, l5]
 
 
 class PositionPanel(ViewPanel):
