@@ -573,6 +573,7 @@ def format_summary(s: dict[str, Any]) -> str:
     if gf:
         lines.append(f"geofence: radius {gf['radius_m']:g} m, {gf['min_alt_m']:g}-{gf['max_alt_m']:g} m: "
                      + ("; ".join(gf["breaches"]) if gf["breaches"] else "never reached"))
+    lines += [e["text"] for e in s.get("events") or [] if e.get("text", "").startswith("model guard: ")]
     fs = s.get("failsafes") or []
     lines.append("failsafes: " + ("none" if not fs else "; ".join(f["text"] for f in fs)))
     if s.get("log"):

@@ -270,6 +270,7 @@ class Controller:
         self._hold_frozen = False
         self._ff: tuple[float, float] | None = None
         self._exc: tuple[float, float] | None = None
+        self._hand_back: tuple[float, float] | None = None
         self.reset()
 
     # -- getters --------------------------------------------------------------------
@@ -470,6 +471,21 @@ class Controller:
             raise ValueError(f"controller {self.name!r} has no DOB to enable")
         self._dob_enabled = bool(enabled)
 
+    def set_dob_hand_back(self, accel_ned_m_s2: tuple[float, float] | None) -> None:
+        """When the DOB is next ramped out, hand ``accel_ned_m_s2`` (NED x, y; m/s²: the
+        disturbance it was cancelling, e.g. a slow mean of d̂) to the position loop's
+        integrator, in proportion to the ramp: the reverse of the bleed on enable, so the
+        cascade holds the wind at once instead of winding up again (seen: 0.36 m RMS for
+        seconds after the DOB went off in a steady 5 m/s wind). ``None`` cancels it.
+
+        Raises ``ValueError`` for a non-finite value; a controller whose DOB is off and
+        not ramping keeps it for its next ramp-out."""
+        if accel_ned_m_s2 is None:
+            self._hand_back = None
+            return
+        x, y = _finite_vec("DOB hand-back", accel_ned_m_s2, 2).tolist()
+        self._hand_back = (x, y)
+
     def set_dob_frozen(self, frozen: bool) -> None:
         """Watchdog: stop (or resume) integrating d̂; the last d̂ is held meanwhile."""
         self._user_frozen = bool(frozen)
@@ -544,6 +560,7 @@ class Controller:
         self._u_sent = (0.0, 0.0)
         self._blend = 1.0 if self._dob_enabled else 0.0
         self._exc = None
+        self._hand_back = None
         self._hold_frozen = False
         self._dob.frozen = self._user_frozen
 
@@ -625,6 +642,11 @@ class Controller:
             # takes the full correction. Disabling hands nothing back: the integrator winds
             # up again, as PID alone would.
             cascade.bleed_xy_integrator((blend - blend_old) / (1.0 - blend_old))
+        elif blend < blend_old and self._hand_back is not None:
+            hb, f = self._hand_back, blend_old - blend  # set_dob_hand_back: the wind to the integrator
+            cascade.shift_xy_integrator(-f * hb[0], -f * hb[1])
+            if blend <= 0.0:
+                self._hand_back = None
         d_report: tuple[float, ...]
         if self.is_oracle:
             d_report = self._ff if self._ff is not None else (0.0, 0.0)

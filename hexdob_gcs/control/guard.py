@@ -71,6 +71,9 @@ class GuardSpec:
     grace_s : float
         After :meth:`ModelGuard.reset` or :meth:`ModelGuard.rearm`: time (s) before
         the detector counts (its filters settle, a remedy takes effect).
+    mean_s : float
+        Averaging time (s) of d̂'s slow mean (:attr:`ModelGuard.d_hat_mean_m_s2`: the
+        wind under the ring, what the cascade must take over when the DOB goes off).
     """
 
     band_lo_hz: float = 0.4
@@ -83,9 +86,10 @@ class GuardSpec:
     swings: int = 3
     hysteresis: float = 0.5
     grace_s: float = 1.0
+    mean_s: float = 2.0
 
     def __post_init__(self) -> None:
-        for name in ("band_lo_hz", "band_hi_hz", "window_s", "ring_limit_m_s2", "trip_s", "grace_s"):
+        for name in ("band_lo_hz", "band_hi_hz", "window_s", "ring_limit_m_s2", "trip_s", "grace_s", "mean_s"):
             _pos(name, getattr(self, name))
         if not self.band_lo_hz < self.band_hi_hz:
             raise ValueError(f"band_lo_hz = {self.band_lo_hz} must be below band_hi_hz = {self.band_hi_hz}")
@@ -162,6 +166,7 @@ class ModelGuard:
         self._hp = (_HighPass2(self.spec.band_lo_hz, dt), _HighPass2(self.spec.band_lo_hz, dt))
         self._lp_k = 1.0 - math.exp(-2.0 * math.pi * self.spec.band_hi_hz * dt)
         self._avg_k = 1.0 - math.exp(-dt / self.spec.window_s)
+        self._mean_k = 1.0 - math.exp(-dt / self.spec.mean_s)
         self._lp = [0.0, 0.0]
 
     def reset(self) -> None:
@@ -171,6 +176,7 @@ class ModelGuard:
         self._lp = [0.0, 0.0]
         self._ms = 0.0
         self._sat = 0.0
+        self._mean: list[float] | None = None
         self._side = [0, 0]  # per axis: the side of the crossing band the ring was last on
         self._last_cross_s = [math.nan, math.nan]
         self._half_period_s = math.nan
@@ -209,6 +215,12 @@ class ModelGuard:
     def frequency_hz(self) -> float:
         """The ring's frequency (Hz) from the time between its swings (NaN before two)."""
         return 0.5 / self._half_period_s if self._half_period_s > 0.0 else math.nan
+
+    @property
+    def d_hat_mean_m_s2(self) -> tuple[float, float]:
+        """d̂'s slow mean (NED x, y; m/s², over ``mean_s``): the wind under any ring."""
+        m = self._mean
+        return (m[0], m[1]) if m is not None else (0.0, 0.0)
 
     @property
     def score(self) -> float:
@@ -265,6 +277,12 @@ class ModelGuard:
         a = self._avg_k
         self._ms += a * (lp[0] * lp[0] + lp[1] * lp[1] - self._ms)
         self._sat += a * ((1.0 if tilt_saturated else 0.0) - self._sat)
+        m = self._mean
+        if m is None:
+            self._mean = [d_hat_x, d_hat_y]
+        else:
+            m[0] += self._mean_k * (d_hat_x - m[0])
+            m[1] += self._mean_k * (d_hat_y - m[1])
         sx = self._swing(0, lp[0])
         sy = self._swing(1, lp[1])
         if self._grace_s > 0.0:

@@ -151,6 +151,11 @@ class PositionCascade:
         ix, iy, iz = self._int
         self._int = (ix * keep, iy * keep, iz)
 
+    def shift_xy_integrator(self, dx_m_s2: float, dy_m_s2: float) -> None:
+        """Add ``(dx, dy)`` (m/s², NED) to the horizontal integrator's output."""
+        ix, iy, iz = self._int
+        self._int = (ix + float(dx_m_s2), iy + float(dy_m_s2), iz)
+
     def integrate(self, dt_s: float, vel_err: FloatArray, acc_xy_wanted: FloatArray,
                   acc_xy_produced: FloatArray, thrust_low: bool, thrust_high: bool) -> None:
         """Advance the integrators with PX4-style anti-windup.

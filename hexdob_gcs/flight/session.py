@@ -28,6 +28,7 @@ from hexdob_gcs.config import (
     load_vehicle_config,
 )
 from hexdob_gcs.flight import failsafe as fs
+from hexdob_gcs.flight import guard as model_guard
 from hexdob_gcs.flight.limits import VehicleLimits, read_vehicle_limits, watchdog_stop_for
 from hexdob_gcs.flight.loop import ControlLoop, LoopSample
 from hexdob_gcs.flight.vehicle import Vehicle
@@ -47,7 +48,7 @@ async def connect(
     system_id: int | None = None, vehicle_params: bool = True, watchdog_stop_s: float | None = None,
     link_options: dict[str, Any] | None = None, link: VehicleLink | None = None,
     controller_wrapper: Callable[[Any], Any] | None = None, failsafe: str = "check",
-    source_system: int | None = None,
+    source_system: int | None = None, guard: bool = True,
 ) -> AsyncIterator[Vehicle]:
     """Connect to a vehicle and yield a :class:`Vehicle` flown by the app.
 
@@ -95,6 +96,9 @@ async def connect(
         Called with the controller built for the vehicle; the loop flies what it returns
         (the bench wraps it with its recorder; the wrapper must delegate what it does not
         define, e.g. ``__getattr__`` to the controller).
+    guard
+        Watch the DOB for a model that does not fit the vehicle and raise τ or switch it
+        off when it does (:mod:`hexdob_gcs.flight.guard`).
     """
     plan = _Plan.of(controller, vehicle_config, controller_config, override_tau, rate_hz, failsafe)
     out = _TlogOut(tlog)
@@ -113,6 +117,8 @@ async def connect(
             out.attach_loop(loop, the_link)
             vehicle = Vehicle(the_link, loop, on_exit=on_exit)
             vehicle.preflight = preflight
+            if guard:
+                model_guard.install(vehicle)  # its listener ends with the loop
             async with _loop_running(vehicle):
                 yield vehicle
 

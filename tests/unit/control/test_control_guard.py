@@ -114,3 +114,27 @@ def test_bad_specs_and_periods_are_refused() -> None:
     g = ModelGuard(DT)
     g.set_period(0.02)
     assert g.dt_s == 0.02
+
+
+def test_the_dob_hands_the_wind_to_the_integrator_when_ramped_out() -> None:
+    from hexdob_gcs.config import ControllerConfig, VehicleConfig
+    from hexdob_gcs.named_controllers import make_controller
+    from hexdob_gcs.types import Setpoint, VehicleState
+
+    ctrl = make_controller("dob", VehicleConfig(), ControllerConfig(), DT)
+    state = VehicleState(0.0, (0.0, 0.0, -10.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
+    sp = Setpoint((0.0, 0.0, -10.0))
+    ctrl.update(DT, state, sp)
+    before = ctrl._cascade.vel_int.copy()
+    ctrl.set_dob_hand_back((2.0, -1.0))
+    ctrl.set_dob_enabled(False)
+    for _ in range(100):  # 1 s: past the 0.5 s ramp
+        ctrl.update(DT, state, sp)
+    moved = ctrl._cascade.vel_int - before
+    # the integrator also integrates the (zero) velocity error: only the hand-back moved it
+    assert moved[0] == pytest.approx(-2.0, abs=1e-6) and moved[1] == pytest.approx(1.0, abs=1e-6)
+    ctrl.set_dob_enabled(True)
+    for _ in range(100):
+        ctrl.update(DT, state, sp)
+    with pytest.raises(ValueError, match="hand-back"):
+        ctrl.set_dob_hand_back((math.nan, 0.0))
