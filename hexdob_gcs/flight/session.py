@@ -97,8 +97,7 @@ async def connect(
         (the bench wraps it with its recorder; the wrapper must delegate what it does not
         define, e.g. ``__getattr__`` to the controller).
     guard
-        Watch the DOB for a model that does not fit the vehicle and raise τ or switch it
-        off when it does (:mod:`hexdob_gcs.flight.guard`).
+        Watch the DOB for a model that does not fit the vehicle (:mod:`hexdob_gcs.flight.guard`).
     """
     plan = _Plan.of(controller, vehicle_config, controller_config, override_tau, rate_hz, failsafe)
     out = _TlogOut(tlog)
