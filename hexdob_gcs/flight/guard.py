@@ -123,16 +123,16 @@ class Guard:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", RuntimeWarning)  # a slower τ: only safer
                     self.ctrl.set_q_tau(tau)
-                text = (f"model guard: tau {tau0:.3f} -> {tau:.3f} s, the DOB's model does not fit "
+                text = (f"model guard: tau {tau0:.3f} -> {tau:.3f} s, the DOB's model does not fit "  # 50: STATUSTEXT
                         f"this vehicle ({sig}, t = {t_s:.1f} s); {REIDENTIFY}")
                 self.stage = 1
                 self.detector.rearm()
                 self._record(t_s, "tau", text)
                 self.vehicle.report(EVENT_KIND, text, 4)
                 return
-        text = (f"model guard: DOB off, the cascade holds alone: the DOB's model does not fit this "
-                f"vehicle ({sig}, t = {t_s:.1f} s{', with tau raised' if self.stage == 1 else ''}); "
-                f"{REIDENTIFY}")
+        # the first 50 characters are the tlog's STATUSTEXT
+        text = (f"model guard: DOB off, its model does not fit: the cascade holds alone ({sig}, "
+                f"t = {t_s:.1f} s{', with tau raised' if self.stage == 1 else ''}); {REIDENTIFY}")
         self.stage = 2
         if hasattr(self.ctrl, "set_dob_hand_back"):  # the wind to the cascade's integrator
             self.ctrl.set_dob_hand_back(self.detector.d_hat_mean_m_s2)

@@ -137,3 +137,15 @@ def test_no_dob_no_guard_and_a_failure_switches_the_guard_off_not_the_loop(caplo
     n = caplog.text.count("model guard failed")
     _ringing(v, 5.0, t0=3.0)
     assert caplog.text.count("model guard failed") == n  # logged once, then off
+
+
+def test_fly_summary_shows_the_guard_line() -> None:
+    from hexdob_gcs.cli.fly import format_summary
+
+    st = {"index": 0, "name": "hold", "dob": True, "duration_s": 10.0, "rms_horizontal_error_m": 0.01,
+          "max_horizontal_error_m": 0.02, "dhat_mean_m_s2": [0.1, 0.0], "dhat_max_m_s2": 1.0,
+          "dhat_rms_error_vs_truth_m_s2": None, "max_tilt_deg": 10.0, "completed": True, "error": ""}
+    text = "model guard: DOB off, the cascade holds alone: ...; re-identify: press i in the console, or fly --identify"
+    out = format_summary({"mission": "m", "steps": [st], "events": [{"kind": "model", "text": text},
+                                                                     {"kind": "mode", "text": "A -> B"}]})
+    assert text in out.splitlines() and "A -> B" not in out
