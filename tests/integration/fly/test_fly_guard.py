@@ -14,6 +14,7 @@ from hexdob_gcs.flight.loop import LoopSample
 from sitl.launcher import SitlProcess
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(180)]
+DELAY = "0.2"  # s: extra attitude delay of the SITL
 
 
 class _Record:
@@ -42,7 +43,7 @@ def _guard_events(vehicle: Any) -> list[str]:
 async def test_a_model_that_misses_the_delay_is_caught_and_the_hold_calms() -> None:
     # the SITL's attitude path has 0.2 s of extra delay; the DOB's model (the thesis's,
     # delay_s = 0.1 for its tau) believes 0.1 s: at its tau of 0.096 s the loop rings
-    sitl = SitlProcess(wind="steady-5", seed=3, lockstep=True, extra_args=["--attitude-delay-s", "0.2"])
+    sitl = SitlProcess(wind="steady-5", seed=3, lockstep=True, extra_args=["--attitude-delay-s", DELAY])
     async with sitl, connect(sitl.client_url, clock="lockstep", on_exit="land", failsafe="configure") as vehicle:
         rec = _Record(vehicle)
         tau0 = vehicle.loop.controller.q_tau_s
