@@ -29,6 +29,7 @@ from hexdob_gcs.config import (
     load_vehicle_config,
 )
 from hexdob_gcs.flight import failsafe as fs
+from hexdob_gcs.flight import guard as model_guard
 from hexdob_gcs.flight import ownmodel
 from hexdob_gcs.flight.limits import VehicleLimits, read_vehicle_limits, watchdog_stop_for
 from hexdob_gcs.flight.loop import ControlLoop, LoopSample
@@ -52,6 +53,7 @@ async def connect(
     link_options: dict[str, Any] | None = None, link: VehicleLink | None = None,
     controller_wrapper: Callable[[Any], Any] | None = None, failsafe: str = "check",
     source_system: int | None = None, model: str = "config", model_store: ModelStore | None = None,
+    guard: bool = True,
 ) -> AsyncIterator[Vehicle]:
     """Connect to a vehicle and yield a :class:`Vehicle` flown by the app.
 
@@ -91,11 +93,11 @@ async def connect(
     source_system
         The app's own MAVLink system id; ``None``: the vehicle's GCS id on ArduPilot
         (``MAV_GCS_SYSID``, so its GCS failsafe sees the app), else 245.
-    model, model_store
-        Which inner-loop model the DOB flies (:mod:`hexdob_gcs.flight.ownmodel`, which
-        says how ``"auto"`` and ``"no-identify"`` choose; ``"config"``: the controller
-        config's as loaded) and the store it looks in (default: the user's); the choice
-        is :attr:`Vehicle.model_choice`.
+    model, model_store, guard
+        Which inner-loop model the DOB flies (:mod:`hexdob_gcs.flight.ownmodel`: ``"auto"``,
+        ``"no-identify"``; ``"config"``: the controller config's as loaded) and the store it
+        looks in (default: the user's), the choice :attr:`Vehicle.model_choice`; whether to
+        watch the DOB for a model that does not fit the vehicle (:mod:`hexdob_gcs.flight.guard`).
     controller_wrapper
         Called with the controller built for the vehicle; the loop flies what it returns
         (the bench wraps it with its recorder; the wrapper must delegate what it does not
@@ -118,11 +120,21 @@ async def connect(
             loop = ControlLoop(the_link, ctl, rate_hz=plan.rate_hz, clock=clock, tlog=out.writer, watchdog_stop_s=stop_s,
                                tilt_max_deg=ctl.tilt_max_deg, thrust_max=plan.ctl_cfg.thrust_max_norm)
             out.attach_loop(loop, the_link)
-            vehicle = Vehicle(the_link, loop, on_exit=on_exit)
-            vehicle.preflight = preflight
-            ownmodel.attach(vehicle, choice, model_store)
+            vehicle = _vehicle(the_link, loop, on_exit, preflight, choice, model_store, guard)
             async with _loop_running(vehicle):
                 yield vehicle
+
+
+def _vehicle(link: VehicleLink, loop: ControlLoop, on_exit: str, preflight: fs.Preflight,
+             choice: ownmodel.ModelChoice, store: ModelStore | None, guard: bool) -> Vehicle:
+    """The :class:`Vehicle` flown by ``loop``, with its pre-flight report, the model it
+    flies (:func:`ownmodel.attach`) and, with ``guard``, the model guard watching it."""
+    vehicle = Vehicle(link, loop, on_exit=on_exit)
+    vehicle.preflight = preflight
+    ownmodel.attach(vehicle, choice, store)
+    if guard:
+        model_guard.install(vehicle)  # its listener ends with the loop
+    return vehicle
 
 
 @dataclass(frozen=True)
