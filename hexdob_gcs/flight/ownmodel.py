@@ -246,11 +246,14 @@ def _after_fit(vehicle: Any, run: Any, store: ModelStore | None) -> None:
 
 def _store(vehicle: Any, run: Any, choice: ModelChoice, store: ModelStore | None) -> Path | None:
     """Save an applied fit for the vehicle; the path, or None (reported) when it cannot be."""
-    if choice.identity is None or run.identify is None:
+    # the snippet of the fit as applied (``identify --write``'s text), else the result itself
+    fit = run.snippet() if callable(getattr(run, "snippet", None)) else None
+    fit = fit if fit is not None else getattr(run, "identify", None)
+    if choice.identity is None or fit is None:
         return None
     st = store if store is not None else ModelStore()
     try:
-        path = st.save(choice.identity, run.identify, choice.fingerprint, choice.link)
+        path = st.save(choice.identity, fit, choice.fingerprint, choice.link)
     except StoreError as exc:
         vehicle.report("model", f"the identified model is flown but not stored: {exc}", 4)
         return None
