@@ -132,6 +132,8 @@ class PeerRun:
     loop: dict[str, Any] | None = None
     wind_commands: int = 0
     model: dict[str, Any] | None = None  # the own-model rows: which model was flown (ModelChoice.as_dict)
+    guard: list[str] = field(default_factory=list)  # the model guard's reports until the hold ended
+    guard_after: list[str] = field(default_factory=list)  # ... and after it (the calm air of the landing)
 
     def record(self) -> dict[str, Any]:
         d = {k: _finite(v) for k, v in self.__dict__.items()}
@@ -224,6 +226,7 @@ async def _fly_app(ap: Any, scn: Any, row: str, run: PeerRun, rec: _Recorder, *,
     store = ModelStore(model_store) if own and model_store is not None else None
 
     gains: list[Any] = []
+    seen: list[Any] = []  # the vehicle, and the monotonic time the recorded hold ended
 
     def on_sample(s: Any) -> None:
         if s.diag is not None and s.state is not None:
@@ -246,6 +249,7 @@ async def _fly_app(ap: Any, scn: Any, row: str, run: PeerRun, rec: _Recorder, *,
         rec.t0_boot_s = t_now + PREROLL_S
         with ap.record_truth() as truth:
             await vehicle.hold(PREROLL_S + scn.duration_s + 0.2)
+        seen[:] = [vehicle, time.monotonic()]
         for s in truth.samples:
             rec.add("truth", s.time_boot_s, s.position_ned_m, hold)
         g = getattr(loop.controller, "gains", None)
@@ -263,6 +267,10 @@ async def _fly_app(ap: Any, scn: Any, row: str, run: PeerRun, rec: _Recorder, *,
     flight = await fly_bench(vehicle, takeoff=takeoff_step(-scn.start_ned_m[2], climb_speed_m_s=1.0, settle_s=SETTLE_S),
                              record=record, land=land_step(), listeners=[on_sample])
     st = flight.stats
+    if seen:
+        guard = [e for e in seen[0].events if e.text.startswith("model guard")]
+        run.guard = [e.text for e in guard if e.t_mono_s <= seen[1]]
+        run.guard_after = [e.text for e in guard if e.t_mono_s > seen[1]]
     run.loop = {k: st.get(k) for k in ("clock", "telemetry_rate_hz", "controller_period_s", "latency_ms",
                                        "states_reused", "burst_states", "deadline_fallbacks",
                                        "watchdog_hold_events", "rate_changes")}
