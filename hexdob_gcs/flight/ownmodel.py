@@ -91,14 +91,13 @@ class ModelChoice:
 
     @property
     def short(self) -> str:
-        """A few words for the console: where the model flown comes from, and when."""
+        """A few words (at most some 20 characters) for the console: where the model flown comes
+        from, and when."""
         day = self.saved_utc[:10]
-        return {"given": f"given ({self.path.name if self.path else 'config'})",
-                "stored": f"stored, fitted {day}", "shipped": "shipped for this vehicle",
-                "identify": "none yet: identifying after take-off (i)",
-                "identified": "identified in this flight" + (", stored" if self.stored_path else ""),
-                "cascade": "none: cascade alone (i identifies)", "config": "the controller config's",
-                "no-dob": ""}.get(self.source, self.source)
+        return {"given": f"given {self.path.name if self.path else ''}".strip(),
+                "stored": f"stored {day}", "shipped": "shipped", "identify": "none: identifying",
+                "identified": "fitted now" + (", stored" if self.stored_path else ""),
+                "cascade": "none: cascade alone", "config": "from config", "no-dob": ""}.get(self.source, self.source)
 
     def as_dict(self) -> dict[str, Any]:
         ident = self.identity

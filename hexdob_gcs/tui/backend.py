@@ -347,7 +347,7 @@ class FixedBackend:
             setpoint_ned_m=(0.0, 0.0, -2.0),
             diag=diag,
             truth_accel_ned_m_s2=(h.true_x[i], h.true_y[i], 0.0),
-            dob=DobView(True, self._dob, self._tau_s, self._tau_min_s, "dob"),
+            dob=DobView(True, self._dob, self._tau_s, self._tau_min_s, "dob", "stored 2026-12-20"),
             loop=LoopView(True, 100.0, 100.0, 0.31, 0.42, "ok"),
             limits=Limits(35.0, 0.05, 0.9),
             history=h,

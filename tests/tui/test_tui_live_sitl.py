@@ -54,6 +54,9 @@ async def test_tui_live_takeoff_dob_off_on_land(wait_for: Callable[..., Any], er
             assert "OFFBOARD" in _text(app, LinkPanel) and "ARMED" in _text(app, LinkPanel)
             assert "holding" in _text(app, PositionPanel)
             assert "DOB ON" in _text(app, ControlPanel)
+            # which model is flown, and from where: the default airframe's shipped one
+            assert "model shipped" in _text(app, ControlPanel)
+            assert "DOB model: model shipped for px4-uid-" in _log(app)
 
             # hold with the DOB, then without it: the vehicle drifts with the wind
             rec.start("dob on")
