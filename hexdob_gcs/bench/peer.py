@@ -238,9 +238,10 @@ async def _fly_app(ap: Any, scn: Any, row: str, run: PeerRun, rec: _Recorder, *,
         loop = vehicle.loop
         if own:
             _own_model_before_record(vehicle, row, run)
-            if ownmodel.pending(vehicle):
-                await ownmodel.identify_now(vehicle)  # in the scenario's wind, as `fly` would
+            ident = await ownmodel.identify_now(vehicle) if ownmodel.pending(vehicle) else None  # as `fly` would
             run.model = vehicle.model_choice.as_dict() if vehicle.model_choice is not None else None
+            if run.model is not None and ident is not None:
+                run.model["identify"] = {"status": ident.status, "reason": ident.reason}
         hold = loop.setpoint.position_ned_m
         run.hold_ned_m = hold
         last = loop.last_sample

@@ -68,6 +68,13 @@ class GuardSpec:
         on, a step or a gust of the wind swings once or twice and is gone.
     hysteresis : float
         The crossing band, as a share of ``ring_limit_m_s2``, in (0, 1].
+    sustain : float
+        A swing whose peak is below this share of the one before it, in [0, 1), is a
+        transient dying out (a stable loop answering a step of the wind, the tilt limit
+        included), not a ring: the count of swings starts again. Through the band's filters a
+        ring-down with a damping ratio of 0.15 or more (0.5-2 Hz, up to 12 m/s²) never makes
+        four swings at 0.7 (tests/unit/control/test_control_guard.py); a ring at the tilt
+        limit keeps its size.
     grace_s : float
         After :meth:`ModelGuard.reset` or :meth:`ModelGuard.rearm`: time (s) before
         the detector counts (its filters settle, a remedy takes effect).
@@ -83,8 +90,9 @@ class GuardSpec:
     saturation_confirm: float = 0.2
     ring_alone: float = 2.0
     trip_s: float = 1.0
-    swings: int = 3
+    swings: int = 4
     hysteresis: float = 0.5
+    sustain: float = 0.7
     grace_s: float = 1.0
     mean_s: float = 2.0
 
@@ -101,6 +109,8 @@ class GuardSpec:
             raise ValueError(f"swings must be a whole number >= 0, got {self.swings!r}")
         if not (math.isfinite(self.hysteresis) and 0.0 < self.hysteresis <= 1.0):
             raise ValueError(f"hysteresis must be in (0, 1], got {self.hysteresis!r}")
+        if not (math.isfinite(self.sustain) and 0.0 <= self.sustain < 1.0):
+            raise ValueError(f"sustain must be in [0, 1), got {self.sustain!r}")
 
 
 class _HighPass2:
@@ -178,6 +188,8 @@ class ModelGuard:
         self._sat = 0.0
         self._mean: list[float] | None = None
         self._side = [0, 0]  # per axis: the side of the crossing band the ring was last on
+        self._peak_v = [0.0, 0.0]  # per axis: the largest |ring| of the swing under way
+        self._last_peak_v = [0.0, 0.0]  # ... and of the swing before it
         self._last_cross_s = [math.nan, math.nan]
         self._half_period_s = math.nan
         self._over_s = 0.0
@@ -299,24 +311,35 @@ class ModelGuard:
         need_s, need_n = self.spec.trip_s, self.spec.swings
         was = self._over_s >= need_s and max(sw) >= need_n
         self._over_s += dt
-        sw[0] += sx
-        sw[1] += sy
+        # a swing that died out restarts its axis's count; a sustained one adds to it
+        sw[0] = 0 if sx < 0 else sw[0] + sx
+        sw[1] = 0 if sy < 0 else sw[1] + sy
         return not was and self._over_s >= need_s and max(sw) >= need_n
 
     def _swing(self, axis: int, v: float) -> int:
-        """1 when the band signal ``v`` of ``axis`` has crossed the band to the other side."""
+        """1 when the band signal ``v`` of ``axis`` has crossed the band to the other side
+        with a swing as large as ``sustain`` of the one before; -1 when it crossed with a
+        smaller one (dying out); 0 while it has not crossed."""
         h = self.spec.hysteresis * self.spec.ring_limit_m_s2
+        a = abs(v)
+        if a > self._peak_v[axis]:
+            self._peak_v[axis] = a
         side = 1 if v > h else -1 if v < -h else 0
         last = self._side[axis]
         if side == 0 or side == last:
             return 0
         self._side[axis] = side
+        # the swing just ended (on the side it left) against the one before it
+        ended, before = self._peak_v[axis], self._last_peak_v[axis]
+        self._last_peak_v[axis] = ended
+        self._peak_v[axis] = a
         if last == 0:
             return 0
+        dying = before > 0.0 and ended < self.spec.sustain * before
         t = self.active_s
         if math.isfinite(self._last_cross_s[axis]):
             half = t - self._last_cross_s[axis]
             hp = self._half_period_s
             self._half_period_s = half if not hp > 0.0 else 0.5 * (hp + half)
         self._last_cross_s[axis] = t
-        return 1
+        return -1 if dying else 1

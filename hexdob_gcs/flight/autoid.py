@@ -109,6 +109,12 @@ FIT_TIMEOUT_S = 600.0
 #: watchdogs fired on a loaded 2-core machine) costs more than sharing the app's core
 #: with the loop (a period waits at most a GIL switch interval for the fit).
 WORKER_NICE = 10
+#: The delay variation (share of the fitted delay, :func:`hexdob_gcs.identify.recommend.recommend`)
+#: allowed for against a lockstep SITL. Its chain's delay cannot vary, but the fitted model
+#: is not the plant above the excitation's band: with none, the bundled SITL at 0.17 s of
+#: attitude delay got τ = 0.020 s for a second-order fit that passed every check, and the
+#: DOB rang at its tilt limit (d̂ ±16 m/s², the model check reverted it).
+LOCKSTEP_DELAY_VARIATION = 0.25
 
 
 @dataclass(frozen=True)
@@ -656,10 +662,11 @@ async def _fit_and_switch(vehicle: Vehicle, result: AutoIdResult, rec: Recording
     axes = ["roll", "pitch"] if spec.axes == "both" else [spec.axes]
     lockstep = getattr(vehicle.loop, "clock", None) == "lockstep"
     # in lockstep each target carries the vehicle time of the state it answers and the
-    # plant waits for it: the chain's delay cannot vary, so τ needs no allowance for it
+    # plant waits for it: the chain's delay cannot vary, but the model is not the plant
+    # above the excitation's band (LOCKSTEP_DELAY_VARIATION)
     payload = {"recording": rec.arrays(), "axes": axes, "controller": snap,
                "options": {"seed": seed, "n_draws": n_draws, "level": level,
-                           "delay_variation": 0.0 if lockstep else DEFAULT_DELAY_VARIATION},
+                           "delay_variation": LOCKSTEP_DELAY_VARIATION if lockstep else DEFAULT_DELAY_VARIATION},
                "thresholds": dataclasses.asdict(thresholds)}
     if executor == "auto":
         executor = "thread" if lockstep else "process"

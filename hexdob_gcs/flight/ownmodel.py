@@ -30,6 +30,7 @@ Every fit that passes its checks and is applied in flight (identification by def
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -78,6 +79,11 @@ class ModelChoice:
     link: LinkInfo = field(default_factory=LinkInfo)
     notes: list[str] = field(default_factory=list)
     stored_path: Path | None = None  #: where a model identified in this flight was stored
+    #: the identification by default is checking its fit in flight before storing it
+    verifying: bool = False
+    fit: tuple[Any, ModelStore | None] | None = None  #: (the run, the store) while verifying
+    #: the check of the fit against the cascade alone (:func:`verify_against_cascade`)
+    verdict: dict[str, Any] | None = None
 
     @property
     def identify_pending(self) -> bool:
@@ -104,7 +110,8 @@ class ModelChoice:
         return {"source": self.source, "text": self.text, "path": str(self.path) if self.path else None,
                 "saved_utc": self.saved_utc or None, "vehicle": ident.label if ident else None,
                 "key": ident.key if ident else None, "fingerprint": self.fingerprint.digest or None,
-                "notes": list(self.notes), "stored_path": str(self.stored_path) if self.stored_path else None}
+                "notes": list(self.notes), "stored_path": str(self.stored_path) if self.stored_path else None,
+                "verdict": self.verdict}
 
 
 def _stored_text(stored: StoredModel, where: str) -> str:
@@ -231,10 +238,18 @@ def _after_fit(vehicle: Any, run: Any, store: ModelStore | None) -> None:
             vehicle.report("model", f"identification gave no model ({why}): the cascade alone flies on, "
                            "without the DOB; identify again (console i, fly --identify)", 4)
         return
-    stored_at = _store(vehicle, run, choice, store)
     ctrl = vehicle.loop.controller
-    when = "identified in this flight"
     choice.source = "identified"
+    if choice.verifying:  # identify_now flies it against the cascade alone first, then stores it
+        choice.fit = (run, store)
+        choice.text = (f"{ctrl.nominal.describe()} + {1e3 * float(ctrl.model_delay_s):.1f} ms delay, tau "
+                       f"{float(ctrl.q_tau_s):.3f} s, identified in this flight")
+        if vehicle.dob_inhibited:
+            vehicle.allow_dob(f"DOB on, on the vehicle's own model (checking it against the cascade alone): "
+                              f"{choice.text}")
+        return
+    stored_at = _store(vehicle, run, choice, store)
+    when = "identified in this flight"
     choice.path = stored_at
     choice.stored_path = stored_at
     choice.text = (f"{ctrl.nominal.describe()} + {1e3 * float(ctrl.model_delay_s):.1f} ms delay, tau "
@@ -260,17 +275,74 @@ def _store(vehicle: Any, run: Any, choice: ModelChoice, store: ModelStore | None
     return path
 
 
+#: Vehicle seconds the DOB flies the fitted model before it is judged (the blend settles).
+VERIFY_SETTLE_S = 3.0
+#: Vehicle seconds over which the DOB's hold is compared with the cascade alone's.
+VERIFY_S = 10.0
+#: The fitted model is kept when its hold's RMS error is at most this times the cascade
+#: alone's in the probe hold before the identification, plus :data:`VERIFY_SLACK_M`.
+VERIFY_RATIO = 1.3
+VERIFY_SLACK_M = 0.03
+
+
 async def identify_now(vehicle: Any) -> Any:
     """The identification by default: the default identify step (its probe hold chooses
-    the amplitude from the wind's tilt margin), fit, and (through :func:`attach`'s hook) switch the DOB on to the fitted model and store it.
-    Returns the run (:class:`hexdob_gcs.flight.autoid.AutoIdResult`)."""
+    the amplitude from the wind's tilt margin, and measures the cascade alone's hold), the
+    fit, the DOB switched on to it, then :func:`verify_against_cascade`: stored only when
+    the DOB holds at least about as well as the cascade alone did. Returns the run
+    (:class:`hexdob_gcs.flight.autoid.AutoIdResult`)."""
     from hexdob_gcs.flight import autoid
 
     vehicle.report("model", "identifying the vehicle's attitude loop (the cascade alone holds meanwhile)", 5)
-    run = await autoid.identify_in_flight(vehicle)
+    choice: ModelChoice | None = getattr(vehicle, "model_choice", None)
+    n0 = len(vehicle.steps)
+    if choice is not None:
+        choice.verifying = True
+    try:
+        run = await autoid.identify_in_flight(vehicle)
+    finally:
+        if choice is not None:
+            choice.verifying = False
     if run.stats is not None:
         run.stats.name = "identify (auto)"
+    if choice is not None and choice.fit is not None:
+        probe = next((st for st in vehicle.steps[n0:] if st.name == "identify probe"), None)
+        await verify_against_cascade(vehicle, choice, probe)
     return run
+
+
+async def verify_against_cascade(vehicle: Any, choice: ModelChoice, probe: Any) -> bool:
+    """Fly the fitted model :data:`VERIFY_SETTLE_S` + :data:`VERIFY_S` and compare its hold
+    with the cascade alone's in ``probe`` (the identify step's probe hold, same point,
+    same wind): kept and stored when ``rms ≤ VERIFY_RATIO × rms_cascade + VERIFY_SLACK_M``;
+    otherwise the DOB is turned off again (bumpless), nothing is stored, and the reason is
+    reported. True when kept."""
+    assert choice.fit is not None
+    run, store = choice.fit
+    choice.fit = None
+    settle = await vehicle.hold(VERIFY_SETTLE_S)
+    settle.name = "verify settle (auto)"
+    st = await vehicle.hold(VERIFY_S)
+    st.name = "verify (auto)"
+    base = float(getattr(probe, "rms_err_m", math.nan)) if probe is not None else math.nan
+    rms = float(st.rms_err_m)
+    limit = VERIFY_RATIO * base + VERIFY_SLACK_M
+    choice.verdict = {"dob_rms_m": rms, "cascade_rms_m": base, "limit_m": limit,
+                      "kept": not (math.isfinite(base) and rms > limit)}
+    if math.isfinite(base) and rms > limit:
+        choice.source = "cascade"
+        choice.text = (f"the fitted model held {rms:.3f} m RMS, the cascade alone {base:.3f} m (limit "
+                       f"{limit:.3f} m): flying the cascade alone, the model not stored; re-identify (console i, "
+                       "fly --identify) or give a model with --controller-config")
+        vehicle.inhibit_dob(f"model check: {choice.text}", 4)
+        return False
+    stored_at = _store(vehicle, run, choice, store)
+    choice.path = choice.stored_path = stored_at
+    against = f"{rms:.3f} m RMS against {base:.3f} m with the cascade alone" if math.isfinite(base) else \
+        f"{rms:.3f} m RMS (no cascade hold to compare with)"
+    choice.text += f", holding {against}" + (f", stored in {stored_at}" if stored_at else "")
+    vehicle.report("model", f"model check passed: {against}", 6)
+    return True
 
 
 def pending(vehicle: Any) -> bool:

@@ -55,6 +55,11 @@ def test_an_unlike_airframe_is_identified_first_then_flown_from_the_store(
     steps = _steps(first)
     assert not steps["takeoff"]["dob"] and not steps["identify (auto)"]["dob"]
     assert steps["identify (auto)"]["completed"] and steps["hold"]["dob"]
+    # checked against the cascade alone before it was stored: the probe hold before the fit
+    verdict = model["verdict"]
+    assert verdict["kept"] and verdict["dob_rms_m"] <= verdict["limit_m"], verdict
+    assert steps["verify (auto)"]["dob"] and steps["verify (auto)"]["completed"]
+    assert verdict["cascade_rms_m"] == pytest.approx(steps["identify probe"]["rms_horizontal_error_m"])
     (run,) = first["identify"]
     assert run["status"] == "applied", run["lines"]
     # the 0.17 s the airframe has, not the shipped model's 0.1 s

@@ -26,7 +26,7 @@ def _t(duration_s: float) -> np.ndarray:
     return np.arange(int(round(duration_s / DT))) * DT
 
 
-def test_a_ringing_dob_at_the_tilt_limit_trips_within_three_seconds() -> None:
+def test_a_ringing_dob_at_the_tilt_limit_trips_within_four_seconds() -> None:
     # what ArduPilot's SITL does with the thesis model: d^ +-4 m/s2 at 0.8 Hz, tilt at its
     # limit two periods out of three
     t = _t(6.0)
@@ -36,7 +36,7 @@ def test_a_ringing_dob_at_the_tilt_limit_trips_within_three_seconds() -> None:
     sat = np.abs(np.sin(2 * np.pi * 0.8 * t)) > 0.5
     g = ModelGuard(DT)
     trips = _feed(g, dx, dy, sat)
-    assert trips and trips[0] <= 3.0
+    assert trips and trips[0] <= 4.0
     assert g.frequency_hz == pytest.approx(0.8, abs=0.2)
 
 
@@ -138,3 +138,28 @@ def test_the_dob_hands_the_wind_to_the_integrator_when_ramped_out() -> None:
         ctrl.update(DT, state, sp)
     with pytest.raises(ValueError, match="hand-back"):
         ctrl.set_dob_hand_back((math.nan, 0.0))
+
+
+@pytest.mark.parametrize("f_hz, amp, zeta", [(0.6, 8.0, 0.15), (0.6, 12.0, 0.25), (1.2, 8.0, 0.17),
+                                              (0.5, 12.0, 0.2), (2.0, 12.0, 0.15)])
+def test_a_stable_loop_ringing_down_after_a_wind_step_at_the_tilt_limit_does_not_trip(
+        f_hz: float, amp: float, zeta: float) -> None:
+    # a wind that stops at once (8 m/s to calm: the vehicle tilted into it is suddenly
+    # pushed by nothing): d^ rings down from amp m/s2 with the command at its limit (each of
+    # these tripped the guard before it told a ring-down from a ring); the same ring kept up
+    # is a model that does not fit, and trips
+    t = _t(14.0)
+    w = 2 * np.pi * f_hz
+    decay = np.where(t > 2.0, np.exp(-zeta * w * (t - 2.0)), 0.0)
+    ring = amp * decay * np.sin(w * np.sqrt(1 - zeta**2) * (t - 2.0))
+    sat = np.ones(t.size, dtype=bool)
+    assert _feed(ModelGuard(DT), ring, np.zeros(t.size), sat) == []
+    assert _feed(ModelGuard(DT, GuardSpec(sustain=0.0, swings=3)), ring, np.zeros(t.size), sat)
+    kept = np.where(t > 2.0, 3.5 * np.sin(w * (t - 2.0)), 0.0)
+    trips = _feed(ModelGuard(DT), kept, np.zeros(t.size), sat)
+    assert trips and trips[0] <= 2.0 + 5.0
+
+
+def test_sustain_out_of_range_is_refused() -> None:
+    with pytest.raises(ValueError, match="sustain"):
+        GuardSpec(sustain=1.0)

@@ -73,7 +73,7 @@ def test_a_ringing_dob_gets_a_slower_tau_then_is_switched_off_and_reported() -> 
     tau0 = ctrl.q_tau_s
     actions: list[tuple[str, str]] = []
     remove = model_guard.install(v, on_action=lambda what, text: actions.append((what, text)))
-    _ringing(v, 3.0)
+    _ringing(v, 4.0)
     # first the τ the identification step flies an unknown model with
     want = safe_tau_s(_controller(), model_guard.SAFE_DELAY_S)
     assert want is not None and want > tau0
@@ -82,13 +82,13 @@ def test_a_ringing_dob_gets_a_slower_tau_then_is_switched_off_and_reported() -> 
     kind, text, sev = v.reports[0]
     assert kind == "guard" and text.startswith("model guard: tau ") and "re-identify" in text and sev == 4
     # still ringing: the DOB goes off (inhibited: later steps cannot bring it back)
-    _ringing(v, 4.0, t0=3.0)
+    _ringing(v, 5.0, t0=4.0)
     assert [a for a, _ in actions] == ["tau", "off"]
     assert v.dob_inhibited.startswith("model guard: DOB off") and not ctrl.dob_enabled
     assert "press i" in v.dob_inhibited and "fly --identify" in v.dob_inhibited
     assert sum(1 for k, _, _ in v.reports if k == "model") == 1
     # nothing more while it is off
-    _ringing(v, 3.0, t0=7.0)
+    _ringing(v, 3.0, t0=9.0)
     assert len(actions) == 2
     remove()
     assert v.loop.listeners == []
@@ -98,13 +98,13 @@ def test_allowed_again_the_dob_is_watched_afresh() -> None:
     ctrl = _controller()
     v = _Vehicle(ctrl)
     model_guard.install(v)
-    _ringing(v, 8.0)
+    _ringing(v, 10.0)
     assert v.dob_inhibited
     v.dob_inhibited = ""  # Vehicle.allow_dob after a new model
     ctrl.set_dob_enabled(True)
-    _ringing(v, 3.0, t0=8.0, amp=0.3)  # the new model holds: quiet
+    _ringing(v, 3.0, t0=10.0, amp=0.3)  # the new model holds: quiet
     assert [k for k, _, _ in v.reports] == ["guard", "model"]
-    _ringing(v, 4.0, t0=11.0)  # it rings again: τ is already slow, so the DOB goes off at once
+    _ringing(v, 5.0, t0=13.0)  # it rings again: τ is already slow, so the DOB goes off at once
     assert [k for k, _, _ in v.reports] == ["guard", "model", "model"]
 
 
@@ -132,10 +132,10 @@ def test_no_dob_no_guard_and_a_failure_switches_the_guard_off_not_the_loop(caplo
         raise RuntimeError("boom")
 
     v.report = broken  # type: ignore[method-assign]
-    _ringing(v, 3.0)  # trips, the report fails: no exception reaches the loop
+    _ringing(v, 4.0)  # trips, the report fails: no exception reaches the loop
     assert "model guard failed" in caplog.text
     n = caplog.text.count("model guard failed")
-    _ringing(v, 5.0, t0=3.0)
+    _ringing(v, 5.0, t0=4.0)
     assert caplog.text.count("model guard failed") == n  # logged once, then off
 
 
