@@ -220,7 +220,7 @@ def incomplete_reason(res: dict[str, Any]) -> str:
         if a.get("status") == "ok":
             continue
         if a.get("problem") == "margin":
-            why.append(f"{ax}: the model fitted, but no tau is stable for it")
+            why.append(f"{ax}: {a.get('reason')}")
         else:
             why.append(f"{ax} was refused ({a.get('problem')}): {a.get('reason')}")
     rec = res.get("recommendation") or {}

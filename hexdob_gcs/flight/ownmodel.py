@@ -217,6 +217,10 @@ def attach(vehicle: Any, choice: ModelChoice, store: ModelStore | None = None) -
         return
     if choice.holds_dob_off:
         vehicle.inhibit_dob(choice.text, 4)
+        # a fit applied while the vehicle has no model of its own (the identification by
+        # default, fly --identify, a mission step, the console's i) is checked against the
+        # cascade alone before it is stored (check_fit)
+        choice.verifying = True
     else:
         vehicle.report("model", f"DOB model: {choice.text}", 6)
     the_store = store
@@ -275,6 +279,10 @@ def _store(vehicle: Any, run: Any, choice: ModelChoice, store: ModelStore | None
     return path
 
 
+#: How often the identification by default tries when the wind stops it (no tilt margin in
+#: the probe hold, a gust pushing it off during the manoeuvres), and the hold between tries (s).
+IDENTIFY_TRIES = 3
+IDENTIFY_RETRY_S = 7.0
 #: Vehicle seconds the DOB flies the fitted model before it is judged (the blend settles).
 VERIFY_SETTLE_S = 3.0
 #: Vehicle seconds over which the DOB's hold is compared with the cascade alone's.
@@ -294,21 +302,32 @@ async def identify_now(vehicle: Any) -> Any:
     from hexdob_gcs.flight import autoid
 
     vehicle.report("model", "identifying the vehicle's attitude loop (the cascade alone holds meanwhile)", 5)
-    choice: ModelChoice | None = getattr(vehicle, "model_choice", None)
     n0 = len(vehicle.steps)
-    if choice is not None:
-        choice.verifying = True
-    try:
+    for attempt in range(1, IDENTIFY_TRIES + 1):
         run = await autoid.identify_in_flight(vehicle)
-    finally:
-        if choice is not None:
-            choice.verifying = False
-    if run.stats is not None:
-        run.stats.name = "identify (auto)"
-    if choice is not None and choice.fit is not None:
-        probe = next((st for st in vehicle.steps[n0:] if st.name == "identify probe"), None)
-        await verify_against_cascade(vehicle, choice, probe)
+        if run.stats is not None:
+            run.stats.name = "identify (auto)"
+        if run.status != "aborted" or attempt == IDENTIFY_TRIES:
+            break
+        # not flown (the wind left no tilt margin) or stopped (a gust pushed it off): as a
+        # pilot would, hold a while and try again
+        vehicle.report("model", f"identification {attempt}/{IDENTIFY_TRIES} did not fly ({run.reason}); "
+                       f"holding {IDENTIFY_RETRY_S:g} s, then trying again", 5)
+        wait = await vehicle.hold(IDENTIFY_RETRY_S)
+        wait.name = "identify wait (auto)"
+    await check_fit(vehicle, n0)
     return run
+
+
+async def check_fit(vehicle: Any, since: int = 0) -> bool | None:
+    """After an identify step: when its fit was applied on a vehicle with no model of its
+    own, :func:`verify_against_cascade` against the probe hold of the step (the first
+    ``identify probe`` in ``vehicle.steps[since:]``). None when there was nothing to check."""
+    choice: ModelChoice | None = getattr(vehicle, "model_choice", None)
+    if choice is None or choice.fit is None:
+        return None
+    probe = next((st for st in reversed(vehicle.steps[since:]) if st.name == "identify probe"), None)
+    return await verify_against_cascade(vehicle, choice, probe)
 
 
 async def verify_against_cascade(vehicle: Any, choice: ModelChoice, probe: Any) -> bool:
@@ -336,6 +355,7 @@ async def verify_against_cascade(vehicle: Any, choice: ModelChoice, probe: Any) 
                        "fly --identify) or give a model with --controller-config")
         vehicle.inhibit_dob(f"model check: {choice.text}", 4)
         return False
+    choice.verifying = False
     stored_at = _store(vehicle, run, choice, store)
     choice.path = choice.stored_path = stored_at
     against = f"{rms:.3f} m RMS against {base:.3f} m with the cascade alone" if math.isfinite(base) else \

@@ -81,7 +81,12 @@ async def run_mission(vehicle: Vehicle, mission: Any,
     out: list[StepStats] = []
     for i, step in enumerate(mission.steps):
         _prepare(vehicle, mission, step, has_dob)
+        n0 = len(vehicle.steps)
         st = await _step_or_raise(vehicle, mission, i, step)
+        if isinstance(step, m.IdentifyStep):
+            await ownmodel.check_fit(vehicle, n0)  # a first fit of this vehicle: against the cascade
+            for extra in vehicle.steps[n0:]:
+                extra.index = i
         st.index = i
         st.name = m.step_type(step) if not isinstance(step, m.PathStep) else f"path:{step.shape}"
         out.append(st)

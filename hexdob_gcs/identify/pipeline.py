@@ -149,7 +149,8 @@ def _identify_one(ax: str, logs: Sequence[AttitudeLog], rng: np.random.Generator
     except ValueError as exc:  # no tau keeps the margin over this fit (stability.tau_for_margin)
         return {"status": "refused", "problem": "margin",
                 "reason": f"the model fitted, but no Q-filter tau keeps ||dQ||inf <= {margin:g} over the {ax} "
-                          f"fit and its confidence region ({exc})"}
+                          f"fit and its confidence region ({exc}): fly a longer or larger excitation (a "
+                          f"tighter region), or allow a larger --margin (below 1)"}
 
 
 def excitation_pieces(logs: Sequence[AttitudeLog]) -> tuple[list[AttitudeLog], list[str]]:

@@ -506,10 +506,14 @@ class LiveBackend:
 
     async def _identify(self) -> None:
         """Excite, fit in a worker, switch the DOB if the fit passes (:mod:`hexdob_gcs.flight.autoid`)."""
-        from hexdob_gcs.flight import autoid
+        from hexdob_gcs.flight import autoid, ownmodel
 
         self._activity = "identifying"
+        n0 = len(self.vehicle.steps)
         r = await autoid.identify_in_flight(self.vehicle, apply=True, on_event=self._event)
+        kept = await ownmodel.check_fit(self.vehicle, n0)  # a first fit: against the cascade alone
+        if kept is not None and self.vehicle.model_choice is not None:
+            self._event(f"DOB model: {self.vehicle.model_choice.text}", 6 if kept else 4)
         self._activity = "holding" if self._in_air() else "idle"
         self._event(f"identify: {r.status}", 6 if r.passed else 4)
 

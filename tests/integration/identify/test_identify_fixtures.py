@@ -110,5 +110,5 @@ def test_a_fit_no_tau_can_keep_the_margin_for_is_refused_with_exit_2(
     monkeypatch.setattr(robust, "tau_for_delta", no_tau)
     rc = main(["identify", str(DATA / "px4_identify.tlog"), "--draws", "20", "--json"])
     err = capsys.readouterr().err
-    assert rc == 2, err
-    assert "no Q-filter tau keeps ||dQ||inf <= 0.5" in err and "lower --margin" in err
+    assert rc == 2, err  # every axis refused: no model at all
+    assert "no Q-filter tau keeps ||dQ||inf <= 0.5" in err and "larger --margin" in err

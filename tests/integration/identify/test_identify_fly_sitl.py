@@ -44,13 +44,19 @@ def test_identify_fly_at_0_17_s_fits_the_delay_and_switches_the_model(tmp_path: 
     code, s, err = fly("hover", "--sitl", "calm", "--seed", "3", "--identify", "--identify-set", "draws=30",
                        "--sitl-arg=--attitude-delay-s", "--sitl-arg=0.17", "--write-model", str(model))
     assert code == 0, (s.get("error"), err[-2000:])
-    assert [st["name"] for st in s["steps"]] == ["takeoff", "identify", "hold", "land"]
+    # a vehicle the app has no model of (its delay is not the shipped model's): the DOB is held
+    # off until the fit, which is checked against the cascade alone before it is stored
+    assert [st["name"] for st in s["steps"]] == ["takeoff", "identify probe", "identify", "verify settle (auto)",
+                                                 "verify (auto)", "hold", "land"]
+    assert s["model"]["verdict"]["kept"] and s["model"]["source"] == "identified"
     (run,) = s["identify"]
     assert run["status"] == "applied", "\n".join(run["lines"])
     assert all(c["ok"] for c in run["checks"]) and len(run["checks"]) == 7
     for ax in ("roll", "pitch"):
         m = run["models"][ax]
-        assert abs(m["delay_s"] - 0.17) < 0.010, m  # the SITL's delay, within 10 ms
+        # most of the SITL's 0.17 s (a second-order fit takes the rest, and the SITL's own
+        # PID loop's lag, into its phase: 2 zeta / omega, some 40 ms)
+        assert 0.12 <= m["delay_s"] <= 0.18, m
         lo, hi = m["intervals"]["delay_s"]
         assert lo <= m["delay_s"] <= hi and hi - lo < 0.03
         assert m["nrmse_validation"] < 0.3  # the held-out quality figure, in the summary
@@ -58,7 +64,7 @@ def test_identify_fly_at_0_17_s_fits_the_delay_and_switches_the_model(tmp_path: 
     # the controller flies the fitted model now: its delay modelled, τ for the region
     cm = s["controller_model"]
     assert cm["model_delay_s"] == pytest.approx(run["after"]["model_delay_s"])
-    assert abs(cm["model_delay_s"] - 0.17) < 0.010
+    assert 0.12 <= cm["model_delay_s"] <= 0.18
     assert cm["q_tau_s"] == pytest.approx(run["after"]["q_tau_s"])
     assert cm["nominal"] == run["after"]["nominal"] and cm["nominal"] != run["before"]["nominal"]
     # as configured the DOB had no margin left against this plant; the new one has
@@ -68,7 +74,7 @@ def test_identify_fly_at_0_17_s_fits_the_delay_and_switches_the_model(tmp_path: 
     # hold is steady
     hold = _step(s, "hold")
     assert hold["completed"] and hold["rms_horizontal_error_m"] < 0.03 and hold["max_tilt_deg"] < 10.0
-    assert _step(s, "identify")["max_tilt_deg"] < 20.0  # the safe tau calmed it while exciting
+    assert _step(s, "identify")["max_tilt_deg"] < 20.0  # the cascade alone held it while exciting
     # the saved model starts the next flight with it
     assert s["model_file"] == str(model)
     cfg = load_controller_config(["configs/controller.toml", str(model)])
@@ -80,7 +86,8 @@ def test_identify_fly_at_0_17_s_fits_the_delay_and_switches_the_model(tmp_path: 
 def test_identify_fly_refused_fit_keeps_the_configured_model(tmp_path: Path) -> None:
     model = tmp_path / "model.toml"
     code, s, err = fly("hover", "--sitl", "calm", "--seed", "3", "--identify",
-                       "--identify-set", "amplitude_deg=0.3", "--identify-set", "repetitions=3",
+                       "--identify-set", "amplitude_deg=0.3", "--identify-set", "amplitude=fixed",
+                       "--identify-set", "repetitions=3",
                        "--write-model", str(model))
     assert code == 0, (s.get("error"), err[-2000:])
     (run,) = s["identify"]

@@ -37,8 +37,11 @@ async def test_heavy_airframe_lag_model_matches_the_plant(delay_s, tmp_path, cap
     # so its excitation is too (IDENTIFY.md: the half period near the loop's time scale)
     flight, truth, _ = await fly_sitl(delay_s, tmp_path, heavy=True, seed=1, half_s=0.5, every_s=4.0)
     assert flight.max_tilt_deg < 15.0
-    own = _identify(capsys, str(flight.tlog), "--model", "lag")
-    mp = _identify(capsys, str(flight.mavproxy_tlog), "--model", "lag")
+    # a lockstep flight: its chain's delay cannot vary (the allowance for the model above the
+    # excitation's band only, as the in-flight fit has it: autoid.LOCKSTEP_DELAY_VARIATION)
+    lockstep = ("--delay-variation", "0.25")
+    own = _identify(capsys, str(flight.tlog), "--model", "lag", *lockstep)
+    mp = _identify(capsys, str(flight.mavproxy_tlog), "--model", "lag", *lockstep)
     w = analysis_grid(0.01)
     for ax in ("roll", "pitch"):
         a = own["axes"][ax]
@@ -67,7 +70,8 @@ async def test_heavy_airframe_lag_model_matches_the_plant(delay_s, tmp_path, cap
         assert abs(t_fit / t_true - 1) < 0.15, (t_fit, t_true)
     # the snippet layers over the default controller config
     snip = tmp_path / "model.toml"
-    assert main(["identify", str(flight.tlog), "--model", "lag", "--write", str(snip), "--draws", "60"]) == 0
+    assert main(["identify", str(flight.tlog), "--model", "lag", "--write", str(snip), "--draws", "60",
+                 *lockstep]) == 0
     capsys.readouterr()
     cfg = load_controller_config(["configs/controller.toml", str(snip)])
     assert cfg.nominal_model == "lag"

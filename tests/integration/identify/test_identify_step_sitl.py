@@ -60,7 +60,7 @@ async def test_identify_step_doublets_in_the_sent_targets_within_the_tilt_limit(
     amp = 3.0
     mission = parse_mission({"step": [
         {"type": "takeoff", "alt_m": 2.0, "settle_s": 3.0},
-        {"type": "identify", "amplitude_deg": amp, "repetitions": 4, "half_period_s": 0.5, "settle_s": 2.5,
+        {"type": "identify", "amplitude_deg": amp, "amplitude": "fixed", "repetitions": 4, "half_period_s": 0.5, "settle_s": 2.5,
          "fit": False},
         {"type": "hold", "duration_s": 3.0},
     ]})
@@ -142,7 +142,7 @@ async def test_identify_step_doublets_in_the_sent_targets_within_the_tilt_limit(
 
 @pytest.mark.timeout(300)
 async def test_identify_step_drift_abort_holds_the_point_again() -> None:
-    abort = {"type": "identify", "amplitude_deg": 4.0, "abort_drift_m": 0.05, "fit": False}
+    abort = {"type": "identify", "amplitude_deg": 4.0, "amplitude": "fixed", "abort_drift_m": 0.05, "fit": False}
     async with SitlProcess(wind="calm", seed=5, lockstep=True, gcs=False, extra_args=["--idle-s", "2"]) as sitl, \
             connect(sitl.client_url, watchdog_stop_s=WATCHDOG_STOP_S) as vehicle:
         ctrl = vehicle.loop.controller

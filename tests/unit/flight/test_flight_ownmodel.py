@@ -177,6 +177,8 @@ class FakeVehicle:
         self.reports: list[tuple[str, str, int]] = []
         self.dob_inhibited = ""
         self.model_choice: Any = None
+        self.steps: list[Any] = []
+        self.holds_rms: list[float] = []
 
     def report(self, kind: str, text: str, severity: int = 6) -> None:
         self.reports.append((kind, text, severity))
@@ -188,14 +190,19 @@ class FakeVehicle:
         self.dob_inhibited = ""
         self.report("model", reason)
 
+    async def hold(self, duration_s: float) -> Any:
+        """A hold whose RMS error is the next of ``holds_rms``."""
+        return SimpleNamespace(name="hold", rms_err_m=self.holds_rms.pop(0) if duration_s > 5 else 0.0)
 
-def test_an_applied_fit_is_stored_and_lets_the_dob_fly(store: ModelStore) -> None:
+
+def _first_fit(store: ModelStore) -> tuple[FakeVehicle, ownmodel.ModelChoice]:
+    """A new vehicle, a refused fit (the cascade flies on), then one applied: held for the check."""
     from hexdob_gcs.identify.snippet import result_from_snippet_text
 
     v = FakeVehicle()
     c = choose(FakeLink(), store)
     ownmodel.attach(v, c, store)
-    assert v.dob_inhibited and ownmodel.pending(v)
+    assert v.dob_inhibited and ownmodel.pending(v) and c.verifying
     refused = SimpleNamespace(applied=False, reason="failed check(s): coherence", identify=None, snippet=lambda: None)
     v.identifications.add(refused)
     assert v.dob_inhibited and not ownmodel.pending(v)  # one run: no second automatic one
@@ -203,10 +210,32 @@ def test_an_applied_fit_is_stored_and_lets_the_dob_fly(store: ModelStore) -> Non
     applied = SimpleNamespace(applied=True, reason="ok", identify=result_from_snippet_text(SNIPPET, "x.toml"),
                               snippet=lambda: SNIPPET)
     v.identifications.add(applied)
-    assert not v.dob_inhibited and c.source == "identified"
+    # flown at once, stored only once it has held at least about as well as the cascade alone
+    assert not v.dob_inhibited and c.source == "identified" and c.fit is not None
+    assert not store.path_of(c.identity.key).exists()  # type: ignore[union-attr]
+    v.steps.append(SimpleNamespace(name="identify probe", rms_err_m=0.10))
+    return v, c
+
+
+def test_a_first_fit_that_holds_like_the_cascade_is_stored_and_flown(store: ModelStore) -> None:
+    v, c = _first_fit(store)
+    v.holds_rms = [0.11]  # within 1.3 x 0.10 + 0.03
+    assert asyncio.run(ownmodel.check_fit(v)) is True
+    assert c.verdict == {"dob_rms_m": 0.11, "cascade_rms_m": 0.10, "limit_m": pytest.approx(0.16), "kept": True}
     assert c.stored_path == store.path_of(c.identity.key) and c.stored_path.is_file()  # type: ignore[union-attr]
-    again = choose(FakeLink(), store)
-    assert again.source == "stored"
+    assert not v.dob_inhibited and not c.verifying
+    assert choose(FakeLink(), store).source == "stored"
+    assert asyncio.run(ownmodel.check_fit(v)) is None  # nothing left to check
+
+
+def test_a_first_fit_that_holds_worse_than_the_cascade_is_dropped(store: ModelStore) -> None:
+    v, c = _first_fit(store)
+    v.holds_rms = [0.35]  # what PX4's SITL did with its fit: worse than the cascade alone
+    assert asyncio.run(ownmodel.check_fit(v)) is False
+    assert c.source == "cascade" and c.verdict is not None and not c.verdict["kept"]
+    assert v.dob_inhibited.startswith("model check: the fitted model held 0.350 m RMS, the cascade alone 0.100 m")
+    assert not store.path_of(c.identity.key).exists()  # type: ignore[union-attr]
+    assert choose(FakeLink(), store).source == "identify"  # the next flight identifies again
 
 
 def test_a_controller_without_a_dob_needs_no_model(store: ModelStore) -> None:
