@@ -83,19 +83,23 @@ def test_identify_fly_at_0_17_s_fits_the_delay_and_switches_the_model(tmp_path: 
 
 
 @pytest.mark.timeout(300)
-def test_identify_fly_refused_fit_keeps_the_configured_model(tmp_path: Path) -> None:
+def test_identify_fly_no_stable_tau_is_a_result_and_the_cascade_flies_alone(tmp_path: Path) -> None:
+    # a margin no tau can keep for the fitted model (hinf_margin 0.02): the fit is reported,
+    # not raised; the DOB is held off for the rest of the flight; no model is written
+    strict = tmp_path / "strict.toml"
+    strict.write_text("[controller]\nhinf_margin = 0.02\n", encoding="utf-8")
     model = tmp_path / "model.toml"
-    code, s, err = fly("hover", "--sitl", "calm", "--seed", "3", "--identify",
-                       "--identify-set", "amplitude_deg=0.3", "--identify-set", "amplitude=fixed",
-                       "--identify-set", "repetitions=3",
+    code, s, err = fly("hover", "--sitl", "calm", "--seed", "3", "--identify", "--identify-set", "repetitions=3",
+                       "--controller-config", "configs/controller.toml", "--controller-config", str(strict),
                        "--write-model", str(model))
     assert code == 0, (s.get("error"), err[-2000:])
+    assert "Traceback" not in err
     (run,) = s["identify"]
-    assert run["status"] == "no model" and not run["applied"]
-    assert "no usable excitation" in run["reason"] and "configured model is kept" in run["reason"]
+    assert run["status"] == "no tau" and not run["applied"], run["reason"]
+    assert "no tau is stable for it: flying the cascade alone" in run["reason"]
+    assert "no Q-filter tau keeps ||dQ||inf <= 0.02" in run["reason"]
     assert any("NOT APPLIED" in line for line in run["lines"])
-    cm = s["controller_model"]
-    assert (cm["kind"], cm["model_delay_s"]) == ("pid", 0.0)
-    assert cm["q_tau_s"] == pytest.approx(0.096, abs=1e-3)  # the safe tau undone too
+    assert s["model"]["source"] == "given"  # the configured model, as given, not replaced
+    hold = _step(s, "hold")
+    assert hold["completed"] and not hold["dob"]
     assert not model.exists() and s["model_file"] is None and "not written" in s["model_file_note"]
-    assert _step(s, "hold")["completed"]

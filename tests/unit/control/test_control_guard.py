@@ -89,8 +89,8 @@ def test_grace_inactive_reset_and_nan() -> None:
         assert not g.update(float(ring[i]), 0.0, True)
     assert g.counting_score == 0.0
     tripped = [i for i in range(150, 400) if g.update(float(ring[i]), 0.0, True)]
-    # grace, then three swings (a half period each) while the score holds
-    assert tripped and (tripped[0] * DT) == pytest.approx(2.0 + 1.5, abs=0.15)
+    # grace, then four swings (a half period each) while the score holds
+    assert tripped and (tripped[0] * DT) == pytest.approx(2.0 + 2.0, abs=0.15)
     # not again without a rearm
     assert not any(g.update(float(ring[i]), 0.0, True) for i in range(400, 600))
     g.rearm()
