@@ -7,9 +7,10 @@ signal stays ignored across ``exec``: the children would never see the Ctrl-C an
 tests would fail for a reason that is not the product's. The suite restores SIGINT to
 Python's own handler, as in a terminal, so that children start with its default.
 
-The model store (``$HEXDOB_MODEL_STORE``) is a fresh folder of each test process's own,
-inherited by the commands the tests start: no test reads or writes the user's store, and
-every flight meets a vehicle the app has not stored a model of unless a test stores one.
+The model store (``$HEXDOB_MODEL_STORE``) is a fresh folder of each test's own (and of the
+test process's, for what runs outside a test), inherited by the commands the tests start:
+no test reads or writes the user's store, nor sees a model another test stored, and every
+flight meets a vehicle the app has not stored a model of unless the test stores one.
 """
 
 from __future__ import annotations
@@ -23,6 +24,12 @@ import pytest
 
 def pytest_configure(config: pytest.Config) -> None:
     os.environ["HEXDOB_MODEL_STORE"] = tempfile.mkdtemp(prefix="hexdob-test-store-")
+
+
+@pytest.fixture(autouse=True)
+def _own_model_store(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Each test its own empty model store (a test may point it elsewhere itself)."""
+    monkeypatch.setenv("HEXDOB_MODEL_STORE", str(tmp_path_factory.mktemp("model-store")))
     if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
         signal.signal(signal.SIGINT, signal.default_int_handler)
 
