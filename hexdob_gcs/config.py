@@ -309,13 +309,15 @@ def load_vehicle_config(path: str | Path | None = None) -> VehicleConfig:
 ControllerPaths = str | Path | Sequence[str | Path] | None
 
 
-def _controller_paths(path: ControllerPaths) -> list[Path]:
+def controller_config_paths(path: ControllerPaths) -> list[Path]:
+    """The controller config files ``path`` names (one, several), or the default file for
+    None or an empty sequence (none when it is missing)."""
     if path is None:
         return [DEFAULT_CONTROLLER_TOML] if DEFAULT_CONTROLLER_TOML.exists() else []
     if isinstance(path, str | Path):
         return [Path(path)]
     paths = [Path(p) for p in path]
-    return paths if paths else _controller_paths(None)
+    return paths if paths else controller_config_paths(None)
 
 
 #: The ``[controller]`` keys that say which inner-loop model the DOB flies (and its τ): a
@@ -328,9 +330,10 @@ def model_keys_set(path: ControllerPaths) -> list[tuple[str, str]]:
     """``(key, file)`` for each :data:`MODEL_KEYS` key the given controller config files set
     (none for ``None``: the shipped default config gives no vehicle's model). Raises
     :class:`ConfigError` for a file that cannot be read, as :func:`load_controller_config`."""
-    paths = [] if path is None else [Path(path)] if isinstance(path, str | Path) else [Path(x) for x in path]
+    if path is None or (not isinstance(path, str | Path) and not list(path)):
+        return []  # the shipped default config gives no vehicle's model
     out = []
-    for p in paths:
+    for p in controller_config_paths(path):
         table = load_toml_table(p, "controller")
         out += [(k, str(p)) for k in MODEL_KEYS if k in table]
     return out
@@ -350,7 +353,7 @@ def load_controller_config(path: ControllerPaths = None, override_tau: bool = Fa
     :class:`TauConfigError` naming ``controller.q_tau_s``, the file and the bound, unless
     ``override_tau`` (or ``q_tau_override = true``), which prints a warning instead.
     """
-    paths = _controller_paths(path)
+    paths = controller_config_paths(path)
     merged: dict[str, Any] = {}
     source_of: dict[str, str] = {}
     for p in paths:

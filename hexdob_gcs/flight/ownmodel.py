@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hexdob_gcs.config import CONFIG_DIR, model_keys_set
+from hexdob_gcs.config import CONFIG_DIR, controller_config_paths, model_keys_set
 from hexdob_gcs.flight.models import link_info, param_fingerprint, vehicle_identity
 from hexdob_gcs.identify.store import (
     LinkInfo,
@@ -168,12 +168,18 @@ async def choose(link: Any, policy: str, *, given: str | Path | Sequence[str | P
         got = _try_store(st, identity, fp, where, notes)
         if got is not None:
             return ModelChoice(src, _stored_text(got, where), got.path, got.saved_utc, identity, fp, info, notes)
+    return _without_model(policy, f"no model of {identity.label}", identity, fp, info, notes)
+
+
+def _without_model(policy: str, lead: str, identity: VehicleIdentity | None, fp: ParamFingerprint,
+                   info: LinkInfo, notes: list[str]) -> ModelChoice:
+    """The choice for a vehicle with no model to fly: identify it (``auto``), or the cascade
+    alone (``no-identify``); ``lead`` says why there is none."""
     if policy == "no-identify":
-        return ModelChoice("cascade", f"no model of {identity.label} and identification is off "
-                           "(--no-identify): flying the cascade alone, without the DOB", None, "", identity, fp,
-                           info, notes)
-    return ModelChoice("identify", f"no model of {identity.label} yet: holding with the cascade alone "
-                       "(DOB off) and identifying it after the take-off", None, "", identity, fp, info, notes)
+        return ModelChoice("cascade", f"{lead} and identification is off (--no-identify): flying the cascade "
+                           "alone, without the DOB", None, "", identity, fp, info, notes)
+    return ModelChoice("identify", f"{lead} yet: holding with the cascade alone (DOB off) and identifying it "
+                       "after the take-off", None, "", identity, fp, info, notes)
 
 
 def controller_paths(choice: ModelChoice, given: str | Path | Sequence[str | Path] | None) -> list[Path] | None:
@@ -181,23 +187,15 @@ def controller_paths(choice: ModelChoice, given: str | Path | Sequence[str | Pat
     the default), then the stored or shipped model file when that is what is flown."""
     if choice.source not in ("stored", "shipped") or choice.path is None:
         return None
-    base = [] if given is None else [Path(given)] if isinstance(given, str | Path) else [Path(p) for p in given]
-    if not base:
-        from hexdob_gcs.config import DEFAULT_CONTROLLER_TOML
-
-        base = [DEFAULT_CONTROLLER_TOML] if DEFAULT_CONTROLLER_TOML.exists() else []
-    return [*base, choice.path]
+    return [*controller_config_paths(given), choice.path]
 
 
 def fallback(choice: ModelChoice, exc: ConfigError, policy: str) -> ModelChoice:
     """The choice when the stored or shipped model file was refused by the controller config
     (out of range for it, a τ below its bound): identify (or the cascade) instead."""
     note = f"the {choice.source} model {choice.path} is refused by the controller config: {exc}"
-    src = "cascade" if policy == "no-identify" else "identify"
-    what = ("flying the cascade alone (--no-identify)" if src == "cascade"
-            else "holding with the cascade alone and identifying it after the take-off")
-    return ModelChoice(src, f"no usable model: {what}", None, "", choice.identity, choice.fingerprint,
-                       choice.link, [*choice.notes, note])
+    return _without_model(policy, "no usable model", choice.identity, choice.fingerprint, choice.link,
+                          [*choice.notes, note])
 
 
 # ---------------------------------------------------------------------------------------
@@ -223,10 +221,8 @@ def attach(vehicle: Any, choice: ModelChoice, store: ModelStore | None = None) -
         choice.verifying = True
     else:
         vehicle.report("model", f"DOB model: {choice.text}", 6)
-    the_store = store
-
     def on_result(run: Any) -> None:
-        _after_fit(vehicle, run, the_store)
+        _after_fit(vehicle, run, store)
 
     vehicle.identifications.on_result = on_result
 
@@ -244,20 +240,18 @@ def _after_fit(vehicle: Any, run: Any, store: ModelStore | None) -> None:
         return
     ctrl = vehicle.loop.controller
     choice.source = "identified"
-    if choice.verifying:  # identify_now flies it against the cascade alone first, then stores it
+    choice.text = (f"{ctrl.nominal.describe()} + {1e3 * float(ctrl.model_delay_s):.1f} ms delay, tau "
+                   f"{float(ctrl.q_tau_s):.3f} s, identified in this flight")
+    if choice.verifying:  # check_fit flies it against the cascade alone first, then stores it
         choice.fit = (run, store)
-        choice.text = (f"{ctrl.nominal.describe()} + {1e3 * float(ctrl.model_delay_s):.1f} ms delay, tau "
-                       f"{float(ctrl.q_tau_s):.3f} s, identified in this flight")
         if vehicle.dob_inhibited:
             vehicle.allow_dob(f"DOB on, on the vehicle's own model (checking it against the cascade alone): "
                               f"{choice.text}")
         return
     stored_at = _store(vehicle, run, choice, store)
-    when = "identified in this flight"
-    choice.path = stored_at
-    choice.stored_path = stored_at
-    choice.text = (f"{ctrl.nominal.describe()} + {1e3 * float(ctrl.model_delay_s):.1f} ms delay, tau "
-                   f"{float(ctrl.q_tau_s):.3f} s, {when}" + (f", stored in {stored_at}" if stored_at else ""))
+    choice.path = choice.stored_path = stored_at
+    if stored_at:
+        choice.text += f", stored in {stored_at}"
     if vehicle.dob_inhibited:
         vehicle.allow_dob(f"DOB on, on the vehicle's own model: {choice.text}")
 

@@ -85,8 +85,7 @@ async def run_mission(vehicle: Vehicle, mission: Any,
         st = await _step_or_raise(vehicle, mission, i, step)
         if isinstance(step, m.IdentifyStep):
             await ownmodel.check_fit(vehicle, n0)  # a first fit of this vehicle: against the cascade
-            for extra in vehicle.steps[n0:]:
-                extra.index = i
+            _part_of(vehicle, n0, i)
         st.index = i
         st.name = m.step_type(step) if not isinstance(step, m.PathStep) else f"path:{step.shape}"
         out.append(st)
@@ -95,11 +94,17 @@ async def run_mission(vehicle: Vehicle, mission: Any,
         if isinstance(step, m.TakeoffStep) and ownmodel.pending(vehicle) and not _identifies(mission):
             n0 = len(vehicle.steps)
             run = await ownmodel.identify_now(vehicle)  # the vehicle's own model, by default
-            for extra in vehicle.steps[n0:]:  # its settle and excitation: part of the take-off's step
-                extra.index = i
+            _part_of(vehicle, n0, i)  # its probe, excitation and check: part of the take-off's step
             if run.stats is not None:
                 out.append(run.stats)  # its progress goes to the identification's own events
     return out
+
+
+def _part_of(vehicle: Vehicle, since: int, index: int) -> None:
+    """The steps flown since ``vehicle.steps[since]`` (an identification's probe,
+    excitation and check) belong to the mission's step ``index``."""
+    for extra in vehicle.steps[since:]:
+        extra.index = index
 
 
 def _identifies(mission: Any) -> bool:
