@@ -79,6 +79,7 @@ class SitlProcess:
         self.returncode: int | None = None
         self._stderr_file = tempfile.NamedTemporaryFile(prefix="hexdob-sitl-", suffix=".log", delete=False)  # noqa: SIM115
         self.log_path = Path(self._stderr_file.name)
+        self._stderr_text: str | None = None
 
     @property
     def client_url(self) -> str:
@@ -99,7 +100,9 @@ class SitlProcess:
         return self.proc.pid if self.proc is not None else None
 
     def stderr_text(self) -> str:
-        """Everything the SITL logged so far."""
+        """Everything the SITL logged so far (after :meth:`stop`, all it logged)."""
+        if self._stderr_text is not None:
+            return self._stderr_text
         try:
             return self.log_path.read_text(encoding="utf-8", errors="replace")
         except OSError:
@@ -149,6 +152,13 @@ class SitlProcess:
                 await p.wait()
         self.returncode = p.returncode
         self._stderr_file.close()
+        if self._stderr_text is None:
+            # kept in memory; the file stays only when the SITL did not end cleanly (its
+            # exit code other than 0, or its SIGINT/SIGTERM ends), to read afterwards
+            self._stderr_text = self.stderr_text()
+            if self.returncode in (0, -signal.SIGINT, -signal.SIGTERM, 130):
+                with contextlib.suppress(OSError):
+                    self.log_path.unlink()
         return self.returncode
 
     async def __aenter__(self) -> SitlProcess:

@@ -16,6 +16,7 @@ flight meets a vehicle the app has not stored a model of unless the test stores 
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import tempfile
 
@@ -24,6 +25,16 @@ import pytest
 
 def pytest_configure(config: pytest.Config) -> None:
     os.environ["HEXDOB_MODEL_STORE"] = tempfile.mkdtemp(prefix="hexdob-test-store-")
+    config.stash[_PROCESS_STORE] = os.environ["HEXDOB_MODEL_STORE"]
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    folder = config.stash.get(_PROCESS_STORE, None)
+    if folder:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+_PROCESS_STORE = pytest.StashKey[str]()
 
 
 @pytest.fixture(autouse=True)

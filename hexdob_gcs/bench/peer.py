@@ -649,7 +649,6 @@ async def run_peer(args: argparse.Namespace, progress: Any = None) -> dict[str, 
             raise ConfigError("--controller", f"unknown row {r!r} for --peer ardupilot; known: {', '.join(KNOWN_ROWS)}")
     if "dob-stored" in rows and ("dob-defaults" not in rows or rows.index("dob-stored") < rows.index("dob-defaults")):
         raise ConfigError("--controller", "dob-stored flies the model dob-defaults stored: list dob-defaults before it")
-    stores = Path(tempfile.mkdtemp(prefix="hexdob-peer-store-"))  # empty at the start, per scenario and seed
     if args.seeds < 1:
         raise ConfigError("--seeds", f"must be at least 1, got {args.seeds}")
     if not 0.5 <= args.peer_speedup <= 20.0:
@@ -662,20 +661,24 @@ async def run_peer(args: argparse.Namespace, progress: Any = None) -> dict[str, 
         traces.mkdir(parents=True, exist_ok=True)
     plan = [(s, r, seed) for s in scenarios for seed in seeds for r in rows]
     runs: list[dict[str, Any]] = []
-    for i, (s, r, seed) in enumerate(plan, 1):
-        if progress:
-            progress(i, len(plan), f"{s.name} {r} #{seed}", None)
-        store = stores / f"{s.name}_{seed}"
-        if r == "dob-defaults":
-            shutil.rmtree(store, ignore_errors=True)  # a first flight: nothing stored
-        res = await fly_peer(s, r, seed, speedup=args.peer_speedup, vehicle_config=args.vehicle_config,
-                             controller_config=args.controller_config, stream_hz=args.peer_stream_hz,
-                             timeout_s=args.run_timeout,
-                             trace_path=traces / f"{s.name}_{r}_{seed}.npz" if traces else None,
-                             model_store=store)
-        runs.append(res.record())
-        if progress:
-            progress(i, len(plan), f"{s.name} {r} #{seed}", res)
+    # the model stores of this run (the user's is never touched): one per scenario and seed,
+    # empty at its first flight, gone when the run ends
+    with tempfile.TemporaryDirectory(prefix="hexdob-peer-store-") as folder:
+        stores = Path(folder)
+        for i, (s, r, seed) in enumerate(plan, 1):
+            if progress:
+                progress(i, len(plan), f"{s.name} {r} #{seed}", None)
+            store = stores / f"{s.name}_{seed}"
+            if r == "dob-defaults":
+                shutil.rmtree(store, ignore_errors=True)  # a first flight: nothing stored
+            res = await fly_peer(s, r, seed, speedup=args.peer_speedup, vehicle_config=args.vehicle_config,
+                                 controller_config=args.controller_config, stream_hz=args.peer_stream_hz,
+                                 timeout_s=args.run_timeout,
+                                 trace_path=traces / f"{s.name}_{r}_{seed}.npz" if traces else None,
+                                 model_store=store)
+            runs.append(res.record())
+            if progress:
+                progress(i, len(plan), f"{s.name} {r} #{seed}", res)
     summary, goals = summarize(runs)
     cmd = "hexdob-gcs bench " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if len(sys.argv) > 1 else "hexdob-gcs bench"
     return {

@@ -25,7 +25,7 @@ from scipy import signal
 
 from hexdob_gcs.control.controller import Controller, ControlLimits, DobSpec
 from hexdob_gcs.control.lti import TransferFunction
-from hexdob_gcs.control.nominal import pid_attitude_loop
+from hexdob_gcs.control.nominal import NominalModel, pid_attitude_loop
 from hexdob_gcs.control.position import CascadeGains
 from hexdob_gcs.control.qfilter import QFilterSpec
 from hexdob_gcs.control.stability import tau_recommended_delay
@@ -179,6 +179,61 @@ def simulate_axis(controller: Controller, disturbance: Callable[[float], float],
         sat[k] = diag.tilt_saturated
         plant.step(diag.u_m_s2[0], d)
     return AxisSimResult(out["t"], out["x"], out["d"], out["dh"], out["ur"], out["u"], sat, skip_s)
+
+
+def cascade_hold_error(gains: CascadeGains, limits: ControlLimits, dt_s: float, nominal: NominalModel,
+                       delay_s: float, d_m_s2: FloatArray, *, settled_m_s2: float = 0.0) -> FloatArray:
+    """The error (m) the cascade alone (no DOB) would have held against a recorded disturbance.
+
+    Parameters
+    ----------
+    gains, limits : CascadeGains, ControlLimits
+        The position loop and its limits, as flown.
+    dt_s : float
+        Control period (s); ``d_m_s2`` is sampled at it.
+    nominal : NominalModel
+        The inner loop Λn the simulated plant responds with (the fitted model).
+    delay_s : float
+        The inner loop's pure delay (s).
+    d_m_s2 : ndarray
+        The disturbance along one axis (equivalent acceleration, m/s²), one value per period.
+    settled_m_s2 : float
+        The disturbance the cascade had settled on before (its velocity integrator holds it
+        with no position error). The response is that to ``d_m_s2 − settled_m_s2`` from
+        rest: exact while the loop is linear (the tilt limit not reached).
+
+    Returns
+    -------
+    ndarray
+        Position error (m), one value per sample of ``d_m_s2``.
+    """
+    d = np.asarray(d_m_s2, dtype=float)
+    if d.ndim != 1 or d.size == 0 or not np.all(np.isfinite(d)) or not math.isfinite(settled_m_s2):
+        raise ValueError("d_m_s2 must be a non-empty 1-D array of finite values, settled_m_s2 finite")
+    change = d - settled_m_s2
+    ctl = Controller("pid", gains, DobSpec(nominal, QFilterSpec(1.0), analysis_delay_s=delay_s),
+                     limits, dt_s, has_dob=False)
+
+    def disturbance(t: float) -> float:
+        return float(change[min(int(round(t / dt_s)), change.size - 1)])
+
+    r = simulate_axis(ctl, disturbance, duration_s=change.size * dt_s, delay_s=delay_s,
+                      plant_inner=nominal.tf, skip_s=0.0)
+    return np.asarray(r.x_m[:d.size], dtype=float)
+
+
+def lowpass(x: FloatArray, dt_s: float, omega: float, x0: float | None = None) -> FloatArray:
+    """``x`` through a 2nd-order Butterworth low-pass at ``omega`` (rad/s), discretised by
+    the bilinear transform at ``dt_s``, started at rest on ``x0`` (default ``x[0]``: no
+    start-up transient for a series that begins steady). Causal: the output lags by about ``1.4/omega`` s.
+    Series too short to filter, or an ``omega`` at or above Nyquist, are returned as they are."""
+    x = np.asarray(x, dtype=float)
+    f_hz = omega / (2.0 * math.pi)
+    if x.size < 2 or not (0.0 < f_hz < 0.5 / dt_s):
+        return x.copy()
+    b, a = signal.butter(2, f_hz, fs=1.0 / dt_s)
+    y, _ = signal.lfilter(b, a, x, zi=signal.lfilter_zi(b, a) * (x[0] if x0 is None else x0))
+    return np.asarray(y, dtype=float)
 
 
 #: The thesis hexarotor's hover thrust: 3.99 kg on six 1.8 kgf motors (Table 7.1).

@@ -29,12 +29,15 @@ Every fit that passes its checks and is applied in flight (identification by def
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from hexdob_gcs.config import CONFIG_DIR, controller_config_paths, model_keys_set
 from hexdob_gcs.flight.models import link_info, param_fingerprint, vehicle_identity
@@ -326,25 +329,43 @@ async def check_fit(vehicle: Any, since: int = 0) -> bool | None:
 
 async def verify_against_cascade(vehicle: Any, choice: ModelChoice, probe: Any) -> bool:
     """Fly the fitted model :data:`VERIFY_SETTLE_S` + :data:`VERIFY_S` and compare its hold
-    with the cascade alone's in ``probe`` (the identify step's probe hold, same point,
-    same wind): kept and stored when ``rms ≤ VERIFY_RATIO × rms_cascade + VERIFY_SLACK_M``;
-    otherwise the DOB is turned off again (bumpless), nothing is stored, and the reason is
-    reported. True when kept."""
+    with the cascade alone's: kept and stored when ``rms ≤ VERIFY_RATIO × cascade +
+    VERIFY_SLACK_M``; otherwise the DOB is turned off again (bumpless), nothing is stored,
+    and the reason is reported. True when kept.
+
+    The cascade alone's figure is the larger of its hold in ``probe`` (the identify step's
+    probe hold: same point, the wind of a few seconds before) and
+    :func:`predicted_cascade_rms`: the hold the cascade alone would have flown in the wind
+    the verify hold itself met, as the DOB's estimate below :data:`VERIFY_WIND_OMEGA` saw
+    it. A wind that changed between the two holds (a gust in one of them) is so compared
+    with itself; the DOB's own ringing, if the model is wrong, is above that band and does
+    not excuse it."""
     assert choice.fit is not None
     run, store = choice.fit
     choice.fit = None
-    settle = await vehicle.hold(VERIFY_SETTLE_S)
-    settle.name = "verify settle (auto)"
-    st = await vehicle.hold(VERIFY_S)
+    samples: list[tuple[float, float, float]] = []
+    remove = vehicle.loop.add_sample_listener(lambda s: _keep_dhat(samples, s))
+    try:
+        settle = await vehicle.hold(VERIFY_SETTLE_S)
+        settle.name = "verify settle (auto)"
+        verify_from = len(samples)
+        st = await vehicle.hold(VERIFY_S)
+    finally:
+        remove()
     st.name = "verify (auto)"
-    base = float(getattr(probe, "rms_err_m", math.nan)) if probe is not None else math.nan
+    probe_rms = float(getattr(probe, "rms_err_m", math.nan)) if probe is not None else math.nan
+    # a fraction of a second of simulation: off the event loop, so the control loop runs on
+    predicted = await asyncio.to_thread(predicted_cascade_rms, vehicle.loop.controller, samples, verify_from)
+    base = max((x for x in (probe_rms, predicted) if math.isfinite(x)), default=math.nan)
     rms = float(st.rms_err_m)
     limit = VERIFY_RATIO * base + VERIFY_SLACK_M
-    choice.verdict = {"dob_rms_m": rms, "cascade_rms_m": base, "limit_m": limit,
-                      "kept": not (math.isfinite(base) and rms > limit)}
-    if math.isfinite(base) and rms > limit:
+    kept = not (math.isfinite(base) and rms > limit)
+    choice.verdict = {"dob_rms_m": rms, "cascade_rms_m": probe_rms, "predicted_cascade_rms_m": predicted,
+                      "limit_m": limit, "kept": kept}
+    cascade = _cascade_words(probe_rms, predicted)
+    if not kept:
         choice.source = "cascade"
-        choice.text = (f"the fitted model held {rms:.3f} m RMS, the cascade alone {base:.3f} m (limit "
+        choice.text = (f"the fitted model held {rms:.3f} m RMS, the cascade alone {cascade} (limit "
                        f"{limit:.3f} m): flying the cascade alone, the model not stored; re-identify (console i, "
                        "fly --identify) or give a model with --controller-config")
         vehicle.inhibit_dob(f"model check: {choice.text}", 4)
@@ -352,11 +373,77 @@ async def verify_against_cascade(vehicle: Any, choice: ModelChoice, probe: Any) 
     choice.verifying = False
     stored_at = _store(vehicle, run, choice, store)
     choice.path = choice.stored_path = stored_at
-    against = f"{rms:.3f} m RMS against {base:.3f} m with the cascade alone" if math.isfinite(base) else \
+    against = f"{rms:.3f} m RMS against the cascade alone's {cascade}" if math.isfinite(base) else \
         f"{rms:.3f} m RMS (no cascade hold to compare with)"
     choice.text += f", holding {against}" + (f", stored in {stored_at}" if stored_at else "")
     vehicle.report("model", f"model check passed: {against}", 6)
     return True
+
+
+#: The band (rad/s) of the DOB's estimate taken as the wind in :func:`predicted_cascade_rms`:
+#: gusts and the wind's slow swings are below it, the inner loop's own frequencies (where
+#: a wrong model rings, 1 Hz and up) above.
+VERIFY_WIND_OMEGA = 2.0 * math.pi * 0.5
+
+
+def _keep_dhat(samples: list[tuple[float, float, float]], sample: Any) -> None:
+    diag = sample.diag
+    if diag is not None and math.isfinite(sample.t_s):
+        d = diag.d_hat_m_s2
+        if math.isfinite(d[0]) and math.isfinite(d[1]):
+            samples.append((float(sample.t_s), float(d[0]), float(d[1])))
+
+
+def predicted_cascade_rms(controller: Any, samples: Sequence[tuple[float, float, float]], start: int = 0) -> float:
+    """The horizontal RMS error (m) the cascade alone would have held in the wind of
+    ``samples[start:]`` (vehicle time s, d̂ north, d̂ east, m/s²): d̂ resampled at the
+    control period, low-passed at :data:`VERIFY_WIND_OMEGA`, and flown by the same position
+    loop and limits on the fitted inner loop
+    (:func:`hexdob_gcs.control.axis_sim.cascade_hold_error`); the filter and the cascade's
+    integrator start settled on the mean d̂ of the samples before ``start``. NaN with too few samples
+    (or none before ``start``)."""
+    from hexdob_gcs.control.axis_sim import cascade_hold_error, lowpass
+
+    arr = _ordered(samples)
+    if arr.shape[0] < 20 or not 0 <= start < arr.shape[0] - 1:
+        return math.nan
+    t = arr[:, 0]
+    dt = float(controller.dt_s)
+    grid = np.arange(t[0], t[-1], dt)
+    first = int(np.searchsorted(grid, float(samples[start][0])))
+    if grid.size - first < 20 or first < 1:
+        return math.nan
+    delay = float(controller.model_delay_s) or float(controller.analysis_delay_s)
+    err_sq = np.zeros(grid.size - first)
+    for axis in (1, 2):
+        raw = np.interp(grid, t, arr[:, axis])
+        before = float(np.mean(raw[:first]))
+        d = lowpass(raw[first:], dt, VERIFY_WIND_OMEGA, x0=before)
+        try:
+            e = cascade_hold_error(controller.gains, controller.limits, dt, controller.nominal, delay,
+                                   d, settled_m_s2=before)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            log.warning("cascade prediction failed: %s", exc)
+            return math.nan
+        err_sq += e * e
+    return float(np.sqrt(np.mean(err_sq)))
+
+
+def _ordered(samples: Sequence[tuple[float, float, float]]) -> Any:
+    """``samples`` as an array sorted by time, repeated times dropped."""
+    arr = np.asarray(samples, dtype=float).reshape(-1, 3)
+    arr = arr[np.argsort(arr[:, 0], kind="stable")]
+    keep = np.concatenate([[True], np.diff(arr[:, 0]) > 0.0]) if arr.shape[0] else np.zeros(0, dtype=bool)
+    return arr[keep]
+
+
+def _cascade_words(probe_rms: float, predicted: float) -> str:
+    parts = []
+    if math.isfinite(probe_rms):
+        parts.append(f"{probe_rms:.3f} m in the probe hold")
+    if math.isfinite(predicted):
+        parts.append(f"{predicted:.3f} m in this hold's wind")
+    return ", ".join(parts) if parts else "unknown"
 
 
 def pending(vehicle: Any) -> bool:

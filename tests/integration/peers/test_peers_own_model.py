@@ -13,6 +13,7 @@ from typing import Any
 import pytest
 
 from hexdob_gcs.api import connect
+from hexdob_gcs.control.stability import DEFAULT_DELAY_VARIATION, tau_recommended_delay
 from hexdob_gcs.flight import ownmodel
 from hexdob_gcs.flight.loop import LoopSample
 from hexdob_gcs.identify.store import ModelStore
@@ -45,8 +46,7 @@ async def test_ardupilot_is_identified_from_the_defaults_then_flown_from_the_sto
         ap.start_wind(epoch_boot_s=last.t_s)
         run = await ownmodel.identify_now(vehicle)
         assert run.applied, run.lines()
-        for ax, m in run.models.items():  # ArduPilot's loop: second order + some 40 ms (input shaping)
-            assert m["kind"] == "second-order" and 0.015 <= m["delay_s"] <= 0.08, (ax, m)
+        _assert_ardupilots_loop(vehicle, run)
         assert not vehicle.dob_inhibited and choice.source == "identified"
         assert choice.stored_path == store.path_of(choice.identity.key) and choice.stored_path.is_file()
         t_dob = vehicle.loop.last_sample.t_s
@@ -57,6 +57,27 @@ async def test_ardupilot_is_identified_from_the_defaults_then_flown_from_the_sto
         assert not [e.text for e in vehicle.events if e.text.startswith("model guard: ")]
         assert vehicle.loop.stats()["invalid_targets"] == 0
         await vehicle.land()
+        assert not vehicle.link.snapshot.status.armed
     async with connect(ap.client_url, "pymavlink", "dob", **opts) as again:
         assert again.model_choice.source == "stored", again.model_choice.text
         assert again.model_choice.path == choice.stored_path and not again.dob_inhibited
+
+
+def _assert_ardupilots_loop(vehicle: Any, run: Any) -> None:
+    """ArduPilot's loop (input shaping ATC_INPUT_TC 0.15 s + its rate loop): second order,
+    5-9 rad/s, critically damped, 15-80 ms of delay (40-60 ms seen at speed-up 5), a
+    narrow interval; and a τ that budgets the delay's variation in flight (not the fit's
+    interval alone, which once chose τ = 0.020 s and diverged in a sine wind)."""
+    for ax, m in run.models.items():
+        assert m["kind"] == "second-order" and 0.015 <= m["delay_s"] <= 0.08, (ax, m)
+        assert 4.0 < m["params"]["omega_rad_s"] < 10.0 and 0.6 < m["params"]["zeta"] < 1.3, (ax, m)
+        lo, hi = m["intervals"]["delay_s"]
+        assert lo <= m["delay_s"] <= hi and hi - lo < 0.030, (ax, m)
+    delay = max(m["delay_s"] for m in run.models.values())
+    ctl = vehicle.loop.controller
+    after = run.controller_after
+    assert after["kind"] == "second-order"
+    assert ctl.model_delay_s == pytest.approx(after["model_delay_s"], abs=1e-3)
+    assert after["analysis_delay_s"] >= DEFAULT_DELAY_VARIATION * ctl.model_delay_s - 1e-6
+    assert ctl.q_tau_s >= tau_recommended_delay(DEFAULT_DELAY_VARIATION * ctl.model_delay_s) - 1e-3
+    assert ctl.q_tau_s < 0.25 and ctl.model_delay_s <= delay + 1e-3  # not the thesis form's slow filter

@@ -6,6 +6,7 @@ identify, the cascade alone, and every store file that cannot be flown."""
 from __future__ import annotations
 
 import asyncio
+import math
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -166,19 +167,34 @@ def test_policy_config_looks_nothing_up_and_a_bad_policy_is_refused(store: Model
         choose(FakeLink(), store, policy="guess")
 
 
+class FakeLoop:
+    """The control loop's sample listeners, fed by :meth:`FakeVehicle.hold`."""
+
+    def __init__(self, controller: Any) -> None:
+        self.controller = controller
+        self.listeners: list[Any] = []
+        self.t_s = 0.0
+
+    def add_sample_listener(self, cb: Any) -> Any:
+        self.listeners.append(cb)
+        return lambda: self.listeners.remove(cb)
+
+
 class FakeVehicle:
-    """What ownmodel.attach and its hook use of a Vehicle."""
+    """What ownmodel.attach and its hook use of a Vehicle: the loop's controller is a real
+    one (the thesis vehicle's), the holds' errors and d̂ are given."""
 
     def __init__(self, has_dob: bool = True) -> None:
-        ctrl = SimpleNamespace(has_dob=has_dob, name="dob", nominal=SimpleNamespace(describe=lambda: "lag T=0.2"),
-                               model_delay_s=0.04, q_tau_s=0.08)
-        self.loop = SimpleNamespace(controller=ctrl)
+        from hexdob_gcs.control.axis_sim import thesis_controller
+
+        self.loop = FakeLoop(thesis_controller("dob" if has_dob else "pid", 0.3))
         self.identifications = IdentifyRecord()
         self.reports: list[tuple[str, str, int]] = []
         self.dob_inhibited = ""
         self.model_choice: Any = None
         self.steps: list[Any] = []
         self.holds_rms: list[float] = []
+        self.wind: Any = lambda t: (0.0, 0.0)  # d̂ (north, east) m/s² at vehicle time t
 
     def report(self, kind: str, text: str, severity: int = 6) -> None:
         self.reports.append((kind, text, severity))
@@ -191,7 +207,13 @@ class FakeVehicle:
         self.report("model", reason)
 
     async def hold(self, duration_s: float) -> Any:
-        """A hold whose RMS error is the next of ``holds_rms``."""
+        """A hold whose RMS error is the next of ``holds_rms``, with ``wind`` as d̂ at 100 Hz."""
+        for k in range(int(round(duration_s / 0.01))):
+            t = self.loop.t_s + k * 0.01
+            sample = SimpleNamespace(t_s=t, diag=SimpleNamespace(d_hat_m_s2=self.wind(t)))
+            for cb in list(self.loop.listeners):
+                cb(sample)
+        self.loop.t_s += duration_s
         return SimpleNamespace(name="hold", rms_err_m=self.holds_rms.pop(0) if duration_s > 5 else 0.0)
 
 
@@ -221,7 +243,8 @@ def test_a_first_fit_that_holds_like_the_cascade_is_stored_and_flown(store: Mode
     v, c = _first_fit(store)
     v.holds_rms = [0.11]  # within 1.3 x 0.10 + 0.03
     assert asyncio.run(ownmodel.check_fit(v)) is True
-    assert c.verdict == {"dob_rms_m": 0.11, "cascade_rms_m": 0.10, "limit_m": pytest.approx(0.16), "kept": True}
+    assert c.verdict == {"dob_rms_m": 0.11, "cascade_rms_m": 0.10, "predicted_cascade_rms_m": pytest.approx(0.0),
+                         "limit_m": pytest.approx(0.16), "kept": True}
     assert c.stored_path == store.path_of(c.identity.key) and c.stored_path.is_file()  # type: ignore[union-attr]
     assert not v.dob_inhibited and not c.verifying
     assert choose(FakeLink(), store).source == "stored"
@@ -236,6 +259,33 @@ def test_a_first_fit_that_holds_worse_than_the_cascade_is_dropped(store: ModelSt
     assert v.dob_inhibited.startswith("model check: the fitted model held 0.350 m RMS, the cascade alone 0.100 m")
     assert not store.path_of(c.identity.key).exists()  # type: ignore[union-attr]
     assert choose(FakeLink(), store).source == "identify"  # the next flight identifies again
+
+
+def _gust(t: float) -> tuple[float, float]:
+    """A 1-cos gust of 4 m/s² over 4 s, 5 s into the verify hold (which starts at 3 s)."""
+    x = (t - 8.0) / 4.0
+    return (2.0 * (1.0 - math.cos(2.0 * math.pi * x)) if 0.0 <= x <= 1.0 else 0.0, 0.0)
+
+
+def test_a_first_fit_that_met_a_gust_is_judged_against_the_cascade_in_that_gust(store: ModelStore) -> None:
+    """The probe hold fell between gusts (0.10 m), the verify hold on one: the DOB held it to
+    0.20 m, far better than the cascade alone would have in that gust (predicted from d̂)."""
+    v, c = _first_fit(store)
+    v.wind = _gust
+    v.holds_rms = [0.20]
+    assert asyncio.run(ownmodel.check_fit(v)) is True, c.verdict
+    assert c.verdict is not None and c.verdict["predicted_cascade_rms_m"] > 0.2
+    assert "in this hold's wind" in v.reports[-1][1]
+
+
+def test_a_first_fit_that_rings_is_dropped_however_large_its_estimate(store: ModelStore) -> None:
+    """A wrong model: d̂ rings at 2 Hz by ±8 m/s² and the hold is 0.30 m. Ringing is above the
+    wind's band: the cascade alone predicted from it is no excuse."""
+    v, c = _first_fit(store)
+    v.wind = lambda t: (8.0 * math.sin(2.0 * math.pi * 2.0 * t), 8.0 * math.cos(2.0 * math.pi * 2.0 * t))
+    v.holds_rms = [0.30]
+    assert asyncio.run(ownmodel.check_fit(v)) is False, c.verdict
+    assert c.verdict is not None and c.verdict["predicted_cascade_rms_m"] < 0.1
 
 
 def test_a_controller_without_a_dob_needs_no_model(store: ModelStore) -> None:
