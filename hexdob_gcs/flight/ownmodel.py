@@ -329,17 +329,9 @@ async def check_fit(vehicle: Any, since: int = 0) -> bool | None:
 
 async def verify_against_cascade(vehicle: Any, choice: ModelChoice, probe: Any) -> bool:
     """Fly the fitted model :data:`VERIFY_SETTLE_S` + :data:`VERIFY_S` and compare its hold
-    with the cascade alone's: kept and stored when ``rms ≤ VERIFY_RATIO × cascade +
-    VERIFY_SLACK_M``; otherwise the DOB is turned off again (bumpless), nothing is stored,
-    and the reason is reported. True when kept.
-
-    The cascade alone's figure is the larger of its hold in ``probe`` (the identify step's
-    probe hold: same point, the wind of a few seconds before) and
-    :func:`predicted_cascade_rms`: the hold the cascade alone would have flown in the wind
-    the verify hold itself met, as the DOB's estimate below :data:`VERIFY_WIND_OMEGA` saw
-    it. A wind that changed between the two holds (a gust in one of them) is so compared
-    with itself; the DOB's own ringing, if the model is wrong, is above that band and does
-    not excuse it."""
+    with the cascade alone's (:func:`verify_limit`): kept and stored when within the limit;
+    otherwise the DOB is turned off again (bumpless), nothing is stored, and the reason is
+    reported. True when kept."""
     assert choice.fit is not None
     run, store = choice.fit
     choice.fit = None
@@ -356,10 +348,9 @@ async def verify_against_cascade(vehicle: Any, choice: ModelChoice, probe: Any) 
     probe_rms = float(getattr(probe, "rms_err_m", math.nan)) if probe is not None else math.nan
     # a fraction of a second of simulation: off the event loop, so the control loop runs on
     predicted = await asyncio.to_thread(predicted_cascade_rms, vehicle.loop.controller, samples, verify_from)
-    base = max((x for x in (probe_rms, predicted) if math.isfinite(x)), default=math.nan)
     rms = float(st.rms_err_m)
-    limit = VERIFY_RATIO * base + VERIFY_SLACK_M
-    kept = not (math.isfinite(base) and rms > limit)
+    limit = verify_limit(probe_rms, predicted)
+    kept = not (math.isfinite(limit) and rms > limit)
     choice.verdict = {"dob_rms_m": rms, "cascade_rms_m": probe_rms, "predicted_cascade_rms_m": predicted,
                       "limit_m": limit, "kept": kept}
     cascade = _cascade_words(probe_rms, predicted)
@@ -373,11 +364,38 @@ async def verify_against_cascade(vehicle: Any, choice: ModelChoice, probe: Any) 
     choice.verifying = False
     stored_at = _store(vehicle, run, choice, store)
     choice.path = choice.stored_path = stored_at
-    against = f"{rms:.3f} m RMS against the cascade alone's {cascade}" if math.isfinite(base) else \
+    against = f"{rms:.3f} m RMS against the cascade alone's {cascade}" if math.isfinite(limit) else \
         f"{rms:.3f} m RMS (no cascade hold to compare with)"
     choice.text += f", holding {against}" + (f", stored in {stored_at}" if stored_at else "")
     vehicle.report("model", f"model check passed: {against}", 6)
     return True
+
+
+#: In the verify hold's own wind the DOB must hold to at most this fraction of what the
+#: cascade alone would have (:func:`predicted_cascade_rms`). A DOB on its vehicle's model
+#: holds to 0.1-0.3 of the cascade in a real wind (the thesis's 0.13, ArduPilot's sine
+#: 0.2, its gust 0.3); an estimate that wanders with no wind behind it (a model wrong at
+#: low frequency) is a disturbance the DOB itself adds, and its hold is then about what the
+#: cascade alone would have flown against it (a ratio near 1).
+VERIFY_WIND_RATIO = 0.6
+
+
+def verify_limit(probe_rms_m: float, predicted_rms_m: float) -> float:
+    """The largest hold RMS (m) the fitted model may fly in its check and be kept.
+
+    The larger of ``VERIFY_RATIO × probe + VERIFY_SLACK_M`` (about as well as the cascade
+    alone held in the identify step's probe hold: same point, the wind of a few seconds
+    before) and ``VERIFY_WIND_RATIO × predicted`` (clearly better than the cascade alone
+    would have held in the wind the verify hold itself met, as the DOB's estimate below
+    :data:`VERIFY_WIND_OMEGA` saw it: a gust in one hold and not the other is so compared
+    with itself, and the DOB's own ringing, if the model is wrong, is above that band and
+    no excuse). NaN (no check possible) when neither is known."""
+    parts = []
+    if math.isfinite(probe_rms_m):
+        parts.append(VERIFY_RATIO * probe_rms_m + VERIFY_SLACK_M)
+    if math.isfinite(predicted_rms_m):
+        parts.append(VERIFY_WIND_RATIO * predicted_rms_m)
+    return max(parts) if parts else math.nan
 
 
 #: The band (rad/s) of the DOB's estimate taken as the wind in :func:`predicted_cascade_rms`:

@@ -288,6 +288,19 @@ def test_a_first_fit_that_rings_is_dropped_however_large_its_estimate(store: Mod
     assert c.verdict is not None and c.verdict["predicted_cascade_rms_m"] < 0.1
 
 
+def test_a_first_fit_whose_estimate_wanders_in_calm_air_is_dropped(store: ModelStore) -> None:
+    """PX4's SITL: d̂ wandering at 0.15 Hz by 0.8 m/s² with no wind behind it, and the DOB's
+    hold about what the cascade alone would have flown against that wander: no better than
+    the cascade, so not kept, though the wander looks like a wind."""
+    v, c = _first_fit(store)
+    v.wind = lambda t: (0.8 * math.sin(2.0 * math.pi * 0.15 * t), 0.0)
+    v.steps[-1].rms_err_m = 0.14
+    v.holds_rms = [0.32]
+    assert asyncio.run(ownmodel.check_fit(v)) is False, c.verdict
+    predicted = c.verdict["predicted_cascade_rms_m"]  # type: ignore[index]
+    assert 0.2 < predicted < 0.6 and c.verdict["limit_m"] < 0.32  # type: ignore[index]
+
+
 def test_a_controller_without_a_dob_needs_no_model(store: ModelStore) -> None:
     v = FakeVehicle(has_dob=False)
     ownmodel.attach(v, choose(FakeLink(), store), store)
