@@ -220,7 +220,8 @@ class StoredModel:
                               "delay_interval_s": [a.delay_low_s, a.delay_high_s], "nrmse": a.nrmse,
                               "vaf_pct": a.vaf_pct, "reason": a.reason} for a in self.axes},
             "link": {"scheme": self.link.scheme, "backend": self.link.backend,
-                     "loop_rate_hz": self.link.loop_rate_hz},
+                     "loop_rate_hz": self.link.loop_rate_hz, "round_trip_s": self.link.round_trip_s,
+                     "jitter_s": self.link.jitter_s},
             "fingerprint": {"digest": self.fingerprint.digest, "params": self.fingerprint.values},
             "controller": dict(self.controller),
         }
@@ -256,7 +257,9 @@ def model_table_text(key: str, identity: VehicleIdentity, axes: Sequence[AxisSum
              f"label = {toml_value(identity.label)}", f"note = {toml_value(identity.note)}",
              "", "[model.vehicle.frame]", *[f"{_toml_key(n)} = {toml_value(v)}" for n, v in identity.frame],
              "", "[model.link]", f"scheme = {toml_value(link.scheme)}", f"backend = {toml_value(link.backend)}",
-             f"loop_rate_hz = {toml_value(float(link.loop_rate_hz))}"]
+             f"loop_rate_hz = {toml_value(float(link.loop_rate_hz))}",
+             *[f"{k} = {toml_value(round(float(v), 4))}"
+               for k, v in (("round_trip_s", link.round_trip_s), ("jitter_s", link.jitter_s)) if math.isfinite(v)]]
     for a in axes:
         lines += ["", f"[model.axes.{a.axis}]", f"status = {toml_value(a.status)}", f"kind = {toml_value(a.kind)}",
                   *[f"{k} = {toml_value(float(getattr(a, k)))}"
@@ -359,7 +362,14 @@ class _Reader:
         rate = self.number(t, "loop_rate_hz", "model.link")
         if not (math.isfinite(rate) and 0.0 < rate <= 10000.0):
             raise self.fail("model.link.loop_rate_hz", f"{rate!r} is not a loop rate in (0, 10000] Hz")
-        return LinkInfo(self.get(t, "scheme", str, "model.link"), self.get(t, "backend", str, "model.link"), rate)
+        measured = []
+        for k in ("round_trip_s", "jitter_s"):  # optional: a model stored before the link was measured has none
+            v = self.number(t, k, "model.link") if k in t else math.nan
+            if k in t and not (math.isfinite(v) and 0.0 <= v <= 10.0):
+                raise self.fail(f"model.link.{k}", f"{v!r} is not a link delay in [0, 10] s")
+            measured.append(v)
+        return LinkInfo(self.get(t, "scheme", str, "model.link"), self.get(t, "backend", str, "model.link"), rate,
+                        *measured)
 
     def axes(self, model: Mapping[str, Any]) -> tuple[AxisSummary, ...]:
         t = self.table(model, "axes", "model")

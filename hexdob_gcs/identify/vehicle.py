@@ -215,8 +215,12 @@ def fingerprint_changes(stored: ParamFingerprint, now: ParamFingerprint) -> list
 @dataclass(frozen=True)
 class LinkInfo:
     """The link a model was flown over: URL ``scheme`` (``udpin``, ``tcp``, ``serial``),
-    ``backend`` (``pymavlink``, ``mavsdk``) and the control ``loop_rate_hz`` (Hz)."""
+    ``backend`` (``pymavlink``, ``mavsdk``), the control ``loop_rate_hz`` (Hz), and the
+    link's measured ``round_trip_s`` and ``jitter_s`` (s; NaN: not measured, a model
+    fitted before the link was measured: taken as flown over loopback, 0)."""
 
     scheme: str = ""
     backend: str = ""
     loop_rate_hz: float = float("nan")
+    round_trip_s: float = float("nan")
+    jitter_s: float = float("nan")
