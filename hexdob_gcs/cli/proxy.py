@@ -14,7 +14,7 @@ from typing import Any
 
 from hexdob_gcs.cli import options as opt
 from hexdob_gcs.cli.exits import ExitCode
-from hexdob_gcs.proxy.profile import FAULT_KEYS, builtin_profiles, parse_override
+from hexdob_gcs.proxy.profile import FAULT_KEYS, RADIO_KEYS, builtin_profiles, parse_override
 
 DESCRIPTION = """\
 Forward MAVLink between a ground station or app (--listen) and a vehicle (--vehicle),
@@ -26,15 +26,22 @@ know, are forwarded untouched and counted. Statistics are printed on exit (Ctrl-
 
 URLs are the app's: udpin:H:P (bind, reply to the last sender of a valid frame),
 udpout:H:P (send to H:P), tcp:H:P (connect; reconnects), tcpin:H:P (listen, one client),
-in pymavlink or MAVSDK spelling (udpin://H:P ...)."""
+in pymavlink or MAVSDK spelling (udpin://H:P ...). --listen pty[:BAUD] stands for a
+telemetry radio's serial port: a pseudo-terminal whose device (/dev/pts/N) the app opens
+as it would a USB radio (--connect /dev/pts/N,57600), paced at BAUD (default 57600, 8N1)."""
+
+
+def _key_lines(keys: dict[str, tuple[Any, str]]) -> str:
+    return "\n".join(
+        textwrap.fill(doc, width=88, initial_indent=f"  {name:<20} {_default_text(default):>9}  ",
+                      subsequent_indent=" " * 34)
+        for name, (default, doc) in keys.items()
+    )
 
 
 def _epilog() -> str:
-    keys = "\n".join(
-        textwrap.fill(doc, width=88, initial_indent=f"  {name:<18} {_default_text(default):>9}  ",
-                      subsequent_indent=" " * 32)
-        for name, (default, doc) in FAULT_KEYS.items()
-    )
+    keys = _key_lines(FAULT_KEYS)
+    radio_keys = _key_lines(RADIO_KEYS)
     return f"""\
 profiles:
   Built-in (configs/link-faults/): {', '.join(builtin_profiles())}.
@@ -47,9 +54,13 @@ profiles:
   keys of [both], [uplink], [downlink] (probabilities are per frame):
 {keys}
 
-  Per frame, in this order: blackout, loss, burst loss, corruption, delay + jitter,
-  reorder hold-back, duplication. Each fault draws from its own stream of --seed, so
-  for one seed loss30 and loss30-jitter drop the same frames.
+  keys of [radio] (what the two directions of a radio share):
+{radio_keys}
+
+  Per frame, in this order: blackout, the radio's buffer (rate_bps: drop-tail when
+  queue_bytes are full; then the frame's air time, lost on the air or not), loss, burst
+  loss, corruption, delay + jitter, reorder hold-back, duplication. Each fault draws from
+  its own stream of --seed, so for one seed loss30 and loss30-jitter drop the same frames.
 
 examples:
   # between the app and ArduPilot's SITL (TCP SERIAL0 on 5760); the app connects to
@@ -62,6 +73,11 @@ examples:
   # with a 3 s downlink blackout 20 s in and 2 % duplicates:
   hexdob-gcs proxy --vehicle udpin:0.0.0.0:14555 --listen udpout:127.0.0.1:14550 \\
       --profile loss10 --set 'downlink.blackouts=[[20, 3]]' --set both.duplicate=0.02
+
+  # a SiK radio between the app and the bundled SITL: the app opens the pty the proxy
+  # prints, as it would a USB telemetry radio:
+  hexdob-gcs proxy --listen pty:57600 --vehicle udpin:127.0.0.1:14540 --profile sik-57k6
+  hexdob-gcs fly hover --connect /dev/pts/7,57600
 
 exit codes: 0 ok (also after Ctrl-C: the proxy stops cleanly and prints its statistics),
 2 profile or option error, 3 bad URL or a socket that cannot be opened."""
@@ -83,7 +99,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.epilog = _epilog()
     p.formatter_class = argparse.RawDescriptionHelpFormatter
     p.add_argument("--listen", required=True, metavar="URL",
-                   help="the ground-station/app side, e.g. udpin:127.0.0.1:14560 or udpout:127.0.0.1:14550")
+                   help="the ground-station/app side, e.g. udpin:127.0.0.1:14560, udpout:127.0.0.1:14550, or "
+                   "pty[:BAUD] (a pseudo-terminal standing for a telemetry radio's serial port)")
     p.add_argument("--vehicle", required=True, metavar="URL",
                    help="the vehicle side, e.g. udpin:127.0.0.1:14540 (the vehicle sends there) or tcp:127.0.0.1:5760")
     p.add_argument("--profile", default="clean", metavar="NAME|FILE",
@@ -105,6 +122,8 @@ def format_stats(stats: dict[str, Any]) -> str:
         ("frames in", "frames_in"), ("frames out", "frames_out"), ("bytes in", "bytes_in"),
         ("bytes out", "bytes_out"), ("dropped", "dropped_total"),
     ]
+    radio = [("air bytes", "air_bytes"), ("max queue, bytes", "queue_max_bytes"),
+             ("queueing delay mean, ms", "queue_delay_mean_ms"), ("queueing delay max, ms", "queue_delay_max_ms")]
     lines = [f"profile {stats['profile']} (seed {stats['seed']}), {stats['elapsed_s']:.1f} s",
              f"{'':<26}{'uplink':>12}{'downlink':>12}"]
     up, down = stats["uplink"], stats["downlink"]
@@ -122,8 +141,10 @@ def format_stats(stats: dict[str, Any]) -> str:
                        ("delay p50, ms", "delay_p50_ms"), ("delay p99, ms", "delay_p99_ms"),
                        ("unknown-id frames in", "unknown_frames_in"), ("signed frames in", "signed_frames_in"),
                        ("garbage bytes in", "garbage_bytes_in"), ("bad-CRC candidates in", "bad_crc_in"),
-                       ("queued at exit", "queued")]:
+                       ("queued at exit", "queued")] + (radio if up["air_frames"] or down["air_frames"] else []):
         lines.append(f"{label:<26}{cell(up[key])}{cell(down[key])}")
+    if stats.get("radio", {}).get("half_duplex"):
+        lines.append(f"half duplex: the channel changed direction {stats['radio']['turnarounds']} times")
     if stats.get("vehicle_time_s") is not None:
         lines.append(f"vehicle clock: {stats['vehicle_time_s']:.3f} s since the first time_boot_ms")
     if stats.get("internal_errors"):
@@ -144,8 +165,8 @@ async def _serve(args: argparse.Namespace, overrides: dict[str, Any]) -> dict[st
     try:
         async with proxy:
             print(f"hexdob-gcs proxy: profile {proxy.profile.name} (seed {args.seed}); "
-                  f"the app connects with {proxy.app_url}; the vehicle side {proxy.vehicle} is reached with "
-                  f"{proxy.vehicle_side_url}",
+                  f"the app connects with {proxy.app_url} (MAVSDK: {proxy.app_url_mavsdk}); the vehicle side "
+                  f"{proxy.vehicle} is reached with {proxy.vehicle_side_url}",
                   file=sys.stderr, flush=True)
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), args.duration_s)

@@ -19,6 +19,15 @@ corruption → delay (fixed + jitter, FIFO if ``preserve_order``) → reordering
 duplication (the copy follows the original by ``duplicate_delay_s``). Garbage (bytes that
 are not a frame) goes through the same channel (a lossy link loses it too) but is never
 corrupted, and is counted apart from frames.
+
+A direction with ``rate_bps`` is a radio (:mod:`hexdob_gcs.proxy.radio`): after the
+blackout check a frame enters the radio's buffer (dropped, reason ``queue``, when it does
+not fit in ``queue_bytes``), waits for its turn on the air, and takes the air for its
+bytes plus ``frame_overhead_bytes`` at ``rate_bps``, whether the loss draws then lose it
+on the air or not; the delay, jitter, reordering and duplication count from the end of
+its air time plus ``air_latency_s``. Such a frame is scheduled when it goes on the air, so
+:meth:`ProxyCore.feed` does not return it. The fixed delay follows the profile's delay
+``steps`` on the clock of the blackouts.
 """
 
 from __future__ import annotations
@@ -40,9 +49,10 @@ from hexdob_gcs.proxy.framing import (
     time_boot_ms,
 )
 from hexdob_gcs.proxy.profile import DIRECTIONS, DirectionFaults, FaultProfile
+from hexdob_gcs.proxy.radio import AirChannel, AirFrame
 
 BOTH = "both"
-DROP_REASONS = ("blackout", "loss", "burst", "no_peer", "send_error", "overflow")
+DROP_REASONS = ("blackout", "queue", "loss", "burst", "no_peer", "send_error", "overflow")
 _BLOCK = 1024
 
 
@@ -184,8 +194,9 @@ class FaultChannel:
         This direction's generator; the channel spawns its per-fault streams from it.
     """
 
-    def __init__(self, faults: DirectionFaults, rng: np.random.Generator) -> None:
+    def __init__(self, faults: DirectionFaults, rng: np.random.Generator, name: str = "downlink") -> None:
         self.faults = faults
+        self.name = name
         streams = rng.spawn(9)
         self._u_loss = _Draws(streams[0])
         self._u_burst_state = _Draws(streams[1])
@@ -205,9 +216,14 @@ class FaultChannel:
 
     # -- scheduling -----------------------------------------------------------------
 
-    def process(self, t_s: float, unit: Unit, blackout: bool) -> list[Release]:
-        """Decide the fate of one unit arriving at ``t_s``; return what was scheduled."""
-        f = self.faults
+    def process(self, t_s: float, unit: Unit, blackout: bool, profile_s: float | None = None,
+                air: AirChannel | None = None) -> list[Release]:
+        """Decide the fate of one unit arriving at ``t_s``; return what was scheduled.
+
+        ``profile_s`` is the time on the profile's clock (for the delay steps); ``air`` the
+        radio's air channel when this direction is a radio (its frames are scheduled when
+        they go on the air: :meth:`on_air`).
+        """
         st = self.stats
         frame = unit.is_frame
         if frame:
@@ -220,27 +236,62 @@ class FaultChannel:
         u_state = self._u_burst_state.next()
         u_bloss = self._u_burst_loss.next()
         u_corrupt = self._u_corrupt.next()
-        u_dup = self._u_dup.next()
-        u_jit = self._u_jitter.next()
-        z_jit = self._z_jitter.next()
-        u_reorder = self._u_reorder.next()
+        draws = (self._u_dup.next(), self._u_jitter.next(), self._z_jitter.next(), self._u_reorder.next())
         reason = self._loss_reason(blackout, u_loss, u_state, u_bloss)
+        if air is not None and reason != "blackout":
+            return self._to_air(t_s, unit, reason, u_corrupt, draws, profile_s, air)
         if reason is not None:
-            if frame:
-                st.dropped[reason] += 1
-            else:
-                st.garbage_chunks_dropped += 1
+            self._count_drop(frame, reason)
             return []
         data, flipped = self._maybe_corrupt(unit, u_corrupt)
-        release_s = self._release_time(t_s, u_jit, z_jit, u_reorder, frame)
-        out = [self._push(release_s, data, unit.kind, False, flipped)]
+        return self._schedule(t_s, t_s, data, unit.kind, flipped, draws, self.faults.delay_at(profile_s))
+
+    def _count_drop(self, frame: bool, reason: str) -> None:
         if frame:
-            self._count_release(t_s, release_s)
+            self.stats.dropped[reason] += 1
+        else:
+            self.stats.garbage_chunks_dropped += 1
+
+    def _schedule(self, arrival_s: float, t_s: float, data: bytes, kind: Kind, flipped: int,
+                  draws: tuple[float, float, float, float], delay_s: float) -> list[Release]:
+        """Release a unit that leaves the link at ``t_s`` after its delay, jitter and hold-back (and its copy)."""
+        f = self.faults
+        u_dup, u_jit, z_jit, u_reorder = draws
+        frame = kind is not Kind.GARBAGE
+        release_s = self._release_time(t_s, u_jit, z_jit, u_reorder, frame, delay_s)
+        out = [self._push(release_s, data, kind, False, flipped)]
+        if frame:
+            self._count_release(arrival_s, release_s)
         if u_dup < f.duplicate:
-            out.append(self._push(release_s + f.duplicate_delay_s, data, unit.kind, True, flipped))
+            out.append(self._push(release_s + f.duplicate_delay_s, data, kind, True, flipped))
             if frame:
-                st.duplicated += 1
+                self.stats.duplicated += 1
         return out
+
+    def _to_air(self, t_s: float, unit: Unit, reason: str | None, u_corrupt: float,
+                draws: tuple[float, float, float, float], profile_s: float | None, air: AirChannel) -> list[Release]:
+        """A unit into the radio's buffer (or dropped there when it does not fit)."""
+        f = self.faults
+        n = len(unit.data)
+        if f.queue_bytes > 0 and air.queued_bytes(self.name, t_s) + n > f.queue_bytes:
+            self._count_drop(unit.is_frame, "queue")
+            return []
+        if reason is not None:
+            self._count_drop(unit.is_frame, reason)  # sent, and lost on the air
+            payload = None
+        else:
+            data, flipped = self._maybe_corrupt(unit, u_corrupt)
+            payload = (data, unit.kind, flipped, draws, f.delay_at(profile_s))
+        air_s = (n + (f.frame_overhead_bytes if unit.is_frame else 0)) * 8.0 / f.rate_bps
+        air.offer(AirFrame(self.name, t_s, n, air_s, payload))
+        return []
+
+    def on_air(self, frame: AirFrame, end_s: float) -> list[Release]:
+        """A frame of this direction finished its air time at ``end_s``: schedule its release."""
+        if frame.payload is None:
+            return []  # lost on the air
+        data, kind, flipped, draws, delay_s = frame.payload
+        return self._schedule(frame.arrival_s, end_s + self.faults.air_latency_s, data, kind, flipped, draws, delay_s)
 
     def _loss_reason(self, blackout: bool, u_loss: float, u_state: float, u_bloss: float) -> str | None:
         """Why a unit is lost (``blackout``, ``loss``, ``burst``), None when it goes on; steps
@@ -270,10 +321,12 @@ class FaultChannel:
             self.stats.corrupted_bits += flipped
         return data, flipped
 
-    def _release_time(self, t_s: float, u_jit: float, z_jit: float, u_reorder: float, frame: bool) -> float:
+    def _release_time(self, t_s: float, u_jit: float, z_jit: float, u_reorder: float, frame: bool,
+                      delay_s: float) -> float:
         """When a unit arriving at ``t_s`` leaves: delay, jitter, order kept or not, held back."""
         f = self.faults
-        delay_s = f.delay_s
+        if not f.radio:
+            delay_s += f.air_latency_s
         if f.jitter_s > 0.0:
             delay_s += (2.0 * u_jit - 1.0) * f.jitter_s if f.jitter_dist == "uniform" else z_jit * f.jitter_s
             delay_s = max(delay_s, 0.0)
@@ -398,7 +451,11 @@ class ProxyCore:
         stream = stream or {}
         self.profile = profile
         self.start_s = start_s
-        self.channels = {d: FaultChannel(profile.direction(d), g) for d, g in zip(DIRECTIONS, gens, strict=True)}
+        self.channels = {d: FaultChannel(profile.direction(d), g, d) for d, g in zip(DIRECTIONS, gens, strict=True)}
+        self.air: dict[str, AirChannel] = {}  # direction -> its air channel (one shared when half duplex)
+        self._air_layout(profile)
+        self._old_turnarounds = 0
+        self.now_s = start_s  # the latest time fed or asked about
         self.splitters = {d: FrameSplitter(stream=bool(stream.get(d, False))) for d in DIRECTIONS}
         # run-time blackouts, absolute proxy time: direction -> [(start_s, end_s)]
         self._runtime_blackouts: dict[str, list[tuple[float, float]]] = {d: [] for d in DIRECTIONS}
@@ -437,14 +494,47 @@ class ProxyCore:
         out: list[Release] = []
         valid = 0
         downlink = direction == "downlink"
+        air = self.air.get(direction) if ch.faults.radio else None
+        self.advance(t_s)
         for unit in units:
             if unit.kind is Kind.FRAME:
                 valid += 1
                 if downlink:
                     self._track_vehicle_time(unit)
-            out.extend(ch.process(t_s, unit, self.in_blackout(direction, t_s)))
+            out.extend(ch.process(t_s, unit, self.in_blackout(direction, t_s), self.profile_time(t_s), air))
+        self.advance(t_s)
         self.last_feed_valid_frames = valid
         return out
+
+    # -- the radio ------------------------------------------------------------------
+
+    def _air_layout(self, profile: FaultProfile) -> None:
+        """One air channel per direction, or one shared (half duplex); buffered frames carry over."""
+        radio = profile.radio
+        if radio.half_duplex:
+            shared = AirChannel(DIRECTIONS, radio.turnaround_s, radio.window_s)
+            new = dict.fromkeys(DIRECTIONS, shared)
+        else:
+            new = {d: AirChannel((d,)) for d in DIRECTIONS}
+        old = {id(a): a for a in self.air.values()}
+        for a in old.values():
+            self._old_turnarounds += a.turnarounds
+            for channel in {id(n): n for n in new.values()}.values():
+                channel.absorb(a)
+        self.air = new
+
+    def advance(self, now_s: float) -> None:
+        """Put on the air every buffered frame whose turn comes by ``now_s`` (and schedule its release)."""
+        self.now_s = max(self.now_s, now_s)
+        for air in {id(a): a for a in self.air.values()}.values():
+            for frame, _start, end in air.advance(now_s):
+                self.channels[frame.direction].on_air(frame, end)
+
+    def profile_time(self, t_s: float) -> float | None:
+        """Proxy time ``t_s`` on the profile's clock (None: the vehicle clock has not started)."""
+        if self.profile.clock == "vehicle":
+            return self.vehicle_time_s
+        return t_s - self.start_s
 
     def _track_vehicle_time(self, unit: Unit) -> None:
         ms = time_boot_ms(unit)
@@ -500,20 +590,30 @@ class ProxyCore:
         self.profile = profile
         for d in DIRECTIONS:
             self.channels[d].faults = profile.direction(d)
+        self._air_layout(profile)
 
     # -- output ---------------------------------------------------------------------
 
     def pop_due(self, direction: str, now_s: float) -> list[Release]:
+        self.advance(now_s)
         return self.channels[direction].pop_due(now_s)
 
     def next_release_s(self, direction: str) -> float | None:
-        return self.channels[direction].next_release_s()
+        """When to call :meth:`pop_due` next: the earliest release, or a radio's next frame on the air."""
+        times = [self.channels[direction].next_release_s(), self.air[direction].next_start_s()]
+        return min((t for t in times if t is not None), default=None)
 
     def stats(self) -> dict[str, Any]:
-        """Counters per direction, plus the vehicle clock (plain data, JSON-ready)."""
+        """Counters per direction, plus the vehicle clock and the radio (plain data, JSON-ready)."""
         out: dict[str, Any] = {d: self.channels[d].stats.as_dict(self.splitters[d]) for d in DIRECTIONS}
         for d in DIRECTIONS:
-            out[d]["queued"] = self.channels[d].queued
+            air = self.air[d]
+            out[d]["queued"] = self.channels[d].queued + air.queued_frames(d)
+            out[d].update(air.stats(d).as_dict())
+            out[d]["queued_bytes"] = air.queued_bytes(d, self.now_s)
+        shared = self.air["uplink"] is self.air["downlink"]
+        out["radio"] = {"half_duplex": shared, "turnarounds": self._old_turnarounds + (
+            self.air["uplink"].turnarounds if shared else 0)}
         out["vehicle_time_s"] = None if self.vehicle_time_s is None else round(self.vehicle_time_s, 3)
         out["vehicle_origin_ms"] = self.vehicle_origin_ms
         out["vehicle_reboots"] = self.vehicle_reboots

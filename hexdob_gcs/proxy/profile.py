@@ -14,6 +14,19 @@ station → vehicle, *downlink* vehicle → ground station. Layout::
     [downlink]                 # ... and a key here overrides the same key of [both]
     duplicate = 0.01
 
+A *radio* (limited bandwidth and a buffer) is described by the same tables: ``rate_bps``
+(the air link's bit rate), ``queue_bytes`` (the radio's buffer, drop-tail when full),
+``frame_overhead_bytes`` (air framing added to each MAVLink frame) and ``air_latency_s``;
+and by the optional ``[radio]`` table of what both directions share::
+
+    [radio]
+    half_duplex = true         # one air channel, the directions take turns (SiK's TDM)
+    turnaround_s = 0.004       # lost each time the channel changes direction
+    window_s = 0.113           # a direction keeps the channel this long while the other waits
+
+A delay step (``[[downlink.steps]]`` with ``at_s`` and ``delay_s``) replaces ``delay_s``
+from its time on, on the clock of the blackouts.
+
 Every key of a direction table is listed in :data:`FAULT_KEYS` (with its range and
 meaning, used by ``hexdob-gcs proxy --help``). Unknown keys, wrong types and values out
 of range are refused with the key path (``downlink.loss: 1.5 is out of range …``).
@@ -41,6 +54,28 @@ PROFILE_DIR = Path(__file__).resolve().parents[2] / "configs" / "link-faults"
 DIRECTIONS = ("uplink", "downlink")
 CLOCKS = ("proxy", "vehicle")
 JITTER_DISTS = ("uniform", "normal")
+
+
+@dataclass(frozen=True, slots=True)
+class DelayStep:
+    """From ``at_s`` on (the profile's clock), the direction's fixed delay is ``delay_s``."""
+
+    at_s: float = field(metadata=spec(0.0, 1e9, "when the step takes effect (s, clock of the blackouts)"))
+    delay_s: float = field(metadata=spec(0.0, 60.0, "the fixed delay from then on (s)"))
+
+
+@dataclass(frozen=True, slots=True)
+class RadioLink:
+    """What both directions of a radio share (the ``[radio]`` table)."""
+
+    half_duplex: bool = field(default=False, metadata=spec(
+        doc="true: one air channel for both directions, which take turns (time division, as SiK radios); "
+        "needs rate_bps in both directions"))
+    turnaround_s: float = field(default=0.0, metadata=spec(
+        0.0, 10.0, "half duplex: time lost each time the channel changes direction (s)"))
+    window_s: float = field(default=0.0, metadata=spec(
+        0.0, 10.0, "half duplex: how long a direction keeps the channel while the other has frames waiting "
+        "(its TDM window, s); 0 = the earliest frame goes first"))
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,11 +109,42 @@ class DirectionFaults:
         0.0, 1.0, "per-byte probability of a bit flip in the payload/CRC (in addition to corrupt)"))
     blackouts: tuple[tuple[float, float], ...] = field(default=(), metadata=spec(
         0.0, 1e9, "[[start_s, duration_s], ...]: windows in which every frame is dropped"))
+    rate_bps: float = field(default=0.0, metadata=spec(
+        0.0, 1e10, "air bit rate (bit/s) of a radio: a frame takes (bytes + frame_overhead_bytes)*8/rate_bps "
+        "on the air and frames queue behind each other; 0 = unlimited"))
+    queue_bytes: int = field(default=0, metadata=spec(
+        0, 1 << 30, "the radio's buffer (bytes of MAVLink frames waiting or on the air); a frame that does not "
+        "fit is dropped (drop-tail, reason queue); 0 = unlimited; needs rate_bps"))
+    frame_overhead_bytes: int = field(default=0, metadata=spec(
+        0, 4096, "air framing bytes added to each frame (preamble, sync, header, CRC, ECC)"))
+    air_latency_s: float = field(default=0.0, metadata=spec(
+        0.0, 60.0, "fixed latency of the radio after a frame's last bit is on the air (s)"))
+    steps: tuple[DelayStep, ...] = field(default=(), metadata=spec(
+        doc="[[TABLE.steps]] at_s = ..., delay_s = ...: from at_s on (clock of the blackouts) delay_s is this"))
 
     def __post_init__(self) -> None:
         for i, (start_s, dur_s) in enumerate(self.blackouts):
             if not (math.isfinite(start_s) and math.isfinite(dur_s)) or dur_s <= 0.0:
                 raise ConfigError(f"blackouts[{i}]", f"[{start_s}, {dur_s}]: duration_s must be > 0")
+        for i in range(1, len(self.steps)):
+            if self.steps[i].at_s <= self.steps[i - 1].at_s:
+                raise ConfigError(f"steps[{i}].at_s", f"{self.steps[i].at_s}: steps must be in increasing at_s")
+
+    @property
+    def radio(self) -> bool:
+        """Whether frames go through a rate-limited air channel."""
+        return self.rate_bps > 0.0
+
+    def delay_at(self, now_s: float | None) -> float:
+        """The fixed delay at profile time ``now_s`` (None: before the clock started)."""
+        delay_s = self.delay_s
+        if now_s is None:
+            return delay_s
+        for step in self.steps:
+            if step.at_s > now_s:
+                break
+            delay_s = step.delay_s
+        return delay_s
 
     @property
     def active(self) -> bool:
@@ -89,6 +155,10 @@ class DirectionFaults:
 #: key -> (default, doc) of a direction table, for the CLI's help.
 FAULT_KEYS: dict[str, tuple[Any, str]] = {
     f.name: (f.default, f.metadata.get("doc", "")) for f in dataclasses.fields(DirectionFaults)
+}
+#: key -> (default, doc) of the ``[radio]`` table.
+RADIO_KEYS: dict[str, tuple[Any, str]] = {
+    f.name: (f.default, f.metadata.get("doc", "")) for f in dataclasses.fields(RadioLink)
 }
 
 
@@ -106,10 +176,19 @@ class FaultProfile:
     clock: str = "proxy"
     uplink: DirectionFaults = DirectionFaults()
     downlink: DirectionFaults = DirectionFaults()
+    radio: RadioLink = RadioLink()
 
     def __post_init__(self) -> None:
         if self.clock not in CLOCKS:
             raise ConfigError("clock", f"{self.clock!r} is not one of {', '.join(CLOCKS)}")
+        for d in DIRECTIONS:
+            faults = self.direction(d)
+            if faults.queue_bytes > 0 and not faults.radio:
+                raise ConfigError(f"{d}.queue_bytes", f"{faults.queue_bytes}: a queue fills only behind a rate "
+                                  "limit; set rate_bps > 0 too (or queue_bytes = 0)")
+        if self.radio.half_duplex and not (self.uplink.radio and self.downlink.radio):
+            raise ConfigError("radio.half_duplex", "a shared air channel needs rate_bps > 0 in both directions "
+                              "(set both.rate_bps)")
 
     def direction(self, name: str) -> DirectionFaults:
         if name == "uplink":
@@ -130,6 +209,7 @@ class FaultProfile:
             "name": self.name,
             "description": self.description,
             "clock": self.clock,
+            "radio": dataclasses.asdict(self.radio),
             **{d: {k: fix(v) for k, v in dataclasses.asdict(self.direction(d)).items()} for d in DIRECTIONS},
         }
 
@@ -138,6 +218,7 @@ class FaultProfile:
 class _ProfileFile:
     description: str = ""
     clock: str = field(default="proxy", metadata=spec(doc="clock of the blackout windows", choices=CLOCKS))
+    radio: dict[str, Any] = field(default_factory=dict)
     both: dict[str, Any] = field(default_factory=dict)
     uplink: dict[str, Any] = field(default_factory=dict)
     downlink: dict[str, Any] = field(default_factory=dict)
@@ -156,8 +237,9 @@ def profile_from_dict(data: Mapping[str, Any], name: str = "custom") -> FaultPro
     for table in ("both", "uplink", "downlink"):
         from_dict(DirectionFaults, getattr(top, table), table)
     dirs = {d: from_dict(DirectionFaults, {**top.both, **getattr(top, d)}, d) for d in DIRECTIONS}
+    radio = from_dict(RadioLink, top.radio, "radio")
     return FaultProfile(name=name, description=top.description, clock=top.clock,
-                        uplink=dirs["uplink"], downlink=dirs["downlink"])
+                        uplink=dirs["uplink"], downlink=dirs["downlink"], radio=radio)
 
 
 def builtin_profiles() -> list[str]:
@@ -170,9 +252,9 @@ def _set_key(raw: dict[str, Any], dotted: str, value: Any) -> None:
     if len(parts) == 1:
         raw[parts[0]] = value
         return
-    if len(parts) != 2 or parts[0] not in ("both", "uplink", "downlink"):
+    if len(parts) != 2 or parts[0] not in ("both", "uplink", "downlink", "radio"):
         raise ConfigError(dotted, "expected KEY (description, clock) or TABLE.KEY with TABLE one of "
-                          "both, uplink, downlink (e.g. both.loss=0.1)")
+                          "both, uplink, downlink, radio (e.g. both.loss=0.1, radio.half_duplex=true)")
     table = raw.setdefault(parts[0], {})
     if not isinstance(table, dict):
         raise ConfigError(parts[0], "expected a table")
@@ -217,6 +299,7 @@ def load_profile(profile: str | Path | FaultProfile | Mapping[str, Any],
     source: str | None = None
     if isinstance(profile, FaultProfile):
         raw: dict[str, Any] = {"description": profile.description, "clock": profile.clock,
+                               "radio": dataclasses.asdict(profile.radio),
                                "uplink": _direction_raw(profile.uplink),
                                "downlink": _direction_raw(profile.downlink)}
         name = profile.name
@@ -256,4 +339,6 @@ def load_profile(profile: str | Path | FaultProfile | Mapping[str, Any],
 
 
 def _direction_raw(d: DirectionFaults) -> dict[str, Any]:
-    return {k: ([list(w) for w in v] if k == "blackouts" else v) for k, v in dataclasses.asdict(d).items()}
+    raw = dataclasses.asdict(d)  # steps become tables
+    raw["blackouts"] = [list(w) for w in d.blackouts]
+    return raw

@@ -19,7 +19,12 @@ One side faces the ground station or app (``listen_url``), the other the vehicle
   ``connect_timeout_s`` at start and reconnecting with backoff when it drops;
 * ``tcpin:H:P`` listens and serves one client at a time (a new client replaces the old).
 
-Serial ports are not supported by the proxy. Everything runs in one task group owned by
+* ``pty[:BAUD]`` (app side only) opens a pseudo-terminal pair and stands for the ground
+  radio's serial port: the app opens the slave device (``/dev/pts/N,BAUD``, see
+  :attr:`FaultProxy.app_url`) exactly as it opens a USB telemetry radio, and the bytes
+  each way are paced at BAUD with 10 bits per byte (8N1).
+
+Real serial ports are not opened by the proxy. Everything runs in one task group owned by
 the context manager; errors the user can fix come out as :class:`ProxyError` subclasses.
 """
 
@@ -28,7 +33,11 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import os
+import re
+import termios
 import time
+import tty
 from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
@@ -36,7 +45,7 @@ from typing import Any, Self
 
 from hexdob_gcs.link.base import UnsupportedUrl
 from hexdob_gcs.link.transport import DatagramEndpoint, TcpListener, bind_address
-from hexdob_gcs.link.urls import LinkUrl, Transport, parse_url
+from hexdob_gcs.link.urls import DEFAULT_BAUD, LinkUrl, Transport, parse_url
 from hexdob_gcs.proxy.core import BOTH, ProxyCore, Release, _directions
 from hexdob_gcs.proxy.profile import FaultProfile, load_profile
 
@@ -46,6 +55,10 @@ MAX_DATAGRAM_BYTES = 1472  # one Ethernet MTU of UDP payload; MAVLink frames are
 TCP_WRITE_LIMIT_BYTES = 1 << 20  # beyond this much unsent data to a TCP peer, drop (overflow)
 TCP_BACKOFF_S = (0.2, 5.0)  # first and longest wait between TCP reconnects
 UDP_BUFFER_BYTES = 1 << 21  # receive buffer asked for each UDP socket
+PTY_BITS_PER_BYTE = 10  # 8N1: start bit, 8 data bits, stop bit
+PTY_BACKLOG_S = 1.0  # beyond this much unsent time on the pty's line, drop (overflow)
+PTY_DEVICE = "pty"  # LinkUrl.device of a pty listen side
+_PTY_URL = re.compile(r"^pty(?:[:,](\d+))?$")
 
 
 class ProxyError(Exception):
@@ -262,7 +275,114 @@ class _TcpEndpoint(_Endpoint):
         return self._server.local_address if self._server is not None else None
 
 
+class _PtyEndpoint(_Endpoint):
+    """A pseudo-terminal standing for the ground radio's serial port, paced at its baud rate.
+
+    The proxy keeps the slave open too (so the master never sees a hang-up when the app
+    closes and reopens the device). Bytes the app writes reach the core when their last
+    bit would have crossed the serial line; bytes to the app are written to the master when
+    theirs has, one line's worth (:data:`PTY_BACKLOG_S`) at most behind, else dropped
+    (``overflow``), as is what the app does not read once the pty's buffer is full.
+    """
+
+    stream = True
+
+    def __init__(self, proxy: FaultProxy, side: str, url: LinkUrl) -> None:
+        super().__init__(proxy, side, url)
+        self.baud = url.baud
+        self.byte_s = PTY_BITS_PER_BYTE / self.baud
+        self.master = -1
+        self.slave = -1
+        self.path = ""
+        self._rx_free_s = -1e18  # when the app's last byte has crossed the line
+        self._tx_free_s = -1e18
+        self._handles: set[asyncio.TimerHandle] = set()
+        self.write_drops = 0
+
+    async def open(self) -> None:
+        try:
+            self.master, self.slave = os.openpty()
+            tty.setraw(self.slave)
+            attrs = termios.tcgetattr(self.slave)
+            speed = getattr(termios, f"B{self.baud}", None)
+            if speed is not None:
+                attrs[4] = attrs[5] = speed
+                termios.tcsetattr(self.slave, termios.TCSANOW, attrs)
+            self.path = os.ttyname(self.slave)
+        except OSError as exc:
+            raise ProxyOpenError(f"{self.side} side: cannot open a pseudo-terminal: {exc}") from exc
+        os.set_blocking(self.master, False)
+        asyncio.get_running_loop().add_reader(self.master, self._readable)
+
+    def _later(self, at_s: float, fn: Callable[..., Any], *args: Any) -> None:
+        loop = asyncio.get_running_loop()
+        handle: asyncio.TimerHandle | None = None
+
+        def run() -> None:
+            self._handles.discard(handle)
+            fn(*args)
+
+        handle = loop.call_at(at_s, run)
+        self._handles.add(handle)
+
+    def _readable(self) -> None:
+        try:
+            data = os.read(self.master, 65536)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError as exc:  # EIO: no slave open (cannot happen while we hold it)
+            log.debug("%s side: pty read: %s", self.side, exc)
+            return
+        if not data:
+            return
+        loop = asyncio.get_running_loop()
+        now = loop.time()
+        self._rx_free_s = max(now, self._rx_free_s) + len(data) * self.byte_s
+        self.peer = (self.path, self.baud)
+        self._later(self._rx_free_s, self.proxy._on_bytes, self.side, data)
+
+    def send(self, data: bytes) -> str | None:
+        if self.master < 0:
+            return "no_peer"
+        now = asyncio.get_running_loop().time()
+        start = max(now, self._tx_free_s)
+        if start - now > PTY_BACKLOG_S:
+            return "overflow"
+        self._tx_free_s = start + len(data) * self.byte_s
+        self._later(self._tx_free_s, self._write, data)
+        return None
+
+    def _write(self, data: bytes) -> None:
+        try:
+            n = os.write(self.master, data)
+        except (BlockingIOError, InterruptedError):
+            n = 0
+        except OSError as exc:
+            log.debug("%s side: pty write: %s", self.side, exc)
+            n = 0
+        if n < len(data):
+            self.write_drops += 1  # the app does not read: the pty's buffer is full
+
+    async def close(self) -> None:
+        for h in list(self._handles):
+            h.cancel()
+        self._handles.clear()
+        if self.master >= 0:
+            with contextlib.suppress(Exception):
+                asyncio.get_running_loop().remove_reader(self.master)
+            for fd in (self.master, self.slave):
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+            self.master = self.slave = -1
+
+    @property
+    def send_errors(self) -> int:
+        return self.write_drops
+
+
 def _endpoint(proxy: FaultProxy, side: str, url: LinkUrl) -> _Endpoint:
+    if url.transport is Transport.SERIAL and url.device == PTY_DEVICE:
+        return _PtyEndpoint(proxy, side, url)
     if url.transport in (Transport.UDP_IN, Transport.UDP_OUT):
         return _UdpEndpoint(proxy, side, url)
     if url.transport in (Transport.TCP, Transport.TCP_IN):
@@ -271,14 +391,25 @@ def _endpoint(proxy: FaultProxy, side: str, url: LinkUrl) -> _Endpoint:
 
 
 def _parse(side: str, option: str, url: str) -> LinkUrl:
+    m = _PTY_URL.match(url.strip())
+    if m:
+        if side != "app":
+            raise ProxyUrlError(f"{option}: {url}: a pty stands for the ground station's radio; "
+                                "use it with --listen, not --vehicle")
+        baud = int(m.group(1)) if m.group(1) else DEFAULT_BAUD
+        if baud <= 0:
+            raise ProxyUrlError(f"{option}: {url}: the baud rate must be > 0, e.g. pty:57600")
+        return LinkUrl(Transport.SERIAL, device=PTY_DEVICE, baud=baud, original=url)
     try:
         return parse_url(url)
     except UnsupportedUrl as exc:
         raise ProxyUrlError(f"{option}: {exc}") from None
 
 
-def _peer_url(url: LinkUrl, local: tuple[str, int] | None) -> str:
+def _peer_url(url: LinkUrl, local: tuple[str, int] | None, end: _Endpoint | None = None) -> str:
     """The URL a program on the other end uses to talk to this endpoint."""
+    if isinstance(end, _PtyEndpoint):
+        return f"{end.path or 'pty'},{end.baud}"
     if url.transport is Transport.UDP_IN:
         port = local[1] if local else url.port
         return f"udpout:{_reachable_host(url.host)}:{port}"
@@ -332,9 +463,10 @@ class FaultProxy:
         self.listen = _parse("app", "--listen", listen_url)
         self.vehicle = _parse("vehicle", "--vehicle", vehicle_url)
         for side, url in (("app", self.listen), ("vehicle", self.vehicle)):
-            if url.transport is Transport.SERIAL:
-                raise ProxyUrlError(f"{side} side: {url} is a serial port; the proxy moves UDP and TCP only "
-                                    "(put it on the network side of a serial bridge such as MAVProxy)")
+            if url.transport is Transport.SERIAL and url.device != PTY_DEVICE:
+                raise ProxyUrlError(f"{side} side: {url} is a serial port; the proxy moves UDP and TCP, and "
+                                    "stands for a radio with --listen pty[:BAUD] (put a real serial port on the "
+                                    "network side of a serial bridge such as MAVProxy)")
         self.profile = load_profile(profile, overrides)
         self.seed = seed
         self.stats_interval_s = stats_interval_s
@@ -365,7 +497,8 @@ class FaultProxy:
             self._tg = await stack.enter_async_context(asyncio.TaskGroup())
             self._started_s = self.now()
             self.core = ProxyCore(self.profile, self.seed, start_s=self._started_s,
-                                  stream={"uplink": self.listen.transport in (Transport.TCP, Transport.TCP_IN),
+                                  stream={"uplink": self.listen.transport in (Transport.TCP, Transport.TCP_IN,
+                                                                             Transport.SERIAL),
                                           "downlink": self.vehicle.transport in (Transport.TCP, Transport.TCP_IN)})
             for side, url in (("vehicle", self.vehicle), ("app", self.listen)):
                 end = _endpoint(self, side, url)
@@ -416,7 +549,15 @@ class FaultProxy:
     def app_url(self) -> str:
         """The URL the app (or GCS) uses to reach the proxy (``udpout:127.0.0.1:PORT`` for a udpin listen side)."""
         end = self._ends.get("app")
-        return _peer_url(self.listen, end.local_address if end else None)
+        return _peer_url(self.listen, end.local_address if end else None, end)
+
+    @property
+    def app_url_mavsdk(self) -> str:
+        """:attr:`app_url` in MAVSDK's spelling (``serial:///dev/pts/N:BAUD`` for a pty)."""
+        end = self._ends.get("app")
+        if isinstance(end, _PtyEndpoint):
+            return f"serial://{end.path}:{end.baud}"
+        return parse_url(self.app_url).mavsdk()
 
     @property
     def vehicle_side_url(self) -> str:

@@ -29,7 +29,8 @@ REPO = Path(__file__).resolve().parents[3]
 
 def test_the_builtin_profiles_are_files_and_say_what_the_issue_asks() -> None:
     assert set(builtin_profiles()) == {"clean", "loss10", "loss30", "loss30-jitter", "bursty", "blackout2",
-                                       "blackout5", "corrupt"}
+                                       "blackout5", "corrupt", "sik-57k6", "sik-250k", "wifi", "cellular",
+                                       "radio40", "delay-step"}
     assert PROFILE_DIR == REPO / "configs" / "link-faults"
     for name in builtin_profiles():
         p = load_profile(name)
@@ -51,7 +52,7 @@ def test_the_builtin_profiles_are_files_and_say_what_the_issue_asks() -> None:
 def test_unknown_keys_and_bad_values_name_the_key_and_the_file(tmp_path: Path) -> None:
     f = tmp_path / "mine.toml"
     f.write_text("[both]\nloss = 0.1\nlosss = 0.2\n")
-    with pytest.raises(ConfigError, match=r"mine\.toml: both\.losss: unknown key; allowed keys here are: blackouts"):
+    with pytest.raises(ConfigError, match=r"mine\.toml: both\.losss: unknown key; allowed keys here are: air_latency_s, blackouts"):
         load_profile(f)
     f.write_text("[downlink]\nloss = 1.5\n")
     with pytest.raises(ConfigError, match=r"downlink\.loss: 1\.5 is out of range; allowed \[0\.0, 1\.0\]"):
