@@ -280,3 +280,17 @@ def test_help_lists_the_radio_keys(capsys: pytest.CaptureFixture[str]) -> None:
     for key in ("rate_bps", "queue_bytes", "frame_overhead_bytes", "air_latency_s", "steps", "half_duplex",
                 "turnaround_s", "window_s", "pty[:BAUD]"):
         assert key in text, key
+
+
+def test_switching_to_and_from_a_radio_profile_keeps_buffered_frames(packer: Any) -> None:
+    p = packer()
+    core = ProxyCore(load_profile("clean"), 1)
+    core.feed("downlink", 0.0, p.attitude(0))
+    core.set_profile(load_profile("sik-57k6", {"both.loss": 0.0, "both.jitter_s": 0.0}))
+    for i in range(1, 6):
+        core.feed("downlink", 0.0, p.attitude(i))
+    core.feed("uplink", 0.0, p.heartbeat())
+    assert core.stats()["downlink"]["queued"] == 6  # one released at once, five in the radio
+    core.set_profile(load_profile("clean"))  # full duplex again: the buffered frames still go out
+    out = _drain(core, "downlink") + _drain(core, "uplink")
+    assert len(out) == 7 and core.stats()["downlink"]["queued"] == core.stats()["uplink"]["queued"] == 0
