@@ -28,6 +28,13 @@ NAMED_VALUE_FLOAT  ``EXCITE``         identify step (markers, not per period): 1
 NAMED_VALUE_FLOAT  ``EXC_AXIS``       one manoeuvre of it: 1 (roll) or 2 (pitch) at its
                                       start, 0 at its end
 STATUSTEXT         (text)             the same markers in words, from the app's id
+NAMED_VALUE_FLOAT  ``LNK_RTT``        link meter, once a second: TIMESYNC round trip
+                                      (ms); ``LNK_DOWN``, ``LNK_UP`` one-way delays
+                                      (ms), ``LNK_JIT`` jitter (ms), ``LNK_LOSS``
+                                      frames lost (%), ``LNK_RX``, ``LNK_TX``
+                                      throughput (kbit/s), ``LNK_REV`` its revision;
+                                      a figure not measured is not written
+STATUSTEXT         ``link: ...``      the link meter's estimate, when it moved
 =================  =================  ==============================================
 
 ``DEBUG_VECT.time_usec`` and ``NAMED_VALUE_FLOAT.time_boot_ms`` carry the vehicle time.
@@ -55,7 +62,7 @@ from typing import Any, BinaryIO, Self
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from hexdob_gcs.types import AttitudeTarget, ControlDiagnostics, Setpoint, VehicleState
+from hexdob_gcs.types import AttitudeTarget, ControlDiagnostics, LinkQuality, Setpoint, VehicleState
 
 _TS = struct.Struct(">Q")
 MAVLINK_V1_MAGIC = 0xFE
@@ -234,6 +241,25 @@ class TlogWriter:
         t_ms = max(0, int(round(t_vehicle_s * 1e3))) & 0xFFFFFFFF
         mav = self._mav
         self.write_packet(mav.named_value_float_encode(t_ms, _name(name), _f32(value)).pack(mav))
+
+    def write_link_quality(self, t_vehicle_s: float, q: LinkQuality, *, moved: bool = False) -> None:
+        """Log the link meter's figures (``LNK_*`` NAMED_VALUE_FLOAT, ms, %, kbit/s) at vehicle
+        time; with ``moved`` (its revision changed) also a ``link: ...`` STATUSTEXT, which
+        MAVProxy and QGroundControl show as a message."""
+        if self._f is None:
+            return
+        values = {"LNK_RTT": q.rtt_s * 1e3, "LNK_DOWN": q.downlink_s * 1e3, "LNK_UP": q.uplink_s * 1e3,
+                  "LNK_JIT": q.jitter_s * 1e3, "LNK_LOSS": q.loss_link * 100.0, "LNK_RX": q.rx_bytes_per_s * 8e-3,
+                  "LNK_TX": q.tx_bytes_per_s * 8e-3, "LNK_REV": float(q.revision)}
+        for name, v in values.items():
+            if math.isfinite(v):
+                self.write_marker(t_vehicle_s, name, v)
+        if moved:
+            def ms(v: float) -> str:
+                return f"{v * 1e3:.0f}" if math.isfinite(v) else "-"
+
+            self.write_statustext(f"link: rtt {ms(q.rtt_s)} down {ms(q.downlink_s)} up {ms(q.uplink_s)} ms "
+                                  f"{q.source}")
 
     def write_statustext(self, text: str, severity: int = 6) -> None:
         """Log a STATUSTEXT from the app's own id (≤ 50 characters; longer text is cut)."""

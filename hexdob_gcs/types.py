@@ -255,6 +255,102 @@ class LinkStatus:
     bad_signature: int = 0  # messages dropped for a wrong signature or a replayed timestamp
 
 
+def _finite_or_none(v: float) -> float | None:
+    return v if v == v and v not in (float("inf"), float("-inf")) else None
+
+
+@dataclass(frozen=True, slots=True)
+class LinkQuality:
+    """The link as measured in flight (:class:`hexdob_gcs.link.meter.LinkMeter`).
+
+    Times in seconds; NaN where not measured (``as_dict`` gives ``None`` there).
+
+    Attributes
+    ----------
+    t_mono_s
+        When it was computed (ground ``time.monotonic``, s).
+    rtt_s, rtt_p95_s
+        Round trip of TIMESYNC: the median of the last three answers (follows a step
+        within two answers), and the 95th percentile over the last minute.
+    downlink_s
+        Median one-way age of the states (LOCAL_POSITION_NED, ATTITUDE_QUATERNION,
+        ATTITUDE, HIGHRES_IMU) over the last second: arrival minus the vehicle's time
+        stamp mapped onto the ground clock (``source == "timesync"``), or the excess over
+        the fastest frame of the last 30 s plus an assumed floor (``"timestamps"``).
+    uplink_s
+        Ground → vehicle delay of the TIMESYNC requests (their RTT minus their own
+        downlink), or half the RTT where the directions cannot be told apart (``note``).
+    jitter_s
+        The largest, over the state streams, of p95 − p50 of the one-way age (last 3 s).
+    clock_offset_s, vehicle_clock_rate
+        Vehicle clock − ground clock (from the lowest-RTT answers, RTT/2 each way), and
+        the vehicle clock's rate against the wall clock (1.0 for a real vehicle).
+    loss_link
+        Fraction of the vehicle's frames missing from its MAVLink sequence numbers (last
+        10 s); NaN when the backend hides them (MAVSDK).
+    loss_streams, rates_hz, downlink_streams_s
+        Per state stream: fraction missing from its time stamps against its own interval
+        (includes what the vehicle itself did not send), its received rate (Hz), and its
+        median one-way age (s).
+    rx_bytes_per_s, tx_bytes_per_s
+        Bytes the link carried in each direction (last 5 s); NaN when unknown.
+    timesync_sent, timesync_answered
+        TIMESYNC requests sent and answers paired with them.
+    source
+        ``"timesync"``, ``"timestamps"``, ``"rtt-only"`` (one-way ages unavailable) or
+        ``"none"``.
+    note
+        What the figures rest on, in words, when it is not the plain TIMESYNC case.
+    revision
+        Increases whenever the delay estimate moved by more than the meter's threshold
+        (or its source changed): a consumer re-evaluates its model when it changes.
+    """
+
+    t_mono_s: float = float("nan")
+    rtt_s: float = float("nan")
+    rtt_p95_s: float = float("nan")
+    downlink_s: float = float("nan")
+    uplink_s: float = float("nan")
+    jitter_s: float = float("nan")
+    clock_offset_s: float = float("nan")
+    vehicle_clock_rate: float = float("nan")
+    loss_link: float = float("nan")
+    loss_streams: dict[str, float] = field(default_factory=dict)
+    rates_hz: dict[str, float] = field(default_factory=dict)
+    downlink_streams_s: dict[str, float] = field(default_factory=dict)
+    rx_bytes_per_s: float = float("nan")
+    tx_bytes_per_s: float = float("nan")
+    timesync_sent: int = 0
+    timesync_answered: int = 0
+    source: str = "none"
+    note: str = ""
+    revision: int = 0
+
+    def as_dict(self) -> dict[str, Any]:
+        """A JSON-ready dict (NaN as ``None``)."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, float):
+                v = _finite_or_none(v)
+            elif isinstance(v, dict):
+                v = {k: _finite_or_none(x) for k, x in v.items()}
+            out[f.name] = v
+        return out
+
+    def text(self) -> str:
+        """One line: RTT, one-way delays, jitter, loss, throughput."""
+
+        def ms(v: float) -> str:
+            return f"{v * 1e3:.0f}" if v == v and abs(v) != float("inf") else "-"
+
+        loss = "-" if self.loss_link != self.loss_link else f"{self.loss_link * 100:.1f} %"
+        kbit = "/".join("-" if v != v else f"{v * 8e-3:.1f}" for v in (self.rx_bytes_per_s, self.tx_bytes_per_s))
+        return (f"link: rtt {ms(self.rtt_s)} ms (p95 {ms(self.rtt_p95_s)}), down {ms(self.downlink_s)} / "
+                f"up {ms(self.uplink_s)} ms, jitter {ms(self.jitter_s)} ms, loss {loss}, "
+                f"rx/tx {kbit} kbit/s [{self.source}]")
+
+
 @dataclass(frozen=True, slots=True)
 class VehicleStatus:
     """Non-kinematic status of the vehicle."""

@@ -476,6 +476,9 @@ def _fill_summary(summary: dict[str, Any], vehicle: Any) -> None:
     summary["events"] = [{"kind": e.kind, "text": e.text} for e in vehicle.events]
     summary["loop"] = vehicle.loop.stats()
     summary["autopilot"] = vehicle.link.autopilot.value
+    quality = getattr(vehicle.link, "link_quality", None)
+    if quality is not None:
+        summary["link"] = quality().as_dict()
     if vehicle.model_choice is not None:
         summary["model"] = vehicle.model_choice.as_dict()
     if vehicle.taken_over:
@@ -528,6 +531,18 @@ def _f(v: Any, fmt: str = "{:.3f}") -> str:
     return fmt.format(v)
 
 
+def link_text(q: dict[str, Any]) -> str:
+    """The summary's link line, from ``LinkQuality.as_dict()``."""
+    def ms(v: Any) -> str:
+        return _f(v * 1e3 if v is not None else None, "{:.0f}")
+
+    line = (f"link: rtt {ms(q.get('rtt_s'))} ms (p95 {ms(q.get('rtt_p95_s'))}), one-way down {ms(q.get('downlink_s'))}"
+            f" / up {ms(q.get('uplink_s'))} ms, jitter {ms(q.get('jitter_s'))} ms, loss "
+            f"{_f(q['loss_link'] * 100 if q.get('loss_link') is not None else None, '{:.1f}')} %, "
+            f"TIMESYNC answered {q.get('timesync_answered', 0)}/{q.get('timesync_sent', 0)} [{q.get('source')}]")
+    return line + (f" ({q['note']})" if q.get("note") else "")
+
+
 def format_summary(s: dict[str, Any]) -> str:
     """The human summary: a table of steps, loop timing, failsafes."""
     lines = [f"mission {s.get('mission')!r}: controller {s.get('controller')}, backend {s.get('backend')}, "
@@ -571,6 +586,8 @@ def format_summary(s: dict[str, Any]) -> str:
             f"invalid targets {loop['invalid_targets']}, "
             f"vehicle {_f(loop['elapsed_vehicle_s'], '{:.1f}')} s in {_f(loop['elapsed_wall_s'], '{:.1f}')} s wall"
         )
+    if s.get("link"):
+        lines.append(link_text(s["link"]))
     for run in s.get("identify") or []:
         lines += run.get("lines", [])
     if s.get("model"):

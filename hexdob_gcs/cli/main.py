@@ -31,6 +31,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "signing": ("hexdob_gcs.cli.signing", "MAVLink 2 signing: hand a key to a vehicle, check it, remove it"),
     "identify": ("hexdob_gcs.cli.identify", "fit the attitude loop (delay, lag) from flight logs and choose tau"),
     "models": ("hexdob_gcs.cli.models", "the per-vehicle model store: list, show, forget, export, import"),
+    "link": ("hexdob_gcs.cli.link", "measure the link to a vehicle: round trip, one-way delays, jitter, loss, "
+             "throughput (link probe)"),
     "proxy": ("hexdob_gcs.cli.proxy", "fault-injecting MAVLink proxy (loss, delay, corruption, blackouts) for tests and bench"),
     "sweep": ("hexdob_gcs.cli.sweep", "fly a grid or random sample of in-process flights on dask (tau, delays, airframes, winds, seeds)"),
     "tune": ("hexdob_gcs.cli.tune", "choose tau and a1 (and velocity gains) from in-process flights under the stability margin"),

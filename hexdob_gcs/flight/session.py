@@ -16,6 +16,7 @@ import contextlib
 import dataclasses
 import logging
 import math
+import time
 from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -233,11 +234,12 @@ class _TlogOut:
 
     def attach_link(self, link: VehicleLink) -> None:
         if self.writer is not None:
-            self._removers.append(_attach_tlog(link, self.writer))
+            self._removers.append(_attach_tlog(link, self.writer, _LinkQualityLog(link, self.writer)))
 
     def attach_loop(self, loop: ControlLoop, link: VehicleLink) -> None:
         if self.writer is not None and not _has_packet_tap(link):
-            self._removers.append(loop.add_sample_listener(_fallback_logger(self.writer)))
+            self._removers.append(loop.add_sample_listener(
+                _fallback_logger(self.writer, _LinkQualityLog(link, self.writer))))
 
     def __enter__(self) -> _TlogOut:
         return self
@@ -253,20 +255,51 @@ def _has_packet_tap(link: VehicleLink) -> bool:
     return type(link).add_packet_listener is not VehicleLink.add_packet_listener
 
 
-def _attach_tlog(link: VehicleLink, writer: Any) -> Callable[[], None]:
-    """Log every raw packet of the link (both directions) into ``writer``."""
+class _LinkQualityLog:
+    """The link meter's figures into the tlog once a second (wall clock), and a
+    STATUSTEXT when its revision moved; driven by the traffic it is called from."""
+
+    PERIOD_S = 1.0
+
+    def __init__(self, link: VehicleLink, writer: Any) -> None:
+        self.link = link
+        self.writer = writer
+        self.next_s = -math.inf
+        self.revision = 0
+
+    def __call__(self) -> None:
+        now = time.monotonic()
+        if now < self.next_s:
+            return
+        self.next_s = now + self.PERIOD_S
+        try:
+            q = self.link.link_quality()
+            state = self.link.snapshot.state
+            self.writer.write_link_quality(state.t_s if state is not None else 0.0, q,
+                                           moved=q.revision != self.revision)
+            self.revision = q.revision
+        except Exception:  # the log of the link must never stop the link
+            log.exception("link quality not logged")
+
+
+def _attach_tlog(link: VehicleLink, writer: Any, link_log: Callable[[], None]) -> Callable[[], None]:
+    """Log every raw packet of the link (both directions) into ``writer``, and the link
+    meter's figures once a second."""
 
     def on_packet(direction: str, data: bytes) -> None:
         writer.write_packet(data)
+        link_log()
 
     return link.add_packet_listener(on_packet)
 
 
-def _fallback_logger(writer: Any) -> Callable[[LoopSample], None]:
-    """For backends without raw packets: re-encode the states used and the targets sent."""
+def _fallback_logger(writer: Any, link_log: Callable[[], None]) -> Callable[[LoopSample], None]:
+    """For backends without raw packets: re-encode the states used and the targets sent
+    (and the link meter's figures once a second)."""
     last_truth_t = [math.nan]
 
     def on_sample(s: LoopSample) -> None:
+        link_log()
         if s.state is not None and s.diag is not None:
             writer.write_state(s.state)
         if s.target is not None and s.state is not None:

@@ -25,6 +25,7 @@ from hexdob_gcs.types import (
     Autopilot,
     FlightMode,
     Heartbeat,
+    LinkQuality,
     LinkStatus,
     Snapshot,
     VehicleInfo,
@@ -122,6 +123,17 @@ class VehicleLink(abc.ABC):
     @abc.abstractmethod
     def link_status(self) -> LinkStatus:
         """Connection health: heartbeat age, message rate, lost packets."""
+
+    def link_quality(self) -> LinkQuality:
+        """The link as measured in flight (:mod:`hexdob_gcs.link.meter`): TIMESYNC round
+        trip, one-way ages of the states, uplink, jitter, loss, bytes/s, and a
+        ``revision`` that increases when the delay estimate moves. Both backends measure
+        it in their :class:`~hexdob_gcs.link.hub.TelemetryHub`; a backend without one
+        says so in ``note``."""
+        hub = getattr(self, "hub", None)
+        if hub is None:
+            return LinkQuality(note=f"{type(self).__name__} does not measure the link")
+        return hub.link_quality()
 
     @abc.abstractmethod
     async def next_state(self, after_t_s: float, timeout_s: float) -> VehicleState:

@@ -38,12 +38,14 @@ from hexdob_gcs.link.flavours import (
     is_bundled_sitl,
     mode_name,
 )
+from hexdob_gcs.link.meter import LinkMeter
 from hexdob_gcs.types import (
     Autopilot,
     CommandResult,
     FlightMode,
     Heartbeat,
     LandedState,
+    LinkQuality,
     LinkStatus,
     Snapshot,
     StatusText,
@@ -180,6 +182,11 @@ class TelemetryHub:
         self._text_event = asyncio.Event()
         self._info_event = asyncio.Event()
         self._acks: dict[int, tuple[float, Any]] = {}
+        #: measures the link from every target message (:mod:`hexdob_gcs.link.meter`)
+        self.meter = LinkMeter()
+        #: called (no argument) when the meter wants a TIMESYNC request sent; set by the backend
+        self.send_timesync: Callable[[], None] | None = None
+        self._meter_failed = False
 
     # -- listeners -----------------------------------------------------------------
 
@@ -213,12 +220,14 @@ class TelemetryHub:
         heard.heartbeats += 1
 
     def handle(
-        self, mtype: str, msg: Any, src_system: int, src_component: int, arrival_mono_s: float | None = None
+        self, mtype: str, msg: Any, src_system: int, src_component: int, arrival_mono_s: float | None = None,
+        seq: int | None = None,
     ) -> None:
         """Take one decoded message of any source (call on the event loop thread).
 
         ``arrival_mono_s`` is when the backend first saw it (MAVSDK: on its own thread),
-        so ``Snapshot.t_mono_s`` measures from there; default: now.
+        so ``Snapshot.t_mono_s`` measures from there; default: now. ``seq`` is its MAVLink
+        sequence number when the backend has it (the link meter counts the gaps).
         """
         now = self.clock() if arrival_mono_s is None else arrival_mono_s
         key = (src_system, src_component)
@@ -247,6 +256,7 @@ class TelemetryHub:
         if now - self._rate_window_start >= 1.0:
             self.status.messages_per_s = self._rate_window_count / (now - self._rate_window_start)
             self._rate_window_start, self._rate_window_count = now, 0
+        self._meter_feed(mtype, msg, now, seq)
         handler = _HANDLERS.get(mtype)
         if handler is not None:
             try:
@@ -262,6 +272,23 @@ class TelemetryHub:
                         "ignored malformed %s from %d/%d: %s (%d so far)",
                         mtype, src_system, src_component, exc, self.rejected_messages,
                     )
+
+    def _meter_feed(self, mtype: str, msg: Any, now: float, seq: int | None) -> None:
+        """Hand the message to the link meter and send a TIMESYNC when it asks; a meter
+        that fails is logged once and never stops the link."""
+        try:
+            meter = self.meter
+            meter.feed(now, mtype, msg, seq)
+            if self.send_timesync is not None and meter.timesync_due(now):
+                self.send_timesync()
+        except Exception:
+            if not self._meter_failed:
+                self._meter_failed = True
+                log.exception("link meter failed on %s (the link goes on)", mtype)
+
+    def link_quality(self) -> LinkQuality:
+        """The link as the meter measured it, now."""
+        return self.meter.quality(self.clock())
 
     def _on_heartbeat(self, msg: Any, now: float) -> None:
         if int(msg.type) == MAV_TYPE_GCS:

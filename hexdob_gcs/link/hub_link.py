@@ -16,7 +16,15 @@ from collections.abc import Callable
 from hexdob_gcs.link.base import Listener, PacketListener, VehicleLink
 from hexdob_gcs.link.flavours import ThrustSemantics, thrust_semantics
 from hexdob_gcs.link.hub import TelemetryHub
-from hexdob_gcs.types import Autopilot, Heartbeat, LinkStatus, Snapshot, VehicleInfo, VehicleState
+from hexdob_gcs.types import (
+    Autopilot,
+    Heartbeat,
+    LinkQuality,
+    LinkStatus,
+    Snapshot,
+    VehicleInfo,
+    VehicleState,
+)
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +64,9 @@ class HubLink(VehicleLink):
     @property
     def link_status(self) -> LinkStatus:
         return self.hub.link_status
+
+    def link_quality(self) -> LinkQuality:
+        return self.hub.link_quality()
 
     async def next_state(self, after_t_s: float, timeout_s: float) -> VehicleState:
         return await self.hub.next_state(after_t_s, timeout_s)

@@ -58,6 +58,7 @@ from hexdob_gcs.link.flavours import (
 )
 from hexdob_gcs.link.hub import _HANDLERS, MAV_PARAM_TYPE_REAL32, TelemetryHub, encode_param
 from hexdob_gcs.link.hub_link import HubLink
+from hexdob_gcs.link.meter import LinkMeter
 from hexdob_gcs.link.pymavlink_link import cancel_tasks, check_target
 from hexdob_gcs.link.streams import StreamKeeper
 from hexdob_gcs.link.urls import Transport, parse_url
@@ -71,7 +72,12 @@ from hexdob_gcs.types import (
 
 log = logging.getLogger(__name__)
 
-_WANTED = frozenset(_HANDLERS) | {"PARAM_VALUE"}
+_WANTED = frozenset(_HANDLERS) | {"PARAM_VALUE", "TIMESYNC"}
+#: MAVLink 2 frame bytes of each message at its full length (header 10 + payload + CRC 2): what
+#: the link meter counts as received, MAVSDK handing over no raw bytes (trailing zeros are
+#: not sent on the wire, so this is an upper bound)
+_FRAME_BYTES = {cls.msgname: 12 + cls.unpacker.size for cls in mavlink2.mavlink_map.values()}
+RX_BYTES_NOTE = "received bytes/s estimated from the messages' lengths (MAVSDK hides the raw bytes)"
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_REQUEST_MESSAGE = 512
@@ -166,6 +172,10 @@ class MavsdkLink(HubLink):
             log.warning("MAVSDK sends its own heartbeat at 1 Hz; heartbeat_rate_hz is ignored")
         self.hub = TelemetryHub(target_system, target_component, autopilot, url=url)
         self.hub.own_system = source_system
+        # MAVSDK sends its own heartbeats, setpoint resends and retries unseen: no tx count
+        self.hub.meter = LinkMeter(tx_bytes_known=False, rx_bytes_note=RX_BYTES_NOTE)
+        self.hub.send_timesync = self._send_timesync
+        self._rx_bytes_pending = 0  # MAVSDK's thread only
         self._codec = MavCodec(source_system, source_component)  # only to re-encode for logs
         self._mav: Any = None
         self._system: Any = None
@@ -261,25 +271,32 @@ class MavsdkLink(HubLink):
 
     def _on_direct_thread(self, msg: Any, _user_data: Any = None) -> None:
         """MAVSDK's callback thread: filter cheaply, hand the rest to the event loop."""
-        if self._closing or msg.message_name not in _WANTED:
+        if self._closing:
+            return
+        name = msg.message_name
+        self._rx_bytes_pending += _FRAME_BYTES.get(name, 12)
+        if name not in _WANTED:
             return
         loop = self._loop
         if loop is None:
             return
+        rx_bytes, self._rx_bytes_pending = self._rx_bytes_pending, 0
         with contextlib.suppress(RuntimeError):  # loop closed during teardown
             loop.call_soon_threadsafe(
-                self._on_direct, msg.message_name, msg.system_id, msg.component_id, msg.fields_json,
-                time.monotonic(),
+                self._on_direct, name, msg.system_id, msg.component_id, msg.fields_json,
+                time.monotonic(), rx_bytes,
             )
 
-    def _on_direct(self, name: str, sysid: int, compid: int, fields_json: str, arrival_mono_s: float) -> None:
+    def _on_direct(self, name: str, sysid: int, compid: int, fields_json: str, arrival_mono_s: float,
+                   rx_bytes: int = 0) -> None:
+        hub = self.hub
+        hub.meter.note_rx_bytes(arrival_mono_s, rx_bytes)
         try:
             fields = json.loads(fields_json)
         except ValueError:
             self.hub.status.bad_packets += 1
             self.hub.rejected_messages += 1
             return
-        hub = self.hub
         hub.handle(name, SimpleNamespace(**fields), int(sysid), int(compid), arrival_mono_s)
         if self._packet_listeners:
             self._log_packet("in", name, fields, int(sysid), int(compid))
@@ -466,6 +483,15 @@ class MavsdkLink(HubLink):
             json.dumps(fields),
         )
         self._direct.send_message(msg)
+
+    def _send_timesync(self) -> None:
+        """One TIMESYNC request through MavlinkDirect (tc1 = 0, ts1 = the app's clock, ns)."""
+        if self._direct is None:
+            return
+        ts1 = self.hub.meter.timesync_request(time.monotonic())
+        with contextlib.suppress(Exception):  # a link that cannot send: the meter says no answer
+            self._send_direct("TIMESYNC", {"tc1": 0, "ts1": ts1, "target_system": self.target_system,
+                                           "target_component": self.target_component})
 
     async def wait_vehicle_info(self, timeout_s: float) -> VehicleInfo | None:
         """The vehicle's AUTOPILOT_VERSION. MAVSDK asks for it on connecting, often before

@@ -335,6 +335,7 @@ class PymavlinkLink(HubLink):
         self.signing_key = signing_key
         self.hub = TelemetryHub(target_system, target_component, autopilot, url=url)
         self.hub.own_system = source_system
+        self.hub.send_timesync = self._send_timesync
         self._source_system = source_system
         self.target_component = target_component
         self.heartbeat_rate_hz = heartbeat_rate_hz
@@ -366,12 +367,13 @@ class PymavlinkLink(HubLink):
             log.exception("parser failed on %d bytes", len(data))
             return
         hub = self.hub
+        hub.meter.note_rx_bytes(hub.clock(), len(data))
         tr = self._transport
         for msg in msgs:
             src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
             if self._packet_listeners:
                 self._emit_packet("in", bytes(msg.get_msgbuf()))
-            hub.handle(msg.get_type(), msg, src_sys, src_comp)  # may adopt the vehicle's id
+            hub.handle(msg.get_type(), msg, src_sys, src_comp, seq=msg.get_seq())  # may adopt the vehicle's id
             if (
                 isinstance(tr, _UdpTransport)
                 and tr.endpoint.learns_peer
@@ -408,9 +410,18 @@ class PymavlinkLink(HubLink):
         """Send one packed message; the monotonic time (s) it was handed to the transport."""
         handed = time.monotonic()
         self._transport.send(data)
+        self.hub.meter.note_tx_bytes(handed, len(data))
         if self._packet_listeners:
             self._emit_packet("out", data)
         return handed
+
+    def _send_timesync(self) -> None:
+        """One TIMESYNC request (tc1 = 0, ts1 = the app's clock in ns), for the link meter.
+
+        The vehicle's own TIMESYNC requests are not answered (see :mod:`hexdob_gcs.link.meter`).
+        """
+        ts1 = self.hub.meter.timesync_request(time.monotonic())
+        self._send(self.codec.mav.timesync_encode(0, ts1))
 
     def _time_boot_ms(self) -> int:
         return int((time.monotonic() - self._boot_mono) * 1000) & 0xFFFFFFFF
