@@ -37,7 +37,7 @@ What it measures, and on what:
 - **Jitter** (p95 − p50 of each stream's one-way age), **loss** (sequence-number gaps of
   the vehicle's frames; per stream, missing stamps against the stream's own interval),
   **bytes/s** each way.
-- **Change detector**: every :data:`EVAL_EVERY_S` of feed time the current (RTT,
+- **Change detector**: every :data:`EVAL_EVERY_S` of feed time (and on each TIMESYNC answer) the current (RTT,
   downlink, uplink) is compared with the last published one; a move beyond
   ``max(threshold_s, threshold_rel × old)`` (or a change of source) increases
   :attr:`LinkMeter.revision`.
@@ -80,8 +80,9 @@ BYTES_WINDOW_S = 5.0
 RATE_WINDOW_S = 10.0
 RATE_MIN_SPAN_S = 2.0
 RATE_TOLERANCE = 0.05
-EVAL_EVERY_S = 0.1
+EVAL_EVERY_S = 0.25
 STREAM_SAMPLES = 4096
+MAX_WINDOW_SAMPLES = 400
 REBOOT_BACKSTEP_S = 1.0
 TIME_JUMP_S = 10.0
 JUMP_CONFIRM = 3
@@ -255,18 +256,23 @@ class _Timesync:
 
 
 class _Stream:
-    """One state stream's stamps: arrival − stamp (raw), stamps for loss, the fastest frame."""
+    """One state stream's stamps: arrival − stamp (raw) per frame, the fastest frame per
+    second, and per second the frames received and how far the stamps advanced (loss)."""
 
     def __init__(self) -> None:
-        self.samples: deque[tuple[float, float, float]] = deque(maxlen=STREAM_SAMPLES)  # arrival, raw, stamp
+        self.samples: deque[tuple[float, float]] = deque(maxlen=STREAM_SAMPLES)  # arrival, raw
         self.base: deque[tuple[float, float]] = deque()  # (bucket start, min raw) per second
+        self.counts = _Buckets(1.0, LOSS_WINDOW_S)  # frames received, stamp advance (s)
+        self.gaps: deque[float] = deque(maxlen=128)  # between consecutive new stamps (s)
+        self.seen: deque[float] = deque(maxlen=64)
+        self.seen_set: set[float] = set()
         self.last_stamp_s = NAN
         self.jumps: list[float] = []
         self.rate = _ClockRate()
 
     def add(self, arrival_s: float, stamp_s: float) -> bool:
-        """Take one stamp; False when it is off the stream's timeline (dropped until
-        :data:`JUMP_CONFIRM` in a row agree: then the stream starts afresh on the new one)."""
+        """Take one stamp; False when it is dropped: a duplicate, or off the stream's
+        timeline (until :data:`JUMP_CONFIRM` in a row agree: then the stream starts afresh)."""
         last = self.last_stamp_s
         if _finite(last) and not last - REBOOT_BACKSTEP_S <= stamp_s <= last + TIME_JUMP_S:
             jumps = self.jumps
@@ -277,13 +283,26 @@ class _Stream:
                 return False
             self.samples.clear()
             self.base.clear()
+            self.seen.clear()
+            self.seen_set.clear()
             self.rate.reset()
             last = NAN
         self.jumps.clear()
+        if stamp_s in self.seen_set:
+            return False  # a duplicated frame: not a sample, not a frame more
+        if len(self.seen) == self.seen.maxlen:
+            self.seen_set.discard(self.seen[0])
+        self.seen.append(stamp_s)
+        self.seen_set.add(stamp_s)
+        advance = 0.0
+        if _finite(last) and stamp_s > last:
+            advance = stamp_s - last
+            self.gaps.append(advance)
         self.last_stamp_s = stamp_s if not _finite(last) else max(stamp_s, last)
+        self.counts.add(arrival_s, 1.0, advance)
         raw = arrival_s - stamp_s
         self.rate.add(arrival_s, stamp_s)
-        self.samples.append((arrival_s, raw, stamp_s))
+        self.samples.append((arrival_s, raw))
         base = self.base
         if not base or arrival_s >= base[-1][0] + 1.0:
             base.append((arrival_s, raw))
@@ -294,34 +313,31 @@ class _Stream:
         return True
 
     def raws(self, now_s: float, window_s: float) -> list[float]:
+        """arrival − stamp of the frames of the last ``window_s`` (at most
+        :data:`MAX_WINDOW_SAMPLES`, evenly thinned: the cost stays bounded at any rate)."""
         start = now_s - window_s
         out = []
-        for t, raw, _ in reversed(self.samples):
+        for t, raw in reversed(self.samples):
             if t < start:
                 break
             out.append(raw)
+        if len(out) > MAX_WINDOW_SAMPLES:
+            out = out[:: len(out) // MAX_WINDOW_SAMPLES + 1]
         return out
 
     def fastest(self) -> float:
         return min((b for _, b in self.base), default=NAN)
 
     def loss_and_rate(self, now_s: float) -> tuple[float, float]:
-        """(fraction of stamps missing against the stream's own interval, received Hz)."""
-        start = now_s - LOSS_WINDOW_S
-        stamps = sorted({s for t, _, s in self.samples if t >= start})
-        arrivals = [t for t, _, _ in self.samples if t >= start]
-        if len(stamps) < 10:
+        """(fraction of frames missing against the stream's own interval, received Hz)."""
+        got, advance, span = self.counts.sums(now_s)
+        if got < 10 or len(self.gaps) < 5:
             return NAN, NAN
-        gaps = [b - a for a, b in zip(stamps, stamps[1:], strict=False) if b > a]
-        q10 = quantile(gaps, 0.1)
-        near = [g for g in gaps if 0.5 * q10 <= g <= 1.5 * q10]
-        interval = quantile(near, 0.5)
-        if not (_finite(interval) and interval > 0.0):
+        q10 = quantile(self.gaps, 0.1)
+        interval = quantile((g for g in self.gaps if 0.5 * q10 <= g <= 1.5 * q10), 0.5)
+        if not (_finite(interval) and interval > 0.0 and advance > 0.0):
             return NAN, NAN
-        expected = (stamps[-1] - stamps[0]) / interval + 1.0
-        span = max(arrivals) - min(arrivals)
-        rate = (len(arrivals) - 1) / span if span > 0 else NAN
-        return max(0.0, 1.0 - len(stamps) / expected), rate
+        return max(0.0, 1.0 - got / (advance / interval)), got / span
 
 
 class _ClockRate:
@@ -549,7 +565,7 @@ class LinkMeter:
         return False
 
     def _evaluate(self, now_s: float) -> None:
-        est = self._delays(now_s).estimate
+        est = self._delays(now_s, full=False).estimate
         if self._published is None or self._moved(self._published, est):
             self.revision += 1
             self._published = est
@@ -617,20 +633,22 @@ class LinkMeter:
             return quantile(((s.vehicle_s - offset_s) - s.sent_s for s in recent), 0.5) if recent else NAN
         return 0.5 * rtt_s if _finite(rtt_s) else NAN
 
-    def _delays(self, now_s: float) -> _Delays:
+    def _delays(self, now_s: float, full: bool = True) -> _Delays:
+        """The delays now; ``full``: also the ages over the jitter window (the change
+        detector, run from :meth:`feed`, needs only the current values)."""
         rtt, p95 = self._ts.current_rtt(now_s)
         rate = self._clock_rate(now_s)
         offset = self._ts.offset(now_s)
         source, note = self._mode(now_s, rtt, rate, offset)
-        ages = self._ages(now_s, JITTER_WINDOW_S, source, offset)
-        if source == "timesync" and ages:
-            lowest = min(min(a) for a in ages.values())
+        recent = self._ages(now_s, DOWN_WINDOW_S, source, offset)
+        if source == "timesync" and recent:
+            lowest = min(min(a) for a in recent.values())
             if lowest < -(0.5 * rtt + OFFSET_SLACK_S):  # arrived before it was stamped: the offset is wrong
                 source = "timestamps"
                 note = ("the TIMESYNC clock disagrees with the states' stamps: one-way ages from timestamps only, "
                         "relative to the fastest frame")
-                ages = self._ages(now_s, JITTER_WINDOW_S, source, offset)
-        recent = self._ages(now_s, DOWN_WINDOW_S, source, offset) if ages else {}
+                recent = self._ages(now_s, DOWN_WINDOW_S, source, offset)
+        ages = self._ages(now_s, JITTER_WINDOW_S, source, offset) if full and recent else {}
         pooled = [a for xs in recent.values() for a in xs]
         down = quantile(pooled, 0.5) if pooled else NAN
         up = self._uplink(now_s, source, rtt, offset)
