@@ -32,6 +32,7 @@ mode                    vehicle                                 take-off / recor
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import time
 from collections.abc import Awaitable, Callable, Sequence
@@ -39,9 +40,12 @@ from contextlib import AbstractAsyncContextManager
 from dataclasses import dataclass, field
 from typing import Any, Generic, Protocol, TypeVar
 
+from hexdob_gcs.flight.linkmodel import LinkModelKeeper
 from hexdob_gcs.flight.loop import ControlLoop, LoopSample, Watchdog
 from hexdob_gcs.link.base import CommandDenied
 from hexdob_gcs.types import FlightMode, Setpoint
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "BenchFlight",
@@ -197,6 +201,10 @@ def land_step(descent_speed_m_s: float | None = None, *,
     return step
 
 
+def _log_report(kind: str, text: str, severity: int) -> None:
+    log.log(logging.WARNING if severity <= 4 else logging.INFO, "%s: %s", kind, text)
+
+
 class LoopVehicle:
     """A control loop on an opened link, without the flight procedures: the bench's
     flights that set their link up themselves (the link-fault flights) fly this.
@@ -213,12 +221,21 @@ class LoopVehicle:
         self.loop = ControlLoop(link, controller, rate_hz=rate_hz, clock=clock, watchdog_stop_s=watchdog_stop_s)
         self.loop.setpoint = setpoint
         self.task: asyncio.Task[None] | None = None
+        #: the DOB's model kept on the link measured now, as a flight of the app's keeps it
+        self.link_keeper: LinkModelKeeper | None = None
+        if getattr(controller, "has_dob", False) and not getattr(controller, "is_oracle", False):
+            self.link_keeper = LinkModelKeeper(controller, link, report=_log_report)
+        self._keeping: asyncio.Task[None] | None = None
 
     async def __aenter__(self) -> LoopVehicle:
         self.task = asyncio.create_task(self.loop.run())
+        if self.link_keeper is not None:
+            self._keeping = asyncio.create_task(self.link_keeper.run(), name="link-model")
         return self
 
     async def __aexit__(self, *exc: object) -> None:
+        if self._keeping is not None:
+            self._keeping.cancel()
         self.loop.stop()
         if self.task is None:
             return

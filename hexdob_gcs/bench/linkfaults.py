@@ -149,6 +149,7 @@ class LinkRunResult:
     watchdog_stop_s: float = math.nan
     faulted_sim_s: float = math.nan  # vehicle time flown with the profile on (s)
     faulted_wall_s: float = math.nan  # the wall time that took (s)
+    link_model: list[dict[str, Any]] = field(default_factory=list)  # the keeper's re-targets
 
     def record(self) -> dict[str, Any]:
         m = self.metrics
@@ -172,6 +173,7 @@ class LinkRunResult:
             "faulted_speed_x": (self.faulted_sim_s / self.faulted_wall_s
                                 if self.faulted_wall_s > 0 else None),
             "watchdog_stop_s": self.watchdog_stop_s,
+            "link_model": self.link_model,
             "loop": {k: ls.get(k) for k in ("periods", "sent", "lockstep_echo", "lockstep_resends", "deadline_fallbacks",
                                              "watchdog_hold_events", "watchdog_stop_events", "invalid_targets",
                                              "controller_errors", "bad_states", "telemetry_rate_hz",
@@ -249,7 +251,8 @@ async def fly_link(spec: RunSpec, profile: Any, *, clock: str = "lockstep", prox
     trace, metrics, _has_dob, sim = recorded_flight(ctl, spec)
     return LinkRunResult(prof.name, spec.controller, spec.seed, clock, metrics, trace, sim, wall,
                          loop_stats=flight.stats, proxy_stats=proxy_stats, sitl_counts=sitl.exit_counts(),
-                         watchdog_stop_s=stop_s, faulted_sim_s=faults.sim_s(), faulted_wall_s=faults.wall_s())
+                         watchdog_stop_s=stop_s, faulted_sim_s=faults.sim_s(), faulted_wall_s=faults.wall_s(),
+                         link_model=list(vehicle.link_keeper.changes) if vehicle.link_keeper is not None else [])
 
 
 @dataclass

@@ -479,6 +479,9 @@ def _fill_summary(summary: dict[str, Any], vehicle: Any) -> None:
     quality = getattr(vehicle.link, "link_quality", None)
     if quality is not None:
         summary["link"] = quality().as_dict()
+        keeper = getattr(vehicle, "link_keeper", None)
+        if keeper is not None and isinstance(summary["link"], dict):
+            summary["link"]["model_changes"] = list(keeper.changes)
     if vehicle.model_choice is not None:
         summary["model"] = vehicle.model_choice.as_dict()
     if vehicle.taken_over:
@@ -588,6 +591,12 @@ def format_summary(s: dict[str, Any]) -> str:
         )
     if s.get("link"):
         lines.append(link_text(s["link"]))
+        changes = s["link"].get("model_changes") or []
+        if changes:
+            last = changes[-1]
+            lines.append(f"link in the DOB's model: {len(changes)} change(s), last for a round trip of "
+                         f"{last['round_trip_s'] * 1e3:.0f} ms: models {last['model_delay_s'] * 1e3:.0f} ms, "
+                         f"tau {last['q_tau_s']:.3f} s")
     for run in s.get("identify") or []:
         lines += run.get("lines", [])
     if s.get("model"):

@@ -11,12 +11,23 @@ the link measured now, as plain values (no I/O, no time):
     model_delay_s'    = model_delay_s + (round_trip_s − round_trip_at_fit_s)   (≥ 0)
     analysis_delay_s' = analysis_delay_s + max(0, jitter_s − jitter_at_fit_s)
                         + LINK_ESTIMATE_SHARE · |round_trip_s − round_trip_at_fit_s|
-    q_tau_s'          = max(q_tau_s, tau_recommended_delay(analysis_delay_s', margin))
+    q_tau_s'          = q_tau_s while ‖Δ·Q‖∞ at analysis_delay_s' ≤ LINK_MARGIN, else
+                        tau_recommended_delay(analysis_delay_s', LINK_MARGIN)
 
 The modelled part follows the measured delay; the link's variation (its jitter above the
 one the fit saw) and a share of the change itself (the estimate's own error) are left to
-τ, never below the small-gain bound for the delay measured now. The controller checks τ
-again when it takes the model (:meth:`hexdob_gcs.control.controller.Controller.set_model`).
+τ. The model's τ was chosen with its own margin (‖Δ·Q‖∞ ≤ 0.5 for its unmodelled delay);
+the link's measured spread may use the margin up to :data:`LINK_MARGIN` before τ is
+raised, and τ is never below the small-gain bound (‖Δ·Q‖∞ < 1) for the delay measured
+now. The controller checks τ again when it takes the model
+(:meth:`hexdob_gcs.control.controller.Controller.set_model`: the ‖Δ·Q‖∞ bound refuses, the
+full-loop bound warns, as for a configured model).
+
+Measured (``bench --link-faults radio40 --link-clock realtime``, thesis-sines, the shipped
+thesis model on the bundled SITL, clean 0.168 m RMS): as configured 0.489 m; the link
+modelled and τ kept (0.096 s) 0.244 m; τ 0.120 s 0.284 m; τ 0.149 s (the full-loop bound
+for the link's spread budgeted as 40 ms) 0.330 m; τ 0.2 s 0.434 m. A τ raised beyond what
+the delay needs costs more than the delay it guards against.
 """
 
 from __future__ import annotations
@@ -24,10 +35,18 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from hexdob_gcs.control.stability import DEFAULT_MARGIN, tau_min_delay, tau_recommended_delay
+from hexdob_gcs.control.stability import (
+    DEFAULT_MARGIN,
+    hinf_delay,
+    tau_min_delay,
+    tau_recommended_delay,
+)
 
 #: Share of a change of the round trip left to τ (the estimate's error, s/s).
-LINK_ESTIMATE_SHARE = 0.25
+LINK_ESTIMATE_SHARE = 0.1
+#: ‖Δ·Q‖∞ the link's spread may take the model's τ to before τ is raised (the model's own
+#: margin is :data:`~hexdob_gcs.control.stability.DEFAULT_MARGIN`, the stability bound 1).
+LINK_MARGIN = 0.7
 #: A re-target is worth it when the round trip moved by more than this (s) ...
 MIN_CHANGE_S = 0.010
 #: ... or by more than this share of the one the model flies now.
@@ -79,7 +98,8 @@ def retarget(base: LinkModel, round_trip_s: float, jitter_s: float, *, margin: f
     round_trip_s, jitter_s : float
         The link now: round trip (s) and its spread (s).
     margin, a0, a1 : float
-        The ‖Δ·Q‖∞ margin τ keeps, and the Q filter's coefficients.
+        The ‖Δ·Q‖∞ margin the model's τ was chosen with (the link may use it up to
+        ``max(margin, LINK_MARGIN)``), and the Q filter's coefficients.
 
     Returns
     -------
@@ -91,10 +111,12 @@ def retarget(base: LinkModel, round_trip_s: float, jitter_s: float, *, margin: f
     change = rt - base.round_trip_s
     md = max(0.0, base.model_delay_s + change)
     an = base.analysis_delay_s + max(0.0, jit - base.jitter_s) + LINK_ESTIMATE_SHARE * abs(change)
+    an = round(an, 4)
     tau = base.q_tau_s
-    if an > base.analysis_delay_s:
-        tau = max(tau, tau_recommended_delay(round(an, 4), a0, a1, margin))
-    return LinkModel(round(md, 4), round(an, 4), tau, rt, jit)
+    limit = max(margin, LINK_MARGIN)
+    if an > base.analysis_delay_s and hinf_delay(an, tau, a0, a1, n=1500) > limit:
+        tau = max(tau, tau_recommended_delay(an, a0, a1, limit))
+    return LinkModel(round(md, 4), an, tau, rt, jit)
 
 
 def worth_retargeting(flown: LinkModel, round_trip_s: float, jitter_s: float) -> bool:

@@ -30,6 +30,7 @@ Every fit that passes its checks and is applied in flight (identification by def
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import logging
 import math
 from collections.abc import Sequence
@@ -40,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from hexdob_gcs.config import CONFIG_DIR, controller_config_paths, model_keys_set
+from hexdob_gcs.flight.linkmodel import link_now
 from hexdob_gcs.flight.models import link_info, param_fingerprint, vehicle_identity
 from hexdob_gcs.identify.store import (
     LinkInfo,
@@ -87,6 +89,9 @@ class ModelChoice:
     fit: tuple[Any, ModelStore | None] | None = None  #: (the run, the store) while verifying
     #: the check of the fit against the cascade alone (:func:`verify_against_cascade`)
     verdict: dict[str, Any] | None = None
+    #: round trip and jitter (s) of the link the flown model was made for (a stored
+    #: model's measured link; 0: loopback, as the shipped and given models are made)
+    made_for: tuple[float, float] = (0.0, 0.0)
 
     @property
     def identify_pending(self) -> bool:
@@ -170,7 +175,9 @@ async def choose(link: Any, policy: str, *, given: str | Path | Sequence[str | P
                             "shipped")):
         got = _try_store(st, identity, fp, where, notes)
         if got is not None:
-            return ModelChoice(src, _stored_text(got, where), got.path, got.saved_utc, identity, fp, info, notes)
+            made_for = tuple(x if math.isfinite(x) else 0.0 for x in (got.link.round_trip_s, got.link.jitter_s))
+            return ModelChoice(src, _stored_text(got, where), got.path, got.saved_utc, identity, fp, info, notes,
+                               made_for=(made_for[0], made_for[1]))
     return _without_model(policy, f"no model of {identity.label}", identity, fp, info, notes)
 
 
@@ -267,8 +274,11 @@ def _store(vehicle: Any, run: Any, choice: ModelChoice, store: ModelStore | None
     if choice.identity is None or fit is None:
         return None
     st = store if store is not None else ModelStore()
+    measured = link_now(vehicle.link) if hasattr(vehicle, "link") else None
+    info = choice.link if measured is None else dataclasses.replace(choice.link, round_trip_s=measured[0],
+                                                                    jitter_s=measured[1])
     try:
-        path = st.save(choice.identity, fit, choice.fingerprint, choice.link)
+        path = st.save(choice.identity, fit, choice.fingerprint, info)
     except StoreError as exc:
         vehicle.report("model", f"the identified model is flown but not stored: {exc}", 4)
         return None

@@ -33,6 +33,7 @@ from hexdob_gcs.flight import failsafe as fs
 from hexdob_gcs.flight import guard as model_guard
 from hexdob_gcs.flight import ownmodel
 from hexdob_gcs.flight.limits import VehicleLimits, read_vehicle_limits, watchdog_stop_for
+from hexdob_gcs.flight.linkmodel import LinkModelKeeper
 from hexdob_gcs.flight.loop import ControlLoop, LoopSample
 from hexdob_gcs.flight.vehicle import Vehicle
 from hexdob_gcs.identify.store import ModelStore
@@ -135,6 +136,11 @@ def _vehicle(link: VehicleLink, loop: ControlLoop, on_exit: str, preflight: fs.P
     ownmodel.attach(vehicle, choice, store)
     if guard:
         model_guard.install(vehicle)  # its listener ends with the loop
+    ctl = loop.controller
+    if getattr(ctl, "has_dob", False) and not getattr(ctl, "is_oracle", False):
+        vehicle.link_keeper = LinkModelKeeper(ctl, link, choice.made_for, report=vehicle.report,
+                                               inhibit=lambda why: vehicle.inhibit_dob(why, 4),
+                                               allow=vehicle.allow_dob)
     return vehicle
 
 
@@ -207,9 +213,13 @@ async def _loop_running(vehicle: Vehicle) -> AsyncIterator[Vehicle]:
     exception or Ctrl-C) hand a still-flying vehicle back, stop the loop and the stream."""
     loop, the_link = vehicle.loop, vehicle.link
     task = asyncio.create_task(loop.run(), name="control-loop")
+    keeper = vehicle.link_keeper
+    keeping = asyncio.create_task(keeper.run(), name="link-model") if keeper is not None else None
     try:
         yield vehicle
     finally:
+        if keeping is not None:
+            keeping.cancel()
         try:
             await asyncio.shield(vehicle.release())
         except BaseException as exc:  # Ctrl-C during release: still stop cleanly below

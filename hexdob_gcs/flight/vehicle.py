@@ -149,6 +149,8 @@ class Vehicle:
         self._dob_inhibit = ""  # why the DOB is held off (inhibit_dob), "" when it is not
         #: which model the DOB flies and where it came from (:class:`hexdob_gcs.flight.ownmodel.ModelChoice`)
         self.model_choice: Any = None
+        #: keeps the DOB's model on the link measured now (flight.linkmodel), or None
+        self.link_keeper: Any = None
         self._tasks: set[asyncio.Task[Any]] = set()
         loop.on_give_up = self._give_up
         self._remove = [link.add_listener(self._on_event), loop.add_sample_listener(self._on_sample)]

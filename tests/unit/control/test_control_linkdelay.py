@@ -6,8 +6,14 @@ import math
 
 import pytest
 
-from hexdob_gcs.control.linkdelay import LINK_ESTIMATE_SHARE, LinkModel, retarget, worth_retargeting
-from hexdob_gcs.control.stability import tau_min_delay, tau_recommended_delay
+from hexdob_gcs.control.linkdelay import (
+    LINK_ESTIMATE_SHARE,
+    LINK_MARGIN,
+    LinkModel,
+    retarget,
+    worth_retargeting,
+)
+from hexdob_gcs.control.stability import hinf_delay, tau_min_delay, tau_recommended_delay
 
 #: The shipped thesis model on the bundled SITL: thesis form, Td 0.1 s, τ 0.096 s, loopback.
 THESIS = LinkModel(model_delay_s=0.0, analysis_delay_s=0.1, q_tau_s=0.096, round_trip_s=0.0, jitter_s=0.0)
@@ -21,8 +27,13 @@ def test_a_radio_is_modelled_and_its_spread_budgeted_in_tau() -> None:
     m = retarget(THESIS, 0.080, 0.020)  # 40 ms each way, ±10 ms
     assert m.model_delay_s == pytest.approx(0.080)
     assert m.analysis_delay_s == pytest.approx(0.1 + 0.020 + LINK_ESTIMATE_SHARE * 0.080)
-    assert m.q_tau_s == tau_recommended_delay(round(m.analysis_delay_s, 4)) > THESIS.q_tau_s
+    # the spread uses the model's margin (0.5 -> 0.62), within LINK_MARGIN: τ kept
+    assert hinf_delay(m.analysis_delay_s, THESIS.q_tau_s) < LINK_MARGIN and m.q_tau_s == THESIS.q_tau_s
     assert m.q_tau_s > tau_min_delay(m.analysis_delay_s) == m.tau_min_s
+    # a cellular link's spread takes it beyond: τ raised to keep LINK_MARGIN, far from the bound
+    c = retarget(THESIS, 0.200, 0.060)
+    assert c.q_tau_s == tau_recommended_delay(c.analysis_delay_s, margin=LINK_MARGIN) > THESIS.q_tau_s
+    assert hinf_delay(c.analysis_delay_s, c.q_tau_s) <= LINK_MARGIN + 0.01 and c.q_tau_s > 1.5 * c.tau_min_s
 
 
 def test_from_a_model_fitted_over_a_slow_link_a_faster_one_models_less() -> None:
