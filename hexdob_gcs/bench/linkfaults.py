@@ -89,7 +89,7 @@ from hexdob_gcs.config import load_controller_config, load_vehicle_config
 from hexdob_gcs.flight.limits import read_vehicle_limits, watchdog_stop_for
 from hexdob_gcs.link import open_link
 from hexdob_gcs.link.flavours import SITL_LOCKSTEP_ECHO_PARAM
-from hexdob_gcs.link.streams import request_state_rates
+from hexdob_gcs.link.streams import request_plan, request_state_rates
 from hexdob_gcs.named_controllers import make_controller
 from hexdob_gcs.proxy import FaultProxy, load_profile
 from hexdob_gcs.schema import ConfigError
@@ -231,13 +231,17 @@ async def fly_link(spec: RunSpec, profile: Any, *, clock: str = "lockstep", prox
     idle_s = BLACKOUT_IDLE_S if _has_blackouts(prof) else SITL_IDLE_S
     t_wall0 = time.monotonic()
     rate_hz = 1.0 / LOCKSTEP_PERIOD_S if lockstep else REALTIME_RATE_HZ
+    streams = None if lockstep else _stream_plan(prof, rate_hz)
+    if streams is not None:
+        rate_hz = min(rate_hz, streams.state_hz)
     sitl = SitlProcess(wind=scn.wind_arg(), seed=spec.seed, lockstep=lockstep, gcs=False,
                        extra_args=["--idle-s", str(idle_s), *(sitl_args or [])], stop_timeout_s=10.0)
     async with sitl, FaultProxy("udpin:127.0.0.1:0", sitl.client_url, "clean",
                                 seed=spec.seed if proxy_seed is None else proxy_seed,
                                 stats_interval_s=0) as proxy:
         async with open_link(proxy.app_url, "pymavlink") as link:
-            stop_s = await _prepare_link(link, 15.0, offboard_loss_s, lockstep=lockstep, rate_hz=rate_hz)
+            stop_s = await _prepare_link(link, 15.0, offboard_loss_s, lockstep=lockstep, rate_hz=rate_hz,
+                                         streams=streams)
             ctl = make_bench_controller(spec.controller, spec, lambda: link.snapshot.truth,
                                         dt_s=1.0 / rate_hz, vehicle_cfg=vehicle_cfg, ctrl_cfg=ctrl_cfg)
             faults = _FaultSwitch(proxy, prof, ctl, faults_from_s)
@@ -332,13 +336,24 @@ class _FaultSwitch:
         return self.last_seen[1] - (self.on[1] if self.on is not None else math.nan)
 
 
+def _stream_plan(prof: Any, rate_hz: float) -> Any:
+    """The state streams a user who states the radio's air rate (``fly --link-rate-bps``)
+    gets for a profile with one (its slower direction's ``rate_bps``); None for a link with
+    no rate limit."""
+    from hexdob_gcs.flight.session import stream_plan_for
+
+    rates = [d.rate_bps for d in (prof.uplink, prof.downlink) if d.rate_bps > 0]
+    return stream_plan_for("", min(rates), rate_hz) if rates else None
+
+
 async def _prepare_link(link: Any, wait_s: float, offboard_loss_s: float, *, lockstep: bool, rate_hz: float,
-                        check_loss: bool = True) -> float:
+                        check_loss: bool = True, streams: Any = None) -> float:
     """The vehicle on ``link`` readied for a flight without the procedures; its watchdog stop (s).
 
     ``COM_OF_LOSS_T`` = ``offboard_loss_s`` (read back when ``check_loss``), the loop's
     watchdog stop following the vehicle's own timeout (:func:`hexdob_gcs.api.watchdog_stop_for`);
-    lockstep: the echo protocol on; real time: the state streams at ``rate_hz``.
+    lockstep: the echo protocol on; real time: the state streams at ``rate_hz``, or those
+    of ``streams`` (a :class:`~hexdob_gcs.link.streamplan.StreamPlan` for a radio).
     """
     await link.wait_vehicle(timeout_s=wait_s)
     got = await link.set_param("COM_OF_LOSS_T", float(offboard_loss_s))
@@ -348,7 +363,7 @@ async def _prepare_link(link: Any, wait_s: float, offboard_loss_s: float, *, loc
     if lockstep:
         await _echo_on(link)
     else:
-        refused = await request_state_rates(link, rate_hz)
+        refused = await (request_plan(link, streams) if streams is not None else request_state_rates(link, rate_hz))
         if refused:
             raise LinkRunError(f"the SITL refused the state rates: {'; '.join(refused)}")
     return watchdog_stop_for(limits, 0.3)

@@ -32,6 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="after each take-off, identify the inner loop and switch the DOB to the fit if it "
                              "passes its checks (the i key does it at any time in the air)")
     opt.add_no_identify(parser)
+    opt.add_link_rate(parser)
     opt.add_failsafe(parser)
 
 
@@ -76,6 +77,7 @@ def run(args: argparse.Namespace) -> ExitCode:
         failsafe=args.failsafe,
         source_system=args.source_system,
         model=opt.model_policy(args),
+        link_rate_bps=args.link_rate_bps,
     )
     app = ConsoleApp(backend, refresh_hz=args.refresh_hz, takeoff_alt_m=args.takeoff_alt_m)
     app.run()

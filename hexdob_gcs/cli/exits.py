@@ -66,6 +66,7 @@ def for_error(exc: BaseException) -> tuple[ExitCode, str] | None:
     # the link package loads pymavlink's dialect (0.1 s): only commands that connect pay
     from hexdob_gcs.flight.errors import FlightAborted, TakenOver
     from hexdob_gcs.link.base import CommandDenied, ConnectTimeout, LinkError, UnsupportedUrl
+    from hexdob_gcs.link.streamplan import LinkTooSlow
     from hexdob_gcs.schema import ConfigError
 
     if isinstance(exc, TakenOver):
@@ -82,6 +83,8 @@ def for_error(exc: BaseException) -> tuple[ExitCode, str] | None:
         return ExitCode.NO_CONNECTION, f"link error: {exc}"
     if isinstance(exc, ConfigError):
         return ExitCode.BAD_INPUT, f"config error: {exc}"
+    if isinstance(exc, LinkTooSlow):
+        return ExitCode.REFUSED, f"link too slow: {exc}"
     if isinstance(exc, ValueError):  # unknown controller, tau below the bound, ...
         return ExitCode.BAD_INPUT, f"bad argument: {exc}"
     return None

@@ -86,6 +86,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="a field of that identify step (mission step 'identify'), e.g. amplitude_deg=3, "
                         "signal=3211, axes=roll, half_period_s=0.4 (repeatable)")
     opt.add_no_identify(p)
+    opt.add_link_rate(p)
     p.add_argument("--write-model", metavar="FILE", default=None,
                    help="save the fitted model as an 'identify --write' snippet for the next flight's "
                         "--controller-config (only a fit that passed its checks)")
@@ -411,6 +412,7 @@ def _connect_options(args: argparse.Namespace, mission: Any, clock: str) -> dict
         "failsafe": getattr(args, "failsafe", "check"),
         "source_system": getattr(args, "source_system", None),
         "model": opt.model_policy(args, mission),
+        "link_rate_bps": getattr(args, "link_rate_bps", None),
     }
 
 
@@ -479,6 +481,9 @@ def _fill_summary(summary: dict[str, Any], vehicle: Any) -> None:
     quality = getattr(vehicle.link, "link_quality", None)
     if quality is not None:
         summary["link"] = quality().as_dict()
+        plan = getattr(vehicle, "stream_plan", None)
+        if plan is not None and isinstance(summary["link"], dict):
+            summary["link"]["streams"] = plan.as_dict()
         keeper = getattr(vehicle, "link_keeper", None)
         if keeper is not None and isinstance(summary["link"], dict):
             summary["link"]["model_changes"] = list(keeper.changes)

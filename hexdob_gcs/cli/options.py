@@ -44,6 +44,18 @@ def positive_s(text: str) -> float:
     return v
 
 
+def bit_rate(text: str) -> float:
+    """A link rate in bits per second above 0 (``57600``, ``64k``, ``0.25M``)."""
+    scale = {"k": 1e3, "m": 1e6}.get(text[-1:].lower(), 1.0)
+    try:
+        v = float(text[:-1] if scale != 1.0 else text) * scale
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a rate in bits/s (e.g. 64000 or 64k)") from None
+    if not (math.isfinite(v) and v > 0.0):
+        raise argparse.ArgumentTypeError(f"{text}: give a rate in bits/s above 0")
+    return v
+
+
 def system_id(text: str) -> int:
     """A MAVLink system id, 1..255."""
     try:
@@ -156,6 +168,15 @@ def add_configs(p: Parser) -> None:
     """``--vehicle-config`` and ``--controller-config``."""
     add_vehicle_config(p)
     add_controller_config(p)
+
+
+def add_link_rate(p: Parser) -> None:
+    """``--link-rate-bps``: what a radio between the app and the vehicle carries."""
+    p.add_argument("--link-rate-bps", type=bit_rate, default=None, metavar="BPS",
+                   help="the air rate (bits/s, half duplex) of a telemetry radio between the app and the vehicle "
+                        "when the URL is not its serial device (whose baud says it): the state streams and the loop "
+                        "rate are chosen to fit it, a link too slow for a usable state stream is refused before "
+                        "take-off")
 
 
 def add_no_identify(p: Parser) -> None:

@@ -49,8 +49,12 @@ LINK_ESTIMATE_SHARE = 0.1
 LINK_MARGIN = 0.7
 #: A re-target is worth it when the round trip moved by more than this (s) ...
 MIN_CHANGE_S = 0.010
-#: ... or by more than this share of the one the model flies now.
+#: ... or by more than this share of the one the model flies now ...
 MIN_CHANGE_SHARE = 0.15
+#: ... or by more than this share of the link's own spread (a time-division radio's round
+#: trip swings by a transmit window from one answer to the next: that is its spread, in τ,
+#: not a change of the delay to chase).
+MIN_CHANGE_JITTER_SHARE = 0.5
 
 
 @dataclass(frozen=True, slots=True)
@@ -121,10 +125,12 @@ def retarget(base: LinkModel, round_trip_s: float, jitter_s: float, *, margin: f
 
 def worth_retargeting(flown: LinkModel, round_trip_s: float, jitter_s: float) -> bool:
     """The link measured now differs enough from the one ``flown`` is made for: the round
-    trip by more than :data:`MIN_CHANGE_S` and :data:`MIN_CHANGE_SHARE` of it, or the
-    jitter grown by more than :data:`MIN_CHANGE_S` (a growing spread only ever raises τ)."""
+    trip by more than :data:`MIN_CHANGE_S`, :data:`MIN_CHANGE_SHARE` of it and
+    :data:`MIN_CHANGE_JITTER_SHARE` of the spread, or the spread grown by more than
+    :data:`MIN_CHANGE_S` and a quarter of it (a growing spread only ever raises τ)."""
     if not (math.isfinite(round_trip_s) and math.isfinite(jitter_s)):
         return False
     moved = abs(round_trip_s - flown.round_trip_s)
-    return (moved > max(MIN_CHANGE_S, MIN_CHANGE_SHARE * flown.round_trip_s)
-            or jitter_s - flown.jitter_s > MIN_CHANGE_S)
+    spread = max(jitter_s, flown.jitter_s)
+    return (moved > max(MIN_CHANGE_S, MIN_CHANGE_SHARE * flown.round_trip_s, MIN_CHANGE_JITTER_SHARE * spread)
+            or jitter_s - flown.jitter_s > max(MIN_CHANGE_S, 0.25 * flown.jitter_s))

@@ -370,6 +370,7 @@ class TelemetryClock(Clock):
         self.rate = StreamRate(loop.controller, loop.rate_hz, loop.counters, loop.problem)
         self._awaiting_state = False  # the loop task waits in next_state
         self._last_t = -math.inf  # vehicle time of the last state flown
+        self._last_fallback_mono = -math.inf  # when the deadline fallback last re-sent
 
     @property
     def stream_rate_hz(self) -> float:
@@ -400,8 +401,12 @@ class TelemetryClock(Clock):
         stream_period = 1.0 / rate if math.isfinite(rate) else period
         if loop.watchdog is not Watchdog.OK or not math.isfinite(age):
             return period
-        # wake at the fallback deadline, and at the hold threshold at the latest
-        return max(1e-3, min(DEADLINE_PERIODS * stream_period - age, loop.watchdog_hold_s - age))
+        # wake at the fallback deadline, and at the hold threshold at the latest; once the
+        # fallback has re-sent, not again before a stream period has passed (a late link,
+        # a radio's queue: re-sending at once, every millisecond, is what floods it)
+        wait = min(DEADLINE_PERIODS * stream_period - age, loop.watchdog_hold_s - age)
+        wait = max(wait, stream_period - (time.monotonic() - self._last_fallback_mono))
+        return max(1e-3, wait)
 
     async def _one_wait(self) -> None:
         """Wait for the next state once, and fly what came (or the fallback)."""
@@ -433,6 +438,7 @@ class TelemetryClock(Clock):
         if (loop.watchdog is Watchdog.OK and math.isfinite(age) and age <= loop.watchdog_hold_s
                 and loop.has_last_target):
             loop.counters.deadline_fallbacks += 1
+            self._last_fallback_mono = time.monotonic()
             loop.resend_last()
         else:
             await loop.no_telemetry()

@@ -38,9 +38,19 @@ from hexdob_gcs.flight.loop import ControlLoop, LoopSample
 from hexdob_gcs.flight.vehicle import Vehicle
 from hexdob_gcs.identify.store import ModelStore
 from hexdob_gcs.link.base import VehicleLink
+from hexdob_gcs.link.streamplan import (
+    OPTIONAL_STREAMS,
+    RADIO_OVERHEAD_BYTES,
+    LinkCapacity,
+    StreamPlan,
+    plan_streams,
+)
+from hexdob_gcs.link.streams import request_plan
+from hexdob_gcs.link.urls import Transport, parse_url
 from hexdob_gcs.named_controllers import make_controller
 from hexdob_gcs.schema import ConfigError
 from hexdob_gcs.tlog import TlogWriter
+from hexdob_gcs.types import Autopilot
 
 log = logging.getLogger(__name__)
 
@@ -55,7 +65,7 @@ async def connect(
     link_options: dict[str, Any] | None = None, link: VehicleLink | None = None,
     controller_wrapper: Callable[[Any], Any] | None = None, failsafe: str = "check",
     source_system: int | None = None, model: str = "config", model_store: ModelStore | None = None,
-    guard: bool = True,
+    guard: bool = True, link_rate_bps: float | None = None,
 ) -> AsyncIterator[Vehicle]:
     """Connect to a vehicle and yield a :class:`Vehicle` flown by the app.
 
@@ -100,20 +110,32 @@ async def connect(
         ``"no-identify"``; ``"config"``: the controller config's as loaded) and the store it
         looks in (default: the user's), the choice :attr:`Vehicle.model_choice`; whether to
         watch the DOB for a model that does not fit the vehicle (:mod:`hexdob_gcs.flight.guard`).
+    link_rate_bps
+        What the link carries (bits/s, half duplex: a telemetry radio's air rate) when it is
+        not a serial device (whose baud says it); the state streams and the loop rate are
+        chosen to fit it (:mod:`hexdob_gcs.link.streamplan`), and a link too slow for a
+        usable state stream is refused (:class:`~hexdob_gcs.link.streamplan.LinkTooSlow`)
+        before anything is sent. None with a network URL: not limited.
     controller_wrapper
         Called with the controller built for the vehicle; the loop flies what it returns
         (the bench wraps it with its recorder; the wrapper must delegate what it does not
         define, e.g. ``__getattr__`` to the controller).
     """
     plan = _Plan.of(controller, vehicle_config, controller_config, override_tau, rate_hz, failsafe, model)
+    streams = stream_plan_for(url, link_rate_bps, plan.rate_hz)  # LinkTooSlow before any I/O
+    if streams is not None:
+        plan = dataclasses.replace(plan, rate_hz=min(plan.rate_hz, streams.state_hz))
     out = _TlogOut(tlog)
     ids = {"source_system": source_system} if source_system is not None else {}
     the_link = link if link is not None else link_pkg.open_link(url, backend, autopilot=autopilot,
                                                         target_system=system_id, **ids, **(link_options or {}))
+    if streams is not None:
+        the_link.set_stream_plan(streams)
     with out:  # closed after the link
         async with the_link:
             out.attach_link(the_link)
             await the_link.wait_vehicle(timeout_s=connect_timeout_s)
+            await _fit_streams(the_link, streams)
             preflight = await fs.preflight(the_link, failsafe, adopt_gcs_id=source_system is None)
             plan, choice = await plan.for_vehicle(the_link, model, controller_config, override_tau, model_store, url,
                                                   backend)
@@ -123,8 +145,43 @@ async def connect(
                                tilt_max_deg=ctl.tilt_max_deg, thrust_max=plan.ctl_cfg.thrust_max_norm)
             out.attach_loop(loop, the_link)
             vehicle = _vehicle(the_link, loop, on_exit, preflight, choice, model_store, guard)
+            vehicle.stream_plan = streams
+            if streams is not None and streams.note:
+                vehicle.report("link", streams.note, 5)
             async with _loop_running(vehicle):
                 yield vehicle
+
+
+def stream_plan_for(url: str, link_rate_bps: float | None, rate_hz: float) -> StreamPlan | None:
+    """The streams that fit the link of ``url`` (a serial device: its baud; else
+    ``link_rate_bps`` as a half-duplex radio's air rate) at up to ``rate_hz``; None when the
+    link is not limited. Raises :class:`LinkTooSlow` with the numbers."""
+    cap: LinkCapacity | None = None
+    if link_rate_bps is not None:
+        if not (math.isfinite(link_rate_bps) and link_rate_bps > 0):
+            raise ValueError(f"link_rate_bps = {link_rate_bps!r}: must be a positive rate in bits/s")
+        bps = float(link_rate_bps) / 8.0
+        cap = LinkCapacity(bps, bps, bps, RADIO_OVERHEAD_BYTES, f"{link_rate_bps:g} bit/s stated, half duplex")
+    else:
+        try:
+            parsed = parse_url(url)
+        except Exception:  # the link refuses a bad URL itself, with its own message
+            return None
+        if parsed.transport is Transport.SERIAL:
+            cap = LinkCapacity.serial(parsed.baud, overhead_bytes=RADIO_OVERHEAD_BYTES)
+    if cap is None:
+        return None
+    return plan_streams(cap, rate_hz, optional=OPTIONAL_STREAMS)
+
+
+async def _fit_streams(link: VehicleLink, plan: StreamPlan | None) -> None:
+    """Ask a vehicle that streams without asking (PX4, the bundled SITL) for the plan's
+    streams; ArduPilot's stream keeper took the plan when the link opened."""
+    if plan is None or link.snapshot.status.autopilot is Autopilot.ARDUPILOT:
+        return
+    refused = await request_plan(link, plan)
+    if refused:
+        log.warning("the vehicle refused stream rates of the link's plan: %s", "; ".join(refused))
 
 
 def _vehicle(link: VehicleLink, loop: ControlLoop, on_exit: str, preflight: fs.Preflight,

@@ -151,6 +151,8 @@ class Vehicle:
         self.model_choice: Any = None
         #: keeps the DOB's model on the link measured now (flight.linkmodel), or None
         self.link_keeper: Any = None
+        #: the state streams chosen to fit the link (link.streamplan), or None (not limited)
+        self.stream_plan: Any = None
         self._tasks: set[asyncio.Task[Any]] = set()
         loop.on_give_up = self._give_up
         self._remove = [link.add_listener(self._on_event), loop.add_sample_listener(self._on_sample)]

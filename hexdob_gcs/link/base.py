@@ -263,6 +263,14 @@ class VehicleLink(abc.ABC):
         """Speak as ``system_id`` from now on; False where the backend cannot change it."""
         return False
 
+    def set_stream_plan(self, plan: Any) -> None:
+        """Ask ArduPilot for the streams of ``plan`` (a
+        :class:`~hexdob_gcs.link.streamplan.StreamPlan`) instead of all at the stream rate;
+        set before the link opens. Other autopilots: :func:`~hexdob_gcs.link.streams.request_plan`."""
+        keeper = getattr(self, "_stream_plan_keeper", lambda: None)()
+        if keeper is not None:
+            keeper.plan = plan
+
     def suspend_heartbeat(self, suspended: bool) -> bool:
         """Stop (``True``) or restart the app's heartbeat, so a vehicle that counts it (the
         ArduPilot GCS failsafe) sees the app gone; False where the backend cannot."""

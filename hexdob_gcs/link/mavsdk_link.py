@@ -553,6 +553,9 @@ class MavsdkLink(HubLink):
             log.warning("ArduPilot did not answer GUID_OPTIONS: thrust semantics unknown")
         await self._stream_keeper.run()
 
+    def _stream_plan_keeper(self) -> StreamKeeper:
+        return self._stream_keeper
+
     async def _request_interval(self, msg_id: int, interval_us: float) -> int:
         try:
             await self.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg_id), interval_us),

@@ -480,6 +480,9 @@ class PymavlinkLink(HubLink):
                 log.warning("ArduPilot did not answer GUID_OPTIONS: thrust semantics unknown")
             await self._streams.run()
 
+    def _stream_plan_keeper(self) -> StreamKeeper:
+        return self._streams
+
     async def _request_interval(self, msg_id: int, interval_us: float) -> int:
         """SET_MESSAGE_INTERVAL; the MAV_RESULT (-1 without an ACK)."""
         try:

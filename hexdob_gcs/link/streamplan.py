@@ -37,6 +37,9 @@ SIGNATURE_BYTES = 13
 STATE_STREAMS = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "HIGHRES_IMU")
 #: What goes first when the link is short, in order.
 OPTIONAL_STREAMS = ("DEBUG_VECT", "ATTITUDE")
+#: A telemetry radio's own framing per MAVLink frame (bytes): SiK's packet header and
+#: trailer (docs/radio.md; charged per frame, the pessimistic end).
+RADIO_OVERHEAD_BYTES = 20.0
 #: Share of the link the plan may fill (the rest: bursts, retries, commands, parameters).
 UTILISATION = 0.7
 #: The slowest state stream the DOB flies on (Hz); below it the link is refused.

@@ -26,6 +26,7 @@ from hexdob_gcs.link.flavours import (
     STREAM_RATE_OK,
     ardupilot_stream_requests,
 )
+from hexdob_gcs.link.streamplan import StreamPlan
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +60,8 @@ class StreamKeeper:
         self.wanted: dict[str, tuple[int, float]] = {}  # name -> (message id, interval µs)
         self.refused: dict[str, int] = {}  # name -> MAV_RESULT
         self.requests_sent = 0
+        #: streams that fit the link (:mod:`hexdob_gcs.link.streamplan`); None: all at ``rate_hz``
+        self.plan: StreamPlan | None = None
 
     async def _ask(self, name: str, msg_id: int, interval_us: float) -> None:
         self.requests_sent += 1
@@ -75,8 +78,15 @@ class StreamKeeper:
         """Ask for every stream, then check them forever (cancel to stop)."""
         info = self.hub.info
         bundled = bool(info is not None and info.bundled_sitl)
+        off: list[tuple[str, int]] = []
         for name, msg_id, us in ardupilot_stream_requests(self.rate_hz(), bundled):
-            self.wanted[name] = (msg_id, us)
+            hz = self.plan.rates_hz.get(name) if self.plan is not None else None
+            if hz is not None and hz <= 0.0:
+                off.append((name, msg_id))  # not carried by this link: turned off, not kept
+                continue
+            self.wanted[name] = (msg_id, 1e6 / hz if hz is not None else us)
+        for name, msg_id in off:
+            await self._ask(name, msg_id, -1.0)
         for name, (msg_id, us) in list(self.wanted.items()):
             await self._ask(name, msg_id, us)
         clock = self.hub.clock
@@ -94,6 +104,26 @@ class StreamKeeper:
 
 #: The bundled SITL's state messages (and its true wind) by name and MAVLink id.
 STATE_MESSAGES = {"LOCAL_POSITION_NED": 32, "ATTITUDE_QUATERNION": 31, "HIGHRES_IMU": 105, "DEBUG_VECT": 250}
+#: Every stream a plan may set, by name and MAVLink id.
+PLAN_MESSAGES = {**STATE_MESSAGES, "ATTITUDE": 30}
+
+
+async def request_plan(link: Any, plan: StreamPlan) -> list[str]:
+    """SET_MESSAGE_INTERVAL for each stream of ``plan`` over ``link``'s ``command_long``
+    (both backends): its rate, or off (interval −1) for a stream the link does not carry;
+    returns what was refused, one line each. PX4 and the bundled SITL stream without
+    asking: this is what lowers them (ArduPilot's :class:`StreamKeeper` takes the plan
+    itself)."""
+    refused: list[str] = []
+    for name, hz in plan.rates_hz.items():
+        msg_id = PLAN_MESSAGES.get(name)
+        if msg_id is None:
+            continue
+        try:
+            await link.command_long(MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg_id), 1e6 / hz if hz > 0 else -1.0))
+        except Exception as exc:
+            refused.append(f"{name}: {exc}")
+    return refused
 
 
 async def request_state_rates(link: Any, rate_hz: float) -> list[str]:

@@ -114,9 +114,11 @@ class LiveBackend:
         failsafe: str = "check",
         source_system: int | None = None,
         model: str = "auto",
+        link_rate_bps: float | None = None,
     ) -> None:
         self.url = url
         self.model_policy = model
+        self.link_rate_bps = link_rate_bps
         self.failsafe = failsafe
         self.source_system = source_system
         self.backend_name = backend
@@ -207,7 +209,8 @@ class LiveBackend:
                     rate_hz=self.rate_hz, clock=self.clock, vehicle_config=self.vehicle_config,
                     controller_config=self.controller_config, on_exit="hold",
                     connect_timeout_s=self.connect_timeout_s, system_id=self.system_id,
-                    failsafe=self.failsafe, source_system=self.source_system, model=self.model_policy))
+                    failsafe=self.failsafe, source_system=self.source_system, model=self.model_policy,
+                    link_rate_bps=self.link_rate_bps))
                 self.link = self.vehicle.link
                 if self.vehicle.model_choice is not None:
                     for note in self.vehicle.model_choice.notes:

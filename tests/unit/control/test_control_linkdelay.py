@@ -60,3 +60,8 @@ def test_only_a_real_change_is_worth_it() -> None:
     assert worth_retargeting(flown, 0.080, 0.040)  # the spread grew
     assert not worth_retargeting(flown, math.nan, 0.0)
     assert worth_retargeting(THESIS, 0.012, 0.0) and not worth_retargeting(THESIS, 0.008, 0.0)
+    # a time-division radio: its round trip swings by a window from one answer to the next
+    tdm = retarget(THESIS, 0.110, 0.150)
+    assert not worth_retargeting(tdm, 0.170, 0.150) and not worth_retargeting(tdm, 0.085, 0.140)
+    assert worth_retargeting(tdm, 0.250, 0.150)  # a real change of the delay
+    assert not worth_retargeting(tdm, 0.110, 0.170) and worth_retargeting(tdm, 0.110, 0.200)
