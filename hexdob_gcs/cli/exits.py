@@ -84,7 +84,7 @@ def for_error(exc: BaseException) -> tuple[ExitCode, str] | None:
     if isinstance(exc, ConfigError):
         return ExitCode.BAD_INPUT, f"config error: {exc}"
     if isinstance(exc, LinkTooSlow):
-        return ExitCode.REFUSED, f"link too slow: {exc}"
+        return ExitCode.BAD_INPUT, f"link too slow: {exc}"
     if isinstance(exc, ValueError):  # unknown controller, tau below the bound, ...
         return ExitCode.BAD_INPUT, f"bad argument: {exc}"
     return None

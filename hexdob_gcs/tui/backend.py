@@ -47,6 +47,9 @@ class LinkView:
     heartbeat_age_s: float = float("inf")
     messages_per_s: float = 0.0
     packets_lost: int = 0
+    rtt_s: float = float("nan")  # TIMESYNC round trip (link.meter), NaN: not measured
+    jitter_s: float = float("nan")  # its spread (p95 - median)
+    state_hz: float = float("nan")  # the state rate a radio's plan chose (link.streamplan), NaN: not limited
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,6 +62,7 @@ class DobView:
     tau_min_s: float = float("nan")
     controller: str = ""
     model: str = ""  # where the model flown comes from (ModelChoice.short), "" when not known
+    model_delay_s: float = float("nan")  # the delay the DOB models (the link's round trip in it)
 
 
 @dataclass(frozen=True, slots=True)

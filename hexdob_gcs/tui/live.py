@@ -117,6 +117,8 @@ class LiveBackend:
         link_rate_bps: float | None = None,
     ) -> None:
         self.url = url
+        self._quality_mono = -math.inf
+        self._quality = (math.nan, math.nan)
         self.model_policy = model
         self.link_rate_bps = link_rate_bps
         self.failsafe = failsafe
@@ -336,6 +338,20 @@ class LiveBackend:
         return LoopView(bool(self.loop.running), rate, self.rate_hz,
                         p99(periods) if monotonic else math.nan, p99(lats), wd)
 
+    def _link_quality(self, link: Any) -> tuple[float, float]:
+        """The link's round trip and spread (s), read once a second (the meter's figures
+        take milliseconds to compute)."""
+        now = time.monotonic()
+        if now - self._quality_mono >= 1.0:
+            self._quality_mono = now
+            try:
+                q = link.link_quality()
+                rtt, p95 = float(q.rtt_s), float(q.rtt_p95_s)
+            except Exception:  # a link without a meter, or one that failed: not measured
+                rtt, p95 = math.nan, math.nan
+            self._quality = (rtt, max(0.0, p95 - rtt) if math.isfinite(p95) and math.isfinite(rtt) else math.nan)
+        return self._quality
+
     def view(self) -> ConsoleView:
         link = self.link
         if link is None:
@@ -351,10 +367,14 @@ class LiveBackend:
             dob = DobView(has, bool(ctrl.dob_enabled) if has else False,
                           float(ctrl.q_tau_s) if has else math.nan,
                           float(ctrl.tau_min_s) if has else math.nan, ctrl.name,
-                          choice.short if choice is not None else "")
+                          choice.short if choice is not None else "",
+                          float(ctrl.model_delay_s) if has else math.nan)
         state = snap.state
+        rtt, jit = self._link_quality(link)
+        plan = getattr(self.vehicle, "stream_plan", None)
         return ConsoleView(
-            link=LinkView(self.url, ls.connected, ls.heartbeat_age_s, ls.messages_per_s, ls.packets_lost),
+            link=LinkView(self.url, ls.connected, ls.heartbeat_age_s, ls.messages_per_s, ls.packets_lost,
+                          rtt, jit, float(plan.state_hz) if plan is not None else math.nan),
             status=snap.status,
             t_s=state.t_s if state else math.nan,
             position_ned_m=state.position_ned_m if state else None,

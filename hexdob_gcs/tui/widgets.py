@@ -93,6 +93,11 @@ class LinkPanel(ViewPanel):
             l1 = Text.assemble(("○ NO LINK", "bold red"), f"  hb {fmt(link.heartbeat_age_s, '.1f')} s")
         lost_style = "bold yellow" if link.packets_lost else ""
         l2 = Text.assemble(f"{link.messages_per_s:.0f} msg/s  ", (f"lost {link.packets_lost}", lost_style))
+        if math.isfinite(link.rtt_s):  # the round trip the DOB's model includes (TIMESYNC)
+            spread = f"±{link.jitter_s * 1e3:.0f}" if math.isfinite(link.jitter_s) else ""
+            l2.append(f"  rtt {link.rtt_s * 1e3:.0f}{spread} ms")
+        if math.isfinite(link.state_hz):  # a radio's plan: the state rate that fits it
+            l2.append(f"  {link.state_hz:.0f} Hz", style="bold yellow")
         armed = ("ARMED", "bold red") if st.armed else ("disarmed", "green")
         l3 = Text.assemble((st.mode.value, "bold"), "  ", armed)
         landed = {
@@ -148,6 +153,8 @@ class ControlPanel(ViewPanel):
         if dob.has_dob:
             state = ("DOB ON ", "bold green") if dob.enabled else ("DOB OFF", "bold yellow")
             l1 = Text.assemble(state, f" τ {fmt(dob.q_tau_s, '.3f')}", (f" ≥{fmt(dob.tau_min_s, '.3f')} s", "dim"))
+            if dob.model_delay_s > 0.0 and width >= 40:  # the delay modelled (the link's round trip in it)
+                l1.append(f" Td {dob.model_delay_s * 1e3:.0f} ms", style="dim")
         else:
             l1 = Text(f"no DOB ({dob.controller or NA})", style="dim")
         bar_w = max(3, min(24, width - 15))
