@@ -1,6 +1,8 @@
-"""``hexdob-gcs log``: look into and export ``.tlog`` flight logs.
+"""``hexdob-gcs log``: look into and export ``.tlog`` flight logs; fetch the vehicle's own.
 
 ::
+
+    hexdob-gcs log download --connect URL [--list | --id N | --latest | --all] [--out DIR]
 
     hexdob-gcs log info FLIGHT.tlog            # what is in it: time span, messages, d̂, events
     hexdob-gcs log csv FLIGHT.tlog -o out.csv  # one row per control period (vehicle time)
@@ -21,6 +23,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+from hexdob_gcs.cli import log_download
 from hexdob_gcs.cli import options as opt
 from hexdob_gcs.cli.exits import ExitCode
 from hexdob_gcs.tlog import DIAG_COLUMNS, debug_vect_name, diagnostics_rows, iter_tlog
@@ -36,13 +39,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     c.add_argument("-o", "--output", metavar="OUT.csv", default=None, help="output file (default: stdout)")
     c.add_argument("--type", metavar="MSG", default=None,
                    help="export every message of this MAVLink type with all its fields instead of the per-period table")
+    log_download.add_arguments(sub.add_parser(
+        "download", help="list and fetch the vehicle's onboard logs over MAVLink (resumable)"))
 
 
 def run(args: argparse.Namespace) -> ExitCode:
     cmd = getattr(args, "log_command", None)
     if cmd is None:
-        print("hexdob-gcs log: say what to do: 'log info FILE' or 'log csv FILE -o OUT.csv'", file=sys.stderr)
+        print("hexdob-gcs log: say what to do: 'log info FILE', 'log csv FILE -o OUT.csv' or "
+              "'log download --connect URL'", file=sys.stderr)
         return ExitCode.BAD_INPUT
+    if cmd == "download":
+        return log_download.run(args)
     path = Path(args.file)
     if not path.is_file():
         print(f"hexdob-gcs log: no such log file {str(path)!r}", file=sys.stderr)

@@ -27,7 +27,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
               "and the parameters to set"),
     "analyze": ("hexdob_gcs.cli.analyze", "robust-stability analysis of the DOB: ||dQ||inf, tau bound"),
     "bench": ("hexdob_gcs.cli.bench", "wind-rejection and compute benchmarks against peer controllers"),
-    "log": ("hexdob_gcs.cli.log", "inspect and export .tlog flight logs (CSV)"),
+    "log": ("hexdob_gcs.cli.log", "inspect and export .tlog flight logs (CSV); download the vehicle's own logs"),
     "signing": ("hexdob_gcs.cli.signing", "MAVLink 2 signing: hand a key to a vehicle, check it, remove it"),
     "identify": ("hexdob_gcs.cli.identify", "fit the attitude loop (delay, lag) from flight logs and choose tau"),
     "models": ("hexdob_gcs.cli.models", "the per-vehicle model store: list, show, forget, export, import"),

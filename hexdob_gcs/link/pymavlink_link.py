@@ -675,3 +675,10 @@ class PymavlinkLink(HubLink):
             if not math.isfinite(v):
                 continue
             self._send(self.codec.mav.named_value_float_encode(t_ms, key[:10].encode("ascii", "replace"), v))
+
+    # -- any message (the onboard-log download, hexdob_gcs.logdl) ---------------------
+
+    def send_message(self, msg: Any) -> float:
+        """Pack and send one message built with ``self.codec.mav.<name>_encode(...)``; the
+        monotonic time (s) it was handed to the transport."""
+        return self._send(msg)
