@@ -32,7 +32,9 @@ not by the file name:
     ``vehicle_attitude_setpoint.q_d`` against ``vehicle_attitude.q``, both on the
     ``timestamp`` field (µs since boot).
 ``.bin`` (ArduPilot dataflash, through pymavlink's DFReader)
-    ``ATT.DesRoll/DesPitch`` against ``ATT.Roll/Pitch`` (degrees), ``TimeUS``.
+    ``GUIA.Roll/Pitch`` (the attitude targets the vehicle received from a ground station,
+    when the log has them) else ``ATT.DesRoll/DesPitch``, against ``ATT.Roll/Pitch``
+    (degrees), ``TimeUS``.
 
 Bad input raises :class:`LogError` naming the file and the problem.
 """
@@ -588,8 +590,19 @@ def read_ulog(path: str | Path) -> AttitudeLog:
 # ---------------------------------------------------------------------------------------
 
 
+#: fewer GUIA (guided attitude targets) than this and the log's ATT.DesRoll/DesPitch is the command
+MIN_GUIDED_TARGETS = 50
+
+
 def read_dataflash(path: str | Path) -> AttitudeLog:
-    """ArduPilot dataflash: ``ATT.DesRoll/DesPitch`` against ``ATT.Roll/Pitch`` (deg), TimeUS."""
+    """ArduPilot dataflash: the command against ``ATT.Roll/Pitch`` (deg), all on ``TimeUS``.
+
+    The command is ``GUIA.Roll/Pitch`` when the log holds the attitude targets a ground
+    station sent (ArduCopter logs each one it takes in GUIDED / GUIDED_NOGPS: the target
+    as the vehicle received it, the chain the DOB sees but the uplink), else
+    ``ATT.DesRoll/DesPitch`` (the attitude controller's own target, after its input
+    shaping: a model of the attitude controller alone, faster than what the DOB sees).
+    """
     p = Path(path)
     from pymavlink import DFReader
 
@@ -597,25 +610,34 @@ def read_dataflash(path: str | Path) -> AttitudeLog:
         log = DFReader.DFReader_binary(str(p), zero_time_base=True)
     except Exception as exc:  # DFReader raises assorted errors on corrupt files
         raise LogError(p, f"not a readable dataflash log ({type(exc).__name__}: {exc})") from None
-    t, dr, r, dp, pp = [], [], [], [], []
+    att: list[tuple[float, float, float, float, float]] = []
+    gui: list[tuple[float, float, float]] = []
     try:
         while True:
-            m = log.recv_match(type=["ATT"])
+            m = log.recv_match(type=["ATT", "GUIA"])
             if m is None:
                 break
-            t.append(m.TimeUS * 1e-6)
-            dr.append(m.DesRoll)
-            r.append(m.Roll)
-            dp.append(m.DesPitch)
-            pp.append(m.Pitch)
+            if m.get_type() == "ATT":
+                att.append((m.TimeUS * 1e-6, m.DesRoll, m.Roll, m.DesPitch, m.Pitch))
+            else:
+                gui.append((m.TimeUS * 1e-6, m.Roll, m.Pitch))
     except Exception as exc:
-        if not t:
+        if not att:
             raise LogError(p, f"dataflash log unreadable ({type(exc).__name__}: {exc})") from None
-    if len(t) < 2:
+    if len(att) < 2:
         raise LogError(p, "no ATT messages (attitude) in the dataflash log; enable LOG_BITMASK's "
                        "ATTITUDE_FAST or ATTITUDE_MED")
-    ta = np.asarray(t)
+    a = np.asarray(att)
     d = math.pi / 180.0
+    notes: list[str] = []
+    if len(a) >= 2 and np.median(np.diff(a[:, 0])) > 0.02:
+        notes.append(f"ATT is logged at {1 / np.median(np.diff(a[:, 0])):.0f} Hz: set LOG_BITMASK's "
+                     "ATTITUDE_FAST for the attitude at the loop rate (a finer delay)")
+    if len(gui) >= MIN_GUIDED_TARGETS:
+        g = np.asarray(gui)
+        return AttitudeLog(str(p), "dataflash", "GUIA.Roll/Pitch (the attitude targets received, TimeUS)",
+                           "ATT.Roll/Pitch (TimeUS)", g[:, 0], g[:, 1] * d, g[:, 2] * d, a[:, 0],
+                           a[:, 2] * d, a[:, 4] * d, notes=tuple(notes))
     return AttitudeLog(str(p), "dataflash", "ATT.DesRoll/DesPitch (TimeUS)", "ATT.Roll/Pitch (TimeUS)",
-                       ta, np.asarray(dr) * d, np.asarray(dp) * d, ta.copy(), np.asarray(r) * d,
-                       np.asarray(pp) * d)
+                       a[:, 0], a[:, 1] * d, a[:, 3] * d, a[:, 0].copy(), a[:, 2] * d, a[:, 4] * d,
+                       notes=tuple(notes))
