@@ -32,6 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="after each take-off, identify the inner loop and switch the DOB to the fit if it "
                              "passes its checks (the i key does it at any time in the air)")
     opt.add_no_identify(parser)
+    opt.add_forward(parser)
     opt.add_failsafe(parser)
 
 
@@ -47,6 +48,9 @@ def problem(args: argparse.Namespace) -> tuple[ExitCode, str] | None:
         parse_url(args.connect)
     except ValueError as exc:
         return ExitCode.NO_CONNECTION, f"bad URL: {exc}"
+    forward = opt.forward_problem(args)
+    if forward is not None:
+        return forward
     opt.check_configs(args)
     return None
 
@@ -76,6 +80,7 @@ def run(args: argparse.Namespace) -> ExitCode:
         failsafe=args.failsafe,
         source_system=args.source_system,
         model=opt.model_policy(args),
+        forward=args.forward,
     )
     app = ConsoleApp(backend, refresh_hz=args.refresh_hz, takeoff_alt_m=args.takeoff_alt_m)
     app.run()

@@ -76,6 +76,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--on-exit", choices=("hold", "land", "none"), default=None,
                    help="mode a still-flying vehicle is left in (default: the mission's on_exit)")
     opt.add_timeout(p)
+    opt.add_forward(p)
     opt.add_failsafe(p)
     opt.add_signing_key(p, help="MAVLink 2 signing: FILE holds a passphrase (its SHA-256 is the key, as MAVProxy's "
                                 "'signing setup'); sign everything, accept only signed messages (pymavlink backend)")
@@ -195,9 +196,12 @@ async def fly(args: argparse.Namespace, mission: Any) -> tuple[ExitCode, dict[st
     t_wall0 = time.monotonic()
     try:
         mission, problem = _prepare(args, mission)
+        forward = opt.forward_problem(args)
         if problem:
             summary["error"] = problem
             code = ExitCode.BAD_INPUT
+        elif forward is not None:
+            code, summary["error"] = forward
         elif args.sitl_peer is not None:
             code = await _fly_with_peer(args, mission, summary)
         elif args.sitl is not None:
@@ -411,6 +415,7 @@ def _connect_options(args: argparse.Namespace, mission: Any, clock: str) -> dict
         "failsafe": getattr(args, "failsafe", "check"),
         "source_system": getattr(args, "source_system", None),
         "model": opt.model_policy(args, mission),
+        "forward": getattr(args, "forward", None) or [],
     }
 
 
@@ -486,6 +491,8 @@ def _fill_summary(summary: dict[str, Any], vehicle: Any) -> None:
         summary["model"] = vehicle.model_choice.as_dict()
     if vehicle.taken_over:
         summary["taken_over"] = vehicle.taken_over
+    if getattr(vehicle, "forwarder", None) is not None:
+        summary["forward"] = vehicle.forwarder.stats()
     if vehicle.geofence is not None:
         fz = vehicle.geofence
         summary["geofence"] = {"radius_m": fz.radius_m, "max_alt_m": fz.max_alt_m, "min_alt_m": fz.min_alt_m,
@@ -546,6 +553,24 @@ def link_text(q: dict[str, Any]) -> str:
     return line + (f" ({q['note']})" if q.get("note") else "")
 
 
+def _link_lines(s: dict[str, Any]) -> list[str]:
+    """The summary's link lines: the meter's figures, the DOB's model changes, forwarding."""
+    lines = []
+    if s.get("link"):
+        lines.append(link_text(s["link"]))
+        changes = s["link"].get("model_changes") or []
+        if changes:
+            last = changes[-1]
+            lines.append(f"link in the DOB's model: {len(changes)} change(s), last for a round trip of "
+                         f"{last['round_trip_s'] * 1e3:.0f} ms: models {last['model_delay_s'] * 1e3:.0f} ms, "
+                         f"tau {last['q_tau_s']:.3f} s")
+    if s.get("forward"):
+        from hexdob_gcs.link.forward import summary_line
+
+        lines.append(summary_line(s["forward"]))
+    return lines
+
+
 def format_summary(s: dict[str, Any]) -> str:
     """The human summary: a table of steps, loop timing, failsafes."""
     lines = [f"mission {s.get('mission')!r}: controller {s.get('controller')}, backend {s.get('backend')}, "
@@ -589,14 +614,7 @@ def format_summary(s: dict[str, Any]) -> str:
             f"invalid targets {loop['invalid_targets']}, "
             f"vehicle {_f(loop['elapsed_vehicle_s'], '{:.1f}')} s in {_f(loop['elapsed_wall_s'], '{:.1f}')} s wall"
         )
-    if s.get("link"):
-        lines.append(link_text(s["link"]))
-        changes = s["link"].get("model_changes") or []
-        if changes:
-            last = changes[-1]
-            lines.append(f"link in the DOB's model: {len(changes)} change(s), last for a round trip of "
-                         f"{last['round_trip_s'] * 1e3:.0f} ms: models {last['model_delay_s'] * 1e3:.0f} ms, "
-                         f"tau {last['q_tau_s']:.3f} s")
+    lines += _link_lines(s)
     for run in s.get("identify") or []:
         lines += run.get("lines", [])
     if s.get("model"):

@@ -16,6 +16,8 @@ import argparse
 import math
 from typing import Any
 
+from hexdob_gcs.cli.exits import ExitCode
+
 #: Link backends (``hexdob_gcs.link.open_link``).
 BACKENDS = ("pymavlink", "mavsdk")
 #: Autopilot flavours.
@@ -92,6 +94,35 @@ def add_system_id(p: Parser, *, help: str | None = None) -> None:
     p.add_argument("--system-id", type=system_id, default=None, metavar="N",
                    help=help or "MAVLink system id of the vehicle (default: the only autopilot on the link; "
                                 "PX4 instance i is system i + 1)")
+
+
+def add_forward(p: Parser) -> None:
+    """``--forward URL`` (repeatable): another ground station beside the app
+    (:mod:`hexdob_gcs.flight.forwarding`); ``args.forward`` is a list."""
+    p.add_argument("--forward", action="append", default=[], metavar="URL",
+                   help="forward the vehicle's MAVLink to another ground station and its commands to the "
+                        "vehicle (repeatable): udpout:127.0.0.1:14550 (QGroundControl), udpin:H:P or tcpin:H:P "
+                        "(a MAVProxy that connects in); pymavlink backend")
+
+
+def forward_problem(args: Any) -> tuple[ExitCode, str] | None:
+    """Why ``--forward`` cannot be used (None when it can), checked before anything
+    starts: a URL that is no forward endpoint (3, as a bad ``--connect``), the MAVSDK
+    backend (2)."""
+    urls = getattr(args, "forward", None) or []
+    if not urls:
+        return None
+    if getattr(args, "backend", "pymavlink") == "mavsdk":
+        return ExitCode.BAD_INPUT, ("--forward: the MAVSDK backend hands the app decoded messages, not the "
+                                    "vehicle's frames, so it cannot forward them unchanged; use --backend pymavlink")
+    from hexdob_gcs.link.forward_io import parse_forward_url  # the link package: only when asked
+
+    for url in urls:
+        try:
+            parse_forward_url(url)
+        except ValueError as exc:
+            return ExitCode.NO_CONNECTION, f"bad URL: {exc}"
+    return None
 
 
 def add_timeout(p: Parser, *, default: float = DEFAULT_TIMEOUT_S) -> None:

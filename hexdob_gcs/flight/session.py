@@ -32,12 +32,14 @@ from hexdob_gcs.config import (
 from hexdob_gcs.flight import failsafe as fs
 from hexdob_gcs.flight import guard as model_guard
 from hexdob_gcs.flight import ownmodel
+from hexdob_gcs.flight.forwarding import ForwardTelemetry, forwarding
 from hexdob_gcs.flight.limits import VehicleLimits, read_vehicle_limits, watchdog_stop_for
 from hexdob_gcs.flight.linkmodel import LinkModelKeeper
 from hexdob_gcs.flight.loop import ControlLoop, LoopSample
 from hexdob_gcs.flight.vehicle import Vehicle
 from hexdob_gcs.identify.store import ModelStore
 from hexdob_gcs.link.base import VehicleLink
+from hexdob_gcs.link.forward_io import Forwarder
 from hexdob_gcs.named_controllers import make_controller
 from hexdob_gcs.schema import ConfigError
 from hexdob_gcs.tlog import TlogWriter
@@ -55,7 +57,7 @@ async def connect(
     link_options: dict[str, Any] | None = None, link: VehicleLink | None = None,
     controller_wrapper: Callable[[Any], Any] | None = None, failsafe: str = "check",
     source_system: int | None = None, model: str = "config", model_store: ModelStore | None = None,
-    guard: bool = True,
+    guard: bool = True, forward: Sequence[str] = (),
 ) -> AsyncIterator[Vehicle]:
     """Connect to a vehicle and yield a :class:`Vehicle` flown by the app.
 
@@ -84,8 +86,9 @@ async def connect(
     watchdog_stop_s
         Telemetry age (s) at which the loop stops its stream; default: the vehicle's own
         offboard-loss timeout (:func:`watchdog_stop_for`).
-    link
-        An already created (not opened) link to use instead of ``open_link(url, ...)``.
+    link, forward
+        An already created (not opened) link to use instead of ``open_link(url, ...)``; forward
+        endpoint URLs (:mod:`hexdob_gcs.flight.forwarding`), opened before the vehicle is awaited.
     failsafe
         The pre-flight failsafe check (:mod:`hexdob_gcs.flight.failsafe`), run before the
         app takes control: ``"check"`` refuses take-off (:class:`UnsafeFailsafe`) when the
@@ -111,7 +114,7 @@ async def connect(
     the_link = link if link is not None else link_pkg.open_link(url, backend, autopilot=autopilot,
                                                         target_system=system_id, **ids, **(link_options or {}))
     with out:  # closed after the link
-        async with the_link:
+        async with the_link, forwarding(the_link, [*forward]) as fwd:
             out.attach_link(the_link)
             await the_link.wait_vehicle(timeout_s=connect_timeout_s)
             preflight = await fs.preflight(the_link, failsafe, adopt_gcs_id=source_system is None)
@@ -122,17 +125,22 @@ async def connect(
             loop = ControlLoop(the_link, ctl, rate_hz=plan.rate_hz, clock=clock, tlog=out.writer, watchdog_stop_s=stop_s,
                                tilt_max_deg=ctl.tilt_max_deg, thrust_max=plan.ctl_cfg.thrust_max_norm)
             out.attach_loop(loop, the_link)
-            vehicle = _vehicle(the_link, loop, on_exit, preflight, choice, model_store, guard)
+            vehicle = _vehicle(the_link, loop, on_exit, preflight, choice, model_store, guard, fwd)
             async with _loop_running(vehicle):
                 yield vehicle
 
 
 def _vehicle(link: VehicleLink, loop: ControlLoop, on_exit: str, preflight: fs.Preflight,
-             choice: ownmodel.ModelChoice, store: ModelStore | None, guard: bool) -> Vehicle:
+             choice: ownmodel.ModelChoice, store: ModelStore | None, guard: bool,
+             forwarder: Forwarder | None = None) -> Vehicle:
     """The :class:`Vehicle` flown by ``loop``, with its pre-flight report, the model it
-    flies (:func:`ownmodel.attach`) and, with ``guard``, the model guard watching it."""
+    flies (:func:`ownmodel.attach`), with ``guard`` the model guard watching it, and the
+    app's d̂, u_r, u published to the ``forwarder``'s endpoints."""
     vehicle = Vehicle(link, loop, on_exit=on_exit)
     vehicle.preflight = preflight
+    if forwarder is not None:
+        vehicle.forwarder = forwarder
+        loop.add_sample_listener(ForwardTelemetry(forwarder, link))
     ownmodel.attach(vehicle, choice, store)
     if guard:
         model_guard.install(vehicle)  # its listener ends with the loop

@@ -151,6 +151,7 @@ class Vehicle:
         self.model_choice: Any = None
         #: keeps the DOB's model on the link measured now (flight.linkmodel), or None
         self.link_keeper: Any = None
+        self.forwarder: Any = None  # the flight's forward endpoints (flight.forwarding), if any
         self._tasks: set[asyncio.Task[Any]] = set()
         loop.on_give_up = self._give_up
         self._remove = [link.add_listener(self._on_event), loop.add_sample_listener(self._on_sample)]

@@ -39,6 +39,26 @@ class HubLink(VehicleLink):
 
     def _init_packet_taps(self) -> None:
         self._packet_listeners: list[PacketListener] = []
+        self._raw_tap: Callable[[bytes], None] | None = None
+
+    def set_raw_tap(self, tap: Callable[[bytes], None] | None) -> Callable[[], None]:
+        """Hand every chunk of raw bytes from the vehicle to ``tap`` (one tap: the forwarder,
+        :mod:`hexdob_gcs.link.forward_io`), after the link has parsed it; returns the remover."""
+        self._raw_tap = tap
+
+        def remove() -> None:
+            if self._raw_tap is tap:
+                self._raw_tap = None
+
+        return remove
+
+    def _tap_raw(self, data: bytes) -> None:
+        tap = self._raw_tap
+        if tap is not None:
+            try:
+                tap(data)
+            except Exception:
+                log.exception("raw tap %r failed", tap)
 
     @property
     def autopilot(self) -> Autopilot:  # type: ignore[override]

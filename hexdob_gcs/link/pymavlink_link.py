@@ -401,6 +401,8 @@ class PymavlinkLink(HubLink):
             # keeper asks for the streams again once it sees them missing)
             self._reboots_seen = hub.reboots
             self._tasks.append(asyncio.create_task(self._request_info(), name="identify-again"))
+        if self._raw_tap is not None:
+            self._tap_raw(data)
 
     def _send(self, msg: Any) -> float:
         """Pack and send ``msg``; the monotonic time (s) it was handed to the transport."""
@@ -414,6 +416,18 @@ class PymavlinkLink(HubLink):
         if self._packet_listeners:
             self._emit_packet("out", data)
         return handed
+
+    def send_raw(self, data: bytes) -> None:
+        """Send bytes as they are (frames forwarded from another ground station,
+        :mod:`hexdob_gcs.link.forward_io`): counted by the link meter, not packet-tapped
+        (the ``.tlog`` keeps the app's own traffic)."""
+        self._transport.send(data)
+        self.hub.meter.note_tx_bytes(time.monotonic(), len(data))
+
+    @property
+    def heartbeat_suspended(self) -> bool:
+        """The app's own GCS heartbeat is stopped on purpose (:meth:`suspend_heartbeat`)."""
+        return self._hb_suspended
 
     def _send_timesync(self) -> None:
         """One TIMESYNC request (tc1 = 0, ts1 = the app's clock in ns), for the link meter.

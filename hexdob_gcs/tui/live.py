@@ -114,8 +114,10 @@ class LiveBackend:
         failsafe: str = "check",
         source_system: int | None = None,
         model: str = "auto",
+        forward: list[str] | None = None,
     ) -> None:
         self.url = url
+        self.forward = list(forward or [])
         self.model_policy = model
         self.failsafe = failsafe
         self.source_system = source_system
@@ -207,7 +209,8 @@ class LiveBackend:
                     rate_hz=self.rate_hz, clock=self.clock, vehicle_config=self.vehicle_config,
                     controller_config=self.controller_config, on_exit="hold",
                     connect_timeout_s=self.connect_timeout_s, system_id=self.system_id,
-                    failsafe=self.failsafe, source_system=self.source_system, model=self.model_policy))
+                    failsafe=self.failsafe, source_system=self.source_system, model=self.model_policy,
+                    forward=self.forward))
                 self.link = self.vehicle.link
                 if self.vehicle.model_choice is not None:
                     for note in self.vehicle.model_choice.notes:
