@@ -171,7 +171,7 @@ def hold_figures(samples: list[tuple[float, float, float, bool, float]]) -> dict
 async def realtime_case(target: str, backend: str, rate_hz: float, hold_s: float, clock: str = "auto",
                         wind: str = "thesis-sines", seed: int = 0, stream_hz: float | None = None,
                         px4_instance: int | None = None, sim_nice: int = 0,
-                        pin: bool = False) -> dict[str, Any]:
+                        pin: bool = False, forward: int = 0) -> dict[str, Any]:
     """One real-time case (see the module docstring); returns its figures.
 
     ``pin``: the simulator on the last CPU and the app on the others (two computers on
@@ -202,7 +202,8 @@ async def realtime_case(target: str, backend: str, rate_hz: float, hold_s: float
             _set_affinity_all_threads(os.getpid(), set(cpus[1:]))
         if sim_nice and pid:
             os.setpriority(os.PRIO_PROCESS, pid, sim_nice)
-        out = await _fly_case(sim, target, backend, rate_hz, hold_s, clock, wind, stream_hz)
+        async with forward_sinks(forward if backend == "pymavlink" else 0) as urls:
+            out = await _fly_case(sim, target, backend, rate_hz, hold_s, clock, wind, stream_hz, urls)
         out["sim_nice"] = sim_nice
         out["pinned"] = {"app": sorted(cpus[1:]), "sim": [cpus[0]]} if pinned else None
         return out
@@ -216,7 +217,7 @@ def _set_affinity_all_threads(pid: int, cpus: set[int]) -> None:
 
 
 async def _fly_case(sim: Any, target: str, backend: str, rate_hz: float, hold_s: float, clock: str,
-                    wind: str, stream_hz: float | None) -> dict[str, Any]:
+                    wind: str, stream_hz: float | None, forward: list[str] | None = None) -> dict[str, Any]:
     from hexdob_gcs.api import connect  # the flight layer (pymavlink): only for the flights
 
     url = sim.mavsdk_url if backend == "mavsdk" else sim.client_url
@@ -225,7 +226,7 @@ async def _fly_case(sim: Any, target: str, backend: str, rate_hz: float, hold_s:
     autopilot = "ardupilot" if target == "ardupilot" else "px4"
     case = _HoldCase(_sitl_pid(sim), hold_s)
     out: dict[str, Any] = {"target": target, "backend": backend, "rate_hz": rate_hz, "clock_asked": clock,
-                           "wind": wind, "hold_s": hold_s}
+                           "wind": wind, "hold_s": hold_s, "forward_endpoints": len(forward or [])}
 
     async def takeoff(vehicle: Any) -> None:
         out["rate_requests_refused"] = (await request_state_rates(vehicle.link, stream_hz or rate_hz)
@@ -233,7 +234,7 @@ async def _fly_case(sim: Any, target: str, backend: str, rate_hz: float, hold_s:
         await vehicle.takeoff(TAKEOFF_ALT_M, climb_speed_m_s=1.0, settle_s=2.0)
 
     vehicle = connect(url, backend, "dob", autopilot=autopilot, rate_hz=rate_hz, clock=clock,
-                      connect_timeout_s=30.0, link_options=options, failsafe="configure")
+                      connect_timeout_s=30.0, link_options=options, failsafe="configure", forward=forward or ())
     flight = await fly_bench(vehicle, takeoff=takeoff, record=case.hold, land=land_step(),
                              listeners=[case.on_sample])
     out.update(flight.recorded)
@@ -289,13 +290,54 @@ class _HoldCase:
         out["sitl_peak_mb"] = round(mem_sim["peak_mb"], 1) if math.isfinite(mem_sim["peak_mb"]) else None
         st = vehicle.link.snapshot.state
         out["altitude_m"] = round(-st.position_ned_m[2], 2) if st is not None else None
+        if getattr(vehicle, "forwarder", None) is not None:
+            out["forward"] = vehicle.forwarder.stats()
         return out
 
 
+#: A ground station stand-in for ``--compute-forward``: binds a UDP port, prints it, reads
+#: everything, sends a GCS heartbeat (system 250) a second to whoever spoke to it.
+_SINK = (
+    "import socket,sys,time\n"
+    "from pymavlink.dialects.v20 import common as m\n"
+    "mav=m.MAVLink(None,250,190); s=socket.socket(socket.AF_INET,socket.SOCK_DGRAM); s.bind(('127.0.0.1',0))\n"
+    "print(s.getsockname()[1],flush=True); s.settimeout(0.2); peer=None; t=0.0\n"
+    "while True:\n"
+    "    try:\n"
+    "        _,peer=s.recvfrom(65536)\n"
+    "    except TimeoutError:\n"
+    "        pass\n"
+    "    if peer is not None and time.monotonic()-t>1.0:\n"
+    "        t=time.monotonic(); s.sendto(mav.heartbeat_encode(6,8,0,0,4).pack(mav),peer)\n"
+)
+
+
+@contextlib.asynccontextmanager
+async def forward_sinks(n: int) -> Any:
+    """``n`` ground-station stand-in processes (:data:`_SINK`); yields their ``udpout`` URLs."""
+    procs = []
+    try:
+        urls = []
+        for _ in range(n):
+            proc = await asyncio.create_subprocess_exec(sys.executable, "-c", _SINK, stdout=asyncio.subprocess.PIPE)
+            procs.append(proc)
+            assert proc.stdout is not None
+            port = int((await asyncio.wait_for(proc.stdout.readline(), 30.0)).decode())
+            urls.append(f"udpout:127.0.0.1:{port}")
+        yield urls
+    finally:
+        for proc in procs:
+            with contextlib.suppress(ProcessLookupError):
+                proc.kill()
+            await proc.wait()
+
+
 async def _child_case(target: str, rate_hz: float, backend: str, hold_s: float, clock: str,
-                      timeout_s: float, sim_nice: int = 0, placement: str = "shared") -> dict[str, Any]:
+                      timeout_s: float, sim_nice: int = 0, placement: str = "shared",
+                      forward: int = 0) -> dict[str, Any]:
     cmd = [sys.executable, "-m", "hexdob_gcs.bench.compute", "case", "--target", target, "--rate", str(rate_hz),
-           "--backend", backend, "--hold-s", str(hold_s), "--clock", clock, "--sim-nice", str(sim_nice)]
+           "--backend", backend, "--hold-s", str(hold_s), "--clock", clock, "--sim-nice", str(sim_nice),
+           "--forward", str(forward)]
     if placement == "pinned":
         cmd.append("--pin")
     head = {"target": target, "rate_hz": rate_hz, "backend": backend, "clock_asked": clock, "placement": placement}
@@ -492,7 +534,8 @@ async def run_compute(args: argparse.Namespace) -> dict[str, Any]:
         print(f"[compute {i}/{len(runs)}] real time, {t}, {b}, {r:.0f} Hz, clock {clk}, CPUs {pl}, "
               f"{hold:.0f} s hold ...", file=sys.stderr, flush=True)
         cases.append(await _child_case(t, r, b, hold, clk, timeout_s=240.0 + 3 * hold,
-                                       sim_nice=int(getattr(args, "compute_sim_nice", 0)), placement=pl))
+                                       sim_nice=int(getattr(args, "compute_sim_nice", 0)), placement=pl,
+                                       forward=int(getattr(args, "compute_forward", 0) or 0)))
     print("[compute] plant speed (headless) ...", file=sys.stderr, flush=True)
     speed = await asyncio.to_thread(plant_speed)
     soak_doc: dict[str, Any] | None = None
@@ -577,9 +620,11 @@ def main(argv: list[str] | None = None) -> int:
                         "inside its send)")
     c.add_argument("--pin", action="store_true",
                    help="the simulator on the last CPU, the app on the others (two computers on real hardware)")
+    c.add_argument("--forward", type=int, default=0, help="forward endpoints to attach (pymavlink)")
     a = p.parse_args(argv)
     doc = asyncio.run(realtime_case(a.target, a.backend, a.rate, a.hold_s, a.clock, stream_hz=a.stream_hz,
-                                    px4_instance=a.px4_instance, sim_nice=a.sim_nice, pin=a.pin))
+                                    px4_instance=a.px4_instance, sim_nice=a.sim_nice, pin=a.pin,
+                                    forward=a.forward))
     print(json.dumps(doc, allow_nan=True))
     return 0
 

@@ -78,6 +78,9 @@ def _add_compute_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--compute-sim-nice", type=int, default=0, metavar="N",
                    help="run the simulators at this nice value (a separate computer on real hardware; on a "
                         "shared machine the simulator woken by each target preempts the app in its send)")
+    g.add_argument("--compute-forward", type=int, default=0, metavar="N",
+                   help="attach N forward endpoints (fly --forward udpout:...) to every pymavlink case, each "
+                        "read by a ground-station stand-in process sending a heartbeat a second (default 0)")
     g.add_argument("--rates", default="100,250", help="loop rates in Hz against the bundled SITL (default 100,250)")
     g.add_argument("--backends", default="pymavlink,mavsdk",
                    help="backends (default pymavlink,mavsdk; ArduPilot is flown with pymavlink only)")
