@@ -52,7 +52,7 @@ def test_fly_forward_mavproxy_sees_vehicle_and_app_and_is_answered(tmp_path: Pat
     kinds = seen(msgs)
     assert kinds[("HEARTBEAT", 1, 1)] >= 2
     assert kinds[("PARAM_VALUE", 1, 1)] >= 10
-    assert DOB_NAMES <= named_values(msgs, APP_SYSTEM)
+    assert named_values(msgs, APP_SYSTEM) >= DOB_NAMES
     dhat = [m for m in msgs if m.get_type() == "DEBUG_VECT" and m.get_srcSystem() == APP_SYSTEM]
     assert len(dhat) >= 3 * 10  # about 10 Hz of vehicle time, 3 vectors each, over > 5 s
     # what the text summary says
