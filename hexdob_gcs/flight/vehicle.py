@@ -153,6 +153,7 @@ class Vehicle:
         self.link_keeper: Any = None
         #: the state streams chosen to fit the link (link.streamplan), or None (not limited)
         self.stream_plan: Any = None
+        self.forwarder: Any = None  # the flight's forward endpoints (flight.forwarding), if any
         self._tasks: set[asyncio.Task[Any]] = set()
         loop.on_give_up = self._give_up
         self._remove = [link.add_listener(self._on_event), loop.add_sample_listener(self._on_sample)]

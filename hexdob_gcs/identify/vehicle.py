@@ -20,7 +20,7 @@ import math
 import re
 import struct
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from fnmatch import fnmatchcase
 
 from hexdob_gcs.types import Autopilot
@@ -222,5 +222,6 @@ class LinkInfo:
     scheme: str = ""
     backend: str = ""
     loop_rate_hz: float = float("nan")
-    round_trip_s: float = float("nan")
-    jitter_s: float = float("nan")
+    # measured, not part of what the link is (NaN, "not measured", compares unequal to itself)
+    round_trip_s: float = field(default=float("nan"), compare=False)
+    jitter_s: float = field(default=float("nan"), compare=False)

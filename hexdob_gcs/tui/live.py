@@ -115,10 +115,12 @@ class LiveBackend:
         source_system: int | None = None,
         model: str = "auto",
         link_rate_bps: float | None = None,
+        forward: list[str] | None = None,
     ) -> None:
         self.url = url
         self._quality_mono = -math.inf
         self._quality = (math.nan, math.nan)
+        self.forward = list(forward or [])
         self.model_policy = model
         self.link_rate_bps = link_rate_bps
         self.failsafe = failsafe
@@ -212,7 +214,8 @@ class LiveBackend:
                     controller_config=self.controller_config, on_exit="hold",
                     connect_timeout_s=self.connect_timeout_s, system_id=self.system_id,
                     failsafe=self.failsafe, source_system=self.source_system, model=self.model_policy,
-                    link_rate_bps=self.link_rate_bps))
+                    link_rate_bps=self.link_rate_bps,
+                    forward=self.forward))
                 self.link = self.vehicle.link
                 if self.vehicle.model_choice is not None:
                     for note in self.vehicle.model_choice.notes:

@@ -18,6 +18,7 @@ import json
 import math
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -103,6 +104,7 @@ async def test_a_step_in_the_link_delay_is_followed_by_the_dobs_model() -> None:
         await vehicle.takeoff(1.5, climb_speed_m_s=1.0, settle_s=2.0)
         await vehicle.hold(3.0)
         before = len(keeper.changes)
+        t_step = time.monotonic()
         proxy.set_profile("clean", {"both.delay_s": 0.120})
         for _ in range(12):  # up to 12 s of vehicle time for the model to follow
             await vehicle.hold(1.0)
@@ -110,6 +112,9 @@ async def test_a_step_in_the_link_delay_is_followed_by_the_dobs_model() -> None:
                 break
         change = keeper.changes[-1]
         assert 0.2 < change["round_trip_s"] < 0.6, keeper.changes
+        # a figure, not a timing decision: the bound is generous (the goal, 3 s, is the bench's)
+        print(f"20 -> 120 ms each way: the DOB models {change['model_delay_s'] * 1e3:.0f} ms "
+              f"{change['t_mono_s'] - t_step:.2f} s after the step, tau {change['q_tau_s']:.3f} s")
         ctl = vehicle.loop.controller
         assert ctl.model_delay_s == pytest.approx(change["model_delay_s"], abs=1e-3)
         assert ctl.model_delay_s > 0.15 and ctl.q_tau_s >= tau_min_delay(ctl.analysis_delay_s)
