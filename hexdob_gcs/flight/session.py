@@ -80,19 +80,15 @@ async def connect(
     controller
         ``dob``, ``dob-thesis``, ``pid``, ``pid-noi`` or ``oracle``.
     rate_hz, clock
-        Control rate (default: the controller config's ``loop_rate_hz``); the loop's clock
-        (:func:`hexdob_gcs.flight.clocks.choose_clock`: ``auto``, ``vehicle``, ``monotonic`` ...).
+        Control rate (default: the config's ``loop_rate_hz``); the loop's clock (``choose_clock``).
     tlog, on_exit
-        Write a ``.tlog`` of both directions plus d̂, u_r, u to this path; ``hold``, ``land``
-        or ``none``: what a still-flying vehicle is left in.
+        A ``.tlog`` of both directions plus d̂, u_r, u; what a flying vehicle is left in (``hold`` ...).
     controller_config
-        A controller config file, or several: later files override earlier keys (e.g. the
-        user's config, then a model snippet written by ``hexdob-gcs identify --write``).
+        A controller config file, or several (later keys win: the user's, then a model snippet).
     system_id
         The vehicle's MAVLink system id; ``None`` flies the only autopilot on the link.
     vehicle_params
-        Read the vehicle's own hover thrust and tilt limit (MOT_THST_HOVER, ATC_ANGLE_MAX; PX4
-        MPC_THR_HOVER, MPC_TILTMAX_AIR), flown unless the vehicle config fixes the hover.
+        Read and fly the vehicle's own hover thrust and tilt limit (unless the config fixes them).
     watchdog_stop_s
         Telemetry age (s) at which the loop stops its stream; default: the vehicle's own
         offboard-loss timeout (:func:`watchdog_stop_for`).
@@ -100,40 +96,32 @@ async def connect(
         An already created (not opened) link to use instead of ``open_link(url, ...)``; forward
         endpoint URLs (:mod:`hexdob_gcs.flight.forwarding`), opened before the vehicle is awaited.
     failsafe
-        The pre-flight failsafe check (:mod:`hexdob_gcs.flight.failsafe`), run before the
-        app takes control: ``"check"`` refuses take-off (:class:`UnsafeFailsafe`) when the
-        vehicle would do nothing or drift with the app gone; ``"configure"`` sets the
-        parameters it names, reads them back, and checks again; ``"accept"`` flies anyway.
-        The report is :attr:`Vehicle.preflight`.
+        The pre-flight failsafe check (:mod:`hexdob_gcs.flight.failsafe`; report in
+        :attr:`Vehicle.preflight`): ``"check"`` refuses an unsafe one (:class:`UnsafeFailsafe`),
+        ``"configure"`` sets, reads back and checks its parameters, ``"accept"`` flies anyway.
     source_system
         The app's own MAVLink system id; ``None``: the vehicle's GCS id on ArduPilot
         (``MAV_GCS_SYSID``, so its GCS failsafe sees the app), else 245.
     model, model_store, guard
-        Which inner-loop model the DOB flies (:mod:`hexdob_gcs.flight.ownmodel`: ``"auto"``,
-        ``"no-identify"``; ``"config"``: the controller config's as loaded) and the store it
-        looks in (default: the user's), the choice :attr:`Vehicle.model_choice`; whether to
-        watch the DOB for a model that does not fit the vehicle (:mod:`hexdob_gcs.flight.guard`).
+        The DOB's model (:mod:`hexdob_gcs.flight.ownmodel`: ``"auto"``, ``"no-identify"``,
+        ``"config"``) and its store (default: the user's), the choice in :attr:`Vehicle.model_choice`;
+        watch for a model that does not fit the vehicle (:mod:`hexdob_gcs.flight.guard`).
     link_rate_bps
-        What the link carries (bits/s, half duplex: a telemetry radio's air rate) when it is
-        not a serial device (whose baud says it); the state streams and the loop rate are
-        chosen to fit it (:mod:`hexdob_gcs.link.streamplan`), and a link too slow for a
-        usable state stream is refused (:class:`~hexdob_gcs.link.streamplan.LinkTooSlow`)
-        before anything is sent. None with a network URL: not limited.
+        A radio's air rate (bits/s, half duplex) when the URL is no serial device (whose
+        baud says it): streams and loop rate fit it (:mod:`hexdob_gcs.link.streamplan`);
+        too slow is refused before anything is sent (``LinkTooSlow``).
     controller_wrapper
         Called with the controller built for the vehicle; the loop flies what it returns
         (the bench wraps it with its recorder; the wrapper must delegate what it does not
         define, e.g. ``__getattr__`` to the controller).
     """
     plan = _Plan.of(controller, vehicle_config, controller_config, override_tau, rate_hz, failsafe, model)
-    streams = stream_plan_for(url, link_rate_bps, plan.rate_hz)  # LinkTooSlow before any I/O
-    if streams is not None:
-        plan = dataclasses.replace(plan, rate_hz=min(plan.rate_hz, streams.state_hz))
+    plan, streams = plan.fitting(url, link_rate_bps)  # LinkTooSlow before any I/O
     out = _TlogOut(tlog)
     ids = {"source_system": source_system} if source_system is not None else {}
     the_link = link if link is not None else link_pkg.open_link(url, backend, autopilot=autopilot,
                                                         target_system=system_id, **ids, **(link_options or {}))
-    if streams is not None:
-        the_link.set_stream_plan(streams)
+    the_link.set_stream_plan(streams)
     with out:  # closed after the link
         async with the_link, forwarding(the_link, [*forward]) as fwd:
             out.attach_link(the_link)
@@ -147,10 +135,7 @@ async def connect(
             loop = ControlLoop(the_link, ctl, rate_hz=plan.rate_hz, clock=clock, tlog=out.writer, watchdog_stop_s=stop_s,
                                tilt_max_deg=ctl.tilt_max_deg, thrust_max=plan.ctl_cfg.thrust_max_norm)
             out.attach_loop(loop, the_link)
-            vehicle = _vehicle(the_link, loop, on_exit, preflight, choice, model_store, guard, fwd)
-            vehicle.stream_plan = streams
-            if streams is not None and streams.note:
-                vehicle.report("link", streams.note, 5)
+            vehicle = _vehicle(the_link, loop, on_exit, preflight, choice, model_store, guard, fwd, streams)
             async with _loop_running(vehicle):
                 yield vehicle
 
@@ -189,12 +174,16 @@ async def _fit_streams(link: VehicleLink, plan: StreamPlan | None) -> None:
 
 def _vehicle(link: VehicleLink, loop: ControlLoop, on_exit: str, preflight: fs.Preflight,
              choice: ownmodel.ModelChoice, store: ModelStore | None, guard: bool,
-             forwarder: Forwarder | None = None) -> Vehicle:
+             forwarder: Forwarder | None = None, streams: StreamPlan | None = None) -> Vehicle:
     """The :class:`Vehicle` flown by ``loop``, with its pre-flight report, the model it
-    flies (:func:`ownmodel.attach`), with ``guard`` the model guard watching it, and the
-    app's d̂, u_r, u published to the ``forwarder``'s endpoints."""
+    flies (:func:`ownmodel.attach`), with ``guard`` the model guard watching it, the
+    app's d̂, u_r, u published to the ``forwarder``'s endpoints, the link's stream plan,
+    and the keeper of the DOB's model on the link."""
     vehicle = Vehicle(link, loop, on_exit=on_exit)
     vehicle.preflight = preflight
+    vehicle.stream_plan = streams
+    if streams is not None and streams.note:
+        vehicle.report("link", streams.note, 5)
     if forwarder is not None:
         vehicle.forwarder = forwarder
         loop.add_sample_listener(ForwardTelemetry(forwarder, link))
@@ -231,6 +220,14 @@ class _Plan:
         if model not in ownmodel.POLICIES:
             raise ValueError(f"model = {model!r}: use one of {', '.join(ownmodel.POLICIES)}")
         return cls(controller, veh_cfg, ctl_cfg, rate)
+
+    def fitting(self, url: str, link_rate_bps: float | None) -> tuple[_Plan, StreamPlan | None]:
+        """This plan at a rate the link carries, and the link's stream plan
+        (:func:`stream_plan_for`; None: not limited). Raises :class:`LinkTooSlow`."""
+        streams = stream_plan_for(url, link_rate_bps, self.rate_hz)
+        if streams is None:
+            return self, None
+        return dataclasses.replace(self, rate_hz=min(self.rate_hz, streams.state_hz)), streams
 
     async def for_vehicle(self, link: VehicleLink, policy: str, given: str | Path | Sequence[str | Path] | None,
                           override_tau: bool, store: ModelStore | None, url: str, backend: str

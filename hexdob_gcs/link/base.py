@@ -268,7 +268,7 @@ class VehicleLink(abc.ABC):
         :class:`~hexdob_gcs.link.streamplan.StreamPlan`) instead of all at the stream rate;
         set before the link opens. Other autopilots: :func:`~hexdob_gcs.link.streams.request_plan`."""
         keeper = getattr(self, "_stream_plan_keeper", lambda: None)()
-        if keeper is not None:
+        if keeper is not None and plan is not None:
             keeper.plan = plan
 
     def suspend_heartbeat(self, suspended: bool) -> bool:
