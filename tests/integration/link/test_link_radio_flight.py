@@ -67,14 +67,25 @@ async def _fly(*args: str, timeout_s: float = 120.0) -> tuple[int, dict[str, Any
     return p.returncode, (json.loads(lines[-1]) if lines else {}), err.decode()
 
 
+async def _sample(proxy: FaultProxy, out: list[dict[str, Any]]) -> None:
+    """The proxy's counters once a second of the loop's clock (a measurement, not a wait)."""
+    while True:
+        out.append(proxy.stats())
+        await asyncio.sleep(1.0)
+
+
 async def test_fly_over_a_sik_radio_on_its_serial_device(tmp_path: Path) -> None:
     mission = tmp_path / "hover.toml"
     mission.write_text(SHORT_MISSION, encoding="utf-8")
     async with SitlProcess(wind="calm", seed=4, gcs=False) as sitl, \
             FaultProxy("pty:57600", sitl.client_url, "sik-57k6", seed=2, stats_interval_s=0) as proxy:
         await proxy.wait_vehicle(20.0)
-        code, s, err = await _fly(str(mission), "--connect", proxy.app_url, "--timeout", "30")
-        stats = proxy.stats()
+        samples: list[dict[str, Any]] = []
+        sampler = asyncio.create_task(_sample(proxy, samples))
+        try:
+            code, s, err = await _fly(str(mission), "--connect", proxy.app_url, "--timeout", "30")
+        finally:
+            sampler.cancel()
     assert code == 0, (err[-2000:], s.get("error"))
     assert all(st["completed"] for st in s["steps"]), s["steps"]
     streams = s["link"]["streams"]
@@ -86,11 +97,15 @@ async def test_fly_over_a_sik_radio_on_its_serial_device(tmp_path: Path) -> None
     assert s["link"]["timesync_answered"] >= 3 and math.isfinite(s["link"]["rtt_s"])
     hold = next(st for st in s["steps"] if st["name"] == "hold")
     assert hold["rms_horizontal_error_m"] < 0.5  # calm air, 10-16 Hz through the radio
-    down, up = stats["downlink"], stats["uplink"]
-    # what the app asked for fits the radio: its buffer drops next to nothing (it dropped
-    # 56-62 % of the default streams, docs/radio.md)
-    assert down["dropped"]["queue"] <= 0.05 * down["frames_in"], down
-    assert up["dropped"]["queue"] <= 0.02 * up["frames_in"], up
+    # once the app's plan is in force (the last 10 s of the flight: before it, the SITL's
+    # default 50 Hz streams fill the radio while the app connects), what it asked for fits
+    # the radio: its buffer drops next to nothing (56-62 % of the default streams, docs/radio.md)
+    assert len(samples) > 12
+    a, b = samples[-11], samples[-1]
+    for d, share in (("downlink", 0.05), ("uplink", 0.02)):
+        frames = b[d]["frames_in"] - a[d]["frames_in"]
+        drops = b[d]["dropped"]["queue"] - a[d]["dropped"]["queue"]
+        assert frames > 50 and drops <= share * frames, (d, frames, drops)
     assert s["loop"]["deadline_fallbacks"] <= 0.2 * s["loop"]["sent"]
 
 
