@@ -38,6 +38,7 @@ import re
 import termios
 import time
 import tty
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
@@ -295,7 +296,9 @@ class _PtyEndpoint(_Endpoint):
         self.slave = -1
         self.path = ""
         self._rx_free_s = -1e18  # when the app's last byte has crossed the line
-        self._tx_free_s = -1e18
+        self._tx_queue: deque[bytes] = deque()  # bytes to the app, waiting for the line
+        self._tx_bytes = 0
+        self._tx_pumping = False
         self._handles: set[asyncio.TimerHandle] = set()
         self.write_drops = 0
 
@@ -344,13 +347,25 @@ class _PtyEndpoint(_Endpoint):
     def send(self, data: bytes) -> str | None:
         if self.master < 0:
             return "no_peer"
-        now = asyncio.get_running_loop().time()
-        start = max(now, self._tx_free_s)
-        if start - now > PTY_BACKLOG_S:
+        if (self._tx_bytes + len(data)) * self.byte_s > PTY_BACKLOG_S:
             return "overflow"
-        self._tx_free_s = start + len(data) * self.byte_s
-        self._later(self._tx_free_s, self._write, data)
+        self._tx_queue.append(data)
+        self._tx_bytes += len(data)
+        if not self._tx_pumping:
+            self._tx_pumping = True
+            self._pump()
         return None
+
+    def _pump(self) -> None:
+        """Write the next chunk now and the one after when this one has crossed the line: a
+        late timer (a loaded machine) idles the line, it never bursts a backlog out."""
+        if not self._tx_queue or self.master < 0:
+            self._tx_pumping = False
+            return
+        data = self._tx_queue.popleft()
+        self._tx_bytes -= len(data)
+        self._write(data)
+        self._later(asyncio.get_running_loop().time() + len(data) * self.byte_s, self._pump)
 
     def _write(self, data: bytes) -> None:
         try:
