@@ -67,6 +67,7 @@ _INT_PARAM_FORMATS = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}
 MAV_AUTOPILOT_INVALID = 8
 MAV_RESULT_IN_PROGRESS = 5
 CONNECTED_TIMEOUT_S = 3.0
+VEL_ACCEL_MAX_DT_S = 0.2  # velocity differences over longer gaps are not an acceleration
 IMU_GRACE_S = 0.5  # vehicle time to wait for a first HIGHRES_IMU before going without
 # A vehicle time stamp this large is an epoch time, not time since boot: do not mix it.
 _MAX_BOOT_TIME_S = 1.0e8
@@ -165,6 +166,11 @@ class TelemetryHub:
         self._att: tuple[float, tuple[float, float, float, float], tuple[float, float, float]] | None = None
         self._imu: tuple[float, tuple[float, float, float]] | None = None
         self._have_quat_msg = False
+        self._vel_accel: tuple[float, tuple[float, float]] | None = None
+        #: where the state's horizontal acceleration comes from: ``"imu"`` (HIGHRES_IMU's
+        #: specific force rotated by the attitude), ``"velocity"`` (the difference of the
+        #: vehicle's own LOCAL_POSITION_NED velocities), ``"auto"`` (:meth:`horizontal_accel_source`)
+        self.accel_source = "auto"
         self._first_pair_t_s: float | None = None
         self._fresh = {"pos": False, "att": False, "imu": False}
         self._state: VehicleState | None = None
@@ -343,6 +349,9 @@ class TelemetryHub:
             self._jump_candidates.clear()
             if self._stale(held, t_s):
                 return
+        if held is not None and 0.0 < t_s - held[0] <= VEL_ACCEL_MAX_DT_S:
+            dt = t_s - held[0]
+            self._vel_accel = (t_s, ((vel[0] - held[2][0]) / dt, (vel[1] - held[2][1]) / dt))
         self._pos = (t_s, pos, vel)
         self._fresh["pos"] = True
         self._maybe_publish(now)
@@ -389,6 +398,27 @@ class TelemetryHub:
         self._fresh["imu"] = True
         self._maybe_publish(now)
 
+    def horizontal_accel_source(self) -> str:
+        """``"velocity"`` or ``"imu"``: what the states' horizontal acceleration is made of.
+
+        ``auto`` is ``velocity`` on PX4 (once its AUTOPILOT_VERSION says it is not the
+        bundled SITL), ``imu`` elsewhere. Why PX4 (measured on its SITL against SIH's
+        truth with ``python -m sitl.peers.px4_dhat``): the position loop flies PX4's EKF
+        position, whose acceleration is its velocity's change, GPS corrections included;
+        HIGHRES_IMU is one raw accelerometer sample (SIH's noise is largest on body y)
+        rotated by the EKF's attitude, and it misses those corrections. Fed the IMU, the
+        DOB put the difference (0.29 m/s² RMS at 0.03-0.5 Hz, 0.81 at 2-10 Hz, east) into
+        the command as a disturbance of its own, and held worse than the cascade alone;
+        fed the velocity's difference (a mean over the state period: a third of the
+        noise) it holds better. Vertical stays the IMU's.
+        """
+        if self.accel_source != "auto":
+            return self.accel_source
+        info = self.info
+        if self.autopilot is Autopilot.PX4 and info is not None and not info.bundled_sitl:
+            return "velocity"
+        return "imu"
+
     def _stale(self, held: tuple[Any, ...] | None, t_s: float) -> bool:
         """A piece not newer than the one held (reordered, duplicated, re-sent): dropped, so a
         state never mixes pieces of different times. A big step back is a reboot, not stale."""
@@ -420,6 +450,9 @@ class TelemetryHub:
             if t_imu < _MAX_BOOT_TIME_S:
                 t_s = max(t_s, t_imu)
             accel = frames.inertial_accel_from_imu_floats(q, f)
+        va = self._vel_accel
+        if va is not None and va[0] == t_pos and self.horizontal_accel_source() == "velocity":
+            accel = (va[1][0], va[1][1], accel[2])
         state = VehicleState(
             t_s=t_s,
             position_ned_m=pos,
@@ -457,6 +490,7 @@ class TelemetryHub:
         self.reboots += 1
         log.warning("vehicle clock went back from %.3f s to %.3f s: the vehicle rebooted", old_t_s, new_t_s)
         self._pos = self._att = self._imu = None
+        self._vel_accel = None
         self._first_pair_t_s = None
         self._fresh = {"pos": False, "att": False, "imu": False}
         self._state = None

@@ -131,6 +131,25 @@ def find_px4() -> Path | None:
     return None
 
 
+#: ``Px4Sitl(build=...)``: each build's own variable (a folder or its ``bin/px4``), then its default.
+PX4_BUILDS = {"1.17": ("HEXDOB_PX4_117_SITL", DEFAULT_PX4_117), "1.18": ("HEXDOB_PX4_118_SITL", DEFAULT_PX4_118)}
+
+
+def require_px4_build(build: str) -> Path:
+    """The folder of PX4 build ``"1.17"`` or ``"1.18"``: ``$HEXDOB_PX4_117_SITL`` /
+    ``$HEXDOB_PX4_118_SITL`` when set, else its default under ``../shared/peers``;
+    :class:`PeerNotFound` naming where it looked (``ValueError`` for another build name)."""
+    if build not in PX4_BUILDS:
+        raise ValueError(f"PX4 build must be one of {', '.join(PX4_BUILDS)}, got {build!r}")
+    var, default = PX4_BUILDS[build]
+    env = os.environ.get(var)
+    p = _folder_of(Path(env).expanduser()) if env else default
+    if _px4_folder_ok(p):
+        return p.resolve()
+    where = f"${var}={env}" if env else f"{default} (${var} not set)"
+    raise PeerNotFound(f"no PX4 SITL build {build}: {where} is not a PX4 SITL folder (bin/px4, etc/, commands.txt)")
+
+
 def _defaults_text() -> str:
     return " or ".join(str(d) for d in DEFAULT_PX4S)
 
@@ -356,6 +375,8 @@ class Px4Sitl(PeerProcess):
         ``(lat_deg, lon_deg, alt_m)`` (``PX4_HOME_LAT/LON/ALT``); default PX4's own.
     folder
         the PX4 SITL folder (default :func:`require_px4`).
+    build
+        ``"1.17"`` or ``"1.18"``: that build (:func:`require_px4_build`) instead of ``folder``.
     ready_timeout_s, stop_timeout_s
         bounds (wall s).
     keep_files
@@ -365,17 +386,23 @@ class Px4Sitl(PeerProcess):
     def __init__(self, *, instance: int | None = None, params: Mapping[str, float] | None = None,
                  ulog: bool = False, wind: str | Path | Wind = "calm", speed_factor: float = 1.0,
                  home: tuple[float, float, float] | None = None, folder: str | Path | None = None,
-                 ready_timeout_s: float = 60.0, stop_timeout_s: float = 10.0, keep_files: bool = False) -> None:
+                 ready_timeout_s: float = 60.0, stop_timeout_s: float = 10.0, keep_files: bool = False,
+                 build: str | None = None) -> None:
         if instance is not None and not (0 <= instance <= MAX_INSTANCE):
             raise ValueError(f"PX4 instance must be in [0, {MAX_INSTANCE}], got {instance}")
+        if build is not None:
+            if folder is not None:
+                raise ValueError("give the PX4 build one way: folder= or build=")
+            folder = require_px4_build(build)
+        self.build = build
         self._folder_arg = None if folder is None else Path(folder)
         self.wind_name = _wind_name(wind)
         #: the boot parameters of the wind (``SIH_WIND_N/E``, m/s); empty when calm
         self.sih_wind: dict[str, float] = {}
         if not _is_calm(wind):
-            build = self._folder_arg if self._folder_arg is not None else find_px4()
-            if build is not None and not px4_has_wind(build):
-                raise _no_wind_in_build(self.wind_name, build)
+            known = self._folder_arg if self._folder_arg is not None else find_px4()
+            if known is not None and not px4_has_wind(known):
+                raise _no_wind_in_build(self.wind_name, known)
             self.sih_wind = sih_wind_params(wind)  # refuses what is not steady, whatever the build
             clash = sorted(k for k in (params or {}) if k in SIH_WIND_PARAMS)
             if clash:

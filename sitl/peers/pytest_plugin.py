@@ -33,7 +33,7 @@ import pytest
 from sitl.peers.ardupilot import ArduPilotSitl, require_ardupilot
 from sitl.peers.common import PeerNotFound
 from sitl.peers.mavconn import MavConn
-from sitl.peers.px4 import Px4Sitl, require_px4
+from sitl.peers.px4 import Px4Sitl, require_px4, require_px4_build
 
 __all__ = [
     "PeerGcs",
@@ -102,11 +102,18 @@ async def ardupilot_sitl(ardupilot_factory: Callable[..., Awaitable[ArduPilotSit
 
 @pytest.fixture
 async def px4_factory(px4_folder: Path) -> AsyncIterator[Callable[..., Awaitable[Px4Sitl]]]:
-    """``await make(**Px4Sitl options)`` → a started, ready PX4 SITL."""
+    """``await make(**Px4Sitl options)`` → a started, ready PX4 SITL (``build="1.17"`` or
+    ``"1.18"``: that build, skipped saying why when it is absent; else ``px4_folder``)."""
     started: list[Px4Sitl] = []
 
     async def make(**kw: Any) -> Px4Sitl:
-        kw.setdefault("folder", px4_folder)
+        if kw.get("build") is not None:  # that build, or a skip saying why
+            try:
+                require_px4_build(kw["build"])
+            except PeerNotFound as exc:
+                pytest.skip(f"PX4 SITL build {kw['build']} not available: {exc}")
+        else:
+            kw.setdefault("folder", px4_folder)
         px = Px4Sitl(**kw)
         started.append(px)
         await px.start()

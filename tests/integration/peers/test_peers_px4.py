@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Awaitable, Callable
+from pathlib import Path
 
 import pytest
 
@@ -17,8 +18,10 @@ Factory = Callable[..., Awaitable[Px4Sitl]]
 MAV_CMD_ARM = 400
 
 
-async def test_nonzero_instance_reports_system_id_instance_plus_one(px4_factory: Factory) -> None:
-    px = await px4_factory(params={"MPC_XY_VEL_MAX": 7.5})
+@pytest.mark.parametrize("build", ["1.17", "1.18"])
+async def test_nonzero_instance_reports_system_id_instance_plus_one(px4_factory: Factory, build: str) -> None:
+    px = await px4_factory(params={"MPC_XY_VEL_MAX": 7.5}, build=build)
+    assert px.new_romfs == (build == "1.18") and px.has_wind == (build == "1.18")
     i = px.instance
     assert i is not None and i >= 1 and px.system_id == i + 1
     assert px.mavsdk_url == f"udpin://127.0.0.1:{14540 + i}"
@@ -94,6 +97,19 @@ async def test_ulog_on_keeps_a_ulg_and_off_writes_none(px4_factory: Factory) -> 
 
         assert px.workdir is not None
         shutil.rmtree(px.workdir)
+
+
+def test_a_build_by_its_name_and_its_own_variable(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from sitl.peers.common import PeerNotFound
+    from sitl.peers.px4 import require_px4_build
+
+    monkeypatch.setenv("HEXDOB_PX4_118_SITL", str(tmp_path / "nowhere"))
+    with pytest.raises(PeerNotFound, match="build 1.18.*HEXDOB_PX4_118_SITL=.*nowhere"):
+        Px4Sitl(build="1.18")
+    with pytest.raises(ValueError, match="one of 1.17, 1.18"):
+        require_px4_build("1.16")
+    with pytest.raises(ValueError, match="one way"):
+        Px4Sitl(build="1.17", folder=tmp_path)
 
 
 def test_wind_is_refused_for_sih() -> None:

@@ -13,9 +13,10 @@ from hexdob_gcs.flight.mission import parse_mission
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(240)]
 
 
-@pytest.mark.parametrize("backend", ["pymavlink", "mavsdk"])
-async def test_px4_mission_on_another_instance_ends_disarmed(px4_factory: Any, backend: str) -> None:
-    px = await px4_factory()
+@pytest.mark.parametrize(("backend", "build"), [("pymavlink", "1.17"), ("pymavlink", "1.18"), ("mavsdk", None)])
+async def test_px4_mission_on_another_instance_ends_disarmed(px4_factory: Any, backend: str,
+                                                             build: str | None) -> None:
+    px = await px4_factory(build=build)  # each build's own short flight; MAVSDK on the default one
     assert px.system_id != 1  # found without being told its system id
     url = px.mavsdk_url if backend == "mavsdk" else px.client_url
     # ci_hover with a shorter hold: PX4's SITL runs in real time
