@@ -86,6 +86,7 @@ from typing import Any
 from pymavlink.dialects.v20.common import MAV_CMD_SET_MESSAGE_INTERVAL
 
 from hexdob_gcs.link.flavours import mode_name
+from hexdob_gcs.progress import Progress
 from hexdob_gcs.types import Autopilot
 from sitl.peers.px4 import px4_param_value
 
@@ -1024,10 +1025,11 @@ def run_cases(peers: Sequence[str], cases: Sequence[str], **kw: Any) -> list[dic
     """:func:`run_case` for each peer and case, in turn (each its own SITL), saying each on
     stderr; a case that could not run is a result with its ``error``."""
     results: list[dict[str, Any]] = []
+    bar = Progress(len(peers) * len(cases))
     for peer in peers:
         for case in cases:
-            print(f"apploss: {peer} {case} in {kw.get('wind', 'steady-5')} (event {kw.get('event_after_s', 25.0):g} s "
-                  f"into the hold, observe {kw.get('observe_s', 60.0):g} s) ...", file=sys.stderr)
+            bar.start(f"apploss: {peer} {case} in {kw.get('wind', 'steady-5')} (event "
+                      f"{kw.get('event_after_s', 25.0):g} s into the hold, observe {kw.get('observe_s', 60.0):g} s)")
             try:
                 r = asyncio.run(run_case(peer, case, **kw))
             except AppLossError as exc:
@@ -1036,8 +1038,10 @@ def run_cases(peers: Sequence[str], cases: Sequence[str], **kw: Any) -> list[dic
                               kw.get("peer_params") or {})
                 r["error"] = str(exc)
             results.append(r)
-            print(f"apploss: {peer} {case}: {r['status']}{(': ' + r['error']) if r['error'] else ''}; "
-                  f"goals {goals_cell(r)}", file=sys.stderr)
+            bar.message(f"apploss: {peer} {case}: {r['status']}{(': ' + r['error']) if r['error'] else ''}; "
+                        f"goals {goals_cell(r)}")
+            bar.advance(str(r["status"]))
+    bar.done()
     return results
 
 

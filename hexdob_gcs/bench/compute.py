@@ -67,6 +67,7 @@ import numpy as np
 from hexdob_gcs.bench.flight import fly_bench, land_step, takeoff_step
 from hexdob_gcs.bench.runs import LOCKSTEP_PERIOD_S, SITL_IDLE_S
 from hexdob_gcs.link.streams import request_state_rates
+from hexdob_gcs.progress import Progress
 from hexdob_gcs.schema import ConfigError
 from sitl.launcher import SitlProcess
 
@@ -484,6 +485,10 @@ async def soak(sim_s: float, window_s: float = 60.0, wind: str = "thesis-sines",
 
 
 # -- the command ---------------------------------------------------------------------------
+#: the plant-speed measurement's share of the time left (wall s, roughly)
+PLANT_SPEED_WORK_S = 10.0
+
+
 def plan_cases(targets: list[str], backends: list[str], rates: list[float], clocks: list[str]
                ) -> list[tuple[str, str, float, str]]:
     """(target, backend, rate, clock) of every real-time case: each target with the
@@ -530,21 +535,31 @@ async def run_compute(args: argparse.Namespace) -> dict[str, Any]:
             continue
         plan += plan_cases([t], backends, rates, clocks)
     runs = [(pl, *case) for case in plan for pl in placements]
-    for i, (pl, t, b, r, clk) in enumerate(runs, 1):
-        print(f"[compute {i}/{len(runs)}] real time, {t}, {b}, {r:.0f} Hz, clock {clk}, CPUs {pl}, "
-              f"{hold:.0f} s hold ...", file=sys.stderr, flush=True)
+    # the time left in wall seconds: a case is its hold and ~15 s of start and stop
+    bar = Progress(len(runs) + 1, total_work=len(runs) * (hold + 15.0) + PLANT_SPEED_WORK_S)
+    for pl, t, b, r, clk in runs:
+        bar.start(f"compute: real time, {t}, {b}, {r:.0f} Hz, clock {clk}, CPUs {pl}, {hold:.0f} s hold",
+                  work=hold + 15.0)
         cases.append(await _child_case(t, r, b, hold, clk, timeout_s=240.0 + 3 * hold,
                                        sim_nice=int(getattr(args, "compute_sim_nice", 0)), placement=pl,
                                        forward=int(getattr(args, "compute_forward", 0) or 0)))
-    print("[compute] plant speed (headless) ...", file=sys.stderr, flush=True)
+        bar.advance("error" if "error" in cases[-1] else "")
+    bar.start("compute: plant speed (headless)", work=PLANT_SPEED_WORK_S)
     speed = await asyncio.to_thread(plant_speed)
+    bar.advance(f"{speed.get('speed_x')}x")
+    bar.done()
     soak_doc: dict[str, Any] | None = None
     if args.soak_s and args.soak_s > 0:
+        sbar = Progress(1, total_work=float(args.soak_s))
+        sbar.start("compute: lockstep soak", work=float(args.soak_s))
+
         def prog(t: float, total: float, w: dict[str, Any]) -> None:
-            print(f"[soak] {t:7.0f}/{total:.0f} s sim  {w['speed_x']}x  app {w['app_rss_mb']} MB  "
-                  f"sitl {w['sitl_rss_mb']} MB  p99 {w['latency_ms']['p99']:.2f} ms", file=sys.stderr, flush=True)
+            sbar.update(t, note=f"{t:.0f}/{total:.0f} s sim  {w['speed_x']}x  app {w['app_rss_mb']} MB  "
+                                f"sitl {w['sitl_rss_mb']} MB  p99 {w['latency_ms']['p99']:.2f} ms")
 
         soak_doc = await soak(float(args.soak_s), window_s=min(60.0, max(5.0, args.soak_s / 10)), progress=prog)
+        sbar.advance()
+        sbar.done()
     return {
         "schema": "hexdob-gcs-bench-compute/4",
         "created_utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),

@@ -91,6 +91,7 @@ from hexdob_gcs.link import open_link
 from hexdob_gcs.link.flavours import SITL_LOCKSTEP_ECHO_PARAM
 from hexdob_gcs.link.streams import request_plan, request_state_rates
 from hexdob_gcs.named_controllers import make_controller
+from hexdob_gcs.progress import Progress
 from hexdob_gcs.proxy import FaultProxy, load_profile
 from hexdob_gcs.schema import ConfigError
 from hexdob_gcs.types import Setpoint
@@ -529,10 +530,10 @@ async def run_table(args: argparse.Namespace) -> dict[str, Any]:
     vcfg, ccfg = load_vehicle_config(args.vehicle_config), load_controller_config(args.controller_config)
     plan = [(p, c, s) for p in profiles for s in seeds for c in controllers]
     runs: list[dict[str, Any]] = []
-    t0 = time.monotonic()
-    for i, (p, c, s) in enumerate(plan):
-        label = f"[{i + 1}/{len(plan)}] {p} {c} seed {s}"
-        print(f"{label} ...", file=sys.stderr, flush=True)
+    bar = Progress(len(plan))
+    for p, c, s in plan:
+        label = f"{p} {c} seed {s}"
+        bar.start(label)
         t_run = time.monotonic()
         try:
             res = await fly_link(RunSpec(scn, c, s), p, clock=args.link_clock, timeout_s=args.run_timeout,
@@ -541,12 +542,13 @@ async def run_table(args: argparse.Namespace) -> dict[str, Any]:
             err = f"{type(exc).__name__}: {exc}"
             runs.append({"profile": p, "controller": c, "seed": s, "clock": args.link_clock, "ok": False,
                          "error": err, "wall_s": time.monotonic() - t_run})
-            print(f"{label}: FAILED {err}", file=sys.stderr, flush=True)
+            bar.message(f"{label}: FAILED {err}")
+            bar.advance("FAILED")
             continue
         rec = res.record()
         runs.append(rec)
-        print(f"{label}: rms {rec['rms_xy_m']:.3f} m, max {rec['max_xy_m']:.3f} m, "
-              f"{rec['wall_s']:.0f} s wall ({(time.monotonic() - t0) / 60:.1f} min so far)", file=sys.stderr, flush=True)
+        bar.advance(f"rms {rec['rms_xy_m']:.3f} m, max {rec['max_xy_m']:.3f} m, {rec['wall_s']:.0f} s wall")
+    bar.done()
     config = {
         "profiles": profiles, "controllers": controllers, "seeds": seeds, "scenario": scn.name,
         "duration_s": scn.duration_s, "takeoff_s": scn.takeoff_s, "warmup_s": scn.warmup_s,
@@ -837,12 +839,17 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError("--soak-s", f"must be > 0 with --soak, got {args.soak_s}")
         _check_profile(profiles[0])
 
+        bar = Progress(1, total_work=float(args.soak_s))
+        bar.start(f"soak {profiles[0]}", work=float(args.soak_s))
+
         def prog(w: dict[str, Any]) -> None:
-            print(f"[soak] {w['t_end_s']:7.0f}/{args.soak_s:.0f} s sim  {w['speed_x']}x  app {w['app_rss_mb']} MB  "
-                  f"sitl {w['sitl_rss_mb']} MB  proxy {w['proxy_rss_mb']} MB  gap {w['max_gap_wall_s']} s",
-                  file=sys.stderr, flush=True)
+            bar.update(float(w["t_end_s"]), note=f"{w['t_end_s']:.0f}/{args.soak_s:.0f} s sim  {w['speed_x']}x  "
+                       f"app {w['app_rss_mb']} MB  sitl {w['sitl_rss_mb']} MB  proxy {w['proxy_rss_mb']} MB  "
+                       f"gap {w['max_gap_wall_s']} s")
 
         doc = asyncio.run(soak(float(args.soak_s), profile=profiles[0], seed=args.seed_base, progress=prog))
+        bar.advance()
+        bar.done()
         print(format_soak(doc), file=out)
         if args.json:
             write_out(args.json, dumps(doc))

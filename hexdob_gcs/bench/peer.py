@@ -701,20 +701,27 @@ async def run_peer(args: argparse.Namespace, progress: Any = None) -> dict[str, 
 def run(args: argparse.Namespace) -> int:
     """``hexdob-gcs bench --peer ardupilot``; exit 1 when a run failed."""
     from hexdob_gcs.bench.report import write_reports
+    from hexdob_gcs.progress import Progress
     from sitl.peers import PeerNotFound
+
+    bar = Progress(0)  # sized at the first run
 
     def progress(i: int, n: int, label: str, res: PeerRun | None) -> None:
         if res is None:
-            print(f"[peer {i}/{n}] {label} ...", file=sys.stderr, flush=True)
+            bar.resize(n)
+            bar.start(f"peer {label}")
         elif res.ok:
-            print(f"[peer {i}/{n}] {label}: RMS {res.rms_xy_m:.3f} m (truth {res.truth_rms_xy_m:.3f}), max "
-                  f"{res.max_xy_m:.3f} m, {res.wall_s:.0f} s", file=sys.stderr, flush=True)
+            bar.advance(f"RMS {res.rms_xy_m:.3f} m (truth {res.truth_rms_xy_m:.3f}), max {res.max_xy_m:.3f} m, "
+                        f"{res.wall_s:.0f} s")
         else:
-            print(f"[peer {i}/{n}] {label}: FAILED {res.error}", file=sys.stderr, flush=True)
+            bar.message(f"[peer {i}/{n}] {label}: FAILED {res.error}")
+            bar.advance("FAILED")
 
     try:
         doc = asyncio.run(run_peer(args, progress))
+        bar.done()
     except PeerNotFound as exc:
+        bar.close()
         print(f"hexdob-gcs bench --peer: {exc}", file=sys.stderr)
         return 3
     out = sys.stderr if args.json == "-" else sys.stdout

@@ -7,8 +7,8 @@
   second: desired and flown x/y;
 - Fig. 7.3: the same flight: d̂ x/y (left), raw u_r against DOB-corrected u (right).
 
-matplotlib is imported only when a figure is drawn; without it :class:`PlotUnavailable`
-says how to install it.
+matplotlib is imported only when a figure is drawn (:func:`hexdob_gcs.plots.pyplot`); without
+it :class:`PlotUnavailable` says how to install it.
 """
 
 from __future__ import annotations
@@ -17,23 +17,12 @@ from pathlib import Path
 from typing import Any
 
 from hexdob_gcs.bench.metrics import Trace
-
-
-class PlotUnavailable(RuntimeError):
-    """matplotlib is not installed."""
+from hexdob_gcs.plots import PlotUnavailable as PlotUnavailable
+from hexdob_gcs.plots import pyplot
 
 
 def _plt() -> Any:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError as exc:
-        raise PlotUnavailable(
-            "plots need matplotlib: pip install 'hexdob-gcs[plot]' (or pip install matplotlib)"
-        ) from exc
-    return plt
+    return pyplot()
 
 
 def _rec(tr: Trace) -> Any:

@@ -25,6 +25,7 @@ from typing import Any
 
 from hexdob_gcs.cli import options as opt
 from hexdob_gcs.cli.exits import ExitCode
+from hexdob_gcs.progress import Progress
 from hexdob_gcs.schema import ConfigError
 
 
@@ -142,33 +143,9 @@ def _split(values: list[str] | None) -> list[str]:
     return out
 
 
-class Progress:
-    """One plain stderr line across runs (carriage return on a terminal, lines otherwise)."""
-
-    def __init__(self, total: int) -> None:
-        self.total = total
-        self.done = 0
-        self.t0 = time.monotonic()
-        self.tty = sys.stderr.isatty()
-
-    def show(self, text: str, advance: bool = False) -> None:
-        if advance:
-            self.done += 1
-        el = time.monotonic() - self.t0
-        eta = el / self.done * (self.total - self.done) if self.done else float("nan")
-        width = 20
-        fill = int(width * self.done / max(1, self.total))
-        bar = "#" * fill + "." * (width - fill)
-        eta_s = f"{eta / 60:4.1f} min" if eta == eta else "  ?"
-        line = f"[{bar}] {self.done}/{self.total} {text}  elapsed {el / 60:.1f} min, eta {eta_s}"
-        if self.tty:
-            print("\r" + line[:160].ljust(160), end="", file=sys.stderr, flush=True)
-        elif advance:
-            print(line, file=sys.stderr, flush=True)
-
-    def close(self) -> None:
-        if self.tty:
-            print(file=sys.stderr)
+def run_work(spec: Any) -> float:
+    """A run's length for the time left: its simulated seconds (take-off and record)."""
+    return float(spec.scenario.takeoff_s + spec.scenario.duration_s)
 
 
 def _configs(args: argparse.Namespace) -> tuple[Any, Any]:
@@ -242,7 +219,8 @@ def _plot_runs(args: argparse.Namespace, scenarios: list[Any], plan: list[Any], 
 async def _fly_suite(args: argparse.Namespace, plan: list[Any], extra: list[tuple[str, Any]],
                      seed0: int) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """Fly the plan (records) and the plot runs (traces only); (records, kept traces)."""
-    prog = Progress(len(plan) + len(extra))
+    specs = list(plan) + [p for _, p in extra]
+    prog = Progress(len(specs), total_work=sum(run_work(p) for p in specs))
     runs: list[dict[str, Any]] = []
     keep: dict[str, Any] = {}
     traces_dir = Path(args.traces) if args.traces else None
@@ -259,7 +237,7 @@ async def _fly_suite(args: argparse.Namespace, plan: list[Any], extra: list[tupl
                 keep[tag] = res.trace
             elif spec.scenario.name == "thesis-sines" and spec.controller == "dob":
                 keep["sines_dob"] = res.trace
-    prog.close()
+    prog.done()
     return runs, keep
 
 
@@ -271,7 +249,7 @@ async def _fly_run(args: argparse.Namespace, spec: Any, tag: str | None, prog: P
     from hexdob_gcs.bench.runs import fly
 
     label = f"{spec.scenario.name} {spec.controller} seed {spec.seed}" + (f" ({tag})" if tag else "")
-    prog.show(label)
+    prog.start(label, work=run_work(spec))
     t0 = time.monotonic()
     try:
         res = await fly(spec, backend=args.backend, timeout_s=args.run_timeout,
@@ -283,8 +261,8 @@ async def _fly_run(args: argparse.Namespace, spec: Any, tag: str | None, prog: P
             runs.append(report.run_record(spec.scenario.name, spec.controller, spec.seed, None,
                                           tracking=spec.scenario.tracking, sim_s=0.0,
                                           wall_s=time.monotonic() - t0, error=err))
-        prog.show(f"{label}: FAILED {err}", advance=True)
-        print(f"\nbench: {label} failed: {err}", file=sys.stderr)
+        prog.message(f"bench: {label} failed: {err}")
+        prog.advance("FAILED")
         return None
     m = res.metrics
     if tag is None:
@@ -295,10 +273,10 @@ async def _fly_run(args: argparse.Namespace, spec: Any, tag: str | None, prog: P
         rec["landed"] = res.landed
         if res.land_error:
             rec["land_error"] = res.land_error
-            print(f"\nbench: {label}: the landing after the record failed: {res.land_error}", file=sys.stderr)
+            prog.message(f"bench: {label}: the landing after the record failed: {res.land_error}")
         runs.append(rec)
     prim = m.track_mean_3d_m if spec.scenario.tracking else m.rms_xy_m
-    prog.show(f"{label}: {prim:.3f} m ({res.sim_s / max(res.wall_s, 1e-9):.1f}x)", advance=True)
+    prog.advance(f"{prim:.3f} m ({res.sim_s / max(res.wall_s, 1e-9):.1f}x)")
     return res
 
 

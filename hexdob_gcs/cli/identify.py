@@ -56,6 +56,7 @@ from hexdob_gcs.identify.pipeline import DEFAULT_DRAWS, identify_logs, outer_fro
 from hexdob_gcs.identify.result import model_from_dict
 from hexdob_gcs.identify.snippet import snippet_text
 from hexdob_gcs.jsonutil import json_clean
+from hexdob_gcs.progress import Progress
 from hexdob_gcs.schema import ConfigError
 
 MODEL_CHOICES = ("auto", "lag", "second-order", "pid")
@@ -90,6 +91,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                               "the outer loop closed (default configs/controller.toml; in flight the "
                               "controller's own gains, which may be the vehicle's)")
     p.add_argument("--level", type=float, default=0.95, help="interval level (default 0.95)")
+    p.add_argument("--plot", metavar="FILE.png", default=None,
+                   help="draw each axis's measured and fitted responses: the manoeuvres in time (measured vs "
+                        "model) and the frequency response (needs the plot extra: pip install 'hexdob-gcs[plot]')")
+    p.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
 
 
 # ---------------------------------------------------------------------------------------
@@ -249,6 +254,55 @@ def _bad_option(args: argparse.Namespace) -> str:
     return ""
 
 
+def _plot_problem(path: str) -> str:
+    """Why ``--plot`` cannot be drawn, before the fit ("" when it can)."""
+    from hexdob_gcs import plots
+
+    why = plots.unwritable(path)
+    if why:
+        return f"--plot {path}: {why}"
+    try:
+        plots.pyplot()
+    except plots.PlotUnavailable as exc:
+        return f"--plot: {exc}"
+    return ""
+
+
+def _draw(res: dict[str, Any], fits: dict[str, Any], path: str) -> str:
+    """Draw the figure (``plot: PATH`` on stderr); the error line, or ""."""
+    from hexdob_gcs import plots
+
+    try:
+        out = plots.identify_figure(res, fits, path)
+    except plots.PlotUnavailable as exc:
+        return f"--plot: {exc}"
+    except ValueError as exc:
+        return f"--plot {path}: {exc}"
+    except OSError as exc:
+        return f"--plot {path}: {exc.strerror or exc}"
+    print(f"plot: {out}", file=sys.stderr)
+    return ""
+
+
+def _fit(args: argparse.Namespace, outer: list[float]) -> tuple[dict[str, Any], dict[str, Any]] | str:
+    """Read and fit with the progress on stderr: (result, the axes' fits), or the error line."""
+    fits: dict[str, Any] = {}
+    bar = Progress(0, enabled=not args.no_progress)
+    try:
+        res = identify_logs(args.logs, axis=args.axis, model=args.model, margin=args.margin,
+                            loop_rate_hz=args.loop_rate, system_id=args.system_id, seed=args.seed,
+                            n_draws=args.draws, level=args.level, vehicle_config=args.vehicle_config,
+                            delay_variation=args.delay_variation, outer=outer, progress=bar, fits=fits)
+    except LogError as exc:
+        bar.close()
+        return str(exc)
+    except IdentifyError as exc:
+        bar.close()
+        return f"{', '.join(args.logs)}: {exc}"
+    bar.done()
+    return res, fits
+
+
 def run(args: argparse.Namespace) -> ExitCode:
     """Entry point of ``hexdob-gcs identify``."""
     def fail(msg: str) -> ExitCode:
@@ -262,16 +316,18 @@ def run(args: argparse.Namespace) -> ExitCode:
         outer = outer_from_controller(args.controller_config)
     except (ConfigError, OSError, ValueError) as exc:
         return fail(f"--controller-config: {exc}")
-    try:
-        res = identify_logs(args.logs, axis=args.axis, model=args.model, margin=args.margin,
-                            loop_rate_hz=args.loop_rate, system_id=args.system_id, seed=args.seed,
-                            n_draws=args.draws, level=args.level, vehicle_config=args.vehicle_config,
-                            delay_variation=args.delay_variation, outer=outer)
-    except LogError as exc:
-        return fail(str(exc))
-    except IdentifyError as exc:
-        where = ", ".join(args.logs)
-        return fail(f"{where}: {exc}")
+    if args.plot:
+        why = _plot_problem(args.plot)
+        if why:
+            return fail(why)
+    fitted = _fit(args, outer)
+    if isinstance(fitted, str):
+        return fail(fitted)
+    res, fits = fitted
+    if args.plot:
+        drawn = _draw(res, fits, args.plot)
+        if drawn:
+            return fail(drawn)
     missing = incomplete_reason(res)
     if missing:
         # a model from part of the axes asked for (or with no usable tau) is not one to fly

@@ -7,10 +7,18 @@
     hexdob-gcs log info FLIGHT.tlog            # what is in it: time span, messages, d̂, events
     hexdob-gcs log csv FLIGHT.tlog -o out.csv  # one row per control period (vehicle time)
     hexdob-gcs log csv FLIGHT.tlog -o imu.csv --type HIGHRES_IMU   # one message type, all fields
+    hexdob-gcs log plot FLIGHT.tlog --out flight.png   # error, d̂, wind estimate on time (PNG)
 
 The per-period CSV has the columns of :data:`hexdob_gcs.tlog.DIAG_COLUMNS`: vehicle time,
 the position the controller used, the setpoint, d̂, u_r, u (m/s², NED), the SITL's true
 disturbance when the log holds it, tilt, thrust, DOB on/off and the watchdog level.
+
+``log plot`` draws (:func:`hexdob_gcs.plots.flight_figure`; the ``plot`` extra) the
+horizontal position error, d̂ (and the SITL's true disturbance when logged) and the wind
+estimate (``WIND_SPD``/``WIND_DIR``, when logged) against vehicle time, with the app's
+markers and STATUSTEXTs marked and the stretches without the DOB shaded. Exit 2 for a
+file that is not a tlog, an empty one or an output that cannot be written; 1 for a tlog
+without the app's per-period diagnostics.
 """
 
 from __future__ import annotations
@@ -39,6 +47,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     c.add_argument("-o", "--output", metavar="OUT.csv", default=None, help="output file (default: stdout)")
     c.add_argument("--type", metavar="MSG", default=None,
                    help="export every message of this MAVLink type with all its fields instead of the per-period table")
+    pl = sub.add_parser("plot", help="draw a flight's position error, d̂ and wind estimate against time (PNG)")
+    pl.add_argument("file", metavar="FILE.tlog")
+    pl.add_argument("--out", "-o", metavar="FILE.png", required=True, help="the PNG to write")
     log_download.add_arguments(sub.add_parser(
         "download", help="list and fetch the vehicle's onboard logs over MAVLink (resumable)"))
 
@@ -46,8 +57,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> ExitCode:
     cmd = getattr(args, "log_command", None)
     if cmd is None:
-        print("hexdob-gcs log: say what to do: 'log info FILE', 'log csv FILE -o OUT.csv' or "
-              "'log download --connect URL'", file=sys.stderr)
+        print("hexdob-gcs log: say what to do: 'log info FILE', 'log csv FILE -o OUT.csv', "
+              "'log plot FILE --out OUT.png' or 'log download --connect URL'", file=sys.stderr)
         return ExitCode.BAD_INPUT
     if cmd == "download":
         return log_download.run(args)
@@ -55,6 +66,8 @@ def run(args: argparse.Namespace) -> ExitCode:
     if not path.is_file():
         print(f"hexdob-gcs log: no such log file {str(path)!r}", file=sys.stderr)
         return ExitCode.BAD_INPUT
+    if cmd == "plot":
+        return plot_command(path, args.out)
     if cmd == "info":
         info = log_info(path)
         if args.json:
@@ -199,3 +212,106 @@ def format_info(info: dict[str, Any]) -> str:
         lines.append("STATUSTEXT:")
         lines += [f"  {t}" for t in info["statustext"]]
     return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------ log plot
+#: the wind estimate's NAMED_VALUE_FLOATs (speed m/s, direction deg), when the app logs them
+WIND_NAMES = ("WIND_SPD", "WIND_DIR")
+#: markers drawn as events, with their words (value -> text)
+_MARKER_TEXT = {"EXCITE": {1.0: "identify start", 0.0: "identify end", -1.0: "identify aborted"},
+                "EXC_AXIS": {1.0: "roll manoeuvre", 2.0: "pitch manoeuvre"},
+                "FENCE": {1.0: "geofence"}}
+
+
+def _extras(path: Path) -> tuple[int, dict[str, list[tuple[float, float]]], list[tuple[float, str]]]:
+    """One pass for what :func:`~hexdob_gcs.tlog.diagnostics_rows` does not give: the
+    record count, the wind estimate series by name, and the events (markers, and the
+    app's STATUSTEXTs placed on the vehicle clock by the diagnostics around them)."""
+    import numpy as np
+
+    records = 0
+    wind: dict[str, list[tuple[float, float]]] = {n: [] for n in WIND_NAMES}
+    events: list[tuple[float, str]] = []
+    texts: list[tuple[float, str]] = []
+    clock: list[tuple[float, float]] = []  # (log wall time, vehicle time) of each DHAT
+    for rec in iter_tlog(path):
+        records += 1
+        m = rec.msg
+        t = m.get_type()
+        if t == "DEBUG_VECT" and debug_vect_name(m) == "DHAT":
+            clock.append((rec.t_unix_s, m.time_usec / 1e6))
+        elif t == "NAMED_VALUE_FLOAT":
+            name = debug_vect_name(m)
+            if name in wind:
+                wind[name].append((m.time_boot_ms / 1e3, float(m.value)))
+            elif name in _MARKER_TEXT:
+                words = _MARKER_TEXT[name].get(float(m.value))
+                if words and name != "EXC_AXIS":
+                    events.append((m.time_boot_ms / 1e3, words))
+        elif t == "STATUSTEXT" and m.get_srcSystem() == 245:
+            txt = m.text if isinstance(m.text, str) else m.text.decode("ascii", "replace")
+            if not txt.startswith("link:"):
+                texts.append((rec.t_unix_s, txt.rstrip("\x00")))
+    if clock and texts:
+        cw, cv = np.array(clock).T
+        events += [(float(np.interp(tw, cw, cv)), txt) for tw, txt in texts]
+    return records, wind, sorted(events)
+
+
+def flight_series(path: Path) -> tuple[Any, str]:
+    """The :class:`~hexdob_gcs.plots.FlightSeries` of a tlog, or (None, why not)."""
+    import numpy as np
+
+    from hexdob_gcs.plots import FlightSeries
+
+    records, wind, events = _extras(path)
+    if records == 0:
+        return None, "not a MAVLink .tlog (no record could be read)"
+    rows = diagnostics_rows(path)
+    if not rows:
+        return None, "no control-period diagnostics (DHAT records): a log 'fly' or 'demo' wrote has them"
+
+    def col(*names: str) -> Any:
+        return np.array([[r.values.get(n, math.nan) for n in names] for r in rows], dtype=float)
+
+    pos, sp = col("pos_n_m", "pos_e_m"), col("sp_n_m", "sp_e_m")
+    true = col("wind_true_n_m_s2", "wind_true_e_m_s2")
+    spd, wdir = (np.array(wind[n], dtype=float).reshape(-1, 2) for n in WIND_NAMES)
+    return FlightSeries(
+        title=f"{path.name}: position error, d̂" + (" and the wind estimate" if len(spd) else ""),
+        t_s=np.array([r.t_s for r in rows]), err_ne_m=pos - sp, dhat_ne=col("dhat_n_m_s2", "dhat_e_m_s2"),
+        true_ne=true if np.isfinite(true).any() else None, dob_on=col("dob_on")[:, 0],
+        wind_t_s=spd[:, 0] if len(spd) else None, wind_speed_m_s=spd[:, 1] if len(spd) else None,
+        wind_dir_t_s=wdir[:, 0] if len(wdir) else None, wind_dir_deg=wdir[:, 1] if len(wdir) else None,
+        events=events), ""
+
+
+def plot_command(path: Path, out: str) -> ExitCode:
+    """``log plot FILE --out PNG``: one line naming the file on any problem, no traceback."""
+    from hexdob_gcs import plots
+
+    def fail(msg: str, code: ExitCode = ExitCode.BAD_INPUT) -> ExitCode:
+        print(f"hexdob-gcs log plot: {msg}", file=sys.stderr)
+        return code
+
+    why = plots.unwritable(out)
+    if why:
+        return fail(f"--out {out}: {why}")
+    try:
+        plots.pyplot()
+    except plots.PlotUnavailable as exc:
+        return fail(str(exc))
+    if path.stat().st_size == 0:
+        return fail(f"{path}: the file is empty")
+    try:
+        series, why = flight_series(path)
+    except OSError as exc:
+        return fail(f"{path}: {exc.strerror or exc}")
+    if series is None:
+        return fail(f"{path}: {why}", ExitCode.BAD_INPUT if why.startswith("not a") else ExitCode.INCOMPLETE)
+    try:
+        drawn = plots.flight_figure(series, out)
+    except OSError as exc:
+        return fail(f"--out {out}: {exc.strerror or exc}")
+    print(f"plot: {drawn}", file=sys.stderr)
+    return ExitCode.OK

@@ -30,7 +30,8 @@ from hexdob_gcs.cli import options as opt
 from hexdob_gcs.cli.exits import ExitCode
 from hexdob_gcs.logdl.core import LogEntry
 from hexdob_gcs.logdl.partfile import PartError
-from hexdob_gcs.logdl.progress import Progress, human_bytes
+from hexdob_gcs.logdl.progress import human_bytes
+from hexdob_gcs.progress import Progress
 
 EXT = {"ardupilot": "bin", "px4": "ulg"}
 
@@ -86,24 +87,47 @@ def _select(args: argparse.Namespace, entries: list[LogEntry]) -> tuple[list[Log
 async def _fetch(client: Any, entries: list[LogEntry], out: Path, autopilot: str,
                  args: argparse.Namespace) -> ExitCode:
     code = ExitCode.OK
+    todo = []
     for e in entries:
         final = out / log_name(e, autopilot)
         if final.is_file() and final.stat().st_size == e.size:
             print(f"{final}: already here ({e.size} bytes)")
-            continue
-        bar = Progress(sys.stderr, final.name, tty=sys.stderr.isatty())
-        try:
-            res = await client.download(e, final, idle_s=args.idle, retries=args.retries, on_progress=bar)
-        finally:
-            bar.end()
-        for n in res.notes:
-            print(f"note: {n}", file=sys.stderr)
-        if res.ok:
-            print(f"{res.message} in {res.elapsed_s:.1f} s ({res.rate_kB_s:.0f} kB/s)")
         else:
-            print(f"hexdob-gcs log download: log {e.id}: {res.message}", file=sys.stderr)
+            todo.append((e, final))
+    bar = Progress(len(todo), total_work=sum(e.size for e, _ in todo))
+    for e, final in todo:
+        bar.start(final.name, work=e.size)
+        res = await client.download(e, final, idle_s=args.idle, retries=args.retries,
+                                    on_progress=_on_bytes(bar))
+        for n in res.notes:
+            bar.message(f"note: {n}")
+        if res.ok:
+            bar.advance(f"{human_bytes(e.size)} in {res.elapsed_s:.1f} s", work=e.size)
+            bar.message(f"{res.message} in {res.elapsed_s:.1f} s ({res.rate_kB_s:.0f} kB/s)", sys.stdout)
+        else:
+            bar.advance("incomplete", work=e.size)
+            bar.message(f"hexdob-gcs log download: log {e.id}: {res.message}")
             code = ExitCode.INCOMPLETE
+    bar.done()
     return code
+
+
+def _on_bytes(bar: Progress) -> Any:
+    """The transfer's ``on_progress(received, size, now)`` into the bar: what a resumed
+    ``.part`` held at the first call is skipped work (not in the rate)."""
+    first = True
+
+    def on_progress(received: int, size: int, now: float) -> None:
+        nonlocal first
+        if first and received > 0:
+            bar.skip(received)
+        first = False
+        r = 1.0 / bar.per_unit_s() if bar.per_unit_s() > 0 else float("nan")
+        rate = f", {human_bytes(r)}/s" if r == r else ""
+        bar.update(received, note=f"{100 * received / max(size, 1):5.1f} % {human_bytes(received)} of "
+                                  f"{human_bytes(size)}{rate}")
+
+    return on_progress
 
 
 async def download(args: argparse.Namespace) -> tuple[ExitCode, str]:

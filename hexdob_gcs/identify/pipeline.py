@@ -14,6 +14,7 @@ import dataclasses
 import math
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -24,6 +25,7 @@ from hexdob_gcs.control.stability import DEFAULT_DELAY_VARIATION, DEFAULT_MARGIN
 from hexdob_gcs.identify.logs import AttitudeLog, read_log
 from hexdob_gcs.identify.recommend import axis_taus, recommend
 from hexdob_gcs.identify.result import AXES, SCHEMA, bootstrap_dict, interval_dict, model_dict
+from hexdob_gcs.progress import Progress
 
 #: Bootstrap draws of every identification (``identify``, ``analyze --log``, in flight):
 #: the same data and seed give the same intervals and τ wherever they are asked.
@@ -135,8 +137,10 @@ def finish_result(res: dict[str, Any], *, loop_rate_hz: float, margin: float, a0
 
 def _identify_one(ax: str, logs: Sequence[AttitudeLog], rng: np.random.Generator, *, kinds: list[str],
                   force: str | None, pid: PidGains | None, n_draws: int, level: float, margin: float,
-                  a0: float, a1: float, dt_ctrl_s: float) -> dict[str, Any]:
-    """One axis's entry: the fit's, or a refusal naming the problem."""
+                  a0: float, a1: float, dt_ctrl_s: float, fits: dict[str, AxisResult] | None = None
+                  ) -> dict[str, Any]:
+    """One axis's entry: the fit's, or a refusal naming the problem (``fits`` given: the
+    fit itself is kept there by axis, for the plots)."""
     known = [(t0, t1) for lg in logs for a, t0, t1 in lg.manoeuvres if a == ax]
     flown = any(lg.manoeuvres for lg in logs)
     try:
@@ -144,6 +148,8 @@ def _identify_one(ax: str, logs: Sequence[AttitudeLog], rng: np.random.Generator
                           n_draws=n_draws, level=level, known_s=known if flown else None)
     except IdentifyError as exc:
         return {"status": "refused", "problem": exc.problem, "reason": str(exc)}
+    if fits is not None:
+        fits[ax] = r
     try:
         return axis_result_dict(r, margin=margin, a0=a0, a1=a1, dt_ctrl_s=dt_ctrl_s, forced=force)
     except ValueError as exc:  # no tau keeps the margin over this fit (stability.tau_for_margin)
@@ -183,7 +189,8 @@ def identify_attitude(logs: Sequence[AttitudeLog], *, axes: Sequence[str] = AXES
                       pid: PidGains | None = None, margin: float = DEFAULT_MARGIN, loop_rate_hz: float = 100.0,
                       seed: int = 0, n_draws: int = DEFAULT_DRAWS, level: float = 0.95, q_a0: float = 1.0,
                       q_a1: float = 2.0, delay_variation: float = DEFAULT_DELAY_VARIATION,
-                      outer: Sequence[float] | None = None, log_entries: list[dict[str, Any]] | None = None
+                      outer: Sequence[float] | None = None, log_entries: list[dict[str, Any]] | None = None,
+                      progress: Progress | None = None, fits: dict[str, AxisResult] | None = None
                       ) -> dict[str, Any]:
     """The one identification pipeline: ``identify``, ``analyze --log`` and in-flight fits.
 
@@ -193,15 +200,23 @@ def identify_attitude(logs: Sequence[AttitudeLog], *, axes: Sequence[str] = AXES
     (:func:`.recommend.recommend`, with ``outer`` the position loop's gains for the
     full-loop bound) are the same wherever it is asked; the result records every
     setting it used, so ``analyze --model`` recomputes the same τ from a snippet.
+    ``progress`` (sized by the caller, :func:`fit_work` per axis) is told each axis;
+    ``fits`` receives each axis's fit (:class:`~hexdob_gcs.control.identify.AxisResult`).
     """
     t0 = time.perf_counter()
     pieces, notes = excitation_pieces(logs)
     kinds = ["lag", "second-order"] + (["pid"] if pid is not None else [])
     rng = np.random.default_rng(seed)
     force = None if model == "auto" else model
-    out_axes = {ax: _identify_one(ax, pieces, rng, kinds=kinds, force=force, pid=pid, n_draws=n_draws,
-                                  level=level, margin=margin, a0=q_a0, a1=q_a1, dt_ctrl_s=1.0 / loop_rate_hz)
-                for ax in axes}
+    out_axes = {}
+    for ax in axes:
+        if progress is not None:
+            progress.start(f"fitting {ax} ({n_draws} bootstrap draws)", work=fit_work(n_draws))
+        out_axes[ax] = _identify_one(ax, pieces, rng, kinds=kinds, force=force, pid=pid, n_draws=n_draws,
+                                     level=level, margin=margin, a0=q_a0, a1=q_a1, dt_ctrl_s=1.0 / loop_rate_hz,
+                                     fits=fits)
+        if progress is not None:
+            progress.advance(str(out_axes[ax].get("status")))
     entries = log_entries if log_entries is not None else [log_entry(lg) for lg in logs]
     for e, note in zip(entries, notes, strict=False):
         e.setdefault("notes", []).append(note)
@@ -212,6 +227,19 @@ def identify_attitude(logs: Sequence[AttitudeLog], *, axes: Sequence[str] = AXES
     }
     return finish_result(res, loop_rate_hz=loop_rate_hz, margin=margin, a0=q_a0, a1=q_a1,
                          delay_variation=delay_variation, started_s=t0, outer=outer)
+
+
+def read_work(path: str) -> float:
+    """Reading a log, in the time-left's units (~ seconds: about 0.5 s a megabyte)."""
+    try:
+        return 0.2 + 0.5 * Path(path).stat().st_size / 1e6
+    except OSError:
+        return 0.2
+
+
+def fit_work(n_draws: int) -> float:
+    """Fitting an axis, in the same units (the bootstrap is most of it)."""
+    return 0.5 + 0.025 * n_draws
 
 
 def outer_from_controller(path: str | Sequence[str] | None) -> list[float]:
@@ -227,7 +255,8 @@ def identify_logs(paths: Sequence[str], *, axis: str = "both", model: str = "aut
                   level: float = 0.95, vehicle_config: str | None = None,
                   q_a0: float = 1.0, q_a1: float = 2.0,
                   delay_variation: float = DEFAULT_DELAY_VARIATION,
-                  outer: Sequence[float] | None = None) -> dict[str, Any]:
+                  outer: Sequence[float] | None = None, progress: Progress | None = None,
+                  fits: dict[str, AxisResult] | None = None) -> dict[str, Any]:
     """Read the logs and identify each axis; the ``identify --json`` object.
 
     Parameters
@@ -251,16 +280,27 @@ def identify_logs(paths: Sequence[str], *, axis: str = "both", model: str = "aut
     delay_variation, outer
         :func:`~hexdob_gcs.identify.recommend.recommend`'s (``outer``: the position
         loop's gains for the full-loop bound on τ, :func:`outer_from_controller`).
+    progress, fits
+        A :class:`~hexdob_gcs.progress.Progress` (sized here: each log read, each axis
+        fitted) and where to keep each axis's fit (:func:`identify_attitude`).
 
     Raises :class:`~hexdob_gcs.identify.logs.LogError` for an unreadable log,
     :class:`~hexdob_gcs.control.identify.IdentifyError` when no axis could be identified
     (the message gives each axis's reason). :func:`identify_attitude` does the rest.
     """
-    logs: list[AttitudeLog] = [read_log(p, system_id) for p in paths]
+    axes = AXES if axis == "both" else (axis,)
+    if progress is not None:
+        progress.resize(len(paths) + len(axes), sum(map(read_work, paths)) + len(axes) * fit_work(n_draws))
+    logs: list[AttitudeLog] = []
+    for p in paths:
+        if progress is not None:
+            progress.start(f"reading {p}", work=read_work(p))
+        logs.append(read_log(p, system_id))
+        if progress is not None:
+            progress.advance()
     pid = None
     if vehicle_config is not None or model == "pid":
         pid = pid_from_vehicle(vehicle_config)
-    axes = AXES if axis == "both" else (axis,)
     return identify_attitude(logs, axes=axes, model=model, pid=pid, margin=margin, loop_rate_hz=loop_rate_hz,
                              seed=seed, n_draws=n_draws, level=level, q_a0=q_a0, q_a1=q_a1,
-                             delay_variation=delay_variation, outer=outer)
+                             delay_variation=delay_variation, outer=outer, progress=progress, fits=fits)

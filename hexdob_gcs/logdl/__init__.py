@@ -2,5 +2,5 @@
 
 :mod:`.core` is the sans-IO transfer (entries, ranges, gaps, retries), :mod:`.partfile`
 the resumable ``.part`` on disk, :mod:`.mavlink` the asyncio shell on the app's link,
-:mod:`.progress` the bar. See ``docs/logs.md``.
+:mod:`.progress` sizes in words (the bar is :mod:`hexdob_gcs.progress`). See ``docs/logs.md``.
 """

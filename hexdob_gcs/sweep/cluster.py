@@ -22,13 +22,13 @@ import functools
 import logging
 import math
 import os
-import sys
 import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
+from hexdob_gcs.progress import Progress
 from hexdob_gcs.sweep.spec import Flight
 from hexdob_gcs.sweep.store import ResultStore
 
@@ -119,49 +119,27 @@ def run_flight(flight: Flight) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------------------ progress
-class Progress:
-    """A plain progress line on stderr: bar, count, rate (flights/s) and time left.
+def flight_work(f: Flight) -> float:
+    """A flight's length for the time left (simulated s: take-off and record)."""
+    return float(f.scenario.takeoff_s + f.scenario.duration_s)
 
-    On a terminal it redraws one line; elsewhere it prints a line every ``every_s``
-    seconds of wall time and at the end.
-    """
 
-    def __init__(self, total: int, *, stream: TextIO | None = None, every_s: float = 10.0,
-                 label: str = "flights") -> None:
-        self.total = total
-        self.done = 0
+class _Bar:
+    """:class:`hexdob_gcs.progress.Progress` over the flights, weighed by their length, with
+    the failures counted in its note."""
+
+    def __init__(self, todo: Sequence[Flight], stream: TextIO | None) -> None:
+        self.work = {f.key: flight_work(f) for f in todo}
+        self.bar = Progress(len(todo), total_work=sum(self.work.values()), stream=stream)
         self.failed = 0
-        self.label = label
-        self.stream = stream or sys.stderr
-        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        self.every_s = every_s
-        self.t0 = time.monotonic()
-        self._last = -math.inf
 
-    def line(self) -> str:
-        el = time.monotonic() - self.t0
-        rate = self.done / el if el > 0 and self.done else 0.0
-        left = (self.total - self.done) / rate if rate > 0 else math.nan
-        width = 24
-        fill = int(width * self.done / max(1, self.total))
-        eta = f"{left / 60:.1f} min" if math.isfinite(left) else "?"
-        fail = f", {self.failed} failed" if self.failed else ""
-        return (f"[{'#' * fill}{'.' * (width - fill)}] {self.done}/{self.total} {self.label}{fail}  "
-                f"{rate:.2f}/s  elapsed {el / 60:.1f} min  left {eta}")
-
-    def update(self, done: int = 1, failed: int = 0) -> None:
-        self.done += done
-        self.failed += failed
-        now = time.monotonic()
-        if self.tty:
-            print("\r" + self.line(), end="", file=self.stream, flush=True)
-        elif now - self._last >= self.every_s or self.done >= self.total:
-            self._last = now
-            print(self.line(), file=self.stream, flush=True)
+    def update(self, key: str, failed: bool) -> None:
+        self.failed += int(failed)
+        self.bar.advance(f"{self.failed} failed" if self.failed else "", work=self.work.get(key, 1.0),
+                         label="flights")
 
     def close(self) -> None:
-        if self.tty:
-            print(file=self.stream, flush=True)
+        self.bar.done()
 
 
 # ------------------------------------------------------------------------------ Dask
@@ -246,7 +224,7 @@ def run_sweep(flights: Sequence[Flight], store: ResultStore, *, workers: int | N
 
     code = code_fingerprint()
     t0 = time.monotonic()
-    bar = Progress(len(todo), stream=stream) if progress else None
+    bar = _Bar(todo, stream) if progress else None
     with connect(workers, scheduler) as client:
         out.workers = len(client.scheduler_info().get("workers", {}))
         futures = client.map(run_flight, todo, key=[TASK_PREFIX + f.key for f in todo])
@@ -263,7 +241,7 @@ def run_sweep(flights: Sequence[Flight], store: ResultStore, *, workers: int | N
                     out.lost.append(str(fut.key).removeprefix(TASK_PREFIX))
                     log.warning("flight %s lost: %r", fut.key, exc)
                     if bar:
-                        bar.update(1, failed=1)
+                        bar.update(str(fut.key).removeprefix(TASK_PREFIX), failed=True)
                     continue
                 fut.release()
                 if rec.get("code") != code and not out.foreign_code:
@@ -277,7 +255,7 @@ def run_sweep(flights: Sequence[Flight], store: ResultStore, *, workers: int | N
                 if rec.get("error"):
                     out.failed += 1
                 if bar:
-                    bar.update(1, failed=1 if rec.get("error") else 0)
+                    bar.update(str(rec.get("key")), failed=bool(rec.get("error")))
                 if on_record is not None:
                     on_record(rec)
         finally:

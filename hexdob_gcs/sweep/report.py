@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from hexdob_gcs.plots import PlotUnavailable as PlotUnavailable  # matplotlib: one lazy import
+from hexdob_gcs.plots import pyplot
 from hexdob_gcs.sweep.spec import metric_of
 
 TAU_KEY = "controller.q_tau_s"
@@ -107,8 +109,6 @@ def table(rows: Sequence[Mapping[str, Any]], metric_label: str = "RMS error, m")
 
 
 # ------------------------------------------------------------------------------ plot
-class PlotUnavailable(RuntimeError):
-    """matplotlib is missing (the optional ``plot`` extra)."""
 
 
 def stability_curves(delays_s: Sequence[float], *, a0: float, a1: float, margin: float,
@@ -144,14 +144,8 @@ def plot_map(records: Sequence[Mapping[str, Any]], path: str | Path, *, x: str =
     the full-loop bound and the recommended τ are drawn (``ctrl_cfg``/``vehicle_cfg``: the
     base configs, for a0, a1, the margin, the modelled delay and the outer loop).
     """
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        from matplotlib.colors import LogNorm
-    except ImportError as exc:
-        raise PlotUnavailable("--plot needs matplotlib: pip install -e '.[plot]'") from exc
+    plt = pyplot()
+    from matplotlib.colors import LogNorm
     recs = [r for r in records if x in r.get("params", {}) and y in r.get("params", {})]
     if not recs:
         raise ValueError(f"no record has both {x!r} and {y!r}: plot other parameters (--x/--y)")

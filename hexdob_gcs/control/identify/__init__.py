@@ -52,7 +52,14 @@ from hexdob_gcs.control.identify.axis import AxisResult, identify_axis
 from hexdob_gcs.control.identify.bootstrap import Bootstrap, Interval, bootstrap
 from hexdob_gcs.control.identify.errors import IdentifyError
 from hexdob_gcs.control.identify.excitation import Excitation, Window, find_excitation
-from hexdob_gcs.control.identify.fit import WARMUP_S, Fit, evaluate, fit_model
+from hexdob_gcs.control.identify.fit import (
+    WARMUP_S,
+    Fit,
+    WindowResponse,
+    evaluate,
+    fit_model,
+    window_responses,
+)
 from hexdob_gcs.control.identify.frf import COHERENCE_MIN, FrequencyResponse, frequency_response
 from hexdob_gcs.control.identify.model import MODEL_KINDS, Model, PidGains, delayed_zoh_filter
 from hexdob_gcs.control.identify.resample import (
@@ -85,6 +92,7 @@ __all__ = [
     "Segment",
     "Selection",
     "Window",
+    "WindowResponse",
     "bootstrap",
     "delayed_zoh_filter",
     "evaluate",
@@ -96,4 +104,5 @@ __all__ = [
     "resample_many",
     "select_model",
     "split_windows",
+    "window_responses",
 ]

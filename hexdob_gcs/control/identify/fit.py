@@ -260,6 +260,32 @@ def evaluate(model: Model, data: Resampled, windows: Sequence[Window]) -> Fit:
                tuple(float(v) for v in b))
 
 
+@dataclass(frozen=True)
+class WindowResponse:
+    """One manoeuvre window as the fit scores it: vehicle time (s), the command, the
+    measured response and the model's simulated output (rad, offsets as in the fit)."""
+
+    t_s: FloatArray
+    command: FloatArray
+    measured: FloatArray
+    model: FloatArray
+
+
+def window_responses(model: Model, data: Resampled, windows: Sequence[Window]) -> list[WindowResponse]:
+    """Measured and simulated response of each window (what :func:`evaluate` compares:
+    the model's gain kept, each window's offset re-estimated); for the plots."""
+    win = stack_windows(data, windows)
+    z = simulate_unit(replace(model, gain=1.0), win)
+    k, b, _ = linear_fit(z, win, model.gain)
+    out = []
+    for i, w in enumerate(windows):
+        m = win.mask[i]
+        seg = data.segments[w.segment]
+        out.append(WindowResponse(seg.t0_s + seg.dt_s * np.arange(w.start, w.stop), (win.u[i] + win.u0[i])[m],
+                                  win.y[i][m], (k * z[i] + b[i])[m]))
+    return out
+
+
 def fit_model(
     kind: str,
     data: Resampled,

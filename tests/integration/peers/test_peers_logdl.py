@@ -63,7 +63,7 @@ async def test_ardupilot_log_downloaded_whole_and_identify_reads_it(ardupilot_fa
     t0 = time.monotonic()
     code, out, err = await _cli("log", "download", "--connect", ap.client_url, "--out", str(tmp_path / "b"))
     assert code == 0, err
-    assert "kB/s" in out and "left" in err  # progress lines on stderr (not a terminal)
+    assert "kB/s" in out  # progress lines on stderr (not a terminal) only after 10 s: maybe none
     fetched = [p for p in (tmp_path / "b").iterdir()]
     assert len(fetched) == 1 and fetched[0].suffix == ".bin" and not fetched[0].name.endswith(".part")
     print(f"command: {out.strip()} ({time.monotonic() - t0:.1f} s with connecting)")

@@ -99,8 +99,9 @@ def test_the_packet_decoder_reads_both_messages_and_restores_trailing_zeros() ->
 
 
 @pytest.mark.timeout(60)
-def test_the_command_lists_fetches_resumes_and_exits_by_the_table(tmp_path: Path,
-                                                                  capsys: pytest.CaptureFixture[str]) -> None:
+def test_the_command_lists_fetches_resumes_and_exits_by_the_table(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr("hexdob_gcs.progress.PLAIN_EVERY_S", 0.0)  # quick: a line per 10 %, not none
     a, b = log_bytes(30_000, 21), log_bytes(120_000, 22)
     logs = FakeLogs({1: a, 2: b}, loss=0.05, seed=5, silent_after=60_000)
     with UdpVehicle(logs) as v:
