@@ -50,8 +50,14 @@ async def test_px4_is_identified_from_the_defaults_kept_by_the_check_then_flown_
     async with connect(px.client_url, "pymavlink", "dob", **opts) as again:
         assert again.model_choice.source == "stored", again.model_choice.text
         assert again.model_choice.path == choice.stored_path and not again.dob_inhibited
+        # the 1.18 build's pymavlink flight of test_real_px4 (this test flies that build):
+        # an instance other than 0, found without being told its system id
+        assert px.system_id != 1 and again.link.target_system == px.system_id
+        assert again.loop.controller.hover_thrust_norm == pytest.approx(0.5, abs=0.15)  # MPC_THR_HOVER
         await again.takeoff(1.5, climb_speed_m_s=1.0, settle_s=1.0)
         st = await again.hold(6.0)
         assert st.rms_err_m < 1.0, st.as_dict()
-        assert again.loop.stats()["invalid_targets"] == 0
+        stats = again.loop.stats()
+        assert stats["invalid_targets"] == 0 and stats["states_reused"] == 0 and again.loop.clock == "telemetry"
         await again.land()
+        assert not again.link.snapshot.status.armed

@@ -13,7 +13,9 @@ from hexdob_gcs.flight.mission import parse_mission
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(240)]
 
 
-@pytest.mark.parametrize(("backend", "build"), [("pymavlink", "1.17"), ("pymavlink", "1.18"), ("mavsdk", None)])
+# the 1.18 build flies pymavlink in tests/integration/peers/test_px4_own_model.py (the same
+# asserts, on its second flight), MAVSDK here on the default build (1.18)
+@pytest.mark.parametrize(("backend", "build"), [("pymavlink", "1.17"), ("mavsdk", None)])
 async def test_px4_mission_on_another_instance_ends_disarmed(px4_factory: Any, backend: str,
                                                              build: str | None) -> None:
     px = await px4_factory(build=build)  # each build's own short flight; MAVSDK on the default one
