@@ -239,6 +239,36 @@ class WindTruth:
     accel_ned_m_s2: Vec3
 
 
+@dataclass(frozen=True, slots=True)
+class WindVelocityTruth:
+    """The bundled SITL's true air velocity at the vehicle (its DEBUG_VECT "WIND_VEL",
+    sent when ``SIM_WIND_VEL = 1``), m/s NED: the velocity *of the air*."""
+
+    t_s: float
+    velocity_ned_m_s: Vec3
+
+
+@dataclass(frozen=True, slots=True)
+class AutopilotWind:
+    """The autopilot's own wind estimate: ArduPilot ``WIND`` (168) or PX4 ``WIND_COV`` (231).
+
+    ``velocity_ned_m_s`` is the air velocity (m/s, NED; ``[-5, 0, 0]`` = 5 m/s from the
+    north); ``speed_m_s`` its horizontal speed and ``from_deg`` the meteorological direction
+    it blows FROM (degrees in [0, 360), 0 = north, 90 = east). ``var_horiz_m2_s2`` is
+    WIND_COV's horizontal variability (NaN when not sent, and always for WIND). ``t_s`` is
+    the vehicle time when the message carries one (WIND_COV), else NaN; ``t_mono_s`` the
+    arrival (monotonic).
+    """
+
+    t_mono_s: float
+    t_s: float
+    velocity_ned_m_s: Vec3
+    speed_m_s: float
+    from_deg: float
+    source: str  # "WIND" | "WIND_COV"
+    var_horiz_m2_s2: float = float("nan")
+
+
 @dataclass(slots=True)
 class LinkStatus:
     """Health of the link, updated by the backend (mutable counters)."""

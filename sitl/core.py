@@ -293,3 +293,10 @@ class SimCore:
         s = self.samples()
         wa = s.truth.wind_accel_ned_m_s2
         return (time_usec(s.t_s), wa[0], wa[1], wa[2])
+
+    def wind_velocity_truth(self) -> tuple[int, float, float, float]:
+        """DEBUG_VECT "WIND_VEL" fields: time_usec and the true air velocity (m/s, NED) at
+        the vehicle (the velocity *of the air*: ``[-5, 0, 0]`` is 5 m/s from the north)."""
+        s = self.samples()
+        wv = s.truth.wind_velocity_ned_m_s
+        return (time_usec(s.t_s), wv[0], wv[1], wv[2])

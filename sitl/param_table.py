@@ -116,6 +116,10 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
        "extra uniform horizontal wind added to the --wind model at run time (m/s)"),
     _p("SIM_WIND_DIR", 0.0, 0.0, 360.0,
        "direction the extra wind comes FROM (deg, 0 = from the north; ArduPilot's convention)"),
+    _p("SIM_WIND_VEL", 0, 0, 1,
+       "1: after each DEBUG_VECT WIND_TRUE also send DEBUG_VECT WIND_VEL, the true air velocity "
+       "(m/s, NED) at the vehicle; 0 (default): not sent, so lockstep clients that end a burst on a "
+       "DEBUG_VECT see one per state", is_int=True),
     _p("SIM_LAND_DET_T", 1.0, 0.0, 10.0,
        "land detector: time in ground contact at low thrust (< half the hover thrust) before the "
        "vehicle reports ON_GROUND and accepts a disarm (s); ArduPilot and PX4 need about a second"),

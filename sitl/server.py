@@ -461,6 +461,8 @@ class SitlServer:
             link.udp.send_many(msgs)
         if "DEBUG_VECT" in names:
             self._send_stream(link, "DEBUG_VECT")
+            if self.params["SIM_WIND_VEL"] >= 0.5:  # the true air velocity, asked for (after WIND_TRUE)
+                link.udp.send(link.udp.codec.mav.debug_vect_encode(b"WIND_VEL", *self.core.wind_velocity_truth()))
 
     def _build(self, link: _Link, name: str) -> MavMessage | None:
         b = link.udp.codec.mav

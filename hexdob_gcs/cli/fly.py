@@ -494,6 +494,7 @@ def _fill_summary(summary: dict[str, Any], vehicle: Any) -> None:
             summary["link"]["model_changes"] = list(keeper.changes)
     if vehicle.model_choice is not None:
         summary["model"] = vehicle.model_choice.as_dict()
+    _fill_wind(summary, vehicle)
     if vehicle.taken_over:
         summary["taken_over"] = vehicle.taken_over
     if getattr(vehicle, "forwarder", None) is not None:
@@ -503,6 +504,29 @@ def _fill_summary(summary: dict[str, Any], vehicle: Any) -> None:
         summary["geofence"] = {"radius_m": fz.radius_m, "max_alt_m": fz.max_alt_m, "min_alt_m": fz.min_alt_m,
                                "land_after_s": fz.land_after_s,
                                "breaches": [e.text for e in vehicle.fence_breaches]}
+
+
+def wind_lines(w: dict[str, Any] | None) -> list[str]:
+    """The summary's wind line: the last estimate, and the flight's errors against the truth."""
+    if not w or not w.get("estimate"):
+        return []
+    e = w["estimate"]
+    line = (f"wind: {_f(e['speed_m_s'], '{:.1f}')} m/s from {_f(e['from_deg'], '{:03.0f}')}° "
+            f"±{_f(e['speed_sigma_m_s'], '{:.1f}')} (drag {_f(e['drag_linear_per_s'], '{:.3f}')} 1/s + "
+            f"{_f(e['drag_quadratic_per_m'], '{:.4f}')} 1/m·|v|{'' if e['excited'] else ', not learnt yet'})")
+    for who in ("ours", "autopilot"):
+        err = (w.get("flight") or {}).get(f"{who}_vs_truth")
+        if err:
+            line += (f"; {who} vs truth: speed RMS {_f(err['speed_rms_error_m_s'], '{:.2f}')} m/s, "
+                     f"direction RMS {_f(err['dir_rms_error_deg'], '{:.1f}')}°")
+    return [line]
+
+
+def _fill_wind(summary: dict[str, Any], vehicle: Any) -> None:
+    """The wind in m/s (flight.windwatch): ours, the autopilot's, the truth, per step."""
+    watch = getattr(vehicle, "wind", None)
+    if watch is not None:
+        summary["wind"] = watch.summary(vehicle.steps)
 
 
 def _fill_identify(summary: dict[str, Any], vehicle: Any, write_model: str | None) -> None:
@@ -620,6 +644,7 @@ def format_summary(s: dict[str, Any]) -> str:
             f"vehicle {_f(loop['elapsed_vehicle_s'], '{:.1f}')} s in {_f(loop['elapsed_wall_s'], '{:.1f}')} s wall"
         )
     lines += _link_lines(s)
+    lines += wind_lines(s.get("wind"))
     for run in s.get("identify") or []:
         lines += run.get("lines", [])
     if s.get("model"):

@@ -70,6 +70,7 @@ from hexdob_gcs.flight.mission import (
 )
 from hexdob_gcs.flight.stats import IdentifyRecord, StepStats, VehicleEvent
 from hexdob_gcs.flight.touchdown import TOUCHDOWN_LOW_THRUST_S, Touchdown
+from hexdob_gcs.flight.windwatch import WindWatch
 from hexdob_gcs.link.base import CommandDenied, LinkError, VehicleLink
 from hexdob_gcs.link.flavours import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, flight_mode_name
 from hexdob_gcs.link.flavours import mode_name as custom_mode_name
@@ -157,6 +158,9 @@ class Vehicle:
         self._tasks: set[asyncio.Task[Any]] = set()
         loop.on_give_up = self._give_up
         self._remove = [link.add_listener(self._on_event), loop.add_sample_listener(self._on_sample)]
+        #: the wind in m/s beside the autopilot's own estimate and the truth (flight.windwatch)
+        self.wind = WindWatch(self)
+        self._remove.append(self.wind.close)
 
     # -- bookkeeping ---------------------------------------------------------------------
     def _on_event(self, event: Any) -> None:

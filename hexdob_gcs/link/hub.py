@@ -41,6 +41,7 @@ from hexdob_gcs.link.flavours import (
 from hexdob_gcs.link.meter import LinkMeter
 from hexdob_gcs.types import (
     Autopilot,
+    AutopilotWind,
     CommandResult,
     FlightMode,
     Heartbeat,
@@ -54,6 +55,7 @@ from hexdob_gcs.types import (
     VehicleState,
     VehicleStatus,
     WindTruth,
+    WindVelocityTruth,
 )
 
 log = logging.getLogger(__name__)
@@ -76,6 +78,7 @@ PLAUSIBLE_POSITION_M = 1.0e6
 PLAUSIBLE_SPEED_M_S = 500.0
 PLAUSIBLE_RATE_RAD_S = 100.0
 PLAUSIBLE_SPECIFIC_FORCE_M_S2 = 2000.0
+PLAUSIBLE_AIR_SPEED_M_S = 200.0
 # States kept for a loop that wakes up after several arrived in one burst.
 RECENT_STATES = 32
 # The vehicle's clock going back by more than this (s) means it rebooted; forward by more
@@ -480,13 +483,46 @@ class TelemetryHub:
         name = msg.name
         if isinstance(name, bytes):
             name = name.decode("ascii", "replace")
-        if str(name).rstrip("\x00") != "WIND_TRUE":
+        name = str(name).rstrip("\x00")
+        if name == "WIND_VEL":
+            self._on_wind_velocity_truth(msg)
+            return
+        if name != "WIND_TRUE":
             return
         accel = (float(msg.x), float(msg.y), float(msg.z))
         _require_finite("true wind", accel, PLAUSIBLE_SPECIFIC_FORCE_M_S2)
         truth = WindTruth(t_s=float(msg.time_usec) / 1e6, accel_ned_m_s2=accel)
         self._truth = truth
         self.emit(truth)
+
+    def _on_wind_velocity_truth(self, msg: Any) -> None:
+        """The bundled SITL's DEBUG_VECT "WIND_VEL" (true air velocity, m/s NED): an event."""
+        vel = (float(msg.x), float(msg.y), float(msg.z))
+        _require_finite("true air velocity", vel, PLAUSIBLE_AIR_SPEED_M_S)
+        self.emit(WindVelocityTruth(t_s=float(msg.time_usec) / 1e6, velocity_ned_m_s=vel))
+
+    def _on_wind(self, msg: Any, now: float) -> None:
+        """ArduPilot's WIND (168): direction the wind comes FROM (deg; its sender gives
+        ``atan2(-wind.y, -wind.x)``, so in (-180, 180]), speed (m/s; ArduPilot's is the 3-D
+        length), vertical speed. Emitted as :class:`AutopilotWind`, the direction in [0, 360)."""
+        from_deg, speed, vz = float(msg.direction), float(msg.speed), float(msg.speed_z)
+        _require_finite("wind", (from_deg, speed, vz), PLAUSIBLE_AIR_SPEED_M_S * 10.0)
+        h = math.sqrt(max(speed * speed - vz * vz, 0.0))  # the horizontal part of the 3-D length
+        rad = math.radians(from_deg)
+        vel = (-h * math.cos(rad), -h * math.sin(rad), vz)
+        self.emit(AutopilotWind(t_mono_s=now, t_s=math.nan, velocity_ned_m_s=vel, speed_m_s=h,
+                                from_deg=from_deg % 360.0, source="WIND"))
+
+    def _on_wind_cov(self, msg: Any, now: float) -> None:
+        """PX4's WIND_COV (231): the air velocity (m/s, NED) and its horizontal variability."""
+        vel = (float(msg.wind_x), float(msg.wind_y), float(msg.wind_z))
+        _require_finite("wind", vel, PLAUSIBLE_AIR_SPEED_M_S)
+        var_h = float(msg.var_horiz)
+        speed = math.hypot(vel[0], vel[1])
+        from_deg = math.degrees(math.atan2(-vel[1], -vel[0])) % 360.0
+        self.emit(AutopilotWind(t_mono_s=now, t_s=float(msg.time_usec) / 1e6, velocity_ned_m_s=vel,
+                                speed_m_s=speed, from_deg=from_deg, source="WIND_COV",
+                                var_horiz_m2_s2=var_h if math.isfinite(var_h) else math.nan))
 
     def _on_statustext(self, msg: Any, now: float) -> None:
         text = msg.text
@@ -761,6 +797,8 @@ _HANDLERS: dict[str, Callable[[TelemetryHub, Any, float], None]] = {
     "ATTITUDE": TelemetryHub._on_attitude,
     "HIGHRES_IMU": TelemetryHub._on_highres_imu,
     "DEBUG_VECT": TelemetryHub._on_debug_vect,
+    "WIND": TelemetryHub._on_wind,
+    "WIND_COV": TelemetryHub._on_wind_cov,
     "STATUSTEXT": TelemetryHub._on_statustext,
     "COMMAND_ACK": TelemetryHub._on_command_ack,
     "EXTENDED_SYS_STATE": TelemetryHub._on_extended_sys_state,

@@ -125,6 +125,7 @@ class ConsoleView:
     activity: str = "idle"  # what the console is doing: idle, taking off, holding, ...
     mission: str = ""  # mission name/step when one runs
     log_path: str | None = None  # .tlog being written, if any
+    wind: str = ""  # the wind line (flight.windwatch.console_line), "" when none
 
 
 @dataclass(frozen=True, slots=True)

@@ -391,7 +391,13 @@ class LiveBackend:
             activity=self._activity,
             mission=self._mission,
             log_path=str(self._tlog.path) if self._tlog is not None else None,
+            wind=self._wind_text(),
         )
+
+    def _wind_text(self) -> str:
+        """The wind line (ours, the autopilot's, the truth), "" before the first estimate."""
+        watch = getattr(self.vehicle, "wind", None)
+        return watch.console_text() if watch is not None and watch.rows else ""
 
     # ---- actions: run in the control thread --------------------------------------------
 

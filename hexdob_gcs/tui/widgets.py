@@ -135,7 +135,7 @@ class PositionPanel(ViewPanel):
         activity = Text.assemble(("▶ ", "bold"), (view.activity, "bold"))
         if view.mission:
             activity.append(f" {view.mission}", style="dim")
-        return [
+        lines = [
             head,
             row("pos", p),
             row("sp ", sp, "dim"),
@@ -143,6 +143,9 @@ class PositionPanel(ViewPanel):
                           style="bold" if horiz > 0.5 else ""),
             activity + Text(f"  |e| {fmt(horiz, '.2f')} m") if activity.cell_len + 13 <= width else activity,
         ]
+        if view.wind:  # the wind in m/s: ours, the autopilot's, the truth
+            lines.append(Text(view.wind, style="dim"))
+        return lines
 
 
 class ControlPanel(ViewPanel):
