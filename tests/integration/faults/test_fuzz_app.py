@@ -58,7 +58,8 @@ STATE_KINDS = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "HIGHRES_IMU")
 # vehicle's ids would be spoofing with plausible values (left to the take-over test) or be
 # rejected by the hub's checks (the absurd kinds below count those)
 SPOOF_TYPES = {"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "HIGHRES_IMU", "COMMAND_ACK",
-               "PARAM_VALUE", "AUTOPILOT_VERSION", "EXTENDED_SYS_STATE", "ATTITUDE", "DEBUG_VECT"}
+               "PARAM_VALUE", "AUTOPILOT_VERSION", "EXTENDED_SYS_STATE", "ATTITUDE", "DEBUG_VECT",
+               "WIND", "WIND_COV", "TIMESYNC", "LOG_ENTRY", "LOG_DATA"}  # the hub (and the link meter) use these
 
 
 @dataclass

@@ -136,6 +136,9 @@ async def test_a_step_in_the_link_delay_is_followed_by_the_dobs_model() -> None:
         hold = await vehicle.hold(5.0)
         assert hold.rms_err_m < 0.5 and vehicle.loop.stats()["watchdog_stop_events"] == 0
         assert [e for e in vehicle.events if e.kind == "link" and "the DOB models" in e.text]
+        # back to the short link for the landing (a landing over 240 ms of round trip on a
+        # loaded machine once took over its 60 s of vehicle time: noted, not this test's case)
+        proxy.set_profile("clean", {"both.delay_s": 0.020})
         await vehicle.land()
 
 

@@ -66,7 +66,9 @@ async def test_pymavlink_over_the_pty_through_a_sik_radio() -> None:
         # the SITL's streams do not fit: the radio's buffer fills and drops, and its delay shows
         assert down["dropped"]["queue"] > 0 and down["queue_max_bytes"] <= 1850
         assert down["queue_delay_max_ms"] > 100.0
-        assert up["frames_out"] > 0 and up["air_frames"] == up["frames_in"] - up["dropped"]["queue"]
+        # every uplink frame taken went on the air, but those still in the radio's buffer
+        waiting = up["frames_in"] - up["dropped"]["queue"] - up["air_frames"]
+        assert up["frames_out"] > 0 and 0 <= waiting <= 3 and (waiting == 0 or up["queued_bytes"] > 0), up
         assert st["peers"]["app"] == f"{dev}:{BAUD}"
 
 
