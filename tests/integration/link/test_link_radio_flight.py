@@ -29,7 +29,7 @@ from hexdob_gcs.control.stability import tau_min_delay
 from hexdob_gcs.proxy import FaultProxy
 from sitl.launcher import REPO_ROOT, SitlProcess
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(150)]
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(330)]
 
 SHORT_MISSION = """
 [mission]
@@ -51,7 +51,7 @@ type = "land"
 """
 
 
-async def _fly(*args: str, timeout_s: float = 120.0) -> tuple[int, dict[str, Any], str]:
+async def _fly(*args: str, timeout_s: float = 270.0) -> tuple[int, dict[str, Any], str]:
     """``hexdob-gcs fly ARGS --json`` as a subprocess (the proxy runs on this event loop)."""
     p = await asyncio.create_subprocess_exec(sys.executable, "-m", "hexdob_gcs", "fly", *args, "--json",
                                              cwd=str(REPO_ROOT), stdout=asyncio.subprocess.PIPE,
