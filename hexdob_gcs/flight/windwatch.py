@@ -168,7 +168,7 @@ class WindWatch:
 
     # -- outputs ---------------------------------------------------------------------------
     def console_text(self) -> str:
-        """``wind 5.1 m/s from 012° ±0.3 | AP 4.6 m/s from 005° | true 5.0 from 000°``."""
+        """``wind 5.1 m/s from 012° ±0.3 | AP 4.6 m/s from 005° | true air 5.0 from 000°``."""
         return console_line(self.rows[-1] if self.rows else None, self._ap_source)
 
     def summary(self, steps: Sequence[Any] = ()) -> dict[str, Any]:
@@ -221,7 +221,8 @@ def console_line(row: Row | None, ap_source: str = "") -> str:
         parts.append(f"AP {s:.1f} m/s from {_fmt_dir(d)}")
     if math.isfinite(tn):
         s, d = _speed_dir(tn, te)
-        parts.append(f"true {s:.1f} from {_fmt_dir(d)}")
+        # the SITL's air velocity: a wind given as a force (the thesis's sines) has none
+        parts.append(f"true air {s:.1f} from {_fmt_dir(d)}")
     return " | ".join(parts)
 
 
