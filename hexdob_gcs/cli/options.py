@@ -125,8 +125,9 @@ def forward_problem(args: Any) -> tuple[ExitCode, str] | None:
     if not urls:
         return None
     if getattr(args, "backend", "pymavlink") == "mavsdk":
-        return ExitCode.BAD_INPUT, ("--forward: the MAVSDK backend hands the app decoded messages, not the "
-                                    "vehicle's frames, so it cannot forward them unchanged; use --backend pymavlink")
+        return ExitCode.BAD_INPUT, ("--forward: forwarding is not wired for the MAVSDK backend yet (the app "
+                                    "gets decoded messages from it, not the vehicle's frames); use --backend "
+                                    "pymavlink")
     from hexdob_gcs.link.forward_io import parse_forward_url  # the link package: only when asked
 
     for url in urls:

@@ -194,7 +194,7 @@ class Forwarder:
     def attach(self, link: Any) -> None:
         """Forward ``link``'s raw bytes (a link with ``set_raw_tap`` and ``send_raw``: pymavlink)."""
         if not hasattr(link, "send_raw"):
-            raise LinkError(f"the {getattr(link, 'backend', '?')} backend cannot forward raw MAVLink: "
+            raise LinkError(f"forwarding is not wired for the {getattr(link, 'backend', '?')} backend yet: "
                             "use --backend pymavlink with --forward")
         self.link = link
         self._loop = asyncio.get_running_loop()
