@@ -56,11 +56,18 @@ def link_now(link: Any) -> tuple[float, float] | None:
         # rtt-only: the vehicle's clock does not run at the wall's (a sped-up or lockstep
         # SITL): a round trip on the wall clock is no delay on the vehicle's
         return None
-    rt = float(getattr(q, "rtt_s", math.nan))
+    rt, spread = round_trip_spread(q)
     if not (math.isfinite(rt) and rt >= 0.0):
         return None
+    return rt, (spread if math.isfinite(spread) else 0.0)
+
+
+def round_trip_spread(q: Any) -> tuple[float, float]:
+    """A :class:`~hexdob_gcs.types.LinkQuality`'s TIMESYNC round trip and its spread (p95 −
+    median, ≥ 0), s; NaN where not measured."""
+    rt = float(getattr(q, "rtt_s", math.nan))
     p95 = float(getattr(q, "rtt_p95_s", math.nan))
-    return rt, (max(0.0, p95 - rt) if math.isfinite(p95) else 0.0)
+    return rt, (max(0.0, p95 - rt) if math.isfinite(p95) and math.isfinite(rt) else math.nan)
 
 
 def _flown(ctrl: Any, round_trip_s: float, jitter_s: float) -> LinkModel:

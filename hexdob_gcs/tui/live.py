@@ -28,6 +28,7 @@ from collections.abc import Awaitable, Callable, Coroutine
 from pathlib import Path
 from typing import Any, TypeVar
 
+from hexdob_gcs.flight.linkmodel import round_trip_spread
 from hexdob_gcs.tui.backend import (
     ActionRefused,
     ConsoleEvent,
@@ -348,11 +349,9 @@ class LiveBackend:
         if now - self._quality_mono >= 1.0:
             self._quality_mono = now
             try:
-                q = link.link_quality()
-                rtt, p95 = float(q.rtt_s), float(q.rtt_p95_s)
+                self._quality = round_trip_spread(link.link_quality())
             except Exception:  # a link without a meter, or one that failed: not measured
-                rtt, p95 = math.nan, math.nan
-            self._quality = (rtt, max(0.0, p95 - rtt) if math.isfinite(p95) and math.isfinite(rtt) else math.nan)
+                self._quality = (math.nan, math.nan)
         return self._quality
 
     def view(self) -> ConsoleView:
